@@ -1,0 +1,27 @@
+//! `sccloc`: the scc-loc command line.
+
+use clap::{Parser, Subcommand};
+
+mod info;
+
+/// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
+#[derive(Parser)]
+#[command(name = "sccloc", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the GPU adapter, backend, limits and features; `--check` runs every kernel
+    /// against its CPU reference.
+    Info(info::InfoArgs),
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Info(a) => info::run(a),
+    }
+}

@@ -1,0 +1,34 @@
+//! GPU runtime: device and adapter choice, counted buffers, tensors, the pipeline cache, and one
+//! Rust wrapper per kernel family in `shaders/` (each with its CPU reference in [`crate::cpu`]).
+
+mod context;
+mod error;
+mod memory;
+mod pipeline;
+pub mod shaders;
+mod tensor;
+
+pub mod elementwise;
+pub mod selfcheck;
+
+pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};
+pub use error::{GpuError, GpuResult};
+pub use memory::{AllocCounter, TrackedBuffer};
+pub use pipeline::{Kernel, PipelineCache};
+pub use tensor::{DType, Tensor};
+
+/// Workgroups needed to cover `n` items with `per_group` items each.
+pub fn groups_for(n: usize, per_group: usize) -> u32 {
+    n.div_ceil(per_group.max(1)) as u32
+}
+
+/// Splits a 1-D workgroup count over x and y so neither exceeds `max_per_dim` (65535 on most
+/// adapters); kernels recover the flat index as `gid.x + gid.y * num_workgroups.x * wg_size`.
+pub fn groups_2d(total: u32, max_per_dim: u32) -> [u32; 3] {
+    if total <= max_per_dim {
+        [total, 1, 1]
+    } else {
+        let y = total.div_ceil(max_per_dim);
+        [total.div_ceil(y), y, 1]
+    }
+}

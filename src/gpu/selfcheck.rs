@@ -1,0 +1,48 @@
+//! A quick on-device check of every kernel family against its CPU reference, for
+//! `sccloc info --check` (the tests do the thorough version).
+
+use super::{GpuContext, GpuResult, Tensor};
+use crate::cpu;
+use crate::util::rng::Rng;
+
+/// Outcome of one kernel check.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct CheckResult {
+    /// Kernel name.
+    pub kernel: String,
+    /// Relative error against the CPU reference (max abs diff / max(1, max |ref|)).
+    pub rel_err: f32,
+    /// The bound it must stay within.
+    pub bound: f32,
+    /// Whether it passed.
+    pub ok: bool,
+}
+
+/// max |a-b| / max(1, max |b|); non-finite values count as infinite error.
+pub fn rel_err(got: &[f32], want: &[f32]) -> f32 {
+    if got.len() != want.len() {
+        return f32::INFINITY;
+    }
+    let scale = want.iter().fold(1.0f32, |m, &v| m.max(v.abs()));
+    got.iter().zip(want).fold(0.0f32, |m, (&g, &w)| if g.is_finite() { m.max((g - w).abs()) } else { f32::INFINITY }) / scale
+}
+
+fn result(kernel: &str, got: &[f32], want: &[f32], bound: f32) -> CheckResult {
+    let e = rel_err(got, want);
+    CheckResult { kernel: kernel.to_string(), rel_err: e, bound, ok: e <= bound }
+}
+
+/// Runs every kernel family once on small random inputs.
+pub fn run_all(ctx: &GpuContext, seed: u64) -> GpuResult<Vec<CheckResult>> {
+    let mut r = Rng::new(seed);
+    let mut out = Vec::new();
+    let a = r.vec_f32(1000, -4.0, 4.0);
+    let b = r.vec_f32(1000, -4.0, 4.0);
+    let ta = Tensor::from_f32(ctx, "a", &[1000], &a)?;
+    let tb = Tensor::from_f32(ctx, "b", &[1000], &b)?;
+    let g = super::elementwise::gelu(ctx, &ta)?.to_f32(ctx)?;
+    out.push(result("gelu_erf", &g, &a.iter().map(|&x| cpu::elementwise::gelu(x)).collect::<Vec<_>>(), 2e-6));
+    let s = super::elementwise::add(ctx, &ta, &tb, 0.5)?.to_f32(ctx)?;
+    out.push(result("add", &s, &cpu::elementwise::add(&a, &b, 0.5), 1e-6));
+    Ok(out)
+}

@@ -1,0 +1,15 @@
+//! # scc-loc
+//!
+//! GNSS-denied UAV localization after SCC-Loc: a thermal frame, a telemetry prior (height,
+//! yaw, pitch) and a rough position prior, matched against a geo-referenced ortho-photo and its
+//! DSM, give the camera's metric position, attitude and a reliability score.
+//!
+//! Tensor work runs as WGSL compute shaders through wgpu ([`gpu`], references in [`cpu`]);
+//! Delaunay filtering, PnP and consensus run on the CPU. Conventions (pixel centres at +0.5,
+//! UTM ENU metres, OpenCV camera axes, yaw clockwise from north) are in the README.
+
+#![warn(missing_docs)]
+
+pub mod cpu;
+pub mod gpu;
+pub mod util;

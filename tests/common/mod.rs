@@ -1,0 +1,58 @@
+//! Shared test support: one GPU context per test binary, fresh random seeds, error metrics.
+#![allow(dead_code)]
+
+use std::sync::OnceLock;
+
+use scc_loc::gpu::{GpuContext, GpuOptions};
+use scc_loc::util::rng::Rng;
+
+/// The test GPU context. GPU tests must fail, not skip, when no adapter is found (CI installs
+/// lavapipe), so this panics with the library's explanation.
+pub fn ctx() -> &'static GpuContext {
+    static CTX: OnceLock<GpuContext> = OnceLock::new();
+    CTX.get_or_init(|| match GpuContext::new(&GpuOptions::default()) {
+        Ok(c) => {
+            eprintln!("test adapter: {}", c.adapter_label());
+            c
+        }
+        Err(e) => panic!("GPU tests need an adapter: {e}"),
+    })
+}
+
+/// A generator with a fresh seed each run (printed, so a failure can be replayed with
+/// SCCLOC_TEST_SEED=...).
+pub fn rng(test: &str) -> Rng {
+    let seed = std::env::var("SCCLOC_TEST_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or_else(|| {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(1)
+    });
+    eprintln!("{test}: seed {seed}");
+    Rng::new(seed ^ fxhash(test))
+}
+
+fn fxhash(s: &str) -> u64 {
+    s.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x1000_0000_01b3))
+}
+
+/// NaN bit pattern used to poison output buffers before a dispatch.
+pub const POISON: u32 = 0x7fc0_0000;
+
+/// max |a-b| / max(1, max |b|): the relative error the parity tests bound.
+pub fn rel_err(got: &[f32], want: &[f32]) -> f32 {
+    assert_eq!(got.len(), want.len(), "length mismatch");
+    let scale = want.iter().fold(1.0f32, |m, &v| m.max(v.abs()));
+    let mut worst = 0.0f32;
+    for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
+        if !g.is_finite() {
+            panic!("element {i} is not finite ({g}); want {w}");
+        }
+        worst = worst.max((g - w).abs());
+    }
+    worst / scale
+}
+
+/// Asserts `rel_err(got, want) <= bound`, naming the kernel.
+pub fn assert_close(kernel: &str, got: &[f32], want: &[f32], bound: f32) {
+    let e = rel_err(got, want);
+    eprintln!("{kernel}: relative error {e:.3e} (bound {bound:.1e})");
+    assert!(e <= bound, "{kernel}: relative error {e:.3e} exceeds {bound:.1e}");
+}

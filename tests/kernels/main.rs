@@ -1,0 +1,7 @@
+//! GPU-vs-CPU parity of every kernel family on fresh random inputs (outputs poisoned first,
+//! shapes that are not multiples of the tile sizes). Runs on lavapipe in CI.
+
+#[path = "../common/mod.rs"]
+mod common;
+
+mod elementwise;
