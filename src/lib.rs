@@ -13,3 +13,5 @@
 pub mod cpu;
 pub mod gpu;
 pub mod util;
+pub mod geo;
+pub mod matching;
