@@ -1,0 +1,495 @@
+//! Robust homography between the query image and a map image: normalised DLT (Hartley 1997)
+//! inside the seeded LO-RANSAC of [`super::ransac`] with MSAC scoring, refit on the inliers,
+//! then a Levenberg–Marquardt polish of the forward transfer error on the inliers.
+//!
+//! Frames: the homography maps continuous query pixel coordinates (x = column, y = row, pixel
+//! centres at +0.5) to continuous map pixel coordinates, acting on column vectors
+//! `[x, y, 1]ᵀ`.
+
+use nalgebra::{Matrix3, SMatrix, SVector, SymmetricEigen, Vector3};
+
+use super::ransac::{ransac, Estimator, RansacError, RansacParams};
+use crate::matching::Match;
+
+/// Minimal sample of a homography.
+pub const MIN_POINTS: usize = 4;
+/// Twice the triangle area (in Hartley-normalised units, mean distance √2 from the centroid)
+/// below which three sample points count as collinear.
+pub const COLLINEAR_EPS: f64 = 1e-6;
+/// Ratio of the smaller to the larger eigenvalue of the normalised point scatter below which
+/// the whole input is taken as collinear.
+pub const SCATTER_RATIO_EPS: f64 = 1e-10;
+/// Fewest inliers of an accepted homography: twice the minimal sample, so a random
+/// hypothesis that only explains its own four points plus a chance hit or two is rejected
+/// (ours; the authors run the post-filter only on more than 8 matches).
+pub const MIN_INLIERS: usize = 8;
+/// Levenberg–Marquardt iterations of the final transfer-error polish.
+pub const POLISH_ITERATIONS: usize = 10;
+
+/// Authors' pre-filter (MINIMA_match: `findHomography(USAC_MAGSAC, 3.0, maxIters=2000,
+/// confidence=0.999)` on the raw matches).
+pub const PREFILTER: (f64, usize, f64) = (3.0, 2000, 0.999);
+/// Authors' post-filter after C-SATSF (Match2Pos_all: `findHomography(USAC_MAGSAC, 3.0,
+/// maxIters=5000, confidence=0.9999)`, run only on more than 8 matches).
+pub const POSTFILTER: (f64, usize, f64) = (3.0, 5000, 0.9999);
+
+/// A 3×3 homography acting on column vectors of continuous pixel coordinates.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Homography(pub Matrix3<f64>);
+
+impl Homography {
+    /// The matrix, row-major, scaled so that its Frobenius norm is 1 and `h[2][2] >= 0`.
+    pub fn to_rows(&self) -> [[f64; 3]; 3] {
+        let mut h = self.0 / self.0.norm();
+        if h[(2, 2)] < 0.0 {
+            h = -h;
+        }
+        [
+            [h[(0, 0)], h[(0, 1)], h[(0, 2)]],
+            [h[(1, 0)], h[(1, 1)], h[(1, 2)]],
+            [h[(2, 0)], h[(2, 1)], h[(2, 2)]],
+        ]
+    }
+
+    /// Map a point (pixels in the source image) to the destination image (pixels).
+    /// `None` when the point maps to infinity.
+    pub fn apply(&self, p: [f64; 2]) -> Option<[f64; 2]> {
+        let v = self.0 * Vector3::new(p[0], p[1], 1.0);
+        if v.z.abs() < 1e-300 || !v.z.is_finite() {
+            return None;
+        }
+        Some([v.x / v.z, v.y / v.z])
+    }
+}
+
+/// Settings of [`estimate_homography`]. Default: the authors' pre-filter values.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct HomographyParams {
+    /// Inlier threshold on the forward transfer error `‖H·q − m‖`, map pixels.
+    pub threshold_px: f64,
+    /// Upper bound on RANSAC iterations.
+    pub max_iterations: usize,
+    /// RANSAC confidence in (0, 1).
+    pub confidence: f64,
+    /// Seed of the sampler (same seed, same result).
+    pub seed: u64,
+    /// Local optimisation on every new best hypothesis.
+    pub local_optimisation: bool,
+    /// Final Levenberg–Marquardt polish of the transfer error on the inliers.
+    pub polish: bool,
+    /// Fewest inliers for a model to count ([`MIN_INLIERS`]).
+    pub min_inliers: usize,
+}
+
+impl Default for HomographyParams {
+    fn default() -> Self {
+        Self::prefilter()
+    }
+}
+
+impl HomographyParams {
+    /// The authors' raw-match pre-filter: 3 px, 2000 iterations, 0.999.
+    pub fn prefilter() -> Self {
+        Self {
+            threshold_px: PREFILTER.0,
+            max_iterations: PREFILTER.1,
+            confidence: PREFILTER.2,
+            seed: 0,
+            local_optimisation: true,
+            polish: true,
+            min_inliers: MIN_INLIERS,
+        }
+    }
+    /// The authors' post-C-SATSF filter: 3 px, 5000 iterations, 0.9999.
+    pub fn postfilter() -> Self {
+        Self {
+            threshold_px: POSTFILTER.0,
+            max_iterations: POSTFILTER.1,
+            confidence: POSTFILTER.2,
+            ..Self::prefilter()
+        }
+    }
+}
+
+/// A robust homography and its support.
+#[derive(Clone, Debug)]
+pub struct HomographyFit {
+    /// Query → map homography (pixels, column vectors).
+    pub homography: Homography,
+    /// Inlier flag per input correspondence.
+    pub inliers: Vec<bool>,
+    /// Number of inliers.
+    pub num_inliers: usize,
+    /// RMS forward transfer error over the inliers, map pixels.
+    pub rms_px: f64,
+    /// RANSAC iterations run.
+    pub iterations: usize,
+}
+
+/// Why no homography was estimated.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum HomographyError {
+    /// Fewer than 4 correspondences.
+    #[error("a homography needs at least {needed} correspondences, found {found}")]
+    TooFewPoints {
+        /// 4.
+        needed: usize,
+        /// Correspondences given.
+        found: usize,
+    },
+    /// Source and destination lists differ in length.
+    #[error("{src} source points but {dst} destination points")]
+    LengthMismatch {
+        /// Source points.
+        src: usize,
+        /// Destination points.
+        dst: usize,
+    },
+    /// A coordinate is NaN or infinite.
+    #[error("correspondence {index}: {side} point {value:?} is not finite")]
+    NonFinite {
+        /// Index of the correspondence.
+        index: usize,
+        /// "query" (source) or "map" (destination).
+        side: &'static str,
+        /// The offending point.
+        value: [f64; 2],
+    },
+    /// The points are collinear or (nearly) all coincide in one image.
+    #[error("the {side} points are degenerate (collinear or coincident): scatter ratio {ratio:e}")]
+    Degenerate {
+        /// "query" or "map".
+        side: &'static str,
+        /// Smaller over larger eigenvalue of the point scatter.
+        ratio: f64,
+    },
+    /// RANSAC failed.
+    #[error("robust estimation failed: {0}")]
+    Ransac(#[from] RansacError),
+}
+
+/// Similarity that moves the centroid to the origin and the mean distance to √2 (Hartley).
+fn normaliser(pts: &[[f64; 2]]) -> Matrix3<f64> {
+    let n = pts.len() as f64;
+    let (mut cx, mut cy) = (0.0, 0.0);
+    for p in pts {
+        cx += p[0];
+        cy += p[1];
+    }
+    cx /= n;
+    cy /= n;
+    let mut d = 0.0;
+    for p in pts {
+        d += ((p[0] - cx).powi(2) + (p[1] - cy).powi(2)).sqrt();
+    }
+    d /= n;
+    let s = if d > 0.0 { std::f64::consts::SQRT_2 / d } else { 1.0 };
+    Matrix3::new(s, 0.0, -s * cx, 0.0, s, -s * cy, 0.0, 0.0, 1.0)
+}
+
+fn transform(t: &Matrix3<f64>, p: [f64; 2]) -> [f64; 2] {
+    [t[(0, 0)] * p[0] + t[(0, 2)], t[(1, 1)] * p[1] + t[(1, 2)]]
+}
+
+/// Smaller over larger eigenvalue of the scatter of normalised points.
+fn scatter_ratio(pts: &[[f64; 2]]) -> f64 {
+    let n = pts.len() as f64;
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in pts {
+        sxx += p[0] * p[0];
+        sxy += p[0] * p[1];
+        syy += p[1] * p[1];
+    }
+    let (a, b, c) = (sxx / n, sxy / n, syy / n);
+    let tr = a + c;
+    let disc = ((a - c).powi(2) + 4.0 * b * b).sqrt();
+    let hi = 0.5 * (tr + disc);
+    let lo = 0.5 * (tr - disc);
+    if hi <= 0.0 {
+        0.0
+    } else {
+        (lo / hi).max(0.0)
+    }
+}
+
+fn cross(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> f64 {
+    (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+}
+
+/// Homography estimator over normalised points; models are returned in pixel space.
+struct HomographyEstimator<'a> {
+    src: &'a [[f64; 2]],
+    dst: &'a [[f64; 2]],
+    /// Normalised copies.
+    ns: Vec<[f64; 2]>,
+    nd: Vec<[f64; 2]>,
+    ts: Matrix3<f64>,
+    td_inv: Matrix3<f64>,
+}
+
+impl HomographyEstimator<'_> {
+    /// Pixel-space homography from one in normalised coordinates.
+    fn denormalise(&self, hn: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+        let h = self.td_inv * hn * self.ts;
+        let nrm = h.norm();
+        if !nrm.is_finite() || nrm == 0.0 {
+            return None;
+        }
+        let h = h / nrm;
+        // A rank-deficient matrix maps the plane onto a line or point.
+        if h.determinant().abs() < 1e-14 {
+            return None;
+        }
+        Some(h)
+    }
+}
+
+impl Estimator for HomographyEstimator<'_> {
+    type Model = Matrix3<f64>;
+
+    fn sample_size(&self) -> usize {
+        MIN_POINTS
+    }
+
+    fn num_data(&self) -> usize {
+        self.src.len()
+    }
+
+    fn sample_is_degenerate(&self, s: &[usize]) -> bool {
+        // Collinear triples in either image, or an orientation flip between the images that no
+        // homography of points in front of both views produces (cf. OpenCV USAC's
+        // minimal-sample check).
+        let tri = [(0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)];
+        let mut sign = 0.0f64;
+        for &(a, b, c) in &tri {
+            let cs = cross(self.ns[s[a]], self.ns[s[b]], self.ns[s[c]]);
+            let cd = cross(self.nd[s[a]], self.nd[s[b]], self.nd[s[c]]);
+            if cs.abs() < COLLINEAR_EPS || cd.abs() < COLLINEAR_EPS {
+                return true;
+            }
+            let p = (cs * cd).signum();
+            if sign == 0.0 {
+                sign = p;
+            } else if p != sign {
+                return true;
+            }
+        }
+        false
+    }
+
+    fn fit_minimal(&self, s: &[usize], out: &mut Vec<Matrix3<f64>>) {
+        // Eight equations with h33 = 1 (safe after normalisation: the origin is the centroid,
+        // which a homography of an image pair does not send to infinity).
+        let mut a = SMatrix::<f64, 8, 8>::zeros();
+        let mut b = SVector::<f64, 8>::zeros();
+        for (k, &i) in s.iter().enumerate() {
+            let [x, y] = self.ns[i];
+            let [u, v] = self.nd[i];
+            let r = 2 * k;
+            a[(r, 0)] = x;
+            a[(r, 1)] = y;
+            a[(r, 2)] = 1.0;
+            a[(r, 6)] = -u * x;
+            a[(r, 7)] = -u * y;
+            b[r] = u;
+            a[(r + 1, 3)] = x;
+            a[(r + 1, 4)] = y;
+            a[(r + 1, 5)] = 1.0;
+            a[(r + 1, 6)] = -v * x;
+            a[(r + 1, 7)] = -v * y;
+            b[r + 1] = v;
+        }
+        if let Some(h) = a.lu().solve(&b) {
+            let hn = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0);
+            if let Some(m) = self.denormalise(&hn) {
+                out.push(m);
+            }
+        }
+    }
+
+    fn fit_nonminimal(&self, data: &[usize], _init: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+        // DLT: the eigenvector of AᵀA with the smallest eigenvalue, accumulated row by row.
+        let mut ata = SMatrix::<f64, 9, 9>::zeros();
+        for &i in data {
+            let [x, y] = self.ns[i];
+            let [u, v] = self.nd[i];
+            let r1 = [-x, -y, -1.0, 0.0, 0.0, 0.0, u * x, u * y, u];
+            let r2 = [0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v];
+            for p in 0..9 {
+                for q in p..9 {
+                    ata[(p, q)] += r1[p] * r1[q] + r2[p] * r2[q];
+                }
+            }
+        }
+        for p in 0..9 {
+            for q in 0..p {
+                ata[(p, q)] = ata[(q, p)];
+            }
+        }
+        let eig = SymmetricEigen::new(ata);
+        let (mut k, mut lo) = (0, f64::INFINITY);
+        for j in 0..9 {
+            if eig.eigenvalues[j] < lo {
+                lo = eig.eigenvalues[j];
+                k = j;
+            }
+        }
+        let h = eig.eigenvectors.column(k);
+        let hn = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8]);
+        self.denormalise(&hn)
+    }
+
+    fn residual_sq(&self, h: &Matrix3<f64>, i: usize) -> f64 {
+        let [x, y] = self.src[i];
+        let w = h[(2, 0)] * x + h[(2, 1)] * y + h[(2, 2)];
+        if w.abs() < 1e-300 {
+            return f64::INFINITY;
+        }
+        let u = (h[(0, 0)] * x + h[(0, 1)] * y + h[(0, 2)]) / w;
+        let v = (h[(1, 0)] * x + h[(1, 1)] * y + h[(1, 2)]) / w;
+        let r = (u - self.dst[i][0]).powi(2) + (v - self.dst[i][1]).powi(2);
+        if r.is_finite() {
+            r
+        } else {
+            f64::INFINITY
+        }
+    }
+}
+
+/// Levenberg–Marquardt on the forward transfer error over `idx`, 9 parameters with the scale
+/// fixed by renormalising after every step (the damping handles the gauge direction).
+fn polish(est: &HomographyEstimator<'_>, h0: &Matrix3<f64>, idx: &[usize]) -> Matrix3<f64> {
+    let cost = |h: &Matrix3<f64>| idx.iter().map(|&i| est.residual_sq(h, i)).sum::<f64>();
+    let mut h = *h0;
+    let mut c = cost(&h);
+    let mut lambda = 1e-3;
+    for _ in 0..POLISH_ITERATIONS {
+        let mut jtj = SMatrix::<f64, 9, 9>::zeros();
+        let mut jtr = SVector::<f64, 9>::zeros();
+        for &i in idx {
+            let [x, y] = est.src[i];
+            let w = h[(2, 0)] * x + h[(2, 1)] * y + h[(2, 2)];
+            let u = (h[(0, 0)] * x + h[(0, 1)] * y + h[(0, 2)]) / w;
+            let v = (h[(1, 0)] * x + h[(1, 1)] * y + h[(1, 2)]) / w;
+            let ru = u - est.dst[i][0];
+            let rv = v - est.dst[i][1];
+            let iw = 1.0 / w;
+            let ju = [x * iw, y * iw, iw, 0.0, 0.0, 0.0, -u * x * iw, -u * y * iw, -u * iw];
+            let jv = [0.0, 0.0, 0.0, x * iw, y * iw, iw, -v * x * iw, -v * y * iw, -v * iw];
+            for p in 0..9 {
+                jtr[p] += ju[p] * ru + jv[p] * rv;
+                for q in 0..9 {
+                    jtj[(p, q)] += ju[p] * ju[q] + jv[p] * jv[q];
+                }
+            }
+        }
+        let mut improved = false;
+        for _ in 0..6 {
+            let mut a = jtj;
+            for d in 0..9 {
+                a[(d, d)] += lambda * (jtj[(d, d)] + 1e-12);
+            }
+            let Some(step) = a.cholesky().map(|ch| ch.solve(&(-jtr))) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let mut hn = h;
+            for p in 0..9 {
+                hn[(p / 3, p % 3)] += step[p];
+            }
+            hn /= hn.norm();
+            let cn = cost(&hn);
+            if cn.is_finite() && cn < c {
+                let rel = (c - cn) / c.max(1e-300);
+                h = hn;
+                c = cn;
+                lambda = (lambda * 0.1).max(1e-12);
+                improved = rel > 1e-12;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    h
+}
+
+fn check_points(pts: &[[f64; 2]], side: &'static str) -> Result<(), HomographyError> {
+    for (index, p) in pts.iter().enumerate() {
+        if !(p[0].is_finite() && p[1].is_finite()) {
+            return Err(HomographyError::NonFinite { index, side, value: *p });
+        }
+    }
+    Ok(())
+}
+
+/// Robust query → map homography from point pairs (`src[i]` in the query image, `dst[i]` in the
+/// map image, both continuous pixel coordinates).
+///
+/// Errors: fewer than 4 pairs, mismatched lengths, a non-finite coordinate, collinear or
+/// coincident points in either image, or RANSAC finding no model.
+pub fn estimate_homography_points(
+    src: &[[f64; 2]],
+    dst: &[[f64; 2]],
+    params: &HomographyParams,
+) -> Result<HomographyFit, HomographyError> {
+    if src.len() != dst.len() {
+        return Err(HomographyError::LengthMismatch { src: src.len(), dst: dst.len() });
+    }
+    if src.len() < MIN_POINTS {
+        return Err(HomographyError::TooFewPoints { needed: MIN_POINTS, found: src.len() });
+    }
+    check_points(src, "query")?;
+    check_points(dst, "map")?;
+    let ts = normaliser(src);
+    let td = normaliser(dst);
+    let ns: Vec<[f64; 2]> = src.iter().map(|&p| transform(&ts, p)).collect();
+    let nd: Vec<[f64; 2]> = dst.iter().map(|&p| transform(&td, p)).collect();
+    for (side, pts) in [("query", &ns), ("map", &nd)] {
+        let ratio = scatter_ratio(pts);
+        if ratio < SCATTER_RATIO_EPS {
+            return Err(HomographyError::Degenerate { side, ratio });
+        }
+    }
+    let td_inv = td.try_inverse().unwrap_or_else(Matrix3::identity);
+    let est = HomographyEstimator { src, dst, ns, nd, ts, td_inv };
+    let rp = RansacParams {
+        threshold: params.threshold_px,
+        max_iterations: params.max_iterations,
+        confidence: params.confidence,
+        seed: params.seed,
+        local_optimisation: params.local_optimisation,
+        min_inliers: params.min_inliers,
+    };
+    let res = ransac(&est, &rp)?;
+    let t2 = params.threshold_px * params.threshold_px;
+    let mut h = res.model;
+    let mut inliers = res.inliers;
+    if params.polish {
+        let idx: Vec<usize> = (0..src.len()).filter(|&i| inliers[i]).collect();
+        let hp = polish(&est, &h, &idx);
+        let new_inl: Vec<bool> = (0..src.len()).map(|i| est.residual_sq(&hp, i) < t2).collect();
+        // Keep the polish only if it does not lose support.
+        if new_inl.iter().filter(|&&b| b).count() >= res.num_inliers {
+            h = hp;
+            inliers = new_inl;
+        }
+    }
+    let num_inliers = inliers.iter().filter(|&&b| b).count();
+    let sse: f64 = (0..src.len()).filter(|&i| inliers[i]).map(|i| est.residual_sq(&h, i)).sum();
+    let rms_px = (sse / num_inliers.max(1) as f64).sqrt();
+    Ok(HomographyFit { homography: Homography(h), inliers, num_inliers, rms_px, iterations: res.iterations })
+}
+
+/// Robust query → map homography from matches (`Match::query` → `Match::map`, pixels).
+/// See [`estimate_homography_points`] for the errors.
+pub fn estimate_homography(
+    matches: &[Match],
+    params: &HomographyParams,
+) -> Result<HomographyFit, HomographyError> {
+    let src: Vec<[f64; 2]> = matches.iter().map(|m| [m.query[0] as f64, m.query[1] as f64]).collect();
+    let dst: Vec<[f64; 2]> = matches.iter().map(|m| [m.map[0] as f64, m.map[1] as f64]).collect();
+    estimate_homography_points(&src, &dst, params)
+}

@@ -1,0 +1,350 @@
+//! A seeded RANSAC framework with MSAC scoring and local optimisation (LO-RANSAC).
+//!
+//! The hypothesis loop draws minimal samples with [`crate::util::rng::Rng`], so a run is
+//! reproducible from [`RansacParams::seed`]. Hypotheses are scored with the MSAC cost
+//! `Σ min(r², t²)` (Torr & Zisserman 2000): unlike plain inlier counting it prefers the model
+//! that fits its inliers tighter. Whenever a hypothesis beats the best so far, a local
+//! optimisation runs (Chum, Matas & Kittler 2003, "LO-RANSAC"): an inner RANSAC over
+//! non-minimal samples of the current inliers, each followed by iterative least squares with a
+//! threshold shrinking from `lo_threshold_factor · t` to `t`. The final model is refit on its
+//! inliers until the inlier set stops changing.
+
+use crate::util::rng::Rng;
+
+/// Iterations of the LO inner RANSAC (Chum et al. 2003 use 10).
+pub const LO_INNER_ITERATIONS: usize = 10;
+/// Inner-sample size cap of LO, in multiples of the minimal sample (Chum et al. 2003: 12 data
+/// for 4-point problems, i.e. 3 minimal samples) — larger samples average the noise better.
+pub const LO_SAMPLE_FACTOR: usize = 3;
+/// Steps of the iterative least squares inside LO (Chum et al. 2003: 4).
+pub const LO_ILS_STEPS: usize = 4;
+/// Threshold multiplier at the first step of the iterative least squares (Chum et al. 2003).
+pub const LO_THRESHOLD_FACTOR: f64 = 2.0;
+/// Final refits on the inlier set; it settles in one or two on real data.
+pub const FINAL_REFITS: usize = 3;
+/// Cap on draws that hit a degenerate sample, as a multiple of `max_iterations`, so an input
+/// that is degenerate everywhere terminates.
+pub const DEGENERATE_DRAW_FACTOR: usize = 10;
+
+/// A model family that RANSAC can estimate.
+///
+/// Indices passed in refer to the estimator's own data (`0..num_data()`).
+pub trait Estimator {
+    /// The estimated model.
+    type Model: Clone;
+    /// Minimal sample size (4 for a homography, 3 for P3P).
+    fn sample_size(&self) -> usize;
+    /// Number of data (correspondences).
+    fn num_data(&self) -> usize;
+    /// Models through a minimal sample, pushed onto `out` (P3P can give up to 4).
+    fn fit_minimal(&self, sample: &[usize], out: &mut Vec<Self::Model>);
+    /// A least-squares model through `data` (at least `sample_size()` indices), starting from
+    /// `init` where the fit is iterative. `None` when the data do not determine a model.
+    fn fit_nonminimal(&self, data: &[usize], init: &Self::Model) -> Option<Self::Model>;
+    /// Squared residual of datum `i` under `model`, in the units of the threshold squared
+    /// (pixels² for both estimators here). Infinite where the model cannot explain the datum
+    /// (a point behind the camera).
+    fn residual_sq(&self, model: &Self::Model, i: usize) -> f64;
+    /// Cheap test that rejects a minimal sample before fitting (collinear points, ...).
+    fn sample_is_degenerate(&self, _sample: &[usize]) -> bool {
+        false
+    }
+}
+
+/// RANSAC settings.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RansacParams {
+    /// Inlier threshold on the residual (pixels).
+    pub threshold: f64,
+    /// Upper bound on hypothesis iterations.
+    pub max_iterations: usize,
+    /// Probability of having drawn at least one all-inlier sample when the adaptive stopping
+    /// rule ends the loop, in (0, 1).
+    pub confidence: f64,
+    /// Seed of the sampler.
+    pub seed: u64,
+    /// Run the local optimisation on every new best hypothesis.
+    pub local_optimisation: bool,
+    /// Fewest inliers a model needs to be returned (raised to the minimal sample size): a
+    /// hypothesis always explains its own sample, so the sample size alone proves nothing.
+    pub min_inliers: usize,
+}
+
+impl Default for RansacParams {
+    fn default() -> Self {
+        Self { threshold: 3.0, max_iterations: 2000, confidence: 0.999, seed: 0, local_optimisation: true, min_inliers: 0 }
+    }
+}
+
+/// Why RANSAC found no model.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RansacError {
+    /// Fewer data than a minimal sample.
+    #[error("RANSAC needs at least {needed} data, found {found}")]
+    TooFewData {
+        /// Minimal sample size.
+        needed: usize,
+        /// Data given.
+        found: usize,
+    },
+    /// A parameter is out of range.
+    #[error("RANSAC parameter {field} = {value} is out of range ({expected})")]
+    InvalidParams {
+        /// Field name in [`RansacParams`].
+        field: &'static str,
+        /// Value found.
+        value: f64,
+        /// The valid range.
+        expected: &'static str,
+    },
+    /// Every drawn sample was degenerate.
+    #[error("all {draws} drawn samples were degenerate (collinear or duplicate data)")]
+    AllSamplesDegenerate {
+        /// Samples drawn.
+        draws: usize,
+    },
+    /// No hypothesis had enough inliers.
+    #[error("no model with at least {needed} inliers after {iterations} iterations")]
+    NoModel {
+        /// Hypothesis iterations run.
+        iterations: usize,
+        /// Inliers required (`max(min_inliers, sample size)`).
+        needed: usize,
+    },
+}
+
+/// The best model and its support.
+#[derive(Clone, Debug)]
+pub struct RansacResult<M> {
+    /// The model, refit on its inliers.
+    pub model: M,
+    /// Inlier flag per datum (residual below the threshold).
+    pub inliers: Vec<bool>,
+    /// Number of inliers.
+    pub num_inliers: usize,
+    /// MSAC cost of the model, `Σ min(r², t²)` (pixels²).
+    pub cost: f64,
+    /// Hypothesis iterations run.
+    pub iterations: usize,
+}
+
+/// MSAC cost and inlier count of `model` at squared threshold `t2`.
+fn score<E: Estimator>(est: &E, model: &E::Model, t2: f64) -> (f64, usize) {
+    let mut cost = 0.0;
+    let mut n = 0;
+    for i in 0..est.num_data() {
+        let r = est.residual_sq(model, i);
+        if r < t2 {
+            cost += r;
+            n += 1;
+        } else {
+            cost += t2;
+        }
+    }
+    (cost, n)
+}
+
+fn inlier_indices<E: Estimator>(est: &E, model: &E::Model, t2: f64, out: &mut Vec<usize>) {
+    out.clear();
+    for i in 0..est.num_data() {
+        if est.residual_sq(model, i) < t2 {
+            out.push(i);
+        }
+    }
+}
+
+/// `k` distinct indices from `0..n` by rejection (k is tiny next to n).
+fn draw_sample(rng: &mut Rng, n: usize, k: usize, out: &mut Vec<usize>) {
+    out.clear();
+    while out.len() < k {
+        let j = rng.below(n);
+        if !out.contains(&j) {
+            out.push(j);
+        }
+    }
+}
+
+/// Iterations needed for `confidence` at inlier ratio `w` with samples of size `m`.
+fn needed_iterations(confidence: f64, w: f64, m: usize, cap: usize) -> usize {
+    let p_good = w.powi(m as i32);
+    if p_good <= 0.0 {
+        return cap;
+    }
+    if p_good >= 1.0 {
+        return 1;
+    }
+    let n = (1.0 - confidence).ln() / (1.0 - p_good).ln();
+    if !n.is_finite() || n > cap as f64 {
+        cap
+    } else {
+        n.ceil().max(1.0) as usize
+    }
+}
+
+struct Best<M> {
+    model: M,
+    cost: f64,
+    n: usize,
+}
+
+/// Local optimisation: inner RANSAC on non-minimal samples of the inliers, each followed by
+/// iterative least squares with a shrinking threshold. Returns an improved model, if any.
+fn local_optimisation<E: Estimator>(
+    est: &E,
+    best: &Best<E::Model>,
+    t: f64,
+    rng: &mut Rng,
+) -> Option<Best<E::Model>> {
+    let m = est.sample_size();
+    let t2 = t * t;
+    let mut inl = Vec::new();
+    inlier_indices(est, &best.model, t2, &mut inl);
+    if inl.len() <= m {
+        return None;
+    }
+    let mut out: Option<Best<E::Model>> = None;
+    let mut cur_cost = best.cost;
+    let mut sample = Vec::new();
+    let s_lo = (inl.len() / 2).min(LO_SAMPLE_FACTOR * m).max(m);
+    for _ in 0..LO_INNER_ITERATIONS {
+        draw_sample(rng, inl.len(), s_lo, &mut sample);
+        let data: Vec<usize> = sample.iter().map(|&j| inl[j]).collect();
+        let Some(mut model) = est.fit_nonminimal(&data, &best.model) else { continue };
+        // Iterative least squares, threshold from LO_THRESHOLD_FACTOR·t down to t.
+        let mut set = Vec::new();
+        for step in 0..LO_ILS_STEPS {
+            let f = LO_THRESHOLD_FACTOR
+                - (LO_THRESHOLD_FACTOR - 1.0) * step as f64 / (LO_ILS_STEPS - 1) as f64;
+            inlier_indices(est, &model, (f * t) * (f * t), &mut set);
+            if set.len() < m {
+                break;
+            }
+            match est.fit_nonminimal(&set, &model) {
+                Some(next) => model = next,
+                None => break,
+            }
+        }
+        let (c, n) = score(est, &model, t2);
+        if c < cur_cost && n >= m {
+            cur_cost = c;
+            out = Some(Best { model, cost: c, n });
+        }
+    }
+    out
+}
+
+/// Robustly estimate a model from the estimator's data.
+///
+/// Deterministic given `params.seed`. Errors: fewer data than a minimal sample, parameters out
+/// of range, every sample degenerate, or no hypothesis with a minimal set of inliers.
+pub fn ransac<E: Estimator>(
+    est: &E,
+    params: &RansacParams,
+) -> Result<RansacResult<E::Model>, RansacError> {
+    let m = est.sample_size();
+    let n = est.num_data();
+    if !(params.threshold.is_finite() && params.threshold > 0.0) {
+        return Err(RansacError::InvalidParams {
+            field: "threshold",
+            value: params.threshold,
+            expected: "finite and > 0",
+        });
+    }
+    if !(params.confidence > 0.0 && params.confidence < 1.0) {
+        return Err(RansacError::InvalidParams {
+            field: "confidence",
+            value: params.confidence,
+            expected: "in (0, 1)",
+        });
+    }
+    if params.max_iterations == 0 {
+        return Err(RansacError::InvalidParams {
+            field: "max_iterations",
+            value: 0.0,
+            expected: ">= 1",
+        });
+    }
+    if n < m {
+        return Err(RansacError::TooFewData { needed: m, found: n });
+    }
+    let t = params.threshold;
+    let t2 = t * t;
+    let need = params.min_inliers.max(m);
+    let mut rng = Rng::new(params.seed);
+    let mut best: Option<Best<E::Model>> = None;
+    let mut sample = Vec::with_capacity(m);
+    let mut models = Vec::new();
+    let mut limit = params.max_iterations;
+    let mut iterations = 0;
+    let mut draws = 0;
+    let max_draws = params.max_iterations.saturating_mul(DEGENERATE_DRAW_FACTOR);
+    while iterations < limit {
+        if draws >= max_draws {
+            break;
+        }
+        draws += 1;
+        draw_sample(&mut rng, n, m, &mut sample);
+        if est.sample_is_degenerate(&sample) {
+            continue;
+        }
+        iterations += 1;
+        models.clear();
+        est.fit_minimal(&sample, &mut models);
+        for model in models.drain(..) {
+            let (c, k) = score(est, &model, t2);
+            if k < need || best.as_ref().is_some_and(|b| c >= b.cost) {
+                continue;
+            }
+            let mut cand = Best { model, cost: c, n: k };
+            if params.local_optimisation {
+                if let Some(lo) = local_optimisation(est, &cand, t, &mut rng) {
+                    cand = lo;
+                }
+            }
+            limit = needed_iterations(params.confidence, cand.n as f64 / n as f64, m, params.max_iterations);
+            best = Some(cand);
+        }
+    }
+    let Some(mut best) = best else {
+        if iterations == 0 {
+            return Err(RansacError::AllSamplesDegenerate { draws });
+        }
+        return Err(RansacError::NoModel { iterations, needed: need });
+    };
+    // Final refits on the inlier set (kept only when the MSAC cost does not grow).
+    let mut inl = Vec::new();
+    for _ in 0..FINAL_REFITS {
+        inlier_indices(est, &best.model, t2, &mut inl);
+        if inl.len() < m {
+            break;
+        }
+        let Some(model) = est.fit_nonminimal(&inl, &best.model) else { break };
+        let (c, k) = score(est, &model, t2);
+        if k < need || c > best.cost {
+            break;
+        }
+        let same = k == inl.len() && c == best.cost;
+        best = Best { model, cost: c, n: k };
+        if same {
+            break;
+        }
+    }
+    let inliers: Vec<bool> = (0..n).map(|i| est.residual_sq(&best.model, i) < t2).collect();
+    let num_inliers = inliers.iter().filter(|&&b| b).count();
+    if num_inliers < need {
+        return Err(RansacError::NoModel { iterations, needed: need });
+    }
+    Ok(RansacResult { model: best.model, inliers, num_inliers, cost: best.cost, iterations })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::needed_iterations;
+    #[test]
+    fn adaptive_iterations() {
+        assert_eq!(needed_iterations(0.99, 1.0, 4, 1000), 1);
+        assert_eq!(needed_iterations(0.99, 0.0, 4, 1000), 1000);
+        // 50 % inliers, 4-point samples, 99 %: ln(0.01)/ln(1-1/16) = 71.4
+        assert_eq!(needed_iterations(0.99, 0.5, 4, 1000), 72);
+    }
+}
