@@ -4,6 +4,7 @@
 
 pub mod homography;
 pub mod ransac;
+pub mod synthetic;
 
 pub use homography::{
     estimate_homography, estimate_homography_points, Homography, HomographyError,

@@ -1,0 +1,123 @@
+//! Camera poses on SE(3): the world → camera transform, its exponential-map update and the
+//! attitude angles of the telemetry convention.
+//!
+//! A pose maps a world point `X` (metres, in a local frame: UTM E, N, height minus a local
+//! origin) to camera coordinates `X_c = R·X + t` (OpenCV axes: x right, y down, z forward).
+
+use nalgebra::{Matrix3, Vector3};
+
+/// World → camera rigid transform (`X_c = r·X + t`), metres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraPose {
+    /// Rotation world → camera, `R_cw`.
+    pub r: Matrix3<f64>,
+    /// Translation world → camera, `t_cw` (metres).
+    pub t: Vector3<f64>,
+}
+
+/// Skew-symmetric matrix of `v` (`skew(v)·w = v × w`).
+pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// Rotation matrix of the rotation vector `w` (Rodrigues), radians.
+pub fn so3_exp(w: &Vector3<f64>) -> Matrix3<f64> {
+    let th2 = w.norm_squared();
+    let k = skew(w);
+    if th2 < 1e-16 {
+        return Matrix3::identity() + k + 0.5 * k * k;
+    }
+    let th = th2.sqrt();
+    Matrix3::identity() + (th.sin() / th) * k + ((1.0 - th.cos()) / th2) * k * k
+}
+
+/// The left Jacobian `V(w)` of SO(3), which maps the translational part of an se(3) twist to
+/// the translation of its exponential.
+fn so3_left_jacobian(w: &Vector3<f64>) -> Matrix3<f64> {
+    let th2 = w.norm_squared();
+    let k = skew(w);
+    if th2 < 1e-16 {
+        return Matrix3::identity() + 0.5 * k + k * k / 6.0;
+    }
+    let th = th2.sqrt();
+    Matrix3::identity() + ((1.0 - th.cos()) / th2) * k + ((th - th.sin()) / (th2 * th)) * k * k
+}
+
+impl CameraPose {
+    /// Camera centre in the world frame, `C = −Rᵀt` (metres).
+    pub fn centre(&self) -> Vector3<f64> {
+        -(self.r.transpose() * self.t)
+    }
+
+    /// Pose with rotation `R_cw` and camera centre `c`.
+    pub fn from_centre(r: Matrix3<f64>, c: Vector3<f64>) -> Self {
+        Self { r, t: -(r * c) }
+    }
+
+    /// Left update `exp(ξ^)·T` with the twist `ξ = (ρ, φ)`: ρ translational (metres), φ
+    /// rotational (radians), both in camera coordinates.
+    pub fn left_update(&self, xi: &[f64; 6]) -> Self {
+        let rho = Vector3::new(xi[0], xi[1], xi[2]);
+        let phi = Vector3::new(xi[3], xi[4], xi[5]);
+        let rd = so3_exp(&phi);
+        let td = so3_left_jacobian(&phi) * rho;
+        Self { r: rd * self.r, t: rd * self.t + td }
+    }
+
+    /// The same pose expressed with world points offset by `origin` (a world point `X`
+    /// becomes `X − origin`).
+    pub fn shift_origin(&self, origin: &Vector3<f64>) -> Self {
+        Self { r: self.r, t: self.t + self.r * origin }
+    }
+
+    /// Camera coordinates of a world point.
+    pub fn transform(&self, x: &Vector3<f64>) -> Vector3<f64> {
+        self.r * x + self.t
+    }
+
+    /// Attitude in the telemetry convention, degrees (see [`Attitude`]).
+    pub fn attitude(&self) -> Attitude {
+        let rwc = self.r.transpose();
+        let fwd = rwc.column(2).into_owned();
+        let pitch = fwd.z.atan2(fwd.x.hypot(fwd.y)).to_degrees();
+        // Heading of the image's up direction (camera −y), as the authors measure yaw.
+        let up = -rwc.column(1).into_owned();
+        let yaw = up.x.atan2(up.y).to_degrees();
+        let right = rwc.column(0).into_owned();
+        let roll = right.z.clamp(-1.0, 1.0).asin().to_degrees();
+        Attitude { yaw, pitch, roll }
+    }
+
+    /// Rotation world → camera of a camera with the given telemetry attitude (degrees):
+    /// pitch −90 looks straight down with the image's up side pointing to `yaw` (clockwise
+    /// from north); above −90 the optical axis tilts toward the image's up side; roll turns
+    /// the image clockwise about the optical axis as seen by the camera.
+    pub fn rotation_from_attitude(yaw_deg: f64, pitch_deg: f64, roll_deg: f64) -> Matrix3<f64> {
+        let (yaw, pitch, roll) = (yaw_deg.to_radians(), pitch_deg.to_radians(), roll_deg.to_radians());
+        // Horizontal heading h (image up at nadir) and right-hand side r, ENU.
+        let h = Vector3::new(yaw.sin(), yaw.cos(), 0.0);
+        let rgt = Vector3::new(yaw.cos(), -yaw.sin(), 0.0);
+        let zw = Vector3::z();
+        // Forward = cos(p)·h + sin(p)·z; image up (−y) = the component orthogonal in the
+        // vertical plane of h.
+        let fwd = pitch.cos() * h + pitch.sin() * zw;
+        let up = -pitch.sin() * h + pitch.cos() * zw;
+        let (cr, sr) = (roll.cos(), roll.sin());
+        let x = cr * rgt + sr * up;
+        let y = -(cr * up - sr * rgt);
+        // Columns of R_wc are the camera axes in the world; R_cw is its transpose.
+        Matrix3::from_columns(&[x, y, fwd]).transpose()
+    }
+}
+
+/// Camera attitude, degrees.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Attitude {
+    /// Heading of the image's up direction (camera −y axis projected on the ground),
+    /// clockwise from north, (−180, 180].
+    pub yaw: f64,
+    /// Elevation of the optical axis above the horizon: −90 = nadir.
+    pub pitch: f64,
+    /// Elevation of the camera's x axis above the horizon (0 for a level gimbal).
+    pub roll: f64,
+}
