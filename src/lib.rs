@@ -17,3 +17,4 @@ pub mod geo;
 pub mod matching;
 pub mod geometry;
 pub mod pose;
+pub mod filter;

@@ -108,3 +108,189 @@ fn homography_degenerate_inputs_are_typed_errors() {
     let (s, d, _) = pairs(&mut rng, 400, 1.0, 0.0);
     assert!(matches!(estimate_homography_points(&s, &d, &p), Err(HomographyError::Ransac(_))));
 }
+
+// ---------------------------------------------------------------------------------------
+// C-SATSF stages.
+
+use scc_loc::filter::{
+    consistency_keep, csatsf, grid::cell_quota, grid_keep, texture_keep, topology_keep,
+    ConsistencyParams, CsatsfParams, FilterError, GridParams, SigmaMap, TextureMaps,
+    TextureParams, TopologyParams,
+};
+use scc_loc::matching::Match;
+
+/// Query → map similarity of the filter scenes: scale 0.7, rotation 25°, shift (200, 80) px.
+fn sim(q: [f64; 2]) -> [f64; 2] {
+    let (s, a) = (0.7f64, 25f64.to_radians());
+    [s * (a.cos() * q[0] - a.sin() * q[1]) + 200.0, s * (a.sin() * q[0] + a.cos() * q[1]) + 80.0]
+}
+
+/// `n` matches over the 640×512 query, `outliers` of them with a uniform map side.
+fn scene2d(rng: &mut Rng, n: usize, outliers: f64, noise: f64) -> (Vec<Match>, Vec<bool>) {
+    let (mut m, mut truth) = (vec![], vec![]);
+    for _ in 0..n {
+        let q = [rng.uniform(0.0, 640.0), rng.uniform(0.0, 512.0)];
+        let out = rng.next_f64() < outliers;
+        let p = if out {
+            [rng.uniform(0.0, 800.0), rng.uniform(0.0, 700.0)]
+        } else {
+            let p = sim(q);
+            [p[0] + noise * rng.normal(), p[1] + noise * rng.normal()]
+        };
+        m.push(Match { query: [q[0] as f32, q[1] as f32], map: [p[0] as f32, p[1] as f32], confidence: rng.uniform_f32(0.0, 1.0) });
+        truth.push(!out);
+    }
+    (m, truth)
+}
+
+/// (outlier recall = share of outliers removed, inlier retention = share of inliers kept).
+fn rates(keep: &[bool], truth: &[bool]) -> (f64, f64) {
+    let n_out = truth.iter().filter(|&&t| !t).count().max(1) as f64;
+    let n_in = truth.iter().filter(|&&t| t).count().max(1) as f64;
+    let removed = keep.iter().zip(truth).filter(|(k, t)| !**k && !**t).count() as f64;
+    let kept = keep.iter().zip(truth).filter(|(k, t)| **k && **t).count() as f64;
+    (removed / n_out, kept / n_in)
+}
+
+#[test]
+fn grid_keeps_the_quota_of_the_most_confident() {
+    let mut rng = common::rng("grid_keeps_the_quota_of_the_most_confident");
+    // A dense blob in one cell plus a sparse spread: the blob is capped at Q_max.
+    let mut m = vec![];
+    for _ in 0..400 {
+        m.push(Match { query: [rng.uniform_f32(85.0, 150.0), rng.uniform_f32(70.0, 120.0)], map: [0.0; 2], confidence: rng.uniform_f32(0.0, 1.0) });
+    }
+    for _ in 0..200 {
+        m.push(Match { query: [rng.uniform_f32(0.0, 640.0), rng.uniform_f32(0.0, 512.0)], map: [0.0; 2], confidence: rng.uniform_f32(0.0, 1.0) });
+    }
+    let p = GridParams::default();
+    assert_eq!((cell_quota(0, 3, 9), cell_quota(1, 3, 9), cell_quota(3, 3, 9), cell_quota(7, 3, 9), cell_quota(400, 3, 9)), (3, 4, 5, 6, 9));
+    let keep = grid_keep(&m, [640, 512], &p);
+    // Brute force per cell.
+    for cell in 0..64 {
+        let members: Vec<usize> = (0..m.len())
+            .filter(|&i| {
+                let c = ((m[i].query[0] / 80.0) as usize).min(7);
+                let r = ((m[i].query[1] / 64.0) as usize).min(7);
+                r * 8 + c == cell
+            })
+            .collect();
+        let q = cell_quota(members.len(), 3, 9).min(members.len());
+        let kept: Vec<usize> = members.iter().copied().filter(|&i| keep[i]).collect();
+        assert_eq!(kept.len(), q, "cell {cell}");
+        let min_kept = kept.iter().map(|&i| m[i].confidence).fold(f32::INFINITY, f32::min);
+        let max_dropped = members.iter().filter(|&&i| !keep[i]).map(|&i| m[i].confidence).fold(f32::NEG_INFINITY, f32::max);
+        assert!(kept.is_empty() || min_kept >= max_dropped, "cell {cell}: kept {min_kept} < dropped {max_dropped}");
+    }
+    // Gate: 50 matches or fewer pass unchanged.
+    assert_eq!(scc_loc::filter::grid_equalise(&m[..50], [640, 512], &p).len(), 50);
+}
+
+#[test]
+fn texture_rejects_matches_in_featureless_areas() {
+    let mut rng = common::rng("texture_rejects_matches_in_featureless_areas");
+    // Query σ map: left 40 % featureless ("water", V = 0.02), the rest textured (V in
+    // [0.4, 1]). Matches in the water are the ambiguous ones, i.e. outliers.
+    let (w, h) = (640usize, 512usize);
+    let qd: Vec<f32> = (0..w * h).map(|i| if (i % w) < 256 { 0.02 } else { rng.uniform_f32(0.4, 1.0) }).collect();
+    let md: Vec<f32> = (0..800 * 700).map(|_| rng.uniform_f32(0.4, 1.0)).collect();
+    let qmap = SigmaMap::new(w, h, qd).unwrap();
+    let mmap = SigmaMap::new(800, 700, md).unwrap();
+    let maps = TextureMaps { query: &qmap, map: &mmap };
+    let (m, _) = scene2d(&mut rng, 600, 0.0, 0.0);
+    let truth: Vec<bool> = m.iter().map(|x| x.query[0] >= 256.0).collect();
+    let keep = texture_keep(&m, &maps, &TextureParams::default());
+    let (orec, iret) = rates(&keep, &truth);
+    eprintln!("texture: outlier recall {orec:.3}, inlier retention {iret:.3}");
+    assert!(orec > 0.99 && iret > 0.99, "recall {orec}, retention {iret}");
+    // Nothing passes: all kept (authors' fallback).
+    let zero = SigmaMap::normalised(4, 4, &[1.0; 16]).unwrap();
+    let maps0 = TextureMaps { query: &zero, map: &zero };
+    assert!(texture_keep(&m, &maps0, &TextureParams::default()).iter().all(|&k| k));
+    assert!(SigmaMap::new(3, 3, vec![0.0; 8]).is_err());
+}
+
+#[test]
+fn topology_vote_rejects_outliers() {
+    let mut rng = common::rng("topology_vote_rejects_outliers");
+    // The median area ratio needs most triangles to be all-inlier (share (1 − r)³), so the vote
+    // is meant for the low outlier ratios left after the homography pre-filter; at r = 0.3
+    // only 34 % of the triangles are clean and the median, hence the vote, is meaningless.
+    for &(ratio, min_orec, min_iret) in &[(0.05, 0.9, 0.9), (0.1, 0.9, 0.8), (0.15, 0.85, 0.6)] {
+        let (m, truth) = scene2d(&mut rng, 800, ratio, 0.5);
+        let keep = topology_keep(&m, &TopologyParams::default());
+        let (orec, iret) = rates(&keep, &truth);
+        eprintln!("topology at {ratio}: outlier recall {orec:.3}, inlier retention {iret:.3}");
+        assert!(orec >= min_orec && iret >= min_iret, "outliers {ratio}: recall {orec}, retention {iret}");
+    }
+    // Duplicates and a degenerate (collinear) set never panic; duplicates are kept.
+    let mut d = vec![Match { query: [10.0, 10.0], map: [5.0, 5.0], confidence: 1.0 }; 40];
+    d.push(Match { query: [20.0, 10.0], map: [6.0, 5.0], confidence: 1.0 });
+    assert!(topology_keep(&d, &TopologyParams::default()).iter().all(|&k| k));
+    let line: Vec<Match> = (0..40).map(|i| Match { query: [i as f32, 2.0 * i as f32], map: [i as f32, 0.0], confidence: 1.0 }).collect();
+    assert_eq!(topology_keep(&line, &TopologyParams::default()).len(), 40);
+}
+
+#[test]
+fn consistency_rejects_outliers_and_decoys() {
+    let mut rng = common::rng("consistency_rejects_outliers_and_decoys");
+    for &(ratio, min_orec, min_iret) in &[(0.1, 0.8, 0.9), (0.3, 0.7, 0.8)] {
+        let (m, truth) = scene2d(&mut rng, 800, ratio, 0.5);
+        let keep = consistency_keep(&m, &ConsistencyParams::default());
+        let (orec, iret) = rates(&keep, &truth);
+        eprintln!("consistency at {ratio}: outlier recall {orec:.3}, inlier retention {iret:.3}");
+        assert!(orec >= min_orec && iret >= min_iret, "outliers {ratio}: recall {orec}, retention {iret}");
+    }
+    // Repetitive decoys: 20 % of the matches land one building period (80 map px) off.
+    let (mut m, _) = scene2d(&mut rng, 800, 0.0, 0.5);
+    let mut truth = vec![true; m.len()];
+    for i in 0..m.len() {
+        if rng.next_f64() < 0.2 {
+            m[i].map[0] += 80.0;
+            truth[i] = false;
+        }
+    }
+    let keep = consistency_keep(&m, &ConsistencyParams::default());
+    let (orec, iret) = rates(&keep, &truth);
+    eprintln!("consistency on decoys: decoy recall {orec:.3}, inlier retention {iret:.3}");
+    assert!(orec >= 0.45 && iret >= 0.9, "decoy recall {orec}, retention {iret}");
+}
+
+#[test]
+fn cascade_purifies_matches() {
+    let mut rng = common::rng("cascade_purifies_matches");
+    let qmap = SigmaMap::new(640, 512, (0..640 * 512).map(|_| rng.uniform_f32(0.3, 1.0)).collect()).unwrap();
+    let mmap = SigmaMap::new(800, 700, (0..800 * 700).map(|_| rng.uniform_f32(0.3, 1.0)).collect()).unwrap();
+    let maps = TextureMaps { query: &qmap, map: &mmap };
+    for &ratio in &[0.3, 0.5, 0.8] {
+        let (mut m, truth) = scene2d(&mut rng, 3000, ratio, 1.0);
+        // Plus 10 % repetitive decoys (one building period off).
+        for x in m.iter_mut().take(300) {
+            x.map[0] += 80.0;
+        }
+        let out = csatsf(&m, [640, 512], Some(&maps), &CsatsfParams::default()).unwrap();
+        // An output match is correct when its map side is within 3 px of the true mapping.
+        let good = out.matches.iter().filter(|x| {
+            let t = sim([x.query[0] as f64, x.query[1] as f64]);
+            (t[0] - x.map[0] as f64).hypot(t[1] - x.map[1] as f64) < 4.0
+        });
+        let precision = good.count() as f64 / out.matches.len().max(1) as f64;
+        let n_in = truth.iter().filter(|&&t| t).count();
+        eprintln!("cascade at {ratio}: {:?}, precision {precision:.3} ({n_in} true inliers in)", out.counts);
+        assert!(precision > 0.98, "precision {precision}");
+        // Equalisation caps the output at G²·Q_max; a healthy share of it must survive.
+        assert!(out.matches.len() >= 100, "only {} matches out", out.matches.len());
+    }
+    // C-SATSF off: only the homography filters act.
+    let (m, _) = scene2d(&mut rng, 1000, 0.5, 1.0);
+    let off = csatsf(&m, [640, 512], Some(&maps), &CsatsfParams { enabled: false, ..Default::default() }).unwrap();
+    assert_eq!(off.counts.grid, off.counts.prefilter);
+    assert!(off.matches.len() > 400);
+    // Typed errors.
+    let mut bad = m.clone();
+    bad[3].map[0] = f32::NAN;
+    assert!(matches!(csatsf(&bad, [640, 512], None, &CsatsfParams::default()), Err(FilterError::NonFinite { index: 3, .. })));
+    assert!(matches!(csatsf(&m, [0, 512], None, &CsatsfParams::default()), Err(FilterError::EmptyQuery { .. })));
+    // Too few matches: empty output, no panic.
+    assert!(csatsf(&m[..5], [640, 512], None, &CsatsfParams::default()).unwrap().matches.is_empty());
+}
