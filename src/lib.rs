@@ -18,3 +18,4 @@ pub mod matching;
 pub mod geometry;
 pub mod pose;
 pub mod filter;
+pub mod select;
