@@ -171,3 +171,31 @@ fn degenerate_inputs_are_typed_errors() {
         }
     }
 }
+
+#[test]
+fn full_candidate_csatsf_then_pose() {
+    // One candidate end to end on the 3D scene: 3000 matches (50 % outliers, 10 % repetitive
+    // decoys, 1 px noise) → C-SATSF → DSM lifting → PnP + refinement.
+    use scc_loc::filter::{csatsf, CsatsfParams, SigmaMap, TextureMaps};
+    let mut rng = common::rng("full_candidate_csatsf_then_pose");
+    let p = SceneParams {
+        n_matches: 3000,
+        outlier_ratio: 0.5,
+        decoy_ratio: 0.1,
+        noise_px: 1.0,
+        pitch_deg: rng.uniform(-90.0, -75.0),
+        yaw_deg: rng.uniform(-180.0, 180.0),
+        seed: rng.next_u64(),
+        ..Default::default()
+    };
+    let s = scene(&p);
+    let q = SigmaMap::new(640, 512, (0..640 * 512).map(|_| rng.uniform_f32(0.4, 1.0)).collect()).unwrap();
+    let side = (scc_loc::geometry::synthetic::SCENE_SIDE_M / scc_loc::geometry::synthetic::SCENE_MAP_RES) as usize;
+    let m = SigmaMap::new(side, side, (0..side * side).map(|_| rng.uniform_f32(0.4, 1.0)).collect()).unwrap();
+    let out = csatsf(&s.matches, [640, 512], Some(&TextureMaps { query: &q, map: &m }), &CsatsfParams::default()).unwrap();
+    let l = lift_matches(&out.matches, 1.0, |px| px, &s.dsm);
+    let est = estimate_pose(&l.correspondences, &s.k, Some(p.pitch_deg), &PoseParams::default()).expect("pose");
+    let e = dist(est.centre, s.centre);
+    eprintln!("{:?}; pose from {} correspondences, {} inliers: centre error {e:.3} m, U {:.3} m", out.counts, l.correspondences.len(), est.num_inliers, est.uncertainty_m);
+    assert!(e < 1.0, "centre error {e} m");
+}

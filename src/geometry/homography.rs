@@ -77,6 +77,8 @@ pub struct HomographyParams {
     pub local_optimisation: bool,
     /// Final Levenberg–Marquardt polish of the transfer error on the inliers.
     pub polish: bool,
+    /// SPRT verification of hypotheses (see [`RansacParams::sprt`]).
+    pub sprt: bool,
     /// Fewest inliers for a model to count ([`MIN_INLIERS`]).
     pub min_inliers: usize,
 }
@@ -97,6 +99,7 @@ impl HomographyParams {
             seed: 0,
             local_optimisation: true,
             polish: true,
+            sprt: true,
             min_inliers: MIN_INLIERS,
         }
     }
@@ -461,6 +464,7 @@ pub fn estimate_homography_points(
         confidence: params.confidence,
         seed: params.seed,
         local_optimisation: params.local_optimisation,
+        sprt: params.sprt,
         min_inliers: params.min_inliers,
     };
     let res = ransac(&est, &rp)?;

@@ -45,6 +45,15 @@ pub trait Estimator {
     /// (pixels² for both estimators here). Infinite where the model cannot explain the datum
     /// (a point behind the camera).
     fn residual_sq(&self, model: &Self::Model, i: usize) -> f64;
+    /// Cost of one minimal fit in units of one residual evaluation (for the SPRT threshold;
+    /// only its order of magnitude matters).
+    fn model_cost(&self) -> f64 {
+        200.0
+    }
+    /// Average number of models per minimal sample (for the SPRT threshold).
+    fn models_per_sample(&self) -> f64 {
+        1.0
+    }
     /// Cheap test that rejects a minimal sample before fitting (collinear points, ...).
     fn sample_is_degenerate(&self, _sample: &[usize]) -> bool {
         false
@@ -65,6 +74,11 @@ pub struct RansacParams {
     pub seed: u64,
     /// Run the local optimisation on every new best hypothesis.
     pub local_optimisation: bool,
+    /// Verify hypotheses with Wald's sequential probability ratio test (Chum & Matas 2008,
+    /// "Optimal randomized RANSAC"): a hypothesis is abandoned as soon as the data seen so far
+    /// make it unlikely to be good, so bad hypotheses cost a few residuals instead of all. The
+    /// stopping rule accounts for the good hypotheses the test may reject.
+    pub sprt: bool,
     /// Fewest inliers a model needs to be returned (raised to the minimal sample size): a
     /// hypothesis always explains its own sample, so the sample size alone proves nothing.
     pub min_inliers: usize,
@@ -72,7 +86,7 @@ pub struct RansacParams {
 
 impl Default for RansacParams {
     fn default() -> Self {
-        Self { threshold: 3.0, max_iterations: 2000, confidence: 0.999, seed: 0, local_optimisation: true, min_inliers: 0 }
+        Self { threshold: 3.0, max_iterations: 2000, confidence: 0.999, seed: 0, local_optimisation: true, sprt: true, min_inliers: 0 }
     }
 }
 
@@ -164,9 +178,10 @@ fn draw_sample(rng: &mut Rng, n: usize, k: usize, out: &mut Vec<usize>) {
     }
 }
 
-/// Iterations needed for `confidence` at inlier ratio `w` with samples of size `m`.
-fn needed_iterations(confidence: f64, w: f64, m: usize, cap: usize) -> usize {
-    let p_good = w.powi(m as i32);
+/// Iterations needed for `confidence` at inlier ratio `w` with samples of size `m`, when a
+/// good model survives verification with probability `pass`.
+fn needed_iterations_sprt(confidence: f64, w: f64, m: usize, pass: f64, cap: usize) -> usize {
+    let p_good = w.powi(m as i32) * pass;
     if p_good <= 0.0 {
         return cap;
     }
@@ -179,6 +194,125 @@ fn needed_iterations(confidence: f64, w: f64, m: usize, cap: usize) -> usize {
     } else {
         n.ceil().max(1.0) as usize
     }
+}
+
+/// Initial SPRT estimate of δ, the share of data consistent with a bad model (Chum & Matas
+/// 2008 start from a small value and re-estimate it from the rejected models).
+const SPRT_DELTA0: f64 = 0.01;
+/// Floor of the ε and δ estimates, keeping the logarithms finite.
+const SPRT_MIN_RATE: f64 = 1e-4;
+
+/// Wald's SPRT state: ε (inlier share of a good model, from the best model so far), δ (share
+/// consistent with a bad model, from the rejected ones) and the decision threshold A.
+struct Sprt {
+    enabled: bool,
+    eps: f64,
+    delta: f64,
+    ln_a: f64,
+    a: f64,
+    log_consistent: f64,
+    log_inconsistent: f64,
+    /// Running totals over rejected models, for δ.
+    bad_tested: f64,
+    bad_consistent: f64,
+    t_m: f64,
+    m_s: f64,
+}
+
+impl Sprt {
+    fn new(enabled: bool, eps: f64, t_m: f64, m_s: f64) -> Self {
+        let mut s = Self {
+            enabled,
+            eps,
+            delta: SPRT_DELTA0,
+            ln_a: f64::INFINITY,
+            a: f64::INFINITY,
+            log_consistent: 0.0,
+            log_inconsistent: 0.0,
+            bad_tested: 0.0,
+            bad_consistent: 0.0,
+            t_m,
+            m_s,
+        };
+        s.update(eps, SPRT_DELTA0);
+        s
+    }
+
+    /// Recompute A from ε and δ (A* = t_M·C/m_S + 1 + ln A*, by fixed-point iteration).
+    fn update(&mut self, eps: f64, delta: f64) {
+        self.eps = eps.clamp(SPRT_MIN_RATE, 1.0 - SPRT_MIN_RATE);
+        self.delta = delta.clamp(SPRT_MIN_RATE, 1.0 - SPRT_MIN_RATE);
+        if !self.enabled || self.delta >= self.eps {
+            // The test cannot tell good from bad models: verify everything fully.
+            self.ln_a = f64::INFINITY;
+            self.a = f64::INFINITY;
+            return;
+        }
+        let (e, d) = (self.eps, self.delta);
+        let c = (1.0 - d) * ((1.0 - d) / (1.0 - e)).ln() + d * (d / e).ln();
+        let k = self.t_m * c / self.m_s + 1.0;
+        let mut a = k;
+        for _ in 0..10 {
+            a = k + a.ln();
+        }
+        self.a = a;
+        self.ln_a = a.ln();
+        self.log_consistent = (d / e).ln();
+        self.log_inconsistent = ((1.0 - d) / (1.0 - e)).ln();
+    }
+
+    /// Probability that a good model passes the test (≈ 1 − 1/A).
+    fn pass_probability(&self) -> f64 {
+        if self.a.is_finite() {
+            (1.0 - 1.0 / self.a).max(0.0)
+        } else {
+            1.0
+        }
+    }
+}
+
+enum Verdict {
+    /// Rejected by the SPRT.
+    Rejected,
+    /// Its MSAC cost already exceeds the best one.
+    NotBetter,
+    /// Fully scored: MSAC cost and inlier count.
+    Scored(f64, usize),
+}
+
+/// Score `model` over the data in `order`, stopping early when the SPRT rejects it or its
+/// partial MSAC cost passes `best_cost` (which makes the early stop exact).
+fn verify<E: Estimator>(
+    est: &E,
+    model: &E::Model,
+    t2: f64,
+    order: &[usize],
+    best_cost: f64,
+    sprt: &mut Sprt,
+) -> Verdict {
+    let mut cost = 0.0;
+    let mut n = 0usize;
+    let mut log_lambda = 0.0;
+    for (tested, &i) in order.iter().enumerate() {
+        let r = est.residual_sq(model, i);
+        if r < t2 {
+            cost += r;
+            n += 1;
+            log_lambda += sprt.log_consistent;
+        } else {
+            cost += t2;
+            log_lambda += sprt.log_inconsistent;
+        }
+        if log_lambda > sprt.ln_a {
+            sprt.bad_tested += (tested + 1) as f64;
+            sprt.bad_consistent += n as f64;
+            return Verdict::Rejected;
+        }
+        if cost > best_cost {
+            return Verdict::NotBetter;
+        }
+    }
+    Verdict::Scored(cost, n)
 }
 
 struct Best<M> {
@@ -278,6 +412,16 @@ pub fn ransac<E: Estimator>(
     let mut iterations = 0;
     let mut draws = 0;
     let max_draws = params.max_iterations.saturating_mul(DEGENERATE_DRAW_FACTOR);
+    // Verification order: one random permutation, so data sorted by the caller (by
+    // confidence, say) do not bias the sequential test.
+    let order = {
+        let mut o: Vec<usize> = (0..n).collect();
+        for i in (1..n).rev() {
+            o.swap(i, rng.below(i + 1));
+        }
+        o
+    };
+    let mut sprt = Sprt::new(params.sprt, need as f64 / n as f64, est.model_cost(), est.models_per_sample());
     while iterations < limit {
         if draws >= max_draws {
             break;
@@ -291,8 +435,12 @@ pub fn ransac<E: Estimator>(
         models.clear();
         est.fit_minimal(&sample, &mut models);
         for model in models.drain(..) {
-            let (c, k) = score(est, &model, t2);
-            if k < need || best.as_ref().is_some_and(|b| c >= b.cost) {
+            let best_cost = best.as_ref().map_or(f64::INFINITY, |b| b.cost);
+            let (c, k) = match verify(est, &model, t2, &order, best_cost, &mut sprt) {
+                Verdict::Scored(c, k) => (c, k),
+                Verdict::Rejected | Verdict::NotBetter => continue,
+            };
+            if k < need || c >= best_cost {
                 continue;
             }
             let mut cand = Best { model, cost: c, n: k };
@@ -301,7 +449,16 @@ pub fn ransac<E: Estimator>(
                     cand = lo;
                 }
             }
-            limit = needed_iterations(params.confidence, cand.n as f64 / n as f64, m, params.max_iterations);
+            // New ε from the best model, δ from the rejected ones so far.
+            let delta = if sprt.bad_tested > 0.0 { sprt.bad_consistent / sprt.bad_tested } else { sprt.delta };
+            sprt.update(cand.n as f64 / n as f64, delta);
+            limit = needed_iterations_sprt(
+                params.confidence,
+                cand.n as f64 / n as f64,
+                m,
+                sprt.pass_probability(),
+                params.max_iterations,
+            );
             best = Some(cand);
         }
     }
@@ -335,6 +492,12 @@ pub fn ransac<E: Estimator>(
         return Err(RansacError::NoModel { iterations, needed: need });
     }
     Ok(RansacResult { model: best.model, inliers, num_inliers, cost: best.cost, iterations })
+}
+
+/// Iterations needed for `confidence` at inlier ratio `w` with samples of size `m`.
+#[cfg(test)]
+fn needed_iterations(confidence: f64, w: f64, m: usize, cap: usize) -> usize {
+    needed_iterations_sprt(confidence, w, m, 1.0, cap)
 }
 
 #[cfg(test)]

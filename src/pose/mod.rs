@@ -244,6 +244,7 @@ pub fn estimate_pose(
         confidence: params.ransac_confidence,
         seed: params.seed,
         local_optimisation: true,
+        sprt: true,
         min_inliers: pnp::P3P_SAMPLE + 1,
     };
     let res = ransac(&est, &rp)?;

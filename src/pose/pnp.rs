@@ -68,6 +68,16 @@ impl Estimator for PnpEstimator<'_> {
         self.corr.len()
     }
 
+    fn model_cost(&self) -> f64 {
+        // Companion-matrix eigenvalues and up to four 3×3 SVDs.
+        400.0
+    }
+
+    fn models_per_sample(&self) -> f64 {
+        // P3P gives two real solutions on average.
+        2.0
+    }
+
     fn sample_is_degenerate(&self, s: &[usize]) -> bool {
         let w = |i: usize| Vector3::from(self.corr[s[i]].world);
         let area2 = (w(1) - w(0)).cross(&(w(2) - w(0))).norm();
