@@ -154,6 +154,21 @@ class ConvertTest(unittest.TestCase):
         with safe_open(p, "pt") as f:
             return f.metadata()
 
+    def test_published_configurations(self):
+        """The published S/B/L/g (with and without registers), built on the meta device
+        (shapes only), are recognised with the right heads and FFN."""
+        want = {"vits14": (384, 12, 6, "mlp", 1536), "vitb14": (768, 12, 12, "mlp", 3072),
+                "vitl14": (1024, 24, 16, "mlp", 4096), "vitg14": (1536, 40, 24, "swiglufused", 4096)}
+        for name, (d, depth, heads, ffn, hidden) in want.items():
+            for regs in (0, 4):
+                with self.subTest(name=name, regs=regs), torch.device("meta"):
+                    sd = dc.build_published(name, num_register_tokens=regs).state_dict()
+                    cfg = dc.infer_config(sd)
+                    convert.validate(sd, cfg)
+                    self.assertEqual((cfg["embed_dim"], cfg["depth"], cfg["num_heads"], cfg["ffn_layer"],
+                                      cfg["ffn_hidden"], cfg["num_register_tokens"], cfg["pos_embed_grid"]),
+                                     (d, depth, heads, ffn, hidden, regs, 37))
+
     def test_default_heads_is_width_over_64(self):
         sd = random_official(4, embed_dim=128, num_heads=2).state_dict()
         torch.save(sd, self.path("in.pth"))
