@@ -16,3 +16,4 @@ pub mod util;
 pub mod geo;
 pub mod matching;
 pub mod eval;
+pub mod retrieval;
