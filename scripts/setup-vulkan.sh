@@ -3,9 +3,13 @@
 # package mesa-vulkan-drivers), which is what CI and machines without a GPU run on.
 set -euo pipefail
 have_icd() {
-  ls /usr/share/vulkan/icd.d/*.json /etc/vulkan/icd.d/*.json 2>/dev/null | grep -q . 
+  local f
+  for f in /usr/share/vulkan/icd.d/*.json /etc/vulkan/icd.d/*.json; do
+    [ -e "$f" ] && return 0
+  done
+  return 1
 }
-if have_icd && ldconfig -p 2>/dev/null | grep -q libvulkan.so.1; then
+if have_icd && { ldconfig -p 2>/dev/null || true; } | grep -q libvulkan.so.1; then
   exit 0
 fi
 echo "setup-vulkan: no Vulkan driver found; installing mesa-vulkan-drivers (lavapipe)" >&2
