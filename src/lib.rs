@@ -17,3 +17,4 @@ pub mod geo;
 pub mod matching;
 pub mod eval;
 pub mod retrieval;
+pub mod viz;
