@@ -18,3 +18,4 @@ pub mod matching;
 pub mod eval;
 pub mod retrieval;
 pub mod viz;
+pub mod config;
