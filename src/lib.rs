@@ -19,3 +19,6 @@ pub mod eval;
 pub mod retrieval;
 pub mod viz;
 pub mod config;
+pub mod geometry;
+pub mod pose;
+pub mod filter;
