@@ -44,5 +44,15 @@ pub fn run_all(ctx: &GpuContext, seed: u64) -> GpuResult<Vec<CheckResult>> {
     out.push(result("gelu_erf", &g, &a.iter().map(|&x| cpu::elementwise::gelu(x)).collect::<Vec<_>>(), 2e-6));
     let s = super::elementwise::add(ctx, &ta, &tb, 0.5)?.to_f32(ctx)?;
     out.push(result("add", &s, &cpu::elementwise::add(&a, &b, 0.5), 1e-6));
+    // resample (imgkern)
+    let img = r.vec_f32(2 * 23 * 31, 0.0, 1.0);
+    let ti = Tensor::from_f32(ctx, "img", &[2, 23, 31], &img)?;
+    let g = super::resample::bicubic(ctx, &ti, 10, 45, None)?.to_f32(ctx)?;
+    let want = cpu::resample::bicubic(&img, 2, 23, 31, 10, 45, cpu::resample::torch_ratio(23, 10, None), cpu::resample::torch_ratio(31, 45, None));
+    out.push(result("resample::bicubic", &g, &want, 1e-5));
+    let g = super::resample::bilinear(ctx, &ti, 10, 45)?.to_f32(ctx)?;
+    out.push(result("resample::bilinear", &g, &cpu::resample::bilinear(&img, 2, 23, 31, 10, 45), 1e-5));
+    let g = super::resample::resize_antialias_bicubic(ctx, &ti, 9, 12)?.to_f32(ctx)?;
+    out.push(result("resample::resize_antialias_bicubic", &g, &cpu::resample::resize_antialias_bicubic(&img, 2, 23, 31, 9, 12), 1e-5));
     Ok(out)
 }

@@ -5,6 +5,7 @@
 pub const SHADERS: &[(&str, &str)] = &[
     ("elementwise", include_str!("../../shaders/elementwise.wgsl")),
     ("binary", include_str!("../../shaders/binary.wgsl")),
+    ("resample", include_str!("../../shaders/resample.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -17,4 +18,6 @@ pub fn shader_source(name: &str) -> Option<&'static str> {
 pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("elementwise", "Params", std::mem::size_of::<super::elementwise::UnaryParams>()),
     ("binary", "Params", std::mem::size_of::<super::elementwise::BinaryParams>()),
+    ("resample", "Params", std::mem::size_of::<super::resample::ResampleParams>()),
+    ("resample", "NormParams", std::mem::size_of::<super::resample::NormalizeParams>()),
 ];
