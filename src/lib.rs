@@ -15,3 +15,7 @@ pub mod gpu;
 pub mod util;
 pub mod geo;
 pub mod matching;
+pub mod eval;
+pub mod retrieval;
+pub mod viz;
+pub mod config;
