@@ -10,6 +10,7 @@ mod tensor;
 
 pub mod elementwise;
 pub mod resample;
+pub mod pool;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

@@ -54,5 +54,23 @@ pub fn run_all(ctx: &GpuContext, seed: u64) -> GpuResult<Vec<CheckResult>> {
     out.push(result("resample::bilinear", &g, &cpu::resample::bilinear(&img, 2, 23, 31, 10, 45), 1e-5));
     let g = super::resample::resize_antialias_bicubic(ctx, &ti, 9, 12)?.to_f32(ctx)?;
     out.push(result("resample::resize_antialias_bicubic", &g, &cpu::resample::resize_antialias_bicubic(&img, 2, 23, 31, 9, 12), 1e-5));
+    // pool (imgkern)
+    let tok = r.vec_f32(2 * 300 * 37, -1.0, 2.0);
+    let tt = Tensor::from_f32(ctx, "tokens", &[2, 300, 37], &tok)?;
+    let g = super::pool::gem(ctx, &tt, super::pool::GEM_P, super::pool::GEM_EPS)?.to_f32(ctx)?;
+    let want = cpu::pool::l2_normalize_rows(&cpu::pool::gem(&tok, 2, 300, 37, super::pool::GEM_P, super::pool::GEM_EPS), 37);
+    out.push(result("pool::gem", &g, &want, 1e-5));
+    let tv = Tensor::from_f32(ctx, "v", &[37], &tok[..37])?;
+    let g = super::pool::cosine_heatmap(ctx, &tv, &tt)?.to_f32(ctx)?;
+    out.push(result("pool::cosine_heatmap", &g, &cpu::pool::cosine_heatmap(&tok[..37], 1, &tok, 2, 300, 37), 1e-5));
+    let tr = Tensor::from_f32(ctx, "rows", &[20, 1110], &tok[..20 * 1110])?;
+    let (gv, gi) = super::pool::topk_rows(ctx, &tr, 5)?;
+    let (wv, wi) = cpu::pool::topk_rows(&tok[..20 * 1110], 1110, 5);
+    let mut r_top = result("pool::topk_rows", &gv.to_f32(ctx)?, &wv, 0.0);
+    if gi.to_u32(ctx)? != wi {
+        r_top.rel_err = f32::INFINITY;
+        r_top.ok = false;
+    }
+    out.push(r_top);
     Ok(out)
 }

@@ -6,6 +6,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("elementwise", include_str!("../../shaders/elementwise.wgsl")),
     ("binary", include_str!("../../shaders/binary.wgsl")),
     ("resample", include_str!("../../shaders/resample.wgsl")),
+    ("pool", include_str!("../../shaders/pool.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -20,4 +21,5 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("binary", "Params", std::mem::size_of::<super::elementwise::BinaryParams>()),
     ("resample", "Params", std::mem::size_of::<super::resample::ResampleParams>()),
     ("resample", "NormParams", std::mem::size_of::<super::resample::NormalizeParams>()),
+    ("pool", "Params", std::mem::size_of::<super::pool::PoolParams>()),
 ];
