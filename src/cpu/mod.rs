@@ -4,3 +4,4 @@
 pub mod elementwise;
 pub mod resample;
 pub mod pool;
+pub mod texture;

@@ -11,6 +11,7 @@ mod tensor;
 pub mod elementwise;
 pub mod resample;
 pub mod pool;
+pub mod texture;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

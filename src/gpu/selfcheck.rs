@@ -72,5 +72,12 @@ pub fn run_all(ctx: &GpuContext, seed: u64) -> GpuResult<Vec<CheckResult>> {
         r_top.ok = false;
     }
     out.push(r_top);
+    // texture (imgkern)
+    let tex = r.vec_f32(41 * 67, 0.0, 1.0);
+    let tt = Tensor::from_f32(ctx, "texture", &[41, 67], &tex)?;
+    let (gm, gs) = super::texture::local_mean_std(ctx, &tt, super::texture::TEXTURE_WINDOW)?;
+    let (wm, ws) = cpu::texture::local_mean_std(&tex, 1, 41, 67, super::texture::TEXTURE_WINDOW);
+    out.push(result("texture::local_mean", &gm.to_f32(ctx)?, &wm, 2e-6));
+    out.push(result("texture::local_std", &gs.to_f32(ctx)?, &ws, 1.5e-3));
     Ok(out)
 }

@@ -7,6 +7,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("binary", include_str!("../../shaders/binary.wgsl")),
     ("resample", include_str!("../../shaders/resample.wgsl")),
     ("pool", include_str!("../../shaders/pool.wgsl")),
+    ("texture", include_str!("../../shaders/texture.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -22,4 +23,5 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("resample", "Params", std::mem::size_of::<super::resample::ResampleParams>()),
     ("resample", "NormParams", std::mem::size_of::<super::resample::NormalizeParams>()),
     ("pool", "Params", std::mem::size_of::<super::pool::PoolParams>()),
+    ("texture", "Params", std::mem::size_of::<super::texture::TextureParams>()),
 ];

@@ -7,3 +7,4 @@ mod common;
 mod elementwise;
 mod resample;
 mod pool;
+mod texture;
