@@ -5,3 +5,6 @@
 mod common;
 
 mod elementwise;
+mod resample;
+mod pool;
+mod texture;
