@@ -44,5 +44,13 @@ pub fn run_all(ctx: &GpuContext, seed: u64) -> GpuResult<Vec<CheckResult>> {
     out.push(result("gelu_erf", &g, &a.iter().map(|&x| cpu::elementwise::gelu(x)).collect::<Vec<_>>(), 2e-6));
     let s = super::elementwise::add(ctx, &ta, &tb, 0.5)?.to_f32(ctx)?;
     out.push(result("add", &s, &cpu::elementwise::add(&a, &b, 0.5), 1e-6));
+    // matmul: Linear layout (a·bᵀ + bias, GELU), sizes off the tiles; f32 bound as in the tests.
+    let (m, k, n) = (37, 50, 29);
+    let (ma, mb, mbias) = (r.vec_f32(m * k, -1.0, 1.0), r.vec_f32(n * k, -1.0, 1.0), r.vec_f32(n, -1.0, 1.0));
+    let mm_opts = super::matmul::MatmulOpts { trans_b: true, gelu: true };
+    let (ta, tb, tbias) = (Tensor::from_f32(ctx, "a", &[m, k], &ma)?, Tensor::from_f32(ctx, "b", &[n, k], &mb)?, Tensor::from_f32(ctx, "bias", &[n], &mbias)?);
+    let g = super::matmul::matmul(ctx, &ta, &tb, Some(&tbias), &mm_opts)?.to_f32(ctx)?;
+    let dims = cpu::matmul::MatmulDims { batch: 1, m, k, n, b_batched: false };
+    out.push(result("matmul", &g, &cpu::matmul::matmul(&ma, &mb, Some(&mbias), dims, true, true), 1e-5));
     Ok(out)
 }
