@@ -5,3 +5,4 @@ pub mod elementwise;
 pub mod resample;
 pub mod pool;
 pub mod texture;
+pub mod matmul;

@@ -8,3 +8,4 @@ mod elementwise;
 mod resample;
 mod pool;
 mod texture;
+mod matmul;
