@@ -47,3 +47,274 @@ impl Intrinsics {
         rel_height_m / (self.fx * (-pitch_deg).to_radians().sin())
     }
 }
+
+use nalgebra::{Matrix3, Vector3};
+
+impl Intrinsics {
+    /// The intrinsic matrix K (pixels).
+    pub fn k(&self) -> Matrix3<f64> {
+        Matrix3::new(self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
+    }
+
+    /// Direction in camera axes (OpenCV: x right, y down, z forward) through the continuous
+    /// pixel position `(x, y)`, with z = 1 (not normalised).
+    pub fn pixel_to_camera(&self, x: f64, y: f64) -> Vector3<f64> {
+        Vector3::new((x - self.cx) / self.fx, (y - self.cy) / self.fy, 1.0)
+    }
+
+    /// Pixel position of a point in camera axes; `None` when it is not in front of the camera
+    /// (z ≤ 0).
+    pub fn camera_to_pixel(&self, p: &Vector3<f64>) -> Option<(f64, f64)> {
+        if p.z <= 0.0 {
+            return None;
+        }
+        Some((self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy))
+    }
+
+    /// Whether the continuous pixel position lies inside the image ([0, width) × [0, height)).
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        x >= 0.0 && y >= 0.0 && x < self.width as f64 && y < self.height as f64
+    }
+}
+
+/// Camera pose in the world frame (UTM easting, northing, height; ENU metres).
+///
+/// `rotation` is **R world→camera** (OpenCV's `R` of `x_cam = R (X − C)`, the matrix of
+/// `cv2.Rodrigues(rvec)` after `solvePnP`); its rows are the camera axes expressed in world
+/// coordinates, so `rotation.transpose()` is camera→world. `centre` is the camera centre C.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pose {
+    /// R world→camera.
+    pub rotation: Matrix3<f64>,
+    /// Camera centre C, world metres (E, N, up).
+    pub centre: Vector3<f64>,
+}
+
+impl Pose {
+    /// Pose from the metadata's attitude (design.md section 5), degrees:
+    /// `yaw` clockwise from north of the image's up direction; `pitch` the gimbal pitch,
+    /// −90 = nadir, above −90 the optical axis tilts toward the image's up side (0 = horizon);
+    /// `roll` a rotation about the optical axis, positive turning the image's up direction
+    /// clockwise as seen from behind the camera (0 for a stabilised gimbal).
+    pub fn from_attitude(centre: Vector3<f64>, yaw_deg: f64, pitch_deg: f64, roll_deg: f64) -> Self {
+        let (sy, cy) = yaw_deg.to_radians().sin_cos();
+        let (sp, cp) = pitch_deg.to_radians().sin_cos();
+        let heading = Vector3::new(sy, cy, 0.0);
+        let up = Vector3::new(0.0, 0.0, 1.0);
+        let z = heading * cp + up * sp; // optical axis
+        let x0 = Vector3::new(cy, -sy, 0.0); // image right, horizontal
+        let y0 = z.cross(&x0); // image down
+        let (sr, cr) = roll_deg.to_radians().sin_cos();
+        let x = x0 * cr - y0 * sr;
+        let y = x0 * sr + y0 * cr;
+        let rotation = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+        Self { rotation, centre }
+    }
+
+    /// The attitude `(yaw, pitch, roll)` in degrees, inverse of [`Pose::from_attitude`]
+    /// (yaw from the image's up direction, as the authors' `angles_from_pnp_rvec_heading_pitch`,
+    /// in (−180, 180]; roll recovered too, although the pipeline fixes it at 0).
+    pub fn attitude(&self) -> (f64, f64, f64) {
+        let x = self.rotation.row(0).transpose();
+        let y = self.rotation.row(1).transpose();
+        let z = self.rotation.row(2).transpose();
+        let pitch = z.z.clamp(-1.0, 1.0).asin().to_degrees();
+        // Up direction of the image in the world is −y; its horizontal part gives the heading
+        // (well defined for any pitch below the horizon and any moderate roll).
+        let up = -y;
+        let yaw = up.x.atan2(up.y).to_degrees();
+        // Roll: angle of x from the horizontal right vector of the unrolled camera.
+        let (sy, cy) = yaw.to_radians().sin_cos();
+        let x0 = Vector3::new(cy, -sy, 0.0);
+        let y0 = z.cross(&x0);
+        let roll = (-x.dot(&y0)).atan2(x.dot(&x0)).to_degrees();
+        (yaw, pitch, roll)
+    }
+
+    /// World point to camera axes: `R (X − C)`.
+    pub fn world_to_camera(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        self.rotation * (p - self.centre)
+    }
+
+    /// Camera axes to world: `Rᵀ p + C`.
+    pub fn camera_to_world(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        self.rotation.transpose() * p + self.centre
+    }
+
+    /// OpenCV translation `t = −R C`.
+    pub fn translation(&self) -> Vector3<f64> {
+        -(self.rotation * self.centre)
+    }
+}
+
+/// A ray in the world frame: origin and unit direction.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ray {
+    /// Origin, world metres.
+    pub origin: Vector3<f64>,
+    /// Unit direction.
+    pub dir: Vector3<f64>,
+}
+
+impl Ray {
+    /// The point at distance `t` metres along the ray.
+    pub fn at(&self, t: f64) -> Vector3<f64> {
+        self.origin + self.dir * t
+    }
+
+    /// Intersection with the horizontal plane `height = z`; `None` when the ray runs parallel
+    /// to it or away from it.
+    pub fn intersect_height(&self, z: f64) -> Option<Vector3<f64>> {
+        if self.dir.z.abs() < 1e-12 {
+            return None;
+        }
+        let t = (z - self.origin.z) / self.dir.z;
+        (t > 0.0).then(|| self.at(t))
+    }
+}
+
+/// A pinhole camera with a pose: projection and unprojection between world (UTM ENU metres)
+/// and continuous pixel coordinates.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Camera {
+    /// Intrinsics, pixels.
+    pub intrinsics: Intrinsics,
+    /// Pose, world frame.
+    pub pose: Pose,
+}
+
+impl Camera {
+    /// World point to continuous pixel coordinates; `None` when behind the camera. The result may
+    /// lie outside the image (check with [`Intrinsics::contains`]).
+    pub fn project(&self, p: &Vector3<f64>) -> Option<(f64, f64)> {
+        self.intrinsics.camera_to_pixel(&self.pose.world_to_camera(p))
+    }
+
+    /// The world ray through pixel `(x, y)`.
+    pub fn ray(&self, x: f64, y: f64) -> Ray {
+        let d = self.pose.rotation.transpose() * self.intrinsics.pixel_to_camera(x, y);
+        Ray { origin: self.pose.centre, dir: d.normalize() }
+    }
+
+    /// The world point seen at pixel `(x, y)` at camera depth `depth` (metres along the
+    /// optical axis, camera z): the inverse of [`Camera::project`] given the depth.
+    pub fn unproject(&self, x: f64, y: f64, depth: f64) -> Vector3<f64> {
+        self.pose.camera_to_world(&(self.intrinsics.pixel_to_camera(x, y) * depth))
+    }
+
+    /// Ground footprint on the plane `height = ground`: the four image corners (top-left,
+    /// top-right, bottom-right, bottom-left) projected to the plane, `None` if any corner ray
+    /// misses the plane (looks above the horizon).
+    pub fn footprint_on_plane(&self, ground: f64) -> Option<[Vector3<f64>; 4]> {
+        let (w, h) = (self.intrinsics.width as f64, self.intrinsics.height as f64);
+        let c = [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)];
+        let mut out = [Vector3::zeros(); 4];
+        for (o, &(x, y)) in out.iter_mut().zip(&c) {
+            *o = self.ray(x, y).intersect_height(ground)?;
+        }
+        Some(out)
+    }
+
+    /// Ground footprint on a DSM: the four image corners cast with [`intersect_dsm`].
+    pub fn footprint_on_dsm(&self, height: &dyn Fn(f64, f64) -> Option<f64>, params: &RayCastParams) -> Option<[Vector3<f64>; 4]> {
+        let (w, h) = (self.intrinsics.width as f64, self.intrinsics.height as f64);
+        let c = [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)];
+        let mut out = [Vector3::zeros(); 4];
+        for (o, &(x, y)) in out.iter_mut().zip(&c) {
+            *o = intersect_dsm(&self.ray(x, y), height, params)?;
+        }
+        Some(out)
+    }
+}
+
+/// The view centre after the authors' `view_center`: the ground point the optical axis hits,
+/// on flat ground `rel_height` below the camera. `(easting, northing)` of the camera, metres;
+/// yaw and pitch in degrees (section 5). The horizontal offset is `rel_height / tan(−pitch)`
+/// along the heading; `rel_height` is the camera's height above that ground point (metres).
+pub fn view_centre_flat(easting: f64, northing: f64, rel_height: f64, yaw_deg: f64, pitch_deg: f64) -> (f64, f64) {
+    let d = rel_height / (-pitch_deg).to_radians().tan();
+    let (sy, cy) = yaw_deg.to_radians().sin_cos();
+    (easting + d * sy, northing + d * cy)
+}
+
+/// Camera position from the view centre, the inverse of [`view_centre_flat`].
+pub fn camera_from_view_centre(centre_e: f64, centre_n: f64, rel_height: f64, yaw_deg: f64, pitch_deg: f64) -> (f64, f64) {
+    let d = rel_height / (-pitch_deg).to_radians().tan();
+    let (sy, cy) = yaw_deg.to_radians().sin_cos();
+    (centre_e - d * sy, centre_n - d * cy)
+}
+
+/// Parameters of the ray–DSM intersection.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RayCastParams {
+    /// March step along the ray, metres. Half the DSM resolution keeps a 1-pixel spike from
+    /// being stepped over.
+    pub step_m: f64,
+    /// Give up beyond this range, metres.
+    pub max_range_m: f64,
+    /// Bisection steps after the first crossing (each halves the bracket: 30 steps bring a
+    /// 0.25 m step below a nanometre).
+    pub bisection_steps: u32,
+    /// Highest surface height anywhere along the ray (e.g. the DSM's maximum), metres: marching
+    /// starts where a descending ray reaches it. `None` marches from the camera.
+    pub max_surface_height: Option<f64>,
+}
+
+impl Default for RayCastParams {
+    fn default() -> Self {
+        // 0.25 m: half of the 0.5 m/px DSMs of the simulator, below the authors' 0.3 m maps' pixel.
+        Self { step_m: 0.25, max_range_m: 5000.0, bisection_steps: 30, max_surface_height: None }
+    }
+}
+
+/// First intersection of a ray with a height field, by marching at `params.step_m` until the ray
+/// goes below the surface, then bisecting the bracket. `height(e, n)` returns the surface height
+/// (metres) or `None` for no-data; samples in no-data are skipped (no crossing can be detected
+/// there, and a bracket touching no-data is not bisected). Returns `None` when the ray starts
+/// below the surface, never crosses it within `max_range_m`, or only crosses in no-data.
+pub fn intersect_dsm(ray: &Ray, height: &dyn Fn(f64, f64) -> Option<f64>, params: &RayCastParams) -> Option<Vector3<f64>> {
+    let above = |t: f64| -> Option<f64> {
+        let p = ray.at(t);
+        height(p.x, p.y).map(|h| p.z - h)
+    };
+    let step = params.step_m.max(1e-6);
+    // Above the highest surface nothing can be hit: start where the ray comes down to it.
+    let t0 = match params.max_surface_height {
+        Some(zmax) if ray.origin.z > zmax => {
+            if ray.dir.z >= 0.0 {
+                return None;
+            }
+            (zmax - ray.origin.z) / ray.dir.z
+        }
+        _ => 0.0,
+    };
+    let mut t_prev = t0;
+    let mut d_prev = above(t0);
+    if let Some(d) = d_prev {
+        if d < 0.0 {
+            return None;
+        }
+    }
+    let n = ((params.max_range_m - t0).max(0.0) / step).ceil() as usize;
+    for i in 1..=n {
+        let t = t0 + i as f64 * step;
+        let d = above(t);
+        if let (Some(dp), Some(dc)) = (d_prev, d) {
+            if dp >= 0.0 && dc < 0.0 {
+                let (mut lo, mut hi) = (t_prev, t);
+                for _ in 0..params.bisection_steps {
+                    let mid = 0.5 * (lo + hi);
+                    match above(mid) {
+                        Some(dm) if dm >= 0.0 => lo = mid,
+                        Some(_) => hi = mid,
+                        None => break,
+                    }
+                }
+                return Some(ray.at(0.5 * (lo + hi)));
+            }
+        }
+        t_prev = t;
+        d_prev = d;
+    }
+    None
+}

@@ -1,0 +1,534 @@
+//! GeoTIFF rasters: the ortho-photo (8/16-bit grey, RGB, RGBA) and the DSM (f32, f64, int16,
+//! and the other integer types), read **window by window**: only the strips or tiles that
+//! intersect the requested window are decoded (the `tiff` crate's chunk API), so a map of
+//! several GB costs its header plus the window plus one chunk in memory. A file stored as a
+//! single huge compressed strip still has to be decoded whole; GDAL's default layouts (strips of
+//! a few rows, or 256×256 tiles) never are. Also the georeference tags (ModelTiepoint,
+//! ModelPixelScale, ModelTransformation, GeoKeys) and GDAL_NODATA, and a writer for the
+//! simulator.
+
+use std::fs::File;
+use std::io::{BufReader, BufWriter};
+use std::path::{Path, PathBuf};
+
+use tiff::decoder::{ChunkType, Decoder, DecodingResult, Limits};
+use tiff::tags::Tag;
+
+use super::error::{GeoError, GeoResult};
+use super::utm::UtmZone;
+
+/// GeoKey of the raster type (PixelIsArea = 1, PixelIsPoint = 2).
+const GEOKEY_RASTER_TYPE: u16 = 1025;
+/// GeoKey of the projected CRS (EPSG code).
+const GEOKEY_PROJECTED_CRS: u16 = 3072;
+/// PixelIsPoint: the tie point refers to a pixel centre instead of its corner.
+const RASTER_PIXEL_IS_POINT: u16 = 2;
+
+/// North-up georeference of a raster: `E = x0 + x·res`, `N = y0 − y·res` for continuous pixel
+/// coordinates (x = column, y = row; pixel (c, r) covers [c, c+1) × [r, r+1), so (x0, y0) is
+/// the top-left corner of the top-left pixel).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GeoTransform {
+    /// Easting of the top-left corner, metres.
+    pub x0: f64,
+    /// Northing of the top-left corner, metres.
+    pub y0: f64,
+    /// Pixel size, metres (square pixels).
+    pub res: f64,
+}
+
+impl GeoTransform {
+    /// UTM (E, N) of the continuous pixel position (x, y).
+    pub fn pixel_to_utm(&self, x: f64, y: f64) -> (f64, f64) {
+        (self.x0 + x * self.res, self.y0 - y * self.res)
+    }
+    /// Continuous pixel position of UTM (E, N).
+    pub fn utm_to_pixel(&self, e: f64, n: f64) -> (f64, f64) {
+        ((e - self.x0) / self.res, (self.y0 - n) / self.res)
+    }
+    /// The transform of a sub-window whose top-left pixel is (col, row) of this raster.
+    pub fn window(&self, col: i64, row: i64) -> Self {
+        Self { x0: self.x0 + col as f64 * self.res, y0: self.y0 - row as f64 * self.res, res: self.res }
+    }
+}
+
+/// Sample type of a raster band.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SampleType {
+    /// Unsigned 8-bit.
+    U8,
+    /// Unsigned 16-bit.
+    U16,
+    /// Unsigned 32-bit.
+    U32,
+    /// Signed 8-bit.
+    I8,
+    /// Signed 16-bit.
+    I16,
+    /// Signed 32-bit.
+    I32,
+    /// IEEE float 32.
+    F32,
+    /// IEEE float 64.
+    F64,
+}
+
+/// What the header of a GeoTIFF says.
+#[derive(Clone, Debug)]
+pub struct RasterInfo {
+    /// The file.
+    pub path: PathBuf,
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// Samples per pixel (1 grey / DSM, 2 grey+alpha, 3 RGB, 4 RGBA).
+    pub samples: usize,
+    /// Sample type.
+    pub sample_type: SampleType,
+    /// Bits per sample.
+    pub bits: u8,
+    /// Whether the last sample is alpha (GrayA, RGBA).
+    pub alpha: bool,
+    /// Georeference from the GeoTIFF tags, if present and north-up.
+    pub transform: Option<GeoTransform>,
+    /// UTM zone from the GeoKeys (ProjectedCSTypeGeoKey 326zz / 327zz), if present.
+    pub zone: Option<UtmZone>,
+    /// The GDAL_NODATA value, if the tag is present.
+    pub nodata: Option<f64>,
+}
+
+/// A decoded window: `channels` planes of `width × height` f32 samples (planar, row-major),
+/// raw values (no scaling). Pixels of the window outside the raster are NaN.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Window {
+    /// Column of the window's top-left pixel in the raster (may be negative).
+    pub col: i64,
+    /// Row of the window's top-left pixel in the raster (may be negative).
+    pub row: i64,
+    /// Width, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+    /// Number of planes.
+    pub channels: usize,
+    /// Planar data, `channels × height × width`.
+    pub data: Vec<f32>,
+}
+
+/// An open GeoTIFF from which windows can be read.
+pub struct RasterFile {
+    info: RasterInfo,
+    decoder: Decoder<BufReader<File>>,
+    chunk: (u32, u32),
+    chunk_type: ChunkType,
+}
+
+fn tiff_err(path: &Path, e: impl std::fmt::Display) -> GeoError {
+    GeoError::Tiff { path: path.to_path_buf(), message: e.to_string() }
+}
+
+impl RasterFile {
+    /// Opens `path` and reads its header and georeference tags (no pixel data).
+    pub fn open(path: &Path) -> GeoResult<Self> {
+        let f = File::open(path).map_err(|e| GeoError::io(path, e))?;
+        // Limits: the chunk, not the image, is what gets decoded; lift the whole-image default.
+        let mut d = Decoder::new(BufReader::new(f)).map_err(|e| tiff_err(path, e))?.with_limits(Limits::unlimited());
+        let (width, height) = d.dimensions().map_err(|e| tiff_err(path, e))?;
+        let ct = d.colortype().map_err(|e| tiff_err(path, e))?;
+        use tiff::ColorType as C;
+        let (samples, bits, alpha) = match ct {
+            C::Gray(b) => (1, b, false),
+            C::GrayA(b) => (2, b, true),
+            C::RGB(b) => (3, b, false),
+            C::RGBA(b) => (4, b, true),
+            other => {
+                return Err(GeoError::Unsupported { path: path.into(), message: format!("colour type {other:?} (grey, grey+alpha, RGB or RGBA expected)") })
+            }
+        };
+        let planar = d.find_tag_unsigned::<u16>(Tag::PlanarConfiguration).map_err(|e| tiff_err(path, e))?.unwrap_or(1);
+        if planar != 1 && samples > 1 {
+            return Err(GeoError::Unsupported { path: path.into(), message: "planar (band-sequential) layout; rewrite with PLANARCONFIG=CONTIG (gdal_translate -co INTERLEAVE=PIXEL)".into() });
+        }
+        let fmt = d.find_tag_unsigned::<u16>(Tag::SampleFormat).map_err(|e| tiff_err(path, e))?.unwrap_or(1);
+        let sample_type = match (fmt, bits) {
+            (1, 8) => SampleType::U8,
+            (1, 16) => SampleType::U16,
+            (1, 32) => SampleType::U32,
+            (2, 8) => SampleType::I8,
+            (2, 16) => SampleType::I16,
+            (2, 32) => SampleType::I32,
+            (3, 32) => SampleType::F32,
+            (3, 64) => SampleType::F64,
+            _ => return Err(GeoError::Unsupported { path: path.into(), message: format!("sample format {fmt} with {bits} bits") }),
+        };
+        let (transform, zone) = read_georef(&mut d, path)?;
+        let nodata = match d.find_tag(Tag::GdalNodata).map_err(|e| tiff_err(path, e))? {
+            Some(v) => {
+                let s = v.into_string().map_err(|e| tiff_err(path, e))?;
+                let s = s.trim_matches(|c: char| c == '\0' || c.is_whitespace());
+                match s.to_ascii_lowercase().as_str() {
+                    "nan" | "-nan" => Some(f64::NAN),
+                    t => Some(t.parse::<f64>().map_err(|_| GeoError::bad(path.display(), "GDAL_NODATA", "a number", format!("{s:?}")))?),
+                }
+            }
+            None => None,
+        };
+        let chunk_type = d.get_chunk_type();
+        let chunk = d.chunk_dimensions();
+        let info = RasterInfo { path: path.to_path_buf(), width, height, samples, sample_type, bits, alpha, transform, zone, nodata };
+        Ok(Self { info, decoder: d, chunk, chunk_type })
+    }
+
+    /// The header.
+    pub fn info(&self) -> &RasterInfo {
+        &self.info
+    }
+
+    /// Reads the window of `width × height` pixels whose top-left pixel is (col, row); parts
+    /// outside the raster come back as NaN. Only intersecting strips/tiles are decoded.
+    pub fn read_window(&mut self, col: i64, row: i64, width: usize, height: usize) -> GeoResult<Window> {
+        let s = self.info.samples;
+        let mut data = vec![f32::NAN; s * width * height];
+        let (iw, ih) = (self.info.width as i64, self.info.height as i64);
+        let c0 = col.max(0);
+        let r0 = row.max(0);
+        let c1 = (col + width as i64).min(iw);
+        let r1 = (row + height as i64).min(ih);
+        if c0 < c1 && r0 < r1 {
+            let (cw, ch) = (self.chunk.0.max(1) as i64, self.chunk.1.max(1) as i64);
+            let path = self.info.path.clone();
+            match self.chunk_type {
+                ChunkType::Strip => {
+                    for strip in (r0 / ch)..=((r1 - 1) / ch) {
+                        let buf = self.decoder.read_chunk(strip as u32).map_err(|e| tiff_err(&path, e))?;
+                        let vals = to_f32(buf);
+                        let sr0 = strip * ch;
+                        let rows = vals.len() as i64 / (iw * s as i64).max(1);
+                        for r in r0.max(sr0)..r1.min(sr0 + rows) {
+                            for c in c0..c1 {
+                                let src = (((r - sr0) * iw + c) as usize) * s;
+                                let dst = ((r - row) as usize) * width + (c - col) as usize;
+                                for k in 0..s {
+                                    data[k * width * height + dst] = vals[src + k];
+                                }
+                            }
+                        }
+                    }
+                }
+                ChunkType::Tile => {
+                    let across = (iw + cw - 1) / cw;
+                    for ty in (r0 / ch)..=((r1 - 1) / ch) {
+                        for tx in (c0 / cw)..=((c1 - 1) / cw) {
+                            let idx = (ty * across + tx) as u32;
+                            let buf = self.decoder.read_chunk(idx).map_err(|e| tiff_err(&path, e))?;
+                            let vals = to_f32(buf);
+                            // read_chunk returns the tile cropped to the image (data dimensions).
+                            let dw = cw.min(iw - tx * cw);
+                            let (tc0, tr0) = (tx * cw, ty * ch);
+                            let dh = ch.min(ih - tr0);
+                            for r in r0.max(tr0)..r1.min(tr0 + dh) {
+                                for c in c0.max(tc0)..c1.min(tc0 + dw) {
+                                    let src = (((r - tr0) * dw + (c - tc0)) as usize) * s;
+                                    let dst = ((r - row) as usize) * width + (c - col) as usize;
+                                    for k in 0..s {
+                                        data[k * width * height + dst] = vals[src + k];
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        Ok(Window { col, row, width, height, channels: s, data })
+    }
+}
+
+fn to_f32(b: DecodingResult) -> Vec<f32> {
+    match b {
+        DecodingResult::U8(v) => v.into_iter().map(|x| x as f32).collect(),
+        DecodingResult::U16(v) => v.into_iter().map(|x| x as f32).collect(),
+        DecodingResult::U32(v) => v.into_iter().map(|x| x as f32).collect(),
+        DecodingResult::U64(v) => v.into_iter().map(|x| x as f32).collect(),
+        DecodingResult::I8(v) => v.into_iter().map(|x| x as f32).collect(),
+        DecodingResult::I16(v) => v.into_iter().map(|x| x as f32).collect(),
+        DecodingResult::I32(v) => v.into_iter().map(|x| x as f32).collect(),
+        DecodingResult::I64(v) => v.into_iter().map(|x| x as f32).collect(),
+        DecodingResult::F32(v) => v,
+        DecodingResult::F64(v) => v.into_iter().map(|x| x as f32).collect(),
+    }
+}
+
+fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Option<GeoTransform>, Option<UtmZone>)> {
+    let f64s = |d: &mut Decoder<BufReader<File>>, tag: Tag| -> GeoResult<Option<Vec<f64>>> {
+        match d.find_tag(tag).map_err(|e| tiff_err(path, e))? {
+            Some(v) => Ok(Some(v.into_f64_vec().map_err(|e| tiff_err(path, e))?)),
+            None => Ok(None),
+        }
+    };
+    let scale = f64s(d, Tag::ModelPixelScaleTag)?;
+    let tie = f64s(d, Tag::ModelTiepointTag)?;
+    let mtx = f64s(d, Tag::ModelTransformationTag)?;
+    let keys: Option<Vec<u16>> = match d.find_tag(Tag::GeoKeyDirectoryTag).map_err(|e| tiff_err(path, e))? {
+        Some(v) => Some(v.into_u16_vec().map_err(|e| tiff_err(path, e))?),
+        None => None,
+    };
+    let mut raster_type = 1u16;
+    let mut epsg: Option<u32> = None;
+    if let Some(k) = &keys {
+        // Header: version, revision, minor, count; then (id, location, count, value) quads.
+        let n = k.get(3).copied().unwrap_or(0) as usize;
+        for i in 0..n {
+            let q = &k.get(4 + 4 * i..8 + 4 * i);
+            let Some(q) = q else { break };
+            if q[1] != 0 {
+                continue; // value stored in another tag: none of the keys we need
+            }
+            match q[0] {
+                GEOKEY_RASTER_TYPE => raster_type = q[3],
+                GEOKEY_PROJECTED_CRS => epsg = Some(q[3] as u32),
+                _ => {}
+            }
+        }
+    }
+    let zone = match epsg {
+        Some(code) => match UtmZone::from_epsg(code) {
+            Ok(z) => Some(z),
+            Err(_) => return Err(GeoError::bad(path.display(), "ProjectedCSTypeGeoKey", "WGS84 / UTM (EPSG 32601..32660, 32701..32760)", code)),
+        },
+        None => None,
+    };
+    // PixelIsPoint ties refer to pixel centres: shift by half a pixel to the corner convention.
+    let half = if raster_type == RASTER_PIXEL_IS_POINT { 0.5 } else { 0.0 };
+    let transform = match (scale, tie, mtx) {
+        (Some(s), Some(t), _) if s.len() >= 2 && t.len() >= 6 => {
+            let (sx, sy) = (s[0], s[1]);
+            if !(sx > 0.0 && sy > 0.0) || ((sx - sy).abs() > 1e-9 * sx.max(sy)) {
+                return Err(GeoError::Unsupported { path: path.into(), message: format!("pixel scale ({sx}, {sy}): square pixels expected") });
+            }
+            let (i, j, x, y) = (t[0] - half, t[1] - half, t[3], t[4]);
+            Some(GeoTransform { x0: x - i * sx, y0: y + j * sy, res: sx })
+        }
+        (_, _, Some(m)) if m.len() >= 16 => {
+            if m[1].abs() > 1e-12 || m[4].abs() > 1e-12 || (m[0] + m[5]).abs() > 1e-9 * m[0].abs() {
+                return Err(GeoError::Unsupported { path: path.into(), message: "ModelTransformation is rotated or not square; north-up square pixels expected".into() });
+            }
+            Some(GeoTransform { x0: m[3] - half * m[0], y0: m[7] - half * m[5], res: m[0] })
+        }
+        _ => None,
+    };
+    Ok((transform, zone))
+}
+
+/// A window of the ortho-photo: colour planes scaled to 0..255 (16-bit maps divided by 257) and
+/// a validity plane (1 inside the map where alpha ≠ 0 and the pixel is not GDAL_NODATA in every
+/// band, 0 elsewhere).
+#[derive(Clone, Debug, PartialEq)]
+pub struct OrthoWindow {
+    /// Column of the window's top-left pixel in the map (may be negative).
+    pub col: i64,
+    /// Row of the window's top-left pixel in the map.
+    pub row: i64,
+    /// Width, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+    /// Colour planes: 1 (grey) or 3 (RGB).
+    pub channels: usize,
+    /// Planar colour data, `channels × height × width`, 0..255.
+    pub data: Vec<f32>,
+    /// Validity, `height × width`, 0 or 1.
+    pub valid: Vec<f32>,
+}
+
+impl OrthoWindow {
+    /// Packs the window as RGBA8 words (R | G<<8 | B<<16 | A<<24, grey replicated to R, G, B;
+    /// alpha 255 for valid pixels, 0 otherwise) for the GPU warp kernel.
+    pub fn to_rgba8(&self) -> Vec<u32> {
+        let n = self.width * self.height;
+        (0..n)
+            .map(|i| {
+                let ch = |k: usize| self.data[k.min(self.channels - 1) * n + i].round().clamp(0.0, 255.0) as u32;
+                let a = if self.valid[i] > 0.5 { 255 } else { 0 };
+                ch(0) | ch(1) << 8 | ch(2) << 16 | a << 24
+            })
+            .collect()
+    }
+}
+
+/// Reads an ortho window from an open raster (see [`OrthoWindow`]).
+pub fn read_ortho_window(f: &mut RasterFile, col: i64, row: i64, width: usize, height: usize) -> GeoResult<OrthoWindow> {
+    let info = f.info().clone();
+    let w = f.read_window(col, row, width, height)?;
+    let n = width * height;
+    let colour = if info.alpha { info.samples - 1 } else { info.samples };
+    let scale = match info.sample_type {
+        SampleType::U8 => 1.0,
+        SampleType::U16 => 255.0 / 65535.0,
+        other => return Err(GeoError::Unsupported { path: info.path.clone(), message: format!("ortho sample type {other:?} (8- or 16-bit unsigned expected)") }),
+    };
+    let mut data = vec![0.0f32; colour * n];
+    let mut valid = vec![0.0f32; n];
+    for i in 0..n {
+        let inside = !w.data[i].is_nan();
+        let alpha_ok = !info.alpha || w.data[(info.samples - 1) * n + i] > 0.0;
+        let nodata = match info.nodata {
+            Some(nd) if !nd.is_nan() => (0..colour).all(|k| w.data[k * n + i] as f64 == nd),
+            _ => false,
+        };
+        if inside && alpha_ok && !nodata {
+            valid[i] = 1.0;
+            for k in 0..colour {
+                data[k * n + i] = w.data[k * n + i] * scale;
+            }
+        }
+    }
+    Ok(OrthoWindow { col, row, width, height, channels: colour, data, valid })
+}
+
+/// A window of the DSM: heights in metres (f32), NaN where there is no data (GDAL_NODATA, NaN,
+/// outside the file), with its own georeference.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Dsm {
+    /// Georeference of this window (top-left corner of its top-left pixel).
+    pub transform: GeoTransform,
+    /// Width, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+    /// Heights, row-major, metres; NaN = no data.
+    pub data: Vec<f32>,
+}
+
+impl Dsm {
+    /// A DSM from heights already in memory (row-major, NaN = no data).
+    pub fn new(transform: GeoTransform, width: usize, height: usize, data: Vec<f32>) -> GeoResult<Self> {
+        if data.len() != width * height {
+            return Err(GeoError::bad("Dsm", "data", format!("{} values ({width}×{height})", width * height), data.len()));
+        }
+        Ok(Self { transform, width, height, data })
+    }
+
+    /// Reads the window (col, row, width, height) of the DSM file; the georeference of the whole
+    /// file is `file_transform`. GDAL_NODATA values and NaN become no-data.
+    pub fn read(f: &mut RasterFile, file_transform: GeoTransform, col: i64, row: i64, width: usize, height: usize) -> GeoResult<Self> {
+        let info = f.info().clone();
+        let mut w = f.read_window(col, row, width, height)?;
+        w.data.truncate(width * height); // band 1
+        if let Some(nd) = info.nodata {
+            if !nd.is_nan() {
+                let nd32 = nd as f32;
+                for v in &mut w.data {
+                    if *v == nd32 {
+                        *v = f32::NAN;
+                    }
+                }
+            }
+        }
+        Ok(Self { transform: file_transform.window(col, row), width, height, data: w.data })
+    }
+
+    /// Height at the centre of pixel (c, r) of this window, `None` outside or no-data.
+    pub fn at(&self, c: i64, r: i64) -> Option<f32> {
+        if c < 0 || r < 0 || c >= self.width as i64 || r >= self.height as i64 {
+            return None;
+        }
+        let v = self.data[r as usize * self.width + c as usize];
+        (!v.is_nan()).then_some(v)
+    }
+
+    /// Bilinear height at UTM (E, N), metres, between pixel centres; `None` if any of the four
+    /// neighbours is no-data or outside the window (no extrapolation across holes).
+    pub fn height_at_utm(&self, e: f64, n: f64) -> Option<f64> {
+        let (x, y) = self.transform.utm_to_pixel(e, n);
+        let (u, v) = (x - 0.5, y - 0.5);
+        if !(u.is_finite() && v.is_finite()) {
+            return None;
+        }
+        let (c, r) = (u.floor() as i64, v.floor() as i64);
+        let (fu, fv) = (u - c as f64, v - r as f64);
+        // On the last row/column centre exactly, the far neighbour carries zero weight.
+        let get = |dc: i64, dr: i64, w: f64| -> Option<f64> {
+            if w == 0.0 {
+                return Some(0.0);
+            }
+            self.at(c + dc, r + dr).map(|h| h as f64 * w)
+        };
+        Some(get(0, 0, (1.0 - fu) * (1.0 - fv))? + get(1, 0, fu * (1.0 - fv))? + get(0, 1, (1.0 - fu) * fv)? + get(1, 1, fu * fv)?)
+    }
+
+    /// Minimum and maximum valid height, metres (`None` when all no-data).
+    pub fn range(&self) -> Option<(f64, f64)> {
+        let mut it = self.data.iter().filter(|v| !v.is_nan());
+        let first = *it.next()? as f64;
+        Some(it.fold((first, first), |(lo, hi), &v| (lo.min(v as f64), hi.max(v as f64))))
+    }
+}
+
+/// Pixel data for [`write_geotiff`].
+pub enum RasterData<'a> {
+    /// 8-bit grey.
+    Gray8(&'a [u8]),
+    /// 8-bit RGB, interleaved.
+    Rgb8(&'a [u8]),
+    /// 8-bit RGBA, interleaved.
+    Rgba8(&'a [u8]),
+    /// 32-bit float, one band.
+    F32(&'a [f32]),
+}
+
+/// Writes a strip-organised GeoTIFF with ModelPixelScale, ModelTiepoint (PixelIsArea, tie at
+/// the top-left corner), GeoKeys naming the UTM zone's EPSG code, and GDAL_NODATA if given.
+/// Strips of `rows_per_strip` rows keep window reads cheap.
+pub fn write_geotiff(path: &Path, width: u32, height: u32, data: RasterData<'_>, t: &GeoTransform, zone: UtmZone, nodata: Option<f64>, rows_per_strip: u32) -> GeoResult<()> {
+    use tiff::encoder::{colortype, TiffEncoder};
+    let f = File::create(path).map_err(|e| GeoError::io(path, e))?;
+    let mut enc = TiffEncoder::new(BufWriter::new(f)).map_err(|e| tiff_err(path, e))?;
+    let scale = [t.res, t.res, 0.0];
+    let tie = [0.0, 0.0, 0.0, t.x0, t.y0, 0.0];
+    // GeoKeyDirectory v1.1.0: GTModelType = projected (1), GTRasterType = PixelIsArea (1),
+    // ProjectedCSType = EPSG 326zz/327zz, ProjLinearUnits = metre (9001).
+    let keys: [u16; 20] = [1, 1, 0, 4, 1024, 0, 1, 1, 1025, 0, 1, 1, 3072, 0, 1, zone.epsg() as u16, 3076, 0, 1, 9001];
+    let nd = nodata.map(|v| if v.is_nan() { "nan".to_string() } else { format!("{v}") });
+    macro_rules! write {
+        ($ct:ty, $buf:expr) => {{
+            let mut img = enc.new_image::<$ct>(width, height).map_err(|e| tiff_err(path, e))?;
+            img.rows_per_strip(rows_per_strip.max(1)).map_err(|e| tiff_err(path, e))?;
+            let d = img.encoder();
+            d.write_tag(Tag::ModelPixelScaleTag, &scale[..]).map_err(|e| tiff_err(path, e))?;
+            d.write_tag(Tag::ModelTiepointTag, &tie[..]).map_err(|e| tiff_err(path, e))?;
+            d.write_tag(Tag::GeoKeyDirectoryTag, &keys[..]).map_err(|e| tiff_err(path, e))?;
+            if let Some(s) = &nd {
+                d.write_tag(Tag::GdalNodata, s.as_str()).map_err(|e| tiff_err(path, e))?;
+            }
+            img.write_data($buf).map_err(|e| tiff_err(path, e))?;
+        }};
+    }
+    let n = width as usize * height as usize;
+    let check = |len: usize, per: usize| -> GeoResult<()> {
+        if len != n * per {
+            return Err(GeoError::bad(path.display(), "data", format!("{} samples", n * per), len));
+        }
+        Ok(())
+    };
+    match data {
+        RasterData::Gray8(b) => {
+            check(b.len(), 1)?;
+            write!(colortype::Gray8, b)
+        }
+        RasterData::Rgb8(b) => {
+            check(b.len(), 3)?;
+            write!(colortype::RGB8, b)
+        }
+        RasterData::Rgba8(b) => {
+            check(b.len(), 4)?;
+            write!(colortype::RGBA8, b)
+        }
+        RasterData::F32(b) => {
+            check(b.len(), 1)?;
+            write!(colortype::Gray32Float, b)
+        }
+    }
+    Ok(())
+}
