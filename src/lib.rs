@@ -15,3 +15,4 @@ pub mod gpu;
 pub mod util;
 pub mod geo;
 pub mod matching;
+pub mod sim;

@@ -2,3 +2,4 @@
 //! statements of what each kernel computes.
 
 pub mod elementwise;
+pub mod warp;

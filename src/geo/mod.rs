@@ -7,3 +7,7 @@ pub mod raster;
 pub mod utm;
 
 pub use error::{GeoError, GeoResult};
+pub mod prior;
+pub mod query;
+pub mod region;
+pub mod search;

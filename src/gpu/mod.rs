@@ -9,6 +9,7 @@ pub mod shaders;
 mod tensor;
 
 pub mod elementwise;
+pub mod warp;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

@@ -5,6 +5,7 @@
 pub const SHADERS: &[(&str, &str)] = &[
     ("elementwise", include_str!("../../shaders/elementwise.wgsl")),
     ("binary", include_str!("../../shaders/binary.wgsl")),
+    ("warp", include_str!("../../shaders/warp.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -17,4 +18,5 @@ pub fn shader_source(name: &str) -> Option<&'static str> {
 pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("elementwise", "Params", std::mem::size_of::<super::elementwise::UnaryParams>()),
     ("binary", "Params", std::mem::size_of::<super::elementwise::BinaryParams>()),
+    ("warp", "Params", std::mem::size_of::<super::warp::WarpParams>()),
 ];

@@ -1,0 +1,1 @@
+//! Scene simulator (placeholder module header replaced below).
