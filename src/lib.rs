@@ -22,3 +22,4 @@ pub mod config;
 pub mod geometry;
 pub mod pose;
 pub mod filter;
+pub mod sim;

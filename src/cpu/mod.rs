@@ -6,3 +6,4 @@ pub mod resample;
 pub mod pool;
 pub mod texture;
 pub mod matmul;
+pub mod warp;

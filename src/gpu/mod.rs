@@ -13,6 +13,7 @@ pub mod resample;
 pub mod pool;
 pub mod texture;
 pub mod matmul;
+pub mod warp;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

@@ -9,6 +9,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("pool", include_str!("../../shaders/pool.wgsl")),
     ("texture", include_str!("../../shaders/texture.wgsl")),
     ("matmul", include_str!("../../shaders/matmul.wgsl")),
+    ("warp", include_str!("../../shaders/warp.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -26,4 +27,5 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("pool", "Params", std::mem::size_of::<super::pool::PoolParams>()),
     ("texture", "Params", std::mem::size_of::<super::texture::TextureParams>()),
     ("matmul", "Params", std::mem::size_of::<super::matmul::MatmulParams>()),
+    ("warp", "Params", std::mem::size_of::<super::warp::WarpParams>()),
 ];

@@ -9,3 +9,4 @@ mod resample;
 mod pool;
 mod texture;
 mod matmul;
+mod warp;
