@@ -2,3 +2,8 @@
 //! statements of what each kernel computes.
 
 pub mod elementwise;
+pub mod resample;
+pub mod pool;
+pub mod texture;
+pub mod matmul;
+pub mod warp;

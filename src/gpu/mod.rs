@@ -9,6 +9,11 @@ pub mod shaders;
 mod tensor;
 
 pub mod elementwise;
+pub mod resample;
+pub mod pool;
+pub mod texture;
+pub mod matmul;
+pub mod warp;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

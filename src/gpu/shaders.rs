@@ -5,6 +5,11 @@
 pub const SHADERS: &[(&str, &str)] = &[
     ("elementwise", include_str!("../../shaders/elementwise.wgsl")),
     ("binary", include_str!("../../shaders/binary.wgsl")),
+    ("resample", include_str!("../../shaders/resample.wgsl")),
+    ("pool", include_str!("../../shaders/pool.wgsl")),
+    ("texture", include_str!("../../shaders/texture.wgsl")),
+    ("matmul", include_str!("../../shaders/matmul.wgsl")),
+    ("warp", include_str!("../../shaders/warp.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -17,4 +22,10 @@ pub fn shader_source(name: &str) -> Option<&'static str> {
 pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("elementwise", "Params", std::mem::size_of::<super::elementwise::UnaryParams>()),
     ("binary", "Params", std::mem::size_of::<super::elementwise::BinaryParams>()),
+    ("resample", "Params", std::mem::size_of::<super::resample::ResampleParams>()),
+    ("resample", "NormParams", std::mem::size_of::<super::resample::NormalizeParams>()),
+    ("pool", "Params", std::mem::size_of::<super::pool::PoolParams>()),
+    ("texture", "Params", std::mem::size_of::<super::texture::TextureParams>()),
+    ("matmul", "Params", std::mem::size_of::<super::matmul::MatmulParams>()),
+    ("warp", "Params", std::mem::size_of::<super::warp::WarpParams>()),
 ];

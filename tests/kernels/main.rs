@@ -5,3 +5,8 @@
 mod common;
 
 mod elementwise;
+mod resample;
+mod pool;
+mod texture;
+mod matmul;
+mod warp;
