@@ -44,5 +44,48 @@ pub fn run_all(ctx: &GpuContext, seed: u64) -> GpuResult<Vec<CheckResult>> {
     out.push(result("gelu_erf", &g, &a.iter().map(|&x| cpu::elementwise::gelu(x)).collect::<Vec<_>>(), 2e-6));
     let s = super::elementwise::add(ctx, &ta, &tb, 0.5)?.to_f32(ctx)?;
     out.push(result("add", &s, &cpu::elementwise::add(&a, &b, 0.5), 1e-6));
+    // resample (imgkern)
+    let img = r.vec_f32(2 * 23 * 31, 0.0, 1.0);
+    let ti = Tensor::from_f32(ctx, "img", &[2, 23, 31], &img)?;
+    let g = super::resample::bicubic(ctx, &ti, 10, 45, None)?.to_f32(ctx)?;
+    let want = cpu::resample::bicubic(&img, 2, 23, 31, 10, 45, cpu::resample::torch_ratio(23, 10, None), cpu::resample::torch_ratio(31, 45, None));
+    out.push(result("resample::bicubic", &g, &want, 1e-5));
+    let g = super::resample::bilinear(ctx, &ti, 10, 45)?.to_f32(ctx)?;
+    out.push(result("resample::bilinear", &g, &cpu::resample::bilinear(&img, 2, 23, 31, 10, 45), 1e-5));
+    let g = super::resample::resize_antialias_bicubic(ctx, &ti, 9, 12)?.to_f32(ctx)?;
+    out.push(result("resample::resize_antialias_bicubic", &g, &cpu::resample::resize_antialias_bicubic(&img, 2, 23, 31, 9, 12), 1e-5));
+    // pool (imgkern)
+    let tok = r.vec_f32(2 * 300 * 37, -1.0, 2.0);
+    let tt = Tensor::from_f32(ctx, "tokens", &[2, 300, 37], &tok)?;
+    let g = super::pool::gem(ctx, &tt, super::pool::GEM_P, super::pool::GEM_EPS)?.to_f32(ctx)?;
+    let want = cpu::pool::l2_normalize_rows(&cpu::pool::gem(&tok, 2, 300, 37, super::pool::GEM_P, super::pool::GEM_EPS), 37);
+    out.push(result("pool::gem", &g, &want, 1e-5));
+    let tv = Tensor::from_f32(ctx, "v", &[37], &tok[..37])?;
+    let g = super::pool::cosine_heatmap(ctx, &tv, &tt)?.to_f32(ctx)?;
+    out.push(result("pool::cosine_heatmap", &g, &cpu::pool::cosine_heatmap(&tok[..37], 1, &tok, 2, 300, 37), 1e-5));
+    let tr = Tensor::from_f32(ctx, "rows", &[20, 1110], &tok[..20 * 1110])?;
+    let (gv, gi) = super::pool::topk_rows(ctx, &tr, 5)?;
+    let (wv, wi) = cpu::pool::topk_rows(&tok[..20 * 1110], 1110, 5);
+    let mut r_top = result("pool::topk_rows", &gv.to_f32(ctx)?, &wv, 0.0);
+    if gi.to_u32(ctx)? != wi {
+        r_top.rel_err = f32::INFINITY;
+        r_top.ok = false;
+    }
+    out.push(r_top);
+    // texture (imgkern)
+    let tex = r.vec_f32(41 * 67, 0.0, 1.0);
+    let tt = Tensor::from_f32(ctx, "texture", &[41, 67], &tex)?;
+    let (gm, gs) = super::texture::local_mean_std(ctx, &tt, super::texture::TEXTURE_WINDOW)?;
+    let (wm, ws) = cpu::texture::local_mean_std(&tex, 1, 41, 67, super::texture::TEXTURE_WINDOW);
+    out.push(result("texture::local_mean", &gm.to_f32(ctx)?, &wm, 2e-6));
+    out.push(result("texture::local_std", &gs.to_f32(ctx)?, &ws, 1.5e-3));
+    // matmul: Linear layout (a·bᵀ + bias, GELU), sizes off the tiles; f32 bound as in the tests.
+    let (m, k, n) = (37, 50, 29);
+    let (ma, mb, mbias) = (r.vec_f32(m * k, -1.0, 1.0), r.vec_f32(n * k, -1.0, 1.0), r.vec_f32(n, -1.0, 1.0));
+    let mm_opts = super::matmul::MatmulOpts { trans_b: true, gelu: true };
+    let (ta, tb, tbias) = (Tensor::from_f32(ctx, "a", &[m, k], &ma)?, Tensor::from_f32(ctx, "b", &[n, k], &mb)?, Tensor::from_f32(ctx, "bias", &[n], &mbias)?);
+    let g = super::matmul::matmul(ctx, &ta, &tb, Some(&tbias), &mm_opts)?.to_f32(ctx)?;
+    let dims = cpu::matmul::MatmulDims { batch: 1, m, k, n, b_batched: false };
+    out.push(result("matmul", &g, &cpu::matmul::matmul(&ma, &mb, Some(&mbias), dims, true, true), 1e-5));
     Ok(out)
 }
