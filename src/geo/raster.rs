@@ -150,7 +150,15 @@ impl RasterFile {
         if planar != 1 && samples > 1 {
             return Err(GeoError::Unsupported { path: path.into(), message: "planar (band-sequential) layout; rewrite with PLANARCONFIG=CONTIG (gdal_translate -co INTERLEAVE=PIXEL)".into() });
         }
-        let fmt = d.find_tag_unsigned::<u16>(Tag::SampleFormat).map_err(|e| tiff_err(path, e))?.unwrap_or(1);
+        // One SampleFormat value per sample; the reader needs them all equal.
+        let fmts: Vec<u16> = match d.find_tag(Tag::SampleFormat).map_err(|e| tiff_err(path, e))? {
+            Some(v) => v.into_u32_vec().map_err(|e| tiff_err(path, e))?.into_iter().map(|x| x as u16).collect(),
+            None => vec![1],
+        };
+        if fmts.windows(2).any(|w| w[0] != w[1]) {
+            return Err(GeoError::Unsupported { path: path.into(), message: format!("mixed sample formats {fmts:?}") });
+        }
+        let fmt = fmts.first().copied().unwrap_or(1);
         let sample_type = match (fmt, bits) {
             (1, 8) => SampleType::U8,
             (1, 16) => SampleType::U16,
@@ -271,7 +279,8 @@ fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Opti
     let tie = f64s(d, Tag::ModelTiepointTag)?;
     let mtx = f64s(d, Tag::ModelTransformationTag)?;
     let keys: Option<Vec<u16>> = match d.find_tag(Tag::GeoKeyDirectoryTag).map_err(|e| tiff_err(path, e))? {
-        Some(v) => Some(v.into_u16_vec().map_err(|e| tiff_err(path, e))?),
+        // into_u32_vec accepts both a SHORT list and a widened single value.
+        Some(v) => Some(v.into_u32_vec().map_err(|e| tiff_err(path, e))?.into_iter().map(|x| x as u16).collect()),
         None => None,
     };
     let mut raster_type = 1u16;
@@ -531,4 +540,29 @@ pub fn write_geotiff(path: &Path, width: u32, height: u32, data: RasterData<'_>,
         }
     }
     Ok(())
+}
+
+/// A DSM seen through the ortho-photo's pixel frame: the elevation lookup of the pose stage
+/// (map pixel → height → world point).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MapDsm {
+    /// Georeference of the ortho-photo (map pixels).
+    pub map: GeoTransform,
+    /// The DSM (any window of it, with its own georeference).
+    pub dsm: Dsm,
+}
+
+impl MapDsm {
+    /// Bilinear height (metres) at the continuous map pixel (x, y); `None` outside the DSM window
+    /// or where any of the four neighbouring DSM cells is no-data.
+    pub fn height_at_map_pixel(&self, x: f64, y: f64) -> Option<f64> {
+        let (e, n) = self.map.pixel_to_utm(x, y);
+        self.dsm.height_at_utm(e, n)
+    }
+
+    /// World point `[E, N, height]` (metres) at the continuous map pixel (x, y).
+    pub fn world_at_map_pixel(&self, x: f64, y: f64) -> Option<[f64; 3]> {
+        let (e, n) = self.map.pixel_to_utm(x, y);
+        self.dsm.height_at_utm(e, n).map(|h| [e, n, h])
+    }
 }

@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 mod info;
+mod simulate;
 
 /// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
 #[derive(Parser)]
@@ -17,11 +18,14 @@ enum Command {
     /// Print the GPU adapter, backend, limits and features; `--check` runs every kernel
     /// against its CPU reference.
     Info(info::InfoArgs),
+    /// Build a dataset in the authors' layout from an image pair, with rendered query frames.
+    Simulate(simulate::SimulateArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Info(a) => info::run(a),
+        Command::Simulate(a) => simulate::run(a),
     }
 }

@@ -1,0 +1,136 @@
+//! `sccloc simulate`: a dataset in the authors' layout from an mmim pair (or any folder with
+//! fixed.png, moving.png, gt.json), with rendered query frames and a separate ground truth.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use scc_loc::geo::query::load_queries;
+use scc_loc::geo::region::Region;
+use scc_loc::sim::{scene_from_pair, simulate, DsmSource, FrameFormat, GivenPose, SimParams, TerrainParams};
+
+/// Arguments of `sccloc simulate`.
+#[derive(Args)]
+pub struct SimulateArgs {
+    /// Pair folder with fixed.png, moving.png and gt.json (e.g. ../shared/data/mmim/VIS_IR/VIS_IR_2).
+    #[arg(long)]
+    pub pair: PathBuf,
+    /// Dataset root to write (created).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Region name.
+    #[arg(long, default_value = "sim")]
+    pub region: String,
+    /// Split.
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// Place folder.
+    #[arg(long, default_value = "p1")]
+    pub place: String,
+    /// Number of random queries.
+    #[arg(long, default_value_t = 10)]
+    pub queries: usize,
+    /// JSON list of given poses ({target_x, target_y, rel_height, yaw, pitch}; target in map
+    /// pixels) instead of random ones.
+    #[arg(long)]
+    pub poses: Option<PathBuf>,
+    /// DSM GeoTIFF co-registered with the map (default: smooth synthetic terrain).
+    #[arg(long)]
+    pub dsm: Option<PathBuf>,
+    /// Synthetic terrain relief, metres.
+    #[arg(long, default_value_t = TerrainParams::default().relief_m)]
+    pub relief: f64,
+    /// Frame width, pixels.
+    #[arg(long, default_value_t = 320)]
+    pub width: u32,
+    /// Frame height, pixels.
+    #[arg(long, default_value_t = 256)]
+    pub height: u32,
+    /// Height range above the view centre, metres, "lo,hi".
+    #[arg(long, default_value = "100,160", value_parser = parse_range)]
+    pub rel_height: (f64, f64),
+    /// Pitch range, degrees, "lo,hi" (−90 = nadir).
+    #[arg(long, default_value = "-90,-60", value_parser = parse_range, allow_hyphen_values = true)]
+    pub pitch: (f64, f64),
+    /// Yaw range, degrees, "lo,hi".
+    #[arg(long, default_value = "0,360", value_parser = parse_range)]
+    pub yaw: (f64, f64),
+    /// Uniform yaw error of the metadata, ± degrees.
+    #[arg(long, default_value_t = 0.0)]
+    pub yaw_error: f64,
+    /// Uniform pitch error of the metadata, ± degrees.
+    #[arg(long, default_value_t = 0.0)]
+    pub pitch_error: f64,
+    /// Uniform height error of the metadata, ± metres.
+    #[arg(long, default_value_t = 0.0)]
+    pub height_error: f64,
+    /// Seed of poses, errors and terrain.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Write PNG frames instead of JPG.
+    #[arg(long)]
+    pub png: bool,
+}
+
+fn parse_range(s: &str) -> Result<(f64, f64), String> {
+    let v: Vec<&str> = s.split(',').collect();
+    if v.len() != 2 {
+        return Err(format!("expected lo,hi, got {s:?}"));
+    }
+    let a: f64 = v[0].trim().parse().map_err(|e| format!("{s:?}: {e}"))?;
+    let b: f64 = v[1].trim().parse().map_err(|e| format!("{s:?}: {e}"))?;
+    if a > b {
+        return Err(format!("{s:?}: lo > hi"));
+    }
+    Ok((a, b))
+}
+
+pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
+    let dsm = match &a.dsm {
+        Some(p) => DsmSource::File(p.clone()),
+        None => DsmSource::Synthetic(TerrainParams { relief_m: a.relief, seed: a.seed, ..TerrainParams::default() }),
+    };
+    let t0 = std::time::Instant::now();
+    let scene = scene_from_pair(&a.pair, &dsm).with_context(|| format!("building the scene from {}", a.pair.display()))?;
+    let poses: Option<Vec<GivenPose>> = match &a.poses {
+        Some(p) => Some(serde_json::from_str(&std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?).with_context(|| format!("parsing {}", p.display()))?),
+        None => None,
+    };
+    let params = SimParams {
+        region: a.region.clone(),
+        split: a.split.clone(),
+        place: a.place,
+        queries: a.queries,
+        poses,
+        width: a.width,
+        height: a.height,
+        rel_height_m: a.rel_height,
+        pitch_deg: a.pitch,
+        yaw_deg: a.yaw,
+        yaw_error_deg: a.yaw_error,
+        pitch_error_deg: a.pitch_error,
+        height_error_m: a.height_error,
+        seed: a.seed,
+        format: if a.png { FrameFormat::Png } else { FrameFormat::Jpg },
+        ..SimParams::default()
+    };
+    let out = simulate(&scene, &params, &a.out).context("writing the dataset")?;
+    let dt = t0.elapsed();
+    // Read it back through the same loaders the evaluation uses.
+    let region = Region::load(&a.out, &a.region).context("reading the region back")?;
+    let queries = load_queries(&a.out, &a.split, &a.region).context("reading the metadata back")?;
+    let ok = queries.iter().filter(|q| q.is_ok()).count();
+    for q in queries.iter().filter_map(|q| q.as_ref().err()) {
+        eprintln!("warning: {q}");
+    }
+    println!("map         {}×{} px at {} m/px, {} (E {:.1}, N {:.1})", region.ref_size.0, region.ref_size.1, region.ref_transform.res, region.zone, region.ref_transform.x0, region.ref_transform.y0);
+    println!("dsm         {}×{} px at {} m/px", region.dsm_size.0, region.dsm_size.1, region.dsm_transform.res);
+    println!("queries     {ok} of {} load back", out.metadata.len());
+    println!("region      {}", out.region_yaml.display());
+    println!("metadata    {}", out.metadata_json.display());
+    println!("csv         {}", out.metadata_csv.display());
+    println!("truth       {}", out.truth_json.display());
+    println!("time        {:.2} s", dt.as_secs_f64());
+    anyhow::ensure!(ok == out.metadata.len(), "only {ok} of {} queries load back", out.metadata.len());
+    Ok(())
+}
