@@ -1,11 +1,15 @@
 #!/usr/bin/env python3
-"""Writes tests/fixtures/bicubic_torch.safetensors: reference outputs of PyTorch's
-F.interpolate (bicubic with and without scale_factor, bilinear) and PIL's antialiased
-BICUBIC resize (mode "F", float arithmetic) on small random inputs, for the parity tests of
-scc_loc::gpu::resample.
+"""Writes two fixtures for the parity tests of scc_loc::gpu::resample and scc_loc::imaging:
 
-Usage: python3 weights-tools/make_resample_fixture.py [--out tests/fixtures/bicubic_torch.safetensors]
-Needs torch, numpy, safetensors and Pillow. Deterministic (seed 1234).
+- tests/fixtures/bicubic_torch.safetensors: PyTorch F.interpolate (bicubic with and without
+  scale_factor, bilinear) and PIL's antialiased BICUBIC resize (mode "F", float arithmetic) on
+  small random inputs (seed 1234);
+- tests/fixtures/prepare_query_pil.safetensors: the authors' query preprocessing on a real
+  8-bit RGB image (PIL Image.resize(BICUBIC) in 8 bits, then ToTensor + ImageNet Normalize),
+  from the MMIM pair VIS_IR_1 (--mmim, default /work/shared/data/mmim).
+
+Usage: python3 weights-tools/make_resample_fixture.py [--out-dir tests/fixtures] [--mmim DIR]
+Needs torch, numpy, safetensors and Pillow.
 """
 import argparse
 import json
@@ -29,8 +33,10 @@ def pil_resize_f(planes, out_h, out_w):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default="tests/fixtures/bicubic_torch.safetensors")
+    ap.add_argument("--out-dir", default="tests/fixtures")
+    ap.add_argument("--mmim", default="/work/shared/data/mmim")
     args = ap.parse_args()
+    out_path = f"{args.out_dir}/bicubic_torch.safetensors"
     g = torch.Generator().manual_seed(1234)
     t = {}
     meta = {}
@@ -59,8 +65,21 @@ def main():
 
     meta["torch"] = torch.__version__
     meta["pillow"] = Image.__version__
-    save_file({k: v.float().contiguous() for k, v in t.items()}, args.out, metadata=meta)
-    print("wrote", args.out, {k: tuple(v.shape) for k, v in t.items()}, meta)
+    save_file({k: v.float().contiguous() for k, v in t.items()}, out_path, metadata=meta)
+    print("wrote", out_path, {k: tuple(v.shape) for k, v in t.items()}, meta)
+
+    # The authors' query path on a real image: 8-bit PIL resize, ToTensor, Normalize.
+    src = f"{args.mmim}/VIS_IR/VIS_IR_1/fixed.png"
+    im = Image.open(src).convert("RGB")
+    out_h, out_w = 70, 98
+    small = np.asarray(im.resize((out_w, out_h), Image.BICUBIC), dtype=np.float32) / 255.0
+    mean = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+    std = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+    q = ((small - mean) / std).transpose(2, 0, 1)[None]
+    q_path = f"{args.out_dir}/prepare_query_pil.safetensors"
+    save_file({"query": torch.from_numpy(np.ascontiguousarray(q))}, q_path,
+              metadata={"source": "VIS_IR/VIS_IR_1/fixed.png", "size_hw": f"{out_h}x{out_w}", "pillow": Image.__version__})
+    print("wrote", q_path, q.shape)
 
 
 if __name__ == "__main__":
