@@ -19,4 +19,8 @@ pub mod eval;
 pub mod retrieval;
 pub mod viz;
 pub mod config;
+pub mod geometry;
+pub mod pose;
+pub mod filter;
+pub mod sim;
 pub mod imaging;

@@ -5,3 +5,5 @@ pub mod elementwise;
 pub mod resample;
 pub mod pool;
 pub mod texture;
+pub mod matmul;
+pub mod warp;

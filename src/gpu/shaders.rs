@@ -8,6 +8,8 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("resample", include_str!("../../shaders/resample.wgsl")),
     ("pool", include_str!("../../shaders/pool.wgsl")),
     ("texture", include_str!("../../shaders/texture.wgsl")),
+    ("matmul", include_str!("../../shaders/matmul.wgsl")),
+    ("warp", include_str!("../../shaders/warp.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -24,4 +26,6 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("resample", "NormParams", std::mem::size_of::<super::resample::NormalizeParams>()),
     ("pool", "Params", std::mem::size_of::<super::pool::PoolParams>()),
     ("texture", "Params", std::mem::size_of::<super::texture::TextureParams>()),
+    ("matmul", "Params", std::mem::size_of::<super::matmul::MatmulParams>()),
+    ("warp", "Params", std::mem::size_of::<super::warp::WarpParams>()),
 ];

@@ -8,3 +8,5 @@ mod elementwise;
 mod resample;
 mod pool;
 mod texture;
+mod matmul;
+mod warp;
