@@ -24,3 +24,4 @@ pub mod pose;
 pub mod filter;
 pub mod sim;
 pub mod select;
+pub mod imaging;
