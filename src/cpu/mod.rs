@@ -2,3 +2,7 @@
 //! statements of what each kernel computes.
 
 pub mod elementwise;
+pub mod norm;
+pub mod softmax;
+pub mod attention;
+pub mod im2col;

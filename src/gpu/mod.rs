@@ -9,6 +9,10 @@ pub mod shaders;
 mod tensor;
 
 pub mod elementwise;
+pub mod norm;
+pub mod softmax;
+pub mod attention;
+pub mod im2col;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

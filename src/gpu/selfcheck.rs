@@ -44,5 +44,36 @@ pub fn run_all(ctx: &GpuContext, seed: u64) -> GpuResult<Vec<CheckResult>> {
     out.push(result("gelu_erf", &g, &a.iter().map(|&x| cpu::elementwise::gelu(x)).collect::<Vec<_>>(), 2e-6));
     let s = super::elementwise::add(ctx, &ta, &tb, 0.5)?.to_f32(ctx)?;
     out.push(result("add", &s, &cpu::elementwise::add(&a, &b, 0.5), 1e-6));
+    out.push(check_vit_kernels(ctx, &mut r)?);
+    out.push(check_attention(ctx, &mut r)?);
     Ok(out)
+}
+
+/// LayerNorm, row softmax and im2col on one small input; the worst of the three.
+fn check_vit_kernels(ctx: &GpuContext, r: &mut Rng) -> GpuResult<CheckResult> {
+    let (rows, dim) = (7, 100);
+    let x = r.vec_f32(rows * dim, -3.0, 3.0);
+    let w = r.vec_f32(dim, -1.0, 1.0);
+    let bias = r.vec_f32(dim, -1.0, 1.0);
+    let tx = Tensor::from_f32(ctx, "x", &[rows, dim], &x)?;
+    let tw = Tensor::from_f32(ctx, "w", &[dim], &w)?;
+    let tb = Tensor::from_f32(ctx, "b", &[dim], &bias)?;
+    let ln = super::norm::layernorm(ctx, &tx, &tw, &tb, super::norm::DINOV2_LN_EPS)?.to_f32(ctx)?;
+    let e1 = rel_err(&ln, &cpu::norm::layernorm(&x, dim, &w, &bias, super::norm::DINOV2_LN_EPS));
+    let sm = super::softmax::softmax_rows(ctx, &tx)?.to_f32(ctx)?;
+    let e2 = rel_err(&sm, &cpu::softmax::softmax_rows(&x, dim));
+    let img = Tensor::from_f32(ctx, "img", &[1, 1, 7, 100], &x)?;
+    let cols = super::im2col::im2col(ctx, &img, 7)?.to_f32(ctx)?;
+    let e3 = rel_err(&cols, &cpu::im2col::im2col(&x, 1, 1, 7, 100, 7));
+    Ok(CheckResult { kernel: "layernorm+softmax+im2col".into(), rel_err: e1.max(e2).max(e3), bound: 2e-5, ok: e1.max(e2).max(e3) <= 2e-5 })
+}
+
+/// Tiled attention, 2 heads of 16 over 70 tokens.
+fn check_attention(ctx: &GpuContext, r: &mut Rng) -> GpuResult<CheckResult> {
+    let (n, heads, dh) = (70, 2, 16);
+    let qkv = r.vec_f32(n * 3 * heads * dh, -1.5, 1.5);
+    let t = Tensor::from_f32(ctx, "qkv", &[1, n, 3 * heads * dh], &qkv)?;
+    let got = super::attention::attention_qkv(ctx, &t, heads, None)?.to_f32(ctx)?;
+    let want = cpu::attention::attention_qkv(&qkv, 1, n, heads, dh, 0.25, None);
+    Ok(result("attention", &got, &want, 1e-5))
 }

@@ -5,6 +5,10 @@
 pub const SHADERS: &[(&str, &str)] = &[
     ("elementwise", include_str!("../../shaders/elementwise.wgsl")),
     ("binary", include_str!("../../shaders/binary.wgsl")),
+    ("norm", include_str!("../../shaders/norm.wgsl")),
+    ("softmax", include_str!("../../shaders/softmax.wgsl")),
+    ("attention", include_str!("../../shaders/attention.wgsl")),
+    ("im2col", include_str!("../../shaders/im2col.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -17,4 +21,8 @@ pub fn shader_source(name: &str) -> Option<&'static str> {
 pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("elementwise", "Params", std::mem::size_of::<super::elementwise::UnaryParams>()),
     ("binary", "Params", std::mem::size_of::<super::elementwise::BinaryParams>()),
+    ("norm", "Params", std::mem::size_of::<super::norm::NormParams>()),
+    ("softmax", "Params", std::mem::size_of::<super::softmax::SoftmaxParams>()),
+    ("attention", "Params", std::mem::size_of::<super::attention::AttentionParams>()),
+    ("im2col", "Params", std::mem::size_of::<super::im2col::Im2colParams>()),
 ];

@@ -5,3 +5,7 @@
 mod common;
 
 mod elementwise;
+mod norm;
+mod softmax;
+mod attention;
+mod im2col;
