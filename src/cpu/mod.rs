@@ -6,3 +6,4 @@ pub mod norm;
 pub mod softmax;
 pub mod attention;
 pub mod im2col;
+pub mod matmul;

@@ -13,6 +13,7 @@ pub mod norm;
 pub mod softmax;
 pub mod attention;
 pub mod im2col;
+pub mod matmul;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

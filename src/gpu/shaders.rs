@@ -9,6 +9,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("softmax", include_str!("../../shaders/softmax.wgsl")),
     ("attention", include_str!("../../shaders/attention.wgsl")),
     ("im2col", include_str!("../../shaders/im2col.wgsl")),
+    ("matmul", include_str!("../../shaders/matmul.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -25,4 +26,5 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("softmax", "Params", std::mem::size_of::<super::softmax::SoftmaxParams>()),
     ("attention", "Params", std::mem::size_of::<super::attention::AttentionParams>()),
     ("im2col", "Params", std::mem::size_of::<super::im2col::Im2colParams>()),
+    ("matmul", "Params", std::mem::size_of::<super::matmul::MatmulParams>()),
 ];

@@ -9,3 +9,4 @@ mod norm;
 mod softmax;
 mod attention;
 mod im2col;
+mod matmul;
