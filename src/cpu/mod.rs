@@ -7,3 +7,4 @@ pub mod softmax;
 pub mod attention;
 pub mod im2col;
 pub mod matmul;
+pub mod resample;

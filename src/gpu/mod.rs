@@ -14,6 +14,7 @@ pub mod softmax;
 pub mod attention;
 pub mod im2col;
 pub mod matmul;
+pub mod resample;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

@@ -10,6 +10,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("attention", include_str!("../../shaders/attention.wgsl")),
     ("im2col", include_str!("../../shaders/im2col.wgsl")),
     ("matmul", include_str!("../../shaders/matmul.wgsl")),
+    ("resample", include_str!("../../shaders/resample.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -27,4 +28,6 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("attention", "Params", std::mem::size_of::<super::attention::AttentionParams>()),
     ("im2col", "Params", std::mem::size_of::<super::im2col::Im2colParams>()),
     ("matmul", "Params", std::mem::size_of::<super::matmul::MatmulParams>()),
+    ("resample", "Params", std::mem::size_of::<super::resample::ResampleParams>()),
+    ("resample", "NormParams", std::mem::size_of::<super::resample::NormalizeParams>()),
 ];

@@ -10,3 +10,4 @@ mod softmax;
 mod attention;
 mod im2col;
 mod matmul;
+mod resample;
