@@ -6,5 +6,6 @@ pub mod norm;
 pub mod softmax;
 pub mod attention;
 pub mod im2col;
+pub mod swiglu;
 pub mod matmul;
 pub mod resample;

@@ -13,6 +13,7 @@ pub mod norm;
 pub mod softmax;
 pub mod attention;
 pub mod im2col;
+pub mod swiglu;
 pub mod matmul;
 pub mod resample;
 pub mod selfcheck;

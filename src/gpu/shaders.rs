@@ -9,6 +9,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("softmax", include_str!("../../shaders/softmax.wgsl")),
     ("attention", include_str!("../../shaders/attention.wgsl")),
     ("im2col", include_str!("../../shaders/im2col.wgsl")),
+    ("swiglu", include_str!("../../shaders/swiglu.wgsl")),
     ("matmul", include_str!("../../shaders/matmul.wgsl")),
     ("resample", include_str!("../../shaders/resample.wgsl")),
 ];
@@ -27,6 +28,7 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("softmax", "Params", std::mem::size_of::<super::softmax::SoftmaxParams>()),
     ("attention", "Params", std::mem::size_of::<super::attention::AttentionParams>()),
     ("im2col", "Params", std::mem::size_of::<super::im2col::Im2colParams>()),
+    ("swiglu", "Params", std::mem::size_of::<super::swiglu::SwigluParams>()),
     ("matmul", "Params", std::mem::size_of::<super::matmul::MatmulParams>()),
     ("resample", "Params", std::mem::size_of::<super::resample::ResampleParams>()),
     ("resample", "NormParams", std::mem::size_of::<super::resample::NormalizeParams>()),

@@ -9,5 +9,6 @@ mod norm;
 mod softmax;
 mod attention;
 mod im2col;
+mod swiglu;
 mod matmul;
 mod resample;
