@@ -9,3 +9,4 @@ pub mod im2col;
 pub mod swiglu;
 pub mod matmul;
 pub mod resample;
+pub mod pool;

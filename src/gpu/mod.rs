@@ -16,6 +16,7 @@ pub mod im2col;
 pub mod swiglu;
 pub mod matmul;
 pub mod resample;
+pub mod pool;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

@@ -12,6 +12,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("swiglu", include_str!("../../shaders/swiglu.wgsl")),
     ("matmul", include_str!("../../shaders/matmul.wgsl")),
     ("resample", include_str!("../../shaders/resample.wgsl")),
+    ("pool", include_str!("../../shaders/pool.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -32,4 +33,5 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("matmul", "Params", std::mem::size_of::<super::matmul::MatmulParams>()),
     ("resample", "Params", std::mem::size_of::<super::resample::ResampleParams>()),
     ("resample", "NormParams", std::mem::size_of::<super::resample::NormalizeParams>()),
+    ("pool", "Params", std::mem::size_of::<super::pool::PoolParams>()),
 ];

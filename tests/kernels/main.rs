@@ -12,3 +12,4 @@ mod im2col;
 mod swiglu;
 mod matmul;
 mod resample;
+mod pool;
