@@ -19,3 +19,4 @@ pub mod eval;
 pub mod retrieval;
 pub mod viz;
 pub mod config;
+pub mod model;
