@@ -25,3 +25,4 @@ pub mod filter;
 pub mod sim;
 pub mod select;
 pub mod imaging;
+pub mod model;

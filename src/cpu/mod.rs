@@ -7,3 +7,8 @@ pub mod pool;
 pub mod texture;
 pub mod matmul;
 pub mod warp;
+pub mod norm;
+pub mod softmax;
+pub mod attention;
+pub mod im2col;
+pub mod swiglu;

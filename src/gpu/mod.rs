@@ -14,6 +14,11 @@ pub mod pool;
 pub mod texture;
 pub mod matmul;
 pub mod warp;
+pub mod norm;
+pub mod softmax;
+pub mod attention;
+pub mod im2col;
+pub mod swiglu;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

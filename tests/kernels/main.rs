@@ -10,3 +10,8 @@ mod pool;
 mod texture;
 mod matmul;
 mod warp;
+mod norm;
+mod softmax;
+mod attention;
+mod im2col;
+mod swiglu;
