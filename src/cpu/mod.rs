@@ -12,3 +12,4 @@ pub mod softmax;
 pub mod attention;
 pub mod im2col;
 pub mod swiglu;
+pub mod template;

@@ -19,6 +19,7 @@ pub mod softmax;
 pub mod attention;
 pub mod im2col;
 pub mod swiglu;
+pub mod template;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

@@ -3,6 +3,7 @@
 /// `(name, source)` of every shader in `shaders/`. The naga validation test walks this list
 /// and the directory, so a file missing here fails CI.
 pub const SHADERS: &[(&str, &str)] = &[
+    ("template", include_str!("../../shaders/template.wgsl")),
     ("elementwise", include_str!("../../shaders/elementwise.wgsl")),
     ("binary", include_str!("../../shaders/binary.wgsl")),
     ("resample", include_str!("../../shaders/resample.wgsl")),
@@ -25,6 +26,7 @@ pub fn shader_source(name: &str) -> Option<&'static str> {
 /// `(shader, WGSL struct, size of the Rust #[repr(C)] mirror)` for every uniform struct, checked
 /// against naga's layout by `tests/shaders.rs`.
 pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
+    ("template", "Params", std::mem::size_of::<super::template::TemplateParams>()),
     ("elementwise", "Params", std::mem::size_of::<super::elementwise::UnaryParams>()),
     ("binary", "Params", std::mem::size_of::<super::elementwise::BinaryParams>()),
     ("resample", "Params", std::mem::size_of::<super::resample::ResampleParams>()),

@@ -15,3 +15,4 @@ mod softmax;
 mod attention;
 mod im2col;
 mod swiglu;
+mod template;
