@@ -2,3 +2,5 @@
 //! statements of what each kernel computes.
 
 pub mod elementwise;
+pub mod structural;
+pub mod correlation;

@@ -9,6 +9,8 @@ pub mod shaders;
 mod tensor;
 
 pub mod elementwise;
+pub mod structural;
+pub mod correlation;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

@@ -5,6 +5,8 @@
 pub const SHADERS: &[(&str, &str)] = &[
     ("elementwise", include_str!("../../shaders/elementwise.wgsl")),
     ("binary", include_str!("../../shaders/binary.wgsl")),
+    ("structural", include_str!("../../shaders/structural.wgsl")),
+    ("correlation", include_str!("../../shaders/correlation.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -17,4 +19,6 @@ pub fn shader_source(name: &str) -> Option<&'static str> {
 pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("elementwise", "Params", std::mem::size_of::<super::elementwise::UnaryParams>()),
     ("binary", "Params", std::mem::size_of::<super::elementwise::BinaryParams>()),
+    ("structural", "Params", std::mem::size_of::<super::structural::StructuralParams>()),
+    ("correlation", "Params", std::mem::size_of::<super::correlation::CorrelationParams>()),
 ];

@@ -5,3 +5,5 @@
 mod common;
 
 mod elementwise;
+mod structural;
+mod correlation;

@@ -1,0 +1,159 @@
+// Dense correlation between feature maps.
+//
+//   corr_all    all pairs: S[i, j] = sum_c A[c, i] B[c, j] for A [C, Na], B [C, Nb] (feature maps
+//               [C, H, W] flattened over positions); a matmul over channels, 4x4 outputs per
+//               invocation held in registers (no workgroup memory: lavapipe prefers it).
+//   best_along  for every row (or column) of S: argmax, max, the best value outside a
+//               (2e+1)^2 grid neighbourhood of the argmax, and the softmax mass
+//               sum_j exp((S - max) / tau)
+//   corr_local  local correlation: for point n with positions p1 in map 1 and p2 in map 2
+//               (feature-map pixel coordinates, centres at +0.5), out[n, (dy+r)(2r+1) + dx+r]
+//               = sum_c F1(p1)_c F2(p2 + (dx, dy))_c, bilinear taps, zero outside.
+
+struct Params {
+    c: u32,       // channels
+    na: u32,      // corr_all: positions of A;   best_along: number of lines;  corr_local: points
+    nb: u32,      // corr_all: positions of B;   best_along: line length
+    w1: u32,      // corr_local: map 1 width
+    h1: u32,      // corr_local: map 1 height
+    w2: u32,      // corr_local: map 2 width;     best_along: grid width of the line's image
+    h2: u32,      // corr_local: map 2 height
+    r: u32,       // corr_local: window radius;   best_along: exclusion radius e
+    line_stride: u32, // best_along: offset between consecutive lines
+    elem_stride: u32, // best_along: offset between consecutive elements of a line
+    tau: f32,     // best_along: softmax temperature
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> a: array<f32>;
+@group(0) @binding(2) var<storage, read> b: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+
+@compute @workgroup_size(8, 8)
+fn corr_all(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let j0 = gid.x * 4u;
+    let i0 = gid.y * 4u;
+    if (i0 >= p.na || j0 >= p.nb) { return; }
+    var acc: array<vec4<f32>, 4>;
+    for (var r = 0u; r < 4u; r = r + 1u) { acc[r] = vec4<f32>(0.0); }
+    let ia = min(vec4<u32>(i0, i0 + 1u, i0 + 2u, i0 + 3u), vec4<u32>(p.na - 1u));
+    let jb = min(vec4<u32>(j0, j0 + 1u, j0 + 2u, j0 + 3u), vec4<u32>(p.nb - 1u));
+    for (var c = 0u; c < p.c; c = c + 1u) {
+        let ra = c * p.na;
+        let rb = c * p.nb;
+        let bv = vec4<f32>(b[rb + jb.x], b[rb + jb.y], b[rb + jb.z], b[rb + jb.w]);
+        acc[0] = acc[0] + a[ra + ia.x] * bv;
+        acc[1] = acc[1] + a[ra + ia.y] * bv;
+        acc[2] = acc[2] + a[ra + ia.z] * bv;
+        acc[3] = acc[3] + a[ra + ia.w] * bv;
+    }
+    for (var r = 0u; r < 4u; r = r + 1u) {
+        let i = i0 + r;
+        if (i < p.na) {
+            for (var q = 0u; q < 4u; q = q + 1u) {
+                let j = j0 + q;
+                if (j < p.nb) { out[i * p.nb + j] = acc[r][q]; }
+            }
+        }
+    }
+}
+
+// `a` is S (also bound as `b`, unused); out is [lines, 4].
+@compute @workgroup_size(64)
+fn best_along(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let line = gid.x + gid.y * nwg.x * 64u;
+    if (line >= p.na) { return; }
+    _ = b[0]; // keep binding 2 in the layout (the wrapper binds S there too)
+    let base = line * p.line_stride;
+    var best = -3.4e38;
+    var arg = 0u;
+    for (var j = 0u; j < p.nb; j = j + 1u) {
+        let v = a[base + j * p.elem_stride];
+        if (v > best) { best = v; arg = j; }
+    }
+    let gw = max(p.w2, 1u);
+    let bx = i32(arg % gw);
+    let by = i32(arg / gw);
+    let e = i32(p.r);
+    var second = -3.4e38;
+    var mass = 0.0;
+    for (var j = 0u; j < p.nb; j = j + 1u) {
+        let v = a[base + j * p.elem_stride];
+        mass = mass + exp((v - best) / p.tau);
+        let jx = i32(j % gw);
+        let jy = i32(j / gw);
+        if ((abs(jx - bx) > e || abs(jy - by) > e) && v > second) { second = v; }
+    }
+    out[line * 4u] = f32(arg);
+    out[line * 4u + 1u] = best;
+    out[line * 4u + 2u] = second;
+    out[line * 4u + 3u] = mass;
+}
+
+// Bilinear tap of channel c of a [C, h, w] map stored in `a` (map 1) or `b` (map 2).
+fn tap1(c: u32, x: f32, y: f32) -> f32 {
+    let fx = x - 0.5;
+    let fy = y - 0.5;
+    let x0 = i32(floor(fx));
+    let y0 = i32(floor(fy));
+    let ax = fx - floor(fx);
+    let ay = fy - floor(fy);
+    var acc = 0.0;
+    for (var j = 0; j < 2; j = j + 1) {
+        for (var i = 0; i < 2; i = i + 1) {
+            let xi = x0 + i;
+            let yi = y0 + j;
+            if (xi >= 0 && yi >= 0 && xi < i32(p.w1) && yi < i32(p.h1)) {
+                let wgt = select(1.0 - ax, ax, i == 1) * select(1.0 - ay, ay, j == 1);
+                acc = acc + wgt * a[(c * p.h1 + u32(yi)) * p.w1 + u32(xi)];
+            }
+        }
+    }
+    return acc;
+}
+
+fn tap2(c: u32, x: f32, y: f32) -> f32 {
+    let fx = x - 0.5;
+    let fy = y - 0.5;
+    let x0 = i32(floor(fx));
+    let y0 = i32(floor(fy));
+    let ax = fx - floor(fx);
+    let ay = fy - floor(fy);
+    var acc = 0.0;
+    for (var j = 0; j < 2; j = j + 1) {
+        for (var i = 0; i < 2; i = i + 1) {
+            let xi = x0 + i;
+            let yi = y0 + j;
+            if (xi >= 0 && yi >= 0 && xi < i32(p.w2) && yi < i32(p.h2)) {
+                let wgt = select(1.0 - ax, ax, i == 1) * select(1.0 - ay, ay, j == 1);
+                acc = acc + wgt * b[(c * p.h2 + u32(yi)) * p.w2 + u32(xi)];
+            }
+        }
+    }
+    return acc;
+}
+
+// The points live after the two maps' bindings: binding 4, [N, 4] = (x1, y1, x2, y2).
+@group(0) @binding(4) var<storage, read> pts: array<f32>;
+
+@compute @workgroup_size(64)
+fn corr_local(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let k = 2u * p.r + 1u;
+    let kk = k * k;
+    let i = gid.x + gid.y * nwg.x * 64u;
+    if (i >= p.na * kk) { return; }
+    let n = i / kk;
+    let o = i % kk;
+    let dx = f32(i32(o % k) - i32(p.r));
+    let dy = f32(i32(o / k) - i32(p.r));
+    let x1 = pts[n * 4u];
+    let y1 = pts[n * 4u + 1u];
+    let x2 = pts[n * 4u + 2u] + dx;
+    let y2 = pts[n * 4u + 3u] + dy;
+    var acc = 0.0;
+    for (var c = 0u; c < p.c; c = c + 1u) {
+        acc = acc + tap1(c, x1, y1) * tap2(c, x2, y2);
+    }
+    out[i] = acc;
+}

@@ -1,0 +1,251 @@
+// Structural (oriented-gradient channel) features: the CFOG/HOPC family used for multimodal
+// image registration. Images and feature maps are channel-major [C, H, W] f32 arrays.
+//
+//   gradient_bins  gray image -> C orientation channels (Sobel, orientation folded to 0..180°,
+//                  magnitude split linearly between the two nearest bin centres)
+//   blur_x/blur_y  separable spatial smoothing of every channel (weights from the host)
+//   orient_norm    [1,2,1]/4 smoothing across (circular) orientation, then per-pixel L2
+//                  normalisation with an eps that mutes flat areas
+//   pool           average pooling by an integer factor (coarser scales)
+//   stack          neighbour stacking: C x (2r+1)^2 channels from a dilated neighbourhood
+//                  (a HOG-like patch descriptor per position)
+//   l2norm         per-position L2 normalisation over channels, optionally zero-mean first
+//   warp_affine    bilinear resample of a gray image under an affine map (zero outside), with
+//                  a validity mask as a second plane
+//
+// One invocation per output position; positions span gid.x and gid.y (see gpu::groups_2d).
+
+struct Params {
+    w: u32,       // input width (pixels)
+    h: u32,       // input height
+    c: u32,       // channels (orientation bins for gradient_bins / orient_norm)
+    radius: u32,  // blur radius / stack radius
+    step: u32,    // pool factor / stack dilation / output width for warp_affine
+    flag: u32,    // orient_norm: 1 = smooth across orientation; l2norm: 1 = zero-mean; warp: output height
+    eps: f32,     // normalisation floor
+    _pad: f32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> src: array<f32>;
+@group(0) @binding(2) var<storage, read_write> dst: array<f32>;
+// Only blur_x / blur_y (weights, 2*radius+1) and warp_affine (matrix and source size) use it.
+@group(0) @binding(3) var<storage, read> aux: array<f32>;
+
+const WG: u32 = 256u;
+const PI: f32 = 3.14159265358979;
+
+fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
+    return gid.x + gid.y * nwg.x * WG;
+}
+
+fn px(x: i32, y: i32) -> f32 {
+    // Replicate the border (Sobel at the edge sees a flat continuation, not a step to zero).
+    let xc = clamp(x, 0, i32(p.w) - 1);
+    let yc = clamp(y, 0, i32(p.h) - 1);
+    return src[u32(yc) * p.w + u32(xc)];
+}
+
+@compute @workgroup_size(256)
+fn gradient_bins(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = flat(gid, nwg);
+    let n = p.w * p.h;
+    if (i >= n) { return; }
+    let x = i32(i % p.w);
+    let y = i32(i / p.w);
+    // Sobel divided by 8: the derivative in intensity units per pixel.
+    let gx = ((px(x + 1, y - 1) + 2.0 * px(x + 1, y) + px(x + 1, y + 1))
+            - (px(x - 1, y - 1) + 2.0 * px(x - 1, y) + px(x - 1, y + 1))) * 0.125;
+    let gy = ((px(x - 1, y + 1) + 2.0 * px(x, y + 1) + px(x + 1, y + 1))
+            - (px(x - 1, y - 1) + 2.0 * px(x, y - 1) + px(x + 1, y - 1))) * 0.125;
+    let m = sqrt(gx * gx + gy * gy);
+    var theta = atan2(gy, gx);
+    // Fold to [0, pi): a gradient and its opposite (contrast inversion) share a channel.
+    if (theta < 0.0) { theta = theta + PI; }
+    if (theta >= PI) { theta = theta - PI; }
+    let nb = p.c;
+    let t = theta * f32(nb) / PI - 0.5;
+    let tf = floor(t);
+    let frac = t - tf;
+    let k0 = u32((i32(tf) + i32(nb)) % i32(nb));
+    let k1 = (k0 + 1u) % nb;
+    for (var k = 0u; k < nb; k = k + 1u) {
+        var v = 0.0;
+        if (k == k0) { v = v + m * (1.0 - frac); }
+        if (k == k1) { v = v + m * frac; }
+        dst[k * n + i] = v;
+    }
+}
+
+@compute @workgroup_size(256)
+fn blur_x(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = flat(gid, nwg);
+    let n = p.w * p.h;
+    if (i >= n * p.c) { return; }
+    let plane = i / n;
+    let q = i % n;
+    let x = i32(q % p.w);
+    let row = plane * n + (q / p.w) * p.w;
+    let r = i32(p.radius);
+    var acc = 0.0;
+    for (var d = -r; d <= r; d = d + 1) {
+        let xc = clamp(x + d, 0, i32(p.w) - 1);
+        acc = acc + aux[u32(d + r)] * src[row + u32(xc)];
+    }
+    dst[i] = acc;
+}
+
+@compute @workgroup_size(256)
+fn blur_y(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = flat(gid, nwg);
+    let n = p.w * p.h;
+    if (i >= n * p.c) { return; }
+    let plane = i / n;
+    let q = i % n;
+    let x = q % p.w;
+    let y = i32(q / p.w);
+    let r = i32(p.radius);
+    var acc = 0.0;
+    for (var d = -r; d <= r; d = d + 1) {
+        let yc = clamp(y + d, 0, i32(p.h) - 1);
+        acc = acc + aux[u32(d + r)] * src[plane * n + u32(yc) * p.w + x];
+    }
+    dst[i] = acc;
+}
+
+@compute @workgroup_size(256)
+fn orient_norm(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = flat(gid, nwg);
+    let n = p.w * p.h;
+    if (i >= n) { return; }
+    let nb = p.c;
+    var ss = 0.0;
+    for (var k = 0u; k < nb; k = k + 1u) {
+        var v = src[k * n + i];
+        if (p.flag == 1u) {
+            let km = (k + nb - 1u) % nb;
+            let kp = (k + 1u) % nb;
+            v = 0.25 * src[km * n + i] + 0.5 * v + 0.25 * src[kp * n + i];
+        }
+        dst[k * n + i] = v;
+        ss = ss + v * v;
+    }
+    let inv = 1.0 / sqrt(ss + p.eps * p.eps);
+    for (var k = 0u; k < nb; k = k + 1u) {
+        dst[k * n + i] = dst[k * n + i] * inv;
+    }
+}
+
+@compute @workgroup_size(256)
+fn pool(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = flat(gid, nwg);
+    let s = p.step;
+    let ow = p.w / s;
+    let oh = p.h / s;
+    let on = ow * oh;
+    if (i >= on * p.c) { return; }
+    let plane = i / on;
+    let q = i % on;
+    let ox = q % ow;
+    let oy = q / ow;
+    var acc = 0.0;
+    for (var dy = 0u; dy < s; dy = dy + 1u) {
+        for (var dx = 0u; dx < s; dx = dx + 1u) {
+            acc = acc + src[plane * p.w * p.h + (oy * s + dy) * p.w + ox * s + dx];
+        }
+    }
+    dst[i] = acc / f32(s * s);
+}
+
+@compute @workgroup_size(256)
+fn stack(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = flat(gid, nwg);
+    let n = p.w * p.h;
+    let k = 2u * p.radius + 1u;
+    let kk = k * k;
+    if (i >= n * p.c * kk) { return; }
+    let oc = i / n;
+    let q = i % n;
+    let c = oc / kk;
+    let j = oc % kk;
+    let x = i32(q % p.w) + (i32(j % k) - i32(p.radius)) * i32(p.step);
+    let y = i32(q / p.w) + (i32(j / k) - i32(p.radius)) * i32(p.step);
+    var v = 0.0;
+    // Zero outside: a border descriptor only sees the part of its neighbourhood in the image.
+    if (x >= 0 && y >= 0 && x < i32(p.w) && y < i32(p.h)) {
+        v = src[c * n + u32(y) * p.w + u32(x)];
+    }
+    dst[i] = v;
+}
+
+@compute @workgroup_size(256)
+fn l2norm(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = flat(gid, nwg);
+    let n = p.w * p.h;
+    if (i >= n) { return; }
+    var mean = 0.0;
+    if (p.flag == 1u) {
+        for (var c = 0u; c < p.c; c = c + 1u) { mean = mean + src[c * n + i]; }
+        mean = mean / f32(p.c);
+    }
+    var ss = 0.0;
+    for (var c = 0u; c < p.c; c = c + 1u) {
+        let v = src[c * n + i] - mean;
+        ss = ss + v * v;
+    }
+    let inv = 1.0 / sqrt(ss + p.eps * p.eps);
+    for (var c = 0u; c < p.c; c = c + 1u) {
+        dst[c * n + i] = (src[c * n + i] - mean) * inv;
+    }
+}
+
+// Bilinear tap of the source image at continuous (x, y), pixel centres at +0.5; zero outside.
+fn tap(x: f32, y: f32, sw: u32, sh: u32) -> vec2<f32> {
+    let fx = x - 0.5;
+    let fy = y - 0.5;
+    let x0 = floor(fx);
+    let y0 = floor(fy);
+    let ax = fx - x0;
+    let ay = fy - y0;
+    var acc = 0.0;
+    var wsum = 0.0;
+    for (var j = 0; j < 2; j = j + 1) {
+        for (var i = 0; i < 2; i = i + 1) {
+            let xi = i32(x0) + i;
+            let yi = i32(y0) + j;
+            var wgt = select(1.0 - ax, ax, i == 1) * select(1.0 - ay, ay, j == 1);
+            if (xi >= 0 && yi >= 0 && xi < i32(sw) && yi < i32(sh)) {
+                acc = acc + wgt * src[u32(yi) * sw + u32(xi)];
+                wsum = wsum + wgt;
+            }
+        }
+    }
+    return vec2<f32>(acc, wsum);
+}
+
+@compute @workgroup_size(256)
+fn warp_affine(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    // Output size: step x flag. aux = [a00, a01, a02, a10, a11, a12, src_w, src_h]: the output
+    // pixel centre (u, v) samples the source at (a00 u + a01 v + a02, a10 u + a11 v + a12).
+    let i = flat(gid, nwg);
+    let ow = p.step;
+    let oh = p.flag;
+    let on = ow * oh;
+    if (i >= on) { return; }
+    let u = f32(i % ow) + 0.5;
+    let v = f32(i / ow) + 0.5;
+    let sx = aux[0] * u + aux[1] * v + aux[2];
+    let sy = aux[3] * u + aux[4] * v + aux[5];
+    let sw = u32(aux[6]);
+    let sh = u32(aux[7]);
+    let t = tap(sx, sy, sw, sh);
+    var val = 0.0;
+    var valid = 0.0;
+    // Inside when the sample point lies within the source's pixel area.
+    if (sx >= 0.0 && sy >= 0.0 && sx <= f32(sw) && sy <= f32(sh) && t.y > 0.0) {
+        val = t.x / t.y;
+        valid = 1.0;
+    }
+    dst[i] = val;
+    dst[on + i] = valid;
+}

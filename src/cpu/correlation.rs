@@ -1,0 +1,97 @@
+//! CPU reference of `shaders/correlation.wgsl`: all-pairs and local correlation between
+//! feature maps `[C, H, W]` (flattened over positions: `[C, N]`).
+
+/// `S[i, j] = Σ_c a[c, i] · b[c, j]`, row-major `[na, nb]`.
+pub fn corr_all(a: &[f32], b: &[f32], c: usize, na: usize, nb: usize) -> Vec<f32> {
+    let mut s = vec![0.0f32; na * nb];
+    for ch in 0..c {
+        let ra = &a[ch * na..(ch + 1) * na];
+        let rb = &b[ch * nb..(ch + 1) * nb];
+        for i in 0..na {
+            let av = ra[i];
+            let row = &mut s[i * nb..(i + 1) * nb];
+            for j in 0..nb {
+                row[j] += av * rb[j];
+            }
+        }
+    }
+    s
+}
+
+/// Best match of one line of a score matrix (a row, or a column read with a stride).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Best {
+    /// Index of the maximum along the line.
+    pub arg: usize,
+    /// The maximum.
+    pub best: f32,
+    /// Largest value outside the (2e+1)² grid neighbourhood of the maximum (−3.4e38 if none).
+    pub second: f32,
+    /// Softmax mass `Σ_j exp((s_j − best) / τ)` (≥ 1); `1 / mass` is the softmax probability
+    /// of the maximum.
+    pub mass: f32,
+}
+
+/// [`Best`] of `lines` lines of `s`: line `l`, element `j` at `s[l·line_stride + j·elem_stride]`,
+/// `len` elements; the line's elements form a grid of width `grid_w` (for the exclusion).
+pub fn best_along(s: &[f32], lines: usize, len: usize, line_stride: usize, elem_stride: usize, grid_w: usize, excl: usize, tau: f32) -> Vec<Best> {
+    let gw = grid_w.max(1) as i64;
+    (0..lines)
+        .map(|l| {
+            let v = |j: usize| s[l * line_stride + j * elem_stride];
+            let (mut best, mut arg) = (-3.4e38f32, 0usize);
+            for j in 0..len {
+                if v(j) > best {
+                    best = v(j);
+                    arg = j;
+                }
+            }
+            let (bx, by) = (arg as i64 % gw, arg as i64 / gw);
+            let mut second = -3.4e38f32;
+            let mut mass = 0.0f32;
+            for j in 0..len {
+                mass += ((v(j) - best) / tau).exp();
+                let (jx, jy) = (j as i64 % gw, j as i64 / gw);
+                if ((jx - bx).abs() > excl as i64 || (jy - by).abs() > excl as i64) && v(j) > second {
+                    second = v(j);
+                }
+            }
+            Best { arg, best, second, mass }
+        })
+        .collect()
+}
+
+/// Bilinear tap of channel `c` of a `[C, h, w]` map at continuous (x, y) (centres at +0.5),
+/// taps outside the map count as zero.
+pub fn tap(f: &[f32], h: usize, w: usize, c: usize, x: f32, y: f32) -> f32 {
+    let (fx, fy) = (x - 0.5, y - 0.5);
+    let (x0, y0) = (fx.floor() as i64, fy.floor() as i64);
+    let (ax, ay) = (fx - fx.floor(), fy - fy.floor());
+    let mut acc = 0.0;
+    for j in 0..2i64 {
+        for i in 0..2i64 {
+            let (xi, yi) = (x0 + i, y0 + j);
+            if xi >= 0 && yi >= 0 && xi < w as i64 && yi < h as i64 {
+                let wgt = if i == 1 { ax } else { 1.0 - ax } * if j == 1 { ay } else { 1.0 - ay };
+                acc += wgt * f[(c * h + yi as usize) * w + xi as usize];
+            }
+        }
+    }
+    acc
+}
+
+/// Local correlation: for point n with `pts[n] = (x1, y1, x2, y2)` (feature-map pixels),
+/// `out[n·k² + (dy+r)·k + dx+r] = Σ_c F1(x1, y1)_c · F2(x2+dx, y2+dy)_c`, k = 2r+1.
+pub fn corr_local(f1: &[f32], h1: usize, w1: usize, f2: &[f32], h2: usize, w2: usize, c: usize, pts: &[[f32; 4]], r: usize) -> Vec<f32> {
+    let k = 2 * r + 1;
+    let mut out = vec![0.0f32; pts.len() * k * k];
+    for (n, p) in pts.iter().enumerate() {
+        let q: Vec<f32> = (0..c).map(|ch| tap(f1, h1, w1, ch, p[0], p[1])).collect();
+        for o in 0..k * k {
+            let dx = (o % k) as f32 - r as f32;
+            let dy = (o / k) as f32 - r as f32;
+            out[n * k * k + o] = (0..c).map(|ch| q[ch] * tap(f2, h2, w2, ch, p[2] + dx, p[3] + dy)).sum();
+        }
+    }
+    out
+}

@@ -1,0 +1,170 @@
+//! Dense correlation kernels (`shaders/correlation.wgsl`): all-pairs correlation between two
+//! feature maps, best-along-lines reduction (argmax, second best, softmax mass) and local
+//! correlation in a (2r+1)² window with bilinear taps. CPU reference in
+//! [`crate::cpu::correlation`].
+
+use bytemuck::{Pod, Zeroable};
+
+use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+
+/// Uniform of `correlation.wgsl` (field meaning per entry point in the shader).
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable, Debug, Default)]
+pub struct CorrelationParams {
+    /// Channels.
+    pub c: u32,
+    /// Positions of A / lines / points.
+    pub na: u32,
+    /// Positions of B / line length.
+    pub nb: u32,
+    /// Map 1 width.
+    pub w1: u32,
+    /// Map 1 height.
+    pub h1: u32,
+    /// Map 2 width / grid width of a line.
+    pub w2: u32,
+    /// Map 2 height.
+    pub h2: u32,
+    /// Window radius / exclusion radius.
+    pub r: u32,
+    /// Offset between lines.
+    pub line_stride: u32,
+    /// Offset between elements of a line.
+    pub elem_stride: u32,
+    /// Softmax temperature.
+    pub tau: f32,
+    /// Padding to 48 bytes.
+    pub _pad: u32,
+}
+
+fn chw(op: &'static str, t: &Tensor) -> GpuResult<(usize, usize, usize)> {
+    match t.shape() {
+        [c, h, w] if t.dtype() == DType::F32 => Ok((*c, *h, *w)),
+        s => Err(GpuError::Shape { op, message: format!("expected an f32 [C, H, W] tensor, got {s:?} {:?}", t.dtype()) }),
+    }
+}
+
+/// All-pairs correlation `S[i, j] = Σ_c A[c, i] B[c, j]` of two feature maps `[C, Ha, Wa]`,
+/// `[C, Hb, Wb]`: `S` is `[Ha·Wa, Hb·Wb]` (rows: positions of A, row-major).
+pub fn corr_all(ctx: &GpuContext, a: &Tensor, b: &Tensor) -> GpuResult<Tensor> {
+    let (ca, ha, wa) = chw("corr_all", a)?;
+    let (cb, hb, wb) = chw("corr_all", b)?;
+    if ca != cb {
+        return Err(GpuError::Shape { op: "corr_all", message: format!("channel counts differ: A has {ca}, B has {cb}") });
+    }
+    let out = Tensor::empty(ctx, "corr_all", &[ha * wa, hb * wb], DType::F32)?;
+    corr_all_into(ctx, a, b, &out)?;
+    Ok(out)
+}
+
+fn check_out(op: &'static str, out: &Tensor, want: &[usize]) -> GpuResult<()> {
+    if out.dtype() != DType::F32 || out.shape() != want {
+        return Err(GpuError::Shape { op, message: format!("output must be f32 {want:?}, got {:?} {:?}", out.dtype(), out.shape()) });
+    }
+    Ok(())
+}
+
+/// [`corr_all`] into a caller's `[Ha·Wa, Hb·Wb]` tensor.
+pub fn corr_all_into(ctx: &GpuContext, a: &Tensor, b: &Tensor, out: &Tensor) -> GpuResult<()> {
+    let (ca, ha, wa) = chw("corr_all", a)?;
+    let (cb, hb, wb) = chw("corr_all", b)?;
+    if ca != cb {
+        return Err(GpuError::Shape { op: "corr_all", message: format!("channel counts differ: A has {ca}, B has {cb}") });
+    }
+    let (na, nb) = (ha * wa, hb * wb);
+    check_out("corr_all", out, &[na, nb])?;
+    let p = CorrelationParams { c: ca as u32, na: na as u32, nb: nb as u32, ..Default::default() };
+    let groups = [groups_for(nb, 32), groups_for(na, 32), 1];
+    ctx.dispatch(&Kernel::new("correlation", "corr_all"), bytemuck::bytes_of(&p), &[a.buffer(), b.buffer(), out.buffer()], groups)
+}
+
+/// Which lines of a score matrix `[rows, cols]` to reduce.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Along {
+    /// Every row (best B position for each A position).
+    Rows,
+    /// Every column (best A position for each B position).
+    Cols,
+}
+
+/// Per line of `s` (`[rows, cols]`): `[lines, 4]` = (argmax as f32, max, best outside the
+/// (2·excl+1)² neighbourhood of the argmax on a grid of width `grid_w`, softmax mass at
+/// temperature `tau`). See [`crate::cpu::correlation::best_along`].
+pub fn best_along(ctx: &GpuContext, s: &Tensor, along: Along, grid_w: usize, excl: usize, tau: f32) -> GpuResult<Tensor> {
+    let lines = match (s.shape(), along) {
+        ([r, _], Along::Rows) | ([_, r], Along::Cols) => *r,
+        (sh, _) => return Err(GpuError::Shape { op: "best_along", message: format!("expected an f32 [rows, cols] matrix, got {sh:?}") }),
+    };
+    let out = Tensor::empty(ctx, "best_along", &[lines, 4], DType::F32)?;
+    best_along_into(ctx, s, along, grid_w, excl, tau, &out)?;
+    Ok(out)
+}
+
+/// [`best_along`] into a caller's `[lines, 4]` tensor.
+pub fn best_along_into(ctx: &GpuContext, s: &Tensor, along: Along, grid_w: usize, excl: usize, tau: f32, out: &Tensor) -> GpuResult<()> {
+    let (rows, cols) = match s.shape() {
+        [r, c] if s.dtype() == DType::F32 => (*r, *c),
+        sh => return Err(GpuError::Shape { op: "best_along", message: format!("expected an f32 [rows, cols] matrix, got {sh:?}") }),
+    };
+    if !(tau > 0.0) {
+        return Err(GpuError::Shape { op: "best_along", message: format!("tau must be > 0, got {tau}") });
+    }
+    let (lines, len, ls, es) = match along {
+        Along::Rows => (rows, cols, cols, 1),
+        Along::Cols => (cols, rows, 1, cols),
+    };
+    if grid_w == 0 || len % grid_w != 0 {
+        return Err(GpuError::Shape { op: "best_along", message: format!("grid width {grid_w} does not divide the line length {len}") });
+    }
+    check_out("best_along", out, &[lines, 4])?;
+    let p = CorrelationParams {
+        na: lines as u32,
+        nb: len as u32,
+        w2: grid_w as u32,
+        r: excl as u32,
+        line_stride: ls as u32,
+        elem_stride: es as u32,
+        tau,
+        ..Default::default()
+    };
+    let groups = groups_2d(groups_for(lines, 64), ctx.limits().max_compute_workgroups_per_dimension);
+    ctx.dispatch(&Kernel::new("correlation", "best_along"), bytemuck::bytes_of(&p), &[s.buffer(), s.buffer(), out.buffer()], groups)
+}
+
+/// Local correlation of `f1` `[C, H1, W1]` at `pts[n].0..2` against `f2` `[C, H2, W2]` in a
+/// (2r+1)² window of integer offsets around `pts[n].2..4` (feature-map pixel coordinates,
+/// centres at +0.5, bilinear taps, zero outside): `[N, (2r+1)²]`, offsets row-major (dy outer).
+pub fn corr_local(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 4]], r: usize) -> GpuResult<Tensor> {
+    let k = 2 * r + 1;
+    let out = Tensor::empty(ctx, "corr_local", &[pts.len(), k * k], DType::F32)?;
+    corr_local_into(ctx, f1, f2, pts, r, &out)?;
+    Ok(out)
+}
+
+/// [`corr_local`] into a caller's `[N, (2r+1)²]` tensor.
+pub fn corr_local_into(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 4]], r: usize, out: &Tensor) -> GpuResult<()> {
+    let (c1, h1, w1) = chw("corr_local", f1)?;
+    let (c2, h2, w2) = chw("corr_local", f2)?;
+    if c1 != c2 {
+        return Err(GpuError::Shape { op: "corr_local", message: format!("channel counts differ: map 1 has {c1}, map 2 has {c2}") });
+    }
+    let k = 2 * r + 1;
+    check_out("corr_local", out, &[pts.len(), k * k])?;
+    if pts.is_empty() {
+        return Ok(());
+    }
+    let flat: Vec<f32> = pts.iter().flatten().copied().collect();
+    let pt = Tensor::from_f32(ctx, "corr_local points", &[pts.len(), 4], &flat)?;
+    let p = CorrelationParams {
+        c: c1 as u32,
+        na: pts.len() as u32,
+        w1: w1 as u32,
+        h1: h1 as u32,
+        w2: w2 as u32,
+        h2: h2 as u32,
+        r: r as u32,
+        ..Default::default()
+    };
+    let groups = groups_2d(groups_for(pts.len() * k * k, 64), ctx.limits().max_compute_workgroups_per_dimension);
+    ctx.dispatch(&Kernel::new("correlation", "corr_local"), bytemuck::bytes_of(&p), &[f1.buffer(), f2.buffer(), out.buffer(), pt.buffer()], groups)
+}

@@ -1,0 +1,221 @@
+//! Structural (oriented-gradient channel) features on the GPU (`shaders/structural.wgsl`):
+//! the CFOG/HOPC family for multimodal registration. CPU reference in
+//! [`crate::cpu::structural`]. Feature maps are `[C, H, W]` f32 tensors.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use crate::cpu::structural::gaussian_weights;
+
+/// Workgroup size of every entry point.
+const WG: usize = 256;
+
+/// Uniform of `structural.wgsl` (field meaning per entry point is documented in the shader).
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable, Debug, Default)]
+pub struct StructuralParams {
+    /// Input width, pixels.
+    pub w: u32,
+    /// Input height, pixels.
+    pub h: u32,
+    /// Channels.
+    pub c: u32,
+    /// Blur or stack radius.
+    pub radius: u32,
+    /// Pool factor, stack dilation, or warp output width.
+    pub step: u32,
+    /// Entry-specific switch (orientation smoothing, zero-mean), or warp output height.
+    pub flag: u32,
+    /// Normalisation floor.
+    pub eps: f32,
+    /// Padding to 32 bytes.
+    pub _pad: f32,
+}
+
+fn check(op: &'static str, t: &Tensor, want: &[usize]) -> GpuResult<()> {
+    if t.dtype() != DType::F32 {
+        return Err(GpuError::Shape { op, message: format!("expected f32, got {:?}", t.dtype()) });
+    }
+    if t.shape() != want {
+        return Err(GpuError::Shape { op, message: format!("expected shape {want:?}, got {:?}", t.shape()) });
+    }
+    Ok(())
+}
+
+fn chw(op: &'static str, t: &Tensor) -> GpuResult<(usize, usize, usize)> {
+    match t.shape() {
+        [c, h, w] if t.dtype() == DType::F32 => Ok((*c, *h, *w)),
+        s => Err(GpuError::Shape { op, message: format!("expected an f32 [C, H, W] tensor, got {s:?} {:?}", t.dtype()) }),
+    }
+}
+
+fn check_out(op: &'static str, out: &Tensor, want: &[usize]) -> GpuResult<()> {
+    if out.dtype() != DType::F32 || out.shape() != want {
+        return Err(GpuError::Shape { op, message: format!("output must be f32 {want:?}, got {:?} {:?}", out.dtype(), out.shape()) });
+    }
+    Ok(())
+}
+
+fn run(ctx: &GpuContext, entry: &'static str, p: StructuralParams, bufs: &[&Tensor], items: usize) -> GpuResult<()> {
+    let groups = groups_2d(groups_for(items, WG), ctx.limits().max_compute_workgroups_per_dimension);
+    let b: Vec<_> = bufs.iter().map(|t| t.buffer()).collect();
+    ctx.dispatch(&Kernel::new("structural", entry), bytemuck::bytes_of(&p), &b, groups)
+}
+
+/// Sobel orientation channels of a gray image `[H, W]`: `[bins, H, W]` (see
+/// [`crate::cpu::structural::gradient_bins`]).
+pub fn gradient_bins(ctx: &GpuContext, img: &Tensor, bins: usize) -> GpuResult<Tensor> {
+    let (h, w) = match img.shape() {
+        [h, w] => (*h, *w),
+        s => return Err(GpuError::Shape { op: "gradient_bins", message: format!("expected a gray image [H, W], got {s:?}") }),
+    };
+    check("gradient_bins", img, &[h, w])?;
+    if bins < 2 {
+        return Err(GpuError::Shape { op: "gradient_bins", message: format!("bins must be >= 2, got {bins}") });
+    }
+    let out = Tensor::empty(ctx, "gradient_bins", &[bins, h, w], DType::F32)?;
+    gradient_bins_into(ctx, img, &out)?;
+    Ok(out)
+}
+
+/// [`gradient_bins`] into a caller's `[bins, H, W]` tensor (bins taken from its shape).
+pub fn gradient_bins_into(ctx: &GpuContext, img: &Tensor, out: &Tensor) -> GpuResult<()> {
+    let (bins, h, w) = chw("gradient_bins", out)?;
+    check("gradient_bins", img, &[h, w])?;
+    let p = StructuralParams { w: w as u32, h: h as u32, c: bins as u32, ..Default::default() };
+    run(ctx, "gradient_bins", p, &[img, out], w * h)
+}
+
+/// Separable Gaussian smoothing (σ in pixels, radius ⌈3σ⌉) of every channel, border replicated.
+pub fn blur(ctx: &GpuContext, x: &Tensor, sigma: f32) -> GpuResult<Tensor> {
+    let (c, h, w) = chw("blur", x)?;
+    let out = Tensor::empty(ctx, "blur", &[c, h, w], DType::F32)?;
+    blur_into(ctx, x, sigma, &out)?;
+    Ok(out)
+}
+
+/// [`blur`] into a caller's tensor of the input's shape.
+pub fn blur_into(ctx: &GpuContext, x: &Tensor, sigma: f32, out: &Tensor) -> GpuResult<()> {
+    let (c, h, w) = chw("blur", x)?;
+    check_out("blur", out, &[c, h, w])?;
+    if !(sigma > 0.0) {
+        return Err(GpuError::Shape { op: "blur", message: format!("sigma must be > 0, got {sigma}") });
+    }
+    let weights = gaussian_weights(sigma);
+    let wt = Tensor::from_f32(ctx, "blur weights", &[weights.len()], &weights)?;
+    let tmp = Tensor::empty(ctx, "blur tmp", &[c, h, w], DType::F32)?;
+    let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, radius: (weights.len() / 2) as u32, ..Default::default() };
+    run(ctx, "blur_x", p, &[x, &tmp, &wt], c * h * w)?;
+    run(ctx, "blur_y", p, &[&tmp, out, &wt], c * h * w)
+}
+
+/// Optional [1,2,1]/4 orientation smoothing and per-pixel L2 normalisation with floor `eps`.
+pub fn orient_norm(ctx: &GpuContext, x: &Tensor, smooth: bool, eps: f32) -> GpuResult<Tensor> {
+    let (c, h, w) = chw("orient_norm", x)?;
+    let out = Tensor::empty(ctx, "orient_norm", &[c, h, w], DType::F32)?;
+    orient_norm_into(ctx, x, smooth, eps, &out)?;
+    Ok(out)
+}
+
+/// [`orient_norm`] into a caller's tensor of the input's shape.
+pub fn orient_norm_into(ctx: &GpuContext, x: &Tensor, smooth: bool, eps: f32, out: &Tensor) -> GpuResult<()> {
+    let (c, h, w) = chw("orient_norm", x)?;
+    check_out("orient_norm", out, &[c, h, w])?;
+    let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, flag: smooth as u32, eps, ..Default::default() };
+    run(ctx, "orient_norm", p, &[x, out], h * w)
+}
+
+/// Average pooling by `s`: `[C, H/s, W/s]` (floor).
+pub fn pool(ctx: &GpuContext, x: &Tensor, s: usize) -> GpuResult<Tensor> {
+    let (c, h, w) = chw("pool", x)?;
+    if s == 0 || h / s == 0 || w / s == 0 {
+        return Err(GpuError::Shape { op: "pool", message: format!("factor {s} does not fit a {w}x{h} map") });
+    }
+    let out = Tensor::empty(ctx, "pool", &[c, h / s, w / s], DType::F32)?;
+    pool_into(ctx, x, s, &out)?;
+    Ok(out)
+}
+
+/// [`pool`] into a caller's `[C, H/s, W/s]` tensor.
+pub fn pool_into(ctx: &GpuContext, x: &Tensor, s: usize, out: &Tensor) -> GpuResult<()> {
+    let (c, h, w) = chw("pool", x)?;
+    if s == 0 || h / s == 0 || w / s == 0 {
+        return Err(GpuError::Shape { op: "pool", message: format!("factor {s} does not fit a {w}x{h} map") });
+    }
+    check_out("pool", out, &[c, h / s, w / s])?;
+    let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, step: s as u32, ..Default::default() };
+    run(ctx, "pool", p, &[x, out], c * (h / s) * (w / s))
+}
+
+/// Neighbour stacking with radius `r` and dilation `d`: `[C·(2r+1)², H, W]`.
+pub fn stack(ctx: &GpuContext, x: &Tensor, r: usize, d: usize) -> GpuResult<Tensor> {
+    let (c, h, w) = chw("stack", x)?;
+    let k = 2 * r + 1;
+    let out = Tensor::empty(ctx, "stack", &[c * k * k, h, w], DType::F32)?;
+    stack_into(ctx, x, r, d, &out)?;
+    Ok(out)
+}
+
+/// [`stack`] into a caller's `[C·(2r+1)², H, W]` tensor.
+pub fn stack_into(ctx: &GpuContext, x: &Tensor, r: usize, d: usize, out: &Tensor) -> GpuResult<()> {
+    let (c, h, w) = chw("stack", x)?;
+    let k = 2 * r + 1;
+    check_out("stack", out, &[c * k * k, h, w])?;
+    let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, radius: r as u32, step: d as u32, ..Default::default() };
+    run(ctx, "stack", p, &[x, out], c * k * k * h * w)
+}
+
+/// Per-position normalisation over channels (optionally zero-mean first), floor `eps`.
+pub fn l2norm(ctx: &GpuContext, x: &Tensor, zero_mean: bool, eps: f32) -> GpuResult<Tensor> {
+    let (c, h, w) = chw("l2norm", x)?;
+    let out = Tensor::empty(ctx, "l2norm", &[c, h, w], DType::F32)?;
+    l2norm_into(ctx, x, zero_mean, eps, &out)?;
+    Ok(out)
+}
+
+/// [`l2norm`] into a caller's tensor of the input's shape.
+pub fn l2norm_into(ctx: &GpuContext, x: &Tensor, zero_mean: bool, eps: f32, out: &Tensor) -> GpuResult<()> {
+    let (c, h, w) = chw("l2norm", x)?;
+    check_out("l2norm", out, &[c, h, w])?;
+    let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, flag: zero_mean as u32, eps, ..Default::default() };
+    run(ctx, "l2norm", p, &[x, out], h * w)
+}
+
+/// Bilinear affine resample of a gray image `[H, W]` to `[2, oh, ow]`: plane 0 the values,
+/// plane 1 the validity mask (1 inside the source). `a` maps output pixel coordinates to
+/// source pixel coordinates (row-major 2×3, continuous, centres at +0.5).
+pub fn warp_affine(ctx: &GpuContext, img: &Tensor, a: &[f32; 6], ow: usize, oh: usize) -> GpuResult<Tensor> {
+    let (h, w) = match img.shape() {
+        [h, w] => (*h, *w),
+        s => return Err(GpuError::Shape { op: "warp_affine", message: format!("expected a gray image [H, W], got {s:?}") }),
+    };
+    check("warp_affine", img, &[h, w])?;
+    let out = Tensor::empty(ctx, "warp_affine", &[2, oh, ow], DType::F32)?;
+    warp_affine_into(ctx, img, a, &out)?;
+    Ok(out)
+}
+
+/// [`warp_affine`] into a caller's `[2, oh, ow]` tensor.
+pub fn warp_affine_into(ctx: &GpuContext, img: &Tensor, a: &[f32; 6], out: &Tensor) -> GpuResult<()> {
+    let (h, w) = match img.shape() {
+        [h, w] => (*h, *w),
+        s => return Err(GpuError::Shape { op: "warp_affine", message: format!("expected a gray image [H, W], got {s:?}") }),
+    };
+    check("warp_affine", img, &[h, w])?;
+    let (two, oh, ow) = chw("warp_affine", out)?;
+    if two != 2 {
+        return Err(GpuError::Shape { op: "warp_affine", message: format!("output must be [2, oh, ow], got {:?}", out.shape()) });
+    }
+    let aux = [a[0], a[1], a[2], a[3], a[4], a[5], w as f32, h as f32];
+    let at = Tensor::from_f32(ctx, "warp matrix", &[8], &aux)?;
+    let p = StructuralParams { w: w as u32, h: h as u32, step: ow as u32, flag: oh as u32, ..Default::default() };
+    run(ctx, "warp_affine", p, &[img, out, &at], ow * oh)
+}
+
+/// The CFOG chain at one scale (gradient bins, Gaussian σ, orientation smoothing, per-pixel
+/// L2 with floor eps): `[bins, H, W]`.
+pub fn cfog(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32, smooth_orient: bool, eps: f32) -> GpuResult<Tensor> {
+    let g = gradient_bins(ctx, img, bins)?;
+    let b = blur(ctx, &g, sigma)?;
+    orient_norm(ctx, &b, smooth_orient, eps)
+}

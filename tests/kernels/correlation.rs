@@ -1,0 +1,65 @@
+use scc_loc::cpu::correlation as cref;
+use scc_loc::gpu::correlation::{self, Along};
+use scc_loc::gpu::{DType, Tensor};
+
+use crate::common::{assert_close, ctx, rng, POISON};
+
+fn poisoned(shape: &[usize]) -> Tensor {
+    let t = Tensor::empty(ctx(), "out", shape, DType::F32).unwrap();
+    t.fill_u32(ctx(), POISON);
+    t
+}
+
+#[test]
+fn corr_all_and_best_match_cpu() {
+    let ctx = ctx();
+    let mut r = rng("corr_all");
+    // Not multiples of the 4x4 register tile or the 8x8 workgroup.
+    let (c, ha, wa, hb, wb) = (37usize, 13usize, 11usize, 9usize, 17usize);
+    let a = r.vec_f32(c * ha * wa, -1.0, 1.0);
+    let b = r.vec_f32(c * hb * wb, -1.0, 1.0);
+    let ta = Tensor::from_f32(ctx, "a", &[c, ha, wa], &a).unwrap();
+    let tb = Tensor::from_f32(ctx, "b", &[c, hb, wb], &b).unwrap();
+    let s = poisoned(&[ha * wa, hb * wb]);
+    correlation::corr_all_into(ctx, &ta, &tb, &s).unwrap();
+    let sw = cref::corr_all(&a, &b, c, ha * wa, hb * wb);
+    let got = s.to_f32(ctx).unwrap();
+    assert_close("corr_all", &got, &sw, 1e-5);
+
+    for (along, lines, len, ls, es, gw) in [(Along::Rows, ha * wa, hb * wb, hb * wb, 1, wb), (Along::Cols, hb * wb, ha * wa, 1, hb * wb, wa)] {
+        let o = poisoned(&[lines, 4]);
+        correlation::best_along_into(ctx, &s, along, gw, 1, 0.5, &o).unwrap();
+        // Reduce the GPU's own S so the comparison isolates this kernel.
+        let want = cref::best_along(&got, lines, len, ls, es, gw, 1, 0.5);
+        let want: Vec<f32> = want.iter().flat_map(|b| [b.arg as f32, b.best, b.second, b.mass]).collect();
+        assert_close("best_along", &o.to_f32(ctx).unwrap(), &want, 1e-5);
+    }
+}
+
+#[test]
+fn corr_local_matches_cpu() {
+    let ctx = ctx();
+    let mut r = rng("corr_local");
+    let (c, h1, w1, h2, w2, rad) = (11usize, 23usize, 19usize, 17usize, 29usize, 3usize);
+    let f1 = r.vec_f32(c * h1 * w1, -1.0, 1.0);
+    let f2 = r.vec_f32(c * h2 * w2, -1.0, 1.0);
+    let t1 = Tensor::from_f32(ctx, "f1", &[c, h1, w1], &f1).unwrap();
+    let t2 = Tensor::from_f32(ctx, "f2", &[c, h2, w2], &f2).unwrap();
+    // Points inside, near and beyond the borders (taps outside count as zero).
+    let pts: Vec<[f32; 4]> = (0..37)
+        .map(|_| [r.uniform_f32(-1.0, w1 as f32 + 1.0), r.uniform_f32(-1.0, h1 as f32 + 1.0), r.uniform_f32(-2.0, w2 as f32 + 2.0), r.uniform_f32(-2.0, h2 as f32 + 2.0)])
+        .collect();
+    let k = 2 * rad + 1;
+    let o = poisoned(&[pts.len(), k * k]);
+    correlation::corr_local_into(ctx, &t1, &t2, &pts, rad, &o).unwrap();
+    assert_close("corr_local", &o.to_f32(ctx).unwrap(), &cref::corr_local(&f1, h1, w1, &f2, h2, w2, c, &pts, rad), 1e-5);
+}
+
+#[test]
+fn channel_mismatch_is_an_error() {
+    let ctx = ctx();
+    let a = Tensor::from_f32(ctx, "a", &[2, 2, 2], &[0.0; 8]).unwrap();
+    let b = Tensor::from_f32(ctx, "b", &[3, 2, 2], &[0.0; 12]).unwrap();
+    let e = correlation::corr_all(ctx, &a, &b).unwrap_err().to_string();
+    assert!(e.contains("A has 2, B has 3"), "{e}");
+}

@@ -1,0 +1,92 @@
+use scc_loc::cpu::structural as cref;
+use scc_loc::gpu::{structural, DType, Tensor};
+
+use crate::common::{assert_close, ctx, rng, POISON};
+
+fn poisoned(shape: &[usize]) -> Tensor {
+    let t = Tensor::empty(ctx(), "out", shape, DType::F32).unwrap();
+    t.fill_u32(ctx(), POISON);
+    t
+}
+
+#[test]
+fn cfog_chain_matches_cpu() {
+    let ctx = ctx();
+    let mut r = rng("structural");
+    // Odd sizes: not multiples of the workgroup or the pool factor.
+    let (w, h, bins) = (67usize, 45usize, 9usize);
+    let img = r.vec_f32(w * h, 0.0, 1.0);
+    let ti = Tensor::from_f32(ctx, "img", &[h, w], &img).unwrap();
+
+    let g = poisoned(&[bins, h, w]);
+    structural::gradient_bins_into(ctx, &ti, &g).unwrap();
+    let gw = cref::gradient_bins(&img, w, h, bins);
+    assert_close("gradient_bins", &g.to_f32(ctx).unwrap(), &gw, 1e-5);
+
+    let sigma = 1.7;
+    let b = poisoned(&[bins, h, w]);
+    structural::blur_into(ctx, &g, sigma, &b).unwrap();
+    let bw = cref::blur(&gw, bins, h, w, &cref::gaussian_weights(sigma));
+    assert_close("blur", &b.to_f32(ctx).unwrap(), &bw, 1e-5);
+
+    for smooth in [false, true] {
+        let o = poisoned(&[bins, h, w]);
+        structural::orient_norm_into(ctx, &b, smooth, 0.02, &o).unwrap();
+        assert_close("orient_norm", &o.to_f32(ctx).unwrap(), &cref::orient_norm(&bw, bins, h, w, smooth, 0.02), 1e-5);
+    }
+
+    let full = structural::cfog(ctx, &ti, bins, sigma, true, 0.02).unwrap().to_f32(ctx).unwrap();
+    assert_close("cfog", &full, &cref::cfog(&img, w, h, bins, sigma, true, 0.02), 1e-5);
+}
+
+#[test]
+fn pool_stack_l2norm_match_cpu() {
+    let ctx = ctx();
+    let mut r = rng("structural pool");
+    let (c, h, w) = (5usize, 29usize, 38usize);
+    let x = r.vec_f32(c * h * w, -1.0, 1.0);
+    let tx = Tensor::from_f32(ctx, "x", &[c, h, w], &x).unwrap();
+    let s = 3;
+    let o = poisoned(&[c, h / s, w / s]);
+    structural::pool_into(ctx, &tx, s, &o).unwrap();
+    assert_close("pool", &o.to_f32(ctx).unwrap(), &cref::pool(&x, c, h, w, s), 1e-5);
+
+    let (rad, dil) = (1, 2);
+    let o = poisoned(&[c * 9, h, w]);
+    structural::stack_into(ctx, &tx, rad, dil, &o).unwrap();
+    assert_close("stack", &o.to_f32(ctx).unwrap(), &cref::stack(&x, c, h, w, rad, dil), 0.0);
+
+    for zm in [false, true] {
+        let o = poisoned(&[c, h, w]);
+        structural::l2norm_into(ctx, &tx, zm, 0.01, &o).unwrap();
+        assert_close("l2norm", &o.to_f32(ctx).unwrap(), &cref::l2norm(&x, c, h, w, zm, 0.01), 1e-5);
+    }
+}
+
+#[test]
+fn warp_affine_matches_cpu() {
+    let ctx = ctx();
+    let mut r = rng("structural warp");
+    let (sw, sh) = (53usize, 41usize);
+    let img = r.vec_f32(sw * sh, 0.0, 1.0);
+    let ti = Tensor::from_f32(ctx, "img", &[sh, sw], &img).unwrap();
+    let ang = r.uniform_f32(-0.5, 0.5);
+    let sc = r.uniform_f32(0.8, 1.25);
+    let a = [sc * ang.cos(), -sc * ang.sin(), 7.3, sc * ang.sin(), sc * ang.cos(), -3.1];
+    let (ow, oh) = (47usize, 39usize);
+    let o = poisoned(&[2, oh, ow]);
+    structural::warp_affine_into(ctx, &ti, &a, &o).unwrap();
+    let (v, m) = cref::warp_affine(&img, sw, sh, &a, ow, oh);
+    let want: Vec<f32> = v.into_iter().chain(m).collect();
+    assert_close("warp_affine", &o.to_f32(ctx).unwrap(), &want, 1e-4);
+}
+
+#[test]
+fn wrong_shapes_are_errors() {
+    let ctx = ctx();
+    let x = Tensor::from_f32(ctx, "x", &[2, 3, 4], &[0.0; 24]).unwrap();
+    let e = structural::gradient_bins(ctx, &x, 9).unwrap_err().to_string();
+    assert!(e.contains("gray image"), "{e}");
+    let e = structural::pool(ctx, &x, 5).unwrap_err().to_string();
+    assert!(e.contains("factor 5"), "{e}");
+}
