@@ -12,3 +12,13 @@ pub struct Match {
     /// Matcher confidence in [0, 1].
     pub confidence: f32,
 }
+
+pub mod dense;
+pub mod features;
+pub mod image;
+pub mod sampling;
+
+pub use dense::{Confidence, DenseCorrelationMatcher, DenseParams, MatchError, Matcher};
+pub use features::{FeatureMap, MatchInput};
+pub mod mmim;
+pub mod register;

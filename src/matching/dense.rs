@@ -1,0 +1,164 @@
+//! The dense correlation matcher: all-pairs correlation of coarse feature maps on the GPU,
+//! mutual nearest neighbours with a confidence, sub-pixel refinement by local correlation on
+//! finer features, and spatially balanced sampling of a configurable number of matches
+//! (RoMa-like output). Any [`MatchInput`] feeds it: structural features or DINOv2 patch tokens.
+
+use crate::gpu::correlation::{self, Along};
+use crate::gpu::{GpuContext, GpuError};
+
+use super::features::MatchInput;
+use super::sampling::balanced_sample;
+use super::Match;
+
+/// Errors of a matcher.
+#[derive(Debug, thiserror::Error)]
+pub enum MatchError {
+    /// A GPU operation failed.
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
+    /// The two inputs cannot be matched together.
+    #[error("matcher input mismatch: {0}")]
+    Input(String),
+}
+
+/// A dense matcher: two images' features in, correspondences out. `query` positions of each
+/// [`Match`] are pixels of the first input's image, `map` positions of the second's
+/// (continuous, pixel centres at +0.5).
+pub trait Matcher {
+    /// Short name for reports.
+    fn name(&self) -> &str;
+    /// Matches `query` against `map`.
+    fn match_pair(&self, ctx: &GpuContext, query: &MatchInput, map: &MatchInput) -> Result<Vec<Match>, MatchError>;
+}
+
+/// How a mutual nearest neighbour's confidence is computed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Confidence {
+    /// Product of the row and column softmax probabilities of the pair (temperature `tau`).
+    Softmax,
+    /// `1 − second/best` of the row and the column (Lowe-style margin), the smaller of the two;
+    /// the second best is taken outside the best's 3×3 cell neighbourhood.
+    Margin,
+}
+
+/// Parameters of [`DenseCorrelationMatcher`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct DenseParams {
+    /// Confidence measure.
+    pub confidence: Confidence,
+    /// Softmax temperature on correlations of unit descriptors (RoMa/LoFTR-style dual softmax
+    /// uses 0.1 on normalised features).
+    pub tau: f32,
+    /// Exclusion radius (cells) around the best when looking for the second best.
+    pub exclusion: usize,
+    /// Matches whose confidence is below this are dropped.
+    pub min_confidence: f32,
+    /// Matches whose coarse correlation is below this are dropped.
+    pub min_score: f32,
+    /// Local-correlation search radius on the fine map, fine cells.
+    pub refine_radius: usize,
+    /// Number of matches returned (RoMa samples 3000 in SCC-Loc's code; design.md §7).
+    pub count: usize,
+    /// Grid for spatially balanced sampling, cells per side over the query image.
+    pub balance_grid: usize,
+}
+
+impl Default for DenseParams {
+    fn default() -> Self {
+        Self {
+            confidence: Confidence::Margin,
+            tau: 0.1,
+            exclusion: 1,
+            min_confidence: 0.0,
+            min_score: 0.0,
+            refine_radius: 4,
+            count: 3000,
+            balance_grid: 8,
+        }
+    }
+}
+
+/// The dense correlation matcher (see the module docs).
+#[derive(Clone, Debug, Default)]
+pub struct DenseCorrelationMatcher {
+    /// Parameters.
+    pub params: DenseParams,
+}
+
+/// Sub-pixel offset of a peak from its two neighbours by a parabola through the three values,
+/// clamped to ±0.5 (the peak cell stays the peak).
+pub fn parabolic_offset(left: f32, centre: f32, right: f32) -> f32 {
+    let d = left - 2.0 * centre + right;
+    if d < 0.0 {
+        (0.5 * (left - right) / d).clamp(-0.5, 0.5)
+    } else {
+        0.0
+    }
+}
+
+impl Matcher for DenseCorrelationMatcher {
+    fn name(&self) -> &str {
+        "dense-correlation"
+    }
+
+    fn match_pair(&self, ctx: &GpuContext, query: &MatchInput, map: &MatchInput) -> Result<Vec<Match>, MatchError> {
+        let p = &self.params;
+        let (qc, mc) = (&query.coarse, &map.coarse);
+        if qc.features.shape()[0] != mc.features.shape()[0] {
+            return Err(MatchError::Input(format!("coarse channels differ: query {:?}, map {:?}", qc.features.shape(), mc.features.shape())));
+        }
+        let (qw, _) = qc.grid();
+        let (mw, _) = mc.grid();
+        let s = correlation::corr_all(ctx, &qc.features, &mc.features)?;
+        let rows = correlation::best_along(ctx, &s, Along::Rows, mw, p.exclusion, p.tau)?.to_f32(ctx)?;
+        let cols = correlation::best_along(ctx, &s, Along::Cols, qw, p.exclusion, p.tau)?.to_f32(ctx)?;
+        drop(s);
+        let nq = rows.len() / 4;
+        let mut coarse: Vec<(usize, usize, f32)> = Vec::new();
+        for i in 0..nq {
+            let j = rows[4 * i] as usize;
+            let best = rows[4 * i + 1];
+            if cols[4 * j] as usize != i || best < p.min_score || best <= 0.0 {
+                continue;
+            }
+            let conf = match p.confidence {
+                Confidence::Softmax => (1.0 / rows[4 * i + 3]) * (1.0 / cols[4 * j + 3]),
+                Confidence::Margin => {
+                    let mr = 1.0 - rows[4 * i + 2].max(0.0) / best;
+                    let mcol = 1.0 - cols[4 * j + 2].max(0.0) / best;
+                    mr.min(mcol).max(0.0)
+                }
+            };
+            if conf >= p.min_confidence {
+                coarse.push((i, j, conf));
+            }
+        }
+        let mut matches: Vec<Match> = coarse
+            .iter()
+            .map(|&(i, j, conf)| Match { query: qc.cell_centre(i), map: mc.cell_centre(j), confidence: conf })
+            .collect();
+        if let (Some(qf), Some(mf)) = (&query.fine, &map.fine) {
+            if !matches.is_empty() {
+                let pts: Vec<[f32; 4]> = matches
+                    .iter()
+                    .map(|m| [m.query[0] / qf.stride[0], m.query[1] / qf.stride[1], m.map[0] / mf.stride[0], m.map[1] / mf.stride[1]])
+                    .collect();
+                let r = p.refine_radius;
+                let k = 2 * r + 1;
+                let lc = correlation::corr_local(ctx, &qf.features, &mf.features, &pts, r)?.to_f32(ctx)?;
+                for (n, m) in matches.iter_mut().enumerate() {
+                    let win = &lc[n * k * k..(n + 1) * k * k];
+                    let (arg, _) = win.iter().enumerate().fold((0, f32::MIN), |b, (o, &v)| if v > b.1 { (o, v) } else { b });
+                    let (ax, ay) = (arg % k, arg / k);
+                    let at = |x: usize, y: usize| win[y * k + x];
+                    let ox = if ax > 0 && ax + 1 < k { parabolic_offset(at(ax - 1, ay), at(ax, ay), at(ax + 1, ay)) } else { 0.0 };
+                    let oy = if ay > 0 && ay + 1 < k { parabolic_offset(at(ax, ay - 1), at(ax, ay), at(ax, ay + 1)) } else { 0.0 };
+                    let dx = ax as f32 - r as f32 + ox;
+                    let dy = ay as f32 - r as f32 + oy;
+                    m.map = [(pts[n][2] + dx) * mf.stride[0], (pts[n][3] + dy) * mf.stride[1]];
+                }
+            }
+        }
+        Ok(balanced_sample(&matches, query.image_size, p.balance_grid, p.count))
+    }
+}
