@@ -9,6 +9,10 @@
 //   corr_local  local correlation: for point n with positions p1 in map 1 and p2 in map 2
 //               (feature-map pixel coordinates, centres at +0.5), out[n, (dy+r)(2r+1) + dx+r]
 //               = sum_c F1(p1)_c F2(p2 + (dx, dy))_c, bilinear taps, zero outside.
+//   corr_patch  template matching: the zero-normalised cross-correlation (ZNCC) over a
+//               (2P+1)^2 template of taps spaced `patch_step` cells and all channels, between
+//               F1 around p1 (bilinear) and F2 around round(p2) + (dx, dy) (cell centres), for
+//               every offset of the (2r+1)^2 window; taps outside map 2 are left out of both.
 
 struct Params {
     c: u32,       // channels
@@ -22,7 +26,10 @@ struct Params {
     line_stride: u32, // best_along: offset between consecutive lines
     elem_stride: u32, // best_along: offset between consecutive elements of a line
     tau: f32,     // best_along: softmax temperature
-    _pad: u32,
+    tpl_radius: u32, // corr_patch: template radius P (taps)
+    tpl_step: u32, // corr_patch: spacing of template taps (cells)
+    _pad0: u32,
+    _pad1: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -156,4 +163,85 @@ fn corr_local(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
         acc = acc + tap1(c, x1, y1) * tap2(c, x2, y2);
     }
     out[i] = acc;
+}
+
+// Integer-cell read of map 2 (callers check bounds).
+fn at2(c: u32, x: i32, y: i32) -> f32 {
+    return b[(c * p.h2 + u32(y)) * p.w2 + u32(x)];
+}
+
+// Query templates for corr_patch: out[(n (2P+1)^2 + t) C + c] = F1_c(p1 + t step), bilinear
+// (F1 in `a`, `b` unused). Gathered once per point instead of once per offset.
+@compute @workgroup_size(64)
+fn template_gather(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    _ = b[0];
+    let kt = 2u * p.tpl_radius + 1u;
+    let nt = kt * kt;
+    let i = gid.x + gid.y * nwg.x * 64u;
+    if (i >= p.na * nt) { return; }
+    let n = i / nt;
+    let t = i % nt;
+    let tx = f32(i32(t % kt) - i32(p.tpl_radius)) * f32(p.tpl_step);
+    let ty = f32(i32(t / kt) - i32(p.tpl_radius)) * f32(p.tpl_step);
+    let x1 = pts[n * 4u] + tx;
+    let y1 = pts[n * 4u + 1u] + ty;
+    for (var c = 0u; c < p.c; c = c + 1u) {
+        out[i * p.c + c] = tap1(c, x1, y1);
+    }
+}
+
+// `a` holds the gathered templates [N, (2P+1)^2, C]; `b` is map 2.
+@compute @workgroup_size(64)
+fn corr_patch(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let k = 2u * p.r + 1u;
+    let kk = k * k;
+    let i = gid.x + gid.y * nwg.x * 64u;
+    if (i >= p.na * kk) { return; }
+    let n = i / kk;
+    let o = i % kk;
+    let dx = i32(o % k) - i32(p.r);
+    let dy = i32(o / k) - i32(p.r);
+    // Map-2 centre snapped to the containing cell (its centre is at +0.5).
+    let cx = i32(floor(pts[n * 4u + 2u])) + dx;
+    let cy = i32(floor(pts[n * 4u + 3u])) + dy;
+    let pr = i32(p.tpl_radius);
+    let st = i32(p.tpl_step);
+    let kt = 2 * pr + 1;
+    let tbase = n * u32(kt * kt) * p.c;
+    let plane = p.w2 * p.h2;
+    var sx = 0.0;
+    var sy = 0.0;
+    var sxx = 0.0;
+    var syy = 0.0;
+    var sxy = 0.0;
+    var cnt = 0.0;
+    for (var ty = -pr; ty <= pr; ty = ty + 1) {
+        let yy = cy + ty * st;
+        if (yy < 0 || yy >= i32(p.h2)) { continue; }
+        for (var tx = -pr; tx <= pr; tx = tx + 1) {
+            let xx = cx + tx * st;
+            if (xx < 0 || xx >= i32(p.w2)) { continue; }
+            let t = u32((ty + pr) * kt + tx + pr);
+            let q = tbase + t * p.c;
+            let m = u32(yy) * p.w2 + u32(xx);
+            for (var c = 0u; c < p.c; c = c + 1u) {
+                let u = a[q + c];
+                let v = b[c * plane + m];
+                sx = sx + u;
+                sy = sy + v;
+                sxx = sxx + u * u;
+                syy = syy + v * v;
+                sxy = sxy + u * v;
+            }
+            cnt = cnt + f32(p.c);
+        }
+    }
+    var z = 0.0;
+    if (cnt > 0.0) {
+        let vx = sxx - sx * sx / cnt;
+        let vy = syy - sy * sy / cnt;
+        let d = sqrt(max(vx * vy, 0.0));
+        if (d > 1e-12) { z = (sxy - sx * sy / cnt) / d; }
+    }
+    out[i] = z;
 }

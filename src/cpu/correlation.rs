@@ -95,3 +95,51 @@ pub fn corr_local(f1: &[f32], h1: usize, w1: usize, f2: &[f32], h2: usize, w2: u
     }
     out
 }
+
+/// Template matching by ZNCC (see `gpu::correlation::corr_patch`): for point n and offset
+/// (dx, dy), the zero-normalised cross-correlation over channels and the (2P+1)² taps
+/// `(tx, ty)·step` of F1 at `(x1, y1) + t` (bilinear) and F2 at cell
+/// `(⌊x2⌋ + dx, ⌊y2⌋ + dy) + t`, taps outside F2 dropped; 0 when either side is constant.
+#[allow(clippy::too_many_arguments)]
+pub fn corr_patch(f1: &[f32], h1: usize, w1: usize, f2: &[f32], h2: usize, w2: usize, c: usize, pts: &[[f32; 4]], r: usize, patch: usize, step: usize) -> Vec<f32> {
+    let k = 2 * r + 1;
+    let mut out = vec![0.0f32; pts.len() * k * k];
+    let (pr, st) = (patch as i64, step as i64);
+    for (n, p) in pts.iter().enumerate() {
+        for o in 0..k * k {
+            let dx = (o % k) as i64 - r as i64;
+            let dy = (o / k) as i64 - r as i64;
+            let (cx, cy) = (p[2].floor() as i64 + dx, p[3].floor() as i64 + dy);
+            let (mut sx, mut sy, mut sxx, mut syy, mut sxy, mut cnt) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+            for ty in -pr..=pr {
+                let yy = cy + ty * st;
+                if yy < 0 || yy >= h2 as i64 {
+                    continue;
+                }
+                for tx in -pr..=pr {
+                    let xx = cx + tx * st;
+                    if xx < 0 || xx >= w2 as i64 {
+                        continue;
+                    }
+                    for ch in 0..c {
+                        let u = tap(f1, h1, w1, ch, p[0] + (tx * st) as f32, p[1] + (ty * st) as f32) as f64;
+                        let v = f2[(ch * h2 + yy as usize) * w2 + xx as usize] as f64;
+                        sx += u;
+                        sy += v;
+                        sxx += u * u;
+                        syy += v * v;
+                        sxy += u * v;
+                    }
+                    cnt += c as f64;
+                }
+            }
+            if cnt > 0.0 {
+                let d = ((sxx - sx * sx / cnt) * (syy - sy * sy / cnt)).max(0.0).sqrt();
+                if d > 1e-12 {
+                    out[n * k * k + o] = ((sxy - sx * sy / cnt) / d) as f32;
+                }
+            }
+        }
+    }
+    out
+}

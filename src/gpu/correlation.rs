@@ -33,8 +33,14 @@ pub struct CorrelationParams {
     pub elem_stride: u32,
     /// Softmax temperature.
     pub tau: f32,
-    /// Padding to 48 bytes.
-    pub _pad: u32,
+    /// Template radius P (taps) of `corr_patch`.
+    pub patch: u32,
+    /// Template tap spacing (cells) of `corr_patch`.
+    pub patch_step: u32,
+    /// Padding to 64 bytes.
+    pub _pad0: u32,
+    /// Padding.
+    pub _pad1: u32,
 }
 
 fn chw(op: &'static str, t: &Tensor) -> GpuResult<(usize, usize, usize)> {
@@ -167,4 +173,56 @@ pub fn corr_local_into(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 
     };
     let groups = groups_2d(groups_for(pts.len() * k * k, 64), ctx.limits().max_compute_workgroups_per_dimension);
     ctx.dispatch(&Kernel::new("correlation", "corr_local"), bytemuck::bytes_of(&p), &[f1.buffer(), f2.buffer(), out.buffer(), pt.buffer()], groups)
+}
+
+/// Template matching by ZNCC: for point n, the (2P+1)² template of `f1` around
+/// `pts[n].0..2` (taps `step` cells apart, bilinear) against `f2` around the cell containing
+/// `pts[n].2..4` shifted by each integer offset of the (2r+1)² window (taps at cell centres;
+/// taps falling outside `f2` are dropped from both sides). Output `[N, (2r+1)²]` in [−1, 1],
+/// offsets row-major (dy outer). See [`crate::cpu::correlation::corr_patch`].
+pub fn corr_patch(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 4]], r: usize, patch: usize, step: usize) -> GpuResult<Tensor> {
+    let k = 2 * r + 1;
+    let out = Tensor::empty(ctx, "corr_patch", &[pts.len(), k * k], DType::F32)?;
+    corr_patch_into(ctx, f1, f2, pts, r, patch, step, &out)?;
+    Ok(out)
+}
+
+/// [`corr_patch`] into a caller's `[N, (2r+1)²]` tensor.
+#[allow(clippy::too_many_arguments)]
+pub fn corr_patch_into(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 4]], r: usize, patch: usize, step: usize, out: &Tensor) -> GpuResult<()> {
+    let (c1, h1, w1) = chw("corr_patch", f1)?;
+    let (c2, h2, w2) = chw("corr_patch", f2)?;
+    if c1 != c2 {
+        return Err(GpuError::Shape { op: "corr_patch", message: format!("channel counts differ: map 1 has {c1}, map 2 has {c2}") });
+    }
+    if step == 0 {
+        return Err(GpuError::Shape { op: "corr_patch", message: "template tap spacing must be >= 1".into() });
+    }
+    let k = 2 * r + 1;
+    check_out("corr_patch", out, &[pts.len(), k * k])?;
+    if pts.is_empty() {
+        return Ok(());
+    }
+    let flat: Vec<f32> = pts.iter().flatten().copied().collect();
+    let pt = Tensor::from_f32(ctx, "corr_patch points", &[pts.len(), 4], &flat)?;
+    let p = CorrelationParams {
+        c: c1 as u32,
+        na: pts.len() as u32,
+        w1: w1 as u32,
+        h1: h1 as u32,
+        w2: w2 as u32,
+        h2: h2 as u32,
+        r: r as u32,
+        patch: patch as u32,
+        patch_step: step as u32,
+        ..Default::default()
+    };
+    let kt = 2 * patch + 1;
+    let tpl = Tensor::empty(ctx, "corr_patch templates", &[pts.len(), kt * kt, c1], DType::F32)?;
+    let lim = ctx.limits().max_compute_workgroups_per_dimension;
+    let mut b = ctx.batch();
+    b.dispatch(&Kernel::new("correlation", "template_gather"), bytemuck::bytes_of(&p), &[f1.buffer(), f2.buffer(), tpl.buffer(), pt.buffer()], groups_2d(groups_for(pts.len() * kt * kt, 64), lim))?;
+    b.dispatch(&Kernel::new("correlation", "corr_patch"), bytemuck::bytes_of(&p), &[tpl.buffer(), f2.buffer(), out.buffer(), pt.buffer()], groups_2d(groups_for(pts.len() * k * k, 64), lim))?;
+    b.submit();
+    Ok(())
 }

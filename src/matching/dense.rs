@@ -55,8 +55,18 @@ pub struct DenseParams {
     pub min_confidence: f32,
     /// Matches whose coarse correlation is below this are dropped.
     pub min_score: f32,
-    /// Local-correlation search radius on the fine map, fine cells.
-    pub refine_radius: usize,
+    /// Extra search radius of each refinement level, cells of that level, beyond half the
+    /// previous level's stride (the position uncertainty it hands down).
+    pub refine_margin: usize,
+    /// Half-size of the refinement template, image pixels (CFOG registration matches
+    /// templates of tens of pixels: single cells are not distinctive across modalities).
+    pub template_px: f32,
+    /// Template taps from the centre to the edge along each axis (tap spacing adapts to the
+    /// level's stride so every level covers the same image area).
+    pub template_taps: usize,
+    /// Each coarse match seeds `densify²` query points spread over its query cell, all
+    /// refined independently (more, and better spread, matches than coarse cells).
+    pub densify: usize,
     /// Number of matches returned (RoMa samples 3000 in SCC-Loc's code; design.md §7).
     pub count: usize,
     /// Grid for spatially balanced sampling, cells per side over the query image.
@@ -71,7 +81,10 @@ impl Default for DenseParams {
             exclusion: 1,
             min_confidence: 0.0,
             min_score: 0.0,
-            refine_radius: 4,
+            refine_margin: 2,
+            template_px: 24.0,
+            template_taps: 4,
+            densify: 1,
             count: 3000,
             balance_grid: 8,
         }
@@ -94,6 +107,30 @@ pub fn parabolic_offset(left: f32, centre: f32, right: f32) -> f32 {
     } else {
         0.0
     }
+}
+
+/// Moves every match's map position to the sub-pixel peak of the template ZNCC between the
+/// query features around its query position and the map features in a (2r+1)² window.
+fn refine_level(ctx: &GpuContext, qf: &super::FeatureMap, mf: &super::FeatureMap, r: usize, patch: usize, step: usize, matches: &mut [Match]) -> Result<(), MatchError> {
+    let pts: Vec<[f32; 4]> = matches
+        .iter()
+        .map(|m| [m.query[0] / qf.stride[0], m.query[1] / qf.stride[1], m.map[0] / mf.stride[0], m.map[1] / mf.stride[1]])
+        .collect();
+    let k = 2 * r + 1;
+    let lc = correlation::corr_patch(ctx, &qf.features, &mf.features, &pts, r, patch, step)?.to_f32(ctx)?;
+    for (n, m) in matches.iter_mut().enumerate() {
+        let win = &lc[n * k * k..(n + 1) * k * k];
+        let (arg, _) = win.iter().enumerate().fold((0, f32::MIN), |b, (o, &v)| if v > b.1 { (o, v) } else { b });
+        let (ax, ay) = (arg % k, arg / k);
+        let at = |x: usize, y: usize| win[y * k + x];
+        let ox = if ax > 0 && ax + 1 < k { parabolic_offset(at(ax - 1, ay), at(ax, ay), at(ax + 1, ay)) } else { 0.0 };
+        let oy = if ay > 0 && ay + 1 < k { parabolic_offset(at(ax, ay - 1), at(ax, ay), at(ax, ay + 1)) } else { 0.0 };
+        let dx = ax as f32 - r as f32 + ox;
+        let dy = ay as f32 - r as f32 + oy;
+        // corr_patch searches around the centre of the cell containing the prediction.
+        m.map = [(pts[n][2].floor() + 0.5 + dx) * mf.stride[0], (pts[n][3].floor() + 0.5 + dy) * mf.stride[1]];
+    }
+    Ok(())
 }
 
 impl Matcher for DenseCorrelationMatcher {
@@ -133,31 +170,31 @@ impl Matcher for DenseCorrelationMatcher {
                 coarse.push((i, j, conf));
             }
         }
-        let mut matches: Vec<Match> = coarse
-            .iter()
-            .map(|&(i, j, conf)| Match { query: qc.cell_centre(i), map: mc.cell_centre(j), confidence: conf })
-            .collect();
-        if let (Some(qf), Some(mf)) = (&query.fine, &map.fine) {
-            if !matches.is_empty() {
-                let pts: Vec<[f32; 4]> = matches
-                    .iter()
-                    .map(|m| [m.query[0] / qf.stride[0], m.query[1] / qf.stride[1], m.map[0] / mf.stride[0], m.map[1] / mf.stride[1]])
-                    .collect();
-                let r = p.refine_radius;
-                let k = 2 * r + 1;
-                let lc = correlation::corr_local(ctx, &qf.features, &mf.features, &pts, r)?.to_f32(ctx)?;
-                for (n, m) in matches.iter_mut().enumerate() {
-                    let win = &lc[n * k * k..(n + 1) * k * k];
-                    let (arg, _) = win.iter().enumerate().fold((0, f32::MIN), |b, (o, &v)| if v > b.1 { (o, v) } else { b });
-                    let (ax, ay) = (arg % k, arg / k);
-                    let at = |x: usize, y: usize| win[y * k + x];
-                    let ox = if ax > 0 && ax + 1 < k { parabolic_offset(at(ax - 1, ay), at(ax, ay), at(ax + 1, ay)) } else { 0.0 };
-                    let oy = if ay > 0 && ay + 1 < k { parabolic_offset(at(ax, ay - 1), at(ax, ay), at(ax, ay + 1)) } else { 0.0 };
-                    let dx = ax as f32 - r as f32 + ox;
-                    let dy = ay as f32 - r as f32 + oy;
-                    m.map = [(pts[n][2] + dx) * mf.stride[0], (pts[n][3] + dy) * mf.stride[1]];
-                }
+        let d = p.densify.max(1);
+        let mut matches: Vec<Match> = Vec::with_capacity(coarse.len() * d * d);
+        for &(i, j, conf) in &coarse {
+            let (q, m) = (qc.cell_centre(i), mc.cell_centre(j));
+            for a in 0..d * d {
+                let ox = ((a % d) as f32 + 0.5) / d as f32 - 0.5;
+                let oy = ((a / d) as f32 + 0.5) / d as f32 - 0.5;
+                let (dx, dy) = (ox * qc.stride[0], oy * qc.stride[1]);
+                matches.push(Match { query: [q[0] + dx, q[1] + dy], map: [m[0] + dx, m[1] + dy], confidence: conf });
             }
+        }
+        if query.refine.len() != map.refine.len() {
+            return Err(MatchError::Input(format!("refinement levels differ: query {}, map {}", query.refine.len(), map.refine.len())));
+        }
+        let mut prev_stride = mc.stride[0].max(mc.stride[1]);
+        for (qf, mf) in query.refine.iter().zip(&map.refine) {
+            if matches.is_empty() {
+                break;
+            }
+            let stride = mf.stride[0].max(mf.stride[1]);
+            let r = (0.5 * prev_stride / stride).ceil() as usize + p.refine_margin;
+            let cells = (p.template_px / stride).round().max(1.0) as usize;
+            let step = cells.div_ceil(p.template_taps.max(1)).max(1);
+            refine_level(ctx, qf, mf, r, cells / step, step, &mut matches)?;
+            prev_stride = stride;
         }
         Ok(balanced_sample(&matches, query.image_size, p.balance_grid, p.count))
     }

@@ -28,25 +28,25 @@ impl FeatureMap {
     }
 }
 
-/// What a matcher receives for one image: a coarse map for all-pairs correlation, an optional
-/// finer map for sub-pixel refinement, and the image size in pixels.
+/// What a matcher receives for one image: a coarse map for all-pairs correlation, finer maps
+/// for hierarchical local-correlation refinement (coarse to fine), and the image size.
 #[derive(Clone, Debug)]
 pub struct MatchInput {
-    /// Coarse features (e.g. stride 8 structural descriptors, or DINOv2 patch tokens).
+    /// Coarse features (e.g. stride 16 structural descriptors, or DINOv2 patch tokens).
     pub coarse: FeatureMap,
-    /// Finer features for local-correlation refinement; `None` keeps coarse cell centres.
-    pub fine: Option<FeatureMap>,
+    /// Finer features, decreasing stride; empty keeps coarse cell centres.
+    pub refine: Vec<FeatureMap>,
     /// Image (width, height), pixels.
     pub image_size: [usize; 2],
 }
 
-/// One level of descriptors: orientation channels pooled by `pool`, neighbours stacked with
-/// radius `stack_radius` and dilation `stack_dilation` (in pooled cells), then zero-mean and
-/// L2-normalised per cell, which makes the correlation of two cells a Pearson correlation of
-/// their oriented-gradient patterns.
+/// The coarse (all-pairs) level: channels pooled to `pool` image pixels per cell, neighbours
+/// stacked with radius `stack_radius` and dilation `stack_dilation` (cells), then zero-mean
+/// and L2-normalised per cell, which makes the correlation of two cells the Pearson
+/// correlation of their oriented-gradient patterns over the stacked neighbourhood.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LevelParams {
-    /// Pooling factor (image pixels per cell).
+    /// Pooling factor (image pixels per cell); a multiple of the base stride.
     pub pool: usize,
     /// Neighbour-stack radius (cells); 0 keeps one cell.
     pub stack_radius: usize,
@@ -59,29 +59,34 @@ pub struct LevelParams {
 pub struct StructuralParams {
     /// Orientation bins over 0–180° (design.md §11 prototype: 9).
     pub bins: usize,
+    /// The orientation channels are pooled to this stride (image pixels) before smoothing:
+    /// the finest level, and 4× fewer pixels for every later kernel.
+    pub base_stride: usize,
     /// Gaussian σ of the spatial channel smoothing, image pixels, one CFOG scale per entry;
     /// the scales' channels are concatenated (multi-scale descriptor).
     pub sigmas: Vec<f32>,
     /// [1,2,1]/4 smoothing across orientation (CFOG's third-dimension smoothing).
     pub smooth_orientation: bool,
-    /// Per-pixel normalisation floor (gradient units of the standardised image): pixels with a
+    /// Per-pixel normalisation floor (gradient units of the standardised image): cells with a
     /// channel norm well below it (flat areas) are muted rather than amplified to unit norm.
     pub eps: f32,
     /// Coarse level (all-pairs correlation).
     pub coarse: LevelParams,
-    /// Fine level (refinement by local correlation).
-    pub fine: LevelParams,
+    /// Strides (image pixels, multiples of `base_stride`, decreasing) of the refinement
+    /// levels: the per-pixel-normalised channels pooled, matched by template ZNCC.
+    pub refine_strides: Vec<usize>,
 }
 
 impl Default for StructuralParams {
     fn default() -> Self {
         Self {
             bins: 9,
+            base_stride: 2,
             sigmas: vec![2.0],
             smooth_orientation: true,
             eps: 0.05,
-            coarse: LevelParams { pool: 8, stack_radius: 2, stack_dilation: 1 },
-            fine: LevelParams { pool: 2, stack_radius: 2, stack_dilation: 2 },
+            coarse: LevelParams { pool: 16, stack_radius: 1, stack_dilation: 1 },
+            refine_strides: vec![4, 2],
         }
     }
 }
@@ -89,11 +94,8 @@ impl Default for StructuralParams {
 /// Floor of the final per-cell normalisation (descriptor units); only guards 0/0.
 const DESCRIPTOR_EPS: f32 = 1e-6;
 
-fn level(ctx: &GpuContext, chans: &Tensor, lp: &LevelParams) -> GpuResult<FeatureMap> {
-    let pooled = if lp.pool > 1 { structural::pool(ctx, chans, lp.pool)? } else { chans.clone() };
-    let stacked = if lp.stack_radius > 0 { structural::stack(ctx, &pooled, lp.stack_radius, lp.stack_dilation)? } else { pooled };
-    let features = structural::l2norm(ctx, &stacked, true, DESCRIPTOR_EPS)?;
-    Ok(FeatureMap { features, stride: [lp.pool as f32, lp.pool as f32] })
+fn pooled(ctx: &GpuContext, chans: &Tensor, factor: usize) -> GpuResult<Tensor> {
+    if factor > 1 { structural::pool(ctx, chans, factor) } else { Ok(chans.clone()) }
 }
 
 fn concat_channels(ctx: &GpuContext, parts: &[Tensor]) -> GpuResult<Tensor> {
@@ -114,23 +116,49 @@ fn concat_channels(ctx: &GpuContext, parts: &[Tensor]) -> GpuResult<Tensor> {
     Ok(out)
 }
 
-/// Structural features of a gray image already on the GPU (`[H, W]`, standardised).
-pub fn structural_input(ctx: &GpuContext, img: &Tensor, p: &StructuralParams) -> GpuResult<MatchInput> {
-    let (h, w) = (img.shape()[0], img.shape()[1]);
-    let mut scales = Vec::with_capacity(p.sigmas.len());
-    for &s in &p.sigmas {
-        scales.push(structural::cfog(ctx, img, p.bins, s, p.smooth_orientation, p.eps)?);
+fn check_level(what: &str, stride: usize, base: usize) -> GpuResult<usize> {
+    if base == 0 || stride == 0 || stride % base != 0 {
+        return Err(crate::gpu::GpuError::Shape { op: "structural levels", message: format!("{what} stride {stride} is not a multiple of the base stride {base}") });
     }
-    let chans = concat_channels(ctx, &scales)?;
-    Ok(MatchInput { coarse: level(ctx, &chans, &p.coarse)?, fine: Some(level(ctx, &chans, &p.fine)?), image_size: [w, h] })
+    Ok(stride / base)
 }
 
-/// The plain-intensity baseline: the same pooling/stacking/normalisation on the standardised
-/// intensity itself, so correlating two cells is the NCC of their intensity patches.
+/// Builds the coarse and refinement levels from base-stride channels `[C, H/b, W/b]`.
+fn levels(ctx: &GpuContext, chans: &Tensor, p: &StructuralParams, size: [usize; 2]) -> GpuResult<MatchInput> {
+    let b = p.base_stride;
+    let cp = pooled(ctx, chans, check_level("coarse", p.coarse.pool, b)?)?;
+    let cs = if p.coarse.stack_radius > 0 { structural::stack(ctx, &cp, p.coarse.stack_radius, p.coarse.stack_dilation)? } else { cp };
+    let coarse = FeatureMap { features: structural::l2norm(ctx, &cs, true, DESCRIPTOR_EPS)?, stride: [p.coarse.pool as f32; 2] };
+    let mut refine = Vec::with_capacity(p.refine_strides.len());
+    for &s in &p.refine_strides {
+        let f = pooled(ctx, chans, check_level("refinement", s, b)?)?;
+        refine.push(FeatureMap { features: f, stride: [s as f32; 2] });
+    }
+    Ok(MatchInput { coarse, refine, image_size: size })
+}
+
+/// Structural features of a gray image already on the GPU (`[H, W]`, standardised):
+/// Sobel orientation channels at full resolution, pooled to the base stride, smoothed at
+/// each σ, orientation-smoothed and per-pixel normalised (CFOG), then the levels.
+pub fn structural_input(ctx: &GpuContext, img: &Tensor, p: &StructuralParams) -> GpuResult<MatchInput> {
+    let (h, w) = (img.shape()[0], img.shape()[1]);
+    let g = structural::gradient_bins(ctx, img, p.bins)?;
+    let base = pooled(ctx, &g, p.base_stride)?;
+    let mut scales = Vec::with_capacity(p.sigmas.len());
+    for &s in &p.sigmas {
+        let blurred = structural::blur(ctx, &base, s / p.base_stride as f32)?;
+        scales.push(structural::orient_norm(ctx, &blurred, p.smooth_orientation, p.eps)?);
+    }
+    let chans = concat_channels(ctx, &scales)?;
+    levels(ctx, &chans, p, [w, h])
+}
+
+/// The plain-intensity baseline: the same levels on the standardised intensity itself, so
+/// correlating two cells is the NCC of their intensity patches.
 pub fn intensity_input(ctx: &GpuContext, img: &Tensor, p: &StructuralParams) -> GpuResult<MatchInput> {
     let (h, w) = (img.shape()[0], img.shape()[1]);
-    let chans = img.reshape(&[1, h, w])?;
-    Ok(MatchInput { coarse: level(ctx, &chans, &p.coarse)?, fine: Some(level(ctx, &chans, &p.fine)?), image_size: [w, h] })
+    let chans = pooled(ctx, &img.reshape(&[1, h, w])?, p.base_stride)?;
+    levels(ctx, &chans, p, [w, h])
 }
 
 /// Uploads a host image as a `[H, W]` tensor.

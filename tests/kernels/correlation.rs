@@ -56,6 +56,25 @@ fn corr_local_matches_cpu() {
 }
 
 #[test]
+fn corr_patch_matches_cpu() {
+    let ctx = ctx();
+    let mut r = rng("corr_patch");
+    let (c, h1, w1, h2, w2, rad, patch, step) = (5usize, 21usize, 26usize, 24usize, 19usize, 2usize, 3usize, 2usize);
+    let f1 = r.vec_f32(c * h1 * w1, 0.0, 1.0);
+    let f2 = r.vec_f32(c * h2 * w2, 0.0, 1.0);
+    let t1 = Tensor::from_f32(ctx, "f1", &[c, h1, w1], &f1).unwrap();
+    let t2 = Tensor::from_f32(ctx, "f2", &[c, h2, w2], &f2).unwrap();
+    let pts: Vec<[f32; 4]> = (0..23)
+        .map(|_| [r.uniform_f32(0.0, w1 as f32), r.uniform_f32(0.0, h1 as f32), r.uniform_f32(-1.0, w2 as f32 + 1.0), r.uniform_f32(-1.0, h2 as f32 + 1.0)])
+        .collect();
+    let k = 2 * rad + 1;
+    let o = poisoned(&[pts.len(), k * k]);
+    correlation::corr_patch_into(ctx, &t1, &t2, &pts, rad, patch, step, &o).unwrap();
+    // ZNCC of sums over 245 products: f32 accumulation against the f64 reference.
+    assert_close("corr_patch", &o.to_f32(ctx).unwrap(), &cref::corr_patch(&f1, h1, w1, &f2, h2, w2, c, &pts, rad, patch, step), 1e-4);
+}
+
+#[test]
 fn channel_mismatch_is_an_error() {
     let ctx = ctx();
     let a = Tensor::from_f32(ctx, "a", &[2, 2, 2], &[0.0; 8]).unwrap();
