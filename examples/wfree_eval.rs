@@ -1,10 +1,10 @@
 // Development harness: match precision and homography RMSE of every mmim pair (tuning aid).
-use scc_loc::geometry::homography::{estimate_homography, HomographyParams};
+
 use scc_loc::gpu::{GpuContext, GpuOptions};
 use scc_loc::matching::features::LevelParams;
 use scc_loc::matching::image::GrayImage;
 use scc_loc::matching::mmim;
-use scc_loc::matching::register::{match_images, Features, RegisterParams};
+use scc_loc::matching::register::{register, Features, RegisterParams};
 
 fn lv(s: &str) -> LevelParams {
     let v: Vec<usize> = s.split(',').map(|x| x.parse().unwrap()).collect();
@@ -34,18 +34,17 @@ fn main() -> anyhow::Result<()> {
         let f = GrayImage::load(&pair.fixed)?;
         let m = GrayImage::load(&pair.moving)?;
         let t = std::time::Instant::now();
-        let ms = match_images(&ctx, &f, &m, &p)?;
+        let r = register(&ctx, &f, &m, &p);
         let dt = t.elapsed().as_secs_f64();
-        let h = mmim::from_gt_convention(&pair.gt.homography_moving_to_fixed);
-        let errs: Vec<f64> = ms.iter().map(|x| { let q = mmim::apply(&h, [x.query[0] as f64, x.query[1] as f64]); ((q[0]-x.map[0] as f64).powi(2)+(q[1]-x.map[1] as f64).powi(2)).sqrt() }).collect();
-        let ok3 = errs.iter().filter(|&&e| e <= 3.0).count();
-        let (rmse, ninl) = match estimate_homography(&ms, &HomographyParams::default()) {
-            Ok(fit) => (mmim::landmark_rmse(&pair.gt, &mmim::to_gt_convention(&fit.homography.to_rows())), fit.num_inliers),
-            Err(_) => (f64::INFINITY, 0),
+        let (rmse, ninl, n, gi, hy) = match &r {
+            Ok(r) => (mmim::landmark_rmse(&pair.gt, &mmim::to_gt_convention(&r.homography)), r.num_inliers, r.matches.len(), r.global_inliers, r.hypothesis),
+            Err(e) => { eprintln!("{e}"); (f64::INFINITY, 0, 0, 0, (0.0, 0.0)) }
         };
+        let ok3 = 0usize; let ms = vec![0; n];
         let e = ok.entry(pair.category.clone()).or_default();
         e.1 += 1; if rmse <= 5.0 { e.0 += 1; }
-        println!("{:16} {:12} n={:5} p3={:.2} inl={:4} rmse={:8.2} {:.2}s", pair.category, pair.name, ms.len(), ok3 as f64 / ms.len().max(1) as f64, ninl, rmse, dt);
+        let _ = ok3;
+        println!("{:16} {:12} n={:5} inl={:4} g={:4} hyp={:?} rmse={:8.2} {:.2}s", pair.category, pair.name, ms.len(), ninl, gi, hy, rmse, dt);
     }
     for (k, v) in ok { println!("{k}: {}/{}", v.0, v.1); }
     Ok(())

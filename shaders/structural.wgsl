@@ -10,7 +10,7 @@
 //   stack          neighbour stacking: C x (2r+1)^2 channels from a dilated neighbourhood
 //                  (a HOG-like patch descriptor per position)
 //   l2norm         per-position L2 normalisation over channels, optionally zero-mean first
-//   warp_affine    bilinear resample of a gray image under an affine map (zero outside), with
+//   warp           bilinear resample of a gray image under a homography (zero outside), with
 //                  a validity mask as a second plane
 //
 // One invocation per output position; positions span gid.x and gid.y (see gpu::groups_2d).
@@ -29,7 +29,7 @@ struct Params {
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
-// Only blur_x / blur_y (weights, 2*radius+1) and warp_affine (matrix and source size) use it.
+// Only blur_x / blur_y (weights, 2*radius+1) and warp (matrix and source size) use it.
 @group(0) @binding(3) var<storage, read> aux: array<f32>;
 
 const WG: u32 = 256u;
@@ -224,9 +224,9 @@ fn tap(x: f32, y: f32, sw: u32, sh: u32) -> vec2<f32> {
 }
 
 @compute @workgroup_size(256)
-fn warp_affine(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    // Output size: step x flag. aux = [a00, a01, a02, a10, a11, a12, src_w, src_h]: the output
-    // pixel centre (u, v) samples the source at (a00 u + a01 v + a02, a10 u + a11 v + a12).
+fn warp(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    // Output size: step x flag. aux = [h00 .. h22 (row-major 3x3), src_w, src_h]: the output
+    // pixel centre (u, v) samples the source at the dehomogenised H (u, v, 1).
     let i = flat(gid, nwg);
     let ow = p.step;
     let oh = p.flag;
@@ -234,17 +234,22 @@ fn warp_affine(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     if (i >= on) { return; }
     let u = f32(i % ow) + 0.5;
     let v = f32(i / ow) + 0.5;
-    let sx = aux[0] * u + aux[1] * v + aux[2];
-    let sy = aux[3] * u + aux[4] * v + aux[5];
-    let sw = u32(aux[6]);
-    let sh = u32(aux[7]);
-    let t = tap(sx, sy, sw, sh);
+    let hz = aux[6] * u + aux[7] * v + aux[8];
+    let sw = u32(aux[9]);
+    let sh = u32(aux[10]);
     var val = 0.0;
     var valid = 0.0;
-    // Inside when the sample point lies within the source's pixel area.
-    if (sx >= 0.0 && sy >= 0.0 && sx <= f32(sw) && sy <= f32(sh) && t.y > 0.0) {
-        val = t.x / t.y;
-        valid = 1.0;
+    if (hz > 0.0) {
+        let sx = (aux[0] * u + aux[1] * v + aux[2]) / hz;
+        let sy = (aux[3] * u + aux[4] * v + aux[5]) / hz;
+        // Inside when the sample point lies within the source's pixel area.
+        if (sx >= 0.0 && sy >= 0.0 && sx <= f32(sw) && sy <= f32(sh)) {
+            let t = tap(sx, sy, sw, sh);
+            if (t.y > 0.0) {
+                val = t.x / t.y;
+                valid = 1.0;
+            }
+        }
     }
     dst[i] = val;
     dst[on + i] = valid;

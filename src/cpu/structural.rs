@@ -170,18 +170,26 @@ pub fn l2norm(x: &[f32], c: usize, h: usize, w: usize, zero_mean: bool, eps: f32
     out
 }
 
-/// Bilinear resample of a gray image: output pixel centre (u, v) samples the source at
-/// `A·(u, v, 1)` (A row-major 2×3), pixel centres at +0.5, taps outside the image dropped and
-/// the rest renormalised; outside the source area the value is 0. Returns `(values, mask)`.
-pub fn warp_affine(img: &[f32], sw: usize, sh: usize, a: &[f32; 6], ow: usize, oh: usize) -> (Vec<f32>, Vec<f32>) {
+/// Bilinear resample of a gray image under a homography: output pixel centre (u, v) samples
+/// the source at the dehomogenised `H·(u, v, 1)` (H row-major 3×3, pixel centres at +0.5),
+/// taps outside the image dropped and the rest renormalised; outside the source area (or
+/// behind the camera, w ≤ 0) the value is 0. Returns `(values, mask)`.
+pub fn warp(img: &[f32], sw: usize, sh: usize, hm: &[f32; 9], ow: usize, oh: usize) -> (Vec<f32>, Vec<f32>) {
     let mut val = vec![0.0f32; ow * oh];
     let mut mask = vec![0.0f32; ow * oh];
     for j in 0..oh {
         for i in 0..ow {
             let u = i as f32 + 0.5;
             let v = j as f32 + 0.5;
-            let sx = a[0] * u + a[1] * v + a[2];
-            let sy = a[3] * u + a[4] * v + a[5];
+            let hz = hm[6] * u + hm[7] * v + hm[8];
+            if hz <= 0.0 {
+                continue;
+            }
+            let sx = (hm[0] * u + hm[1] * v + hm[2]) / hz;
+            let sy = (hm[3] * u + hm[4] * v + hm[5]) / hz;
+            if !(sx >= 0.0 && sy >= 0.0 && sx <= sw as f32 && sy <= sh as f32) {
+                continue;
+            }
             let (fx, fy) = (sx - 0.5, sy - 0.5);
             let (x0, y0) = (fx.floor(), fy.floor());
             let (ax, ay) = (fx - x0, fy - y0);
@@ -198,7 +206,7 @@ pub fn warp_affine(img: &[f32], sw: usize, sh: usize, a: &[f32; 6], ow: usize, o
                     }
                 }
             }
-            if sx >= 0.0 && sy >= 0.0 && sx <= sw as f32 && sy <= sh as f32 && ws > 0.0 {
+            if ws > 0.0 {
                 val[j * ow + i] = acc / ws;
                 mask[j * ow + i] = 1.0;
             }

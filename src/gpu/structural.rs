@@ -181,35 +181,31 @@ pub fn l2norm_into(ctx: &GpuContext, x: &Tensor, zero_mean: bool, eps: f32, out:
     run(ctx, "l2norm", p, &[x, out], h * w)
 }
 
-/// Bilinear affine resample of a gray image `[H, W]` to `[2, oh, ow]`: plane 0 the values,
-/// plane 1 the validity mask (1 inside the source). `a` maps output pixel coordinates to
-/// source pixel coordinates (row-major 2×3, continuous, centres at +0.5).
-pub fn warp_affine(ctx: &GpuContext, img: &Tensor, a: &[f32; 6], ow: usize, oh: usize) -> GpuResult<Tensor> {
-    let (h, w) = match img.shape() {
-        [h, w] => (*h, *w),
-        s => return Err(GpuError::Shape { op: "warp_affine", message: format!("expected a gray image [H, W], got {s:?}") }),
-    };
-    check("warp_affine", img, &[h, w])?;
-    let out = Tensor::empty(ctx, "warp_affine", &[2, oh, ow], DType::F32)?;
-    warp_affine_into(ctx, img, a, &out)?;
+/// Bilinear resample of a gray image `[H, W]` under a homography to `[2, oh, ow]`: plane 0
+/// the values, plane 1 the validity mask (1 inside the source). `hm` (row-major 3×3) maps
+/// output pixel coordinates to source pixel coordinates (continuous, centres at +0.5).
+pub fn warp(ctx: &GpuContext, img: &Tensor, hm: &[f32; 9], ow: usize, oh: usize) -> GpuResult<Tensor> {
+    let out = Tensor::empty(ctx, "warp", &[2, oh, ow], DType::F32)?;
+    warp_into(ctx, img, hm, &out)?;
     Ok(out)
 }
 
-/// [`warp_affine`] into a caller's `[2, oh, ow]` tensor.
-pub fn warp_affine_into(ctx: &GpuContext, img: &Tensor, a: &[f32; 6], out: &Tensor) -> GpuResult<()> {
+/// [`warp`] into a caller's `[2, oh, ow]` tensor.
+pub fn warp_into(ctx: &GpuContext, img: &Tensor, hm: &[f32; 9], out: &Tensor) -> GpuResult<()> {
     let (h, w) = match img.shape() {
         [h, w] => (*h, *w),
-        s => return Err(GpuError::Shape { op: "warp_affine", message: format!("expected a gray image [H, W], got {s:?}") }),
+        s => return Err(GpuError::Shape { op: "warp", message: format!("expected a gray image [H, W], got {s:?}") }),
     };
-    check("warp_affine", img, &[h, w])?;
-    let (two, oh, ow) = chw("warp_affine", out)?;
+    check("warp", img, &[h, w])?;
+    let (two, oh, ow) = chw("warp", out)?;
     if two != 2 {
-        return Err(GpuError::Shape { op: "warp_affine", message: format!("output must be [2, oh, ow], got {:?}", out.shape()) });
+        return Err(GpuError::Shape { op: "warp", message: format!("output must be [2, oh, ow], got {:?}", out.shape()) });
     }
-    let aux = [a[0], a[1], a[2], a[3], a[4], a[5], w as f32, h as f32];
-    let at = Tensor::from_f32(ctx, "warp matrix", &[8], &aux)?;
+    let mut aux = hm.to_vec();
+    aux.extend_from_slice(&[w as f32, h as f32]);
+    let at = Tensor::from_f32(ctx, "warp matrix", &[11], &aux)?;
     let p = StructuralParams { w: w as u32, h: h as u32, step: ow as u32, flag: oh as u32, ..Default::default() };
-    run(ctx, "warp_affine", p, &[img, out, &at], ow * oh)
+    run(ctx, "warp", p, &[img, out, &at], ow * oh)
 }
 
 /// The CFOG chain at one scale (gradient bins, Gaussian σ, orientation smoothing, per-pixel

@@ -109,18 +109,43 @@ pub fn parabolic_offset(left: f32, centre: f32, right: f32) -> f32 {
     }
 }
 
+/// Refines every match's map position through all refinement levels of the two inputs,
+/// coarse to fine; `uncertainty_px` is how far (image pixels) the given map positions may be
+/// off. Returns the template ZNCC at the final peak of each match (−1…1).
+pub fn refine(ctx: &GpuContext, query: &MatchInput, map: &MatchInput, matches: &mut [Match], uncertainty_px: f32, p: &DenseParams) -> Result<Vec<f32>, MatchError> {
+    if query.refine.len() != map.refine.len() {
+        return Err(MatchError::Input(format!("refinement levels differ: query {}, map {}", query.refine.len(), map.refine.len())));
+    }
+    let mut peaks = vec![0.0f32; matches.len()];
+    let mut unc = uncertainty_px;
+    for (qf, mf) in query.refine.iter().zip(&map.refine) {
+        if matches.is_empty() {
+            break;
+        }
+        let stride = mf.stride[0].max(mf.stride[1]);
+        let r = (unc / stride).ceil() as usize + p.refine_margin;
+        let cells = (p.template_px / stride).round().max(1.0) as usize;
+        let step = cells.div_ceil(p.template_taps.max(1)).max(1);
+        peaks = refine_level(ctx, qf, mf, r, cells / step, step, matches)?;
+        unc = 0.5 * stride;
+    }
+    Ok(peaks)
+}
+
 /// Moves every match's map position to the sub-pixel peak of the template ZNCC between the
-/// query features around its query position and the map features in a (2r+1)² window.
-fn refine_level(ctx: &GpuContext, qf: &super::FeatureMap, mf: &super::FeatureMap, r: usize, patch: usize, step: usize, matches: &mut [Match]) -> Result<(), MatchError> {
+/// query features around its query position and the map features in a (2r+1)² window;
+/// returns the peak values.
+fn refine_level(ctx: &GpuContext, qf: &super::FeatureMap, mf: &super::FeatureMap, r: usize, patch: usize, step: usize, matches: &mut [Match]) -> Result<Vec<f32>, MatchError> {
     let pts: Vec<[f32; 4]> = matches
         .iter()
         .map(|m| [m.query[0] / qf.stride[0], m.query[1] / qf.stride[1], m.map[0] / mf.stride[0], m.map[1] / mf.stride[1]])
         .collect();
     let k = 2 * r + 1;
     let lc = correlation::corr_patch(ctx, &qf.features, &mf.features, &pts, r, patch, step)?.to_f32(ctx)?;
+    let mut peaks = Vec::with_capacity(matches.len());
     for (n, m) in matches.iter_mut().enumerate() {
         let win = &lc[n * k * k..(n + 1) * k * k];
-        let (arg, _) = win.iter().enumerate().fold((0, f32::MIN), |b, (o, &v)| if v > b.1 { (o, v) } else { b });
+        let (arg, peak) = win.iter().enumerate().fold((0, f32::MIN), |b, (o, &v)| if v > b.1 { (o, v) } else { b });
         let (ax, ay) = (arg % k, arg / k);
         let at = |x: usize, y: usize| win[y * k + x];
         let ox = if ax > 0 && ax + 1 < k { parabolic_offset(at(ax - 1, ay), at(ax, ay), at(ax + 1, ay)) } else { 0.0 };
@@ -129,8 +154,9 @@ fn refine_level(ctx: &GpuContext, qf: &super::FeatureMap, mf: &super::FeatureMap
         let dy = ay as f32 - r as f32 + oy;
         // corr_patch searches around the centre of the cell containing the prediction.
         m.map = [(pts[n][2].floor() + 0.5 + dx) * mf.stride[0], (pts[n][3].floor() + 0.5 + dy) * mf.stride[1]];
+        peaks.push(peak);
     }
-    Ok(())
+    Ok(peaks)
 }
 
 impl Matcher for DenseCorrelationMatcher {
@@ -181,21 +207,8 @@ impl Matcher for DenseCorrelationMatcher {
                 matches.push(Match { query: [q[0] + dx, q[1] + dy], map: [m[0] + dx, m[1] + dy], confidence: conf });
             }
         }
-        if query.refine.len() != map.refine.len() {
-            return Err(MatchError::Input(format!("refinement levels differ: query {}, map {}", query.refine.len(), map.refine.len())));
-        }
-        let mut prev_stride = mc.stride[0].max(mc.stride[1]);
-        for (qf, mf) in query.refine.iter().zip(&map.refine) {
-            if matches.is_empty() {
-                break;
-            }
-            let stride = mf.stride[0].max(mf.stride[1]);
-            let r = (0.5 * prev_stride / stride).ceil() as usize + p.refine_margin;
-            let cells = (p.template_px / stride).round().max(1.0) as usize;
-            let step = cells.div_ceil(p.template_taps.max(1)).max(1);
-            refine_level(ctx, qf, mf, r, cells / step, step, &mut matches)?;
-            prev_stride = stride;
-        }
+        // A coarse match may be off by half a coarse cell.
+        refine(ctx, query, map, &mut matches, 0.5 * mc.stride[0].max(mc.stride[1]), p)?;
         Ok(balanced_sample(&matches, query.image_size, p.balance_grid, p.count))
     }
 }

@@ -1,10 +1,18 @@
-//! Pairwise registration with the weight-free features: moving (query) matched against fixed
-//! (map) by the dense correlation matcher; the robust homography comes from `geom`.
+//! Pairwise registration with the weight-free features, coarse to fine:
+//! 1. global: the moving image is warped by a few rotation/scale hypotheses (identity first),
+//!    matched against the fixed image by the dense correlation matcher, and a robust
+//!    homography (`geometry::homography`, LO-RANSAC) scores each; the best gives H₀;
+//! 2. guided: the moving image is warped into the fixed frame by H₀ and a grid of template
+//!    matches (ZNCC on the structural channels, coarse to fine) is re-estimated around the
+//!    identity; the robust homography of those matches is the result.
 
-use crate::gpu::{GpuContext, GpuResult};
+use nalgebra::Matrix3;
 
-use super::dense::{DenseCorrelationMatcher, DenseParams, MatchError, Matcher};
-use super::features::{intensity_input, structural_input, upload, MatchInput, StructuralParams};
+use crate::geometry::homography::{estimate_homography, Homography, HomographyError, HomographyParams};
+use crate::gpu::{structural, GpuContext, GpuError, Tensor};
+
+use super::dense::{refine, DenseCorrelationMatcher, DenseParams, MatchError, Matcher};
+use super::features::{intensity_input, structural_input, MatchInput, StructuralParams};
 use super::image::GrayImage;
 use super::Match;
 
@@ -17,24 +25,97 @@ pub enum Features {
     Intensity,
 }
 
-/// Parameters of [`match_images`].
+/// Parameters of [`register`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct RegisterParams {
     /// Feature family.
     pub features: Features,
-    /// Feature parameters (the intensity baseline uses its pooling/stacking levels).
+    /// Feature parameters (the intensity baseline uses its levels too).
     pub structural: StructuralParams,
     /// Matcher parameters.
     pub dense: DenseParams,
-    /// Images whose longer side exceeds this are resized (bilinear, box pre-filter) before
-    /// matching, pixels; bounds the all-pairs matrix (≈ (side/8)⁴ cells², 4 bytes each).
+    /// Images whose longer side exceeds this are resized (bilinear, box pre-filter) first,
+    /// pixels; bounds the all-pairs matrix (≈ (side/16)⁴ entries).
     pub max_side: usize,
+    /// Rotation (degrees, clockwise in the image) and scale hypotheses of the global stage,
+    /// tried in order after the identity until one is accepted.
+    pub hypotheses: Vec<(f32, f32)>,
+    /// A global hypothesis is accepted at once with at least this many RANSAC inliers.
+    pub accept_inliers: usize,
+    /// Robust homography of the global stage (looser: coarse cells are 16 px).
+    pub global_ransac: HomographyParams,
+    /// Grid spacing of the guided template matches, pixels of the fixed image.
+    pub guided_grid_px: f32,
+    /// How far the global homography may be off, pixels (search radius of the guided stage).
+    pub guided_uncertainty_px: f32,
+    /// Guided matches whose template ZNCC is below this are dropped.
+    pub guided_min_zncc: f32,
+    /// Guided passes (each re-warps with the latest homography).
+    pub guided_passes: usize,
+    /// Robust homography of the guided stage (the result).
+    pub final_ransac: HomographyParams,
 }
 
 impl Default for RegisterParams {
     fn default() -> Self {
-        Self { features: Features::Structural, structural: StructuralParams::default(), dense: DenseParams::default(), max_side: 640 }
+        Self {
+            features: Features::Structural,
+            structural: StructuralParams::default(),
+            dense: DenseParams::default(),
+            max_side: 640,
+            // ±20° covers the rotations of the remote-sensing pairs; ×0.8/×1.25 their scales.
+            hypotheses: vec![(-15.0, 1.0), (15.0, 1.0), (0.0, 0.8), (0.0, 1.25), (-30.0, 1.0), (30.0, 1.0)],
+            accept_inliers: 40,
+            global_ransac: HomographyParams { threshold_px: 8.0, ..HomographyParams::prefilter() },
+            guided_grid_px: 10.0,
+            guided_uncertainty_px: 8.0,
+            guided_min_zncc: 0.2,
+            guided_passes: 1,
+            final_ransac: HomographyParams::postfilter(),
+        }
     }
+}
+
+/// Errors of [`register`].
+#[derive(Debug, thiserror::Error)]
+pub enum RegisterError {
+    /// Matching failed on the GPU or with the inputs.
+    #[error(transparent)]
+    Match(#[from] MatchError),
+    /// No homography could be estimated from the matches.
+    #[error("{stage}: no homography from {matches} matches: {source}")]
+    Homography {
+        /// Which stage.
+        stage: &'static str,
+        /// How many matches it had.
+        matches: usize,
+        /// The estimator's error.
+        source: HomographyError,
+    },
+}
+
+impl From<GpuError> for RegisterError {
+    fn from(e: GpuError) -> Self {
+        RegisterError::Match(MatchError::Gpu(e))
+    }
+}
+
+/// Result of [`register`]. Pixel coordinates of the original images, centres at +0.5.
+#[derive(Clone, Debug)]
+pub struct Registration {
+    /// Moving → fixed homography (column vectors, pixel centres at +0.5; convert with
+    /// [`super::mmim::to_gt_convention`] for 0-based centres).
+    pub homography: [[f64; 3]; 3],
+    /// Final matches (query = moving, map = fixed).
+    pub matches: Vec<Match>,
+    /// Inlier flag per match.
+    pub inliers: Vec<bool>,
+    /// Number of inliers.
+    pub num_inliers: usize,
+    /// Accepted global hypothesis: (rotation degrees, scale).
+    pub hypothesis: (f32, f32),
+    /// Inliers of the global stage.
+    pub global_inliers: usize,
 }
 
 fn prepare(img: &GrayImage, max_side: usize) -> (GrayImage, [f32; 2]) {
@@ -47,28 +128,132 @@ fn prepare(img: &GrayImage, max_side: usize) -> (GrayImage, [f32; 2]) {
     (img.resized(w, h).standardized(), [img.w as f32 / w as f32, img.h as f32 / h as f32])
 }
 
-/// Features of one image under `p` (after [`RegisterParams::max_side`] resizing); returns the
-/// input and the factor from its pixels back to the original image's.
-pub fn features_of(ctx: &GpuContext, img: &GrayImage, p: &RegisterParams) -> GpuResult<(MatchInput, [f32; 2])> {
-    let (prep, back) = prepare(img, p.max_side);
-    let t = upload(ctx, &prep)?;
-    let input = match p.features {
-        Features::Structural => structural_input(ctx, &t, &p.structural)?,
-        Features::Intensity => intensity_input(ctx, &t, &p.structural)?,
-    };
-    Ok((input, back))
+fn features(ctx: &GpuContext, img: &Tensor, p: &RegisterParams) -> Result<MatchInput, GpuError> {
+    match p.features {
+        Features::Structural => structural_input(ctx, img, &p.structural),
+        Features::Intensity => intensity_input(ctx, img, &p.structural),
+    }
 }
 
-/// Matches `moving` (query side of each [`Match`]) against `fixed` (map side); positions are
-/// pixels of the original images, centres at +0.5.
-pub fn match_images(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &RegisterParams) -> Result<Vec<Match>, MatchError> {
-    let (fi, fb) = features_of(ctx, fixed, p)?;
-    let (mi, mb) = features_of(ctx, moving, p)?;
-    let matcher = DenseCorrelationMatcher { params: p.dense.clone() };
-    let mut m = matcher.match_pair(ctx, &mi, &fi)?;
-    for x in &mut m {
-        x.query = [x.query[0] * mb[0], x.query[1] * mb[1]];
-        x.map = [x.map[0] * fb[0], x.map[1] * fb[1]];
+fn rows(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
+    [[m[(0, 0)], m[(0, 1)], m[(0, 2)]], [m[(1, 0)], m[(1, 1)], m[(1, 2)]], [m[(2, 0)], m[(2, 1)], m[(2, 2)]]]
+}
+
+fn f32x9(m: &Matrix3<f64>) -> [f32; 9] {
+    let r = rows(m);
+    let mut o = [0.0f32; 9];
+    for i in 0..9 {
+        o[i] = r[i / 3][i % 3] as f32;
     }
-    Ok(m)
+    o
+}
+
+fn apply(m: &Matrix3<f64>, p: [f32; 2]) -> Option<[f32; 2]> {
+    Homography(*m).apply([p[0] as f64, p[1] as f64]).map(|q| [q[0] as f32, q[1] as f32])
+}
+
+/// Rotation `deg` (clockwise in image coordinates, y down) and scale `s` about the image
+/// centres: moving pixel → fixed-frame pixel.
+fn similarity(deg: f32, s: f32, cm: [f64; 2], cf: [f64; 2]) -> Matrix3<f64> {
+    let (sn, cs) = (deg as f64).to_radians().sin_cos();
+    let s = s as f64;
+    let a = Matrix3::new(s * cs, -s * sn, 0.0, s * sn, s * cs, 0.0, 0.0, 0.0, 1.0);
+    let t1 = Matrix3::new(1.0, 0.0, -cm[0], 0.0, 1.0, -cm[1], 0.0, 0.0, 1.0);
+    let t2 = Matrix3::new(1.0, 0.0, cf[0], 0.0, 1.0, cf[1], 0.0, 0.0, 1.0);
+    t2 * a * t1
+}
+
+/// Warps the (standardised) moving image into the fixed frame by `h` (moving → fixed).
+fn warp_into_fixed(ctx: &GpuContext, moving: &Tensor, h: &Matrix3<f64>, fw: usize, fh: usize) -> Result<Tensor, RegisterError> {
+    let inv = h.try_inverse().unwrap_or_else(Matrix3::identity);
+    // The warp kernel treats w <= 0 as behind the camera: scale so that w > 0 in the image.
+    let inv = if inv[(2, 2)] < 0.0 { -inv } else { inv };
+    let w = structural::warp(ctx, moving, &f32x9(&inv), fw, fh)?;
+    // Plane 0 (values); outside is 0, the standardised mean, so the border edge stays weak.
+    let data = w.to_f32(ctx)?;
+    Ok(Tensor::from_f32(ctx, "warped moving", &[fh, fw], &data[..fw * fh])?)
+}
+
+/// Registers `moving` onto `fixed` (see the module docs).
+pub fn register(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &RegisterParams) -> Result<Registration, RegisterError> {
+    let (fp, fb) = prepare(fixed, p.max_side);
+    let (mp, mb) = prepare(moving, p.max_side);
+    let ft = Tensor::from_f32(ctx, "fixed", &[fp.h, fp.w], &fp.data)?;
+    let mt = Tensor::from_f32(ctx, "moving", &[mp.h, mp.w], &mp.data)?;
+    let fi = features(ctx, &ft, p)?;
+    let matcher = DenseCorrelationMatcher { params: p.dense.clone() };
+    let (cm, cf) = ([mp.w as f64 / 2.0, mp.h as f64 / 2.0], [fp.w as f64 / 2.0, fp.h as f64 / 2.0]);
+
+    // 1. Global stage.
+    let mut best: Option<(usize, Matrix3<f64>, (f32, f32))> = None;
+    let hyps = std::iter::once((0.0f32, 1.0f32)).chain(p.hypotheses.iter().copied());
+    for (deg, s) in hyps {
+        let hh = similarity(deg, s, cm, cf);
+        let warped = warp_into_fixed(ctx, &mt, &hh, fp.w, fp.h)?;
+        let wi = features(ctx, &warped, p)?;
+        let ms = matcher.match_pair(ctx, &wi, &fi)?;
+        if let Ok(fit) = estimate_homography(&ms, &p.global_ransac) {
+            if best.as_ref().is_none_or(|b| fit.num_inliers > b.0) {
+                best = Some((fit.num_inliers, fit.homography.0 * hh, (deg, s)));
+            }
+            if fit.num_inliers >= p.accept_inliers {
+                break;
+            }
+        }
+    }
+    let (global_inliers, mut h0, hypothesis) = best.ok_or(RegisterError::Homography {
+        stage: "global",
+        matches: 0,
+        source: HomographyError::TooFewPoints { needed: 4, found: 0 },
+    })?;
+
+    // 2. Guided stage.
+    let mut result = None;
+    for _ in 0..p.guided_passes.max(1) {
+        let warped = warp_into_fixed(ctx, &mt, &h0, fp.w, fp.h)?;
+        let wi = features(ctx, &warped, p)?;
+        let inv = h0.try_inverse().unwrap_or_else(Matrix3::identity);
+        let margin = p.dense.template_px;
+        let mut seeds = Vec::new();
+        let g = p.guided_grid_px.max(1.0);
+        let mut y = margin;
+        while y < fp.h as f32 - margin {
+            let mut x = margin;
+            while x < fp.w as f32 - margin {
+                // Keep points whose template lies inside the warped moving image.
+                let inside = [(-margin, -margin), (margin, -margin), (-margin, margin), (margin, margin)].iter().all(|&(dx, dy)| {
+                    apply(&inv, [x + dx, y + dy]).is_some_and(|q| q[0] >= 0.0 && q[1] >= 0.0 && q[0] <= mp.w as f32 && q[1] <= mp.h as f32)
+                });
+                if inside {
+                    seeds.push(Match { query: [x, y], map: [x, y], confidence: 0.0 });
+                }
+                x += g;
+            }
+            y += g;
+        }
+        let peaks = refine(ctx, &wi, &fi, &mut seeds, p.guided_uncertainty_px, &p.dense)?;
+        let mut ms: Vec<Match> = Vec::with_capacity(seeds.len());
+        for (m, &z) in seeds.iter().zip(&peaks) {
+            if z >= p.guided_min_zncc {
+                if let Some(q) = apply(&inv, m.query) {
+                    ms.push(Match { query: q, map: m.map, confidence: z.clamp(0.0, 1.0) });
+                }
+            }
+        }
+        let fit = estimate_homography(&ms, &p.final_ransac).map_err(|e| RegisterError::Homography { stage: "guided", matches: ms.len(), source: e })?;
+        h0 = fit.homography.0;
+        result = Some((ms, fit));
+    }
+    let (mut ms, fit) = result.expect("at least one guided pass");
+
+    // Back to the original images' pixels.
+    let sf = Matrix3::new(fb[0] as f64, 0.0, 0.0, 0.0, fb[1] as f64, 0.0, 0.0, 0.0, 1.0);
+    let sm_inv = Matrix3::new(1.0 / mb[0] as f64, 0.0, 0.0, 0.0, 1.0 / mb[1] as f64, 0.0, 0.0, 0.0, 1.0);
+    let h = sf * fit.homography.0 * sm_inv;
+    for m in &mut ms {
+        m.query = [m.query[0] * mb[0], m.query[1] * mb[1]];
+        m.map = [m.map[0] * fb[0], m.map[1] * fb[1]];
+    }
+    let h = h / h[(2, 2)];
+    Ok(Registration { homography: rows(&h), matches: ms, inliers: fit.inliers, num_inliers: fit.num_inliers, hypothesis, global_inliers })
 }

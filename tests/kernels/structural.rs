@@ -64,7 +64,7 @@ fn pool_stack_l2norm_match_cpu() {
 }
 
 #[test]
-fn warp_affine_matches_cpu() {
+fn warp_matches_cpu() {
     let ctx = ctx();
     let mut r = rng("structural warp");
     let (sw, sh) = (53usize, 41usize);
@@ -72,13 +72,15 @@ fn warp_affine_matches_cpu() {
     let ti = Tensor::from_f32(ctx, "img", &[sh, sw], &img).unwrap();
     let ang = r.uniform_f32(-0.5, 0.5);
     let sc = r.uniform_f32(0.8, 1.25);
-    let a = [sc * ang.cos(), -sc * ang.sin(), 7.3, sc * ang.sin(), sc * ang.cos(), -3.1];
+    // A rotation-scale with a mild perspective row.
+    let hm = [sc * ang.cos(), -sc * ang.sin(), 7.3, sc * ang.sin(), sc * ang.cos(), -3.1, r.uniform_f32(-2e-3, 2e-3), r.uniform_f32(-2e-3, 2e-3), 1.0];
     let (ow, oh) = (47usize, 39usize);
     let o = poisoned(&[2, oh, ow]);
-    structural::warp_affine_into(ctx, &ti, &a, &o).unwrap();
-    let (v, m) = cref::warp_affine(&img, sw, sh, &a, ow, oh);
+    structural::warp_into(ctx, &ti, &hm, &o).unwrap();
+    let (v, m) = cref::warp(&img, sw, sh, &hm, ow, oh);
     let want: Vec<f32> = v.into_iter().chain(m).collect();
-    assert_close("warp_affine", &o.to_f32(ctx).unwrap(), &want, 1e-4);
+    // Division by w: the source position differs in the last bits; 1e-4 on [0, 1] values.
+    assert_close("warp", &o.to_f32(ctx).unwrap(), &want, 1e-4);
 }
 
 #[test]
