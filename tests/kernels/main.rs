@@ -5,5 +5,15 @@
 mod common;
 
 mod elementwise;
+mod resample;
+mod pool;
+mod texture;
+mod matmul;
+mod warp;
+mod norm;
+mod softmax;
+mod attention;
+mod im2col;
+mod swiglu;
 mod structural;
 mod correlation;
