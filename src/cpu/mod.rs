@@ -2,6 +2,8 @@
 //! statements of what each kernel computes.
 
 pub mod elementwise;
+pub mod structural;
+pub mod correlation;
 pub mod resample;
 pub mod pool;
 pub mod texture;

@@ -16,6 +16,8 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("attention", include_str!("../../shaders/attention.wgsl")),
     ("im2col", include_str!("../../shaders/im2col.wgsl")),
     ("swiglu", include_str!("../../shaders/swiglu.wgsl")),
+    ("structural", include_str!("../../shaders/structural.wgsl")),
+    ("correlation", include_str!("../../shaders/correlation.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -40,4 +42,6 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("attention", "Params", std::mem::size_of::<super::attention::AttentionParams>()),
     ("im2col", "Params", std::mem::size_of::<super::im2col::Im2colParams>()),
     ("swiglu", "Params", std::mem::size_of::<super::swiglu::SwigluParams>()),
+    ("structural", "Params", std::mem::size_of::<super::structural::StructuralParams>()),
+    ("correlation", "Params", std::mem::size_of::<super::correlation::CorrelationParams>()),
 ];

@@ -16,3 +16,5 @@ mod attention;
 mod im2col;
 mod swiglu;
 mod template;
+mod structural;
+mod correlation;
