@@ -26,3 +26,4 @@ pub mod sim;
 pub mod select;
 pub mod imaging;
 pub mod model;
+pub mod pipeline;

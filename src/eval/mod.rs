@@ -3,6 +3,7 @@
 
 mod metrics;
 mod report;
+pub mod run;
 
 pub use metrics::{summarize, EvalParams, Summary, FAILURE_ERROR_M, PDE_HIT, RECALL_NS};
 pub use report::{write_outputs, ReportError};

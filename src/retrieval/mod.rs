@@ -2,3 +2,4 @@
 //! structural backend), their ranking, and SGVA.
 
 pub mod sgva;
+pub mod structural;

@@ -1,0 +1,122 @@
+//! Runs the Localizer over a dataset in the authors' layout and turns each result into a
+//! [`QueryRecord`] (design.md section 8). A query that fails to load or to localize is a
+//! failure record with its reason; the run goes on.
+
+use std::path::Path;
+
+use super::{GeoPoint, QueryRecord};
+use crate::geo::camera::view_centre_flat;
+use crate::geo::prior::{evaluation_prior, PriorSource};
+use crate::geo::query::load_queries;
+use crate::geo::region::Region;
+use crate::geo::utm::{utm_distance, wgs84_to_utm};
+use crate::geo::{GeoError, GeoResult};
+use crate::imaging::load_image;
+use crate::pipeline::{Localization, Localizer, QueryInput};
+use crate::util::rng::Rng;
+
+/// Options of [`evaluate`].
+#[derive(Clone, Debug, Default)]
+pub struct EvalOptions {
+    /// Evaluate at most this many queries (in metadata order).
+    pub limit: Option<usize>,
+    /// Where the position prior comes from (default: truth + U(±120 m) per axis, fixed seed).
+    pub prior: PriorSource,
+    /// Uniform yaw noise added to the telemetry, ± degrees (the paper's robustness table).
+    pub noise_yaw_deg: f64,
+    /// Uniform pitch noise added to the telemetry, ± degrees.
+    pub noise_pitch_deg: f64,
+    /// Seed of the telemetry noise.
+    pub noise_seed: u64,
+    /// Keep picture data for `--viz`.
+    pub viz: bool,
+}
+
+/// One evaluated query: the record and (when it ran) the full localization.
+pub struct Evaluated {
+    /// Metrics record.
+    pub record: QueryRecord,
+    /// The pipeline's output, when the query loaded.
+    pub localization: Option<Localization>,
+}
+
+fn seeded(name: &str, seed: u64) -> Rng {
+    Rng::new(name.bytes().fold(seed ^ 0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x1000_0000_01b3)))
+}
+
+/// Evaluates every query of `region` in `split` under `root`. `progress(i, n, record)` is called
+/// after each query. Fails only when the region or the metadata file cannot be read at all.
+pub fn evaluate(
+    loc: &Localizer<'_>,
+    root: &Path,
+    region_name: &str,
+    split: &str,
+    opts: &EvalOptions,
+    mut progress: impl FnMut(usize, usize, &QueryRecord),
+) -> GeoResult<Vec<Evaluated>> {
+    let region = Region::load(root, region_name)?;
+    let mut queries = load_queries(root, split, region_name)?;
+    if let Some(l) = opts.limit {
+        queries.truncate(l);
+    }
+    let n = queries.len();
+    let mut out = Vec::with_capacity(n);
+    for (i, q) in queries.into_iter().enumerate() {
+        let ev = evaluate_one(loc, &region, q, opts);
+        progress(i, n, &ev.record);
+        out.push(ev);
+    }
+    Ok(out)
+}
+
+fn failure(name: String, truth: Option<GeoPoint>, e: impl std::fmt::Display) -> Evaluated {
+    Evaluated { record: QueryRecord { name, truth, error: Some(e.to_string()), ..Default::default() }, localization: None }
+}
+
+fn evaluate_one(loc: &Localizer<'_>, region: &Region, q: GeoResult<crate::geo::query::Query>, opts: &EvalOptions) -> Evaluated {
+    let q = match q {
+        Ok(q) => q,
+        Err(e) => {
+            let name = match &e {
+                GeoError::Query { query, .. } => query.clone(),
+                _ => "?".into(),
+            };
+            return failure(name, None, e);
+        }
+    };
+    let m = &q.meta;
+    let (te, tn) = wgs84_to_utm(m.lat, m.lon, region.zone);
+    let truth = GeoPoint { e: te, n: tn, lat: m.lat, lon: m.lon, alt: m.abs_height };
+    let image = match load_image(&q.image_path) {
+        Ok(i) => i,
+        Err(e) => return failure(m.name.clone(), Some(truth), e),
+    };
+    let mut meta = m.clone();
+    if opts.noise_yaw_deg > 0.0 || opts.noise_pitch_deg > 0.0 {
+        let mut r = seeded(&m.name, opts.noise_seed);
+        meta.yaw += r.uniform(-opts.noise_yaw_deg, opts.noise_yaw_deg);
+        meta.pitch = (meta.pitch + r.uniform(-opts.noise_pitch_deg, opts.noise_pitch_deg)).clamp(-90.0, -1e-3);
+    }
+    let prior = evaluation_prior(&opts.prior, &m.name, te, tn);
+    let input = QueryInput { name: m.name.clone(), image, meta, prior };
+    let l = loc.localize(region, &input, opts.viz);
+    // PDE of each candidate: distance from the true view centre to the tile centre over the side.
+    let vc = view_centre_flat(te, tn, m.rel_height, m.yaw, m.pitch);
+    let pde_ranked = l.candidates.iter().map(|c| utm_distance(vc, c.tile_centre_utm) / c.tile_side_m.max(1e-9)).collect();
+    let error_m = l.position.map(|p| utm_distance((p.e, p.n), (te, tn)));
+    let record = QueryRecord {
+        name: m.name.clone(),
+        truth: Some(truth),
+        predicted: l.position,
+        error_m,
+        pde_ranked,
+        selected_rank: l.selected_rank,
+        reliability: l.reliability,
+        yaw_deg: l.yaw_deg,
+        pitch_deg: l.pitch_deg,
+        stage_time_s: l.stage_time_s.clone(),
+        time_s: l.time_s,
+        error: l.error.clone(),
+    };
+    Evaluated { record, localization: Some(l) }
+}

@@ -1,0 +1,716 @@
+//! The Localizer: config in, stages in order, result and per-stage times out.
+//!
+//! ```text
+//! search area ─► rotate by yaw (GPU warp) ─► retrieval (weight-free structural search, or
+//! DINOv2 tiles + GeM) ─► SGVA ─► dense matching per candidate ─► C-SATSF ─► DSM lifting ─►
+//! PnP + constrained refinement ─► CD-RAPS ─► position, attitude, reliability
+//! ```
+//!
+//! Stages are the library's functions, called in this order and nowhere else; each stage's wall
+//! time is recorded under its paper name. Frames: *map pixels* are continuous ortho-photo pixels;
+//! the *canvas* is the search area rotated so the prior heading points up (map GSD); a candidate's
+//! *crop* is the canvas window it matches in, rotated by the candidate's heading offset.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use thiserror::Error;
+
+use crate::eval::GeoPoint;
+use crate::filter::texture::{SigmaMap, TextureMaps};
+use crate::filter::{csatsf, CsatsfCounts, CsatsfParams, FilterError};
+use crate::geo::camera::Intrinsics;
+use crate::geo::query::QueryMeta;
+use crate::geo::raster::{Dsm, GeoTransform};
+use crate::geo::region::Region;
+use crate::geo::search::{self, Affine2, RotatedArea, SearchParams, TileParams};
+use crate::geo::utm::utm_to_wgs84;
+use crate::geo::GeoError;
+use crate::gpu::{texture, warp, GpuContext, GpuError, Tensor};
+use crate::imaging::{self, ImageF32, ImagingError};
+use crate::matching::image::GrayImage;
+use crate::matching::register::{register, RegisterParams};
+use crate::matching::Match;
+use crate::model::{DinoV2, ForwardOptions, ModelError};
+use crate::pose::dsm::{lift_matches, ElevationModel};
+use crate::pose::{estimate_pose, PoseParams};
+use crate::retrieval::sgva::{self, SgvaParams, Viewport};
+use crate::retrieval::structural::{self as wfree, StructuralRetrievalParams};
+use crate::select::{select, Candidate, CdRapsParams};
+
+/// Retrieval top-N (the paper's main setting, Top-5).
+pub const TOP_N: usize = 5;
+/// DSM margin read around the search area, metres: rays and bilinear taps near the edge.
+pub const DSM_MARGIN_M: f64 = 50.0;
+/// DINOv2 input side for retrieval (authors: 336² for the RoMa DINOv2).
+pub const DINOV2_RETRIEVAL_SIZE: usize = 336;
+/// Tiles per DINOv2 forward batch (bounded device memory).
+pub const DINOV2_BATCH: usize = 8;
+/// Box window of the C-SATSF texture-variance maps (authors' code: 15 × 15).
+pub const TEXTURE_WINDOW: usize = 15;
+
+/// Which retrieval backend runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum RetrievalBackend {
+    /// Weight-free structural (CFOG) rotation/scale search (no checkpoint needed).
+    #[default]
+    Structural,
+    /// DINOv2 tiles + GeM (needs `--weights`).
+    Dinov2,
+}
+
+/// Search-area settings (paper: 600 × 600 m).
+#[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct SearchConfig {
+    /// Side of the square search area, metres.
+    pub side_m: f64,
+    /// DSM margin around it, metres.
+    pub dsm_margin_m: f64,
+}
+
+impl Default for SearchConfig {
+    fn default() -> Self {
+        Self { side_m: search::SEARCH_SIDE_M, dsm_margin_m: DSM_MARGIN_M }
+    }
+}
+
+/// Tiling settings (design.md section 7).
+#[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct TileConfig {
+    /// s_gsd: tile side over the query footprint.
+    pub s_gsd: f64,
+    /// Overlap, percent.
+    pub cover_percent: f64,
+    /// Smallest tile side, pixels.
+    pub min_block: usize,
+    /// Share of valid pixels a DINOv2 tile needs.
+    pub min_valid: f64,
+}
+
+impl Default for TileConfig {
+    fn default() -> Self {
+        let t = TileParams::default();
+        Self { s_gsd: t.s_gsd, cover_percent: t.cover_percent, min_block: t.min_block, min_valid: t.min_valid }
+    }
+}
+
+impl TileConfig {
+    fn params(&self) -> TileParams {
+        TileParams { s_gsd: self.s_gsd, cover_percent: self.cover_percent, min_block: self.min_block, min_valid: self.min_valid }
+    }
+}
+
+/// Retrieval settings.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct RetrievalConfig {
+    /// Backend.
+    pub backend: RetrievalBackend,
+    /// Candidates kept (Top-N).
+    pub top_n: usize,
+    /// Weight-free search settings.
+    pub structural: StructuralRetrievalParams,
+    /// DINOv2 input side, pixels (multiple of 14).
+    pub dinov2_size: usize,
+}
+
+impl Default for RetrievalConfig {
+    fn default() -> Self {
+        Self { backend: RetrievalBackend::Structural, top_n: TOP_N, structural: StructuralRetrievalParams::default(), dinov2_size: DINOV2_RETRIEVAL_SIZE }
+    }
+}
+
+/// SGVA settings with its switch.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct SgvaConfig {
+    /// Run SGVA (off: the ablation without it; the crop is the tile).
+    pub enabled: bool,
+    /// Its parameters.
+    #[serde(flatten)]
+    pub params: SgvaParams,
+}
+
+impl Default for SgvaConfig {
+    fn default() -> Self {
+        Self { enabled: true, params: SgvaParams::default() }
+    }
+}
+
+/// Dense-matching settings.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct MatchingConfig {
+    /// Longest side the matcher works at, pixels (both images are shrunk to it).
+    pub max_side: usize,
+    /// Matches sampled per candidate (authors: 3000).
+    pub num_matches: usize,
+}
+
+impl Default for MatchingConfig {
+    fn default() -> Self {
+        Self { max_side: RegisterParams::default().max_side, num_matches: RegisterParams::default().dense.count }
+    }
+}
+
+/// The whole pipeline's configuration. Defaults: the paper's hyperparameter table; where it is
+/// silent, the authors' code.
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct LocalizerConfig {
+    /// Search area.
+    pub search: SearchConfig,
+    /// Tiles.
+    pub tiles: TileConfig,
+    /// Retrieval.
+    pub retrieval: RetrievalConfig,
+    /// SGVA.
+    pub sgva: SgvaConfig,
+    /// Dense matching.
+    pub matching: MatchingConfig,
+    /// C-SATSF.
+    pub csatsf: CsatsfParams,
+    /// PnP and constrained refinement.
+    pub pose: PoseParams,
+    /// CD-RAPS.
+    pub cd_raps: CdRapsParams,
+}
+
+/// Why a query could not be localized. Each variant names the query.
+#[derive(Debug, Error)]
+pub enum PipelineError {
+    /// Geodata (search area, rasters, DSM).
+    #[error("query {query}: {source}")]
+    Geo {
+        /// Query name.
+        query: String,
+        /// Cause.
+        source: GeoError,
+    },
+    /// GPU work failed.
+    #[error("query {query}: GPU: {source}")]
+    Gpu {
+        /// Query name.
+        query: String,
+        /// Cause.
+        source: GpuError,
+    },
+    /// Image preparation failed.
+    #[error("query {query}: image: {source}")]
+    Imaging {
+        /// Query name.
+        query: String,
+        /// Cause.
+        source: ImagingError,
+    },
+    /// The backbone failed.
+    #[error("query {query}: DINOv2: {source}")]
+    Model {
+        /// Query name.
+        query: String,
+        /// Cause.
+        source: ModelError,
+    },
+    /// The DINOv2 backend was asked for without weights.
+    #[error("retrieval backend dinov2 needs weights (--weights W.safetensors)")]
+    NoBackbone,
+    /// Telemetry unusable for the pipeline.
+    #[error("query {query}: telemetry {field} = {value}: {why}")]
+    Telemetry {
+        /// Query name.
+        query: String,
+        /// Field.
+        field: &'static str,
+        /// Value.
+        value: f64,
+        /// What is wrong.
+        why: &'static str,
+    },
+    /// Retrieval found no candidate.
+    #[error("query {query}: retrieval found no candidate in the search area")]
+    NoCandidates {
+        /// Query name.
+        query: String,
+    },
+    /// Every candidate failed matching, filtering or a pose gate.
+    #[error("query {query}: no candidate yielded a valid pose ({reasons})")]
+    NoValidPose {
+        /// Query name.
+        query: String,
+        /// Each candidate's reason, `rank: reason`.
+        reasons: String,
+    },
+}
+
+/// One query to localize: its image, telemetry and position prior.
+#[derive(Clone, Debug)]
+pub struct QueryInput {
+    /// Name (reports and errors).
+    pub name: String,
+    /// The frame (any channel count; grey is used for matching).
+    pub image: ImageF32,
+    /// Telemetry and camera metadata (yaw, pitch, rel_height, sensor); `lat`/`lon` are not used.
+    pub meta: QueryMeta,
+    /// Position prior, UTM (E, N) metres.
+    pub prior: (f64, f64),
+}
+
+/// One candidate as the pipeline saw it.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct CandidateReport {
+    /// Retrieval rank (0 = best).
+    pub rank: usize,
+    /// Retrieval score (A_ret).
+    pub score: f64,
+    /// Tile centre, UTM (E, N).
+    pub tile_centre_utm: (f64, f64),
+    /// Tile side, metres.
+    pub tile_side_m: f64,
+    /// Heading offset of the retrieval hypothesis, degrees.
+    pub heading_offset_deg: f64,
+    /// Scale of the retrieval hypothesis.
+    pub scale: f64,
+    /// The viewport matched (after SGVA), canvas pixels.
+    pub viewport: Viewport,
+    /// Raw matches from the matcher.
+    pub raw_matches: usize,
+    /// C-SATSF counts.
+    pub csatsf: Option<CsatsfCounts>,
+    /// Camera centre `[E, N, h]` if the pose passed the gates.
+    pub position: Option<[f64; 3]>,
+    /// PnP inliers.
+    pub inliers: Option<usize>,
+    /// Reprojection error, pixels.
+    pub reprojection_error_px: Option<f64>,
+    /// Uncertainty U_unc, metres.
+    pub uncertainty_m: Option<f64>,
+    /// CD-RAPS total reliability.
+    pub reliability: Option<f64>,
+    /// Why the candidate failed, if it did.
+    pub failure: Option<String>,
+}
+
+/// What one localization produced (also on failure, through [`Localization::error`]).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Localization {
+    /// Query name.
+    pub name: String,
+    /// The estimate (camera centre; `alt` is the height above the DSM datum).
+    pub position: Option<GeoPoint>,
+    /// Estimated yaw, degrees clockwise from north.
+    pub yaw_deg: Option<f64>,
+    /// Estimated pitch, degrees (−90 = nadir).
+    pub pitch_deg: Option<f64>,
+    /// Rank of the selected candidate.
+    pub selected_rank: Option<usize>,
+    /// Its reliability R_total.
+    pub reliability: Option<f64>,
+    /// All candidates, in retrieval order.
+    pub candidates: Vec<CandidateReport>,
+    /// Seconds per stage.
+    pub stage_time_s: BTreeMap<String, f64>,
+    /// Wall time, seconds.
+    pub time_s: f64,
+    /// Failure, if no position came out.
+    pub error: Option<String>,
+    /// Data for pictures (`--viz`), filled when asked.
+    #[serde(skip)]
+    pub viz: Option<VizData>,
+}
+
+/// Intermediate images for the pictures of `--viz`.
+#[derive(Clone, Debug)]
+pub struct VizData {
+    /// The rotated search area (grey, [0, 1]), canvas pixels.
+    pub canvas: GrayImage,
+    /// The rotation geometry.
+    pub rotation: RotatedArea,
+    /// Retrieval heat over the canvas (best score per cell) when the backend gives one.
+    pub heat: Option<(Vec<f32>, usize, usize)>,
+    /// Per candidate: the crop matched and the matches before / after C-SATSF (query px at the
+    /// matcher's scale, crop px).
+    pub crops: Vec<(GrayImage, Vec<Match>, Vec<Match>)>,
+    /// The query at the matcher's scale.
+    pub query: GrayImage,
+}
+
+/// A candidate between retrieval and matching.
+struct Retrieved {
+    score: f64,
+    tile: Viewport,
+    heading_offset_deg: f64,
+    scale: f64,
+    heatmap: Option<(Vec<f32>, usize, usize)>,
+}
+
+/// The DSM seen through the ortho's pixel frame.
+struct MapSurface<'a> {
+    ortho: &'a GeoTransform,
+    dsm: &'a Dsm,
+}
+
+impl ElevationModel for MapSurface<'_> {
+    fn world_at(&self, map_px: [f64; 2]) -> Option<[f64; 3]> {
+        let (e, n) = self.ortho.pixel_to_utm(map_px[0], map_px[1]);
+        self.dsm.height_at_utm(e, n).map(|h| [e, n, h])
+    }
+}
+
+/// Crop pixel → canvas pixel for a viewport rotated clockwise by `deg` about its centre.
+fn crop_to_canvas(v: &Viewport, deg: f64) -> Affine2 {
+    let (s, c) = deg.to_radians().sin_cos();
+    // canvas = centre + R_cw(δ)·(u − w/2, v − h/2), R_cw = [[c, −s], [s, c]] (y down).
+    let (hw, hh) = (v.w / 2.0, v.h / 2.0);
+    Affine2([[c, -s, v.cx - (c * hw - s * hh)], [s, c, v.cy - (s * hw + c * hh)]])
+}
+
+fn timed<T>(times: &mut BTreeMap<String, f64>, stage: &str, f: impl FnOnce() -> T) -> T {
+    let t = Instant::now();
+    let r = f();
+    *times.entry(stage.to_string()).or_default() += t.elapsed().as_secs_f64();
+    r
+}
+
+fn grey_of(img: &ImageF32) -> GrayImage {
+    let g = img.to_grey();
+    GrayImage { w: g.width, h: g.height, data: g.data }
+}
+
+/// The localizer: a GPU context, the configuration and (optionally) a DINOv2 backbone loaded
+/// once for retrieval.
+pub struct Localizer<'a> {
+    ctx: &'a GpuContext,
+    /// Configuration.
+    pub config: LocalizerConfig,
+    backbone: Option<DinoV2>,
+}
+
+impl<'a> Localizer<'a> {
+    /// A localizer; `backbone` is required for [`RetrievalBackend::Dinov2`].
+    pub fn new(ctx: &'a GpuContext, config: LocalizerConfig, backbone: Option<DinoV2>) -> Result<Self, PipelineError> {
+        if config.retrieval.backend == RetrievalBackend::Dinov2 && backbone.is_none() {
+            return Err(PipelineError::NoBackbone);
+        }
+        Ok(Self { ctx, config, backbone })
+    }
+
+    /// Localizes one query against `region`. Never panics on bad input: every failure is a
+    /// [`PipelineError`], and a failure after candidates were computed still returns them in
+    /// `Localization::candidates` with `error` set (use [`Localizer::localize_report`]).
+    pub fn localize(&self, region: &Region, q: &QueryInput, want_viz: bool) -> Localization {
+        let t0 = Instant::now();
+        let mut out = Localization {
+            name: q.name.clone(),
+            position: None,
+            yaw_deg: None,
+            pitch_deg: None,
+            selected_rank: None,
+            reliability: None,
+            candidates: Vec::new(),
+            stage_time_s: BTreeMap::new(),
+            time_s: 0.0,
+            error: None,
+            viz: None,
+        };
+        if let Err(e) = self.run(region, q, want_viz, &mut out) {
+            out.error = Some(e.to_string());
+        }
+        out.time_s = t0.elapsed().as_secs_f64();
+        out
+    }
+
+    fn run(&self, region: &Region, q: &QueryInput, want_viz: bool, out: &mut Localization) -> Result<(), PipelineError> {
+        let ctx = self.ctx;
+        let cfg = &self.config;
+        let name = q.name.clone();
+        let geo = |source: GeoError| PipelineError::Geo { query: name.clone(), source };
+        let gpu = |source: GpuError| PipelineError::Gpu { query: name.clone(), source };
+        let m = &q.meta;
+        let tel = |field: &'static str, value: f64, ok: bool, why: &'static str| -> Result<(), PipelineError> {
+            if ok { Ok(()) } else { Err(PipelineError::Telemetry { query: q.name.clone(), field, value, why }) }
+        };
+        tel("yaw", m.yaw, m.yaw.is_finite(), "not finite")?;
+        tel("pitch", m.pitch, m.pitch.is_finite() && m.pitch < 0.0 && m.pitch >= -90.0, "must be in [-90, 0)")?;
+        tel("rel_height", m.rel_height, m.rel_height.is_finite() && m.rel_height > 0.0, "must be positive")?;
+        let k = Intrinsics::from_sensor(m.cam_size, m.focal_len, q.image.width as u32, q.image.height as u32);
+        let gsd = k.gsd(m.rel_height, m.pitch);
+        tel("focal_len", m.focal_len, gsd.is_finite() && gsd > 0.0, "gives no finite ground sample distance")?;
+        let ortho = &region.ref_transform;
+        let res = ortho.res;
+        let times = &mut out.stage_time_s;
+
+        // 1. Search area, rotated by the yaw prior.
+        let (rot, canvas_t, canvas_host) = timed(times, "search_area", || -> Result<_, PipelineError> {
+            let area = search::search_area(ortho, region.ref_size, q.prior.0, q.prior.1, &SearchParams { side_m: cfg.search.side_m }).map_err(geo)?;
+            let window = region.read_ortho(area.col, area.row, area.width, area.height).map_err(geo)?;
+            let rot = search::rotate_geometry(&area, m.yaw);
+            // Planes: R, G, B (grey replicated), validity; warped together.
+            let n = window.width * window.height;
+            let mut planes = Vec::with_capacity(4 * n);
+            for c in 0..3 {
+                planes.extend(window.data[c.min(window.channels - 1) * n..][..n].iter().map(|v| v / 255.0));
+            }
+            planes.extend_from_slice(&window.valid);
+            let src = Tensor::from_f32(ctx, "search area", &[4, window.height, window.width], &planes).map_err(gpu)?;
+            let shift = Affine2([[1.0, 0.0, -(window.col as f64)], [0.0, 1.0, -(window.row as f64)]]);
+            let a = shift.then_after(&rot.to_map);
+            let canvas = warp::warp_f32(ctx, &src, &a.to_f32(), rot.width, rot.height).map_err(gpu)?;
+            let host = canvas.to_f32(ctx).map_err(gpu)?;
+            Ok((rot, canvas, host))
+        })?;
+        let (cw, ch) = (rot.width, rot.height);
+        let cn = cw * ch;
+        let canvas_grey: Vec<f32> = (0..cn).map(|i| 0.299 * canvas_host[i] + 0.587 * canvas_host[cn + i] + 0.114 * canvas_host[2 * cn + i]).collect();
+        let canvas_valid: Vec<f32> = canvas_host[3 * cn..4 * cn].iter().map(|&v| if v > 0.5 { 1.0 } else { 0.0 }).collect();
+        let dsm = timed(times, "search_area", || {
+            region.read_dsm_for_map_window(rot.area.col, rot.area.row, rot.area.width, rot.area.height, cfg.search.dsm_margin_m).map_err(geo)
+        })?;
+        let block = search::block_size(k.width, k.height, gsd, res, (cw, ch), &cfg.tiles.params());
+        let tile_side = block.0.min(block.1) as f64;
+        // Prior query → canvas scale (query GSD over map resolution).
+        let q2c = gsd / res;
+
+        // 2. Retrieval.
+        let query_grey = grey_of(&q.image);
+        let mut heat_canvas = None;
+        let retrieved: Vec<Retrieved> = timed(times, "retrieval", || -> Result<_, PipelineError> {
+            match cfg.retrieval.backend {
+                RetrievalBackend::Structural => {
+                    let p = &cfg.retrieval.structural;
+                    let (cg, cv) = wfree::upload_standardised(ctx, "canvas", cw, ch, &canvas_grey, Some(&canvas_valid)).map_err(gpu)?;
+                    let desc = wfree::describe_canvas(ctx, &cg, &cv, p).map_err(gpu)?;
+                    let (qg, _) = wfree::upload_standardised(ctx, "query", query_grey.w, query_grey.h, &query_grey.data, None).map_err(gpu)?;
+                    let cands = wfree::retrieve(ctx, &desc, &qg, q2c, tile_side, cfg.retrieval.top_n, p).map_err(gpu)?;
+                    Ok(cands
+                        .into_iter()
+                        .map(|c| Retrieved {
+                            score: c.score,
+                            tile: Viewport { cx: c.centre[0], cy: c.centre[1], w: tile_side * c.scale, h: tile_side * c.scale },
+                            heading_offset_deg: c.heading_offset_deg,
+                            scale: c.scale,
+                            heatmap: Some((c.heatmap, c.heat_h, c.heat_w)),
+                        })
+                        .collect())
+                }
+                RetrievalBackend::Dinov2 => self.retrieve_dinov2(q, &rot, &canvas_host, &canvas_valid, block),
+            }
+        })?;
+        if want_viz {
+            heat_canvas = None;
+        }
+        if retrieved.is_empty() {
+            return Err(PipelineError::NoCandidates { query: q.name.clone() });
+        }
+
+        // 3..6 per candidate: SGVA, matching, C-SATSF, pose.
+        let mut viz_crops = Vec::new();
+        let mut cands: Vec<Candidate> = Vec::new();
+        let mut query_scaled_for_viz = None;
+        for (rank, r) in retrieved.iter().enumerate() {
+            let viewport = timed(times, "sgva", || match (&r.heatmap, cfg.sgva.enabled) {
+                (Some((h, gh, gw)), true) => sgva::align(h, *gh, *gw, r.tile, &cfg.sgva.params).map(|a| a.viewport).unwrap_or(r.tile),
+                _ => r.tile,
+            });
+            let c_map = rot.to_map.apply(r.tile.cx, r.tile.cy);
+            let mut report = CandidateReport {
+                rank,
+                score: r.score,
+                tile_centre_utm: ortho.pixel_to_utm(c_map.0, c_map.1),
+                tile_side_m: r.tile.w * res,
+                heading_offset_deg: r.heading_offset_deg,
+                scale: r.scale,
+                viewport,
+                raw_matches: 0,
+                csatsf: None,
+                position: None,
+                inliers: None,
+                reprojection_error_px: None,
+                uncertainty_m: None,
+                reliability: None,
+                failure: None,
+            };
+            // Matching: the crop (canvas rotated by the heading offset) against the query at the
+            // crop's ground sampling.
+            let crop_w = viewport.w.round().max(8.0) as usize;
+            let crop_h = viewport.h.round().max(8.0) as usize;
+            let vp = Viewport { w: crop_w as f64, h: crop_h as f64, ..viewport };
+            let c2c = crop_to_canvas(&vp, r.heading_offset_deg);
+            let matched = timed(times, "matching", || -> Result<_, PipelineError> {
+                let crop = warp::warp_f32(ctx, &canvas_t, &c2c.to_f32(), crop_w, crop_h).map_err(gpu)?;
+                let host = crop.to_f32(ctx).map_err(gpu)?;
+                let n = crop_w * crop_h;
+                let grey: Vec<f32> = (0..n).map(|i| 0.299 * host[i] + 0.587 * host[n + i] + 0.114 * host[2 * n + i]).collect();
+                let crop_img = GrayImage { w: crop_w, h: crop_h, data: grey };
+                let s = q2c * r.scale;
+                let (qw, qh) = (((query_grey.w as f64 * s).round() as usize).max(8), ((query_grey.h as f64 * s).round() as usize).max(8));
+                let q_s = query_grey.resized(qw, qh);
+                let rp = RegisterParams { max_side: cfg.matching.max_side, ..RegisterParams::default() };
+                let mut rp = rp;
+                rp.dense.count = cfg.matching.num_matches;
+                let reg = register(ctx, &crop_img, &q_s, &rp);
+                Ok((crop_img, q_s, reg))
+            })?;
+            let (crop_img, q_s, reg) = matched;
+            let raw = match reg {
+                Ok(r) => r.matches,
+                Err(e) => {
+                    report.failure = Some(format!("matching: {e}"));
+                    out.candidates.push(report);
+                    cands.push(Candidate { tile: rank, retrieval_score: r.score, outcome: Err(crate::pose::PoseError::TooFewCorrespondences { needed: crate::pose::MIN_CORRESPONDENCES, found: 0 }) });
+                    continue;
+                }
+            };
+            report.raw_matches = raw.len();
+            // C-SATSF with the texture-variance maps of both images (GPU box filter).
+            let filtered = timed(times, "csatsf", || -> Result<Result<_, FilterError>, PipelineError> {
+                let sigma = |img: &GrayImage| -> Result<SigmaMap, PipelineError> {
+                    let t = Tensor::from_f32(ctx, "texture input", &[img.h, img.w], &img.data).map_err(gpu)?;
+                    let (_, sd) = texture::local_mean_std(ctx, &t, TEXTURE_WINDOW).map_err(gpu)?;
+                    let v = sd.to_f32(ctx).map_err(gpu)?;
+                    SigmaMap::normalised(img.w, img.h, &v).map_err(|e| PipelineError::Gpu { query: q.name.clone(), source: GpuError::Shape { op: "sigma map", message: e.to_string() } })
+                };
+                let sq = sigma(&q_s)?;
+                let sm = sigma(&crop_img)?;
+                let maps = TextureMaps { query: &sq, map: &sm };
+                Ok(csatsf(&raw, [q_s.w as u32, q_s.h as u32], Some(&maps), &cfg.csatsf))
+            })?;
+            let filtered = match filtered {
+                Ok(f) => f,
+                Err(e) => {
+                    report.failure = Some(format!("C-SATSF: {e}"));
+                    out.candidates.push(report);
+                    continue;
+                }
+            };
+            report.csatsf = Some(filtered.counts);
+            if want_viz {
+                viz_crops.push((crop_img.clone(), raw.clone(), filtered.matches.clone()));
+                if query_scaled_for_viz.is_none() {
+                    query_scaled_for_viz = Some(q_s.clone());
+                }
+            }
+            // Lifting and pose.
+            let outcome = timed(times, "pose", || {
+                let surface = MapSurface { ortho, dsm: &dsm };
+                let to_query = 1.0 / (q2c * r.scale);
+                let lifted = lift_matches(
+                    &filtered.matches,
+                    to_query,
+                    |p| {
+                        let (x, y) = c2c.apply(p[0], p[1]);
+                        let (mx, my) = rot.to_map.apply(x, y);
+                        [mx, my]
+                    },
+                    &surface,
+                );
+                estimate_pose(&lifted.correspondences, &k, Some(m.pitch), &cfg.pose)
+            });
+            match &outcome {
+                Ok(e) => {
+                    report.position = Some(e.centre);
+                    report.inliers = Some(e.num_inliers);
+                    report.reprojection_error_px = Some(e.reprojection_error_px);
+                    report.uncertainty_m = Some(e.uncertainty_m);
+                }
+                Err(e) => report.failure = Some(format!("pose: {e}")),
+            }
+            cands.push(Candidate { tile: rank, retrieval_score: r.score, outcome });
+            out.candidates.push(report);
+        }
+
+        // 7. CD-RAPS (or the most-inliers baseline when switched off).
+        let sel = timed(times, "cd_raps", || select(&cands, &cfg.cd_raps));
+        if want_viz {
+            let cg = GrayImage { w: cw, h: ch, data: canvas_grey.clone() };
+            out.viz = Some(VizData { canvas: cg, rotation: rot, heat: heat_canvas, crops: viz_crops, query: query_scaled_for_viz.unwrap_or_else(|| query_grey.clone()) });
+        }
+        let Some(sel) = sel else {
+            let reasons: Vec<String> = out.candidates.iter().map(|c| format!("{}: {}", c.rank, c.failure.as_deref().unwrap_or("no pose"))).collect();
+            return Err(PipelineError::NoValidPose { query: q.name.clone(), reasons: reasons.join("; ") });
+        };
+        for (i, s) in sel.scores.iter().enumerate() {
+            if let Some(rep) = out.candidates.iter_mut().find(|c| c.rank == cands[i].tile) {
+                rep.reliability = s.total;
+            }
+        }
+        let best = &cands[sel.best];
+        let est = best.outcome.as_ref().ok();
+        let [e, n, h] = sel.position;
+        let (lat, lon) = utm_to_wgs84(e, n, region.zone);
+        out.position = Some(GeoPoint { e, n, lat, lon, alt: h });
+        out.selected_rank = Some(best.tile);
+        out.reliability = sel.scores.get(sel.best).and_then(|s| s.total);
+        out.yaw_deg = est.map(|e| e.attitude.yaw);
+        out.pitch_deg = est.map(|e| e.attitude.pitch);
+        Ok(())
+    }
+
+    /// DINOv2 retrieval: tiles of the canvas, GeM descriptors, cosine top-N, SGVA heatmaps from
+    /// the query's class token against each tile's patch tokens.
+    fn retrieve_dinov2(&self, q: &QueryInput, rot: &RotatedArea, canvas: &[f32], valid: &[f32], block: (usize, usize)) -> Result<Vec<Retrieved>, PipelineError> {
+        let ctx = self.ctx;
+        let name = q.name.clone();
+        let gpu = |source: GpuError| PipelineError::Gpu { query: name.clone(), source };
+        let model_err = |source: ModelError| PipelineError::Model { query: q.name.clone(), source };
+        let img_err = |source: ImagingError| PipelineError::Imaging { query: q.name.clone(), source };
+        let model = self.backbone.as_ref().ok_or(PipelineError::NoBackbone)?;
+        let size = self.config.retrieval.dinov2_size;
+        let (cw, ch) = (rot.width, rot.height);
+        let mask: Vec<bool> = valid.iter().map(|&v| v > 0.5).collect();
+        let tiles = search::tiles(rot, &mask, block, &GeoTransform { x0: 0.0, y0: 0.0, res: 1.0 }, &self.config.tiles.params());
+        let qimg = q.image.center_square_crop();
+        let qt = imaging::prepare_query(ctx, &qimg, size, size).map_err(img_err)?;
+        let qo = model.forward(ctx, &qt, &ForwardOptions::default()).map_err(model_err)?;
+        let qd = model.descriptors(ctx, &qo).map_err(model_err)?;
+        let qgem = qd.gem.to_f32(ctx).map_err(gpu)?;
+        let qcls = qd.cls_l2;
+        let n = cw * ch;
+        let mut scored: Vec<(f64, usize, Vec<f32>, (usize, usize))> = Vec::new();
+        for chunk in tiles.chunks(DINOV2_BATCH).enumerate() {
+            let (ci, ts) = chunk;
+            let imgs: Vec<ImageF32> = ts
+                .iter()
+                .map(|t| {
+                    let mut data = Vec::with_capacity(3 * t.width * t.height);
+                    for c in 0..3 {
+                        for y in t.y0..t.y0 + t.height {
+                            data.extend_from_slice(&canvas[c * n + y * cw + t.x0..c * n + y * cw + t.x0 + t.width]);
+                        }
+                    }
+                    ImageF32::new(t.width, t.height, 3, data)
+                })
+                .collect::<Result<_, _>>()
+                .map_err(img_err)?;
+            let refs: Vec<&ImageF32> = imgs.iter().collect();
+            let batch = imaging::prepare_tiles(ctx, &refs, size, size).map_err(img_err)?;
+            let o = model.forward(ctx, &batch, &ForwardOptions::default()).map_err(model_err)?;
+            let d = model.descriptors(ctx, &o).map_err(model_err)?;
+            let gem = d.gem.to_f32(ctx).map_err(gpu)?;
+            let heat = crate::gpu::pool::cosine_heatmap(ctx, &qcls, &o.x_norm_patchtokens).map_err(gpu)?.to_f32(ctx).map_err(gpu)?;
+            let dim = qgem.len();
+            let per = o.grid.0 * o.grid.1;
+            for (j, _) in ts.iter().enumerate() {
+                let s: f32 = gem[j * dim..(j + 1) * dim].iter().zip(&qgem).map(|(a, b)| a * b).sum();
+                scored.push((s as f64, ci * DINOV2_BATCH + j, heat[j * per..(j + 1) * per].to_vec(), o.grid));
+            }
+        }
+        scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+        Ok(scored
+            .into_iter()
+            .take(self.config.retrieval.top_n)
+            .map(|(s, i, h, g)| {
+                let t = &tiles[i];
+                Retrieved {
+                    score: s,
+                    tile: Viewport { cx: t.centre_rotated.0, cy: t.centre_rotated.1, w: t.width as f64, h: t.height as f64 },
+                    heading_offset_deg: 0.0,
+                    scale: 1.0,
+                    heatmap: Some((h, g.0, g.1)),
+                }
+            })
+            .collect())
+    }
+}

@@ -1,0 +1,275 @@
+//! Weight-free retrieval: the query's structural (CFOG) descriptor, warped by rotation and scale
+//! hypotheses around the telemetry prior, scored by masked NCC at every cell of the rotated
+//! search area's descriptor (GPU), then top-N peaks with non-maximum suppression.
+//!
+//! Why this design (design.md section 11): the thermal–visible gap inverts contrast, so the
+//! descriptor must be sign-invariant (orientation folded to 0–180°), and one template at one
+//! angle and one scale collapses under normal heading (±10°) and height (±5 %) errors, so the
+//! search covers rotation and scale, coarse to fine; PnP later recovers the exact heading.
+//!
+//! Frames: the search area is the rotated canvas of [`crate::geo::search::RotatedArea`] (the
+//! prior heading points up, map GSD). A hypothesis δ rotates the query clockwise on screen by δ:
+//! the true yaw is `prior + δ`. Scale `m` multiplies the prior's query-to-map scale: the true
+//! footprint is `m` times the prior's.
+
+use crate::gpu::{resample, structural, template, warp, DType, GpuContext, GpuError, GpuResult, Tensor};
+
+/// Descriptor cell, canvas pixels: coarse enough for a fast exhaustive search, fine enough that
+/// the peak lands within a fraction of a tile.
+pub const RETRIEVAL_STRIDE: usize = 8;
+/// Orientation bins over 0–180° (design.md section 11 prototype: 9).
+pub const RETRIEVAL_BINS: usize = 9;
+/// Gaussian σ of the channel smoothing, canvas pixels (design.md section 11: 2 px).
+pub const RETRIEVAL_SIGMA_PX: f32 = 2.0;
+/// Per-pixel normalisation floor of the CFOG channels (standardised-image gradient units).
+pub const RETRIEVAL_EPS: f32 = 0.05;
+/// Heading hypotheses around the prior, degrees (covers the ±10° heading errors of issue 6).
+pub const HEADING_OFFSETS_DEG: [f64; 5] = [-10.0, -5.0, 0.0, 5.0, 10.0];
+/// Scale hypotheses (covers ±5 % height and ±3° pitch errors).
+pub const SCALES: [f64; 3] = [0.9, 1.0, 1.1];
+/// A cell counts as covered when this share of its pixels is valid (excludes rotation borders).
+pub const COVERED: f32 = 0.99;
+/// Least share of the template's cells that must overlap valid map cells for a score.
+pub const MIN_OVERLAP: f32 = 0.5;
+/// Peaks closer than this share of the tile side suppress each other.
+pub const NMS_TILE_SHARE: f64 = 0.5;
+
+/// Parameters of [`retrieve`].
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct StructuralRetrievalParams {
+    /// Descriptor cell, canvas pixels.
+    pub stride: usize,
+    /// Orientation bins.
+    pub bins: usize,
+    /// Channel smoothing σ, canvas pixels.
+    pub sigma_px: f32,
+    /// Normalisation floor.
+    pub eps: f32,
+    /// Heading offsets searched, degrees (clockwise).
+    pub heading_offsets_deg: Vec<f64>,
+    /// Scale factors searched.
+    pub scales: Vec<f64>,
+    /// Least template overlap for a score, share of the template's cells.
+    pub min_overlap: f32,
+    /// NMS radius as a share of the tile side.
+    pub nms_tile_share: f64,
+}
+
+impl Default for StructuralRetrievalParams {
+    fn default() -> Self {
+        Self {
+            stride: RETRIEVAL_STRIDE,
+            bins: RETRIEVAL_BINS,
+            sigma_px: RETRIEVAL_SIGMA_PX,
+            eps: RETRIEVAL_EPS,
+            heading_offsets_deg: HEADING_OFFSETS_DEG.to_vec(),
+            scales: SCALES.to_vec(),
+            min_overlap: MIN_OVERLAP,
+            nms_tile_share: NMS_TILE_SHARE,
+        }
+    }
+}
+
+/// One retrieved candidate on the rotated canvas.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct StructuralCandidate {
+    /// Centre of the query footprint on the canvas, pixels (continuous).
+    pub centre: [f64; 2],
+    /// NCC score in [−1, 1].
+    pub score: f64,
+    /// Heading offset δ of the best hypothesis, degrees clockwise (true yaw ≈ prior + δ).
+    pub heading_offset_deg: f64,
+    /// Scale factor of the best hypothesis.
+    pub scale: f64,
+    /// NCC surface of the best hypothesis over the tile around the peak, row-major
+    /// `heat_h × heat_w` cells (the SGVA heatmap of the weight-free backend).
+    pub heatmap: Vec<f32>,
+    /// Heatmap width, cells.
+    pub heat_w: usize,
+    /// Heatmap height, cells.
+    pub heat_h: usize,
+}
+
+/// The canvas side of retrieval: its pooled descriptor and cell validity, computed once per
+/// query and reused by every hypothesis.
+pub struct CanvasDescriptor {
+    feat: Tensor,
+    valid: Tensor,
+    /// Cells along x.
+    pub cells_w: usize,
+    /// Cells along y.
+    pub cells_h: usize,
+    stride: usize,
+}
+
+fn pooled_mask(ctx: &GpuContext, mask: &Tensor, stride: usize) -> GpuResult<(Tensor, Vec<f32>)> {
+    let m = structural::pool(ctx, mask, stride)?;
+    let v: Vec<f32> = m.to_f32(ctx)?.into_iter().map(|x| if x >= COVERED { 1.0 } else { 0.0 }).collect();
+    let s = m.shape();
+    Ok((Tensor::from_f32(ctx, "covered cells", &[s[1], s[2]], &v)?, v))
+}
+
+/// Descriptor of the rotated search area. `grey` is `[H, W]` standardised over its valid pixels
+/// (invalid pixels 0), `valid` `[1, H, W]` in [0, 1].
+pub fn describe_canvas(ctx: &GpuContext, grey: &Tensor, valid: &Tensor, p: &StructuralRetrievalParams) -> GpuResult<CanvasDescriptor> {
+    let f = structural::cfog(ctx, grey, p.bins, p.sigma_px, true, p.eps)?;
+    let feat = structural::pool(ctx, &f, p.stride)?;
+    let (valid, _) = pooled_mask(ctx, valid, p.stride)?;
+    let s = feat.shape();
+    Ok(CanvasDescriptor { cells_w: s[2], cells_h: s[1], feat, valid, stride: p.stride })
+}
+
+/// Affine (output pixel → source pixel) that rotates a `w × h` image clockwise by `deg` about its
+/// centre onto a canvas of `ow × oh` with the same centre.
+fn rotation_affine(w: usize, h: usize, ow: usize, oh: usize, deg: f64) -> [[f32; 3]; 2] {
+    let (s, c) = deg.to_radians().sin_cos();
+    // q = c_q + R_cw(δ)ᵀ (t − c_t), R_cw = [[c, −s], [s, c]] in y-down pixels.
+    let (cqx, cqy, ctx_, cty) = (w as f64 / 2.0, h as f64 / 2.0, ow as f64 / 2.0, oh as f64 / 2.0);
+    [
+        [c as f32, s as f32, (cqx - (c * ctx_ + s * cty)) as f32],
+        [(-s) as f32, c as f32, (cqy - (-s * ctx_ + c * cty)) as f32],
+    ]
+}
+
+/// Searches the query over the canvas. `query` is `[h, w]` grey, standardised; `query_to_canvas`
+/// is the prior's scale from query pixels to canvas pixels (query GSD / map resolution);
+/// `tile_side_px` the tile side on the canvas (NMS radius and heatmap window). Returns at most
+/// `top_n` candidates, best first.
+pub fn retrieve(
+    ctx: &GpuContext,
+    canvas: &CanvasDescriptor,
+    query: &Tensor,
+    query_to_canvas: f64,
+    tile_side_px: f64,
+    top_n: usize,
+    p: &StructuralRetrievalParams,
+) -> GpuResult<Vec<StructuralCandidate>> {
+    let (qh, qw) = match query.shape() {
+        [h, w] => (*h, *w),
+        s => return Err(GpuError::Shape { op: "retrieve", message: format!("query must be [H, W], got {s:?}") }),
+    };
+    if !(query_to_canvas.is_finite() && query_to_canvas > 0.0) || p.scales.is_empty() || p.heading_offsets_deg.is_empty() {
+        return Err(GpuError::Shape { op: "retrieve", message: format!("bad scale {query_to_canvas} or empty hypothesis lists") });
+    }
+    let (cw, ch) = (canvas.cells_w, canvas.cells_h);
+    let mut best = vec![-1.0f32; cw * ch];
+    let mut best_h = vec![0usize; cw * ch];
+    let mut surfaces: Vec<Vec<f32>> = Vec::new();
+    let mut hyps: Vec<(f64, f64)> = Vec::new();
+    let q1 = query.reshape(&[1, qh, qw])?;
+    let ones = Tensor::from_f32(ctx, "query ones", &[1, qh, qw], &vec![1.0; qh * qw])?;
+    for &m in &p.scales {
+        let k = query_to_canvas * m;
+        let (sw, sh) = (((qw as f64 * k).round() as usize).max(8), ((qh as f64 * k).round() as usize).max(8));
+        // Antialiased shrink first (PIL-style), so rotation afterwards resamples at ~1:1.
+        let qs = resample::resize_antialias_bicubic(ctx, &q1, sh, sw)?;
+        let os = resample::resize_antialias_bicubic(ctx, &ones, sh, sw)?;
+        for &d in &p.heading_offsets_deg {
+            let (s, c) = d.to_radians().sin_cos();
+            let ow = (sw as f64 * c.abs() + sh as f64 * s.abs()).ceil() as usize;
+            let oh = (sw as f64 * s.abs() + sh as f64 * c.abs()).ceil() as usize;
+            let a = rotation_affine(sw, sh, ow, oh, d);
+            let t = warp::warp_f32(ctx, &qs, &a, ow, oh)?;
+            let mask = warp::warp_f32(ctx, &os, &a, ow, oh)?;
+            let tf = structural::cfog(ctx, &t.reshape(&[oh, ow])?, p.bins, p.sigma_px, true, p.eps)?;
+            if ow / canvas.stride == 0 || oh / canvas.stride == 0 {
+                continue;
+            }
+            let tp = structural::pool(ctx, &tf, canvas.stride)?;
+            let (tm, tmv) = pooled_mask(ctx, &mask, canvas.stride)?;
+            let cells: f32 = tmv.iter().sum();
+            let score = template::template_ncc(ctx, &canvas.feat, &canvas.valid, &tp, &tm, (cells * p.min_overlap).max(1.0))?;
+            let sv = score.to_f32(ctx)?;
+            let hi = hyps.len();
+            for (i, &v) in sv.iter().enumerate() {
+                if v > best[i] {
+                    best[i] = v;
+                    best_h[i] = hi;
+                }
+            }
+            surfaces.push(sv);
+            hyps.push((d, m));
+        }
+    }
+    // Non-maximum suppression over the best-of-hypotheses map.
+    let stride = canvas.stride as f64;
+    let radius = (p.nms_tile_share * tile_side_px / stride).max(1.0);
+    let mut order: Vec<usize> = (0..best.len()).filter(|&i| best[i] > -1.0).collect();
+    order.sort_by(|&a, &b| best[b].total_cmp(&best[a]));
+    let mut picked: Vec<usize> = Vec::new();
+    for i in order {
+        if picked.len() >= top_n {
+            break;
+        }
+        let (x, y) = ((i % cw) as f64, (i / cw) as f64);
+        if picked.iter().all(|&j| (((j % cw) as f64 - x).powi(2) + ((j / cw) as f64 - y).powi(2)).sqrt() > radius) {
+            picked.push(i);
+        }
+    }
+    let half = ((tile_side_px / stride) / 2.0).round().max(1.0) as i64;
+    let mut out = Vec::with_capacity(picked.len());
+    for i in picked {
+        let h = best_h[i];
+        let surf = &surfaces[h];
+        let (x, y) = ((i % cw) as i64, (i / cw) as i64);
+        let at = |xx: i64, yy: i64| -> Option<f32> {
+            (xx >= 0 && yy >= 0 && xx < cw as i64 && yy < ch as i64).then(|| surf[yy as usize * cw + xx as usize])
+        };
+        // Sub-cell peak: a parabola through the neighbours on each axis.
+        let sub = |l: Option<f32>, c: f32, r: Option<f32>| -> f64 {
+            match (l, r) {
+                (Some(l), Some(r)) if l > -1.0 && r > -1.0 => {
+                    let den = (l - 2.0 * c + r) as f64;
+                    if den < -1e-9 { (0.5 * (l - r) as f64 / den).clamp(-0.5, 0.5) } else { 0.0 }
+                }
+                _ => 0.0,
+            }
+        };
+        let c0 = surf[i];
+        let dx = sub(at(x - 1, y), c0, at(x + 1, y));
+        let dy = sub(at(x, y - 1), c0, at(x, y + 1));
+        let centre = [(x as f64 + 0.5 + dx) * stride, (y as f64 + 0.5 + dy) * stride];
+        let n = (2 * half + 1) as usize;
+        let mut heat = Vec::with_capacity(n * n);
+        for yy in (y - half)..=(y + half) {
+            for xx in (x - half)..=(x + half) {
+                heat.push(at(xx, yy).unwrap_or(-1.0));
+            }
+        }
+        out.push(StructuralCandidate {
+            centre,
+            score: c0 as f64,
+            heading_offset_deg: hyps[h].0,
+            scale: hyps[h].1,
+            heatmap: heat,
+            heat_w: n,
+            heat_h: n,
+        });
+    }
+    Ok(out)
+}
+
+/// Standardises a grey image over its valid pixels (`valid > 0.5`), sets invalid pixels to 0,
+/// and uploads it as `[H, W]` with its validity as `[1, H, W]`.
+pub fn upload_standardised(ctx: &GpuContext, name: &str, w: usize, h: usize, grey: &[f32], valid: Option<&[f32]>) -> GpuResult<(Tensor, Tensor)> {
+    let n = w * h;
+    let is_valid = |i: usize| valid.map_or(true, |v| v[i] > 0.5);
+    let (mut s, mut ss, mut c) = (0.0f64, 0.0f64, 0usize);
+    for i in 0..n {
+        if is_valid(i) {
+            s += grey[i] as f64;
+            ss += (grey[i] as f64).powi(2);
+            c += 1;
+        }
+    }
+    let mean = if c > 0 { s / c as f64 } else { 0.0 };
+    let sd = if c > 1 { (ss / c as f64 - mean * mean).max(0.0).sqrt() } else { 1.0 };
+    let inv = 1.0 / sd.max(1e-6);
+    let data: Vec<f32> = (0..n).map(|i| if is_valid(i) { ((grey[i] as f64 - mean) * inv) as f32 } else { 0.0 }).collect();
+    let v: Vec<f32> = (0..n).map(|i| if is_valid(i) { 1.0 } else { 0.0 }).collect();
+    let t = Tensor::from_f32(ctx, name, &[h, w], &data)?;
+    let tv = Tensor::empty(ctx, "validity", &[1, h, w], DType::F32)?;
+    ctx.write(tv.buffer(), 0, bytemuck::cast_slice(&v));
+    Ok((t, tv))
+}
