@@ -111,6 +111,9 @@ fn grey_rgb_conversion_crop_and_shape_errors() {
     assert_eq!((sq.width, sq.height), (3, 3));
     assert_eq!(sq.data, vec![1.0, 2.0, 3.0, 6.0, 7.0, 8.0, 11.0, 12.0, 13.0]);
     assert!(wide.crop(3, 0, 3, 1).is_err());
+    let st = ImageF32::new(3, 1, 1, vec![0.30, 0.32, 0.34]).unwrap().stretch_minmax();
+    assert!((st.data[0]).abs() < 1e-6 && (st.data[1] - 0.5).abs() < 1e-5 && (st.data[2] - 1.0).abs() < 1e-6, "{:?}", st.data);
+    assert!(ImageF32::new(2, 1, 1, vec![0.4, 0.4]).unwrap().stretch_minmax().data.iter().all(|&v| v == 0.0));
 }
 
 fn cpu_normalize(x: &[f32], hw: usize, lo: f32, hi: f32) -> Vec<f32> {

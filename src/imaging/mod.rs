@@ -161,6 +161,17 @@ impl ImageF32 {
         self.crop((self.width - s) / 2, (self.height - s) / 2, s, s).unwrap_or_else(|_| self.clone())
     }
 
+    /// Linear stretch of all channels together so the smallest finite value maps to 0 and the
+    /// largest to 1 (OpenCV `NORM_MINMAX`); a constant image becomes all zeros. Not part of the
+    /// authors' pipeline (their thermal frames are 8-bit); useful for 16-bit radiometric frames
+    /// that occupy a narrow band of [0, 1].
+    pub fn stretch_minmax(&self) -> ImageF32 {
+        let (lo, hi) = self.data.iter().filter(|v| v.is_finite()).fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+        let range = hi - lo;
+        let data = self.data.iter().map(|&v| if range > 0.0 && v.is_finite() { (v - lo) / range } else { 0.0 }).collect();
+        ImageF32 { data, ..*self }
+    }
+
     /// Uploads the image as a `[1, C, H, W]` f32 tensor.
     pub fn to_tensor(&self, ctx: &GpuContext) -> ImagingResult<Tensor> {
         Ok(Tensor::from_f32(ctx, "image", &[1, self.channels, self.height, self.width], &self.data)?)

@@ -166,3 +166,25 @@ fn resample_matches_pytorch_and_pil_fixture() {
     assert_close("resize_aa_bicubic up vs PIL (gpu)", &got, &want, 5e-6);
     assert_close("resize_aa_bicubic up vs PIL (cpu)", &cref::resize_antialias_bicubic(&crop, s[0], 13, 9, os[1], os[2]), &want, 5e-6);
 }
+
+/// Degenerate sizes: one-pixel inputs and outputs, where every tap clamps to the border.
+#[test]
+fn one_pixel_edges_match_cpu() {
+    let ctx = ctx();
+    let mut r = rng("resample edges");
+    for (h, w, oh, ow) in [(1usize, 5usize, 3usize, 4usize), (4, 1, 1, 7), (1, 1, 2, 3), (6, 9, 1, 1)] {
+        let x = r.vec_f32(2 * h * w, -1.0, 1.0);
+        let tx = Tensor::from_f32(ctx, "x", &[2, h, w], &x).unwrap();
+        let tag = format!("{h}x{w}->{oh}x{ow}");
+        let out = poisoned(&[2, oh, ow]);
+        resample::bicubic_into(ctx, &tx, oh, ow, None, &out).unwrap();
+        let want = cref::bicubic(&x, 2, h, w, oh, ow, cref::torch_ratio(h, oh, None), cref::torch_ratio(w, ow, None));
+        assert_close(&format!("bicubic {tag}"), &out.to_f32(ctx).unwrap(), &want, BOUND);
+        let out = poisoned(&[2, oh, ow]);
+        resample::bilinear_into(ctx, &tx, oh, ow, &out).unwrap();
+        assert_close(&format!("bilinear {tag}"), &out.to_f32(ctx).unwrap(), &cref::bilinear(&x, 2, h, w, oh, ow), BOUND);
+        let out = poisoned(&[2, oh, ow]);
+        resample::resize_antialias_bicubic_into(ctx, &tx, oh, ow, &out).unwrap();
+        assert_close(&format!("resize_aa_bicubic {tag}"), &out.to_f32(ctx).unwrap(), &cref::resize_antialias_bicubic(&x, 2, h, w, oh, ow), BOUND);
+    }
+}
