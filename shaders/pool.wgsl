@@ -12,7 +12,7 @@ struct Params {
     rows: u32,  // B (gem, cosine) or R (l2_rows, topk)
     n: u32,     // tokens N (gem, cosine), columns C (topk)
     d: u32,     // channels D
-    k: u32,     // topk: K; gem: integer exponent (0 = use pow with p)
+    k: u32,     // topk: K
     p: f32,
     inv_p: f32,
     eps: f32,
@@ -36,13 +36,17 @@ fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.x + gid.y * nwg.x * WG;
 }
 
+// Integer GeM exponent fixed at pipeline creation (0: use pow with prm.p), so the
+// multiplication chain below unrolls.
+override GEM_INT_P: u32 = 0u;
+
 // x^k by repeated multiplication (exact for the paper's p = 4), pow otherwise.
 fn gem_pow(v: f32) -> f32 {
-    if (prm.k == 0u) {
+    if (GEM_INT_P == 0u) {
         return pow(v, prm.p);
     }
     var r = v;
-    for (var j = 1u; j < prm.k; j = j + 1u) {
+    for (var j = 1u; j < GEM_INT_P; j = j + 1u) {
         r = r * v;
     }
     return r;

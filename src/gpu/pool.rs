@@ -30,7 +30,7 @@ pub struct PoolParams {
     pub n: u32,
     /// Channels D.
     pub d: u32,
-    /// topk: K; gem: integer exponent (0: use `pow`).
+    /// topk: K.
     pub k: u32,
     /// GeM exponent.
     pub p: f32,
@@ -99,11 +99,11 @@ pub fn gem_into(ctx: &GpuContext, tokens: &Tensor, p: f32, eps: f32, out: &Tenso
     }
     check_out(OP, out, DType::F32, &[b, d])?;
     let int_p = if p.fract() == 0.0 && p <= MAX_INT_POW { p as u32 } else { 0 };
-    let prm = PoolParams { rows: b as u32, n: n as u32, d: d as u32, k: int_p, p, inv_p: 1.0 / p, eps, v_rows: 0 };
+    let prm = PoolParams { rows: b as u32, n: n as u32, d: d as u32, k: 0, p, inv_p: 1.0 / p, eps, v_rows: 0 };
     let raw = Tensor::empty(ctx, "gem raw", &[b, d], DType::F32)?;
     let l2 = PoolParams { rows: b as u32, d: d as u32, ..Default::default() };
     let mut batch = ctx.batch();
-    batch.dispatch(&Kernel::new("pool", "gem"), bytemuck::bytes_of(&prm), &[tokens.buffer(), raw.buffer()], grid(ctx, b * d))?;
+    batch.dispatch(&Kernel::new("pool", "gem").with("GEM_INT_P", int_p as f64), bytemuck::bytes_of(&prm), &[tokens.buffer(), raw.buffer()], grid(ctx, b * d))?;
     batch.dispatch(&Kernel::new("pool", "l2_rows"), bytemuck::bytes_of(&l2), &[raw.buffer(), out.buffer()], row_grid(ctx, b))?;
     batch.submit();
     Ok(())
