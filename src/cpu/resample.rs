@@ -56,6 +56,8 @@ fn clamp_idx(i: i64, n: usize) -> usize {
 
 /// PyTorch `F.interpolate(mode="bicubic", align_corners=False, antialias=False)`.
 /// `ratio_h`/`ratio_w` come from [`torch_ratio`].
+// The arguments mirror the shader's uniform one to one.
+#[allow(clippy::too_many_arguments)]
 pub fn bicubic(x: &[f32], planes: usize, in_h: usize, in_w: usize, out_h: usize, out_w: usize, ratio_h: f32, ratio_w: f32) -> Vec<f32> {
     let mut out = vec![0f32; planes * out_h * out_w];
     for p in 0..planes {
