@@ -23,4 +23,6 @@ pub mod geometry;
 pub mod pose;
 pub mod filter;
 pub mod sim;
+pub mod select;
 pub mod imaging;
+pub mod model;
