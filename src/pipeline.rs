@@ -360,7 +360,7 @@ impl ElevationModel for MapSurface<'_> {
 }
 
 /// Crop pixel → canvas pixel for a viewport rotated clockwise by `deg` about its centre.
-fn crop_to_canvas(v: &Viewport, deg: f64) -> Affine2 {
+pub fn crop_to_canvas(v: &Viewport, deg: f64) -> Affine2 {
     let (s, c) = deg.to_radians().sin_cos();
     // canvas = centre + R_cw(δ)·(u − w/2, v − h/2), R_cw = [[c, −s], [s, c]] (y down).
     let (hw, hh) = (v.w / 2.0, v.h / 2.0);
@@ -483,8 +483,9 @@ impl<'a> Localizer<'a> {
                     let (cg, cv) = wfree::upload_standardised(ctx, "canvas", cw, ch, &canvas_grey, Some(&canvas_valid)).map_err(gpu)?;
                     let desc = wfree::describe_canvas(ctx, &cg, &cv, p).map_err(gpu)?;
                     let (qg, _) = wfree::upload_standardised(ctx, "query", query_grey.w, query_grey.h, &query_grey.data, None).map_err(gpu)?;
-                    let cands = wfree::retrieve(ctx, &desc, &qg, q2c, tile_side, cfg.retrieval.top_n, p).map_err(gpu)?;
-                    Ok(cands
+                    let r = wfree::retrieve(ctx, &desc, &qg, q2c, tile_side, cfg.retrieval.top_n, p).map_err(gpu)?;
+                    heat_canvas = Some((r.heat, r.cells_w, r.cells_h));
+                    Ok(r.candidates
                         .into_iter()
                         .map(|c| Retrieved {
                             score: c.score,
@@ -498,9 +499,6 @@ impl<'a> Localizer<'a> {
                 RetrievalBackend::Dinov2 => self.retrieve_dinov2(q, &rot, &canvas_host, &canvas_valid, block),
             }
         })?;
-        if want_viz {
-            heat_canvas = None;
-        }
         if retrieved.is_empty() {
             return Err(PipelineError::NoCandidates { query: q.name.clone() });
         }
@@ -646,6 +644,11 @@ impl<'a> Localizer<'a> {
         out.yaw_deg = est.map(|e| e.attitude.yaw);
         out.pitch_deg = est.map(|e| e.attitude.pitch);
         Ok(())
+    }
+
+    /// Gives the backbone back (to reuse it in another localizer, e.g. across an ablation grid).
+    pub fn into_backbone(self) -> Option<DinoV2> {
+        self.backbone
     }
 
     /// DINOv2 retrieval: tiles of the canvas, GeM descriptors, cosine top-N, SGVA heatmaps from

@@ -71,6 +71,19 @@ impl Default for StructuralRetrievalParams {
     }
 }
 
+/// The outcome of [`retrieve`]: the candidates and the best-of-hypotheses score per cell.
+#[derive(Clone, Debug)]
+pub struct RetrievalOutput {
+    /// Candidates, best first.
+    pub candidates: Vec<StructuralCandidate>,
+    /// Best NCC over all hypotheses per canvas cell, row-major `cells_h × cells_w` (−1: no score).
+    pub heat: Vec<f32>,
+    /// Cells along x.
+    pub cells_w: usize,
+    /// Cells along y.
+    pub cells_h: usize,
+}
+
 /// One retrieved candidate on the rotated canvas.
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct StructuralCandidate {
@@ -144,7 +157,7 @@ pub fn retrieve(
     tile_side_px: f64,
     top_n: usize,
     p: &StructuralRetrievalParams,
-) -> GpuResult<Vec<StructuralCandidate>> {
+) -> GpuResult<RetrievalOutput> {
     let (qh, qw) = match query.shape() {
         [h, w] => (*h, *w),
         s => return Err(GpuError::Shape { op: "retrieve", message: format!("query must be [H, W], got {s:?}") }),
@@ -247,7 +260,7 @@ pub fn retrieve(
             heat_h: n,
         });
     }
-    Ok(out)
+    Ok(RetrievalOutput { candidates: out, heat: best, cells_w: cw, cells_h: ch })
 }
 
 /// Standardises a grey image over its valid pixels (`valid > 0.5`), sets invalid pixels to 0,

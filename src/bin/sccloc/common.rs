@@ -1,0 +1,64 @@
+//! Shared command-line pieces: the GPU, the configuration (file + `--set`), the backbone.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use scc_loc::config::{apply_overrides, load_file};
+use scc_loc::gpu::{GpuContext, GpuOptions};
+use scc_loc::model::{DinoV2, LoadOptions, SafetensorsFile, WeightStorage};
+use scc_loc::pipeline::{LocalizerConfig, RetrievalBackend};
+
+/// Options every pipeline command takes.
+#[derive(Args, Clone, Debug)]
+pub struct PipelineArgs {
+    /// Configuration file (TOML or YAML); defaults are the paper's.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override one field, e.g. `--set sgva.alpha=0.3 --set csatsf.enabled=false` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Retrieval Top-N (shorthand for --set retrieval.top_n=N).
+    #[arg(long)]
+    pub topn: Option<usize>,
+    /// DINOv2 weights (safetensors, official names); selects the DINOv2 retrieval backend.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Keep the DINOv2 matmul weights in f16 on the device.
+    #[arg(long)]
+    pub f16: bool,
+    /// Adapter name substring (overrides SCCLOC_ADAPTER).
+    #[arg(long)]
+    pub adapter: Option<String>,
+}
+
+impl PipelineArgs {
+    /// The configuration: defaults, then the file, then `--topn`, then `--set`.
+    pub fn config(&self) -> anyhow::Result<LocalizerConfig> {
+        let mut cfg: LocalizerConfig = match &self.config {
+            Some(p) => load_file(p)?,
+            None => LocalizerConfig::default(),
+        };
+        if let Some(n) = self.topn {
+            anyhow::ensure!(n > 0, "--topn must be at least 1");
+            cfg.retrieval.top_n = n;
+        }
+        if self.weights.is_some() {
+            cfg.retrieval.backend = RetrievalBackend::Dinov2;
+        }
+        Ok(apply_overrides(&cfg, &self.set)?)
+    }
+
+    /// The GPU context.
+    pub fn gpu(&self) -> anyhow::Result<GpuContext> {
+        GpuContext::new(&GpuOptions { adapter_name: self.adapter.clone(), ..Default::default() }).context("opening the GPU")
+    }
+
+    /// The DINOv2 backbone when `--weights` is given.
+    pub fn backbone(&self, ctx: &GpuContext) -> anyhow::Result<Option<DinoV2>> {
+        let Some(w) = &self.weights else { return Ok(None) };
+        let f = SafetensorsFile::open(w).with_context(|| format!("opening weights {}", w.display()))?;
+        let opts = LoadOptions { storage: if self.f16 { WeightStorage::F16 } else { WeightStorage::F32 }, ..Default::default() };
+        Ok(Some(DinoV2::load(ctx, &f, &opts).with_context(|| format!("loading DINOv2 from {}", w.display()))?))
+    }
+}
