@@ -46,6 +46,8 @@ pub const DSM_MARGIN_M: f64 = 50.0;
 pub const DINOV2_RETRIEVAL_SIZE: usize = 336;
 /// Tiles per DINOv2 forward batch (bounded device memory).
 pub const DINOV2_BATCH: usize = 8;
+/// Shorter query side the matcher works at, pixels (see [`MatchingConfig::min_side`]).
+pub const MATCH_MIN_SIDE: usize = 320;
 /// Box window of the C-SATSF texture-variance maps (authors' code: 15 × 15).
 pub const TEXTURE_WINDOW: usize = 15;
 
@@ -148,11 +150,15 @@ pub struct MatchingConfig {
     pub max_side: usize,
     /// Matches sampled per candidate (authors: 3000).
     pub num_matches: usize,
+    /// Both images are upsampled together until the query's shorter side reaches this many
+    /// pixels: at map GSD a small footprint leaves the matcher's stride-16 coarse level only a
+    /// handful of cells.
+    pub min_side: usize,
 }
 
 impl Default for MatchingConfig {
     fn default() -> Self {
-        Self { max_side: RegisterParams::default().max_side, num_matches: RegisterParams::default().dense.count }
+        Self { max_side: RegisterParams::default().max_side, num_matches: RegisterParams::default().dense.count, min_side: MATCH_MIN_SIDE }
     }
 }
 
@@ -259,7 +265,7 @@ pub struct QueryInput {
 }
 
 /// One candidate as the pipeline saw it.
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct CandidateReport {
     /// Retrieval rank (0 = best).
     pub rank: usize,
@@ -359,12 +365,13 @@ impl ElevationModel for MapSurface<'_> {
     }
 }
 
-/// Crop pixel → canvas pixel for a viewport rotated clockwise by `deg` about its centre.
-pub fn crop_to_canvas(v: &Viewport, deg: f64) -> Affine2 {
+/// Crop pixel → canvas pixel for a viewport (`v`, canvas pixels) rotated clockwise by `deg`
+/// about its centre and rasterised at `f` crop pixels per canvas pixel.
+pub fn crop_to_canvas(v: &Viewport, deg: f64, f: f64) -> Affine2 {
     let (s, c) = deg.to_radians().sin_cos();
-    // canvas = centre + R_cw(δ)·(u − w/2, v − h/2), R_cw = [[c, −s], [s, c]] (y down).
+    // canvas = centre + R_cw(δ)·((u, v) / f − (w/2, h/2)), R_cw = [[c, −s], [s, c]] (y down).
     let (hw, hh) = (v.w / 2.0, v.h / 2.0);
-    Affine2([[c, -s, v.cx - (c * hw - s * hh)], [s, c, v.cy - (s * hw + c * hh)]])
+    Affine2([[c / f, -s / f, v.cx - (c * hw - s * hh)], [s / f, c / f, v.cy - (s * hw + c * hh)]])
 }
 
 fn timed<T>(times: &mut BTreeMap<String, f64>, stage: &str, f: impl FnOnce() -> T) -> T {
@@ -532,21 +539,24 @@ impl<'a> Localizer<'a> {
             };
             // Matching: the crop (canvas rotated by the heading offset) against the query at the
             // crop's ground sampling.
-            let crop_w = viewport.w.round().max(8.0) as usize;
-            let crop_h = viewport.h.round().max(8.0) as usize;
-            let vp = Viewport { w: crop_w as f64, h: crop_h as f64, ..viewport };
-            let c2c = crop_to_canvas(&vp, r.heading_offset_deg);
+            // Query pixels per canvas pixel at the prior scale times the candidate's scale, and
+            // the common upsampling `f` that gives the matcher enough cells.
+            let s = q2c * r.scale;
+            let q_min = (query_grey.w.min(query_grey.h) as f64 * s).max(1.0);
+            let f = (cfg.matching.min_side as f64 / q_min).max(1.0);
+            let crop_w = (viewport.w * f).round().max(8.0) as usize;
+            let crop_h = (viewport.h * f).round().max(8.0) as usize;
+            let vp = Viewport { w: crop_w as f64 / f, h: crop_h as f64 / f, ..viewport };
+            let c2c = crop_to_canvas(&vp, r.heading_offset_deg, f);
             let matched = timed(times, "matching", || -> Result<_, PipelineError> {
                 let crop = warp::warp_f32(ctx, &canvas_t, &c2c.to_f32(), crop_w, crop_h).map_err(gpu)?;
                 let host = crop.to_f32(ctx).map_err(gpu)?;
                 let n = crop_w * crop_h;
                 let grey: Vec<f32> = (0..n).map(|i| 0.299 * host[i] + 0.587 * host[n + i] + 0.114 * host[2 * n + i]).collect();
                 let crop_img = GrayImage { w: crop_w, h: crop_h, data: grey };
-                let s = q2c * r.scale;
-                let (qw, qh) = (((query_grey.w as f64 * s).round() as usize).max(8), ((query_grey.h as f64 * s).round() as usize).max(8));
+                let (qw, qh) = (((query_grey.w as f64 * s * f).round() as usize).max(8), ((query_grey.h as f64 * s * f).round() as usize).max(8));
                 let q_s = query_grey.resized(qw, qh);
-                let rp = RegisterParams { max_side: cfg.matching.max_side, ..RegisterParams::default() };
-                let mut rp = rp;
+                let mut rp = RegisterParams { max_side: cfg.matching.max_side, ..RegisterParams::default() };
                 rp.dense.count = cfg.matching.num_matches;
                 let reg = register(ctx, &crop_img, &q_s, &rp);
                 Ok((crop_img, q_s, reg))
@@ -593,7 +603,7 @@ impl<'a> Localizer<'a> {
             // Lifting and pose.
             let outcome = timed(times, "pose", || {
                 let surface = MapSurface { ortho, dsm: &dsm };
-                let to_query = 1.0 / (q2c * r.scale);
+                let to_query = query_grey.w as f64 / q_s.w as f64;
                 let lifted = lift_matches(
                     &filtered.matches,
                     to_query,

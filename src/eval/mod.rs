@@ -53,6 +53,10 @@ pub struct QueryRecord {
     pub time_s: f64,
     /// Why the query failed, if it did.
     pub error: Option<String>,
+    /// Every candidate as the pipeline saw it (retrieval, SGVA viewport, match counts per
+    /// C-SATSF stage, pose cues or the gate it failed).
+    #[serde(default)]
+    pub candidates: Vec<crate::pipeline::CandidateReport>,
 }
 
 impl QueryRecord {

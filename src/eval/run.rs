@@ -117,6 +117,7 @@ fn evaluate_one(loc: &Localizer<'_>, region: &Region, q: GeoResult<crate::geo::q
         stage_time_s: l.stage_time_s.clone(),
         time_s: l.time_s,
         error: l.error.clone(),
+        candidates: l.candidates.clone(),
     };
     Evaluated { record, localization: Some(l) }
 }

@@ -16,7 +16,7 @@ fn safe(name: &str) -> String {
 }
 
 fn corners(v: &Viewport, deg: f64) -> Vec<[f64; 2]> {
-    let a = crop_to_canvas(v, deg);
+    let a = crop_to_canvas(v, deg, 1.0);
     [(0.0, 0.0), (v.w, 0.0), (v.w, v.h), (0.0, v.h)].iter().map(|&(x, y)| {
         let (u, w) = a.apply(x, y);
         [u, w]
