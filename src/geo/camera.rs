@@ -94,8 +94,9 @@ impl Pose {
     /// Pose from the metadata's attitude (design.md section 5), degrees:
     /// `yaw` clockwise from north of the image's up direction; `pitch` the gimbal pitch,
     /// −90 = nadir, above −90 the optical axis tilts toward the image's up side (0 = horizon);
-    /// `roll` a rotation about the optical axis, positive turning the image's up direction
-    /// clockwise as seen from behind the camera (0 for a stabilised gimbal).
+    /// `roll` a rotation about the optical axis, positive tilting the image's up direction toward
+    /// the image's left (counter-clockwise as seen from behind the camera; 0 for a stabilised
+    /// gimbal).
     pub fn from_attitude(centre: Vector3<f64>, yaw_deg: f64, pitch_deg: f64, roll_deg: f64) -> Self {
         let (sy, cy) = yaw_deg.to_radians().sin_cos();
         let (sp, cp) = pitch_deg.to_radians().sin_cos();
@@ -111,21 +112,24 @@ impl Pose {
         Self { rotation, centre }
     }
 
-    /// The attitude `(yaw, pitch, roll)` in degrees, inverse of [`Pose::from_attitude`]
-    /// (yaw from the image's up direction, as the authors' `angles_from_pnp_rvec_heading_pitch`,
-    /// in (−180, 180]; roll recovered too, although the pipeline fixes it at 0).
+    /// The attitude `(yaw, pitch, roll)` in degrees, inverse of [`Pose::from_attitude`], yaw in
+    /// (−180, 180]. With roll 0 the yaw is the heading of the image's up direction (−y), as in the
+    /// authors' `angles_from_pnp_rvec_heading_pitch`; with roll the heading is taken from the
+    /// optical axis and roll from the tilt of the image x axis. At nadir (optical axis vertical)
+    /// yaw and roll are the same rotation: all of it is reported as yaw, roll 0.
     pub fn attitude(&self) -> (f64, f64, f64) {
         let x = self.rotation.row(0).transpose();
         let y = self.rotation.row(1).transpose();
         let z = self.rotation.row(2).transpose();
         let pitch = z.z.clamp(-1.0, 1.0).asin().to_degrees();
-        // Up direction of the image in the world is −y; its horizontal part gives the heading
-        // (well defined for any pitch below the horizon and any moderate roll).
-        let up = -y;
-        let yaw = up.x.atan2(up.y).to_degrees();
-        // Roll: angle of x from the horizontal right vector of the unrolled camera.
-        let (sy, cy) = yaw.to_radians().sin_cos();
-        let x0 = Vector3::new(cy, -sy, 0.0);
+        let horiz = z.x.hypot(z.y);
+        if horiz < 1e-9 {
+            let up = -y;
+            return (up.x.atan2(up.y).to_degrees(), pitch, 0.0);
+        }
+        // Unrolled image-right vector: horizontal, perpendicular to the heading.
+        let x0 = Vector3::new(z.y / horiz, -z.x / horiz, 0.0);
+        let yaw = (-x0.y).atan2(x0.x).to_degrees();
         let y0 = z.cross(&x0);
         let roll = (-x.dot(&y0)).atan2(x.dot(&x0)).to_degrees();
         (yaw, pitch, roll)
