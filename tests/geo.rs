@@ -420,3 +420,335 @@ fn tiles_cover_the_search_area_as_specified() {
     assert_eq!(ts[0].valid_fraction, 0.0);
     assert!((ts[0].centre_rotated.0 - 600.0).abs() < 1e-9);
 }
+
+// ---------------------------------------------------------------- rasters and region files
+
+const ZONE49: UtmZone = UtmZone { zone: 49, north: true };
+
+/// Writes a tiled, uncompressed, little-endian GeoTIFF by hand (the tiff crate's encoder writes
+/// strips only): `samples` u16 samples per pixel or one i16 sample.
+fn write_tiled(path: &Path, w: u32, h: u32, tile: u32, samples: u16, sample_format: u16, value: impl Fn(u32, u32, u16) -> u16, t: &GeoTransform, nodata: Option<&str>) {
+    use tiff::encoder::TiffEncoder;
+    use tiff::tags::Tag;
+    let f = std::fs::File::create(path).unwrap();
+    let mut enc = TiffEncoder::new(std::io::BufWriter::new(f)).unwrap();
+    let mut dir = enc.new_directory().unwrap();
+    let (across, down) = (w.div_ceil(tile), h.div_ceil(tile));
+    let mut offsets = Vec::new();
+    let mut counts = Vec::new();
+    for ty in 0..down {
+        for tx in 0..across {
+            let mut bytes = Vec::new();
+            for y in 0..tile {
+                for x in 0..tile {
+                    for s in 0..samples {
+                        let (gx, gy) = (tx * tile + x, ty * tile + y);
+                        let v = if gx < w && gy < h { value(gx, gy, s) } else { 0xdead };
+                        bytes.extend_from_slice(&v.to_le_bytes());
+                    }
+                }
+            }
+            offsets.push(dir.write_data(&bytes[..]).unwrap() as u32);
+            counts.push(bytes.len() as u32);
+        }
+    }
+    dir.write_tag(Tag::ImageWidth, w).unwrap();
+    dir.write_tag(Tag::ImageLength, h).unwrap();
+    dir.write_tag(Tag::BitsPerSample, &vec![16u16; samples as usize][..]).unwrap();
+    dir.write_tag(Tag::Compression, 1u16).unwrap();
+    dir.write_tag(Tag::PhotometricInterpretation, if samples == 3 { 2u16 } else { 1u16 }).unwrap();
+    dir.write_tag(Tag::SamplesPerPixel, samples).unwrap();
+    dir.write_tag(Tag::PlanarConfiguration, 1u16).unwrap();
+    dir.write_tag(Tag::SampleFormat, &vec![sample_format; samples as usize][..]).unwrap();
+    dir.write_tag(Tag::TileWidth, tile).unwrap();
+    dir.write_tag(Tag::TileLength, tile).unwrap();
+    dir.write_tag(Tag::TileOffsets, &offsets[..]).unwrap();
+    dir.write_tag(Tag::TileByteCounts, &counts[..]).unwrap();
+    dir.write_tag(Tag::ModelPixelScaleTag, &[t.res, t.res, 0.0][..]).unwrap();
+    dir.write_tag(Tag::ModelTiepointTag, &[0.0, 0.0, 0.0, t.x0, t.y0, 0.0][..]).unwrap();
+    dir.write_tag(Tag::GeoKeyDirectoryTag, &[1u16, 1, 0, 2, 1025, 0, 1, 1, 3072, 0, 1, 32649][..]).unwrap();
+    if let Some(nd) = nodata {
+        dir.write_tag(Tag::GdalNodata, nd).unwrap();
+    }
+    dir.finish().unwrap();
+}
+
+#[test]
+fn tiled_16bit_ortho_and_int16_dsm_windows() {
+    let d = scratch("tiled");
+    let t = GeoTransform { x0: 694_800.0, y0: 3_130_700.0, res: 0.5 };
+    let (w, h) = (77u32, 53u32);
+    let val = |x: u32, y: u32, s: u16| (x * 700 + y * 11 + s as u32 * 5000) as u16;
+    write_tiled(&d.join("ortho16.tif"), w, h, 16, 3, 1, val, &t, None);
+    let mut f = RasterFile::open(&d.join("ortho16.tif")).unwrap();
+    assert_eq!((f.info().width, f.info().height, f.info().samples, f.info().bits), (w, h, 3, 16));
+    assert_eq!(f.info().transform, Some(t));
+    assert_eq!(f.info().zone, Some(ZONE49));
+    // A window straddling tiles and the image edge.
+    let win = read_ortho_window(&mut f, 60, 40, 25, 20).unwrap();
+    for y in 0..20 {
+        for x in 0..25 {
+            let (gx, gy) = (60 + x as u32, 40 + y as u32);
+            let i = y * 25 + x;
+            if gx < w && gy < h {
+                assert_eq!(win.valid[i], 1.0);
+                for s in 0..3 {
+                    let want = val(gx, gy, s) as f32 * 255.0 / 65535.0;
+                    assert!((win.data[s as usize * 500 + i] - want).abs() < 1e-3);
+                }
+            } else {
+                assert_eq!(win.valid[i], 0.0, "outside the image must be invalid");
+            }
+        }
+    }
+    // int16 DSM with GDAL_NODATA -9999.
+    let dval = |x: u32, y: u32, _s: u16| if (30..34).contains(&x) && (20..24).contains(&y) { (-9999i16) as u16 } else { (100 + (x as i32) - (y as i32)) as i16 as u16 };
+    write_tiled(&d.join("dsm16.tif"), w, h, 32, 1, 2, dval, &t, Some("-9999"));
+    let mut f = RasterFile::open(&d.join("dsm16.tif")).unwrap();
+    assert_eq!(f.info().nodata, Some(-9999.0));
+    let dsm = Dsm::read(&mut f, t, 0, 0, w as usize, h as usize).unwrap();
+    assert_eq!(dsm.at(10, 5), Some(105.0));
+    assert_eq!(dsm.at(31, 21), None, "GDAL_NODATA becomes no-data");
+    // Bilinear between centres: exact on this linear surface, None next to the hole.
+    let (e, n) = t.pixel_to_utm(10.75, 5.25);
+    assert!((dsm.height_at_utm(e, n).unwrap() - (100.0 + 10.25 - 4.75)).abs() < 1e-9);
+    let (e, n) = t.pixel_to_utm(30.0, 22.0);
+    assert!(dsm.height_at_utm(e, n).is_none());
+    let md = MapDsm { map: t, dsm };
+    assert!((md.height_at_map_pixel(10.75, 5.25).unwrap() - 105.5).abs() < 1e-9);
+    let wp = md.world_at_map_pixel(10.5, 5.5).unwrap();
+    assert!((wp[0] - (t.x0 + 5.25)).abs() < 1e-9 && (wp[2] - 105.0).abs() < 1e-9);
+    assert!(md.height_at_map_pixel(-3.0, 5.0).is_none(), "outside the DSM");
+}
+
+/// Writes a small region (RGBA ortho + f32 DSM with a NaN hole) and its YAML.
+fn write_region(root: &Path, yaml_georef: bool) -> (GeoTransform, GeoTransform) {
+    let ref_dir = root.join("Data/Reference_map/reg");
+    std::fs::create_dir_all(&ref_dir).unwrap();
+    std::fs::create_dir_all(root.join("Regions_params")).unwrap();
+    let t = GeoTransform { x0: 500_100.0, y0: 2_000_300.0, res: 0.5 };
+    let (w, h) = (120u32, 90u32);
+    let mut rgba = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            rgba.extend_from_slice(&[(x * 2) as u8, (y * 2) as u8, 77, if x < 5 { 0 } else { 255 }]);
+        }
+    }
+    write_geotiff(&ref_dir.join("ref.tif"), w, h, RasterData::Rgba8(&rgba), &t, ZONE49, None, 7).unwrap();
+    // DSM at 1 m, its top-left 10 m west and 5 m north of the ortho's.
+    let dt = GeoTransform { x0: t.x0 - 10.0, y0: t.y0 + 5.0, res: 1.0 };
+    let (dw, dh) = (80usize, 60usize);
+    let mut dsm: Vec<f32> = (0..dw * dh).map(|i| 30.0 + (i % dw) as f32 * 0.1).collect();
+    dsm[20 * dw + 40] = f32::NAN;
+    write_geotiff(&ref_dir.join("dsm.tif"), dw as u32, dh as u32, RasterData::F32(&dsm), &dt, ZONE49, Some(f64::NAN), 9).unwrap();
+    let mut yaml = String::from("reg_UTM_SYSTEM: 49N\nreg_SAMPLE_INTERVAL: 10\nreg_UAV_PLACES:\n  - a1\n  - b2\nreg_HIGH_REF_PATH: ./Data/Reference_map/reg/ref.tif\nreg_HIGH_DSM_PATH: ./Data/Reference_map/reg/dsm.tif\n");
+    if yaml_georef {
+        // The tie point: ortho pixel (20, 10) is DSM pixel (20, 10)·0.5 + (10, 5) = (20, 10).
+        yaml += &format!("reg_HIGH_REF_initialX: {}\nreg_HIGH_REF_initialY: {}\nreg_HIGH_REF_resolution: 0.5\nreg_HIGH_DSM_resolution: 1.0\nreg_HIGH_REF_COORDINATE:\n  - 20\n  - 10\nreg_HIGH_DSM_COORDINATE: \n  - 20.0\n  - 10.0\n", t.x0, t.y0);
+    }
+    std::fs::write(root.join("Regions_params/reg.yaml"), yaml).unwrap();
+    (t, dt)
+}
+
+#[test]
+fn region_yaml_and_geotiff_fallback_agree() {
+    for yaml_georef in [true, false] {
+        let root = scratch(&format!("region-{yaml_georef}"));
+        let (t, dt) = write_region(&root, yaml_georef);
+        let reg = Region::load(&root, "reg").unwrap();
+        assert_eq!(reg.zone, ZONE49);
+        assert_eq!(reg.ref_transform, t);
+        assert!((reg.dsm_transform.x0 - dt.x0).abs() < 1e-9 && (reg.dsm_transform.y0 - dt.y0).abs() < 1e-9 && reg.dsm_transform.res == 1.0, "{:?}", reg.dsm_transform);
+        assert_eq!(reg.ref_size, (120, 90));
+        assert_eq!(reg.dsm_size, (80, 60));
+        assert_eq!(reg.places, vec!["a1".to_string(), "b2".to_string()]);
+        assert_eq!(reg.ref_path, root.join("Data/Reference_map/reg/ref.tif"));
+        // Ortho window: RGBA alpha 0 is invalid.
+        let win = reg.read_ortho(0, 0, 10, 3).unwrap();
+        assert_eq!(win.channels, 3);
+        assert_eq!(win.valid[2], 0.0);
+        assert_eq!(win.valid[7], 1.0);
+        assert_eq!(win.data[7], 14.0);
+        // DSM under a map window, with margin; the NaN cell is no-data.
+        let dsm = reg.read_dsm_for_map_window(10, 10, 50, 40, 5.0).unwrap();
+        let (e, n) = dt.pixel_to_utm(40.5, 20.5);
+        assert!(dsm.height_at_utm(e, n).is_none());
+        let (e, n) = dt.pixel_to_utm(30.5, 20.5);
+        assert!((dsm.height_at_utm(e, n).unwrap() - 33.0).abs() < 1e-5);
+        let whole = reg.read_dsm().unwrap();
+        assert_eq!((whole.width, whole.height), (80, 60));
+    }
+}
+
+#[test]
+fn region_bad_inputs_name_the_problem() {
+    let root = scratch("region-bad");
+    write_region(&root, true);
+    let yaml = root.join("Regions_params/reg.yaml");
+    let good = std::fs::read_to_string(&yaml).unwrap();
+    // Missing region file.
+    let e = Region::load(&root, "nope").unwrap_err().to_string();
+    assert!(e.contains("nope.yaml"), "{e}");
+    // Missing key.
+    std::fs::write(&yaml, good.replace("reg_HIGH_DSM_PATH", "reg_HIGH_DSMX_PATH")).unwrap();
+    let e = Region::load(&root, "reg").unwrap_err().to_string();
+    assert!(e.contains("reg_HIGH_DSM_PATH"), "{e}");
+    // Bad zone, bad number.
+    std::fs::write(&yaml, good.replace("49N", "99Q")).unwrap();
+    let e = Region::load(&root, "reg").unwrap_err().to_string();
+    assert!(e.contains("reg_UTM_SYSTEM") && e.contains("99Q"), "{e}");
+    std::fs::write(&yaml, good.replace("reg_HIGH_REF_resolution: 0.5", "reg_HIGH_REF_resolution: fast")).unwrap();
+    let e = Region::load(&root, "reg").unwrap_err().to_string();
+    assert!(e.contains("reg_HIGH_REF_resolution") && e.contains("fast"), "{e}");
+    // Not YAML.
+    std::fs::write(&yaml, "reg_UTM_SYSTEM: [49N\n  :: nope").unwrap();
+    let e = Region::load(&root, "reg").unwrap_err().to_string();
+    assert!(e.contains("cannot parse"), "{e}");
+    // Missing raster file.
+    std::fs::write(&yaml, good.replace("dsm.tif", "gone.tif")).unwrap();
+    let e = Region::load(&root, "reg").unwrap_err().to_string();
+    assert!(e.contains("gone.tif"), "{e}");
+    // Corrupt raster file.
+    std::fs::write(&yaml, &good).unwrap();
+    std::fs::write(root.join("Data/Reference_map/reg/dsm.tif"), b"II*\0garbage that is not a tiff directory").unwrap();
+    let e = Region::load(&root, "reg").unwrap_err();
+    assert!(matches!(e, GeoError::Tiff { .. }), "{e}");
+    assert!(e.to_string().contains("dsm.tif"));
+    // No georeference anywhere: a plain TIFF and a YAML without the keys.
+    let root2 = scratch("region-nogeo");
+    write_region(&root2, false);
+    let p = root2.join("Data/Reference_map/reg/ref.tif");
+    let img = image::RgbImage::new(8, 8);
+    img.save_with_format(&p, image::ImageFormat::Tiff).unwrap();
+    let e = Region::load(&root2, "reg").unwrap_err();
+    assert!(matches!(e, GeoError::NoGeoreference { .. }), "{e}");
+    assert!(e.to_string().contains("reg_HIGH_REF_initialX"), "{e}");
+}
+
+// ---------------------------------------------------------------- query metadata, prior
+
+fn meta_entry(name: &str) -> serde_json::Value {
+    serde_json::json!({
+        "name": name, "lat": 28.28, "lon": 112.99, "abs_height": 210.5, "rel_height": 150.0,
+        "pitch": -80.0, "yaw": 45.0, "roll": 0.0, "cam_size": 9.83, "focal_len": 13.5,
+        "width": 640, "height": 512, "gimbal_model": "H20T"
+    })
+}
+
+#[test]
+fn metadata_loads_per_query_and_names_bad_fields() {
+    let root = scratch("meta");
+    let places = root.join("Data/Thermal-UAV/test/reg/cs1/Thermal");
+    std::fs::create_dir_all(&places).unwrap();
+    std::fs::create_dir_all(root.join("Data/metadata")).unwrap();
+    for f in ["good.JPG", "nan_pitch.JPG", "up.JPG", "low.JPG", "nofocal.JPG", "bare.JPG", "null_yaw.JPG", "missing_lat.JPG"] {
+        std::fs::write(places.join(f), b"x").unwrap();
+    }
+    let p = |f: &str| format!("./Data/Thermal-UAV/test/reg/cs1/Thermal/{f}");
+    let mut items = vec![meta_entry(&p("good.JPG"))];
+    let mut e = meta_entry(&p("nan_pitch.JPG"));
+    e["pitch"] = serde_json::json!("NaN");
+    items.push(e);
+    let mut e = meta_entry(&p("up.JPG"));
+    e["pitch"] = serde_json::json!(0.0);
+    items.push(e);
+    let mut e = meta_entry(&p("low.JPG"));
+    e["rel_height"] = serde_json::json!(-3.0);
+    items.push(e);
+    let mut e = meta_entry(&p("nofocal.JPG"));
+    e["focal_len"] = serde_json::json!(0);
+    items.push(e);
+    items.push(meta_entry(&p("absent.JPG"))); // image file missing
+    items.push(meta_entry("bare.JPG")); // bare name, found under the region's places
+    let mut e = meta_entry(&p("null_yaw.JPG"));
+    e["yaw"] = serde_json::Value::Null;
+    items.push(e);
+    let mut e = meta_entry(&p("missing_lat.JPG"));
+    e.as_object_mut().unwrap().remove("lat");
+    items.push(e);
+    items.push(serde_json::json!(42));
+    let path = root.join("Data/metadata/test_Thermal.json");
+    std::fs::write(&path, serde_json::to_string(&items).unwrap()).unwrap();
+
+    let qs = load_queries(&root, "test", "reg").unwrap();
+    assert_eq!(qs.len(), items.len());
+    let expect: [(&str, Option<&str>); 10] = [
+        ("good.JPG", None),
+        ("nan_pitch.JPG", Some("pitch")),
+        ("up.JPG", Some("pitch")),
+        ("low.JPG", Some("rel_height")),
+        ("nofocal.JPG", Some("focal_len")),
+        ("absent.JPG", Some("name")),
+        ("bare.JPG", None),
+        ("null_yaw.JPG", Some("yaw")),
+        ("missing_lat.JPG", Some("lat")),
+        ("#9", Some("(entry)")),
+    ];
+    for (q, (name, field)) in qs.iter().zip(expect) {
+        match (q, field) {
+            (Ok(q), None) => {
+                assert!(q.meta.name.ends_with(name));
+                assert!(q.image_path.is_file());
+                assert_eq!((q.meta.width, q.meta.height), (640, 512));
+            }
+            (Err(GeoError::Query { query, field: f, .. }), Some(want)) => {
+                assert!(query.ends_with(name), "{query} vs {name}");
+                assert_eq!(f, want, "{name}");
+            }
+            (other, _) => panic!("{name}: unexpected {other:?}"),
+        }
+    }
+    let good = qs[0].as_ref().unwrap();
+    let k = good.meta.intrinsics();
+    assert!((k.fx - 13.5 / (9.83 / (640f64).hypot(512.0))).abs() < 1e-9 && k.cx == 320.0 && k.cy == 256.0);
+    assert!((good.meta.gsd() - 150.0 / (k.fx * 80f64.to_radians().sin())).abs() < 1e-12);
+
+    // CSV with the same columns (plus an unknown one) gives the same metadata.
+    let metas: Vec<_> = load_metadata_json(&path).unwrap().into_iter().filter_map(Result::ok).collect();
+    let csv = root.join("scene.csv");
+    write_metadata_csv(&csv, &metas).unwrap();
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let text = text.lines().enumerate().map(|(i, l)| if i == 0 { format!("{l},extra") } else { format!("{l},\"x, y\"") }).collect::<Vec<_>>().join("\n");
+    std::fs::write(&csv, text + "\n" + &p("bad.JPG") + ",28,113,200,nan,-80,0,0,9.83,13.5,640,512,z\n").unwrap();
+    let back = load_metadata_csv(&csv).unwrap();
+    assert_eq!(back.len(), metas.len() + 1);
+    for (a, b) in back.iter().zip(&metas) {
+        let a = a.as_ref().unwrap();
+        assert_eq!(a.name, b.name);
+        assert!((a.lat - b.lat).abs() < 1e-9 && (a.pitch - b.pitch).abs() < 1e-6 && a.width == b.width);
+    }
+    let e = back.last().unwrap().as_ref().unwrap_err().to_string();
+    assert!(e.contains("bad.JPG") && e.contains("rel_height"), "{e}");
+    // locate_images on CSV results keeps per-query errors.
+    let located = locate_images(&root, "test", "reg", back);
+    assert!(located.last().unwrap().is_err());
+
+    // File-level errors: missing, not JSON, not a list.
+    assert!(matches!(load_metadata_json(&root.join("none.json")), Err(GeoError::Io { .. })));
+    std::fs::write(root.join("bad.json"), "[{").unwrap();
+    assert!(matches!(load_metadata_json(&root.join("bad.json")), Err(GeoError::Parse { .. })));
+    std::fs::write(root.join("obj.json"), "{}").unwrap();
+    assert!(load_metadata_json(&root.join("obj.json")).unwrap_err().to_string().contains("list"));
+}
+
+#[test]
+fn evaluation_prior_is_seeded_bounded_and_order_free() {
+    let src = PriorSource::default();
+    let mut seen = Vec::new();
+    for i in 0..400 {
+        let name = format!("q{i}");
+        let (e, n) = evaluation_prior(&src, &name, 1000.0, 2000.0);
+        assert!((e - 1000.0).abs() <= PRIOR_OFFSET_M && (n - 2000.0).abs() <= PRIOR_OFFSET_M);
+        assert_eq!((e, n), evaluation_prior(&src, &name, 1000.0, 2000.0), "deterministic");
+        seen.push((e - 1000.0, n - 2000.0));
+    }
+    // Spread over the whole ±120 m square (uniform, not clustered).
+    let max_e = seen.iter().map(|s| s.0).fold(f64::MIN, f64::max);
+    let min_e = seen.iter().map(|s| s.0).fold(f64::MAX, f64::min);
+    assert!(max_e > 100.0 && min_e < -100.0);
+    let other = PriorSource::Offset { max_offset_m: PRIOR_OFFSET_M, seed: 99 };
+    assert_ne!(evaluation_prior(&other, "q1", 0.0, 0.0), evaluation_prior(&src, "q1", 0.0, 0.0));
+    let given = PriorSource::Given([("q1".to_string(), (5.0, 6.0))].into_iter().collect());
+    assert_eq!(evaluation_prior(&given, "q1", 0.0, 0.0), (5.0, 6.0));
+    assert_eq!(evaluation_prior(&given, "q2", 1.0, 2.0), (1.0, 2.0));
+}
