@@ -24,3 +24,5 @@ pub mod pose;
 pub mod filter;
 pub mod sim;
 pub mod select;
+pub mod imaging;
+pub mod model;

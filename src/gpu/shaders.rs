@@ -10,6 +10,11 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("texture", include_str!("../../shaders/texture.wgsl")),
     ("matmul", include_str!("../../shaders/matmul.wgsl")),
     ("warp", include_str!("../../shaders/warp.wgsl")),
+    ("norm", include_str!("../../shaders/norm.wgsl")),
+    ("softmax", include_str!("../../shaders/softmax.wgsl")),
+    ("attention", include_str!("../../shaders/attention.wgsl")),
+    ("im2col", include_str!("../../shaders/im2col.wgsl")),
+    ("swiglu", include_str!("../../shaders/swiglu.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -28,4 +33,9 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("texture", "Params", std::mem::size_of::<super::texture::TextureParams>()),
     ("matmul", "Params", std::mem::size_of::<super::matmul::MatmulParams>()),
     ("warp", "Params", std::mem::size_of::<super::warp::WarpParams>()),
+    ("norm", "Params", std::mem::size_of::<super::norm::NormParams>()),
+    ("softmax", "Params", std::mem::size_of::<super::softmax::SoftmaxParams>()),
+    ("attention", "Params", std::mem::size_of::<super::attention::AttentionParams>()),
+    ("im2col", "Params", std::mem::size_of::<super::im2col::Im2colParams>()),
+    ("swiglu", "Params", std::mem::size_of::<super::swiglu::SwigluParams>()),
 ];
