@@ -519,6 +519,10 @@ fn tiled_16bit_ortho_and_int16_dsm_windows() {
     let wp = md.world_at_map_pixel(10.5, 5.5).unwrap();
     assert!((wp[0] - (t.x0 + 5.25)).abs() < 1e-9 && (wp[2] - 105.0).abs() < 1e-9);
     assert!(md.height_at_map_pixel(-3.0, 5.0).is_none(), "outside the DSM");
+    // The pose stage's elevation trait sees the same surface.
+    use scc_loc::pose::ElevationModel;
+    assert_eq!(md.world_at([10.5, 5.5]), Some(wp));
+    assert_eq!(md.world_at([31.5, 21.5]), None, "inside the no-data hole");
 }
 
 /// Writes a small region (RGBA ortho + f32 DSM with a NaN hole) and its YAML.

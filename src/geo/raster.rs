@@ -566,3 +566,11 @@ impl MapDsm {
         self.dsm.height_at_utm(e, n).map(|h| [e, n, h])
     }
 }
+
+impl crate::pose::ElevationModel for MapDsm {
+    /// World point at the continuous ortho pixel, bilinear between DSM cell centres, `None`
+    /// outside the DSM window or next to no-data (see [`MapDsm::world_at_map_pixel`]).
+    fn world_at(&self, map_px: [f64; 2]) -> Option<[f64; 3]> {
+        self.world_at_map_pixel(map_px[0], map_px[1])
+    }
+}

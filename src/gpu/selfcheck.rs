@@ -97,6 +97,13 @@ pub fn run_all(ctx: &GpuContext, seed: u64) -> GpuResult<Vec<CheckResult>> {
     let g = super::matmul::matmul(ctx, &ta, &tb, Some(&tbias), &mm_opts)?.to_f32(ctx)?;
     let dims = cpu::matmul::MatmulDims { batch: 1, m, k, n, b_batched: false };
     out.push(result("matmul", &g, &cpu::matmul::matmul(&ma, &mb, Some(&mbias), dims, true, true), 1e-5));
+    // warp: a rotated, scaled crop of a small 2-plane image.
+    let (ww, wh) = (45usize, 33usize);
+    let wsrc = r.vec_f32(2 * ww * wh, 0.0, 1.0);
+    let wt = Tensor::from_f32(ctx, "warp src", &[2, wh, ww], &wsrc)?;
+    let wm = [[0.8f32, -0.6, 20.0], [0.6, 0.8, -5.0]];
+    let wg = super::warp::warp_f32(ctx, &wt, &wm, 41, 37)?.to_f32(ctx)?;
+    out.push(result("warp_f32", &wg, &cpu::warp::warp_f32(&wsrc, ww, wh, 2, &wm, 41, 37), 5e-5));
     Ok(out)
 }
 
