@@ -756,3 +756,41 @@ fn evaluation_prior_is_seeded_bounded_and_order_free() {
     assert_eq!(evaluation_prior(&given, "q1", 0.0, 0.0), (5.0, 6.0));
     assert_eq!(evaluation_prior(&given, "q2", 1.0, 2.0), (1.0, 2.0));
 }
+
+#[test]
+fn compressed_strips_and_uncompressed_rows_read_the_same_window() {
+    use tiff::encoder::{colortype, compression::Lzw, TiffEncoder};
+    use tiff::tags::Tag;
+    let d = scratch("strips");
+    let t = GeoTransform { x0: 300_000.0, y0: 4_000_000.0, res: 2.0 };
+    let (w, h) = (97u32, 71u32);
+    let vals: Vec<f32> = (0..w * h).map(|i| (i % w) as f32 * 0.25 - (i / w) as f32 + 500.0).collect();
+    // LZW-compressed strips of 8 rows (the chunk path), big-endian is not producible here.
+    {
+        let f = std::fs::File::create(d.join("lzw.tif")).unwrap();
+        let mut enc = TiffEncoder::new(std::io::BufWriter::new(f)).unwrap();
+        let mut img = enc.new_image_with_compression::<colortype::Gray32Float, _>(w, h, Lzw).unwrap();
+        img.rows_per_strip(8).unwrap();
+        img.encoder().write_tag(Tag::ModelPixelScaleTag, &[2.0, 2.0, 0.0][..]).unwrap();
+        img.encoder().write_tag(Tag::ModelTiepointTag, &[0.0, 0.0, 0.0, t.x0, t.y0, 0.0][..]).unwrap();
+        img.write_data(&vals).unwrap();
+    }
+    // Uncompressed, one strip for the whole image (the raw row path).
+    write_geotiff(&d.join("raw.tif"), w, h, RasterData::F32(&vals), &t, ZONE49, None, h).unwrap();
+    for file in ["lzw.tif", "raw.tif"] {
+        let mut f = RasterFile::open(&d.join(file)).unwrap();
+        assert_eq!(f.info().transform, Some(t), "{file}");
+        let win = f.read_window(-3, 60, 20, 15).unwrap();
+        for y in 0..15i64 {
+            for x in 0..20i64 {
+                let (gx, gy) = (x - 3, y + 60);
+                let got = win.data[(y * 20 + x) as usize];
+                if gx < 0 || gy >= h as i64 {
+                    assert!(got.is_nan(), "{file}: outside must be NaN");
+                } else {
+                    assert_eq!(got, vals[(gy * w as i64 + gx) as usize], "{file} ({gx},{gy})");
+                }
+            }
+        }
+    }
+}

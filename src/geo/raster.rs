@@ -1,9 +1,10 @@
 //! GeoTIFF rasters: the ortho-photo (8/16-bit grey, RGB, RGBA) and the DSM (f32, f64, int16,
-//! and the other integer types), read **window by window**: only the strips or tiles that
-//! intersect the requested window are decoded (the `tiff` crate's chunk API), so a map of
-//! several GB costs its header plus the window plus one chunk in memory. A file stored as a
-//! single huge compressed strip still has to be decoded whole; GDAL's default layouts (strips of
-//! a few rows, or 256×256 tiles) never are. Also the georeference tags (ModelTiepoint,
+//! and the other integer types), read **window by window**, so a map of several GB costs its
+//! header plus the window in memory: uncompressed strip files are read row by row straight from
+//! the file (only the window's bytes); compressed or tiled files chunk by chunk through the
+//! `tiff` crate's chunk API (only the strips/tiles that intersect the window, one at a time).
+//! A file stored as a single huge *compressed* strip still has to be decoded whole; GDAL's
+//! default layouts (strips of a few rows, or 256×256 tiles) never are. Also the georeference tags (ModelTiepoint,
 //! ModelPixelScale, ModelTransformation, GeoKeys) and GDAL_NODATA, and a writer for the
 //! simulator.
 
@@ -122,6 +123,16 @@ pub struct RasterFile {
     decoder: Decoder<BufReader<File>>,
     chunk: (u32, u32),
     chunk_type: ChunkType,
+    raw: Option<RawStrips>,
+}
+
+/// Uncompressed, pixel-interleaved strips: rows are read straight from the file, only the
+/// window's bytes of each row.
+struct RawStrips {
+    file: File,
+    offsets: Vec<u64>,
+    rows_per_strip: u64,
+    little_endian: bool,
 }
 
 fn tiff_err(path: &Path, e: impl std::fmt::Display) -> GeoError {
@@ -184,8 +195,19 @@ impl RasterFile {
         };
         let chunk_type = d.get_chunk_type();
         let chunk = d.chunk_dimensions();
+        let compression = d.find_tag_unsigned::<u16>(Tag::Compression).map_err(|e| tiff_err(path, e))?.unwrap_or(1);
+        let predictor = d.find_tag_unsigned::<u16>(Tag::Predictor).map_err(|e| tiff_err(path, e))?.unwrap_or(1);
+        let raw = if compression == 1 && predictor == 1 && chunk_type == ChunkType::Strip {
+            let offsets = d.get_tag_u64_vec(Tag::StripOffsets).map_err(|e| tiff_err(path, e))?;
+            let mut file = File::open(path).map_err(|e| GeoError::io(path, e))?;
+            let mut magic = [0u8; 2];
+            std::io::Read::read_exact(&mut file, &mut magic).map_err(|e| GeoError::io(path, e))?;
+            Some(RawStrips { file, offsets, rows_per_strip: chunk.1.max(1) as u64, little_endian: &magic == b"II" })
+        } else {
+            None
+        };
         let info = RasterInfo { path: path.to_path_buf(), width, height, samples, sample_type, bits, alpha, transform, zone, nodata };
-        Ok(Self { info, decoder: d, chunk, chunk_type })
+        Ok(Self { info, decoder: d, chunk, chunk_type, raw })
     }
 
     /// The header.
@@ -206,6 +228,10 @@ impl RasterFile {
         if c0 < c1 && r0 < r1 {
             let (cw, ch) = (self.chunk.0.max(1) as i64, self.chunk.1.max(1) as i64);
             let path = self.info.path.clone();
+            if let Some(raw) = &mut self.raw {
+                read_raw_rows(raw, &self.info, &mut data, (col, row, width, height), (c0, r0, c1, r1))?;
+                return Ok(Window { col, row, width, height, channels: s, data });
+            }
             match self.chunk_type {
                 ChunkType::Strip => {
                     for strip in (r0 / ch)..=((r1 - 1) / ch) {
@@ -250,6 +276,54 @@ impl RasterFile {
             }
         }
         Ok(Window { col, row, width, height, channels: s, data })
+    }
+}
+
+/// Reads rows r0..r1, columns c0..c1 of an uncompressed strip file into the planar window.
+fn read_raw_rows(raw: &mut RawStrips, info: &RasterInfo, data: &mut [f32], win: (i64, i64, usize, usize), clip: (i64, i64, i64, i64)) -> GeoResult<()> {
+    use std::io::{Read, Seek, SeekFrom};
+    let (col, row, width, height) = win;
+    let (c0, r0, c1, r1) = clip;
+    let s = info.samples;
+    let bps = (info.bits / 8) as usize;
+    let px = s * bps;
+    let row_bytes = info.width as u64 * px as u64;
+    let n = (c1 - c0) as usize;
+    let mut buf = vec![0u8; n * px];
+    for r in r0..r1 {
+        let strip = (r as u64 / raw.rows_per_strip) as usize;
+        let base = *raw.offsets.get(strip).ok_or_else(|| GeoError::Tiff { path: info.path.clone(), message: format!("strip {strip} missing from StripOffsets") })?;
+        let off = base + (r as u64 % raw.rows_per_strip) * row_bytes + c0 as u64 * px as u64;
+        raw.file.seek(SeekFrom::Start(off)).map_err(|e| GeoError::io(&info.path, e))?;
+        raw.file.read_exact(&mut buf).map_err(|e| GeoError::io(&info.path, e))?;
+        for i in 0..n {
+            let dst = ((r - row) as usize) * width + (c0 - col) as usize + i;
+            for k in 0..s {
+                let b = &buf[(i * s + k) * bps..(i * s + k + 1) * bps];
+                data[k * width * height + dst] = decode_sample(b, info.sample_type, raw.little_endian);
+            }
+        }
+    }
+    Ok(())
+}
+
+fn decode_sample(b: &[u8], t: SampleType, le: bool) -> f32 {
+    macro_rules! num {
+        ($ty:ty, $n:expr) => {{
+            let mut a = [0u8; $n];
+            a.copy_from_slice(&b[..$n]);
+            if le { <$ty>::from_le_bytes(a) } else { <$ty>::from_be_bytes(a) }
+        }};
+    }
+    match t {
+        SampleType::U8 => b[0] as f32,
+        SampleType::I8 => b[0] as i8 as f32,
+        SampleType::U16 => num!(u16, 2) as f32,
+        SampleType::I16 => num!(i16, 2) as f32,
+        SampleType::U32 => num!(u32, 4) as f32,
+        SampleType::I32 => num!(i32, 4) as f32,
+        SampleType::F32 => num!(f32, 4),
+        SampleType::F64 => num!(f64, 8) as f32,
     }
 }
 
