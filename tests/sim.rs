@@ -211,3 +211,38 @@ fn bad_pairs_are_named() {
     let e = scene_from_pair(&pair, &terrain()).unwrap_err().to_string();
     assert!(e.contains("moving.png"), "{e}");
 }
+
+#[test]
+fn prepared_search_on_a_simulated_scene_contains_the_true_view_centre() {
+    use scc_loc::geo::prior::{evaluation_prior, PriorSource};
+    use scc_loc::geo::search::{prepare_search, SearchParams, TileParams};
+    let ctx = common::ctx();
+    let mut r = common::rng("prepared_search");
+    let work = scratch("prepared");
+    write_pair(&work.join("pair"), &mut r, true);
+    let scene = scene_from_pair(&work.join("pair"), &terrain()).unwrap();
+    let root = work.join("dataset");
+    let out = simulate(&scene, &SimParams { queries: 2, ..params() }, &root).unwrap();
+    let region = Region::load(&root, "synth").unwrap();
+    let queries = load_queries(&root, "test", "synth").unwrap();
+    for (q, t) in queries.iter().zip(&out.truth) {
+        let q = q.as_ref().unwrap();
+        // Prior near the view centre, kept on the (small) map: a prior off the map is an error.
+        let prior = evaluation_prior(&PriorSource::Offset { max_offset_m: 20.0, seed: 5 }, &q.meta.name, t.view_centre_e, t.view_centre_n);
+        let (px, py) = region.utm_to_map_pixel(prior.0, prior.1);
+        let prior = region.map_pixel_to_utm(px.clamp(1.0, 239.0), py.clamp(1.0, 199.0));
+        let s = prepare_search(ctx, &region, prior, &q.meta, &SearchParams { side_m: 100.0 }, &TileParams::default()).unwrap();
+        assert_eq!(s.canvas.len(), s.geometry.width * s.geometry.height);
+        assert!(!s.tiles.is_empty());
+        // The DSM under the area answers for the true view centre (the prior is at most 28 m
+        // from it, well inside the 100 m area).
+        let (vx, vy) = region.utm_to_map_pixel(t.view_centre_e, t.view_centre_n);
+        let h = s.dsm.height_at_map_pixel(vx, vy).unwrap();
+        assert!((h - t.view_centre_h).abs() < 1e-3);
+        // Tile centres are consistent with the map georeference.
+        for tile in &s.tiles {
+            let (e, n) = region.map_pixel_to_utm(tile.centre_map.0, tile.centre_map.1);
+            assert!((e - tile.centre_utm.0).abs() < 1e-6 && (n - tile.centre_utm.1).abs() < 1e-6);
+        }
+    }
+}

@@ -307,3 +307,39 @@ pub fn crop_rgba8(rgba: &[u32], canvas_w: usize, t: &Tile) -> Vec<u32> {
     }
     out
 }
+
+/// Everything retrieval needs for one query: the search area rotated into the query's
+/// orientation (on the device and downloaded), its tiles, and the DSM under it.
+pub struct PreparedSearch {
+    /// Rotation geometry (with the unrotated window).
+    pub geometry: RotatedArea,
+    /// The rotated canvas on the device (packed RGBA8, alpha = validity).
+    pub image: RotatedImage,
+    /// The same canvas on the host.
+    pub canvas: Vec<u32>,
+    /// Tile side, pixels (width, height).
+    pub block: (usize, usize),
+    /// The tiles (design.md section 7).
+    pub tiles: Vec<Tile>,
+    /// The DSM under the search area (plus margin), in map pixels.
+    pub dsm: super::raster::MapDsm,
+}
+
+/// Margin of DSM read around the search area, metres: lets PnP lift map points at the area's
+/// edge and rays leave it slightly.
+pub const DSM_MARGIN_M: f64 = 50.0;
+
+/// Places the search area around `prior` (UTM E, N), reads its ortho window and DSM from the
+/// region's files (windowed: the map is never loaded whole), rotates it by the query's yaw on the
+/// GPU, and cuts the tiles for the query's GSD.
+pub fn prepare_search(ctx: &GpuContext, region: &super::region::Region, prior: (f64, f64), meta: &super::query::QueryMeta, search: &SearchParams, tiling: &TileParams) -> GeoResult<PreparedSearch> {
+    let area = search_area(&region.ref_transform, region.ref_size, prior.0, prior.1, search)?;
+    let window = region.read_ortho(area.col, area.row, area.width, area.height)?;
+    let geometry = rotate_geometry(&area, meta.yaw);
+    let image = rotate_gpu(ctx, &window, &geometry)?;
+    let canvas = image.tensor.to_u32(ctx)?;
+    let block = block_size(meta.width, meta.height, meta.gsd(), region.ref_transform.res, (geometry.width, geometry.height), tiling);
+    let tiles = tiles(&geometry, &valid_mask(&canvas), block, &region.ref_transform, tiling);
+    let dsm = region.read_dsm_for_map_window(area.col, area.row, area.width, area.height, DSM_MARGIN_M)?;
+    Ok(PreparedSearch { geometry, image, canvas, block, tiles, dsm: super::raster::MapDsm { map: region.ref_transform, dsm } })
+}

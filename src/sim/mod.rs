@@ -410,13 +410,17 @@ fn io<T>(r: std::io::Result<T>, p: &Path) -> GeoResult<T> {
     r.map_err(|e| GeoError::io(p, e))
 }
 
-/// Picks a random pose whose footprint lies on the covered part of the map (up to 200 tries,
-/// then the last one is kept).
+/// Random poses tried per query before keeping one whose footprint is not fully covered (the
+/// footprint test is cheap: four rays).
+pub const POSE_TRIES: usize = 200;
+
+/// Picks a random pose whose footprint lies on the covered part of the map (up to
+/// [`POSE_TRIES`] tries, then the last one is kept).
 fn random_pose(scene: &Scene, k: &Intrinsics, p: &SimParams, r: &mut Rng) -> (Vector3<f64>, f64, f64, f64, Vector3<f64>) {
     let params = scene.ray_params();
     let height = |e: f64, n: f64| scene.dsm.height_at_utm(e, n);
     let mut last = None;
-    for _ in 0..200 {
+    for _ in 0..POSE_TRIES {
         let yaw = r.uniform(p.yaw_deg.0, p.yaw_deg.1).rem_euclid(360.0);
         let pitch = r.uniform(p.pitch_deg.0, p.pitch_deg.1).clamp(-90.0, -1.0);
         let rel = r.uniform(p.rel_height_m.0, p.rel_height_m.1);
