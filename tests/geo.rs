@@ -794,3 +794,16 @@ fn compressed_strips_and_uncompressed_rows_read_the_same_window() {
         }
     }
 }
+
+#[test]
+fn parameter_structs_default_to_the_paper_and_load_partially() {
+    let t: TileParams = serde_yaml::from_str("min_valid: 0.8").unwrap();
+    assert_eq!(t, TileParams { min_valid: 0.8, ..TileParams::default() });
+    assert_eq!((t.s_gsd, t.cover_percent, t.min_block), (1.5, 60.0, 10));
+    let s: SearchParams = serde_yaml::from_str("{}").unwrap();
+    assert_eq!(s.side_m, 600.0);
+    let r: RayCastParams = serde_yaml::from_str("step_m: 0.1").unwrap();
+    assert_eq!((r.step_m, r.max_range_m), (0.1, 5000.0));
+    let p: PriorSource = serde_json::from_str(r#"{"offset": {"max_offset_m": 120.0, "seed": 3}}"#).unwrap();
+    assert_eq!(p, PriorSource::Offset { max_offset_m: 120.0, seed: 3 });
+}

@@ -249,7 +249,8 @@ pub fn camera_from_view_centre(centre_e: f64, centre_n: f64, rel_height: f64, ya
 }
 
 /// Parameters of the ray–DSM intersection.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct RayCastParams {
     /// March step along the ray, metres. Half the DSM resolution keeps a 1-pixel spike from
     /// being stepped over.

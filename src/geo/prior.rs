@@ -15,7 +15,8 @@ pub const PRIOR_OFFSET_M: f64 = 120.0;
 pub const DEFAULT_PRIOR_SEED: u64 = 0x5cc_10c;
 
 /// How the prior is produced.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum PriorSource {
     /// Truth + U(−max_offset_m, max_offset_m) per axis from `seed`.
     Offset {

@@ -28,7 +28,8 @@ pub const TILE_MIN_VALID: f64 = 0.9;
 pub const VALID_ALPHA: u32 = 128;
 
 /// Search-area parameters.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct SearchParams {
     /// Side of the square, metres.
     pub side_m: f64,
@@ -181,7 +182,8 @@ fn window_affine(window: &OrthoWindow, rot: &RotatedArea) -> Affine2 {
 }
 
 /// Tiling parameters (design.md section 7).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct TileParams {
     /// Tile side over the query's ground footprint (s_gsd).
     pub s_gsd: f64,

@@ -65,7 +65,8 @@ pub struct Scene {
 }
 
 /// Smooth synthetic terrain: a base height plus a few long-wavelength sinusoids and one hill.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct TerrainParams {
     /// Base height, metres.
     pub base_m: f64,
@@ -270,7 +271,8 @@ pub struct GivenPose {
 }
 
 /// Image format of the query frames.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum FrameFormat {
     /// `.JPG` (what the authors' `Baseline.py` globs for).
     Jpg,
@@ -279,7 +281,8 @@ pub enum FrameFormat {
 }
 
 /// Simulator settings.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct SimParams {
     /// Region name (YAML file stem and key prefix).
     pub region: String,
