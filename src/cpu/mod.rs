@@ -2,6 +2,8 @@
 //! statements of what each kernel computes.
 
 pub mod elementwise;
+pub mod structural;
+pub mod correlation;
 pub mod resample;
 pub mod pool;
 pub mod texture;
@@ -12,3 +14,4 @@ pub mod softmax;
 pub mod attention;
 pub mod im2col;
 pub mod swiglu;
+pub mod template;

@@ -15,3 +15,6 @@ mod softmax;
 mod attention;
 mod im2col;
 mod swiglu;
+mod template;
+mod structural;
+mod correlation;
