@@ -20,6 +20,10 @@ pub const LO_SAMPLE_FACTOR: usize = 3;
 pub const LO_ILS_STEPS: usize = 4;
 /// Threshold multiplier at the first step of the iterative least squares (Chum et al. 2003).
 pub const LO_THRESHOLD_FACTOR: f64 = 2.0;
+/// Cap on the data of one least-squares fit inside LO, in multiples of the minimal sample
+/// (Lebeda, Matas & Chum 2012, "Fixing the locally optimized RANSAC": 7·m random inliers);
+/// LO only has to find the inlier set, the final refit uses all inliers.
+pub const LO_FIT_CAP_FACTOR: usize = 7;
 /// Final refits on the inlier set; it settles in one or two on real data.
 pub const FINAL_REFITS: usize = 3;
 /// Cap on draws that hit a degenerate sample, as a multiple of `max_iterations`, so an input
@@ -352,6 +356,15 @@ fn local_optimisation<E: Estimator>(
             inlier_indices(est, &model, (f * t) * (f * t), &mut set);
             if set.len() < m {
                 break;
+            }
+            let cap = LO_FIT_CAP_FACTOR * m;
+            if set.len() > cap {
+                // Partial Fisher–Yates: a random `cap`-subset at the front.
+                for i in 0..cap {
+                    let j = i + rng.below(set.len() - i);
+                    set.swap(i, j);
+                }
+                set.truncate(cap);
             }
             match est.fit_nonminimal(&set, &model) {
                 Some(next) => model = next,

@@ -91,7 +91,8 @@ impl CameraPose {
     /// Rotation world → camera of a camera with the given telemetry attitude (degrees):
     /// pitch −90 looks straight down with the image's up side pointing to `yaw` (clockwise
     /// from north); above −90 the optical axis tilts toward the image's up side; roll turns
-    /// the image clockwise about the optical axis as seen by the camera.
+    /// the camera about its optical axis, tipping its x axis up by
+    /// `asin(sin(roll)·cos(pitch))` (at nadir a roll is a change of yaw).
     pub fn rotation_from_attitude(yaw_deg: f64, pitch_deg: f64, roll_deg: f64) -> Matrix3<f64> {
         let (yaw, pitch, roll) = (yaw_deg.to_radians(), pitch_deg.to_radians(), roll_deg.to_radians());
         // Horizontal heading h (image up at nadir) and right-hand side r, ENU.
