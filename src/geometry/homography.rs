@@ -258,6 +258,19 @@ impl Estimator for HomographyEstimator<'_> {
         self.src.len()
     }
 
+    fn random_consistency(&self, threshold: f64) -> f64 {
+        // Threshold disc over the bounding box of the destination points.
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for p in self.dst {
+            for j in 0..2 {
+                lo[j] = lo[j].min(p[j]);
+                hi[j] = hi[j].max(p[j]);
+            }
+        }
+        let area = ((hi[0] - lo[0]) * (hi[1] - lo[1])).max(1.0);
+        (std::f64::consts::PI * threshold * threshold / area).min(super::ransac::SPRT_DELTA0)
+    }
+
     fn sample_is_degenerate(&self, s: &[usize]) -> bool {
         // Collinear triples in either image, or an orientation flip between the images that no
         // homography of points in front of both views produces (cf. OpenCV USAC's

@@ -54,6 +54,12 @@ pub trait Estimator {
     fn model_cost(&self) -> f64 {
         200.0
     }
+    /// Prior probability that a datum agrees with a random model within `threshold` (the
+    /// initial SPRT δ): for image-space residuals the area of the threshold disc over the area
+    /// the residual target spreads over.
+    fn random_consistency(&self, _threshold: f64) -> f64 {
+        SPRT_DELTA0
+    }
     /// Average number of models per minimal sample (for the SPRT threshold).
     fn models_per_sample(&self) -> f64 {
         1.0
@@ -200,9 +206,13 @@ fn needed_iterations_sprt(confidence: f64, w: f64, m: usize, pass: f64, cap: usi
     }
 }
 
-/// Initial SPRT estimate of δ, the share of data consistent with a bad model (Chum & Matas
-/// 2008 start from a small value and re-estimate it from the rejected models).
-const SPRT_DELTA0: f64 = 0.01;
+/// Default initial SPRT estimate of δ, the share of data consistent with a bad model (Chum &
+/// Matas 2008 start from a small value and re-estimate it from the rejected models; an
+/// underestimate only makes the test slower, never wrong).
+pub const SPRT_DELTA0: f64 = 0.01;
+/// Initial SPRT ε, the inlier share of a good model, before any model is verified (the USAC
+/// framework of Raguram et al. 2013 starts at 0.1); replaced by the best model's share.
+pub const SPRT_EPS0: f64 = 0.1;
 /// Floor of the ε and δ estimates, keeping the logarithms finite.
 const SPRT_MIN_RATE: f64 = 1e-4;
 
@@ -224,11 +234,11 @@ struct Sprt {
 }
 
 impl Sprt {
-    fn new(enabled: bool, eps: f64, t_m: f64, m_s: f64) -> Self {
+    fn new(enabled: bool, eps: f64, delta: f64, t_m: f64, m_s: f64) -> Self {
         let mut s = Self {
             enabled,
             eps,
-            delta: SPRT_DELTA0,
+            delta,
             ln_a: f64::INFINITY,
             a: f64::INFINITY,
             log_consistent: 0.0,
@@ -238,7 +248,7 @@ impl Sprt {
             t_m,
             m_s,
         };
-        s.update(eps, SPRT_DELTA0);
+        s.update(eps, delta);
         s
     }
 
@@ -434,7 +444,13 @@ pub fn ransac<E: Estimator>(
         }
         o
     };
-    let mut sprt = Sprt::new(params.sprt, need as f64 / n as f64, est.model_cost(), est.models_per_sample());
+    let mut sprt = Sprt::new(
+        params.sprt,
+        SPRT_EPS0,
+        est.random_consistency(t),
+        est.model_cost(),
+        est.models_per_sample(),
+    );
     while iterations < limit {
         if draws >= max_draws {
             break;
@@ -464,7 +480,12 @@ pub fn ransac<E: Estimator>(
             }
             // New ε from the best model, δ from the rejected ones so far.
             let delta = if sprt.bad_tested > 0.0 { sprt.bad_consistent / sprt.bad_tested } else { sprt.delta };
-            sprt.update(cand.n as f64 / n as f64, delta);
+            // ε never drops below ε₀: a chance model with a handful of inliers would otherwise
+            // make the test toothless until the good model turns up. The test still passes
+            // good models down to about a third of ε₀ inliers (the log-likelihood drift
+            // `w·ln(δ/ε) + (1−w)·ln((1−δ)/(1−ε))` stays negative), and below that share RANSAC's
+            // iteration budget would not find the model anyway.
+            sprt.update((cand.n as f64 / n as f64).max(SPRT_EPS0), delta);
             limit = needed_iterations_sprt(
                 params.confidence,
                 cand.n as f64 / n as f64,

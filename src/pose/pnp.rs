@@ -73,6 +73,12 @@ impl Estimator for PnpEstimator<'_> {
         400.0
     }
 
+    fn random_consistency(&self, threshold: f64) -> f64 {
+        // Threshold disc over the image area.
+        let area = (self.k.width as f64 * self.k.height as f64).max(1.0);
+        (std::f64::consts::PI * threshold * threshold / area).min(crate::geometry::ransac::SPRT_DELTA0)
+    }
+
     fn models_per_sample(&self) -> f64 {
         // P3P gives two real solutions on average.
         2.0
