@@ -1,12 +1,15 @@
 //! Writes the synthetic geometry data of the OpenCV peer check (weights-tools/peer_opencv.py)
-//! to a JSON file, with our own estimates and timings on the same data.
+//! to a JSON file, with our own estimates and timings (thread CPU time, median of REPEATS) on
+//! the same data, and a per-stage CPU-time breakdown of one whole candidate (3000 matches).
 //!
 //! `cargo run --release --example geometry_dump -- OUT.json`
 
-use std::time::Instant;
-
-use scc_loc::geometry::synthetic::{homography_pairs, scene, MatchKind, SceneParams};
-use scc_loc::geometry::{estimate_homography_points, HomographyParams};
+use scc_loc::filter::{
+    consistency_check, csatsf, grid_equalise, texture_verify, topology_vote, CsatsfParams, SigmaMap, TextureMaps,
+};
+use scc_loc::geometry::synthetic::{homography_pairs, scene, MatchKind, SceneParams, SCENE_MAP_RES, SCENE_SIDE_M};
+use scc_loc::geometry::{estimate_homography, estimate_homography_points, HomographyParams};
+use scc_loc::matching::Match;
 use scc_loc::pose::{estimate_pose, lift_matches, PoseParams};
 use scc_loc::util::rng::Rng;
 use serde_json::json;
@@ -14,12 +17,38 @@ use serde_json::json;
 /// Timed repetitions per call; the median is reported.
 const REPEATS: usize = 5;
 
+#[repr(C)]
+struct Timespec {
+    tv_sec: i64,
+    tv_nsec: i64,
+}
+
+extern "C" {
+    fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+}
+
+/// Linux CLOCK_THREAD_CPUTIME_ID.
+const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+
+/// CPU time of this thread, nanoseconds (the clock Python's `time.thread_time_ns` reads):
+/// immune to the other processes that share the cores, unlike wall time.
+fn cpu_ns() -> u64 {
+    let mut ts = Timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec through a valid pointer.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return 0;
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Median thread CPU time over REPEATS runs, milliseconds.
 fn median_ms(mut f: impl FnMut()) -> f64 {
     let mut t: Vec<f64> = (0..REPEATS)
         .map(|_| {
-            let s = Instant::now();
+            let c = cpu_ns();
             f();
-            s.elapsed().as_secs_f64() * 1e3
+            (cpu_ns() - c) as f64 * 1e-6
         })
         .collect();
     t.sort_by(|a, b| a.total_cmp(b));
@@ -92,7 +121,63 @@ fn main() -> anyhow::Result<()> {
             homog.push(json!({ "n": n, "outlier_ratio": ratio, "src": src, "dst": dst, "is_inlier": truth, "true_H": h, "ours": ours }));
         }
     }
-    let doc = json!({ "pnp": pnp, "homography": homog, "repeats": REPEATS });
+    // One whole candidate, 3000 matches in: per-stage CPU time.
+    let mut cand = Vec::new();
+    let mut srng = Rng::new(99);
+    let qmap = SigmaMap::new(640, 512, (0..640 * 512).map(|_| srng.uniform_f32(0.2, 1.0)).collect())?;
+    let side = (SCENE_SIDE_M / SCENE_MAP_RES) as usize;
+    let mmap = SigmaMap::new(side, side, (0..side * side).map(|_| srng.uniform_f32(0.2, 1.0)).collect())?;
+    let maps = TextureMaps { query: &qmap, map: &mmap };
+    let cp = CsatsfParams::default();
+    for &ratio in &[0.3, 0.5, 0.8] {
+        for _ in 0..3 {
+            let p = SceneParams {
+                n_matches: 3000,
+                outlier_ratio: ratio,
+                decoy_ratio: 0.05,
+                noise_px: 1.0,
+                pitch_deg: rng.uniform(-90.0, -70.0),
+                yaw_deg: rng.uniform(-180.0, 180.0),
+                seed: rng.next_u64(),
+                ..Default::default()
+            };
+            let s = scene(&p);
+            let m = &s.matches;
+            let keep = |v: &[Match], k: &[bool]| -> Vec<Match> { v.iter().zip(k).filter(|(_, &b)| b).map(|(x, _)| *x).collect() };
+            let pre = estimate_homography(m, &cp.prefilter_params).map(|f| keep(m, &f.inliers)).unwrap_or_else(|_| m.clone());
+            let t_pre = median_ms(|| { let _ = estimate_homography(m, &cp.prefilter_params); });
+            let g = grid_equalise(&pre, [640, 512], &cp.grid);
+            let t_grid = median_ms(|| { let _ = grid_equalise(&pre, [640, 512], &cp.grid); });
+            let tx = texture_verify(&g, &maps, &cp.texture);
+            let t_tex = median_ms(|| { let _ = texture_verify(&g, &maps, &cp.texture); });
+            let to = topology_vote(&tx, &cp.topology);
+            let t_topo = median_ms(|| { let _ = topology_vote(&tx, &cp.topology); });
+            let co = consistency_check(&to, &cp.consistency);
+            let t_cons = median_ms(|| { let _ = consistency_check(&to, &cp.consistency); });
+            let post = estimate_homography(&co, &cp.postfilter_params).map(|f| keep(&co, &f.inliers)).unwrap_or_default();
+            let t_post = median_ms(|| { let _ = estimate_homography(&co, &cp.postfilter_params); });
+            let l = lift_matches(&post, 1.0, |px| px, &s.dsm);
+            let t_lift = median_ms(|| { let _ = lift_matches(&post, 1.0, |px| px, &s.dsm); });
+            let est = estimate_pose(&l.correspondences, &s.k, Some(p.pitch_deg), &PoseParams::default());
+            let t_pose = median_ms(|| { let _ = estimate_pose(&l.correspondences, &s.k, Some(p.pitch_deg), &PoseParams::default()); });
+            let t_total = median_ms(|| {
+                let out = csatsf(m, [640, 512], Some(&maps), &cp).unwrap();
+                let l = lift_matches(&out.matches, 1.0, |px| px, &s.dsm);
+                let _ = estimate_pose(&l.correspondences, &s.k, Some(p.pitch_deg), &PoseParams::default());
+            });
+            let err = est.as_ref().map(|e| {
+                ((e.centre[0] - s.centre[0]).powi(2) + (e.centre[1] - s.centre[1]).powi(2) + (e.centre[2] - s.centre[2]).powi(2)).sqrt()
+            }).unwrap_or(f64::NAN);
+            cand.push(json!({
+                "outlier_ratio": ratio,
+                "counts": [m.len(), pre.len(), g.len(), tx.len(), to.len(), co.len(), post.len()],
+                "ms": { "prefilter": t_pre, "grid": t_grid, "texture": t_tex, "topology": t_topo, "consistency": t_cons,
+                        "postfilter": t_post, "lift": t_lift, "pose": t_pose, "total": t_total },
+                "centre_error_m": err,
+            }));
+        }
+    }
+    let doc = json!({ "pnp": pnp, "homography": homog, "candidate": cand, "repeats": REPEATS, "timing": "thread CPU ms" });
     std::fs::write(&out, serde_json::to_string(&doc)?)?;
     eprintln!("wrote {out}: {} PnP scenes, {} homography sets", pnp.len(), homog.len());
     Ok(())

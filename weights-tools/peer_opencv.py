@@ -18,11 +18,13 @@ import numpy as np
 
 
 def median_ms(fn, repeats):
+    """Median thread CPU time (ms) over `repeats` calls: the cores are shared, so wall time
+    would measure the other processes; the Rust side measures the same way."""
     t = []
     for _ in range(repeats):
-        s = time.perf_counter()
+        s = time.thread_time_ns()
         fn()
-        t.append((time.perf_counter() - s) * 1e3)
+        t.append((time.thread_time_ns() - s) * 1e-6)
     return float(np.median(t))
 
 
@@ -58,7 +60,7 @@ def main():
     cv2.setRNGSeed(0)
     doc = json.load(open(args.data))
     reps = doc["repeats"]
-    print(f"OpenCV {cv2.__version__}, {args.threads} thread(s); medians over scenes, time = median of {reps} runs")
+    print(f"OpenCV {cv2.__version__}, {args.threads} thread(s); medians over scenes; ms = thread CPU time, median of {reps} runs")
 
     print("\n## PnP (500 correspondences, 1 px noise): centre error m | inlier precision | recall | ms")
     by_ratio = {}
@@ -125,6 +127,23 @@ def main():
         for name in ("opencv", "ours"):
             e, p, r, ms = summarize(groups[key][name])
             print(f"{key[0]:>5} | {key[1]:>8.1f} | {name:<6} | {e:7.3f} | {p:5.3f} | {r:5.3f} | {ms:7.2f}")
+
+
+    if "candidate" in doc:
+        print("\n## scc-loc, one whole candidate (3000 matches in, 5 % decoys, 1 px noise): median CPU ms per stage")
+        stages = ["prefilter", "grid", "texture", "topology", "consistency", "postfilter", "lift", "pose", "total"]
+        print(f"{'outliers':>8} | " + " | ".join(f"{s:>11}" for s in stages) + " | counts (in, pre, grid, tex, topo, cons, post) | err m")
+        by = {}
+        for c in doc["candidate"]:
+            by.setdefault(c["outlier_ratio"], []).append(c)
+        for ratio in sorted(by):
+            rows = by[ratio]
+            ms = [np.median([r["ms"][s] for r in rows]) for s in stages]
+            counts = np.median(np.array([r["counts"] for r in rows]), axis=0).astype(int).tolist()
+            errs = [r["centre_error_m"] for r in rows if r["centre_error_m"] is not None]
+            fails = len(rows) - len(errs)
+            err = np.median(errs) if errs else float("nan")
+            print(f"{ratio:>8.1f} | " + " | ".join(f"{v:11.2f}" for v in ms) + f" | {counts} | {err:.3f}" + (f" ({fails} failed)" if fails else ""))
 
 
 if __name__ == "__main__":

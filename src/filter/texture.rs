@@ -16,12 +16,29 @@ pub const TEXTURE_MIN_MATCHES: usize = 40;
 /// in the same pixel frame as the match coordinates it is sampled at.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SigmaMap {
-    /// Columns.
-    pub width: usize,
-    /// Rows.
-    pub height: usize,
-    /// Values, row-major.
-    pub data: Vec<f32>,
+    width: usize,
+    height: usize,
+    data: Vec<f32>,
+    /// E[V], computed once at construction (the stage reads it per candidate).
+    mean: f64,
+}
+
+/// Mean of `v` with eight partial sums per 4096-value block (vectorisable, and accurate: the
+/// blocks are summed in f64).
+fn block_mean(v: &[f32]) -> f64 {
+    let mut total = 0.0f64;
+    for block in v.chunks(4096) {
+        let mut acc = [0.0f32; 8];
+        let mut it = block.chunks_exact(8);
+        for c in &mut it {
+            for j in 0..8 {
+                acc[j] += c[j];
+            }
+        }
+        let rest: f32 = it.remainder().iter().sum();
+        total += acc.iter().map(|&a| a as f64).sum::<f64>() + rest as f64;
+    }
+    total / v.len().max(1) as f64
 }
 
 /// Why a σ map was rejected.
@@ -45,7 +62,23 @@ impl SigmaMap {
         if width == 0 || height == 0 || data.len() != width * height {
             return Err(SigmaMapError::Shape { width, height, len: data.len() });
         }
-        Ok(Self { width, height, data })
+        let mean = block_mean(&data);
+        Ok(Self { width, height, data, mean })
+    }
+
+    /// Columns.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Rows.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// Values, row-major.
+    pub fn data(&self) -> &[f32] {
+        &self.data
     }
 
     /// Min–max normalise raw local σ values (paper eq. 6); a constant map becomes all zeros
@@ -64,12 +97,12 @@ impl SigmaMap {
             .iter()
             .map(|&s| if s.is_finite() && range > 0.0 { (s - lo) / range } else { 0.0 })
             .collect();
-        Ok(Self { width, height, data })
+        Self::new(width, height, data)
     }
 
     /// Mean value E[V].
     pub fn mean(&self) -> f64 {
-        self.data.iter().map(|&v| v as f64).sum::<f64>() / self.data.len() as f64
+        self.mean
     }
 
     /// Value at the pixel containing `(x, y)` (truncation, clamped to the map, as the
