@@ -24,3 +24,6 @@ pub mod pose;
 pub mod filter;
 pub mod sim;
 pub mod select;
+pub mod imaging;
+pub mod model;
+pub mod pipeline;

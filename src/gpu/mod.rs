@@ -9,11 +9,19 @@ pub mod shaders;
 mod tensor;
 
 pub mod elementwise;
+pub mod structural;
+pub mod correlation;
 pub mod resample;
 pub mod pool;
 pub mod texture;
 pub mod matmul;
 pub mod warp;
+pub mod norm;
+pub mod softmax;
+pub mod attention;
+pub mod im2col;
+pub mod swiglu;
+pub mod template;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};
