@@ -30,6 +30,12 @@ pub struct MatmulTuning {
     /// Pretend bindings may hold at most this many bytes (below the adapter's
     /// `max_storage_buffer_binding_size`), to exercise the chunked path on small tensors.
     pub max_binding_bytes: Option<u64>,
+    /// Pretend textures may have at most this many rows (below `max_texture_dimension_2d`),
+    /// to exercise the splitting of the CPU-adapter kernel, whose operands live in textures.
+    pub max_texture_rows: Option<usize>,
+    /// With the CPU family, use the plain storage-buffer kernel that serves adapters without
+    /// 8-lane subgroups, even where subgroups exist (so tests cover it on lavapipe).
+    pub cpu_fallback: bool,
 }
 
 /// Uniform of `matmul.wgsl` (see the WGSL `Params` for each field).
@@ -160,13 +166,214 @@ fn range(buf: &TrackedBuffer, first: u64, count: u64, elem_bytes: u64, align: u6
     (Range { buf, offset, size: end - offset }, ((start - offset) / elem_bytes) as u32)
 }
 
-/// Output tile of one workgroup: (rows, columns), and the entry point.
+/// Output tile of one workgroup of the `matmul.wgsl` kernels: (rows, columns), entry point.
 fn kernel_tile(variant: KernelVariant) -> (usize, usize, &'static str) {
     match variant {
         // 64×64 tile of 16×16 invocations (shaders/matmul.wgsl T_M, T_N).
         KernelVariant::Gpu => (64, 64, "matmul_tiled"),
         // 8 lanes × CPU_N = 16 columns (shaders/matmul.wgsl CPU_LANES, CPU_N).
         KernelVariant::Cpu => (8, 16, "matmul_cpu"),
+    }
+}
+
+/// Output tile of `matmul_sg.wgsl` (SG_ROWS × SG_COLS) and the subgroup width it is unrolled for.
+const SG_ROWS: usize = 32;
+const SG_COLS: usize = 24;
+const SG_LANES: u32 = 8;
+
+/// Uniform of `matmul_sg.wgsl` (see the WGSL `Params` for each field).
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable, Debug, Default)]
+pub struct SgParams {
+    /// Rows of `a` per batch in this piece.
+    pub m: u32,
+    /// Inner dimension.
+    pub k: u32,
+    /// Output columns.
+    pub n: u32,
+    /// `k` padded to a multiple of 4.
+    pub kp: u32,
+    /// Element offset of `a` in its bound range.
+    pub a_off: u32,
+    /// Element offset of `b` in its bound range.
+    pub b_off: u32,
+    /// Element offset of the output in its bound range.
+    pub c_off: u32,
+    /// Texture rows per batch of A (`m` padded to the tile).
+    pub mp: u32,
+    /// Texture rows per batch of Bᵀ (`n` padded to the tile).
+    pub np: u32,
+    /// Elements between batches of `a`.
+    pub a_bstride: u32,
+    /// Elements between batches of `b` (0 when shared).
+    pub b_bstride: u32,
+    /// Elements between batches of the output.
+    pub c_bstride: u32,
+    /// Padding to 64 bytes.
+    pub _pad: [u32; 4],
+}
+
+/// How a product is split into pieces: `batches` whole batches at a time, or (when one batch
+/// is too large) `rows` rows of one batch at a time.
+#[derive(Clone, Copy, Debug)]
+struct Split {
+    batches: usize,
+    rows: usize,
+}
+
+/// Splits so that a piece's a, out and b ranges fit in `room` bytes; `row_cap` and `batch_cap`
+/// are further limits (workgroup counts, texture height).
+fn split(g: &Geometry, room: u64, b_shape: &[usize], a_shape: &[usize], row_cap: usize, batch_cap: usize) -> GpuResult<Split> {
+    let (m, k, n) = (g.m as u64, g.k as u64, g.n as u64);
+    let b_per_batch = k * n * g.b_dtype.size() as u64;
+    if b_per_batch > room {
+        return Err(GpuError::LimitExceeded {
+            what: format!("matmul b {b_shape:?} (one batch)"),
+            requested: b_per_batch,
+            limit: room,
+            limit_name: "max_storage_buffer_binding_size",
+        });
+    }
+    let row_bytes = (k * 4).max(n * 4).max(1);
+    let batch_bytes = (m * row_bytes).max(if g.b_batched { b_per_batch } else { 0 }).max(1);
+    let (batches, rows) = if batch_bytes <= room {
+        (((room / batch_bytes) as usize).max(1).min(g.batch), g.m)
+    } else {
+        let rows = (room / row_bytes) as usize;
+        if rows == 0 {
+            return Err(GpuError::LimitExceeded {
+                what: format!("matmul a {a_shape:?} (one row of a or out)"),
+                requested: row_bytes,
+                limit: room,
+                limit_name: "max_storage_buffer_binding_size",
+            });
+        }
+        (1, rows)
+    };
+    let rows = rows.min(row_cap.max(1));
+    let batches = if rows < g.m { 1 } else { batches.min(batch_cap.max(1)) };
+    Ok(Split { batches, rows })
+}
+
+/// One piece of a split product: batches `b0 .. b0 + nb`, rows `r0 .. r0 + nr` of each.
+#[derive(Clone, Copy, Debug)]
+struct Piece {
+    b0: usize,
+    nb: usize,
+    r0: usize,
+    nr: usize,
+}
+
+fn pieces(g: &Geometry, s: Split) -> Vec<Piece> {
+    let mut v = Vec::new();
+    let mut b0 = 0;
+    while b0 < g.batch {
+        let nb = s.batches.min(g.batch - b0);
+        let mut r0 = 0;
+        while r0 < g.m {
+            let nr = s.rows.min(g.m - r0);
+            v.push(Piece { b0, nb, r0, nr });
+            r0 += nr;
+        }
+        b0 += nb;
+    }
+    v
+}
+
+/// The bound ranges of one piece, with the element offsets inside them.
+struct PieceRanges<'a> {
+    a: (Range<'a>, u32),
+    b: (Range<'a>, u32),
+    c: (Range<'a>, u32),
+}
+
+fn piece_ranges<'a>(g: &Geometry, pc: Piece, a: &'a Tensor, b: &'a Tensor, out: &'a Tensor, align: u64) -> PieceRanges<'a> {
+    let (m, k, n) = (g.m as u64, g.k as u64, g.n as u64);
+    let first_row = (pc.b0 * g.m + pc.r0) as u64;
+    let rows = if pc.nb > 1 { pc.nb as u64 * m } else { pc.nr as u64 };
+    let b_elem = g.b_dtype.size() as u64;
+    PieceRanges {
+        a: range(a.buffer(), first_row * k, rows * k, 4, align),
+        c: range(out.buffer(), first_row * n, rows * n, 4, align),
+        b: if g.b_batched { range(b.buffer(), pc.b0 as u64 * k * n, pc.nb as u64 * k * n, b_elem, align) } else { range(b.buffer(), 0, k * n, b_elem, align) },
+    }
+}
+
+fn entry<'a>(binding: u32, r: &Range<'a>) -> (u32, wgpu::BindingResource<'a>) {
+    (binding, wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: r.buf.raw(), offset: r.offset, size: NonZeroU64::new(r.size) }))
+}
+
+/// Records one dispatch; binding 0 is a fresh uniform holding `params`.
+fn record(
+    ctx: &GpuContext,
+    encoder: &mut wgpu::CommandEncoder,
+    keep: &mut Vec<TrackedBuffer>,
+    kernel: &Kernel,
+    params: &[u8],
+    bindings: Vec<(u32, wgpu::BindingResource)>,
+    groups: [u32; 3],
+) -> GpuResult<()> {
+    ctx.check_groups(&kernel.label(), groups)?;
+    if groups.contains(&0) {
+        return Ok(());
+    }
+    let pipeline = ctx.pipeline(kernel)?;
+    let layout = pipeline.get_bind_group_layout(0);
+    let uniform = ctx.uniform_buffer(params);
+    let mut entries = vec![wgpu::BindGroupEntry { binding: 0, resource: uniform.raw().as_entire_binding() }];
+    entries.extend(bindings.into_iter().map(|(binding, resource)| wgpu::BindGroupEntry { binding, resource }));
+    let bind_group = ctx.device().create_bind_group(&wgpu::BindGroupDescriptor { label: Some(kernel.entry), layout: &layout, entries: &entries });
+    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(kernel.entry), timestamp_writes: None });
+    pass.set_pipeline(&pipeline);
+    pass.set_bind_group(0, &bind_group, &[]);
+    pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
+    drop(pass);
+    keep.push(uniform);
+    Ok(())
+}
+
+/// Whether `matmul_sg.wgsl` can run: it needs subgroups of exactly [`SG_LANES`] lanes (its
+/// broadcasts are unrolled for 8) and textures wide and tall enough for one tile row.
+fn sg_usable(ctx: &GpuContext, g: &Geometry) -> bool {
+    let info = ctx.adapter_info();
+    let max_tex = ctx.limits().max_texture_dimension_2d as usize;
+    ctx.has_subgroups()
+        && info.subgroup_min_size == SG_LANES
+        && info.subgroup_max_size == SG_LANES
+        && g.k.div_ceil(4) <= max_tex
+        && g.n.div_ceil(SG_COLS) * SG_COLS <= max_tex
+        && SG_ROWS <= max_tex
+}
+
+/// A texture counted in the context's device-memory counter while it lives.
+struct CountedTexture<'a> {
+    view: wgpu::TextureView,
+    _texture: wgpu::Texture,
+    bytes: u64,
+    ctx: &'a GpuContext,
+}
+
+impl<'a> CountedTexture<'a> {
+    fn rgba32f(ctx: &'a GpuContext, label: &str, width: usize, height: usize) -> Self {
+        let texture = ctx.device().create_texture(&wgpu::TextureDescriptor {
+            label: Some(label),
+            size: wgpu::Extent3d { width: width as u32, height: height as u32, depth_or_array_layers: 1 },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: wgpu::TextureFormat::Rgba32Float,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::STORAGE_BINDING,
+            view_formats: &[],
+        });
+        let bytes = (width * height * 16) as u64;
+        ctx.alloc().add(bytes);
+        Self { view: texture.create_view(&Default::default()), _texture: texture, bytes, ctx }
+    }
+}
+
+impl Drop for CountedTexture<'_> {
+    fn drop(&mut self) {
+        self.ctx.alloc().sub(self.bytes);
     }
 }
 
@@ -195,50 +402,13 @@ pub fn matmul_into_with(
         return Ok(());
     }
     let variant = tuning.variant.unwrap_or(ctx.variant());
-    let (tile_m, tile_n, entry) = kernel_tile(variant);
-    let kernel = Kernel::new("matmul", entry)
-        .with("TRANS_B", opts.trans_b as u8 as f64)
-        .with("B_F16", (g.b_dtype == DType::F16) as u8 as f64)
-        .with("HAS_BIAS", bias.is_some() as u8 as f64)
-        .with("GELU", opts.gelu as u8 as f64);
-
     let lim = ctx.limits();
     let max_binding = tuning.max_binding_bytes.unwrap_or(u64::MAX).min(lim.max_storage_buffer_binding_size);
     let align = lim.min_storage_buffer_offset_alignment.max(4) as u64;
-    let max_groups = lim.max_compute_workgroups_per_dimension as usize;
     // Room left in a binding once its start is rounded down to the alignment.
     let room = max_binding.saturating_sub(align + 4);
-    let b_elem = g.b_dtype.size() as u64;
-    let (m, k, n) = (g.m as u64, g.k as u64, g.n as u64);
-    let b_per_batch = k * n * b_elem;
-    if b_per_batch > room {
-        return Err(GpuError::LimitExceeded {
-            what: format!("matmul b {:?} (one batch)", b.shape()),
-            requested: b_per_batch,
-            limit: room,
-            limit_name: "max_storage_buffer_binding_size",
-        });
-    }
-    // Bytes of one row of a / out; rows per dispatch so that a, out (and b's batches) fit.
-    let row_bytes = (k * 4).max(n * 4).max(1);
-    let batch_bytes = (m * row_bytes).max(if g.b_batched { b_per_batch } else { 0 }).max(1);
-    let (batches_per, rows_per) = if batch_bytes <= room {
-        (((room / batch_bytes) as usize).clamp(1, max_groups).min(g.batch), g.m)
-    } else {
-        let rows = (room / row_bytes) as usize;
-        if rows == 0 {
-            return Err(GpuError::LimitExceeded {
-                what: format!("matmul a {:?} / out {out_shape:?} (one row)", a.shape()),
-                requested: row_bytes,
-                limit: room,
-                limit_name: "max_storage_buffer_binding_size",
-            });
-        }
-        (1, rows)
-    };
-    // Workgroups along y are limited too.
-    let rows_per = rows_per.min(max_groups * tile_m);
-    let groups_x = g.n.div_ceil(tile_n) as u32;
+    let max_groups = lim.max_compute_workgroups_per_dimension as usize;
+    let f = |x: bool| x as u8 as f64;
 
     let dummy_bias;
     let bias_buf = match bias {
@@ -248,68 +418,103 @@ pub fn matmul_into_with(
             &dummy_bias
         }
     };
-    let pipeline = ctx.pipeline(&kernel)?;
-    let layout = pipeline.get_bind_group_layout(0);
+    let rbias = Range { buf: bias_buf, offset: 0, size: bias_buf.size() };
     let mut encoder = ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("matmul") });
     let mut keep = Vec::new();
-    let mut b0 = 0usize;
-    while b0 < g.batch {
-        let nb = batches_per.min(g.batch - b0);
-        let mut r0 = 0usize;
-        while r0 < g.m {
-            let nr = rows_per.min(g.m - r0);
-            let a_first = (b0 * g.m + r0) as u64 * k;
-            let a_count = if nb > 1 { nb as u64 * m * k } else { nr as u64 * k };
-            let c_first = (b0 * g.m + r0) as u64 * n;
-            let c_count = if nb > 1 { nb as u64 * m * n } else { nr as u64 * n };
-            let (ra, a_off) = range(a.buffer(), a_first, a_count, 4, align);
-            let (rc, c_off) = range(out.buffer(), c_first, c_count, 4, align);
-            let (rb, b_off) = if g.b_batched {
-                range(b.buffer(), b0 as u64 * k * n, nb as u64 * k * n, b_elem, align)
-            } else {
-                range(b.buffer(), 0, k * n, b_elem, align)
-            };
-            let rbias = Range { buf: bias_buf, offset: 0, size: bias_buf.size() };
-            let p = MatmulParams {
-                m: nr as u32,
-                k: g.k as u32,
-                n: g.n as u32,
-                batch: nb as u32,
-                a_off,
-                b_off,
-                c_off,
-                bias_off: 0,
-                a_bstride: (m * k) as u32,
-                b_bstride: if g.b_batched { (k * n) as u32 } else { 0 },
-                c_bstride: (m * n) as u32,
-                _pad: 0,
-            };
-            let groups = [groups_x, nr.div_ceil(tile_m) as u32, nb as u32];
-            ctx.check_groups(&kernel.label(), groups)?;
-            let uniform = ctx.uniform_buffer(bytemuck::bytes_of(&p));
-            let entries: Vec<wgpu::BindGroupEntry> = std::iter::once(wgpu::BindGroupEntry { binding: 0, resource: uniform.raw().as_entire_binding() })
-                .chain([&ra, &rb, &rbias, &rc].into_iter().enumerate().map(|(i, r)| wgpu::BindGroupEntry {
-                    binding: i as u32 + 1,
-                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-                        buffer: r.buf.raw(),
-                        offset: r.offset,
-                        size: NonZeroU64::new(r.size),
-                    }),
-                }))
-                .collect();
-            let bind_group = ctx.device().create_bind_group(&wgpu::BindGroupDescriptor { label: Some("matmul"), layout: &layout, entries: &entries });
-            {
-                let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(entry), timestamp_writes: None });
-                pass.set_pipeline(&pipeline);
-                pass.set_bind_group(0, &bind_group, &[]);
-                pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
-            }
-            keep.push(uniform);
-            r0 += nr;
+
+    if variant == KernelVariant::Cpu && !tuning.cpu_fallback && sg_usable(ctx, &g) {
+        let max_tex = (lim.max_texture_dimension_2d as usize).min(tuning.max_texture_rows.unwrap_or(usize::MAX)).max(SG_ROWS.max(SG_COLS));
+        let np = g.n.div_ceil(SG_COLS) * SG_COLS;
+        let mp_full = g.m.div_ceil(SG_ROWS) * SG_ROWS;
+        let row_cap = (max_groups * SG_ROWS).min(max_tex / SG_ROWS * SG_ROWS);
+        let mut batch_cap = (max_tex / mp_full).min(max_groups);
+        if g.b_batched {
+            batch_cap = batch_cap.min(max_tex / np);
         }
-        b0 += nb;
+        let s = split(&g, room, b.shape(), a.shape(), row_cap, batch_cap)?;
+        if np > max_tex || (g.b_batched && s.batches * np > max_tex) {
+            return Err(GpuError::LimitExceeded { what: format!("matmul b {:?} as a texture", b.shape()), requested: np as u64, limit: max_tex as u64, limit_name: "max_texture_dimension_2d" });
+        }
+        let kp = g.k.div_ceil(4) * 4;
+        let mp = s.rows.div_ceil(SG_ROWS) * SG_ROWS;
+        let tex_a = CountedTexture::rgba32f(ctx, "matmul a (packed)", kp / 4, s.batches * mp);
+        let tex_b = CountedTexture::rgba32f(ctx, "matmul b (packed)", kp / 4, if g.b_batched { s.batches } else { 1 } * np);
+        let k_pack_a = Kernel::new("matmul_sg", "pack_a");
+        let k_pack_b = Kernel::new("matmul_sg", "pack_b").with("TRANS_B", f(opts.trans_b)).with("B_F16", f(g.b_dtype == DType::F16));
+        let k_mm = Kernel::new("matmul_sg", "matmul_sg").with("HAS_BIAS", f(bias.is_some())).with("GELU", f(opts.gelu));
+        let (m, k, n) = (g.m as u32, g.k as u32, g.n as u32);
+        for (i, pc) in pieces(&g, s).into_iter().enumerate() {
+            let r = piece_ranges(&g, pc, a, b, out, align);
+            let pmp = pc.nr.div_ceil(SG_ROWS) * SG_ROWS;
+            let p = SgParams {
+                m: pc.nr as u32,
+                k,
+                n,
+                kp: kp as u32,
+                a_off: r.a.1,
+                b_off: r.b.1,
+                c_off: r.c.1,
+                mp: pmp as u32,
+                np: np as u32,
+                a_bstride: m * k,
+                b_bstride: if g.b_batched { k * n } else { 0 },
+                c_bstride: m * n,
+                _pad: [0; 4],
+            };
+            let pb = bytemuck::bytes_of(&p);
+            let qx = (kp / 4).div_ceil(8) as u32;
+            record(ctx, &mut encoder, &mut keep, &k_pack_a, pb, vec![entry(1, &r.a.0), (2, wgpu::BindingResource::TextureView(&tex_a.view))], [qx, pmp.div_ceil(8) as u32, pc.nb as u32])?;
+            if g.b_batched || i == 0 {
+                let nbb = if g.b_batched { pc.nb } else { 1 };
+                record(ctx, &mut encoder, &mut keep, &k_pack_b, pb, vec![entry(3, &r.b.0), (4, wgpu::BindingResource::TextureView(&tex_b.view))], [qx, np.div_ceil(8) as u32, nbb as u32])?;
+            }
+            let groups = [(np / SG_COLS) as u32, (pmp / SG_ROWS) as u32, pc.nb as u32];
+            record(
+                ctx,
+                &mut encoder,
+                &mut keep,
+                &k_mm,
+                pb,
+                vec![
+                    (5, wgpu::BindingResource::TextureView(&tex_a.view)),
+                    (6, wgpu::BindingResource::TextureView(&tex_b.view)),
+                    entry(7, &rbias),
+                    entry(8, &r.c.0),
+                ],
+                groups,
+            )?;
+        }
+        ctx.queue().submit([encoder.finish()]);
+        return Ok(());
+    }
+
+    let (tile_m, tile_n, entry_name) = kernel_tile(variant);
+    let kernel = Kernel::new("matmul", entry_name)
+        .with("TRANS_B", f(opts.trans_b))
+        .with("B_F16", f(g.b_dtype == DType::F16))
+        .with("HAS_BIAS", f(bias.is_some()))
+        .with("GELU", f(opts.gelu));
+    let s = split(&g, room, b.shape(), a.shape(), max_groups * tile_m, max_groups)?;
+    let groups_x = g.n.div_ceil(tile_n) as u32;
+    for pc in pieces(&g, s) {
+        let r = piece_ranges(&g, pc, a, b, out, align);
+        let p = MatmulParams {
+            m: pc.nr as u32,
+            k: g.k as u32,
+            n: g.n as u32,
+            batch: pc.nb as u32,
+            a_off: r.a.1,
+            b_off: r.b.1,
+            c_off: r.c.1,
+            bias_off: 0,
+            a_bstride: (g.m * g.k) as u32,
+            b_bstride: if g.b_batched { (g.k * g.n) as u32 } else { 0 },
+            c_bstride: (g.m * g.n) as u32,
+            _pad: 0,
+        };
+        let groups = [groups_x, pc.nr.div_ceil(tile_m) as u32, pc.nb as u32];
+        record(ctx, &mut encoder, &mut keep, &kernel, bytemuck::bytes_of(&p), vec![entry(1, &r.a.0), entry(2, &r.b.0), entry(3, &rbias), entry(4, &r.c.0)], groups)?;
     }
     ctx.queue().submit([encoder.finish()]);
-    drop(keep);
     Ok(())
 }

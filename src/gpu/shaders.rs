@@ -6,6 +6,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("elementwise", include_str!("../../shaders/elementwise.wgsl")),
     ("binary", include_str!("../../shaders/binary.wgsl")),
     ("matmul", include_str!("../../shaders/matmul.wgsl")),
+    ("matmul_sg", include_str!("../../shaders/matmul_sg.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -19,4 +20,5 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("elementwise", "Params", std::mem::size_of::<super::elementwise::UnaryParams>()),
     ("binary", "Params", std::mem::size_of::<super::elementwise::BinaryParams>()),
     ("matmul", "Params", std::mem::size_of::<super::matmul::MatmulParams>()),
+    ("matmul_sg", "Params", std::mem::size_of::<super::matmul::SgParams>()),
 ];

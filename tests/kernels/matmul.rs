@@ -15,7 +15,9 @@ use crate::common::{assert_close, ctx, rng, POISON};
 /// erf approximation (≤ 1.5e-7) and FMA-vs-separate rounding.
 const F32_BOUND: f32 = 1e-5;
 
-const VARIANTS: [KernelVariant; 2] = [KernelVariant::Gpu, KernelVariant::Cpu];
+/// (family, plain CPU fallback): the GPU tiling, the CPU-adapter subgroup kernel (lavapipe has
+/// 8-lane subgroups), and the CPU-adapter kernel used without subgroups.
+const VARIANTS: [(KernelVariant, bool); 3] = [(KernelVariant::Gpu, false), (KernelVariant::Cpu, false), (KernelVariant::Cpu, true)];
 
 #[derive(Clone, Copy, Debug)]
 struct Case {
@@ -61,13 +63,14 @@ fn check(r: &mut Rng, case: Case, tuning: MatmulTuning) {
     let want = cpu_mm::matmul(&a, &b_ref, bias.then_some(&bias_v[..]), dims, trans_b, gelu);
     let out_shape: Vec<usize> = if batch == 0 { vec![m, n] } else { vec![batch, m, n] };
     let opts = MatmulOpts { trans_b, gelu };
-    for v in VARIANTS {
+    for (v, fallback) in VARIANTS {
         let out = Tensor::empty(ctx, "out", &out_shape, DType::F32).unwrap();
         out.fill_u32(ctx, POISON);
-        let t = MatmulTuning { variant: Some(v), ..tuning };
+        let t = MatmulTuning { variant: Some(v), cpu_fallback: fallback, ..tuning };
         matmul_into_with(ctx, &ta, &tb, bias.then_some(&tbias), &opts, &out, &t).unwrap();
         let got = out.to_f32(ctx).unwrap();
-        assert_close(&format!("matmul {v:?} {case:?} limit {:?}", tuning.max_binding_bytes), &got, &want, F32_BOUND);
+        let name = format!("matmul {v:?}{} {case:?} {tuning:?}", if fallback { " (fallback)" } else { "" });
+        assert_close(&name, &got, &want, F32_BOUND);
     }
 }
 
@@ -120,6 +123,11 @@ fn matmul_chunked_bindings() {
     check(&mut r, Case { batch: 8, b_batched: true, trans_b: true, f16: true, ..Case::plain(11, 7, 9) }, small);
     check(&mut r, Case { batch: 2, b_batched: true, ..Case::plain(30, 12, 10) }, small);
     check(&mut r, Case { batch: 2, b_batched: true, bias: true, ..Case::plain(60, 12, 10) }, small);
+    // The subgroup kernel keeps its operands in textures: a 64-row limit splits batches (one
+    // 37-row batch padded to 64 rows per piece) and rows (100 rows in pieces of 64).
+    let short = MatmulTuning { max_texture_rows: Some(64), ..Default::default() };
+    check(&mut r, Case { batch: 3, b_batched: true, trans_b: true, ..Case::plain(37, 20, 11) }, short);
+    check(&mut r, Case { bias: true, ..Case::plain(100, 9, 30) }, short);
 }
 
 #[test]
