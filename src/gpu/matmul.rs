@@ -178,7 +178,7 @@ fn kernel_tile(variant: KernelVariant) -> (usize, usize, &'static str) {
 
 /// Output tile of `matmul_sg.wgsl` (SG_ROWS × SG_COLS) and the subgroup width it is unrolled for.
 const SG_ROWS: usize = 32;
-const SG_COLS: usize = 24;
+const SG_COLS: usize = 32;
 const SG_LANES: u32 = 8;
 
 /// Uniform of `matmul_sg.wgsl` (see the WGSL `Params` for each field).

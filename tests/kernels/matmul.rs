@@ -1,6 +1,6 @@
 //! matmul parity: both kernel families (forced per call) against the f64 CPU reference, on
 //! fresh random inputs with the output poisoned (NaN) before the dispatch, at sizes that are not
-//! multiples of any tile (GPU 64×64, CPU 8×16), batched, transposed, f16 B, bias + GELU, and the
+//! multiples of any tile (GPU 64×64, CPU subgroup 32×32, CPU fallback 8×16), batched, transposed, f16 B, bias + GELU, and the
 //! chunked path (an artificially small binding limit).
 
 use scc_loc::cpu::matmul::{self as cpu_mm, MatmulDims};
