@@ -3,9 +3,21 @@
 /// `(name, source)` of every shader in `shaders/`. The naga validation test walks this list
 /// and the directory, so a file missing here fails CI.
 pub const SHADERS: &[(&str, &str)] = &[
+    ("template", include_str!("../../shaders/template.wgsl")),
     ("elementwise", include_str!("../../shaders/elementwise.wgsl")),
     ("binary", include_str!("../../shaders/binary.wgsl")),
+    ("resample", include_str!("../../shaders/resample.wgsl")),
+    ("pool", include_str!("../../shaders/pool.wgsl")),
+    ("texture", include_str!("../../shaders/texture.wgsl")),
     ("matmul", include_str!("../../shaders/matmul.wgsl")),
+    ("warp", include_str!("../../shaders/warp.wgsl")),
+    ("norm", include_str!("../../shaders/norm.wgsl")),
+    ("softmax", include_str!("../../shaders/softmax.wgsl")),
+    ("attention", include_str!("../../shaders/attention.wgsl")),
+    ("im2col", include_str!("../../shaders/im2col.wgsl")),
+    ("swiglu", include_str!("../../shaders/swiglu.wgsl")),
+    ("structural", include_str!("../../shaders/structural.wgsl")),
+    ("correlation", include_str!("../../shaders/correlation.wgsl")),
     ("matmul_sg", include_str!("../../shaders/matmul_sg.wgsl")),
 ];
 
@@ -17,8 +29,21 @@ pub fn shader_source(name: &str) -> Option<&'static str> {
 /// `(shader, WGSL struct, size of the Rust #[repr(C)] mirror)` for every uniform struct, checked
 /// against naga's layout by `tests/shaders.rs`.
 pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
+    ("template", "Params", std::mem::size_of::<super::template::TemplateParams>()),
     ("elementwise", "Params", std::mem::size_of::<super::elementwise::UnaryParams>()),
     ("binary", "Params", std::mem::size_of::<super::elementwise::BinaryParams>()),
+    ("resample", "Params", std::mem::size_of::<super::resample::ResampleParams>()),
+    ("resample", "NormParams", std::mem::size_of::<super::resample::NormalizeParams>()),
+    ("pool", "Params", std::mem::size_of::<super::pool::PoolParams>()),
+    ("texture", "Params", std::mem::size_of::<super::texture::TextureParams>()),
     ("matmul", "Params", std::mem::size_of::<super::matmul::MatmulParams>()),
+    ("warp", "Params", std::mem::size_of::<super::warp::WarpParams>()),
+    ("norm", "Params", std::mem::size_of::<super::norm::NormParams>()),
+    ("softmax", "Params", std::mem::size_of::<super::softmax::SoftmaxParams>()),
+    ("attention", "Params", std::mem::size_of::<super::attention::AttentionParams>()),
+    ("im2col", "Params", std::mem::size_of::<super::im2col::Im2colParams>()),
+    ("swiglu", "Params", std::mem::size_of::<super::swiglu::SwigluParams>()),
+    ("structural", "Params", std::mem::size_of::<super::structural::StructuralParams>()),
+    ("correlation", "Params", std::mem::size_of::<super::correlation::CorrelationParams>()),
     ("matmul_sg", "Params", std::mem::size_of::<super::matmul::SgParams>()),
 ];

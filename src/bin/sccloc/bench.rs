@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
 use scc_loc::gpu::matmul::{matmul_into_with, MatmulOpts, MatmulTuning};
-use scc_loc::gpu::{DType, GpuContext, GpuOptions, KernelVariant, Tensor};
+use scc_loc::gpu::{attention, DType, GpuContext, GpuOptions, KernelVariant, Tensor};
 use scc_loc::util::rng::Rng;
 
 /// Arguments of `sccloc bench`.
@@ -135,12 +135,27 @@ pub fn bench_matmul(ctx: &GpuContext, (m, k, n): (usize, usize, usize), iters: u
     })
 }
 
-/// Multi-head attention at `tokens` × `heads` of `head_dim`: FLOP = 4·N²·d per head (Q·Kᵀ and
-/// P·V). To be wired to `gpu::attention` (branch `vitkern`) when it is merged; until then it
-/// reports that the kernel is missing rather than a number.
-pub fn bench_attention(_ctx: &GpuContext, tokens: usize, heads: usize, head_dim: usize, _iters: usize) -> anyhow::Result<Option<BenchRow>> {
-    let _ = (tokens, heads, head_dim);
-    Ok(None)
+/// Multi-head self-attention (`gpu::attention::attention_qkv`) on a `[1, N, 3·heads·Dh]` qkv
+/// tensor: FLOP = 4·N²·Dh per head (Q·Kᵀ and P·V), softmax not counted.
+pub fn bench_attention(ctx: &GpuContext, tokens: usize, heads: usize, head_dim: usize, iters: usize) -> anyhow::Result<Option<BenchRow>> {
+    let mut r = Rng::new(0x6174_746e);
+    let width = 3 * heads * head_dim;
+    let qkv = Tensor::from_f32(ctx, "qkv", &[1, tokens, width], &r.vec_f32(tokens * width, -1.0, 1.0))?;
+    let out = Tensor::empty(ctx, "out", &[1, tokens, heads * head_dim], DType::F32)?;
+    let io_bytes = ((tokens * width + tokens * heads * head_dim) * 4) as u64;
+    ctx.alloc().reset_peak();
+    let (median_ms, min_ms, cpu_ms) = time_calls(ctx, iters, || Ok(attention::attention_qkv_into(ctx, &qkv, heads, None, &out)?))?;
+    let flop = 4.0 * (tokens * tokens * head_dim * heads) as f64;
+    Ok(Some(BenchRow {
+        kernel: format!("attention {heads}x{head_dim}"),
+        shape: format!("N={tokens}"),
+        median_ms,
+        min_ms,
+        gflops: flop / (median_ms * 1e-3) / 1e9,
+        cpu_ms,
+        peak_bytes: ctx.alloc().peak_bytes(),
+        io_bytes,
+    }))
 }
 
 pub fn run(a: BenchArgs) -> anyhow::Result<()> {
@@ -166,9 +181,12 @@ fn run_kernels(a: KernelsArgs) -> anyhow::Result<()> {
         rows.push(bench_matmul(&ctx, shape, a.iters, &tuning)?);
     }
     for n in ATTENTION_TOKENS {
+        if !a.json {
+            eprintln!("attention N={n} ...");
+        }
         match bench_attention(&ctx, n, ATTENTION_HEADS, ATTENTION_HEAD_DIM, a.iters)? {
             Some(r) => rows.push(r),
-            None => missing.push(format!("attention N={n} ({ATTENTION_HEADS}x{ATTENTION_HEAD_DIM}): gpu::attention not merged yet")),
+            None => missing.push(format!("attention N={n} ({ATTENTION_HEADS}x{ATTENTION_HEAD_DIM})")),
         }
     }
     let load = std::fs::read_to_string("/proc/loadavg").ok().map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "));

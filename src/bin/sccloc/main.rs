@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod info;
+mod simulate;
 
 /// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
 #[derive(Parser)]
@@ -18,6 +19,8 @@ enum Command {
     /// Print the GPU adapter, backend, limits and features; `--check` runs every kernel
     /// against its CPU reference.
     Info(info::InfoArgs),
+    /// Build a dataset in the authors' layout from an image pair, with rendered query frames.
+    Simulate(simulate::SimulateArgs),
     /// Benchmarks: `sccloc bench kernels [--json] [--iters N]`.
     Bench(bench::BenchArgs),
 }
@@ -26,6 +29,7 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Info(a) => info::run(a),
+        Command::Simulate(a) => simulate::run(a),
         Command::Bench(a) => bench::run(a),
     }
 }
