@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 mod common;
 mod eval;
+mod bench;
 mod info;
 mod viz;
 mod simulate;
@@ -25,6 +26,8 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Build a dataset in the authors' layout from an image pair, with rendered query frames.
     Simulate(simulate::SimulateArgs),
+    /// Benchmarks: `sccloc bench kernels [--json] [--iters N]`.
+    Bench(bench::BenchArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -33,5 +36,6 @@ fn main() -> anyhow::Result<()> {
         Command::Info(a) => info::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Simulate(a) => simulate::run(a),
+        Command::Bench(a) => bench::run(a),
     }
 }
