@@ -21,7 +21,6 @@ use crate::filter::texture::{SigmaMap, TextureMaps};
 use crate::filter::{csatsf, CsatsfCounts, CsatsfParams, FilterError};
 use crate::geo::camera::Intrinsics;
 use crate::geo::query::QueryMeta;
-use crate::geo::raster::{Dsm, GeoTransform};
 use crate::geo::region::Region;
 use crate::geo::search::{self, Affine2, RotatedArea, SearchParams, TileParams};
 use crate::geo::utm::utm_to_wgs84;
@@ -32,7 +31,7 @@ use crate::matching::image::GrayImage;
 use crate::matching::register::{register, RegisterParams};
 use crate::matching::Match;
 use crate::model::{DinoV2, ForwardOptions, ModelError};
-use crate::pose::dsm::{lift_matches, ElevationModel};
+use crate::pose::dsm::lift_matches;
 use crate::pose::{estimate_pose, PoseParams};
 use crate::retrieval::sgva::{self, SgvaParams, Viewport};
 use crate::retrieval::structural::{self as wfree, StructuralRetrievalParams};
@@ -40,8 +39,6 @@ use crate::select::{select, Candidate, CdRapsParams};
 
 /// Retrieval top-N (the paper's main setting, Top-5).
 pub const TOP_N: usize = 5;
-/// DSM margin read around the search area, metres: rays and bilinear taps near the edge.
-pub const DSM_MARGIN_M: f64 = 50.0;
 /// DINOv2 input side for retrieval (authors: 336² for the RoMa DINOv2).
 pub const DINOV2_RETRIEVAL_SIZE: usize = 336;
 /// Tiles per DINOv2 forward batch (bounded device memory).
@@ -68,13 +65,11 @@ pub enum RetrievalBackend {
 pub struct SearchConfig {
     /// Side of the square search area, metres.
     pub side_m: f64,
-    /// DSM margin around it, metres.
-    pub dsm_margin_m: f64,
 }
 
 impl Default for SearchConfig {
     fn default() -> Self {
-        Self { side_m: search::SEARCH_SIDE_M, dsm_margin_m: DSM_MARGIN_M }
+        Self { side_m: search::SEARCH_SIDE_M }
     }
 }
 
@@ -352,17 +347,10 @@ struct Retrieved {
     heatmap: Option<(Vec<f32>, usize, usize)>,
 }
 
-/// The DSM seen through the ortho's pixel frame.
-struct MapSurface<'a> {
-    ortho: &'a GeoTransform,
-    dsm: &'a Dsm,
-}
-
-impl ElevationModel for MapSurface<'_> {
-    fn world_at(&self, map_px: [f64; 2]) -> Option<[f64; 3]> {
-        let (e, n) = self.ortho.pixel_to_utm(map_px[0], map_px[1]);
-        self.dsm.height_at_utm(e, n).map(|h| [e, n, h])
-    }
+/// BT.601 luma in [0, 1] of a packed RGBA8 word (R in the low byte).
+fn rgba_luma(p: u32) -> f32 {
+    let c = |k: u32| ((p >> (8 * k)) & 0xff) as f32 / 255.0;
+    0.299 * c(0) + 0.587 * c(1) + 0.114 * c(2)
 }
 
 /// Crop pixel → canvas pixel for a viewport (`v`, canvas pixels) rotated clockwise by `deg`
@@ -449,34 +437,15 @@ impl<'a> Localizer<'a> {
         let res = ortho.res;
         let times = &mut out.stage_time_s;
 
-        // 1. Search area, rotated by the yaw prior.
-        let (rot, canvas_t, canvas_host) = timed(times, "search_area", || -> Result<_, PipelineError> {
-            let area = search::search_area(ortho, region.ref_size, q.prior.0, q.prior.1, &SearchParams { side_m: cfg.search.side_m }).map_err(geo)?;
-            let window = region.read_ortho(area.col, area.row, area.width, area.height).map_err(geo)?;
-            let rot = search::rotate_geometry(&area, m.yaw);
-            // Planes: R, G, B (grey replicated), validity; warped together.
-            let n = window.width * window.height;
-            let mut planes = Vec::with_capacity(4 * n);
-            for c in 0..3 {
-                planes.extend(window.data[c.min(window.channels - 1) * n..][..n].iter().map(|v| v / 255.0));
-            }
-            planes.extend_from_slice(&window.valid);
-            let src = Tensor::from_f32(ctx, "search area", &[4, window.height, window.width], &planes).map_err(gpu)?;
-            let shift = Affine2([[1.0, 0.0, -(window.col as f64)], [0.0, 1.0, -(window.row as f64)]]);
-            let a = shift.then_after(&rot.to_map);
-            let canvas = warp::warp_f32(ctx, &src, &a.to_f32(), rot.width, rot.height).map_err(gpu)?;
-            let host = canvas.to_f32(ctx).map_err(gpu)?;
-            Ok((rot, canvas, host))
+        // 1. Search area, rotated by the yaw prior (windowed reads, GPU rotation, tiles, DSM).
+        let prep = timed(times, "search_area", || {
+            search::prepare_search(ctx, region, q.prior, m, &SearchParams { side_m: cfg.search.side_m }, &cfg.tiles.params()).map_err(geo)
         })?;
+        let rot = prep.geometry;
         let (cw, ch) = (rot.width, rot.height);
-        let cn = cw * ch;
-        let canvas_grey: Vec<f32> = (0..cn).map(|i| 0.299 * canvas_host[i] + 0.587 * canvas_host[cn + i] + 0.114 * canvas_host[2 * cn + i]).collect();
-        let canvas_valid: Vec<f32> = canvas_host[3 * cn..4 * cn].iter().map(|&v| if v > 0.5 { 1.0 } else { 0.0 }).collect();
-        let dsm = timed(times, "search_area", || {
-            region.read_dsm_for_map_window(rot.area.col, rot.area.row, rot.area.width, rot.area.height, cfg.search.dsm_margin_m).map_err(geo)
-        })?;
-        let block = search::block_size(k.width, k.height, gsd, res, (cw, ch), &cfg.tiles.params());
-        let tile_side = block.0.min(block.1) as f64;
+        let canvas_grey: Vec<f32> = prep.canvas.iter().map(|&p| rgba_luma(p)).collect();
+        let canvas_valid: Vec<f32> = prep.canvas.iter().map(|&p| if (p >> 24) >= search::VALID_ALPHA { 1.0 } else { 0.0 }).collect();
+        let tile_side = prep.block.0.min(prep.block.1) as f64;
         // Prior query → canvas scale (query GSD over map resolution).
         let q2c = gsd / res;
 
@@ -503,7 +472,7 @@ impl<'a> Localizer<'a> {
                         })
                         .collect())
                 }
-                RetrievalBackend::Dinov2 => self.retrieve_dinov2(q, &rot, &canvas_host, &canvas_valid, block),
+                RetrievalBackend::Dinov2 => self.retrieve_dinov2(q, &prep),
             }
         })?;
         if retrieved.is_empty() {
@@ -549,14 +518,14 @@ impl<'a> Localizer<'a> {
             let vp = Viewport { w: crop_w as f64 / f, h: crop_h as f64 / f, ..viewport };
             let c2c = crop_to_canvas(&vp, r.heading_offset_deg, f);
             let matched = timed(times, "matching", || -> Result<_, PipelineError> {
-                let crop = warp::warp_f32(ctx, &canvas_t, &c2c.to_f32(), crop_w, crop_h).map_err(gpu)?;
-                let host = crop.to_f32(ctx).map_err(gpu)?;
-                let n = crop_w * crop_h;
-                let grey: Vec<f32> = (0..n).map(|i| 0.299 * host[i] + 0.587 * host[n + i] + 0.114 * host[2 * n + i]).collect();
+                let crop = warp::warp_rgba8(ctx, &prep.image.tensor, &c2c.to_f32(), crop_w, crop_h).map_err(gpu)?;
+                let grey: Vec<f32> = crop.to_u32(ctx).map_err(gpu)?.into_iter().map(rgba_luma).collect();
                 let crop_img = GrayImage { w: crop_w, h: crop_h, data: grey };
                 let (qw, qh) = (((query_grey.w as f64 * s * f).round() as usize).max(8), ((query_grey.h as f64 * s * f).round() as usize).max(8));
                 let q_s = query_grey.resized(qw, qh);
-                let mut rp = RegisterParams { max_side: cfg.matching.max_side, ..RegisterParams::default() };
+                // Retrieval already aligned heading and scale to within half a hypothesis step, so
+                // the matcher's global stage needs only the identity.
+                let mut rp = RegisterParams { max_side: cfg.matching.max_side, hypotheses: Vec::new(), ..RegisterParams::default() };
                 rp.dense.count = cfg.matching.num_matches;
                 let reg = register(ctx, &crop_img, &q_s, &rp);
                 Ok((crop_img, q_s, reg))
@@ -602,7 +571,6 @@ impl<'a> Localizer<'a> {
             }
             // Lifting and pose.
             let outcome = timed(times, "pose", || {
-                let surface = MapSurface { ortho, dsm: &dsm };
                 let to_query = query_grey.w as f64 / q_s.w as f64;
                 let lifted = lift_matches(
                     &filtered.matches,
@@ -612,7 +580,7 @@ impl<'a> Localizer<'a> {
                         let (mx, my) = rot.to_map.apply(x, y);
                         [mx, my]
                     },
-                    &surface,
+                    &prep.dsm,
                 );
                 estimate_pose(&lifted.correspondences, &k, Some(m.pitch), &cfg.pose)
             });
@@ -663,7 +631,7 @@ impl<'a> Localizer<'a> {
 
     /// DINOv2 retrieval: tiles of the canvas, GeM descriptors, cosine top-N, SGVA heatmaps from
     /// the query's class token against each tile's patch tokens.
-    fn retrieve_dinov2(&self, q: &QueryInput, rot: &RotatedArea, canvas: &[f32], valid: &[f32], block: (usize, usize)) -> Result<Vec<Retrieved>, PipelineError> {
+    fn retrieve_dinov2(&self, q: &QueryInput, prep: &search::PreparedSearch) -> Result<Vec<Retrieved>, PipelineError> {
         let ctx = self.ctx;
         let name = q.name.clone();
         let gpu = |source: GpuError| PipelineError::Gpu { query: name.clone(), source };
@@ -671,16 +639,14 @@ impl<'a> Localizer<'a> {
         let img_err = |source: ImagingError| PipelineError::Imaging { query: q.name.clone(), source };
         let model = self.backbone.as_ref().ok_or(PipelineError::NoBackbone)?;
         let size = self.config.retrieval.dinov2_size;
-        let (cw, ch) = (rot.width, rot.height);
-        let mask: Vec<bool> = valid.iter().map(|&v| v > 0.5).collect();
-        let tiles = search::tiles(rot, &mask, block, &GeoTransform { x0: 0.0, y0: 0.0, res: 1.0 }, &self.config.tiles.params());
+        let cw = prep.geometry.width;
+        let tiles = &prep.tiles;
         let qimg = q.image.center_square_crop();
         let qt = imaging::prepare_query(ctx, &qimg, size, size).map_err(img_err)?;
         let qo = model.forward(ctx, &qt, &ForwardOptions::default()).map_err(model_err)?;
         let qd = model.descriptors(ctx, &qo).map_err(model_err)?;
         let qgem = qd.gem.to_f32(ctx).map_err(gpu)?;
         let qcls = qd.cls_l2;
-        let n = cw * ch;
         let mut scored: Vec<(f64, usize, Vec<f32>, (usize, usize))> = Vec::new();
         for chunk in tiles.chunks(DINOV2_BATCH).enumerate() {
             let (ci, ts) = chunk;
@@ -690,7 +656,7 @@ impl<'a> Localizer<'a> {
                     let mut data = Vec::with_capacity(3 * t.width * t.height);
                     for c in 0..3 {
                         for y in t.y0..t.y0 + t.height {
-                            data.extend_from_slice(&canvas[c * n + y * cw + t.x0..c * n + y * cw + t.x0 + t.width]);
+                            data.extend(prep.canvas[y * cw + t.x0..y * cw + t.x0 + t.width].iter().map(|&p| ((p >> (8 * c)) & 0xff) as f32 / 255.0));
                         }
                     }
                     ImageF32::new(t.width, t.height, 3, data)
