@@ -69,6 +69,18 @@ pub fn evaluate(
     Ok(out)
 }
 
+/// Keeps an evaluation prior on the map. The authors' protocol offsets the truth by up to
+/// ±120 m and clamps the 600 m search area to the map; on a map smaller than the offset the
+/// prior itself could fall off it, which `localize` rightly rejects for a user's prior. Clamping
+/// the prior keeps the protocol's search area (it still covers the map) on small maps.
+fn clamp_to_map(region: &Region, prior: (f64, f64)) -> (f64, f64) {
+    let t = &region.ref_transform;
+    let (w, h) = (region.ref_size.0 as f64, region.ref_size.1 as f64);
+    let (x, y) = t.utm_to_pixel(prior.0, prior.1);
+    let (x, y) = (x.clamp(0.5, (w - 0.5).max(0.5)), y.clamp(0.5, (h - 0.5).max(0.5)));
+    t.pixel_to_utm(x, y)
+}
+
 fn failure(name: String, truth: Option<GeoPoint>, e: impl std::fmt::Display) -> Evaluated {
     Evaluated { record: QueryRecord { name, truth, error: Some(e.to_string()), ..Default::default() }, localization: None }
 }
@@ -97,7 +109,7 @@ fn evaluate_one(loc: &Localizer<'_>, region: &Region, q: GeoResult<crate::geo::q
         meta.yaw += r.uniform(-opts.noise_yaw_deg, opts.noise_yaw_deg);
         meta.pitch = (meta.pitch + r.uniform(-opts.noise_pitch_deg, opts.noise_pitch_deg)).clamp(-90.0, -1e-3);
     }
-    let prior = evaluation_prior(&opts.prior, &m.name, te, tn);
+    let prior = clamp_to_map(region, evaluation_prior(&opts.prior, &m.name, te, tn));
     let input = QueryInput { name: m.name.clone(), image, meta, prior };
     let l = loc.localize(region, &input, opts.viz);
     // PDE of each candidate: distance from the true view centre to the tile centre over the side.

@@ -3,6 +3,8 @@
 use clap::{Parser, Subcommand};
 
 mod common;
+mod demo;
+mod localize;
 mod eval;
 mod bench;
 mod info;
@@ -22,6 +24,10 @@ enum Command {
     /// Print the GPU adapter, backend, limits and features; `--check` runs every kernel
     /// against its CPU reference.
     Info(info::InfoArgs),
+    /// Localize one frame (telemetry from the metadata, prior given or the evaluation prior).
+    Localize(localize::LocalizeArgs),
+    /// Run the weight-free pipeline on the small scene shipped in demo/scene and write pictures.
+    Demo(demo::DemoArgs),
     /// Evaluate the Localizer on a dataset in the authors' layout (results.csv/jsonl, summary.json, trajectory.geojson).
     Eval(eval::EvalArgs),
     /// Build a dataset in the authors' layout from an image pair, with rendered query frames.
@@ -35,6 +41,8 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Info(a) => info::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Localize(a) => localize::run(a),
+        Command::Demo(a) => demo::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Bench(a) => bench::run(a),
     }
