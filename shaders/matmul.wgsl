@@ -1,14 +1,13 @@
 // Batched matrix product out = a·B (+ bias) (then exact GELU), B = b or bᵀ (b stored [N, K], the
 // PyTorch Linear layout), b f32 or f16 packed two per u32.
 //
-// Two families of entry points, chosen by the host from the adapter (design.md section 3):
+// Two entry points, chosen by the host from the adapter (design.md section 3):
 // - matmul_tiled: classic workgroup-shared-memory tiling for GPUs.
-// - matmul_cpu*: for CPU adapters (lavapipe). There every invocation is one lane of an 8-wide
-//   AVX2 vector and a storage load whose address differs across lanes becomes a loop over lanes,
-//   while a load whose address is the same for all lanes is one scalar load and a broadcast. So
-//   these kernels keep B's addresses uniform (every lane of a subgroup reads the same B element)
-//   and give each lane its own rows of A; no shared memory, and no control flow that depends on
-//   the lane inside the inner loop (edges are handled by clamping indices, not by branches).
+// - matmul_cpu: for CPU adapters without 8-lane subgroups (on lavapipe the faster
+//   matmul_sg.wgsl is used instead). Every invocation is one SIMD lane; each lane owns a row of
+//   A, all lanes read the same B elements, no shared memory, and edges are handled by clamping
+//   indices rather than by branches. (lavapipe 22.3 turns every storage load inside a loop into a
+//   loop over lanes, uniform address or not, which is why this kernel is slow there.)
 //
 // Every index is relative to the bound ranges: the host binds sub-ranges of large tensors (so no
 // binding exceeds max_storage_buffer_binding_size) and passes element offsets here.

@@ -1,10 +1,16 @@
-//! Matrix products (`shaders/matmul.wgsl`): batched `out = a·B (+ bias) (then GELU)` with
-//! `B = b` or `bᵀ`, `b` in f32 or f16. CPU reference in [`crate::cpu::matmul`].
+//! Matrix products (`shaders/matmul.wgsl`, `shaders/matmul_sg.wgsl`): batched
+//! `out = a·B (+ bias) (then GELU)` with `B = b` or `bᵀ`, `b` in f32 or f16. CPU reference in
+//! [`crate::cpu::matmul`].
 //!
-//! Two kernel families, picked from [`GpuContext::variant`] (design.md section 3): workgroup
-//! tiling for GPUs, and lane-per-row register blocking with uniform B loads for CPU adapters
-//! (lavapipe). Large operands are split over batches and rows so that no binding exceeds
-//! `max_storage_buffer_binding_size`.
+//! Kernels, picked from [`GpuContext::variant`] (design.md section 3):
+//! - GPU family: `matmul_tiled`, 64×64 workgroup-shared-memory tiles, 4×4 outputs per invocation.
+//! - CPU family (lavapipe) with 8-lane subgroups: `matmul_sg`, operands repacked into rgba32f
+//!   textures, 32×32 outputs per subgroup, A shared across lanes with subgroupBroadcast (why:
+//!   docs/benchmarks.md, "Kernels (lavapipe)").
+//! - CPU family without such subgroups: `matmul_cpu`, one lane per row, plain storage buffers.
+//!
+//! Large operands are split over batches and rows so that no binding exceeds
+//! `max_storage_buffer_binding_size` (and no texture exceeds `max_texture_dimension_2d`).
 
 use std::num::NonZeroU64;
 
@@ -18,7 +24,8 @@ pub struct MatmulOpts {
     /// `b` is stored `[N, K]` (or `[Bt, N, K]`) and used transposed: `out = a·bᵀ`, the layout
     /// of PyTorch `nn.Linear` weights.
     pub trans_b: bool,
-    /// Apply exact (erf) GELU after the bias, fused into the product.
+    /// Apply exact (erf) GELU after the bias, fused into the product. erf is Abramowitz &
+    /// Stegun 7.1.26 (|error| ≤ 1.5e-7), so GELU's absolute error is ≤ 0.75e-7·|x|.
     pub gelu: bool,
 }
 
@@ -337,7 +344,9 @@ fn record(
 fn sg_usable(ctx: &GpuContext, g: &Geometry) -> bool {
     let info = ctx.adapter_info();
     let max_tex = ctx.limits().max_texture_dimension_2d as usize;
-    ctx.has_subgroups()
+    // K = 0 would make zero-width textures; the storage-buffer kernel handles it.
+    g.k > 0
+        && ctx.has_subgroups()
         && info.subgroup_min_size == SG_LANES
         && info.subgroup_max_size == SG_LANES
         && g.k.div_ceil(4) <= max_tex

@@ -78,6 +78,8 @@ fn check(r: &mut Rng, case: Case, tuning: MatmulTuning) {
 fn matmul_small_and_odd_shapes() {
     let mut r = rng("matmul_small_and_odd_shapes");
     check(&mut r, Case::plain(1, 1, 1), MatmulTuning::default());
+    // K = 0: the output is the bias (then GELU).
+    check(&mut r, Case { bias: true, gelu: true, ..Case::plain(5, 0, 7) }, MatmulTuning::default());
     check(&mut r, Case::plain(7, 13, 5), MatmulTuning::default());
     check(&mut r, Case { trans_b: true, ..Case::plain(7, 13, 5) }, MatmulTuning::default());
     check(&mut r, Case { trans_b: true, bias: true, gelu: true, ..Case::plain(65, 129, 33) }, MatmulTuning::default());
