@@ -185,11 +185,11 @@ fn loading_errors_name_the_tensor_and_both_shapes() {
     assert!(e.contains("blocks.0.attn.q_norm.weight") && e.contains("[16]") && e.contains("not part of the model"), "{e}");
 
     let mut shape = good.clone();
-    shape.insert("blocks.0.mlp.fc1.weight".into(), (vec![127, 32], vec![0.0; 127 * 32]));
+    shape.insert("blocks.1.mlp.fc1.weight".into(), (vec![127, 32], vec![0.0; 127 * 32]));
     let p = dir.join("shape.safetensors");
     write(&p, &shape);
     let e = load_err(&p);
-    assert!(e.contains("blocks.0.mlp.fc1.weight") && e.contains("[127, 32]") && e.contains("[128, 32]"), "{e}");
+    assert!(e.contains("blocks.1.mlp.fc1.weight") && e.contains("[127, 32]") && e.contains("[128, 32]"), "{e}");
 
     // mask_token is accepted and ignored; without it the model still loads.
     let mut no_mask = good.clone();
@@ -226,11 +226,15 @@ fn published_configs_are_inferred_from_tensors() {
 
 fn run_full_size(cfg: DinoV2Config, sides: &[usize], storage: WeightStorage) {
     let ctx = ctx();
+    let t0 = std::time::Instant::now();
     let model = DinoV2::load(ctx, &RandomWeights::new(&cfg, 7), &LoadOptions { config: Some(cfg), storage, ..Default::default() }).unwrap();
     let mut r = common::rng("full_size");
     for &s in sides {
         let x = Tensor::from_f32(ctx, "x", &[1, 3, s, s], &r.vec_f32(3 * s * s, -2.0, 2.0)).unwrap();
+        eprintln!("TIMING load/prev {:?}", t0.elapsed());
         let out = model.forward(ctx, &x, &ForwardOptions { intermediate_blocks: vec![cfg.depth / 2] }).unwrap();
+        ctx.wait("x").unwrap();
+        eprintln!("TIMING forward {:?}", t0.elapsed());
         let g = s / 14;
         assert_eq!(out.x_norm_patchtokens.shape(), &[1, g * g, cfg.embed_dim]);
         assert_eq!(out.blocks[0].1.shape(), &[1, cfg.tokens(g, g), cfg.embed_dim]);
@@ -242,7 +246,6 @@ fn run_full_size(cfg: DinoV2Config, sides: &[usize], storage: WeightStorage) {
         }
         let norm: f32 = desc.gem.to_f32(ctx).unwrap().iter().map(|v| v * v).sum::<f32>().sqrt();
         assert!((norm - 1.0).abs() < 1e-4, "gem norm {norm}");
-        eprintln!("{}x{s}²: peak device {} MB", cfg.embed_dim, ctx.alloc().peak_bytes() / 1_000_000);
     }
 }
 
