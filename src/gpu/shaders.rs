@@ -13,6 +13,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("matmul", include_str!("../../shaders/matmul.wgsl")),
     ("resample", include_str!("../../shaders/resample.wgsl")),
     ("pool", include_str!("../../shaders/pool.wgsl")),
+    ("matmul_sg", include_str!("../../shaders/matmul_sg.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -34,4 +35,5 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("resample", "Params", std::mem::size_of::<super::resample::ResampleParams>()),
     ("resample", "NormParams", std::mem::size_of::<super::resample::NormalizeParams>()),
     ("pool", "Params", std::mem::size_of::<super::pool::PoolParams>()),
+    ("matmul_sg", "Params", std::mem::size_of::<super::matmul::SgParams>()),
 ];
