@@ -41,9 +41,17 @@ const LOOP_BUDGET: usize = 32768;
 /// Keys per workgroup-memory tile (`TK` in the shader).
 const TK: usize = 16;
 
-/// Keys one pass may cover within [`LOOP_BUDGET`]: per key the dot product and the value update
-/// (`Dh/4` iterations each) and two key loops; per tile the rescale and the cooperative load.
+/// Keys per chunk of the Dh = 64 kernel (`KC` in the shader).
+const KC: usize = 8;
+
+/// Keys one pass may cover within [`LOOP_BUDGET`]. Generic kernel: per key the dot product and
+/// the value update (`Dh/4` iterations each) and two key loops; per tile the rescale and the
+/// cooperative load. Dh = 64 kernel (unrolled): per chunk of [`KC`] keys two key loops and the
+/// chunk loop.
 pub fn keys_per_pass(dh: usize) -> usize {
+    if dh == 64 {
+        return (LOOP_BUDGET / (2 * KC + 1)) * KC;
+    }
     let dh4 = dh / 4;
     let per_tile = TK * (2 * dh4 + 2) + dh4 + (TK * dh4).div_ceil(WQ) + 1;
     ((LOOP_BUDGET / per_tile) * TK).max(TK)
@@ -88,6 +96,13 @@ fn attention_dims(qkv: &Tensor, heads: usize) -> GpuResult<(usize, usize, usize)
 
 /// [`attention_qkv`] into an existing f32 tensor `out` with `B*N*heads*Dh` elements.
 pub fn attention_qkv_into(ctx: &GpuContext, qkv: &Tensor, heads: usize, scale: Option<f32>, out: &Tensor) -> GpuResult<()> {
+    attention_qkv_into_with(ctx, qkv, heads, scale, out, None)
+}
+
+/// [`attention_qkv_into`] with at most `max_keys_per_pass` keys per pass (rounded down to a
+/// multiple of 16, at least 16; `None`: [`keys_per_pass`]), so tests can exercise the state
+/// carried between passes on small inputs.
+pub fn attention_qkv_into_with(ctx: &GpuContext, qkv: &Tensor, heads: usize, scale: Option<f32>, out: &Tensor, max_keys_per_pass: Option<usize>) -> GpuResult<()> {
     const OP: &str = "attention_qkv";
     let (b, n, dh) = attention_dims(qkv, heads)?;
     expect_out(OP, out, b * n * heads * dh)?;
@@ -103,9 +118,13 @@ pub fn attention_qkv_into(ctx: &GpuContext, qkv: &Tensor, heads: usize, scale: O
         flags: 0,
     };
     let groups = [n.div_ceil(WQ) as u32, heads as u32, b as u32];
-    let step = keys_per_pass(dh);
+    let step = match max_keys_per_pass {
+        Some(k) => (k / TK * TK).max(TK).min(keys_per_pass(dh)),
+        None => keys_per_pass(dh),
+    };
     let mut batch = ctx.batch();
-    let pass = Kernel::new("attention", "attention_pass");
+    // Dh = 64 (every published DINOv2) has an unrolled kernel without workgroup memory.
+    let pass = Kernel::new("attention", if dh == 64 { "attention_pass_d64" } else { "attention_pass" });
     for k0 in (0..n).step_by(step) {
         p.k_begin = k0 as u32;
         p.k_end = (k0 + step).min(n) as u32;

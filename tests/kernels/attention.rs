@@ -4,6 +4,10 @@ use scc_loc::gpu::{attention, DType, Tensor};
 use crate::common::{assert_close, ctx, rng, POISON};
 
 fn run(b: usize, n: usize, heads: usize, dh: usize, rows: Option<Vec<usize>>, name: &str) {
+    run_with(b, n, heads, dh, rows, name, None)
+}
+
+fn run_with(b: usize, n: usize, heads: usize, dh: usize, rows: Option<Vec<usize>>, name: &str, keys_per_pass: Option<usize>) {
     let ctx = ctx();
     let mut r = rng(name);
     // Scores up to ~|q||k|/sqrt(dh) ~ a few units: softmax neither flat nor one-hot.
@@ -11,7 +15,7 @@ fn run(b: usize, n: usize, heads: usize, dh: usize, rows: Option<Vec<usize>>, na
     let t = Tensor::from_f32(ctx, "qkv", &[b, n, 3, heads, dh], &qkv).unwrap();
     let out = Tensor::empty(ctx, "out", &[b, n, heads * dh], DType::F32).unwrap();
     out.fill_u32(ctx, POISON);
-    attention::attention_qkv_into(ctx, &t, heads, None, &out).unwrap();
+    attention::attention_qkv_into_with(ctx, &t, heads, None, &out, keys_per_pass).unwrap();
     let got = out.to_f32(ctx).unwrap();
     let scale = 1.0 / (dh as f32).sqrt();
     let want = cpu::attention::attention_qkv(&qkv, b, n, heads, dh, scale, rows.as_deref());
@@ -40,15 +44,21 @@ fn attention_matches_cpu_small_heads() {
 
 #[test]
 fn attention_matches_cpu_dh64() {
+    // Dh = 64 takes the unrolled kernel.
     run(1, 131, 2, 64, None, "attention_dh64");
+}
+
+#[test]
+fn attention_state_carries_across_key_passes() {
+    // 3 and 5 passes of at most 32 keys (the last one partial): both kernels.
+    run_with(2, 77, 2, 16, None, "attention_passes_dh16", Some(32));
+    run_with(1, 150, 2, 64, None, "attention_passes_dh64", Some(32));
 }
 
 #[test]
 fn attention_peak_memory_at_vit_l_size() {
     // N = 1601 (ViT-L at 560²), 16 heads of 64: peak device memory below twice inputs plus
-    // output, and a sample of rows checked against the reference. At Dh = 64 this takes two
-    // key passes (keys_per_pass(64) < 1601), so the carried state is exercised.
-    assert!(attention::keys_per_pass(64) < 1601);
+    // output, and a sample of rows checked against the reference.
     let ctx = ctx();
     let (n, heads, dh) = (1601usize, 16usize, 64usize);
     let mut r = rng("attention_1601");
