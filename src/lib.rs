@@ -20,3 +20,8 @@ pub mod retrieval;
 pub mod viz;
 pub mod config;
 pub mod model;
+pub mod geometry;
+pub mod pose;
+pub mod filter;
+pub mod sim;
+pub mod imaging;

@@ -10,3 +10,5 @@ pub mod swiglu;
 pub mod matmul;
 pub mod resample;
 pub mod pool;
+pub mod texture;
+pub mod warp;

@@ -17,6 +17,8 @@ pub mod swiglu;
 pub mod matmul;
 pub mod resample;
 pub mod pool;
+pub mod texture;
+pub mod warp;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

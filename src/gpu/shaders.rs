@@ -14,6 +14,8 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("resample", include_str!("../../shaders/resample.wgsl")),
     ("pool", include_str!("../../shaders/pool.wgsl")),
     ("matmul_sg", include_str!("../../shaders/matmul_sg.wgsl")),
+    ("texture", include_str!("../../shaders/texture.wgsl")),
+    ("warp", include_str!("../../shaders/warp.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -36,4 +38,6 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("resample", "NormParams", std::mem::size_of::<super::resample::NormalizeParams>()),
     ("pool", "Params", std::mem::size_of::<super::pool::PoolParams>()),
     ("matmul_sg", "Params", std::mem::size_of::<super::matmul::SgParams>()),
+    ("texture", "Params", std::mem::size_of::<super::texture::TextureParams>()),
+    ("warp", "Params", std::mem::size_of::<super::warp::WarpParams>()),
 ];

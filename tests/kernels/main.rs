@@ -13,3 +13,5 @@ mod swiglu;
 mod matmul;
 mod resample;
 mod pool;
+mod texture;
+mod warp;
