@@ -258,3 +258,52 @@ fn vit_s14_full_size_at_224_and_336() {
 fn vit_l14_full_size_at_224() {
     run_full_size(DinoV2Config::vit_l14(false), &[224], WeightStorage::F16);
 }
+
+#[test]
+fn embed_command_writes_cls_patch_tokens_and_gem() {
+    let path = fixtures().into_iter().find(|p| p.to_str().unwrap().contains("dinov2_b_")).unwrap();
+    let f = SafetensorsFile::open(&path).unwrap();
+    let dir = std::env::temp_dir().join(format!("sccloc-embed-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let weights = dir.join("w.safetensors");
+    write(&weights, &weights_of(&f));
+    // A random 8-bit RGB image of 42x70 (multiples of 14: used as it is).
+    let mut r = common::rng("embed");
+    let (h, w) = (42u32, 70u32);
+    let px: Vec<u8> = (0..h * w * 3).map(|_| r.below(256) as u8).collect();
+    let img_path = dir.join("img.png");
+    image::RgbImage::from_raw(w, h, px.clone()).unwrap().save(&img_path).unwrap();
+    let out_path = dir.join("out.safetensors");
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_sccloc"))
+        .args(["embed", "--heads", "2", "--weights"])
+        .arg(&weights)
+        .arg("--image")
+        .arg(&img_path)
+        .arg("--out")
+        .arg(&out_path)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let got = SafetensorsFile::open(&out_path).unwrap();
+    assert_eq!(got.shape("cls").unwrap(), vec![32]);
+    assert_eq!(got.shape("patch_tokens").unwrap(), vec![15, 32]);
+    assert_eq!(got.shape("gem").unwrap(), vec![32]);
+    // The same image through the library: ToTensor (/255) and ImageNet normalisation by hand.
+    let ctx = ctx();
+    let mean = [0.485f32, 0.456, 0.406];
+    let std = [0.229f32, 0.224, 0.225];
+    let n = (h * w) as usize;
+    let mut x = vec![0.0f32; 3 * n];
+    for i in 0..n {
+        for c in 0..3 {
+            x[c * n + i] = (px[i * 3 + c] as f32 / 255.0 - mean[c]) / std[c];
+        }
+    }
+    let model = DinoV2::load(ctx, &WeightsOnly(&f), &LoadOptions { num_heads: Some(2), ..Default::default() }).unwrap();
+    let out = model.forward(ctx, &Tensor::from_f32(ctx, "x", &[1, 3, h as usize, w as usize], &x).unwrap(), &ForwardOptions::default()).unwrap();
+    let desc = model.descriptors(ctx, &out).unwrap();
+    assert_close("embed cls", &got.read_f32("cls").unwrap(), &out.x_norm_clstoken.to_f32(ctx).unwrap(), 1e-5);
+    assert_close("embed patch_tokens", &got.read_f32("patch_tokens").unwrap(), &out.x_norm_patchtokens.to_f32(ctx).unwrap(), 1e-5);
+    assert_close("embed gem", &got.read_f32("gem").unwrap(), &desc.gem.to_f32(ctx).unwrap(), 1e-5);
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod embed;
 mod info;
 
 /// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
@@ -17,11 +18,15 @@ enum Command {
     /// Print the GPU adapter, backend, limits and features; `--check` runs every kernel
     /// against its CPU reference.
     Info(info::InfoArgs),
+    /// DINOv2 embedding of one image: `--weights W.safetensors --image IMG [--size HxW]
+    /// --out OUT.safetensors` writes cls, patch_tokens and gem (f32).
+    Embed(embed::EmbedArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Info(a) => info::run(a),
+        Command::Embed(a) => embed::run(a),
     }
 }
