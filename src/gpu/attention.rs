@@ -57,6 +57,26 @@ pub fn keys_per_pass(dh: usize) -> usize {
     ((LOOP_BUDGET / per_tile) * TK).max(TK)
 }
 
+/// Lanes the subgroup kernel (`shaders/attention_sg.wgsl`) broadcasts from.
+const SG_LANES: u32 = 8;
+
+/// Whether `attention_sg.wgsl` can run here: subgroups enabled and never narrower than 8 lanes.
+pub fn subgroup_kernel_available(ctx: &GpuContext) -> bool {
+    ctx.has_subgroups() && ctx.adapter_info().subgroup_min_size >= SG_LANES
+}
+
+/// Overrides of the automatic choices of [`attention_qkv`], for tests and benchmarks.
+/// `Default` = automatic.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct AttentionTuning {
+    /// At most this many keys per pass (rounded down to a multiple of 16, at least 16; never
+    /// more than [`keys_per_pass`]), to exercise the state carried between passes.
+    pub max_keys_per_pass: Option<usize>,
+    /// Use (true) or avoid (false) the subgroup kernel at Dh = 64; `None`: use it where
+    /// [`subgroup_kernel_available`]. Asking for it where unavailable is an error.
+    pub subgroups: Option<bool>,
+}
+
 /// Self-attention straight from a qkv Linear output.
 ///
 /// `qkv` is `[B, N, 3*heads*Dh]` (or any shape with that element order, i.e.
@@ -96,13 +116,11 @@ fn attention_dims(qkv: &Tensor, heads: usize) -> GpuResult<(usize, usize, usize)
 
 /// [`attention_qkv`] into an existing f32 tensor `out` with `B*N*heads*Dh` elements.
 pub fn attention_qkv_into(ctx: &GpuContext, qkv: &Tensor, heads: usize, scale: Option<f32>, out: &Tensor) -> GpuResult<()> {
-    attention_qkv_into_with(ctx, qkv, heads, scale, out, None)
+    attention_qkv_into_with(ctx, qkv, heads, scale, out, &AttentionTuning::default())
 }
 
-/// [`attention_qkv_into`] with at most `max_keys_per_pass` keys per pass (rounded down to a
-/// multiple of 16, at least 16; `None`: [`keys_per_pass`]), so tests can exercise the state
-/// carried between passes on small inputs.
-pub fn attention_qkv_into_with(ctx: &GpuContext, qkv: &Tensor, heads: usize, scale: Option<f32>, out: &Tensor, max_keys_per_pass: Option<usize>) -> GpuResult<()> {
+/// [`attention_qkv_into`] with the kernel choice and pass size overridable ([`AttentionTuning`]).
+pub fn attention_qkv_into_with(ctx: &GpuContext, qkv: &Tensor, heads: usize, scale: Option<f32>, out: &Tensor, tuning: &AttentionTuning) -> GpuResult<()> {
     const OP: &str = "attention_qkv";
     let (b, n, dh) = attention_dims(qkv, heads)?;
     expect_out(OP, out, b * n * heads * dh)?;
@@ -118,13 +136,23 @@ pub fn attention_qkv_into_with(ctx: &GpuContext, qkv: &Tensor, heads: usize, sca
         flags: 0,
     };
     let groups = [n.div_ceil(WQ) as u32, heads as u32, b as u32];
-    let step = match max_keys_per_pass {
+    let step = match tuning.max_keys_per_pass {
         Some(k) => (k / TK * TK).max(TK).min(keys_per_pass(dh)),
         None => keys_per_pass(dh),
     };
     let mut batch = ctx.batch();
-    // Dh = 64 (every published DINOv2) has an unrolled kernel without workgroup memory.
-    let pass = Kernel::new("attention", if dh == 64 { "attention_pass_d64" } else { "attention_pass" });
+    // Dh = 64 (every published DINOv2) has unrolled kernels without workgroup memory; with
+    // subgroups of at least 8 lanes, K/V rows are shared through subgroupBroadcast.
+    let available = subgroup_kernel_available(ctx);
+    let sg = tuning.subgroups.unwrap_or(available);
+    if sg && !available {
+        return Err(GpuError::Shape { op: OP, message: format!("the subgroup kernel needs subgroups of at least {SG_LANES} lanes (adapter: {})", ctx.adapter_label()) });
+    }
+    let pass = match (dh, sg) {
+        (64, true) => Kernel::new("attention_sg", "attention_sg_d64"),
+        (64, false) => Kernel::new("attention", "attention_pass_d64"),
+        _ => Kernel::new("attention", "attention_pass"),
+    };
     for k0 in (0..n).step_by(step) {
         p.k_begin = k0 as u32;
         p.k_end = (k0 + step).min(n) as u32;

@@ -1,13 +1,14 @@
 use scc_loc::cpu;
+use scc_loc::gpu::attention::AttentionTuning;
 use scc_loc::gpu::{attention, DType, Tensor};
 
 use crate::common::{assert_close, ctx, rng, POISON};
 
 fn run(b: usize, n: usize, heads: usize, dh: usize, rows: Option<Vec<usize>>, name: &str) {
-    run_with(b, n, heads, dh, rows, name, None)
+    run_with(b, n, heads, dh, rows, name, AttentionTuning::default())
 }
 
-fn run_with(b: usize, n: usize, heads: usize, dh: usize, rows: Option<Vec<usize>>, name: &str, keys_per_pass: Option<usize>) {
+fn run_with(b: usize, n: usize, heads: usize, dh: usize, rows: Option<Vec<usize>>, name: &str, tuning: AttentionTuning) {
     let ctx = ctx();
     let mut r = rng(name);
     // Scores up to ~|q||k|/sqrt(dh) ~ a few units: softmax neither flat nor one-hot.
@@ -15,7 +16,7 @@ fn run_with(b: usize, n: usize, heads: usize, dh: usize, rows: Option<Vec<usize>
     let t = Tensor::from_f32(ctx, "qkv", &[b, n, 3, heads, dh], &qkv).unwrap();
     let out = Tensor::empty(ctx, "out", &[b, n, heads * dh], DType::F32).unwrap();
     out.fill_u32(ctx, POISON);
-    attention::attention_qkv_into_with(ctx, &t, heads, None, &out, keys_per_pass).unwrap();
+    attention::attention_qkv_into_with(ctx, &t, heads, None, &out, &tuning).unwrap();
     let got = out.to_f32(ctx).unwrap();
     let scale = 1.0 / (dh as f32).sqrt();
     let want = cpu::attention::attention_qkv(&qkv, b, n, heads, dh, scale, rows.as_deref());
@@ -44,15 +45,23 @@ fn attention_matches_cpu_small_heads() {
 
 #[test]
 fn attention_matches_cpu_dh64() {
-    // Dh = 64 takes the unrolled kernel.
+    // Dh = 64 takes an unrolled kernel: with subgroups (lavapipe has them) and without.
     run(1, 131, 2, 64, None, "attention_dh64");
+    run_with(2, 70, 3, 64, None, "attention_dh64_no_subgroups", AttentionTuning { subgroups: Some(false), ..Default::default() });
+    if attention::subgroup_kernel_available(ctx()) {
+        run_with(2, 70, 3, 64, None, "attention_dh64_subgroups", AttentionTuning { subgroups: Some(true), ..Default::default() });
+    }
 }
 
 #[test]
 fn attention_state_carries_across_key_passes() {
     // 3 and 5 passes of at most 32 keys (the last one partial): both kernels.
-    run_with(2, 77, 2, 16, None, "attention_passes_dh16", Some(32));
-    run_with(1, 150, 2, 64, None, "attention_passes_dh64", Some(32));
+    let passes = |subgroups| AttentionTuning { max_keys_per_pass: Some(32), subgroups };
+    run_with(2, 77, 2, 16, None, "attention_passes_dh16", passes(None));
+    run_with(1, 150, 2, 64, None, "attention_passes_dh64", passes(Some(false)));
+    if attention::subgroup_kernel_available(ctx()) {
+        run_with(1, 150, 2, 64, None, "attention_passes_dh64_subgroups", passes(Some(true)));
+    }
 }
 
 #[test]
