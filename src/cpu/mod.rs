@@ -2,13 +2,16 @@
 //! statements of what each kernel computes.
 
 pub mod elementwise;
+pub mod structural;
+pub mod correlation;
+pub mod resample;
+pub mod pool;
+pub mod texture;
+pub mod matmul;
+pub mod warp;
 pub mod norm;
 pub mod softmax;
 pub mod attention;
 pub mod im2col;
 pub mod swiglu;
-pub mod matmul;
-pub mod resample;
-pub mod pool;
-pub mod texture;
-pub mod warp;
+pub mod template;

@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 mod embed;
 mod info;
+mod simulate;
 
 /// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
 #[derive(Parser)]
@@ -21,6 +22,8 @@ enum Command {
     /// DINOv2 embedding of one image: `--weights W.safetensors --image IMG [--size HxW]
     /// --out OUT.safetensors` writes cls, patch_tokens and gem (f32).
     Embed(embed::EmbedArgs),
+    /// Build a dataset in the authors' layout from an image pair, with rendered query frames.
+    Simulate(simulate::SimulateArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -28,5 +31,6 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Info(a) => info::run(a),
         Command::Embed(a) => embed::run(a),
+        Command::Simulate(a) => simulate::run(a),
     }
 }
