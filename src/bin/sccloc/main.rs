@@ -3,6 +3,8 @@
 use clap::{Parser, Subcommand};
 
 mod embed;
+mod bench;
+mod bench_vit;
 mod info;
 mod simulate;
 
@@ -24,6 +26,8 @@ enum Command {
     Embed(embed::EmbedArgs),
     /// Build a dataset in the authors' layout from an image pair, with rendered query frames.
     Simulate(simulate::SimulateArgs),
+    /// Benchmarks: `sccloc bench kernels [--json] [--iters N]`.
+    Bench(bench::BenchArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -32,5 +36,6 @@ fn main() -> anyhow::Result<()> {
         Command::Info(a) => info::run(a),
         Command::Embed(a) => embed::run(a),
         Command::Simulate(a) => simulate::run(a),
+        Command::Bench(a) => bench::run(a),
     }
 }
