@@ -5,7 +5,10 @@ use clap::{Parser, Subcommand};
 mod embed;
 mod bench;
 mod bench_vit;
+mod common;
+mod eval;
 mod info;
+mod viz;
 mod simulate;
 
 /// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
@@ -24,6 +27,8 @@ enum Command {
     /// DINOv2 embedding of one image: `--weights W.safetensors --image IMG [--size HxW]
     /// --out OUT.safetensors` writes cls, patch_tokens and gem (f32).
     Embed(embed::EmbedArgs),
+    /// Evaluate the Localizer on a dataset in the authors' layout (results.csv/jsonl, summary.json, trajectory.geojson).
+    Eval(eval::EvalArgs),
     /// Build a dataset in the authors' layout from an image pair, with rendered query frames.
     Simulate(simulate::SimulateArgs),
     /// Benchmarks: `sccloc bench kernels [--json] [--iters N]`.
@@ -35,6 +40,7 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Info(a) => info::run(a),
         Command::Embed(a) => embed::run(a),
+        Command::Eval(a) => eval::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Bench(a) => bench::run(a),
     }
