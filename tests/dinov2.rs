@@ -231,10 +231,9 @@ fn run_full_size(cfg: DinoV2Config, sides: &[usize], storage: WeightStorage) {
     let mut r = common::rng("full_size");
     for &s in sides {
         let x = Tensor::from_f32(ctx, "x", &[1, 3, s, s], &r.vec_f32(3 * s * s, -2.0, 2.0)).unwrap();
-        eprintln!("TIMING load/prev {:?}", t0.elapsed());
         let out = model.forward(ctx, &x, &ForwardOptions { intermediate_blocks: vec![cfg.depth / 2] }).unwrap();
         ctx.wait("x").unwrap();
-        eprintln!("TIMING forward {:?}", t0.elapsed());
+        eprintln!("{}-wide model at {s}²: {:?} since the load began", cfg.embed_dim, t0.elapsed());
         let g = s / 14;
         assert_eq!(out.x_norm_patchtokens.shape(), &[1, g * g, cfg.embed_dim]);
         assert_eq!(out.blocks[0].1.shape(), &[1, cfg.tokens(g, g), cfg.embed_dim]);
