@@ -2,11 +2,11 @@
 
 use clap::{Parser, Subcommand};
 
-mod embed;
-mod bench;
-mod bench_vit;
 mod common;
 mod eval;
+mod bench;
+mod bench_vit;
+mod embed;
 mod info;
 mod viz;
 mod simulate;
