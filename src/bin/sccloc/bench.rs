@@ -22,6 +22,8 @@ pub enum BenchWhat {
     /// GPU kernels at ViT shapes: matmul (M×K×N = 257×384×1536, 577×1024×4096, 1601×1024×4096)
     /// and multi-head attention (N = 577, 1601; 16 heads of 64).
     Kernels(KernelsArgs),
+    /// DINOv2 forward (ViT-S/14, ViT-L/14 at 224², 336², 518²; f32 and f16 weights), random weights.
+    Vit(super::bench_vit::VitArgs),
 }
 
 /// Kernel family to force (default: the one the adapter gets).
@@ -161,6 +163,7 @@ pub fn bench_attention(ctx: &GpuContext, tokens: usize, heads: usize, head_dim: 
 pub fn run(a: BenchArgs) -> anyhow::Result<()> {
     match a.what {
         BenchWhat::Kernels(k) => run_kernels(k),
+        BenchWhat::Vit(v) => super::bench_vit::run(v),
     }
 }
 

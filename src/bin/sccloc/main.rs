@@ -7,6 +7,8 @@ mod demo;
 mod localize;
 mod eval;
 mod bench;
+mod bench_vit;
+mod embed;
 mod info;
 mod viz;
 mod simulate;
@@ -28,6 +30,9 @@ enum Command {
     Localize(localize::LocalizeArgs),
     /// Run the weight-free pipeline on the small scene shipped in demo/scene and write pictures.
     Demo(demo::DemoArgs),
+    /// DINOv2 embedding of one image: `--weights W.safetensors --image IMG [--size HxW]
+    /// --out OUT.safetensors` writes cls, patch_tokens and gem (f32).
+    Embed(embed::EmbedArgs),
     /// Evaluate the Localizer on a dataset in the authors' layout (results.csv/jsonl, summary.json, trajectory.geojson).
     Eval(eval::EvalArgs),
     /// Build a dataset in the authors' layout from an image pair, with rendered query frames.
@@ -40,6 +45,7 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Info(a) => info::run(a),
+        Command::Embed(a) => embed::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Localize(a) => localize::run(a),
         Command::Demo(a) => demo::run(a),
