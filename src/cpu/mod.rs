@@ -7,3 +7,6 @@ pub mod pool;
 pub mod texture;
 pub mod matmul;
 pub mod warp;
+pub mod conv;
+pub mod grid_sample;
+pub mod cholesky;

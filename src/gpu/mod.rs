@@ -14,6 +14,9 @@ pub mod pool;
 pub mod texture;
 pub mod matmul;
 pub mod warp;
+pub mod conv;
+pub mod grid_sample;
+pub mod cholesky;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

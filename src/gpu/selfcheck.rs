@@ -87,5 +87,46 @@ pub fn run_all(ctx: &GpuContext, seed: u64) -> GpuResult<Vec<CheckResult>> {
     let g = super::matmul::matmul(ctx, &ta, &tb, Some(&tbias), &mm_opts)?.to_f32(ctx)?;
     let dims = cpu::matmul::MatmulDims { batch: 1, m, k, n, b_batched: false };
     out.push(result("matmul", &g, &cpu::matmul::matmul(&ma, &mb, Some(&mbias), dims, true, true), 1e-5));
+    // RoMa CNN layers (roma): 3×3 conv + ReLU, depthwise 5×5, 2×2 max-pool.
+    let (cb, ci, co, ch, cw) = (1, 5, 11, 13, 9);
+    let (cx, cwt, cbias) = (r.vec_f32(cb * ci * ch * cw, -1.0, 1.0), r.vec_f32(co * ci * 9, -0.5, 0.5), r.vec_f32(co, -0.5, 0.5));
+    let tcx = Tensor::from_f32(ctx, "x", &[cb, ci, ch, cw], &cx)?;
+    let (tcw, tcb) = (Tensor::from_f32(ctx, "w", &[co, ci, 3, 3], &cwt)?, Tensor::from_f32(ctx, "b", &[co], &cbias)?);
+    let relu = super::conv::ConvOpts { relu: true };
+    let g = super::conv::conv2d(ctx, &tcx, &tcw, &tcb, &relu)?.to_f32(ctx)?;
+    out.push(result("conv::conv2d", &g, &cpu::conv::conv2d(&cx, cb, ci, ch, cw, &cwt, &cbias, co, 3, true), 1e-5));
+    let (dw, db) = (Tensor::from_f32(ctx, "w", &[ci, 1, 5, 5], &cwt[..ci * 25])?, Tensor::from_f32(ctx, "b", &[ci], &cbias[..ci])?);
+    let g = super::conv::depthwise_conv2d(ctx, &tcx, &dw, &db, &relu)?.to_f32(ctx)?;
+    out.push(result("conv::depthwise_conv2d", &g, &cpu::conv::depthwise_conv2d(&cx, cb, ci, ch, cw, &cwt[..ci * 25], &cbias[..ci], 5, true), 1e-5));
+    let g = super::conv::max_pool2x2(ctx, &tcx)?.to_f32(ctx)?;
+    out.push(result("conv::max_pool2x2", &g, &cpu::conv::max_pool2x2(&cx, cb * ci, ch, cw), 0.0));
+    // grid_sample and RoMa's local correlation (roma), grid partly outside [-1, 1].
+    let grid = r.vec_f32(2 * ch * cw, -1.2, 1.2);
+    let tg = Tensor::from_f32(ctx, "flow", &[cb, 2, ch, cw], &grid)?;
+    let planes = super::grid_sample::GridLayout::Planes;
+    let g = super::grid_sample::grid_sample(ctx, &tcx, &tg, planes)?.to_f32(ctx)?;
+    let pts: Vec<f32> = (0..ch * cw).flat_map(|p| [grid[p], grid[ch * cw + p]]).collect();
+    out.push(result("grid_sample::grid_sample", &g, &cpu::grid_sample::grid_sample(&cx, cb, ci, ch, cw, &pts, ch, cw), 1e-5));
+    let f1 = r.vec_f32(cb * ci * ch * cw, -1.0, 1.0);
+    let tf1 = Tensor::from_f32(ctx, "f1", &[cb, ci, ch, cw], &f1)?;
+    let g = super::grid_sample::local_correlation(ctx, &tcx, &tf1, &tg, planes, 2)?.to_f32(ctx)?;
+    let (ox, oy) = super::grid_sample::local_window(2, ch, cw);
+    out.push(result("grid_sample::local_correlation", &g, &cpu::grid_sample::local_correlation(&cx, &f1, cb, ci, ch, cw, ch, cw, &grid, &ox, &oy), 2e-5));
+    // SPD solve of the GP (roma): diagonally dominant SPD matrix, n off the 32 block.
+    let (sn, sm) = (45, 3);
+    let mut spd = r.vec_f32(sn * sn, -0.5, 0.5);
+    for i in 0..sn {
+        for j in 0..i {
+            spd[j * sn + i] = spd[i * sn + j];
+        }
+        spd[i * sn + i] = sn as f32;
+    }
+    let rhs = r.vec_f32(sn * sm, -1.0, 1.0);
+    let g = super::cholesky::spd_solve(ctx, &Tensor::from_f32(ctx, "a", &[sn, sn], &spd)?, &Tensor::from_f32(ctx, "b", &[sn, sm], &rhs)?)?.to_f32(ctx)?;
+    let want: Vec<f32> = match cpu::cholesky::cholesky(&spd, sn) {
+        Some(l) => cpu::cholesky::cholesky_solve(&l, sn, &rhs, sm).iter().map(|&v| v as f32).collect(),
+        None => vec![f32::NAN; sn * sm],
+    };
+    out.push(result("cholesky::spd_solve", &g, &want, 1e-5));
     Ok(out)
 }

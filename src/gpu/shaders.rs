@@ -10,6 +10,9 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("texture", include_str!("../../shaders/texture.wgsl")),
     ("matmul", include_str!("../../shaders/matmul.wgsl")),
     ("warp", include_str!("../../shaders/warp.wgsl")),
+    ("conv", include_str!("../../shaders/conv.wgsl")),
+    ("grid_sample", include_str!("../../shaders/grid_sample.wgsl")),
+    ("cholesky", include_str!("../../shaders/cholesky.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -28,4 +31,7 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("texture", "Params", std::mem::size_of::<super::texture::TextureParams>()),
     ("matmul", "Params", std::mem::size_of::<super::matmul::MatmulParams>()),
     ("warp", "Params", std::mem::size_of::<super::warp::WarpParams>()),
+    ("conv", "Params", std::mem::size_of::<super::conv::ConvParams>()),
+    ("grid_sample", "Params", std::mem::size_of::<super::grid_sample::GridSampleParams>()),
+    ("cholesky", "Params", std::mem::size_of::<super::cholesky::CholeskyParams>()),
 ];

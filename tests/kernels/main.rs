@@ -10,3 +10,6 @@ mod pool;
 mod texture;
 mod matmul;
 mod warp;
+mod roma_conv;
+mod roma_grid_sample;
+mod roma_cholesky;

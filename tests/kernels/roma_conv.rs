@@ -1,0 +1,100 @@
+//! Parity of `conv.wgsl` (dense k×k conv, depthwise conv, 2×2 max-pool: RoMa's CNN layers) with
+//! the direct f64 CPU reference on fresh random inputs; output channels not a multiple of the
+//! 8-channel block, pixel counts not a multiple of the 64-wide workgroup, outputs poisoned.
+
+use scc_loc::cpu::conv as cref;
+use scc_loc::gpu::conv::{self, ConvOpts};
+use scc_loc::gpu::{DType, Tensor};
+use scc_loc::util::rng::Rng;
+
+use crate::common::{assert_close, ctx, rng, POISON};
+
+/// f32 accumulation of up to cin·k² = 171 products of magnitude ≤ 0.5 against f64: a few
+/// hundred ulps of the largest partial sum, relative to max(1, max |ref|).
+const CONV_BOUND: f32 = 1e-5;
+
+fn poisoned(shape: &[usize]) -> Tensor {
+    let t = Tensor::empty(ctx(), "out", shape, DType::F32).unwrap();
+    t.fill_u32(ctx(), POISON);
+    t
+}
+
+fn upload(name: &str, shape: &[usize], v: &[f32]) -> Tensor {
+    Tensor::from_f32(ctx(), name, shape, v).unwrap()
+}
+
+fn check_conv(r: &mut Rng, b: usize, cin: usize, cout: usize, h: usize, w: usize, k: usize, relu: bool) {
+    let ctx = ctx();
+    let x = r.vec_f32(b * cin * h * w, -1.0, 1.0);
+    let wt = r.vec_f32(cout * cin * k * k, -0.5, 0.5);
+    let bias = r.vec_f32(cout, -0.5, 0.5);
+    let out = poisoned(&[b, cout, h, w]);
+    let (tx, tw, tb) = (upload("x", &[b, cin, h, w], &x), upload("w", &[cout, cin, k, k], &wt), upload("b", &[cout], &bias));
+    conv::conv2d_into(ctx, &tx, &tw, &tb, &ConvOpts { relu }, &out).unwrap();
+    let want = cref::conv2d(&x, b, cin, h, w, &wt, &bias, cout, k, relu);
+    assert_close(&format!("conv2d {k}x{k} b{b} {cin}->{cout} {h}x{w} relu={relu}"), &out.to_f32(ctx).unwrap(), &want, CONV_BOUND);
+    if relu {
+        assert!(want.iter().any(|&v| v == 0.0) && want.iter().any(|&v| v > 0.0), "ReLU not exercised");
+    } else {
+        assert!(want.iter().any(|&v| v < 0.0));
+    }
+}
+
+#[test]
+fn conv3x3_matches_cpu() {
+    let mut r = rng("roma_conv3x3");
+    check_conv(&mut r, 2, 5, 11, 13, 17, 3, true);
+    check_conv(&mut r, 1, 19, 8, 6, 5, 3, false);
+    // Image smaller than the window on one axis.
+    check_conv(&mut r, 1, 3, 3, 1, 9, 3, false);
+}
+
+#[test]
+fn conv1x1_matches_cpu() {
+    let mut r = rng("roma_conv1x1");
+    check_conv(&mut r, 2, 21, 9, 7, 23, 1, false);
+    check_conv(&mut r, 1, 4, 17, 11, 3, 1, true);
+}
+
+#[test]
+fn depthwise5x5_matches_cpu() {
+    let ctx = ctx();
+    let mut r = rng("roma_depthwise5x5");
+    for &(b, c, h, w, relu) in &[(2usize, 6usize, 11usize, 9usize, true), (1, 13, 3, 4, false), (1, 3, 37, 29, true)] {
+        let k = 5;
+        let x = r.vec_f32(b * c * h * w, -1.0, 1.0);
+        let wt = r.vec_f32(c * k * k, -0.5, 0.5);
+        let bias = r.vec_f32(c, -0.5, 0.5);
+        let out = poisoned(&[b, c, h, w]);
+        let (tx, tw, tb) = (upload("x", &[b, c, h, w], &x), upload("w", &[c, 1, k, k], &wt), upload("b", &[c], &bias));
+        conv::depthwise_conv2d_into(ctx, &tx, &tw, &tb, &ConvOpts { relu }, &out).unwrap();
+        let want = cref::depthwise_conv2d(&x, b, c, h, w, &wt, &bias, k, relu);
+        assert_close(&format!("depthwise 5x5 b{b} c{c} {h}x{w} relu={relu}"), &out.to_f32(ctx).unwrap(), &want, CONV_BOUND);
+    }
+}
+
+#[test]
+fn maxpool2x2_matches_cpu() {
+    let ctx = ctx();
+    let mut r = rng("roma_maxpool2x2");
+    for &(b, c, h, w) in &[(2usize, 3usize, 13usize, 10usize), (1, 5, 2, 31), (1, 2, 65, 67)] {
+        let x = r.vec_f32(b * c * h * w, -3.0, 3.0);
+        let out = poisoned(&[b, c, h / 2, w / 2]);
+        conv::max_pool2x2_into(ctx, &upload("x", &[b, c, h, w], &x), &out).unwrap();
+        // A maximum is one of the inputs: exact.
+        assert_close(&format!("maxpool2x2 b{b} c{c} {h}x{w}"), &out.to_f32(ctx).unwrap(), &cref::max_pool2x2(&x, b * c, h, w), 0.0);
+    }
+}
+
+#[test]
+fn conv_shape_errors_name_the_tensor() {
+    let ctx = ctx();
+    let x = upload("x", &[1, 4, 5, 5], &[0.0; 100]);
+    let w = upload("w", &[3, 5, 3, 3], &[0.0; 135]);
+    let b = upload("b", &[3], &[0.0; 3]);
+    let e = conv::conv2d(ctx, &x, &w, &b, &ConvOpts::default()).unwrap_err().to_string();
+    assert!(e.contains("weight") && e.contains("[3, 5, 3, 3]"), "{e}");
+    let w2 = upload("w", &[4, 1, 5, 5], &[0.0; 100]);
+    let e = conv::depthwise_conv2d(ctx, &x, &w2, &b, &ConvOpts::default()).unwrap_err().to_string();
+    assert!(e.contains("bias") && e.contains("[4]"), "{e}");
+}
