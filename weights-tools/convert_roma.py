@@ -233,8 +233,13 @@ def validate(sd: dict, cfg: dict) -> None:
 def fold(sd: dict, eps: float = BN_EPS) -> tuple[dict, list[tuple[str, str]]]:
     """Returns (new state_dict in float64 for the folded convs, original tensors otherwise;
     the (conv, bn) pairs folded)."""
+    return fold_pairs(sd, bn_conv_pairs(sd), eps)
+
+
+def fold_pairs(sd: dict, pairs: list[tuple[str, str]], eps: float = BN_EPS) -> tuple[dict, list[tuple[str, str]]]:
+    """fold() over the given (conv, bn) prefixes only (e.g. the VGG encoder of a parity
+    fixture, weights-tools/make_roma_fixtures.py)."""
     out = {}
-    pairs = bn_conv_pairs(sd)
     bn_prefixes = {bn for _, bn in pairs}
     for k, v in sd.items():
         if k.rsplit(".", 1)[0] not in bn_prefixes:

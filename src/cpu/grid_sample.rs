@@ -27,6 +27,7 @@ pub fn bilinear_at(plane: &[f32], h: usize, w: usize, gx: f32, gy: f32) -> f64 {
 
 /// `grid_sample(x, grid)`: `x` `[b, c, h, w]`, `grid` `[b, oh, ow, 2]` (normalised x, y);
 /// returns `[b, c, oh, ow]`.
+#[allow(clippy::too_many_arguments)]
 pub fn grid_sample(x: &[f32], b: usize, c: usize, h: usize, w: usize, grid: &[f32], oh: usize, ow: usize) -> Vec<f32> {
     let mut out = vec![0f32; b * c * oh * ow];
     for bi in 0..b {

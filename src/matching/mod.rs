@@ -12,3 +12,4 @@ pub struct Match {
     /// Matcher confidence in [0, 1].
     pub confidence: f32,
 }
+pub mod roma;

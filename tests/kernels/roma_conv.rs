@@ -23,6 +23,7 @@ fn upload(name: &str, shape: &[usize], v: &[f32]) -> Tensor {
     Tensor::from_f32(ctx(), name, shape, v).unwrap()
 }
 
+#[allow(clippy::too_many_arguments)]
 fn check_conv(r: &mut Rng, b: usize, cin: usize, cout: usize, h: usize, w: usize, k: usize, relu: bool) {
     let ctx = ctx();
     let x = r.vec_f32(b * cin * h * w, -1.0, 1.0);
@@ -34,7 +35,7 @@ fn check_conv(r: &mut Rng, b: usize, cin: usize, cout: usize, h: usize, w: usize
     let want = cref::conv2d(&x, b, cin, h, w, &wt, &bias, cout, k, relu);
     assert_close(&format!("conv2d {k}x{k} b{b} {cin}->{cout} {h}x{w} relu={relu}"), &out.to_f32(ctx).unwrap(), &want, CONV_BOUND);
     if relu {
-        assert!(want.iter().any(|&v| v == 0.0) && want.iter().any(|&v| v > 0.0), "ReLU not exercised");
+        assert!(want.contains(&0.0) && want.iter().any(|&v| v > 0.0), "ReLU not exercised");
     } else {
         assert!(want.iter().any(|&v| v < 0.0));
     }

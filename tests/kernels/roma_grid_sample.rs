@@ -47,7 +47,7 @@ fn grid_sample_matches_cpu_both_layouts() {
         let x = r.vec_f32(b * c * h * w, -1.0, 1.0);
         let g = random_grid(&mut r, b, oh, ow, 1.3);
         let want = cref::grid_sample(&x, b, c, h, w, &g, oh, ow);
-        assert!(want.iter().any(|&v| v == 0.0), "zero padding not exercised");
+        assert!(want.contains(&0.0), "zero padding not exercised");
         let tx = Tensor::from_f32(ctx, "x", &[b, c, h, w], &x).unwrap();
         let out = poisoned(&[b, c, oh, ow]);
         gs::grid_sample_into(ctx, &tx, &Tensor::from_f32(ctx, "g", &[b, oh, ow, 2], &g).unwrap(), GridLayout::PointsLast, &out).unwrap();

@@ -1,0 +1,90 @@
+//! RoMa's fine CNN encoder: VGG19-BN (`torchvision vgg19_bn().features[:40]`, romatch
+//! `encoders.VGG19`), feature maps at strides 1, 2, 4, 8, each taken just before its max-pool
+//! (after the stage's last conv + ReLU). BatchNorms are folded into the 3×3 convs by
+//! `weights-tools/convert_roma.py`, so each layer is one [`conv2d`] with fused ReLU.
+
+use safetensors::SafeTensors;
+
+use super::weights::{self, WeightError};
+use crate::gpu::conv::{conv2d, max_pool2x2, ConvOpts};
+use crate::gpu::{GpuContext, GpuResult, Tensor};
+
+/// Indices of the 3×3 convs in `encoder.cnn.layers` (torchvision vgg19_bn features; each is
+/// followed by BatchNorm at +1 and ReLU at +2), grouped by stage; a 2×2 max-pool ends each
+/// stage (indices 6, 13, 26, 39; the last is never needed).
+pub const VGG_STAGES: [&[usize]; 4] = [&[0, 3], &[7, 10], &[14, 17, 20, 23], &[27, 30, 33, 36]];
+/// Weight-name prefix of the VGG layers in the RoMa checkpoint.
+pub const VGG_PREFIX: &str = "encoder.cnn.layers";
+/// Channels of the image input (RGB, ImageNet-normalised by the caller).
+pub const IMAGE_CHANNELS: usize = 3;
+
+/// The folded VGG19-BN convs on the device.
+pub struct VggEncoder {
+    /// `(weight [cout, cin, 3, 3], bias [cout])` per stage, in layer order.
+    stages: Vec<Vec<(Tensor, Tensor)>>,
+}
+
+/// Feature maps of one [`VggEncoder::forward`], NCHW f32, at strides 1, 2, 4, 8 (sizes floor-
+/// halved per stage, as `nn.MaxPool2d(2, 2)`).
+pub struct VggPyramid {
+    /// `[(stride, features)]` for strides 1, 2, 4, 8.
+    pub levels: Vec<(usize, Tensor)>,
+}
+
+impl VggPyramid {
+    /// The features at `stride` (1, 2, 4 or 8).
+    pub fn at(&self, stride: usize) -> Option<&Tensor> {
+        self.levels.iter().find(|(s, _)| *s == stride).map(|(_, t)| t)
+    }
+}
+
+impl VggEncoder {
+    /// Loads `encoder.cnn.layers.{c}.weight` / `.bias` for every conv of [`VGG_STAGES`]; widths
+    /// are read from the file (full RoMa: 64, 64, 128, 128, 256 × 4, 512 × 4; reduced-width
+    /// fixtures work the same) and chained: each conv's input channels must be the previous
+    /// conv's output channels (3 for the first).
+    pub fn from_safetensors(ctx: &GpuContext, st: &SafeTensors<'_>) -> Result<Self, WeightError> {
+        let mut cin = IMAGE_CHANNELS;
+        let mut stages = Vec::new();
+        for convs in VGG_STAGES {
+            let mut stage = Vec::new();
+            for &c in convs {
+                let wname = format!("{VGG_PREFIX}.{c}.weight");
+                let cout = weights::read_f32(st, &wname)?.0.first().copied().unwrap_or(0);
+                let w = weights::upload(ctx, st, &wname, |s| (s != [cout, cin, 3, 3]).then(|| vec![cout, cin, 3, 3]))?;
+                let b = weights::upload(ctx, st, &format!("{VGG_PREFIX}.{c}.bias"), |s| (s != [cout]).then(|| vec![cout]))?;
+                stage.push((w, b));
+                cin = cout;
+            }
+            stages.push(stage);
+        }
+        Ok(Self { stages })
+    }
+
+    /// Output channels at strides 1, 2, 4, 8.
+    pub fn channels(&self) -> [usize; 4] {
+        let mut out = [0; 4];
+        for (o, stage) in out.iter_mut().zip(&self.stages) {
+            *o = stage.last().map(|(w, _)| w.shape()[0]).unwrap_or(0);
+        }
+        out
+    }
+
+    /// Runs the pyramid on `image` `[B, 3, H, W]` (H, W ≥ 8 so the stride-8 map is not empty);
+    /// shape errors name the layer's tensors.
+    pub fn forward(&self, ctx: &GpuContext, image: &Tensor) -> GpuResult<VggPyramid> {
+        let relu = ConvOpts { relu: true };
+        let mut x = image.clone();
+        let mut levels = Vec::new();
+        for (i, stage) in self.stages.iter().enumerate() {
+            if i > 0 {
+                x = max_pool2x2(ctx, &x)?;
+            }
+            for (w, b) in stage {
+                x = conv2d(ctx, &x, w, b, &relu)?;
+            }
+            levels.push((1 << i, x.clone()));
+        }
+        Ok(VggPyramid { levels })
+    }
+}
