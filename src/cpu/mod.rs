@@ -2,11 +2,19 @@
 //! statements of what each kernel computes.
 
 pub mod elementwise;
+pub mod structural;
+pub mod correlation;
 pub mod resample;
 pub mod pool;
 pub mod texture;
 pub mod matmul;
 pub mod warp;
+pub mod norm;
+pub mod softmax;
+pub mod attention;
+pub mod im2col;
+pub mod swiglu;
+pub mod template;
 pub mod conv;
 pub mod grid_sample;
 pub mod cholesky;
