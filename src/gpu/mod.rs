@@ -22,6 +22,9 @@ pub mod attention;
 pub mod im2col;
 pub mod swiglu;
 pub mod template;
+pub mod conv;
+pub mod grid_sample;
+pub mod cholesky;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

@@ -20,6 +20,9 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("matmul_sg", include_str!("../../shaders/matmul_sg.wgsl")),
     ("structural", include_str!("../../shaders/structural.wgsl")),
     ("correlation", include_str!("../../shaders/correlation.wgsl")),
+    ("conv", include_str!("../../shaders/conv.wgsl")),
+    ("grid_sample", include_str!("../../shaders/grid_sample.wgsl")),
+    ("cholesky", include_str!("../../shaders/cholesky.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -48,4 +51,7 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("matmul_sg", "Params", std::mem::size_of::<super::matmul::SgParams>()),
     ("structural", "Params", std::mem::size_of::<super::structural::StructuralParams>()),
     ("correlation", "Params", std::mem::size_of::<super::correlation::CorrelationParams>()),
+    ("conv", "Params", std::mem::size_of::<super::conv::ConvParams>()),
+    ("grid_sample", "Params", std::mem::size_of::<super::grid_sample::GridSampleParams>()),
+    ("cholesky", "Params", std::mem::size_of::<super::cholesky::CholeskyParams>()),
 ];
