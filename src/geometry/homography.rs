@@ -215,6 +215,13 @@ fn scatter_ratio(pts: &[[f64; 2]]) -> f64 {
     }
 }
 
+/// Adjugate of a 3 × 3 matrix (its rows are the cross products of column pairs), so that
+/// `adj(M)·M = det(M)·I`.
+fn adjugate(m: &Matrix3<f64>) -> Matrix3<f64> {
+    let (a, b, c) = (m.column(0).into_owned(), m.column(1).into_owned(), m.column(2).into_owned());
+    Matrix3::from_rows(&[b.cross(&c).transpose(), c.cross(&a).transpose(), a.cross(&b).transpose()])
+}
+
 fn cross(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> f64 {
     (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
 }
@@ -294,32 +301,23 @@ impl Estimator for HomographyEstimator<'_> {
     }
 
     fn fit_minimal(&self, s: &[usize], out: &mut Vec<Matrix3<f64>>) {
-        // Eight equations with h33 = 1 (safe after normalisation: the origin is the centroid,
-        // which a homography of an image pair does not send to infinity).
-        let mut a = SMatrix::<f64, 8, 8>::zeros();
-        let mut b = SVector::<f64, 8>::zeros();
-        for (k, &i) in s.iter().enumerate() {
-            let [x, y] = self.ns[i];
-            let [u, v] = self.nd[i];
-            let r = 2 * k;
-            a[(r, 0)] = x;
-            a[(r, 1)] = y;
-            a[(r, 2)] = 1.0;
-            a[(r, 6)] = -u * x;
-            a[(r, 7)] = -u * y;
-            b[r] = u;
-            a[(r + 1, 3)] = x;
-            a[(r + 1, 4)] = y;
-            a[(r + 1, 5)] = 1.0;
-            a[(r + 1, 6)] = -v * x;
-            a[(r + 1, 7)] = -v * y;
-            b[r + 1] = v;
-        }
-        if let Some(h) = a.lu().solve(&b) {
-            let hn = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0);
-            if let Some(m) = self.denormalise(&hn) {
-                out.push(m);
-            }
+        // Four points in general position fix a homography in closed form (Heckbert 1989):
+        // A = [p1 p2 p3]·diag(adj[p1 p2 p3]·p4) sends the projective basis e1, e2, e3, (1,1,1)
+        // to the source points, B likewise to the destination points, and H = B·adj(A)
+        // (adjugates stand in for inverses: the overall scale is free). About 150 flops,
+        // several times cheaper than an 8 × 8 LU; the sample check has already excluded
+        // collinear triples.
+        let h = |p: [f64; 2]| Vector3::new(p[0], p[1], 1.0);
+        let basis = |q: [Vector3<f64>; 4]| -> Matrix3<f64> {
+            let m = Matrix3::from_columns(&[q[0], q[1], q[2]]);
+            let l = adjugate(&m) * q[3];
+            Matrix3::from_columns(&[q[0] * l.x, q[1] * l.y, q[2] * l.z])
+        };
+        let a = basis([h(self.ns[s[0]]), h(self.ns[s[1]]), h(self.ns[s[2]]), h(self.ns[s[3]])]);
+        let b = basis([h(self.nd[s[0]]), h(self.nd[s[1]]), h(self.nd[s[2]]), h(self.nd[s[3]])]);
+        let hn = b * adjugate(&a);
+        if let Some(m) = self.denormalise(&hn) {
+            out.push(m);
         }
     }
 
