@@ -18,6 +18,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("swiglu", include_str!("../../shaders/swiglu.wgsl")),
     ("structural", include_str!("../../shaders/structural.wgsl")),
     ("correlation", include_str!("../../shaders/correlation.wgsl")),
+    ("matmul_sg", include_str!("../../shaders/matmul_sg.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -44,4 +45,5 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("swiglu", "Params", std::mem::size_of::<super::swiglu::SwigluParams>()),
     ("structural", "Params", std::mem::size_of::<super::structural::StructuralParams>()),
     ("correlation", "Params", std::mem::size_of::<super::correlation::CorrelationParams>()),
+    ("matmul_sg", "Params", std::mem::size_of::<super::matmul::SgParams>()),
 ];
