@@ -2,10 +2,6 @@
 //! statements of what each kernel computes.
 
 pub mod elementwise;
-<<<<<<< HEAD
-pub mod structural;
-pub mod correlation;
-=======
 pub mod resample;
 pub mod pool;
 pub mod texture;
@@ -16,4 +12,5 @@ pub mod softmax;
 pub mod attention;
 pub mod im2col;
 pub mod swiglu;
->>>>>>> main
+pub mod structural;
+pub mod correlation;

@@ -9,10 +9,6 @@ pub mod shaders;
 mod tensor;
 
 pub mod elementwise;
-<<<<<<< HEAD
-pub mod structural;
-pub mod correlation;
-=======
 pub mod resample;
 pub mod pool;
 pub mod texture;
@@ -23,7 +19,8 @@ pub mod softmax;
 pub mod attention;
 pub mod im2col;
 pub mod swiglu;
->>>>>>> main
+pub mod structural;
+pub mod correlation;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};
