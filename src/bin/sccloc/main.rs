@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 mod info;
 mod simulate;
+mod register;
 
 /// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
 #[derive(Parser)]
@@ -20,6 +21,9 @@ enum Command {
     Info(info::InfoArgs),
     /// Build a dataset in the authors' layout from an image pair, with rendered query frames.
     Simulate(simulate::SimulateArgs),
+    /// Register a moving image onto a fixed one with weight-free structural features (prints
+    /// the moving->fixed homography), or score every pair of an mmim-style `--dataset`.
+    Register(register::RegisterArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -27,5 +31,6 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Info(a) => info::run(a),
         Command::Simulate(a) => simulate::run(a),
+        Command::Register(a) => register::run(a),
     }
 }
