@@ -1,0 +1,107 @@
+//! Weight-free registration: a synthetic warp with contrast inversion and noise, and a real
+//! shared cross-modal pair (VIS_IR_1 of the Jiang et al. 2021 database) within 5 px.
+
+#[path = "common/mod.rs"]
+mod common;
+
+use scc_loc::cpu::structural::warp;
+use scc_loc::matching::image::GrayImage;
+use scc_loc::matching::mmim;
+use scc_loc::matching::register::{register, RegisterParams};
+use scc_loc::util::rng::Rng;
+
+/// A piecewise-flat scene with edges at all orientations: random filled discs and rotated
+/// rectangles on a smooth gradient, so structure (not texture statistics) has to match.
+fn scene(w: usize, h: usize, r: &mut Rng) -> Vec<f32> {
+    let mut img: Vec<f32> = (0..w * h).map(|i| 0.3 + 0.2 * ((i % w) as f32 / w as f32)).collect();
+    for _ in 0..60 {
+        let (cx, cy) = (r.uniform_f32(0.0, w as f32), r.uniform_f32(0.0, h as f32));
+        let v = r.uniform_f32(0.0, 1.0);
+        if r.below(2) == 0 {
+            let rad = r.uniform_f32(5.0, 30.0);
+            for y in 0..h {
+                for x in 0..w {
+                    if (x as f32 - cx).hypot(y as f32 - cy) < rad {
+                        img[y * w + x] = v;
+                    }
+                }
+            }
+        } else {
+            let (a, b, t) = (r.uniform_f32(5.0, 40.0), r.uniform_f32(3.0, 15.0), r.uniform_f32(0.0, 3.14));
+            let (s, c) = t.sin_cos();
+            for y in 0..h {
+                for x in 0..w {
+                    let (dx, dy) = (x as f32 - cx, y as f32 - cy);
+                    if (c * dx + s * dy).abs() < a && (-s * dx + c * dy).abs() < b {
+                        img[y * w + x] = v;
+                    }
+                }
+            }
+        }
+    }
+    img
+}
+
+#[test]
+fn synthetic_warp_with_contrast_inversion_and_noise_is_recovered() {
+    let ctx = common::ctx();
+    let mut r = common::rng("register synthetic");
+    let (w, h) = (320usize, 256usize);
+    let fixed = scene(w, h, &mut r);
+    // Moving → fixed: rotation ~8°, scale ~1.1, shift, mild perspective (pixel centres at +0.5).
+    let t = r.uniform(-0.15, 0.15);
+    let s = r.uniform(0.95, 1.1);
+    let hm = [
+        [s * t.cos(), -s * t.sin(), r.uniform(-15.0, 15.0) + 30.0 * t],
+        [s * t.sin(), s * t.cos(), r.uniform(-15.0, 15.0) - 20.0 * t],
+        [r.uniform(-1e-4, 1e-4), r.uniform(-1e-4, 1e-4), 1.0],
+    ];
+    // The moving image samples the fixed one at H·x_m.
+    let hf: [f32; 9] = std::array::from_fn(|i| hm[i / 3][i % 3] as f32);
+    let (vals, mask) = warp(&fixed, w, h, &hf, w, h);
+    // Contrast inversion plus Gaussian noise (σ = 0.05 on a [0, 1] range).
+    let moving: Vec<f32> = vals.iter().zip(&mask).map(|(&v, &m)| if m > 0.0 { 1.0 - v } else { 0.5 } + 0.05 * r.normal() as f32).collect();
+    let fi = GrayImage { w, h, data: fixed.clone() };
+    let mi = GrayImage { w, h, data: moving };
+    let reg = register(ctx, &fi, &mi, &RegisterParams::default()).expect("registration");
+    let est = reg.homography;
+    let mut worst = 0.0f64;
+    for y in (16..h - 16).step_by(24) {
+        for x in (16..w - 16).step_by(24) {
+            let p = [x as f64 + 0.5, y as f64 + 0.5];
+            let a = mmim::apply(&hm, p);
+            let b = mmim::apply(&est, p);
+            worst = worst.max((a[0] - b[0]).hypot(a[1] - b[1]));
+        }
+    }
+    eprintln!("synthetic: {} inliers of {} matches, worst transfer error {worst:.3} px", reg.num_inliers, reg.matches.len());
+    assert!(reg.num_inliers >= 50, "only {} inliers", reg.num_inliers);
+    assert!(worst < 1.0, "homography off by up to {worst:.3} px");
+}
+
+fn shared_mmim() -> std::path::PathBuf {
+    // SCCLOC_SHARED may name the shared folder or its data/mmim folder.
+    let p = match std::env::var("SCCLOC_SHARED") {
+        Ok(s) if std::path::Path::new(&s).join("data/mmim").is_dir() => std::path::PathBuf::from(s).join("data/mmim"),
+        Ok(s) => std::path::PathBuf::from(s),
+        Err(_) => std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/mmim")),
+    };
+    assert!(
+        p.join("VIS_IR/VIS_IR_1/gt.json").is_file(),
+        "the shared mmim pairs are missing at {} (CI keeps a copy of shared/ beside the checkout; or set SCCLOC_SHARED to the shared folder)",
+        p.display()
+    );
+    p
+}
+
+#[test]
+fn real_visible_infrared_pair_registers_within_5px() {
+    let ctx = common::ctx();
+    let pair = mmim::read_pair(&shared_mmim().join("VIS_IR/VIS_IR_1"), "VIS_IR").unwrap();
+    let f = GrayImage::load(&pair.fixed).unwrap();
+    let m = GrayImage::load(&pair.moving).unwrap();
+    let reg = register(ctx, &f, &m, &RegisterParams::default()).unwrap();
+    let rmse = mmim::landmark_rmse(&pair.gt, &mmim::to_gt_convention(&reg.homography));
+    eprintln!("VIS_IR_1: landmark RMSE {rmse:.2} px, {} inliers of {} matches", reg.num_inliers, reg.matches.len());
+    assert!(rmse <= 5.0, "VIS_IR_1 landmark RMSE {rmse:.2} px > 5 px");
+}
