@@ -13,6 +13,10 @@
 //               (2P+1)^2 template of taps spaced `patch_step` cells and all channels, between
 //               F1 around p1 (bilinear) and F2 around round(p2) + (dx, dy) (cell centres), for
 //               every offset of the (2r+1)^2 window; taps outside map 2 are left out of both.
+//   template_ncc masked template matching over a window of placements: out[j, i] = ZNCC
+//               over channels and the template taps whose mask is set, between the template
+//               T [C, th, tw] (`a`) and the map [C, H, W] (`b`) with T's top-left cell at
+//               (win_x0 + i, win_y0 + j); mask [th, tw] at binding 4.
 
 struct Params {
     c: u32,       // channels
@@ -28,6 +32,10 @@ struct Params {
     tau: f32,     // best_along: softmax temperature
     tpl_radius: u32, // corr_patch: template radius P (taps)
     tpl_step: u32, // corr_patch: spacing of template taps (cells)
+    win_x0: u32,  // template_ncc: first evaluated placement (x, y) and the window size
+    win_y0: u32,
+    win_w: u32,
+    win_h: u32,
     _pad0: u32,
     _pad1: u32,
 }
@@ -227,6 +235,52 @@ fn corr_patch(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
             for (var c = 0u; c < p.c; c = c + 1u) {
                 let u = a[q + c];
                 let v = b[c * plane + m];
+                sx = sx + u;
+                sy = sy + v;
+                sxx = sxx + u * u;
+                syy = syy + v * v;
+                sxy = sxy + u * v;
+            }
+            cnt = cnt + f32(p.c);
+        }
+    }
+    var z = 0.0;
+    if (cnt > 0.0) {
+        let vx = sxx - sx * sx / cnt;
+        let vy = syy - sy * sy / cnt;
+        let d = sqrt(max(vx * vy, 0.0));
+        if (d > 1e-12) { z = (sxy - sx * sy / cnt) / d; }
+    }
+    out[i] = z;
+}
+
+// `a` = template [C, h1, w1], `b` = map [C, h2, w2], `pts` = template mask [h1, w1].
+@compute @workgroup_size(64)
+fn template_ncc(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * 64u;
+    if (i >= p.win_w * p.win_h) { return; }
+    let ox = p.win_x0 + i % p.win_w;
+    let oy = p.win_y0 + i / p.win_w;
+    let plane1 = p.w1 * p.h1;
+    let plane2 = p.w2 * p.h2;
+    var sx = 0.0;
+    var sy = 0.0;
+    var sxx = 0.0;
+    var syy = 0.0;
+    var sxy = 0.0;
+    var cnt = 0.0;
+    for (var ty = 0u; ty < p.h1; ty = ty + 1u) {
+        let yy = oy + ty;
+        if (yy >= p.h2) { break; }
+        for (var tx = 0u; tx < p.w1; tx = tx + 1u) {
+            let xx = ox + tx;
+            if (xx >= p.w2) { break; }
+            let t = ty * p.w1 + tx;
+            if (pts[t] < 0.5) { continue; }
+            let m = yy * p.w2 + xx;
+            for (var c = 0u; c < p.c; c = c + 1u) {
+                let u = a[c * plane1 + t];
+                let v = b[c * plane2 + m];
                 sx = sx + u;
                 sy = sy + v;
                 sxx = sxx + u * u;

@@ -143,3 +143,41 @@ pub fn corr_patch(f1: &[f32], h1: usize, w1: usize, f2: &[f32], h2: usize, w2: u
     }
     out
 }
+
+/// Masked template ZNCC (see `gpu::correlation::template_ncc`): `out[j·ww + i]` for the
+/// placement with the template's top-left cell at `(x0 + i, y0 + j)` of the map.
+#[allow(clippy::too_many_arguments)]
+pub fn template_ncc(t: &[f32], mask: &[f32], th: usize, tw: usize, map: &[f32], h: usize, w: usize, c: usize, origin: [usize; 2], win: [usize; 2]) -> Vec<f32> {
+    let mut out = vec![0.0f32; win[0] * win[1]];
+    for j in 0..win[1] {
+        for i in 0..win[0] {
+            let (ox, oy) = (origin[0] + i, origin[1] + j);
+            let (mut sx, mut sy, mut sxx, mut syy, mut sxy, mut cnt) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+            for ty in 0..th {
+                for tx in 0..tw {
+                    let (xx, yy) = (ox + tx, oy + ty);
+                    if xx >= w || yy >= h || mask[ty * tw + tx] < 0.5 {
+                        continue;
+                    }
+                    for ch in 0..c {
+                        let u = t[ch * th * tw + ty * tw + tx] as f64;
+                        let v = map[ch * h * w + yy * w + xx] as f64;
+                        sx += u;
+                        sy += v;
+                        sxx += u * u;
+                        syy += v * v;
+                        sxy += u * v;
+                    }
+                    cnt += c as f64;
+                }
+            }
+            if cnt > 0.0 {
+                let d = ((sxx - sx * sx / cnt) * (syy - sy * sy / cnt)).max(0.0).sqrt();
+                if d > 1e-12 {
+                    out[j * win[0] + i] = ((sxy - sx * sy / cnt) / d) as f32;
+                }
+            }
+        }
+    }
+    out
+}

@@ -37,7 +37,15 @@ pub struct CorrelationParams {
     pub patch: u32,
     /// Template tap spacing (cells) of `corr_patch`.
     pub patch_step: u32,
-    /// Padding to 64 bytes.
+    /// `template_ncc`: first placement x (cells).
+    pub win_x0: u32,
+    /// `template_ncc`: first placement y (cells).
+    pub win_y0: u32,
+    /// `template_ncc`: placements along x.
+    pub win_w: u32,
+    /// `template_ncc`: placements along y.
+    pub win_h: u32,
+    /// Padding to 80 bytes.
     pub _pad0: u32,
     /// Padding.
     pub _pad1: u32,
@@ -225,4 +233,44 @@ pub fn corr_patch_into(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 
     b.dispatch(&Kernel::new("correlation", "corr_patch"), bytemuck::bytes_of(&p), &[tpl.buffer(), f2.buffer(), out.buffer(), pt.buffer()], groups_2d(groups_for(pts.len() * k * k, 64), lim))?;
     b.submit();
     Ok(())
+}
+
+/// Masked template matching: ZNCC over channels and the masked-in taps of `template`
+/// `[C, th, tw]` (mask `[th, tw]`, 1 = use) against `map` `[C, H, W]`, for the placements whose
+/// top-left cell is `(x0 + i, y0 + j)`, i < `win[0]`, j < `win[1]`; taps beyond the map are
+/// dropped. Output `[win[1], win[0]]` in [−1, 1]. See [`crate::cpu::correlation::template_ncc`].
+pub fn template_ncc(ctx: &GpuContext, template: &Tensor, mask: &Tensor, map: &Tensor, origin: [usize; 2], win: [usize; 2]) -> GpuResult<Tensor> {
+    let out = Tensor::empty(ctx, "template_ncc", &[win[1], win[0]], DType::F32)?;
+    template_ncc_into(ctx, template, mask, map, origin, &out)?;
+    Ok(out)
+}
+
+/// [`template_ncc`] into a caller's `[win_h, win_w]` tensor (the window size is its shape).
+pub fn template_ncc_into(ctx: &GpuContext, template: &Tensor, mask: &Tensor, map: &Tensor, origin: [usize; 2], out: &Tensor) -> GpuResult<()> {
+    let (c1, h1, w1) = chw("template_ncc", template)?;
+    let (c2, h2, w2) = chw("template_ncc", map)?;
+    if c1 != c2 {
+        return Err(GpuError::Shape { op: "template_ncc", message: format!("channel counts differ: template has {c1}, map has {c2}") });
+    }
+    if mask.shape() != [h1, w1] || mask.dtype() != DType::F32 {
+        return Err(GpuError::Shape { op: "template_ncc", message: format!("mask must be f32 [{h1}, {w1}], got {:?}", mask.shape()) });
+    }
+    let (wh, ww) = match out.shape() {
+        [a, b] if out.dtype() == DType::F32 => (*a, *b),
+        s => return Err(GpuError::Shape { op: "template_ncc", message: format!("output must be f32 [win_h, win_w], got {s:?}") }),
+    };
+    let p = CorrelationParams {
+        c: c1 as u32,
+        w1: w1 as u32,
+        h1: h1 as u32,
+        w2: w2 as u32,
+        h2: h2 as u32,
+        win_x0: origin[0] as u32,
+        win_y0: origin[1] as u32,
+        win_w: ww as u32,
+        win_h: wh as u32,
+        ..Default::default()
+    };
+    let groups = groups_2d(groups_for(ww * wh, 64), ctx.limits().max_compute_workgroups_per_dimension);
+    ctx.dispatch(&Kernel::new("correlation", "template_ncc"), bytemuck::bytes_of(&p), &[template.buffer(), map.buffer(), out.buffer(), mask.buffer()], groups)
 }

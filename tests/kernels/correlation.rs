@@ -75,6 +75,24 @@ fn corr_patch_matches_cpu() {
 }
 
 #[test]
+fn template_ncc_matches_cpu() {
+    let ctx = ctx();
+    let mut r = rng("template_ncc");
+    let (c, th, tw, h, w) = (4usize, 7usize, 9usize, 23usize, 31usize);
+    let t = r.vec_f32(c * th * tw, 0.0, 1.0);
+    let mask: Vec<f32> = (0..th * tw).map(|_| if r.below(5) == 0 { 0.0 } else { 1.0 }).collect();
+    let map = r.vec_f32(c * h * w, 0.0, 1.0);
+    let tt = Tensor::from_f32(ctx, "t", &[c, th, tw], &t).unwrap();
+    let tm = Tensor::from_f32(ctx, "mask", &[th, tw], &mask).unwrap();
+    let tmap = Tensor::from_f32(ctx, "map", &[c, h, w], &map).unwrap();
+    // A window that runs past the map's right and bottom edges.
+    let (origin, win) = ([3usize, 2usize], [26usize, 19usize]);
+    let o = poisoned(&[win[1], win[0]]);
+    correlation::template_ncc_into(ctx, &tt, &tm, &tmap, origin, &o).unwrap();
+    assert_close("template_ncc", &o.to_f32(ctx).unwrap(), &cref::template_ncc(&t, &mask, th, tw, &map, h, w, c, origin, win), 1e-4);
+}
+
+#[test]
 fn channel_mismatch_is_an_error() {
     let ctx = ctx();
     let a = Tensor::from_f32(ctx, "a", &[2, 2, 2], &[0.0; 8]).unwrap();
