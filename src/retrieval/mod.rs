@@ -2,3 +2,5 @@
 //! structural backend), their ranking, and SGVA.
 
 pub mod sgva;
+pub mod structural;
+pub mod synthetic;
