@@ -1,0 +1,44 @@
+//! Weight-free retrieval on synthetic cross-modal queries: a depth-rendering pair of the mmim
+//! database (Jiang et al. 2021) with heading ±10°, pitch ±3° and height ±5 % prior errors.
+
+#[path = "common/mod.rs"]
+mod common;
+
+use scc_loc::matching::image::GrayImage;
+use scc_loc::matching::mmim;
+use scc_loc::retrieval::structural::{retrieve, RetrievalParams};
+use scc_loc::retrieval::synthetic::{make_query, PriorErrors};
+
+fn shared_mmim() -> std::path::PathBuf {
+    // SCCLOC_SHARED may name the shared folder or its data/mmim folder.
+    let p = match std::env::var("SCCLOC_SHARED") {
+        Ok(s) if std::path::Path::new(&s).join("data/mmim").is_dir() => std::path::PathBuf::from(s).join("data/mmim"),
+        Ok(s) => std::path::PathBuf::from(s),
+        Err(_) => std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/mmim")),
+    };
+    assert!(
+        p.join("DepthOptical/DO4/gt.json").is_file(),
+        "the shared mmim pairs are missing at {} (CI keeps a copy of shared/ beside the checkout; or set SCCLOC_SHARED to the shared folder)",
+        p.display()
+    );
+    p
+}
+
+#[test]
+fn cross_modal_query_is_found_under_heading_and_scale_errors() {
+    let ctx = common::ctx();
+    let mut r = common::rng("retrieval");
+    let pair = mmim::read_pair(&shared_mmim().join("DepthOptical/DO4"), "DepthOptical").unwrap();
+    let f = GrayImage::load(&pair.fixed).unwrap();
+    let m = GrayImage::load(&pair.moving).unwrap();
+    let h = mmim::from_gt_convention(&pair.gt.homography_moving_to_fixed);
+    let q = make_query(&m, [f.w, f.h], &h, 160, &PriorErrors::default(), &mut r).expect("a query footprint inside the pair");
+    let res = retrieve(ctx, &q.image, &f, &RetrievalParams::default()).unwrap();
+    let d: Vec<f32> = res.candidates.iter().map(|c| (c.position[0] - q.truth[0]).hypot(c.position[1] - q.truth[1])).collect();
+    eprintln!("heading error {:+.1}°, scale {:.3}: candidates {:?}, distances {d:?}", q.heading_error_deg, q.scale_error, res.candidates);
+    assert!(!res.candidates.is_empty() && res.candidates.len() <= 5);
+    assert_eq!(res.heatmap.len(), res.heatmap_size[0] * res.heatmap_size[1]);
+    // 20 m at 0.5 m/px; the top candidate must be it, and its heading within one grid step.
+    assert!(d[0] <= 40.0, "top candidate {:.1} px from the truth", d[0]);
+    assert!((res.candidates[0].heading_offset_deg - q.heading_error_deg).abs() <= 7.5, "heading {:?} vs error {}", res.candidates[0], q.heading_error_deg);
+}
