@@ -3,7 +3,7 @@
 use scc_loc::gpu::{GpuContext, GpuOptions};
 use scc_loc::matching::image::GrayImage;
 use scc_loc::matching::mmim;
-use scc_loc::retrieval::structural::{retrieve, RetrievalParams};
+use scc_loc::retrieval::template_search::{retrieve, RetrievalParams};
 use scc_loc::retrieval::synthetic::{make_query, PriorErrors};
 use scc_loc::util::rng::Rng;
 

@@ -6,7 +6,7 @@ mod common;
 
 use scc_loc::matching::image::GrayImage;
 use scc_loc::matching::mmim;
-use scc_loc::retrieval::structural::{retrieve, RetrievalParams};
+use scc_loc::retrieval::template_search::{retrieve, RetrievalParams};
 use scc_loc::retrieval::synthetic::{make_query, PriorErrors};
 
 fn shared_mmim() -> std::path::PathBuf {

@@ -9,6 +9,8 @@ pub mod shaders;
 mod tensor;
 
 pub mod elementwise;
+pub mod structural;
+pub mod correlation;
 pub mod resample;
 pub mod pool;
 pub mod texture;
@@ -19,8 +21,7 @@ pub mod softmax;
 pub mod attention;
 pub mod im2col;
 pub mod swiglu;
-pub mod structural;
-pub mod correlation;
+pub mod template;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

@@ -3,4 +3,5 @@
 
 pub mod sgva;
 pub mod structural;
+pub mod template_search;
 pub mod synthetic;

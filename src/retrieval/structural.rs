@@ -1,285 +1,288 @@
-//! Weight-free retrieval: the query frame (already rotated into the map's orientation at the
-//! map's GSD by the telemetry prior) is matched over the whole search area by masked template
-//! ZNCC of structural (CFOG) channels, under a grid of heading and scale hypotheses around
-//! the prior, coarse to fine:
-//! 1. coarse: every hypothesis over the whole search area at `2·fine_stride`; the heatmap is
-//!    the best score over hypotheses per placement;
-//! 2. top-N peaks with non-maximum suppression;
-//! 3. fine: around each peak, the best hypothesis and its neighbours re-scored at
-//!    `fine_stride` in a small window, the peak refined to sub-cell by a parabola.
+//! Weight-free retrieval: the query's structural (CFOG) descriptor, warped by rotation and scale
+//! hypotheses around the telemetry prior, scored by masked NCC at every cell of the rotated
+//! search area's descriptor (GPU), then top-N peaks with non-maximum suppression.
 //!
-//! Positions are search-area pixels (x = column, y = row, centres at +0.5), the point under
-//! the query image's centre, so the pipeline maps them to UTM like any tile centre.
+//! Why this design (design.md section 11): the thermal–visible gap inverts contrast, so the
+//! descriptor must be sign-invariant (orientation folded to 0–180°), and one template at one
+//! angle and one scale collapses under normal heading (±10°) and height (±5 %) errors, so the
+//! search covers rotation and scale, coarse to fine; PnP later recovers the exact heading.
+//!
+//! Frames: the search area is the rotated canvas of [`crate::geo::search::RotatedArea`] (the
+//! prior heading points up, map GSD). A hypothesis δ rotates the query clockwise on screen by δ:
+//! the true yaw is `prior + δ`. Scale `m` multiplies the prior's query-to-map scale: the true
+//! footprint is `m` times the prior's.
 
-use crate::gpu::correlation::template_ncc;
-use crate::gpu::{structural, GpuContext, GpuError, Tensor};
-use crate::matching::dense::parabolic_offset;
-use crate::matching::image::GrayImage;
+use crate::gpu::{resample, structural, template, warp, DType, GpuContext, GpuError, GpuResult, Tensor};
+
+/// Descriptor cell, canvas pixels: coarse enough for a fast exhaustive search, fine enough that
+/// the peak lands within a fraction of a tile.
+pub const RETRIEVAL_STRIDE: usize = 8;
+/// Orientation bins over 0–180° (design.md section 11 prototype: 9).
+pub const RETRIEVAL_BINS: usize = 9;
+/// Gaussian σ of the channel smoothing, canvas pixels (design.md section 11: 2 px).
+pub const RETRIEVAL_SIGMA_PX: f32 = 2.0;
+/// Per-pixel normalisation floor of the CFOG channels (standardised-image gradient units).
+pub const RETRIEVAL_EPS: f32 = 0.05;
+/// Heading hypotheses around the prior, degrees (covers the ±10° heading errors of issue 6).
+pub const HEADING_OFFSETS_DEG: [f64; 5] = [-10.0, -5.0, 0.0, 5.0, 10.0];
+/// Scale hypotheses (covers ±5 % height and ±3° pitch errors).
+pub const SCALES: [f64; 3] = [0.9, 1.0, 1.1];
+/// A cell counts as covered when this share of its pixels is valid (excludes rotation borders).
+pub const COVERED: f32 = 0.99;
+/// Least share of the template's cells that must overlap valid map cells for a score.
+pub const MIN_OVERLAP: f32 = 0.5;
+/// Peaks closer than this share of the tile side suppress each other.
+pub const NMS_TILE_SHARE: f64 = 0.5;
 
 /// Parameters of [`retrieve`].
-#[derive(Clone, Debug, PartialEq)]
-pub struct RetrievalParams {
-    /// Heading offsets tried, degrees clockwise in the image, relative to the prior
-    /// (heading errors of ±10° are normal; design.md §11: one angle collapses beyond ±5°).
-    pub heading_offsets_deg: Vec<f32>,
-    /// Scale factors tried on the query (height ±5 % and pitch ±3° errors scale the GSD).
-    pub scales: Vec<f32>,
-    /// Stride of the fine stage, search-area pixels; the coarse stage uses twice this.
-    pub fine_stride: usize,
-    /// Orientation bins over 0–180° (design.md §11: 9).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct StructuralRetrievalParams {
+    /// Descriptor cell, canvas pixels.
+    pub stride: usize,
+    /// Orientation bins.
     pub bins: usize,
-    /// Gaussian σ of the channel smoothing, pixels (design.md §11: 2).
-    pub sigma: f32,
-    /// Per-pixel normalisation floor, gradient units of the standardised image.
+    /// Channel smoothing σ, canvas pixels.
+    pub sigma_px: f32,
+    /// Normalisation floor.
     pub eps: f32,
-    /// Candidates returned (the paper's top-N retrieval; its evaluation uses N = 5).
-    pub top_n: usize,
-    /// Peaks closer than this fraction of the query footprint's shorter side are suppressed.
-    pub nms_fraction: f32,
-    /// Fine-stage search radius around each coarse peak, fine cells.
-    pub fine_radius: usize,
-    /// A template cell counts as inside the query when this share of its pixels is.
-    pub min_cell_coverage: f32,
+    /// Heading offsets searched, degrees (clockwise).
+    pub heading_offsets_deg: Vec<f64>,
+    /// Scale factors searched.
+    pub scales: Vec<f64>,
+    /// Least template overlap for a score, share of the template's cells.
+    pub min_overlap: f32,
+    /// NMS radius as a share of the tile side.
+    pub nms_tile_share: f64,
 }
 
-impl Default for RetrievalParams {
+impl Default for StructuralRetrievalParams {
     fn default() -> Self {
         Self {
-            heading_offsets_deg: vec![-10.0, -5.0, 0.0, 5.0, 10.0],
-            scales: vec![0.95, 1.0, 1.05],
-            fine_stride: 4,
-            bins: 9,
-            sigma: 2.0,
-            eps: 0.05,
-            top_n: 5,
-            nms_fraction: 0.5,
-            fine_radius: 3,
-            min_cell_coverage: 0.99,
+            stride: RETRIEVAL_STRIDE,
+            bins: RETRIEVAL_BINS,
+            sigma_px: RETRIEVAL_SIGMA_PX,
+            eps: RETRIEVAL_EPS,
+            heading_offsets_deg: HEADING_OFFSETS_DEG.to_vec(),
+            scales: SCALES.to_vec(),
+            min_overlap: MIN_OVERLAP,
+            nms_tile_share: NMS_TILE_SHARE,
         }
     }
 }
 
-/// Errors of [`retrieve`].
-#[derive(Debug, thiserror::Error)]
-pub enum RetrievalError {
-    /// A GPU operation failed.
-    #[error(transparent)]
-    Gpu(#[from] GpuError),
-    /// The query does not fit the search area at some hypothesis, or a parameter is empty.
-    #[error("retrieval input: {0}")]
-    Input(String),
-}
-
-/// One retrieval candidate.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
-pub struct Candidate {
-    /// Search-area pixel under the query image's centre (x, y; centres at +0.5).
-    pub position: [f32; 2],
-    /// Template ZNCC at the fine stage, in [−1, 1].
-    pub score: f32,
-    /// Heading correction, degrees clockwise in the image: the query matched best after
-    /// rotating it (about its centre) clockwise by this much.
-    pub heading_offset_deg: f32,
-    /// Scale correction: the query matched best after scaling it by this factor (true GSD ≈
-    /// prior GSD × this).
-    pub scale: f32,
-}
-
-/// Candidates and the coarse heatmap.
+/// The outcome of [`retrieve`]: the candidates and the best-of-hypotheses score per cell.
 #[derive(Clone, Debug)]
-pub struct Retrieval {
-    /// Best first.
-    pub candidates: Vec<Candidate>,
-    /// Coarse heatmap: best ZNCC over hypotheses for the query centre at cell (i, j), row-major
-    /// `[heatmap_size[1], heatmap_size[0]]`; cell (i, j) is centred on search-area pixel
-    /// `((i + 0.5)·heatmap_stride, (j + 0.5)·heatmap_stride)`; −1 where the query does not fit.
+pub struct RetrievalOutput {
+    /// Candidates, best first.
+    pub candidates: Vec<StructuralCandidate>,
+    /// Best NCC over all hypotheses per canvas cell, row-major `cells_h × cells_w` (−1: no score).
+    pub heat: Vec<f32>,
+    /// Cells along x.
+    pub cells_w: usize,
+    /// Cells along y.
+    pub cells_h: usize,
+}
+
+/// One retrieved candidate on the rotated canvas.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct StructuralCandidate {
+    /// Centre of the query footprint on the canvas, pixels (continuous).
+    pub centre: [f64; 2],
+    /// NCC score in [−1, 1].
+    pub score: f64,
+    /// Heading offset δ of the best hypothesis, degrees clockwise (true yaw ≈ prior + δ).
+    pub heading_offset_deg: f64,
+    /// Scale factor of the best hypothesis.
+    pub scale: f64,
+    /// NCC surface of the best hypothesis over the tile around the peak, row-major
+    /// `heat_h × heat_w` cells (the SGVA heatmap of the weight-free backend).
     pub heatmap: Vec<f32>,
-    /// Heatmap width and height, cells.
-    pub heatmap_size: [usize; 2],
-    /// Search-area pixels per heatmap cell.
-    pub heatmap_stride: usize,
+    /// Heatmap width, cells.
+    pub heat_w: usize,
+    /// Heatmap height, cells.
+    pub heat_h: usize,
 }
 
-/// CFOG channels of a standardised gray image at `stride`: `[bins, H/stride, W/stride]`.
-fn cfog_at(ctx: &GpuContext, img: &Tensor, p: &RetrievalParams, stride: usize) -> Result<Tensor, GpuError> {
-    let g = structural::gradient_bins(ctx, img, p.bins)?;
-    let base = if stride > 1 { structural::pool(ctx, &g, stride)? } else { g };
-    let b = structural::blur(ctx, &base, (p.sigma / stride as f32).max(0.5))?;
-    structural::orient_norm(ctx, &b, true, p.eps)
+/// The canvas side of retrieval: its pooled descriptor and cell validity, computed once per
+/// query and reused by every hypothesis.
+pub struct CanvasDescriptor {
+    feat: Tensor,
+    valid: Tensor,
+    /// Cells along x.
+    pub cells_w: usize,
+    /// Cells along y.
+    pub cells_h: usize,
+    stride: usize,
 }
 
-/// One hypothesis' template at two strides: (features, mask, size in cells) per stride.
-struct Template {
-    coarse: (Tensor, Tensor, [usize; 2]),
-    fine: (Tensor, Tensor, [usize; 2]),
-    /// Template canvas centre, canvas pixels (where the query centre lands).
-    centre: [f32; 2],
+fn pooled_mask(ctx: &GpuContext, mask: &Tensor, stride: usize) -> GpuResult<(Tensor, Vec<f32>)> {
+    let m = structural::pool(ctx, mask, stride)?;
+    let v: Vec<f32> = m.to_f32(ctx)?.into_iter().map(|x| if x >= COVERED { 1.0 } else { 0.0 }).collect();
+    let s = m.shape();
+    Ok((Tensor::from_f32(ctx, "covered cells", &[s[1], s[2]], &v)?, v))
 }
 
-fn template(ctx: &GpuContext, q: &GrayImage, qt: &Tensor, deg: f32, scale: f32, p: &RetrievalParams) -> Result<Template, RetrievalError> {
-    // Canvas holding the rotated, scaled query; canvas pixel u samples the query at
-    // A⁻¹ (u − c_canvas) + c_query.
-    let (sn, cs) = deg.to_radians().sin_cos();
-    let (hw, hh) = (q.w as f32 * 0.5 * scale, q.h as f32 * 0.5 * scale);
-    let ext_x = (hw * cs).abs() + (hh * sn).abs();
-    let ext_y = (hw * sn).abs() + (hh * cs).abs();
-    let fs = p.fine_stride.max(1);
-    let cs2 = 2 * fs;
-    let cw = ((2.0 * ext_x / cs2 as f32).ceil() as usize).max(1) * cs2;
-    let ch = ((2.0 * ext_y / cs2 as f32).ceil() as usize).max(1) * cs2;
-    let centre = [cw as f32 * 0.5, ch as f32 * 0.5];
-    let inv = 1.0 / scale;
-    // Inverse rotation by deg (clockwise in y-down coordinates) and inverse scale.
-    let m = [
-        inv * cs, inv * sn, 0.0,
-        -inv * sn, inv * cs, 0.0,
-        0.0, 0.0, 1.0,
-    ];
-    let tx = q.w as f32 * 0.5 - (m[0] * centre[0] + m[1] * centre[1]);
-    let ty = q.h as f32 * 0.5 - (m[3] * centre[0] + m[4] * centre[1]);
-    let hm = [m[0], m[1], tx, m[3], m[4], ty, 0.0, 0.0, 1.0];
-    let warped = structural::warp(ctx, qt, &hm, cw, ch)?;
-    let planes = warped.to_f32(ctx)?;
-    let n = cw * ch;
-    let img = Tensor::from_f32(ctx, "query canvas", &[ch, cw], &planes[..n])?;
-    let mask = Tensor::from_f32(ctx, "query mask", &[1, ch, cw], &planes[n..])?;
-    let level = |stride: usize| -> Result<(Tensor, Tensor, [usize; 2]), RetrievalError> {
-        let f = cfog_at(ctx, &img, p, stride)?;
-        let mp = structural::pool(ctx, &mask, stride)?.to_f32(ctx)?;
-        let bin: Vec<f32> = mp.iter().map(|&v| if v >= p.min_cell_coverage { 1.0 } else { 0.0 }).collect();
-        let (h, w) = (ch / stride, cw / stride);
-        Ok((f, Tensor::from_f32(ctx, "template mask", &[h, w], &bin)?, [w, h]))
+/// Descriptor of the rotated search area. `grey` is `[H, W]` standardised over its valid pixels
+/// (invalid pixels 0), `valid` `[1, H, W]` in [0, 1].
+pub fn describe_canvas(ctx: &GpuContext, grey: &Tensor, valid: &Tensor, p: &StructuralRetrievalParams) -> GpuResult<CanvasDescriptor> {
+    let f = structural::cfog(ctx, grey, p.bins, p.sigma_px, true, p.eps)?;
+    let feat = structural::pool(ctx, &f, p.stride)?;
+    let (valid, _) = pooled_mask(ctx, valid, p.stride)?;
+    let s = feat.shape();
+    Ok(CanvasDescriptor { cells_w: s[2], cells_h: s[1], feat, valid, stride: p.stride })
+}
+
+/// Affine (output pixel → source pixel) that rotates a `w × h` image clockwise by `deg` about its
+/// centre onto a canvas of `ow × oh` with the same centre.
+fn rotation_affine(w: usize, h: usize, ow: usize, oh: usize, deg: f64) -> [[f32; 3]; 2] {
+    let (s, c) = deg.to_radians().sin_cos();
+    // q = c_q + R_cw(δ)ᵀ (t − c_t), R_cw = [[c, −s], [s, c]] in y-down pixels.
+    let (cqx, cqy, ctx_, cty) = (w as f64 / 2.0, h as f64 / 2.0, ow as f64 / 2.0, oh as f64 / 2.0);
+    [
+        [c as f32, s as f32, (cqx - (c * ctx_ + s * cty)) as f32],
+        [(-s) as f32, c as f32, (cqy - (-s * ctx_ + c * cty)) as f32],
+    ]
+}
+
+/// Searches the query over the canvas. `query` is `[h, w]` grey, standardised; `query_to_canvas`
+/// is the prior's scale from query pixels to canvas pixels (query GSD / map resolution);
+/// `tile_side_px` the tile side on the canvas (NMS radius and heatmap window). Returns at most
+/// `top_n` candidates, best first.
+pub fn retrieve(
+    ctx: &GpuContext,
+    canvas: &CanvasDescriptor,
+    query: &Tensor,
+    query_to_canvas: f64,
+    tile_side_px: f64,
+    top_n: usize,
+    p: &StructuralRetrievalParams,
+) -> GpuResult<RetrievalOutput> {
+    let (qh, qw) = match query.shape() {
+        [h, w] => (*h, *w),
+        s => return Err(GpuError::Shape { op: "retrieve", message: format!("query must be [H, W], got {s:?}") }),
     };
-    Ok(Template { coarse: level(cs2)?, fine: level(fs)?, centre })
+    if !(query_to_canvas.is_finite() && query_to_canvas > 0.0) || p.scales.is_empty() || p.heading_offsets_deg.is_empty() {
+        return Err(GpuError::Shape { op: "retrieve", message: format!("bad scale {query_to_canvas} or empty hypothesis lists") });
+    }
+    let (cw, ch) = (canvas.cells_w, canvas.cells_h);
+    let mut best = vec![-1.0f32; cw * ch];
+    let mut best_h = vec![0usize; cw * ch];
+    let mut surfaces: Vec<Vec<f32>> = Vec::new();
+    let mut hyps: Vec<(f64, f64)> = Vec::new();
+    let q1 = query.reshape(&[1, qh, qw])?;
+    let ones = Tensor::from_f32(ctx, "query ones", &[1, qh, qw], &vec![1.0; qh * qw])?;
+    for &m in &p.scales {
+        let k = query_to_canvas * m;
+        let (sw, sh) = (((qw as f64 * k).round() as usize).max(8), ((qh as f64 * k).round() as usize).max(8));
+        // Antialiased shrink first (PIL-style), so rotation afterwards resamples at ~1:1.
+        let qs = resample::resize_antialias_bicubic(ctx, &q1, sh, sw)?;
+        let os = resample::resize_antialias_bicubic(ctx, &ones, sh, sw)?;
+        for &d in &p.heading_offsets_deg {
+            let (s, c) = d.to_radians().sin_cos();
+            let ow = (sw as f64 * c.abs() + sh as f64 * s.abs()).ceil() as usize;
+            let oh = (sw as f64 * s.abs() + sh as f64 * c.abs()).ceil() as usize;
+            let a = rotation_affine(sw, sh, ow, oh, d);
+            let t = warp::warp_f32(ctx, &qs, &a, ow, oh)?;
+            let mask = warp::warp_f32(ctx, &os, &a, ow, oh)?;
+            let tf = structural::cfog(ctx, &t.reshape(&[oh, ow])?, p.bins, p.sigma_px, true, p.eps)?;
+            if ow / canvas.stride == 0 || oh / canvas.stride == 0 {
+                continue;
+            }
+            let tp = structural::pool(ctx, &tf, canvas.stride)?;
+            let (tm, tmv) = pooled_mask(ctx, &mask, canvas.stride)?;
+            let cells: f32 = tmv.iter().sum();
+            let score = template::template_ncc(ctx, &canvas.feat, &canvas.valid, &tp, &tm, (cells * p.min_overlap).max(1.0))?;
+            let sv = score.to_f32(ctx)?;
+            let hi = hyps.len();
+            for (i, &v) in sv.iter().enumerate() {
+                if v > best[i] {
+                    best[i] = v;
+                    best_h[i] = hi;
+                }
+            }
+            surfaces.push(sv);
+            hyps.push((d, m));
+        }
+    }
+    // Non-maximum suppression over the best-of-hypotheses map.
+    let stride = canvas.stride as f64;
+    let radius = (p.nms_tile_share * tile_side_px / stride).max(1.0);
+    let mut order: Vec<usize> = (0..best.len()).filter(|&i| best[i] > -1.0).collect();
+    order.sort_by(|&a, &b| best[b].total_cmp(&best[a]));
+    let mut picked: Vec<usize> = Vec::new();
+    for i in order {
+        if picked.len() >= top_n {
+            break;
+        }
+        let (x, y) = ((i % cw) as f64, (i / cw) as f64);
+        if picked.iter().all(|&j| (((j % cw) as f64 - x).powi(2) + ((j / cw) as f64 - y).powi(2)).sqrt() > radius) {
+            picked.push(i);
+        }
+    }
+    let half = ((tile_side_px / stride) / 2.0).round().max(1.0) as i64;
+    let mut out = Vec::with_capacity(picked.len());
+    for i in picked {
+        let h = best_h[i];
+        let surf = &surfaces[h];
+        let (x, y) = ((i % cw) as i64, (i / cw) as i64);
+        let at = |xx: i64, yy: i64| -> Option<f32> {
+            (xx >= 0 && yy >= 0 && xx < cw as i64 && yy < ch as i64).then(|| surf[yy as usize * cw + xx as usize])
+        };
+        // Sub-cell peak: a parabola through the neighbours on each axis.
+        let sub = |l: Option<f32>, c: f32, r: Option<f32>| -> f64 {
+            match (l, r) {
+                (Some(l), Some(r)) if l > -1.0 && r > -1.0 => {
+                    let den = (l - 2.0 * c + r) as f64;
+                    if den < -1e-9 { (0.5 * (l - r) as f64 / den).clamp(-0.5, 0.5) } else { 0.0 }
+                }
+                _ => 0.0,
+            }
+        };
+        let c0 = surf[i];
+        let dx = sub(at(x - 1, y), c0, at(x + 1, y));
+        let dy = sub(at(x, y - 1), c0, at(x, y + 1));
+        let centre = [(x as f64 + 0.5 + dx) * stride, (y as f64 + 0.5 + dy) * stride];
+        let n = (2 * half + 1) as usize;
+        let mut heat = Vec::with_capacity(n * n);
+        for yy in (y - half)..=(y + half) {
+            for xx in (x - half)..=(x + half) {
+                heat.push(at(xx, yy).unwrap_or(-1.0));
+            }
+        }
+        out.push(StructuralCandidate {
+            centre,
+            score: c0 as f64,
+            heading_offset_deg: hyps[h].0,
+            scale: hyps[h].1,
+            heatmap: heat,
+            heat_w: n,
+            heat_h: n,
+        });
+    }
+    Ok(RetrievalOutput { candidates: out, heat: best, cells_w: cw, cells_h: ch })
 }
 
-/// Runs the weight-free retrieval of `query` (rotated into the map's orientation at the map's
-/// GSD) over `search_area` (see the module docs).
-pub fn retrieve(ctx: &GpuContext, query: &GrayImage, search_area: &GrayImage, p: &RetrievalParams) -> Result<Retrieval, RetrievalError> {
-    if p.heading_offsets_deg.is_empty() || p.scales.is_empty() || p.top_n == 0 {
-        return Err(RetrievalError::Input("heading offsets, scales and top_n must be non-empty".into()));
-    }
-    let fs = p.fine_stride.max(1);
-    let cs2 = 2 * fs;
-    let q = query.standardized();
-    let qt = Tensor::from_f32(ctx, "query", &[q.h, q.w], &q.data)?;
-    let m = search_area.standardized();
-    let mt = Tensor::from_f32(ctx, "search area", &[m.h, m.w], &m.data)?;
-    let map_c = cfog_at(ctx, &mt, p, cs2)?;
-    let map_f = cfog_at(ctx, &mt, p, fs)?;
-    let (mcw, mch) = (m.w / cs2, m.h / cs2);
-    let (mfw, mfh) = (m.w / fs, m.h / fs);
-
-    // 1. Coarse: every hypothesis over the whole search area.
-    let mut hyps = Vec::new();
-    for &s in &p.scales {
-        for &d in &p.heading_offsets_deg {
-            hyps.push((d, s));
+/// Standardises a grey image over its valid pixels (`valid > 0.5`), sets invalid pixels to 0,
+/// and uploads it as `[H, W]` with its validity as `[1, H, W]`.
+pub fn upload_standardised(ctx: &GpuContext, name: &str, w: usize, h: usize, grey: &[f32], valid: Option<&[f32]>) -> GpuResult<(Tensor, Tensor)> {
+    let n = w * h;
+    let is_valid = |i: usize| valid.map_or(true, |v| v[i] > 0.5);
+    let (mut s, mut ss, mut c) = (0.0f64, 0.0f64, 0usize);
+    for i in 0..n {
+        if is_valid(i) {
+            s += grey[i] as f64;
+            ss += (grey[i] as f64).powi(2);
+            c += 1;
         }
     }
-    let mut heat = vec![-1.0f32; mcw * mch];
-    let mut which = vec![usize::MAX; mcw * mch];
-    let mut templates = Vec::with_capacity(hyps.len());
-    for (hi, &(d, s)) in hyps.iter().enumerate() {
-        let t = template(ctx, &q, &qt, d, s, p)?;
-        let [tw, th] = t.coarse.2;
-        if tw > mcw || th > mch {
-            return Err(RetrievalError::Input(format!("query at heading {d}° scale {s} needs {tw}x{th} cells, the search area has {mcw}x{mch}")));
-        }
-        let (ww, wh) = (mcw - tw + 1, mch - th + 1);
-        let z = template_ncc(ctx, &t.coarse.0, &t.coarse.1, &map_c, [0, 0], [ww, wh])?.to_f32(ctx)?;
-        // Placement (i, j) puts the template centre at map cell (i + cx, j + cy).
-        let (cx, cy) = ((t.centre[0] / cs2 as f32) as usize, (t.centre[1] / cs2 as f32) as usize);
-        for j in 0..wh {
-            for i in 0..ww {
-                let k = (j + cy) * mcw + (i + cx);
-                if z[j * ww + i] > heat[k] {
-                    heat[k] = z[j * ww + i];
-                    which[k] = hi;
-                }
-            }
-        }
-        templates.push(t);
-    }
-
-    // 2. Peaks with non-maximum suppression.
-    let short = (q.w.min(q.h) as f32) * p.nms_fraction;
-    let mut order: Vec<usize> = (0..heat.len()).filter(|&k| which[k] != usize::MAX).collect();
-    order.sort_by(|&a, &b| heat[b].total_cmp(&heat[a]));
-    let centre_px = |k: usize| [((k % mcw) as f32 + 0.5) * cs2 as f32, ((k / mcw) as f32 + 0.5) * cs2 as f32];
-    let mut peaks: Vec<usize> = Vec::new();
-    for &k in &order {
-        if peaks.len() >= 2 * p.top_n {
-            break;
-        }
-        let c = centre_px(k);
-        if peaks.iter().all(|&o| {
-            let d = centre_px(o);
-            (c[0] - d[0]).hypot(c[1] - d[1]) >= short
-        }) {
-            peaks.push(k);
-        }
-    }
-
-    // 3. Fine: the peak's hypothesis and its neighbours in the grid, at the fine stride.
-    let nd = p.heading_offsets_deg.len();
-    let mut cands = Vec::new();
-    for &k in &peaks {
-        let hi = which[k];
-        let (si, di) = (hi / nd, hi % nd);
-        let mut best: Option<Candidate> = None;
-        for dsi in -1i64..=1 {
-            for ddi in -1i64..=1 {
-                let (s2, d2) = (si as i64 + dsi, di as i64 + ddi);
-                if s2 < 0 || d2 < 0 || s2 >= p.scales.len() as i64 || d2 >= nd as i64 {
-                    continue;
-                }
-                let h2 = s2 as usize * nd + d2 as usize;
-                let t = &templates[h2];
-                let [tw, th] = t.fine.2;
-                if tw > mfw || th > mfh {
-                    continue;
-                }
-                // Placement whose template centre sits on the coarse peak, in fine cells.
-                let c = centre_px(k);
-                let (cx, cy) = (t.centre[0] / fs as f32, t.centre[1] / fs as f32);
-                let px0 = (c[0] / fs as f32 - cx).round() as i64;
-                let py0 = (c[1] / fs as f32 - cy).round() as i64;
-                let r = p.fine_radius as i64;
-                let x0 = (px0 - r).clamp(0, (mfw - tw) as i64) as usize;
-                let y0 = (py0 - r).clamp(0, (mfh - th) as i64) as usize;
-                let x1 = ((px0 + r) as usize).min(mfw - tw);
-                let y1 = ((py0 + r) as usize).min(mfh - th);
-                if x1 < x0 || y1 < y0 {
-                    continue;
-                }
-                let (ww, wh) = (x1 - x0 + 1, y1 - y0 + 1);
-                let z = template_ncc(ctx, &t.fine.0, &t.fine.1, &map_f, [x0, y0], [ww, wh])?.to_f32(ctx)?;
-                let (arg, val) = z.iter().enumerate().fold((0, f32::MIN), |b, (i, &v)| if v > b.1 { (i, v) } else { b });
-                let (ax, ay) = (arg % ww, arg / ww);
-                let at = |x: usize, y: usize| z[y * ww + x];
-                let ox = if ax > 0 && ax + 1 < ww { parabolic_offset(at(ax - 1, ay), at(ax, ay), at(ax + 1, ay)) } else { 0.0 };
-                let oy = if ay > 0 && ay + 1 < wh { parabolic_offset(at(ax, ay - 1), at(ax, ay), at(ax, ay + 1)) } else { 0.0 };
-                // Template top-left cell at (x0 + ax + ox); its centre is `centre` canvas px on.
-                let pos = [((x0 + ax) as f32 + ox) * fs as f32 + t.centre[0], ((y0 + ay) as f32 + oy) * fs as f32 + t.centre[1]];
-                if best.is_none_or(|b| val > b.score) {
-                    best = Some(Candidate { position: pos, score: val, heading_offset_deg: p.heading_offsets_deg[d2 as usize], scale: p.scales[s2 as usize] });
-                }
-            }
-        }
-        if let Some(b) = best {
-            cands.push(b);
-        }
-    }
-    cands.sort_by(|a, b| b.score.total_cmp(&a.score));
-    let mut out: Vec<Candidate> = Vec::new();
-    for c in cands {
-        if out.iter().all(|o| (o.position[0] - c.position[0]).hypot(o.position[1] - c.position[1]) >= short) {
-            out.push(c);
-        }
-        if out.len() >= p.top_n {
-            break;
-        }
-    }
-    Ok(Retrieval { candidates: out, heatmap: heat, heatmap_size: [mcw, mch], heatmap_stride: cs2 })
+    let mean = if c > 0 { s / c as f64 } else { 0.0 };
+    let sd = if c > 1 { (ss / c as f64 - mean * mean).max(0.0).sqrt() } else { 1.0 };
+    let inv = 1.0 / sd.max(1e-6);
+    let data: Vec<f32> = (0..n).map(|i| if is_valid(i) { ((grey[i] as f64 - mean) * inv) as f32 } else { 0.0 }).collect();
+    let v: Vec<f32> = (0..n).map(|i| if is_valid(i) { 1.0 } else { 0.0 }).collect();
+    let t = Tensor::from_f32(ctx, name, &[h, w], &data)?;
+    let tv = Tensor::empty(ctx, "validity", &[1, h, w], DType::F32)?;
+    ctx.write(tv.buffer(), 0, bytemuck::cast_slice(&v));
+    Ok((t, tv))
 }

@@ -2,7 +2,10 @@
 
 use clap::{Parser, Subcommand};
 
+mod common;
+mod eval;
 mod info;
+mod viz;
 mod simulate;
 mod register;
 
@@ -19,6 +22,8 @@ enum Command {
     /// Print the GPU adapter, backend, limits and features; `--check` runs every kernel
     /// against its CPU reference.
     Info(info::InfoArgs),
+    /// Evaluate the Localizer on a dataset in the authors' layout (results.csv/jsonl, summary.json, trajectory.geojson).
+    Eval(eval::EvalArgs),
     /// Build a dataset in the authors' layout from an image pair, with rendered query frames.
     Simulate(simulate::SimulateArgs),
     /// Register a moving image onto a fixed one with weight-free structural features (prints
@@ -30,6 +35,7 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Info(a) => info::run(a),
+        Command::Eval(a) => eval::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Register(a) => register::run(a),
     }
