@@ -12,6 +12,7 @@ mod embed;
 mod info;
 mod viz;
 mod simulate;
+mod register;
 
 /// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
 #[derive(Parser)]
@@ -39,6 +40,9 @@ enum Command {
     Simulate(simulate::SimulateArgs),
     /// Benchmarks: `sccloc bench kernels [--json] [--iters N]`.
     Bench(bench::BenchArgs),
+    /// Register a moving image onto a fixed one with weight-free structural features (prints
+    /// the moving->fixed homography), or score every pair of an mmim-style `--dataset`.
+    Register(register::RegisterArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -51,5 +55,6 @@ fn main() -> anyhow::Result<()> {
         Command::Demo(a) => demo::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Register(a) => register::run(a),
     }
 }
