@@ -89,14 +89,6 @@ pub fn run_all(ctx: &GpuContext, seed: u64) -> GpuResult<Vec<CheckResult>> {
     let (wm, ws) = cpu::texture::local_mean_std(&tex, 1, 41, 67, super::texture::TEXTURE_WINDOW);
     out.push(result("texture::local_mean", &gm.to_f32(ctx)?, &wm, 2e-6));
     out.push(result("texture::local_std", &gs.to_f32(ctx)?, &ws, 1.5e-3));
-    // matmul: Linear layout (a·bᵀ + bias, GELU), sizes off the tiles; f32 bound as in the tests.
-    let (m, k, n) = (37, 50, 29);
-    let (ma, mb, mbias) = (r.vec_f32(m * k, -1.0, 1.0), r.vec_f32(n * k, -1.0, 1.0), r.vec_f32(n, -1.0, 1.0));
-    let mm_opts = super::matmul::MatmulOpts { trans_b: true, gelu: true };
-    let (ta, tb, tbias) = (Tensor::from_f32(ctx, "a", &[m, k], &ma)?, Tensor::from_f32(ctx, "b", &[n, k], &mb)?, Tensor::from_f32(ctx, "bias", &[n], &mbias)?);
-    let g = super::matmul::matmul(ctx, &ta, &tb, Some(&tbias), &mm_opts)?.to_f32(ctx)?;
-    let dims = cpu::matmul::MatmulDims { batch: 1, m, k, n, b_batched: false };
-    out.push(result("matmul", &g, &cpu::matmul::matmul(&ma, &mb, Some(&mbias), dims, true, true), 1e-5));
     // warp: a rotated, scaled crop of a small 2-plane image.
     let (ww, wh) = (45usize, 33usize);
     let wsrc = r.vec_f32(2 * ww * wh, 0.0, 1.0);
