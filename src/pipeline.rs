@@ -45,6 +45,8 @@ pub const DINOV2_RETRIEVAL_SIZE: usize = 336;
 pub const DINOV2_BATCH: usize = 8;
 /// Shorter query side the matcher works at, pixels (see [`MatchingConfig::min_side`]).
 pub const MATCH_MIN_SIDE: usize = 320;
+/// Residual (rotation°, scale) hypotheses of the matcher after retrieval's alignment.
+pub const RESIDUAL_HYPOTHESES: [(f32, f32); 4] = [(-2.5, 1.0), (2.5, 1.0), (0.0, 0.95), (0.0, 1.05)];
 /// Box window of the C-SATSF texture-variance maps (authors' code: 15 × 15).
 pub const TEXTURE_WINDOW: usize = 15;
 
@@ -149,11 +151,15 @@ pub struct MatchingConfig {
     /// pixels: at map GSD a small footprint leaves the matcher's stride-16 coarse level only a
     /// handful of cells.
     pub min_side: usize,
+    /// (rotation degrees, scale) tried by the matcher's global stage after the identity: the
+    /// residual of retrieval's hypothesis grid (±half its 5° heading step, ±half its 0.1 scale
+    /// step).
+    pub residual_hypotheses: Vec<(f32, f32)>,
 }
 
 impl Default for MatchingConfig {
     fn default() -> Self {
-        Self { max_side: RegisterParams::default().max_side, num_matches: RegisterParams::default().dense.count, min_side: MATCH_MIN_SIDE }
+        Self { max_side: RegisterParams::default().max_side, num_matches: RegisterParams::default().dense.count, min_side: MATCH_MIN_SIDE, residual_hypotheses: RESIDUAL_HYPOTHESES.to_vec() }
     }
 }
 
@@ -524,8 +530,8 @@ impl<'a> Localizer<'a> {
                 let (qw, qh) = (((query_grey.w as f64 * s * f).round() as usize).max(8), ((query_grey.h as f64 * s * f).round() as usize).max(8));
                 let q_s = query_grey.resized(qw, qh);
                 // Retrieval already aligned heading and scale to within half a hypothesis step, so
-                // the matcher's global stage needs only the identity.
-                let mut rp = RegisterParams { max_side: cfg.matching.max_side, hypotheses: Vec::new(), ..RegisterParams::default() };
+                // the matcher's global stage tries only that residual around the identity.
+                let mut rp = RegisterParams { max_side: cfg.matching.max_side, hypotheses: cfg.matching.residual_hypotheses.clone(), ..RegisterParams::default() };
                 rp.dense.count = cfg.matching.num_matches;
                 let reg = register(ctx, &crop_img, &q_s, &rp);
                 Ok((crop_img, q_s, reg))
