@@ -185,11 +185,11 @@ fn loading_errors_name_the_tensor_and_both_shapes() {
     assert!(e.contains("blocks.0.attn.q_norm.weight") && e.contains("[16]") && e.contains("not part of the model"), "{e}");
 
     let mut shape = good.clone();
-    shape.insert("blocks.0.mlp.fc1.weight".into(), (vec![127, 32], vec![0.0; 127 * 32]));
+    shape.insert("blocks.1.mlp.fc1.weight".into(), (vec![127, 32], vec![0.0; 127 * 32]));
     let p = dir.join("shape.safetensors");
     write(&p, &shape);
     let e = load_err(&p);
-    assert!(e.contains("blocks.0.mlp.fc1.weight") && e.contains("[127, 32]") && e.contains("[128, 32]"), "{e}");
+    assert!(e.contains("blocks.1.mlp.fc1.weight") && e.contains("[127, 32]") && e.contains("[128, 32]"), "{e}");
 
     // mask_token is accepted and ignored; without it the model still loads.
     let mut no_mask = good.clone();
@@ -226,11 +226,14 @@ fn published_configs_are_inferred_from_tensors() {
 
 fn run_full_size(cfg: DinoV2Config, sides: &[usize], storage: WeightStorage) {
     let ctx = ctx();
+    let t0 = std::time::Instant::now();
     let model = DinoV2::load(ctx, &RandomWeights::new(&cfg, 7), &LoadOptions { config: Some(cfg), storage, ..Default::default() }).unwrap();
     let mut r = common::rng("full_size");
     for &s in sides {
         let x = Tensor::from_f32(ctx, "x", &[1, 3, s, s], &r.vec_f32(3 * s * s, -2.0, 2.0)).unwrap();
         let out = model.forward(ctx, &x, &ForwardOptions { intermediate_blocks: vec![cfg.depth / 2] }).unwrap();
+        ctx.wait("x").unwrap();
+        eprintln!("{}-wide model at {s}²: {:?} since the load began", cfg.embed_dim, t0.elapsed());
         let g = s / 14;
         assert_eq!(out.x_norm_patchtokens.shape(), &[1, g * g, cfg.embed_dim]);
         assert_eq!(out.blocks[0].1.shape(), &[1, cfg.tokens(g, g), cfg.embed_dim]);
@@ -242,7 +245,6 @@ fn run_full_size(cfg: DinoV2Config, sides: &[usize], storage: WeightStorage) {
         }
         let norm: f32 = desc.gem.to_f32(ctx).unwrap().iter().map(|v| v * v).sum::<f32>().sqrt();
         assert!((norm - 1.0).abs() < 1e-4, "gem norm {norm}");
-        eprintln!("{}x{s}²: peak device {} MB", cfg.embed_dim, ctx.alloc().peak_bytes() / 1_000_000);
     }
 }
 
@@ -254,4 +256,53 @@ fn vit_s14_full_size_at_224_and_336() {
 #[test]
 fn vit_l14_full_size_at_224() {
     run_full_size(DinoV2Config::vit_l14(false), &[224], WeightStorage::F16);
+}
+
+#[test]
+fn embed_command_writes_cls_patch_tokens_and_gem() {
+    let path = fixtures().into_iter().find(|p| p.to_str().unwrap().contains("dinov2_b_")).unwrap();
+    let f = SafetensorsFile::open(&path).unwrap();
+    let dir = std::env::temp_dir().join(format!("sccloc-embed-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let weights = dir.join("w.safetensors");
+    write(&weights, &weights_of(&f));
+    // A random 8-bit RGB image of 42x70 (multiples of 14: used as it is).
+    let mut r = common::rng("embed");
+    let (h, w) = (42u32, 70u32);
+    let px: Vec<u8> = (0..h * w * 3).map(|_| r.below(256) as u8).collect();
+    let img_path = dir.join("img.png");
+    image::RgbImage::from_raw(w, h, px.clone()).unwrap().save(&img_path).unwrap();
+    let out_path = dir.join("out.safetensors");
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_sccloc"))
+        .args(["embed", "--heads", "2", "--weights"])
+        .arg(&weights)
+        .arg("--image")
+        .arg(&img_path)
+        .arg("--out")
+        .arg(&out_path)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let got = SafetensorsFile::open(&out_path).unwrap();
+    assert_eq!(got.shape("cls").unwrap(), vec![32]);
+    assert_eq!(got.shape("patch_tokens").unwrap(), vec![15, 32]);
+    assert_eq!(got.shape("gem").unwrap(), vec![32]);
+    // The same image through the library: ToTensor (/255) and ImageNet normalisation by hand.
+    let ctx = ctx();
+    let mean = [0.485f32, 0.456, 0.406];
+    let std = [0.229f32, 0.224, 0.225];
+    let n = (h * w) as usize;
+    let mut x = vec![0.0f32; 3 * n];
+    for i in 0..n {
+        for c in 0..3 {
+            x[c * n + i] = (px[i * 3 + c] as f32 / 255.0 - mean[c]) / std[c];
+        }
+    }
+    let model = DinoV2::load(ctx, &WeightsOnly(&f), &LoadOptions { num_heads: Some(2), ..Default::default() }).unwrap();
+    let out = model.forward(ctx, &Tensor::from_f32(ctx, "x", &[1, 3, h as usize, w as usize], &x).unwrap(), &ForwardOptions::default()).unwrap();
+    let desc = model.descriptors(ctx, &out).unwrap();
+    assert_close("embed cls", &got.read_f32("cls").unwrap(), &out.x_norm_clstoken.to_f32(ctx).unwrap(), 1e-5);
+    assert_close("embed patch_tokens", &got.read_f32("patch_tokens").unwrap(), &out.x_norm_patchtokens.to_f32(ctx).unwrap(), 1e-5);
+    assert_close("embed gem", &got.read_f32("gem").unwrap(), &desc.gem.to_f32(ctx).unwrap(), 1e-5);
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -15,3 +15,6 @@ pub mod attention;
 pub mod im2col;
 pub mod swiglu;
 pub mod template;
+pub mod conv;
+pub mod grid_sample;
+pub mod cholesky;

@@ -14,10 +14,15 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("norm", include_str!("../../shaders/norm.wgsl")),
     ("softmax", include_str!("../../shaders/softmax.wgsl")),
     ("attention", include_str!("../../shaders/attention.wgsl")),
+    ("attention_sg", include_str!("../../shaders/attention_sg.wgsl")),
     ("im2col", include_str!("../../shaders/im2col.wgsl")),
     ("swiglu", include_str!("../../shaders/swiglu.wgsl")),
+    ("matmul_sg", include_str!("../../shaders/matmul_sg.wgsl")),
     ("structural", include_str!("../../shaders/structural.wgsl")),
     ("correlation", include_str!("../../shaders/correlation.wgsl")),
+    ("conv", include_str!("../../shaders/conv.wgsl")),
+    ("grid_sample", include_str!("../../shaders/grid_sample.wgsl")),
+    ("cholesky", include_str!("../../shaders/cholesky.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -40,8 +45,13 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("norm", "Params", std::mem::size_of::<super::norm::NormParams>()),
     ("softmax", "Params", std::mem::size_of::<super::softmax::SoftmaxParams>()),
     ("attention", "Params", std::mem::size_of::<super::attention::AttentionParams>()),
+    ("attention_sg", "Params", std::mem::size_of::<super::attention::AttentionParams>()),
     ("im2col", "Params", std::mem::size_of::<super::im2col::Im2colParams>()),
     ("swiglu", "Params", std::mem::size_of::<super::swiglu::SwigluParams>()),
+    ("matmul_sg", "Params", std::mem::size_of::<super::matmul::SgParams>()),
     ("structural", "Params", std::mem::size_of::<super::structural::StructuralParams>()),
     ("correlation", "Params", std::mem::size_of::<super::correlation::CorrelationParams>()),
+    ("conv", "Params", std::mem::size_of::<super::conv::ConvParams>()),
+    ("grid_sample", "Params", std::mem::size_of::<super::grid_sample::GridSampleParams>()),
+    ("cholesky", "Params", std::mem::size_of::<super::cholesky::CholeskyParams>()),
 ];

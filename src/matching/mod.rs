@@ -22,3 +22,4 @@ pub use dense::{Confidence, DenseCorrelationMatcher, DenseParams, MatchError, Ma
 pub use features::{FeatureMap, MatchInput};
 pub mod mmim;
 pub mod register;
+pub mod roma;

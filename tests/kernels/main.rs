@@ -18,3 +18,6 @@ mod swiglu;
 mod template;
 mod structural;
 mod correlation;
+mod roma_conv;
+mod roma_grid_sample;
+mod roma_cholesky;

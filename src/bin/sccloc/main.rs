@@ -3,7 +3,12 @@
 use clap::{Parser, Subcommand};
 
 mod common;
+mod demo;
+mod localize;
 mod eval;
+mod bench;
+mod bench_vit;
+mod embed;
 mod info;
 mod viz;
 mod simulate;
@@ -22,10 +27,19 @@ enum Command {
     /// Print the GPU adapter, backend, limits and features; `--check` runs every kernel
     /// against its CPU reference.
     Info(info::InfoArgs),
+    /// Localize one frame (telemetry from the metadata, prior given or the evaluation prior).
+    Localize(localize::LocalizeArgs),
+    /// Run the weight-free pipeline on the small scene shipped in demo/scene and write pictures.
+    Demo(demo::DemoArgs),
+    /// DINOv2 embedding of one image: `--weights W.safetensors --image IMG [--size HxW]
+    /// --out OUT.safetensors` writes cls, patch_tokens and gem (f32).
+    Embed(embed::EmbedArgs),
     /// Evaluate the Localizer on a dataset in the authors' layout (results.csv/jsonl, summary.json, trajectory.geojson).
     Eval(eval::EvalArgs),
     /// Build a dataset in the authors' layout from an image pair, with rendered query frames.
     Simulate(simulate::SimulateArgs),
+    /// Benchmarks: `sccloc bench kernels [--json] [--iters N]`.
+    Bench(bench::BenchArgs),
     /// Register a moving image onto a fixed one with weight-free structural features (prints
     /// the moving->fixed homography), or score every pair of an mmim-style `--dataset`.
     Register(register::RegisterArgs),
@@ -35,8 +49,12 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Info(a) => info::run(a),
+        Command::Embed(a) => embed::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Localize(a) => localize::run(a),
+        Command::Demo(a) => demo::run(a),
         Command::Simulate(a) => simulate::run(a),
+        Command::Bench(a) => bench::run(a),
         Command::Register(a) => register::run(a),
     }
 }
