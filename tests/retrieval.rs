@@ -6,7 +6,7 @@ mod common;
 
 use scc_loc::matching::image::GrayImage;
 use scc_loc::matching::mmim;
-use scc_loc::retrieval::template_search::{retrieve, RetrievalParams};
+use scc_loc::retrieval::structural::{describe_canvas, retrieve, upload_standardised, StructuralRetrievalParams};
 use scc_loc::retrieval::synthetic::{make_query, PriorErrors};
 
 fn shared_mmim() -> std::path::PathBuf {
@@ -33,12 +33,20 @@ fn cross_modal_query_is_found_under_heading_and_scale_errors() {
     let m = GrayImage::load(&pair.moving).unwrap();
     let h = mmim::from_gt_convention(&pair.gt.homography_moving_to_fixed);
     let q = make_query(&m, [f.w, f.h], &h, 160, &PriorErrors::default(), &mut r).expect("a query footprint inside the pair");
-    let res = retrieve(ctx, &q.image, &f, &RetrievalParams::default()).unwrap();
-    let d: Vec<f32> = res.candidates.iter().map(|c| (c.position[0] - q.truth[0]).hypot(c.position[1] - q.truth[1])).collect();
-    eprintln!("heading error {:+.1}°, scale {:.3}: candidates {:?}, distances {d:?}", q.heading_error_deg, q.scale_error, res.candidates);
+    let p = StructuralRetrievalParams::default();
+    let (fg, fv) = upload_standardised(ctx, "fixed", f.w, f.h, &f.data, None).unwrap();
+    let desc = describe_canvas(ctx, &fg, &fv, &p).unwrap();
+    let (qg, _) = upload_standardised(ctx, "query", q.image.w, q.image.h, &q.image.data, None).unwrap();
+    // The synthetic query is already at the map's (prior) GSD: scale 1.
+    let res = retrieve(ctx, &desc, &qg, 1.0, q.image.w as f64, 5, &p).unwrap();
+    let d: Vec<f64> = res.candidates.iter().map(|c| (c.centre[0] - q.truth[0] as f64).hypot(c.centre[1] - q.truth[1] as f64)).collect();
+    eprintln!("heading error {:+.1}°, scale {:.3}: candidates {:?}, distances {d:?}", q.heading_error_deg, q.scale_error, res.candidates.iter().map(|c| (c.centre, c.score, c.heading_offset_deg, c.scale)).collect::<Vec<_>>());
     assert!(!res.candidates.is_empty() && res.candidates.len() <= 5);
-    assert_eq!(res.heatmap.len(), res.heatmap_size[0] * res.heatmap_size[1]);
+    assert_eq!(res.heat.len(), res.cells_w * res.cells_h);
+    for c in &res.candidates {
+        assert_eq!(c.heatmap.len(), c.heat_w * c.heat_h);
+    }
     // 20 m at 0.5 m/px; the top candidate must be it, and its heading within one grid step.
     assert!(d[0] <= 40.0, "top candidate {:.1} px from the truth", d[0]);
-    assert!((res.candidates[0].heading_offset_deg - q.heading_error_deg).abs() <= 7.5, "heading {:?} vs error {}", res.candidates[0], q.heading_error_deg);
+    assert!((res.candidates[0].heading_offset_deg - q.heading_error_deg as f64).abs() <= 7.5, "heading {:?} vs error {}", res.candidates[0], q.heading_error_deg);
 }

@@ -3,5 +3,4 @@
 
 pub mod sgva;
 pub mod structural;
-pub mod template_search;
 pub mod synthetic;
