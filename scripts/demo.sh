@@ -5,4 +5,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup-vulkan.sh
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
-cargo run --release --locked -- info --check "$@"
+cargo build --release --locked --bin sccloc
+./target/release/sccloc info
+./target/release/sccloc demo "$@"
