@@ -15,10 +15,6 @@ fn scratch(name: &str) -> std::path::PathBuf {
     d
 }
 
-/// The MMIM dataset (design.md section 9); override with SCCLOC_MMIM.
-fn mmim() -> std::path::PathBuf {
-    std::env::var("SCCLOC_MMIM").map(Into::into).unwrap_or_else(|_| "/work/shared/data/mmim".into())
-}
 
 #[test]
 fn loads_8_and_16_bit_grey_rgb_rgba() {
@@ -159,11 +155,7 @@ fn prepare_query_and_tiles_match_cpu_composition() {
 /// weights-tools/make_resample_fixture.py).
 #[test]
 fn real_mmim_png_loads_and_matches_the_pil_query_pipeline() {
-    let path = mmim().join("VIS_IR/VIS_IR_1/fixed.png");
-    if !path.exists() {
-        eprintln!("SKIPPED: {} not present (set SCCLOC_MMIM to the MMIM directory)", path.display());
-        return;
-    }
+    let path = common::shared_mmim("VIS_IR/VIS_IR_1").join("VIS_IR/VIS_IR_1/fixed.png");
     let im = imaging::load_image(&path).unwrap();
     assert_eq!((im.width, im.height, im.channels), (338, 253, 3));
     // First pixel and channel means, as PIL/numpy read them.

@@ -79,25 +79,11 @@ fn synthetic_warp_with_contrast_inversion_and_noise_is_recovered() {
     assert!(worst < 1.0, "homography off by up to {worst:.3} px");
 }
 
-fn shared_mmim() -> std::path::PathBuf {
-    // SCCLOC_SHARED may name the shared folder or its data/mmim folder.
-    let p = match std::env::var("SCCLOC_SHARED") {
-        Ok(s) if std::path::Path::new(&s).join("data/mmim").is_dir() => std::path::PathBuf::from(s).join("data/mmim"),
-        Ok(s) => std::path::PathBuf::from(s),
-        Err(_) => std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/mmim")),
-    };
-    assert!(
-        p.join("VIS_IR/VIS_IR_1/gt.json").is_file(),
-        "the shared mmim pairs are missing at {} (CI keeps a copy of shared/ beside the checkout; or set SCCLOC_SHARED to the shared folder)",
-        p.display()
-    );
-    p
-}
 
 #[test]
 fn real_visible_infrared_pair_registers_within_5px() {
     let ctx = common::ctx();
-    let pair = mmim::read_pair(&shared_mmim().join("VIS_IR/VIS_IR_1"), "VIS_IR").unwrap();
+    let pair = mmim::read_pair(&common::shared_mmim("VIS_IR/VIS_IR_1").join("VIS_IR/VIS_IR_1"), "VIS_IR").unwrap();
     let f = GrayImage::load(&pair.fixed).unwrap();
     let m = GrayImage::load(&pair.moving).unwrap();
     let reg = register(ctx, &f, &m, &RegisterParams::default()).unwrap();

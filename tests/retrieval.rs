@@ -9,26 +9,12 @@ use scc_loc::matching::mmim;
 use scc_loc::retrieval::structural::{describe_canvas, retrieve, upload_standardised, StructuralRetrievalParams};
 use scc_loc::retrieval::synthetic::{make_query, PriorErrors};
 
-fn shared_mmim() -> std::path::PathBuf {
-    // SCCLOC_SHARED may name the shared folder or its data/mmim folder.
-    let p = match std::env::var("SCCLOC_SHARED") {
-        Ok(s) if std::path::Path::new(&s).join("data/mmim").is_dir() => std::path::PathBuf::from(s).join("data/mmim"),
-        Ok(s) => std::path::PathBuf::from(s),
-        Err(_) => std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/mmim")),
-    };
-    assert!(
-        p.join("DepthOptical/DO4/gt.json").is_file(),
-        "the shared mmim pairs are missing at {} (CI keeps a copy of shared/ beside the checkout; or set SCCLOC_SHARED to the shared folder)",
-        p.display()
-    );
-    p
-}
 
 #[test]
 fn cross_modal_query_is_found_under_heading_and_scale_errors() {
     let ctx = common::ctx();
     let mut r = common::rng("retrieval");
-    let pair = mmim::read_pair(&shared_mmim().join("DepthOptical/DO4"), "DepthOptical").unwrap();
+    let pair = mmim::read_pair(&common::shared_mmim("DepthOptical/DO4").join("DepthOptical/DO4"), "DepthOptical").unwrap();
     let f = GrayImage::load(&pair.fixed).unwrap();
     let m = GrayImage::load(&pair.moving).unwrap();
     let h = mmim::from_gt_convention(&pair.gt.homography_moving_to_fixed);
