@@ -79,7 +79,9 @@ impl CameraPose {
     pub fn attitude(&self) -> Attitude {
         let rwc = self.r.transpose();
         let fwd = rwc.column(2).into_owned();
-        let pitch = fwd.z.atan2(fwd.x.hypot(fwd.y)).to_degrees();
+        // Signed against the image-up heading (see `refine::signed_pitch`); equal to the
+        // authors' elevation for a camera tilted toward its image's up side.
+        let pitch = super::refine::signed_pitch(&self.r).map(|(p, _)| p).unwrap_or_else(|| fwd.z.atan2(fwd.x.hypot(fwd.y)).to_degrees());
         // Heading of the image's up direction (camera −y), as the authors measure yaw.
         let up = -rwc.column(1).into_owned();
         let yaw = up.x.atan2(up.y).to_degrees();
@@ -121,4 +123,10 @@ pub struct Attitude {
     pub pitch: f64,
     /// Elevation of the camera's x axis above the horizon (0 for a level gimbal).
     pub roll: f64,
+}
+
+/// World → camera rotation from (yaw, pitch) with zero roll, for tests elsewhere in the crate.
+#[cfg(test)]
+pub(crate) fn rotation_from_attitude_for_tests(yaw_deg: f64, pitch_deg: f64) -> Matrix3<f64> {
+    CameraPose::rotation_from_attitude(yaw_deg, pitch_deg, 0.0)
 }
