@@ -47,8 +47,6 @@ pub const DINOV2_BATCH: usize = 8;
 pub const MATCH_MIN_SIDE: usize = 320;
 /// Residual (rotation°, scale) hypotheses of the matcher after retrieval's alignment.
 pub const RESIDUAL_HYPOTHESES: [(f32, f32); 4] = [(-2.5, 1.0), (2.5, 1.0), (0.0, 0.95), (0.0, 1.05)];
-/// Box window of the C-SATSF texture-variance maps (authors' code: 15 × 15).
-pub const TEXTURE_WINDOW: usize = 15;
 
 /// Which retrieval backend runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
@@ -356,7 +354,8 @@ struct Retrieved {
 /// BT.601 luma in [0, 1] of a packed RGBA8 word (R in the low byte).
 fn rgba_luma(p: u32) -> f32 {
     let c = |k: u32| ((p >> (8 * k)) & 0xff) as f32 / 255.0;
-    0.299 * c(0) + 0.587 * c(1) + 0.114 * c(2)
+    let [r, g, b] = imaging::LUMA_WEIGHTS;
+    r * c(0) + g * c(1) + b * c(2)
 }
 
 /// Crop pixel → canvas pixel for a viewport (`v`, canvas pixels) rotated clockwise by `deg`
@@ -551,7 +550,7 @@ impl<'a> Localizer<'a> {
             let filtered = timed(times, "csatsf", || -> Result<Result<_, FilterError>, PipelineError> {
                 let sigma = |img: &GrayImage| -> Result<SigmaMap, PipelineError> {
                     let t = Tensor::from_f32(ctx, "texture input", &[img.h, img.w], &img.data).map_err(gpu)?;
-                    let (_, sd) = texture::local_mean_std(ctx, &t, TEXTURE_WINDOW).map_err(gpu)?;
+                    let (_, sd) = texture::local_mean_std(ctx, &t, texture::TEXTURE_WINDOW).map_err(gpu)?;
                     let v = sd.to_f32(ctx).map_err(gpu)?;
                     SigmaMap::normalised(img.w, img.h, &v).map_err(|e| PipelineError::Gpu { query: q.name.clone(), source: GpuError::Shape { op: "sigma map", message: e.to_string() } })
                 };
