@@ -137,6 +137,10 @@ pub fn run_all(ctx: &GpuContext, seed: u64) -> GpuResult<Vec<CheckResult>> {
         None => vec![f32::NAN; sn * sm],
     };
     out.push(result("cholesky::spd_solve", &g, &want, 1e-5));
+    // kde (RoMa match sampling): 4-d points off the tile size, std 0.1.
+    let kx = r.vec_f32(301 * 4, -0.3, 0.3);
+    let g = super::kde::kde(ctx, &Tensor::from_f32(ctx, "x", &[301, 4], &kx)?, 0.1)?.to_f32(ctx)?;
+    out.push(result("kde", &g, &cpu::kde::kde(&kx, 4, 0.1), 1e-5));
     Ok(out)
 }
 

@@ -12,6 +12,7 @@ use std::collections::BTreeMap;
 use crate::gpu::{GpuContext, GpuResult, Tensor};
 
 pub mod encoder;
+pub mod sampling;
 pub mod weights;
 
 /// Feature maps of a batch of images by stride (pixels of the network input per feature cell):

@@ -1,0 +1,65 @@
+//! Gaussian kernel density estimate (`shaders/kde.wgsl`), the balancing weight of RoMa's
+//! match sampling ([`crate::matching::roma::sampling`]). CPU reference in [`crate::cpu::kde`].
+//! The reference (romatch/utils/kde.py) computes it in f16; this is f32.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+
+/// Workgroup size of `kde_gauss` (points per tile).
+const WG: usize = 128;
+/// Largest point dimension the shader holds (one `vec4` per point; RoMa's matches are 4-d).
+pub const KDE_MAX_DIM: usize = 4;
+
+/// Uniform of `kde.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable, Debug)]
+pub struct KdeParams {
+    /// Number of points.
+    pub n: u32,
+    /// Point dimension (1..=4).
+    pub d: u32,
+    /// `1 / (2 std²)`, in inverse squared units of the points.
+    pub inv_two_var: f32,
+    /// Padding to 16 bytes.
+    pub _pad: u32,
+}
+
+fn check(op: &'static str, x: &Tensor, std: f32) -> GpuResult<(usize, usize)> {
+    let (n, d) = match x.shape() {
+        [n, d] if x.dtype() == DType::F32 => (*n, *d),
+        s => return Err(GpuError::Shape { op, message: format!("points must be an f32 [n, d] tensor, got {s:?} {:?}", x.dtype()) }),
+    };
+    if d == 0 || d > KDE_MAX_DIM {
+        return Err(GpuError::Shape { op, message: format!("point dimension {d} is outside 1..={KDE_MAX_DIM}") });
+    }
+    if !(std.is_finite() && std > 0.0) {
+        return Err(GpuError::Shape { op, message: format!("kernel std must be finite and > 0, got {std}") });
+    }
+    Ok((n, d))
+}
+
+/// Density of the points `x` (`[n, d]`, f32, `d ≤ 4`) at each of its points with a Gaussian
+/// kernel of standard deviation `std` (same units as the points): `[n]`,
+/// `Σ_j exp(−|x_i − x_j|² / (2 std²))` including `j = i`. Unnormalised, as the reference.
+pub fn kde(ctx: &GpuContext, x: &Tensor, std: f32) -> GpuResult<Tensor> {
+    let (n, _) = check("kde", x, std)?;
+    let out = Tensor::empty(ctx, "kde density", &[n], DType::F32)?;
+    kde_into(ctx, x, std, &out)?;
+    Ok(out)
+}
+
+/// [`kde`] into an existing `[n]` f32 tensor.
+pub fn kde_into(ctx: &GpuContext, x: &Tensor, std: f32, out: &Tensor) -> GpuResult<()> {
+    let (n, d) = check("kde", x, std)?;
+    if out.dtype() != DType::F32 || out.shape() != [n] {
+        return Err(GpuError::Shape { op: "kde", message: format!("output must be f32 [{n}], got {:?} {:?}", out.dtype(), out.shape()) });
+    }
+    if n == 0 {
+        return Ok(());
+    }
+    let p = KdeParams { n: n as u32, d: d as u32, inv_two_var: 1.0 / (2.0 * std * std), _pad: 0 };
+    let groups = groups_2d(groups_for(n, WG), ctx.limits().max_compute_workgroups_per_dimension);
+    ctx.check_groups("kde", groups)?;
+    ctx.dispatch(&Kernel::new("kde", "kde_gauss"), bytemuck::bytes_of(&p), &[x.buffer(), out.buffer()], groups)
+}
