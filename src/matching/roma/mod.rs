@@ -12,6 +12,7 @@ use std::collections::BTreeMap;
 use crate::gpu::{GpuContext, GpuResult, Tensor};
 
 pub mod encoder;
+pub mod random;
 pub mod sampling;
 pub mod weights;
 
