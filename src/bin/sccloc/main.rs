@@ -13,6 +13,7 @@ mod info;
 mod viz;
 mod simulate;
 mod register;
+mod match_cmd;
 
 /// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
 #[derive(Parser)]
@@ -43,6 +44,9 @@ enum Command {
     /// Register a moving image onto a fixed one with weight-free structural features (prints
     /// the moving->fixed homography), or score every pair of an mmim-style `--dataset`.
     Register(register::RegisterArgs),
+    /// Match one image pair: `--matcher roma` writes RoMa's warp and certainty (and `--matches N`
+    /// sampled pixel matches), `--matcher structural` the weight-free matches, to safetensors.
+    Match(match_cmd::MatchArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -56,5 +60,6 @@ fn main() -> anyhow::Result<()> {
         Command::Simulate(a) => simulate::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Register(a) => register::run(a),
+        Command::Match(a) => match_cmd::run(a),
     }
 }
