@@ -24,6 +24,9 @@ pub enum BenchWhat {
     Kernels(KernelsArgs),
     /// DINOv2 forward (ViT-S/14, ViT-L/14 at 224², 336², 518²; f32 and f16 weights), random weights.
     Vit(super::bench_vit::VitArgs),
+    /// MINIMA-RoMa: match-sampling density kernel, sample(), and one symmetric match with
+    /// random full-width weights at reduced resolution (`--coarse 224 --fine 288` by default).
+    Roma(super::bench_roma::RomaBenchArgs),
 }
 
 /// Kernel family to force (default: the one the adapter gets).
@@ -164,6 +167,7 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
     match a.what {
         BenchWhat::Kernels(k) => run_kernels(k),
         BenchWhat::Vit(v) => super::bench_vit::run(v),
+        BenchWhat::Roma(r) => super::bench_roma::run(r),
     }
 }
 

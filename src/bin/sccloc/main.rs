@@ -14,6 +14,7 @@ mod viz;
 mod simulate;
 mod register;
 mod match_cmd;
+mod bench_roma;
 
 /// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
 #[derive(Parser)]
