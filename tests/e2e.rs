@@ -7,34 +7,56 @@ mod common;
 
 use std::path::PathBuf;
 
-use scc_loc::eval::run::{evaluate, EvalOptions};
-use scc_loc::eval::summarize;
 use scc_loc::pipeline::{Localizer, LocalizerConfig};
 
 #[test]
 fn demo_scene_localizes_within_metres() {
-    let ctx = common::ctx();
+    // Through the binary users run: `sccloc eval` on the shipped scene, then its files.
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("demo/scene");
-    let loc = Localizer::new(ctx, LocalizerConfig::default(), None).unwrap();
-    ctx.alloc().reset_peak();
-    let evs = evaluate(&loc, &root, "demo", "test", &EvalOptions::default(), |i, n, r| {
-        eprintln!("[{}/{n}] {} error {:?} {:?}", i + 1, r.name, r.error_m, r.error);
-    })
-    .unwrap();
-    let records: Vec<_> = evs.iter().map(|e| e.record.clone()).collect();
-    let s = summarize(&records, ctx.alloc().peak_bytes(), &ctx.adapter_label());
-    eprintln!("{}", serde_json::to_string_pretty(&s).unwrap());
-    assert_eq!(s.n_queries, 6);
-    // Measured on this scene: Recall@5 100 %, Acc@10 100 %, median 2.8 m, no failures.
-    assert!(s.recall_at["5"] >= 99.0, "Recall@5 {}", s.recall_at["5"]);
-    assert!(s.acc_at_10 >= 80.0, "Acc@10 {}", s.acc_at_10);
-    assert!(s.median_error_m <= 5.0, "median {}", s.median_error_m);
-    assert!(s.peak_device_bytes > 0);
-    // Every record carries its candidates and stage times.
-    for r in &records {
-        assert!(!r.candidates.is_empty(), "{}: no candidates", r.name);
-        assert!(r.stage_time_s.contains_key("retrieval") && r.stage_time_s.contains_key("matching"));
+    let out = std::env::temp_dir().join(format!("sccloc_e2e_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_sccloc"))
+        .args(["eval", "--root"])
+        .arg(&root)
+        .args(["--region", "demo", "--out"])
+        .arg(&out)
+        .status()
+        .expect("run sccloc eval");
+    assert!(status.success(), "sccloc eval failed: {status}");
+    for f in ["results.csv", "results.jsonl", "summary.json", "trajectory.geojson"] {
+        assert!(out.join(f).is_file(), "missing {f}");
     }
+    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    eprintln!("{}", serde_json::to_string_pretty(&s).unwrap());
+    // Exactly the keys issue 7 lists.
+    let mut keys: Vec<&str> = s.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+    keys.sort();
+    let mut want = vec![
+        "n_queries", "failures", "recall_at", "acc_at_5", "acc_at_10", "acc_at_20", "mean_error_m", "sd_error_m", "median_error_m",
+        "time_per_query_s", "stage_time_s", "peak_device_bytes", "adapter",
+    ];
+    want.sort();
+    assert_eq!(keys, want);
+    let f = |k: &str| s[k].as_f64().unwrap();
+    assert_eq!(s["n_queries"].as_u64(), Some(6));
+    // Measured on this scene: Recall@5 100 %, Acc@10 100 %, median 2.8 m, no failures.
+    assert!(s["recall_at"]["5"].as_f64().unwrap() >= 99.0, "Recall@5 {}", s["recall_at"]["5"]);
+    assert!(f("acc_at_10") >= 80.0, "Acc@10 {}", f("acc_at_10"));
+    assert!(f("median_error_m") <= 5.0, "median {}", f("median_error_m"));
+    assert!(f("peak_device_bytes") > 0.0);
+    // Every record carries its candidates and stage times.
+    let jsonl = std::fs::read_to_string(out.join("results.jsonl")).unwrap();
+    let rows: Vec<serde_json::Value> = jsonl.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(rows.len(), 6);
+    for r in &rows {
+        assert!(!r["candidates"].as_array().unwrap().is_empty(), "{}: no candidates", r["name"]);
+        assert!(r["stage_time_s"].get("retrieval").is_some() && r["stage_time_s"].get("matching").is_some());
+    }
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 7, "header + 6 rows");
+    let geo: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("trajectory.geojson")).unwrap()).unwrap();
+    assert_eq!(geo["type"], "FeatureCollection");
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]

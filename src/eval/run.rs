@@ -15,6 +15,9 @@ use crate::imaging::load_image;
 use crate::pipeline::{Localization, Localizer, QueryInput};
 use crate::util::rng::Rng;
 
+/// Mixed into the noise seed for the height-noise draws (an arbitrary odd constant).
+const HEIGHT_NOISE_STREAM: u64 = 0x9E37_79B9_7F4A_7C15;
+
 /// Options of [`evaluate`].
 #[derive(Clone, Debug, Default)]
 pub struct EvalOptions {
@@ -26,6 +29,9 @@ pub struct EvalOptions {
     pub noise_yaw_deg: f64,
     /// Uniform pitch noise added to the telemetry, ± degrees.
     pub noise_pitch_deg: f64,
+    /// Uniform height noise, ± percent of the metadata's height above the view centre (applied
+    /// to rel_height and abs_height alike).
+    pub noise_height_percent: f64,
     /// Seed of the telemetry noise.
     pub noise_seed: u64,
     /// Keep picture data for `--viz`.
@@ -108,6 +114,13 @@ fn evaluate_one(loc: &Localizer<'_>, region: &Region, q: GeoResult<crate::geo::q
         let mut r = seeded(&m.name, opts.noise_seed);
         meta.yaw += r.uniform(-opts.noise_yaw_deg, opts.noise_yaw_deg);
         meta.pitch = (meta.pitch + r.uniform(-opts.noise_pitch_deg, opts.noise_pitch_deg)).clamp(-90.0, -1e-3);
+    }
+    if opts.noise_height_percent > 0.0 {
+        // Its own stream, so yaw/pitch draws do not change when height noise is added.
+        let mut r = seeded(&m.name, opts.noise_seed ^ HEIGHT_NOISE_STREAM);
+        let dh = meta.rel_height * r.uniform(-opts.noise_height_percent, opts.noise_height_percent) / 100.0;
+        meta.rel_height = (meta.rel_height + dh).max(1.0);
+        meta.abs_height += dh;
     }
     let prior = clamp_to_map(region, evaluation_prior(&opts.prior, &m.name, te, tn));
     let input = QueryInput { name: m.name.clone(), image, meta, prior };

@@ -16,6 +16,14 @@ use super::features::{intensity_input, structural_input, MatchInput, StructuralP
 use super::image::GrayImage;
 use super::Match;
 
+/// Global hypotheses the guided stage may start from (best first): the identity-near best and
+/// one alternative; measured on the remote-sensing scenes (docs/benchmarks.md), more attempts
+/// only cost time.
+pub const GUIDED_ATTEMPTS: usize = 2;
+/// Inliers the global-stage fallback needs: twice the 8 of the final RANSAC's minimum, so a
+/// chance fit of the coarse matches is not passed on.
+pub const FALLBACK_MIN_INLIERS: usize = 16;
+
 /// Which features feed the matcher.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Features {
@@ -54,6 +62,11 @@ pub struct RegisterParams {
     pub guided_passes: usize,
     /// Robust homography of the guided stage (the result).
     pub final_ransac: HomographyParams,
+    /// Global hypotheses (best first) the guided stage starts from before giving up.
+    pub guided_attempts: usize,
+    /// When every guided attempt fails, the best global fit's inliers are the result if their
+    /// refit keeps at least this many inliers.
+    pub fallback_min_inliers: usize,
 }
 
 impl Default for RegisterParams {
@@ -72,6 +85,8 @@ impl Default for RegisterParams {
             guided_min_zncc: 0.2,
             guided_passes: 1,
             final_ransac: HomographyParams::postfilter(),
+            guided_attempts: GUIDED_ATTEMPTS,
+            fallback_min_inliers: FALLBACK_MIN_INLIERS,
         }
     }
 }
@@ -174,43 +189,13 @@ fn warp_into_fixed(ctx: &GpuContext, moving: &Tensor, h: &Matrix3<f64>, fw: usiz
     Ok(Tensor::from_f32(ctx, "warped moving", &[fh, fw], &data[..fw * fh])?)
 }
 
-/// Registers `moving` onto `fixed` (see the module docs).
-pub fn register(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &RegisterParams) -> Result<Registration, RegisterError> {
-    let (fp, fb) = prepare(fixed, p.max_side);
-    let (mp, mb) = prepare(moving, p.max_side);
-    let ft = Tensor::from_f32(ctx, "fixed", &[fp.h, fp.w], &fp.data)?;
-    let mt = Tensor::from_f32(ctx, "moving", &[mp.h, mp.w], &mp.data)?;
-    let fi = features(ctx, &ft, p)?;
-    let matcher = DenseCorrelationMatcher { params: p.dense.clone() };
-    let (cm, cf) = ([mp.w as f64 / 2.0, mp.h as f64 / 2.0], [fp.w as f64 / 2.0, fp.h as f64 / 2.0]);
-
-    // 1. Global stage.
-    let mut best: Option<(usize, Matrix3<f64>, (f32, f32))> = None;
-    let hyps = std::iter::once((0.0f32, 1.0f32)).chain(p.hypotheses.iter().copied());
-    for (deg, s) in hyps {
-        let hh = similarity(deg, s, cm, cf);
-        let warped = warp_into_fixed(ctx, &mt, &hh, fp.w, fp.h)?;
-        let wi = features(ctx, &warped, p)?;
-        let ms = matcher.match_pair(ctx, &wi, &fi)?;
-        if let Ok(fit) = estimate_homography(&ms, &p.global_ransac) {
-            if best.as_ref().is_none_or(|b| fit.num_inliers > b.0) {
-                best = Some((fit.num_inliers, fit.homography.0 * hh, (deg, s)));
-            }
-            if fit.num_inliers >= p.accept_inliers {
-                break;
-            }
-        }
-    }
-    let (global_inliers, mut h0, hypothesis) = best.ok_or(RegisterError::Homography {
-        stage: "global",
-        matches: 0,
-        source: HomographyError::TooFewPoints { needed: 4, found: 0 },
-    })?;
-
-    // 2. Guided stage.
+/// The guided stage (see the module docs) from the moving → fixed homography `h_start`:
+/// matches in the moving image's pixels (query) and the fixed image's (map), with their fit.
+fn guided(ctx: &GpuContext, mt: &Tensor, fi: &MatchInput, mp: &GrayImage, fp: &GrayImage, h_start: Matrix3<f64>, p: &RegisterParams) -> Result<(Vec<Match>, crate::geometry::homography::HomographyFit), RegisterError> {
+    let mut h0 = h_start;
     let mut result = None;
     for _ in 0..p.guided_passes.max(1) {
-        let warped = warp_into_fixed(ctx, &mt, &h0, fp.w, fp.h)?;
+        let warped = warp_into_fixed(ctx, mt, &h0, fp.w, fp.h)?;
         let wi = features(ctx, &warped, p)?;
         let inv = h0.try_inverse().unwrap_or_else(Matrix3::identity);
         let margin = p.dense.template_px;
@@ -231,7 +216,7 @@ pub fn register(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &Reg
             }
             y += g;
         }
-        let peaks = refine(ctx, &wi, &fi, &mut seeds, p.guided_uncertainty_px, &p.dense)?;
+        let peaks = refine(ctx, &wi, fi, &mut seeds, p.guided_uncertainty_px, &p.dense)?;
         let mut ms: Vec<Match> = Vec::with_capacity(seeds.len());
         for (m, &z) in seeds.iter().zip(&peaks) {
             if z >= p.guided_min_zncc {
@@ -244,7 +229,73 @@ pub fn register(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &Reg
         h0 = fit.homography.0;
         result = Some((ms, fit));
     }
-    let (mut ms, fit) = result.expect("at least one guided pass");
+    result.ok_or(RegisterError::Homography { stage: "guided", matches: 0, source: HomographyError::TooFewPoints { needed: 4, found: 0 } })
+}
+
+/// Registers `moving` onto `fixed` (see the module docs).
+pub fn register(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &RegisterParams) -> Result<Registration, RegisterError> {
+    let (fp, fb) = prepare(fixed, p.max_side);
+    let (mp, mb) = prepare(moving, p.max_side);
+    let ft = Tensor::from_f32(ctx, "fixed", &[fp.h, fp.w], &fp.data)?;
+    let mt = Tensor::from_f32(ctx, "moving", &[mp.h, mp.w], &mp.data)?;
+    let fi = features(ctx, &ft, p)?;
+    let matcher = DenseCorrelationMatcher { params: p.dense.clone() };
+    let (cm, cf) = ([mp.w as f64 / 2.0, mp.h as f64 / 2.0], [fp.w as f64 / 2.0, fp.h as f64 / 2.0]);
+
+    // 1. Global stage: every hypothesis's robust fit, best first.
+    let mut fits: Vec<(usize, Matrix3<f64>, (f32, f32), Vec<Match>)> = Vec::new();
+    let hyps = std::iter::once((0.0f32, 1.0f32)).chain(p.hypotheses.iter().copied());
+    for (deg, s) in hyps {
+        let hh = similarity(deg, s, cm, cf);
+        let warped = warp_into_fixed(ctx, &mt, &hh, fp.w, fp.h)?;
+        let wi = features(ctx, &warped, p)?;
+        let ms = matcher.match_pair(ctx, &wi, &fi)?;
+        if let Ok(fit) = estimate_homography(&ms, &p.global_ransac) {
+            let accepted = fit.num_inliers >= p.accept_inliers;
+            // The global inliers in the moving image's own pixels (the fallback result).
+            let inv_hh = hh.try_inverse().unwrap_or_else(Matrix3::identity);
+            let inl: Vec<Match> = ms
+                .iter()
+                .zip(&fit.inliers)
+                .filter(|(_, &k)| k)
+                .filter_map(|(m, _)| apply(&inv_hh, m.query).map(|q| Match { query: q, ..*m }))
+                .collect();
+            fits.push((fit.num_inliers, fit.homography.0 * hh, (deg, s), inl));
+            if accepted {
+                break;
+            }
+        }
+    }
+    fits.sort_by(|a, b| b.0.cmp(&a.0));
+    if fits.is_empty() {
+        return Err(RegisterError::Homography { stage: "global", matches: 0, source: HomographyError::TooFewPoints { needed: 4, found: 0 } });
+    }
+
+    // 2. Guided stage from the best global hypotheses in turn: a wrong global homography can
+    // leave no template above the ZNCC floor, and the next hypothesis may be the right one.
+    let mut last_err = None;
+    let mut result = None;
+    for (global_inliers, h_start, hypothesis, _) in fits.iter().take(p.guided_attempts.max(1)) {
+        match guided(ctx, &mt, &fi, &mp, &fp, *h_start, p) {
+            Ok((ms, fit)) => {
+                result = Some((ms, fit, *global_inliers, *hypothesis));
+                break;
+            }
+            Err(e) => last_err = Some(e),
+        }
+    }
+    let (mut ms, fit, global_inliers, hypothesis) = match result {
+        Some(r) => r,
+        // Every guided attempt failed: the best global fit's own inliers, when there are enough
+        // for a homography, are still a registration (coarser: 16 px cells, refined at 4 px).
+        None => {
+            let (gi, _, hyp, inl) = &fits[0];
+            match estimate_homography(inl, &p.final_ransac) {
+                Ok(fit) if fit.num_inliers >= p.fallback_min_inliers => (inl.clone(), fit, *gi, *hyp),
+                _ => return Err(last_err.unwrap_or(RegisterError::Homography { stage: "guided", matches: 0, source: HomographyError::TooFewPoints { needed: 4, found: 0 } })),
+            }
+        }
+    };
 
     // Back to the original images' pixels.
     let sf = Matrix3::new(fb[0] as f64, 0.0, 0.0, 0.0, fb[1] as f64, 0.0, 0.0, 0.0, 1.0);

@@ -314,6 +314,9 @@ pub struct SimParams {
     pub pitch_error_deg: f64,
     /// Half-width of the uniform height error in the metadata (rel_height and abs_height), metres.
     pub height_error_m: f64,
+    /// Half-width of a further uniform height error as a share of the true height above the
+    /// view centre, percent (the issue-7 robustness setting: ±5 %); added to `height_error_m`.
+    pub height_error_percent: f64,
     /// Seed of poses and errors.
     pub seed: u64,
     /// Frame format.
@@ -340,6 +343,7 @@ impl Default for SimParams {
             yaw_error_deg: 0.0,
             pitch_error_deg: 0.0,
             height_error_m: 0.0,
+            height_error_percent: 0.0,
             seed: 1,
             format: FrameFormat::Jpg,
         }
@@ -523,7 +527,11 @@ pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutpu
         let (lat, lon) = utm_to_wgs84(centre.x, centre.y, scene.zone);
         let ye = rng.uniform(-p.yaw_error_deg, p.yaw_error_deg);
         let pe = rng.uniform(-p.pitch_error_deg, p.pitch_error_deg);
-        let he = rng.uniform(-p.height_error_m, p.height_error_m);
+        let mut he = rng.uniform(-p.height_error_m, p.height_error_m);
+        if p.height_error_percent > 0.0 {
+            // Drawn only when asked for, so datasets made without it keep their draws.
+            he += rel * rng.uniform(-p.height_error_percent, p.height_error_percent) / 100.0;
+        }
         // Metadata pitch stays a valid telemetry value: in [−90, −0.5].
         let meta_pitch = (pitch + pe).clamp(-90.0, -0.5);
         metas.push(QueryMeta {

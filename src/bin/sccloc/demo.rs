@@ -46,6 +46,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         viz: Some(a.out.join("viz")),
         noise_yaw: 0.0,
         noise_pitch: 0.0,
+        noise_height_percent: 0.0,
         noise_seed: 7,
         prior_offset: scc_loc::geo::prior::PRIOR_OFFSET_M,
         prior_seed: scc_loc::geo::prior::DEFAULT_PRIOR_SEED,

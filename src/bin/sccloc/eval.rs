@@ -40,6 +40,9 @@ pub struct EvalArgs {
     /// Uniform pitch noise added to the telemetry, ± degrees.
     #[arg(long, default_value_t = 0.0)]
     pub noise_pitch: f64,
+    /// Uniform height noise added to the telemetry, ± percent of the height above the view centre.
+    #[arg(long, default_value_t = 0.0)]
+    pub noise_height_percent: f64,
     /// Seed of the telemetry noise.
     #[arg(long, default_value_t = 7)]
     pub noise_seed: u64,
@@ -65,6 +68,7 @@ fn run_once(a: &EvalArgs, loc: &Localizer<'_>, out: &std::path::Path, adapter: &
         prior: PriorSource::Offset { max_offset_m: a.prior_offset, seed: a.prior_seed },
         noise_yaw_deg: a.noise_yaw,
         noise_pitch_deg: a.noise_pitch,
+        noise_height_percent: a.noise_height_percent,
         noise_seed: a.noise_seed,
         viz: a.viz.is_some(),
     };

@@ -64,6 +64,9 @@ pub struct SimulateArgs {
     /// Uniform height error of the metadata, ± metres.
     #[arg(long, default_value_t = 0.0)]
     pub height_error: f64,
+    /// Further uniform height error, ± percent of the true height above the view centre.
+    #[arg(long, default_value_t = 0.0)]
+    pub height_error_percent: f64,
     /// Seed of poses, errors and terrain.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -110,6 +113,7 @@ pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
         yaw_error_deg: a.yaw_error,
         pitch_error_deg: a.pitch_error,
         height_error_m: a.height_error,
+        height_error_percent: a.height_error_percent,
         seed: a.seed,
         format: if a.png { FrameFormat::Png } else { FrameFormat::Jpg },
         ..SimParams::default()
