@@ -51,6 +51,9 @@ pub struct RomaRow {
     pub median_ms: f64,
     /// Fastest run, milliseconds.
     pub min_ms: f64,
+    /// Process CPU time per run (all threads, lavapipe's workers included), milliseconds: on
+    /// a shared machine the figure least distorted by the load. Linux only.
+    pub cpu_ms: Option<f64>,
     /// Peak device bytes during the timed runs (everything live on the context: the case's
     /// inputs, outputs and temporaries).
     pub peak_bytes: u64,
@@ -60,10 +63,20 @@ fn loadavg() -> Option<String> {
     std::fs::read_to_string("/proc/loadavg").ok().map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
 }
 
-fn timed(ctx: &GpuContext, iters: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<(f64, f64, u64)> {
+/// Process user + system CPU seconds (Linux `/proc/self/stat`, 100 ticks per second).
+fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let fields: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+/// (median ms, min ms, CPU ms per run, peak device bytes) of `iters` runs after a warm-up.
+fn timed(ctx: &GpuContext, iters: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<(f64, f64, Option<f64>, u64)> {
     f()?;
     ctx.wait("warm-up")?;
     ctx.alloc().reset_peak();
+    let cpu0 = process_cpu_seconds();
     let mut ms = Vec::new();
     for _ in 0..iters.max(1) {
         let t = Instant::now();
@@ -71,8 +84,12 @@ fn timed(ctx: &GpuContext, iters: usize, mut f: impl FnMut() -> anyhow::Result<(
         ctx.wait("bench")?;
         ms.push(t.elapsed().as_secs_f64() * 1e3);
     }
+    let cpu = match (cpu0, process_cpu_seconds()) {
+        (Some(a), Some(b)) => Some((b - a) * 1e3 / ms.len() as f64),
+        _ => None,
+    };
     ms.sort_by(|a, b| a.total_cmp(b));
-    Ok((ms[ms.len() / 2], ms[0], ctx.alloc().peak_bytes()))
+    Ok((ms[ms.len() / 2], ms[0], cpu, ctx.alloc().peak_bytes()))
 }
 
 /// A smooth synthetic certainty over an `h × w` warp (identity warp), so the threshold and the
@@ -104,8 +121,8 @@ pub fn run(a: RomaBenchArgs) -> anyhow::Result<()> {
         }
         let x = Tensor::from_f32(&ctx, "points", &[n, 4], &rng.vec_f32(4 * n, -1.0, 1.0))?;
         let out = Tensor::empty(&ctx, "density", &[n], scc_loc::gpu::DType::F32)?;
-        let (median_ms, min_ms, peak_bytes) = timed(&ctx, a.iters, || Ok(kde::kde_into(&ctx, &x, KDE_STD, &out)?))?;
-        rows.push(RomaRow { case: "kde (f32, 4-d, std 0.1)".into(), shape: format!("{n}x{n}"), median_ms, min_ms, peak_bytes });
+        let (median_ms, min_ms, cpu_ms, peak_bytes) = timed(&ctx, a.iters, || Ok(kde::kde_into(&ctx, &x, KDE_STD, &out)?))?;
+        rows.push(RomaRow { case: "kde (f32, 4-d, std 0.1)".into(), shape: format!("{n}x{n}"), median_ms, min_ms, cpu_ms, peak_bytes });
     }
     // The whole sample() on a symmetric warp of the fine size ([fine, 2·fine]).
     let (h, w) = (a.fine.max(1), 2 * a.fine.max(1));
@@ -115,11 +132,11 @@ pub fn run(a: RomaBenchArgs) -> anyhow::Result<()> {
     }
     let p = SampleParams::default();
     let mut srng = Rng::new(1);
-    let (median_ms, min_ms, peak_bytes) = timed(&ctx, a.iters, || {
+    let (median_ms, min_ms, cpu_ms, peak_bytes) = timed(&ctx, a.iters, || {
         sample(&ctx, &warp, &cert, &p, &mut srng)?;
         Ok(())
     })?;
-    rows.push(RomaRow { case: format!("sample() threshold_balanced, {SCC_LOC_NUM_MATCHES} matches"), shape: format!("warp {h}x{w}"), median_ms, min_ms, peak_bytes });
+    rows.push(RomaRow { case: format!("sample() threshold_balanced, {SCC_LOC_NUM_MATCHES} matches"), shape: format!("warp {h}x{w}"), median_ms, min_ms, cpu_ms, peak_bytes });
 
     let mut missing = Vec::new();
     let stages = if a.no_match {
@@ -142,10 +159,11 @@ pub fn run(a: RomaBenchArgs) -> anyhow::Result<()> {
         );
     } else {
         println!("adapter {}; load average {} (before) {} (after)", ctx.adapter_label(), load_before.unwrap_or_default(), load_after.unwrap_or_default());
-        println!("| case | size | median ms | min ms | peak device MB |");
-        println!("|---|---|---|---|---|");
+        println!("| case | size | median ms | min ms | CPU ms | peak device MB |");
+        println!("|---|---|---|---|---|---|");
         for r in &rows {
-            println!("| {} | {} | {:.1} | {:.1} | {:.2} |", r.case, r.shape, r.median_ms, r.min_ms, r.peak_bytes as f64 / 1e6);
+            let cpu = r.cpu_ms.map(|c| format!("{c:.0}")).unwrap_or_else(|| "-".into());
+            println!("| {} | {} | {:.1} | {:.1} | {cpu} | {:.2} |", r.case, r.shape, r.median_ms, r.min_ms, r.peak_bytes as f64 / 1e6);
         }
         if !stages.is_null() {
             println!("match: {}", serde_json::to_string_pretty(&stages)?);
