@@ -190,13 +190,13 @@ fn weighted_draws_follow_the_weights() {
             second_after_3[s[1]] += 1;
         }
     }
-    for i in 0..4 {
-        let f = first[i] as f64 / trials as f64;
+    for (i, &count) in first.iter().enumerate() {
+        let f = count as f64 / trials as f64;
         // binomial sd at 40000 trials is ≤ 0.0025; 5 sd
         assert!((f - (i as f64 + 1.0) / 10.0).abs() < 0.0125, "first draw {i}: frequency {f}");
     }
-    for i in 0..3 {
-        let f = second_after_3[i] as f64 / after_3 as f64;
+    for (i, &count) in second_after_3.iter().enumerate().take(3) {
+        let f = count as f64 / after_3 as f64;
         assert!((f - (i as f64 + 1.0) / 6.0).abs() < 0.02, "second draw {i} after 3: frequency {f}");
     }
     assert_eq!(second_after_3[3], 0);
