@@ -18,3 +18,5 @@ pub mod template;
 pub mod conv;
 pub mod grid_sample;
 pub mod cholesky;
+pub mod transpose;
+pub mod roma_coarse;

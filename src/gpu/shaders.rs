@@ -23,6 +23,8 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("conv", include_str!("../../shaders/conv.wgsl")),
     ("grid_sample", include_str!("../../shaders/grid_sample.wgsl")),
     ("cholesky", include_str!("../../shaders/cholesky.wgsl")),
+    ("transpose", include_str!("../../shaders/transpose.wgsl")),
+    ("roma_coarse", include_str!("../../shaders/roma_coarse.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -54,4 +56,6 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("conv", "Params", std::mem::size_of::<super::conv::ConvParams>()),
     ("grid_sample", "Params", std::mem::size_of::<super::grid_sample::GridSampleParams>()),
     ("cholesky", "Params", std::mem::size_of::<super::cholesky::CholeskyParams>()),
+    ("transpose", "Params", std::mem::size_of::<super::transpose::TransposeParams>()),
+    ("roma_coarse", "Params", std::mem::size_of::<super::roma_coarse::RomaCoarseParams>()),
 ];
