@@ -21,3 +21,5 @@ mod correlation;
 mod roma_conv;
 mod roma_grid_sample;
 mod roma_cholesky;
+mod transpose;
+mod roma_coarse;

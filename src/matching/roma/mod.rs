@@ -11,6 +11,7 @@ use std::collections::BTreeMap;
 
 use crate::gpu::{GpuContext, GpuResult, Tensor};
 
+pub mod coarse;
 pub mod encoder;
 pub mod weights;
 
