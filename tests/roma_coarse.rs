@@ -19,18 +19,18 @@ const FIXTURE: &[u8] = include_bytes!("fixtures/roma_coarse.safetensors");
 
 /// GP posterior mean against the reference's own f32 result (which inverts K_yy + 0.1·I in
 /// f32; ours is a Cholesky solve): both carry the solve's rounding, ~cond(K_yy + σI)·2⁻²⁴ with
-/// cond ≤ (n + σ)/σ = 351 here. Measured ~2e-6.
+/// cond ≤ (n + σ)/σ = 351 here. Measured 2.6e-6.
 const GP_BOUND: f32 = 2e-5;
 /// Decoder logits (class and certainty) from the reference GP output, against a float64
 /// reference: two blocks of f32 LayerNorm, matmuls over ≤ 128 products, attention and exact
-/// GELU. Measured ~1e-6.
-const DECODER_BOUND: f32 = 1e-5;
+/// GELU. Measured 2.1e-7.
+const DECODER_BOUND: f32 = 2e-6;
 /// cls_to_flow_refine on the reference logits: one softmax over 64 classes and a 5-term mean;
-/// no argmax can flip (same logits). Measured ~1e-7.
+/// no argmax can flip (same logits). Measured 1.2e-7.
 const FLOW_BOUND: f32 = 2e-6;
 /// End to end (our GP feeding our decoder): logits differ from the reference by the GP bound
-/// carried through two blocks. Measured ~5e-6.
-const E2E_LOGIT_BOUND: f32 = 1e-4;
+/// carried through two blocks. Measured 1.2e-6 (logits), 6.6e-7 (flow).
+const E2E_LOGIT_BOUND: f32 = 2e-5;
 /// An argmax may flip only where the reference's top-2 class logits are closer than this
 /// (a few times the end-to-end logit error times the logit scale).
 const TIE_MARGIN: f32 = 1e-3;
