@@ -46,15 +46,27 @@ fn grid(ctx: &GpuContext, n: usize) -> [u32; 3] {
 /// rows): a new tensor of the leading shape.
 pub fn row_norms(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
     let s = x.shape();
+    if s.len() < 2 {
+        return Err(err(format!("row_norms: x must be f32 [.., D], got {s:?}")));
+    }
+    let out = Tensor::empty(ctx, "row_norms", &s[..s.len() - 1], DType::F32)?;
+    row_norms_into(ctx, x, &out)?;
+    Ok(out)
+}
+
+/// [`row_norms`] into an existing f32 tensor `out` with one element per row of `x`.
+pub fn row_norms_into(ctx: &GpuContext, x: &Tensor, out: &Tensor) -> GpuResult<()> {
+    let s = x.shape();
     if x.dtype() != DType::F32 || s.len() < 2 || x.numel() == 0 {
         return Err(err(format!("row_norms: x must be a non-empty f32 [.., D], got {:?} {s:?}", x.dtype())));
     }
     let d = s[s.len() - 1];
     let rows = x.numel() / d;
-    let out = Tensor::empty(ctx, "row_norms", &s[..s.len() - 1], DType::F32)?;
+    if out.dtype() != DType::F32 || out.numel() != rows {
+        return Err(err(format!("row_norms: out {:?} must be f32 with {rows} elements for x {s:?}", out.shape())));
+    }
     let p = RomaCoarseParams { rows: rows as u32, n: d as u32, ..Default::default() };
-    ctx.dispatch(&Kernel::new("roma_coarse", "row_norms"), bytemuck::bytes_of(&p), &[x.buffer(), out.buffer()], grid(ctx, rows))?;
-    Ok(out)
+    ctx.dispatch(&Kernel::new("roma_coarse", "row_norms"), bytemuck::bytes_of(&p), &[x.buffer(), out.buffer()], grid(ctx, rows))
 }
 
 /// Turns the Gram matrices `g` `[B, N, M]` (`g[b,i,j] = x_i·y_j`) in place into RoMa's cosine
@@ -83,15 +95,25 @@ pub fn cos_kernel_in_place(ctx: &GpuContext, g: &Tensor, nx: &Tensor, ny: &Tenso
 /// at `x = −1 + (2·(k mod res) + 1)/res`, `y = −1 + (2·⌊k/res⌋ + 1)/res`. Returns the flow
 /// `[B, 2, h, w]` (x, y in normalised coordinates, align_corners = false).
 pub fn cls_to_flow_tokens(ctx: &GpuContext, logits: &Tensor, res: usize, h: usize, w: usize) -> GpuResult<Tensor> {
+    let b = logits.shape().first().copied().unwrap_or(0);
+    let flow = Tensor::empty(ctx, "cls_to_flow", &[b, 2, h, w], DType::F32)?;
+    cls_to_flow_tokens_into(ctx, logits, res, &flow)?;
+    Ok(flow)
+}
+
+/// [`cls_to_flow_tokens`] into an existing f32 flow tensor `[B, 2, h, w]`.
+pub fn cls_to_flow_tokens_into(ctx: &GpuContext, logits: &Tensor, res: usize, flow: &Tensor) -> GpuResult<()> {
     let (b, n, s) = match *logits.shape() {
         [b, n, s] if logits.dtype() == DType::F32 && b * n * s > 0 => (b, n, s),
         _ => return Err(err(format!("cls_to_flow: logits must be a non-empty f32 [B, h*w, S], got {:?} {:?}", logits.dtype(), logits.shape()))),
     };
-    if n != h * w || res < 2 || s < res * res {
-        return Err(err(format!("cls_to_flow: logits {:?} do not hold {h}x{w} cells of {res}^2 classes", logits.shape())));
+    let hw = match *flow.shape() {
+        [fb, 2, h, w] if fb == b && flow.dtype() == DType::F32 => h * w,
+        _ => return Err(err(format!("cls_to_flow: flow must be f32 [{b}, 2, h, w], got {:?}", flow.shape()))),
+    };
+    if n != hw || res < 2 || s < res * res {
+        return Err(err(format!("cls_to_flow: logits {:?} do not hold {hw} cells of {res}^2 classes", logits.shape())));
     }
-    let flow = Tensor::empty(ctx, "cls_to_flow", &[b, 2, h, w], DType::F32)?;
     let p = RomaCoarseParams { rows: (b * n) as u32, n: n as u32, m: res as u32, stride: s as u32, ..Default::default() };
-    ctx.dispatch(&Kernel::new("roma_coarse", "cls_to_flow"), bytemuck::bytes_of(&p), &[logits.buffer(), flow.buffer()], grid(ctx, b * n))?;
-    Ok(flow)
+    ctx.dispatch(&Kernel::new("roma_coarse", "cls_to_flow"), bytemuck::bytes_of(&p), &[logits.buffer(), flow.buffer()], grid(ctx, b * n))
 }

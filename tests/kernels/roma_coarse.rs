@@ -21,8 +21,9 @@ fn row_norms_match_cpu() {
     let mut r = rng("row_norms");
     let (rows, d) = (301, 299);
     let x = r.vec_f32(rows * d, -1.0, 1.0);
-    let got = roma_coarse::row_norms(ctx, &Tensor::from_f32(ctx, "x", &[rows, d], &x).unwrap()).unwrap();
-    assert_eq!(got.shape(), [rows]);
+    let got = Tensor::empty(ctx, "norms", &[rows], DType::F32).unwrap();
+    got.fill_u32(ctx, POISON);
+    roma_coarse::row_norms_into(ctx, &Tensor::from_f32(ctx, "x", &[rows, d], &x).unwrap(), &got).unwrap();
     let want = cref::row_norms(&x, d);
     let scale = want.iter().fold(0f32, |m, &v| m.max(v));
     let got: Vec<f32> = got.to_f32(ctx).unwrap().iter().map(|v| v / scale).collect();
@@ -64,11 +65,11 @@ fn cls_to_flow_matches_cpu_including_edge_anchors() {
         logits[t * stride + k] = 6.0;
     }
     let tl = Tensor::from_f32(ctx, "logits", &[b, h * w, stride], &logits).unwrap();
-    let got = roma_coarse::cls_to_flow_tokens(ctx, &tl, res, h, w).unwrap();
-    assert_eq!(got.shape(), [b, 2, h, w]);
+    let got = Tensor::empty(ctx, "flow", &[b, 2, h, w], DType::F32).unwrap();
+    got.fill_u32(ctx, POISON);
+    roma_coarse::cls_to_flow_tokens_into(ctx, &tl, res, &got).unwrap();
     let (want, _) = cref::cls_to_flow(&logits, b, h * w, stride, res);
     assert_close("cls_to_flow", &got.to_f32(ctx).unwrap(), &want, FLOW_BOUND);
     let e = roma_coarse::cls_to_flow_tokens(ctx, &tl, res + 1, h, w).unwrap_err().to_string();
     assert!(e.contains("classes"), "{e}");
-    let _ = POISON;
 }
