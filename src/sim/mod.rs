@@ -323,6 +323,9 @@ pub struct SimParams {
     pub format: FrameFormat,
 }
 
+/// Mixed into the seed of the percent height error's per-query stream (an arbitrary constant).
+const HEIGHT_PERCENT_STREAM: u64 = 0xA076_1D64_78BD_642F;
+
 impl Default for SimParams {
     fn default() -> Self {
         Self {
@@ -529,8 +532,10 @@ pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutpu
         let pe = rng.uniform(-p.pitch_error_deg, p.pitch_error_deg);
         let mut he = rng.uniform(-p.height_error_m, p.height_error_m);
         if p.height_error_percent > 0.0 {
-            // Drawn only when asked for, so datasets made without it keep their draws.
-            he += rel * rng.uniform(-p.height_error_percent, p.height_error_percent) / 100.0;
+            // Its own stream per query, so the poses and the other errors stay those of the same
+            // seed without it (exact and noisy datasets then share their poses).
+            let mut hr = Rng::new(p.seed ^ HEIGHT_PERCENT_STREAM ^ (i as u64).wrapping_mul(0x100_0000_01B3));
+            he += rel * hr.uniform(-p.height_error_percent, p.height_error_percent) / 100.0;
         }
         // Metadata pitch stays a valid telemetry value: in [−90, −0.5].
         let meta_pitch = (pitch + pe).clamp(-90.0, -0.5);
