@@ -43,11 +43,15 @@ fn random_file_parses_with_shapes_metadata_and_scale() {
     let w = small();
     for f16 in [false, true] {
         let bytes = random_roma_safetensors(&w, 5, f16).unwrap();
-        assert_eq!(bytes, random_roma_safetensors(&w, 5, f16).unwrap(), "deterministic in the seed");
+        // Same seed, same tensors (the metadata map's order is the hash map's, so compare
+        // tensors, not file bytes).
+        let again = random_roma_safetensors(&w, 5, f16).unwrap();
+        let st2 = weights::parse(&again).unwrap();
         let st = weights::parse(&bytes).unwrap();
         for (name, shape) in w.tensor_shapes() {
             let (s, v) = weights::read_f32(&st, &name).unwrap();
             assert_eq!(s, shape, "{name}");
+            assert!(weights::read_f32(&st2, &name).unwrap().1 == v, "{name}: not deterministic in the seed");
             let fan_in: usize = if name.ends_with(".bias") || name.contains(".norm") { 1 } else { shape[1..].iter().product() };
             let bound = if name.contains(".norm") { 1.1 } else { 1.0 / (fan_in as f32).sqrt() + 1e-3 };
             assert!(v.iter().all(|x| x.is_finite() && x.abs() <= bound), "{name} out of ±{bound}");
@@ -58,5 +62,7 @@ fn random_file_parses_with_shapes_metadata_and_scale() {
         assert_eq!(cfg["refiners"]["16"]["channels"], 2 * 32 + 8 + 225);
         assert_eq!(cfg["dtype"], if f16 { "f16" } else { "f32" });
     }
-    assert_ne!(random_roma_safetensors(&w, 5, false).unwrap(), random_roma_safetensors(&w, 6, false).unwrap());
+    let (a, b) = (random_roma_safetensors(&w, 5, false).unwrap(), random_roma_safetensors(&w, 6, false).unwrap());
+    let name = "decoder.conv_refiner.8.block1.3.weight";
+    assert!(weights::read_f32(&weights::parse(&a).unwrap(), name).unwrap().1 != weights::read_f32(&weights::parse(&b).unwrap(), name).unwrap().1, "seed ignored");
 }

@@ -1,7 +1,7 @@
 //! The match case of `sccloc bench roma`: one symmetric MINIMA-RoMa match with random
-//! full-width weights — a random converted-layout RoMa file (widths of roma_models.py, written
-//! to a temporary file and removed after loading) and a random ViT-L/14 — on two random images,
-//! with per-stage times and peak device bytes.
+//! full-width weights — a random converted-layout RoMa file (widths of roma_models.py, built in
+//! memory) and a random ViT-L/14 — on two random images, with per-stage times and peak device
+//! bytes.
 
 use std::time::Instant;
 
@@ -9,28 +9,30 @@ use anyhow::Context;
 use scc_loc::gpu::GpuContext;
 use scc_loc::imaging::ImageF32;
 use scc_loc::matching::roma::model::{RomaConfig, RomaMatcher};
-use scc_loc::matching::roma::random::{write_random_roma_safetensors, RomaWidths};
+use scc_loc::matching::roma::random::{random_roma_safetensors, RomaWidths};
 use scc_loc::model::{DinoV2, DinoV2Config, LoadOptions, RandomWeights};
 use scc_loc::util::rng::Rng;
+
+use super::bench_roma::process_cpu_seconds;
 
 /// Side of the random input images, pixels (they are resized to the coarse and fine sizes by
 /// the matcher, as real frames are).
 pub const BENCH_IMAGE_SIDE: usize = 320;
 
-/// Runs the match once (after a warm-up match that includes the shader compiles) and returns
-/// its figures as JSON.
-pub fn bench_match(ctx: &GpuContext, coarse: usize, fine: usize, verbose: bool) -> anyhow::Result<serde_json::Value> {
+/// Runs the match once (after a warm-up match that includes the shader compiles, unless
+/// `warm_up` is false) and returns its figures as JSON.
+pub fn bench_match(ctx: &GpuContext, coarse: usize, fine: usize, warm_up: bool, verbose: bool) -> anyhow::Result<serde_json::Value> {
     let widths = RomaWidths::full();
-    let path = std::env::temp_dir().join(format!("sccloc-bench-roma-{}.safetensors", std::process::id()));
     if verbose {
-        eprintln!("writing random RoMa weights ({} parameters) to {} ...", widths.parameters(), path.display());
+        eprintln!("random RoMa weights, {} parameters ...", widths.parameters());
     }
-    write_random_roma_safetensors(&path, &widths, 0x526f_4d61, false)?;
+    let bytes = random_roma_safetensors(&widths, 0x526f_4d61, false)?;
+    // roma_outdoor: symmetric = True, attenuate_cert = True.
     let cfg = RomaConfig { coarse: [coarse, coarse], fine: (fine > 0).then_some([fine, fine]), symmetric: true, attenuate_cert: true };
     let live0 = ctx.alloc().live_bytes();
-    let roma = RomaMatcher::load(ctx, &path, cfg.clone()).with_context(|| format!("loading random RoMa weights {}", path.display()));
-    let _ = std::fs::remove_file(&path);
-    let roma = roma?;
+    let label = std::path::Path::new("<random RoMa weights>");
+    let roma = RomaMatcher::from_bytes(ctx, &bytes, label, cfg).context("loading random RoMa weights")?;
+    drop(bytes);
     let roma_bytes = ctx.alloc().live_bytes() - live0;
     let vit_cfg = DinoV2Config::vit_l14(false);
     let dino = DinoV2::load(ctx, &RandomWeights::new(&vit_cfg, 1), &LoadOptions { config: Some(vit_cfg), ..Default::default() })?;
@@ -39,25 +41,33 @@ pub fn bench_match(ctx: &GpuContext, coarse: usize, fine: usize, verbose: bool) 
     let s = BENCH_IMAGE_SIDE;
     let img = |rng: &mut Rng| ImageF32::new(s, s, 3, rng.vec_f32(3 * s * s, 0.0, 1.0));
     let (a, b) = (img(&mut rng)?, img(&mut rng)?);
-    if verbose {
-        eprintln!("warm-up match at coarse {coarse}, fine {fine} ...");
+    let mut warm_s = None;
+    if warm_up {
+        if verbose {
+            eprintln!("warm-up match at coarse {coarse}, fine {fine} ...");
+        }
+        let t = Instant::now();
+        drop(roma.match_images(ctx, &dino, &a, &b)?);
+        ctx.wait("warm-up")?;
+        warm_s = Some(t.elapsed().as_secs_f64());
+        if verbose {
+            eprintln!("  {:.1} s; timed match ...", t.elapsed().as_secs_f64());
+        }
     }
-    let t = Instant::now();
-    drop(roma.match_images(ctx, &dino, &a, &b)?);
-    ctx.wait("warm-up")?;
-    let warm_s = t.elapsed().as_secs_f64();
-    if verbose {
-        eprintln!("  {warm_s:.1} s; timed match ...");
-    }
+    let cpu0 = process_cpu_seconds();
     ctx.alloc().reset_peak();
     let t = Instant::now();
     let r = roma.match_images(ctx, &dino, &a, &b)?;
     ctx.wait("match")?;
     let wall_s = t.elapsed().as_secs_f64();
+    let cpu_s = match (cpu0, process_cpu_seconds()) {
+        (Some(x), Some(y)) => Some(y - x),
+        _ => None,
+    };
     Ok(serde_json::json!({
         "coarse": coarse, "fine": fine, "symmetric": true, "image_side": s,
         "warp_hw": [r.h, if r.symmetric { 2 * r.w } else { r.w }],
-        "wall_s": wall_s, "warm_up_wall_s": warm_s,
+        "wall_s": wall_s, "cpu_s": cpu_s, "warm_up_wall_s": warm_s, "includes_shader_compile": !warm_up,
         "stage_time_s": r.stage_time_s,
         "peak_device_bytes_reported": r.peak_device_bytes,
         "peak_device_bytes_context": ctx.alloc().peak_bytes(),

@@ -15,23 +15,18 @@ use scc_loc::util::rng::Rng;
 
 use super::match_cmd::{match_tensors, write_safetensors, MatchArgs, OutTensor};
 
-/// Side multiple of the coarse pass (DINOv2 patch 14 × the stride-16 grid's integer cells:
-/// roma_outdoor asserts `coarse_res % 14 == 0`).
-pub const COARSE_MULTIPLE: usize = 14;
-/// Side multiple of the fine pass (the VGG pyramid down to stride 8).
-pub const FINE_MULTIPLE: usize = 8;
-
-/// The matcher configuration of the command line (square sides), checked.
+/// The matcher configuration of the command line (square sides; `fine = 0`: no fine pass),
+/// checked by [`RomaConfig::validate`].
 pub fn roma_config(coarse: usize, fine: usize, symmetric: bool) -> anyhow::Result<RomaConfig> {
-    anyhow::ensure!(coarse > 0 && coarse % COARSE_MULTIPLE == 0, "--coarse {coarse} is not a positive multiple of {COARSE_MULTIPLE}");
-    anyhow::ensure!(fine % FINE_MULTIPLE == 0, "--fine {fine} is not a multiple of {FINE_MULTIPLE} (0 disables the fine pass)");
-    Ok(RomaConfig {
+    let cfg = RomaConfig {
         coarse: [coarse, coarse],
         fine: (fine > 0).then_some([fine, fine]),
         symmetric,
         // roma_models.py: attenuate_cert = True
         attenuate_cert: true,
-    })
+    };
+    cfg.validate().context("--coarse / --fine")?;
+    Ok(cfg)
 }
 
 /// DINOv2 backbone from `path`, the error naming the file.
@@ -69,7 +64,7 @@ pub fn run(a: &MatchArgs) -> anyhow::Result<()> {
     let img_b = load(&a.image_b, "B")?;
     let ctx = GpuContext::new(&scc_loc::gpu::GpuOptions { adapter_name: a.adapter.clone(), ..Default::default() }).context("opening the GPU")?;
     let dino = load_dino(&ctx, dino_path)?;
-    let roma = load_roma(&ctx, roma_path, cfg.clone())?;
+    let roma = load_roma(&ctx, roma_path, cfg)?;
     let t = std::time::Instant::now();
     let r = roma
         .match_images(&ctx, &dino, &img_a, &img_b)
