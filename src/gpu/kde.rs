@@ -21,9 +21,26 @@ pub struct KdeParams {
     pub d: u32,
     /// `1 / (2 std²)`, in inverse squared units of the points.
     pub inv_two_var: f32,
-    /// Padding to 16 bytes.
-    pub _pad: u32,
+    /// First point j summed by this pass.
+    pub j_begin: u32,
+    /// One past the last point j of this pass.
+    pub j_end: u32,
+    /// 1 on the first pass (the output is written), 0 after (added to).
+    pub first: u32,
+    /// Padding to 32 bytes.
+    pub _pad0: u32,
+    /// Padding.
+    pub _pad1: u32,
 }
+
+/// Loop iterations one invocation may run on lavapipe: Mesa 22.3's gallivm counts every loop
+/// back-edge of an invocation against 65535 and silently leaves the loops after that (as in
+/// [`super::attention`]); half of it per pass leaves room for the setup loops.
+const LOOP_BUDGET: usize = 32768;
+
+/// Points j one pass sums within [`LOOP_BUDGET`]: per tile of [`WG`] points, `WG` pair
+/// iterations, the tile loop and the ≤ 4-iteration row load.
+pub const POINTS_PER_PASS: usize = (LOOP_BUDGET / (WG + 1 + KDE_MAX_DIM)) * WG;
 
 fn check(op: &'static str, x: &Tensor, std: f32) -> GpuResult<(usize, usize)> {
     let (n, d) = match x.shape() {
@@ -51,6 +68,12 @@ pub fn kde(ctx: &GpuContext, x: &Tensor, std: f32) -> GpuResult<Tensor> {
 
 /// [`kde`] into an existing `[n]` f32 tensor.
 pub fn kde_into(ctx: &GpuContext, x: &Tensor, std: f32, out: &Tensor) -> GpuResult<()> {
+    kde_into_passes(ctx, x, std, out, POINTS_PER_PASS)
+}
+
+/// [`kde_into`] with the sum over the points split into passes of `pass_points` (rounded up
+/// to the tile size; at most [`POINTS_PER_PASS`] on lavapipe), recorded in one submit.
+pub fn kde_into_passes(ctx: &GpuContext, x: &Tensor, std: f32, out: &Tensor, pass_points: usize) -> GpuResult<()> {
     let (n, d) = check("kde", x, std)?;
     if out.dtype() != DType::F32 || out.shape() != [n] {
         return Err(GpuError::Shape { op: "kde", message: format!("output must be f32 [{n}], got {:?} {:?}", out.dtype(), out.shape()) });
@@ -58,8 +81,24 @@ pub fn kde_into(ctx: &GpuContext, x: &Tensor, std: f32, out: &Tensor) -> GpuResu
     if n == 0 {
         return Ok(());
     }
-    let p = KdeParams { n: n as u32, d: d as u32, inv_two_var: 1.0 / (2.0 * std * std), _pad: 0 };
     let groups = groups_2d(groups_for(n, WG), ctx.limits().max_compute_workgroups_per_dimension);
     ctx.check_groups("kde", groups)?;
-    ctx.dispatch(&Kernel::new("kde", "kde_gauss"), bytemuck::bytes_of(&p), &[x.buffer(), out.buffer()], groups)
+    let step = pass_points.max(1).div_ceil(WG) * WG;
+    let kernel = Kernel::new("kde", "kde_gauss");
+    let mut batch = ctx.batch();
+    for j0 in (0..n).step_by(step) {
+        let p = KdeParams {
+            n: n as u32,
+            d: d as u32,
+            inv_two_var: 1.0 / (2.0 * std * std),
+            j_begin: j0 as u32,
+            j_end: (j0 + step).min(n) as u32,
+            first: (j0 == 0) as u32,
+            _pad0: 0,
+            _pad1: 0,
+        };
+        batch.dispatch(&kernel, bytemuck::bytes_of(&p), &[x.buffer(), out.buffer()], groups)?;
+    }
+    batch.submit();
+    Ok(())
 }

@@ -30,6 +30,27 @@ fn kde_matches_cpu() {
     }
 }
 
+/// The sum split over passes (lavapipe's loop cap, see `gpu::kde::POINTS_PER_PASS`): forced
+/// small passes, one not a multiple of the tile, give the single-pass result.
+#[test]
+fn kde_in_passes_matches_cpu() {
+    let ctx = ctx();
+    let mut r = rng("kde_passes");
+    let (n, d) = (1037usize, 4usize);
+    let x = r.vec_f32(n * d, -0.4, 0.4);
+    let tx = Tensor::from_f32(ctx, "x", &[n, d], &x).unwrap();
+    let want = cpu::kde::kde(&x, d, 0.1);
+    for pass in [128usize, 300, 1037] {
+        let out = Tensor::empty(ctx, "density", &[n], DType::F32).unwrap();
+        out.fill_u32(ctx, POISON);
+        kde::kde_into_passes(ctx, &tx, 0.1, &out, pass).unwrap();
+        let got = out.to_f32(ctx).unwrap();
+        let ratio: Vec<f32> = got.iter().zip(&want).map(|(g, w)| g / w).collect();
+        assert_close(&format!("kde n={n} passes of {pass}"), &ratio, &vec![1.0; n], KDE_REL_BOUND);
+    }
+    assert!(kde::POINTS_PER_PASS >= 4 * 3000, "SCC-Loc's 12000 candidates fit one pass");
+}
+
 #[test]
 fn kde_rejects_bad_shapes() {
     let ctx = ctx();
