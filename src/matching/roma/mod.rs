@@ -11,7 +11,9 @@ use std::collections::BTreeMap;
 
 use crate::gpu::{GpuContext, GpuResult, Tensor};
 
+pub mod decoder;
 pub mod encoder;
+pub mod refiner;
 pub mod weights;
 
 /// Feature maps of a batch of images by stride (pixels of the network input per feature cell):

@@ -1,0 +1,76 @@
+//! Channel concatenation and batch slicing of NCHW f32 tensors by buffer copies (no kernel):
+//! one copy per batch item and part, all offsets multiples of 4 bytes.
+
+use super::{DType, GpuContext, GpuError, GpuResult, Tensor};
+
+fn err(op: &'static str, message: String) -> GpuError {
+    GpuError::Shape { op, message }
+}
+
+fn nchw(op: &'static str, t: &Tensor) -> GpuResult<[usize; 4]> {
+    match *t.shape() {
+        [b, c, h, w] if t.dtype() == DType::F32 && b * c * h * w > 0 => Ok([b, c, h, w]),
+        _ => Err(err(op, format!("expected a non-empty f32 [B, C, H, W], got {:?} {:?}", t.dtype(), t.shape()))),
+    }
+}
+
+/// `torch.cat(parts, dim=1)`: every part `[B, C_i, H, W]` f32 with the same B, H, W; output
+/// `[B, Σ C_i, H, W]`.
+pub fn concat_channels(ctx: &GpuContext, parts: &[&Tensor]) -> GpuResult<Tensor> {
+    const OP: &str = "concat::concat_channels";
+    let first = parts.first().ok_or_else(|| err(OP, "no parts".into()))?;
+    let [b, _, h, w] = nchw(OP, first)?;
+    let mut c = 0;
+    for p in parts {
+        let [pb, pc, ph, pw] = nchw(OP, p)?;
+        if (pb, ph, pw) != (b, h, w) {
+            return Err(err(OP, format!("part {:?} does not match the batch and size of {:?}", p.shape(), first.shape())));
+        }
+        c += pc;
+    }
+    let out = Tensor::empty(ctx, "concat", &[b, c, h, w], DType::F32)?;
+    let hw = (h * w * 4) as u64;
+    let mut batch = ctx.batch();
+    let mut off = 0u64;
+    for p in parts {
+        let pc = p.shape()[1] as u64;
+        for bi in 0..b as u64 {
+            batch.copy(p.buffer(), bi * pc * hw, out.buffer(), (bi * c as u64) * hw + off, pc * hw);
+        }
+        off += pc * hw;
+    }
+    batch.submit();
+    Ok(out)
+}
+
+/// Items `start .. start + count` of `x` `[B, ...]` as a new tensor `[count, ...]`.
+pub fn slice_batch(ctx: &GpuContext, x: &Tensor, start: usize, count: usize) -> GpuResult<Tensor> {
+    const OP: &str = "concat::slice_batch";
+    let s = x.shape();
+    if s.is_empty() || start + count > s[0] || count == 0 || x.dtype() != DType::F32 {
+        return Err(err(OP, format!("items {start}..{} of f32 {:?} {:?}", start + count, x.dtype(), s)));
+    }
+    let item = (x.numel() / s[0] * 4) as u64;
+    let mut shape = s.to_vec();
+    shape[0] = count;
+    let out = Tensor::empty(ctx, "batch slice", &shape, DType::F32)?;
+    let mut b = ctx.batch();
+    b.copy(x.buffer(), start as u64 * item, out.buffer(), 0, count as u64 * item);
+    b.submit();
+    Ok(out)
+}
+
+/// Writes `part` `[n, ...]` into items `start .. start + n` of `out` `[B, ...]` (same trailing
+/// shape, f32).
+pub fn write_batch(ctx: &GpuContext, part: &Tensor, out: &Tensor, start: usize) -> GpuResult<()> {
+    const OP: &str = "concat::write_batch";
+    let (s, o) = (part.shape(), out.shape());
+    if s.is_empty() || o.is_empty() || s[1..] != o[1..] || start + s[0] > o[0] || part.dtype() != DType::F32 || out.dtype() != DType::F32 {
+        return Err(err(OP, format!("part {:?} {:?} at item {start} of {:?} {:?}", part.dtype(), s, out.dtype(), o)));
+    }
+    let item = (part.numel() / s[0].max(1) * 4) as u64;
+    let mut b = ctx.batch();
+    b.copy(part.buffer(), 0, out.buffer(), start as u64 * item, s[0] as u64 * item);
+    b.submit();
+    Ok(())
+}

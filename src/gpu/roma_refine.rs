@@ -1,0 +1,95 @@
+//! Elementwise steps of RoMa's ConvRefiner and Decoder (`shaders/roma_refine.wgsl`, romatch
+//! matcher.py); CPU reference in [`crate::cpu::roma_refine`].
+//!
+//! - [`displacement`]: `k · (flow − cell centre)` per cell, the input of the refiner's
+//!   displacement embedding (`k = 40/32 · scale_factor`).
+//! - [`refine_update`]: `flow += stride · (Δx / (4·w1), Δy / (4·h1))`, `certainty += Δc` after
+//!   a refiner.
+//!
+//! Flows are `[B, 2, h, w]` normalised coordinates (x plane, then y; −1 and 1 are the outer
+//! edges of the map, align_corners = false), certainties `[B, 1, h, w]` logits.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::grid_sample::linspace_f32;
+use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+
+/// Workgroup size of `roma_refine.wgsl` (`WG`).
+const WG: usize = 256;
+
+/// Uniform of `roma_refine.wgsl` (see the WGSL `Params`).
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable, Debug, Default)]
+pub struct RefineParams {
+    /// Batch size.
+    pub batch: u32,
+    /// Map height, cells.
+    pub h: u32,
+    /// Map width, cells.
+    pub w: u32,
+    /// Padding.
+    pub _pad: u32,
+    /// `displacement`: the factor k; `update`: the stride.
+    pub scale_x: f32,
+    /// Same for the y component.
+    pub scale_y: f32,
+    /// `update`: divisor of Δx (`refine_init · w1`).
+    pub div_x: f32,
+    /// `update`: divisor of Δy (`refine_init · h1`).
+    pub div_y: f32,
+}
+
+fn err(op: &'static str, message: String) -> GpuError {
+    GpuError::Shape { op, message }
+}
+
+/// `(B, h, w)` of an f32 `[B, channels, h, w]` tensor.
+fn dims(op: &'static str, what: &str, t: &Tensor, channels: usize) -> GpuResult<(usize, usize, usize)> {
+    match *t.shape() {
+        [b, c, h, w] if c == channels && t.dtype() == DType::F32 && b * h * w > 0 => Ok((b, h, w)),
+        _ => Err(err(op, format!("{what} must be a non-empty f32 [B, {channels}, h, w], got {:?} {:?}", t.dtype(), t.shape()))),
+    }
+}
+
+/// Cell centres of an `n`-cell axis in normalised coordinates, `torch.linspace(−1 + 1/n, 1 −
+/// 1/n, n)` in f32 (romatch's `get_placeholder_flow`, the refiner's `im_A_coords`).
+pub fn cell_centres(n: usize) -> Vec<f32> {
+    let e = 1.0 / n as f32;
+    linspace_f32(-1.0 + e, 1.0 - e, n)
+}
+
+/// `k · (flow − cell centre)` of `flow` `[B, 2, h, w]`: x plane minus the column centres, y
+/// plane minus the row centres ([`cell_centres`]). Output `[B, 2, h, w]`.
+pub fn displacement(ctx: &GpuContext, flow: &Tensor, k: f32) -> GpuResult<Tensor> {
+    const OP: &str = "roma_refine::displacement";
+    let (b, h, w) = dims(OP, "flow", flow, 2)?;
+    let coords = Tensor::from_f32(ctx, "cell centres", &[w + h], &[cell_centres(w), cell_centres(h)].concat())?;
+    let out = Tensor::empty(ctx, "displacement", &[b, 2, h, w], DType::F32)?;
+    let p = RefineParams { batch: b as u32, h: h as u32, w: w as u32, _pad: 0, scale_x: k, scale_y: k, div_x: 1.0, div_y: 1.0 };
+    let groups = groups_2d(groups_for(b * 2 * h * w, WG), ctx.limits().max_compute_workgroups_per_dimension);
+    ctx.dispatch(&Kernel::new("roma_refine", "displacement"), bytemuck::bytes_of(&p), &[flow.buffer(), coords.buffer(), out.buffer()], groups)?;
+    Ok(out)
+}
+
+/// The decoder's update after the refiner at `stride` (pixels per cell): `flow` `[B, 2, h, w]`,
+/// `certainty` `[B, 1, h, w]`, `delta` `[B, 3, h, w]` (the refiner's Δx, Δy, Δcertainty);
+/// `div = (refine_init · w1, refine_init · h1)` with the stride-1 size `(h1, w1)`. Returns the
+/// new `(flow, certainty)`.
+pub fn refine_update(ctx: &GpuContext, flow: &Tensor, certainty: &Tensor, delta: &Tensor, stride: f32, div: (f32, f32)) -> GpuResult<(Tensor, Tensor)> {
+    const OP: &str = "roma_refine::refine_update";
+    let (b, h, w) = dims(OP, "flow", flow, 2)?;
+    if dims(OP, "certainty", certainty, 1)? != (b, h, w) || dims(OP, "delta", delta, 3)? != (b, h, w) {
+        return Err(err(OP, format!("certainty {:?} and delta {:?} must match flow {:?}", certainty.shape(), delta.shape(), flow.shape())));
+    }
+    let f = Tensor::empty(ctx, "refined flow", &[b, 2, h, w], DType::F32)?;
+    let c = Tensor::empty(ctx, "refined certainty", &[b, 1, h, w], DType::F32)?;
+    let p = RefineParams { batch: b as u32, h: h as u32, w: w as u32, _pad: 0, scale_x: stride, scale_y: stride, div_x: div.0, div_y: div.1 };
+    let groups = groups_2d(groups_for(b * h * w, WG), ctx.limits().max_compute_workgroups_per_dimension);
+    ctx.dispatch(
+        &Kernel::new("roma_refine", "update"),
+        bytemuck::bytes_of(&p),
+        &[flow.buffer(), delta.buffer(), f.buffer(), certainty.buffer(), c.buffer()],
+        groups,
+    )?;
+    Ok((f, c))
+}

@@ -1,0 +1,170 @@
+//! RoMa's decoder loop over scales (romatch matcher.py `Decoder.forward`), apart from the global
+//! matcher it calls at stride 16 ([`GlobalMatcher`]).
+//!
+//! For every scale s, coarse to fine: project both images' features with `decoder.proj.{s}`;
+//! at 16 (coarse pass only) the global matcher gives the flow and certainty; the refiner at s
+//! gives `(Δx, Δy, Δc)` and `flow += s · (Δx / (4·w1), Δy / (4·h1))` (w1 × h1 the stride-1 size,
+//! `refine_init = 4`), `certainty += Δc`; then both are resized bilinearly (align_corners =
+//! false) to the next scale's size. The coarse pass runs 16, 8, 4, 2, 1; the fine (upsample)
+//! pass runs 8, 4, 2, 1 from a given flow and certainty, resized to stride 8 first.
+
+use std::collections::BTreeMap;
+
+use safetensors::SafeTensors;
+
+use super::refiner::{ConvRefiner, Projection};
+use super::weights::WeightError;
+use super::{GlobalMatcher, Pyramid};
+use crate::gpu::resample::bilinear;
+use crate::gpu::roma_refine::refine_update;
+use crate::gpu::{GpuContext, GpuError, GpuResult, Tensor};
+
+/// Strides of the coarse pass (roma_models.py `scales=["16", "8", "4", "2", "1"]`).
+pub const COARSE_SCALES: [usize; 5] = [16, 8, 4, 2, 1];
+/// Strides of the fine (upsample) pass (matcher.py: `["8", "4", "2", "1"]` when `upsample`).
+pub const FINE_SCALES: [usize; 4] = [8, 4, 2, 1];
+/// Stride of the global matcher (TransformerDecoder `_scales = [16]`).
+pub const GLOBAL_SCALE: usize = 16;
+/// matcher.py `Decoder.refine_init`: the refiner's Δ is in units of `refine_init` cells of the
+/// stride-1 map per stride.
+pub const REFINE_INIT: f32 = 4.0;
+
+/// How the decoder loop starts.
+pub enum DecoderInit<'a> {
+    /// Coarse pass: the global matcher gives flow and certainty at stride 16 from the projected
+    /// stride-16 features; scales 16, 8, 4, 2, 1.
+    Global(&'a dyn GlobalMatcher),
+    /// Fine pass: an earlier pass's flow `[B, 2, h, w]` and certainty logits `[B, 1, h, w]` (any
+    /// size; resized to stride 8); scales 8, 4, 2, 1. The pyramids need no stride 16.
+    Upsample {
+        /// Initial flow, normalised coordinates.
+        flow: &'a Tensor,
+        /// Initial certainty logits.
+        certainty: &'a Tensor,
+    },
+}
+
+/// The decoder's result at one scale (romatch `corresps[s]["flow"]`, `["certainty"]`).
+pub struct ScaleOutput {
+    /// `[B, 2, h, w]`: for every cell of A, where it lands in B, normalised coordinates in
+    /// [−1, 1] (x first; −1 and 1 are the outer edges, align_corners = false).
+    pub flow: Tensor,
+    /// `[B, 1, h, w]` certainty logits.
+    pub certainty: Tensor,
+}
+
+/// Options of [`Decoder::forward`]. `Default`: the adapter's limits.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DecoderOptions {
+    /// Largest tensor (bytes) a refiner may build per batch chunk; the batch is split so its
+    /// concatenated input fits. `None`: the adapter's `max_storage_buffer_binding_size` (a
+    /// smaller value tests the splitting).
+    pub max_binding_bytes: Option<u64>,
+}
+
+/// The projections and refiners of RoMa's decoder, on the device.
+pub struct Decoder {
+    proj: BTreeMap<usize, Projection>,
+    refiners: BTreeMap<usize, ConvRefiner>,
+    /// Batch splitting; see [`DecoderOptions`].
+    pub options: DecoderOptions,
+}
+
+impl Decoder {
+    /// Loads `decoder.proj.{s}.0.*` and `decoder.conv_refiner.{s}.*` for s in 16, 8, 4, 2, 1
+    /// (converted by `weights-tools/convert_roma.py`, BatchNorms folded); each refiner's feature
+    /// width is its projection's output.
+    pub fn load(ctx: &GpuContext, st: &SafeTensors<'_>) -> Result<Self, WeightError> {
+        let mut proj = BTreeMap::new();
+        let mut refiners = BTreeMap::new();
+        for s in COARSE_SCALES {
+            let p = Projection::load(ctx, st, s, None)?;
+            refiners.insert(s, ConvRefiner::load(ctx, st, s, p.out_channels())?);
+            proj.insert(s, p);
+        }
+        Ok(Self { proj, refiners, options: DecoderOptions::default() })
+    }
+
+    /// The projection at `stride`.
+    pub fn projection(&self, stride: usize) -> Option<&Projection> {
+        self.proj.get(&stride)
+    }
+
+    /// The refiner at `stride`.
+    pub fn refiner(&self, stride: usize) -> Option<&ConvRefiner> {
+        self.refiners.get(&stride)
+    }
+
+    /// Runs the loop on the pyramids of images A and B (same strides, batch and sizes per
+    /// stride; stride 16 needed for [`DecoderInit::Global`] only) with the refiners'
+    /// `scale_factor` (1 for the coarse pass; RoMa's fine pass uses √(fine area / coarse area)).
+    /// Returns every scale's flow and certainty, keyed by stride.
+    pub fn forward(&self, ctx: &GpuContext, a: &Pyramid, b: &Pyramid, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
+        const OP: &str = "roma::Decoder::forward";
+        let bad = |m: String| GpuError::Shape { op: OP, message: m };
+        let scales: &[usize] = match init {
+            DecoderInit::Global(_) => &COARSE_SCALES,
+            DecoderInit::Upsample { .. } => &FINE_SCALES,
+        };
+        let mut sizes = BTreeMap::new();
+        let mut batch = None;
+        for &s in scales {
+            let (fa, fb) = match (a.at(s), b.at(s)) {
+                (Some(fa), Some(fb)) => (fa, fb),
+                _ => return Err(bad(format!("both pyramids need stride {s} (A has {:?}, B has {:?})", a.levels.keys(), b.levels.keys()))),
+            };
+            let (n, hw) = match *fa.shape() {
+                [n, _, h, w] => (n, (h, w)),
+                _ => return Err(bad(format!("A's stride-{s} features must be [B, C, H, W], got {:?}", fa.shape()))),
+            };
+            if fb.shape() != fa.shape() {
+                return Err(bad(format!("B's stride-{s} features {:?} must match A's {:?}", fb.shape(), fa.shape())));
+            }
+            if *batch.get_or_insert(n) != n {
+                return Err(bad(format!("stride {s} has batch {n}, stride {} has {batch:?}", scales[0])));
+            }
+            sizes.insert(s, hw);
+        }
+        let (h1, w1) = sizes[&1];
+        let div = (REFINE_INIT * w1 as f32, REFINE_INIT * h1 as f32);
+        let max_binding = self.options.max_binding_bytes.unwrap_or(u64::MAX).min(ctx.limits().max_storage_buffer_binding_size as u64);
+
+        let (mut flow, mut certainty) = match init {
+            DecoderInit::Global(_) => (None, None),
+            DecoderInit::Upsample { flow, certainty } => {
+                let (h8, w8) = sizes[&scales[0]];
+                (Some(bilinear(ctx, flow, h8, w8)?), Some(bilinear(ctx, certainty, h8, w8)?))
+            }
+        };
+        let mut out = BTreeMap::new();
+        for (i, &s) in scales.iter().enumerate() {
+            let proj = self.proj.get(&s).ok_or_else(|| bad(format!("no projection at stride {s}")))?;
+            let refiner = self.refiners.get(&s).ok_or_else(|| bad(format!("no refiner at stride {s}")))?;
+            let fa = proj.forward(ctx, &a.levels[&s])?;
+            let fb = proj.forward(ctx, &b.levels[&s])?;
+            if let (DecoderInit::Global(gm), GLOBAL_SCALE) = (&init, s) {
+                let (f, c) = gm.global_match(ctx, &fa, &fb)?;
+                let (n, (h, w)) = (batch.unwrap_or(0), sizes[&s]);
+                if f.shape() != [n, 2, h, w] || c.shape() != [n, 1, h, w] {
+                    return Err(bad(format!("global matcher returned flow {:?} and certainty {:?}, expected [{n}, 2, {h}, {w}] and [{n}, 1, {h}, {w}]", f.shape(), c.shape())));
+                }
+                flow = Some(f);
+                certainty = Some(c);
+            }
+            let (f, c) = match (flow.take(), certainty.take()) {
+                (Some(f), Some(c)) => (f, c),
+                _ => return Err(bad(format!("no flow at stride {s} (the coarse pass starts at stride {GLOBAL_SCALE})"))),
+            };
+            let delta = refiner.forward(ctx, &fa, &fb, &f, scale_factor, max_binding)?;
+            drop((fa, fb));
+            let (f, c) = refine_update(ctx, &f, &c, &delta, s as f32, div)?;
+            if let Some(&next) = scales.get(i + 1) {
+                let (h, w) = sizes[&next];
+                flow = Some(bilinear(ctx, &f, h, w)?);
+                certainty = Some(bilinear(ctx, &c, h, w)?);
+            }
+            out.insert(s, ScaleOutput { flow: f, certainty: c });
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,219 @@
+//! RoMa's per-scale projections and ConvRefiners (romatch matcher.py `ConvRefiner`, widths of
+//! model_zoo/roma_models.py), BatchNorms folded by `weights-tools/convert_roma.py`.
+//!
+//! A refiner at stride s takes the projected features `x` (image A) and `y` (image B) and the
+//! current flow (`[B, 2, h, w]`, normalised coordinates of B for every cell of A) and returns
+//! `[B, 3, h, w]`: the flow correction (Δx, Δy in units the decoder rescales) and the
+//! certainty correction. Its input is the channel concat, in this order, of
+//! `x`, `x_hat = grid_sample(y, flow)` (bilinear, zero padding, align_corners = false),
+//! `disp_emb(40/32 · scale_factor · (flow − cell centres))` and, at strides with one, the local
+//! correlation of `x` with `y` in a `(2r+1)²` window around the flow target. Then `block1` and
+//! the hidden blocks (each depthwise k×k conv + folded BatchNorm + ReLU, then a 1×1 conv) and
+//! a 1×1 `out_conv` to 3 channels.
+
+use safetensors::SafeTensors;
+
+use super::weights::{self, WeightError};
+use crate::gpu::concat::{concat_channels, slice_batch, write_batch};
+use crate::gpu::conv::{conv2d, depthwise_conv2d, ConvOpts};
+use crate::gpu::grid_sample::{grid_sample, local_correlation, GridLayout};
+use crate::gpu::roma_refine::displacement;
+use crate::gpu::{DType, GpuContext, GpuError, GpuResult, Tensor};
+
+/// romatch ConvRefiner: `emb_in_displacement = disp_emb(40/32 · scale_factor · displacement)`.
+pub const DISPLACEMENT_EMB_SCALE: f64 = 40.0 / 32.0;
+/// Output channels of every refiner: Δx, Δy, Δcertainty (roma_models.py `2 + 1`).
+pub const REFINER_OUT: usize = 3;
+
+/// `(weight, bias)` of `{prefix}.weight` `[cout, cin, k, k]` / `{prefix}.bias` `[cout]`, with
+/// `cin` and `k` required; `cout` read from the file unless given.
+fn load_conv(ctx: &GpuContext, st: &SafeTensors<'_>, prefix: &str, cout: Option<usize>, cin: usize, k: usize) -> Result<(Tensor, Tensor), WeightError> {
+    let wname = format!("{prefix}.weight");
+    let co = match cout {
+        Some(c) => c,
+        None => weights::read_f32(st, &wname)?.0.first().copied().unwrap_or(0),
+    };
+    let want = vec![co, cin, k, k];
+    let w = weights::upload(ctx, st, &wname, |s| (co == 0 || s != want.as_slice()).then(|| want.clone()))?;
+    let b = weights::upload(ctx, st, &format!("{prefix}.bias"), |s| (s != [co]).then(|| vec![co]))?;
+    Ok((w, b))
+}
+
+/// `decoder.proj.{s}`: 1×1 conv with its BatchNorm folded (`.0.weight` `[cout, cin, 1, 1]`,
+/// `.0.bias`), no activation.
+pub struct Projection {
+    weight: Tensor,
+    bias: Tensor,
+}
+
+impl Projection {
+    /// Loads `decoder.proj.{stride}.0.*`; `cin`, when given, is the channel count the features
+    /// at this stride have (checked against the weight).
+    pub fn load(ctx: &GpuContext, st: &SafeTensors<'_>, stride: usize, cin: Option<usize>) -> Result<Self, WeightError> {
+        let prefix = format!("decoder.proj.{stride}.0");
+        let wname = format!("{prefix}.weight");
+        let shape = weights::read_f32(st, &wname)?.0;
+        let (cout, ci) = match (shape.as_slice(), cin) {
+            (&[co, ci, 1, 1], None) => (co, ci),
+            (&[co, ci, 1, 1], Some(c)) if c == ci => (co, ci),
+            _ => {
+                let (co, ci) = (shape.first().copied().unwrap_or(0), cin.or(shape.get(1).copied()).unwrap_or(0));
+                return Err(WeightError::Shape { name: wname, expected: vec![co, ci, 1, 1], found: shape });
+            }
+        };
+        let (weight, bias) = load_conv(ctx, st, &prefix, Some(cout), ci, 1)?;
+        Ok(Self { weight, bias })
+    }
+
+    /// Input channels.
+    pub fn in_channels(&self) -> usize {
+        self.weight.shape()[1]
+    }
+
+    /// Output channels.
+    pub fn out_channels(&self) -> usize {
+        self.weight.shape()[0]
+    }
+
+    /// Projects `x` `[B, cin, H, W]` to `[B, cout, H, W]`.
+    pub fn forward(&self, ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
+        conv2d(ctx, x, &self.weight, &self.bias, &ConvOpts::default())
+    }
+}
+
+/// One refiner block: depthwise k×k conv (folded BatchNorm) + ReLU, then 1×1 conv.
+struct Block {
+    dw: (Tensor, Tensor),
+    pw: (Tensor, Tensor),
+}
+
+/// `decoder.conv_refiner.{s}`: see the module docs. Widths, kernel size, block count and the
+/// local-correlation radius are read from the file.
+pub struct ConvRefiner {
+    stride: usize,
+    features: usize,
+    emb: (Tensor, Tensor),
+    blocks: Vec<Block>,
+    out_conv: (Tensor, Tensor),
+    radius: Option<usize>,
+}
+
+impl ConvRefiner {
+    /// Loads `decoder.conv_refiner.{stride}.*` for projected features of `features` channels.
+    /// The refiner width `c` is `block1.0.weight`'s first axis (`[c, 1, k, k]`, k odd); the
+    /// displacement embedding `disp_emb` `[e, 2, 1, 1]`; then `c − 2·features − e` must be 0
+    /// (no local correlation, RoMa's strides 2 and 1) or a `(2r+1)²` window with r ≥ 1
+    /// (strides 16, 8, 4: r = 7, 3, 2), as convert_roma.py infers it. Hidden blocks are
+    /// `hidden_blocks.{j}` for j = 0, 1, … (8 in RoMa).
+    pub fn load(ctx: &GpuContext, st: &SafeTensors<'_>, stride: usize, features: usize) -> Result<Self, WeightError> {
+        let pre = format!("decoder.conv_refiner.{stride}");
+        let b1 = format!("{pre}.block1.0.weight");
+        let shape = weights::read_f32(st, &b1)?.0;
+        let (c, k) = match shape.as_slice() {
+            &[c, 1, kh, kw] if kh == kw && kh % 2 == 1 && c > 0 => (c, kh),
+            _ => {
+                let c = shape.first().copied().unwrap_or(0);
+                return Err(WeightError::Shape { name: b1, expected: vec![c, 1, 5, 5], found: shape });
+            }
+        };
+        let emb = load_conv(ctx, st, &format!("{pre}.disp_emb"), None, 2, 1)?;
+        let e = emb.0.shape()[0];
+        let rest = c as i64 - 2 * features as i64 - e as i64;
+        let radius = if rest == 0 {
+            None
+        } else {
+            let side = (rest.max(0) as f64).sqrt().round() as i64;
+            if side < 3 || side % 2 == 0 || side * side != rest {
+                // The width the features and the embedding alone would give.
+                return Err(WeightError::Shape { name: b1, expected: vec![2 * features + e, 1, k, k], found: shape });
+            }
+            Some(((side - 1) / 2) as usize)
+        };
+        let load_block = |name: &str| -> Result<Block, WeightError> {
+            Ok(Block { dw: load_conv(ctx, st, &format!("{name}.0"), Some(c), 1, k)?, pw: load_conv(ctx, st, &format!("{name}.3"), Some(c), c, 1)? })
+        };
+        let mut blocks = vec![load_block(&format!("{pre}.block1"))?];
+        let mut j = 0;
+        while st.tensor(&format!("{pre}.hidden_blocks.{j}.0.weight")).is_ok() {
+            blocks.push(load_block(&format!("{pre}.hidden_blocks.{j}"))?);
+            j += 1;
+        }
+        let out_conv = load_conv(ctx, st, &format!("{pre}.out_conv"), Some(REFINER_OUT), c, 1)?;
+        Ok(Self { stride, features, emb, blocks, out_conv, radius })
+    }
+
+    /// Stride (pixels of the network input per cell) this refiner works at.
+    pub fn stride(&self) -> usize {
+        self.stride
+    }
+
+    /// Local-correlation radius, if this refiner has one.
+    pub fn local_corr_radius(&self) -> Option<usize> {
+        self.radius
+    }
+
+    /// Width of the refiner (channels of its concatenated input and of every block).
+    pub fn channels(&self) -> usize {
+        self.blocks[0].dw.0.shape()[0]
+    }
+
+    /// Number of blocks (block1 and the hidden blocks).
+    pub fn blocks(&self) -> usize {
+        self.blocks.len()
+    }
+
+    /// Refines: `x` `[B, F, h, w]` and `y` `[B, F, hy, wy]` projected features of A and B,
+    /// `flow` `[B, 2, h, w]`; returns `[B, 3, h, w]` (Δx, Δy, Δcertainty). The batch is split
+    /// into chunks whose concatenated input `[n, channels, h, w]` fits `max_binding_bytes`
+    /// (each chunk's inputs are then copied out first); a single item that does not fit is an
+    /// allocation error naming the tensor.
+    pub fn forward(&self, ctx: &GpuContext, x: &Tensor, y: &Tensor, flow: &Tensor, scale_factor: f32, max_binding_bytes: u64) -> GpuResult<Tensor> {
+        const OP: &str = "roma::ConvRefiner::forward";
+        let bad = |m: String| GpuError::Shape { op: OP, message: m };
+        let (b, h, w) = match *x.shape() {
+            [b, f, h, w] if f == self.features => (b, h, w),
+            _ => return Err(bad(format!("x (stride {}) must be [B, {}, h, w], got {:?}", self.stride, self.features, x.shape()))),
+        };
+        if !matches!(*y.shape(), [yb, f, _, _] if yb == b && f == self.features) {
+            return Err(bad(format!("y (stride {}) must be [{b}, {}, h, w], got {:?}", self.stride, self.features, y.shape())));
+        }
+        if flow.shape() != [b, 2, h, w] {
+            return Err(bad(format!("flow (stride {}) must be [{b}, 2, {h}, {w}], got {:?}", self.stride, flow.shape())));
+        }
+        let item = (self.channels() * h * w * DType::F32.size()) as u64;
+        let chunk = ((max_binding_bytes / item.max(1)) as usize).clamp(1, b);
+        if chunk == b {
+            return self.forward_chunk(ctx, x, y, flow, scale_factor);
+        }
+        let out = Tensor::empty(ctx, "refiner out", &[b, REFINER_OUT, h, w], DType::F32)?;
+        let mut start = 0;
+        while start < b {
+            let n = chunk.min(b - start);
+            let (xs, ys, fs) = (slice_batch(ctx, x, start, n)?, slice_batch(ctx, y, start, n)?, slice_batch(ctx, flow, start, n)?);
+            write_batch(ctx, &self.forward_chunk(ctx, &xs, &ys, &fs, scale_factor)?, &out, start)?;
+            start += n;
+        }
+        Ok(out)
+    }
+
+    fn forward_chunk(&self, ctx: &GpuContext, x: &Tensor, y: &Tensor, flow: &Tensor, scale_factor: f32) -> GpuResult<Tensor> {
+        let plain = ConvOpts::default();
+        let x_hat = grid_sample(ctx, y, flow, GridLayout::Planes)?;
+        let k = (DISPLACEMENT_EMB_SCALE * scale_factor as f64) as f32;
+        let emb = conv2d(ctx, &displacement(ctx, flow, k)?, &self.emb.0, &self.emb.1, &plain)?;
+        let mut d = match self.radius {
+            Some(r) => {
+                let corr = local_correlation(ctx, x, y, flow, GridLayout::Planes, r)?;
+                concat_channels(ctx, &[x, &x_hat, &emb, &corr])?
+            }
+            None => concat_channels(ctx, &[x, &x_hat, &emb])?,
+        };
+        drop((x_hat, emb));
+        let relu = ConvOpts { relu: true };
+        for blk in &self.blocks {
+            let t = depthwise_conv2d(ctx, &d, &blk.dw.0, &blk.dw.1, &relu)?;
+            d = conv2d(ctx, &t, &blk.pw.0, &blk.pw.1, &plain)?;
+        }
+        conv2d(ctx, &d, &self.out_conv.0, &self.out_conv.1, &plain)
+    }
+}
