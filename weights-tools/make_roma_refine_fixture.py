@@ -20,7 +20,7 @@ romatch/models/model_zoo/roma_models.py `roma_model` does, with reduced widths:
                      8**2 + 1 outputs, is_classifier=True, amp=False, pos_enc=False)
   Decoder            scales ["16", "8", "4", "2", "1"], detach=True
 
-Weights are random (torch defaults, biases re-drawn), and so are the BatchNorm affine
+Weights are random (torch defaults, biases re-drawn, out_conv scaled by OUT_GAIN), and so are the BatchNorm affine
 parameters and running statistics (eval mode). The BatchNorms of proj and of the refiner blocks
 are folded with weights-tools/convert_roma.py (`fold_pairs`, the converter's formula). Two cases,
 batch 2 each:
@@ -39,6 +39,8 @@ Tensors:
   coarse.proj16.a / .b                   projected stride-16 features (the global matcher's input)
   coarse.gm.flow / coarse.gm.certainty   what the GP + decoder + cls_to_flow_refine give at 16
   {case}.flow.{s} / {case}.certainty.{s} the decoder's flow and certainty at every scale
+  {case}.delta.{s}                       the refiner's output at every scale, [2, 3, h, w]
+                                         (delta flow x, y, delta certainty)
 Metadata: scale_factor per case.
 
 Needs torch, einops, safetensors and a RoMa_minima checkout (kornia is only imported by romatch's
@@ -76,6 +78,10 @@ CLS_RES = 8
 COARSE_IMAGE = (48, 64)
 FINE_IMAGE = (32, 40)
 DINO_PATCH = 14
+# out_conv weights and bias are multiplied by this, so the random refiners' corrections are a
+# few units (|delta| ~ 0.1-0.3 with torch's default init) and move the flow by cells, as
+# trained ones do; otherwise the flow parity would hardly see the refiners.
+OUT_GAIN = 20.0
 
 
 def sizes(image, with16):
@@ -119,6 +125,9 @@ def build(seed):
                 m.bias.uniform_(-0.3, 0.3, generator=g)
                 m.running_mean.uniform_(-0.3, 0.3, generator=g)
                 m.running_var.uniform_(0.5, 2.0, generator=g)
+        for r in dec.conv_refiner.values():
+            r.out_conv.weight.mul_(OUT_GAIN)
+            r.out_conv.bias.mul_(OUT_GAIN)
     return dec.eval()
 
 
@@ -151,6 +160,16 @@ def main() -> int:
         captured["x"], captured["y"], captured["flow"] = args[0], args[1], args[2]
         captured["certainty"] = kwargs["logits"]
 
+    deltas = {}
+
+    def post_hook(stride):
+        def hook(_mod, _args, output):
+            deltas[stride] = torch.cat(output, dim=1)
+        return hook
+
+    for s in SCALES:
+        dec.conv_refiner[s].register_forward_hook(post_hook(int(s)))
+
     meta = {}
     with torch.no_grad():
         fa, fb = pyramid(COARSE_IMAGE, True), pyramid(COARSE_IMAGE, True)
@@ -164,6 +183,8 @@ def main() -> int:
         out["coarse.gm.flow"], out["coarse.gm.certainty"] = captured["flow"], captured["certainty"]
         for s, c in coarse.items():
             out[f"coarse.flow.{s}"], out[f"coarse.certainty.{s}"] = c["flow"], c["certainty"]
+            out[f"coarse.delta.{s}"] = deltas[s]
+        print("coarse |delta| max per scale:", {s: round(float(d.abs().max()), 3) for s, d in deltas.items()})
         meta["coarse.scale_factor"] = "1.0"
 
         sf = math.sqrt(FINE_IMAGE[0] * FINE_IMAGE[1] / (COARSE_IMAGE[0] * COARSE_IMAGE[1]))
@@ -175,6 +196,7 @@ def main() -> int:
                 out[f"fine.{name}.{s}"] = t
         for s, c in fine.items():
             out[f"fine.flow.{s}"], out[f"fine.certainty.{s}"] = c["flow"], c["certainty"]
+            out[f"fine.delta.{s}"] = deltas[s]
         meta["fine.scale_factor"] = repr(sf)
 
     sd = {f"decoder.{k}": v for k, v in dec.state_dict().items()}
