@@ -20,8 +20,8 @@ romatch/models/model_zoo/roma_models.py `roma_model` does, with reduced widths:
                      8**2 + 1 outputs, is_classifier=True, amp=False, pos_enc=False)
   Decoder            scales ["16", "8", "4", "2", "1"], detach=True
 
-Weights are random (torch defaults, biases re-drawn, out_conv scaled by OUT_GAIN), and so are the BatchNorm affine
-parameters and running statistics (eval mode). The BatchNorms of proj and of the refiner blocks
+Weights are random (torch defaults, biases re-drawn, out_conv scaled by OUT_GAIN), and so are
+the BatchNorm affine parameters and running statistics (eval mode). The BatchNorms of proj and of the refiner blocks
 are folded with weights-tools/convert_roma.py (`fold_pairs`, the converter's formula). Two cases,
 batch 2 each:
 
