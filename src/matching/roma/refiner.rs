@@ -15,7 +15,7 @@ use safetensors::SafeTensors;
 
 use super::weights::{self, WeightError};
 use crate::gpu::concat::{concat_channels, slice_batch, write_batch};
-use crate::gpu::conv::{conv2d, depthwise_conv2d, ConvOpts};
+use crate::gpu::conv::{conv2d, conv2d_into, depthwise_conv2d_into, ConvOpts};
 use crate::gpu::grid_sample::{grid_sample, local_correlation, GridLayout};
 use crate::gpu::roma_refine::displacement;
 use crate::gpu::{DType, GpuContext, GpuError, GpuResult, Tensor};
@@ -201,7 +201,7 @@ impl ConvRefiner {
         let x_hat = grid_sample(ctx, y, flow, GridLayout::Planes)?;
         let k = (DISPLACEMENT_EMB_SCALE * scale_factor as f64) as f32;
         let emb = conv2d(ctx, &displacement(ctx, flow, k)?, &self.emb.0, &self.emb.1, &plain)?;
-        let mut d = match self.radius {
+        let d = match self.radius {
             Some(r) => {
                 let corr = local_correlation(ctx, x, y, flow, GridLayout::Planes, r)?;
                 concat_channels(ctx, &[x, &x_hat, &emb, &corr])?
@@ -209,11 +209,15 @@ impl ConvRefiner {
             None => concat_channels(ctx, &[x, &x_hat, &emb])?,
         };
         drop((x_hat, emb));
+        // Two buffers for all blocks: depthwise d -> t, then 1x1 t -> d (queue order makes the
+        // overwrite safe), so the widest map is held twice, not three times.
         let relu = ConvOpts { relu: true };
+        let t = Tensor::empty(ctx, "refiner hidden", d.shape(), DType::F32)?;
         for blk in &self.blocks {
-            let t = depthwise_conv2d(ctx, &d, &blk.dw.0, &blk.dw.1, &relu)?;
-            d = conv2d(ctx, &t, &blk.pw.0, &blk.pw.1, &plain)?;
+            depthwise_conv2d_into(ctx, &d, &blk.dw.0, &blk.dw.1, &relu, &t)?;
+            conv2d_into(ctx, &t, &blk.pw.0, &blk.pw.1, &plain, &d)?;
         }
+        drop(t);
         conv2d(ctx, &d, &self.out_conv.0, &self.out_conv.1, &plain)
     }
 }
