@@ -8,15 +8,17 @@
 //   flow_out[b, 0] = flow[b, 0] + stride · (delta[b, 0] / (4·w1)),
 //   flow_out[b, 1] = flow[b, 1] + stride · (delta[b, 1] / (4·h1)),
 //   cert_out[b, 0] = cert[b, 0] + delta[b, 2].
+// bias_channels: out[b, c, p] += bias[c] in place (`flow` holds the bias), the per-channel bias
+//   of a 1x1 conv computed as a matrix product.
 //
-// Bindings: flow, aux (coords or delta), out (displacement or flow_out), then for update the
-// certainty in and out.
+// Bindings: out (displacement, flow_out, or the map biased in place), flow (or the bias), aux
+// (coords or delta), then for update the certainty in and out.
 
 struct Params {
     batch: u32,
     h: u32,
     w: u32,
-    _pad: u32,
+    channels: u32,  // bias_channels: channels of out
     scale_x: f32,   // displacement: k; update: stride
     scale_y: f32,   // displacement: k; update: stride
     div_x: f32,     // update: 4·w1
@@ -24,9 +26,9 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> flow: array<f32>;        // [B, 2, h, w]
-@group(0) @binding(2) var<storage, read> aux: array<f32>;
-@group(0) @binding(3) var<storage, read_write> out: array<f32>;   // [B, 2, h, w]
+@group(0) @binding(1) var<storage, read_write> out: array<f32>;   // [B, 2, h, w]
+@group(0) @binding(2) var<storage, read> flow: array<f32>;        // [B, 2, h, w]
+@group(0) @binding(3) var<storage, read> aux: array<f32>;
 @group(0) @binding(4) var<storage, read> cert: array<f32>;        // [B, 1, h, w]
 @group(0) @binding(5) var<storage, read_write> cert_out: array<f32>;
 
@@ -69,4 +71,13 @@ fn update(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
     out[f] = flow[f] + p.scale_x * (aux[d] / p.div_x);
     out[f + hw] = flow[f + hw] + p.scale_y * (aux[d + hw] / p.div_y);
     cert_out[b * hw + pix] = cert[b * hw + pix] + aux[d + 2u * hw];
+}
+
+// One invocation per element of out [B, channels, h, w].
+@compute @workgroup_size(256)
+fn bias_channels(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = flat(gid, nwg);
+    let hw = p.h * p.w;
+    if (i >= p.batch * p.channels * hw) { return; }
+    out[i] = out[i] + flow[(i / hw) % p.channels];
 }

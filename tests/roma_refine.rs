@@ -26,13 +26,14 @@ const PROJ_BOUND: f32 = 1e-6;
 /// Flow and certainty at each scale: three-block refiners (depthwise 5×5 + 1×1 over ≤ 71
 /// channels) chained over the scales, bilinear sampling / local correlation of the chained
 /// flows, f32 throughout with other summation orders than PyTorch's CPU convs, so errors may
-/// grow scale by scale. Measured on lavapipe: at most 3.8e-7 (flow) and 1.1e-6 (certainty,
-/// stride 2) over both passes; the bound leaves ~4× for other adapters' FMA contraction.
+/// grow scale by scale. Measured on lavapipe (1×1 convs through matmul_sg): at most 3.1e-7
+/// (flow) and 1.2e-6 (certainty, stride 2) over both passes; the bound leaves ~4× for other
+/// adapters' FMA contraction and the direct-conv path.
 const FLOW_BOUND: f32 = 5e-6;
 const CERTAINTY_BOUND: f32 = 5e-6;
 /// Each refiner alone on the reference's inputs (its Δ in units of 1/4 stride-1 cell per
 /// stride, |Δ| up to ~6): same chain as above without the carry-over between scales.
-/// Measured on lavapipe: at most 1.3e-6 (stride 4).
+/// Measured on lavapipe: at most 1.3e-6 (stride 4, direct convs) / 1.0e-6 (matmul_sg).
 const DELTA_BOUND: f32 = 5e-6;
 /// A wrong displacement-embedding scale must show far above the bounds (the test can fail);
 /// measured 5.9e-4 for the stride-1 flow of the fine pass.

@@ -37,3 +37,8 @@ pub fn update(flow: &[f32], cert: &[f32], delta: &[f32], b: usize, h: usize, w: 
     }
     (f, c)
 }
+
+/// `x[b, c, p] + bias[c]` for `x` `[b, c, hw]`.
+pub fn bias_channels(x: &[f32], b: usize, c: usize, hw: usize, bias: &[f32]) -> Vec<f32> {
+    (0..b * c * hw).map(|i| x[i] + bias[(i / hw) % c]).collect()
+}

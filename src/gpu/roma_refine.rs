@@ -5,6 +5,7 @@
 //!   displacement embedding (`k = 40/32 · scale_factor`).
 //! - [`refine_update`]: `flow += stride · (Δx / (4·w1), Δy / (4·h1))`, `certainty += Δc` after
 //!   a refiner.
+//! - [`bias_channels`]: `x[b, c] += bias[c]` in place (a 1×1 conv done as a matrix product).
 //!
 //! Flows are `[B, 2, h, w]` normalised coordinates (x plane, then y; −1 and 1 are the outer
 //! edges of the map, align_corners = false), certainties `[B, 1, h, w]` logits.
@@ -27,8 +28,8 @@ pub struct RefineParams {
     pub h: u32,
     /// Map width, cells.
     pub w: u32,
-    /// Padding.
-    pub _pad: u32,
+    /// `bias_channels`: channels of the biased map.
+    pub channels: u32,
     /// `displacement`: the factor k; `update`: the stride.
     pub scale_x: f32,
     /// Same for the y component.
@@ -65,9 +66,9 @@ pub fn displacement(ctx: &GpuContext, flow: &Tensor, k: f32) -> GpuResult<Tensor
     let (b, h, w) = dims(OP, "flow", flow, 2)?;
     let coords = Tensor::from_f32(ctx, "cell centres", &[w + h], &[cell_centres(w), cell_centres(h)].concat())?;
     let out = Tensor::empty(ctx, "displacement", &[b, 2, h, w], DType::F32)?;
-    let p = RefineParams { batch: b as u32, h: h as u32, w: w as u32, _pad: 0, scale_x: k, scale_y: k, div_x: 1.0, div_y: 1.0 };
+    let p = RefineParams { batch: b as u32, h: h as u32, w: w as u32, channels: 0, scale_x: k, scale_y: k, div_x: 1.0, div_y: 1.0 };
     let groups = groups_2d(groups_for(b * 2 * h * w, WG), ctx.limits().max_compute_workgroups_per_dimension);
-    ctx.dispatch(&Kernel::new("roma_refine", "displacement"), bytemuck::bytes_of(&p), &[flow.buffer(), coords.buffer(), out.buffer()], groups)?;
+    ctx.dispatch(&Kernel::new("roma_refine", "displacement"), bytemuck::bytes_of(&p), &[out.buffer(), flow.buffer(), coords.buffer()], groups)?;
     Ok(out)
 }
 
@@ -83,13 +84,29 @@ pub fn refine_update(ctx: &GpuContext, flow: &Tensor, certainty: &Tensor, delta:
     }
     let f = Tensor::empty(ctx, "refined flow", &[b, 2, h, w], DType::F32)?;
     let c = Tensor::empty(ctx, "refined certainty", &[b, 1, h, w], DType::F32)?;
-    let p = RefineParams { batch: b as u32, h: h as u32, w: w as u32, _pad: 0, scale_x: stride, scale_y: stride, div_x: div.0, div_y: div.1 };
+    let p = RefineParams { batch: b as u32, h: h as u32, w: w as u32, channels: 0, scale_x: stride, scale_y: stride, div_x: div.0, div_y: div.1 };
     let groups = groups_2d(groups_for(b * h * w, WG), ctx.limits().max_compute_workgroups_per_dimension);
     ctx.dispatch(
         &Kernel::new("roma_refine", "update"),
         bytemuck::bytes_of(&p),
-        &[flow.buffer(), delta.buffer(), f.buffer(), certainty.buffer(), c.buffer()],
+        &[f.buffer(), flow.buffer(), delta.buffer(), certainty.buffer(), c.buffer()],
         groups,
     )?;
     Ok((f, c))
+}
+
+/// Adds `bias[c]` to every element of channel `c` of `x` `[B, C, h, w]` (or `[B, C, h·w]`), in
+/// place.
+pub fn bias_channels(ctx: &GpuContext, x: &Tensor, bias: &Tensor) -> GpuResult<()> {
+    const OP: &str = "roma_refine::bias_channels";
+    let s = x.shape();
+    let ok = x.dtype() == DType::F32 && (s.len() == 3 || s.len() == 4) && s.iter().product::<usize>() > 0;
+    if !ok || bias.dtype() != DType::F32 || bias.shape() != [s[1]] {
+        return Err(err(OP, format!("x {:?} {s:?} must be a non-empty f32 [B, C, ..] and bias {:?} {:?} f32 [C]", x.dtype(), bias.dtype(), bias.shape())));
+    }
+    let (b, c) = (s[0], s[1]);
+    let hw: usize = s[2..].iter().product();
+    let p = RefineParams { batch: b as u32, h: 1, w: hw as u32, channels: c as u32, scale_x: 0.0, scale_y: 0.0, div_x: 1.0, div_y: 1.0 };
+    let groups = groups_2d(groups_for(b * c * hw, WG), ctx.limits().max_compute_workgroups_per_dimension);
+    ctx.dispatch(&Kernel::new("roma_refine", "bias_channels"), bytemuck::bytes_of(&p), &[x.buffer(), bias.buffer()], groups)
 }

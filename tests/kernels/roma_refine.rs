@@ -4,7 +4,7 @@
 
 use scc_loc::cpu::roma_refine as cref;
 use scc_loc::gpu::concat::{concat_channels, slice_batch, write_batch};
-use scc_loc::gpu::roma_refine::{cell_centres, displacement, refine_update};
+use scc_loc::gpu::roma_refine::{bias_channels, cell_centres, displacement, refine_update};
 use scc_loc::gpu::{DType, Tensor};
 
 use crate::common::{assert_close, ctx, rng, POISON};
@@ -78,4 +78,18 @@ fn concat_and_batch_slices_are_exact() {
     assert_eq!(out.to_f32(ctx).unwrap(), want);
     assert!(slice_batch(ctx, &got, 2, 2).is_err());
     assert!(write_batch(ctx, &s, &out, 2).is_err());
+}
+
+#[test]
+fn bias_channels_matches_cpu() {
+    let ctx = ctx();
+    let mut r = rng("roma_refine_bias");
+    let (b, c, h, w) = (2usize, 5usize, 3usize, 7usize);
+    let x = r.vec_f32(b * c * h * w, -1.0, 1.0);
+    let bias = r.vec_f32(c, -1.0, 1.0);
+    let t = Tensor::from_f32(ctx, "x", &[b, c, h, w], &x).unwrap();
+    bias_channels(ctx, &t, &Tensor::from_f32(ctx, "bias", &[c], &bias).unwrap()).unwrap();
+    // One f32 addition each: exact against the same addition on the CPU.
+    assert_eq!(t.to_f32(ctx).unwrap(), cref::bias_channels(&x, b, c, h * w, &bias));
+    assert!(bias_channels(ctx, &t, &Tensor::from_f32(ctx, "bias", &[c + 1], &vec![0.0; c + 1]).unwrap()).is_err());
 }

@@ -15,15 +15,61 @@ use safetensors::SafeTensors;
 
 use super::weights::{self, WeightError};
 use crate::gpu::concat::{concat_channels, slice_batch, write_batch};
-use crate::gpu::conv::{conv2d, conv2d_into, depthwise_conv2d_into, ConvOpts};
+use crate::gpu::conv::{conv2d_into, depthwise_conv2d_into, ConvOpts};
 use crate::gpu::grid_sample::{grid_sample, local_correlation, GridLayout};
-use crate::gpu::roma_refine::displacement;
-use crate::gpu::{DType, GpuContext, GpuError, GpuResult, Tensor};
+use crate::gpu::matmul::{matmul_into, MatmulOpts};
+use crate::gpu::roma_refine::{bias_channels, displacement};
+use crate::gpu::{DType, GpuContext, GpuError, GpuResult, KernelVariant, Tensor};
 
 /// romatch ConvRefiner: `emb_in_displacement = disp_emb(40/32 · scale_factor · displacement)`.
 pub const DISPLACEMENT_EMB_SCALE: f64 = 40.0 / 32.0;
 /// Output channels of every refiner: Δx, Δy, Δcertainty (roma_models.py `2 + 1`).
 pub const REFINER_OUT: usize = 3;
+
+/// Columns the CPU-adapter matmul (`matmul_sg`) pads its `b` operand to; that operand must fit
+/// one texture (`max_texture_dimension_2d` rows), see [`pointwise_into`].
+const MATMUL_SG_COLS: usize = 32;
+
+/// 1×1 conv `out[b] = W · x[b] + bias` of `x` `[B, cin, H, W]` with `conv` = (`[cout, cin, 1,
+/// 1]`, `[cout]`) into `out` `[B, cout, H, W]`. As a batched [`matmul_into`] (W replicated per
+/// item, then [`bias_channels`]) where the matmul kernel takes `H·W` columns (always on GPUs;
+/// on CPU adapters while they fit one texture), which is ~15× faster on lavapipe than the
+/// direct conv kernel for RoMa's wide refiners; else the direct [`conv2d_into`].
+fn pointwise_into(ctx: &GpuContext, x: &Tensor, conv: &(Tensor, Tensor), out: &Tensor) -> GpuResult<()> {
+    let (b, cin, h, w) = match *x.shape() {
+        [b, c, h, w] => (b, c, h, w),
+        _ => return conv2d_into(ctx, x, &conv.0, &conv.1, &ConvOpts::default(), out),
+    };
+    let cout = conv.0.shape()[0];
+    let fits = ctx.variant() != KernelVariant::Cpu || (h * w).div_ceil(MATMUL_SG_COLS) * MATMUL_SG_COLS <= ctx.limits().max_texture_dimension_2d as usize;
+    if !fits || conv.0.shape() != [cout, cin, 1, 1] || out.shape() != [b, cout, h, w] {
+        return conv2d_into(ctx, x, &conv.0, &conv.1, &ConvOpts::default(), out);
+    }
+    let a = if b == 1 {
+        conv.0.reshape(&[1, cout, cin])?
+    } else {
+        let a = Tensor::empty(ctx, "1x1 weight per item", &[b, cout, cin], DType::F32)?;
+        let bytes = (cout * cin * DType::F32.size()) as u64;
+        let mut batch = ctx.batch();
+        for i in 0..b as u64 {
+            batch.copy(conv.0.buffer(), 0, a.buffer(), i * bytes, bytes);
+        }
+        batch.submit();
+        a
+    };
+    let o = out.reshape(&[b, cout, h * w])?;
+    matmul_into(ctx, &a, &x.reshape(&[b, cin, h * w])?, None, &MatmulOpts::default(), &o)?;
+    bias_channels(ctx, &o, &conv.1)
+}
+
+/// [`pointwise_into`] into a new tensor.
+fn pointwise(ctx: &GpuContext, x: &Tensor, conv: &(Tensor, Tensor)) -> GpuResult<Tensor> {
+    let s = x.shape();
+    let shape = [s.first().copied().unwrap_or(0), conv.0.shape()[0], s.get(2).copied().unwrap_or(0), s.get(3).copied().unwrap_or(0)];
+    let out = Tensor::empty(ctx, "1x1 conv out", &shape, DType::F32)?;
+    pointwise_into(ctx, x, conv, &out)?;
+    Ok(out)
+}
 
 /// `(weight, bias)` of `{prefix}.weight` `[cout, cin, k, k]` / `{prefix}.bias` `[cout]`, with
 /// `cin` and `k` required; `cout` read from the file unless given.
@@ -42,8 +88,7 @@ fn load_conv(ctx: &GpuContext, st: &SafeTensors<'_>, prefix: &str, cout: Option<
 /// `decoder.proj.{s}`: 1×1 conv with its BatchNorm folded (`.0.weight` `[cout, cin, 1, 1]`,
 /// `.0.bias`), no activation.
 pub struct Projection {
-    weight: Tensor,
-    bias: Tensor,
+    conv: (Tensor, Tensor),
 }
 
 impl Projection {
@@ -61,23 +106,25 @@ impl Projection {
                 return Err(WeightError::Shape { name: wname, expected: vec![co, ci, 1, 1], found: shape });
             }
         };
-        let (weight, bias) = load_conv(ctx, st, &prefix, Some(cout), ci, 1)?;
-        Ok(Self { weight, bias })
+        Ok(Self { conv: load_conv(ctx, st, &prefix, Some(cout), ci, 1)? })
     }
 
     /// Input channels.
     pub fn in_channels(&self) -> usize {
-        self.weight.shape()[1]
+        self.conv.0.shape()[1]
     }
 
     /// Output channels.
     pub fn out_channels(&self) -> usize {
-        self.weight.shape()[0]
+        self.conv.0.shape()[0]
     }
 
     /// Projects `x` `[B, cin, H, W]` to `[B, cout, H, W]`.
     pub fn forward(&self, ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
-        conv2d(ctx, x, &self.weight, &self.bias, &ConvOpts::default())
+        match *x.shape() {
+            [_, c, _, _] if c == self.in_channels() => pointwise(ctx, x, &self.conv),
+            _ => Err(GpuError::Shape { op: "roma::Projection::forward", message: format!("x must be [B, {}, H, W], got {:?}", self.in_channels(), x.shape()) }),
+        }
     }
 }
 
@@ -197,10 +244,9 @@ impl ConvRefiner {
     }
 
     fn forward_chunk(&self, ctx: &GpuContext, x: &Tensor, y: &Tensor, flow: &Tensor, scale_factor: f32) -> GpuResult<Tensor> {
-        let plain = ConvOpts::default();
         let x_hat = grid_sample(ctx, y, flow, GridLayout::Planes)?;
         let k = (DISPLACEMENT_EMB_SCALE * scale_factor as f64) as f32;
-        let emb = conv2d(ctx, &displacement(ctx, flow, k)?, &self.emb.0, &self.emb.1, &plain)?;
+        let emb = pointwise(ctx, &displacement(ctx, flow, k)?, &self.emb)?;
         let d = match self.radius {
             Some(r) => {
                 let corr = local_correlation(ctx, x, y, flow, GridLayout::Planes, r)?;
@@ -215,9 +261,9 @@ impl ConvRefiner {
         let t = Tensor::empty(ctx, "refiner hidden", d.shape(), DType::F32)?;
         for blk in &self.blocks {
             depthwise_conv2d_into(ctx, &d, &blk.dw.0, &blk.dw.1, &relu, &t)?;
-            conv2d_into(ctx, &t, &blk.pw.0, &blk.pw.1, &plain, &d)?;
+            pointwise_into(ctx, &t, &blk.pw, &d)?;
         }
         drop(t);
-        conv2d(ctx, &d, &self.out_conv.0, &self.out_conv.1, &plain)
+        pointwise(ctx, &d, &self.out_conv)
     }
 }
