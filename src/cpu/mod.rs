@@ -19,3 +19,5 @@ pub mod conv;
 pub mod grid_sample;
 pub mod cholesky;
 pub mod roma_refine;
+pub mod transpose;
+pub mod roma_coarse;

@@ -27,6 +27,8 @@ pub mod grid_sample;
 pub mod cholesky;
 pub mod roma_refine;
 pub mod concat;
+pub mod transpose;
+pub mod roma_coarse;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

@@ -22,3 +22,5 @@ mod roma_conv;
 mod roma_grid_sample;
 mod roma_cholesky;
 mod roma_refine;
+mod transpose;
+mod roma_coarse;

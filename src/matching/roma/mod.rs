@@ -12,6 +12,7 @@ use std::collections::BTreeMap;
 use crate::gpu::{GpuContext, GpuResult, Tensor};
 
 pub mod decoder;
+pub mod coarse;
 pub mod encoder;
 pub mod refiner;
 pub mod weights;
