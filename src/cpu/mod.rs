@@ -18,6 +18,7 @@ pub mod template;
 pub mod conv;
 pub mod grid_sample;
 pub mod cholesky;
+pub mod roma_refine;
 pub mod transpose;
 pub mod roma_coarse;
 pub mod kde;

@@ -25,6 +25,8 @@ pub mod template;
 pub mod conv;
 pub mod grid_sample;
 pub mod cholesky;
+pub mod roma_refine;
+pub mod concat;
 pub mod transpose;
 pub mod roma_coarse;
 pub mod kde;

@@ -21,6 +21,7 @@ mod correlation;
 mod roma_conv;
 mod roma_grid_sample;
 mod roma_cholesky;
+mod roma_refine;
 mod transpose;
 mod roma_coarse;
 mod roma_kde;

@@ -11,9 +11,11 @@ use std::collections::BTreeMap;
 
 use crate::gpu::{GpuContext, GpuResult, Tensor};
 
+pub mod decoder;
 pub mod coarse;
 pub mod encoder;
 pub mod random;
+pub mod refiner;
 pub mod sampling;
 pub mod weights;
 
