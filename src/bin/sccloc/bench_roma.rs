@@ -29,6 +29,9 @@ pub struct RomaBenchArgs {
     /// Timed runs of the density and sampling cases (after one warm-up).
     #[arg(long, default_value_t = 3)]
     pub iters: usize,
+    /// Time the first match (shader compiles included) instead of a second one.
+    #[arg(long)]
+    pub no_warm_up: bool,
     /// Skip the full match (density and sampling only).
     #[arg(long)]
     pub no_match: bool,
@@ -145,6 +148,7 @@ pub fn run(a: RomaBenchArgs) -> anyhow::Result<()> {
     } else {
         // The MINIMA-RoMa matcher (matching::roma::model) is not on this branch yet; the match
         // case lives in bench_roma_match.rs and joins the module tree when it lands.
+        let _ = a.no_warm_up;
         missing.push("symmetric match with random full-width weights: the RoMa matcher is not in this build yet".to_string());
         serde_json::Value::Null
     };

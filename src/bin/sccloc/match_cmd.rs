@@ -53,6 +53,10 @@ pub struct MatchArgs {
     /// DINOv2 ViT-L/14 weights (safetensors, official names).
     #[arg(long, required_if_eq("matcher", "roma"))]
     pub dino_weights: Option<PathBuf>,
+    /// Attention heads of the DINOv2 backbone (not recoverable from the tensor shapes; default
+    /// width / 64, as every published model).
+    #[arg(long)]
+    pub dino_heads: Option<usize>,
     /// Image A (the query / UAV frame).
     #[arg(long)]
     pub image_a: PathBuf,

@@ -29,10 +29,10 @@ pub fn roma_config(coarse: usize, fine: usize, symmetric: bool) -> anyhow::Resul
     Ok(cfg)
 }
 
-/// DINOv2 backbone from `path`, the error naming the file.
-pub fn load_dino(ctx: &GpuContext, path: &Path) -> anyhow::Result<DinoV2> {
+/// DINOv2 backbone from `path` (`num_heads`: None = width / 64), the error naming the file.
+pub fn load_dino(ctx: &GpuContext, path: &Path, num_heads: Option<usize>) -> anyhow::Result<DinoV2> {
     let f = SafetensorsFile::open(path).with_context(|| format!("opening DINOv2 weights {}", path.display()))?;
-    DinoV2::load(ctx, &f, &LoadOptions::default()).with_context(|| format!("loading DINOv2 ViT-L/14 from {}", path.display()))
+    DinoV2::load(ctx, &f, &LoadOptions { num_heads, ..Default::default() }).with_context(|| format!("loading DINOv2 from {}", path.display()))
 }
 
 /// RoMa matcher from `path`, the error naming the file.
@@ -63,8 +63,8 @@ pub fn run(a: &MatchArgs) -> anyhow::Result<()> {
     let img_a = load(&a.image_a, "A")?;
     let img_b = load(&a.image_b, "B")?;
     let ctx = GpuContext::new(&scc_loc::gpu::GpuOptions { adapter_name: a.adapter.clone(), ..Default::default() }).context("opening the GPU")?;
-    let dino = load_dino(&ctx, dino_path)?;
     let roma = load_roma(&ctx, roma_path, cfg)?;
+    let dino = load_dino(&ctx, dino_path, a.dino_heads)?;
     let t = std::time::Instant::now();
     let r = roma
         .match_images(&ctx, &dino, &img_a, &img_b)
