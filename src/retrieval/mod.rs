@@ -4,3 +4,4 @@
 pub mod sgva;
 pub mod structural;
 pub mod synthetic;
+pub mod database;
