@@ -12,6 +12,8 @@
 //! *crop* is the canvas window it matches in, rotated by the candidate's heading offset.
 
 use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use thiserror::Error;
@@ -33,6 +35,7 @@ use crate::matching::Match;
 use crate::model::{DinoV2, ForwardOptions, ModelError};
 use crate::pose::dsm::lift_matches;
 use crate::pose::{estimate_pose, PoseParams};
+use crate::retrieval::database::{BackboneId, DatabaseFingerprint, TileDatabase, DEFAULT_SIDE_TOLERANCE};
 use crate::retrieval::sgva::{self, SgvaParams, Viewport};
 use crate::retrieval::structural::{self as wfree, StructuralRetrievalParams};
 use crate::select::{select, Candidate, CdRapsParams};
@@ -112,11 +115,25 @@ pub struct RetrievalConfig {
     pub structural: StructuralRetrievalParams,
     /// DINOv2 input side, pixels (multiple of 14).
     pub dinov2_size: usize,
+    /// Tile database of `sccloc build-db` (DINOv2 backend only): when its fingerprint matches
+    /// the inputs, its map-fixed tiles shortlist the top-N instead of describing every tile of
+    /// the rotated search area live (see [`crate::retrieval::database`]).
+    pub database: Option<PathBuf>,
+    /// Largest relative difference between the tile side a query needs and the database's
+    /// nearest side for the database to be used (otherwise: live retrieval).
+    pub database_side_tolerance: f64,
 }
 
 impl Default for RetrievalConfig {
     fn default() -> Self {
-        Self { backend: RetrievalBackend::Structural, top_n: TOP_N, structural: StructuralRetrievalParams::default(), dinov2_size: DINOV2_RETRIEVAL_SIZE }
+        Self {
+            backend: RetrievalBackend::Structural,
+            top_n: TOP_N,
+            structural: StructuralRetrievalParams::default(),
+            dinov2_size: DINOV2_RETRIEVAL_SIZE,
+            database: None,
+            database_side_tolerance: DEFAULT_SIDE_TOLERANCE,
+        }
     }
 }
 
@@ -298,6 +315,27 @@ pub struct CandidateReport {
     pub failure: Option<String>,
 }
 
+/// Whether and how the tile database served retrieval for one query.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DatabaseUse {
+    /// The database file configured.
+    pub path: String,
+    /// Whether its tiles made the shortlist (false: live retrieval, `note` says why).
+    pub used: bool,
+    /// Why it was not used (stale, missing, side out of tolerance, …).
+    pub note: Option<String>,
+    /// Heading bin ranked, degrees clockwise from north.
+    pub heading_bin_deg: Option<f64>,
+    /// Yaw prior minus that bin, degrees.
+    pub heading_error_deg: Option<f64>,
+    /// Database tile side ranked, metres.
+    pub side_m: Option<f64>,
+    /// Tile side the live tiling would use, metres.
+    pub live_side_m: Option<f64>,
+    /// Entries ranked (inside the search area).
+    pub ranked: usize,
+}
+
 /// What one localization produced (also on failure, through [`Localization::error`]).
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct Localization {
@@ -321,6 +359,8 @@ pub struct Localization {
     pub time_s: f64,
     /// Failure, if no position came out.
     pub error: Option<String>,
+    /// The tile database's part (`None` when none is configured).
+    pub database: Option<DatabaseUse>,
     /// Data for pictures (`--viz`), filled when asked.
     #[serde(skip)]
     pub viz: Option<VizData>,
@@ -386,7 +426,12 @@ pub struct Localizer<'a> {
     /// Configuration.
     pub config: LocalizerConfig,
     backbone: Option<DinoV2>,
+    backbone_id: Option<BackboneId>,
+    /// The tile database loaded for one (database file, ortho file) pair, or why it is unusable.
+    database: Mutex<Option<DbSlot>>,
 }
+
+type DbSlot = ((PathBuf, PathBuf), Result<Arc<TileDatabase>, String>);
 
 impl<'a> Localizer<'a> {
     /// A localizer; `backbone` is required for [`RetrievalBackend::Dinov2`].
@@ -394,7 +439,36 @@ impl<'a> Localizer<'a> {
         if config.retrieval.backend == RetrievalBackend::Dinov2 && backbone.is_none() {
             return Err(PipelineError::NoBackbone);
         }
-        Ok(Self { ctx, config, backbone })
+        Ok(Self { ctx, config, backbone, backbone_id: None, database: Mutex::new(None) })
+    }
+
+    /// Declares the backbone's identity (weights fingerprint and storage), which a tile database
+    /// must match to be used. Without it a configured database is never used (live retrieval,
+    /// with a note), since its descriptors could come from other weights.
+    pub fn with_backbone_id(mut self, id: BackboneId) -> Self {
+        self.backbone_id = Some(id);
+        self
+    }
+
+    /// The configured tile database for `region`, loaded and checked once per (file, ortho).
+    fn database_for(&self, region: &Region) -> Option<(PathBuf, Result<Arc<TileDatabase>, String>)> {
+        let path = self.config.retrieval.database.clone()?;
+        let key = (path.clone(), region.ref_path.clone());
+        let mut slot = self.database.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((k, r)) = slot.as_ref() {
+            if *k == key {
+                return Some((path, r.clone()));
+            }
+        }
+        let r = (|| -> Result<Arc<TileDatabase>, String> {
+            let id = self.backbone_id.as_ref().ok_or("the backbone's weights fingerprint is unknown (Localizer::with_backbone_id), so the database cannot be checked")?;
+            let db = TileDatabase::load(&path).map_err(|e| e.to_string())?;
+            let now = DatabaseFingerprint::current(region, id, self.config.retrieval.dinov2_size, &self.config.tiles.params()).map_err(|e| e.to_string())?;
+            db.check(&now).map_err(|e| e.to_string())?;
+            Ok(Arc::new(db))
+        })();
+        *slot = Some((key, r.clone()));
+        Some((path, r))
     }
 
     /// Localizes one query against `region`. Never panics on bad input: every failure is a
@@ -413,6 +487,7 @@ impl<'a> Localizer<'a> {
             stage_time_s: BTreeMap::new(),
             time_s: 0.0,
             error: None,
+            database: None,
             viz: None,
         };
         if let Err(e) = self.run(region, q, want_viz, &mut out) {
@@ -460,6 +535,13 @@ impl<'a> Localizer<'a> {
         let retrieved: Vec<Retrieved> = timed(times, "retrieval", || -> Result<_, PipelineError> {
             match cfg.retrieval.backend {
                 RetrievalBackend::Structural => {
+                    if let Some(path) = &cfg.retrieval.database {
+                        out.database = Some(DatabaseUse {
+                            path: path.display().to_string(),
+                            note: Some("the structural backend has no tile database (it describes the whole rotated canvas per query)".into()),
+                            ..Default::default()
+                        });
+                    }
                     let p = &cfg.retrieval.structural;
                     let (cg, cv) = wfree::upload_standardised(ctx, "canvas", cw, ch, &canvas_grey, Some(&canvas_valid)).map_err(gpu)?;
                     let desc = wfree::describe_canvas(ctx, &cg, &cv, p).map_err(gpu)?;
@@ -477,7 +559,24 @@ impl<'a> Localizer<'a> {
                         })
                         .collect())
                 }
-                RetrievalBackend::Dinov2 => self.retrieve_dinov2(q, &prep),
+                RetrievalBackend::Dinov2 => {
+                    let (qgem, qcls) = self.query_descriptors(q)?;
+                    if let Some((path, db)) = self.database_for(region) {
+                        let mut u = DatabaseUse { path: path.display().to_string(), ..Default::default() };
+                        let r = match db {
+                            Ok(db) => self.retrieve_database(region, q, &prep, &db, &qgem, &qcls, &mut u)?,
+                            Err(e) => {
+                                u.note = Some(e);
+                                None
+                            }
+                        };
+                        out.database = Some(u);
+                        if let Some(r) = r {
+                            return Ok(r);
+                        }
+                    }
+                    self.retrieve_dinov2(q, &prep, &qgem, &qcls)
+                }
             }
         })?;
         if retrieved.is_empty() {
@@ -634,37 +733,43 @@ impl<'a> Localizer<'a> {
         self.backbone
     }
 
-    /// DINOv2 retrieval: tiles of the canvas, GeM descriptors, cosine top-N, SGVA heatmaps from
-    /// the query's class token against each tile's patch tokens.
-    fn retrieve_dinov2(&self, q: &QueryInput, prep: &search::PreparedSearch) -> Result<Vec<Retrieved>, PipelineError> {
+    /// The query's unit GeM descriptor (host) and L2-normalised class token (device): the
+    /// authors' centre square crop at the retrieval input size.
+    fn query_descriptors(&self, q: &QueryInput) -> Result<(Vec<f32>, Tensor), PipelineError> {
         let ctx = self.ctx;
-        let name = q.name.clone();
-        let gpu = |source: GpuError| PipelineError::Gpu { query: name.clone(), source };
+        let gpu = |source: GpuError| PipelineError::Gpu { query: q.name.clone(), source };
+        let model_err = |source: ModelError| PipelineError::Model { query: q.name.clone(), source };
+        let img_err = |source: ImagingError| PipelineError::Imaging { query: q.name.clone(), source };
+        let model = self.backbone.as_ref().ok_or(PipelineError::NoBackbone)?;
+        let size = self.config.retrieval.dinov2_size;
+        let qimg = q.image.center_square_crop();
+        let qt = imaging::prepare_query(ctx, &qimg, size, size).map_err(img_err)?;
+        let qo = model.forward(ctx, &qt, &ForwardOptions::default()).map_err(model_err)?;
+        let qd = model.descriptors(ctx, &qo).map_err(model_err)?;
+        Ok((qd.gem.to_f32(ctx).map_err(gpu)?, qd.cls_l2))
+    }
+
+    /// Cuts the canvas rectangles `(x0, y0, w, h)` (canvas pixels), runs DINOv2 on them in
+    /// batches and returns per rectangle the cosine of its GeM with `qgem` and the SGVA heatmap
+    /// (query class token against its patch tokens) with its grid `(h, w)`.
+    fn score_canvas_tiles(&self, q: &QueryInput, prep: &search::PreparedSearch, qgem: &[f32], qcls: &Tensor, rects: &[(usize, usize, usize, usize)]) -> Result<Vec<(f64, Vec<f32>, (usize, usize))>, PipelineError> {
+        let ctx = self.ctx;
+        let gpu = |source: GpuError| PipelineError::Gpu { query: q.name.clone(), source };
         let model_err = |source: ModelError| PipelineError::Model { query: q.name.clone(), source };
         let img_err = |source: ImagingError| PipelineError::Imaging { query: q.name.clone(), source };
         let model = self.backbone.as_ref().ok_or(PipelineError::NoBackbone)?;
         let size = self.config.retrieval.dinov2_size;
         let cw = prep.geometry.width;
-        let tiles = &prep.tiles;
-        let qimg = q.image.center_square_crop();
-        let qt = imaging::prepare_query(ctx, &qimg, size, size).map_err(img_err)?;
-        let qo = model.forward(ctx, &qt, &ForwardOptions::default()).map_err(model_err)?;
-        let qd = model.descriptors(ctx, &qo).map_err(model_err)?;
-        let qgem = qd.gem.to_f32(ctx).map_err(gpu)?;
-        let qcls = qd.cls_l2;
-        let mut scored: Vec<(f64, usize, Vec<f32>, (usize, usize))> = Vec::new();
-        for chunk in tiles.chunks(DINOV2_BATCH).enumerate() {
-            let (ci, ts) = chunk;
+        let mut out = Vec::with_capacity(rects.len());
+        for ts in rects.chunks(DINOV2_BATCH) {
             let imgs: Vec<ImageF32> = ts
                 .iter()
-                .map(|t| {
-                    let mut data = Vec::with_capacity(3 * t.width * t.height);
-                    for c in 0..3 {
-                        for y in t.y0..t.y0 + t.height {
-                            data.extend(prep.canvas[y * cw + t.x0..y * cw + t.x0 + t.width].iter().map(|&p| ((p >> (8 * c)) & 0xff) as f32 / 255.0));
-                        }
+                .map(|&(x0, y0, w, h)| {
+                    let mut px = Vec::with_capacity(w * h);
+                    for y in y0..y0 + h {
+                        px.extend_from_slice(&prep.canvas[y * cw + x0..y * cw + x0 + w]);
                     }
-                    ImageF32::new(t.width, t.height, 3, data)
+                    crate::retrieval::database::rgba_to_image(&px, w, h)
                 })
                 .collect::<Result<_, _>>()
                 .map_err(img_err)?;
@@ -673,28 +778,118 @@ impl<'a> Localizer<'a> {
             let o = model.forward(ctx, &batch, &ForwardOptions::default()).map_err(model_err)?;
             let d = model.descriptors(ctx, &o).map_err(model_err)?;
             let gem = d.gem.to_f32(ctx).map_err(gpu)?;
-            let heat = crate::gpu::pool::cosine_heatmap(ctx, &qcls, &o.x_norm_patchtokens).map_err(gpu)?.to_f32(ctx).map_err(gpu)?;
+            let heat = crate::gpu::pool::cosine_heatmap(ctx, qcls, &o.x_norm_patchtokens).map_err(gpu)?.to_f32(ctx).map_err(gpu)?;
             let dim = qgem.len();
             let per = o.grid.0 * o.grid.1;
-            for (j, _) in ts.iter().enumerate() {
-                let s: f32 = gem[j * dim..(j + 1) * dim].iter().zip(&qgem).map(|(a, b)| a * b).sum();
-                scored.push((s as f64, ci * DINOV2_BATCH + j, heat[j * per..(j + 1) * per].to_vec(), o.grid));
+            for j in 0..ts.len() {
+                let s: f32 = gem[j * dim..(j + 1) * dim].iter().zip(qgem).map(|(a, b)| a * b).sum();
+                out.push((s as f64, heat[j * per..(j + 1) * per].to_vec(), o.grid));
             }
         }
-        scored.sort_by(|a, b| b.0.total_cmp(&a.0));
-        Ok(scored
+        Ok(out)
+    }
+
+    /// DINOv2 retrieval: tiles of the canvas, GeM descriptors, cosine top-N, SGVA heatmaps from
+    /// the query's class token against each tile's patch tokens.
+    fn retrieve_dinov2(&self, q: &QueryInput, prep: &search::PreparedSearch, qgem: &[f32], qcls: &Tensor) -> Result<Vec<Retrieved>, PipelineError> {
+        let tiles = &prep.tiles;
+        let rects: Vec<_> = tiles.iter().map(|t| (t.x0, t.y0, t.width, t.height)).collect();
+        let scored = self.score_canvas_tiles(q, prep, qgem, qcls, &rects)?;
+        let mut order: Vec<usize> = (0..scored.len()).collect();
+        order.sort_by(|&a, &b| scored[b].0.total_cmp(&scored[a].0));
+        Ok(order
             .into_iter()
             .take(self.config.retrieval.top_n)
-            .map(|(s, i, h, g)| {
+            .map(|i| {
                 let t = &tiles[i];
+                let (s, h, g) = &scored[i];
                 Retrieved {
-                    score: s,
+                    score: *s,
                     tile: Viewport { cx: t.centre_rotated.0, cy: t.centre_rotated.1, w: t.width as f64, h: t.height as f64 },
                     heading_offset_deg: 0.0,
                     scale: 1.0,
-                    heatmap: Some((h, g.0, g.1)),
+                    heatmap: Some((h.clone(), g.0, g.1)),
                 }
             })
             .collect())
+    }
+
+    /// Retrieval through the tile database: the entries in the search area at the heading bin
+    /// nearest the yaw prior and the side nearest the live tile side are ranked by their cached
+    /// GeM; the top-N are then cut from this query's rotated canvas (their centre's canvas
+    /// position, the live side, the prior heading) and described live, which gives the SGVA
+    /// heatmaps and the exact live scores (the order within the top-N follows them). `None`
+    /// (with `u.note` saying why) when the database cannot serve this query.
+    #[allow(clippy::too_many_arguments)]
+    fn retrieve_database(&self, region: &Region, q: &QueryInput, prep: &search::PreparedSearch, db: &TileDatabase, qgem: &[f32], qcls: &Tensor, u: &mut DatabaseUse) -> Result<Option<Vec<Retrieved>>, PipelineError> {
+        let res = region.ref_transform.res;
+        let (bw, bh) = prep.block;
+        let live_side_m = bw.min(bh) as f64 * res;
+        u.live_side_m = Some(live_side_m);
+        if db.dim != qgem.len() {
+            u.note = Some(format!("database descriptors have {} dimensions, the backbone gives {}", db.dim, qgem.len()));
+            return Ok(None);
+        }
+        let (si, rel) = db.nearest_side(live_side_m);
+        let tol = self.config.retrieval.database_side_tolerance;
+        if rel.abs() > tol {
+            u.note = Some(format!("tile side {live_side_m:.1} m is not within ±{:.0} % of the database's sides {:?} m", tol * 100.0, db.sides_m));
+            return Ok(None);
+        }
+        let a = prep.geometry.area;
+        if let Some(b) = db.limit_area {
+            let t = &region.ref_transform;
+            let corners = [t.pixel_to_utm(a.col as f64, a.row as f64), t.pixel_to_utm((a.col + a.width as i64) as f64, (a.row + a.height as i64) as f64)];
+            let inside = |e: f64, n: f64| e >= b[0].min(b[2]) && e <= b[0].max(b[2]) && n >= b[1].min(b[3]) && n <= b[1].max(b[3]);
+            if !corners.iter().all(|&(e, n)| inside(e, n)) {
+                u.note = Some(format!("the search area is not inside the database's area {b:?}"));
+                return Ok(None);
+            }
+        }
+        let (hi, herr) = db.nearest_heading(q.meta.yaw);
+        u.heading_bin_deg = Some(db.heading_bins_deg[hi]);
+        u.heading_error_deg = Some(herr);
+        u.side_m = Some(db.sides_m[si]);
+        let window = (a.col, a.row, a.width, a.height);
+        let (top, ranked) = db.rank(region, qgem, hi, si, window, self.config.tiles.min_valid, self.config.retrieval.top_n);
+        u.ranked = ranked;
+        if top.is_empty() {
+            u.note = Some("no database tile lies in the search area".into());
+            return Ok(None);
+        }
+        // The shortlisted tiles on this query's canvas, at the live side, clamped inside it.
+        let (cw, ch) = (prep.geometry.width, prep.geometry.height);
+        let (tw, th) = (bw.min(cw), bh.min(ch));
+        let rects: Vec<(usize, usize, usize, usize)> = top
+            .iter()
+            .map(|&(i, _)| {
+                let e = db.entries[i].centre_utm;
+                let (mx, my) = region.ref_transform.utm_to_pixel(e.0, e.1);
+                let (cx, cy) = prep.geometry.to_rotated.apply(mx, my);
+                let x0 = (cx - tw as f64 / 2.0).round().clamp(0.0, (cw - tw) as f64) as usize;
+                let y0 = (cy - th as f64 / 2.0).round().clamp(0.0, (ch - th) as f64) as usize;
+                (x0, y0, tw, th)
+            })
+            .collect();
+        let scored = self.score_canvas_tiles(q, prep, qgem, qcls, &rects)?;
+        let mut order: Vec<usize> = (0..scored.len()).collect();
+        order.sort_by(|&a, &b| scored[b].0.total_cmp(&scored[a].0));
+        u.used = true;
+        Ok(Some(
+            order
+                .into_iter()
+                .map(|i| {
+                    let (x0, y0, w, h) = rects[i];
+                    let (s, hm, g) = &scored[i];
+                    Retrieved {
+                        score: *s,
+                        tile: Viewport { cx: x0 as f64 + w as f64 / 2.0, cy: y0 as f64 + h as f64 / 2.0, w: w as f64, h: h as f64 },
+                        heading_offset_deg: 0.0,
+                        scale: 1.0,
+                        heatmap: Some((hm.clone(), g.0, g.1)),
+                    }
+                })
+                .collect(),
+        ))
     }
 }

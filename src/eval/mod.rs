@@ -57,6 +57,9 @@ pub struct QueryRecord {
     /// C-SATSF stage, pose cues or the gate it failed).
     #[serde(default)]
     pub candidates: Vec<crate::pipeline::CandidateReport>,
+    /// Whether the tile database served retrieval (`None`: none configured).
+    #[serde(default)]
+    pub database: Option<crate::pipeline::DatabaseUse>,
 }
 
 impl QueryRecord {

@@ -130,6 +130,7 @@ fn evaluate_one(loc: &Localizer<'_>, region: &Region, q: GeoResult<crate::geo::q
         time_s: l.time_s,
         error: l.error.clone(),
         candidates: l.candidates.clone(),
+        database: l.database.clone(),
     };
     Evaluated { record, localization: Some(l) }
 }
