@@ -8,6 +8,7 @@ use scc_loc::config::{apply_overrides, load_file};
 use scc_loc::gpu::{GpuContext, GpuOptions};
 use scc_loc::model::{DinoV2, LoadOptions, SafetensorsFile, WeightStorage};
 use scc_loc::pipeline::{LocalizerConfig, RetrievalBackend};
+use scc_loc::retrieval::database::{weights_fingerprint, BackboneId};
 
 /// Options every pipeline command takes.
 #[derive(Args, Clone, Debug)]
@@ -30,6 +31,10 @@ pub struct PipelineArgs {
     /// Adapter name substring (overrides SCCLOC_ADAPTER).
     #[arg(long)]
     pub adapter: Option<String>,
+    /// Tile database of `sccloc build-db` (shorthand for --set retrieval.database=PATH); used
+    /// when it matches the map, the weights and the tiling, live retrieval otherwise.
+    #[arg(long, value_name = "PATH")]
+    pub db: Option<PathBuf>,
 }
 
 impl PipelineArgs {
@@ -46,7 +51,19 @@ impl PipelineArgs {
         if self.weights.is_some() {
             cfg.retrieval.backend = RetrievalBackend::Dinov2;
         }
+        if let Some(d) = &self.db {
+            cfg.retrieval.database = Some(d.clone());
+        }
         Ok(apply_overrides(&cfg, &self.set)?)
+    }
+
+    /// The backbone's identity for the tile database check: computed (a full read of the
+    /// weights) only when `--weights` is given and `cfg` names a database.
+    pub fn backbone_id(&self, cfg: &LocalizerConfig) -> anyhow::Result<Option<BackboneId>> {
+        let (Some(w), Some(_)) = (&self.weights, &cfg.retrieval.database) else { return Ok(None) };
+        let f = SafetensorsFile::open(w).with_context(|| format!("opening weights {}", w.display()))?;
+        let weights = weights_fingerprint(&f).with_context(|| format!("fingerprinting weights {}", w.display()))?;
+        Ok(Some(BackboneId { weights, storage: if self.f16 { "f16" } else { "f32" }.into() }))
     }
 
     /// The GPU context.

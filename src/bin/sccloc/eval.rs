@@ -76,7 +76,12 @@ fn run_once(a: &EvalArgs, loc: &Localizer<'_>, out: &std::path::Path, adapter: &
                 (None, Some(err)) => format!("FAILED: {err}"),
                 (None, None) => "no estimate".into(),
             };
-            eprintln!("[{:>4}/{n}] {:<28} {status}  ({:.1} s)", i + 1, r.name, r.time_s);
+            let db = match &r.database {
+                Some(u) if u.used => "  [db]".to_string(),
+                Some(u) => format!("  [db not used: {}]", u.note.as_deref().unwrap_or("?")),
+                None => String::new(),
+            };
+            eprintln!("[{:>4}/{n}] {:<28} {status}  ({:.1} s){db}", i + 1, r.name, r.time_s);
             let _ = std::io::stderr().flush();
         }
     })
@@ -114,10 +119,14 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let ctx = a.pipeline.gpu()?;
     let cfg = a.pipeline.config()?;
     let backbone = a.pipeline.backbone(&ctx)?;
+    let id = a.pipeline.backbone_id(&cfg)?;
     let adapter = ctx.adapter_label();
     if !a.ablation {
         ctx.alloc().reset_peak();
-        let loc = Localizer::new(&ctx, cfg, backbone)?;
+        let mut loc = Localizer::new(&ctx, cfg, backbone)?;
+        if let Some(id) = id.clone() {
+            loc = loc.with_backbone_id(id);
+        }
         let (s, _) = run_once(&a, &loc, &a.out, &adapter, || ctx.alloc().peak_bytes())?;
         print_summary(&s);
         println!("wrote {}", a.out.display());
@@ -139,7 +148,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         c.csatsf.enabled = csatsf;
         c.cd_raps.enabled = cdraps;
         ctx.alloc().reset_peak();
-        let loc = Localizer::new(&ctx, c, backbone.take())?;
+        let mut loc = Localizer::new(&ctx, c, backbone.take())?;
+        if let Some(id) = id.clone() {
+            loc = loc.with_backbone_id(id);
+        }
         let dir = a.out.join(name.replace([' ', '(', ')', '+'], "").to_lowercase());
         if !a.quiet {
             eprintln!("== ablation: {name}");

@@ -83,7 +83,11 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
     let ctx = a.pipeline.gpu()?;
     let cfg = a.pipeline.config()?;
     let backbone = a.pipeline.backbone(&ctx)?;
-    let loc = Localizer::new(&ctx, cfg, backbone)?;
+    let id = a.pipeline.backbone_id(&cfg)?;
+    let mut loc = Localizer::new(&ctx, cfg, backbone)?;
+    if let Some(id) = id {
+        loc = loc.with_backbone_id(id);
+    }
     let l = loc.localize(&region, &QueryInput { name: meta.name.clone(), image, meta: meta.clone(), prior }, a.viz.is_some());
     if let Some(dir) = &a.viz {
         let rec = scc_loc::eval::QueryRecord {
@@ -109,6 +113,12 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
             }
             (None, Some(e)) => println!("failed: {e}"),
             _ => println!("no estimate"),
+        }
+        if let Some(u) = &l.database {
+            match (u.used, &u.note) {
+                (true, _) => println!("database  {} used: heading bin {:.0}°, side {:.1} m, {} tiles ranked", u.path, u.heading_bin_deg.unwrap_or(f64::NAN), u.side_m.unwrap_or(f64::NAN), u.ranked),
+                (false, note) => println!("database  {} not used: {}", u.path, note.as_deref().unwrap_or("?")),
+            }
         }
         let t: Vec<String> = l.stage_time_s.iter().map(|(k, v)| format!("{k} {v:.2}s")).collect();
         println!("time      {:.2} s ({})", l.time_s, t.join(", "));

@@ -13,6 +13,7 @@ mod info;
 mod viz;
 mod simulate;
 mod register;
+mod build_db;
 
 /// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
 #[derive(Parser)]
@@ -43,6 +44,9 @@ enum Command {
     /// Register a moving image onto a fixed one with weight-free structural features (prints
     /// the moving->fixed homography), or score every pair of an mmim-style `--dataset`.
     Register(register::RegisterArgs),
+    /// Precompute the tile database of a region (DINOv2 GeM per map-fixed tile, heading bin
+    /// and side) for `eval`/`localize --db`.
+    BuildDb(build_db::BuildDbArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -56,5 +60,6 @@ fn main() -> anyhow::Result<()> {
         Command::Simulate(a) => simulate::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Register(a) => register::run(a),
+        Command::BuildDb(a) => build_db::run(a),
     }
 }
