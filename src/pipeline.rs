@@ -382,6 +382,19 @@ pub struct VizData {
     pub query: GrayImage,
 }
 
+/// One retrieved tile as [`Localizer::retrieve`] returns it.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct RetrievedTile {
+    /// Cosine of the tile's GeM with the query's (A_ret).
+    pub score: f64,
+    /// Tile centre, UTM (E, N).
+    pub tile_centre_utm: (f64, f64),
+    /// Tile side, metres.
+    pub tile_side_m: f64,
+    /// The tile on the rotated canvas, canvas pixels.
+    pub viewport: Viewport,
+}
+
 /// A candidate between retrieval and matching.
 struct Retrieved {
     score: f64,
@@ -559,24 +572,7 @@ impl<'a> Localizer<'a> {
                         })
                         .collect())
                 }
-                RetrievalBackend::Dinov2 => {
-                    let (qgem, qcls) = self.query_descriptors(q)?;
-                    if let Some((path, db)) = self.database_for(region) {
-                        let mut u = DatabaseUse { path: path.display().to_string(), ..Default::default() };
-                        let r = match db {
-                            Ok(db) => self.retrieve_database(region, q, &prep, &db, &qgem, &qcls, &mut u)?,
-                            Err(e) => {
-                                u.note = Some(e);
-                                None
-                            }
-                        };
-                        out.database = Some(u);
-                        if let Some(r) = r {
-                            return Ok(r);
-                        }
-                    }
-                    self.retrieve_dinov2(q, &prep, &qgem, &qcls)
-                }
+                RetrievalBackend::Dinov2 => self.dinov2_candidates(region, q, &prep, &mut out.database),
             }
         })?;
         if retrieved.is_empty() {
@@ -731,6 +727,49 @@ impl<'a> Localizer<'a> {
     /// Gives the backbone back (to reuse it in another localizer, e.g. across an ablation grid).
     pub fn into_backbone(self) -> Option<DinoV2> {
         self.backbone
+    }
+
+    /// DINOv2 retrieval through the tile database when one is configured and serves this query
+    /// (`database` records how), live otherwise.
+    fn dinov2_candidates(&self, region: &Region, q: &QueryInput, prep: &search::PreparedSearch, database: &mut Option<DatabaseUse>) -> Result<Vec<Retrieved>, PipelineError> {
+        let (qgem, qcls) = self.query_descriptors(q)?;
+        if let Some((path, db)) = self.database_for(region) {
+            let mut u = DatabaseUse { path: path.display().to_string(), ..Default::default() };
+            let r = match db {
+                Ok(db) => self.retrieve_database(region, q, prep, &db, &qgem, &qcls, &mut u)?,
+                Err(e) => {
+                    u.note = Some(e);
+                    None
+                }
+            };
+            *database = Some(u);
+            if let Some(r) = r {
+                return Ok(r);
+            }
+        }
+        self.retrieve_dinov2(q, prep, &qgem, &qcls)
+    }
+
+    /// Retrieval alone (search area and the DINOv2 backend, through the tile database when one
+    /// is configured): the top-N tiles, best first, and the database's part. For measuring and
+    /// testing retrieval without matching and pose.
+    pub fn retrieve(&self, region: &Region, q: &QueryInput) -> Result<(Vec<RetrievedTile>, Option<DatabaseUse>), PipelineError> {
+        if self.config.retrieval.backend != RetrievalBackend::Dinov2 {
+            return Err(PipelineError::NoBackbone);
+        }
+        let prep = search::prepare_search(self.ctx, region, q.prior, &q.meta, &SearchParams { side_m: self.config.search.side_m }, &self.config.tiles.params())
+            .map_err(|source| PipelineError::Geo { query: q.name.clone(), source })?;
+        let mut u = None;
+        let r = self.dinov2_candidates(region, q, &prep, &mut u)?;
+        let res = region.ref_transform.res;
+        let tiles = r
+            .into_iter()
+            .map(|r| {
+                let (mx, my) = prep.geometry.to_map.apply(r.tile.cx, r.tile.cy);
+                RetrievedTile { score: r.score, tile_centre_utm: region.ref_transform.pixel_to_utm(mx, my), tile_side_m: r.tile.w.min(r.tile.h) * res, viewport: r.tile }
+            })
+            .collect();
+        Ok((tiles, u))
     }
 
     /// The query's unit GeM descriptor (host) and L2-normalised class token (device): the
