@@ -393,6 +393,9 @@ pub struct RetrievedTile {
     pub tile_side_m: f64,
     /// The tile on the rotated canvas, canvas pixels.
     pub viewport: Viewport,
+    /// The cached score that shortlisted it (database entry at the nearest heading bin), when
+    /// the tile database served the query.
+    pub database_score: Option<f64>,
 }
 
 /// A candidate between retrieval and matching.
@@ -402,6 +405,8 @@ struct Retrieved {
     heading_offset_deg: f64,
     scale: f64,
     heatmap: Option<(Vec<f32>, usize, usize)>,
+    /// Cached database score, when the database shortlisted it.
+    db_score: Option<f64>,
 }
 
 /// BT.601 luma in [0, 1] of a packed RGBA8 word (R in the low byte).
@@ -569,6 +574,7 @@ impl<'a> Localizer<'a> {
                             heading_offset_deg: c.heading_offset_deg,
                             scale: c.scale,
                             heatmap: Some((c.heatmap, c.heat_h, c.heat_w)),
+                            db_score: None,
                         })
                         .collect())
                 }
@@ -766,7 +772,7 @@ impl<'a> Localizer<'a> {
             .into_iter()
             .map(|r| {
                 let (mx, my) = prep.geometry.to_map.apply(r.tile.cx, r.tile.cy);
-                RetrievedTile { score: r.score, tile_centre_utm: region.ref_transform.pixel_to_utm(mx, my), tile_side_m: r.tile.w.min(r.tile.h) * res, viewport: r.tile }
+                RetrievedTile { score: r.score, tile_centre_utm: region.ref_transform.pixel_to_utm(mx, my), tile_side_m: r.tile.w.min(r.tile.h) * res, viewport: r.tile, database_score: r.db_score }
             })
             .collect();
         Ok((tiles, u))
@@ -848,6 +854,7 @@ impl<'a> Localizer<'a> {
                     heading_offset_deg: 0.0,
                     scale: 1.0,
                     heatmap: Some((h.clone(), g.0, g.1)),
+                    db_score: None,
                 }
             })
             .collect())
@@ -926,6 +933,7 @@ impl<'a> Localizer<'a> {
                         heading_offset_deg: 0.0,
                         scale: 1.0,
                         heatmap: Some((hm.clone(), g.0, g.1)),
+                        db_score: Some(top[i].1),
                     }
                 })
                 .collect(),

@@ -221,13 +221,29 @@ fn database_shortlist_agrees_with_live_retrieval() {
         if hit(&lt, truth) {
             assert!(hit(&dt, truth), "query {i}: live top-N has the true tile, the database's does not");
         }
+        let gap = dt.iter().map(|t| (t.database_score.unwrap() - t.score).abs()).fold(0.0, f64::max);
+        eprintln!("query {i}: largest |cached − live| score at {:.1}° heading error {gap:.2e}", du.heading_error_deg.unwrap());
         overlaps.push(near as f64 / lt.len() as f64);
         // The scores are the live cosines of the tiles cut from this query's canvas: sorted.
         assert!(dt.windows(2).all(|w| w[0].score >= w[1].score));
     }
     let mean = overlaps.iter().sum::<f64>() / overlaps.len() as f64;
     assert!(mean >= 0.4, "mean top-N overlap {mean}");
+    // At a yaw on a heading bin the cached descriptor is the live one of the same tile, up to
+    // f16 storage and the sub-pixel snap of the centre onto the canvas grid.
+    let mut q = query(0);
+    q.meta.yaw = 240.0;
+    let (dt, du) = cached.retrieve(&region, &q).unwrap();
+    assert_eq!(du.unwrap().heading_error_deg, Some(0.0));
+    let worst = dt.iter().map(|t| (t.database_score.unwrap() - t.score).abs()).fold(0.0, f64::max);
+    eprintln!("yaw on a bin: largest |cached − live| score {worst:.2e}");
+    assert!(worst < SCORE_BOUND, "cached and live scores differ by {worst}");
 }
+
+/// Cached vs live cosine of the same tile at a yaw on a bin: f16 storage (≤ 1e-3 on a cosine
+/// of unit vectors) plus the ≤ 0.5 px snap of the centre onto the canvas grid, to which the tiny
+/// random ViT is sensitive; measured 9.0e-3 here (heading errors of 7–13° give more, printed).
+const SCORE_BOUND: f64 = 2e-2;
 
 #[test]
 fn database_tiles_render_like_the_rotated_canvas() {
