@@ -11,8 +11,9 @@
 //! pipeline's rotated canvas), for a set of tile sides. At query time the database ranks the
 //! entries whose centres lie in the query's search area, at the heading bin nearest the yaw
 //! prior and the side nearest the side the pipeline would use. Errors this introduces:
-//! - heading: at most half the bin step ([`DEFAULT_HEADING_STEP_DEG`] = 10° → ≤ 5°), inside the
-//!   ±10° of heading noise the paper's robustness table shows DINOv2 retrieval to tolerate;
+//! - heading: at most half the bin step ([`DEFAULT_HEADING_STEP_DEG`] = 10° → ≤ 5°), well
+//!   inside the yaw-prior noise (up to 20°) the paper's robustness table shows the DINOv2
+//!   pipeline to tolerate with marginal change;
 //! - tile side: at most [`DEFAULT_SIDE_TOLERANCE`] (relative); a query needing a side outside the
 //!   bins' tolerance falls back to live retrieval (the report says so);
 //! - tile centres: a map-fixed grid with the pipeline's stride instead of the canvas grid, so the
@@ -55,8 +56,9 @@ pub const FORMAT_VERSION: u32 = 1;
 /// The backend whose descriptors the file holds.
 pub const BACKEND: &str = "dinov2-gem";
 /// Default heading-bin step, degrees: a query is ranked at the nearest bin, so the heading error
-/// is at most half of it (5°), inside the ±10° yaw noise under which the paper's robustness
-/// table shows retrieval holding up.
+/// is at most half of it (5°), a quarter of the yaw-prior noise (up to 20°) under which the
+/// paper's robustness table (viewpoint robustness, Top-5) shows Recall@5 and Acc@R changing
+/// only marginally.
 pub const DEFAULT_HEADING_STEP_DEG: f64 = 10.0;
 /// Largest relative difference between the tile side a query needs and the nearest database
 /// side for the database to be used: half the 10 % scale step with which the structural
