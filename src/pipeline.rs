@@ -758,9 +758,10 @@ impl<'a> Localizer<'a> {
 
     /// Retrieval alone (search area and the DINOv2 backend, through the tile database when one
     /// is configured): the top-N tiles, best first, and the database's part. For measuring and
-    /// testing retrieval without matching and pose.
+    /// testing retrieval without matching and pose. [`PipelineError::NoBackbone`] unless the
+    /// DINOv2 backend is configured and a backbone given.
     pub fn retrieve(&self, region: &Region, q: &QueryInput) -> Result<(Vec<RetrievedTile>, Option<DatabaseUse>), PipelineError> {
-        if self.config.retrieval.backend != RetrievalBackend::Dinov2 {
+        if self.config.retrieval.backend != RetrievalBackend::Dinov2 || self.backbone.is_none() {
             return Err(PipelineError::NoBackbone);
         }
         let prep = search::prepare_search(self.ctx, region, q.prior, &q.meta, &SearchParams { side_m: self.config.search.side_m }, &self.config.tiles.params())
