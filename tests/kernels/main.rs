@@ -21,5 +21,6 @@ mod correlation;
 mod roma_conv;
 mod roma_grid_sample;
 mod roma_cholesky;
+mod roma_refine;
 mod transpose;
 mod roma_coarse;
