@@ -13,6 +13,7 @@ mod info;
 mod viz;
 mod simulate;
 mod register;
+mod build_db;
 mod match_cmd;
 mod bench_roma;
 
@@ -45,6 +46,9 @@ enum Command {
     /// Register a moving image onto a fixed one with weight-free structural features (prints
     /// the moving->fixed homography), or score every pair of an mmim-style `--dataset`.
     Register(register::RegisterArgs),
+    /// Precompute the tile database of a region (DINOv2 GeM per map-fixed tile, heading bin
+    /// and side) for `eval`/`localize --db`.
+    BuildDb(build_db::BuildDbArgs),
     /// Match one image pair: `--matcher roma` writes RoMa's warp and certainty (and `--matches N`
     /// sampled pixel matches), `--matcher structural` the weight-free matches, to safetensors.
     Match(match_cmd::MatchArgs),
@@ -61,6 +65,7 @@ fn main() -> anyhow::Result<()> {
         Command::Simulate(a) => simulate::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Register(a) => register::run(a),
+        Command::BuildDb(a) => build_db::run(a),
         Command::Match(a) => match_cmd::run(a),
     }
 }
