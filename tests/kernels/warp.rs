@@ -7,9 +7,9 @@ use scc_loc::gpu::{warp, DType, Tensor};
 
 use crate::common::{assert_close, ctx, rng, POISON};
 
-fn random_affine(r: &mut scc_loc::util::rng::Rng, in_w: usize, in_h: usize, out_w: usize, out_h: usize) -> [[f32; 3]; 2] {
+fn random_affine(r: &mut scc_loc::util::rng::Rng, in_w: usize, in_h: usize, out_w: usize, out_h: usize, scale: (f64, f64)) -> [[f32; 3]; 2] {
     let th = r.uniform(-std::f64::consts::PI, std::f64::consts::PI);
-    let s = r.uniform(0.6, 1.7);
+    let s = r.uniform(scale.0, scale.1);
     let (c, sn) = (th.cos() * s, th.sin() * s);
     // Centre of the output goes near (but not exactly at) the centre of the source.
     let (mx, my) = (in_w as f64 / 2.0 + r.uniform(-10.0, 10.0), in_h as f64 / 2.0 + r.uniform(-10.0, 10.0));
@@ -26,7 +26,11 @@ fn warp_f32_matches_cpu() {
     let mut r = rng("warp_f32");
     for &(in_w, in_h, ch, out_w, out_h) in &[(97usize, 61usize, 3usize, 83usize, 77usize), (45, 130, 1, 150, 37), (33, 29, 5, 40, 41)] {
         let src = r.vec_f32(ch * in_w * in_h, 0.0, 1.0);
-        let m = random_affine(&mut r, in_w, in_h, out_w, out_h);
+        // Source pixels per output pixel: large enough that the output's footprint (at any
+        // rotation at least min(out) × s across, centred within ±10 px) overhangs the source,
+        // so part of the output is always zero-filled.
+        let s_lo = (in_w.max(in_h) as f64 + 2.0 * 10.0 + 2.0) / out_w.min(out_h) as f64;
+        let m = random_affine(&mut r, in_w, in_h, out_w, out_h, (s_lo.max(0.6), s_lo.max(0.6) + 1.1));
         let t = Tensor::from_f32(ctx, "src", &[ch, in_h, in_w], &src).unwrap();
         let out = Tensor::empty(ctx, "out", &[ch, out_h, out_w], DType::F32).unwrap();
         out.fill_u32(ctx, POISON);
@@ -49,7 +53,7 @@ fn warp_rgba8_matches_cpu() {
     let mut r = rng("warp_rgba8");
     let (in_w, in_h, out_w, out_h) = (131usize, 87usize, 150usize, 101usize);
     let src: Vec<u32> = (0..in_w * in_h).map(|_| r.next_u64() as u32).collect();
-    let m = random_affine(&mut r, in_w, in_h, out_w, out_h);
+    let m = random_affine(&mut r, in_w, in_h, out_w, out_h, (0.6, 1.7));
     let t = Tensor::from_u32(ctx, "src", &[in_h, in_w], &src).unwrap();
     let out = Tensor::empty(ctx, "out", &[out_h, out_w], DType::U32).unwrap();
     // 0x7fc00000 decodes to bytes (0, 0, 192, 127): an unwritten word would differ by > 1 LSB
