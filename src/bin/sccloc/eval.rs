@@ -136,12 +136,16 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         println!("wrote {}", a.out.display());
         return Ok(());
     }
-    // The paper's ablation grid: baseline, each module alone, and all three.
-    let grid: [(&str, bool, bool, bool); 5] = [
+    // The paper's ablation grid (its Table "ablation_study": each module alone, each pair, all
+    // three), with the all-off baseline first.
+    let grid: [(&str, bool, bool, bool); 8] = [
         ("baseline", false, false, false),
         ("+SGVA", true, false, false),
         ("+C-SATSF", false, true, false),
         ("+CD-RAPS", false, false, true),
+        ("+SGVA +C-SATSF", true, true, false),
+        ("+SGVA +CD-RAPS", true, false, true),
+        ("+C-SATSF +CD-RAPS", false, true, true),
         ("SCC-Loc (all)", true, true, true),
     ];
     let mut table = String::from("| setting | SGVA | C-SATSF | CD-RAPS | Recall@5 | Acc@5 | Acc@10 | Acc@20 | mean ± SD (m) | median (m) | s/query |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
@@ -151,6 +155,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         c.sgva.enabled = sgva;
         c.csatsf.enabled = csatsf;
         c.cd_raps.enabled = cdraps;
+        // CD-RAPS is the physically constrained refinement and the consensus selection together
+        // (the paper's ablation times it as "iterative physics-constrained pose optimization").
+        c.pose.constrained_refinement = cdraps;
         ctx.alloc().reset_peak();
         let mut loc = Localizer::new(&ctx, c, backbone.take())?;
         if let Some(id) = id.clone() {
