@@ -18,3 +18,4 @@ pub mod template;
 pub mod conv;
 pub mod grid_sample;
 pub mod cholesky;
+pub mod roma_post;

@@ -25,6 +25,7 @@ pub mod template;
 pub mod conv;
 pub mod grid_sample;
 pub mod cholesky;
+pub mod roma_post;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

@@ -23,6 +23,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("conv", include_str!("../../shaders/conv.wgsl")),
     ("grid_sample", include_str!("../../shaders/grid_sample.wgsl")),
     ("cholesky", include_str!("../../shaders/cholesky.wgsl")),
+    ("roma_post", include_str!("../../shaders/roma_post.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -54,4 +55,5 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("conv", "Params", std::mem::size_of::<super::conv::ConvParams>()),
     ("grid_sample", "Params", std::mem::size_of::<super::grid_sample::GridSampleParams>()),
     ("cholesky", "Params", std::mem::size_of::<super::cholesky::CholeskyParams>()),
+    ("roma_post", "Params", std::mem::size_of::<super::roma_post::RomaPostParams>()),
 ];

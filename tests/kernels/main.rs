@@ -21,3 +21,4 @@ mod correlation;
 mod roma_conv;
 mod roma_grid_sample;
 mod roma_cholesky;
+mod roma_post;

@@ -1,0 +1,207 @@
+//! End-to-end parity of the MINIMA-RoMa matcher (src/matching/roma/model.rs) with romatch's
+//! `RegressionMatcher.match` (LSXI7/RoMa_minima): tests/fixtures/roma_model.safetensors is the
+//! reference matcher at reduced widths with a small DINOv2, random weights and BatchNorm
+//! statistics, coarse 56×112 and fine 64×96, run on two 8-bit images of different sizes
+//! (weights-tools/make_roma_model_fixture.py), with its per-stage outputs.
+
+#[path = "common/mod.rs"]
+mod common;
+
+use scc_loc::gpu::{GpuContext, Tensor};
+use scc_loc::imaging::ImageF32;
+use scc_loc::matching::roma::model::{normalize_batch, prepare_image, RomaConfig, RomaError, RomaMatcher, RomaStages};
+use scc_loc::matching::roma::weights;
+use scc_loc::matching::roma::GlobalMatcher;
+use scc_loc::model::dinov2::{DinoV2, DinoV2Config, LoadOptions, RandomWeights};
+use scc_loc::model::weights::MemTensors;
+
+use common::{ctx, rel_err};
+
+const FIXTURE: &[u8] = include_bytes!("fixtures/roma_model.safetensors");
+/// The fixture's configuration (make_roma_model_fixture.py COARSE, FINE).
+const CFG: RomaConfig = RomaConfig { coarse: [56, 112], fine: Some([64, 96]), symmetric: true, attenuate_cert: true };
+/// Heads of the fixture's DINOv2 (VIT["num_heads"]; not recoverable from shapes).
+const DINO_HEADS: usize = 2;
+
+// Bounds: max |got − want| / max(1, max |want|), per stage, from the reference's own 8-bit
+// inputs. f32 on both sides with different summation orders; the chain is DINOv2 (2 blocks) →
+// GP (Cholesky solve of a 32×32 cosine-kernel system) → transformer decoder → softmax/argmax
+// anchor decode → 9 refiners (each grid_sample + local correlation + depthwise/1×1 convs), with
+// bilinear resizes in between; errors grow down the chain.
+/// DINOv2 tokens and VGG features.
+const FEAT_BOUND: f32 = 1e-5;
+/// Flow and certainty logits of every decoder scale, both passes.
+const SCALE_BOUND: f32 = 1e-4;
+/// Final warp and certainty (probabilities).
+const OUT_BOUND: f32 = 1e-4;
+/// From the 8-bit images (our PIL-style resize in the loop): a few input pixels may differ by
+/// one level (f32 vs PIL's fixed point at rounding ties), which moves the outputs slightly more.
+const E2E_BOUND: f32 = 2e-3;
+/// Input pixels (of 2·3·56·112 + 2·3·64·96 = 74 496) allowed one 8-bit level off PIL.
+const MAX_PREP_LEVEL_DIFFS: usize = 40;
+
+fn read(st: &safetensors::SafeTensors<'_>, name: &str) -> (Vec<usize>, Vec<f32>) {
+    weights::read_f32(st, name).unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"))
+}
+
+fn read_u8(st: &safetensors::SafeTensors<'_>, name: &str) -> (Vec<usize>, Vec<u8>) {
+    let t = st.tensor(name).unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"));
+    assert_eq!(t.dtype(), safetensors::Dtype::U8, "{name}");
+    (t.shape().to_vec(), t.data().to_vec())
+}
+
+fn dino(ctx: &GpuContext, st: &safetensors::SafeTensors<'_>) -> DinoV2 {
+    let mut mem = MemTensors::default();
+    for (name, _) in st.tensors() {
+        if let Some(n) = name.strip_prefix("dinov2.") {
+            let (shape, v) = read(st, &name);
+            mem.insert(n, &shape, v);
+        }
+    }
+    DinoV2::load(ctx, &mem, &LoadOptions { num_heads: Some(DINO_HEADS), ..Default::default() }).unwrap()
+}
+
+fn matcher(ctx: &GpuContext) -> RomaMatcher {
+    RomaMatcher::from_bytes(ctx, FIXTURE, std::path::Path::new("tests/fixtures/roma_model.safetensors"), CFG).unwrap()
+}
+
+fn image(st: &safetensors::SafeTensors<'_>, name: &str) -> ImageF32 {
+    let (shape, v) = read_u8(st, name);
+    ImageF32::new(shape[2], shape[1], 3, v.iter().map(|&b| b as f32 / 255.0).collect()).unwrap()
+}
+
+/// The reference's 8-bit network input, ImageNet-normalised by our kernel.
+fn prepared(ctx: &GpuContext, st: &safetensors::SafeTensors<'_>, name: &str) -> Tensor {
+    let (shape, v) = read_u8(st, name);
+    let t = Tensor::from_f32(ctx, name, &shape, &v.iter().map(|&b| b as f32 / 255.0).collect::<Vec<_>>()).unwrap();
+    normalize_batch(ctx, &t).unwrap()
+}
+
+fn check(stage: &str, got: &[f32], got_shape: &[usize], st: &safetensors::SafeTensors<'_>, bound: f32) -> f32 {
+    let (shape, want) = read(st, stage);
+    assert_eq!(got_shape, shape.as_slice(), "{stage} shape");
+    let e = rel_err(got, &want);
+    eprintln!("{stage}: relative error {e:.3e} (bound {bound:.0e})");
+    assert!(e <= bound, "{stage}: relative error {e:.3e} exceeds {bound:.0e}");
+    e
+}
+
+/// Anchor-argmax flips of the global matcher: cells whose decoded stride-16 flow is more than
+/// 0.05 (a quarter of an anchor spacing at res 10) away from the reference's.
+fn gm_flips(ctx: &GpuContext, m: &RomaMatcher, stages: &RomaStages, st: &safetensors::SafeTensors<'_>) -> usize {
+    let (shape, f16) = &stages["coarse.feat.16"];
+    let x = Tensor::from_f32(ctx, "feat16", shape, f16).unwrap();
+    let proj = m.decoder().projection(16).unwrap();
+    let fa = proj.forward(ctx, &x).unwrap();
+    // Symmetric: B's features are [B; A].
+    let (_, v) = (fa.shape().to_vec(), fa.to_f32(ctx).unwrap());
+    let half = v.len() / 2;
+    let swapped: Vec<f32> = v[half..].iter().chain(&v[..half]).copied().collect();
+    let fb = Tensor::from_f32(ctx, "fb", fa.shape(), &swapped).unwrap();
+    let (flow, _) = m.global_matcher().global_match(ctx, &fa, &fb).unwrap();
+    let got = flow.to_f32(ctx).unwrap();
+    let (_, want) = read(st, "coarse.gm.flow");
+    let hw = want.len() / 4;
+    (0..2 * hw)
+        .filter(|&i| {
+            let (b, p) = (i / hw, i % hw);
+            let (x, y) = (b * 2 * hw + p, (b * 2 + 1) * hw + p);
+            (got[x] - want[x]).abs().max((got[y] - want[y]).abs()) > 0.05
+        })
+        .count()
+}
+
+#[test]
+fn roma_matcher_stages_match_reference() {
+    let ctx = ctx();
+    let st = weights::parse(FIXTURE).unwrap();
+    let dino = dino(ctx, &st);
+    let m = matcher(ctx);
+    assert_eq!(m.dino_width(), 16);
+    let coarse = prepared(ctx, &st, "prep.coarse");
+    let fine = prepared(ctx, &st, "prep.fine");
+    let (warp, stages) = m.match_prepared(ctx, &dino, &coarse, Some(&fine), true).unwrap();
+    let stages = stages.unwrap();
+    let flips = gm_flips(ctx, &m, &stages, &st);
+    eprintln!("global matcher anchor-argmax flips: {flips} of 64 cells");
+    assert_eq!(flips, 0, "near-tie argmax flips change every later stage at those cells; the fixture has none at f32");
+    let mut n = 0;
+    for (name, (shape, v)) in &stages {
+        if name.starts_with("coarse.feat.") && st.tensor(name).is_err() {
+            continue; // strides 1 and 2 are not stored (size)
+        }
+        if name == "fine.1.flow" || name == "fine.1.certainty" {
+            continue; // compared through out.warp / out.certainty
+        }
+        let bound = if name.starts_with("coarse.feat.") { FEAT_BOUND } else { SCALE_BOUND };
+        check(name, v, shape, &st, bound);
+        n += 1;
+    }
+    assert_eq!(n, 3 + 10 + 6, "stages compared");
+    assert_eq!((warp.h, warp.w, warp.symmetric), (64, 96, true));
+    check("out.warp", &warp.warp, &[64, 192, 4], &st, OUT_BOUND);
+    check("out.certainty", &warp.certainty, &[64, 192], &st, OUT_BOUND);
+    let zeros = warp.certainty.iter().filter(|&&c| c == 0.0).count();
+    let (_, want) = read(&st, "out.certainty");
+    let want_zeros = want.iter().filter(|&&c| c == 0.0).count();
+    eprintln!("cells with the warp outside [-1, 1]: {zeros} (reference {want_zeros}) of {}", want.len());
+    assert_eq!(zeros, want_zeros, "out-of-image cells");
+}
+
+#[test]
+fn roma_matcher_from_8bit_images_matches_reference() {
+    let ctx = ctx();
+    let st = weights::parse(FIXTURE).unwrap();
+    let dino = dino(ctx, &st);
+    let m = matcher(ctx);
+    let (a, b) = (image(&st, "image.a"), image(&st, "image.b"));
+    // Our PIL-style resize against PIL's 8-bit output.
+    let mut diffs = 0;
+    for (name, [h, w]) in [("prep.coarse", CFG.coarse), ("prep.fine", CFG.fine.unwrap())] {
+        let (_, want) = read_u8(&st, name);
+        let n = 3 * h * w;
+        for (i, img) in [&a, &b].into_iter().enumerate() {
+            let got = prepare_image(ctx, img, h, w).unwrap().to_f32(ctx).unwrap();
+            for (g, &w8) in got.iter().zip(&want[i * n..(i + 1) * n]) {
+                let level = (g * 255.0).round();
+                let d = (level - w8 as f32).abs();
+                assert!(d <= 1.0, "{name} image {i}: level {level} vs PIL {w8}");
+                diffs += (d > 0.0) as usize;
+            }
+        }
+    }
+    eprintln!("input pixels one 8-bit level off PIL: {diffs} of 74496");
+    assert!(diffs <= MAX_PREP_LEVEL_DIFFS, "{diffs} pixels off PIL's resize");
+    let warp = m.match_images(ctx, &dino, &a, &b).unwrap();
+    check("out.warp", &warp.warp, &[64, 192, 4], &st, E2E_BOUND);
+    check("out.certainty", &warp.certainty, &[64, 192], &st, E2E_BOUND);
+    for stage in ["preprocess", "dinov2", "vgg_coarse", "decoder_coarse", "vgg_fine", "decoder_fine", "finalize", "total"] {
+        assert!(warp.stage_time_s.contains_key(stage), "stage time {stage}");
+    }
+    eprintln!("stage times (s): {:?}; peak device bytes {}", warp.stage_time_s, warp.peak_device_bytes);
+    assert!(warp.peak_device_bytes > 0);
+}
+
+#[test]
+fn roma_matcher_rejects_bad_config_and_wrong_dino_width() {
+    let ctx = ctx();
+    let e = RomaMatcher::from_bytes(ctx, FIXTURE, std::path::Path::new("x.safetensors"), RomaConfig { coarse: [56, 70], ..CFG }).err().unwrap();
+    assert!(matches!(e, RomaError::Config { field: "coarse", .. }), "{e}");
+    let e = RomaMatcher::from_bytes(ctx, FIXTURE, std::path::Path::new("x.safetensors"), RomaConfig { fine: Some([64, 90]), ..CFG }).err().unwrap();
+    assert!(matches!(e, RomaError::Config { field: "fine", .. }), "{e}");
+    let e = RomaMatcher::load(ctx, std::path::Path::new("/nonexistent/roma.safetensors"), CFG).err().unwrap();
+    assert!(e.to_string().contains("/nonexistent/roma.safetensors"), "{e}");
+    let e = RomaMatcher::from_bytes(ctx, b"not safetensors", std::path::Path::new("bad.safetensors"), CFG).err().unwrap();
+    assert!(matches!(e, RomaError::Weights { .. }) && e.to_string().contains("bad.safetensors"), "{e}");
+
+    let m = matcher(ctx);
+    let cfg = DinoV2Config { embed_dim: 32, depth: 1, num_heads: 2, ..DinoV2Config::vit_s14(false) };
+    let cfg = DinoV2Config { ffn: scc_loc::model::dinov2::Ffn::Mlp { hidden: 128 }, pos_grid: 4, ..cfg };
+    let wide = DinoV2::load(ctx, &RandomWeights::new(&cfg, 3), &LoadOptions { config: Some(cfg), ..Default::default() }).unwrap();
+    let img = ImageF32::new(20, 10, 1, vec![0.5; 200]).unwrap();
+    match m.match_images(ctx, &wide, &img, &img) {
+        Err(RomaError::DinoWidth { expected, found, .. }) => assert_eq!((expected, found), (16, 32)),
+        Err(e) => panic!("unexpected error {e}"),
+        Ok(_) => panic!("a 32-wide DINOv2 was accepted for 16-channel proj16"),
+    }
+}
