@@ -28,17 +28,26 @@ const DINO_HEADS: usize = 2;
 // GP (Cholesky solve of a 32×32 cosine-kernel system) → transformer decoder → softmax/argmax
 // anchor decode → 9 refiners (each grid_sample + local correlation + depthwise/1×1 convs), with
 // bilinear resizes in between; errors grow down the chain.
-/// DINOv2 tokens and VGG features.
+/// DINOv2 tokens and VGG features (measured ≤ 9e-7 on lavapipe).
 const FEAT_BOUND: f32 = 1e-5;
-/// Flow and certainty logits of every decoder scale, both passes.
-const SCALE_BOUND: f32 = 1e-4;
-/// Final warp and certainty (probabilities).
-const OUT_BOUND: f32 = 1e-4;
-/// From the 8-bit images (our PIL-style resize in the loop): a few input pixels may differ by
-/// one level (f32 vs PIL's fixed point at rounding ties), which moves the outputs slightly more.
-const E2E_BOUND: f32 = 2e-3;
-/// Input pixels (of 2·3·56·112 + 2·3·64·96 = 74 496) allowed one 8-bit level off PIL.
+/// Flow and certainty logits of every decoder scale, both passes (measured ≤ 1.3e-6).
+const SCALE_BOUND: f32 = 1e-5;
+/// Final warp and certainty probabilities (measured 6e-7 and 2.7e-6).
+const OUT_BOUND: f32 = 2e-5;
+/// From the 8-bit images, with our PIL-style resize in the loop. The fixture's Pillow (13.0)
+/// resamples some size pairs vertical pass first (A 120×101 → 112×56 here; we always go
+/// horizontal first, Pillow's classic order), so ~6 % of the input pixels are one 8-bit level
+/// off and the outputs move by that (measured 4.1e-3 on the warp); the stage test above is the
+/// f32 parity statement. Warp coordinates:
+const E2E_BOUND: f32 = 1e-2;
+/// Certainty probabilities end to end (measured 1.6e-2).
+const E2E_CERT_BOUND: f32 = 5e-2;
+/// Input pixels (of 2·3·56·112 + 2·3·64·96 = 74 496) allowed one 8-bit level off PIL (measured
+/// 4813, all in image A's coarse resize, the vertical-first case; 0 in the horizontal-first ones).
 const MAX_PREP_LEVEL_DIFFS: usize = 6000;
+/// End-to-end cells (of 12 288) whose inside/outside-the-image decision may flip because their
+/// warp sits within E2E_BOUND of the edge (measured 7).
+const MAX_EDGE_FLIPS: usize = 20;
 
 fn read(st: &safetensors::SafeTensors<'_>, name: &str) -> (Vec<usize>, Vec<f32>) {
     weights::read_f32(st, name).unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"))
@@ -162,19 +171,39 @@ fn roma_matcher_from_8bit_images_matches_reference() {
         let n = 3 * h * w;
         for (i, img) in [&a, &b].into_iter().enumerate() {
             let got = prepare_image(ctx, img, h, w).unwrap().to_f32(ctx).unwrap();
+            let before = diffs;
             for (g, &w8) in got.iter().zip(&want[i * n..(i + 1) * n]) {
                 let level = (g * 255.0).round();
                 let d = (level - w8 as f32).abs();
                 assert!(d <= 1.0, "{name} image {i}: level {level} vs PIL {w8}");
                 diffs += (d > 0.0) as usize;
             }
+            eprintln!("{name} image {i}: {} pixels one level off PIL", diffs - before);
         }
     }
     eprintln!("input pixels one 8-bit level off PIL: {diffs} of 74496");
     assert!(diffs <= MAX_PREP_LEVEL_DIFFS, "{diffs} pixels off PIL's resize");
     let warp = m.match_images(ctx, &dino, &a, &b).unwrap();
     check("out.warp", &warp.warp, &[64, 192, 4], &st, E2E_BOUND);
-    check("out.certainty", &warp.certainty, &[64, 192], &st, E2E_BOUND);
+    // A cell whose warp lies at the image edge can be inside [-1, 1] on one side and outside on
+    // the other (certainty 0 there): count those, check they are at the edge, compare the rest.
+    let (_, want_warp) = read(&st, "out.warp");
+    let (_, want_cert) = read(&st, "out.certainty");
+    let mut got_cert = warp.certainty.clone();
+    let mut edge_flips = 0;
+    for i in 0..got_cert.len() {
+        if (got_cert[i] == 0.0) != (want_cert[i] == 0.0) {
+            // The warped half of the cell: B's coordinates in columns 0..w, A's in w..2w.
+            let off = if i % 192 < 96 { 2 } else { 0 };
+            let edge = (0..2).map(|k| want_warp[i * 4 + off + k].abs().max(warp.warp[i * 4 + off + k].abs())).fold(0.0f32, f32::max);
+            assert!(edge > 1.0 - E2E_BOUND, "cell {i}: certainty {} vs {} away from the image edge ({edge})", got_cert[i], want_cert[i]);
+            edge_flips += 1;
+            got_cert[i] = want_cert[i];
+        }
+    }
+    eprintln!("out-of-image decisions flipped at the image edge: {edge_flips} of {}", got_cert.len());
+    assert!(edge_flips <= MAX_EDGE_FLIPS, "{edge_flips} edge flips");
+    check("out.certainty", &got_cert, &[64, 192], &st, E2E_CERT_BOUND);
     for stage in ["preprocess", "dinov2", "vgg_coarse", "decoder_coarse", "vgg_fine", "decoder_fine", "finalize", "total"] {
         assert!(warp.stage_time_s.contains_key(stage), "stage time {stage}");
     }
