@@ -29,6 +29,12 @@ impl AllocCounter {
     pub fn reset_peak(&self) {
         self.peak.store(self.live_bytes(), Ordering::Relaxed);
     }
+    /// Raises the peak to at least `bytes`: restores an enclosing measurement after a nested
+    /// [`reset_peak`](Self::reset_peak) (e.g. the RoMa matcher's per-call peak inside a
+    /// whole-evaluation peak).
+    pub fn raise_peak(&self, bytes: u64) {
+        self.peak.fetch_max(bytes, Ordering::Relaxed);
+    }
     pub(crate) fn add(&self, bytes: u64) {
         let now = self.live.fetch_add(bytes, Ordering::Relaxed) + bytes;
         self.peak.fetch_max(now, Ordering::Relaxed);

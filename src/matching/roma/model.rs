@@ -182,8 +182,8 @@ pub struct RomaWarp {
     /// `dinov2`, `vgg_coarse`, `decoder_coarse`, `vgg_fine`, `decoder_fine`, `finalize`
     /// (includes the read-back).
     pub stage_time_s: BTreeMap<String, f64>,
-    /// Peak device bytes during the call (weights of RoMa and DINOv2 included), from the
-    /// context's counter ([`crate::gpu::AllocCounter::reset_peak`] is called at the start).
+    /// Peak device bytes during the call (everything live on the context counts, the weights of
+    /// RoMa and DINOv2 included); the context's own peak is left as if not reset.
     pub peak_device_bytes: u64,
 }
 
@@ -327,8 +327,20 @@ impl RomaMatcher {
     /// backbone `dino` (ViT-L/14 for the published weights): romatch's `match(im_A, im_B)`.
     pub fn match_images(&self, ctx: &GpuContext, dino: &DinoV2, a: &ImageF32, b: &ImageF32) -> Result<RomaWarp, RomaError> {
         self.check_dino(dino)?;
+        // The call's own peak; an enclosing measurement (an evaluation's) is restored below.
+        let outer_peak = ctx.alloc().peak_bytes();
         ctx.alloc().reset_peak();
         let t0 = Instant::now();
+        let result = self.match_images_inner(ctx, dino, a, b, t0);
+        let peak = ctx.alloc().peak_bytes();
+        ctx.alloc().raise_peak(outer_peak);
+        let mut warp = result?;
+        warp.stage_time_s.insert("total".into(), t0.elapsed().as_secs_f64());
+        warp.peak_device_bytes = peak;
+        Ok(warp)
+    }
+
+    fn match_images_inner(&self, ctx: &GpuContext, dino: &DinoV2, a: &ImageF32, b: &ImageF32, t0: Instant) -> Result<RomaWarp, RomaError> {
         let mut times = BTreeMap::new();
         let prep = |size: [usize; 2]| -> Result<Tensor, RomaError> {
             let ta = prepare_image(ctx, a, size[0], size[1]).map_err(|source| RomaError::Image { which: "A", source })?;
@@ -338,10 +350,7 @@ impl RomaMatcher {
         let coarse = prep(self.cfg.coarse)?;
         let fine = self.cfg.fine.map(prep).transpose()?;
         wait(ctx, "preprocess", t0, &mut times)?;
-        let (mut warp, _) = self.run(ctx, dino, &coarse, fine.as_ref(), false, times)?;
-        warp.stage_time_s.insert("total".into(), t0.elapsed().as_secs_f64());
-        warp.peak_device_bytes = ctx.alloc().peak_bytes();
-        Ok(warp)
+        Ok(self.run(ctx, dino, &coarse, fine.as_ref(), false, times)?.0)
     }
 
     /// The matcher from already prepared inputs: `coarse` `[2, 3, h, w]` and `fine`
