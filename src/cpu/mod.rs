@@ -18,4 +18,6 @@ pub mod template;
 pub mod conv;
 pub mod grid_sample;
 pub mod cholesky;
+pub mod transpose;
+pub mod roma_coarse;
 pub mod roma_post;

@@ -314,11 +314,17 @@ pub struct SimParams {
     pub pitch_error_deg: f64,
     /// Half-width of the uniform height error in the metadata (rel_height and abs_height), metres.
     pub height_error_m: f64,
+    /// Half-width of a further uniform height error as a share of the true height above the
+    /// view centre, percent (the issue-7 robustness setting: ±5 %); added to `height_error_m`.
+    pub height_error_percent: f64,
     /// Seed of poses and errors.
     pub seed: u64,
     /// Frame format.
     pub format: FrameFormat,
 }
+
+/// Mixed into the seed of the percent height error's per-query stream (an arbitrary constant).
+const HEIGHT_PERCENT_STREAM: u64 = 0xA076_1D64_78BD_642F;
 
 impl Default for SimParams {
     fn default() -> Self {
@@ -340,6 +346,7 @@ impl Default for SimParams {
             yaw_error_deg: 0.0,
             pitch_error_deg: 0.0,
             height_error_m: 0.0,
+            height_error_percent: 0.0,
             seed: 1,
             format: FrameFormat::Jpg,
         }
@@ -523,7 +530,13 @@ pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutpu
         let (lat, lon) = utm_to_wgs84(centre.x, centre.y, scene.zone);
         let ye = rng.uniform(-p.yaw_error_deg, p.yaw_error_deg);
         let pe = rng.uniform(-p.pitch_error_deg, p.pitch_error_deg);
-        let he = rng.uniform(-p.height_error_m, p.height_error_m);
+        let mut he = rng.uniform(-p.height_error_m, p.height_error_m);
+        if p.height_error_percent > 0.0 {
+            // Its own stream per query, so the poses and the other errors stay those of the same
+            // seed without it (exact and noisy datasets then share their poses).
+            let mut hr = Rng::new(p.seed ^ HEIGHT_PERCENT_STREAM ^ (i as u64).wrapping_mul(0x100_0000_01B3));
+            he += rel * hr.uniform(-p.height_error_percent, p.height_error_percent) / 100.0;
+        }
         // Metadata pitch stays a valid telemetry value: in [−90, −0.5].
         let meta_pitch = (pitch + pe).clamp(-90.0, -0.5);
         metas.push(QueryMeta {
