@@ -3,7 +3,6 @@
 //
 // quantize_u8:     y = clamp(floor(x * 255 + 0.5), 0, 255) / 255 (an 8-bit image, as PIL's
 //                  8-bit resampling rounds and saturates each pass).
-// transpose_last2: [B, M, K] -> [B, K, M] (DINOv2 patch tokens [B, N, D] to NCHW [B, D, N]).
 // finalize:        RegressionMatcher.match's tail: certainty logits minus the attenuation
 //                  0.5 * a * (a < 0) (a: the upsampled coarse stride-16 certainty; att_on = 0
 //                  disables it), sigmoid, certainty 0 where |flow_x| > 1 or |flow_y| > 1, flow
@@ -15,11 +14,11 @@
 // (gpu::groups_2d).
 
 struct Params {
-    // quantize_u8: element count. transpose_last2: batch. finalize: batch (1 or 2).
+    // quantize_u8: element count. finalize: batch (1 or 2).
     n: u32,
-    // transpose_last2: M (rows in). finalize: h.
+    // finalize: h.
     m: u32,
-    // transpose_last2: K (columns in). finalize: w.
+    // finalize: w.
     k: u32,
     // finalize: 1 when the attenuation input is used.
     att_on: u32,
@@ -33,7 +32,7 @@ fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.x + gid.y * nwg.x * WG;
 }
 
-// ---------------------------------------------------------------- quantize_u8, transpose_last2
+// ---------------------------------------------------------------- quantize_u8
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 
@@ -42,19 +41,6 @@ fn quantize_u8(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     let i = flat(gid, nwg);
     if (i >= p.n) { return; }
     dst[i] = clamp(floor(src[i] * 255.0 + 0.5), 0.0, 255.0) / 255.0;
-}
-
-@compute @workgroup_size(256)
-fn transpose_last2(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = flat(gid, nwg);
-    let per = p.m * p.k;
-    if (i >= p.n * per) { return; }
-    // i indexes the output [B, K, M].
-    let b = i / per;
-    let rem = i - b * per;
-    let kk = rem / p.m;
-    let mm = rem - kk * p.m;
-    dst[i] = src[b * per + mm * p.k + kk];
 }
 
 // ---------------------------------------------------------------- finalize

@@ -5,19 +5,6 @@ pub fn quantize_u8(x: &[f32]) -> Vec<f32> {
     x.iter().map(|&v| (v * 255.0 + 0.5).floor().clamp(0.0, 255.0) / 255.0).collect()
 }
 
-/// `[b, m, k] → [b, k, m]`.
-pub fn transpose_last2(x: &[f32], b: usize, m: usize, k: usize) -> Vec<f32> {
-    let mut out = vec![0f32; b * m * k];
-    for bi in 0..b {
-        for mi in 0..m {
-            for ki in 0..k {
-                out[(bi * k + ki) * m + mi] = x[(bi * m + mi) * k + ki];
-            }
-        }
-    }
-    out
-}
-
 /// See [`crate::gpu::roma_post::finalize`]: `flow` `[b, 2, h, w]`, `cert` and `att` `[b, 1, h, w]`;
 /// returns `(warp [h, b·w, 4], certainty [h, b·w])`.
 pub fn finalize(flow: &[f32], cert: &[f32], att: Option<&[f32]>, b: usize, h: usize, w: usize) -> (Vec<f32>, Vec<f32>) {

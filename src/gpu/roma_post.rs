@@ -3,7 +3,6 @@
 //!
 //! - [`quantize_u8`]: round to the nearest of the 256 levels `k/255` (half up) and saturate,
 //!   as PIL's 8-bit resampling does after each pass.
-//! - [`transpose_last2`]: `[B, M, K] → [B, K, M]` (DINOv2 patch tokens to NCHW).
 //! - [`finalize`]: the tail of romatch's `RegressionMatcher.match` (attenuated certainty,
 //!   sigmoid, out-of-image warps get certainty 0, clamp, symmetric layout).
 
@@ -18,11 +17,11 @@ const WG: usize = 256;
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable, Debug, Default)]
 pub struct RomaPostParams {
-    /// Element count (quantize) or batch (transpose, finalize).
+    /// Element count (quantize) or batch (finalize).
     pub n: u32,
-    /// Rows M (transpose) or height h (finalize).
+    /// Height h (finalize).
     pub m: u32,
-    /// Columns K (transpose) or width w (finalize).
+    /// Width w (finalize).
     pub k: u32,
     /// 1 when finalize subtracts the attenuation.
     pub att_on: u32,
@@ -67,30 +66,6 @@ pub fn quantize_u8_into(ctx: &GpuContext, x: &Tensor, out: &Tensor) -> GpuResult
     check_out(OP, out, x.shape())?;
     let p = RomaPostParams { n: x.numel() as u32, ..Default::default() };
     ctx.dispatch(&Kernel::new("roma_post", "quantize_u8"), bytemuck::bytes_of(&p), &[x.buffer(), out.buffer()], groups(ctx, x.numel()))
-}
-
-/// `x` `[B, M, K]` → `[B, K, M]` (`out[b, k, m] = x[b, m, k]`).
-pub fn transpose_last2(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
-    const OP: &str = "roma_post::transpose_last2";
-    check_f32(OP, "x", x)?;
-    let &[b, m, k] = x.shape() else {
-        return Err(err(OP, format!("x must be [B, M, K], got {:?}", x.shape())));
-    };
-    let out = Tensor::empty(ctx, "transpose_last2", &[b, k, m], DType::F32)?;
-    transpose_last2_into(ctx, x, &out)?;
-    Ok(out)
-}
-
-/// [`transpose_last2`] into an existing f32 `[B, K, M]` tensor.
-pub fn transpose_last2_into(ctx: &GpuContext, x: &Tensor, out: &Tensor) -> GpuResult<()> {
-    const OP: &str = "roma_post::transpose_last2";
-    check_f32(OP, "x", x)?;
-    let &[b, m, k] = x.shape() else {
-        return Err(err(OP, format!("x must be [B, M, K], got {:?}", x.shape())));
-    };
-    check_out(OP, out, &[b, k, m])?;
-    let p = RomaPostParams { n: b as u32, m: m as u32, k: k as u32, att_on: 0 };
-    ctx.dispatch(&Kernel::new("roma_post", "transpose_last2"), bytemuck::bytes_of(&p), &[x.buffer(), out.buffer()], groups(ctx, x.numel()))
 }
 
 /// The final warp and certainty of romatch's `RegressionMatcher.match` from the finest flow

@@ -33,18 +33,6 @@ fn quantize_u8_matches_cpu_and_is_exact_on_levels() {
 }
 
 #[test]
-fn transpose_last2_matches_cpu() {
-    let ctx = ctx();
-    let mut r = rng("roma_post transpose");
-    let (b, m, k) = (2, 67, 19);
-    let x = r.vec_f32(b * m * k, -3.0, 3.0);
-    let t = Tensor::from_f32(ctx, "x", &[b, m, k], &x).unwrap();
-    let out = poisoned(&[b, k, m]);
-    roma_post::transpose_last2_into(ctx, &t, &out).unwrap();
-    assert_close("transpose_last2", &out.to_f32(ctx).unwrap(), &cpu::roma_post::transpose_last2(&x, b, m, k), 0.0);
-}
-
-#[test]
 fn finalize_matches_cpu_both_layouts() {
     let ctx = ctx();
     let mut r = rng("roma_post finalize");

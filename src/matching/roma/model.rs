@@ -29,7 +29,7 @@ use super::decoder::{Decoder, DecoderInit, ScaleOutput};
 use super::encoder::VggEncoder;
 use super::weights::{self, WeightError};
 use super::Pyramid;
-use crate::gpu::{resample, roma_post, DType, GpuContext, GpuError, Tensor};
+use crate::gpu::{resample, roma_post, transpose, DType, GpuContext, GpuError, Tensor};
 use crate::imaging::{ImageF32, ImagingError, IMAGENET_MEAN, IMAGENET_STD};
 use crate::model::dinov2::{DinoV2, ForwardOptions, ModelError};
 
@@ -414,7 +414,7 @@ impl RomaMatcher {
         // Coarse pyramid of [A; B]: DINOv2 tokens at "16", VGG at 1..8.
         let tokens = dino.forward(ctx, coarse, &ForwardOptions::default())?;
         let (gh, gw) = tokens.grid;
-        let f16 = roma_post::transpose_last2(ctx, &tokens.x_norm_patchtokens)?.reshape(&[2, dcfg.embed_dim, gh, gw])?;
+        let f16 = transpose::tokens_to_nchw(ctx, &tokens.x_norm_patchtokens, 0, dcfg.embed_dim, gh, gw)?;
         drop(tokens);
         t = wait(ctx, "dinov2", t, &mut times)?;
         let mut pyr = Pyramid::default();
