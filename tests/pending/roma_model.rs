@@ -269,3 +269,22 @@ fn localizer_runs_the_roma_matcher() {
     assert_eq!(c.raw_matches, 300, "sampled matches");
     assert!(l.stage_time_s.contains_key("matching"));
 }
+
+/// `symmetric = false` (romatch `forward`, batch [A] against [B]) gives the A→B half of the
+/// symmetric result: the batch elements never interact.
+#[test]
+fn non_symmetric_is_the_left_half() {
+    let ctx = ctx();
+    let st = weights::parse(FIXTURE).unwrap();
+    let dino = dino(ctx, &st);
+    let cfg = RomaConfig { symmetric: false, ..CFG };
+    let m = RomaMatcher::from_bytes(ctx, FIXTURE, std::path::Path::new("fixture"), cfg).unwrap();
+    let (warp, _) = m.match_prepared(ctx, &dino, &prepared(ctx, &st, "prep.coarse"), Some(&prepared(ctx, &st, "prep.fine")), false).unwrap();
+    assert_eq!((warp.h, warp.w, warp.symmetric, warp.warp.len()), (64, 96, false, 64 * 96 * 4));
+    let (_, want_warp) = read(&st, "out.warp");
+    let (_, want_cert) = read(&st, "out.certainty");
+    let left = |v: &[f32], c: usize| -> Vec<f32> { (0..64).flat_map(|r| v[r * 192 * c..(r * 192 + 96) * c].to_vec()).collect() };
+    let e = rel_err(&warp.warp, &left(&want_warp, 4)).max(rel_err(&warp.certainty, &left(&want_cert, 1)));
+    eprintln!("non-symmetric vs the symmetric left half: {e:.3e}");
+    assert!(e <= OUT_BOUND, "{e}");
+}
