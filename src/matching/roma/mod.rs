@@ -14,6 +14,7 @@ use crate::gpu::{GpuContext, GpuResult, Tensor};
 pub mod decoder;
 pub mod coarse;
 pub mod encoder;
+pub mod model;
 pub mod refiner;
 pub mod weights;
 
