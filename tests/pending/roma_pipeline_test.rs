@@ -21,7 +21,7 @@ fn localizer_runs_the_roma_matcher() {
     let mut needs = cfg.clone();
     needs.matching.matcher = MatcherKind::Roma;
     assert!(matches!(Localizer::new(ctx, needs, None), Err(PipelineError::NoRoma { .. })));
-    let loc = Localizer::with_roma(ctx, cfg, dino(ctx, &st), roma).unwrap();
+    let loc = Localizer::new(ctx, cfg, Some(dino(ctx, &st))).unwrap().with_roma(roma).unwrap();
     assert_eq!(loc.config.matching.matcher, MatcherKind::Roma);
     let (e, n) = (q.meta.lat, q.meta.lon);
     let (te, tn) = scc_loc::geo::utm::wgs84_to_utm(e, n, region.zone);
