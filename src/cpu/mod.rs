@@ -22,3 +22,4 @@ pub mod roma_refine;
 pub mod transpose;
 pub mod roma_coarse;
 pub mod kde;
+pub mod roma_post;

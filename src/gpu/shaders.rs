@@ -27,6 +27,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("transpose", include_str!("../../shaders/transpose.wgsl")),
     ("roma_coarse", include_str!("../../shaders/roma_coarse.wgsl")),
     ("kde", include_str!("../../shaders/kde.wgsl")),
+    ("roma_post", include_str!("../../shaders/roma_post.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -62,4 +63,5 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("transpose", "Params", std::mem::size_of::<super::transpose::TransposeParams>()),
     ("roma_coarse", "Params", std::mem::size_of::<super::roma_coarse::RomaCoarseParams>()),
     ("kde", "Params", std::mem::size_of::<super::kde::KdeParams>()),
+    ("roma_post", "Params", std::mem::size_of::<super::roma_post::RomaPostParams>()),
 ];

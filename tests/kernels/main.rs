@@ -25,3 +25,4 @@ mod roma_refine;
 mod transpose;
 mod roma_coarse;
 mod roma_kde;
+mod roma_post;

@@ -15,6 +15,7 @@ pub mod decoder;
 pub mod coarse;
 pub mod encoder;
 pub mod random;
+pub mod model;
 pub mod refiner;
 pub mod sampling;
 pub mod weights;
