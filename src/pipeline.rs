@@ -31,6 +31,8 @@ use crate::gpu::{texture, warp, GpuContext, GpuError, Tensor};
 use crate::imaging::{self, ImageF32, ImagingError};
 use crate::matching::image::GrayImage;
 use crate::matching::register::{register, RegisterParams};
+use crate::matching::roma::model::RomaMatcher;
+use crate::matching::roma::sampling::{sample, SampleParams};
 use crate::matching::Match;
 use crate::model::{DinoV2, ForwardOptions, ModelError};
 use crate::pose::dsm::lift_matches;
@@ -50,6 +52,22 @@ pub const DINOV2_BATCH: usize = 8;
 pub const MATCH_MIN_SIDE: usize = 320;
 /// Residual (rotation°, scale) hypotheses of the matcher after retrieval's alignment.
 pub const RESIDUAL_HYPOTHESES: [(f32, f32); 4] = [(-2.5, 1.0), (2.5, 1.0), (0.0, 0.95), (0.0, 1.05)];
+
+/// Seed of RoMa's match sampling (the reference draws with torch's global generator; any fixed
+/// seed makes a run reproducible).
+pub const ROMA_SAMPLE_SEED: u64 = 0;
+
+/// Which dense matcher runs between the query and each candidate crop.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum MatcherKind {
+    /// Weight-free structural (CFOG) registration (no checkpoint needed).
+    #[default]
+    Structural,
+    /// MINIMA-RoMa (the paper's matcher; needs `--roma-weights` and the DINOv2 `--weights`):
+    /// dense warp, then the reference's threshold-balanced sample of `num_matches`.
+    Roma,
+}
 
 /// Which retrieval backend runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
@@ -168,13 +186,28 @@ pub struct MatchingConfig {
     pub min_side: usize,
     /// (rotation degrees, scale) tried by the matcher's global stage after the identity: the
     /// residual of retrieval's hypothesis grid (±half its 5° heading step, ±half its 0.1 scale
-    /// step).
+    /// step). Structural matcher only.
     pub residual_hypotheses: Vec<(f32, f32)>,
+    /// The dense matcher: `structural` or `roma`.
+    pub matcher: MatcherKind,
+    /// Seed of RoMa's match sampling.
+    pub roma_seed: u64,
+    /// RoMa's coarse resolution (h, w), pixels, multiples of 56 (reference: 560²).
+    pub roma_coarse: [usize; 2],
+    /// RoMa's fine resolution (h, w), pixels, multiples of 8 (reference: 864²); `None` skips
+    /// the fine pass.
+    pub roma_fine: Option<[usize; 2]>,
 }
 
 impl Default for MatchingConfig {
     fn default() -> Self {
-        Self { max_side: RegisterParams::default().max_side, num_matches: RegisterParams::default().dense.count, min_side: MATCH_MIN_SIDE, residual_hypotheses: RESIDUAL_HYPOTHESES.to_vec() }
+        Self { max_side: RegisterParams::default().max_side, num_matches: RegisterParams::default().dense.count, min_side: MATCH_MIN_SIDE,
+            residual_hypotheses: RESIDUAL_HYPOTHESES.to_vec(),
+            matcher: MatcherKind::Structural,
+            roma_seed: ROMA_SAMPLE_SEED,
+            roma_coarse: crate::matching::roma::model::DEFAULT_COARSE,
+            roma_fine: Some(crate::matching::roma::model::DEFAULT_FINE),
+        }
     }
 }
 
@@ -239,6 +272,12 @@ pub enum PipelineError {
     /// The DINOv2 backend was asked for without weights.
     #[error("retrieval backend dinov2 needs weights (--weights W.safetensors)")]
     NoBackbone,
+    /// The RoMa matcher was asked for without its weights or without the DINOv2 backbone.
+    #[error("matching.matcher = roma needs the RoMa weights (--roma-weights R.safetensors) and the DINOv2 backbone (--weights D.safetensors): {missing}")]
+    NoRoma {
+        /// Which of the two is missing.
+        missing: &'static str,
+    },
     /// Telemetry unusable for the pipeline.
     #[error("query {query}: telemetry {field} = {value}: {why}")]
     Telemetry {
@@ -447,6 +486,8 @@ pub struct Localizer<'a> {
     backbone_id: Option<BackboneId>,
     /// The tile database loaded for one (database file, ortho file) pair, or why it is unusable.
     database: Mutex<Option<DbSlot>>,
+    /// The RoMa matcher (`matching.matcher = roma`), see [`Localizer::with_roma`].
+    roma: Option<RomaMatcher>,
 }
 
 type DbSlot = ((PathBuf, PathBuf), Result<Arc<TileDatabase>, String>);
@@ -457,7 +498,21 @@ impl<'a> Localizer<'a> {
         if config.retrieval.backend == RetrievalBackend::Dinov2 && backbone.is_none() {
             return Err(PipelineError::NoBackbone);
         }
-        Ok(Self { ctx, config, backbone, backbone_id: None, database: Mutex::new(None) })
+        if config.matching.matcher == MatcherKind::Roma && backbone.is_none() {
+            return Err(PipelineError::NoRoma { missing: "the DINOv2 backbone is missing" });
+        }
+        Ok(Self { ctx, config, backbone, backbone_id: None, database: Mutex::new(None), roma: None })
+    }
+
+    /// Matches with MINIMA-RoMa (sets `matching.matcher` to `roma`); RoMa's stride-16 features
+    /// come from this localizer's DINOv2 backbone, the one retrieval uses (as in the paper).
+    pub fn with_roma(mut self, roma: RomaMatcher) -> Result<Self, PipelineError> {
+        if self.backbone.is_none() {
+            return Err(PipelineError::NoRoma { missing: "the DINOv2 backbone is missing" });
+        }
+        self.config.matching.matcher = MatcherKind::Roma;
+        self.roma = Some(roma);
+        Ok(self)
     }
 
     /// Declares the backbone's identity (weights fingerprint and storage), which a tile database
@@ -625,20 +680,27 @@ impl<'a> Localizer<'a> {
             let c2c = crop_to_canvas(&vp, r.heading_offset_deg, f);
             let matched = timed(times, "matching", || -> Result<_, PipelineError> {
                 let crop = warp::warp_rgba8(ctx, &prep.image.tensor, &c2c.to_f32(), crop_w, crop_h).map_err(gpu)?;
-                let grey: Vec<f32> = crop.to_u32(ctx).map_err(gpu)?.into_iter().map(rgba_luma).collect();
+                let rgba = crop.to_u32(ctx).map_err(gpu)?;
+                let grey: Vec<f32> = rgba.iter().copied().map(rgba_luma).collect();
                 let crop_img = GrayImage { w: crop_w, h: crop_h, data: grey };
                 let (qw, qh) = (((query_grey.w as f64 * s * f).round() as usize).max(8), ((query_grey.h as f64 * s * f).round() as usize).max(8));
                 let q_s = query_grey.resized(qw, qh);
-                // Retrieval already aligned heading and scale to within half a hypothesis step, so
-                // the matcher's global stage tries only that residual around the identity.
-                let mut rp = RegisterParams { max_side: cfg.matching.max_side, hypotheses: cfg.matching.residual_hypotheses.clone(), ..RegisterParams::default() };
-                rp.dense.count = cfg.matching.num_matches;
-                let reg = register(ctx, &crop_img, &q_s, &rp);
+                let reg = match cfg.matching.matcher {
+                    MatcherKind::Structural => {
+                        // Retrieval already aligned heading and scale to within half a hypothesis
+                        // step, so the matcher's global stage tries only that residual around the
+                        // identity.
+                        let mut rp = RegisterParams { max_side: cfg.matching.max_side, hypotheses: cfg.matching.residual_hypotheses.clone(), ..RegisterParams::default() };
+                        rp.dense.count = cfg.matching.num_matches;
+                        register(ctx, &crop_img, &q_s, &rp).map(|r| r.matches).map_err(|e| e.to_string())
+                    }
+                    MatcherKind::Roma => self.match_roma(&q_s, &rgba, crop_w, crop_h),
+                };
                 Ok((crop_img, q_s, reg))
             })?;
             let (crop_img, q_s, reg) = matched;
             let raw = match reg {
-                Ok(r) => r.matches,
+                Ok(m) => m,
                 Err(e) => {
                     report.failure = Some(format!("matching: {e}"));
                     out.candidates.push(report);
@@ -728,6 +790,34 @@ impl<'a> Localizer<'a> {
         out.yaw_deg = est.map(|e| e.attitude.yaw);
         out.pitch_deg = est.map(|e| e.attitude.pitch);
         Ok(())
+    }
+
+    /// MINIMA-RoMa between the scaled query (image A, grey replicated to RGB as PIL's
+    /// `convert("RGB")`) and the RGBA crop (image B): dense warp, then the reference's
+    /// threshold-balanced sample of `num_matches`, in `q_s` and crop pixels.
+    fn match_roma(&self, q_s: &GrayImage, crop_rgba: &[u32], crop_w: usize, crop_h: usize) -> Result<Vec<Match>, String> {
+        let (Some(roma), Some(dino)) = (&self.roma, &self.backbone) else {
+            return Err(PipelineError::NoRoma { missing: "no RoMa matcher attached (Localizer::with_roma)" }.to_string());
+        };
+        let a = ImageF32::new(q_s.w, q_s.h, 1, q_s.data.clone()).map_err(|e| e.to_string())?;
+        let n = crop_w * crop_h;
+        let mut rgb = vec![0f32; 3 * n];
+        for (i, &p) in crop_rgba.iter().enumerate() {
+            for c in 0..3 {
+                rgb[c * n + i] = ((p >> (8 * c)) & 0xff) as f32 / 255.0;
+            }
+        }
+        let b = ImageF32::new(crop_w, crop_h, 3, rgb).map_err(|e| e.to_string())?;
+        let warp = roma.match_images(self.ctx, dino, &a, &b).map_err(|e| e.to_string())?;
+        let params = SampleParams { num: self.config.matching.num_matches, ..SampleParams::default() };
+        let mut rng = crate::util::rng::Rng::new(self.config.matching.roma_seed);
+        let s = sample(self.ctx, &warp.warp, &warp.certainty, &params, &mut rng).map_err(|e| e.to_string())?;
+        Ok(s.to_matches([q_s.w, q_s.h], [crop_w, crop_h]))
+    }
+
+    /// The RoMa matcher's configuration from `matching` (symmetric, attenuated: the reference's).
+    pub fn roma_config(m: &MatchingConfig) -> crate::matching::roma::model::RomaConfig {
+        crate::matching::roma::model::RomaConfig { coarse: m.roma_coarse, fine: m.roma_fine, ..Default::default() }
     }
 
     /// Gives the backbone back (to reuse it in another localizer, e.g. across an ablation grid).

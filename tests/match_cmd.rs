@@ -55,3 +55,75 @@ fn errors_name_the_missing_file() {
     let help = String::from_utf8_lossy(&o.stdout);
     assert!(help.contains("Examples:") && help.contains("--roma-weights"), "help: {help}");
 }
+
+/// `--matcher roma` end to end on the reduced-width RoMa parity fixture
+/// (tests/fixtures/roma_model.safetensors: converted-layout RoMa tensors plus a 2-head D-16
+/// DINOv2 under `dinov2.*`; the extra tensors are ignored by the loader): the output file has
+/// the reference's warp / certainty layout and the sampled pixel matches.
+#[test]
+fn roma_match_writes_warp_certainty_and_matches() {
+    let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/roma_model.safetensors");
+    let bytes = std::fs::read(&fixture).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let dir = std::env::temp_dir().join(format!("sccloc-match-roma-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // The fixture's DINOv2 under its official names.
+    let dino: Vec<(String, safetensors::tensor::TensorView<'_>)> = st
+        .tensors()
+        .into_iter()
+        .filter_map(|(n, v)| n.strip_prefix("dinov2.").map(|s| (s.to_string(), v)))
+        .collect();
+    assert!(!dino.is_empty(), "fixture has no dinov2.* tensors");
+    let dino_path = dir.join("dino.safetensors");
+    safetensors::serialize_to_file(dino, &None, &dino_path).unwrap();
+    let mut rng = scc_loc::util::rng::Rng::new(3);
+    let mut write_png = |name: &str, w: u32, h: u32| {
+        let img = image::RgbImage::from_fn(w, h, |_, _| image::Rgb([rng.below(256) as u8, rng.below(256) as u8, rng.below(256) as u8]));
+        let p = dir.join(name);
+        img.save(&p).unwrap();
+        p
+    };
+    let (a, b) = (write_png("a.png", 90, 70), write_png("b.png", 61, 77));
+    let out = dir.join("out.safetensors");
+    let o = sccloc()
+        .args(["match", "--matcher", "roma", "--coarse", "56", "--fine", "64", "--dino-heads", "2", "--matches", "50", "--seed", "4"])
+        .arg("--roma-weights")
+        .arg(&fixture)
+        .arg("--dino-weights")
+        .arg(&dino_path)
+        .arg("--image-a")
+        .arg(&a)
+        .arg("--image-b")
+        .arg(&b)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "sccloc match --matcher roma failed: {}", String::from_utf8_lossy(&o.stderr));
+    let res = std::fs::read(&out).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    let r = safetensors::SafeTensors::deserialize(&res).unwrap();
+    let f32s = |n: &str| -> (Vec<usize>, Vec<f32>) {
+        let t = r.tensor(n).unwrap_or_else(|_| panic!("no {n} in the output"));
+        assert_eq!(t.dtype(), safetensors::Dtype::F32, "{n}");
+        (t.shape().to_vec(), t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+    };
+    let (ws, warp) = f32s("warp");
+    let (cs, cert) = f32s("certainty");
+    assert_eq!(ws, [64, 128, 4], "symmetric warp [H, 2W, 4] at the fine size");
+    assert_eq!(cs, [64, 128]);
+    assert!(warp.iter().all(|v| v.is_finite()) && cert.iter().all(|&c| (0.0..=1.0).contains(&c)));
+    let (ms, m) = f32s("matches");
+    let (mcs, mc) = f32s("match_certainty");
+    assert_eq!(ms, [50, 4]);
+    assert_eq!(mcs, [50]);
+    assert!(mc.iter().all(|&c| (0.0..=1.0).contains(&c)));
+    // Pixel coordinates of the original images: A is 90×70, B 61×77 (W/2·(x+1) of a warp in
+    // [−1, 1]; the warp may leave the image slightly, where its certainty is 0).
+    for (q, &c) in m.chunks(4).zip(&mc) {
+        if c == 0.0 {
+            continue;
+        }
+        assert!(q[0] >= 0.0 && q[0] <= 90.0 && q[1] >= 0.0 && q[1] <= 70.0, "A coordinates {q:?}");
+    }
+}

@@ -146,11 +146,10 @@ pub fn run(a: RomaBenchArgs) -> anyhow::Result<()> {
         missing.push("match (--no-match)".to_string());
         serde_json::Value::Null
     } else {
-        // The MINIMA-RoMa matcher (matching::roma::model) is not on this branch yet; the match
-        // case lives in bench_roma_match.rs and joins the module tree when it lands.
-        let _ = a.no_warm_up;
-        missing.push("symmetric match with random full-width weights: the RoMa matcher is not in this build yet".to_string());
-        serde_json::Value::Null
+        if !a.json {
+            eprintln!("symmetric match, random full-width weights, coarse {}, fine {} ...", a.coarse, a.fine);
+        }
+        super::bench_roma_match::bench_match(&ctx, a.coarse, a.fine, !a.no_warm_up, !a.json)?
     };
     let load_after = loadavg();
     if a.json {

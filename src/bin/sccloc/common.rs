@@ -7,7 +7,8 @@ use clap::Args;
 use scc_loc::config::{apply_overrides, load_file};
 use scc_loc::gpu::{GpuContext, GpuOptions};
 use scc_loc::model::{DinoV2, LoadOptions, SafetensorsFile, WeightStorage};
-use scc_loc::pipeline::{LocalizerConfig, RetrievalBackend};
+use scc_loc::matching::roma::model::RomaMatcher;
+use scc_loc::pipeline::{Localizer, LocalizerConfig, MatcherKind, RetrievalBackend};
 use scc_loc::retrieval::database::{weights_fingerprint, BackboneId};
 
 /// Options every pipeline command takes.
@@ -25,6 +26,10 @@ pub struct PipelineArgs {
     /// DINOv2 weights (safetensors, official names); selects the DINOv2 retrieval backend.
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// MINIMA-RoMa weights (converted by weights-tools/convert_roma.py); selects the RoMa
+    /// matcher (shorthand for --set matching.matcher=roma), which needs --weights (DINOv2).
+    #[arg(long)]
+    pub roma_weights: Option<PathBuf>,
     /// Keep the DINOv2 matmul weights in f16 on the device.
     #[arg(long)]
     pub f16: bool,
@@ -51,6 +56,9 @@ impl PipelineArgs {
         if self.weights.is_some() {
             cfg.retrieval.backend = RetrievalBackend::Dinov2;
         }
+        if self.roma_weights.is_some() {
+            cfg.matching.matcher = MatcherKind::Roma;
+        }
         if let Some(d) = &self.db {
             cfg.retrieval.database = Some(d.clone());
         }
@@ -69,6 +77,18 @@ impl PipelineArgs {
     /// The GPU context.
     pub fn gpu(&self) -> anyhow::Result<GpuContext> {
         GpuContext::new(&GpuOptions { adapter_name: self.adapter.clone(), ..Default::default() }).context("opening the GPU")
+    }
+
+    /// The localizer for `cfg`: with the RoMa matcher (loaded from `--roma-weights`) when
+    /// `matching.matcher` is `roma`.
+    pub fn localizer<'a>(&self, ctx: &'a GpuContext, cfg: LocalizerConfig, backbone: Option<DinoV2>) -> anyhow::Result<Localizer<'a>> {
+        if cfg.matching.matcher != MatcherKind::Roma {
+            return Ok(Localizer::new(ctx, cfg, backbone)?);
+        }
+        let path = self.roma_weights.as_ref().context("matching.matcher = roma needs --roma-weights R.safetensors")?;
+        let backbone = backbone.context("matching.matcher = roma needs the DINOv2 backbone: --weights D.safetensors")?;
+        let roma = RomaMatcher::load(ctx, path, Localizer::roma_config(&cfg.matching)).with_context(|| format!("loading RoMa weights {}", path.display()))?;
+        Ok(Localizer::new(ctx, cfg, Some(backbone))?.with_roma(roma)?)
     }
 
     /// The DINOv2 backbone when `--weights` is given.

@@ -127,7 +127,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let adapter = ctx.adapter_label();
     if !a.ablation {
         ctx.alloc().reset_peak();
-        let mut loc = Localizer::new(&ctx, cfg, backbone)?;
+        let mut loc = a.pipeline.localizer(&ctx, cfg, backbone)?;
         if let Some(id) = id.clone() {
             loc = loc.with_backbone_id(id);
         }
@@ -159,7 +159,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         // (the paper's ablation times it as "iterative physics-constrained pose optimization").
         c.pose.constrained_refinement = cdraps;
         ctx.alloc().reset_peak();
-        let mut loc = Localizer::new(&ctx, c, backbone.take())?;
+        let mut loc = a.pipeline.localizer(&ctx, c, backbone.take())?;
         if let Some(id) = id.clone() {
             loc = loc.with_backbone_id(id);
         }

@@ -9,7 +9,7 @@ use scc_loc::geo::query::load_queries;
 use scc_loc::geo::region::Region;
 use scc_loc::geo::utm::{utm_distance, wgs84_to_utm};
 use scc_loc::imaging::load_image;
-use scc_loc::pipeline::{Localizer, QueryInput};
+use scc_loc::pipeline::QueryInput;
 
 use crate::common::PipelineArgs;
 
@@ -84,7 +84,7 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
     let cfg = a.pipeline.config()?;
     let backbone = a.pipeline.backbone(&ctx)?;
     let id = a.pipeline.backbone_id(&cfg)?;
-    let mut loc = Localizer::new(&ctx, cfg, backbone)?;
+    let mut loc = a.pipeline.localizer(&ctx, cfg, backbone)?;
     if let Some(id) = id {
         loc = loc.with_backbone_id(id);
     }

@@ -16,6 +16,8 @@ mod register;
 mod build_db;
 mod match_cmd;
 mod bench_roma;
+mod bench_roma_match;
+mod match_roma;
 
 /// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
 #[derive(Parser)]

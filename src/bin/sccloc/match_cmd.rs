@@ -128,9 +128,7 @@ fn load_grey(path: &Path, which: &str) -> anyhow::Result<GrayImage> {
 pub fn run(a: MatchArgs) -> anyhow::Result<()> {
     match a.matcher {
         MatcherKind::Structural => run_structural(&a),
-        // The MINIMA-RoMa matcher (matching::roma::model) is not on this branch yet;
-        // match_roma.rs holds the command, joined to the module tree when it lands.
-        MatcherKind::Roma => bail!("--matcher roma: the MINIMA-RoMa matcher is not in this build yet (use --matcher structural)"),
+        MatcherKind::Roma => super::match_roma::run(&a),
     }
 }
 
