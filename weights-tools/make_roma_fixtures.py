@@ -34,6 +34,7 @@ from safetensors.torch import save_file
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import convert_roma  # noqa: E402
+import roma_fixture_common  # noqa: E402
 
 # torchvision vgg19_bn configuration "E" at 1/16 width, cut to features[:40] as RoMa does.
 SMALL_CFG = [4, 4, "M", 8, 8, "M", 16, 16, 16, 16, "M", 32, 32, 32, 32, "M", 32, 32, 32, 32, "M"]
@@ -54,10 +55,7 @@ def build(seed: int) -> nn.Module:
             if isinstance(m, nn.Conv2d):
                 m.bias.uniform_(-0.2, 0.2, generator=g)
             if isinstance(m, nn.BatchNorm2d):
-                m.weight.uniform_(0.5, 1.5, generator=g)
-                m.bias.uniform_(-0.3, 0.3, generator=g)
-                m.running_mean.uniform_(-0.3, 0.3, generator=g)
-                m.running_var.uniform_(0.5, 2.0, generator=g)
+                roma_fixture_common.randomize_batchnorm_(m, g)
     return enc.eval()
 
 

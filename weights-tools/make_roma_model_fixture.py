@@ -75,6 +75,7 @@ from safetensors.torch import save_file
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import convert_roma  # noqa: E402
+import roma_fixture_common  # noqa: E402
 
 VGG_CFG = [2, 2, "M", 4, 4, "M", 8, 8, 8, 8, "M", 16, 16, 16, 16, "M", 16, 16, 16, 16, "M"]
 VIT = dict(embed_dim=16, depth=2, num_heads=2, img_size=70)
@@ -136,10 +137,7 @@ def randomize(module: nn.Module, g: torch.Generator) -> None:
                 if m.bias is not None:
                     m.bias.uniform_(-0.2, 0.2, generator=g)
             elif isinstance(m, nn.BatchNorm2d):
-                m.weight.uniform_(0.5, 1.5, generator=g)
-                m.bias.uniform_(-0.3, 0.3, generator=g)
-                m.running_mean.uniform_(-0.3, 0.3, generator=g)
-                m.running_var.uniform_(0.5, 2.0, generator=g)
+                roma_fixture_common.randomize_batchnorm_(m, g)
             elif isinstance(m, nn.LayerNorm):
                 m.weight.uniform_(0.5, 1.5, generator=g)
                 m.bias.uniform_(-0.2, 0.2, generator=g)

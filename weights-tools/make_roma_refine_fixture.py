@@ -64,6 +64,7 @@ from safetensors.torch import save_file
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import convert_roma  # noqa: E402
+import roma_fixture_common  # noqa: E402
 
 BATCH = 2
 SCALES = ("16", "8", "4", "2", "1")
@@ -121,10 +122,7 @@ def build(seed):
             if isinstance(m, nn.Conv2d) and m.bias is not None:
                 m.bias.uniform_(-0.2, 0.2, generator=g)
             if isinstance(m, nn.BatchNorm2d):
-                m.weight.uniform_(0.5, 1.5, generator=g)
-                m.bias.uniform_(-0.3, 0.3, generator=g)
-                m.running_mean.uniform_(-0.3, 0.3, generator=g)
-                m.running_var.uniform_(0.5, 2.0, generator=g)
+                roma_fixture_common.randomize_batchnorm_(m, g)
         for r in dec.conv_refiner.values():
             r.out_conv.weight.mul_(OUT_GAIN)
             r.out_conv.bias.mul_(OUT_GAIN)
