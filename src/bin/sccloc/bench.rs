@@ -89,7 +89,7 @@ pub struct BenchRow {
 }
 
 /// Process user + system CPU seconds (Linux `/proc/self/stat`), `None` elsewhere.
-fn process_cpu_seconds() -> Option<f64> {
+pub(crate) fn process_cpu_seconds() -> Option<f64> {
     let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
     let fields: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
     // utime and stime are fields 14 and 15 of stat(5), in clock ticks (100 per second on Linux).
@@ -97,10 +97,12 @@ fn process_cpu_seconds() -> Option<f64> {
     Some(ticks / 100.0)
 }
 
-/// Times `f` (one warm-up call, then `iters` calls, each waited for).
-fn time_calls(ctx: &GpuContext, iters: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<(f64, f64, Option<f64>)> {
+/// Times `f` (one warm-up call, then `iters` calls, each waited for): (median ms, min ms, CPU ms
+/// per call, peak device bytes during the timed calls).
+pub(crate) fn time_calls(ctx: &GpuContext, iters: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<(f64, f64, Option<f64>, u64)> {
     f()?;
     ctx.wait("bench warm-up")?;
+    ctx.alloc().reset_peak();
     let mut ms = Vec::with_capacity(iters);
     let cpu0 = process_cpu_seconds();
     for _ in 0..iters.max(1) {
@@ -114,7 +116,7 @@ fn time_calls(ctx: &GpuContext, iters: usize, mut f: impl FnMut() -> anyhow::Res
         _ => None,
     };
     ms.sort_by(|a, b| a.total_cmp(b));
-    Ok((ms[ms.len() / 2], ms[0], cpu))
+    Ok((ms[ms.len() / 2], ms[0], cpu, ctx.alloc().peak_bytes()))
 }
 
 /// `out = a·bᵀ` at M×K×N with Linear-layout f32 weights, the way the ViT uses it.
@@ -126,7 +128,7 @@ pub fn bench_matmul(ctx: &GpuContext, (m, k, n): (usize, usize, usize), iters: u
     let io_bytes = ((m * k + n * k + m * n) * 4) as u64;
     let opts = MatmulOpts { trans_b: true, gelu: false };
     ctx.alloc().reset_peak();
-    let (median_ms, min_ms, cpu_ms) = time_calls(ctx, iters, || Ok(matmul_into_with(ctx, &a, &b, None, &opts, &out, tuning)?))?;
+    let (median_ms, min_ms, cpu_ms, _) = time_calls(ctx, iters, || Ok(matmul_into_with(ctx, &a, &b, None, &opts, &out, tuning)?))?;
     let flop = 2.0 * (m * k * n) as f64;
     Ok(BenchRow {
         kernel: "matmul a·bᵀ f32".into(),
@@ -149,7 +151,7 @@ pub fn bench_attention(ctx: &GpuContext, tokens: usize, heads: usize, head_dim: 
     let out = Tensor::empty(ctx, "out", &[1, tokens, heads * head_dim], DType::F32)?;
     let io_bytes = ((tokens * width + tokens * heads * head_dim) * 4) as u64;
     ctx.alloc().reset_peak();
-    let (median_ms, min_ms, cpu_ms) = time_calls(ctx, iters, || Ok(attention::attention_qkv_into(ctx, &qkv, heads, None, &out)?))?;
+    let (median_ms, min_ms, cpu_ms, _) = time_calls(ctx, iters, || Ok(attention::attention_qkv_into(ctx, &qkv, heads, None, &out)?))?;
     let flop = 4.0 * (tokens * tokens * head_dim * heads) as f64;
     Ok(Some(BenchRow {
         kernel: format!("attention {heads}x{head_dim}"),

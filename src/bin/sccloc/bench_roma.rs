@@ -5,7 +5,6 @@
 //! resolution, with per-stage times and peak device bytes. Figures go to docs/benchmarks.md
 //! under "MINIMA-RoMa (lavapipe)".
 
-use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
@@ -66,34 +65,7 @@ fn loadavg() -> Option<String> {
     std::fs::read_to_string("/proc/loadavg").ok().map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
 }
 
-/// Process user + system CPU seconds (Linux `/proc/self/stat`, 100 ticks per second).
-pub fn process_cpu_seconds() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    let fields: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
-    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
-}
-
-/// (median ms, min ms, CPU ms per run, peak device bytes) of `iters` runs after a warm-up.
-fn timed(ctx: &GpuContext, iters: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<(f64, f64, Option<f64>, u64)> {
-    f()?;
-    ctx.wait("warm-up")?;
-    ctx.alloc().reset_peak();
-    let cpu0 = process_cpu_seconds();
-    let mut ms = Vec::new();
-    for _ in 0..iters.max(1) {
-        let t = Instant::now();
-        f()?;
-        ctx.wait("bench")?;
-        ms.push(t.elapsed().as_secs_f64() * 1e3);
-    }
-    let cpu = match (cpu0, process_cpu_seconds()) {
-        (Some(a), Some(b)) => Some((b - a) * 1e3 / ms.len() as f64),
-        _ => None,
-    };
-    ms.sort_by(|a, b| a.total_cmp(b));
-    Ok((ms[ms.len() / 2], ms[0], cpu, ctx.alloc().peak_bytes()))
-}
+use super::bench::time_calls as timed;
 
 /// A smooth synthetic certainty over an `h × w` warp (identity warp), so the threshold and the
 /// density balancing both have work: the sigmoid of a few random plane waves.

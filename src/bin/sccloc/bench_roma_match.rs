@@ -13,7 +13,7 @@ use scc_loc::matching::roma::random::{random_roma_safetensors, RomaWidths};
 use scc_loc::model::{DinoV2, DinoV2Config, LoadOptions, RandomWeights};
 use scc_loc::util::rng::Rng;
 
-use super::bench_roma::process_cpu_seconds;
+use super::bench::process_cpu_seconds;
 
 /// Side of the random input images, pixels (they are resized to the coarse and fine sizes by
 /// the matcher, as real frames are).
