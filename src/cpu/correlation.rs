@@ -96,6 +96,37 @@ pub fn corr_local(f1: &[f32], h1: usize, w1: usize, f2: &[f32], h2: usize, w2: u
     out
 }
 
+/// Running sums of a zero-normalised cross-correlation between paired samples (f64).
+#[derive(Default)]
+struct Zncc {
+    sx: f64,
+    sy: f64,
+    sxx: f64,
+    syy: f64,
+    sxy: f64,
+    n: f64,
+}
+
+impl Zncc {
+    fn add(&mut self, u: f64, v: f64) {
+        self.sx += u;
+        self.sy += v;
+        self.sxx += u * u;
+        self.syy += v * v;
+        self.sxy += u * v;
+        self.n += 1.0;
+    }
+
+    /// The ZNCC, or `None` without samples or when either side is constant (|σ_u σ_v| ≤ 1e-12).
+    fn value(&self) -> Option<f64> {
+        if self.n <= 0.0 {
+            return None;
+        }
+        let d = ((self.sxx - self.sx * self.sx / self.n) * (self.syy - self.sy * self.sy / self.n)).max(0.0).sqrt();
+        (d > 1e-12).then(|| (self.sxy - self.sx * self.sy / self.n) / d)
+    }
+}
+
 /// Template matching by ZNCC (see `gpu::correlation::corr_patch`): for point n and offset
 /// (dx, dy), the zero-normalised cross-correlation over channels and the (2P+1)² taps
 /// `(tx, ty)·step` of F1 at `(x1, y1) + t` (bilinear) and F2 at cell
@@ -110,7 +141,7 @@ pub fn corr_patch(f1: &[f32], h1: usize, w1: usize, f2: &[f32], h2: usize, w2: u
             let dx = (o % k) as i64 - r as i64;
             let dy = (o / k) as i64 - r as i64;
             let (cx, cy) = (p[2].floor() as i64 + dx, p[3].floor() as i64 + dy);
-            let (mut sx, mut sy, mut sxx, mut syy, mut sxy, mut cnt) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+            let mut z = Zncc::default();
             for ty in -pr..=pr {
                 let yy = cy + ty * st;
                 if yy < 0 || yy >= h2 as i64 {
@@ -124,20 +155,12 @@ pub fn corr_patch(f1: &[f32], h1: usize, w1: usize, f2: &[f32], h2: usize, w2: u
                     for ch in 0..c {
                         let u = tap(f1, h1, w1, ch, p[0] + (tx * st) as f32, p[1] + (ty * st) as f32) as f64;
                         let v = f2[(ch * h2 + yy as usize) * w2 + xx as usize] as f64;
-                        sx += u;
-                        sy += v;
-                        sxx += u * u;
-                        syy += v * v;
-                        sxy += u * v;
+                        z.add(u, v);
                     }
-                    cnt += c as f64;
                 }
             }
-            if cnt > 0.0 {
-                let d = ((sxx - sx * sx / cnt) * (syy - sy * sy / cnt)).max(0.0).sqrt();
-                if d > 1e-12 {
-                    out[n * k * k + o] = ((sxy - sx * sy / cnt) / d) as f32;
-                }
+            if let Some(v) = z.value() {
+                out[n * k * k + o] = v as f32;
             }
         }
     }
@@ -152,7 +175,7 @@ pub fn template_ncc(t: &[f32], mask: &[f32], th: usize, tw: usize, map: &[f32], 
     for j in 0..win[1] {
         for i in 0..win[0] {
             let (ox, oy) = (origin[0] + i, origin[1] + j);
-            let (mut sx, mut sy, mut sxx, mut syy, mut sxy, mut cnt) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+            let mut z = Zncc::default();
             for ty in 0..th {
                 for tx in 0..tw {
                     let (xx, yy) = (ox + tx, oy + ty);
@@ -162,20 +185,12 @@ pub fn template_ncc(t: &[f32], mask: &[f32], th: usize, tw: usize, map: &[f32], 
                     for ch in 0..c {
                         let u = t[ch * th * tw + ty * tw + tx] as f64;
                         let v = map[ch * h * w + yy * w + xx] as f64;
-                        sx += u;
-                        sy += v;
-                        sxx += u * u;
-                        syy += v * v;
-                        sxy += u * v;
+                        z.add(u, v);
                     }
-                    cnt += c as f64;
                 }
             }
-            if cnt > 0.0 {
-                let d = ((sxx - sx * sx / cnt) * (syy - sy * sy / cnt)).max(0.0).sqrt();
-                if d > 1e-12 {
-                    out[j * win[0] + i] = ((sxy - sx * sy / cnt) / d) as f32;
-                }
+            if let Some(v) = z.value() {
+                out[j * win[0] + i] = v as f32;
             }
         }
     }
