@@ -176,18 +176,16 @@ impl Default for SgvaConfig {
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct MatchingConfig {
-    /// Longest side the matcher works at, pixels (both images are shrunk to it).
-    pub max_side: usize,
     /// Matches sampled per candidate (authors: 3000).
     pub num_matches: usize,
     /// Both images are upsampled together until the query's shorter side reaches this many
     /// pixels: at map GSD a small footprint leaves the matcher's stride-16 coarse level only a
     /// handful of cells.
     pub min_side: usize,
-    /// (rotation degrees, scale) tried by the matcher's global stage after the identity: the
-    /// residual of retrieval's hypothesis grid (±half its 5° heading step, ±half its 0.1 scale
-    /// step). Structural matcher only.
-    pub residual_hypotheses: Vec<(f32, f32)>,
+    /// The weight-free (structural) matcher: features, dense matching, global hypotheses and
+    /// guided stage (`matching::register`). Its `hypotheses` default to the residual of
+    /// retrieval's hypothesis grid ([`RESIDUAL_HYPOTHESES`]); its match count is `num_matches`.
+    pub register: RegisterParams,
     /// The dense matcher: `structural` or `roma`.
     pub matcher: MatcherKind,
     /// Seed of RoMa's match sampling.
@@ -201,8 +199,8 @@ pub struct MatchingConfig {
 
 impl Default for MatchingConfig {
     fn default() -> Self {
-        Self { max_side: RegisterParams::default().max_side, num_matches: RegisterParams::default().dense.count, min_side: MATCH_MIN_SIDE,
-            residual_hypotheses: RESIDUAL_HYPOTHESES.to_vec(),
+        Self { num_matches: RegisterParams::default().dense.count, min_side: MATCH_MIN_SIDE,
+            register: RegisterParams { hypotheses: RESIDUAL_HYPOTHESES.to_vec(), ..RegisterParams::default() },
             matcher: MatcherKind::Structural,
             roma_seed: ROMA_SAMPLE_SEED,
             roma_coarse: crate::matching::roma::model::DEFAULT_COARSE,
@@ -690,7 +688,7 @@ impl<'a> Localizer<'a> {
                         // Retrieval already aligned heading and scale to within half a hypothesis
                         // step, so the matcher's global stage tries only that residual around the
                         // identity.
-                        let mut rp = RegisterParams { max_side: cfg.matching.max_side, hypotheses: cfg.matching.residual_hypotheses.clone(), ..RegisterParams::default() };
+                        let mut rp = cfg.matching.register.clone();
                         rp.dense.count = cfg.matching.num_matches;
                         register(ctx, &crop_img, &q_s, &rp).map(|r| r.matches).map_err(|e| e.to_string())
                     }
@@ -702,9 +700,10 @@ impl<'a> Localizer<'a> {
             let raw = match reg {
                 Ok(m) => m,
                 Err(e) => {
+                    // Reported with its reason; like a C-SATSF refusal it has no pose, so it
+                    // neither scores nor votes in CD-RAPS.
                     report.failure = Some(format!("matching: {e}"));
                     out.candidates.push(report);
-                    cands.push(Candidate { tile: rank, retrieval_score: r.score, outcome: Err(crate::pose::PoseError::TooFewCorrespondences { needed: crate::pose::MIN_CORRESPONDENCES, found: 0 }) });
                     continue;
                 }
             };
@@ -1029,5 +1028,29 @@ impl<'a> Localizer<'a> {
                 })
                 .collect(),
         ))
+    }
+}
+
+#[cfg(test)]
+mod config_tests {
+    use super::*;
+    use crate::config::apply_overrides;
+
+    #[test]
+    fn the_structural_matcher_is_configurable_and_its_count_comes_from_num_matches() {
+        let d = LocalizerConfig::default();
+        assert_eq!(d.matching.register.hypotheses, RESIDUAL_HYPOTHESES.to_vec());
+        let c = apply_overrides(
+            &d,
+            &["matching.register.dense.template_px=32".into(), "matching.register.structural.sigmas=[2,4]".into(), "matching.register.max_side=512".into()],
+        )
+        .unwrap();
+        assert_eq!(c.matching.register.dense.template_px, 32.0);
+        assert_eq!(c.matching.register.structural.sigmas, vec![2.0, 4.0]);
+        assert_eq!(c.matching.register.max_side, 512);
+        // The untouched fields keep their defaults.
+        assert_eq!(c.matching.register.dense.template_taps, d.matching.register.dense.template_taps);
+        // One way to set the match count: `matching.num_matches`.
+        assert!(apply_overrides(&d, &["matching.register.dense.count=10".into()]).is_err());
     }
 }

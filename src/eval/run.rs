@@ -47,7 +47,9 @@ pub struct Evaluated {
 }
 
 fn seeded(name: &str, seed: u64) -> Rng {
-    Rng::new(name.bytes().fold(seed ^ 0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x1000_0000_01b3)))
+    // The seed enters the hash state (not XORed after it as in `geo::prior`): the noise draws
+    // stay those of the figures already reported.
+    Rng::new(crate::util::rng::fnv1a(seed ^ crate::util::rng::FNV1A_BASIS, name.as_bytes()))
 }
 
 /// Evaluates every query of `region` in `split` under `root`. `progress(i, n, record)` is called

@@ -35,16 +35,11 @@ impl Default for PriorSource {
     }
 }
 
-fn name_hash(s: &str) -> u64 {
-    // FNV-1a: stable across platforms and Rust versions (std's hasher is not).
-    s.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x1000_0000_01b3))
-}
-
 /// The prior UTM (E, N) of query `name` whose true camera position is (`truth_e`, `truth_n`).
 pub fn evaluation_prior(src: &PriorSource, name: &str, truth_e: f64, truth_n: f64) -> (f64, f64) {
     match src {
         PriorSource::Offset { max_offset_m, seed } => {
-            let mut r = Rng::new(seed ^ name_hash(name));
+            let mut r = Rng::new(seed ^ crate::util::rng::fnv1a(crate::util::rng::FNV1A_BASIS, name.as_bytes()));
             let de = r.uniform(-max_offset_m, *max_offset_m);
             let dn = r.uniform(-max_offset_m, *max_offset_m);
             (truth_e + de, truth_n + dn)

@@ -32,7 +32,8 @@ pub trait Matcher {
 }
 
 /// How a mutual nearest neighbour's confidence is computed.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Confidence {
     /// Product of the row and column softmax probabilities of the pair (temperature `tau`).
     Softmax,
@@ -42,7 +43,8 @@ pub enum Confidence {
 }
 
 /// Parameters of [`DenseCorrelationMatcher`].
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct DenseParams {
     /// Confidence measure.
     pub confidence: Confidence,
@@ -67,7 +69,9 @@ pub struct DenseParams {
     /// Each coarse match seeds `densify²` query points spread over its query cell, all
     /// refined independently (more, and better spread, matches than coarse cells).
     pub densify: usize,
-    /// Number of matches returned (RoMa samples 3000 in SCC-Loc's code; design.md §7).
+    /// Number of matches returned (RoMa samples 3000 in SCC-Loc's code; design.md §7). Not a
+    /// config field: the pipeline sets it from `matching.num_matches`.
+    #[serde(skip)]
     pub count: usize,
     /// Grid for spatially balanced sampling, cells per side over the query image.
     pub balance_grid: usize,

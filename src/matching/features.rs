@@ -44,7 +44,7 @@ pub struct MatchInput {
 /// stacked with radius `stack_radius` and dilation `stack_dilation` (cells), then zero-mean
 /// and L2-normalised per cell, which makes the correlation of two cells the Pearson
 /// correlation of their oriented-gradient patterns over the stacked neighbourhood.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LevelParams {
     /// Pooling factor (image pixels per cell); a multiple of the base stride.
     pub pool: usize,
@@ -55,7 +55,8 @@ pub struct LevelParams {
 }
 
 /// Parameters of the structural (CFOG-family) extractor.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct StructuralParams {
     /// Orientation bins over 0–180° (design.md §11 prototype: 9).
     pub bins: usize,

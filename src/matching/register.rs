@@ -25,7 +25,8 @@ pub const GUIDED_ATTEMPTS: usize = 2;
 pub const FALLBACK_MIN_INLIERS: usize = 16;
 
 /// Which features feed the matcher.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Features {
     /// CFOG-family oriented-gradient channels (the weight-free backend).
     Structural,
@@ -34,7 +35,8 @@ pub enum Features {
 }
 
 /// Parameters of [`register`].
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct RegisterParams {
     /// Feature family.
     pub features: Features,

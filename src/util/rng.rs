@@ -1,6 +1,18 @@
 //! Deterministic pseudo-random numbers (SplitMix64 seeding a xoshiro256**), so RANSAC, the
 //! evaluation prior and the simulator are reproducible from one seed without extra crates.
 
+/// FNV-1a 64-bit offset basis.
+pub const FNV1A_BASIS: u64 = 0xcbf2_9ce4_8422_2325;
+/// FNV-1a 64-bit prime.
+const FNV1A_PRIME: u64 = 0x1000_0000_01b3;
+
+/// FNV-1a over `bytes` from the state `start` ([`FNV1A_BASIS`] for the plain hash). Stable
+/// across platforms and Rust versions (std's hasher is not), so per-name seeds (evaluation
+/// prior, telemetry noise) reproduce everywhere.
+pub fn fnv1a(start: u64, bytes: &[u8]) -> u64 {
+    bytes.iter().fold(start, |h, &b| (h ^ b as u64).wrapping_mul(FNV1A_PRIME))
+}
+
 /// A seeded generator. Same seed, same sequence, on every platform.
 #[derive(Clone, Debug)]
 pub struct Rng {

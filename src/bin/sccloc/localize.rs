@@ -27,7 +27,9 @@ pub struct LocalizeArgs {
     /// Region name.
     #[arg(long)]
     pub region: String,
-    /// The query frame. Its telemetry comes from the split's metadata (matched by file name).
+    /// The query frame: a path, or the metadata's name relative to `--root` (e.g.
+    /// `./Data/Thermal-UAV/test/...`). Its telemetry comes from the split's metadata (matched by
+    /// file name).
     #[arg(long)]
     pub image: PathBuf,
     /// Split whose metadata holds the frame's telemetry.
@@ -77,7 +79,9 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
     if let Some(h) = a.rel_height {
         meta.rel_height = h;
     }
-    let image = load_image(&a.image)?;
+    // The metadata names frames relative to the dataset root; accept that form as well.
+    let image_path = if a.image.exists() || a.image.is_absolute() { a.image.clone() } else { a.root.join(&a.image) };
+    let image = load_image(&image_path).with_context(|| format!("--image {} (also looked under --root {})", a.image.display(), a.root.display()))?;
     let (te, tn) = wgs84_to_utm(meta.lat, meta.lon, region.zone);
     let prior = a.prior.unwrap_or_else(|| evaluation_prior(&PriorSource::default(), &meta.name, te, tn));
     let ctx = a.pipeline.gpu()?;
