@@ -30,7 +30,7 @@ use crate::geo::GeoError;
 use crate::gpu::{texture, warp, GpuContext, GpuError, Tensor};
 use crate::imaging::{self, ImageF32, ImagingError};
 use crate::matching::image::GrayImage;
-use crate::matching::register::{register, RegisterParams};
+use crate::matching::register::{register_with_prior, AlignmentPrior, RegisterParams};
 use crate::matching::roma::model::RomaMatcher;
 use crate::matching::roma::sampling::{sample, SampleParams};
 use crate::matching::Match;
@@ -50,6 +50,10 @@ pub const DINOV2_RETRIEVAL_SIZE: usize = 336;
 pub const DINOV2_BATCH: usize = 8;
 /// Shorter query side the matcher works at, pixels (see [`MatchingConfig::min_side`]).
 pub const MATCH_MIN_SIDE: usize = 320;
+/// The weight-free retrieval peak (sub-cell parabola on its 8-px descriptor grid) is taken to be
+/// within this many descriptor cells of the footprint's true centre: the guided stage's search
+/// radius from that placement (two cells: the peak's own cell and its neighbour).
+pub const FOOTPRINT_PRIOR_CELLS: f64 = 2.0;
 /// Residual (rotation°, scale) hypotheses of the matcher after retrieval's alignment.
 pub const RESIDUAL_HYPOTHESES: [(f32, f32); 4] = [(-2.5, 1.0), (2.5, 1.0), (0.0, 0.95), (0.0, 1.05)];
 
@@ -444,6 +448,10 @@ struct Retrieved {
     heatmap: Option<(Vec<f32>, usize, usize)>,
     /// Cached database score, when the database shortlisted it.
     db_score: Option<f64>,
+    /// How far (canvas pixels) the query footprint's centre may be from `tile`'s centre, when
+    /// retrieval placed the footprint itself (the weight-free backend's template peak); seeds
+    /// the structural matcher's guided stage ([`AlignmentPrior`]).
+    footprint_uncertainty_px: Option<f64>,
 }
 
 /// BT.601 luma in [0, 1] of a packed RGBA8 word (R in the low byte).
@@ -628,6 +636,7 @@ impl<'a> Localizer<'a> {
                             scale: c.scale,
                             heatmap: Some((c.heatmap, c.heat_h, c.heat_w)),
                             db_score: None,
+                            footprint_uncertainty_px: Some(FOOTPRINT_PRIOR_CELLS * p.stride as f64),
                         })
                         .collect())
                 }
@@ -690,7 +699,13 @@ impl<'a> Localizer<'a> {
                         // identity.
                         let mut rp = cfg.matching.register.clone();
                         rp.dense.count = cfg.matching.num_matches;
-                        register(ctx, &crop_img, &q_s, &rp).map(|r| r.matches).map_err(|e| e.to_string())
+                        // Where retrieval put the footprint: its centre in crop pixels.
+                        let prior = r.footprint_uncertainty_px.zip(c2c.inverse()).map(|(u, inv)| {
+                            let (x, y) = inv.apply(r.tile.cx, r.tile.cy);
+                            let (tx, ty) = (x - q_s.w as f64 / 2.0, y - q_s.h as f64 / 2.0);
+                            AlignmentPrior { homography: [[1.0, 0.0, tx], [0.0, 1.0, ty], [0.0, 0.0, 1.0]], uncertainty_px: (u * f) as f32 }
+                        });
+                        register_with_prior(ctx, &crop_img, &q_s, &rp, prior.as_ref()).map(|r| r.matches).map_err(|e| e.to_string())
                     }
                     MatcherKind::Roma => self.match_roma(&q_s, &rgba, crop_w, crop_h),
                 };
@@ -945,6 +960,7 @@ impl<'a> Localizer<'a> {
                     scale: 1.0,
                     heatmap: Some((h.clone(), g.0, g.1)),
                     db_score: None,
+                    footprint_uncertainty_px: None,
                 }
             })
             .collect())
@@ -1024,6 +1040,7 @@ impl<'a> Localizer<'a> {
                         scale: 1.0,
                         heatmap: Some((hm.clone(), g.0, g.1)),
                         db_score: Some(top[i].1),
+                        footprint_uncertainty_px: None,
                     }
                 })
                 .collect(),

@@ -7,7 +7,7 @@ mod common;
 use scc_loc::cpu::structural::warp;
 use scc_loc::matching::image::GrayImage;
 use scc_loc::matching::mmim;
-use scc_loc::matching::register::{register, RegisterParams};
+use scc_loc::matching::register::{register, register_with_prior, AlignmentPrior, GuidedStart, RegisterParams};
 use scc_loc::util::rng::Rng;
 
 /// A piecewise-flat scene with edges at all orientations: random filled discs and rotated
@@ -90,4 +90,57 @@ fn real_visible_infrared_pair_registers_within_5px() {
     let rmse = mmim::landmark_rmse(&pair.gt, &mmim::to_gt_convention(&reg.homography));
     eprintln!("VIS_IR_1: landmark RMSE {rmse:.2} px, {} inliers of {} matches", reg.num_inliers, reg.matches.len());
     assert!(rmse <= 5.0, "VIS_IR_1 landmark RMSE {rmse:.2} px > 5 px");
+}
+
+/// Worst transfer error (pixels) of `est` against `truth` over a grid of the moving image.
+fn worst_transfer(truth: &[[f64; 3]; 3], est: &[[f64; 3]; 3], w: usize, h: usize) -> f64 {
+    let mut worst = 0.0f64;
+    for y in (16..h - 16).step_by(24) {
+        for x in (16..w - 16).step_by(24) {
+            let p = [x as f64 + 0.5, y as f64 + 0.5];
+            let (a, b) = (mmim::apply(truth, p), mmim::apply(est, p));
+            worst = worst.max((a[0] - b[0]).hypot(a[1] - b[1]));
+        }
+    }
+    worst
+}
+
+#[test]
+fn an_alignment_prior_seeds_the_guided_stage_and_loses_to_a_better_global_start() {
+    let ctx = common::ctx();
+    let mut r = common::rng("register prior");
+    let (w, h) = (320usize, 256usize);
+    let fixed = scene(w, h, &mut r);
+    // Moving → fixed: a shift of tens of pixels and a small rotation, contrast inverted.
+    let t = r.uniform(-0.03, 0.03);
+    let (tx, ty) = (r.uniform(-25.0, 25.0), r.uniform(-25.0, 25.0));
+    let hm = [[t.cos(), -t.sin(), tx], [t.sin(), t.cos(), ty], [0.0, 0.0, 1.0]];
+    let hf: [f32; 9] = std::array::from_fn(|i| hm[i / 3][i % 3] as f32);
+    let (vals, mask) = warp(&fixed, w, h, &hf, w, h);
+    let moving: Vec<f32> = vals.iter().zip(&mask).map(|(&v, &m)| if m > 0.0 { 1.0 - v } else { 0.5 } + 0.03 * r.normal() as f32).collect();
+    let fi = GrayImage { w, h, data: fixed };
+    let mi = GrayImage { w, h, data: moving };
+
+    // A global stage that cannot produce a match (confidence floor above 1): only the prior
+    // can start the guided stage. The prior's shift is off by a few pixels.
+    let mut blind = RegisterParams::default();
+    blind.hypotheses.clear();
+    blind.dense.min_confidence = 2.0;
+    assert!(register(ctx, &fi, &mi, &blind).is_err(), "a blind global stage must fail without a prior");
+    let (ex, ey) = (r.uniform(-6.0, 6.0), r.uniform(-6.0, 6.0));
+    let prior = AlignmentPrior { homography: [[1.0, 0.0, tx + ex], [0.0, 1.0, ty + ey], [0.0, 0.0, 1.0]], uncertainty_px: 16.0 };
+    let reg = register_with_prior(ctx, &fi, &mi, &blind, Some(&prior)).expect("registration from the prior");
+    let worst = worst_transfer(&hm, &reg.homography, w, h);
+    eprintln!("prior start: {:?}, {} inliers, worst transfer error {worst:.3} px", reg.start, reg.num_inliers);
+    assert_eq!(reg.start, GuidedStart::Prior);
+    assert!(reg.num_inliers >= 50, "only {} inliers", reg.num_inliers);
+    assert!(worst < 1.0, "homography off by up to {worst:.3} px");
+
+    // A wrong prior (60 px off) does not displace a good global start.
+    let wrong = AlignmentPrior { homography: [[1.0, 0.0, tx + 60.0], [0.0, 1.0, ty - 60.0], [0.0, 0.0, 1.0]], uncertainty_px: 16.0 };
+    let reg = register_with_prior(ctx, &fi, &mi, &RegisterParams::default(), Some(&wrong)).expect("registration");
+    let worst = worst_transfer(&hm, &reg.homography, w, h);
+    eprintln!("wrong prior: start {:?}, {} inliers, worst {worst:.3} px", reg.start, reg.num_inliers);
+    assert!(matches!(reg.start, GuidedStart::Global(_)), "start {:?}", reg.start);
+    assert!(worst < 1.0, "homography off by up to {worst:.3} px");
 }

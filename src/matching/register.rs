@@ -5,6 +5,12 @@
 //! 2. guided: the moving image is warped into the fixed frame by H₀ and a grid of template
 //!    matches (ZNCC on the structural channels, coarse to fine) is re-estimated around the
 //!    identity; the robust homography of those matches is the result.
+//!
+//! With an upstream alignment ([`AlignmentPrior`], e.g. where weight-free retrieval put the
+//! query footprint in the crop) the guided stage also starts from that prior, with the prior's
+//! own search radius, and the start that ends with more inliers wins. Cross-modal pairs whose
+//! coarse cells do not correlate (night lights, map renderings) still integrate over the whole
+//! footprint in retrieval, so its placement is often right where the global stage's is not.
 
 use nalgebra::Matrix3;
 
@@ -23,6 +29,29 @@ pub const GUIDED_ATTEMPTS: usize = 2;
 /// Inliers the global-stage fallback needs: twice the 8 of the final RANSAC's minimum, so a
 /// chance fit of the coarse matches is not passed on.
 pub const FALLBACK_MIN_INLIERS: usize = 16;
+
+/// The moving image's placement in the fixed image known before matching (for example from
+/// retrieval): a moving → fixed homography in the original images' pixels (centres at +0.5)
+/// and how far it may be off, pixels of the fixed image.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AlignmentPrior {
+    /// Moving → fixed homography (column vectors, row-major rows).
+    pub homography: [[f64; 3]; 3],
+    /// Largest expected error of the prior at the moving image's points, fixed-image pixels.
+    pub uncertainty_px: f32,
+}
+
+/// Where the guided stage of a [`Registration`] started.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GuidedStart {
+    /// The global fit of this rank (0 = most inliers).
+    Global(usize),
+    /// The [`AlignmentPrior`].
+    Prior,
+    /// Every guided attempt failed; the best global fit's own inliers are the result.
+    GlobalFallback,
+}
 
 /// Which features feed the matcher.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -131,8 +160,10 @@ pub struct Registration {
     pub num_inliers: usize,
     /// Accepted global hypothesis: (rotation degrees, scale).
     pub hypothesis: (f32, f32),
-    /// Inliers of the global stage.
+    /// Inliers of the global stage (0 when the guided stage started from the prior).
     pub global_inliers: usize,
+    /// Where the guided stage started.
+    pub start: GuidedStart,
 }
 
 fn prepare(img: &GrayImage, max_side: usize) -> (GrayImage, [f32; 2]) {
@@ -193,9 +224,10 @@ fn warp_into_fixed(ctx: &GpuContext, moving: &Tensor, h: &Matrix3<f64>, fw: usiz
 
 /// The guided stage (see the module docs) from the moving → fixed homography `h_start`:
 /// matches in the moving image's pixels (query) and the fixed image's (map), with their fit.
-fn guided(ctx: &GpuContext, mt: &Tensor, fi: &MatchInput, mp: &GrayImage, fp: &GrayImage, h_start: Matrix3<f64>, p: &RegisterParams) -> Result<(Vec<Match>, crate::geometry::homography::HomographyFit), RegisterError> {
+fn guided(ctx: &GpuContext, mt: &Tensor, fi: &MatchInput, mp: &GrayImage, fp: &GrayImage, h_start: Matrix3<f64>, uncertainty_px: f32, p: &RegisterParams) -> Result<(Vec<Match>, crate::geometry::homography::HomographyFit), RegisterError> {
     let mut h0 = h_start;
     let mut result = None;
+    let mut unc = uncertainty_px;
     for _ in 0..p.guided_passes.max(1) {
         let warped = warp_into_fixed(ctx, mt, &h0, fp.w, fp.h)?;
         let wi = features(ctx, &warped, p)?;
@@ -218,7 +250,9 @@ fn guided(ctx: &GpuContext, mt: &Tensor, fi: &MatchInput, mp: &GrayImage, fp: &G
             }
             y += g;
         }
-        let peaks = refine(ctx, &wi, fi, &mut seeds, p.guided_uncertainty_px, &p.dense)?;
+        let peaks = refine(ctx, &wi, fi, &mut seeds, unc, &p.dense)?;
+        // Later passes start from this pass's fit.
+        unc = p.guided_uncertainty_px;
         let mut ms: Vec<Match> = Vec::with_capacity(seeds.len());
         for (m, &z) in seeds.iter().zip(&peaks) {
             if z >= p.guided_min_zncc {
@@ -236,6 +270,19 @@ fn guided(ctx: &GpuContext, mt: &Tensor, fi: &MatchInput, mp: &GrayImage, fp: &G
 
 /// Registers `moving` onto `fixed` (see the module docs).
 pub fn register(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &RegisterParams) -> Result<Registration, RegisterError> {
+    register_with_prior(ctx, fixed, moving, p, None)
+}
+
+/// Does `a` place the moving image's centre within `tol` pixels of where `b` does?
+fn same_basin(a: &Matrix3<f64>, b: &Matrix3<f64>, centre: [f32; 2], tol: f32) -> bool {
+    match (apply(a, centre), apply(b, centre)) {
+        (Some(x), Some(y)) => (x[0] - y[0]).hypot(x[1] - y[1]) <= tol,
+        _ => false,
+    }
+}
+
+/// [`register`] with an optional upstream alignment (see the module docs).
+pub fn register_with_prior(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &RegisterParams, prior: Option<&AlignmentPrior>) -> Result<Registration, RegisterError> {
     let (fp, fb) = prepare(fixed, p.max_side);
     let (mp, mb) = prepare(moving, p.max_side);
     let ft = Tensor::from_f32(ctx, "fixed", &[fp.h, fp.w], &fp.data)?;
@@ -269,31 +316,52 @@ pub fn register(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &Reg
         }
     }
     fits.sort_by(|a, b| b.0.cmp(&a.0));
-    if fits.is_empty() {
-        return Err(RegisterError::Homography { stage: "global", matches: 0, source: HomographyError::TooFewPoints { needed: 4, found: 0 } });
+    let no_global = || RegisterError::Homography { stage: "global", matches: 0, source: HomographyError::TooFewPoints { needed: 4, found: 0 } };
+    if fits.is_empty() && prior.is_none() {
+        return Err(no_global());
     }
 
     // 2. Guided stage from the best global hypotheses in turn: a wrong global homography can
     // leave no template above the ZNCC floor, and the next hypothesis may be the right one.
     let mut last_err = None;
     let mut result = None;
-    for (global_inliers, h_start, hypothesis, _) in fits.iter().take(p.guided_attempts.max(1)) {
-        match guided(ctx, &mt, &fi, &mp, &fp, *h_start, p) {
+    for (rank, (global_inliers, h_start, hypothesis, _)) in fits.iter().enumerate().take(p.guided_attempts.max(1)) {
+        match guided(ctx, &mt, &fi, &mp, &fp, *h_start, p.guided_uncertainty_px, p) {
             Ok((ms, fit)) => {
-                result = Some((ms, fit, *global_inliers, *hypothesis));
+                result = Some((ms, fit, *global_inliers, *hypothesis, GuidedStart::Global(rank)));
                 break;
             }
             Err(e) => last_err = Some(e),
         }
     }
-    let (mut ms, fit, global_inliers, hypothesis) = match result {
+    // The prior's start, unless the accepted global start already lies in its basin; the start
+    // with more final inliers wins.
+    if let Some(pr) = prior {
+        let sf_inv = Matrix3::new(1.0 / fb[0] as f64, 0.0, 0.0, 0.0, 1.0 / fb[1] as f64, 0.0, 0.0, 0.0, 1.0);
+        let sm = Matrix3::new(mb[0] as f64, 0.0, 0.0, 0.0, mb[1] as f64, 0.0, 0.0, 0.0, 1.0);
+        let r = pr.homography;
+        let hp = sf_inv * Matrix3::new(r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2]) * sm;
+        let unc = (pr.uncertainty_px / fb[0].min(fb[1])).max(p.guided_uncertainty_px);
+        let centre = [mp.w as f32 / 2.0, mp.h as f32 / 2.0];
+        let covered = result.as_ref().is_some_and(|(_, fit, ..)| same_basin(&fit.homography.0, &hp, centre, unc));
+        if hp.iter().all(|v| v.is_finite()) && !covered {
+            match guided(ctx, &mt, &fi, &mp, &fp, hp, unc, p) {
+                Ok((ms, fit)) if result.as_ref().map_or(true, |(_, best, ..)| fit.num_inliers > best.num_inliers) => {
+                    result = Some((ms, fit, 0, (0.0, 1.0), GuidedStart::Prior));
+                }
+                Ok(_) => {}
+                Err(e) => last_err = last_err.or(Some(e)),
+            }
+        }
+    }
+    let (mut ms, fit, global_inliers, hypothesis, start) = match result {
         Some(r) => r,
         // Every guided attempt failed: the best global fit's own inliers, when there are enough
         // for a homography, are still a registration (coarser: 16 px cells, refined at 4 px).
         None => {
-            let (gi, _, hyp, inl) = &fits[0];
+            let Some((gi, _, hyp, inl)) = fits.first() else { return Err(last_err.unwrap_or_else(no_global)) };
             match estimate_homography(inl, &p.final_ransac) {
-                Ok(fit) if fit.num_inliers >= p.fallback_min_inliers => (inl.clone(), fit, *gi, *hyp),
+                Ok(fit) if fit.num_inliers >= p.fallback_min_inliers => (inl.clone(), fit, *gi, *hyp, GuidedStart::GlobalFallback),
                 _ => return Err(last_err.unwrap_or(RegisterError::Homography { stage: "guided", matches: 0, source: HomographyError::TooFewPoints { needed: 4, found: 0 } })),
             }
         }
@@ -308,5 +376,5 @@ pub fn register(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &Reg
         m.map = [m.map[0] * fb[0], m.map[1] * fb[1]];
     }
     let h = h / h[(2, 2)];
-    Ok(Registration { homography: rows(&h), matches: ms, inliers: fit.inliers, num_inliers: fit.num_inliers, hypothesis, global_inliers })
+    Ok(Registration { homography: rows(&h), matches: ms, inliers: fit.inliers, num_inliers: fit.num_inliers, hypothesis, global_inliers, start })
 }
