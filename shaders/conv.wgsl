@@ -1,6 +1,13 @@
 // 2-D convolutions over NCHW f32 tensors (stride 1, "same" zero padding k/2) and 2x2 max-pool,
 // the CNN layers of RoMa: VGG19-BN 3x3 convs, 1x1 projections and refiner convs, depthwise 5x5
 // refiner convs (BatchNorm already folded into weight and bias by weights-tools/convert_roma.py).
+// Weights are f32 bit patterns or packed f16 pairs (W_F16, gpu::DType::F16: element 2i in the
+// low half of word i), so no SHADER_F16 is needed; activations and accumulation are f32.
+//
+// Row bands (gpu::conv splits maps whose bindings exceed max_storage_buffer_binding_size):
+// the bound input may be a band of rows of the image and the output a band of output rows;
+// output row y of the band reads input band row y + row0 + ky - pad, and rows outside the bound
+// input band are the zero padding (the host includes the halo rows that exist in the image).
 //
 // Bindings: maxpool2x2 uses x and out only; the convolutions add weight and bias after them, so
 // every entry's bindings are 0..n in order (the host binds buffers sequentially).
@@ -19,24 +26,40 @@ struct Params {
     co_groups: u32, // ceil(cout / CO_BLOCK) (conv2d only)
     out_h: u32,    // output height (h for convs, floor(h/2) for max-pool)
     out_w: u32,    // output width
+    row0: u32,     // input band row of output band row 0, before the -pad of the window (0 unsplit)
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> xin: array<f32>;
 @group(0) @binding(2) var<storage, read_write> out: array<f32>;
-@group(0) @binding(3) var<storage, read> weight: array<f32>;  // [cout, cin, K, K] or [c, 1, K, K]
+// [cout, cin, K, K] or [c, 1, K, K]: f32 bits, or two f16 per word (W_F16).
+@group(0) @binding(3) var<storage, read> weight: array<u32>;
 @group(0) @binding(4) var<storage, read> bias: array<f32>;    // [cout]
 
 // Kernel side (odd); padding is KSIZE / 2 on every side.
 override KSIZE: u32 = 3u;
 // Fused ReLU after the bias (the ReLU that follows a folded BatchNorm).
 override RELU: bool = false;
+// Weights stored as packed f16 (RoMa's f16 checkpoints kept at half the memory).
+override W_F16: bool = false;
 
 const WG: u32 = 64u;
 const CO_BLOCK: u32 = 8u;
 
 fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.x + gid.y * nwg.x * WG;
+}
+
+// Weight element i as f32.
+fn wload(i: u32) -> f32 {
+    if (W_F16) {
+        let pair = unpack2x16float(weight[i >> 1u]);
+        return select(pair.x, pair.y, (i & 1u) == 1u);
+    }
+    return bitcast<f32>(weight[i]);
 }
 
 fn activate(v: f32) -> f32 {
@@ -49,13 +72,14 @@ fn activate(v: f32) -> f32 {
 @compute @workgroup_size(64)
 fn conv2d(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = flat(gid, nwg);
-    let hw = p.h * p.w;
-    if (i >= p.batch * p.co_groups * hw) { return; }
-    let pix = i % hw;
-    let rest = i / hw;
+    let hw = p.h * p.w;          // input (band) plane
+    let ohw = p.out_h * p.w;     // output (band) plane
+    if (i >= p.batch * p.co_groups * ohw) { return; }
+    let pix = i % ohw;
+    let rest = i / ohw;
     let cog = rest % p.co_groups;
     let b = rest / p.co_groups;
-    let y = i32(pix / p.w);
+    let y = i32(pix / p.w + p.row0);
     let x = i32(pix % p.w);
     let pad = i32(KSIZE / 2u);
     let kk = KSIZE * KSIZE;
@@ -81,7 +105,7 @@ fn conv2d(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
                 let v = xin[xbase + u32(iy) * p.w + u32(ix)];
                 let wo = wbase + ky * KSIZE + kx;
                 for (var j = 0u; j < CO_BLOCK; j++) {
-                    acc[j] += v * weight[wrow[j] + wo];
+                    acc[j] += v * wload(wrow[j] + wo);
                 }
             }
         }
@@ -89,7 +113,7 @@ fn conv2d(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
     for (var j = 0u; j < CO_BLOCK; j++) {
         let co = cog * CO_BLOCK + j;
         if (co < p.cout) {
-            out[(b * p.cout + co) * hw + pix] = activate(acc[j]);
+            out[(b * p.cout + co) * ohw + pix] = activate(acc[j]);
         }
     }
 }
@@ -98,12 +122,13 @@ fn conv2d(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
 @compute @workgroup_size(64)
 fn conv_depthwise(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = flat(gid, nwg);
-    let hw = p.h * p.w;
-    if (i >= p.batch * p.cout * hw) { return; }
-    let pix = i % hw;
-    let plane = i / hw;          // b * c + ch
+    let hw = p.h * p.w;          // input (band) plane
+    let ohw = p.out_h * p.w;     // output (band) plane
+    if (i >= p.batch * p.cout * ohw) { return; }
+    let pix = i % ohw;
+    let plane = i / ohw;         // b * c + ch
     let ch = plane % p.cout;
-    let y = i32(pix / p.w);
+    let y = i32(pix / p.w + p.row0);
     let x = i32(pix % p.w);
     let pad = i32(KSIZE / 2u);
     let xbase = plane * hw;
@@ -115,7 +140,7 @@ fn conv_depthwise(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
         for (var kx = 0u; kx < KSIZE; kx++) {
             let ix = x + i32(kx) - pad;
             if (ix < 0 || ix >= i32(p.w)) { continue; }
-            acc += xin[xbase + u32(iy) * p.w + u32(ix)] * weight[wbase + ky * KSIZE + kx];
+            acc += xin[xbase + u32(iy) * p.w + u32(ix)] * wload(wbase + ky * KSIZE + kx);
         }
     }
     out[i] = activate(acc);

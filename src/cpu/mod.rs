@@ -23,3 +23,4 @@ pub mod transpose;
 pub mod roma_coarse;
 pub mod kde;
 pub mod roma_post;
+pub mod cast;

@@ -197,19 +197,15 @@ impl GpuContext {
         }
     }
 
-    /// Allocates a counted storage buffer of `bytes` (rounded up to 4), checked against the
-    /// binding and buffer limits. `what` names the tensor in errors.
+    /// Allocates a counted storage buffer of `bytes` (rounded up to 4), checked against
+    /// `max_buffer_size` (a buffer past `max_storage_buffer_binding_size` can only be used by
+    /// kernels that bind parts of it; `Batch::dispatch` refuses it whole). `what` names the
+    /// tensor in errors.
     pub fn storage_buffer(&self, what: &str, bytes: u64) -> GpuResult<TrackedBuffer> {
         let size = bytes.max(4).div_ceil(4) * 4;
-        let lim = self.limits.max_storage_buffer_binding_size as u64;
-        if size > lim {
-            return Err(GpuError::LimitExceeded {
-                what: what.to_string(),
-                requested: size,
-                limit: lim,
-                limit_name: "max_storage_buffer_binding_size",
-            });
-        }
+        // A buffer may exceed one binding (up to max_buffer_size): kernels then bind parts of
+        // it (row bands, batch chunks), and `Batch::dispatch` refuses a whole-buffer binding
+        // past max_storage_buffer_binding_size with LimitExceeded.
         if size > self.limits.max_buffer_size {
             return Err(GpuError::LimitExceeded {
                 what: what.to_string(),
@@ -350,6 +346,17 @@ impl Batch<'_> {
         if let Some(u) = &uniform {
             entries.push(wgpu::BindGroupEntry { binding, resource: u.raw().as_entire_binding() });
             binding += 1;
+        }
+        let max_binding = self.ctx.limits.max_storage_buffer_binding_size as u64;
+        for (i, b) in buffers.iter().enumerate() {
+            if b.size() > max_binding {
+                return Err(GpuError::LimitExceeded {
+                    what: format!("{} buffer {i} (binding {binding})", kernel.label()),
+                    requested: b.size(),
+                    limit: max_binding,
+                    limit_name: "max_storage_buffer_binding_size",
+                });
+            }
         }
         for b in buffers {
             entries.push(wgpu::BindGroupEntry { binding, resource: b.raw().as_entire_binding() });

@@ -31,6 +31,7 @@ pub mod transpose;
 pub mod roma_coarse;
 pub mod kde;
 pub mod roma_post;
+pub mod cast;
 pub mod selfcheck;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};

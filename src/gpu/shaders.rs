@@ -28,6 +28,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("roma_coarse", include_str!("../../shaders/roma_coarse.wgsl")),
     ("kde", include_str!("../../shaders/kde.wgsl")),
     ("roma_post", include_str!("../../shaders/roma_post.wgsl")),
+    ("cast", include_str!("../../shaders/cast.wgsl")),
 ];
 
 /// Source of the shader called `name`, if registered.
@@ -64,4 +65,5 @@ pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("roma_coarse", "Params", std::mem::size_of::<super::roma_coarse::RomaCoarseParams>()),
     ("kde", "Params", std::mem::size_of::<super::kde::KdeParams>()),
     ("roma_post", "Params", std::mem::size_of::<super::roma_post::RomaPostParams>()),
+    ("cast", "Params", std::mem::size_of::<super::cast::CastParams>()),
 ];

@@ -26,3 +26,4 @@ mod transpose;
 mod roma_coarse;
 mod roma_kde;
 mod roma_post;
+mod cast;

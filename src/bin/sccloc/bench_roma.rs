@@ -34,6 +34,10 @@ pub struct RomaBenchArgs {
     /// Skip the full match (density and sampling only).
     #[arg(long)]
     pub no_match: bool,
+    /// Match with f16 weights: the random RoMa file stored as f16 (kept f16 on the device) and
+    /// the DINOv2 matmul weights f16.
+    #[arg(long)]
+    pub weights_f16: bool,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -121,7 +125,7 @@ pub fn run(a: RomaBenchArgs) -> anyhow::Result<()> {
         if !a.json {
             eprintln!("symmetric match, random full-width weights, coarse {}, fine {} ...", a.coarse, a.fine);
         }
-        super::bench_roma_match::bench_match(&ctx, a.coarse, a.fine, !a.no_warm_up, !a.json)?
+        super::bench_roma_match::bench_match(&ctx, a.coarse, a.fine, a.weights_f16, !a.no_warm_up, !a.json)?
     };
     let load_after = loadavg();
     if a.json {

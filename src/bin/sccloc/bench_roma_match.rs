@@ -10,7 +10,7 @@ use scc_loc::gpu::GpuContext;
 use scc_loc::imaging::ImageF32;
 use scc_loc::matching::roma::model::{RomaConfig, RomaMatcher};
 use scc_loc::matching::roma::random::{random_roma_safetensors, RomaWidths};
-use scc_loc::model::{DinoV2, DinoV2Config, LoadOptions, RandomWeights};
+use scc_loc::model::{DinoV2, DinoV2Config, LoadOptions, RandomWeights, WeightStorage};
 use scc_loc::util::rng::Rng;
 
 use super::bench::process_cpu_seconds;
@@ -20,13 +20,14 @@ use super::bench::process_cpu_seconds;
 pub const BENCH_IMAGE_SIDE: usize = 320;
 
 /// Runs the match once (after a warm-up match that includes the shader compiles, unless
-/// `warm_up` is false) and returns its figures as JSON.
-pub fn bench_match(ctx: &GpuContext, coarse: usize, fine: usize, warm_up: bool, verbose: bool) -> anyhow::Result<serde_json::Value> {
+/// `warm_up` is false) and returns its figures as JSON. `weights_f16`: the random RoMa file is
+/// f16 (kept f16 on the device) and the DINOv2 matmul weights are f16.
+pub fn bench_match(ctx: &GpuContext, coarse: usize, fine: usize, weights_f16: bool, warm_up: bool, verbose: bool) -> anyhow::Result<serde_json::Value> {
     let widths = RomaWidths::full();
     if verbose {
         eprintln!("random RoMa weights, {} parameters ...", widths.parameters());
     }
-    let bytes = random_roma_safetensors(&widths, 0x526f_4d61, false)?;
+    let bytes = random_roma_safetensors(&widths, 0x526f_4d61, weights_f16)?;
     // roma_outdoor: symmetric = True, attenuate_cert = True.
     let cfg = RomaConfig { coarse: [coarse, coarse], fine: (fine > 0).then_some([fine, fine]), symmetric: true, attenuate_cert: true };
     let live0 = ctx.alloc().live_bytes();
@@ -35,7 +36,8 @@ pub fn bench_match(ctx: &GpuContext, coarse: usize, fine: usize, warm_up: bool, 
     drop(bytes);
     let roma_bytes = ctx.alloc().live_bytes() - live0;
     let vit_cfg = DinoV2Config::vit_l14(false);
-    let dino = DinoV2::load(ctx, &RandomWeights::new(&vit_cfg, 1), &LoadOptions { config: Some(vit_cfg), ..Default::default() })?;
+    let storage = if weights_f16 { WeightStorage::F16 } else { WeightStorage::F32 };
+    let dino = DinoV2::load(ctx, &RandomWeights::new(&vit_cfg, 1), &LoadOptions { config: Some(vit_cfg), storage, ..Default::default() })?;
     let weight_bytes = ctx.alloc().live_bytes() - live0;
     let mut rng = Rng::new(7);
     let s = BENCH_IMAGE_SIDE;
@@ -65,7 +67,7 @@ pub fn bench_match(ctx: &GpuContext, coarse: usize, fine: usize, warm_up: bool, 
         _ => None,
     };
     Ok(serde_json::json!({
-        "coarse": coarse, "fine": fine, "symmetric": true, "image_side": s,
+        "coarse": coarse, "fine": fine, "symmetric": true, "image_side": s, "weights_f16": weights_f16,
         "warp_hw": [r.h, if r.symmetric { 2 * r.w } else { r.w }],
         "wall_s": wall_s, "cpu_s": cpu_s, "warm_up_wall_s": warm_s, "includes_shader_compile": !warm_up,
         "stage_time_s": r.stage_time_s,

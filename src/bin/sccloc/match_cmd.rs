@@ -73,6 +73,11 @@ pub struct MatchArgs {
     /// Match A→B only (the reference's default is symmetric: A→B and B→A).
     #[arg(long)]
     pub no_symmetric: bool,
+    /// Keep the RoMa conv and linear weights and the DINOv2 matmul weights as f16 on the
+    /// device even when the files store f32 (half the weight memory; products accumulate in
+    /// f32). Without it, an f16 RoMa file stays f16 and the DINOv2 weights are f32.
+    #[arg(long)]
+    pub weights_f16: bool,
     /// Also write N sampled matches (roma: threshold-balanced sample(); structural: the N most
     /// confident). SCC-Loc samples 3000.
     #[arg(long)]

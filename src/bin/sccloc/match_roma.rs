@@ -8,9 +8,9 @@ use std::path::Path;
 use anyhow::Context;
 use scc_loc::gpu::GpuContext;
 use scc_loc::imaging::{load_image, ImageF32};
-use scc_loc::matching::roma::model::{RomaConfig, RomaMatcher, RomaWarp};
+use scc_loc::matching::roma::model::{RomaConfig, RomaMatcher, RomaWarp, DEFAULT_WEIGHT_STORAGE};
 use scc_loc::matching::roma::sampling::{sample, SampleParams};
-use scc_loc::model::{DinoV2, LoadOptions, SafetensorsFile};
+use scc_loc::model::{DinoV2, LoadOptions, SafetensorsFile, WeightStorage};
 use scc_loc::util::rng::Rng;
 
 use super::match_cmd::{match_tensors, write_safetensors, MatchArgs, OutTensor};
@@ -30,15 +30,15 @@ pub fn roma_config(coarse: usize, fine: usize, symmetric: bool) -> anyhow::Resul
 }
 
 /// DINOv2 backbone from `path` (`num_heads`: None = width / 64), the error naming the file.
-pub fn load_dino(ctx: &GpuContext, path: &Path, num_heads: Option<usize>) -> anyhow::Result<DinoV2> {
+pub fn load_dino(ctx: &GpuContext, path: &Path, num_heads: Option<usize>, storage: WeightStorage) -> anyhow::Result<DinoV2> {
     let f = SafetensorsFile::open(path).with_context(|| format!("opening DINOv2 weights {}", path.display()))?;
-    DinoV2::load(ctx, &f, &LoadOptions { num_heads, ..Default::default() }).with_context(|| format!("loading DINOv2 from {}", path.display()))
+    DinoV2::load(ctx, &f, &LoadOptions { num_heads, storage, ..Default::default() }).with_context(|| format!("loading DINOv2 from {}", path.display()))
 }
 
 /// RoMa matcher from `path`, the error naming the file.
-pub fn load_roma(ctx: &GpuContext, path: &Path, cfg: RomaConfig) -> anyhow::Result<RomaMatcher> {
+pub fn load_roma(ctx: &GpuContext, path: &Path, cfg: RomaConfig, storage: WeightStorage) -> anyhow::Result<RomaMatcher> {
     anyhow::ensure!(path.is_file(), "RoMa weights {} not found (convert minima_roma.pth with weights-tools/convert_roma.py)", path.display());
-    RomaMatcher::load(ctx, path, cfg).with_context(|| format!("loading RoMa weights {}", path.display()))
+    RomaMatcher::load_with(ctx, path, cfg, storage).with_context(|| format!("loading RoMa weights {}", path.display()))
 }
 
 /// `warp` [h, W', 4] and `certainty` [h, W'] (W' = 2w symmetric, else w) of a match.
@@ -63,8 +63,10 @@ pub fn run(a: &MatchArgs) -> anyhow::Result<()> {
     let img_a = load(&a.image_a, "A")?;
     let img_b = load(&a.image_b, "B")?;
     let ctx = GpuContext::new(&scc_loc::gpu::GpuOptions { adapter_name: a.adapter.clone(), ..Default::default() }).context("opening the GPU")?;
-    let roma = load_roma(&ctx, roma_path, cfg)?;
-    let dino = load_dino(&ctx, dino_path, a.dino_heads)?;
+    // --weights-f16: both models' weights f16; else RoMa as stored and DINOv2 f32.
+    let (roma_storage, dino_storage) = if a.weights_f16 { (WeightStorage::F16, WeightStorage::F16) } else { (DEFAULT_WEIGHT_STORAGE, WeightStorage::F32) };
+    let roma = load_roma(&ctx, roma_path, cfg, roma_storage)?;
+    let dino = load_dino(&ctx, dino_path, a.dino_heads, dino_storage)?;
     let t = std::time::Instant::now();
     let r = roma
         .match_images(&ctx, &dino, &img_a, &img_b)

@@ -17,7 +17,7 @@
 
 use safetensors::SafeTensors;
 
-use super::weights::{self, WeightError};
+use super::weights::{self, WeightError, WeightStorage};
 use super::GlobalMatcher;
 use crate::gpu::attention::attention_qkv;
 use crate::gpu::cholesky::{cholesky_in_place, cholesky_solve_in_place};
@@ -80,9 +80,13 @@ fn shape_err(message: String) -> GpuError {
     GpuError::Shape { op: "roma coarse matcher", message }
 }
 
-/// Linear-layer pair `(weight [out, inp], bias [out])` under `name`.
-fn linear(ctx: &GpuContext, st: &SafeTensors<'_>, name: &str, out: usize, inp: usize) -> Result<(Tensor, Tensor), WeightError> {
-    Ok((weights::upload(ctx, st, &format!("{name}.weight"), shape_is(vec![out, inp]))?, weights::upload(ctx, st, &format!("{name}.bias"), shape_is(vec![out]))?))
+/// Linear-layer pair `(weight [out, inp], bias [out])` under `name`; the weight stored per
+/// `storage` (the matmul reads f16 `b` operands), the bias f32.
+fn linear(ctx: &GpuContext, st: &SafeTensors<'_>, name: &str, out: usize, inp: usize, storage: WeightStorage) -> Result<(Tensor, Tensor), WeightError> {
+    Ok((
+        weights::upload_weight(ctx, st, &format!("{name}.weight"), storage, shape_is(vec![out, inp]))?,
+        weights::upload(ctx, st, &format!("{name}.bias"), shape_is(vec![out]))?,
+    ))
 }
 
 fn first_dim(st: &SafeTensors<'_>, name: &str, rank: usize) -> Result<usize, WeightError> {
@@ -105,6 +109,12 @@ impl CoarseMatcher {
     /// from the file; every shape is checked against them (full RoMa: gp_dim 512, width 1024,
     /// 5 blocks, res 64). The heads are [`DECODER_HEADS`].
     pub fn from_safetensors(ctx: &GpuContext, st: &SafeTensors<'_>) -> Result<Self, WeightError> {
+        Self::from_safetensors_as(ctx, st, WeightStorage::F32)
+    }
+
+    /// [`CoarseMatcher::from_safetensors`] with the linear weights (qkv, proj, fc1, fc2,
+    /// to_out) kept as `storage` says; biases, LayerNorms and the host-side `pos_conv` f32.
+    pub fn from_safetensors_as(ctx: &GpuContext, st: &SafeTensors<'_>, storage: WeightStorage) -> Result<Self, WeightError> {
         let pos_name = format!("{GP_PREFIX}.pos_conv.weight");
         let gp_dim = first_dim(st, &pos_name, 4)?;
         let (shape, pos_w) = weights::read_f32(st, &pos_name)?;
@@ -132,7 +142,7 @@ impl CoarseMatcher {
             let want = (gp_dim + DECODER_HEADS * 4).div_ceil(DECODER_HEADS * 4) * DECODER_HEADS * 4;
             return Err(WeightError::Shape { name: out_name, expected: vec![n_out, want], found: out_shape });
         }
-        let to_out = linear(ctx, st, &format!("{DECODER_PREFIX}.to_out"), n_out, dim)?;
+        let to_out = linear(ctx, st, &format!("{DECODER_PREFIX}.to_out"), n_out, dim, storage)?;
         let mut blocks = Vec::new();
         loop {
             let p = format!("{DECODER_PREFIX}.blocks.{}", blocks.len());
@@ -147,12 +157,12 @@ impl CoarseMatcher {
             };
             blocks.push(DecoderBlock {
                 norm1: (vec_d("norm1.weight")?, vec_d("norm1.bias")?),
-                qkv_w: weights::upload(ctx, st, &format!("{p}.attn.qkv.weight"), shape_is(vec![3 * dim, dim]))?,
+                qkv_w: weights::upload_weight(ctx, st, &format!("{p}.attn.qkv.weight"), storage, shape_is(vec![3 * dim, dim]))?,
                 qkv_b,
-                proj: linear(ctx, st, &format!("{p}.attn.proj"), dim, dim)?,
+                proj: linear(ctx, st, &format!("{p}.attn.proj"), dim, dim, storage)?,
                 norm2: (vec_d("norm2.weight")?, vec_d("norm2.bias")?),
-                fc1: linear(ctx, st, &format!("{p}.mlp.fc1"), hidden, dim)?,
-                fc2: linear(ctx, st, &format!("{p}.mlp.fc2"), dim, hidden)?,
+                fc1: linear(ctx, st, &format!("{p}.mlp.fc1"), hidden, dim, storage)?,
+                fc2: linear(ctx, st, &format!("{p}.mlp.fc2"), dim, hidden, storage)?,
             });
         }
         if blocks.is_empty() {

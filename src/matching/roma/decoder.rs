@@ -13,7 +13,7 @@ use std::collections::BTreeMap;
 use safetensors::SafeTensors;
 
 use super::refiner::{ConvRefiner, Projection};
-use super::weights::WeightError;
+use super::weights::{WeightError, WeightStorage};
 use super::{GlobalMatcher, Pyramid};
 use crate::gpu::resample::bilinear;
 use crate::gpu::roma_refine::refine_update;
@@ -75,11 +75,16 @@ impl Decoder {
     /// (converted by `weights-tools/convert_roma.py`, BatchNorms folded); each refiner's feature
     /// width is its projection's output.
     pub fn load(ctx: &GpuContext, st: &SafeTensors<'_>) -> Result<Self, WeightError> {
+        Self::load_as(ctx, st, WeightStorage::F32)
+    }
+
+    /// [`Decoder::load`] with the conv weights kept as `storage` says (biases f32).
+    pub fn load_as(ctx: &GpuContext, st: &SafeTensors<'_>, storage: WeightStorage) -> Result<Self, WeightError> {
         let mut proj = BTreeMap::new();
         let mut refiners = BTreeMap::new();
         for s in COARSE_SCALES {
-            let p = Projection::load(ctx, st, s, None)?;
-            refiners.insert(s, ConvRefiner::load(ctx, st, s, p.out_channels())?);
+            let p = Projection::load_as(ctx, st, s, None, storage)?;
+            refiners.insert(s, ConvRefiner::load_as(ctx, st, s, p.out_channels(), storage)?);
             proj.insert(s, p);
         }
         Ok(Self { proj, refiners, options: DecoderOptions::default() })

@@ -5,7 +5,7 @@
 
 use safetensors::SafeTensors;
 
-use super::weights::{self, WeightError};
+use super::weights::{self, WeightError, WeightStorage};
 use crate::gpu::conv::{conv2d, max_pool2x2, ConvOpts};
 use crate::gpu::{GpuContext, GpuResult, Tensor};
 
@@ -44,6 +44,12 @@ impl VggEncoder {
     /// fixtures work the same) and chained: each conv's input channels must be the previous
     /// conv's output channels (3 for the first).
     pub fn from_safetensors(ctx: &GpuContext, st: &SafeTensors<'_>) -> Result<Self, WeightError> {
+        Self::from_safetensors_as(ctx, st, WeightStorage::F32)
+    }
+
+    /// [`VggEncoder::from_safetensors`] with the conv weights kept as `storage` says (biases
+    /// f32).
+    pub fn from_safetensors_as(ctx: &GpuContext, st: &SafeTensors<'_>, storage: WeightStorage) -> Result<Self, WeightError> {
         let mut cin = IMAGE_CHANNELS;
         let mut stages = Vec::new();
         for convs in VGG_STAGES {
@@ -51,7 +57,7 @@ impl VggEncoder {
             for &c in convs {
                 let wname = format!("{VGG_PREFIX}.{c}.weight");
                 let cout = weights::read_f32(st, &wname)?.0.first().copied().unwrap_or(0);
-                let w = weights::upload(ctx, st, &wname, |s| (s != [cout, cin, 3, 3]).then(|| vec![cout, cin, 3, 3]))?;
+                let w = weights::upload_weight(ctx, st, &wname, storage, |s| (s != [cout, cin, 3, 3]).then(|| vec![cout, cin, 3, 3]))?;
                 let b = weights::upload(ctx, st, &format!("{VGG_PREFIX}.{c}.bias"), |s| (s != [cout]).then(|| vec![cout]))?;
                 stage.push((w, b));
                 cin = cout;

@@ -27,7 +27,7 @@ use thiserror::Error;
 use super::coarse::CoarseMatcher;
 use super::decoder::{Decoder, DecoderInit, ScaleOutput};
 use super::encoder::VggEncoder;
-use super::weights::{self, WeightError};
+use super::weights::{self, WeightError, WeightStorage};
 use super::Pyramid;
 use crate::gpu::{resample, roma_post, transpose, DType, GpuContext, GpuError, Tensor};
 use crate::imaging::{ImageF32, ImagingError, IMAGENET_MEAN, IMAGENET_STD};
@@ -38,6 +38,9 @@ use crate::model::dinov2::{DinoV2, ForwardOptions, ModelError};
 pub const DEFAULT_COARSE: [usize; 2] = [560, 560];
 /// Fine (upsample) resolution (h, w) of `roma_outdoor` (`upsample_res = 864`).
 pub const DEFAULT_FINE: [usize; 2] = [864, 864];
+/// Device storage of the matcher's conv and linear weights when none is asked for: as the file
+/// stores them (an f16 checkpoint from `convert_roma.py --f16` stays f16, half the memory).
+pub const DEFAULT_WEIGHT_STORAGE: WeightStorage = WeightStorage::AsStored;
 /// `roma_model`: `symmetric = True`.
 pub const DEFAULT_SYMMETRIC: bool = true;
 /// `roma_model`: `attenuate_cert = True`.
@@ -277,23 +280,35 @@ pub fn normalize_batch(ctx: &GpuContext, x: &Tensor) -> Result<Tensor, GpuError>
 
 impl RomaMatcher {
     /// Loads a converted RoMa checkpoint (`weights-tools/convert_roma.py`; f32 or f16) for
-    /// `cfg`. Errors name the file and the tensor.
+    /// `cfg`, with the weights kept on the device as the file stores them
+    /// ([`DEFAULT_WEIGHT_STORAGE`]: an f16 file stays f16). Errors name the file and the tensor.
     pub fn load(ctx: &GpuContext, roma_weights: &Path, cfg: RomaConfig) -> Result<Self, RomaError> {
+        Self::load_with(ctx, roma_weights, cfg, DEFAULT_WEIGHT_STORAGE)
+    }
+
+    /// [`RomaMatcher::load`] with the device storage of the conv and linear weights chosen
+    /// (`F16` rounds an f32 file's weights to f16 once at upload; biases, LayerNorms stay f32).
+    pub fn load_with(ctx: &GpuContext, roma_weights: &Path, cfg: RomaConfig, storage: WeightStorage) -> Result<Self, RomaError> {
         cfg.validate()?;
         let path = roma_weights.to_path_buf();
         let bytes = std::fs::read(roma_weights).map_err(|source| RomaError::Io { path: path.clone(), source })?;
-        Self::from_bytes(ctx, &bytes, &path, cfg)
+        Self::from_bytes_with(ctx, &bytes, &path, cfg, storage)
     }
 
     /// [`RomaMatcher::load`] from the file's bytes; `path` names it in errors.
     pub fn from_bytes(ctx: &GpuContext, bytes: &[u8], path: &Path, cfg: RomaConfig) -> Result<Self, RomaError> {
+        Self::from_bytes_with(ctx, bytes, path, cfg, DEFAULT_WEIGHT_STORAGE)
+    }
+
+    /// [`RomaMatcher::load_with`] from the file's bytes; `path` names it in errors.
+    pub fn from_bytes_with(ctx: &GpuContext, bytes: &[u8], path: &Path, cfg: RomaConfig, storage: WeightStorage) -> Result<Self, RomaError> {
         cfg.validate()?;
         let path = path.to_path_buf();
         let werr = |source| RomaError::Weights { path: path.clone(), source };
         let st = weights::parse(bytes).map_err(werr)?;
-        let vgg = VggEncoder::from_safetensors(ctx, &st).map_err(werr)?;
-        let coarse = CoarseMatcher::from_safetensors(ctx, &st).map_err(werr)?;
-        let decoder = Decoder::load(ctx, &st).map_err(werr)?;
+        let vgg = VggEncoder::from_safetensors_as(ctx, &st, storage).map_err(werr)?;
+        let coarse = CoarseMatcher::from_safetensors_as(ctx, &st, storage).map_err(werr)?;
+        let decoder = Decoder::load_as(ctx, &st, storage).map_err(werr)?;
         let proj16 = "decoder.proj.16.0.weight";
         let shape = st.tensor(proj16).map_err(|_| werr(WeightError::Missing { name: proj16.to_string() }))?.shape().to_vec();
         let dino_width = match shape.as_slice() {

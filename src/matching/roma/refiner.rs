@@ -13,7 +13,8 @@
 
 use safetensors::SafeTensors;
 
-use super::weights::{self, WeightError};
+use super::weights::{self, WeightError, WeightStorage};
+use crate::gpu::cast;
 use crate::gpu::concat::{concat_channels, slice_batch, write_batch};
 use crate::gpu::conv::{conv2d_into, depthwise_conv2d_into, ConvOpts};
 use crate::gpu::grid_sample::{grid_sample, local_correlation, GridLayout};
@@ -42,17 +43,23 @@ fn pointwise_into(ctx: &GpuContext, x: &Tensor, conv: &(Tensor, Tensor), out: &T
     };
     let cout = conv.0.shape()[0];
     let fits = ctx.variant() != KernelVariant::Cpu || (h * w).div_ceil(MATMUL_SG_COLS) * MATMUL_SG_COLS <= ctx.limits().max_texture_dimension_2d as usize;
-    if !fits || conv.0.shape() != [cout, cin, 1, 1] || out.shape() != [b, cout, h, w] {
+    // Maps past one binding take the direct conv's row bands.
+    let lim = ctx.limits().max_storage_buffer_binding_size as u64;
+    let binds = x.buffer().size() <= lim && out.buffer().size() <= lim;
+    if !fits || !binds || conv.0.shape() != [cout, cin, 1, 1] || out.shape() != [b, cout, h, w] {
         return conv2d_into(ctx, x, &conv.0, &conv.1, &ConvOpts::default(), out);
     }
+    // The weight is the matmul's `a` operand, which is f32: an f16 weight is widened into the
+    // per-item copies for the moment of the product (one layer's weight, ≤ 7.6 MB in RoMa).
+    let wf = cast::to_f32(ctx, &conv.0)?;
     let a = if b == 1 {
-        conv.0.reshape(&[1, cout, cin])?
+        wf.reshape(&[1, cout, cin])?
     } else {
         let a = Tensor::empty(ctx, "1x1 weight per item", &[b, cout, cin], DType::F32)?;
         let bytes = (cout * cin * DType::F32.size()) as u64;
         let mut batch = ctx.batch();
         for i in 0..b as u64 {
-            batch.copy(conv.0.buffer(), 0, a.buffer(), i * bytes, bytes);
+            batch.copy(wf.buffer(), 0, a.buffer(), i * bytes, bytes);
         }
         batch.submit();
         a
@@ -73,14 +80,15 @@ fn pointwise(ctx: &GpuContext, x: &Tensor, conv: &(Tensor, Tensor)) -> GpuResult
 
 /// `(weight, bias)` of `{prefix}.weight` `[cout, cin, k, k]` / `{prefix}.bias` `[cout]`, with
 /// `cin` and `k` required; `cout` read from the file unless given.
-fn load_conv(ctx: &GpuContext, st: &SafeTensors<'_>, prefix: &str, cout: Option<usize>, cin: usize, k: usize) -> Result<(Tensor, Tensor), WeightError> {
+/// The weight is stored per `storage`, the bias f32.
+fn load_conv(ctx: &GpuContext, st: &SafeTensors<'_>, prefix: &str, cout: Option<usize>, cin: usize, k: usize, storage: WeightStorage) -> Result<(Tensor, Tensor), WeightError> {
     let wname = format!("{prefix}.weight");
     let co = match cout {
         Some(c) => c,
         None => weights::read_f32(st, &wname)?.0.first().copied().unwrap_or(0),
     };
     let want = vec![co, cin, k, k];
-    let w = weights::upload(ctx, st, &wname, |s| (co == 0 || s != want.as_slice()).then(|| want.clone()))?;
+    let w = weights::upload_weight(ctx, st, &wname, storage, |s| (co == 0 || s != want.as_slice()).then(|| want.clone()))?;
     let b = weights::upload(ctx, st, &format!("{prefix}.bias"), |s| (s != [co]).then(|| vec![co]))?;
     Ok((w, b))
 }
@@ -95,6 +103,11 @@ impl Projection {
     /// Loads `decoder.proj.{stride}.0.*`; `cin`, when given, is the channel count the features
     /// at this stride have (checked against the weight).
     pub fn load(ctx: &GpuContext, st: &SafeTensors<'_>, stride: usize, cin: Option<usize>) -> Result<Self, WeightError> {
+        Self::load_as(ctx, st, stride, cin, WeightStorage::F32)
+    }
+
+    /// [`Projection::load`] with the conv weight kept as `storage` says.
+    pub fn load_as(ctx: &GpuContext, st: &SafeTensors<'_>, stride: usize, cin: Option<usize>, storage: WeightStorage) -> Result<Self, WeightError> {
         let prefix = format!("decoder.proj.{stride}.0");
         let wname = format!("{prefix}.weight");
         let shape = weights::read_f32(st, &wname)?.0;
@@ -106,7 +119,7 @@ impl Projection {
                 return Err(WeightError::Shape { name: wname, expected: vec![co, ci, 1, 1], found: shape });
             }
         };
-        Ok(Self { conv: load_conv(ctx, st, &prefix, Some(cout), ci, 1)? })
+        Ok(Self { conv: load_conv(ctx, st, &prefix, Some(cout), ci, 1, storage)? })
     }
 
     /// Input channels.
@@ -153,6 +166,11 @@ impl ConvRefiner {
     /// (strides 16, 8, 4: r = 7, 3, 2), as convert_roma.py infers it. Hidden blocks are
     /// `hidden_blocks.{j}` for j = 0, 1, … (8 in RoMa).
     pub fn load(ctx: &GpuContext, st: &SafeTensors<'_>, stride: usize, features: usize) -> Result<Self, WeightError> {
+        Self::load_as(ctx, st, stride, features, WeightStorage::F32)
+    }
+
+    /// [`ConvRefiner::load`] with the conv weights kept as `storage` says (biases f32).
+    pub fn load_as(ctx: &GpuContext, st: &SafeTensors<'_>, stride: usize, features: usize, storage: WeightStorage) -> Result<Self, WeightError> {
         let pre = format!("decoder.conv_refiner.{stride}");
         let b1 = format!("{pre}.block1.0.weight");
         let shape = weights::read_f32(st, &b1)?.0;
@@ -163,7 +181,7 @@ impl ConvRefiner {
                 return Err(WeightError::Shape { name: b1, expected: vec![c, 1, 5, 5], found: shape });
             }
         };
-        let emb = load_conv(ctx, st, &format!("{pre}.disp_emb"), None, 2, 1)?;
+        let emb = load_conv(ctx, st, &format!("{pre}.disp_emb"), None, 2, 1, storage)?;
         let e = emb.0.shape()[0];
         let rest = c as i64 - 2 * features as i64 - e as i64;
         let radius = if rest == 0 {
@@ -177,7 +195,7 @@ impl ConvRefiner {
             Some(((side - 1) / 2) as usize)
         };
         let load_block = |name: &str| -> Result<Block, WeightError> {
-            Ok(Block { dw: load_conv(ctx, st, &format!("{name}.0"), Some(c), 1, k)?, pw: load_conv(ctx, st, &format!("{name}.3"), Some(c), c, 1)? })
+            Ok(Block { dw: load_conv(ctx, st, &format!("{name}.0"), Some(c), 1, k, storage)?, pw: load_conv(ctx, st, &format!("{name}.3"), Some(c), c, 1, storage)? })
         };
         let mut blocks = vec![load_block(&format!("{pre}.block1"))?];
         let mut j = 0;
@@ -185,7 +203,7 @@ impl ConvRefiner {
             blocks.push(load_block(&format!("{pre}.hidden_blocks.{j}"))?);
             j += 1;
         }
-        let out_conv = load_conv(ctx, st, &format!("{pre}.out_conv"), Some(REFINER_OUT), c, 1)?;
+        let out_conv = load_conv(ctx, st, &format!("{pre}.out_conv"), Some(REFINER_OUT), c, 1, storage)?;
         Ok(Self { stride, features, emb, blocks, out_conv, radius })
     }
 

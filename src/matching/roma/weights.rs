@@ -1,10 +1,16 @@
 //! Reading the converted RoMa safetensors (`weights-tools/convert_roma.py`): names as in the
-//! reference's state_dict, f32 or f16 (widened to f32 on upload), shapes checked by the caller.
+//! reference's state_dict, f32 or f16, shapes checked by the caller.
+//!
+//! Device storage ([`WeightStorage`], shared with the DINOv2 backbone): the conv and linear
+//! weights ([`upload_weight`]) may stay packed f16 on the device (half the memory; the kernels
+//! widen each weight as they read it and accumulate in f32); biases, LayerNorm parameters and
+//! everything else are always f32 ([`upload`]), as the ViT keeps its biases.
 
 use safetensors::{Dtype, SafeTensors};
 use thiserror::Error;
 
 use crate::gpu::{GpuContext, GpuError, Tensor};
+pub use crate::model::dinov2::WeightStorage;
 
 /// What can be wrong with a RoMa weight file.
 #[derive(Debug, Error)]
@@ -66,4 +72,30 @@ pub fn upload(ctx: &GpuContext, st: &SafeTensors<'_>, name: &str, check: impl Fn
         return Err(WeightError::Shape { name: name.to_string(), expected, found: shape });
     }
     Ok(Tensor::from_f32(ctx, name, &shape, &v)?)
+}
+
+/// Whether tensor `name` goes to the device as f16 under `storage`: always with
+/// [`WeightStorage::F16`], never with [`WeightStorage::F32`], and with
+/// [`WeightStorage::AsStored`] when the file stores it as f16 (convert_roma.py `--f16`, whose
+/// BatchNorm folding is done in float64 before the rounding).
+pub fn stores_f16(st: &SafeTensors<'_>, name: &str, storage: WeightStorage) -> bool {
+    match storage {
+        WeightStorage::F32 => false,
+        WeightStorage::F16 => true,
+        WeightStorage::AsStored => st.tensor(name).is_ok_and(|t| t.dtype() == Dtype::F16),
+    }
+}
+
+/// A conv or linear weight `name` uploaded as f32 or packed f16 per [`stores_f16`]; `check` as
+/// in [`upload`]. An f32 value rounded to f16 here is rounded once (nearest, ties to even).
+pub fn upload_weight(ctx: &GpuContext, st: &SafeTensors<'_>, name: &str, storage: WeightStorage, check: impl Fn(&[usize]) -> Option<Vec<usize>>) -> Result<Tensor, WeightError> {
+    let (shape, v) = read_f32(st, name)?;
+    if let Some(expected) = check(&shape) {
+        return Err(WeightError::Shape { name: name.to_string(), expected, found: shape });
+    }
+    if stores_f16(st, name, storage) {
+        Ok(Tensor::from_f32_as_f16(ctx, name, &shape, &v)?)
+    } else {
+        Ok(Tensor::from_f32(ctx, name, &shape, &v)?)
+    }
 }
