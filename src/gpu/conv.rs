@@ -250,7 +250,9 @@ fn run_layer(ctx: &GpuContext, kern: &Kernel, l: &Layer, x: &Tensor, out: &Tenso
                     batch.copy(x.buffer(), src, tin.buffer(), dst, hin * w * f);
                 }
             }
-            let p = l.params(n_img, hin as usize, hout as usize, r0 - i0);
+            // The max-pool maps output row r to band rows 2r, 2r + 1 by itself.
+            let row0 = if l.pool { 0 } else { r0 - i0 };
+            let p = l.params(n_img, hin as usize, hout as usize, row0);
             let mut bufs = vec![tin.buffer(), tout.buffer()];
             bufs.extend_from_slice(extra);
             batch.dispatch(kern, bytemuck::bytes_of(&p), &bufs, groups(ctx, n_img * l.per_pixel * hout as usize * l.out_w))?;

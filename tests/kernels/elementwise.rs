@@ -43,8 +43,22 @@ fn broadcast_mismatch_is_an_error() {
 #[test]
 fn oversized_tensor_names_the_limit() {
     let ctx = ctx();
-    let lim = ctx.limits().max_storage_buffer_binding_size as usize;
-    let e = Tensor::empty(ctx, "huge", &[lim / 4 + 1], scc_loc::gpu::DType::F32).unwrap_err();
+    let max_buf = ctx.limits().max_buffer_size;
+    let e = Tensor::empty(ctx, "huge", &[(max_buf / 4 + 1) as usize], scc_loc::gpu::DType::F32).unwrap_err();
     let s = e.to_string();
-    assert!(s.contains("huge") && s.contains("max_storage_buffer_binding_size"), "{s}");
+    assert!(s.contains("huge") && s.contains("max_buffer_size"), "{s}");
+}
+
+/// A tensor past one binding may exist (kernels that split bind parts of it), but a kernel that
+/// binds it whole is refused with the limit named, before anything is dispatched.
+#[test]
+fn binding_past_the_limit_names_the_limit() {
+    let ctx = ctx();
+    let lim = ctx.limits().max_storage_buffer_binding_size as u64;
+    if lim >= ctx.limits().max_buffer_size {
+        return; // every buffer fits one binding on this adapter
+    }
+    let big = Tensor::empty(ctx, "big", &[(lim / 4 + 1) as usize], scc_loc::gpu::DType::F32).unwrap();
+    let e = elementwise::scale(ctx, &big, 2.0, 0.0).unwrap_err().to_string();
+    assert!(e.contains("max_storage_buffer_binding_size") && e.contains("elementwise"), "{e}");
 }
