@@ -10,7 +10,7 @@ mod common;
 use scc_loc::gpu::{GpuContext, Tensor};
 use scc_loc::imaging::ImageF32;
 use scc_loc::matching::roma::model::{normalize_batch, prepare_image, RomaConfig, RomaError, RomaMatcher, RomaStages};
-use scc_loc::matching::roma::weights;
+use scc_loc::matching::roma::weights::{self, WeightStorage};
 use scc_loc::matching::roma::GlobalMatcher;
 use scc_loc::model::dinov2::{DinoV2, DinoV2Config, LoadOptions, RandomWeights};
 use scc_loc::model::weights::MemTensors;
@@ -48,6 +48,15 @@ const MAX_PREP_LEVEL_DIFFS: usize = 6000;
 /// End-to-end cells (of 12 288) whose inside/outside-the-image decision may flip because their
 /// warp sits within E2E_BOUND of the edge (measured 7).
 const MAX_EDGE_FLIPS: usize = 20;
+/// f16 RoMa weights against the f32 path, final warp: each weight is off by ≤ 2⁻¹¹ relative,
+/// carried through VGG, GP, decoder and 9 refiners (measured 5.3e-4 rounding an f32 file at
+/// upload, 4.8e-4 from an f16 file; no anchor-argmax flip, which would move a cell by ~0.2).
+const F16_WARP_BOUND: f32 = 2e-3;
+/// The same for the certainty probabilities (measured 2.7e-3 and 2.4e-3).
+const F16_CERT_BOUND: f32 = 1e-2;
+/// Cells whose out-of-image decision may flip between f16 and f32 weights, as end to end
+/// (measured 0).
+const MAX_F16_EDGE_FLIPS: usize = 20;
 
 fn read(st: &safetensors::SafeTensors<'_>, name: &str) -> (Vec<usize>, Vec<f32>) {
     weights::read_f32(st, name).unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"))
@@ -288,3 +297,66 @@ fn localizer_runs_the_roma_matcher() {
     assert!(l.stage_time_s.contains_key("matching"));
 }
 
+
+/// The fixture's tensors with every f32 tensor stored as f16 (what `convert_roma.py --f16`
+/// writes: weights and biases rounded to f16 after the float64 BatchNorm folding).
+fn fixture_as_f16() -> Vec<u8> {
+    let st = weights::parse(FIXTURE).unwrap();
+    let mut data: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+    for (name, t) in st.tensors() {
+        if t.dtype() == safetensors::Dtype::F32 {
+            let (shape, v) = read(&st, &name);
+            data.push((name, safetensors::Dtype::F16, shape, v.iter().flat_map(|&x| half::f16::from_f32(x).to_le_bytes()).collect()));
+        } else {
+            data.push((name, t.dtype(), t.shape().to_vec(), t.data().to_vec()));
+        }
+    }
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> =
+        data.iter().map(|(n, d, s, b)| (n.clone(), safetensors::tensor::TensorView::new(*d, s.clone(), b).unwrap())).collect();
+    safetensors::serialize(views, &None).unwrap()
+}
+
+/// Device bytes the matcher's weights take, and its warp and certainty on the fixture's
+/// prepared inputs.
+fn run_with(ctx: &GpuContext, bytes: &[u8], storage: WeightStorage, dino: &DinoV2, st: &safetensors::SafeTensors<'_>) -> (u64, Vec<f32>, Vec<f32>) {
+    let live0 = ctx.alloc().live_bytes();
+    let m = RomaMatcher::from_bytes_with(ctx, bytes, std::path::Path::new("fixture"), CFG, storage).unwrap();
+    let weight_bytes = ctx.alloc().live_bytes() - live0;
+    let (warp, _) = m.match_prepared(ctx, dino, &prepared(ctx, st, "prep.coarse"), Some(&prepared(ctx, st, "prep.fine")), false).unwrap();
+    (weight_bytes, warp.warp, warp.certainty)
+}
+
+/// f16 weight storage (the conv and linear weights packed f16 on the device, biases f32): the
+/// fixture's f32 file rounded at upload (`WeightStorage::F16`), and an f16 file kept as stored
+/// (the default), against the f32 path. The DINOv2 backbone stays f32, so the difference is the
+/// RoMa weights' rounding (relative 2⁻¹¹ per weight) carried through the whole chain.
+#[test]
+fn f16_weights_match_the_f32_path() {
+    let ctx = ctx();
+    let st = weights::parse(FIXTURE).unwrap();
+    let dino = dino(ctx, &st);
+    let (b32, w32, c32) = run_with(ctx, FIXTURE, WeightStorage::F32, &dino, &st);
+    let f16_file = fixture_as_f16();
+    for (what, bytes, storage) in [("f32 file, F16 storage", FIXTURE, WeightStorage::F16), ("f16 file, as stored", &f16_file[..], WeightStorage::AsStored)] {
+        let (b16, w16, c16) = run_with(ctx, bytes, storage, &dino, &st);
+        eprintln!("{what}: weight bytes {b16} vs f32 {b32}");
+        // Conv and linear weights are nearly all of the bytes: f16 halves them (biases and
+        // LayerNorms stay f32, and an odd-sized tensor pads one f16).
+        assert!((b16 as f64) < 0.56 * b32 as f64, "{what}: {b16} device bytes of weights vs {b32} at f32");
+        // Cells whose in/out-of-image decision differs (warp at the image edge) are counted and
+        // excluded from the certainty comparison.
+        let mut flips = 0;
+        let mut c = c16.clone();
+        for i in 0..c.len() {
+            if (c[i] == 0.0) != (c32[i] == 0.0) {
+                flips += 1;
+                c[i] = c32[i];
+            }
+        }
+        let (ew, ec) = (rel_err(&w16, &w32), rel_err(&c, &c32));
+        eprintln!("{what}: warp {ew:.3e}, certainty {ec:.3e}, edge flips {flips} of {}", c.len());
+        assert!(ew <= F16_WARP_BOUND, "{what}: warp {ew:.3e} exceeds {F16_WARP_BOUND:.0e}");
+        assert!(ec <= F16_CERT_BOUND, "{what}: certainty {ec:.3e} exceeds {F16_CERT_BOUND:.0e}");
+        assert!(flips <= MAX_F16_EDGE_FLIPS, "{what}: {flips} edge flips");
+    }
+}
