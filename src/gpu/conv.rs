@@ -204,6 +204,62 @@ impl Layer {
     }
 }
 
+/// How [`conv2d`], [`depthwise_conv2d`] and [`max_pool2x2`] run a layer under a binding limit
+/// (see [`conv_plan`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvPlan {
+    /// Input and output each fit one binding: one dispatch.
+    Whole,
+    /// Row bands of `rows` output rows over `images` images at a time (the whole batch or
+    /// one image); the scratch bands bind `input_bytes` and `output_bytes` at most.
+    Bands {
+        /// Images per band.
+        images: usize,
+        /// Output rows per band.
+        rows: usize,
+        /// Largest input band (with its halo rows), bytes.
+        input_bytes: u64,
+        /// Largest output band, bytes.
+        output_bytes: u64,
+    },
+}
+
+/// The plan of one layer over an f32 input `[B, cin, H, W]` and output `[B, cout, out_h,
+/// out_w]` (a `k×k` conv: out = H × W and `halo = k/2`; the max-pool: `pool`) under `limit`
+/// bytes per binding: `None` when not even a one-row band of one image fits.
+fn plan(l: &Layer, limit: u64) -> Option<ConvPlan> {
+    let f = DType::F32.size() as u64;
+    let (xb, ob) = ((l.batch * l.cin * l.h * l.w) as u64 * f, (l.batch * l.cout * l.out_h * l.out_w) as u64 * f);
+    if xb <= limit && ob <= limit {
+        return Some(ConvPlan::Whole);
+    }
+    let images = if l.rows_per_band(l.batch, limit) > 0 { l.batch } else { 1 };
+    let rows = l.rows_per_band(images, limit);
+    if rows == 0 {
+        return None;
+    }
+    let (input_bytes, output_bytes) = l.band_bytes(images, rows);
+    Some(ConvPlan::Bands { images, rows, input_bytes, output_bytes })
+}
+
+/// The plan [`conv2d`] (`depthwise = false`, `cout` outputs) or [`depthwise_conv2d`]
+/// (`depthwise = true`, `cout = cin`) follows for an input of `shape` `[B, cin, H, W]` and a
+/// `k×k` filter under `limit` bytes per binding (the adapter's
+/// `max_storage_buffer_binding_size`, or less); `None` when no band fits. For memory planning
+/// (e.g. RoMa's fine pass at full widths) without a device.
+pub fn conv_plan(shape: [usize; 4], cout: usize, k: usize, depthwise: bool, limit: u64) -> Option<ConvPlan> {
+    let [b, cin, h, w] = shape;
+    let co_groups = if depthwise { 0 } else { cout.div_ceil(CO_BLOCK) };
+    let per_pixel = if depthwise { cin } else { co_groups };
+    plan(&Layer { op: "conv", batch: b, cin, cout, h, w, out_h: h, out_w: w, co_groups, per_pixel, halo: k / 2, pool: false }, limit)
+}
+
+/// The plan [`max_pool2x2`] follows for an input of `shape` `[B, C, H, W]` under `limit`.
+pub fn max_pool2x2_plan(shape: [usize; 4], limit: u64) -> Option<ConvPlan> {
+    let [b, c, h, w] = shape;
+    plan(&Layer { op: "maxpool", batch: b, cin: c, cout: c, h, w, out_h: h / 2, out_w: w / 2, co_groups: 0, per_pixel: c, halo: 0, pool: true }, limit)
+}
+
 /// The binding limit `tuning` asks for, at most the adapter's.
 fn binding_limit(ctx: &GpuContext, tuning: &ConvTuning) -> u64 {
     tuning.max_binding_bytes.unwrap_or(u64::MAX).min(ctx.limits().max_storage_buffer_binding_size as u64)
@@ -212,24 +268,27 @@ fn binding_limit(ctx: &GpuContext, tuning: &ConvTuning) -> u64 {
 /// Runs `kern` on the whole of `x` and `out` when both fit one binding of `lim` bytes, else in
 /// row bands (see the module docs); `extra` are the weight and bias bindings.
 fn run_layer(ctx: &GpuContext, kern: &Kernel, l: &Layer, x: &Tensor, out: &Tensor, extra: &[&TrackedBuffer], lim: u64) -> GpuResult<()> {
-    if x.buffer().size() <= lim && out.buffer().size() <= lim {
-        let p = l.params(l.batch, l.h, l.out_h, 0);
-        let mut bufs = vec![x.buffer(), out.buffer()];
-        bufs.extend_from_slice(extra);
-        return ctx.dispatch(kern, bytemuck::bytes_of(&p), &bufs, groups(ctx, l.batch * l.per_pixel * l.out_h * l.out_w));
-    }
     // Whole batch per band when one row of it fits, else one image at a time.
-    let nb = if l.rows_per_band(l.batch, lim) > 0 { l.batch } else { 1 };
-    let rows = l.rows_per_band(nb, lim);
-    if rows == 0 {
-        let (i, o) = l.band_bytes(1, 1);
-        return Err(GpuError::LimitExceeded {
-            what: format!("{}: a one-row band of x {:?} / out {:?}", l.op, x.shape(), out.shape()),
-            requested: i.max(o),
-            limit: lim,
-            limit_name: "max_storage_buffer_binding_size",
-        });
-    }
+    let (nb, rows) = match plan(l, lim) {
+        Some(ConvPlan::Whole) if x.buffer().size() <= lim && out.buffer().size() <= lim => {
+            let p = l.params(l.batch, l.h, l.out_h, 0);
+            let mut bufs = vec![x.buffer(), out.buffer()];
+            bufs.extend_from_slice(extra);
+            return ctx.dispatch(kern, bytemuck::bytes_of(&p), &bufs, groups(ctx, l.batch * l.per_pixel * l.out_h * l.out_w));
+        }
+        Some(ConvPlan::Bands { images, rows, .. }) => (images, rows),
+        // Buffers rounded up past the limit by a few bytes: one band of everything.
+        Some(ConvPlan::Whole) => (l.batch, l.out_h),
+        None => {
+            let (i, o) = l.band_bytes(1, 1);
+            return Err(GpuError::LimitExceeded {
+                what: format!("{}: a one-row band of x {:?} / out {:?}", l.op, x.shape(), out.shape()),
+                requested: i.max(o),
+                limit: lim,
+                limit_name: "max_storage_buffer_binding_size",
+            });
+        }
+    };
     let tin = Tensor::empty(ctx, "conv input band", &[nb, l.cin, l.input_rows_for(rows), l.w], DType::F32)?;
     let tout = Tensor::empty(ctx, "conv output band", &[nb, l.cout, rows, l.out_w], DType::F32)?;
     let f = DType::F32.size() as u64;
