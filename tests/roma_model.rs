@@ -360,3 +360,25 @@ fn f16_weights_match_the_f32_path() {
         assert!(flips <= MAX_F16_EDGE_FLIPS, "{what}: {flips} edge flips");
     }
 }
+
+/// The whole matcher with a forced small binding limit (as the fine pass meets lavapipe's
+/// 128 MiB at 864²): the VGG convs and pools run in row bands and the refiners in batch chunks
+/// of one image. The result must be bit-identical to the unsplit run.
+#[test]
+fn forced_binding_limit_gives_identical_results() {
+    let ctx = ctx();
+    let st = weights::parse(FIXTURE).unwrap();
+    let dino = dino(ctx, &st);
+    let (coarse, fine) = (prepared(ctx, &st, "prep.coarse"), prepared(ctx, &st, "prep.fine"));
+    let (whole, _) = matcher(ctx).match_prepared(ctx, &dino, &coarse, Some(&fine), false).unwrap();
+    // Below the fine pass's stride-1 VGG maps (2 × C × 64 × 96 × 4 B) and a refiner's
+    // concatenated input, above a one-row band of any layer.
+    let limit = 24 * 1024;
+    let (split, _) = matcher(ctx).with_max_binding_bytes(Some(limit)).match_prepared(ctx, &dino, &coarse, Some(&fine), false).unwrap();
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert!(bits(&split.warp) == bits(&whole.warp), "warp differs under a {limit} B binding limit");
+    assert!(bits(&split.certainty) == bits(&whole.certainty), "certainty differs under a {limit} B binding limit");
+    // The limit does reach the convs: below a one-row band they refuse, naming it.
+    let e = matcher(ctx).with_max_binding_bytes(Some(64)).match_prepared(ctx, &dino, &coarse, Some(&fine), false).err().unwrap().to_string();
+    assert!(e.contains("one-row band") && e.contains("max_storage_buffer_binding_size"), "{e}");
+}

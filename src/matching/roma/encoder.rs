@@ -1,13 +1,13 @@
 //! RoMa's fine CNN encoder: VGG19-BN (`torchvision vgg19_bn().features[:40]`, romatch
 //! `encoders.VGG19`), feature maps at strides 1, 2, 4, 8, each taken just before its max-pool
 //! (after the stage's last conv + ReLU). BatchNorms are folded into the 3×3 convs by
-//! `weights-tools/convert_roma.py`, so each layer is one [`conv2d`] with fused ReLU.
+//! `weights-tools/convert_roma.py`, so each layer is one [`crate::gpu::conv::conv2d`] with fused ReLU.
 
 use safetensors::SafeTensors;
 
 use super::weights::{self, WeightError, WeightStorage};
-use crate::gpu::conv::{conv2d, max_pool2x2, ConvOpts};
-use crate::gpu::{GpuContext, GpuResult, Tensor};
+use crate::gpu::conv::{conv2d_into_with, max_pool2x2_into_with, ConvOpts, ConvTuning};
+use crate::gpu::{DType, GpuContext, GpuError, GpuResult, Tensor};
 
 /// Indices of the 3×3 convs in `encoder.cnn.layers` (torchvision vgg19_bn features; each is
 /// followed by BatchNorm at +1 and ReLU at +2), grouped by stage; a 2×2 max-pool ends each
@@ -79,15 +79,30 @@ impl VggEncoder {
     /// Runs the pyramid on `image` `[B, 3, H, W]` (H, W ≥ 8 so the stride-8 map is not empty);
     /// shape errors name the layer's tensors.
     pub fn forward(&self, ctx: &GpuContext, image: &Tensor) -> GpuResult<VggPyramid> {
+        self.forward_with(ctx, image, &ConvTuning::default())
+    }
+
+    /// [`VggEncoder::forward`] with the convs' and pools' binding limit overridable (maps past
+    /// it run in row bands, bit-identical; see [`crate::gpu::conv`]).
+    pub fn forward_with(&self, ctx: &GpuContext, image: &Tensor, tuning: &ConvTuning) -> GpuResult<VggPyramid> {
+        if image.dtype() != DType::F32 || image.shape().len() != 4 {
+            return Err(GpuError::Shape { op: "roma::VggEncoder::forward", message: format!("image must be f32 [B, 3, H, W], got {:?} {:?}", image.dtype(), image.shape()) });
+        }
         let relu = ConvOpts { relu: true };
         let mut x = image.clone();
         let mut levels = Vec::new();
         for (i, stage) in self.stages.iter().enumerate() {
             if i > 0 {
-                x = max_pool2x2(ctx, &x)?;
+                let s = x.shape();
+                let out = Tensor::empty(ctx, "maxpool out", &[s[0], s[1], (s[2] / 2).max(1), (s[3] / 2).max(1)], DType::F32)?;
+                max_pool2x2_into_with(ctx, &x, &out, tuning)?;
+                x = out;
             }
             for (w, b) in stage {
-                x = conv2d(ctx, &x, w, b, &relu)?;
+                let s = x.shape();
+                let out = Tensor::empty(ctx, "vgg conv out", &[s[0], w.shape()[0], s[2], s[3]], DType::F32)?;
+                conv2d_into_with(ctx, &x, w, b, &relu, &out, tuning)?;
+                x = out;
             }
             levels.push((1 << i, x.clone()));
         }

@@ -29,6 +29,7 @@ use super::decoder::{Decoder, DecoderInit, ScaleOutput};
 use super::encoder::VggEncoder;
 use super::weights::{self, WeightError, WeightStorage};
 use super::Pyramid;
+use crate::gpu::conv::ConvTuning;
 use crate::gpu::{resample, roma_post, transpose, DType, GpuContext, GpuError, Tensor};
 use crate::imaging::{ImageF32, ImagingError, IMAGENET_MEAN, IMAGENET_STD};
 use crate::model::dinov2::{DinoV2, ForwardOptions, ModelError};
@@ -205,6 +206,8 @@ pub struct RomaMatcher {
     decoder: Decoder,
     /// Input channels of `decoder.proj.16` (the DINOv2 width it expects).
     dino_width: usize,
+    /// Binding limit of the VGG convs and pools ([`RomaMatcher::with_max_binding_bytes`]).
+    conv_tuning: ConvTuning,
 }
 
 fn wait(ctx: &GpuContext, stage: &str, t0: Instant, times: &mut BTreeMap<String, f64>) -> Result<Instant, RomaError> {
@@ -315,7 +318,18 @@ impl RomaMatcher {
             [_, cin, 1, 1] => *cin,
             _ => return Err(werr(WeightError::Shape { name: proj16.to_string(), expected: vec![0, 1024, 1, 1], found: shape })),
         };
-        Ok(Self { cfg, path, vgg, coarse, decoder, dino_width })
+        Ok(Self { cfg, path, vgg, coarse, decoder, dino_width, conv_tuning: ConvTuning::default() })
+    }
+
+    /// Pretends bindings may hold at most `max_binding_bytes` (below the adapter's
+    /// `max_storage_buffer_binding_size`; `None`: the adapter's): the VGG convs and pools then
+    /// run in row bands and the refiners in batch chunks ([`super::decoder::DecoderOptions`]), as they do past
+    /// the real limit (RoMa's fine pass at 864² on lavapipe). For tests of the splitting on
+    /// small inputs; the projections' and refiners' own convs keep the adapter's limit.
+    pub fn with_max_binding_bytes(mut self, max_binding_bytes: Option<u64>) -> Self {
+        self.decoder.options.max_binding_bytes = max_binding_bytes;
+        self.conv_tuning = ConvTuning { max_binding_bytes };
+        self
     }
 
     /// The configuration.
@@ -433,7 +447,7 @@ impl RomaMatcher {
         drop(tokens);
         t = wait(ctx, "dinov2", t, &mut times)?;
         let mut pyr = Pyramid::default();
-        for (s, level) in self.vgg.forward(ctx, coarse)?.levels {
+        for (s, level) in self.vgg.forward_with(ctx, coarse, &self.conv_tuning)?.levels {
             pyr.levels.insert(s, level);
         }
         pyr.levels.insert(16, f16);
@@ -451,7 +465,7 @@ impl RomaMatcher {
         let fine_out = match fine {
             Some(xf) => {
                 let mut pyr = Pyramid::default();
-                for (s, level) in self.vgg.forward(ctx, xf)?.levels {
+                for (s, level) in self.vgg.forward_with(ctx, xf, &self.conv_tuning)?.levels {
                     pyr.levels.insert(s, level);
                 }
                 t = wait(ctx, "vgg_fine", t, &mut times)?;
