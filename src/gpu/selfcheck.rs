@@ -109,6 +109,12 @@ pub fn run_all(ctx: &GpuContext, seed: u64) -> GpuResult<Vec<CheckResult>> {
     out.push(result("conv::depthwise_conv2d", &g, &cpu::conv::depthwise_conv2d(&cx, cb, ci, ch, cw, &cwt[..ci * 25], &cbias[..ci], 5, true), 1e-5));
     let g = super::conv::max_pool2x2(ctx, &tcx)?.to_f32(ctx)?;
     out.push(result("conv::max_pool2x2", &g, &cpu::conv::max_pool2x2(&cx, cb * ci, ch, cw), 0.0));
+    // f16 weights (RoMa's f16 checkpoints): the reference convolves the f16-rounded weights.
+    let tcw16 = Tensor::from_f32_as_f16(ctx, "w f16", &[co, ci, 3, 3], &cwt)?;
+    let g = super::conv::conv2d(ctx, &tcx, &tcw16, &tcb, &relu)?.to_f32(ctx)?;
+    out.push(result("conv::conv2d (f16 weights)", &g, &cpu::conv::conv2d(&cx, cb, ci, ch, cw, &cpu::matmul::round_f16(&cwt), &cbias, co, 3, true), 1e-5));
+    let g = super::cast::to_f32(ctx, &tcw16)?.to_f32(ctx)?;
+    out.push(result("cast::f16_to_f32", &g, &cpu::matmul::round_f16(&cwt), 0.0));
     // grid_sample and RoMa's local correlation (roma), grid partly outside [-1, 1].
     let grid = r.vec_f32(2 * ch * cw, -1.2, 1.2);
     let tg = Tensor::from_f32(ctx, "flow", &[cb, 2, ch, cw], &grid)?;
