@@ -127,3 +127,60 @@ fn roma_match_writes_warp_certainty_and_matches() {
         assert!(q[0] >= 0.0 && q[0] <= 90.0 && q[1] >= 0.0 && q[1] <= 70.0, "A coordinates {q:?}");
     }
 }
+
+/// `--weights-f16`: the same fixture match with the RoMa and DINOv2 weights kept f16 on the
+/// device. The rounding must reach the result (else the flag did nothing) and stay small.
+#[test]
+fn roma_match_weights_f16_flag() {
+    let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/roma_model.safetensors");
+    let bytes = std::fs::read(&fixture).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let dir = std::env::temp_dir().join(format!("sccloc-match-roma-f16-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let dino: Vec<(String, safetensors::tensor::TensorView<'_>)> =
+        st.tensors().into_iter().filter_map(|(n, v)| n.strip_prefix("dinov2.").map(|s| (s.to_string(), v))).collect();
+    let dino_path = dir.join("dino.safetensors");
+    safetensors::serialize_to_file(dino, &None, &dino_path).unwrap();
+    let mut rng = scc_loc::util::rng::Rng::new(5);
+    let mut write_png = |name: &str, w: u32, h: u32| {
+        let img = image::RgbImage::from_fn(w, h, |_, _| image::Rgb([rng.below(256) as u8, rng.below(256) as u8, rng.below(256) as u8]));
+        let p = dir.join(name);
+        img.save(&p).unwrap();
+        p
+    };
+    let (a, b) = (write_png("a.png", 80, 60), write_png("b.png", 70, 66));
+    let run = |extra: &[&str], out: &str| -> Vec<f32> {
+        let out = dir.join(out);
+        let o = sccloc()
+            .args(["match", "--matcher", "roma", "--coarse", "56", "--fine", "64", "--dino-heads", "2"])
+            .args(extra)
+            .arg("--roma-weights")
+            .arg(&fixture)
+            .arg("--dino-weights")
+            .arg(&dino_path)
+            .arg("--image-a")
+            .arg(&a)
+            .arg("--image-b")
+            .arg(&b)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "sccloc match {extra:?} failed: {}", String::from_utf8_lossy(&o.stderr));
+        let res = std::fs::read(&out).unwrap();
+        let r = safetensors::SafeTensors::deserialize(&res).unwrap();
+        r.tensor("warp").unwrap().data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+    };
+    let w32 = run(&[], "f32.safetensors");
+    let w16 = run(&["--weights-f16"], "f16.safetensors");
+    let _ = std::fs::remove_dir_all(&dir);
+    let e = w32.iter().zip(&w16).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    eprintln!("--weights-f16: warp max |Δ| {e:.3e}");
+    assert!(e > 0.0, "--weights-f16 changed nothing");
+    // RoMa and DINOv2 weights both rounded (2⁻¹¹ relative each); warp coordinates are in
+    // [−1, 1] (measured 3.7e-4 here).
+    assert!(e <= MATCH_F16_BOUND, "--weights-f16: warp off by {e:.3e}");
+}
+
+/// Bound of `roma_match_weights_f16_flag` on the warp (normalised coordinates).
+const MATCH_F16_BOUND: f32 = 5e-3;
