@@ -30,7 +30,8 @@ pub struct PipelineArgs {
     /// matcher (shorthand for --set matching.matcher=roma), which needs --weights (DINOv2).
     #[arg(long)]
     pub roma_weights: Option<PathBuf>,
-    /// Keep the DINOv2 matmul weights in f16 on the device.
+    /// Keep the DINOv2 matmul weights (and, with --roma-weights, the RoMa conv and linear
+    /// weights) in f16 on the device.
     #[arg(long)]
     pub f16: bool,
     /// Adapter name substring (overrides SCCLOC_ADAPTER).
@@ -87,7 +88,9 @@ impl PipelineArgs {
         }
         let path = self.roma_weights.as_ref().context("matching.matcher = roma needs --roma-weights R.safetensors")?;
         let backbone = backbone.context("matching.matcher = roma needs the DINOv2 backbone: --weights D.safetensors")?;
-        let roma = RomaMatcher::load(ctx, path, Localizer::roma_config(&cfg.matching)).with_context(|| format!("loading RoMa weights {}", path.display()))?;
+        // --f16: the RoMa conv and linear weights f16 too; else as the file stores them.
+        let storage = if self.f16 { WeightStorage::F16 } else { scc_loc::matching::roma::model::DEFAULT_WEIGHT_STORAGE };
+        let roma = RomaMatcher::load_with(ctx, path, Localizer::roma_config(&cfg.matching), storage).with_context(|| format!("loading RoMa weights {}", path.display()))?;
         Ok(Localizer::new(ctx, cfg, Some(backbone))?.with_roma(roma)?)
     }
 
