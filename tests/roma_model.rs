@@ -316,13 +316,15 @@ fn fixture_as_f16() -> Vec<u8> {
     safetensors::serialize(views, &None).unwrap()
 }
 
-/// Device bytes the matcher's weights take, and its warp and certainty on the fixture's
-/// prepared inputs.
-fn run_with(ctx: &GpuContext, bytes: &[u8], storage: WeightStorage, dino: &DinoV2, st: &safetensors::SafeTensors<'_>) -> (u64, Vec<f32>, Vec<f32>) {
-    let live0 = ctx.alloc().live_bytes();
-    let m = RomaMatcher::from_bytes_with(ctx, bytes, std::path::Path::new("fixture"), CFG, storage).unwrap();
-    let weight_bytes = ctx.alloc().live_bytes() - live0;
-    let (warp, _) = m.match_prepared(ctx, dino, &prepared(ctx, st, "prep.coarse"), Some(&prepared(ctx, st, "prep.fine")), false).unwrap();
+/// Device bytes the matcher's weights take (loaded on `own`, a context no other test
+/// allocates on), and its warp and certainty on the fixture's prepared inputs.
+fn run_with(ctx: &GpuContext, own: &GpuContext, bytes: &[u8], storage: WeightStorage, dino: &DinoV2, st: &safetensors::SafeTensors<'_>) -> (u64, Vec<f32>, Vec<f32>) {
+    let load = |c: &GpuContext| RomaMatcher::from_bytes_with(c, bytes, std::path::Path::new("fixture"), CFG, storage).unwrap();
+    let live0 = own.alloc().live_bytes();
+    let m = load(own);
+    let weight_bytes = own.alloc().live_bytes() - live0;
+    drop(m);
+    let (warp, _) = load(ctx).match_prepared(ctx, dino, &prepared(ctx, st, "prep.coarse"), Some(&prepared(ctx, st, "prep.fine")), false).unwrap();
     (weight_bytes, warp.warp, warp.certainty)
 }
 
@@ -335,10 +337,11 @@ fn f16_weights_match_the_f32_path() {
     let ctx = ctx();
     let st = weights::parse(FIXTURE).unwrap();
     let dino = dino(ctx, &st);
-    let (b32, w32, c32) = run_with(ctx, FIXTURE, WeightStorage::F32, &dino, &st);
+    let own = GpuContext::new(&scc_loc::gpu::GpuOptions::default()).unwrap();
+    let (b32, w32, c32) = run_with(ctx, &own, FIXTURE, WeightStorage::F32, &dino, &st);
     let f16_file = fixture_as_f16();
     for (what, bytes, storage) in [("f32 file, F16 storage", FIXTURE, WeightStorage::F16), ("f16 file, as stored", &f16_file[..], WeightStorage::AsStored)] {
-        let (b16, w16, c16) = run_with(ctx, bytes, storage, &dino, &st);
+        let (b16, w16, c16) = run_with(ctx, &own, bytes, storage, &dino, &st);
         eprintln!("{what}: weight bytes {b16} vs f32 {b32}");
         // Conv and linear weights are nearly all of the bytes: f16 halves them (biases and
         // LayerNorms stay f32, and an odd-sized tensor pads one f16).
