@@ -209,3 +209,40 @@ fn roma_decoder_bad_weights_are_named() {
         Ok(_) => panic!("a width mismatch was accepted"),
     }
 }
+
+/// `forward_symmetric` on `[A; B]` (B's side swapped after the projections) equals `forward`
+/// with the explicitly swapped pyramid `[B; A]`, bit for bit: the projections are per image.
+#[test]
+fn roma_decoder_symmetric_equals_swapped_pyramid() {
+    let ctx = ctx();
+    let st = weights::parse(FIXTURE).unwrap();
+    let dec = Decoder::load(ctx, &st).unwrap();
+    let a = pyramid(ctx, &st, "fine", "a", &FINE_SCALES);
+    assert_eq!(a.levels[&1].shape()[0], 2, "the fixture's batch [A; B]");
+    let mut b = Pyramid::default();
+    for (&s, t) in &a.levels {
+        let v = t.to_f32(ctx).unwrap();
+        let half = v.len() / 2;
+        let sw: Vec<f32> = v[half..].iter().chain(&v[..half]).copied().collect();
+        b.levels.insert(s, Tensor::from_f32(ctx, "swapped", t.shape(), &sw).unwrap());
+    }
+    let (flow, certainty) = (tensor(ctx, &st, "coarse.flow.1"), tensor(ctx, &st, "coarse.certainty.1"));
+    let init = || DecoderInit::Upsample { flow: &flow, certainty: &certainty };
+    let want = dec.forward(ctx, &a, &b, init(), 1.5).unwrap();
+    let got = dec.forward_symmetric(ctx, &a, init(), 1.5).unwrap();
+    let bits = |t: &Tensor| t.to_f32(ctx).unwrap().iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    for &s in &FINE_SCALES {
+        assert!(bits(&got[&s].flow) == bits(&want[&s].flow) && bits(&got[&s].certainty) == bits(&want[&s].certainty), "stride {s} differs");
+    }
+    // A batch of one cannot be symmetric.
+    let mut one = Pyramid::default();
+    for (&s, t) in &a.levels {
+        let mut shape = t.shape().to_vec();
+        shape[0] = 1;
+        one.levels.insert(s, Tensor::from_f32(ctx, "one", &shape, &t.to_f32(ctx).unwrap()[..t.numel() / 2]).unwrap());
+    }
+    let f1 = Tensor::from_f32(ctx, "f1", &[1, 2, flow.shape()[2], flow.shape()[3]], &flow.to_f32(ctx).unwrap()[..flow.numel() / 2]).unwrap();
+    let c1 = Tensor::from_f32(ctx, "c1", &[1, 1, certainty.shape()[2], certainty.shape()[3]], &certainty.to_f32(ctx).unwrap()[..certainty.numel() / 2]).unwrap();
+    let e = dec.forward_symmetric(ctx, &one, DecoderInit::Upsample { flow: &f1, certainty: &c1 }, 1.5).err().unwrap().to_string();
+    assert!(e.contains("symmetric") && e.contains("2 images"), "{e}");
+}

@@ -17,7 +17,18 @@ use super::weights::{WeightError, WeightStorage};
 use super::{GlobalMatcher, Pyramid};
 use crate::gpu::resample::bilinear;
 use crate::gpu::roma_refine::refine_update;
-use crate::gpu::{GpuContext, GpuError, GpuResult, Tensor};
+use crate::gpu::{DType, GpuContext, GpuError, GpuResult, Tensor};
+
+/// `[x[1]; x[0]]` of a batch of two f32 tensors (a copy).
+fn swap_halves(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
+    let half = (x.numel() / 2 * DType::F32.size()) as u64;
+    let out = Tensor::empty(ctx, "symmetric B features", x.shape(), DType::F32)?;
+    let mut batch = ctx.batch();
+    batch.copy(x.buffer(), half, out.buffer(), 0, half);
+    batch.copy(x.buffer(), 0, out.buffer(), half, half);
+    batch.submit();
+    Ok(out)
+}
 
 /// Strides of the coarse pass (roma_models.py `scales=["16", "8", "4", "2", "1"]`).
 pub const COARSE_SCALES: [usize; 5] = [16, 8, 4, 2, 1];
@@ -105,8 +116,23 @@ impl Decoder {
     /// `scale_factor` (1 for the coarse pass; RoMa's fine pass uses √(fine area / coarse area)).
     /// Returns every scale's flow and certainty, keyed by stride.
     pub fn forward(&self, ctx: &GpuContext, a: &Pyramid, b: &Pyramid, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
+        self.run(ctx, a, Some(b), init, scale_factor)
+    }
+
+    /// [`Decoder::forward`] of romatch's symmetric batch (`forward_symmetric`): `ab` is the
+    /// pyramid of the batch `[A; B]` (batch 2), matched against `[B; A]`. B's side is the
+    /// projected features of `ab` with the two images swapped: the projection is per image, so
+    /// this equals projecting the swapped pyramid, which is never built (at the fine pass's
+    /// 864² it would be another 717 MB).
+    pub fn forward_symmetric(&self, ctx: &GpuContext, ab: &Pyramid, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
+        self.run(ctx, ab, None, init, scale_factor)
+    }
+
+    /// `b = None`: symmetric, B's projected features are A's with the batch halves swapped.
+    fn run(&self, ctx: &GpuContext, a: &Pyramid, b_pyr: Option<&Pyramid>, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
         const OP: &str = "roma::Decoder::forward";
         let bad = |m: String| GpuError::Shape { op: OP, message: m };
+        let b = b_pyr.unwrap_or(a);
         let scales: &[usize] = match init {
             DecoderInit::Global(_) => &COARSE_SCALES,
             DecoderInit::Upsample { .. } => &FINE_SCALES,
@@ -130,6 +156,9 @@ impl Decoder {
             }
             sizes.insert(s, hw);
         }
+        if b_pyr.is_none() && batch != Some(2) {
+            return Err(bad(format!("the symmetric decoder needs the batch [A; B] of 2 images, got {batch:?}")));
+        }
         let (h1, w1) = sizes[&1];
         let div = (REFINE_INIT * w1 as f32, REFINE_INIT * h1 as f32);
         let max_binding = self.options.max_binding_bytes.unwrap_or(u64::MAX).min(ctx.limits().max_storage_buffer_binding_size as u64);
@@ -146,7 +175,10 @@ impl Decoder {
             let proj = self.proj.get(&s).ok_or_else(|| bad(format!("no projection at stride {s}")))?;
             let refiner = self.refiners.get(&s).ok_or_else(|| bad(format!("no refiner at stride {s}")))?;
             let fa = proj.forward(ctx, &a.levels[&s])?;
-            let fb = proj.forward(ctx, &b.levels[&s])?;
+            let fb = match b_pyr {
+                Some(b) => proj.forward(ctx, &b.levels[&s])?,
+                None => swap_halves(ctx, &fa)?,
+            };
             if let (DecoderInit::Global(gm), GLOBAL_SCALE) = (&init, s) {
                 let (f, c) = gm.global_match(ctx, &fa, &fb)?;
                 let (n, (h, w)) = (batch.unwrap_or(0), sizes[&s]);

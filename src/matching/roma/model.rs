@@ -230,17 +230,6 @@ fn slice_batch(ctx: &GpuContext, x: &Tensor, start: usize, count: usize) -> Resu
     Ok(out)
 }
 
-/// `[x[1]; x[0]]` of a batch of two.
-fn swap_halves(ctx: &GpuContext, x: &Tensor) -> Result<Tensor, RomaError> {
-    let per = (x.numel() / 2 * 4) as u64;
-    let out = Tensor::empty(ctx, "roma swapped batch", x.shape(), DType::F32)?;
-    let mut b = ctx.batch();
-    b.copy(x.buffer(), per, out.buffer(), 0, per);
-    b.copy(x.buffer(), 0, out.buffer(), per, per);
-    b.submit();
-    Ok(out)
-}
-
 /// `[a; b]` of two `[1, ...]` tensors of one shape.
 fn stack2(ctx: &GpuContext, a: &Tensor, b: &Tensor) -> Result<Tensor, RomaError> {
     let mut shape = a.shape().to_vec();
@@ -412,20 +401,18 @@ impl RomaMatcher {
         }
     }
 
-    /// A's and B's pyramids from the batch pyramid `[A; B]`: symmetric `([A; B], [B; A])`, else
-    /// `(A, B)`.
-    fn split(&self, ctx: &GpuContext, x: Pyramid) -> Result<(Pyramid, Pyramid), RomaError> {
+    /// The decoder on the batch pyramid `[A; B]`: symmetric, `[A; B]` against `[B; A]` (B's
+    /// side swapped after the projections, [`Decoder::forward_symmetric`]); else A against B.
+    fn decode(&self, ctx: &GpuContext, x: Pyramid, init: DecoderInit<'_>, scale_factor: f32) -> Result<BTreeMap<usize, ScaleOutput>, RomaError> {
+        if self.cfg.symmetric {
+            return Ok(self.decoder.forward_symmetric(ctx, &x, init, scale_factor)?);
+        }
         let (mut pa, mut pb) = (Pyramid::default(), Pyramid::default());
         for (s, t) in x.levels {
-            if self.cfg.symmetric {
-                pb.levels.insert(s, swap_halves(ctx, &t)?);
-                pa.levels.insert(s, t);
-            } else {
-                pa.levels.insert(s, slice_batch(ctx, &t, 0, 1)?);
-                pb.levels.insert(s, slice_batch(ctx, &t, 1, 1)?);
-            }
+            pa.levels.insert(s, slice_batch(ctx, &t, 0, 1)?);
+            pb.levels.insert(s, slice_batch(ctx, &t, 1, 1)?);
         }
-        Ok((pa, pb))
+        Ok(self.decoder.forward(ctx, &pa, &pb, init, scale_factor)?)
     }
 
     /// Coarse pass, fine pass and finalisation on prepared inputs; stage times are added to
@@ -455,9 +442,7 @@ impl RomaMatcher {
         for (s, level) in &pyr.levels {
             record(ctx, &mut stages, format!("coarse.feat.{s}"), level)?;
         }
-        let (pa, pb) = self.split(ctx, pyr)?;
-        let coarse_out = self.decoder.forward(ctx, &pa, &pb, DecoderInit::Global(&self.coarse), 1.0)?;
-        drop((pa, pb));
+        let coarse_out = self.decode(ctx, pyr, DecoderInit::Global(&self.coarse), 1.0)?;
         t = wait(ctx, "decoder_coarse", t, &mut times)?;
         record_scales(ctx, &mut stages, "coarse", &coarse_out)?;
 
@@ -469,9 +454,8 @@ impl RomaMatcher {
                     pyr.levels.insert(s, level);
                 }
                 t = wait(ctx, "vgg_fine", t, &mut times)?;
-                let (pa, pb) = self.split(ctx, pyr)?;
                 let c1 = coarse_out.get(&1).ok_or_else(|| missing_scale("coarse", 1))?;
-                let out = self.decoder.forward(ctx, &pa, &pb, DecoderInit::Upsample { flow: &c1.flow, certainty: &c1.certainty }, cfg.scale_factor())?;
+                let out = self.decode(ctx, pyr, DecoderInit::Upsample { flow: &c1.flow, certainty: &c1.certainty }, cfg.scale_factor())?;
                 t = wait(ctx, "decoder_fine", t, &mut times)?;
                 record_scales(ctx, &mut stages, "fine", &out)?;
                 Some(out)
