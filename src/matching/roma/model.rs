@@ -9,7 +9,8 @@
 //! 2. the pyramid of the batch `[A; B]`: VGG19-BN at strides 1, 2, 4, 8 ([`VggEncoder`]) and the
 //!    DINOv2 ViT-L/14 last-block `x_norm_patchtokens` reshaped to NCHW under stride 16 (the
 //!    backbone is passed in, so the pipeline's one ViT serves retrieval and matching);
-//! 3. symmetric batching (`forward_symmetric`): A's features are `[A; B]`, B's are `[B; A]`;
+//! 3. symmetric batching (`forward_symmetric`): A's features are `[A; B]`, B's are `[B; A]`
+//!    (swapped after the decoder's projections, [`Decoder::forward_symmetric`]);
 //!    the decoder's coarse pass (global matcher at 16, refiners 16..1);
 //! 4. the fine pass at the fine size (VGG only; refiners 8..1 from the coarse stride-1 flow and
 //!    certainty, `scale_factor = √(fine_h·fine_w / (coarse_h·coarse_w))`);
