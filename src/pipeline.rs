@@ -30,7 +30,7 @@ use crate::geo::GeoError;
 use crate::gpu::{texture, warp, GpuContext, GpuError, Tensor};
 use crate::imaging::{self, ImageF32, ImagingError};
 use crate::matching::image::GrayImage;
-use crate::matching::register::{register, RegisterParams};
+use crate::matching::register::{register_with_prior, AlignmentPrior, RegisterParams};
 use crate::matching::roma::model::RomaMatcher;
 use crate::matching::roma::sampling::{sample, SampleParams};
 use crate::matching::Match;
@@ -50,6 +50,10 @@ pub const DINOV2_RETRIEVAL_SIZE: usize = 336;
 pub const DINOV2_BATCH: usize = 8;
 /// Shorter query side the matcher works at, pixels (see [`MatchingConfig::min_side`]).
 pub const MATCH_MIN_SIDE: usize = 320;
+/// The weight-free retrieval peak (sub-cell parabola on its 8-px descriptor grid) is taken to be
+/// within this many descriptor cells of the footprint's true centre: the guided stage's search
+/// radius from that placement (two cells: the peak's own cell and its neighbour).
+pub const FOOTPRINT_PRIOR_CELLS: f64 = 2.0;
 /// Residual (rotation°, scale) hypotheses of the matcher after retrieval's alignment.
 pub const RESIDUAL_HYPOTHESES: [(f32, f32); 4] = [(-2.5, 1.0), (2.5, 1.0), (0.0, 0.95), (0.0, 1.05)];
 
@@ -176,18 +180,16 @@ impl Default for SgvaConfig {
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct MatchingConfig {
-    /// Longest side the matcher works at, pixels (both images are shrunk to it).
-    pub max_side: usize,
     /// Matches sampled per candidate (authors: 3000).
     pub num_matches: usize,
     /// Both images are upsampled together until the query's shorter side reaches this many
     /// pixels: at map GSD a small footprint leaves the matcher's stride-16 coarse level only a
     /// handful of cells.
     pub min_side: usize,
-    /// (rotation degrees, scale) tried by the matcher's global stage after the identity: the
-    /// residual of retrieval's hypothesis grid (±half its 5° heading step, ±half its 0.1 scale
-    /// step). Structural matcher only.
-    pub residual_hypotheses: Vec<(f32, f32)>,
+    /// The weight-free (structural) matcher: features, dense matching, global hypotheses and
+    /// guided stage (`matching::register`). Its `hypotheses` default to the residual of
+    /// retrieval's hypothesis grid ([`RESIDUAL_HYPOTHESES`]); its match count is `num_matches`.
+    pub register: RegisterParams,
     /// The dense matcher: `structural` or `roma`.
     pub matcher: MatcherKind,
     /// Seed of RoMa's match sampling.
@@ -201,8 +203,8 @@ pub struct MatchingConfig {
 
 impl Default for MatchingConfig {
     fn default() -> Self {
-        Self { max_side: RegisterParams::default().max_side, num_matches: RegisterParams::default().dense.count, min_side: MATCH_MIN_SIDE,
-            residual_hypotheses: RESIDUAL_HYPOTHESES.to_vec(),
+        Self { num_matches: RegisterParams::default().dense.count, min_side: MATCH_MIN_SIDE,
+            register: RegisterParams { hypotheses: RESIDUAL_HYPOTHESES.to_vec(), ..RegisterParams::default() },
             matcher: MatcherKind::Structural,
             roma_seed: ROMA_SAMPLE_SEED,
             roma_coarse: crate::matching::roma::model::DEFAULT_COARSE,
@@ -446,6 +448,10 @@ struct Retrieved {
     heatmap: Option<(Vec<f32>, usize, usize)>,
     /// Cached database score, when the database shortlisted it.
     db_score: Option<f64>,
+    /// How far (canvas pixels) the query footprint's centre may be from `tile`'s centre, when
+    /// retrieval placed the footprint itself (the weight-free backend's template peak); seeds
+    /// the structural matcher's guided stage ([`AlignmentPrior`]).
+    footprint_uncertainty_px: Option<f64>,
 }
 
 /// BT.601 luma in [0, 1] of a packed RGBA8 word (R in the low byte).
@@ -630,6 +636,7 @@ impl<'a> Localizer<'a> {
                             scale: c.scale,
                             heatmap: Some((c.heatmap, c.heat_h, c.heat_w)),
                             db_score: None,
+                            footprint_uncertainty_px: Some(FOOTPRINT_PRIOR_CELLS * p.stride as f64),
                         })
                         .collect())
                 }
@@ -690,9 +697,15 @@ impl<'a> Localizer<'a> {
                         // Retrieval already aligned heading and scale to within half a hypothesis
                         // step, so the matcher's global stage tries only that residual around the
                         // identity.
-                        let mut rp = RegisterParams { max_side: cfg.matching.max_side, hypotheses: cfg.matching.residual_hypotheses.clone(), ..RegisterParams::default() };
+                        let mut rp = cfg.matching.register.clone();
                         rp.dense.count = cfg.matching.num_matches;
-                        register(ctx, &crop_img, &q_s, &rp).map(|r| r.matches).map_err(|e| e.to_string())
+                        // Where retrieval put the footprint: its centre in crop pixels.
+                        let prior = r.footprint_uncertainty_px.zip(c2c.inverse()).map(|(u, inv)| {
+                            let (x, y) = inv.apply(r.tile.cx, r.tile.cy);
+                            let (tx, ty) = (x - q_s.w as f64 / 2.0, y - q_s.h as f64 / 2.0);
+                            AlignmentPrior { homography: [[1.0, 0.0, tx], [0.0, 1.0, ty], [0.0, 0.0, 1.0]], uncertainty_px: (u * f) as f32 }
+                        });
+                        register_with_prior(ctx, &crop_img, &q_s, &rp, prior.as_ref()).map(|r| r.matches).map_err(|e| e.to_string())
                     }
                     MatcherKind::Roma => self.match_roma(&q_s, &rgba, crop_w, crop_h),
                 };
@@ -702,9 +715,10 @@ impl<'a> Localizer<'a> {
             let raw = match reg {
                 Ok(m) => m,
                 Err(e) => {
+                    // Reported with its reason; like a C-SATSF refusal it has no pose, so it
+                    // neither scores nor votes in CD-RAPS.
                     report.failure = Some(format!("matching: {e}"));
                     out.candidates.push(report);
-                    cands.push(Candidate { tile: rank, retrieval_score: r.score, outcome: Err(crate::pose::PoseError::TooFewCorrespondences { needed: crate::pose::MIN_CORRESPONDENCES, found: 0 }) });
                     continue;
                 }
             };
@@ -946,6 +960,7 @@ impl<'a> Localizer<'a> {
                     scale: 1.0,
                     heatmap: Some((h.clone(), g.0, g.1)),
                     db_score: None,
+                    footprint_uncertainty_px: None,
                 }
             })
             .collect())
@@ -1025,9 +1040,34 @@ impl<'a> Localizer<'a> {
                         scale: 1.0,
                         heatmap: Some((hm.clone(), g.0, g.1)),
                         db_score: Some(top[i].1),
+                        footprint_uncertainty_px: None,
                     }
                 })
                 .collect(),
         ))
+    }
+}
+
+#[cfg(test)]
+mod config_tests {
+    use super::*;
+    use crate::config::apply_overrides;
+
+    #[test]
+    fn the_structural_matcher_is_configurable_and_its_count_comes_from_num_matches() {
+        let d = LocalizerConfig::default();
+        assert_eq!(d.matching.register.hypotheses, RESIDUAL_HYPOTHESES.to_vec());
+        let c = apply_overrides(
+            &d,
+            &["matching.register.dense.template_px=32".into(), "matching.register.structural.sigmas=[2,4]".into(), "matching.register.max_side=512".into()],
+        )
+        .unwrap();
+        assert_eq!(c.matching.register.dense.template_px, 32.0);
+        assert_eq!(c.matching.register.structural.sigmas, vec![2.0, 4.0]);
+        assert_eq!(c.matching.register.max_side, 512);
+        // The untouched fields keep their defaults.
+        assert_eq!(c.matching.register.dense.template_taps, d.matching.register.dense.template_taps);
+        // One way to set the match count: `matching.num_matches`.
+        assert!(apply_overrides(&d, &["matching.register.dense.count=10".into()]).is_err());
     }
 }
