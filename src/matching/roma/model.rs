@@ -9,7 +9,8 @@
 //! 2. the pyramid of the batch `[A; B]`: VGG19-BN at strides 1, 2, 4, 8 ([`VggEncoder`]) and the
 //!    DINOv2 ViT-L/14 last-block `x_norm_patchtokens` reshaped to NCHW under stride 16 (the
 //!    backbone is passed in, so the pipeline's one ViT serves retrieval and matching);
-//! 3. symmetric batching (`forward_symmetric`): A's features are `[A; B]`, B's are `[B; A]`;
+//! 3. symmetric batching (`forward_symmetric`): A's features are `[A; B]`, B's are `[B; A]`
+//!    (swapped after the decoder's projections, [`Decoder::forward_symmetric`]);
 //!    the decoder's coarse pass (global matcher at 16, refiners 16..1);
 //! 4. the fine pass at the fine size (VGG only; refiners 8..1 from the coarse stride-1 flow and
 //!    certainty, `scale_factor = √(fine_h·fine_w / (coarse_h·coarse_w))`);
@@ -27,8 +28,9 @@ use thiserror::Error;
 use super::coarse::CoarseMatcher;
 use super::decoder::{Decoder, DecoderInit, ScaleOutput};
 use super::encoder::VggEncoder;
-use super::weights::{self, WeightError};
+use super::weights::{self, WeightError, WeightStorage};
 use super::Pyramid;
+use crate::gpu::conv::ConvTuning;
 use crate::gpu::{resample, roma_post, transpose, DType, GpuContext, GpuError, Tensor};
 use crate::imaging::{ImageF32, ImagingError, IMAGENET_MEAN, IMAGENET_STD};
 use crate::model::dinov2::{DinoV2, ForwardOptions, ModelError};
@@ -38,6 +40,9 @@ use crate::model::dinov2::{DinoV2, ForwardOptions, ModelError};
 pub const DEFAULT_COARSE: [usize; 2] = [560, 560];
 /// Fine (upsample) resolution (h, w) of `roma_outdoor` (`upsample_res = 864`).
 pub const DEFAULT_FINE: [usize; 2] = [864, 864];
+/// Device storage of the matcher's conv and linear weights when none is asked for: as the file
+/// stores them (an f16 checkpoint from `convert_roma.py --f16` stays f16, half the memory).
+pub const DEFAULT_WEIGHT_STORAGE: WeightStorage = WeightStorage::AsStored;
 /// `roma_model`: `symmetric = True`.
 pub const DEFAULT_SYMMETRIC: bool = true;
 /// `roma_model`: `attenuate_cert = True`.
@@ -202,6 +207,8 @@ pub struct RomaMatcher {
     decoder: Decoder,
     /// Input channels of `decoder.proj.16` (the DINOv2 width it expects).
     dino_width: usize,
+    /// Binding limit of the VGG convs and pools ([`RomaMatcher::with_max_binding_bytes`]).
+    conv_tuning: ConvTuning,
 }
 
 fn wait(ctx: &GpuContext, stage: &str, t0: Instant, times: &mut BTreeMap<String, f64>) -> Result<Instant, RomaError> {
@@ -220,17 +227,6 @@ fn slice_batch(ctx: &GpuContext, x: &Tensor, start: usize, count: usize) -> Resu
     let out = Tensor::empty(ctx, "roma batch slice", &shape, DType::F32)?;
     let mut b = ctx.batch();
     b.copy(x.buffer(), (start * per * 4) as u64, out.buffer(), 0, (count * per * 4) as u64);
-    b.submit();
-    Ok(out)
-}
-
-/// `[x[1]; x[0]]` of a batch of two.
-fn swap_halves(ctx: &GpuContext, x: &Tensor) -> Result<Tensor, RomaError> {
-    let per = (x.numel() / 2 * 4) as u64;
-    let out = Tensor::empty(ctx, "roma swapped batch", x.shape(), DType::F32)?;
-    let mut b = ctx.batch();
-    b.copy(x.buffer(), per, out.buffer(), 0, per);
-    b.copy(x.buffer(), 0, out.buffer(), per, per);
     b.submit();
     Ok(out)
 }
@@ -277,30 +273,53 @@ pub fn normalize_batch(ctx: &GpuContext, x: &Tensor) -> Result<Tensor, GpuError>
 
 impl RomaMatcher {
     /// Loads a converted RoMa checkpoint (`weights-tools/convert_roma.py`; f32 or f16) for
-    /// `cfg`. Errors name the file and the tensor.
+    /// `cfg`, with the weights kept on the device as the file stores them
+    /// ([`DEFAULT_WEIGHT_STORAGE`]: an f16 file stays f16). Errors name the file and the tensor.
     pub fn load(ctx: &GpuContext, roma_weights: &Path, cfg: RomaConfig) -> Result<Self, RomaError> {
+        Self::load_with(ctx, roma_weights, cfg, DEFAULT_WEIGHT_STORAGE)
+    }
+
+    /// [`RomaMatcher::load`] with the device storage of the conv and linear weights chosen
+    /// (`F16` rounds an f32 file's weights to f16 once at upload; biases, LayerNorms stay f32).
+    pub fn load_with(ctx: &GpuContext, roma_weights: &Path, cfg: RomaConfig, storage: WeightStorage) -> Result<Self, RomaError> {
         cfg.validate()?;
         let path = roma_weights.to_path_buf();
         let bytes = std::fs::read(roma_weights).map_err(|source| RomaError::Io { path: path.clone(), source })?;
-        Self::from_bytes(ctx, &bytes, &path, cfg)
+        Self::from_bytes_with(ctx, &bytes, &path, cfg, storage)
     }
 
     /// [`RomaMatcher::load`] from the file's bytes; `path` names it in errors.
     pub fn from_bytes(ctx: &GpuContext, bytes: &[u8], path: &Path, cfg: RomaConfig) -> Result<Self, RomaError> {
+        Self::from_bytes_with(ctx, bytes, path, cfg, DEFAULT_WEIGHT_STORAGE)
+    }
+
+    /// [`RomaMatcher::load_with`] from the file's bytes; `path` names it in errors.
+    pub fn from_bytes_with(ctx: &GpuContext, bytes: &[u8], path: &Path, cfg: RomaConfig, storage: WeightStorage) -> Result<Self, RomaError> {
         cfg.validate()?;
         let path = path.to_path_buf();
         let werr = |source| RomaError::Weights { path: path.clone(), source };
         let st = weights::parse(bytes).map_err(werr)?;
-        let vgg = VggEncoder::from_safetensors(ctx, &st).map_err(werr)?;
-        let coarse = CoarseMatcher::from_safetensors(ctx, &st).map_err(werr)?;
-        let decoder = Decoder::load(ctx, &st).map_err(werr)?;
+        let vgg = VggEncoder::from_safetensors_as(ctx, &st, storage).map_err(werr)?;
+        let coarse = CoarseMatcher::from_safetensors_as(ctx, &st, storage).map_err(werr)?;
+        let decoder = Decoder::load_as(ctx, &st, storage).map_err(werr)?;
         let proj16 = "decoder.proj.16.0.weight";
         let shape = st.tensor(proj16).map_err(|_| werr(WeightError::Missing { name: proj16.to_string() }))?.shape().to_vec();
         let dino_width = match shape.as_slice() {
             [_, cin, 1, 1] => *cin,
             _ => return Err(werr(WeightError::Shape { name: proj16.to_string(), expected: vec![0, 1024, 1, 1], found: shape })),
         };
-        Ok(Self { cfg, path, vgg, coarse, decoder, dino_width })
+        Ok(Self { cfg, path, vgg, coarse, decoder, dino_width, conv_tuning: ConvTuning::default() })
+    }
+
+    /// Pretends bindings may hold at most `max_binding_bytes` (below the adapter's
+    /// `max_storage_buffer_binding_size`; `None`: the adapter's): the VGG convs and pools then
+    /// run in row bands and the refiners in batch chunks ([`super::decoder::DecoderOptions`]), as they do past
+    /// the real limit (RoMa's fine pass at 864² on lavapipe). For tests of the splitting on
+    /// small inputs; the projections' and refiners' own convs keep the adapter's limit.
+    pub fn with_max_binding_bytes(mut self, max_binding_bytes: Option<u64>) -> Self {
+        self.decoder.options.max_binding_bytes = max_binding_bytes;
+        self.conv_tuning = ConvTuning { max_binding_bytes };
+        self
     }
 
     /// The configuration.
@@ -383,20 +402,18 @@ impl RomaMatcher {
         }
     }
 
-    /// A's and B's pyramids from the batch pyramid `[A; B]`: symmetric `([A; B], [B; A])`, else
-    /// `(A, B)`.
-    fn split(&self, ctx: &GpuContext, x: Pyramid) -> Result<(Pyramid, Pyramid), RomaError> {
+    /// The decoder on the batch pyramid `[A; B]`: symmetric, `[A; B]` against `[B; A]` (B's
+    /// side swapped after the projections, [`Decoder::forward_symmetric`]); else A against B.
+    fn decode(&self, ctx: &GpuContext, x: Pyramid, init: DecoderInit<'_>, scale_factor: f32) -> Result<BTreeMap<usize, ScaleOutput>, RomaError> {
+        if self.cfg.symmetric {
+            return Ok(self.decoder.forward_symmetric(ctx, &x, init, scale_factor)?);
+        }
         let (mut pa, mut pb) = (Pyramid::default(), Pyramid::default());
         for (s, t) in x.levels {
-            if self.cfg.symmetric {
-                pb.levels.insert(s, swap_halves(ctx, &t)?);
-                pa.levels.insert(s, t);
-            } else {
-                pa.levels.insert(s, slice_batch(ctx, &t, 0, 1)?);
-                pb.levels.insert(s, slice_batch(ctx, &t, 1, 1)?);
-            }
+            pa.levels.insert(s, slice_batch(ctx, &t, 0, 1)?);
+            pb.levels.insert(s, slice_batch(ctx, &t, 1, 1)?);
         }
-        Ok((pa, pb))
+        Ok(self.decoder.forward(ctx, &pa, &pb, init, scale_factor)?)
     }
 
     /// Coarse pass, fine pass and finalisation on prepared inputs; stage times are added to
@@ -418,7 +435,7 @@ impl RomaMatcher {
         drop(tokens);
         t = wait(ctx, "dinov2", t, &mut times)?;
         let mut pyr = Pyramid::default();
-        for (s, level) in self.vgg.forward(ctx, coarse)?.levels {
+        for (s, level) in self.vgg.forward_with(ctx, coarse, &self.conv_tuning)?.levels {
             pyr.levels.insert(s, level);
         }
         pyr.levels.insert(16, f16);
@@ -426,9 +443,7 @@ impl RomaMatcher {
         for (s, level) in &pyr.levels {
             record(ctx, &mut stages, format!("coarse.feat.{s}"), level)?;
         }
-        let (pa, pb) = self.split(ctx, pyr)?;
-        let coarse_out = self.decoder.forward(ctx, &pa, &pb, DecoderInit::Global(&self.coarse), 1.0)?;
-        drop((pa, pb));
+        let coarse_out = self.decode(ctx, pyr, DecoderInit::Global(&self.coarse), 1.0)?;
         t = wait(ctx, "decoder_coarse", t, &mut times)?;
         record_scales(ctx, &mut stages, "coarse", &coarse_out)?;
 
@@ -436,13 +451,12 @@ impl RomaMatcher {
         let fine_out = match fine {
             Some(xf) => {
                 let mut pyr = Pyramid::default();
-                for (s, level) in self.vgg.forward(ctx, xf)?.levels {
+                for (s, level) in self.vgg.forward_with(ctx, xf, &self.conv_tuning)?.levels {
                     pyr.levels.insert(s, level);
                 }
                 t = wait(ctx, "vgg_fine", t, &mut times)?;
-                let (pa, pb) = self.split(ctx, pyr)?;
                 let c1 = coarse_out.get(&1).ok_or_else(|| missing_scale("coarse", 1))?;
-                let out = self.decoder.forward(ctx, &pa, &pb, DecoderInit::Upsample { flow: &c1.flow, certainty: &c1.certainty }, cfg.scale_factor())?;
+                let out = self.decode(ctx, pyr, DecoderInit::Upsample { flow: &c1.flow, certainty: &c1.certainty }, cfg.scale_factor())?;
                 t = wait(ctx, "decoder_fine", t, &mut times)?;
                 record_scales(ctx, &mut stages, "fine", &out)?;
                 Some(out)
