@@ -385,3 +385,59 @@ fn forced_binding_limit_gives_identical_results() {
     let e = matcher(ctx).with_max_binding_bytes(Some(64)).match_prepared(ctx, &dino, &coarse, Some(&fine), false).err().unwrap().to_string();
     assert!(e.contains("one-row band") && e.contains("max_storage_buffer_binding_size"), "{e}");
 }
+
+/// The matcher runs the VGG one image at a time and projects each level as soon as it is
+/// produced (the raw pyramid is never held). That must give bit-for-bit what the batch path
+/// gives: VGG19-BN on the batch `[A; B]`, raw pyramid into `Decoder::forward_symmetric`, which
+/// projects inside. The batch path here is fed the matcher's recorded inputs, and its VGG is
+/// checked against the recorded per-image levels too.
+#[test]
+fn per_image_projected_pyramid_is_bit_identical_to_the_batch_path() {
+    use scc_loc::matching::roma::decoder::DecoderInit;
+    use scc_loc::matching::roma::encoder::VggEncoder;
+    use scc_loc::matching::roma::Pyramid;
+    let ctx = ctx();
+    let st = weights::parse(FIXTURE).unwrap();
+    let dino = dino(ctx, &st);
+    let m = matcher(ctx);
+    let (coarse, fine) = (prepared(ctx, &st, "prep.coarse"), prepared(ctx, &st, "prep.fine"));
+    let (warp, stages) = m.match_prepared(ctx, &dino, &coarse, Some(&fine), true).unwrap();
+    let stages = stages.unwrap();
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let vgg = VggEncoder::from_safetensors(ctx, &weights::parse(FIXTURE).unwrap()).unwrap();
+    let batch_pyramid = |x: &Tensor| {
+        let mut p = Pyramid::default();
+        for (s, t) in vgg.forward(ctx, x).unwrap().levels {
+            p.levels.insert(s, t);
+        }
+        p
+    };
+    // Coarse: the batch VGG equals the recorded per-image levels; the decoder on the raw batch
+    // pyramid equals the recorded scales.
+    let mut pc = batch_pyramid(&coarse);
+    for (s, t) in &pc.levels {
+        let (shape, v) = &stages[&format!("coarse.feat.{s}")];
+        assert_eq!(t.shape(), shape.as_slice(), "coarse.feat.{s} shape");
+        assert!(bits(&t.to_f32(ctx).unwrap()) == bits(v), "coarse VGG stride {s}: per image differs from the batch");
+    }
+    let (shape, v16) = &stages["coarse.feat.16"];
+    pc.levels.insert(16, Tensor::from_f32(ctx, "feat16", shape, v16).unwrap());
+    let out = m.decoder().forward_symmetric(ctx, &pc, DecoderInit::Global(m.global_matcher()), 1.0).unwrap();
+    drop(pc);
+    let same = |pass: &str, out: &std::collections::BTreeMap<usize, scc_loc::matching::roma::decoder::ScaleOutput>| {
+        assert!(!out.is_empty());
+        for (s, o) in out {
+            for (what, t) in [("flow", &o.flow), ("certainty", &o.certainty)] {
+                let (_, want) = &stages[&format!("{pass}.{s}.{what}")];
+                assert!(bits(&t.to_f32(ctx).unwrap()) == bits(want), "{pass} stride {s} {what}: projected per image differs from the batch path");
+            }
+        }
+    };
+    same("coarse", &out);
+    // Fine, from the same coarse stride-1 result.
+    let pf = batch_pyramid(&fine);
+    let c1 = &out[&1];
+    let fine_out = m.decoder().forward_symmetric(ctx, &pf, DecoderInit::Upsample { flow: &c1.flow, certainty: &c1.certainty }, CFG.scale_factor()).unwrap();
+    same("fine", &fine_out);
+    assert!(!warp.warp.is_empty());
+}

@@ -30,6 +30,18 @@ fn swap_halves(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
     Ok(out)
 }
 
+/// The decoder's input: raw pyramids (projected inside, per scale) or projected ones (owned,
+/// each level released after its scale). The second pyramid is `None` in symmetric mode.
+enum Features<'a> {
+    Raw(&'a Pyramid, Option<&'a Pyramid>),
+    Projected(Pyramid, Option<Pyramid>),
+}
+
+/// Removes the level at `stride` from `p`.
+fn take(p: &mut Pyramid, stride: usize) -> GpuResult<Tensor> {
+    p.levels.remove(&stride).ok_or_else(|| GpuError::Shape { op: "roma::Decoder::forward", message: format!("no projected features at stride {stride}") })
+}
+
 /// Strides of the coarse pass (roma_models.py `scales=["16", "8", "4", "2", "1"]`).
 pub const COARSE_SCALES: [usize; 5] = [16, 8, 4, 2, 1];
 /// Strides of the fine (upsample) pass (matcher.py: `["8", "4", "2", "1"]` when `upsample`).
@@ -116,7 +128,7 @@ impl Decoder {
     /// `scale_factor` (1 for the coarse pass; RoMa's fine pass uses √(fine area / coarse area)).
     /// Returns every scale's flow and certainty, keyed by stride.
     pub fn forward(&self, ctx: &GpuContext, a: &Pyramid, b: &Pyramid, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
-        self.run(ctx, a, Some(b), init, scale_factor)
+        self.run(ctx, Features::Raw(a, Some(b)), init, scale_factor)
     }
 
     /// [`Decoder::forward`] of romatch's symmetric batch (`forward_symmetric`): `ab` is the
@@ -125,14 +137,41 @@ impl Decoder {
     /// this equals projecting the swapped pyramid, which is never built (at the fine pass's
     /// 864² it would be another 717 MB).
     pub fn forward_symmetric(&self, ctx: &GpuContext, ab: &Pyramid, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
-        self.run(ctx, ab, None, init, scale_factor)
+        self.run(ctx, Features::Raw(ab, None), init, scale_factor)
+    }
+
+    /// `decoder.proj.{stride}` applied to `x` `[B, cin, H, W]` (per image, so any batch).
+    pub fn project(&self, ctx: &GpuContext, stride: usize, x: &Tensor) -> GpuResult<Tensor> {
+        match self.proj.get(&stride) {
+            Some(p) => p.forward(ctx, x),
+            None => Err(GpuError::Shape { op: "roma::Decoder::project", message: format!("no projection at stride {stride} (have {:?})", self.proj.keys()) }),
+        }
+    }
+
+    /// [`Decoder::forward`] on features already projected by [`Decoder::project`] (`a`, `b`:
+    /// stride → `[B, F, h, w]` after `decoder.proj.{s}`). The reference reads the raw pyramid
+    /// only through the projections, so the result is the same as projecting inside; the
+    /// pyramids are consumed and each level is released once its scale has run.
+    pub fn forward_projected(&self, ctx: &GpuContext, a: Pyramid, b: Pyramid, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
+        self.run(ctx, Features::Projected(a, Some(b)), init, scale_factor)
+    }
+
+    /// [`Decoder::forward_symmetric`] on the projected features of the batch `[A; B]` (see
+    /// [`Decoder::forward_projected`]); B's side is `[B; A]`, swapped one scale at a time.
+    pub fn forward_projected_symmetric(&self, ctx: &GpuContext, ab: Pyramid, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
+        self.run(ctx, Features::Projected(ab, None), init, scale_factor)
     }
 
     /// `b = None`: symmetric, B's projected features are A's with the batch halves swapped.
-    fn run(&self, ctx: &GpuContext, a: &Pyramid, b_pyr: Option<&Pyramid>, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
+    fn run(&self, ctx: &GpuContext, feats: Features<'_>, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
         const OP: &str = "roma::Decoder::forward";
         let bad = |m: String| GpuError::Shape { op: OP, message: m };
+        let (a, b_pyr) = match &feats {
+            Features::Raw(a, b) => (*a, *b),
+            Features::Projected(a, b) => (a, b.as_ref()),
+        };
         let b = b_pyr.unwrap_or(a);
+        let symmetric = b_pyr.is_none();
         let scales: &[usize] = match init {
             DecoderInit::Global(_) => &COARSE_SCALES,
             DecoderInit::Upsample { .. } => &FINE_SCALES,
@@ -156,7 +195,7 @@ impl Decoder {
             }
             sizes.insert(s, hw);
         }
-        if b_pyr.is_none() && batch != Some(2) {
+        if symmetric && batch != Some(2) {
             return Err(bad(format!("the symmetric decoder needs the batch [A; B] of 2 images, got {batch:?}")));
         }
         let (h1, w1) = sizes[&1];
@@ -170,13 +209,21 @@ impl Decoder {
                 (Some(bilinear(ctx, flow, h8, w8)?), Some(bilinear(ctx, certainty, h8, w8)?))
             }
         };
+        let mut feats = feats;
         let mut out = BTreeMap::new();
         for (i, &s) in scales.iter().enumerate() {
-            let proj = self.proj.get(&s).ok_or_else(|| bad(format!("no projection at stride {s}")))?;
             let refiner = self.refiners.get(&s).ok_or_else(|| bad(format!("no refiner at stride {s}")))?;
-            let fa = proj.forward(ctx, &a.levels[&s])?;
-            let fb = match b_pyr {
-                Some(b) => proj.forward(ctx, &b.levels[&s])?,
+            let (fa, fb) = match &mut feats {
+                Features::Raw(a, b) => {
+                    let proj = self.proj.get(&s).ok_or_else(|| bad(format!("no projection at stride {s}")))?;
+                    let fa = proj.forward(ctx, &a.levels[&s])?;
+                    (fa, b.map(|b| proj.forward(ctx, &b.levels[&s])).transpose()?)
+                }
+                // Taken out of the pyramids: released when this scale is done.
+                Features::Projected(a, b) => (take(a, s)?, b.as_mut().map(|b| take(b, s)).transpose()?),
+            };
+            let fb = match fb {
+                Some(fb) => fb,
                 None => swap_halves(ctx, &fa)?,
             };
             if let (DecoderInit::Global(gm), GLOBAL_SCALE) = (&init, s) {

@@ -85,12 +85,25 @@ impl VggEncoder {
     /// [`VggEncoder::forward`] with the convs' and pools' binding limit overridable (maps past
     /// it run in row bands, bit-identical; see [`crate::gpu::conv`]).
     pub fn forward_with(&self, ctx: &GpuContext, image: &Tensor, tuning: &ConvTuning) -> GpuResult<VggPyramid> {
+        let mut levels = Vec::new();
+        self.forward_each(ctx, image, tuning, |s, x| {
+            levels.push((s, x.clone()));
+            Ok(())
+        })?;
+        Ok(VggPyramid { levels })
+    }
+
+    /// Runs the pyramid and hands each level to `on_level(stride, features)` as soon as its
+    /// stage ends (strides 1, 2, 4, 8 in order), without keeping it: the encoder itself drops a
+    /// level once the next stage's max-pool has read it, so a caller that keeps only a
+    /// projection of each level (RoMa's decoder reads nothing else) never holds the raw
+    /// pyramid. The same kernels in the same order as [`VggEncoder::forward_with`].
+    pub fn forward_each(&self, ctx: &GpuContext, image: &Tensor, tuning: &ConvTuning, mut on_level: impl FnMut(usize, &Tensor) -> GpuResult<()>) -> GpuResult<()> {
         if image.dtype() != DType::F32 || image.shape().len() != 4 {
             return Err(GpuError::Shape { op: "roma::VggEncoder::forward", message: format!("image must be f32 [B, 3, H, W], got {:?} {:?}", image.dtype(), image.shape()) });
         }
         let relu = ConvOpts { relu: true };
         let mut x = image.clone();
-        let mut levels = Vec::new();
         for (i, stage) in self.stages.iter().enumerate() {
             if i > 0 {
                 let s = x.shape();
@@ -102,10 +115,11 @@ impl VggEncoder {
                 let s = x.shape();
                 let out = Tensor::empty(ctx, "vgg conv out", &[s[0], w.shape()[0], s[2], s[3]], DType::F32)?;
                 conv2d_into_with(ctx, &x, w, b, &relu, &out, tuning)?;
+                // The layer's input is released here, before the next layer allocates.
                 x = out;
             }
-            levels.push((1 << i, x.clone()));
+            on_level(1 << i, &x)?;
         }
-        Ok(VggPyramid { levels })
+        Ok(())
     }
 }

@@ -232,7 +232,7 @@ fn slice_batch(ctx: &GpuContext, x: &Tensor, start: usize, count: usize) -> Resu
 }
 
 /// `[a; b]` of two `[1, ...]` tensors of one shape.
-fn stack2(ctx: &GpuContext, a: &Tensor, b: &Tensor) -> Result<Tensor, RomaError> {
+fn stack2(ctx: &GpuContext, a: &Tensor, b: &Tensor) -> Result<Tensor, GpuError> {
     let mut shape = a.shape().to_vec();
     shape[0] = 2;
     let per = (a.numel() * 4) as u64;
@@ -402,18 +402,73 @@ impl RomaMatcher {
         }
     }
 
-    /// The decoder on the batch pyramid `[A; B]`: symmetric, `[A; B]` against `[B; A]` (B's
-    /// side swapped after the projections, [`Decoder::forward_symmetric`]); else A against B.
-    fn decode(&self, ctx: &GpuContext, x: Pyramid, init: DecoderInit<'_>, scale_factor: f32) -> Result<BTreeMap<usize, ScaleOutput>, RomaError> {
+    /// The VGG pyramid of `x` `[2, 3, H, W]` (A then B) run one image at a time, each level
+    /// projected by the decoder's `decoder.proj.{s}` as soon as its stage ends and the raw level
+    /// dropped (the decoder reads the raw features only through the projections, romatch
+    /// matcher.py `Decoder.forward`); `extra` (the DINOv2 stride-16 tokens of the batch) is
+    /// projected too. Symmetric: one pyramid of the batch `[A; B]` (each level stacked from the
+    /// two images' projections); else A's and B's pyramids. With `stages`, the raw levels are
+    /// recorded as `{pass}.feat.{s}` of the batch (the fixture's encoder outputs).
+    fn projected_pyramids(&self, ctx: &GpuContext, x: &Tensor, extra: Option<(usize, Tensor)>, stages: &mut Option<RomaStages>, pass: &str) -> Result<(Pyramid, Option<Pyramid>), RomaError> {
+        let (mut pa, mut pb, mut stacked) = (Pyramid::default(), Pyramid::default(), Pyramid::default());
+        for i in 0..2 {
+            let img = slice_batch(ctx, x, i, 1)?;
+            let mut rec = Vec::new();
+            self.vgg.forward_each(ctx, &img, &self.conv_tuning, |s, level| {
+                if stages.is_some() {
+                    rec.push((s, level.shape().to_vec(), level.to_f32(ctx)?));
+                }
+                let p = self.decoder.project(ctx, s, level)?;
+                match (i, self.cfg.symmetric, pa.levels.remove(&s)) {
+                    (0, _, _) => {
+                        pa.levels.insert(s, p);
+                    }
+                    // B's level is stacked with A's at once, so only one level is held twice.
+                    (_, true, Some(a)) => {
+                        stacked.levels.insert(s, stack2(ctx, &a, &p)?);
+                    }
+                    (_, _, a) => {
+                        if let Some(a) = a {
+                            pa.levels.insert(s, a);
+                        }
+                        pb.levels.insert(s, p);
+                    }
+                }
+                Ok(())
+            })?;
+            drop(img);
+            if let Some(st) = stages.as_mut() {
+                for (s, shape, v) in rec {
+                    let e = st.entry(format!("{pass}.feat.{s}")).or_insert_with(|| (vec![0, shape[1], shape[2], shape[3]], Vec::new()));
+                    e.0[0] += shape[0];
+                    e.1.extend_from_slice(&v);
+                }
+            }
+        }
+        if let Some((s, t)) = extra {
+            record(ctx, stages, format!("{pass}.feat.{s}"), &t)?;
+            if self.cfg.symmetric {
+                stacked.levels.insert(s, self.decoder.project(ctx, s, &t)?);
+            } else {
+                let (ta, tb) = (slice_batch(ctx, &t, 0, 1)?, slice_batch(ctx, &t, 1, 1)?);
+                drop(t);
+                pa.levels.insert(s, self.decoder.project(ctx, s, &ta)?);
+                pb.levels.insert(s, self.decoder.project(ctx, s, &tb)?);
+            }
+        }
         if self.cfg.symmetric {
-            return Ok(self.decoder.forward_symmetric(ctx, &x, init, scale_factor)?);
+            return Ok((stacked, None));
         }
-        let (mut pa, mut pb) = (Pyramid::default(), Pyramid::default());
-        for (s, t) in x.levels {
-            pa.levels.insert(s, slice_batch(ctx, &t, 0, 1)?);
-            pb.levels.insert(s, slice_batch(ctx, &t, 1, 1)?);
-        }
-        Ok(self.decoder.forward(ctx, &pa, &pb, init, scale_factor)?)
+        Ok((pa, Some(pb)))
+    }
+
+    /// The decoder on projected pyramids ([`RomaMatcher::projected_pyramids`]): symmetric,
+    /// `[A; B]` against `[B; A]` ([`Decoder::forward_projected_symmetric`]); else A against B.
+    fn decode(&self, ctx: &GpuContext, x: (Pyramid, Option<Pyramid>), init: DecoderInit<'_>, scale_factor: f32) -> Result<BTreeMap<usize, ScaleOutput>, RomaError> {
+        Ok(match x {
+            (ab, None) => self.decoder.forward_projected_symmetric(ctx, ab, init, scale_factor)?,
+            (a, Some(b)) => self.decoder.forward_projected(ctx, a, b, init, scale_factor)?,
+        })
     }
 
     /// Coarse pass, fine pass and finalisation on prepared inputs; stage times are added to
@@ -434,15 +489,8 @@ impl RomaMatcher {
         let f16 = transpose::tokens_to_nchw(ctx, &tokens.x_norm_patchtokens, 0, dcfg.embed_dim, gh, gw)?;
         drop(tokens);
         t = wait(ctx, "dinov2", t, &mut times)?;
-        let mut pyr = Pyramid::default();
-        for (s, level) in self.vgg.forward_with(ctx, coarse, &self.conv_tuning)?.levels {
-            pyr.levels.insert(s, level);
-        }
-        pyr.levels.insert(16, f16);
+        let pyr = self.projected_pyramids(ctx, coarse, Some((16, f16)), &mut stages, "coarse")?;
         t = wait(ctx, "vgg_coarse", t, &mut times)?;
-        for (s, level) in &pyr.levels {
-            record(ctx, &mut stages, format!("coarse.feat.{s}"), level)?;
-        }
         let coarse_out = self.decode(ctx, pyr, DecoderInit::Global(&self.coarse), 1.0)?;
         t = wait(ctx, "decoder_coarse", t, &mut times)?;
         record_scales(ctx, &mut stages, "coarse", &coarse_out)?;
@@ -450,10 +498,7 @@ impl RomaMatcher {
         // Fine pass: VGG only, refiners 8..1 from the coarse stride-1 result.
         let fine_out = match fine {
             Some(xf) => {
-                let mut pyr = Pyramid::default();
-                for (s, level) in self.vgg.forward_with(ctx, xf, &self.conv_tuning)?.levels {
-                    pyr.levels.insert(s, level);
-                }
+                let pyr = self.projected_pyramids(ctx, xf, None, &mut None, "fine")?;
                 t = wait(ctx, "vgg_fine", t, &mut times)?;
                 let c1 = coarse_out.get(&1).ok_or_else(|| missing_scale("coarse", 1))?;
                 let out = self.decode(ctx, pyr, DecoderInit::Upsample { flow: &c1.flow, certainty: &c1.certainty }, cfg.scale_factor())?;
