@@ -94,3 +94,209 @@ fn fine_pass_at_864_fits_lavapipe_bindings() {
         check(&format!("refiner {s} 1x1 {c}->{c}"), conv_plan(shape, c, 1, false, LAVAPIPE_BINDING), chunk * item, chunk * item);
     }
 }
+
+/// Device memory of the matcher's weights with `--weights-f16` (RoMa 222.7 MB + DINOv2
+/// ViT-L/14 617.9 MB), measured by `sccloc bench roma --weights-f16` (docs/benchmarks.md, "f16
+/// weight storage"); it does not depend on the resolution.
+const F16_WEIGHTS_BYTES: usize = 840_600_000;
+/// The paper's peak for one match (SCC-Loc, 1174.7 MB).
+const PAPER_PEAK_BYTES: usize = 1_174_700_000;
+/// The reference's coarse size (`coarse_res = 560`).
+const COARSE: usize = 560;
+/// lavapipe's `max_texture_dimension_2d`: the CPU adapter's 1×1 convs run as `matmul_sg` while
+/// the padded column count fits it (src/matching/roma/refiner.rs `pointwise_into`).
+const LAVAPIPE_TEXTURE: usize = 16384;
+/// matmul_sg's row and column tile (src/gpu/matmul.rs `SG_ROWS`, `SG_COLS`).
+const SG_TILE: usize = 32;
+
+/// A live-set model of the device allocations, in the order the code makes and drops them.
+#[derive(Default)]
+struct Mem {
+    live: std::collections::BTreeMap<usize, (String, usize)>,
+    next: usize,
+    cur: usize,
+    peak: usize,
+    at_peak: Vec<(String, usize)>,
+}
+
+impl Mem {
+    fn alloc(&mut self, name: impl Into<String>, bytes: usize) -> usize {
+        self.next += 1;
+        self.live.insert(self.next, (name.into(), bytes));
+        self.cur += bytes;
+        if self.cur > self.peak {
+            self.peak = self.cur;
+            self.at_peak = self.live.values().cloned().collect();
+        }
+        self.next
+    }
+    fn free(&mut self, id: usize) {
+        let (_, b) = self.live.remove(&id).expect("freed twice");
+        self.cur -= b;
+    }
+}
+
+/// Which kernels the code picks: lavapipe (128 MiB bindings, 1×1 convs as matmul_sg with its
+/// packed textures while the columns fit a texture, else the banded direct conv) or a GPU whose
+/// bindings hold every map (1×1 convs as matmul_tiled, no textures, no bands).
+#[derive(Clone, Copy)]
+struct Adapter {
+    binding: u64,
+    cpu: bool,
+}
+
+const F: usize = 4; // f32 activations
+
+/// Band scratch of a conv / pool layer, allocated and freed around it.
+fn scratch(m: &mut Mem, what: &str, plan: Option<ConvPlan>) {
+    if let Some(ConvPlan::Bands { input_bytes, output_bytes, .. }) = plan {
+        let (a, b) = (m.alloc(format!("{what} input band"), input_bytes as usize), m.alloc(format!("{what} output band"), output_bytes as usize));
+        m.free(a);
+        m.free(b);
+    }
+}
+
+/// `pointwise_into` of `[n, cin, h·w]` to `cout` channels into an output the caller holds
+/// (f16 weights: widened to f32 for the matmul, then copied per item when n > 1).
+fn pointwise(m: &mut Mem, ad: Adapter, what: &str, n: usize, cin: usize, cout: usize, hw: usize) {
+    let cols = hw.div_ceil(SG_TILE) * SG_TILE;
+    let binds = (n * cin.max(cout) * hw * F) as u64 <= ad.binding;
+    if ad.cpu && (cols > LAVAPIPE_TEXTURE || !binds) {
+        let side = (hw as f64).sqrt() as usize;
+        scratch(m, what, conv_plan([n, cin, side, hw / side], cout, 1, false, ad.binding));
+        return;
+    }
+    let mut tmp = vec![m.alloc(format!("{what} weight f32"), cout * cin * F)];
+    if n > 1 {
+        tmp.push(m.alloc(format!("{what} weight per item"), n * cout * cin * F));
+    }
+    if ad.cpu {
+        let kp = cin.div_ceil(4) * 4;
+        tmp.push(m.alloc(format!("{what} matmul_sg a texture"), kp * n * cout.div_ceil(SG_TILE) * SG_TILE * F));
+        tmp.push(m.alloc(format!("{what} matmul_sg b texture"), kp * n * cols * F));
+    }
+    for t in tmp {
+        m.free(t);
+    }
+}
+
+/// One symmetric match's fine pass at `fine`² after a `coarse`² coarse pass, full widths, as
+/// src/matching/roma/{model,encoder,decoder,refiner}.rs allocate it: VGG19-BN one image at a
+/// time with each level projected at once (raw level dropped), then the decoder's refiners 8..1
+/// on the stacked projections, B's side swapped per scale. Returns the model (weights not in it).
+fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
+    let w = RomaWidths::full();
+    let mut m = Mem::default();
+    // Held through the fine pass: both prepared inputs and the coarse pass's outputs (flow and
+    // certainty of the batch at every coarse scale, 2·(2 + 1)·h·w values).
+    m.alloc("coarse input [2, 3, 560²]", 2 * 3 * coarse * coarse * F);
+    m.alloc("fine input [2, 3, 864²]", 2 * 3 * fine * fine * F);
+    m.alloc("coarse outputs", [16, 8, 4, 2, 1].iter().map(|s| 2 * 3 * (coarse / s) * (coarse / s) * F).sum());
+    let mut stacked = std::collections::BTreeMap::new();
+    let mut pa = std::collections::BTreeMap::new();
+    for i in 0..2 {
+        let img = m.alloc(format!("image {i} slice"), 3 * fine * fine * F);
+        let (mut x, mut cin, mut side, mut layer) = (img, 3usize, fine, 0usize);
+        for (stage, &n) in STAGE_CONVS.iter().enumerate() {
+            if stage > 0 {
+                let out = m.alloc(format!("image {i} maxpool out"), cin * (side / 2) * (side / 2) * F);
+                scratch(&mut m, "maxpool", max_pool2x2_plan([1, cin, side, side], ad.binding));
+                m.free(x);
+                x = out;
+                side /= 2;
+            }
+            for _ in 0..n {
+                let cout = w.vgg_channels[layer];
+                let out = m.alloc(format!("image {i} vgg conv {layer} out [1, {cout}, {side}²]"), cout * side * side * F);
+                scratch(&mut m, &format!("vgg conv {layer}"), conv_plan([1, cin, side, side], cout, 3, false, ad.binding));
+                if x != img {
+                    m.free(x);
+                }
+                x = out;
+                cin = cout;
+                layer += 1;
+            }
+            let s = 1 << stage;
+            let pout = w.proj.iter().find(|p| p.0 == s).unwrap().2;
+            let p = m.alloc(format!("image {i} proj {s}"), pout * side * side * F);
+            pointwise(&mut m, ad, &format!("proj {s}"), 1, cin, pout, side * side);
+            if i == 0 {
+                pa.insert(s, (p, pout));
+            } else {
+                let (a, _) = pa.remove(&s).unwrap();
+                stacked.insert(s, (m.alloc(format!("[A; B] proj {s}"), 2 * pout * side * side * F), pout));
+                m.free(a);
+                m.free(p);
+            }
+        }
+        m.free(x);
+        m.free(img);
+    }
+    // Decoder, scales 8, 4, 2, 1; flow and certainty of the batch resized to each scale.
+    let hw = |s: usize| (fine / s) * (fine / s);
+    let mut fc = m.alloc("flow + certainty in", 2 * 3 * hw(8) * F);
+    for s in [8usize, 4, 2, 1] {
+        let (fa, feat) = stacked.remove(&s).unwrap();
+        let fb = m.alloc(format!("[B; A] proj {s}"), 2 * feat * hw(s) * F);
+        let rf = w.refiners.iter().find(|r| r.scale == s).unwrap();
+        let c = w.refiner_channels(rf);
+        let item = c * hw(s) * F;
+        let chunk = ((ad.binding / item as u64) as usize).clamp(1, 2);
+        let delta = m.alloc(format!("refiner {s} delta"), 2 * 3 * hw(s) * F);
+        for _ in 0..2 / chunk {
+            let slices: Vec<usize> =
+                if chunk == 1 { vec![m.alloc("x slice", feat * hw(s) * F), m.alloc("y slice", feat * hw(s) * F), m.alloc("flow slice", 2 * hw(s) * F)] } else { vec![] };
+            let n = chunk;
+            let x_hat = m.alloc(format!("refiner {s} x_hat"), n * feat * hw(s) * F);
+            let disp = m.alloc("displacement", n * 2 * hw(s) * F);
+            let emb = m.alloc("disp emb", n * rf.disp_emb_dim * hw(s) * F);
+            pointwise(&mut m, ad, "disp_emb", n, 2, rf.disp_emb_dim, hw(s));
+            m.free(disp);
+            let corr = rf.local_corr_radius.map(|r| m.alloc("local corr", n * (2 * r + 1) * (2 * r + 1) * hw(s) * F));
+            let d = m.alloc(format!("refiner {s} input d [{n}, {c}, {}²]", fine / s), n * c * hw(s) * F);
+            for t in [Some(x_hat), Some(emb), corr].into_iter().flatten() {
+                m.free(t);
+            }
+            let t = m.alloc(format!("refiner {s} hidden t [{n}, {c}, {}²]", fine / s), n * c * hw(s) * F);
+            pointwise(&mut m, ad, &format!("refiner {s} 1x1"), n, c, c, hw(s));
+            m.free(t);
+            let out = m.alloc("out_conv", n * 3 * hw(s) * F);
+            pointwise(&mut m, ad, "out_conv", n, c, 3, hw(s));
+            m.free(d);
+            m.free(out);
+            for t in slices {
+                m.free(t);
+            }
+        }
+        m.free(fa);
+        m.free(fb);
+        // refine_update into new tensors (kept: the decoder returns every scale), then resize.
+        m.alloc(format!("fine {s} flow + certainty"), 2 * 3 * hw(s) * F);
+        m.free(delta);
+        m.free(fc);
+        if s > 1 {
+            fc = m.alloc("flow + certainty resized", 2 * 3 * hw(s / 2) * F);
+        }
+    }
+    m
+}
+
+/// The computed peak of one symmetric match at the reference's 560 / 864 with full widths and
+/// f16 weights (activations f32): the fine pass dominates (the 560² coarse maps are 0.42× the
+/// 864² ones). Printed for docs/benchmarks.md; the bounds pin the model to what the code does
+/// now, so a change that grows the fine pass's live set fails here.
+#[test]
+fn computed_peak_of_one_symmetric_match_at_560_864() {
+    for (name, ad, bound) in [
+        ("lavapipe (128 MiB bindings, matmul_sg)", Adapter { binding: LAVAPIPE_BINDING, cpu: true }, 770_000_000usize),
+        ("GPU (bindings ≥ every map, matmul_tiled)", Adapter { binding: 4 << 30, cpu: false }, 810_000_000),
+    ] {
+        let m = fine_pass(ad, COARSE, FINE);
+        assert_eq!(m.cur, m.live.values().map(|v| v.1).sum::<usize>());
+        eprintln!("{name}: fine-pass activations peak {:.1} MB; with f16 weights {:.1} MB (paper {:.1} MB); live at the peak:", mb(m.peak), mb(m.peak + F16_WEIGHTS_BYTES), mb(PAPER_PEAK_BYTES));
+        for (what, b) in &m.at_peak {
+            eprintln!("    {:7.1} MB  {what}", mb(*b));
+        }
+        assert!(m.peak <= bound, "{name}: computed activations {:.1} MB above {:.1} MB", mb(m.peak), mb(bound));
+    }
+}

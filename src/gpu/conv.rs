@@ -215,7 +215,8 @@ pub enum ConvPlan {
     Bands {
         /// Images per band.
         images: usize,
-        /// Output rows per band.
+        /// Output rows per band (bands of equal height, as few as the limit allows; the last may
+        /// be shorter).
         rows: usize,
         /// Largest input band (with its halo rows), bytes.
         input_bytes: u64,
@@ -234,10 +235,13 @@ fn plan(l: &Layer, limit: u64) -> Option<ConvPlan> {
         return Some(ConvPlan::Whole);
     }
     let images = if l.rows_per_band(l.batch, limit) > 0 { l.batch } else { 1 };
-    let rows = l.rows_per_band(images, limit);
-    if rows == 0 {
+    let most = l.rows_per_band(images, limit);
+    if most == 0 {
         return None;
     }
+    // As few bands as the limit allows, of equal height: the scratch bands then hold ~out_h /
+    // bands rows, not `most` (a 191 MB map under 128 MiB: two ~96 MB bands, not 134 + 57).
+    let rows = l.out_h.div_ceil(l.out_h.div_ceil(most));
     let (input_bytes, output_bytes) = l.band_bytes(images, rows);
     Some(ConvPlan::Bands { images, rows, input_bytes, output_bytes })
 }
