@@ -117,6 +117,9 @@ struct Mem {
     cur: usize,
     peak: usize,
     at_peak: Vec<(String, usize)>,
+    /// `(phase, peak bytes)` of the phases ended by [`Mem::phase`].
+    phases: Vec<(String, usize)>,
+    phase_peak: usize,
 }
 
 impl Mem {
@@ -124,11 +127,17 @@ impl Mem {
         self.next += 1;
         self.live.insert(self.next, (name.into(), bytes));
         self.cur += bytes;
+        self.phase_peak = self.phase_peak.max(self.cur);
         if self.cur > self.peak {
             self.peak = self.cur;
             self.at_peak = self.live.values().cloned().collect();
         }
         self.next
+    }
+    /// Ends a phase: its peak is recorded and the next phase's starts from what is live.
+    fn phase(&mut self, name: &str) {
+        self.phases.push((name.to_string(), self.phase_peak));
+        self.phase_peak = self.cur;
     }
     fn free(&mut self, id: usize) {
         let (_, b) = self.live.remove(&id).expect("freed twice");
@@ -183,7 +192,8 @@ fn pointwise(m: &mut Mem, ad: Adapter, what: &str, n: usize, cin: usize, cout: u
 /// One symmetric match's fine pass at `fine`² after a `coarse`² coarse pass, full widths, as
 /// src/matching/roma/{model,encoder,decoder,refiner}.rs allocate it: VGG19-BN one image at a
 /// time with each level projected at once (raw level dropped), then the decoder's refiners 8..1
-/// on the stacked projections, B's side swapped per scale. Returns the model (weights not in it).
+/// one image at a time on (A, B) and (B, A) of the two projected pyramids. Returns the model
+/// (weights not in it).
 fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
     let w = RomaWidths::full();
     let mut m = Mem::default();
@@ -192,8 +202,7 @@ fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
     m.alloc("coarse input [2, 3, 560²]", 2 * 3 * coarse * coarse * F);
     m.alloc("fine input [2, 3, 864²]", 2 * 3 * fine * fine * F);
     m.alloc("coarse outputs", [16, 8, 4, 2, 1].iter().map(|s| 2 * 3 * (coarse / s) * (coarse / s) * F).sum());
-    let mut stacked = std::collections::BTreeMap::new();
-    let mut pa = std::collections::BTreeMap::new();
+    let mut pyr = [std::collections::BTreeMap::new(), std::collections::BTreeMap::new()];
     for i in 0..2 {
         let img = m.alloc(format!("image {i} slice"), 3 * fine * fine * F);
         let (mut x, mut cin, mut side, mut layer) = (img, 3usize, fine, 0usize);
@@ -220,53 +229,41 @@ fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
             let pout = w.proj.iter().find(|p| p.0 == s).unwrap().2;
             let p = m.alloc(format!("image {i} proj {s}"), pout * side * side * F);
             pointwise(&mut m, ad, &format!("proj {s}"), 1, cin, pout, side * side);
-            if i == 0 {
-                pa.insert(s, (p, pout));
-            } else {
-                let (a, _) = pa.remove(&s).unwrap();
-                stacked.insert(s, (m.alloc(format!("[A; B] proj {s}"), 2 * pout * side * side * F), pout));
-                m.free(a);
-                m.free(p);
-            }
+            pyr[i].insert(s, (p, pout));
         }
         m.free(x);
         m.free(img);
     }
+    m.phase("fine VGG + projections");
     // Decoder, scales 8, 4, 2, 1; flow and certainty of the batch resized to each scale.
     let hw = |s: usize| (fine / s) * (fine / s);
     let mut fc = m.alloc("flow + certainty in", 2 * 3 * hw(8) * F);
     for s in [8usize, 4, 2, 1] {
-        let (fa, feat) = stacked.remove(&s).unwrap();
-        let fb = m.alloc(format!("[B; A] proj {s}"), 2 * feat * hw(s) * F);
+        let ((fa, feat), (fb, _)) = (pyr[0].remove(&s).unwrap(), pyr[1].remove(&s).unwrap());
         let rf = w.refiners.iter().find(|r| r.scale == s).unwrap();
         let c = w.refiner_channels(rf);
-        let item = c * hw(s) * F;
-        let chunk = ((ad.binding / item as u64) as usize).clamp(1, 2);
         let delta = m.alloc(format!("refiner {s} delta"), 2 * 3 * hw(s) * F);
-        for _ in 0..2 / chunk {
-            let slices: Vec<usize> =
-                if chunk == 1 { vec![m.alloc("x slice", feat * hw(s) * F), m.alloc("y slice", feat * hw(s) * F), m.alloc("flow slice", 2 * hw(s) * F)] } else { vec![] };
-            let n = chunk;
-            let x_hat = m.alloc(format!("refiner {s} x_hat"), n * feat * hw(s) * F);
-            let disp = m.alloc("displacement", n * 2 * hw(s) * F);
-            let emb = m.alloc("disp emb", n * rf.disp_emb_dim * hw(s) * F);
-            pointwise(&mut m, ad, "disp_emb", n, 2, rf.disp_emb_dim, hw(s));
+        // One image at a time, (A, B) then (B, A), reading the pyramids in place.
+        for _ in 0..2 {
+            let fs = m.alloc("flow slice", 2 * hw(s) * F);
+            let x_hat = m.alloc(format!("refiner {s} x_hat"), feat * hw(s) * F);
+            let disp = m.alloc("displacement", 2 * hw(s) * F);
+            let emb = m.alloc("disp emb", rf.disp_emb_dim * hw(s) * F);
+            pointwise(&mut m, ad, "disp_emb", 1, 2, rf.disp_emb_dim, hw(s));
             m.free(disp);
-            let corr = rf.local_corr_radius.map(|r| m.alloc("local corr", n * (2 * r + 1) * (2 * r + 1) * hw(s) * F));
-            let d = m.alloc(format!("refiner {s} input d [{n}, {c}, {}²]", fine / s), n * c * hw(s) * F);
+            let corr = rf.local_corr_radius.map(|r| m.alloc("local corr", (2 * r + 1) * (2 * r + 1) * hw(s) * F));
+            let d = m.alloc(format!("refiner {s} input d [1, {c}, {}²]", fine / s), c * hw(s) * F);
             for t in [Some(x_hat), Some(emb), corr].into_iter().flatten() {
                 m.free(t);
             }
-            let t = m.alloc(format!("refiner {s} hidden t [{n}, {c}, {}²]", fine / s), n * c * hw(s) * F);
-            pointwise(&mut m, ad, &format!("refiner {s} 1x1"), n, c, c, hw(s));
+            let t = m.alloc(format!("refiner {s} hidden t [1, {c}, {}²]", fine / s), c * hw(s) * F);
+            pointwise(&mut m, ad, &format!("refiner {s} 1x1"), 1, c, c, hw(s));
             m.free(t);
-            let out = m.alloc("out_conv", n * 3 * hw(s) * F);
-            pointwise(&mut m, ad, "out_conv", n, c, 3, hw(s));
+            let out = m.alloc("out_conv", 3 * hw(s) * F);
+            pointwise(&mut m, ad, "out_conv", 1, c, 3, hw(s));
             m.free(d);
             m.free(out);
-            for t in slices {
-                m.free(t);
-            }
+            m.free(fs);
         }
         m.free(fa);
         m.free(fb);
@@ -278,6 +275,7 @@ fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
             fc = m.alloc("flow + certainty resized", 2 * 3 * hw(s / 2) * F);
         }
     }
+    m.phase("fine decoder (refiners 8..1)");
     m
 }
 
@@ -289,11 +287,14 @@ fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
 fn computed_peak_of_one_symmetric_match_at_560_864() {
     for (name, ad, bound) in [
         ("lavapipe (128 MiB bindings, matmul_sg)", Adapter { binding: LAVAPIPE_BINDING, cpu: true }, 770_000_000usize),
-        ("GPU (bindings ≥ every map, matmul_tiled)", Adapter { binding: 4 << 30, cpu: false }, 810_000_000),
+        ("GPU (bindings ≥ every map, matmul_tiled)", Adapter { binding: 4 << 30, cpu: false }, 580_000_000),
     ] {
         let m = fine_pass(ad, COARSE, FINE);
         assert_eq!(m.cur, m.live.values().map(|v| v.1).sum::<usize>());
         eprintln!("{name}: fine-pass activations peak {:.1} MB; with f16 weights {:.1} MB (paper {:.1} MB); live at the peak:", mb(m.peak), mb(m.peak + F16_WEIGHTS_BYTES), mb(PAPER_PEAK_BYTES));
+        for (phase, b) in &m.phases {
+            eprintln!("  {phase}: peak {:.1} MB of activations", mb(*b));
+        }
         for (what, b) in &m.at_peak {
             eprintln!("    {:7.1} MB  {what}", mb(*b));
         }

@@ -386,9 +386,9 @@ fn forced_binding_limit_gives_identical_results() {
     assert!(e.contains("one-row band") && e.contains("max_storage_buffer_binding_size"), "{e}");
 }
 
-/// The matcher runs the VGG one image at a time and projects each level as soon as it is
-/// produced (the raw pyramid is never held). That must give bit-for-bit what the batch path
-/// gives: VGG19-BN on the batch `[A; B]`, raw pyramid into `Decoder::forward_symmetric`, which
+/// The matcher runs the VGG one image at a time, projects each level as soon as it is
+/// produced (the raw pyramid is never held) and runs the refiners one image at a time on
+/// (A, B) and (B, A). That must give bit-for-bit what the batch path gives: VGG19-BN on the batch `[A; B]`, raw pyramid into `Decoder::forward_symmetric`, which
 /// projects inside. The batch path here is fed the matcher's recorded inputs, and its VGG is
 /// checked against the recorded per-image levels too.
 #[test]

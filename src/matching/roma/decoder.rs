@@ -12,9 +12,10 @@ use std::collections::BTreeMap;
 
 use safetensors::SafeTensors;
 
-use super::refiner::{ConvRefiner, Projection};
+use super::refiner::{ConvRefiner, Projection, REFINER_OUT};
 use super::weights::{WeightError, WeightStorage};
 use super::{GlobalMatcher, Pyramid};
+use crate::gpu::concat::{slice_batch, write_batch};
 use crate::gpu::resample::bilinear;
 use crate::gpu::roma_refine::refine_update;
 use crate::gpu::{DType, GpuContext, GpuError, GpuResult, Tensor};
@@ -35,6 +36,19 @@ fn swap_halves(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
 enum Features<'a> {
     Raw(&'a Pyramid, Option<&'a Pyramid>),
     Projected(Pyramid, Option<Pyramid>),
+    /// Symmetric, from the projected pyramids of A and B (batch 1 each): the refiners run one
+    /// image at a time on (A, B) and (B, A), so neither `[A; B]` nor `[B; A]` is built.
+    PerImage(Pyramid, Pyramid),
+}
+
+/// `[x; y]` of two one-image f32 tensors of one shape.
+fn stack(ctx: &GpuContext, x: &Tensor, y: &Tensor) -> GpuResult<Tensor> {
+    let mut shape = x.shape().to_vec();
+    shape[0] = 2;
+    let out = Tensor::empty(ctx, "symmetric stride-16 batch", &shape, DType::F32)?;
+    write_batch(ctx, x, &out, 0)?;
+    write_batch(ctx, y, &out, 1)?;
+    Ok(out)
 }
 
 /// Removes the level at `stride` from `p`.
@@ -162,6 +176,16 @@ impl Decoder {
         self.run(ctx, Features::Projected(ab, None), init, scale_factor)
     }
 
+    /// [`Decoder::forward_projected_symmetric`] from the projected pyramids of A alone and B
+    /// alone (batch 1 each, stride → `[1, F, h, w]`): the result is romatch's symmetric batch
+    /// (`[A; B]` matched against `[B; A]`, outputs of batch 2), but every refiner runs one image
+    /// at a time on (A, B), then (B, A), reading the two pyramids in place, so the batch
+    /// features are never built (the global matcher's small stride-16 batch excepted). Same
+    /// kernels per image as the batch, so the same result.
+    pub fn forward_projected_symmetric_per_image(&self, ctx: &GpuContext, a: Pyramid, b: Pyramid, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
+        self.run(ctx, Features::PerImage(a, b), init, scale_factor)
+    }
+
     /// `b = None`: symmetric, B's projected features are A's with the batch halves swapped.
     fn run(&self, ctx: &GpuContext, feats: Features<'_>, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
         const OP: &str = "roma::Decoder::forward";
@@ -169,8 +193,10 @@ impl Decoder {
         let (a, b_pyr) = match &feats {
             Features::Raw(a, b) => (*a, *b),
             Features::Projected(a, b) => (a, b.as_ref()),
+            Features::PerImage(a, b) => (a, Some(b)),
         };
         let b = b_pyr.unwrap_or(a);
+        let per_image = matches!(feats, Features::PerImage(..));
         let symmetric = b_pyr.is_none();
         let scales: &[usize] = match init {
             DecoderInit::Global(_) => &COARSE_SCALES,
@@ -198,6 +224,11 @@ impl Decoder {
         if symmetric && batch != Some(2) {
             return Err(bad(format!("the symmetric decoder needs the batch [A; B] of 2 images, got {batch:?}")));
         }
+        if per_image && batch != Some(1) {
+            return Err(bad(format!("the per-image symmetric decoder needs pyramids of one image each, got batch {batch:?}")));
+        }
+        // Batch of the flow and certainty: [A; B] when per image.
+        let batch = if per_image { Some(2) } else { batch };
         let (h1, w1) = sizes[&1];
         let div = (REFINE_INIT * w1 as f32, REFINE_INIT * h1 as f32);
         let max_binding = self.options.max_binding_bytes.unwrap_or(u64::MAX).min(ctx.limits().max_storage_buffer_binding_size as u64);
@@ -221,13 +252,18 @@ impl Decoder {
                 }
                 // Taken out of the pyramids: released when this scale is done.
                 Features::Projected(a, b) => (take(a, s)?, b.as_mut().map(|b| take(b, s)).transpose()?),
+                Features::PerImage(a, b) => (take(a, s)?, Some(take(b, s)?)),
             };
             let fb = match fb {
                 Some(fb) => fb,
                 None => swap_halves(ctx, &fa)?,
             };
             if let (DecoderInit::Global(gm), GLOBAL_SCALE) = (&init, s) {
-                let (f, c) = gm.global_match(ctx, &fa, &fb)?;
+                let (f, c) = if per_image {
+                    gm.global_match(ctx, &stack(ctx, &fa, &fb)?, &stack(ctx, &fb, &fa)?)?
+                } else {
+                    gm.global_match(ctx, &fa, &fb)?
+                };
                 let (n, (h, w)) = (batch.unwrap_or(0), sizes[&s]);
                 if f.shape() != [n, 2, h, w] || c.shape() != [n, 1, h, w] {
                     return Err(bad(format!("global matcher returned flow {:?} and certainty {:?}, expected [{n}, 2, {h}, {w}] and [{n}, 1, {h}, {w}]", f.shape(), c.shape())));
@@ -239,7 +275,18 @@ impl Decoder {
                 (Some(f), Some(c)) => (f, c),
                 _ => return Err(bad(format!("no flow at stride {s} (the coarse pass starts at stride {GLOBAL_SCALE})"))),
             };
-            let delta = refiner.forward(ctx, &fa, &fb, &f, scale_factor, max_binding)?;
+            let delta = if per_image {
+                // Item 0 is A against B, item 1 is B against A.
+                let (n, (h, w)) = (2, sizes[&s]);
+                let delta = Tensor::empty(ctx, "refiner out", &[n, REFINER_OUT, h, w], DType::F32)?;
+                for (i, (x, y)) in [(&fa, &fb), (&fb, &fa)].into_iter().enumerate() {
+                    let fi = slice_batch(ctx, &f, i, 1)?;
+                    write_batch(ctx, &refiner.forward(ctx, x, y, &fi, scale_factor, max_binding)?, &delta, i)?;
+                }
+                delta
+            } else {
+                refiner.forward(ctx, &fa, &fb, &f, scale_factor, max_binding)?
+            };
             drop((fa, fb));
             let (f, c) = refine_update(ctx, &f, &c, &delta, s as f32, div)?;
             if let Some(&next) = scales.get(i + 1) {

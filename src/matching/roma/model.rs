@@ -402,15 +402,15 @@ impl RomaMatcher {
         }
     }
 
-    /// The VGG pyramid of `x` `[2, 3, H, W]` (A then B) run one image at a time, each level
-    /// projected by the decoder's `decoder.proj.{s}` as soon as its stage ends and the raw level
-    /// dropped (the decoder reads the raw features only through the projections, romatch
-    /// matcher.py `Decoder.forward`); `extra` (the DINOv2 stride-16 tokens of the batch) is
-    /// projected too. Symmetric: one pyramid of the batch `[A; B]` (each level stacked from the
-    /// two images' projections); else A's and B's pyramids. With `stages`, the raw levels are
-    /// recorded as `{pass}.feat.{s}` of the batch (the fixture's encoder outputs).
-    fn projected_pyramids(&self, ctx: &GpuContext, x: &Tensor, extra: Option<(usize, Tensor)>, stages: &mut Option<RomaStages>, pass: &str) -> Result<(Pyramid, Option<Pyramid>), RomaError> {
-        let (mut pa, mut pb, mut stacked) = (Pyramid::default(), Pyramid::default(), Pyramid::default());
+    /// The VGG pyramids of A and B (`x` `[2, 3, H, W]`, A then B) run one image at a time,
+    /// each level projected by the decoder's `decoder.proj.{s}` as soon as its stage ends and
+    /// the raw level dropped (the decoder reads the raw features only through the projections,
+    /// romatch matcher.py `Decoder.forward`); `extra` (the DINOv2 stride-16 tokens of the
+    /// batch) is projected per image too. Returns A's and B's projected pyramids (batch 1
+    /// each). With `stages`, the raw levels are recorded as `{pass}.feat.{s}` of the batch (the
+    /// fixture's encoder outputs).
+    fn projected_pyramids(&self, ctx: &GpuContext, x: &Tensor, extra: Option<(usize, Tensor)>, stages: &mut Option<RomaStages>, pass: &str) -> Result<(Pyramid, Pyramid), RomaError> {
+        let (mut pa, mut pb) = (Pyramid::default(), Pyramid::default());
         for i in 0..2 {
             let img = slice_batch(ctx, x, i, 1)?;
             let mut rec = Vec::new();
@@ -419,21 +419,7 @@ impl RomaMatcher {
                     rec.push((s, level.shape().to_vec(), level.to_f32(ctx)?));
                 }
                 let p = self.decoder.project(ctx, s, level)?;
-                match (i, self.cfg.symmetric, pa.levels.remove(&s)) {
-                    (0, _, _) => {
-                        pa.levels.insert(s, p);
-                    }
-                    // B's level is stacked with A's at once, so only one level is held twice.
-                    (_, true, Some(a)) => {
-                        stacked.levels.insert(s, stack2(ctx, &a, &p)?);
-                    }
-                    (_, _, a) => {
-                        if let Some(a) = a {
-                            pa.levels.insert(s, a);
-                        }
-                        pb.levels.insert(s, p);
-                    }
-                }
+                if i == 0 { pa.levels.insert(s, p) } else { pb.levels.insert(s, p) };
                 Ok(())
             })?;
             drop(img);
@@ -447,27 +433,22 @@ impl RomaMatcher {
         }
         if let Some((s, t)) = extra {
             record(ctx, stages, format!("{pass}.feat.{s}"), &t)?;
-            if self.cfg.symmetric {
-                stacked.levels.insert(s, self.decoder.project(ctx, s, &t)?);
-            } else {
-                let (ta, tb) = (slice_batch(ctx, &t, 0, 1)?, slice_batch(ctx, &t, 1, 1)?);
-                drop(t);
-                pa.levels.insert(s, self.decoder.project(ctx, s, &ta)?);
-                pb.levels.insert(s, self.decoder.project(ctx, s, &tb)?);
-            }
+            let (ta, tb) = (slice_batch(ctx, &t, 0, 1)?, slice_batch(ctx, &t, 1, 1)?);
+            drop(t);
+            pa.levels.insert(s, self.decoder.project(ctx, s, &ta)?);
+            pb.levels.insert(s, self.decoder.project(ctx, s, &tb)?);
         }
-        if self.cfg.symmetric {
-            return Ok((stacked, None));
-        }
-        Ok((pa, Some(pb)))
+        Ok((pa, pb))
     }
 
-    /// The decoder on projected pyramids ([`RomaMatcher::projected_pyramids`]): symmetric,
-    /// `[A; B]` against `[B; A]` ([`Decoder::forward_projected_symmetric`]); else A against B.
-    fn decode(&self, ctx: &GpuContext, x: (Pyramid, Option<Pyramid>), init: DecoderInit<'_>, scale_factor: f32) -> Result<BTreeMap<usize, ScaleOutput>, RomaError> {
-        Ok(match x {
-            (ab, None) => self.decoder.forward_projected_symmetric(ctx, ab, init, scale_factor)?,
-            (a, Some(b)) => self.decoder.forward_projected(ctx, a, b, init, scale_factor)?,
+    /// The decoder on A's and B's projected pyramids ([`RomaMatcher::projected_pyramids`]):
+    /// symmetric, `[A; B]` against `[B; A]` with the refiners one image at a time
+    /// ([`Decoder::forward_projected_symmetric_per_image`]); else A against B.
+    fn decode(&self, ctx: &GpuContext, (a, b): (Pyramid, Pyramid), init: DecoderInit<'_>, scale_factor: f32) -> Result<BTreeMap<usize, ScaleOutput>, RomaError> {
+        Ok(if self.cfg.symmetric {
+            self.decoder.forward_projected_symmetric_per_image(ctx, a, b, init, scale_factor)?
+        } else {
+            self.decoder.forward_projected(ctx, a, b, init, scale_factor)?
         })
     }
 
