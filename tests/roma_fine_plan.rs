@@ -300,4 +300,11 @@ fn computed_peak_of_one_symmetric_match_at_560_864() {
         }
         assert!(m.peak <= bound, "{name}: computed activations {:.1} MB above {:.1} MB", mb(m.peak), mb(bound));
     }
+    // The sizes `sccloc bench roma` measures on lavapipe (docs/benchmarks.md), for comparison
+    // with the measured peak minus the weights (there the coarse pass and DINOv2 may dominate).
+    let lavapipe = Adapter { binding: LAVAPIPE_BINDING, cpu: true };
+    for (c, f) in [(112, 128), (56, 256)] {
+        let m = fine_pass(lavapipe, c, f);
+        eprintln!("lavapipe, coarse {c} / fine {f}: fine-pass activations peak {:.1} MB ({})", mb(m.peak), m.phases.iter().map(|(p, b)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "));
+    }
 }
