@@ -439,5 +439,12 @@ fn per_image_projected_pyramid_is_bit_identical_to_the_batch_path() {
     let c1 = &out[&1];
     let fine_out = m.decoder().forward_symmetric(ctx, &pf, DecoderInit::Upsample { flow: &c1.flow, certainty: &c1.certainty }, CFG.scale_factor()).unwrap();
     same("fine", &fine_out);
-    assert!(!warp.warp.is_empty());
+    // The VGG stages streamed in row bands (the default streams only maps past 32 MiB, which
+    // the fixture's are not): 2-row bands (any limit below two rows) and bands of a few rows.
+    // Without `record`, same bits as the recorded run.
+    for band in [None, Some(1), Some(16 << 10)] {
+        let (got, _) = matcher(ctx).with_stream_band_bytes(band).match_prepared(ctx, &dino, &coarse, Some(&fine), false).unwrap();
+        assert!(bits(&got.warp) == bits(&warp.warp), "warp differs with VGG stream bands {band:?}");
+        assert!(bits(&got.certainty) == bits(&warp.certainty), "certainty differs with VGG stream bands {band:?}");
+    }
 }

@@ -5,6 +5,7 @@
 
 use safetensors::SafeTensors;
 
+use super::refiner::Projection;
 use super::weights::{self, WeightError, WeightStorage};
 use crate::gpu::conv::{conv2d_into_with, max_pool2x2_into_with, ConvOpts, ConvTuning};
 use crate::gpu::{DType, GpuContext, GpuError, GpuResult, Tensor};
@@ -17,6 +18,10 @@ pub const VGG_STAGES: [&[usize]; 4] = [&[0, 3], &[7, 10], &[14, 17, 20, 23], &[2
 pub const VGG_PREFIX: &str = "encoder.cnn.layers";
 /// Channels of the image input (RGB, ImageNet-normalised by the caller).
 pub const IMAGE_CHANNELS: usize = 3;
+/// Default of [`VggEncoder::forward_projected`]'s `stream_band_bytes`: a stage whose output map
+/// exceeds it runs in row bands whose widest tensor holds about this much (memory, not a
+/// binding limit: at 864² the stride-1 map of one image, 191 MB, becomes six bands of ~33 MB).
+pub const STREAM_BAND_BYTES: u64 = 32 << 20;
 
 /// The folded VGG19-BN convs on the device.
 pub struct VggEncoder {
@@ -91,6 +96,122 @@ impl VggEncoder {
             Ok(())
         })?;
         Ok(VggPyramid { levels })
+    }
+
+    /// Runs the pyramid and hands each level's projection `projections[i]` (strides 1, 2, 4, 8:
+    /// RoMa's `decoder.proj.{s}`) to `on_level(stride, projected)`; the raw levels are never
+    /// returned. A stage whose output map exceeds `stream_band_bytes` is streamed: row bands of
+    /// its input (with one halo row per conv, rounded up to even so the pool stays aligned) go
+    /// through the stage's convs, and only the band's valid rows of the projection and of the
+    /// next stage's max-pool are kept, so the stage's full-resolution maps never exist. Each
+    /// kept cell is computed by the same kernels from the same values as unbanded (the
+    /// projection takes the whole map's path, [`Projection::forward_band`]), so the result is
+    /// bit-identical to projecting [`VggEncoder::forward_each`]'s levels. `None`: no streaming.
+    pub fn forward_projected(
+        &self,
+        ctx: &GpuContext,
+        image: &Tensor,
+        tuning: &ConvTuning,
+        projections: [&Projection; 4],
+        stream_band_bytes: Option<u64>,
+        mut on_level: impl FnMut(usize, Tensor) -> GpuResult<()>,
+    ) -> GpuResult<()> {
+        if image.dtype() != DType::F32 || image.shape().len() != 4 {
+            return Err(GpuError::Shape { op: "roma::VggEncoder::forward", message: format!("image must be f32 [B, 3, H, W], got {:?} {:?}", image.dtype(), image.shape()) });
+        }
+        let relu = ConvOpts { relu: true };
+        let mut x = image.clone();
+        let mut pooled = false;
+        for (i, stage) in self.stages.iter().enumerate() {
+            if i > 0 && !pooled {
+                let s = x.shape();
+                let out = Tensor::empty(ctx, "maxpool out", &[s[0], s[1], (s[2] / 2).max(1), (s[3] / 2).max(1)], DType::F32)?;
+                max_pool2x2_into_with(ctx, &x, &out, tuning)?;
+                x = out;
+            }
+            let (b, h, w) = (x.shape()[0], x.shape()[2], x.shape()[3]);
+            let cout = stage.last().map(|(wt, _)| wt.shape()[0]).unwrap_or(0);
+            let map_bytes = (b * cout * h * w * DType::F32.size()) as u64;
+            let pool_next = i + 1 < self.stages.len();
+            match stream_band_bytes {
+                Some(lim) if map_bytes > lim && h >= 4 => {
+                    let (p, next) = self.stream_stage(ctx, &x, stage, projections[i], pool_next, lim, tuning)?;
+                    if let Some(next) = next {
+                        x = next;
+                    }
+                    pooled = true;
+                    on_level(1 << i, p)?;
+                }
+                _ => {
+                    for (wt, bias) in stage {
+                        let s = x.shape();
+                        let out = Tensor::empty(ctx, "vgg conv out", &[s[0], wt.shape()[0], s[2], s[3]], DType::F32)?;
+                        conv2d_into_with(ctx, &x, wt, bias, &relu, &out, tuning)?;
+                        x = out;
+                    }
+                    pooled = false;
+                    on_level(1 << i, projections[i].forward(ctx, &x)?)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// One stage of [`VggEncoder::forward_projected`] in row bands: returns the projection of
+    /// its output and, with `pool`, the max-pool of its output (the next stage's input).
+    #[allow(clippy::too_many_arguments)]
+    fn stream_stage(&self, ctx: &GpuContext, x: &Tensor, stage: &[(Tensor, Tensor)], proj: &Projection, pool: bool, lim: u64, tuning: &ConvTuning) -> GpuResult<(Tensor, Option<Tensor>)> {
+        let relu = ConvOpts { relu: true };
+        let (b, cin, h, w) = (x.shape()[0], x.shape()[1], x.shape()[2], x.shape()[3]);
+        let cout = stage.last().map(|(wt, _)| wt.shape()[0]).unwrap_or(0);
+        let cmax = stage.iter().map(|(wt, _)| wt.shape()[0]).max().unwrap_or(1).max(cin);
+        // Each 3×3 conv narrows the valid rows by one at an inner band edge; an even halo keeps
+        // band starts even, so the band's pooled rows are the image's.
+        let halo = stage.len().div_ceil(2) * 2;
+        let row_bytes = (b * cmax * w * DType::F32.size()) as u64;
+        let most = ((lim / row_bytes.max(1)) as usize).saturating_sub(2 * halo).max(2) / 2 * 2;
+        let bands = h.div_ceil(most);
+        let rows = (h.div_ceil(bands).div_ceil(2) * 2).max(2);
+        let f = DType::F32.size() as u64;
+        let pout = proj.out_channels();
+        let projected = Tensor::empty(ctx, "vgg projected level", &[b, pout, h, w], DType::F32)?;
+        let (ph, pw) = (h / 2, w / 2);
+        let next = if pool { Some(Tensor::empty(ctx, "maxpool out", &[b, cout, ph, pw], DType::F32)?) } else { None };
+        // Rows [r0, r1) of `src` `[b, c, sh, sw]` into rows from `d0` of `dst` `[b, c, dh, sw]`.
+        let copy_rows = |src: &Tensor, r0: usize, r1: usize, dst: &Tensor, d0: usize| {
+            let (c, sh, sw, dh) = (src.shape()[1], src.shape()[2] as u64, src.shape()[3] as u64, dst.shape()[2] as u64);
+            let mut batch = ctx.batch();
+            for bc in 0..(b * c) as u64 {
+                batch.copy(src.buffer(), (bc * sh + r0 as u64) * sw * f, dst.buffer(), (bc * dh + d0 as u64) * sw * f, (r1 - r0) as u64 * sw * f);
+            }
+            batch.submit();
+        };
+        let mut r0 = 0;
+        while r0 < h {
+            let r1 = (r0 + rows).min(h);
+            let (i0, i1) = (r0.saturating_sub(halo), (r1 + halo).min(h));
+            let band = Tensor::empty(ctx, "vgg stream input band", &[b, cin, i1 - i0, w], DType::F32)?;
+            copy_rows(x, i0, i1, &band, 0);
+            let mut y = band;
+            for (wt, bias) in stage {
+                let out = Tensor::empty(ctx, "vgg stream conv band", &[b, wt.shape()[0], i1 - i0, w], DType::F32)?;
+                conv2d_into_with(ctx, &y, wt, bias, &relu, &out, tuning)?;
+                y = out;
+            }
+            let pb = proj.forward_band(ctx, &y, h)?;
+            copy_rows(&pb, r0 - i0, r1 - i0, &projected, r0);
+            drop(pb);
+            if let Some(next) = &next {
+                let (q0, q1) = (r0 / 2, (r1 / 2).min(ph));
+                if q1 > q0 {
+                    let pl = Tensor::empty(ctx, "vgg stream pool band", &[b, cout, (i1 - i0) / 2, pw], DType::F32)?;
+                    max_pool2x2_into_with(ctx, &y, &pl, tuning)?;
+                    copy_rows(&pl, q0 - i0 / 2, q1 - i0 / 2, next, q0);
+                }
+            }
+            r0 = r1;
+        }
+        Ok((projected, next))
     }
 
     /// Runs the pyramid and hands each level to `on_level(stride, features)` as soon as its

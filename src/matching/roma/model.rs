@@ -27,7 +27,7 @@ use thiserror::Error;
 
 use super::coarse::CoarseMatcher;
 use super::decoder::{Decoder, DecoderInit, ScaleOutput};
-use super::encoder::VggEncoder;
+use super::encoder::{VggEncoder, STREAM_BAND_BYTES};
 use super::weights::{self, WeightError, WeightStorage};
 use super::Pyramid;
 use crate::gpu::conv::ConvTuning;
@@ -209,6 +209,9 @@ pub struct RomaMatcher {
     dino_width: usize,
     /// Binding limit of the VGG convs and pools ([`RomaMatcher::with_max_binding_bytes`]).
     conv_tuning: ConvTuning,
+    /// VGG stages whose output map exceeds this run in row bands
+    /// ([`RomaMatcher::with_stream_band_bytes`]).
+    stream_band_bytes: Option<u64>,
 }
 
 fn wait(ctx: &GpuContext, stage: &str, t0: Instant, times: &mut BTreeMap<String, f64>) -> Result<Instant, RomaError> {
@@ -308,7 +311,7 @@ impl RomaMatcher {
             [_, cin, 1, 1] => *cin,
             _ => return Err(werr(WeightError::Shape { name: proj16.to_string(), expected: vec![0, 1024, 1, 1], found: shape })),
         };
-        Ok(Self { cfg, path, vgg, coarse, decoder, dino_width, conv_tuning: ConvTuning::default() })
+        Ok(Self { cfg, path, vgg, coarse, decoder, dino_width, conv_tuning: ConvTuning::default(), stream_band_bytes: Some(STREAM_BAND_BYTES) })
     }
 
     /// Pretends bindings may hold at most `max_binding_bytes` (below the adapter's
@@ -319,6 +322,16 @@ impl RomaMatcher {
     pub fn with_max_binding_bytes(mut self, max_binding_bytes: Option<u64>) -> Self {
         self.decoder.options.max_binding_bytes = max_binding_bytes;
         self.conv_tuning = ConvTuning { max_binding_bytes };
+        self
+    }
+
+    /// VGG stages whose output map (one image) exceeds `bytes` run in row bands of about that
+    /// size, so their full-resolution maps never exist ([`VggEncoder::forward_projected`];
+    /// bit-identical). Default [`STREAM_BAND_BYTES`]; `None` runs every stage whole. Runs that
+    /// record their stages (`match_prepared` with `record`) never stream: they read the raw
+    /// levels.
+    pub fn with_stream_band_bytes(mut self, bytes: Option<u64>) -> Self {
+        self.stream_band_bytes = bytes;
         self
     }
 
@@ -414,6 +427,16 @@ impl RomaMatcher {
         for i in 0..2 {
             let img = slice_batch(ctx, x, i, 1)?;
             let mut rec = Vec::new();
+            if stages.is_none() {
+                let pr = |s: usize| self.decoder.projection(s).ok_or_else(|| GpuError::Shape { op: "roma::RomaMatcher", message: format!("no decoder.proj.{s}") });
+                let projections = [pr(1)?, pr(2)?, pr(4)?, pr(8)?];
+                let dst = if i == 0 { &mut pa } else { &mut pb };
+                self.vgg.forward_projected(ctx, &img, &self.conv_tuning, projections, self.stream_band_bytes, |s, p| {
+                    dst.levels.insert(s, p);
+                    Ok(())
+                })?;
+                continue;
+            }
             self.vgg.forward_each(ctx, &img, &self.conv_tuning, |s, level| {
                 if stages.is_some() {
                     rec.push((s, level.shape().to_vec(), level.to_f32(ctx)?));

@@ -37,16 +37,29 @@ const MATMUL_SG_COLS: usize = 32;
 /// on CPU adapters while they fit one texture), which is ~15× faster on lavapipe than the
 /// direct conv kernel for RoMa's wide refiners; else the direct [`conv2d_into`].
 fn pointwise_into(ctx: &GpuContext, x: &Tensor, conv: &(Tensor, Tensor), out: &Tensor) -> GpuResult<()> {
+    let hw = x.shape().get(2..4).map(|s| s[0] * s[1]).unwrap_or(0);
+    let matmul = pointwise_takes_matmul(ctx, hw, x.buffer().size(), out.buffer().size());
+    pointwise_into_as(ctx, x, conv, out, matmul)
+}
+
+/// Whether [`pointwise_into`] takes the matmul for a map of `hw` cells whose input and output
+/// buffers have these sizes (bytes).
+fn pointwise_takes_matmul(ctx: &GpuContext, hw: usize, x_bytes: u64, out_bytes: u64) -> bool {
+    let fits = ctx.variant() != KernelVariant::Cpu || hw.div_ceil(MATMUL_SG_COLS) * MATMUL_SG_COLS <= ctx.limits().max_texture_dimension_2d as usize;
+    // Maps past one binding take the direct conv's row bands.
+    let lim = ctx.limits().max_storage_buffer_binding_size as u64;
+    fits && x_bytes <= lim && out_bytes <= lim
+}
+
+/// [`pointwise_into`] with the path given (`matmul`: as a batched matmul where the shapes allow
+/// it; else the direct conv).
+fn pointwise_into_as(ctx: &GpuContext, x: &Tensor, conv: &(Tensor, Tensor), out: &Tensor, matmul: bool) -> GpuResult<()> {
     let (b, cin, h, w) = match *x.shape() {
         [b, c, h, w] => (b, c, h, w),
         _ => return conv2d_into(ctx, x, &conv.0, &conv.1, &ConvOpts::default(), out),
     };
     let cout = conv.0.shape()[0];
-    let fits = ctx.variant() != KernelVariant::Cpu || (h * w).div_ceil(MATMUL_SG_COLS) * MATMUL_SG_COLS <= ctx.limits().max_texture_dimension_2d as usize;
-    // Maps past one binding take the direct conv's row bands.
-    let lim = ctx.limits().max_storage_buffer_binding_size as u64;
-    let binds = x.buffer().size() <= lim && out.buffer().size() <= lim;
-    if !fits || !binds || conv.0.shape() != [cout, cin, 1, 1] || out.shape() != [b, cout, h, w] {
+    if !matmul || conv.0.shape() != [cout, cin, 1, 1] || out.shape() != [b, cout, h, w] {
         return conv2d_into(ctx, x, &conv.0, &conv.1, &ConvOpts::default(), out);
     }
     // The weight is the matmul's `a` operand, which is f32: an f16 weight is widened into the
@@ -130,6 +143,23 @@ impl Projection {
     /// Output channels.
     pub fn out_channels(&self) -> usize {
         self.conv.0.shape()[0]
+    }
+
+    /// Projects a row band `x` `[B, cin, h, W]` of a map of `whole_h` rows with the kernels the
+    /// whole map's [`Projection::forward`] would use (so each cell gets the same arithmetic,
+    /// and the same bits): `[B, cout, h, W]`.
+    pub fn forward_band(&self, ctx: &GpuContext, x: &Tensor, whole_h: usize) -> GpuResult<Tensor> {
+        let (b, c, w) = match *x.shape() {
+            [b, c, _, w] if c == self.in_channels() => (b, c, w),
+            _ => return Err(GpuError::Shape { op: "roma::Projection::forward_band", message: format!("x must be [B, {}, h, W], got {:?}", self.in_channels(), x.shape()) }),
+        };
+        let hw = whole_h * w;
+        let f = DType::F32.size() as u64;
+        let matmul = pointwise_takes_matmul(ctx, hw, (b * c * hw) as u64 * f, (b * self.out_channels() * hw) as u64 * f);
+        let s = x.shape();
+        let out = Tensor::empty(ctx, "projected band", &[s[0], self.out_channels(), s[2], s[3]], DType::F32)?;
+        pointwise_into_as(ctx, x, &self.conv, &out, matmul)?;
+        Ok(out)
     }
 
     /// Projects `x` `[B, cin, H, W]` to `[B, cout, H, W]`.
