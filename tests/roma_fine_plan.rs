@@ -6,6 +6,7 @@
 //! (64 × 864² × 4 B = 191 MB per image) must need bands, or the test would not test anything.
 
 use scc_loc::gpu::conv::{conv_plan, max_pool2x2_plan, ConvPlan};
+use scc_loc::matching::roma::encoder::STREAM_BAND_BYTES;
 use scc_loc::matching::roma::random::RomaWidths;
 
 /// lavapipe's `max_storage_buffer_binding_size` (Mesa 22.3, `sccloc info`).
@@ -167,10 +168,14 @@ fn scratch(m: &mut Mem, what: &str, plan: Option<ConvPlan>) {
 
 /// `pointwise_into` of `[n, cin, h·w]` to `cout` channels into an output the caller holds
 /// (f16 weights: widened to f32 for the matmul, then copied per item when n > 1).
-fn pointwise(m: &mut Mem, ad: Adapter, what: &str, n: usize, cin: usize, cout: usize, hw: usize) {
+/// `whole_hw`: the cells of the whole map, which choose the path (a VGG stream band's
+/// projection takes the whole level's, `Projection::forward_band`); `hw` those of this call.
+#[allow(clippy::too_many_arguments)]
+fn pointwise(m: &mut Mem, ad: Adapter, what: &str, n: usize, cin: usize, cout: usize, hw: usize, whole_hw: usize) {
     let cols = hw.div_ceil(SG_TILE) * SG_TILE;
-    let binds = (n * cin.max(cout) * hw * F) as u64 <= ad.binding;
-    if ad.cpu && (cols > LAVAPIPE_TEXTURE || !binds) {
+    let whole_cols = whole_hw.div_ceil(SG_TILE) * SG_TILE;
+    let binds = (n * cin.max(cout) * whole_hw * F) as u64 <= ad.binding;
+    if ad.cpu && (whole_cols > LAVAPIPE_TEXTURE || !binds) {
         let side = (hw as f64).sqrt() as usize;
         scratch(m, what, conv_plan([n, cin, side, hw / side], cout, 1, false, ad.binding));
         return;
@@ -191,7 +196,8 @@ fn pointwise(m: &mut Mem, ad: Adapter, what: &str, n: usize, cin: usize, cout: u
 
 /// One symmetric match's fine pass at `fine`² after a `coarse`² coarse pass, full widths, as
 /// src/matching/roma/{model,encoder,decoder,refiner}.rs allocate it: VGG19-BN one image at a
-/// time with each level projected at once (raw level dropped), then the decoder's refiners 8..1
+/// time with each level projected at once (raw level dropped; stages past `STREAM_BAND_BYTES`
+/// streamed in row bands), then the decoder's refiners 8..1
 /// one image at a time on (A, B) and (B, A) of the two projected pyramids. Returns the model
 /// (weights not in it).
 fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
@@ -205,33 +211,83 @@ fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
     let mut pyr = [std::collections::BTreeMap::new(), std::collections::BTreeMap::new()];
     for i in 0..2 {
         let img = m.alloc(format!("image {i} slice"), 3 * fine * fine * F);
-        let (mut x, mut cin, mut side, mut layer) = (img, 3usize, fine, 0usize);
+        let (mut x, mut cin, mut side, mut layer, mut pooled) = (img, 3usize, fine, 0usize, false);
         for (stage, &n) in STAGE_CONVS.iter().enumerate() {
-            if stage > 0 {
+            if stage > 0 && !pooled {
                 let out = m.alloc(format!("image {i} maxpool out"), cin * (side / 2) * (side / 2) * F);
                 scratch(&mut m, "maxpool", max_pool2x2_plan([1, cin, side, side], ad.binding));
                 m.free(x);
                 x = out;
                 side /= 2;
             }
-            for _ in 0..n {
-                let cout = w.vgg_channels[layer];
-                let out = m.alloc(format!("image {i} vgg conv {layer} out [1, {cout}, {side}²]"), cout * side * side * F);
-                scratch(&mut m, &format!("vgg conv {layer}"), conv_plan([1, cin, side, side], cout, 3, false, ad.binding));
-                if x != img {
-                    m.free(x);
-                }
-                x = out;
-                cin = cout;
-                layer += 1;
-            }
+            let couts = &w.vgg_channels[layer..layer + n];
+            let cout = couts[n - 1];
             let s = 1 << stage;
             let pout = w.proj.iter().find(|p| p.0 == s).unwrap().2;
-            let p = m.alloc(format!("image {i} proj {s}"), pout * side * side * F);
-            pointwise(&mut m, ad, &format!("proj {s}"), 1, cin, pout, side * side);
-            pyr[i].insert(s, (p, pout));
+            if (cout * side * side * F) as u64 > STREAM_BAND_BYTES && side >= 4 {
+                // Streamed stage (encoder.rs `stream_stage`): bands of the input through the
+                // convs; the band's projection and pool rows kept, full maps never built.
+                let cmax = couts.iter().copied().max().unwrap().max(cin);
+                let halo = n.div_ceil(2) * 2;
+                let most = ((STREAM_BAND_BYTES / (cmax * side * F) as u64) as usize).saturating_sub(2 * halo).max(2) / 2 * 2;
+                let rows = (side.div_ceil(side.div_ceil(most)).div_ceil(2) * 2).max(2);
+                let p = m.alloc(format!("image {i} proj {s}"), pout * side * side * F);
+                let next = (stage + 1 < STAGE_CONVS.len()).then(|| m.alloc(format!("image {i} maxpool out"), cout * (side / 2) * (side / 2) * F));
+                let mut r0 = 0;
+                while r0 < side {
+                    let r1 = (r0 + rows).min(side);
+                    let hb = (r1 + halo).min(side) - r0.saturating_sub(halo);
+                    let mut y = m.alloc(format!("stream input band [1, {cin}, {hb}, {side}]"), cin * hb * side * F);
+                    let mut ci = cin;
+                    for (j, &co) in couts.iter().enumerate() {
+                        let out = m.alloc(format!("stream conv {} band [1, {co}, {hb}, {side}]", layer + j), co * hb * side * F);
+                        scratch(&mut m, "stream conv", conv_plan([1, ci, hb, side], co, 3, false, ad.binding));
+                        m.free(y);
+                        y = out;
+                        ci = co;
+                    }
+                    let pb = m.alloc("stream proj band", pout * hb * side * F);
+                    pointwise(&mut m, ad, &format!("proj {s} band"), 1, cout, pout, hb * side, side * side);
+                    m.free(pb);
+                    if next.is_some() {
+                        let pl = m.alloc("stream pool band", cout * (hb / 2) * (side / 2) * F);
+                        m.free(pl);
+                    }
+                    m.free(y);
+                    r0 = r1;
+                }
+                if let Some(next) = next {
+                    if x != img {
+                        m.free(x);
+                    }
+                    x = next;
+                    side /= 2;
+                }
+                pooled = true;
+                pyr[i].insert(s, (p, pout));
+            } else {
+                for &co in couts {
+                    let out = m.alloc(format!("image {i} vgg conv {layer} out [1, {co}, {side}²]"), co * side * side * F);
+                    scratch(&mut m, &format!("vgg conv {layer}"), conv_plan([1, cin, side, side], co, 3, false, ad.binding));
+                    if x != img {
+                        m.free(x);
+                    }
+                    x = out;
+                    cin = co;
+                    layer += 1;
+                }
+                let p = m.alloc(format!("image {i} proj {s}"), pout * side * side * F);
+                pointwise(&mut m, ad, &format!("proj {s}"), 1, cin, pout, side * side, side * side);
+                pyr[i].insert(s, (p, pout));
+                pooled = false;
+                continue;
+            }
+            cin = cout;
+            layer += n;
         }
-        m.free(x);
+        if x != img {
+            m.free(x);
+        }
         m.free(img);
     }
     m.phase("fine VGG + projections");
@@ -249,7 +305,7 @@ fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
             let x_hat = m.alloc(format!("refiner {s} x_hat"), feat * hw(s) * F);
             let disp = m.alloc("displacement", 2 * hw(s) * F);
             let emb = m.alloc("disp emb", rf.disp_emb_dim * hw(s) * F);
-            pointwise(&mut m, ad, "disp_emb", 1, 2, rf.disp_emb_dim, hw(s));
+            pointwise(&mut m, ad, "disp_emb", 1, 2, rf.disp_emb_dim, hw(s), hw(s));
             m.free(disp);
             let corr = rf.local_corr_radius.map(|r| m.alloc("local corr", (2 * r + 1) * (2 * r + 1) * hw(s) * F));
             let d = m.alloc(format!("refiner {s} input d [1, {c}, {}²]", fine / s), c * hw(s) * F);
@@ -257,10 +313,10 @@ fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
                 m.free(t);
             }
             let t = m.alloc(format!("refiner {s} hidden t [1, {c}, {}²]", fine / s), c * hw(s) * F);
-            pointwise(&mut m, ad, &format!("refiner {s} 1x1"), 1, c, c, hw(s));
+            pointwise(&mut m, ad, &format!("refiner {s} 1x1"), 1, c, c, hw(s), hw(s));
             m.free(t);
             let out = m.alloc("out_conv", 3 * hw(s) * F);
-            pointwise(&mut m, ad, "out_conv", 1, c, 3, hw(s));
+            pointwise(&mut m, ad, "out_conv", 1, c, 3, hw(s), hw(s));
             m.free(d);
             m.free(out);
             m.free(fs);
@@ -286,8 +342,8 @@ fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
 #[test]
 fn computed_peak_of_one_symmetric_match_at_560_864() {
     for (name, ad, bound) in [
-        ("lavapipe (128 MiB bindings, matmul_sg)", Adapter { binding: LAVAPIPE_BINDING, cpu: true }, 770_000_000usize),
-        ("GPU (bindings ≥ every map, matmul_tiled)", Adapter { binding: 4 << 30, cpu: false }, 580_000_000),
+        ("lavapipe (128 MiB bindings, matmul_sg)", Adapter { binding: LAVAPIPE_BINDING, cpu: true }, 500_000_000usize),
+        ("GPU (bindings ≥ every map, matmul_tiled)", Adapter { binding: 4 << 30, cpu: false }, 500_000_000),
     ] {
         let m = fine_pass(ad, COARSE, FINE);
         assert_eq!(m.cur, m.live.values().map(|v| v.1).sum::<usize>());
