@@ -6,12 +6,17 @@
 //!    (torchvision `Resize` on PIL images: `Image.resize(BICUBIC)`, antialiased, on 8-bit RGB):
 //!    [`prepare_image`] emulates the 8-bit path by rounding the input and each resampling pass
 //!    to 8 bits ([`roma_post::quantize_u8`]); then `ToTensor` + ImageNet `Normalize`;
-//! 2. the pyramid of the batch `[A; B]`: VGG19-BN at strides 1, 2, 4, 8 ([`VggEncoder`]) and the
-//!    DINOv2 ViT-L/14 last-block `x_norm_patchtokens` reshaped to NCHW under stride 16 (the
-//!    backbone is passed in, so the pipeline's one ViT serves retrieval and matching);
-//! 3. symmetric batching (`forward_symmetric`): A's features are `[A; B]`, B's are `[B; A]`
-//!    (swapped after the decoder's projections, [`Decoder::forward_symmetric`]);
-//!    the decoder's coarse pass (global matcher at 16, refiners 16..1);
+//! 2. the pyramids of A and B: VGG19-BN at strides 1, 2, 4, 8 ([`VggEncoder`], one image at a
+//!    time) and the DINOv2 ViT-L/14 last-block `x_norm_patchtokens` of the batch `[A; B]`
+//!    reshaped to NCHW under stride 16 (the backbone is passed in, so the pipeline's one ViT
+//!    serves retrieval and matching); each level goes through the decoder's `decoder.proj.{s}`
+//!    as soon as it exists and the raw level is dropped (the reference reads it only through
+//!    that projection), large VGG stages in row bands ([`VggEncoder::forward_projected`]);
+//! 3. symmetric matching (`forward_symmetric`): romatch matches the batch `[A; B]` against
+//!    `[B; A]`; here each refiner runs on (A, B) and then (B, A) from the two projected
+//!    pyramids ([`Decoder::forward_projected_symmetric_per_image`]; same kernels per image, so
+//!    the same result, without the batch copies); the decoder's coarse pass (global matcher at
+//!    16, refiners 16..1);
 //! 4. the fine pass at the fine size (VGG only; refiners 8..1 from the coarse stride-1 flow and
 //!    certainty, `scale_factor = √(fine_h·fine_w / (coarse_h·coarse_w))`);
 //! 5. certainty attenuation (`attenuate_cert`): the coarse pass's stride-16 certainty logits
