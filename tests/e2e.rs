@@ -39,7 +39,9 @@ fn demo_scene_localizes_within_metres() {
     assert_eq!(keys, want);
     let f = |k: &str| s[k].as_f64().unwrap();
     assert_eq!(s["n_queries"].as_u64(), Some(6));
-    // Measured on this scene: Recall@5 100 %, Acc@10 100 %, median 2.8 m, no failures.
+    // Measured on this scene: Recall@5 100 %, Acc@10 83 % (one query, SIM_0006, lost to a CD-RAPS
+    // near-tie since the guided stage also starts from retrieval's placement), median 2.75 m,
+    // no failures.
     assert!(s["recall_at"]["5"].as_f64().unwrap() >= 99.0, "Recall@5 {}", s["recall_at"]["5"]);
     assert!(f("acc_at_10") >= 80.0, "Acc@10 {}", f("acc_at_10"));
     assert!(f("median_error_m") <= 5.0, "median {}", f("median_error_m"));
