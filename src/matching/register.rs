@@ -53,6 +53,11 @@ pub enum GuidedStart {
     GlobalFallback,
 }
 
+/// The prior's wide first guided pass uses a grid this many times coarser (a quarter of the
+/// templates for its larger search windows); a pass at the normal grid and radius follows. Cost,
+/// not accuracy: the demo's matching time per query rose 46 % with the wide pass at the normal grid.
+pub const PRIOR_GRID_FACTOR: f32 = 2.0;
+
 /// Which features feed the matcher.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -224,17 +229,20 @@ fn warp_into_fixed(ctx: &GpuContext, moving: &Tensor, h: &Matrix3<f64>, fw: usiz
 
 /// The guided stage (see the module docs) from the moving → fixed homography `h_start`:
 /// matches in the moving image's pixels (query) and the fixed image's (map), with their fit.
-fn guided(ctx: &GpuContext, mt: &Tensor, fi: &MatchInput, mp: &GrayImage, fp: &GrayImage, h_start: Matrix3<f64>, uncertainty_px: f32, p: &RegisterParams) -> Result<(Vec<Match>, crate::geometry::homography::HomographyFit), RegisterError> {
+/// `wide` starts with a pass at [`PRIOR_GRID_FACTOR`]× the grid spacing and the given
+/// `uncertainty_px`, then makes at least one pass at the normal grid and radius.
+fn guided(ctx: &GpuContext, mt: &Tensor, fi: &MatchInput, mp: &GrayImage, fp: &GrayImage, h_start: Matrix3<f64>, uncertainty_px: f32, wide: bool, p: &RegisterParams) -> Result<(Vec<Match>, crate::geometry::homography::HomographyFit), RegisterError> {
     let mut h0 = h_start;
     let mut result = None;
     let mut unc = uncertainty_px;
-    for _ in 0..p.guided_passes.max(1) {
+    let passes = if wide { p.guided_passes.max(1) + 1 } else { p.guided_passes.max(1) };
+    for pass in 0..passes {
         let warped = warp_into_fixed(ctx, mt, &h0, fp.w, fp.h)?;
         let wi = features(ctx, &warped, p)?;
         let inv = h0.try_inverse().unwrap_or_else(Matrix3::identity);
         let margin = p.dense.template_px;
         let mut seeds = Vec::new();
-        let g = p.guided_grid_px.max(1.0);
+        let g = p.guided_grid_px.max(1.0) * if wide && pass == 0 { PRIOR_GRID_FACTOR } else { 1.0 };
         let mut y = margin;
         while y < fp.h as f32 - margin {
             let mut x = margin;
@@ -326,7 +334,7 @@ pub fn register_with_prior(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayIma
     let mut last_err = None;
     let mut result = None;
     for (rank, (global_inliers, h_start, hypothesis, _)) in fits.iter().enumerate().take(p.guided_attempts.max(1)) {
-        match guided(ctx, &mt, &fi, &mp, &fp, *h_start, p.guided_uncertainty_px, p) {
+        match guided(ctx, &mt, &fi, &mp, &fp, *h_start, p.guided_uncertainty_px, false, p) {
             Ok((ms, fit)) => {
                 result = Some((ms, fit, *global_inliers, *hypothesis, GuidedStart::Global(rank)));
                 break;
@@ -345,7 +353,7 @@ pub fn register_with_prior(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayIma
         let centre = [mp.w as f32 / 2.0, mp.h as f32 / 2.0];
         let covered = result.as_ref().is_some_and(|(_, fit, ..)| same_basin(&fit.homography.0, &hp, centre, unc));
         if hp.iter().all(|v| v.is_finite()) && !covered {
-            match guided(ctx, &mt, &fi, &mp, &fp, hp, unc, p) {
+            match guided(ctx, &mt, &fi, &mp, &fp, hp, unc, true, p) {
                 Ok((ms, fit)) if result.as_ref().map_or(true, |(_, best, ..)| fit.num_inliers > best.num_inliers) => {
                     result = Some((ms, fit, 0, (0.0, 1.0), GuidedStart::Prior));
                 }
