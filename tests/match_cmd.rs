@@ -35,10 +35,10 @@ fn structural_match_writes_pixel_matches() {
     assert_eq!(m.shape(), [n, 4]);
     assert_eq!(c.shape(), [n]);
     assert!(st.tensor("warp").is_err(), "the structural matcher has no dense warp");
-    let conf: Vec<f32> = c.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    let conf = f32_le(c.data());
     assert!(conf.windows(2).all(|w| w[0] >= w[1]), "sorted by decreasing certainty");
     let img = image::image_dimensions(pair.join("moving.png")).unwrap();
-    let xy: Vec<f32> = m.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    let xy = f32_le(m.data());
     assert!(xy.chunks(4).all(|q| q[0] >= 0.0 && q[0] <= img.0 as f32 && q[1] >= 0.0 && q[1] <= img.1 as f32), "A coordinates inside image A");
 }
 
@@ -56,57 +56,86 @@ fn errors_name_the_missing_file() {
     assert!(help.contains("Examples:") && help.contains("--roma-weights"), "help: {help}");
 }
 
-/// `--matcher roma` end to end on the reduced-width RoMa parity fixture
+/// Little-endian f32 words of a tensor's bytes.
+fn f32_le(data: &[u8]) -> Vec<f32> {
+    data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+}
+
+/// A scratch folder with the RoMa parity fixture's DINOv2 split out under its official names
 /// (tests/fixtures/roma_model.safetensors: converted-layout RoMa tensors plus a 2-head D-16
-/// DINOv2 under `dinov2.*`; the extra tensors are ignored by the loader): the output file has
+/// DINOv2 under `dinov2.*`; the extra tensors are ignored by the loader) and two random PNGs.
+struct RomaSetup {
+    fixture: std::path::PathBuf,
+    dir: std::path::PathBuf,
+    dino: std::path::PathBuf,
+    a: std::path::PathBuf,
+    b: std::path::PathBuf,
+}
+
+impl RomaSetup {
+    fn new(tag: &str, seed: u64, a_size: (u32, u32), b_size: (u32, u32)) -> Self {
+        let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/roma_model.safetensors");
+        let bytes = std::fs::read(&fixture).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let dir = std::env::temp_dir().join(format!("sccloc-match-{tag}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let dino_tensors: Vec<(String, safetensors::tensor::TensorView<'_>)> =
+            st.tensors().into_iter().filter_map(|(n, v)| n.strip_prefix("dinov2.").map(|s| (s.to_string(), v))).collect();
+        assert!(!dino_tensors.is_empty(), "fixture has no dinov2.* tensors");
+        let dino = dir.join("dino.safetensors");
+        safetensors::serialize_to_file(dino_tensors, &None, &dino).unwrap();
+        let mut rng = scc_loc::util::rng::Rng::new(seed);
+        let mut write_png = |name: &str, (w, h): (u32, u32)| {
+            let img = image::RgbImage::from_fn(w, h, |_, _| image::Rgb([rng.below(256) as u8, rng.below(256) as u8, rng.below(256) as u8]));
+            let p = dir.join(name);
+            img.save(&p).unwrap();
+            p
+        };
+        let (a, b) = (write_png("a.png", a_size), write_png("b.png", b_size));
+        Self { fixture, dir, dino, a, b }
+    }
+
+    /// `sccloc match --matcher roma` at coarse 56 / fine 64 with `extra` arguments; the output
+    /// file's bytes.
+    fn run(&self, extra: &[&str], out: &str) -> Vec<u8> {
+        let out = self.dir.join(out);
+        let o = sccloc()
+            .args(["match", "--matcher", "roma", "--coarse", "56", "--fine", "64", "--dino-heads", "2"])
+            .args(extra)
+            .arg("--roma-weights")
+            .arg(&self.fixture)
+            .arg("--dino-weights")
+            .arg(&self.dino)
+            .arg("--image-a")
+            .arg(&self.a)
+            .arg("--image-b")
+            .arg(&self.b)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "sccloc match --matcher roma {extra:?} failed: {}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read(&out).unwrap()
+    }
+}
+
+impl Drop for RomaSetup {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// `--matcher roma` end to end on the reduced-width RoMa parity fixture: the output file has
 /// the reference's warp / certainty layout and the sampled pixel matches.
 #[test]
 fn roma_match_writes_warp_certainty_and_matches() {
-    let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/roma_model.safetensors");
-    let bytes = std::fs::read(&fixture).unwrap();
-    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    let dir = std::env::temp_dir().join(format!("sccloc-match-roma-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    // The fixture's DINOv2 under its official names.
-    let dino: Vec<(String, safetensors::tensor::TensorView<'_>)> = st
-        .tensors()
-        .into_iter()
-        .filter_map(|(n, v)| n.strip_prefix("dinov2.").map(|s| (s.to_string(), v)))
-        .collect();
-    assert!(!dino.is_empty(), "fixture has no dinov2.* tensors");
-    let dino_path = dir.join("dino.safetensors");
-    safetensors::serialize_to_file(dino, &None, &dino_path).unwrap();
-    let mut rng = scc_loc::util::rng::Rng::new(3);
-    let mut write_png = |name: &str, w: u32, h: u32| {
-        let img = image::RgbImage::from_fn(w, h, |_, _| image::Rgb([rng.below(256) as u8, rng.below(256) as u8, rng.below(256) as u8]));
-        let p = dir.join(name);
-        img.save(&p).unwrap();
-        p
-    };
-    let (a, b) = (write_png("a.png", 90, 70), write_png("b.png", 61, 77));
-    let out = dir.join("out.safetensors");
-    let o = sccloc()
-        .args(["match", "--matcher", "roma", "--coarse", "56", "--fine", "64", "--dino-heads", "2", "--matches", "50", "--seed", "4"])
-        .arg("--roma-weights")
-        .arg(&fixture)
-        .arg("--dino-weights")
-        .arg(&dino_path)
-        .arg("--image-a")
-        .arg(&a)
-        .arg("--image-b")
-        .arg(&b)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "sccloc match --matcher roma failed: {}", String::from_utf8_lossy(&o.stderr));
-    let res = std::fs::read(&out).unwrap();
-    let _ = std::fs::remove_dir_all(&dir);
+    let setup = RomaSetup::new("roma", 3, (90, 70), (61, 77));
+    let res = setup.run(&["--matches", "50", "--seed", "4"], "out.safetensors");
     let r = safetensors::SafeTensors::deserialize(&res).unwrap();
     let f32s = |n: &str| -> (Vec<usize>, Vec<f32>) {
         let t = r.tensor(n).unwrap_or_else(|_| panic!("no {n} in the output"));
         assert_eq!(t.dtype(), safetensors::Dtype::F32, "{n}");
-        (t.shape().to_vec(), t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+        (t.shape().to_vec(), f32_le(t.data()))
     };
     let (ws, warp) = f32s("warp");
     let (cs, cert) = f32s("certainty");
@@ -132,48 +161,10 @@ fn roma_match_writes_warp_certainty_and_matches() {
 /// device. The rounding must reach the result (else the flag did nothing) and stay small.
 #[test]
 fn roma_match_weights_f16_flag() {
-    let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/roma_model.safetensors");
-    let bytes = std::fs::read(&fixture).unwrap();
-    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    let dir = std::env::temp_dir().join(format!("sccloc-match-roma-f16-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let dino: Vec<(String, safetensors::tensor::TensorView<'_>)> =
-        st.tensors().into_iter().filter_map(|(n, v)| n.strip_prefix("dinov2.").map(|s| (s.to_string(), v))).collect();
-    let dino_path = dir.join("dino.safetensors");
-    safetensors::serialize_to_file(dino, &None, &dino_path).unwrap();
-    let mut rng = scc_loc::util::rng::Rng::new(5);
-    let mut write_png = |name: &str, w: u32, h: u32| {
-        let img = image::RgbImage::from_fn(w, h, |_, _| image::Rgb([rng.below(256) as u8, rng.below(256) as u8, rng.below(256) as u8]));
-        let p = dir.join(name);
-        img.save(&p).unwrap();
-        p
-    };
-    let (a, b) = (write_png("a.png", 80, 60), write_png("b.png", 70, 66));
-    let run = |extra: &[&str], out: &str| -> Vec<f32> {
-        let out = dir.join(out);
-        let o = sccloc()
-            .args(["match", "--matcher", "roma", "--coarse", "56", "--fine", "64", "--dino-heads", "2"])
-            .args(extra)
-            .arg("--roma-weights")
-            .arg(&fixture)
-            .arg("--dino-weights")
-            .arg(&dino_path)
-            .arg("--image-a")
-            .arg(&a)
-            .arg("--image-b")
-            .arg(&b)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "sccloc match {extra:?} failed: {}", String::from_utf8_lossy(&o.stderr));
-        let res = std::fs::read(&out).unwrap();
-        let r = safetensors::SafeTensors::deserialize(&res).unwrap();
-        r.tensor("warp").unwrap().data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
-    };
-    let w32 = run(&[], "f32.safetensors");
-    let w16 = run(&["--weights-f16"], "f16.safetensors");
-    let _ = std::fs::remove_dir_all(&dir);
+    let setup = RomaSetup::new("roma-f16", 5, (80, 60), (70, 66));
+    let warp = |bytes: Vec<u8>| f32_le(safetensors::SafeTensors::deserialize(&bytes).unwrap().tensor("warp").unwrap().data());
+    let w32 = warp(setup.run(&[], "f32.safetensors"));
+    let w16 = warp(setup.run(&["--weights-f16"], "f16.safetensors"));
     let e = w32.iter().zip(&w16).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
     eprintln!("--weights-f16: warp max |Δ| {e:.3e}");
     assert!(e > 0.0, "--weights-f16 changed nothing");
