@@ -205,6 +205,11 @@ fn apply(m: &Matrix3<f64>, p: [f32; 2]) -> Option<[f32; 2]> {
     Homography(*m).apply([p[0] as f64, p[1] as f64]).map(|q| [q[0] as f32, q[1] as f32])
 }
 
+/// Axis scaling by (`sx`, `sy`).
+fn scaling(sx: f64, sy: f64) -> Matrix3<f64> {
+    Matrix3::new(sx, 0.0, 0.0, 0.0, sy, 0.0, 0.0, 0.0, 1.0)
+}
+
 /// Rotation `deg` (clockwise in image coordinates, y down) and scale `s` about the image
 /// centres: moving pixel → fixed-frame pixel.
 fn similarity(deg: f32, s: f32, cm: [f64; 2], cf: [f64; 2]) -> Matrix3<f64> {
@@ -345,10 +350,8 @@ pub fn register_with_prior(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayIma
     // The prior's start, unless the accepted global start already lies in its basin; the start
     // with more final inliers wins.
     if let Some(pr) = prior {
-        let sf_inv = Matrix3::new(1.0 / fb[0] as f64, 0.0, 0.0, 0.0, 1.0 / fb[1] as f64, 0.0, 0.0, 0.0, 1.0);
-        let sm = Matrix3::new(mb[0] as f64, 0.0, 0.0, 0.0, mb[1] as f64, 0.0, 0.0, 0.0, 1.0);
-        let r = pr.homography;
-        let hp = sf_inv * Matrix3::new(r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2]) * sm;
+        // Original pixels → the prepared (resized) images' pixels.
+        let hp = scaling(1.0 / fb[0] as f64, 1.0 / fb[1] as f64) * Matrix3::from_row_slice(&pr.homography.concat()) * scaling(mb[0] as f64, mb[1] as f64);
         let unc = (pr.uncertainty_px / fb[0].min(fb[1])).max(p.guided_uncertainty_px);
         let centre = [mp.w as f32 / 2.0, mp.h as f32 / 2.0];
         let covered = result.as_ref().is_some_and(|(_, fit, ..)| same_basin(&fit.homography.0, &hp, centre, unc));
@@ -376,9 +379,7 @@ pub fn register_with_prior(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayIma
     };
 
     // Back to the original images' pixels.
-    let sf = Matrix3::new(fb[0] as f64, 0.0, 0.0, 0.0, fb[1] as f64, 0.0, 0.0, 0.0, 1.0);
-    let sm_inv = Matrix3::new(1.0 / mb[0] as f64, 0.0, 0.0, 0.0, 1.0 / mb[1] as f64, 0.0, 0.0, 0.0, 1.0);
-    let h = sf * fit.homography.0 * sm_inv;
+    let h = scaling(fb[0] as f64, fb[1] as f64) * fit.homography.0 * scaling(1.0 / mb[0] as f64, 1.0 / mb[1] as f64);
     for m in &mut ms {
         m.query = [m.query[0] * mb[0], m.query[1] * mb[1]];
         m.map = [m.map[0] * fb[0], m.map[1] * fb[1]];
