@@ -42,6 +42,15 @@ fn scene(w: usize, h: usize, r: &mut Rng) -> Vec<f32> {
     img
 }
 
+/// The fixed image and a moving one that samples it at `hm`·x (moving → fixed), with inverted
+/// contrast, 0.5 outside, plus Gaussian noise of σ `noise`.
+fn inverted_pair(fixed: Vec<f32>, w: usize, h: usize, hm: &[[f64; 3]; 3], noise: f64, r: &mut Rng) -> (GrayImage, GrayImage) {
+    let hf: [f32; 9] = std::array::from_fn(|i| hm[i / 3][i % 3] as f32);
+    let (vals, mask) = warp(&fixed, w, h, &hf, w, h);
+    let moving: Vec<f32> = vals.iter().zip(&mask).map(|(&v, &m)| if m > 0.0 { 1.0 - v } else { 0.5 } + (noise * r.normal()) as f32).collect();
+    (GrayImage { w, h, data: fixed }, GrayImage { w, h, data: moving })
+}
+
 #[test]
 fn synthetic_warp_with_contrast_inversion_and_noise_is_recovered() {
     let ctx = common::ctx();
@@ -57,23 +66,10 @@ fn synthetic_warp_with_contrast_inversion_and_noise_is_recovered() {
         [r.uniform(-1e-4, 1e-4), r.uniform(-1e-4, 1e-4), 1.0],
     ];
     // The moving image samples the fixed one at H·x_m.
-    let hf: [f32; 9] = std::array::from_fn(|i| hm[i / 3][i % 3] as f32);
-    let (vals, mask) = warp(&fixed, w, h, &hf, w, h);
     // Contrast inversion plus Gaussian noise (σ = 0.05 on a [0, 1] range).
-    let moving: Vec<f32> = vals.iter().zip(&mask).map(|(&v, &m)| if m > 0.0 { 1.0 - v } else { 0.5 } + 0.05 * r.normal() as f32).collect();
-    let fi = GrayImage { w, h, data: fixed.clone() };
-    let mi = GrayImage { w, h, data: moving };
+    let (fi, mi) = inverted_pair(fixed, w, h, &hm, 0.05, &mut r);
     let reg = register(ctx, &fi, &mi, &RegisterParams::default()).expect("registration");
-    let est = reg.homography;
-    let mut worst = 0.0f64;
-    for y in (16..h - 16).step_by(24) {
-        for x in (16..w - 16).step_by(24) {
-            let p = [x as f64 + 0.5, y as f64 + 0.5];
-            let a = mmim::apply(&hm, p);
-            let b = mmim::apply(&est, p);
-            worst = worst.max((a[0] - b[0]).hypot(a[1] - b[1]));
-        }
-    }
+    let worst = worst_transfer(&hm, &reg.homography, w, h);
     eprintln!("synthetic: {} inliers of {} matches, worst transfer error {worst:.3} px", reg.num_inliers, reg.matches.len());
     assert!(reg.num_inliers >= 50, "only {} inliers", reg.num_inliers);
     assert!(worst < 1.0, "homography off by up to {worst:.3} px");
@@ -115,11 +111,7 @@ fn an_alignment_prior_seeds_the_guided_stage_and_loses_to_a_better_global_start(
     let t = r.uniform(-0.03, 0.03);
     let (tx, ty) = (r.uniform(-25.0, 25.0), r.uniform(-25.0, 25.0));
     let hm = [[t.cos(), -t.sin(), tx], [t.sin(), t.cos(), ty], [0.0, 0.0, 1.0]];
-    let hf: [f32; 9] = std::array::from_fn(|i| hm[i / 3][i % 3] as f32);
-    let (vals, mask) = warp(&fixed, w, h, &hf, w, h);
-    let moving: Vec<f32> = vals.iter().zip(&mask).map(|(&v, &m)| if m > 0.0 { 1.0 - v } else { 0.5 } + 0.03 * r.normal() as f32).collect();
-    let fi = GrayImage { w, h, data: fixed };
-    let mi = GrayImage { w, h, data: moving };
+    let (fi, mi) = inverted_pair(fixed, w, h, &hm, 0.03, &mut r);
 
     // A global stage that cannot produce a match (confidence floor above 1): only the prior
     // can start the guided stage. The prior's shift is off by a few pixels.
