@@ -1,16 +1,14 @@
-// Dense correlation between feature maps.
+// Dense correlation between feature maps (the all-pairs product S = A^T B is a matmul:
+// gpu::correlation::corr_all).
 //
-//   corr_all    all pairs: S[i, j] = sum_c A[c, i] B[c, j] for A [C, Na], B [C, Nb] (feature maps
-//               [C, H, W] flattened over positions); a matmul over channels, 4x4 outputs per
-//               invocation held in registers (no workgroup memory: lavapipe prefers it).
 //   best_along  for every row (or column) of S: argmax, max, the best value outside a
 //               (2e+1)^2 grid neighbourhood of the argmax, and the softmax mass
 //               sum_j exp((S - max) / tau)
 //   corr_local  local correlation: for point n with positions p1 in map 1 and p2 in map 2
 //               (feature-map pixel coordinates, centres at +0.5), out[n, (dy+r)(2r+1) + dx+r]
 //               = sum_c F1(p1)_c F2(p2 + (dx, dy))_c, bilinear taps, zero outside.
-//   corr_patch  template matching: the zero-normalised cross-correlation (ZNCC) over a
-//               (2P+1)^2 template of taps spaced `patch_step` cells and all channels, between
+//   corr_patch  template matching (through rgba32f textures, see below): the zero-normalised
+//               cross-correlation (ZNCC) over a (2P+1)^2 template of taps spaced `patch_step` cells and all channels, between
 //               F1 around p1 (bilinear) and F2 around round(p2) + (dx, dy) (cell centres), for
 //               every offset of the (2r+1)^2 window; taps outside map 2 are left out of both.
 //   template_ncc masked template matching over a window of placements: out[j, i] = ZNCC
@@ -20,8 +18,8 @@
 
 struct Params {
     c: u32,       // channels
-    na: u32,      // corr_all: positions of A;   best_along: number of lines;  corr_local: points
-    nb: u32,      // corr_all: positions of B;   best_along: line length
+    na: u32,      // best_along: number of lines;  corr_local / corr_patch: points
+    nb: u32,      // best_along: line length
     w1: u32,      // corr_local: map 1 width
     h1: u32,      // corr_local: map 1 height
     w2: u32,      // corr_local: map 2 width;     best_along: grid width of the line's image
@@ -32,7 +30,8 @@ struct Params {
     tau: f32,     // best_along: softmax temperature
     tpl_radius: u32, // corr_patch: template radius P (taps)
     tpl_step: u32, // corr_patch: spacing of template taps (cells)
-    win_x0: u32,  // template_ncc: first evaluated placement (x, y) and the window size
+    win_x0: u32,  // template_ncc: first evaluated placement (x, y) and the window size;
+                  // template_gather / corr_patch: first point of this chunk
     win_y0: u32,
     win_w: u32,
     win_h: u32,
@@ -44,35 +43,6 @@ struct Params {
 @group(0) @binding(1) var<storage, read> a: array<f32>;
 @group(0) @binding(2) var<storage, read> b: array<f32>;
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;
-
-@compute @workgroup_size(8, 8)
-fn corr_all(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let j0 = gid.x * 4u;
-    let i0 = gid.y * 4u;
-    if (i0 >= p.na || j0 >= p.nb) { return; }
-    var acc: array<vec4<f32>, 4>;
-    for (var r = 0u; r < 4u; r = r + 1u) { acc[r] = vec4<f32>(0.0); }
-    let ia = min(vec4<u32>(i0, i0 + 1u, i0 + 2u, i0 + 3u), vec4<u32>(p.na - 1u));
-    let jb = min(vec4<u32>(j0, j0 + 1u, j0 + 2u, j0 + 3u), vec4<u32>(p.nb - 1u));
-    for (var c = 0u; c < p.c; c = c + 1u) {
-        let ra = c * p.na;
-        let rb = c * p.nb;
-        let bv = vec4<f32>(b[rb + jb.x], b[rb + jb.y], b[rb + jb.z], b[rb + jb.w]);
-        acc[0] = acc[0] + a[ra + ia.x] * bv;
-        acc[1] = acc[1] + a[ra + ia.y] * bv;
-        acc[2] = acc[2] + a[ra + ia.z] * bv;
-        acc[3] = acc[3] + a[ra + ia.w] * bv;
-    }
-    for (var r = 0u; r < 4u; r = r + 1u) {
-        let i = i0 + r;
-        if (i < p.na) {
-            for (var q = 0u; q < 4u; q = q + 1u) {
-                let j = j0 + q;
-                if (j < p.nb) { out[i * p.nb + j] = acc[r][q]; }
-            }
-        }
-    }
-}
 
 // `a` is S (also bound as `b`, unused); out is [lines, 4].
 @compute @workgroup_size(64)
@@ -178,11 +148,35 @@ fn at2(c: u32, x: i32, y: i32) -> f32 {
     return b[(c * p.h2 + u32(y)) * p.w2 + u32(x)];
 }
 
-// Query templates for corr_patch: out[(n (2P+1)^2 + t) C + c] = F1_c(p1 + t step), bilinear
-// (F1 in `a`, `b` unused). Gathered once per point instead of once per offset.
+// ---- corr_patch through rgba32f textures: lavapipe runs storage-buffer loads lane by lane
+// but vectorises texel fetches (docs/benchmarks.md, "Kernels (lavapipe)"), and this kernel is
+// all loads. Channel c of a cell is component c % 4 of layer (or texel column) c / 4; the
+// accumulation order over taps and channels is the storage-buffer formulation's.
+@group(0) @binding(5) var map_store: texture_storage_2d_array<rgba32float, write>;
+@group(0) @binding(6) var tpl_store: texture_storage_2d<rgba32float, write>;
+@group(0) @binding(7) var map_tex: texture_2d_array<f32>;
+@group(0) @binding(8) var tpl_tex: texture_2d<f32>;
+
+// Map 2 (`b`, [C, h2, w2]) -> map_store texel (x, y) of layer l = channels 4l .. 4l+3, zero
+// past C. Row wid.y, layer wid.z.
+@compute @workgroup_size(64)
+fn pack_map(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+    if (gid.x >= p.w2) { return; }
+    let plane = p.w2 * p.h2;
+    let cell = wid.y * p.w2 + gid.x;
+    var v = vec4<f32>(0.0);
+    for (var j = 0u; j < 4u; j = j + 1u) {
+        let c = wid.z * 4u + j;
+        if (c < p.c) { v[j] = b[c * plane + cell]; }
+    }
+    textureStore(map_store, vec2<u32>(gid.x, wid.y), wid.z, v);
+}
+
+// Query templates: tpl_store texel (t L + l, n) = channels 4l .. 4l+3 of F1(p1 + t step)
+// (bilinear, F1 in `a`) for point win_x0 + n of this chunk, tap t; L = ceil(C / 4).
+// Gathered once per point instead of once per offset.
 @compute @workgroup_size(64)
 fn template_gather(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    _ = b[0];
     let kt = 2u * p.tpl_radius + 1u;
     let nt = kt * kt;
     let i = gid.x + gid.y * nwg.x * 64u;
@@ -191,14 +185,21 @@ fn template_gather(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
     let t = i % nt;
     let tx = f32(i32(t % kt) - i32(p.tpl_radius)) * f32(p.tpl_step);
     let ty = f32(i32(t / kt) - i32(p.tpl_radius)) * f32(p.tpl_step);
-    let x1 = pts[n * 4u] + tx;
-    let y1 = pts[n * 4u + 1u] + ty;
-    for (var c = 0u; c < p.c; c = c + 1u) {
-        out[i * p.c + c] = tap1(c, x1, y1);
+    let pn = p.win_x0 + n;
+    let x1 = pts[pn * 4u] + tx;
+    let y1 = pts[pn * 4u + 1u] + ty;
+    let layers = (p.c + 3u) / 4u;
+    for (var l = 0u; l < layers; l = l + 1u) {
+        var v = vec4<f32>(0.0);
+        for (var j = 0u; j < 4u; j = j + 1u) {
+            let c = l * 4u + j;
+            if (c < p.c) { v[j] = tap1(c, x1, y1); }
+        }
+        textureStore(tpl_store, vec2<u32>(t * layers + l, n), v);
     }
 }
 
-// `a` holds the gathered templates [N, (2P+1)^2, C]; `b` is map 2.
+// One invocation per (point of this chunk, offset); out[(win_x0 + n) (2r+1)^2 + offset].
 @compute @workgroup_size(64)
 fn corr_patch(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let k = 2u * p.r + 1u;
@@ -207,16 +208,16 @@ fn corr_patch(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
     if (i >= p.na * kk) { return; }
     let n = i / kk;
     let o = i % kk;
+    let pn = p.win_x0 + n;
     let dx = i32(o % k) - i32(p.r);
     let dy = i32(o / k) - i32(p.r);
     // Map-2 centre snapped to the containing cell (its centre is at +0.5).
-    let cx = i32(floor(pts[n * 4u + 2u])) + dx;
-    let cy = i32(floor(pts[n * 4u + 3u])) + dy;
+    let cx = i32(floor(pts[pn * 4u + 2u])) + dx;
+    let cy = i32(floor(pts[pn * 4u + 3u])) + dy;
     let pr = i32(p.tpl_radius);
     let st = i32(p.tpl_step);
     let kt = 2 * pr + 1;
-    let tbase = n * u32(kt * kt) * p.c;
-    let plane = p.w2 * p.h2;
+    let layers = (p.c + 3u) / 4u;
     var sx = 0.0;
     var sy = 0.0;
     var sxx = 0.0;
@@ -230,16 +231,15 @@ fn corr_patch(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
             let xx = cx + tx * st;
             if (xx < 0 || xx >= i32(p.w2)) { continue; }
             let t = u32((ty + pr) * kt + tx + pr);
-            let q = tbase + t * p.c;
-            let m = u32(yy) * p.w2 + u32(xx);
-            for (var c = 0u; c < p.c; c = c + 1u) {
-                let u = a[q + c];
-                let v = b[c * plane + m];
-                sx = sx + u;
-                sy = sy + v;
-                sxx = sxx + u * u;
-                syy = syy + v * v;
-                sxy = sxy + u * v;
+            for (var l = 0u; l < layers; l = l + 1u) {
+                let u4 = textureLoad(tpl_tex, vec2<u32>(t * layers + l, n), 0);
+                let v4 = textureLoad(map_tex, vec2<i32>(xx, yy), l, 0);
+                // Components past C are zero in both textures, so adding them changes no sum.
+                sx = sx + u4.x + u4.y + u4.z + u4.w;
+                sy = sy + v4.x + v4.y + v4.z + v4.w;
+                sxx = sxx + u4.x * u4.x + u4.y * u4.y + u4.z * u4.z + u4.w * u4.w;
+                syy = syy + v4.x * v4.x + v4.y * v4.y + v4.z * v4.z + v4.w * v4.w;
+                sxy = sxy + u4.x * v4.x + u4.y * v4.y + u4.z * v4.z + u4.w * v4.w;
             }
             cnt = cnt + f32(p.c);
         }
@@ -251,7 +251,7 @@ fn corr_patch(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
         let d = sqrt(max(vx * vy, 0.0));
         if (d > 1e-12) { z = (sxy - sx * sy / cnt) / d; }
     }
-    out[i] = z;
+    out[pn * kk + o] = z;
 }
 
 // `a` = template [C, h1, w1], `b` = map [C, h2, w2], `pts` = template mask [h1, w1].

@@ -13,7 +13,9 @@
 //   warp           bilinear resample of a gray image under a homography (zero outside), with
 //                  a validity mask as a second plane
 //
-// One invocation per output position; positions span gid.x and gid.y (see gpu::groups_2d).
+// One invocation per output position: gid.x is the column; the row and the plane are the
+// workgroup's y and z (workgroups of one row), so they are uniform in the workgroup and no
+// invocation divides by the width (integer division is slow on SIMD CPU adapters).
 
 struct Params {
     w: u32,       // input width (pixels)
@@ -32,12 +34,10 @@ struct Params {
 // Only blur_x / blur_y (weights, 2*radius+1) and warp (matrix and source size) use it.
 @group(0) @binding(3) var<storage, read> aux: array<f32>;
 
-const WG: u32 = 256u;
 const PI: f32 = 3.14159265358979;
-
-fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * WG;
-}
+// blur_x / blur_y: the radius as a pipeline constant, so the tap loop has a known trip count
+// and is unrolled (lavapipe runs storage loads inside a loop lane by lane).
+override BLUR_R: i32 = 1;
 
 fn px(x: i32, y: i32) -> f32 {
     // Replicate the border (Sobel at the edge sees a flat continuation, not a step to zero).
@@ -46,18 +46,19 @@ fn px(x: i32, y: i32) -> f32 {
     return src[u32(yc) * p.w + u32(xc)];
 }
 
-@compute @workgroup_size(256)
-fn gradient_bins(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = flat(gid, nwg);
+@compute @workgroup_size(64)
+fn gradient_bins(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+    let y = wid.y;
+    if (gid.x >= p.w) { return; }
     let n = p.w * p.h;
-    if (i >= n) { return; }
-    let x = i32(i % p.w);
-    let y = i32(i / p.w);
+    let i = y * p.w + gid.x;
+    let x = i32(gid.x);
+    let yi = i32(y);
     // Sobel divided by 8: the derivative in intensity units per pixel.
-    let gx = ((px(x + 1, y - 1) + 2.0 * px(x + 1, y) + px(x + 1, y + 1))
-            - (px(x - 1, y - 1) + 2.0 * px(x - 1, y) + px(x - 1, y + 1))) * 0.125;
-    let gy = ((px(x - 1, y + 1) + 2.0 * px(x, y + 1) + px(x + 1, y + 1))
-            - (px(x - 1, y - 1) + 2.0 * px(x, y - 1) + px(x + 1, y - 1))) * 0.125;
+    let gx = ((px(x + 1, yi - 1) + 2.0 * px(x + 1, yi) + px(x + 1, yi + 1))
+            - (px(x - 1, yi - 1) + 2.0 * px(x - 1, yi) + px(x - 1, yi + 1))) * 0.125;
+    let gy = ((px(x - 1, yi + 1) + 2.0 * px(x, yi + 1) + px(x + 1, yi + 1))
+            - (px(x - 1, yi - 1) + 2.0 * px(x, yi - 1) + px(x + 1, yi - 1))) * 0.125;
     let m = sqrt(gx * gx + gy * gy);
     var theta = atan2(gy, gx);
     // Fold to [0, pi): a gradient and its opposite (contrast inversion) share a channel.
@@ -67,8 +68,9 @@ fn gradient_bins(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wor
     let t = theta * f32(nb) / PI - 0.5;
     let tf = floor(t);
     let frac = t - tf;
-    let k0 = u32((i32(tf) + i32(nb)) % i32(nb));
-    let k1 = (k0 + 1u) % nb;
+    // tf is in [-1, nb - 1] (theta in [0, pi)): the circular neighbours without a division.
+    let k0 = select(u32(max(tf, 0.0)), nb - 1u, tf < 0.0);
+    let k1 = select(k0 + 1u, 0u, k0 + 1u == nb);
     for (var k = 0u; k < nb; k = k + 1u) {
         var v = 0.0;
         if (k == k0) { v = v + m * (1.0 - frac); }
@@ -77,54 +79,49 @@ fn gradient_bins(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wor
     }
 }
 
-@compute @workgroup_size(256)
-fn blur_x(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = flat(gid, nwg);
+@compute @workgroup_size(64)
+fn blur_x(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+    if (gid.x >= p.w) { return; }
     let n = p.w * p.h;
-    if (i >= n * p.c) { return; }
-    let plane = i / n;
-    let q = i % n;
-    let x = i32(q % p.w);
-    let row = plane * n + (q / p.w) * p.w;
-    let r = i32(p.radius);
+    let row = wid.z * n + wid.y * p.w;
+    let x = i32(gid.x);
     var acc = 0.0;
-    for (var d = -r; d <= r; d = d + 1) {
+    for (var d = -BLUR_R; d <= BLUR_R; d = d + 1) {
+        let r = BLUR_R;
         let xc = clamp(x + d, 0, i32(p.w) - 1);
         acc = acc + aux[u32(d + r)] * src[row + u32(xc)];
     }
-    dst[i] = acc;
+    dst[row + gid.x] = acc;
 }
 
-@compute @workgroup_size(256)
-fn blur_y(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = flat(gid, nwg);
+@compute @workgroup_size(64)
+fn blur_y(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+    if (gid.x >= p.w) { return; }
     let n = p.w * p.h;
-    if (i >= n * p.c) { return; }
-    let plane = i / n;
-    let q = i % n;
-    let x = q % p.w;
-    let y = i32(q / p.w);
-    let r = i32(p.radius);
+    let plane = wid.z * n;
+    let y = i32(wid.y);
+    let r = BLUR_R;
     var acc = 0.0;
     for (var d = -r; d <= r; d = d + 1) {
         let yc = clamp(y + d, 0, i32(p.h) - 1);
-        acc = acc + aux[u32(d + r)] * src[plane * n + u32(yc) * p.w + x];
+        acc = acc + aux[u32(d + r)] * src[plane + u32(yc) * p.w + gid.x];
     }
-    dst[i] = acc;
+    dst[plane + wid.y * p.w + gid.x] = acc;
 }
 
-@compute @workgroup_size(256)
-fn orient_norm(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = flat(gid, nwg);
+@compute @workgroup_size(64)
+fn orient_norm(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+    if (gid.x >= p.w) { return; }
     let n = p.w * p.h;
-    if (i >= n) { return; }
+    let i = wid.y * p.w + gid.x;
     let nb = p.c;
     var ss = 0.0;
     for (var k = 0u; k < nb; k = k + 1u) {
         var v = src[k * n + i];
         if (p.flag == 1u) {
-            let km = (k + nb - 1u) % nb;
-            let kp = (k + 1u) % nb;
+            // Circular neighbours k - 1 and k + 1 (mod nb) without a division.
+            let km = select(k - 1u, nb - 1u, k == 0u);
+            let kp = select(k + 1u, 0u, k + 1u == nb);
             v = 0.25 * src[km * n + i] + 0.5 * v + 0.25 * src[kp * n + i];
         }
         dst[k * n + i] = v;
@@ -136,53 +133,50 @@ fn orient_norm(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     }
 }
 
-@compute @workgroup_size(256)
-fn pool(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = flat(gid, nwg);
+// Output cell (gid.x, row wid.y) of plane wid.z.
+@compute @workgroup_size(64)
+fn pool(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
     let s = p.step;
     let ow = p.w / s;
+    let ox = gid.x;
+    if (ox >= ow) { return; }
     let oh = p.h / s;
-    let on = ow * oh;
-    if (i >= on * p.c) { return; }
-    let plane = i / on;
-    let q = i % on;
-    let ox = q % ow;
-    let oy = q / ow;
+    let oy = wid.y;
+    let plane = wid.z;
     var acc = 0.0;
     for (var dy = 0u; dy < s; dy = dy + 1u) {
         for (var dx = 0u; dx < s; dx = dx + 1u) {
             acc = acc + src[plane * p.w * p.h + (oy * s + dy) * p.w + ox * s + dx];
         }
     }
-    dst[i] = acc / f32(s * s);
+    dst[(plane * oh + oy) * ow + ox] = acc / f32(s * s);
 }
 
-@compute @workgroup_size(256)
-fn stack(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = flat(gid, nwg);
+// Output plane wid.z = c (2r+1)^2 + j.
+@compute @workgroup_size(64)
+fn stack(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+    if (gid.x >= p.w) { return; }
     let n = p.w * p.h;
     let k = 2u * p.radius + 1u;
     let kk = k * k;
-    if (i >= n * p.c * kk) { return; }
-    let oc = i / n;
-    let q = i % n;
+    let oc = wid.z;
     let c = oc / kk;
     let j = oc % kk;
-    let x = i32(q % p.w) + (i32(j % k) - i32(p.radius)) * i32(p.step);
-    let y = i32(q / p.w) + (i32(j / k) - i32(p.radius)) * i32(p.step);
+    let x = i32(gid.x) + (i32(j % k) - i32(p.radius)) * i32(p.step);
+    let y = i32(wid.y) + (i32(j / k) - i32(p.radius)) * i32(p.step);
     var v = 0.0;
     // Zero outside: a border descriptor only sees the part of its neighbourhood in the image.
     if (x >= 0 && y >= 0 && x < i32(p.w) && y < i32(p.h)) {
         v = src[c * n + u32(y) * p.w + u32(x)];
     }
-    dst[i] = v;
+    dst[oc * n + wid.y * p.w + gid.x] = v;
 }
 
-@compute @workgroup_size(256)
-fn l2norm(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = flat(gid, nwg);
+@compute @workgroup_size(64)
+fn l2norm(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+    if (gid.x >= p.w) { return; }
     let n = p.w * p.h;
-    if (i >= n) { return; }
+    let i = wid.y * p.w + gid.x;
     var mean = 0.0;
     if (p.flag == 1u) {
         for (var c = 0u; c < p.c; c = c + 1u) { mean = mean + src[c * n + i]; }
@@ -223,17 +217,17 @@ fn tap(x: f32, y: f32, sw: u32, sh: u32) -> vec2<f32> {
     return vec2<f32>(acc, wsum);
 }
 
-@compute @workgroup_size(256)
-fn warp(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+@compute @workgroup_size(64)
+fn warp(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
     // Output size: step x flag. aux = [h00 .. h22 (row-major 3x3), src_w, src_h]: the output
     // pixel centre (u, v) samples the source at the dehomogenised H (u, v, 1).
-    let i = flat(gid, nwg);
     let ow = p.step;
     let oh = p.flag;
     let on = ow * oh;
-    if (i >= on) { return; }
-    let u = f32(i % ow) + 0.5;
-    let v = f32(i / ow) + 0.5;
+    if (gid.x >= ow) { return; }
+    let i = wid.y * ow + gid.x;
+    let u = f32(gid.x) + 0.5;
+    let v = f32(wid.y) + 0.5;
     let hz = aux[6] * u + aux[7] * v + aux[8];
     let sw = u32(aux[9]);
     let sh = u32(aux[10]);

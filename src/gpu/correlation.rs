@@ -6,6 +6,8 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::matmul::{matmul_into, record, CountedTexture, MatmulOpts};
+use super::transpose;
 
 /// Uniform of `correlation.wgsl` (field meaning per entry point in the shader).
 #[repr(C)]
@@ -13,9 +15,9 @@ use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kerne
 pub struct CorrelationParams {
     /// Channels.
     pub c: u32,
-    /// Positions of A / lines / points.
+    /// Lines / points.
     pub na: u32,
-    /// Positions of B / line length.
+    /// Line length.
     pub nb: u32,
     /// Map 1 width.
     pub w1: u32,
@@ -37,7 +39,7 @@ pub struct CorrelationParams {
     pub patch: u32,
     /// Template tap spacing (cells) of `corr_patch`.
     pub patch_step: u32,
-    /// `template_ncc`: first placement x (cells).
+    /// `template_ncc`: first placement x (cells); `corr_patch`: first point of the chunk.
     pub win_x0: u32,
     /// `template_ncc`: first placement y (cells).
     pub win_y0: u32,
@@ -87,9 +89,11 @@ pub fn corr_all_into(ctx: &GpuContext, a: &Tensor, b: &Tensor, out: &Tensor) -> 
     }
     let (na, nb) = (ha * wa, hb * wb);
     check_out("corr_all", out, &[na, nb])?;
-    let p = CorrelationParams { c: ca as u32, na: na as u32, nb: nb as u32, ..Default::default() };
-    let groups = [groups_for(nb, 32), groups_for(na, 32), 1];
-    ctx.dispatch(&Kernel::new("correlation", "corr_all"), bytemuck::bytes_of(&p), &[a.buffer(), b.buffer(), out.buffer()], groups)
+    // A matmul Aᵀ·B over the channels: the adapter's best product kernel (on CPU adapters the
+    // texture-fed `matmul_sg`, ~10× the storage-buffer loop this used to be; docs/benchmarks.md
+    // "Kernels (lavapipe)"). Aᵀ is the token layout [Na, C] of A.
+    let at = transpose::nchw_to_tokens(ctx, &a.reshape(&[1, ca, ha, wa])?)?;
+    matmul_into(ctx, &at, &b.reshape(&[1, cb, nb])?, None, &MatmulOpts::default(), &out.reshape(&[1, na, nb])?)
 }
 
 /// Which lines of a score matrix `[rows, cols]` to reduce.
@@ -195,9 +199,19 @@ pub fn corr_patch(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 4]], 
     Ok(out)
 }
 
-/// [`corr_patch`] into a caller's `[N, (2r+1)²]` tensor.
+/// [`corr_patch`] into a caller's `[N, (2r+1)²]` tensor. Map 2 and the gathered templates
+/// go through rgba32f textures: maps or templates past `max_texture_dimension_2d` (or
+/// `max_texture_array_layers` channel groups) are refused with `LimitExceeded`; points are
+/// processed in chunks of at most one texture height.
 #[allow(clippy::too_many_arguments)]
 pub fn corr_patch_into(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 4]], r: usize, patch: usize, step: usize, out: &Tensor) -> GpuResult<()> {
+    corr_patch_into_chunked(ctx, f1, f2, pts, r, patch, step, out, None)
+}
+
+/// [`corr_patch_into`] with the points per chunk capped at `max_chunk` as well (tests exercise
+/// the chunking with it).
+#[allow(clippy::too_many_arguments)]
+pub fn corr_patch_into_chunked(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 4]], r: usize, patch: usize, step: usize, out: &Tensor, max_chunk: Option<usize>) -> GpuResult<()> {
     let (c1, h1, w1) = chw("corr_patch", f1)?;
     let (c2, h2, w2) = chw("corr_patch", f2)?;
     if c1 != c2 {
@@ -226,13 +240,63 @@ pub fn corr_patch_into(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 
         ..Default::default()
     };
     let kt = 2 * patch + 1;
-    let tpl = Tensor::empty(ctx, "corr_patch templates", &[pts.len(), kt * kt, c1], DType::F32)?;
-    let lim = ctx.limits().max_compute_workgroups_per_dimension;
-    let mut b = ctx.batch();
-    b.dispatch(&Kernel::new("correlation", "template_gather"), bytemuck::bytes_of(&p), &[f1.buffer(), f2.buffer(), tpl.buffer(), pt.buffer()], groups_2d(groups_for(pts.len() * kt * kt, 64), lim))?;
-    b.dispatch(&Kernel::new("correlation", "corr_patch"), bytemuck::bytes_of(&p), &[tpl.buffer(), f2.buffer(), out.buffer(), pt.buffer()], groups_2d(groups_for(pts.len() * k * k, 64), lim))?;
-    b.submit();
+    let layers = c1.div_ceil(4);
+    let lim = ctx.limits();
+    let max_tex = lim.max_texture_dimension_2d as usize;
+    // The maps and the templates live in rgba32f textures (see the shader): map 2 as one layer
+    // per 4 channels, the templates as one row per point.
+    for (what, n, limit, name) in [
+        ("corr_patch map 2 width", w2, max_tex, "max_texture_dimension_2d"),
+        ("corr_patch map 2 height", h2, max_tex, "max_texture_dimension_2d"),
+        ("corr_patch template texels (taps × channels / 4)", kt * kt * layers, max_tex, "max_texture_dimension_2d"),
+        ("corr_patch map 2 layers (channels / 4)", layers, lim.max_texture_array_layers as usize, "max_texture_array_layers"),
+    ] {
+        if n > limit {
+            return Err(GpuError::LimitExceeded { what: what.into(), requested: n as u64, limit: limit as u64, limit_name: name });
+        }
+    }
+    let binding = lim.max_storage_buffer_binding_size as u64;
+    for (what, t) in [("corr_patch map 1", f1), ("corr_patch map 2", f2), ("corr_patch output", out)] {
+        if t.buffer().size() > binding {
+            return Err(GpuError::LimitExceeded { what: what.into(), requested: t.buffer().size(), limit: binding, limit_name: "max_storage_buffer_binding_size" });
+        }
+    }
+    let map_tex = CountedTexture::rgba32f_layers(ctx, "corr_patch map 2", w2, h2, Some(layers));
+    let mut encoder = ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("corr_patch") });
+    let mut keep = Vec::new();
+    let dim = |n: usize| u32::try_from(n).unwrap_or(u32::MAX);
+    let pb = bytemuck::bytes_of(&p);
+    record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "pack_map"), pb, vec![(2, whole(f2)), (5, wgpu::BindingResource::TextureView(&map_tex.view))], [groups_for(w2, 64), dim(h2), dim(layers)])?;
+    // Points in chunks of at most one texture's height of templates.
+    let mut textures = Vec::new();
+    let mut n0 = 0;
+    while n0 < pts.len() {
+        let n = (pts.len() - n0).min(max_tex).min(max_chunk.unwrap_or(usize::MAX).max(1));
+        let pc = CorrelationParams { na: n as u32, win_x0: n0 as u32, ..p };
+        let pcb = bytemuck::bytes_of(&pc);
+        let tpl_tex = CountedTexture::rgba32f(ctx, "corr_patch templates", kt * kt * layers, n);
+        let wg = lim.max_compute_workgroups_per_dimension;
+        record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "template_gather"), pcb, vec![(1, whole(f1)), (4, whole(&pt)), (6, wgpu::BindingResource::TextureView(&tpl_tex.view))], groups_2d(groups_for(n * kt * kt, 64), wg))?;
+        record(
+            ctx,
+            &mut encoder,
+            &mut keep,
+            &Kernel::new("correlation", "corr_patch"),
+            pcb,
+            vec![(3, whole(out)), (4, whole(&pt)), (7, wgpu::BindingResource::TextureView(&map_tex.view)), (8, wgpu::BindingResource::TextureView(&tpl_tex.view))],
+            groups_2d(groups_for(n * k * k, 64), wg),
+        )?;
+        textures.push(tpl_tex);
+        n0 += n;
+    }
+    ctx.queue().submit([encoder.finish()]);
+    drop((keep, textures, map_tex));
     Ok(())
+}
+
+/// The whole of `t`'s buffer as a binding.
+fn whole(t: &Tensor) -> wgpu::BindingResource<'_> {
+    wgpu::BindingResource::Buffer(t.buffer().raw().as_entire_buffer_binding())
 }
 
 /// Masked template matching: ZNCC over channels and the masked-in taps of `template`

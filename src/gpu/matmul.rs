@@ -311,7 +311,7 @@ fn entry<'a>(binding: u32, r: &Range<'a>) -> (u32, wgpu::BindingResource<'a>) {
 }
 
 /// Records one dispatch; binding 0 is a fresh uniform holding `params`.
-fn record(
+pub(crate) fn record(
     ctx: &GpuContext,
     encoder: &mut wgpu::CommandEncoder,
     keep: &mut Vec<TrackedBuffer>,
@@ -355,18 +355,23 @@ fn sg_usable(ctx: &GpuContext, g: &Geometry) -> bool {
 }
 
 /// A texture counted in the context's device-memory counter while it lives.
-struct CountedTexture<'a> {
-    view: wgpu::TextureView,
+pub(crate) struct CountedTexture<'a> {
+    pub(crate) view: wgpu::TextureView,
     _texture: wgpu::Texture,
     bytes: u64,
     ctx: &'a GpuContext,
 }
 
 impl<'a> CountedTexture<'a> {
-    fn rgba32f(ctx: &'a GpuContext, label: &str, width: usize, height: usize) -> Self {
+    pub(crate) fn rgba32f(ctx: &'a GpuContext, label: &str, width: usize, height: usize) -> Self {
+        Self::rgba32f_layers(ctx, label, width, height, None)
+    }
+
+    /// An rgba32f texture of `width × height` texels, with `layers` a 2-D array (viewed as one).
+    pub(crate) fn rgba32f_layers(ctx: &'a GpuContext, label: &str, width: usize, height: usize, layers: Option<usize>) -> Self {
         let texture = ctx.device().create_texture(&wgpu::TextureDescriptor {
             label: Some(label),
-            size: wgpu::Extent3d { width: width as u32, height: height as u32, depth_or_array_layers: 1 },
+            size: wgpu::Extent3d { width: width as u32, height: height as u32, depth_or_array_layers: layers.unwrap_or(1) as u32 },
             mip_level_count: 1,
             sample_count: 1,
             dimension: wgpu::TextureDimension::D2,
@@ -374,9 +379,11 @@ impl<'a> CountedTexture<'a> {
             usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::STORAGE_BINDING,
             view_formats: &[],
         });
-        let bytes = (width * height * 16) as u64;
+        let bytes = (width * height * layers.unwrap_or(1) * 16) as u64;
         ctx.alloc().add(bytes);
-        Self { view: texture.create_view(&Default::default()), _texture: texture, bytes, ctx }
+        let dimension = layers.map(|_| wgpu::TextureViewDimension::D2Array);
+        let view = texture.create_view(&wgpu::TextureViewDescriptor { dimension, ..Default::default() });
+        Self { view, _texture: texture, bytes, ctx }
     }
 }
 

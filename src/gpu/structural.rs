@@ -4,11 +4,11 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::{groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
 use crate::cpu::structural::gaussian_weights;
 
-/// Workgroup size of every entry point.
-const WG: usize = 256;
+/// Workgroup size (columns of one row) of every entry point.
+const WG: usize = 64;
 
 /// Uniform of `structural.wgsl` (field meaning per entry point is documented in the shader).
 #[repr(C)]
@@ -56,10 +56,18 @@ fn check_out(op: &'static str, out: &Tensor, want: &[usize]) -> GpuResult<()> {
     Ok(())
 }
 
-fn run(ctx: &GpuContext, entry: &'static str, p: StructuralParams, bufs: &[&Tensor], items: usize) -> GpuResult<()> {
-    let groups = groups_2d(groups_for(items, WG), ctx.limits().max_compute_workgroups_per_dimension);
+/// Dispatches `entry` over `[cols, rows, planes]` outputs: workgroups of [`WG`] columns of one
+/// row of one plane (the shader reads the row and plane from its workgroup id). Rows or planes
+/// past `max_compute_workgroups_per_dimension` are refused with `LimitExceeded`.
+fn run(ctx: &GpuContext, entry: &'static str, p: StructuralParams, bufs: &[&Tensor], grid: [usize; 3]) -> GpuResult<()> {
+    run_kernel(ctx, Kernel::new("structural", entry), p, bufs, grid)
+}
+
+fn run_kernel(ctx: &GpuContext, kernel: Kernel, p: StructuralParams, bufs: &[&Tensor], [cols, rows, planes]: [usize; 3]) -> GpuResult<()> {
+    let dim = |n: usize| u32::try_from(n).unwrap_or(u32::MAX);
+    let groups = [groups_for(cols, WG), dim(rows), dim(planes)];
     let b: Vec<_> = bufs.iter().map(|t| t.buffer()).collect();
-    ctx.dispatch(&Kernel::new("structural", entry), bytemuck::bytes_of(&p), &b, groups)
+    ctx.dispatch(&kernel, bytemuck::bytes_of(&p), &b, groups)
 }
 
 /// Sobel orientation channels of a gray image `[H, W]`: `[bins, H, W]` (see
@@ -83,7 +91,7 @@ pub fn gradient_bins_into(ctx: &GpuContext, img: &Tensor, out: &Tensor) -> GpuRe
     let (bins, h, w) = chw("gradient_bins", out)?;
     check("gradient_bins", img, &[h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: bins as u32, ..Default::default() };
-    run(ctx, "gradient_bins", p, &[img, out], w * h)
+    run(ctx, "gradient_bins", p, &[img, out], [w, h, 1])
 }
 
 /// Separable Gaussian smoothing (σ in pixels, radius ⌈3σ⌉) of every channel, border replicated.
@@ -105,8 +113,9 @@ pub fn blur_into(ctx: &GpuContext, x: &Tensor, sigma: f32, out: &Tensor) -> GpuR
     let wt = Tensor::from_f32(ctx, "blur weights", &[weights.len()], &weights)?;
     let tmp = Tensor::empty(ctx, "blur tmp", &[c, h, w], DType::F32)?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, radius: (weights.len() / 2) as u32, ..Default::default() };
-    run(ctx, "blur_x", p, &[x, &tmp, &wt], c * h * w)?;
-    run(ctx, "blur_y", p, &[&tmp, out, &wt], c * h * w)
+    let kernel = |entry| Kernel::new("structural", entry).with("BLUR_R", p.radius as f64);
+    run_kernel(ctx, kernel("blur_x"), p, &[x, &tmp, &wt], [w, h, c])?;
+    run_kernel(ctx, kernel("blur_y"), p, &[&tmp, out, &wt], [w, h, c])
 }
 
 /// Optional [1,2,1]/4 orientation smoothing and per-pixel L2 normalisation with floor `eps`.
@@ -122,7 +131,7 @@ pub fn orient_norm_into(ctx: &GpuContext, x: &Tensor, smooth: bool, eps: f32, ou
     let (c, h, w) = chw("orient_norm", x)?;
     check_out("orient_norm", out, &[c, h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, flag: smooth as u32, eps, ..Default::default() };
-    run(ctx, "orient_norm", p, &[x, out], h * w)
+    run(ctx, "orient_norm", p, &[x, out], [w, h, 1])
 }
 
 /// Average pooling by `s`: `[C, H/s, W/s]` (floor).
@@ -144,7 +153,7 @@ pub fn pool_into(ctx: &GpuContext, x: &Tensor, s: usize, out: &Tensor) -> GpuRes
     }
     check_out("pool", out, &[c, h / s, w / s])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, step: s as u32, ..Default::default() };
-    run(ctx, "pool", p, &[x, out], c * (h / s) * (w / s))
+    run(ctx, "pool", p, &[x, out], [w / s, h / s, c])
 }
 
 /// Neighbour stacking with radius `r` and dilation `d`: `[C·(2r+1)², H, W]`.
@@ -162,7 +171,7 @@ pub fn stack_into(ctx: &GpuContext, x: &Tensor, r: usize, d: usize, out: &Tensor
     let k = 2 * r + 1;
     check_out("stack", out, &[c * k * k, h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, radius: r as u32, step: d as u32, ..Default::default() };
-    run(ctx, "stack", p, &[x, out], c * k * k * h * w)
+    run(ctx, "stack", p, &[x, out], [w, h, c * k * k])
 }
 
 /// Per-position normalisation over channels (optionally zero-mean first), floor `eps`.
@@ -178,7 +187,7 @@ pub fn l2norm_into(ctx: &GpuContext, x: &Tensor, zero_mean: bool, eps: f32, out:
     let (c, h, w) = chw("l2norm", x)?;
     check_out("l2norm", out, &[c, h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, flag: zero_mean as u32, eps, ..Default::default() };
-    run(ctx, "l2norm", p, &[x, out], h * w)
+    run(ctx, "l2norm", p, &[x, out], [w, h, 1])
 }
 
 /// Bilinear resample of a gray image `[H, W]` under a homography to `[2, oh, ow]`: plane 0
@@ -205,7 +214,7 @@ pub fn warp_into(ctx: &GpuContext, img: &Tensor, hm: &[f32; 9], out: &Tensor) ->
     aux.extend_from_slice(&[w as f32, h as f32]);
     let at = Tensor::from_f32(ctx, "warp matrix", &[11], &aux)?;
     let p = StructuralParams { w: w as u32, h: h as u32, step: ow as u32, flag: oh as u32, ..Default::default() };
-    run(ctx, "warp", p, &[img, out, &at], ow * oh)
+    run(ctx, "warp", p, &[img, out, &at], [ow, oh, 1])
 }
 
 /// The CFOG chain at one scale (gradient bins, Gaussian σ, orientation smoothing, per-pixel

@@ -71,7 +71,23 @@ fn corr_patch_matches_cpu() {
     let o = poisoned(&[pts.len(), k * k]);
     correlation::corr_patch_into(ctx, &t1, &t2, &pts, rad, patch, step, &o).unwrap();
     // ZNCC of sums over 245 products: f32 accumulation against the f64 reference.
-    assert_close("corr_patch", &o.to_f32(ctx).unwrap(), &cref::corr_patch(&f1, h1, w1, &f2, h2, w2, c, &pts, rad, patch, step), 1e-4);
+    let want = cref::corr_patch(&f1, h1, w1, &f2, h2, w2, c, &pts, rad, patch, step);
+    let whole = o.to_f32(ctx).unwrap();
+    assert_close("corr_patch", &whole, &want, 1e-4);
+    // In chunks of 5 points (the last one short): the same bits as one chunk.
+    let oc = poisoned(&[pts.len(), k * k]);
+    correlation::corr_patch_into_chunked(ctx, &t1, &t2, &pts, rad, patch, step, &oc, Some(5)).unwrap();
+    assert_eq!(oc.to_f32(ctx).unwrap().iter().map(|v| v.to_bits()).collect::<Vec<_>>(), whole.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), "chunked corr_patch");
+    // Channel counts that fill whole texel groups and leave one channel in the last.
+    for c in [4usize, 9] {
+        let f1 = r.vec_f32(c * h1 * w1, -1.0, 1.0);
+        let f2 = r.vec_f32(c * h2 * w2, -1.0, 1.0);
+        let t1 = Tensor::from_f32(ctx, "f1", &[c, h1, w1], &f1).unwrap();
+        let t2 = Tensor::from_f32(ctx, "f2", &[c, h2, w2], &f2).unwrap();
+        let o = poisoned(&[pts.len(), k * k]);
+        correlation::corr_patch_into(ctx, &t1, &t2, &pts, rad, patch, step, &o).unwrap();
+        assert_close(&format!("corr_patch C={c}"), &o.to_f32(ctx).unwrap(), &cref::corr_patch(&f1, h1, w1, &f2, h2, w2, c, &pts, rad, patch, step), 1e-4);
+    }
 }
 
 #[test]
