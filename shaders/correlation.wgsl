@@ -63,17 +63,103 @@ fn best_along(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
     let e = i32(p.r);
     var second = -3.4e38;
     var mass = 0.0;
+    // Grid position (jx, jy) of element j, stepped instead of divided per element (integer
+    // division runs lane by lane on SIMD CPU adapters).
+    var jx = 0;
+    var jy = 0;
     for (var j = 0u; j < p.nb; j = j + 1u) {
         let v = a[base + j * p.elem_stride];
         mass = mass + exp((v - best) / p.tau);
-        let jx = i32(j % gw);
-        let jy = i32(j / gw);
         if ((abs(jx - bx) > e || abs(jy - by) > e) && v > second) { second = v; }
+        jx = jx + 1;
+        if (jx == i32(gw)) { jx = 0; jy = jy + 1; }
     }
     out[line * 4u] = f32(arg);
     out[line * 4u + 1u] = best;
     out[line * 4u + 2u] = second;
     out[line * 4u + 3u] = mass;
+}
+
+// best_along on a matrix whose rows are whole vec4s (cols % 4 == 0), read four elements per
+// load (storage loads are the cost on SIMD CPU adapters); same per-line order, so the same
+// results as best_along. best_rows4: one invocation per row; best_cols4: one per 4 columns.
+@group(0) @binding(9) var<storage, read> s4: array<vec4<f32>>;
+
+@compute @workgroup_size(64)
+fn best_rows4(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let line = gid.x + gid.y * nwg.x * 64u;
+    if (line >= p.na) { return; }
+    let q4 = p.nb / 4u;
+    let base = line * q4;
+    var best = -3.4e38;
+    var arg = 0u;
+    for (var q = 0u; q < q4; q = q + 1u) {
+        let v4 = s4[base + q];
+        for (var c = 0u; c < 4u; c = c + 1u) {
+            if (v4[c] > best) { best = v4[c]; arg = 4u * q + c; }
+        }
+    }
+    let gw = max(p.w2, 1u);
+    let bx = i32(arg % gw);
+    let by = i32(arg / gw);
+    let e = i32(p.r);
+    var second = -3.4e38;
+    var mass = 0.0;
+    var jx = 0;
+    var jy = 0;
+    for (var q = 0u; q < q4; q = q + 1u) {
+        let v4 = s4[base + q];
+        for (var c = 0u; c < 4u; c = c + 1u) {
+            let v = v4[c];
+            mass = mass + exp((v - best) / p.tau);
+            if ((abs(jx - bx) > e || abs(jy - by) > e) && v > second) { second = v; }
+            jx = jx + 1;
+            if (jx == i32(gw)) { jx = 0; jy = jy + 1; }
+        }
+    }
+    out[line * 4u] = f32(arg);
+    out[line * 4u + 1u] = best;
+    out[line * 4u + 2u] = second;
+    out[line * 4u + 3u] = mass;
+}
+
+// Columns 4g .. 4g+3 of S [nb rows, na columns] (na % 4 == 0), one per component.
+@compute @workgroup_size(64)
+fn best_cols4(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let g = gid.x + gid.y * nwg.x * 64u;
+    let q4 = p.na / 4u;
+    if (g >= q4) { return; }
+    var best = vec4<f32>(-3.4e38);
+    var arg = vec4<u32>(0u);
+    for (var j = 0u; j < p.nb; j = j + 1u) {
+        let v = s4[j * q4 + g];
+        let gt = v > best;
+        best = select(best, v, gt);
+        arg = select(arg, vec4<u32>(j), gt);
+    }
+    let gw = max(p.w2, 1u);
+    let bx = vec4<i32>(arg % vec4<u32>(gw));
+    let by = vec4<i32>(arg / vec4<u32>(gw));
+    let e = vec4<i32>(i32(p.r));
+    var second = vec4<f32>(-3.4e38);
+    var mass = vec4<f32>(0.0);
+    var jx = 0;
+    var jy = 0;
+    for (var j = 0u; j < p.nb; j = j + 1u) {
+        let v = s4[j * q4 + g];
+        mass = mass + exp((v - best) / p.tau);
+        let outside = (abs(vec4<i32>(jx) - bx) > e) | (abs(vec4<i32>(jy) - by) > e);
+        second = select(second, v, outside & (v > second));
+        jx = jx + 1;
+        if (jx == i32(gw)) { jx = 0; jy = jy + 1; }
+    }
+    for (var c = 0u; c < 4u; c = c + 1u) {
+        let line = 4u * g + c;
+        out[line * 4u] = f32(arg[c]);
+        out[line * 4u + 1u] = best[c];
+        out[line * 4u + 2u] = second[c];
+        out[line * 4u + 3u] = mass[c];
+    }
 }
 
 // Bilinear tap of channel c of a [C, h, w] map stored in `a` (map 1) or `b` (map 2).

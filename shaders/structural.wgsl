@@ -35,9 +35,12 @@ struct Params {
 @group(0) @binding(3) var<storage, read> aux: array<f32>;
 
 const PI: f32 = 3.14159265358979;
-// blur_x / blur_y: the radius as a pipeline constant, so the tap loop has a known trip count
-// and is unrolled (lavapipe runs storage loads inside a loop lane by lane).
+// Loop bounds as pipeline constants, so the loops have known trip counts and are unrolled
+// (lavapipe runs storage loads inside a loop lane by lane). blur_x / blur_y: the radius.
 override BLUR_R: i32 = 1;
+// pool: the factor; gradient_bins / orient_norm: the orientation bins (= the uniform's step, c).
+override POOL_S: u32 = 1u;
+override BINS: u32 = 1u;
 
 fn px(x: i32, y: i32) -> f32 {
     // Replicate the border (Sobel at the edge sees a flat continuation, not a step to zero).
@@ -64,7 +67,7 @@ fn gradient_bins(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgro
     // Fold to [0, pi): a gradient and its opposite (contrast inversion) share a channel.
     if (theta < 0.0) { theta = theta + PI; }
     if (theta >= PI) { theta = theta - PI; }
-    let nb = p.c;
+    let nb = BINS;
     let t = theta * f32(nb) / PI - 0.5;
     let tf = floor(t);
     let frac = t - tf;
@@ -114,7 +117,7 @@ fn orient_norm(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup
     if (gid.x >= p.w) { return; }
     let n = p.w * p.h;
     let i = wid.y * p.w + gid.x;
-    let nb = p.c;
+    let nb = BINS;
     var ss = 0.0;
     for (var k = 0u; k < nb; k = k + 1u) {
         var v = src[k * n + i];
@@ -144,8 +147,8 @@ fn pool(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wi
     let oy = wid.y;
     let plane = wid.z;
     var acc = 0.0;
-    for (var dy = 0u; dy < s; dy = dy + 1u) {
-        for (var dx = 0u; dx < s; dx = dx + 1u) {
+    for (var dy = 0u; dy < POOL_S; dy = dy + 1u) {
+        for (var dx = 0u; dx < POOL_S; dx = dx + 1u) {
             acc = acc + src[plane * p.w * p.h + (oy * s + dy) * p.w + ox * s + dx];
         }
     }

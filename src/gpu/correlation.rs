@@ -118,8 +118,16 @@ pub fn best_along(ctx: &GpuContext, s: &Tensor, along: Along, grid_w: usize, exc
     Ok(out)
 }
 
-/// [`best_along`] into a caller's `[lines, 4]` tensor.
+/// [`best_along`] into a caller's `[lines, 4]` tensor. A matrix whose rows are whole vec4s
+/// (`cols % 4 == 0`) is read four elements per load (same results).
 pub fn best_along_into(ctx: &GpuContext, s: &Tensor, along: Along, grid_w: usize, excl: usize, tau: f32, out: &Tensor) -> GpuResult<()> {
+    best_along_into_as(ctx, s, along, grid_w, excl, tau, out, false)
+}
+
+/// [`best_along_into`], with the one-element-per-load kernel forced when `force_scalar` (the
+/// tests compare the two).
+#[allow(clippy::too_many_arguments)]
+pub fn best_along_into_as(ctx: &GpuContext, s: &Tensor, along: Along, grid_w: usize, excl: usize, tau: f32, out: &Tensor, force_scalar: bool) -> GpuResult<()> {
     let (rows, cols) = match s.shape() {
         [r, c] if s.dtype() == DType::F32 => (*r, *c),
         sh => return Err(GpuError::Shape { op: "best_along", message: format!("expected an f32 [rows, cols] matrix, got {sh:?}") }),
@@ -145,7 +153,24 @@ pub fn best_along_into(ctx: &GpuContext, s: &Tensor, along: Along, grid_w: usize
         tau,
         ..Default::default()
     };
-    let groups = groups_2d(groups_for(lines, 64), ctx.limits().max_compute_workgroups_per_dimension);
+    let wg = ctx.limits().max_compute_workgroups_per_dimension;
+    if cols % 4 == 0 && !force_scalar {
+        // Whole vec4 rows: four elements per load (rows), or four columns per invocation.
+        let (entry, threads) = match along {
+            Along::Rows => ("best_rows4", lines),
+            Along::Cols => ("best_cols4", lines / 4),
+        };
+        let binding = ctx.limits().max_storage_buffer_binding_size as u64;
+        if s.buffer().size() > binding {
+            return Err(GpuError::LimitExceeded { what: "best_along score matrix".into(), requested: s.buffer().size(), limit: binding, limit_name: "max_storage_buffer_binding_size" });
+        }
+        let mut encoder = ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(entry) });
+        let mut keep = Vec::new();
+        record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", entry), bytemuck::bytes_of(&p), vec![(3, whole(out)), (9, whole(s))], groups_2d(groups_for(threads, 64), wg))?;
+        ctx.queue().submit([encoder.finish()]);
+        return Ok(());
+    }
+    let groups = groups_2d(groups_for(lines, 64), wg);
     ctx.dispatch(&Kernel::new("correlation", "best_along"), bytemuck::bytes_of(&p), &[s.buffer(), s.buffer(), out.buffer()], groups)
 }
 

@@ -91,7 +91,7 @@ pub fn gradient_bins_into(ctx: &GpuContext, img: &Tensor, out: &Tensor) -> GpuRe
     let (bins, h, w) = chw("gradient_bins", out)?;
     check("gradient_bins", img, &[h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: bins as u32, ..Default::default() };
-    run(ctx, "gradient_bins", p, &[img, out], [w, h, 1])
+    run_kernel(ctx, Kernel::new("structural", "gradient_bins").with("BINS", p.c as f64), p, &[img, out], [w, h, 1])
 }
 
 /// Separable Gaussian smoothing (σ in pixels, radius ⌈3σ⌉) of every channel, border replicated.
@@ -131,7 +131,7 @@ pub fn orient_norm_into(ctx: &GpuContext, x: &Tensor, smooth: bool, eps: f32, ou
     let (c, h, w) = chw("orient_norm", x)?;
     check_out("orient_norm", out, &[c, h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, flag: smooth as u32, eps, ..Default::default() };
-    run(ctx, "orient_norm", p, &[x, out], [w, h, 1])
+    run_kernel(ctx, Kernel::new("structural", "orient_norm").with("BINS", p.c as f64), p, &[x, out], [w, h, 1])
 }
 
 /// Average pooling by `s`: `[C, H/s, W/s]` (floor).
@@ -153,7 +153,7 @@ pub fn pool_into(ctx: &GpuContext, x: &Tensor, s: usize, out: &Tensor) -> GpuRes
     }
     check_out("pool", out, &[c, h / s, w / s])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, step: s as u32, ..Default::default() };
-    run(ctx, "pool", p, &[x, out], [w / s, h / s, c])
+    run_kernel(ctx, Kernel::new("structural", "pool").with("POOL_S", s as f64), p, &[x, out], [w / s, h / s, c])
 }
 
 /// Neighbour stacking with radius `r` and dilation `d`: `[C·(2r+1)², H, W]`.

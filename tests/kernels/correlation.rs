@@ -34,6 +34,24 @@ fn corr_all_and_best_match_cpu() {
         let want: Vec<f32> = want.iter().flat_map(|b| [b.arg as f32, b.best, b.second, b.mass]).collect();
         assert_close("best_along", &o.to_f32(ctx).unwrap(), &want, 1e-5);
     }
+
+    // A matrix whose rows are whole vec4s (96 columns) takes the four-per-load kernels: the
+    // same bits as the one-per-load kernel, and the CPU reference.
+    let (hb, wb) = (8usize, 12usize);
+    let b = r.vec_f32(c * hb * wb, -1.0, 1.0);
+    let tb = Tensor::from_f32(ctx, "b", &[c, hb, wb], &b).unwrap();
+    let s = correlation::corr_all(ctx, &ta, &tb).unwrap();
+    let got = s.to_f32(ctx).unwrap();
+    for (along, lines, len, ls, es, gw) in [(Along::Rows, ha * wa, hb * wb, hb * wb, 1, wb), (Along::Cols, hb * wb, ha * wa, 1, hb * wb, wa)] {
+        let (o4, o1) = (poisoned(&[lines, 4]), poisoned(&[lines, 4]));
+        correlation::best_along_into(ctx, &s, along, gw, 1, 0.5, &o4).unwrap();
+        correlation::best_along_into_as(ctx, &s, along, gw, 1, 0.5, &o1, true).unwrap();
+        let (g4, g1) = (o4.to_f32(ctx).unwrap(), o1.to_f32(ctx).unwrap());
+        assert_eq!(g4.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), g1.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), "best_along {along:?}: vec4 vs scalar kernel");
+        let want = cref::best_along(&got, lines, len, ls, es, gw, 1, 0.5);
+        let want: Vec<f32> = want.iter().flat_map(|b| [b.arg as f32, b.best, b.second, b.mass]).collect();
+        assert_close("best_along (vec4 rows)", &g4, &want, 1e-5);
+    }
 }
 
 #[test]
