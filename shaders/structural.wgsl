@@ -49,14 +49,16 @@ fn px(x: i32, y: i32) -> f32 {
     return src[u32(yc) * p.w + u32(xc)];
 }
 
-@compute @workgroup_size(64)
-fn gradient_bins(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
-    let y = wid.y;
-    if (gid.x >= p.w) { return; }
-    let n = p.w * p.h;
-    let i = y * p.w + gid.x;
-    let x = i32(gid.x);
-    let yi = i32(y);
+// Sobel magnitude m, the lower bin k0, the upper bin k1 and the share `frac` of k1 at pixel
+// (x, y): the magnitude is split m (1 - frac) to k0, m frac to k1.
+struct Binned {
+    m: f32,
+    frac: f32,
+    k0: u32,
+    k1: u32,
+}
+
+fn binned(x: i32, yi: i32) -> Binned {
     // Sobel divided by 8: the derivative in intensity units per pixel.
     let gx = ((px(x + 1, yi - 1) + 2.0 * px(x + 1, yi) + px(x + 1, yi + 1))
             - (px(x - 1, yi - 1) + 2.0 * px(x - 1, yi) + px(x - 1, yi + 1))) * 0.125;
@@ -70,15 +72,55 @@ fn gradient_bins(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgro
     let nb = BINS;
     let t = theta * f32(nb) / PI - 0.5;
     let tf = floor(t);
-    let frac = t - tf;
     // tf is in [-1, nb - 1] (theta in [0, pi)): the circular neighbours without a division.
     let k0 = select(u32(max(tf, 0.0)), nb - 1u, tf < 0.0);
     let k1 = select(k0 + 1u, 0u, k0 + 1u == nb);
-    for (var k = 0u; k < nb; k = k + 1u) {
-        var v = 0.0;
-        if (k == k0) { v = v + m * (1.0 - frac); }
-        if (k == k1) { v = v + m * frac; }
-        dst[k * n + i] = v;
+    return Binned(m, t - tf, k0, k1);
+}
+
+// Channel k of a binned pixel.
+fn bin_value(g: Binned, k: u32) -> f32 {
+    var v = 0.0;
+    if (k == g.k0) { v = v + g.m * (1.0 - g.frac); }
+    if (k == g.k1) { v = v + g.m * g.frac; }
+    return v;
+}
+
+@compute @workgroup_size(64)
+fn gradient_bins(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+    if (gid.x >= p.w) { return; }
+    let n = p.w * p.h;
+    let i = wid.y * p.w + gid.x;
+    let g = binned(i32(gid.x), i32(wid.y));
+    for (var k = 0u; k < BINS; k = k + 1u) {
+        dst[k * n + i] = bin_value(g, k);
+    }
+}
+
+// gradient_bins then pool by POOL_S in one pass (the full-resolution channels are never
+// stored): output cell (gid.x, row wid.y) of [BINS, h / POOL_S, w / POOL_S]; each bin sums its
+// pixels in pool's order, so the result is pool's. At most MAX_POOLED_BINS bins.
+const MAX_POOLED_BINS: u32 = 32u;
+
+@compute @workgroup_size(64)
+fn gradient_bins_pooled(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+    let s = POOL_S;
+    let ow = p.w / s;
+    let oh = p.h / s;
+    let ox = gid.x;
+    if (ox >= ow) { return; }
+    let oy = wid.y;
+    var acc: array<f32, MAX_POOLED_BINS>;
+    for (var k = 0u; k < BINS; k = k + 1u) { acc[k] = 0.0; }
+    for (var dy = 0u; dy < s; dy = dy + 1u) {
+        for (var dx = 0u; dx < s; dx = dx + 1u) {
+            let g = binned(i32(ox * s + dx), i32(oy * s + dy));
+            for (var k = 0u; k < BINS; k = k + 1u) { acc[k] = acc[k] + bin_value(g, k); }
+        }
+    }
+    let on = ow * oh;
+    for (var k = 0u; k < BINS; k = k + 1u) {
+        dst[k * on + oy * ow + ox] = acc[k] / f32(s * s);
     }
 }
 

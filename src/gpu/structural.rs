@@ -94,6 +94,31 @@ pub fn gradient_bins_into(ctx: &GpuContext, img: &Tensor, out: &Tensor) -> GpuRe
     run_kernel(ctx, Kernel::new("structural", "gradient_bins").with("BINS", p.c as f64), p, &[img, out], [w, h, 1])
 }
 
+/// Most orientation bins [`gradient_bins_pooled`] takes (`MAX_POOLED_BINS` in the shader: its
+/// per-cell accumulators are a fixed-size array).
+pub const MAX_POOLED_BINS: usize = 32;
+
+/// [`gradient_bins`] then [`pool`] by `s` in one pass, without the full-resolution channels:
+/// `[bins, H/s, W/s]`, the same values as the two steps.
+pub fn gradient_bins_pooled(ctx: &GpuContext, img: &Tensor, bins: usize, s: usize) -> GpuResult<Tensor> {
+    let (h, w) = match img.shape() {
+        [h, w] => (*h, *w),
+        sh => return Err(GpuError::Shape { op: "gradient_bins_pooled", message: format!("expected a gray image [H, W], got {sh:?}") }),
+    };
+    check("gradient_bins_pooled", img, &[h, w])?;
+    if !(2..=MAX_POOLED_BINS).contains(&bins) {
+        return Err(GpuError::Shape { op: "gradient_bins_pooled", message: format!("bins must be in 2..={MAX_POOLED_BINS}, got {bins}") });
+    }
+    if s == 0 || h / s == 0 || w / s == 0 {
+        return Err(GpuError::Shape { op: "gradient_bins_pooled", message: format!("factor {s} does not fit a {w}x{h} image") });
+    }
+    let out = Tensor::empty(ctx, "gradient_bins_pooled", &[bins, h / s, w / s], DType::F32)?;
+    let p = StructuralParams { w: w as u32, h: h as u32, c: bins as u32, step: s as u32, ..Default::default() };
+    let kernel = Kernel::new("structural", "gradient_bins_pooled").with("BINS", bins as f64).with("POOL_S", s as f64);
+    run_kernel(ctx, kernel, p, &[img, &out], [w / s, h / s, 1])?;
+    Ok(out)
+}
+
 /// Separable Gaussian smoothing (σ in pixels, radius ⌈3σ⌉) of every channel, border replicated.
 pub fn blur(ctx: &GpuContext, x: &Tensor, sigma: f32) -> GpuResult<Tensor> {
     let (c, h, w) = chw("blur", x)?;

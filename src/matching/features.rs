@@ -143,8 +143,11 @@ fn levels(ctx: &GpuContext, chans: &Tensor, p: &StructuralParams, size: [usize; 
 /// each σ, orientation-smoothed and per-pixel normalised (CFOG), then the levels.
 pub fn structural_input(ctx: &GpuContext, img: &Tensor, p: &StructuralParams) -> GpuResult<MatchInput> {
     let (h, w) = (img.shape()[0], img.shape()[1]);
-    let g = structural::gradient_bins(ctx, img, p.bins)?;
-    let base = pooled(ctx, &g, p.base_stride)?;
+    // The full-resolution channels are only ever pooled: one pass for both.
+    let base = match p.base_stride {
+        s if s > 1 && p.bins <= structural::MAX_POOLED_BINS => structural::gradient_bins_pooled(ctx, img, p.bins, s)?,
+        s => pooled(ctx, &structural::gradient_bins(ctx, img, p.bins)?, s)?,
+    };
     let mut scales = Vec::with_capacity(p.sigmas.len());
     for &s in &p.sigmas {
         let blurred = structural::blur(ctx, &base, s / p.base_stride as f32)?;
