@@ -6,7 +6,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
-use super::matmul::{matmul_into, record, CountedTexture, MatmulOpts};
+use super::matmul::{matmul_into, record, whole_buffer, CountedTexture, MatmulOpts};
 use super::transpose;
 
 /// Uniform of `correlation.wgsl` (field meaning per entry point in the shader).
@@ -166,7 +166,7 @@ pub fn best_along_into_as(ctx: &GpuContext, s: &Tensor, along: Along, grid_w: us
         }
         let mut encoder = ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(entry) });
         let mut keep = Vec::new();
-        record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", entry), bytemuck::bytes_of(&p), vec![(3, whole(out)), (9, whole(s))], groups_2d(groups_for(threads, 64), wg))?;
+        record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", entry), bytemuck::bytes_of(&p), vec![(3, whole_buffer(out)), (9, whole_buffer(s))], groups_2d(groups_for(threads, 64), wg))?;
         ctx.queue().submit([encoder.finish()]);
         return Ok(());
     }
@@ -291,7 +291,7 @@ pub fn corr_patch_into_chunked(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: 
     let mut keep = Vec::new();
     let dim = |n: usize| u32::try_from(n).unwrap_or(u32::MAX);
     let pb = bytemuck::bytes_of(&p);
-    record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "pack_map"), pb, vec![(2, whole(f2)), (5, wgpu::BindingResource::TextureView(&map_tex.view))], [groups_for(w2, 64), dim(h2), dim(layers)])?;
+    record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "pack_map"), pb, vec![(2, whole_buffer(f2)), (5, map_tex.binding())], [groups_for(w2, 64), dim(h2), dim(layers)])?;
     // Points in chunks of at most one texture's height of templates.
     let mut textures = Vec::new();
     let mut n0 = 0;
@@ -301,14 +301,14 @@ pub fn corr_patch_into_chunked(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: 
         let pcb = bytemuck::bytes_of(&pc);
         let tpl_tex = CountedTexture::rgba32f(ctx, "corr_patch templates", kt * kt * layers, n);
         let wg = lim.max_compute_workgroups_per_dimension;
-        record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "template_gather"), pcb, vec![(1, whole(f1)), (4, whole(&pt)), (6, wgpu::BindingResource::TextureView(&tpl_tex.view))], groups_2d(groups_for(n * kt * kt, 64), wg))?;
+        record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "template_gather"), pcb, vec![(1, whole_buffer(f1)), (4, whole_buffer(&pt)), (6, tpl_tex.binding())], groups_2d(groups_for(n * kt * kt, 64), wg))?;
         record(
             ctx,
             &mut encoder,
             &mut keep,
             &Kernel::new("correlation", "corr_patch"),
             pcb,
-            vec![(3, whole(out)), (4, whole(&pt)), (7, wgpu::BindingResource::TextureView(&map_tex.view)), (8, wgpu::BindingResource::TextureView(&tpl_tex.view))],
+            vec![(3, whole_buffer(out)), (4, whole_buffer(&pt)), (7, map_tex.binding()), (8, tpl_tex.binding())],
             groups_2d(groups_for(n * k * k, 64), wg),
         )?;
         textures.push(tpl_tex);
@@ -317,11 +317,6 @@ pub fn corr_patch_into_chunked(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: 
     ctx.queue().submit([encoder.finish()]);
     drop((keep, textures, map_tex));
     Ok(())
-}
-
-/// The whole of `t`'s buffer as a binding.
-fn whole(t: &Tensor) -> wgpu::BindingResource<'_> {
-    wgpu::BindingResource::Buffer(t.buffer().raw().as_entire_buffer_binding())
 }
 
 /// Masked template matching: ZNCC over channels and the masked-in taps of `template`

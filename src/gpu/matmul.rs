@@ -387,6 +387,18 @@ impl<'a> CountedTexture<'a> {
     }
 }
 
+impl CountedTexture<'_> {
+    /// The texture's view as a binding.
+    pub(crate) fn binding(&self) -> wgpu::BindingResource<'_> {
+        wgpu::BindingResource::TextureView(&self.view)
+    }
+}
+
+/// The whole of `t`'s buffer as a binding (for [`record`]).
+pub(crate) fn whole_buffer(t: &Tensor) -> wgpu::BindingResource<'_> {
+    wgpu::BindingResource::Buffer(t.buffer().raw().as_entire_buffer_binding())
+}
+
 impl Drop for CountedTexture<'_> {
     fn drop(&mut self) {
         self.ctx.alloc().sub(self.bytes);
