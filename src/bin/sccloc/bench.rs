@@ -27,6 +27,10 @@ pub enum BenchWhat {
     /// MINIMA-RoMa: match-sampling density kernel, sample(), and one symmetric match with
     /// random full-width weights at reduced resolution (`--coarse 224 --fine 288` by default).
     Roma(super::bench_roma::RomaBenchArgs),
+    /// The weight-free matcher: its kernels at one demo query's shapes (gradient bins, blur,
+    /// orientation norm, pooling, all-pairs correlation and best match, template ZNCC), and one
+    /// whole registration of a synthetic pair.
+    Structural(super::bench_structural::StructuralArgs),
 }
 
 /// Kernel family to force (default: the one the adapter gets).
@@ -170,6 +174,7 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
         BenchWhat::Kernels(k) => run_kernels(k),
         BenchWhat::Vit(v) => super::bench_vit::run(v),
         BenchWhat::Roma(r) => super::bench_roma::run(r),
+        BenchWhat::Structural(s) => super::bench_structural::run(s),
     }
 }
 

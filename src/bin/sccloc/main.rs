@@ -18,6 +18,7 @@ mod match_cmd;
 mod bench_roma;
 mod bench_roma_match;
 mod match_roma;
+mod bench_structural;
 
 /// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
 #[derive(Parser)]
