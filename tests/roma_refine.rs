@@ -150,7 +150,7 @@ fn roma_decoder_fine_pass_matches_reference() {
 
     // The batch split the binding limit forces at full size: with a 1-byte limit every refiner
     // runs one item at a time, and must give the same result.
-    dec.options = DecoderOptions { max_binding_bytes: Some(1) };
+    dec.options = DecoderOptions { max_binding_bytes: Some(1), ..Default::default() };
     let split = dec.forward(ctx, &a, &b, DecoderInit::Upsample { flow: &flow, certainty: &certainty }, sf).unwrap();
     for &s in &FINE_SCALES {
         let e = rel_err(&split[&s].flow.to_f32(ctx).unwrap(), &out[&s].flow.to_f32(ctx).unwrap());
@@ -245,4 +245,65 @@ fn roma_decoder_symmetric_equals_swapped_pyramid() {
     let c1 = Tensor::from_f32(ctx, "c1", &[1, 1, certainty.shape()[2], certainty.shape()[3]], &certainty.to_f32(ctx).unwrap()[..certainty.numel() / 2]).unwrap();
     let e = dec.forward_symmetric(ctx, &one, DecoderInit::Upsample { flow: &f1, certainty: &c1 }, 1.5).err().unwrap().to_string();
     assert!(e.contains("symmetric") && e.contains("2 images"), "{e}");
+}
+
+/// Row bands (`ConvRefiner::forward_with` with a small `band_bytes`) give the bits of the whole
+/// map at every scale of both passes, for budgets of one kept row per band and of about a
+/// third of the map; f16 features widen exactly, so f16 inputs give the bits of their f32
+/// widening. The decoder with `refiner_band_bytes: Some(1)` equals the unbanded decoder.
+#[test]
+fn roma_refiner_row_bands_are_bit_identical() {
+    use scc_loc::gpu::cast;
+    use scc_loc::matching::roma::refiner::refiner_band_rows;
+    let ctx = ctx();
+    let st = weights::parse(FIXTURE).unwrap();
+    let dec = Decoder::load(ctx, &st).unwrap();
+    let bits = |t: &Tensor| t.to_f32(ctx).unwrap().iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let mut banded_scales = 0;
+    for (case, scales, first) in [("coarse", &COARSE_SCALES[..], "coarse.gm.flow"), ("fine", &FINE_SCALES[..], "coarse.flow.1")] {
+        let mut prev = first.to_string();
+        for &s in scales {
+            let (a, b) = (tensor(ctx, &st, &format!("{case}.a.{s}")), tensor(ctx, &st, &format!("{case}.b.{s}")));
+            let p = dec.projection(s).unwrap();
+            let (fa, fb) = (p.forward(ctx, &a).unwrap(), p.forward(ctx, &b).unwrap());
+            let (n, h, w) = (a.shape()[0], a.shape()[2], a.shape()[3]);
+            let flow = tensor(ctx, &st, &prev);
+            let flow = if flow.shape()[2..] == [h, w] { flow } else { bilinear(ctx, &flow, h, w).unwrap() };
+            let rf = dec.refiner(s).unwrap();
+            let whole = bits(&rf.forward_with(ctx, &fa, &fb, &flow, 1.3, u64::MAX, u64::MAX).unwrap());
+            let row_bytes = (n * rf.channels() * w * 4) as u64;
+            for budget in [1, row_bytes * (h as u64 / 3 + 2 * rf.band_halo() as u64)] {
+                let rows = refiner_band_rows(h, rf.band_halo(), row_bytes, budget);
+                if rows < h {
+                    banded_scales += 1;
+                }
+                let got = bits(&rf.forward_with(ctx, &fa, &fb, &flow, 1.3, u64::MAX, budget).unwrap());
+                let diff = got.iter().zip(&whole).filter(|(g, w)| g != w).count();
+                assert_eq!(diff, 0, "{case} stride {s}: bands of {rows} of {h} rows (halo {}) differ in {diff} of {} values", rf.band_halo(), whole.len());
+            }
+            // f16 features: the same bits as their f32 widening, banded or not.
+            if (h * w) % 2 == 0 {
+                let (ha, hb) = (cast::to_f16(ctx, &fa).unwrap(), cast::to_f16(ctx, &fb).unwrap());
+                let (wa, wb) = (cast::to_f32(ctx, &ha).unwrap(), cast::to_f32(ctx, &hb).unwrap());
+                let want = bits(&rf.forward_with(ctx, &wa, &wb, &flow, 1.3, u64::MAX, u64::MAX).unwrap());
+                for budget in [1, u64::MAX] {
+                    assert!(bits(&rf.forward_with(ctx, &ha, &hb, &flow, 1.3, u64::MAX, budget).unwrap()) == want, "{case} stride {s}: f16 features, budget {budget}");
+                }
+            }
+            prev = format!("{case}.flow.{s}");
+        }
+    }
+    assert!(banded_scales >= 4, "only {banded_scales} scales ran in bands");
+    // The decoder's fine pass, banded to one kept row per band.
+    let mut dec = dec;
+    let a = pyramid(ctx, &st, "fine", "a", &FINE_SCALES);
+    let b = pyramid(ctx, &st, "fine", "b", &FINE_SCALES);
+    let (flow, certainty) = (tensor(ctx, &st, "coarse.flow.1"), tensor(ctx, &st, "coarse.certainty.1"));
+    dec.options = DecoderOptions { refiner_band_bytes: Some(u64::MAX), ..Default::default() };
+    let want = dec.forward(ctx, &a, &b, DecoderInit::Upsample { flow: &flow, certainty: &certainty }, 1.5).unwrap();
+    dec.options = DecoderOptions { refiner_band_bytes: Some(1), ..Default::default() };
+    let got = dec.forward(ctx, &a, &b, DecoderInit::Upsample { flow: &flow, certainty: &certainty }, 1.5).unwrap();
+    for &s in &FINE_SCALES {
+        assert!(bits(&got[&s].flow) == bits(&want[&s].flow) && bits(&got[&s].certainty) == bits(&want[&s].certainty), "decoder stride {s}: banded differs");
+    }
 }

@@ -74,3 +74,22 @@ pub fn write_batch(ctx: &GpuContext, part: &Tensor, out: &Tensor, start: usize) 
     b.submit();
     Ok(())
 }
+
+/// Copies rows `s0 .. s1` of every plane of `src` `[B, C, hs, W]` into rows `d0 .. d0 + (s1 −
+/// s0)` of `dst` `[B, C, H, W]` (f32, same B, C, W): one buffer copy per plane.
+pub fn copy_rows(ctx: &GpuContext, src: &Tensor, s0: usize, s1: usize, dst: &Tensor, d0: usize) -> GpuResult<()> {
+    const OP: &str = "concat::copy_rows";
+    let [b, c, hs, w] = nchw(OP, src)?;
+    let [db, dc, h, dw] = nchw(OP, dst)?;
+    if (db, dc, dw) != (b, c, w) || s0 >= s1 || s1 > hs || d0 + (s1 - s0) > h {
+        return Err(err(OP, format!("rows {s0}..{s1} of {:?} into row {d0} of {:?}", src.shape(), dst.shape())));
+    }
+    let f = 4u64;
+    let (row, n) = (w as u64 * f, (s1 - s0) as u64);
+    let mut batch = ctx.batch();
+    for q in 0..(b * c) as u64 {
+        batch.copy(src.buffer(), (q * hs as u64 + s0 as u64) * row, dst.buffer(), (q * h as u64 + d0 as u64) * row, n * row);
+    }
+    batch.submit();
+    Ok(())
+}

@@ -175,8 +175,20 @@ pub fn local_correlation(ctx: &GpuContext, f0: &Tensor, f1: &Tensor, warp: &Tens
 
 /// [`local_correlation`] into an existing f32 `[B, (2r+1)², H, W]` tensor.
 pub fn local_correlation_into(ctx: &GpuContext, f0: &Tensor, f1: &Tensor, warp: &Tensor, layout: GridLayout, radius: usize, out: &Tensor) -> GpuResult<()> {
+    let [_, _, h, w] = nchw("grid_sample::local_correlation", "f0", f0)?;
+    local_correlation_window_into(ctx, f0, f1, warp, layout, radius, (h, w), out)
+}
+
+/// [`local_correlation_into`] with the window's pixel steps those of a `window_hw` = `(H, W)`
+/// map instead of `f0`'s own size: for a row band of `f0` (and its rows of `warp`), whose
+/// window is that of the whole map (the cells' arithmetic is then the whole map's).
+#[allow(clippy::too_many_arguments)]
+pub fn local_correlation_window_into(ctx: &GpuContext, f0: &Tensor, f1: &Tensor, warp: &Tensor, layout: GridLayout, radius: usize, window_hw: (usize, usize), out: &Tensor) -> GpuResult<()> {
     const OP: &str = "grid_sample::local_correlation";
     let [b, c, h, w] = nchw(OP, "f0", f0)?;
+    if window_hw.0 == 0 || window_hw.1 == 0 {
+        return Err(err(OP, format!("window size {window_hw:?} must be positive")));
+    }
     let [b1, c1, h1, w1] = nchw(OP, "f1", f1)?;
     if (b1, c1) != (b, c) {
         return Err(err(OP, format!("f1 {:?} must have the batch and channels of f0 {:?}", f1.shape(), f0.shape())));
@@ -190,7 +202,7 @@ pub fn local_correlation_into(ctx: &GpuContext, f0: &Tensor, f1: &Tensor, warp: 
     }
     let taps = 2 * radius + 1;
     check_out(OP, out, &[b, taps * taps, h, w])?;
-    let (ox, oy) = local_window(radius, h, w);
+    let (ox, oy) = local_window(radius, window_hw.0, window_hw.1);
     let offsets = Tensor::from_f32(ctx, "local window", &[2 * taps], &[ox, oy].concat())?;
     let (cs, ps, bs) = layout.strides(h, w);
     let p = GridSampleParams {

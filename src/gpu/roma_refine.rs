@@ -62,9 +62,20 @@ pub fn cell_centres(n: usize) -> Vec<f32> {
 /// `k · (flow − cell centre)` of `flow` `[B, 2, h, w]`: x plane minus the column centres, y
 /// plane minus the row centres ([`cell_centres`]). Output `[B, 2, h, w]`.
 pub fn displacement(ctx: &GpuContext, flow: &Tensor, k: f32) -> GpuResult<Tensor> {
+    let h = flow.shape().get(2).copied().unwrap_or(0);
+    displacement_rows(ctx, flow, k, 0, h)
+}
+
+/// [`displacement`] of a row band: `flow` `[B, 2, h, w]` holds rows `row0 .. row0 + h` of a
+/// map of `whole_h` rows, whose row centres ([`cell_centres`] of `whole_h`) it subtracts.
+pub fn displacement_rows(ctx: &GpuContext, flow: &Tensor, k: f32, row0: usize, whole_h: usize) -> GpuResult<Tensor> {
     const OP: &str = "roma_refine::displacement";
     let (b, h, w) = dims(OP, "flow", flow, 2)?;
-    let coords = Tensor::from_f32(ctx, "cell centres", &[w + h], &[cell_centres(w), cell_centres(h)].concat())?;
+    if row0 + h > whole_h {
+        return Err(err(OP, format!("rows {row0}..{} of a map of {whole_h} rows", row0 + h)));
+    }
+    let ys = cell_centres(whole_h);
+    let coords = Tensor::from_f32(ctx, "cell centres", &[w + h], &[cell_centres(w), ys[row0..row0 + h].to_vec()].concat())?;
     let out = Tensor::empty(ctx, "displacement", &[b, 2, h, w], DType::F32)?;
     let p = RefineParams { batch: b as u32, h: h as u32, w: w as u32, channels: 0, scale_x: k, scale_y: k, div_x: 1.0, div_y: 1.0 };
     let groups = groups_2d(groups_for(b * 2 * h * w, WG), ctx.limits().max_compute_workgroups_per_dimension);

@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 
 use safetensors::SafeTensors;
 
-use super::refiner::{ConvRefiner, Projection, REFINER_OUT};
+use super::refiner::{ConvRefiner, Projection, REFINER_BAND_BYTES, REFINER_OUT};
 use super::weights::{WeightError, WeightStorage};
 use super::{GlobalMatcher, Pyramid};
 use crate::gpu::concat::{slice_batch, write_batch};
@@ -97,6 +97,10 @@ pub struct DecoderOptions {
     /// concatenated input fits. `None`: the adapter's `max_storage_buffer_binding_size` (a
     /// smaller value tests the splitting).
     pub max_binding_bytes: Option<u64>,
+    /// Row-band budget of the refiners (bytes of one band's concatenated input, halos
+    /// included; [`ConvRefiner::forward_with`]). `None`: [`REFINER_BAND_BYTES`]; `Some(u64::MAX)`
+    /// runs every refiner on the whole map (the same bits, more memory).
+    pub refiner_band_bytes: Option<u64>,
 }
 
 /// The projections and refiners of RoMa's decoder, on the device.
@@ -232,6 +236,7 @@ impl Decoder {
         let (h1, w1) = sizes[&1];
         let div = (REFINE_INIT * w1 as f32, REFINE_INIT * h1 as f32);
         let max_binding = self.options.max_binding_bytes.unwrap_or(u64::MAX).min(ctx.limits().max_storage_buffer_binding_size as u64);
+        let band_bytes = self.options.refiner_band_bytes.unwrap_or(REFINER_BAND_BYTES);
 
         let (mut flow, mut certainty) = match init {
             DecoderInit::Global(_) => (None, None),
@@ -281,11 +286,11 @@ impl Decoder {
                 let delta = Tensor::empty(ctx, "refiner out", &[n, REFINER_OUT, h, w], DType::F32)?;
                 for (i, (x, y)) in [(&fa, &fb), (&fb, &fa)].into_iter().enumerate() {
                     let fi = slice_batch(ctx, &f, i, 1)?;
-                    write_batch(ctx, &refiner.forward(ctx, x, y, &fi, scale_factor, max_binding)?, &delta, i)?;
+                    write_batch(ctx, &refiner.forward_with(ctx, x, y, &fi, scale_factor, max_binding, band_bytes)?, &delta, i)?;
                 }
                 delta
             } else {
-                refiner.forward(ctx, &fa, &fb, &f, scale_factor, max_binding)?
+                refiner.forward_with(ctx, &fa, &fb, &f, scale_factor, max_binding, band_bytes)?
             };
             drop((fa, fb));
             let (f, c) = refine_update(ctx, &f, &c, &delta, s as f32, div)?;

@@ -15,34 +15,30 @@ use safetensors::SafeTensors;
 
 use super::weights::{self, WeightError, WeightStorage};
 use crate::gpu::cast;
-use crate::gpu::concat::{concat_channels, slice_batch, write_batch};
+use crate::gpu::concat::{concat_channels, copy_rows, slice_batch, write_batch};
 use crate::gpu::conv::{conv2d_into, depthwise_conv2d_into, ConvOpts};
-use crate::gpu::grid_sample::{grid_sample, local_correlation, GridLayout};
+use crate::gpu::grid_sample::{grid_sample, local_correlation_window_into, GridLayout};
 use crate::gpu::matmul::{matmul_into, MatmulOpts};
-use crate::gpu::roma_refine::{bias_channels, displacement};
+use crate::gpu::roma_refine::{bias_channels, displacement_rows};
 use crate::gpu::{DType, GpuContext, GpuError, GpuResult, KernelVariant, Tensor};
 
 /// romatch ConvRefiner: `emb_in_displacement = disp_emb(40/32 · scale_factor · displacement)`.
 pub const DISPLACEMENT_EMB_SCALE: f64 = 40.0 / 32.0;
 /// Output channels of every refiner: Δx, Δy, Δcertainty (roma_models.py `2 + 1`).
 pub const REFINER_OUT: usize = 3;
+/// Default of [`ConvRefiner::forward_with`]'s `band_bytes`: a refiner whose concatenated input
+/// (one batch chunk) exceeds it runs in row bands whose input holds about this much, halos
+/// included (memory, not a binding limit). At 864² the stride-8 and stride-4 inputs (53 and
+/// 106 MB per image, 2 of them live with the hidden map) become bands of ~33 MB, which puts the
+/// fine pass's peak under the paper's 1174.7 MB with f16 weights (tests/roma_fine_plan.rs); the
+/// price is the halo rows computed twice (18 per inner edge with RoMa's 9 blocks of 5×5).
+pub const REFINER_BAND_BYTES: u64 = 32 << 20;
 
 /// Columns the CPU-adapter matmul (`matmul_sg`) pads its `b` operand to; that operand must fit
-/// one texture (`max_texture_dimension_2d` rows), see [`pointwise_into`].
+/// one texture (`max_texture_dimension_2d` rows), see [`pointwise`].
 const MATMUL_SG_COLS: usize = 32;
 
-/// 1×1 conv `out[b] = W · x[b] + bias` of `x` `[B, cin, H, W]` with `conv` = (`[cout, cin, 1,
-/// 1]`, `[cout]`) into `out` `[B, cout, H, W]`. As a batched [`matmul_into`] (W replicated per
-/// item, then [`bias_channels`]) where the matmul kernel takes `H·W` columns (always on GPUs;
-/// on CPU adapters while they fit one texture), which is ~15× faster on lavapipe than the
-/// direct conv kernel for RoMa's wide refiners; else the direct [`conv2d_into`].
-fn pointwise_into(ctx: &GpuContext, x: &Tensor, conv: &(Tensor, Tensor), out: &Tensor) -> GpuResult<()> {
-    let hw = x.shape().get(2..4).map(|s| s[0] * s[1]).unwrap_or(0);
-    let matmul = pointwise_takes_matmul(ctx, hw, x.buffer().size(), out.buffer().size());
-    pointwise_into_as(ctx, x, conv, out, matmul)
-}
-
-/// Whether [`pointwise_into`] takes the matmul for a map of `hw` cells whose input and output
+/// Whether [`pointwise`] takes the matmul for a map of `hw` cells whose input and output
 /// buffers have these sizes (bytes).
 fn pointwise_takes_matmul(ctx: &GpuContext, hw: usize, x_bytes: u64, out_bytes: u64) -> bool {
     let fits = ctx.variant() != KernelVariant::Cpu || hw.div_ceil(MATMUL_SG_COLS) * MATMUL_SG_COLS <= ctx.limits().max_texture_dimension_2d as usize;
@@ -51,7 +47,7 @@ fn pointwise_takes_matmul(ctx: &GpuContext, hw: usize, x_bytes: u64, out_bytes: 
     fits && x_bytes <= lim && out_bytes <= lim
 }
 
-/// [`pointwise_into`] with the path given (`matmul`: as a batched matmul where the shapes allow
+/// [`pointwise`] with the path given (`matmul`: as a batched matmul where the shapes allow
 /// it; else the direct conv).
 fn pointwise_into_as(ctx: &GpuContext, x: &Tensor, conv: &(Tensor, Tensor), out: &Tensor, matmul: bool) -> GpuResult<()> {
     let (b, cin, h, w) = match *x.shape() {
@@ -82,13 +78,38 @@ fn pointwise_into_as(ctx: &GpuContext, x: &Tensor, conv: &(Tensor, Tensor), out:
     bias_channels(ctx, &o, &conv.1)
 }
 
-/// [`pointwise_into`] into a new tensor.
-fn pointwise(ctx: &GpuContext, x: &Tensor, conv: &(Tensor, Tensor)) -> GpuResult<Tensor> {
+/// [`pointwise_into_as`] into a new tensor.
+fn pointwise_as(ctx: &GpuContext, x: &Tensor, conv: &(Tensor, Tensor), matmul: bool) -> GpuResult<Tensor> {
     let s = x.shape();
     let shape = [s.first().copied().unwrap_or(0), conv.0.shape()[0], s.get(2).copied().unwrap_or(0), s.get(3).copied().unwrap_or(0)];
     let out = Tensor::empty(ctx, "1x1 conv out", &shape, DType::F32)?;
-    pointwise_into(ctx, x, conv, &out)?;
+    pointwise_into_as(ctx, x, conv, &out, matmul)?;
     Ok(out)
+}
+
+/// 1×1 conv `out[b] = W · x[b] + bias` of `x` `[B, cin, H, W]` with `conv` = (`[cout, cin, 1,
+/// 1]`, `[cout]`) into a new `[B, cout, H, W]`. As a batched [`matmul_into`] (W replicated per
+/// item, then [`bias_channels`]) where the matmul kernel takes `H·W` columns (always on GPUs;
+/// on CPU adapters while they fit one texture), which is ~15× faster on lavapipe than the
+/// direct conv kernel for RoMa's wide refiners; else the direct [`conv2d_into`].
+fn pointwise(ctx: &GpuContext, x: &Tensor, conv: &(Tensor, Tensor)) -> GpuResult<Tensor> {
+    let s = x.shape();
+    let hw = s.get(2..4).map(|s| s[0] * s[1]).unwrap_or(0);
+    let f = DType::F32.size() as u64;
+    let (n, cin) = (s.first().copied().unwrap_or(0), s.get(1).copied().unwrap_or(0));
+    let matmul = pointwise_takes_matmul(ctx, hw, (n * cin * hw) as u64 * f, (n * conv.0.shape()[0] * hw) as u64 * f);
+    pointwise_as(ctx, x, conv, matmul)
+}
+
+/// Rows per band of a map of `h` rows whose rows hold `row_bytes` each, for bands of about
+/// `band_bytes` halos included (`h`: one band, when the whole map fits); at least one kept row.
+pub fn refiner_band_rows(h: usize, halo: usize, row_bytes: u64, band_bytes: u64) -> usize {
+    if row_bytes.saturating_mul(h as u64) <= band_bytes {
+        return h;
+    }
+    let fit = (band_bytes / row_bytes.max(1)) as usize;
+    let most = fit.saturating_sub(2 * halo).max(1);
+    h.div_ceil(h.div_ceil(most))
 }
 
 /// `(weight, bias)` of `{prefix}.weight` `[cout, cin, k, k]` / `{prefix}.bias` `[cout]`, with
@@ -257,61 +278,158 @@ impl ConvRefiner {
         self.blocks.len()
     }
 
-    /// Refines: `x` `[B, F, h, w]` and `y` `[B, F, hy, wy]` projected features of A and B,
-    /// `flow` `[B, 2, h, w]`; returns `[B, 3, h, w]` (Δx, Δy, Δcertainty). The batch is split
-    /// into chunks whose concatenated input `[n, channels, h, w]` fits `max_binding_bytes`
-    /// (each chunk's inputs are then copied out first); a single item that does not fit is an
-    /// allocation error naming the tensor.
+    /// Depthwise kernel size of the blocks (5 in RoMa).
+    pub fn kernel_size(&self) -> usize {
+        self.blocks[0].dw.0.shape()[2]
+    }
+
+    /// Rows of context a row band needs on each inner edge: every block's k×k depthwise conv
+    /// reaches (k − 1)/2 rows (the 1×1 convs none), so after all blocks an output row depends on
+    /// the input rows within `blocks · (k − 1)/2` (18 in RoMa).
+    pub fn band_halo(&self) -> usize {
+        self.blocks.len() * (self.kernel_size() / 2)
+    }
+
+    /// Refines: `x` `[B, F, h, w]` and `y` `[B, F, hy, wy]` projected features of A and B (f32,
+    /// or f16 as the f16-pyramid mode stores them: widened as read, exactly), `flow` `[B, 2, h,
+    /// w]` f32; returns `[B, 3, h, w]` (Δx, Δy, Δcertainty). The batch is split into chunks
+    /// whose concatenated input `[n, channels, h, w]` fits `max_binding_bytes` (each chunk's
+    /// inputs are then copied out first); a single item that does not fit is an allocation
+    /// error naming the tensor. Row bands as [`ConvRefiner::forward_with`] with
+    /// [`REFINER_BAND_BYTES`].
     pub fn forward(&self, ctx: &GpuContext, x: &Tensor, y: &Tensor, flow: &Tensor, scale_factor: f32, max_binding_bytes: u64) -> GpuResult<Tensor> {
+        self.forward_with(ctx, x, y, flow, scale_factor, max_binding_bytes, REFINER_BAND_BYTES)
+    }
+
+    /// [`ConvRefiner::forward`] with the row-band budget given: a chunk whose concatenated input
+    /// exceeds `band_bytes` runs over bands of output rows, each with [`ConvRefiner::band_halo`]
+    /// rows of context on its inner edges. Each band builds its own slice of the concatenated
+    /// input (x's rows, `grid_sample` of y at those rows' flow, their displacement embedding
+    /// and local correlation; the whole map's cell centres and correlation window) and runs
+    /// the blocks on it; only the rows whose receptive field lies inside the band are kept.
+    /// True image edges keep their zero padding; every kernel path is the whole map's, so the
+    /// result is bit-identical to one band (`u64::MAX`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_with(&self, ctx: &GpuContext, x: &Tensor, y: &Tensor, flow: &Tensor, scale_factor: f32, max_binding_bytes: u64, band_bytes: u64) -> GpuResult<Tensor> {
         const OP: &str = "roma::ConvRefiner::forward";
         let bad = |m: String| GpuError::Shape { op: OP, message: m };
+        let float = |t: &Tensor| matches!(t.dtype(), DType::F32 | DType::F16);
         let (b, h, w) = match *x.shape() {
-            [b, f, h, w] if f == self.features => (b, h, w),
-            _ => return Err(bad(format!("x (stride {}) must be [B, {}, h, w], got {:?}", self.stride, self.features, x.shape()))),
+            [b, f, h, w] if f == self.features && float(x) && h * w > 0 => (b, h, w),
+            _ => return Err(bad(format!("x (stride {}) must be f32 or f16 [B, {}, h, w], got {:?} {:?}", self.stride, self.features, x.dtype(), x.shape()))),
         };
-        if !matches!(*y.shape(), [yb, f, _, _] if yb == b && f == self.features) {
-            return Err(bad(format!("y (stride {}) must be [{b}, {}, h, w], got {:?}", self.stride, self.features, y.shape())));
+        if !matches!(*y.shape(), [yb, f, _, _] if yb == b && f == self.features) || !float(y) {
+            return Err(bad(format!("y (stride {}) must be f32 or f16 [{b}, {}, h, w], got {:?} {:?}", self.stride, self.features, y.dtype(), y.shape())));
         }
-        if flow.shape() != [b, 2, h, w] {
-            return Err(bad(format!("flow (stride {}) must be [{b}, 2, {h}, {w}], got {:?}", self.stride, flow.shape())));
+        if flow.shape() != [b, 2, h, w] || flow.dtype() != DType::F32 {
+            return Err(bad(format!("flow (stride {}) must be f32 [{b}, 2, {h}, {w}], got {:?} {:?}", self.stride, flow.dtype(), flow.shape())));
         }
         let item = (self.channels() * h * w * DType::F32.size()) as u64;
         let chunk = ((max_binding_bytes / item.max(1)) as usize).clamp(1, b);
         if chunk == b {
-            return self.forward_chunk(ctx, x, y, flow, scale_factor);
+            return self.forward_chunk(ctx, x, y, flow, scale_factor, band_bytes);
         }
         let out = Tensor::empty(ctx, "refiner out", &[b, REFINER_OUT, h, w], DType::F32)?;
         let mut start = 0;
         while start < b {
             let n = chunk.min(b - start);
-            let (xs, ys, fs) = (slice_batch(ctx, x, start, n)?, slice_batch(ctx, y, start, n)?, slice_batch(ctx, flow, start, n)?);
-            write_batch(ctx, &self.forward_chunk(ctx, &xs, &ys, &fs, scale_factor)?, &out, start)?;
+            let slice = |t: &Tensor| if t.dtype() == DType::F32 { slice_batch(ctx, t, start, n) } else { cast::to_f32(ctx, &slice_batch_any(ctx, t, start, n)?) };
+            let (xs, ys, fs) = (slice(x)?, slice(y)?, slice_batch(ctx, flow, start, n)?);
+            write_batch(ctx, &self.forward_chunk(ctx, &xs, &ys, &fs, scale_factor, band_bytes)?, &out, start)?;
             start += n;
         }
         Ok(out)
     }
 
-    fn forward_chunk(&self, ctx: &GpuContext, x: &Tensor, y: &Tensor, flow: &Tensor, scale_factor: f32) -> GpuResult<Tensor> {
-        let x_hat = grid_sample(ctx, y, flow, GridLayout::Planes)?;
+    fn forward_chunk(&self, ctx: &GpuContext, x: &Tensor, y: &Tensor, flow: &Tensor, scale_factor: f32, band_bytes: u64) -> GpuResult<Tensor> {
+        let (n, h, w) = (x.shape()[0], x.shape()[2], x.shape()[3]);
+        let (c, e, hw) = (self.channels(), self.emb.0.shape()[0], h * w);
+        let f = DType::F32.size() as u64;
+        // Kernel paths of the whole map, for every band.
+        let whole_d = (n * c * hw) as u64 * f;
+        let paths = Paths {
+            emb: pointwise_takes_matmul(ctx, hw, (n * 2 * hw) as u64 * f, (n * e * hw) as u64 * f),
+            blocks: pointwise_takes_matmul(ctx, hw, whole_d, whole_d),
+            out: pointwise_takes_matmul(ctx, hw, whole_d, (n * REFINER_OUT * hw) as u64 * f),
+        };
         let k = (DISPLACEMENT_EMB_SCALE * scale_factor as f64) as f32;
-        let emb = pointwise(ctx, &displacement(ctx, flow, k)?, &self.emb)?;
+        // y is sampled anywhere: widened whole for the duration of this call when f16.
+        let yf = cast::to_f32(ctx, y)?;
+        let halo = self.band_halo();
+        let rows = refiner_band_rows(h, halo, (n * c * w) as u64 * f, band_bytes);
+        if rows >= h {
+            return self.band(ctx, x, &yf, flow, (0, h), (h, w), k, paths);
+        }
+        let out = Tensor::empty(ctx, "refiner out", &[n, REFINER_OUT, h, w], DType::F32)?;
+        let mut r0 = 0;
+        while r0 < h {
+            let r1 = (r0 + rows).min(h);
+            let (i0, i1) = (r0.saturating_sub(halo), (r1 + halo).min(h));
+            let o = self.band(ctx, x, &yf, flow, (i0, i1), (h, w), k, paths)?;
+            copy_rows(ctx, &o, r0 - i0, r1 - i0, &out, r0)?;
+            r0 = r1;
+        }
+        Ok(out)
+    }
+
+    /// The refiner on rows `i0 .. i1` of a map of `(h, w)` cells: `[n, 3, i1 − i0, w]`, exact
+    /// in the rows whose receptive field lies inside the band.
+    #[allow(clippy::too_many_arguments)]
+    fn band(&self, ctx: &GpuContext, x: &Tensor, yf: &Tensor, flow: &Tensor, (i0, i1): (usize, usize), (h, w): (usize, usize), k: f32, paths: Paths) -> GpuResult<Tensor> {
+        let whole = i0 == 0 && i1 == h;
+        let xb = if whole { cast::to_f32(ctx, x)? } else { cast::rows_f32(ctx, x, i0, i1)? };
+        let fb = if whole { flow.clone() } else { cast::rows_f32(ctx, flow, i0, i1)? };
+        let x_hat = grid_sample(ctx, yf, &fb, GridLayout::Planes)?;
+        let emb = pointwise_as(ctx, &displacement_rows(ctx, &fb, k, i0, h)?, &self.emb, paths.emb)?;
         let d = match self.radius {
             Some(r) => {
-                let corr = local_correlation(ctx, x, y, flow, GridLayout::Planes, r)?;
-                concat_channels(ctx, &[x, &x_hat, &emb, &corr])?
+                let taps = (2 * r + 1) * (2 * r + 1);
+                let corr = Tensor::empty(ctx, "local_corr out", &[xb.shape()[0], taps, i1 - i0, w], DType::F32)?;
+                local_correlation_window_into(ctx, &xb, yf, &fb, GridLayout::Planes, r, (h, w), &corr)?;
+                concat_channels(ctx, &[&xb, &x_hat, &emb, &corr])?
             }
-            None => concat_channels(ctx, &[x, &x_hat, &emb])?,
+            None => concat_channels(ctx, &[&xb, &x_hat, &emb])?,
         };
-        drop((x_hat, emb));
+        drop((xb, fb, x_hat, emb));
         // Two buffers for all blocks: depthwise d -> t, then 1x1 t -> d (queue order makes the
         // overwrite safe), so the widest map is held twice, not three times.
         let relu = ConvOpts { relu: true };
         let t = Tensor::empty(ctx, "refiner hidden", d.shape(), DType::F32)?;
         for blk in &self.blocks {
             depthwise_conv2d_into(ctx, &d, &blk.dw.0, &blk.dw.1, &relu, &t)?;
-            pointwise_into(ctx, &t, &blk.pw, &d)?;
+            pointwise_into_as(ctx, &t, &blk.pw, &d, paths.blocks)?;
         }
         drop(t);
-        pointwise(ctx, &d, &self.out_conv)
+        pointwise_as(ctx, &d, &self.out_conv, paths.out)
     }
+}
+
+/// Whether each 1×1 conv of a refiner takes the matmul ([`pointwise_takes_matmul`] of the
+/// whole map, so every band runs the whole map's kernels).
+#[derive(Clone, Copy)]
+struct Paths {
+    emb: bool,
+    blocks: bool,
+    out: bool,
+}
+
+/// Items `start .. start + n` of an f32 or f16 tensor `[B, ...]` (f16 items must hold an even
+/// element count, as the pyramid levels f16 mode stores do).
+fn slice_batch_any(ctx: &GpuContext, x: &Tensor, start: usize, n: usize) -> GpuResult<Tensor> {
+    if x.dtype() == DType::F32 {
+        return slice_batch(ctx, x, start, n);
+    }
+    let s = x.shape();
+    let per = x.numel() / s[0].max(1);
+    if per % 2 == 1 || start + n > s[0] || n == 0 {
+        return Err(GpuError::Shape { op: "roma::ConvRefiner::forward", message: format!("items {start}..{} of f16 {:?} (items must pack into whole words)", start + n, s) });
+    }
+    let mut shape = s.to_vec();
+    shape[0] = n;
+    let out = Tensor::empty(ctx, "batch slice", &shape, x.dtype())?;
+    let item = (per * x.dtype().size()) as u64;
+    let mut b = ctx.batch();
+    b.copy(x.buffer(), start as u64 * item, out.buffer(), 0, n as u64 * item);
+    b.submit();
+    Ok(out)
 }
