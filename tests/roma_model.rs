@@ -331,7 +331,8 @@ fn run_with(ctx: &GpuContext, own: &GpuContext, bytes: &[u8], storage: WeightSto
 /// f16 weight storage (the conv and linear weights packed f16 on the device, biases f32): the
 /// fixture's f32 file rounded at upload (`WeightStorage::F16`), and an f16 file kept as stored
 /// (the default), against the f32 path. The DINOv2 backbone stays f32, so the difference is the
-/// RoMa weights' rounding (relative 2⁻¹¹ per weight) carried through the whole chain.
+/// RoMa weights' rounding (relative 2⁻¹¹ per weight) carried through the whole chain, plus the
+/// f16 pyramids that f16 weights turn on (their share alone: `f16_pyramids_match_the_f32_path`).
 #[test]
 fn f16_weights_match_the_f32_path() {
     let ctx = ctx();
@@ -448,3 +449,49 @@ fn per_image_projected_pyramid_is_bit_identical_to_the_batch_path() {
         assert!(bits(&got.certainty) == bits(&warp.certainty), "certainty differs with VGG stream bands {band:?}");
     }
 }
+
+/// f16 storage of the projected pyramids (`with_f16_pyramids`, on by default with f16
+/// weights): every projected VGG feature rounded to f16 (≤ 2⁻¹¹ relative) as PyTorch's fp16
+/// autocast stores conv outputs, carried through the 9 refiners of both passes. Stated against
+/// the f32 path with f16 weights (the pyramid's own share) and against the all-f32 path (the
+/// whole f16 mode); the refiner row bands run at their default and at one kept row per band,
+/// with the same bits.
+#[test]
+fn f16_pyramids_match_the_f32_path() {
+    let ctx = ctx();
+    let st = weights::parse(FIXTURE).unwrap();
+    let dino = dino(ctx, &st);
+    let (coarse, fine) = (prepared(ctx, &st, "prep.coarse"), prepared(ctx, &st, "prep.fine"));
+    let load = |storage| RomaMatcher::from_bytes_with(ctx, FIXTURE, std::path::Path::new("fixture"), CFG, storage).unwrap();
+    let run = |m: RomaMatcher| m.match_prepared(ctx, &dino, &coarse, Some(&fine), false).unwrap().0;
+    assert!(!load(WeightStorage::F32).f16_pyramids() && load(WeightStorage::F16).f16_pyramids(), "f16 pyramids follow the weights by default");
+    let all32 = run(load(WeightStorage::F32));
+    let w16 = run(load(WeightStorage::F16).with_f16_pyramids(false));
+    let both = run(load(WeightStorage::F16));
+    let banded = run(load(WeightStorage::F16).with_refiner_band_bytes(Some(1)));
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert!(bits(&banded.warp) == bits(&both.warp) && bits(&banded.certainty) == bits(&both.certainty), "f16 pyramids: refiner bands change the result");
+    for (what, want, warp_bound, cert_bound) in [("against f16 weights, f32 pyramids", &w16, F16_PYR_WARP_BOUND, F16_PYR_CERT_BOUND), ("against the f32 path", &all32, F16_WARP_BOUND + F16_PYR_WARP_BOUND, F16_CERT_BOUND + F16_PYR_CERT_BOUND)] {
+        let mut flips = 0;
+        let mut c = both.certainty.clone();
+        for i in 0..c.len() {
+            if (c[i] == 0.0) != (want.certainty[i] == 0.0) {
+                flips += 1;
+                c[i] = want.certainty[i];
+            }
+        }
+        let (ew, ec) = (rel_err(&both.warp, &want.warp), rel_err(&c, &want.certainty));
+        eprintln!("f16 pyramids {what}: warp {ew:.3e}, certainty {ec:.3e}, edge flips {flips} of {}", c.len());
+        assert!(ew > 0.0, "f16 pyramids changed nothing ({what})");
+        assert!(ew <= warp_bound, "f16 pyramids {what}: warp {ew:.3e} exceeds {warp_bound:.0e}");
+        assert!(ec <= cert_bound, "f16 pyramids {what}: certainty {ec:.3e} exceeds {cert_bound:.0e}");
+        assert!(flips <= MAX_F16_EDGE_FLIPS, "f16 pyramids {what}: {flips} edge flips");
+    }
+}
+
+/// f16 pyramids against f32 pyramids (both with f16 weights), final warp: each projected
+/// feature off by ≤ 2⁻¹¹ relative, through 5 + 4 refiners (measured 1.1e-5 on lavapipe; the
+/// weights' rounding, 5.3e-4, dominates the f16 mode).
+const F16_PYR_WARP_BOUND: f32 = 1e-4;
+/// The same for the certainty probabilities (measured 2.7e-4).
+const F16_PYR_CERT_BOUND: f32 = 2e-3;

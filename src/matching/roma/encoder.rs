@@ -7,6 +7,7 @@ use safetensors::SafeTensors;
 
 use super::refiner::Projection;
 use super::weights::{self, WeightError, WeightStorage};
+use crate::gpu::cast;
 use crate::gpu::conv::{conv2d_into_with, max_pool2x2_into_with, ConvOpts, ConvTuning};
 use crate::gpu::{DType, GpuContext, GpuError, GpuResult, Tensor};
 
@@ -107,6 +108,12 @@ impl VggEncoder {
     /// kept cell is computed by the same kernels from the same values as unbanded (the
     /// projection takes the whole map's path, [`Projection::forward_band`]), so the result is
     /// bit-identical to projecting [`VggEncoder::forward_each`]'s levels. `None`: no streaming.
+    /// With `f16_levels`, every projected level whose width is even (f16 packs two values per
+    /// word, and a band's rows must fill whole words) is handed over as f16, narrowed as it is
+    /// made (a streamed stage band by band, so its f32 projection never exists whole): the
+    /// f32 values rounded to the nearest f16 ([`cast::narrow_rows_into`]), as PyTorch's fp16
+    /// autocast stores conv outputs; odd-width levels stay f32.
+    #[allow(clippy::too_many_arguments)]
     pub fn forward_projected(
         &self,
         ctx: &GpuContext,
@@ -114,6 +121,7 @@ impl VggEncoder {
         tuning: &ConvTuning,
         projections: [&Projection; 4],
         stream_band_bytes: Option<u64>,
+        f16_levels: bool,
         mut on_level: impl FnMut(usize, Tensor) -> GpuResult<()>,
     ) -> GpuResult<()> {
         if image.dtype() != DType::F32 || image.shape().len() != 4 {
@@ -133,9 +141,10 @@ impl VggEncoder {
             let cout = stage.last().map(|(wt, _)| wt.shape()[0]).unwrap_or(0);
             let map_bytes = (b * cout * h * w * DType::F32.size()) as u64;
             let pool_next = i + 1 < self.stages.len();
+            let f16 = f16_levels && w % 2 == 0;
             match stream_band_bytes {
                 Some(lim) if map_bytes > lim && h >= 4 => {
-                    let (p, next) = self.stream_stage(ctx, &x, stage, projections[i], pool_next, lim, tuning)?;
+                    let (p, next) = self.stream_stage(ctx, &x, stage, projections[i], pool_next, lim, tuning, f16)?;
                     if let Some(next) = next {
                         x = next;
                     }
@@ -150,7 +159,8 @@ impl VggEncoder {
                         x = out;
                     }
                     pooled = false;
-                    on_level(1 << i, projections[i].forward(ctx, &x)?)?;
+                    let p = projections[i].forward(ctx, &x)?;
+                    on_level(1 << i, if f16 { cast::to_f16(ctx, &p)? } else { p })?;
                 }
             }
         }
@@ -158,9 +168,10 @@ impl VggEncoder {
     }
 
     /// One stage of [`VggEncoder::forward_projected`] in row bands: returns the projection of
-    /// its output and, with `pool`, the max-pool of its output (the next stage's input).
+    /// its output (f16 with `f16`, each band's rows narrowed into it; the width must be even)
+    /// and, with `pool`, the max-pool of its output (the next stage's input).
     #[allow(clippy::too_many_arguments)]
-    fn stream_stage(&self, ctx: &GpuContext, x: &Tensor, stage: &[(Tensor, Tensor)], proj: &Projection, pool: bool, lim: u64, tuning: &ConvTuning) -> GpuResult<(Tensor, Option<Tensor>)> {
+    fn stream_stage(&self, ctx: &GpuContext, x: &Tensor, stage: &[(Tensor, Tensor)], proj: &Projection, pool: bool, lim: u64, tuning: &ConvTuning, f16: bool) -> GpuResult<(Tensor, Option<Tensor>)> {
         let relu = ConvOpts { relu: true };
         let (b, cin, h, w) = (x.shape()[0], x.shape()[1], x.shape()[2], x.shape()[3]);
         let cout = stage.last().map(|(wt, _)| wt.shape()[0]).unwrap_or(0);
@@ -174,7 +185,7 @@ impl VggEncoder {
         let rows = (h.div_ceil(bands).div_ceil(2) * 2).max(2);
         let f = DType::F32.size() as u64;
         let pout = proj.out_channels();
-        let projected = Tensor::empty(ctx, "vgg projected level", &[b, pout, h, w], DType::F32)?;
+        let projected = Tensor::empty(ctx, "vgg projected level", &[b, pout, h, w], if f16 { DType::F16 } else { DType::F32 })?;
         let (ph, pw) = (h / 2, w / 2);
         let next = if pool { Some(Tensor::empty(ctx, "maxpool out", &[b, cout, ph, pw], DType::F32)?) } else { None };
         // Rows [r0, r1) of `src` `[b, c, sh, sw]` into rows from `d0` of `dst` `[b, c, dh, sw]`.
@@ -199,7 +210,11 @@ impl VggEncoder {
                 y = out;
             }
             let pb = proj.forward_band(ctx, &y, h)?;
-            copy_rows(&pb, r0 - i0, r1 - i0, &projected, r0);
+            if f16 {
+                cast::narrow_rows_into(ctx, &pb, r0 - i0, r1 - i0, &projected, r0)?;
+            } else {
+                copy_rows(&pb, r0 - i0, r1 - i0, &projected, r0);
+            }
             drop(pb);
             if let Some(next) = &next {
                 let (q0, q1) = (r0 / 2, (r1 / 2).min(ph));

@@ -217,6 +217,8 @@ pub struct RomaMatcher {
     /// VGG stages whose output map exceeds this run in row bands
     /// ([`RomaMatcher::with_stream_band_bytes`]).
     stream_band_bytes: Option<u64>,
+    /// Projected VGG levels stored f16 ([`RomaMatcher::with_f16_pyramids`]).
+    f16_pyramids: bool,
 }
 
 fn wait(ctx: &GpuContext, stage: &str, t0: Instant, times: &mut BTreeMap<String, f64>) -> Result<Instant, RomaError> {
@@ -316,7 +318,9 @@ impl RomaMatcher {
             [_, cin, 1, 1] => *cin,
             _ => return Err(werr(WeightError::Shape { name: proj16.to_string(), expected: vec![0, 1024, 1, 1], found: shape })),
         };
-        Ok(Self { cfg, path, vgg, coarse, decoder, dino_width, conv_tuning: ConvTuning::default(), stream_band_bytes: Some(STREAM_BAND_BYTES) })
+        // f16 pyramids with f16 weights (the precision the paper's fp16 autocast run has).
+        let f16_pyramids = decoder.projection(1).is_some_and(|p| p.weight_dtype() == DType::F16);
+        Ok(Self { cfg, path, vgg, coarse, decoder, dino_width, conv_tuning: ConvTuning::default(), stream_band_bytes: Some(STREAM_BAND_BYTES), f16_pyramids })
     }
 
     /// Pretends bindings may hold at most `max_binding_bytes` (below the adapter's
@@ -338,6 +342,31 @@ impl RomaMatcher {
     pub fn with_stream_band_bytes(mut self, bytes: Option<u64>) -> Self {
         self.stream_band_bytes = bytes;
         self
+    }
+
+    /// Stores the projected VGG levels (strides 1, 2, 4, 8 of both passes) as f16 on the
+    /// device, half their memory (at 864² 147 MB → 73 MB per image): each value rounded to
+    /// the nearest f16 as it is made, as PyTorch's fp16 autocast (the paper's setting) stores
+    /// its conv outputs; the refiners widen them exactly as they read them and compute in f32.
+    /// Default: on when the decoder's weights are stored f16 (`WeightStorage::F16`, or an f16
+    /// file kept as stored), off with f32 weights (the f32 parity path). Levels of odd width
+    /// stay f32 ([`VggEncoder::forward_projected`]).
+    pub fn with_f16_pyramids(mut self, on: bool) -> Self {
+        self.f16_pyramids = on;
+        self
+    }
+
+    /// Row-band budget of the refiners (bytes of one band's concatenated input;
+    /// [`super::decoder::DecoderOptions::refiner_band_bytes`]): `None` the default
+    /// [`super::refiner::REFINER_BAND_BYTES`], `Some(u64::MAX)` whole maps. Bit-identical.
+    pub fn with_refiner_band_bytes(mut self, bytes: Option<u64>) -> Self {
+        self.decoder.options.refiner_band_bytes = bytes;
+        self
+    }
+
+    /// Whether the projected VGG levels are stored f16 ([`RomaMatcher::with_f16_pyramids`]).
+    pub fn f16_pyramids(&self) -> bool {
+        self.f16_pyramids
     }
 
     /// The configuration.
@@ -387,7 +416,8 @@ impl RomaMatcher {
         let coarse = prep(self.cfg.coarse)?;
         let fine = self.cfg.fine.map(prep).transpose()?;
         wait(ctx, "preprocess", t0, &mut times)?;
-        Ok(self.run(ctx, dino, &coarse, fine.as_ref(), false, times)?.0)
+        // Handed over: each input is released once its VGG has read it.
+        Ok(self.run(ctx, dino, coarse, fine, false, times)?.0)
     }
 
     /// The matcher from already prepared inputs: `coarse` `[2, 3, h, w]` and `fine`
@@ -395,7 +425,7 @@ impl RomaMatcher {
     /// exactly when the configuration has a fine pass). With `record`, host copies of the
     /// intermediate results come back too (for parity tests; slow).
     pub fn match_prepared(&self, ctx: &GpuContext, dino: &DinoV2, coarse: &Tensor, fine: Option<&Tensor>, record: bool) -> Result<(RomaWarp, Option<RomaStages>), RomaError> {
-        self.run(ctx, dino, coarse, fine, record, BTreeMap::new())
+        self.run(ctx, dino, coarse.clone(), fine.cloned(), record, BTreeMap::new())
     }
 
     fn check_dino(&self, dino: &DinoV2) -> Result<(), RomaError> {
@@ -427,16 +457,24 @@ impl RomaMatcher {
     /// batch) is projected per image too. Returns A's and B's projected pyramids (batch 1
     /// each). With `stages`, the raw levels are recorded as `{pass}.feat.{s}` of the batch (the
     /// fixture's encoder outputs).
-    fn projected_pyramids(&self, ctx: &GpuContext, x: &Tensor, extra: Option<(usize, Tensor)>, stages: &mut Option<RomaStages>, pass: &str) -> Result<(Pyramid, Pyramid), RomaError> {
+    /// `x` is released once image B is sliced out of it (unless the caller holds it too).
+    fn projected_pyramids(&self, ctx: &GpuContext, x: Tensor, extra: Option<(usize, Tensor)>, stages: &mut Option<RomaStages>, pass: &str) -> Result<(Pyramid, Pyramid), RomaError> {
         let (mut pa, mut pb) = (Pyramid::default(), Pyramid::default());
+        let mut x = Some(x);
         for i in 0..2 {
-            let img = slice_batch(ctx, x, i, 1)?;
+            let img = match &x {
+                Some(t) => slice_batch(ctx, t, i, 1)?,
+                None => return Err(RomaError::Gpu(GpuError::Shape { op: "roma::RomaMatcher", message: "input released before image B".into() })),
+            };
+            if i == 1 {
+                x = None;
+            }
             let mut rec = Vec::new();
             if stages.is_none() {
                 let pr = |s: usize| self.decoder.projection(s).ok_or_else(|| GpuError::Shape { op: "roma::RomaMatcher", message: format!("no decoder.proj.{s}") });
                 let projections = [pr(1)?, pr(2)?, pr(4)?, pr(8)?];
                 let dst = if i == 0 { &mut pa } else { &mut pb };
-                self.vgg.forward_projected(ctx, &img, &self.conv_tuning, projections, self.stream_band_bytes, |s, p| {
+                self.vgg.forward_projected(ctx, &img, &self.conv_tuning, projections, self.stream_band_bytes, self.f16_pyramids, |s, p| {
                     dst.levels.insert(s, p);
                     Ok(())
                 })?;
@@ -482,18 +520,20 @@ impl RomaMatcher {
 
     /// Coarse pass, fine pass and finalisation on prepared inputs; stage times are added to
     /// `times`.
-    fn run(&self, ctx: &GpuContext, dino: &DinoV2, coarse: &Tensor, fine: Option<&Tensor>, record_stages: bool, mut times: BTreeMap<String, f64>) -> Result<(RomaWarp, Option<RomaStages>), RomaError> {
+    /// The inputs are consumed, each released once its VGG pass has read it (when the caller
+    /// holds no other handle).
+    fn run(&self, ctx: &GpuContext, dino: &DinoV2, coarse: Tensor, fine: Option<Tensor>, record_stages: bool, mut times: BTreeMap<String, f64>) -> Result<(RomaWarp, Option<RomaStages>), RomaError> {
         let cfg = &self.cfg;
         cfg.validate()?;
-        self.check_input("coarse", Some(coarse), Some(cfg.coarse))?;
-        self.check_input("fine", fine, cfg.fine)?;
+        self.check_input("coarse", Some(&coarse), Some(cfg.coarse))?;
+        self.check_input("fine", fine.as_ref(), cfg.fine)?;
         self.check_dino(dino)?;
         let dcfg = dino.config();
         let mut stages = record_stages.then(RomaStages::new);
         let mut t = Instant::now();
 
         // Coarse pyramid of [A; B]: DINOv2 tokens at "16", VGG at 1..8.
-        let tokens = dino.forward(ctx, coarse, &ForwardOptions::default())?;
+        let tokens = dino.forward(ctx, &coarse, &ForwardOptions::default())?;
         let (gh, gw) = tokens.grid;
         let f16 = transpose::tokens_to_nchw(ctx, &tokens.x_norm_patchtokens, 0, dcfg.embed_dim, gh, gw)?;
         drop(tokens);
@@ -503,6 +543,10 @@ impl RomaMatcher {
         let coarse_out = self.decode(ctx, pyr, DecoderInit::Global(&self.coarse), 1.0)?;
         t = wait(ctx, "decoder_coarse", t, &mut times)?;
         record_scales(ctx, &mut stages, "coarse", &coarse_out)?;
+        // What the rest reads: the stride-1 result (the fine pass's start, or the output) and
+        // the stride-16 certainty (the attenuation).
+        let mut coarse_out = coarse_out;
+        coarse_out.retain(|&s, _| s == 1 || s == 16);
 
         // Fine pass: VGG only, refiners 8..1 from the coarse stride-1 result.
         let fine_out = match fine {

@@ -166,6 +166,11 @@ impl Projection {
         self.conv.0.shape()[0]
     }
 
+    /// How the conv weight is stored on the device (f32, or f16 with `WeightStorage::F16`).
+    pub fn weight_dtype(&self) -> DType {
+        self.conv.0.dtype()
+    }
+
     /// Projects a row band `x` `[B, cin, h, W]` of a map of `whole_h` rows with the kernels the
     /// whole map's [`Projection::forward`] would use (so each cell gets the same arithmetic,
     /// and the same bits): `[B, cout, h, W]`.
