@@ -8,6 +8,7 @@
 use scc_loc::gpu::conv::{conv_plan, max_pool2x2_plan, ConvPlan};
 use scc_loc::matching::roma::encoder::STREAM_BAND_BYTES;
 use scc_loc::matching::roma::random::RomaWidths;
+use scc_loc::matching::roma::refiner::REFINER_BAND_BYTES;
 
 /// lavapipe's `max_storage_buffer_binding_size` (Mesa 22.3, `sccloc info`).
 const LAVAPIPE_BINDING: u64 = 128 << 20;
@@ -118,9 +119,10 @@ struct Mem {
     cur: usize,
     peak: usize,
     at_peak: Vec<(String, usize)>,
-    /// `(phase, peak bytes)` of the phases ended by [`Mem::phase`].
-    phases: Vec<(String, usize)>,
+    /// `(phase, peak bytes, live set at that peak)` of the phases ended by [`Mem::phase`].
+    phases: Vec<(String, usize, Vec<(String, usize)>)>,
     phase_peak: usize,
+    phase_live: Vec<(String, usize)>,
 }
 
 impl Mem {
@@ -128,7 +130,10 @@ impl Mem {
         self.next += 1;
         self.live.insert(self.next, (name.into(), bytes));
         self.cur += bytes;
-        self.phase_peak = self.phase_peak.max(self.cur);
+        if self.cur > self.phase_peak {
+            self.phase_peak = self.cur;
+            self.phase_live = self.live.values().cloned().collect();
+        }
         if self.cur > self.peak {
             self.peak = self.cur;
             self.at_peak = self.live.values().cloned().collect();
@@ -137,8 +142,9 @@ impl Mem {
     }
     /// Ends a phase: its peak is recorded and the next phase's starts from what is live.
     fn phase(&mut self, name: &str) {
-        self.phases.push((name.to_string(), self.phase_peak));
+        self.phases.push((name.to_string(), self.phase_peak, std::mem::take(&mut self.phase_live)));
         self.phase_peak = self.cur;
+        self.phase_live = self.live.values().cloned().collect();
     }
     fn free(&mut self, id: usize) {
         let (_, b) = self.live.remove(&id).expect("freed twice");
@@ -166,18 +172,18 @@ fn scratch(m: &mut Mem, what: &str, plan: Option<ConvPlan>) {
     }
 }
 
-/// `pointwise_into` of `[n, cin, h·w]` to `cout` channels into an output the caller holds
-/// (f16 weights: widened to f32 for the matmul, then copied per item when n > 1).
-/// `whole_hw`: the cells of the whole map, which choose the path (a VGG stream band's
-/// projection takes the whole level's, `Projection::forward_band`); `hw` those of this call.
+/// `pointwise_into_as` of `[n, cin, rows × cols]` to `cout` channels into an output the caller
+/// holds (f16 weights: widened to f32 for the matmul, then copied per item when n > 1).
+/// `whole_hw`: the cells of the whole map, which choose the path (a band's 1×1 convs take the
+/// whole map's, `Projection::forward_band` and the refiner's `Paths`).
 #[allow(clippy::too_many_arguments)]
-fn pointwise(m: &mut Mem, ad: Adapter, what: &str, n: usize, cin: usize, cout: usize, hw: usize, whole_hw: usize) {
-    let cols = hw.div_ceil(SG_TILE) * SG_TILE;
+fn pointwise(m: &mut Mem, ad: Adapter, what: &str, n: usize, cin: usize, cout: usize, (rows, cols): (usize, usize), whole_hw: usize) {
+    let hw = rows * cols;
+    let padded = hw.div_ceil(SG_TILE) * SG_TILE;
     let whole_cols = whole_hw.div_ceil(SG_TILE) * SG_TILE;
     let binds = (n * cin.max(cout) * whole_hw * F) as u64 <= ad.binding;
-    if ad.cpu && (whole_cols > LAVAPIPE_TEXTURE || !binds) {
-        let side = (hw as f64).sqrt() as usize;
-        scratch(m, what, conv_plan([n, cin, side, hw / side], cout, 1, false, ad.binding));
+    if (ad.cpu && whole_cols > LAVAPIPE_TEXTURE) || !binds {
+        scratch(m, what, conv_plan([n, cin, rows, cols], cout, 1, false, ad.binding));
         return;
     }
     let mut tmp = vec![m.alloc(format!("{what} weight f32"), cout * cin * F)];
@@ -187,30 +193,61 @@ fn pointwise(m: &mut Mem, ad: Adapter, what: &str, n: usize, cin: usize, cout: u
     if ad.cpu {
         let kp = cin.div_ceil(4) * 4;
         tmp.push(m.alloc(format!("{what} matmul_sg a texture"), kp * n * cout.div_ceil(SG_TILE) * SG_TILE * F));
-        tmp.push(m.alloc(format!("{what} matmul_sg b texture"), kp * n * cols * F));
+        tmp.push(m.alloc(format!("{what} matmul_sg b texture"), kp * n * padded * F));
     }
     for t in tmp {
         m.free(t);
     }
 }
 
+/// How the matcher runs: the adapter, f16 storage of the projected levels
+/// (`RomaMatcher::with_f16_pyramids`, on with f16 weights) and the refiners' row-band budget
+/// (`refiner::REFINER_BAND_BYTES`; `u64::MAX`: whole maps).
+#[derive(Clone, Copy)]
+struct Run {
+    ad: Adapter,
+    f16_pyramids: bool,
+    band_bytes: u64,
+}
+
+/// Bytes of a projected level `[1, c, side, side]` as stored (f16 when the mode is on and the
+/// width even, `encoder::VggEncoder::forward_projected`).
+fn level_bytes(run: Run, c: usize, side: usize) -> usize {
+    c * side * side * if run.f16_pyramids && side % 2 == 0 { 2 } else { F }
+}
+
+/// `refiner::refiner_band_rows`: rows per band of a map of `h` rows.
+fn band_rows(h: usize, halo: usize, row_bytes: u64, band_bytes: u64) -> usize {
+    if row_bytes.saturating_mul(h as u64) <= band_bytes {
+        return h;
+    }
+    let most = ((band_bytes / row_bytes.max(1)) as usize).saturating_sub(2 * halo).max(1);
+    h.div_ceil(h.div_ceil(most))
+}
+
 /// One symmetric match's fine pass at `fine`² after a `coarse`² coarse pass, full widths, as
-/// src/matching/roma/{model,encoder,decoder,refiner}.rs allocate it: VGG19-BN one image at a
-/// time with each level projected at once (raw level dropped; stages past `STREAM_BAND_BYTES`
-/// streamed in row bands), then the decoder's refiners 8..1
-/// one image at a time on (A, B) and (B, A) of the two projected pyramids. Returns the model
-/// (weights not in it).
-fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
+/// src/matching/roma/{model,encoder,decoder,refiner}.rs allocate it in `match_images`: the
+/// coarse pass's input released after its VGG and its outputs kept at strides 1 and 16 only;
+/// VGG19-BN one image at a time with each level projected at once (raw level dropped; stages
+/// past `STREAM_BAND_BYTES` streamed in row bands; levels narrowed to f16 in f16 mode, a
+/// streamed stage band by band), the fine input released once image B is sliced out of it;
+/// then the decoder's refiners 8..1 one image at a time on (A, B) and (B, A) of the two
+/// projected pyramids, each in row bands past `run.band_bytes` (y widened whole when f16, x
+/// and the flow sliced per band with an 18-row halo). Returns the model (weights not in it).
+fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
+    let ad = run.ad;
     let w = RomaWidths::full();
     let mut m = Mem::default();
-    // Held through the fine pass: both prepared inputs and the coarse pass's outputs (flow and
-    // certainty of the batch at every coarse scale, 2·(2 + 1)·h·w values).
-    m.alloc("coarse input [2, 3, 560²]", 2 * 3 * coarse * coarse * F);
-    m.alloc("fine input [2, 3, 864²]", 2 * 3 * fine * fine * F);
-    m.alloc("coarse outputs", [16, 8, 4, 2, 1].iter().map(|s| 2 * 3 * (coarse / s) * (coarse / s) * F).sum());
+    // Held through the fine pass: the coarse outputs at strides 1 and 16 (flow and certainty
+    // of the batch, 2·(2 + 1)·h·w values each).
+    m.alloc("coarse outputs (strides 1, 16)", [16, 1].iter().map(|s| 2 * 3 * (coarse / s) * (coarse / s) * F).sum());
+    let input = m.alloc("fine input [2, 3, 864²]", 2 * 3 * fine * fine * F);
     let mut pyr = [std::collections::BTreeMap::new(), std::collections::BTreeMap::new()];
     for i in 0..2 {
         let img = m.alloc(format!("image {i} slice"), 3 * fine * fine * F);
+        if i == 1 {
+            m.free(input);
+        }
         let (mut x, mut cin, mut side, mut layer, mut pooled) = (img, 3usize, fine, 0usize, false);
         for (stage, &n) in STAGE_CONVS.iter().enumerate() {
             if stage > 0 && !pooled {
@@ -231,7 +268,7 @@ fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
                 let halo = n.div_ceil(2) * 2;
                 let most = ((STREAM_BAND_BYTES / (cmax * side * F) as u64) as usize).saturating_sub(2 * halo).max(2) / 2 * 2;
                 let rows = (side.div_ceil(side.div_ceil(most)).div_ceil(2) * 2).max(2);
-                let p = m.alloc(format!("image {i} proj {s}"), pout * side * side * F);
+                let p = m.alloc(format!("image {i} proj {s}"), level_bytes(run, pout, side));
                 let next = (stage + 1 < STAGE_CONVS.len()).then(|| m.alloc(format!("image {i} maxpool out"), cout * (side / 2) * (side / 2) * F));
                 let mut r0 = 0;
                 while r0 < side {
@@ -247,7 +284,7 @@ fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
                         ci = co;
                     }
                     let pb = m.alloc("stream proj band", pout * hb * side * F);
-                    pointwise(&mut m, ad, &format!("proj {s} band"), 1, cout, pout, hb * side, side * side);
+                    pointwise(&mut m, ad, &format!("proj {s} band"), 1, cout, pout, (hb, side), side * side);
                     m.free(pb);
                     if next.is_some() {
                         let pl = m.alloc("stream pool band", cout * (hb / 2) * (side / 2) * F);
@@ -276,8 +313,15 @@ fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
                     cin = co;
                     layer += 1;
                 }
-                let p = m.alloc(format!("image {i} proj {s}"), pout * side * side * F);
-                pointwise(&mut m, ad, &format!("proj {s}"), 1, cin, pout, side * side, side * side);
+                let p32 = m.alloc(format!("image {i} proj {s} f32"), pout * side * side * F);
+                pointwise(&mut m, ad, &format!("proj {s}"), 1, cin, pout, (side, side), side * side);
+                let p = if run.f16_pyramids && side % 2 == 0 {
+                    let p = m.alloc(format!("image {i} proj {s}"), level_bytes(run, pout, side));
+                    m.free(p32);
+                    p
+                } else {
+                    p32
+                };
                 pyr[i].insert(s, (p, pout));
                 pooled = false;
                 continue;
@@ -296,71 +340,111 @@ fn fine_pass(ad: Adapter, coarse: usize, fine: usize) -> Mem {
     let mut fc = m.alloc("flow + certainty in", 2 * 3 * hw(8) * F);
     for s in [8usize, 4, 2, 1] {
         let ((fa, feat), (fb, _)) = (pyr[0].remove(&s).unwrap(), pyr[1].remove(&s).unwrap());
+        let side = fine / s;
         let rf = w.refiners.iter().find(|r| r.scale == s).unwrap();
         let c = w.refiner_channels(rf);
+        let (e, taps) = (rf.disp_emb_dim, rf.local_corr_radius.map(|r| (2 * r + 1) * (2 * r + 1)));
         let delta = m.alloc(format!("refiner {s} delta"), 2 * 3 * hw(s) * F);
         // One image at a time, (A, B) then (B, A), reading the pyramids in place.
         for _ in 0..2 {
             let fs = m.alloc("flow slice", 2 * hw(s) * F);
-            let x_hat = m.alloc(format!("refiner {s} x_hat"), feat * hw(s) * F);
-            let disp = m.alloc("displacement", 2 * hw(s) * F);
-            let emb = m.alloc("disp emb", rf.disp_emb_dim * hw(s) * F);
-            pointwise(&mut m, ad, "disp_emb", 1, 2, rf.disp_emb_dim, hw(s), hw(s));
-            m.free(disp);
-            let corr = rf.local_corr_radius.map(|r| m.alloc("local corr", (2 * r + 1) * (2 * r + 1) * hw(s) * F));
-            let d = m.alloc(format!("refiner {s} input d [1, {c}, {}²]", fine / s), c * hw(s) * F);
-            for t in [Some(x_hat), Some(emb), corr].into_iter().flatten() {
+            let yf = (run.f16_pyramids && side % 2 == 0).then(|| m.alloc(format!("refiner {s} y widened [1, {feat}, {side}²]"), feat * hw(s) * F));
+            let rows = band_rows(side, (rf.hidden_blocks + 1) * 2, (c * side * F) as u64, run.band_bytes);
+            let out = (rows < side).then(|| m.alloc("refiner out", 3 * hw(s) * F));
+            let mut result = None;
+            let mut r0 = 0;
+            while r0 < side {
+                let r1 = (r0 + rows).min(side);
+                let whole = rows >= side;
+                let halo = (rf.hidden_blocks + 1) * 2;
+                let (i0, i1) = (r0.saturating_sub(halo), (r1 + halo).min(side));
+                let hb = i1 - i0;
+                let cells = hb * side;
+                // x rows as f32 (the level itself when whole and f32), the flow rows.
+                let xb = (!whole || yf.is_some()).then(|| m.alloc(format!("refiner {s} x band [1, {feat}, {hb}, {side}]"), feat * cells * F));
+                let fb = (!whole).then(|| m.alloc("flow band", 2 * cells * F));
+                let x_hat = m.alloc(format!("refiner {s} x_hat"), feat * cells * F);
+                let disp = m.alloc("displacement", 2 * cells * F);
+                let emb = m.alloc("disp emb", e * cells * F);
+                pointwise(&mut m, ad, "disp_emb", 1, 2, e, (hb, side), hw(s));
+                m.free(disp);
+                let corr = taps.map(|t| m.alloc("local corr", t * cells * F));
+                let d = m.alloc(format!("refiner {s} input d [1, {c}, {hb}, {side}]"), c * cells * F);
+                for t in [xb, fb, Some(x_hat), Some(emb), corr].into_iter().flatten() {
+                    m.free(t);
+                }
+                let t = m.alloc(format!("refiner {s} hidden t [1, {c}, {hb}, {side}]"), c * cells * F);
+                scratch(&mut m, "depthwise", conv_plan([1, c, hb, side], c, 5, true, ad.binding));
+                pointwise(&mut m, ad, &format!("refiner {s} 1x1"), 1, c, c, (hb, side), hw(s));
+                m.free(t);
+                let o = m.alloc("out_conv", 3 * cells * F);
+                pointwise(&mut m, ad, "out_conv", 1, c, 3, (hb, side), hw(s));
+                m.free(d);
+                if whole {
+                    result = Some(o);
+                } else {
+                    m.free(o);
+                }
+                r0 = r1;
+            }
+            // The refiner's result (written into delta, then released), y widened, the slice.
+            for t in [result, out, yf].into_iter().flatten() {
                 m.free(t);
             }
-            let t = m.alloc(format!("refiner {s} hidden t [1, {c}, {}²]", fine / s), c * hw(s) * F);
-            pointwise(&mut m, ad, &format!("refiner {s} 1x1"), 1, c, c, hw(s), hw(s));
-            m.free(t);
-            let out = m.alloc("out_conv", 3 * hw(s) * F);
-            pointwise(&mut m, ad, "out_conv", 1, c, 3, hw(s), hw(s));
-            m.free(d);
-            m.free(out);
             m.free(fs);
         }
         m.free(fa);
         m.free(fb);
-        // refine_update into new tensors (kept: the decoder returns every scale), then resize.
+        // refine_update into new tensors (kept: the decoder returns every scale), then the
+        // resize; this scale's delta and input flow are released at the end of the iteration.
         m.alloc(format!("fine {s} flow + certainty"), 2 * 3 * hw(s) * F);
+        let next = (s > 1).then(|| m.alloc("flow + certainty resized", 2 * 3 * hw(s / 2) * F));
         m.free(delta);
         m.free(fc);
-        if s > 1 {
-            fc = m.alloc("flow + certainty resized", 2 * 3 * hw(s / 2) * F);
+        if let Some(n) = next {
+            fc = n;
         }
     }
     m.phase("fine decoder (refiners 8..1)");
     m
 }
 
+/// Activations the peak may hold so that, with the f16 weights, one match stays below the
+/// paper's 1174.7 MB.
+const ACTIVATIONS_BUDGET: usize = PAPER_PEAK_BYTES - F16_WEIGHTS_BYTES;
+
 /// The computed peak of one symmetric match at the reference's 560 / 864 with full widths and
-/// f16 weights (activations f32): the fine pass dominates (the 560² coarse maps are 0.42× the
+/// f16 weights, as the matcher runs by default with them (f16 projected pyramids, refiner row
+/// bands of `REFINER_BAND_BYTES`): the fine pass dominates (the 560² coarse maps are 0.42× the
 /// 864² ones). Printed for docs/benchmarks.md; the bounds pin the model to what the code does
-/// now, so a change that grows the fine pass's live set fails here.
+/// now (a change that grows the fine pass's live set fails here), and assert the paper's
+/// target: activations below 1174.7 − 840.6 MB. The f32-pyramid and unbanded variants are
+/// printed for comparison.
 #[test]
 fn computed_peak_of_one_symmetric_match_at_560_864() {
-    for (name, ad, bound) in [
-        ("lavapipe (128 MiB bindings, matmul_sg)", Adapter { binding: LAVAPIPE_BINDING, cpu: true }, 500_000_000usize),
-        ("GPU (bindings ≥ every map, matmul_tiled)", Adapter { binding: 4 << 30, cpu: false }, 500_000_000),
-    ] {
-        let m = fine_pass(ad, COARSE, FINE);
+    let lavapipe = Adapter { binding: LAVAPIPE_BINDING, cpu: true };
+    let gpu = Adapter { binding: 4 << 30, cpu: false };
+    let default = |ad| Run { ad, f16_pyramids: true, band_bytes: REFINER_BAND_BYTES };
+    for (name, ad, bound) in [("lavapipe (128 MiB bindings, matmul_sg)", lavapipe, 290_000_000usize), ("GPU (bindings ≥ every map, matmul_tiled)", gpu, 270_000_000)] {
+        let m = fine_pass(default(ad), COARSE, FINE);
         assert_eq!(m.cur, m.live.values().map(|v| v.1).sum::<usize>());
-        eprintln!("{name}: fine-pass activations peak {:.1} MB; with f16 weights {:.1} MB (paper {:.1} MB); live at the peak:", mb(m.peak), mb(m.peak + F16_WEIGHTS_BYTES), mb(PAPER_PEAK_BYTES));
-        for (phase, b) in &m.phases {
-            eprintln!("  {phase}: peak {:.1} MB of activations", mb(*b));
+        eprintln!("{name}: fine-pass activations peak {:.1} MB; with f16 weights {:.1} MB (paper {:.1} MB)", mb(m.peak), mb(m.peak + F16_WEIGHTS_BYTES), mb(PAPER_PEAK_BYTES));
+        for (phase, b, live) in &m.phases {
+            eprintln!("  {phase}: peak {:.1} MB of activations; live then:", mb(*b));
+            for (what, b) in live {
+                eprintln!("    {:7.1} MB  {what}", mb(*b));
+            }
         }
-        for (what, b) in &m.at_peak {
-            eprintln!("    {:7.1} MB  {what}", mb(*b));
+        assert!(m.peak <= bound && bound < ACTIVATIONS_BUDGET, "{name}: computed activations {:.1} MB above {:.1} MB", mb(m.peak), mb(bound));
+        for (what, run) in [("f32 pyramids", Run { f16_pyramids: false, ..default(ad) }), ("no refiner bands", Run { band_bytes: u64::MAX, ..default(ad) }), ("neither", Run { ad, f16_pyramids: false, band_bytes: u64::MAX })] {
+            let m = fine_pass(run, COARSE, FINE);
+            eprintln!("  {name}, {what}: fine-pass activations peak {:.1} MB ({})", mb(m.peak), m.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "));
         }
-        assert!(m.peak <= bound, "{name}: computed activations {:.1} MB above {:.1} MB", mb(m.peak), mb(bound));
     }
     // The sizes `sccloc bench roma` measures on lavapipe (docs/benchmarks.md), for comparison
     // with the measured peak minus the weights (there the coarse pass and DINOv2 may dominate).
-    let lavapipe = Adapter { binding: LAVAPIPE_BINDING, cpu: true };
     for (c, f) in [(112, 128), (56, 256)] {
-        let m = fine_pass(lavapipe, c, f);
-        eprintln!("lavapipe, coarse {c} / fine {f}: fine-pass activations peak {:.1} MB ({})", mb(m.peak), m.phases.iter().map(|(p, b)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "));
+        let m = fine_pass(default(lavapipe), c, f);
+        eprintln!("lavapipe, coarse {c} / fine {f}: fine-pass activations peak {:.1} MB ({})", mb(m.peak), m.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "));
     }
 }
