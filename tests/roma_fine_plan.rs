@@ -227,7 +227,8 @@ fn band_rows(h: usize, halo: usize, row_bytes: u64, band_bytes: u64) -> usize {
 
 /// One symmetric match's fine pass at `fine`² after a `coarse`² coarse pass, full widths, as
 /// src/matching/roma/{model,encoder,decoder,refiner}.rs allocate it in `match_images`: the
-/// coarse pass's input released after its VGG and its outputs kept at strides 1 and 16 only;
+/// coarse pass's input released after its VGG and its outputs kept at stride 16 only (the
+/// stride-1 one resized to the fine stride-8 grid first);
 /// VGG19-BN one image at a time with each level projected at once (raw level dropped; stages
 /// past `STREAM_BAND_BYTES` streamed in row bands; levels narrowed to f16 in f16 mode, a
 /// streamed stage band by band), the fine input released once image B is sliced out of it;
@@ -240,7 +241,15 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
     let mut m = Mem::default();
     // Held through the fine pass: the coarse outputs at strides 1 and 16 (flow and certainty
     // of the batch, 2·(2 + 1)·h·w values each).
-    m.alloc("coarse outputs (strides 1, 16)", [16, 1].iter().map(|s| 2 * 3 * (coarse / s) * (coarse / s) * F).sum());
+    // (The "16" level is DINOv2's token grid, coarse / 14 per side.) The stride-1 one is
+    // resized to the fine stride-8 grid and released before the fine VGG.
+    m.alloc("coarse outputs (stride 16)", 2 * 3 * (coarse / 14) * (coarse / 14) * F);
+    let c1 = m.alloc("coarse outputs (stride 1)", 2 * 3 * coarse * coarse * F);
+    m.alloc("coarse stride 1 resized to fine stride 8", 2 * 3 * (fine / 8) * (fine / 8) * F);
+    m.free(c1);
+    // DinoV2's interpolated position embedding for the coarse grid, cached in the backbone
+    // after its first forward (not in the weights' bytes).
+    m.alloc("DINOv2 pos_embed cache", (coarse / 14) * (coarse / 14) * 1024 * F);
     let input = m.alloc("fine input [2, 3, 864²]", 2 * 3 * fine * fine * F);
     let mut pyr = [std::collections::BTreeMap::new(), std::collections::BTreeMap::new()];
     for i in 0..2 {
@@ -425,7 +434,7 @@ fn computed_peak_of_one_symmetric_match_at_560_864() {
     let lavapipe = Adapter { binding: LAVAPIPE_BINDING, cpu: true };
     let gpu = Adapter { binding: 4 << 30, cpu: false };
     let default = |ad| Run { ad, f16_pyramids: true, band_bytes: REFINER_BAND_BYTES };
-    for (name, ad, bound) in [("lavapipe (128 MiB bindings, matmul_sg)", lavapipe, 290_000_000usize), ("GPU (bindings ≥ every map, matmul_tiled)", gpu, 270_000_000)] {
+    for (name, ad, bound) in [("lavapipe (128 MiB bindings, matmul_sg)", lavapipe, 300_000_000usize), ("GPU (bindings ≥ every map, matmul_tiled)", gpu, 280_000_000)] {
         let m = fine_pass(default(ad), COARSE, FINE);
         assert_eq!(m.cur, m.live.values().map(|v| v.1).sum::<usize>());
         eprintln!("{name}: fine-pass activations peak {:.1} MB; with f16 weights {:.1} MB (paper {:.1} MB)", mb(m.peak), mb(m.peak + F16_WEIGHTS_BYTES), mb(PAPER_PEAK_BYTES));
@@ -440,6 +449,24 @@ fn computed_peak_of_one_symmetric_match_at_560_864() {
             let m = fine_pass(run, COARSE, FINE);
             eprintln!("  {name}, {what}: fine-pass activations peak {:.1} MB ({})", mb(m.peak), m.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "));
         }
+    }
+    // The trade-off of the band budget: peak against the refiners' extra work (halo rows
+    // computed twice), weighted by each scale's 1×1-conv multiply-adds (c² per cell and block).
+    let w = RomaWidths::full();
+    for mib in [16u64, 24, 32, 40, 48, 56, 64, 96] {
+        let band = mib << 20;
+        let (mut work, mut base) = (0f64, 0f64);
+        for s in [8usize, 4, 2, 1] {
+            let rf = w.refiners.iter().find(|r| r.scale == s).unwrap();
+            let (c, side, halo) = (w.refiner_channels(rf), FINE / s, (rf.hidden_blocks + 1) * 2);
+            let rows = band_rows(side, halo, (c * side * F) as u64, band);
+            let computed: usize = (0..side).step_by(rows).map(|r0| ((r0 + rows).min(side) + halo).min(side) - r0.saturating_sub(halo)).sum();
+            let macs = (c * c * side * side) as f64;
+            work += macs * computed as f64 / side as f64;
+            base += macs;
+        }
+        let peaks: Vec<String> = [lavapipe, gpu].iter().map(|&ad| format!("{:.1}", mb(fine_pass(Run { band_bytes: band, ..default(ad) }, COARSE, FINE).peak))).collect();
+        eprintln!("refiner bands of {mib} MiB: fine-pass activations peak {} MB (lavapipe, GPU); refiner 1x1 work {:.2}x unbanded", peaks.join(" / "), work / base);
     }
     // The sizes `sccloc bench roma` measures on lavapipe (docs/benchmarks.md), for comparison
     // with the measured peak minus the weights (there the coarse pass and DINOv2 may dominate).

@@ -20,10 +20,14 @@ use crate::gpu::resample::bilinear;
 use crate::gpu::roma_refine::refine_update;
 use crate::gpu::{DType, GpuContext, GpuError, GpuResult, Tensor};
 
-/// `[x[1]; x[0]]` of a batch of two f32 tensors (a copy).
+/// `[x[1]; x[0]]` of a batch of two f32 (or f16, items of an even element count) tensors (a
+/// copy).
 fn swap_halves(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
-    let half = (x.numel() / 2 * DType::F32.size()) as u64;
-    let out = Tensor::empty(ctx, "symmetric B features", x.shape(), DType::F32)?;
+    let half = (x.numel() / 2 * x.dtype().size()) as u64;
+    if x.shape().first() != Some(&2) || half % 4 != 0 {
+        return Err(GpuError::Shape { op: "roma::Decoder::forward", message: format!("symmetric features must be a batch of 2 with whole words per item, got {:?} {:?}", x.dtype(), x.shape()) });
+    }
+    let out = Tensor::empty(ctx, "symmetric B features", x.shape(), x.dtype())?;
     let mut batch = ctx.batch();
     batch.copy(x.buffer(), half, out.buffer(), 0, half);
     batch.copy(x.buffer(), 0, out.buffer(), half, half);

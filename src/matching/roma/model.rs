@@ -551,10 +551,18 @@ impl RomaMatcher {
         // Fine pass: VGG only, refiners 8..1 from the coarse stride-1 result.
         let fine_out = match fine {
             Some(xf) => {
+                // The coarse stride-1 result resized to the fine stride-8 grid (what the decoder
+                // does first; its own resize is then to the same size, an exact copy), so the
+                // 560² maps are released before the fine pass.
+                let c1 = coarse_out.remove(&1).ok_or_else(|| missing_scale("coarse", 1))?;
+                let [fh, fw] = cfg.fine.unwrap_or(cfg.coarse);
+                let (h8, w8) = (fh / 8, fw / 8);
+                let (flow8, cert8) = (resample::bilinear(ctx, &c1.flow, h8, w8)?, resample::bilinear(ctx, &c1.certainty, h8, w8)?);
+                drop(c1);
                 let pyr = self.projected_pyramids(ctx, xf, None, &mut None, "fine")?;
                 t = wait(ctx, "vgg_fine", t, &mut times)?;
-                let c1 = coarse_out.get(&1).ok_or_else(|| missing_scale("coarse", 1))?;
-                let out = self.decode(ctx, pyr, DecoderInit::Upsample { flow: &c1.flow, certainty: &c1.certainty }, cfg.scale_factor())?;
+                let out = self.decode(ctx, pyr, DecoderInit::Upsample { flow: &flow8, certainty: &cert8 }, cfg.scale_factor())?;
+                drop((flow8, cert8));
                 t = wait(ctx, "decoder_fine", t, &mut times)?;
                 record_scales(ctx, &mut stages, "fine", &out)?;
                 Some(out)

@@ -29,10 +29,13 @@ pub const REFINER_OUT: usize = 3;
 /// Default of [`ConvRefiner::forward_with`]'s `band_bytes`: a refiner whose concatenated input
 /// (one batch chunk) exceeds it runs in row bands whose input holds about this much, halos
 /// included (memory, not a binding limit). At 864² the stride-8 and stride-4 inputs (53 and
-/// 106 MB per image, 2 of them live with the hidden map) become bands of ~33 MB, which puts the
-/// fine pass's peak under the paper's 1174.7 MB with f16 weights (tests/roma_fine_plan.rs); the
-/// price is the halo rows computed twice (18 per inner edge with RoMa's 9 blocks of 5×5).
-pub const REFINER_BAND_BYTES: u64 = 32 << 20;
+/// 106 MB per image, held twice with the hidden map) become 2 and 4 bands of ≤ 35 MB. Chosen
+/// from tests/roma_fine_plan.rs's trade-off: the fine pass's computed peak is 295 / 271 MB of
+/// activations (lavapipe / GPU, below the 334 MB that keeps one match under the paper's
+/// 1174.7 MB with f16 weights) for 1.38× the refiners' 1×1-conv work (halo rows computed
+/// twice: 18 per inner edge with RoMa's 9 blocks of 5×5); 32 MiB saves 13 MB on lavapipe for
+/// 1.91×, 56 MiB costs 53 MB there for 1.17×.
+pub const REFINER_BAND_BYTES: u64 = 48 << 20;
 
 /// Columns the CPU-adapter matmul (`matmul_sg`) pads its `b` operand to; that operand must fit
 /// one texture (`max_texture_dimension_2d` rows), see [`pointwise`].
