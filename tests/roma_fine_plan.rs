@@ -111,6 +111,9 @@ const LAVAPIPE_TEXTURE: usize = 16384;
 /// matmul_sg's row and column tile (src/gpu/matmul.rs `SG_ROWS`, `SG_COLS`).
 const SG_TILE: usize = 32;
 
+/// `(name, peak bytes, live set at the peak)` of a phase of [`Mem`].
+type Phase = (String, usize, Vec<(String, usize)>);
+
 /// A live-set model of the device allocations, in the order the code makes and drops them.
 #[derive(Default)]
 struct Mem {
@@ -118,9 +121,8 @@ struct Mem {
     next: usize,
     cur: usize,
     peak: usize,
-    at_peak: Vec<(String, usize)>,
     /// `(phase, peak bytes, live set at that peak)` of the phases ended by [`Mem::phase`].
-    phases: Vec<(String, usize, Vec<(String, usize)>)>,
+    phases: Vec<Phase>,
     phase_peak: usize,
     phase_live: Vec<(String, usize)>,
 }
@@ -134,10 +136,7 @@ impl Mem {
             self.phase_peak = self.cur;
             self.phase_live = self.live.values().cloned().collect();
         }
-        if self.cur > self.peak {
-            self.peak = self.cur;
-            self.at_peak = self.live.values().cloned().collect();
-        }
+        self.peak = self.peak.max(self.cur);
         self.next
     }
     /// Ends a phase: its peak is recorded and the next phase's starts from what is live.
@@ -213,7 +212,7 @@ struct Run {
 /// Bytes of a projected level `[1, c, side, side]` as stored (f16 when the mode is on and the
 /// width even, `encoder::VggEncoder::forward_projected`).
 fn level_bytes(run: Run, c: usize, side: usize) -> usize {
-    c * side * side * if run.f16_pyramids && side % 2 == 0 { 2 } else { F }
+    c * side * side * if run.f16_pyramids && side.is_multiple_of(2) { 2 } else { F }
 }
 
 /// `refiner::refiner_band_rows`: rows per band of a map of `h` rows.
@@ -324,7 +323,7 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
                 }
                 let p32 = m.alloc(format!("image {i} proj {s} f32"), pout * side * side * F);
                 pointwise(&mut m, ad, &format!("proj {s}"), 1, cin, pout, (side, side), side * side);
-                let p = if run.f16_pyramids && side % 2 == 0 {
+                let p = if run.f16_pyramids && side.is_multiple_of(2) {
                     let p = m.alloc(format!("image {i} proj {s}"), level_bytes(run, pout, side));
                     m.free(p32);
                     p
@@ -357,7 +356,7 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
         // One image at a time, (A, B) then (B, A), reading the pyramids in place.
         for _ in 0..2 {
             let fs = m.alloc("flow slice", 2 * hw(s) * F);
-            let yf = (run.f16_pyramids && side % 2 == 0).then(|| m.alloc(format!("refiner {s} y widened [1, {feat}, {side}²]"), feat * hw(s) * F));
+            let yf = (run.f16_pyramids && side.is_multiple_of(2)).then(|| m.alloc(format!("refiner {s} y widened [1, {feat}, {side}²]"), feat * hw(s) * F));
             let rows = band_rows(side, (rf.hidden_blocks + 1) * 2, (c * side * F) as u64, run.band_bytes);
             let out = (rows < side).then(|| m.alloc("refiner out", 3 * hw(s) * F));
             let mut result = None;

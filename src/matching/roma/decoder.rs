@@ -24,7 +24,7 @@ use crate::gpu::{DType, GpuContext, GpuError, GpuResult, Tensor};
 /// copy).
 fn swap_halves(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
     let half = (x.numel() / 2 * x.dtype().size()) as u64;
-    if x.shape().first() != Some(&2) || half % 4 != 0 {
+    if x.shape().first() != Some(&2) || !half.is_multiple_of(4) {
         return Err(GpuError::Shape { op: "roma::Decoder::forward", message: format!("symmetric features must be a batch of 2 with whole words per item, got {:?} {:?}", x.dtype(), x.shape()) });
     }
     let out = Tensor::empty(ctx, "symmetric B features", x.shape(), x.dtype())?;
