@@ -207,6 +207,8 @@ struct Run {
     ad: Adapter,
     f16_pyramids: bool,
     band_bytes: u64,
+    /// VGG stream-band budget (`encoder::STREAM_BAND_BYTES`).
+    stream_bytes: u64,
 }
 
 /// Bytes of a projected level `[1, c, side, side]` as stored (f16 when the mode is on and the
@@ -221,6 +223,9 @@ fn band_rows(h: usize, halo: usize, row_bytes: u64, band_bytes: u64) -> usize {
         return h;
     }
     let most = ((band_bytes / row_bytes.max(1)) as usize).saturating_sub(2 * halo).max(1);
+    if most + 2 * halo >= h {
+        return h;
+    }
     h.div_ceil(h.div_ceil(most))
 }
 
@@ -269,12 +274,12 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
             let cout = couts[n - 1];
             let s = 1 << stage;
             let pout = w.proj.iter().find(|p| p.0 == s).unwrap().2;
-            if (cout * side * side * F) as u64 > STREAM_BAND_BYTES && side >= 4 {
+            if (cout * side * side * F) as u64 > run.stream_bytes && side >= 4 {
                 // Streamed stage (encoder.rs `stream_stage`): bands of the input through the
                 // convs; the band's projection and pool rows kept, full maps never built.
                 let cmax = couts.iter().copied().max().unwrap().max(cin);
                 let halo = n.div_ceil(2) * 2;
-                let most = ((STREAM_BAND_BYTES / (cmax * side * F) as u64) as usize).saturating_sub(2 * halo).max(2) / 2 * 2;
+                let most = ((run.stream_bytes / (cmax * side * F) as u64) as usize).saturating_sub(2 * halo).max(2) / 2 * 2;
                 let rows = (side.div_ceil(side.div_ceil(most)).div_ceil(2) * 2).max(2);
                 let p = m.alloc(format!("image {i} proj {s}"), level_bytes(run, pout, side));
                 let next = (stage + 1 < STAGE_CONVS.len()).then(|| m.alloc(format!("image {i} maxpool out"), cout * (side / 2) * (side / 2) * F));
@@ -417,6 +422,12 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
     m
 }
 
+/// The refiner band budget of the measured check at 56 / 256 (docs/benchmarks.md,
+/// `sccloc bench roma --refiner-band-bytes`): the stride-4 refiner (9.3 MB map, 64 rows) runs
+/// in 3 bands of at most 58 rows and the stride-2 one in 2, so the peak is a band's (stride 8,
+/// 32 rows, cannot band with an 18-row halo).
+const SMALL_BAND_BYTES: u64 = 8_650_752;
+
 /// Activations the peak may hold so that, with the f16 weights, one match stays below the
 /// paper's 1174.7 MB.
 const ACTIVATIONS_BUDGET: usize = PAPER_PEAK_BYTES - F16_WEIGHTS_BYTES;
@@ -432,7 +443,7 @@ const ACTIVATIONS_BUDGET: usize = PAPER_PEAK_BYTES - F16_WEIGHTS_BYTES;
 fn computed_peak_of_one_symmetric_match_at_560_864() {
     let lavapipe = Adapter { binding: LAVAPIPE_BINDING, cpu: true };
     let gpu = Adapter { binding: 4 << 30, cpu: false };
-    let default = |ad| Run { ad, f16_pyramids: true, band_bytes: REFINER_BAND_BYTES };
+    let default = |ad| Run { ad, f16_pyramids: true, band_bytes: REFINER_BAND_BYTES, stream_bytes: STREAM_BAND_BYTES };
     for (name, ad, bound) in [("lavapipe (128 MiB bindings, matmul_sg)", lavapipe, 300_000_000usize), ("GPU (bindings ≥ every map, matmul_tiled)", gpu, 280_000_000)] {
         let m = fine_pass(default(ad), COARSE, FINE);
         assert_eq!(m.cur, m.live.values().map(|v| v.1).sum::<usize>());
@@ -444,7 +455,7 @@ fn computed_peak_of_one_symmetric_match_at_560_864() {
             }
         }
         assert!(m.peak <= bound && bound < ACTIVATIONS_BUDGET, "{name}: computed activations {:.1} MB above {:.1} MB", mb(m.peak), mb(bound));
-        for (what, run) in [("f32 pyramids", Run { f16_pyramids: false, ..default(ad) }), ("no refiner bands", Run { band_bytes: u64::MAX, ..default(ad) }), ("neither", Run { ad, f16_pyramids: false, band_bytes: u64::MAX })] {
+        for (what, run) in [("f32 pyramids", Run { f16_pyramids: false, ..default(ad) }), ("no refiner bands", Run { band_bytes: u64::MAX, ..default(ad) }), ("neither", Run { f16_pyramids: false, band_bytes: u64::MAX, ..default(ad) })] {
             let m = fine_pass(run, COARSE, FINE);
             eprintln!("  {name}, {what}: fine-pass activations peak {:.1} MB ({})", mb(m.peak), m.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "));
         }
@@ -469,8 +480,18 @@ fn computed_peak_of_one_symmetric_match_at_560_864() {
     }
     // The sizes `sccloc bench roma` measures on lavapipe (docs/benchmarks.md), for comparison
     // with the measured peak minus the weights (there the coarse pass and DINOv2 may dominate).
-    for (c, f) in [(112, 128), (56, 256)] {
-        let m = fine_pass(default(lavapipe), c, f);
-        eprintln!("lavapipe, coarse {c} / fine {f}: fine-pass activations peak {:.1} MB ({})", mb(m.peak), m.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "));
+    // With a small band budget the refiners band at 256² too (`--refiner-band-bytes`), which
+    // checks the model's band accounting against a measurement.
+    for (c, f, band, stream) in [(112, 128, REFINER_BAND_BYTES, STREAM_BAND_BYTES), (56, 256, REFINER_BAND_BYTES, STREAM_BAND_BYTES), (56, 256, SMALL_BAND_BYTES, STREAM_BAND_BYTES)] {
+        let m = fine_pass(Run { band_bytes: band, stream_bytes: stream, ..default(lavapipe) }, c, f);
+        eprintln!("lavapipe, coarse {c} / fine {f}, refiner bands of {band} B, VGG stream bands of {stream} B: fine-pass activations peak {:.1} MB ({})", mb(m.peak), m.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "));
+        if band == SMALL_BAND_BYTES {
+            for (phase, b, live) in &m.phases {
+                eprintln!("  {phase}: peak {:.1} MB of activations; live then:", mb(*b));
+                for (what, b) in live {
+                    eprintln!("    {:7.1} MB  {what}", mb(*b));
+                }
+            }
+        }
     }
 }

@@ -38,6 +38,11 @@ pub struct RomaBenchArgs {
     /// the DINOv2 matmul weights f16.
     #[arg(long)]
     pub weights_f16: bool,
+    /// Refiner row-band budget of the match, bytes of one band's concatenated input
+    /// (`RomaMatcher::with_refiner_band_bytes`; default `refiner::REFINER_BAND_BYTES`): a small
+    /// value makes the refiners band at reduced resolution, to check the memory model.
+    #[arg(long)]
+    pub refiner_band_bytes: Option<u64>,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -125,7 +130,7 @@ pub fn run(a: RomaBenchArgs) -> anyhow::Result<()> {
         if !a.json {
             eprintln!("symmetric match, random full-width weights, coarse {}, fine {} ...", a.coarse, a.fine);
         }
-        super::bench_roma_match::bench_match(&ctx, a.coarse, a.fine, a.weights_f16, !a.no_warm_up, !a.json)?
+        super::bench_roma_match::bench_match(&ctx, a.coarse, a.fine, a.weights_f16, a.refiner_band_bytes, !a.no_warm_up, !a.json)?
     };
     let load_after = loadavg();
     if a.json {

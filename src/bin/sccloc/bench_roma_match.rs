@@ -21,8 +21,9 @@ pub const BENCH_IMAGE_SIDE: usize = 320;
 
 /// Runs the match once (after a warm-up match that includes the shader compiles, unless
 /// `warm_up` is false) and returns its figures as JSON. `weights_f16`: the random RoMa file is
-/// f16 (kept f16 on the device) and the DINOv2 matmul weights are f16.
-pub fn bench_match(ctx: &GpuContext, coarse: usize, fine: usize, weights_f16: bool, warm_up: bool, verbose: bool) -> anyhow::Result<serde_json::Value> {
+/// f16 (kept f16 on the device) and the DINOv2 matmul weights are f16. `refiner_band_bytes`:
+/// the refiners' row-band budget (`None`: the matcher's default).
+pub fn bench_match(ctx: &GpuContext, coarse: usize, fine: usize, weights_f16: bool, refiner_band_bytes: Option<u64>, warm_up: bool, verbose: bool) -> anyhow::Result<serde_json::Value> {
     let widths = RomaWidths::full();
     if verbose {
         eprintln!("random RoMa weights, {} parameters ...", widths.parameters());
@@ -32,7 +33,7 @@ pub fn bench_match(ctx: &GpuContext, coarse: usize, fine: usize, weights_f16: bo
     let cfg = RomaConfig { coarse: [coarse, coarse], fine: (fine > 0).then_some([fine, fine]), symmetric: true, attenuate_cert: true };
     let live0 = ctx.alloc().live_bytes();
     let label = std::path::Path::new("<random RoMa weights>");
-    let roma = RomaMatcher::from_bytes(ctx, &bytes, label, cfg).context("loading random RoMa weights")?;
+    let roma = RomaMatcher::from_bytes(ctx, &bytes, label, cfg).context("loading random RoMa weights")?.with_refiner_band_bytes(refiner_band_bytes);
     drop(bytes);
     let roma_bytes = ctx.alloc().live_bytes() - live0;
     let vit_cfg = DinoV2Config::vit_l14(false);
@@ -68,6 +69,7 @@ pub fn bench_match(ctx: &GpuContext, coarse: usize, fine: usize, weights_f16: bo
     };
     Ok(serde_json::json!({
         "coarse": coarse, "fine": fine, "symmetric": true, "image_side": s, "weights_f16": weights_f16,
+        "refiner_band_bytes": refiner_band_bytes, "f16_pyramids": roma.f16_pyramids(),
         "warp_hw": [r.h, if r.symmetric { 2 * r.w } else { r.w }],
         "wall_s": wall_s, "cpu_s": cpu_s, "warm_up_wall_s": warm_s, "includes_shader_compile": !warm_up,
         "stage_time_s": r.stage_time_s,

@@ -105,13 +105,18 @@ fn pointwise(ctx: &GpuContext, x: &Tensor, conv: &(Tensor, Tensor)) -> GpuResult
 }
 
 /// Rows per band of a map of `h` rows whose rows hold `row_bytes` each, for bands of about
-/// `band_bytes` halos included (`h`: one band, when the whole map fits); at least one kept row.
+/// `band_bytes` halos included; at least one kept row. `h` (one band) when the whole map fits,
+/// or when a band with its two halos would span the whole map anyway (no memory saved, only
+/// work repeated).
 pub fn refiner_band_rows(h: usize, halo: usize, row_bytes: u64, band_bytes: u64) -> usize {
     if row_bytes.saturating_mul(h as u64) <= band_bytes {
         return h;
     }
     let fit = (band_bytes / row_bytes.max(1)) as usize;
     let most = fit.saturating_sub(2 * halo).max(1);
+    if most + 2 * halo >= h {
+        return h;
+    }
     h.div_ceil(h.div_ceil(most))
 }
 
