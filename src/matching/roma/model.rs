@@ -12,6 +12,8 @@
 //!    serves retrieval and matching); each level goes through the decoder's `decoder.proj.{s}`
 //!    as soon as it exists and the raw level is dropped (the reference reads it only through
 //!    that projection), large VGG stages in row bands ([`VggEncoder::forward_projected`]);
+//!    with f16 weights the projected levels are stored f16, as fp16 autocast stores them
+//!    ([`RomaMatcher::with_f16_pyramids`]);
 //! 3. symmetric matching (`forward_symmetric`): romatch matches the batch `[A; B]` against
 //!    `[B; A]`; here each refiner runs on (A, B) and then (B, A) from the two projected
 //!    pyramids ([`Decoder::forward_projected_symmetric_per_image`]; same kernels per image, so

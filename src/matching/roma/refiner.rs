@@ -9,7 +9,8 @@
 //! `disp_emb(40/32 · scale_factor · (flow − cell centres))` and, at strides with one, the local
 //! correlation of `x` with `y` in a `(2r+1)²` window around the flow target. Then `block1` and
 //! the hidden blocks (each depthwise k×k conv + folded BatchNorm + ReLU, then a 1×1 conv) and
-//! a 1×1 `out_conv` to 3 channels.
+//! a 1×1 `out_conv` to 3 channels. Large maps run in row bands with a halo of
+//! `blocks · (k − 1)/2` rows ([`ConvRefiner::forward_with`], bit-identical).
 
 use safetensors::SafeTensors;
 
