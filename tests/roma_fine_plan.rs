@@ -229,43 +229,26 @@ fn band_rows(h: usize, halo: usize, row_bytes: u64, band_bytes: u64) -> usize {
     h.div_ceil(h.div_ceil(most))
 }
 
-/// One symmetric match's fine pass at `fine`² after a `coarse`² coarse pass, full widths, as
-/// src/matching/roma/{model,encoder,decoder,refiner}.rs allocate it in `match_images`: the
-/// coarse pass's input released after its VGG and its outputs kept at stride 16 only (the
-/// stride-1 one resized to the fine stride-8 grid first);
-/// VGG19-BN one image at a time with each level projected at once (raw level dropped; stages
-/// past `STREAM_BAND_BYTES` streamed in row bands; levels narrowed to f16 in f16 mode, a
-/// streamed stage band by band), the fine input released once image B is sliced out of it;
-/// then the decoder's refiners 8..1 one image at a time on (A, B) and (B, A) of the two
-/// projected pyramids, each in row bands past `run.band_bytes` (y widened whole when f16, x
-/// and the flow sliced per band with an 18-row halo). Returns the model (weights not in it).
-fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
-    let ad = run.ad;
-    let w = RomaWidths::full();
-    let mut m = Mem::default();
-    // Held through the fine pass: the coarse outputs at strides 1 and 16 (flow and certainty
-    // of the batch, 2·(2 + 1)·h·w values each).
-    // (The "16" level is DINOv2's token grid, coarse / 14 per side.) The stride-1 one is
-    // resized to the fine stride-8 grid and released before the fine VGG.
-    m.alloc("coarse outputs (stride 16)", 2 * 3 * (coarse / 14) * (coarse / 14) * F);
-    let c1 = m.alloc("coarse outputs (stride 1)", 2 * 3 * coarse * coarse * F);
-    m.alloc("coarse stride 1 resized to fine stride 8", 2 * 3 * (fine / 8) * (fine / 8) * F);
-    m.free(c1);
-    // DinoV2's interpolated position embedding for the coarse grid, cached in the backbone
-    // after its first forward (not in the weights' bytes).
-    m.alloc("DINOv2 pos_embed cache", (coarse / 14) * (coarse / 14) * 1024 * F);
-    let input = m.alloc("fine input [2, 3, 864²]", 2 * 3 * fine * fine * F);
-    let mut pyr = [std::collections::BTreeMap::new(), std::collections::BTreeMap::new()];
+/// Projected levels of one image: stride → (allocation, channels, stored f16).
+type Levels = std::collections::BTreeMap<usize, (usize, usize, bool)>;
+
+/// VGG19-BN on the two images of the prepared `[2, 3, size²]` batch `input`, one image at a
+/// time (encoder.rs `forward_projected` as model.rs `projected_pyramids` calls it): each level
+/// projected at once (f16 in f16 mode when the width is even), stages past `run.stream_bytes`
+/// streamed in row bands; `input` released once image B is sliced out of it.
+fn vgg_pyramids(m: &mut Mem, run: Run, size: usize, input: usize) -> [Levels; 2] {
+    let (ad, w) = (run.ad, RomaWidths::full());
+    let mut pyr = [Levels::new(), Levels::new()];
     for i in 0..2 {
-        let img = m.alloc(format!("image {i} slice"), 3 * fine * fine * F);
+        let img = m.alloc(format!("image {i} slice"), 3 * size * size * F);
         if i == 1 {
             m.free(input);
         }
-        let (mut x, mut cin, mut side, mut layer, mut pooled) = (img, 3usize, fine, 0usize, false);
+        let (mut x, mut cin, mut side, mut layer, mut pooled) = (img, 3usize, size, 0usize, false);
         for (stage, &n) in STAGE_CONVS.iter().enumerate() {
             if stage > 0 && !pooled {
                 let out = m.alloc(format!("image {i} maxpool out"), cin * (side / 2) * (side / 2) * F);
-                scratch(&mut m, "maxpool", max_pool2x2_plan([1, cin, side, side], ad.binding));
+                scratch(m, "maxpool", max_pool2x2_plan([1, cin, side, side], ad.binding));
                 m.free(x);
                 x = out;
                 side /= 2;
@@ -291,13 +274,13 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
                     let mut ci = cin;
                     for (j, &co) in couts.iter().enumerate() {
                         let out = m.alloc(format!("stream conv {} band [1, {co}, {hb}, {side}]", layer + j), co * hb * side * F);
-                        scratch(&mut m, "stream conv", conv_plan([1, ci, hb, side], co, 3, false, ad.binding));
+                        scratch(m, "stream conv", conv_plan([1, ci, hb, side], co, 3, false, ad.binding));
                         m.free(y);
                         y = out;
                         ci = co;
                     }
                     let pb = m.alloc("stream proj band", pout * hb * side * F);
-                    pointwise(&mut m, ad, &format!("proj {s} band"), 1, cout, pout, (hb, side), side * side);
+                    pointwise(m, ad, &format!("proj {s} band"), 1, cout, pout, (hb, side), side * side);
                     m.free(pb);
                     if next.is_some() {
                         let pl = m.alloc("stream pool band", cout * (hb / 2) * (side / 2) * F);
@@ -314,11 +297,11 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
                     side /= 2;
                 }
                 pooled = true;
-                pyr[i].insert(s, (p, pout));
+                pyr[i].insert(s, (p, pout, run.f16_pyramids && side.is_multiple_of(2)));
             } else {
                 for &co in couts {
                     let out = m.alloc(format!("image {i} vgg conv {layer} out [1, {co}, {side}²]"), co * side * side * F);
-                    scratch(&mut m, &format!("vgg conv {layer}"), conv_plan([1, cin, side, side], co, 3, false, ad.binding));
+                    scratch(m, &format!("vgg conv {layer}"), conv_plan([1, cin, side, side], co, 3, false, ad.binding));
                     if x != img {
                         m.free(x);
                     }
@@ -327,7 +310,7 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
                     layer += 1;
                 }
                 let p32 = m.alloc(format!("image {i} proj {s} f32"), pout * side * side * F);
-                pointwise(&mut m, ad, &format!("proj {s}"), 1, cin, pout, (side, side), side * side);
+                pointwise(m, ad, &format!("proj {s}"), 1, cin, pout, (side, side), side * side);
                 let p = if run.f16_pyramids && side.is_multiple_of(2) {
                     let p = m.alloc(format!("image {i} proj {s}"), level_bytes(run, pout, side));
                     m.free(p32);
@@ -335,7 +318,7 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
                 } else {
                     p32
                 };
-                pyr[i].insert(s, (p, pout));
+                pyr[i].insert(s, (p, pout, run.f16_pyramids && side.is_multiple_of(2)));
                 pooled = false;
                 continue;
             }
@@ -347,13 +330,21 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
         }
         m.free(img);
     }
-    m.phase("fine VGG + projections");
-    // Decoder, scales 8, 4, 2, 1; flow and certainty of the batch resized to each scale.
-    let hw = |s: usize| (fine / s) * (fine / s);
-    let mut fc = m.alloc("flow + certainty in", 2 * 3 * hw(8) * F);
-    for s in [8usize, 4, 2, 1] {
-        let ((fa, feat), (fb, _)) = (pyr[0].remove(&s).unwrap(), pyr[1].remove(&s).unwrap());
-        let side = fine / s;
+    pyr
+}
+
+/// The decoder's refiners at `scales` (side of each scale's map: `side_of`), one image at a
+/// time on (A, B) and (B, A) of the two projected pyramids (decoder.rs `run`, `PerImage`), each
+/// in row bands past `run.band_bytes` (refiner.rs `forward_chunk`: y widened whole when f16, x
+/// and the flow sliced per band with an 18-row halo); `fc` the batch's flow and certainty at
+/// the first scale. Every scale's output is kept (the decoder returns them).
+fn refiners(m: &mut Mem, run: Run, side_of: &dyn Fn(usize) -> usize, scales: &[usize], mut pyr: [Levels; 2], fc: usize) {
+    let (ad, w) = (run.ad, RomaWidths::full());
+    let hw = |s: usize| side_of(s) * side_of(s);
+    let mut fc = fc;
+    for (k, &s) in scales.iter().enumerate() {
+        let ((fa, feat, f16), (fb, _, _)) = (pyr[0].remove(&s).unwrap(), pyr[1].remove(&s).unwrap());
+        let side = side_of(s);
         let rf = w.refiners.iter().find(|r| r.scale == s).unwrap();
         let c = w.refiner_channels(rf);
         let (e, taps) = (rf.disp_emb_dim, rf.local_corr_radius.map(|r| (2 * r + 1) * (2 * r + 1)));
@@ -361,7 +352,7 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
         // One image at a time, (A, B) then (B, A), reading the pyramids in place.
         for _ in 0..2 {
             let fs = m.alloc("flow slice", 2 * hw(s) * F);
-            let yf = (run.f16_pyramids && side.is_multiple_of(2)).then(|| m.alloc(format!("refiner {s} y widened [1, {feat}, {side}²]"), feat * hw(s) * F));
+            let yf = f16.then(|| m.alloc(format!("refiner {s} y widened [1, {feat}, {side}²]"), feat * hw(s) * F));
             let rows = band_rows(side, (rf.hidden_blocks + 1) * 2, (c * side * F) as u64, run.band_bytes);
             let out = (rows < side).then(|| m.alloc("refiner out", 3 * hw(s) * F));
             let mut result = None;
@@ -379,7 +370,7 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
                 let x_hat = m.alloc(format!("refiner {s} x_hat"), feat * cells * F);
                 let disp = m.alloc("displacement", 2 * cells * F);
                 let emb = m.alloc("disp emb", e * cells * F);
-                pointwise(&mut m, ad, "disp_emb", 1, 2, e, (hb, side), hw(s));
+                pointwise(m, ad, "disp_emb", 1, 2, e, (hb, side), hw(s));
                 m.free(disp);
                 let corr = taps.map(|t| m.alloc("local corr", t * cells * F));
                 let d = m.alloc(format!("refiner {s} input d [1, {c}, {hb}, {side}]"), c * cells * F);
@@ -387,11 +378,11 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
                     m.free(t);
                 }
                 let t = m.alloc(format!("refiner {s} hidden t [1, {c}, {hb}, {side}]"), c * cells * F);
-                scratch(&mut m, "depthwise", conv_plan([1, c, hb, side], c, 5, true, ad.binding));
-                pointwise(&mut m, ad, &format!("refiner {s} 1x1"), 1, c, c, (hb, side), hw(s));
+                scratch(m, "depthwise", conv_plan([1, c, hb, side], c, 5, true, ad.binding));
+                pointwise(m, ad, &format!("refiner {s} 1x1"), 1, c, c, (hb, side), hw(s));
                 m.free(t);
                 let o = m.alloc("out_conv", 3 * cells * F);
-                pointwise(&mut m, ad, "out_conv", 1, c, 3, (hb, side), hw(s));
+                pointwise(m, ad, "out_conv", 1, c, 3, (hb, side), hw(s));
                 m.free(d);
                 if whole {
                     result = Some(o);
@@ -410,14 +401,45 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
         m.free(fb);
         // refine_update into new tensors (kept: the decoder returns every scale), then the
         // resize; this scale's delta and input flow are released at the end of the iteration.
-        m.alloc(format!("fine {s} flow + certainty"), 2 * 3 * hw(s) * F);
-        let next = (s > 1).then(|| m.alloc("flow + certainty resized", 2 * 3 * hw(s / 2) * F));
+        m.alloc(format!("stride {s} flow + certainty"), 2 * 3 * hw(s) * F);
+        let next = scales.get(k + 1).map(|&n| m.alloc("flow + certainty resized", 2 * 3 * hw(n) * F));
         m.free(delta);
         m.free(fc);
         if let Some(n) = next {
             fc = n;
         }
     }
+}
+
+/// One symmetric match's fine pass at `fine`² after a `coarse`² coarse pass, full widths, as
+/// src/matching/roma/{model,encoder,decoder,refiner}.rs allocate it in `match_images`: the
+/// coarse pass's input released after its VGG and its outputs kept at stride 16 only (the
+/// stride-1 one resized to the fine stride-8 grid first);
+/// VGG19-BN one image at a time with each level projected at once (raw level dropped; stages
+/// past `STREAM_BAND_BYTES` streamed in row bands; levels narrowed to f16 in f16 mode, a
+/// streamed stage band by band), the fine input released once image B is sliced out of it;
+/// then the decoder's refiners 8..1 one image at a time on (A, B) and (B, A) of the two
+/// projected pyramids, each in row bands past `run.band_bytes` (y widened whole when f16, x
+/// and the flow sliced per band with an 18-row halo). Returns the model (weights not in it).
+fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
+    let mut m = Mem::default();
+    // Held through the fine pass: the coarse outputs at strides 1 and 16 (flow and certainty
+    // of the batch, 2·(2 + 1)·h·w values each).
+    // (The "16" level is DINOv2's token grid, coarse / 14 per side.) The stride-1 one is
+    // resized to the fine stride-8 grid and released before the fine VGG.
+    m.alloc("coarse outputs (stride 16)", 2 * 3 * (coarse / 14) * (coarse / 14) * F);
+    let c1 = m.alloc("coarse outputs (stride 1)", 2 * 3 * coarse * coarse * F);
+    m.alloc("coarse stride 1 resized to fine stride 8", 2 * 3 * (fine / 8) * (fine / 8) * F);
+    m.free(c1);
+    // DinoV2's interpolated position embedding for the coarse grid, cached in the backbone
+    // after its first forward (not in the weights' bytes).
+    m.alloc("DINOv2 pos_embed cache", (coarse / 14) * (coarse / 14) * 1024 * F);
+    let input = m.alloc("fine input [2, 3, 864²]", 2 * 3 * fine * fine * F);
+    let pyr = vgg_pyramids(&mut m, run, fine, input);
+    m.phase("fine VGG + projections");
+    // Decoder, scales 8, 4, 2, 1; flow and certainty of the batch resized to each scale.
+    let fc = m.alloc("flow + certainty in", 2 * 3 * (fine / 8) * (fine / 8) * F);
+    refiners(&mut m, run, &|s| fine / s, &[8, 4, 2, 1], pyr, fc);
     m.phase("fine decoder (refiners 8..1)");
     m
 }
