@@ -444,6 +444,181 @@ fn fine_pass(run: Run, coarse: usize, fine: usize) -> Mem {
     m
 }
 
+/// matmul.rs `matmul` of `a` `[batch, rows, k]` by `b` (`[n, k]` with trans_b, or batched
+/// `[batch, ..]`) into a new `[batch, rows, n]`: on lavapipe matmul_sg packs both operands into
+/// f32 textures for the call (a: k × batch·rows, b: k × n per batched item; a 2-D `b`
+/// flattens a's batch into rows, `geometry`). Returns the output.
+#[allow(clippy::too_many_arguments)]
+fn matmul(m: &mut Mem, ad: Adapter, what: &str, batch: usize, rows: usize, k: usize, n: usize, b_batched: bool) -> usize {
+    let out = m.alloc(format!("{what} out [{batch}, {rows}, {n}]"), batch * rows * n * F);
+    if ad.cpu {
+        let kp = k.div_ceil(4) * 4;
+        let pad = |x: usize| x.div_ceil(SG_TILE) * SG_TILE;
+        let (a_rows, b_items) = if b_batched { (batch * pad(rows), batch) } else { (pad(batch * rows), 1) };
+        let ta = m.alloc(format!("{what} matmul_sg a texture"), kp * a_rows * F);
+        let tb = m.alloc(format!("{what} matmul_sg b texture"), kp * b_items * pad(n) * F);
+        m.free(ta);
+        m.free(tb);
+    }
+    out
+}
+
+/// DINOv2 ViT-L/14 width, MLP hidden width and blocks (dinov2.rs `vit_l14`).
+const VIT_DIM: usize = 1024;
+const VIT_HIDDEN: usize = 4096;
+const VIT_DEPTH: usize = 24;
+const VIT_HEADS: usize = 16;
+/// DINOv2's patch side.
+const PATCH: usize = 14;
+/// RoMa's transformer decoder (roma_models.py): 5 blocks of 1024 (gp_dim + feat_dim) with
+/// 8 heads and MLP ratio 4, to 64² anchor classes + 1 certainty logit.
+const DEC_HEADS: usize = 8;
+
+/// One DINOv2 block on `x` `[2, t, D]` (dinov2.rs `block`: LayerNorm, qkv, attention, proj,
+/// LayerScale residual, LayerNorm, fc1 + GELU, fc2, residual); returns the new tokens (the
+/// caller frees `x`).
+fn vit_block(m: &mut Mem, ad: Adapter, x: usize, t: usize) -> usize {
+    let (b, d) = (2, VIT_DIM);
+    let tok = b * t * d * F;
+    let h = m.alloc("vit norm1", tok);
+    let qkv = matmul(m, ad, "vit qkv", b, t, d, 3 * d, false);
+    m.free(h);
+    let a = m.alloc("vit attention out", tok);
+    let ml = m.alloc("attention m,l", b * t * VIT_HEADS * 2 * F);
+    m.free(ml);
+    m.free(qkv);
+    let o = matmul(m, ad, "vit proj", b, t, d, d, false);
+    m.free(a);
+    let sc = m.alloc("layerscale", tok);
+    let x1 = m.alloc("vit x + attn", tok);
+    m.free(sc);
+    m.free(o);
+    let h = m.alloc("vit norm2", tok);
+    let hid = matmul(m, ad, "vit fc1", b, t, d, VIT_HIDDEN, false);
+    m.free(h);
+    let f = matmul(m, ad, "vit fc2", b, t, VIT_HIDDEN, d, false);
+    m.free(hid);
+    let sc = m.alloc("layerscale", tok);
+    let out = m.alloc("vit x + mlp", tok);
+    m.free(sc);
+    m.free(f);
+    m.free(x1);
+    let _ = x;
+    out
+}
+
+/// The coarse pass of one symmetric match at `coarse`² (fine pass at `fine`² after it), full
+/// widths, f16 weights, as `match_images` runs it: both prepared inputs held; DINOv2 ViT-L/14
+/// on `[A; B]` (dinov2.rs `forward`, one chunk), its patch tokens to NCHW; the VGG pyramids
+/// (coarse input released after image B's slice) with the tokens held until they are projected
+/// per image after the VGG; the decoder at 16: the `[A; B]` / `[B; A]` stride-16 stacks, the GP
+/// (coarse.rs `gp_forward`: kernels, per-image Cholesky solve, posterior mean) and the
+/// transformer decoder (`decoder_logits`), then the refiners 16..1. Preprocessing (both
+/// inputs built from the 8-bit images) is not in it. Returns the model (weights not in it).
+fn coarse_pass(run: Run, coarse: usize, fine: usize) -> Mem {
+    let ad = run.ad;
+    let w = RomaWidths::full();
+    let mut m = Mem::default();
+    let input = m.alloc("coarse input [2, 3, 560²]", 2 * 3 * coarse * coarse * F);
+    m.alloc("fine input [2, 3, 864²]", 2 * 3 * fine * fine * F);
+    // DINOv2.
+    let g = coarse / PATCH;
+    let (n, t, d) = (g * g, g * g + 1, VIT_DIM);
+    m.alloc("DINOv2 pos_embed cache", n * d * F);
+    let out_patch = m.alloc("x_norm_patchtokens", 2 * n * d * F);
+    let cols = m.alloc("im2col", 2 * n * 3 * PATCH * PATCH * F);
+    let emb = matmul(&mut m, ad, "patch_embed", 2, n, 3 * PATCH * PATCH, d, false);
+    m.free(cols);
+    // `let emb = add(&emb, &pos)` shadows the first, which lives to the chunk's end.
+    let emb2 = m.alloc("patch_embed + pos", 2 * n * d * F);
+    let mut xt = m.alloc("tokens", 2 * t * d * F);
+    m.free(emb2);
+    for _ in 0..VIT_DEPTH {
+        let next = vit_block(&mut m, ad, xt, t);
+        m.free(xt);
+        xt = next;
+    }
+    let xn = m.alloc("vit final norm", 2 * t * d * F);
+    m.free(xt);
+    m.free(xn);
+    m.free(emb);
+    let tokens = m.alloc("DINOv2 tokens NCHW [2, 1024, 40²]", 2 * d * n * F);
+    m.free(out_patch);
+    m.phase("DINOv2");
+    // VGG, then the stride-16 level of each image (f32).
+    let mut pyr = vgg_pyramids(&mut m, run, coarse, input);
+    let p16 = w.proj[0].2;
+    let slices = [m.alloc("tokens of A", d * n * F), m.alloc("tokens of B", d * n * F)];
+    m.free(tokens);
+    for (i, sl) in slices.into_iter().enumerate() {
+        let p = m.alloc(format!("image {i} proj 16"), p16 * n * F);
+        pointwise(&mut m, ad, "proj 16", 1, d, p16, (g, g), n);
+        pyr[i].insert(16, (p, p16, false));
+        let _ = sl;
+    }
+    for sl in slices {
+        m.free(sl);
+    }
+    m.phase("coarse VGG + projections");
+    // Global matcher on the stride-16 stacks [A; B] and [B; A].
+    let (gp_dim, dim) = (w.gp_dim, w.decoder_dim());
+    let stacks = [m.alloc("stride-16 stack [A; B]", 2 * p16 * n * F), m.alloc("stride-16 stack [B; A]", 2 * p16 * n * F)];
+    let x = m.alloc("gp x tokens", 2 * n * p16 * F);
+    let y = m.alloc("gp y tokens", 2 * n * p16 * F);
+    let k_yy = matmul(&mut m, ad, "gp K_yy", 2, n, p16, n, true);
+    let k_xy = matmul(&mut m, ad, "gp K_xy", 2, n, p16, n, true);
+    m.free(x);
+    m.free(y);
+    let basis = m.alloc("gp basis", n * gp_dim * F);
+    let l = m.alloc("gp cholesky", n * n * F);
+    let sol = m.alloc("gp solve", n * gp_dim * F);
+    let coef = m.alloc("gp coef", 2 * n * gp_dim * F);
+    for t in [k_yy, l, sol, basis] {
+        m.free(t);
+    }
+    let mu = matmul(&mut m, ad, "gp mean", 2, n, n, gp_dim, true);
+    let gp = m.alloc("gp out NCHW", 2 * gp_dim * n * F);
+    m.free(mu);
+    m.free(coef);
+    m.free(k_xy);
+    let mut x = m.alloc("decoder tokens", 2 * n * dim * F);
+    for _ in 0..w.decoder_blocks {
+        let hn = m.alloc("decoder norm1", 2 * n * dim * F);
+        let qkv = matmul(&mut m, ad, "decoder qkv", 2, n, dim, 3 * dim, false);
+        m.free(hn);
+        let a = m.alloc("decoder attention out", 2 * n * dim * F);
+        let ml = m.alloc("attention m,l", 2 * n * DEC_HEADS * 2 * F);
+        m.free(ml);
+        m.free(qkv);
+        let o = matmul(&mut m, ad, "decoder proj", 2, n, dim, dim, false);
+        m.free(a);
+        let x1 = m.alloc("decoder x + attn", 2 * n * dim * F);
+        m.free(x);
+        m.free(o);
+        let hn = m.alloc("decoder norm2", 2 * n * dim * F);
+        let hid = matmul(&mut m, ad, "decoder fc1", 2, n, dim, w.decoder_mlp_hidden, false);
+        m.free(hn);
+        let f = matmul(&mut m, ad, "decoder fc2", 2, n, w.decoder_mlp_hidden, dim, false);
+        m.free(hid);
+        x = m.alloc("decoder x + mlp", 2 * n * dim * F);
+        m.free(x1);
+        m.free(f);
+    }
+    let classes = w.cls_to_coord_res * w.cls_to_coord_res;
+    let logits = matmul(&mut m, ad, "decoder to_out", 2, n, dim, classes + 1, false);
+    m.free(x);
+    m.free(gp);
+    let fc = m.alloc("stride-16 flow + certainty", 2 * 3 * n * F);
+    m.free(logits);
+    for st in stacks {
+        m.free(st);
+    }
+    m.phase("coarse global matcher (GP + transformer)");
+    refiners(&mut m, run, &|s| if s == 16 { g } else { coarse / s }, &[16, 8, 4, 2, 1], pyr, fc);
+    m.phase("coarse refiners 16..1");
+    m
+}
+
 /// The refiner band budget of the measured check at 56 / 256 (docs/benchmarks.md,
 /// `sccloc bench roma --refiner-band-bytes`): the stride-4 refiner (9.3 MB map, 64 rows) runs
 /// in 3 bands of at most 58 rows and the stride-2 one in 2, so the peak is a band's (stride 8,
@@ -456,8 +631,8 @@ const ACTIVATIONS_BUDGET: usize = PAPER_PEAK_BYTES - F16_WEIGHTS_BYTES;
 
 /// The computed peak of one symmetric match at the reference's 560 / 864 with full widths and
 /// f16 weights, as the matcher runs by default with them (f16 projected pyramids, refiner row
-/// bands of `REFINER_BAND_BYTES`): the fine pass dominates (the 560² coarse maps are 0.42× the
-/// 864² ones). Printed for docs/benchmarks.md; the bounds pin the model to what the code does
+/// bands of `REFINER_BAND_BYTES`): the fine pass dominates; the coarse pass (DINOv2, VGG, GP,
+/// transformer decoder, refiners 16..1; `coarse_pass`) is computed too and asserted below it. Printed for docs/benchmarks.md; the bounds pin the model to what the code does
 /// now (a change that grows the fine pass's live set fails here), and assert the paper's
 /// target: activations below 1174.7 − 840.6 MB. The f32-pyramid and unbanded variants are
 /// printed for comparison.
@@ -482,6 +657,19 @@ fn computed_peak_of_one_symmetric_match_at_560_864() {
             eprintln!("  {name}, {what}: fine-pass activations peak {:.1} MB ({})", mb(m.peak), m.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "));
         }
     }
+    // The coarse pass, for the whole match's peak.
+    for (name, ad) in [("lavapipe", lavapipe), ("GPU", gpu)] {
+        let c = coarse_pass(default(ad), COARSE, FINE);
+        let f = fine_pass(default(ad), COARSE, FINE);
+        eprintln!("{name}: coarse-pass activations peak {:.1} MB ({}); fine pass {:.1} MB", mb(c.peak), c.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "), mb(f.peak));
+        for (phase, b, live) in &c.phases {
+            eprintln!("  {phase}: peak {:.1} MB of activations; live then:", mb(*b));
+            for (what, b) in live.iter().filter(|l| l.1 >= 1_000_000) {
+                eprintln!("    {:7.1} MB  {what}", mb(*b));
+            }
+        }
+        assert!(c.peak < f.peak, "{name}: the coarse pass ({:.1} MB) is above the fine pass ({:.1} MB)", mb(c.peak), mb(f.peak));
+    }
     // The trade-off of the band budget: peak against the refiners' extra work (halo rows
     // computed twice), weighted by each scale's 1×1-conv multiply-adds (c² per cell and block).
     let w = RomaWidths::full();
@@ -501,12 +689,13 @@ fn computed_peak_of_one_symmetric_match_at_560_864() {
         eprintln!("refiner bands of {mib} MiB: fine-pass activations peak {} MB (lavapipe, GPU); refiner 1x1 work {:.2}x unbanded", peaks.join(" / "), work / base);
     }
     // The sizes `sccloc bench roma` measures on lavapipe (docs/benchmarks.md), for comparison
-    // with the measured peak minus the weights (there the coarse pass and DINOv2 may dominate).
+    // with the measured peak minus the weights (at 112 / 128 the coarse pass is the peak).
     // With a small band budget the refiners band at 256² too (`--refiner-band-bytes`), which
     // checks the model's band accounting against a measurement.
     for (c, f, band, stream) in [(112, 128, REFINER_BAND_BYTES, STREAM_BAND_BYTES), (56, 256, REFINER_BAND_BYTES, STREAM_BAND_BYTES), (56, 256, SMALL_BAND_BYTES, STREAM_BAND_BYTES)] {
         let m = fine_pass(Run { band_bytes: band, stream_bytes: stream, ..default(lavapipe) }, c, f);
-        eprintln!("lavapipe, coarse {c} / fine {f}, refiner bands of {band} B, VGG stream bands of {stream} B: fine-pass activations peak {:.1} MB ({})", mb(m.peak), m.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "));
+        let cm = coarse_pass(Run { band_bytes: band, stream_bytes: stream, ..default(lavapipe) }, c, f);
+        eprintln!("lavapipe, coarse {c} / fine {f}, refiner bands of {band} B, VGG stream bands of {stream} B: fine-pass activations peak {:.1} MB ({}); coarse pass {:.1} MB ({})", mb(m.peak), m.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "), mb(cm.peak), cm.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "));
         if band == SMALL_BAND_BYTES {
             for (phase, b, live) in &m.phases {
                 eprintln!("  {phase}: peak {:.1} MB of activations; live then:", mb(*b));
