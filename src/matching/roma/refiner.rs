@@ -29,8 +29,9 @@ pub const DISPLACEMENT_EMB_SCALE: f64 = 40.0 / 32.0;
 pub const REFINER_OUT: usize = 3;
 /// Default of [`ConvRefiner::forward_with`]'s `band_bytes`: a refiner whose concatenated input
 /// (one batch chunk) exceeds it runs in row bands whose input holds about this much, halos
-/// included (memory, not a binding limit). At 864² the stride-8 and stride-4 inputs (53 and
-/// 106 MB per image, held twice with the hidden map) become 2 and 4 bands of ≤ 35 MB. Chosen
+/// included (memory, not a binding limit). At 864² the inputs at strides 8, 4, 2, 1 (53, 106,
+/// 107 and 72 MB per image, held twice with the hidden map) become 2, 4, 3 and 2 bands of
+/// ≤ 45 MB. Chosen
 /// from tests/roma_fine_plan.rs's trade-off: the fine pass's computed peak is 295 / 271 MB of
 /// activations (lavapipe / GPU, below the 334 MB that keeps one match under the paper's
 /// 1174.7 MB with f16 weights) for 1.38× the refiners' 1×1-conv work (halo rows computed
