@@ -4,11 +4,11 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::{groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
 use crate::cpu::structural::gaussian_weights;
 
-/// Workgroup size of every entry point.
-const WG: usize = 256;
+/// Workgroup size (columns of one row) of every entry point.
+const WG: usize = 64;
 
 /// Uniform of `structural.wgsl` (field meaning per entry point is documented in the shader).
 #[repr(C)]
@@ -56,10 +56,18 @@ fn check_out(op: &'static str, out: &Tensor, want: &[usize]) -> GpuResult<()> {
     Ok(())
 }
 
-fn run(ctx: &GpuContext, entry: &'static str, p: StructuralParams, bufs: &[&Tensor], items: usize) -> GpuResult<()> {
-    let groups = groups_2d(groups_for(items, WG), ctx.limits().max_compute_workgroups_per_dimension);
+/// Dispatches `entry` over `[cols, rows, planes]` outputs: workgroups of [`WG`] columns of one
+/// row of one plane (the shader reads the row and plane from its workgroup id). Rows or planes
+/// past `max_compute_workgroups_per_dimension` are refused with `LimitExceeded`.
+fn run(ctx: &GpuContext, entry: &'static str, p: StructuralParams, bufs: &[&Tensor], grid: [usize; 3]) -> GpuResult<()> {
+    run_kernel(ctx, Kernel::new("structural", entry), p, bufs, grid)
+}
+
+fn run_kernel(ctx: &GpuContext, kernel: Kernel, p: StructuralParams, bufs: &[&Tensor], [cols, rows, planes]: [usize; 3]) -> GpuResult<()> {
+    let dim = |n: usize| u32::try_from(n).unwrap_or(u32::MAX);
+    let groups = [groups_for(cols, WG), dim(rows), dim(planes)];
     let b: Vec<_> = bufs.iter().map(|t| t.buffer()).collect();
-    ctx.dispatch(&Kernel::new("structural", entry), bytemuck::bytes_of(&p), &b, groups)
+    ctx.dispatch(&kernel, bytemuck::bytes_of(&p), &b, groups)
 }
 
 /// Sobel orientation channels of a gray image `[H, W]`: `[bins, H, W]` (see
@@ -83,7 +91,32 @@ pub fn gradient_bins_into(ctx: &GpuContext, img: &Tensor, out: &Tensor) -> GpuRe
     let (bins, h, w) = chw("gradient_bins", out)?;
     check("gradient_bins", img, &[h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: bins as u32, ..Default::default() };
-    run(ctx, "gradient_bins", p, &[img, out], w * h)
+    run_kernel(ctx, Kernel::new("structural", "gradient_bins").with("BINS", p.c as f64), p, &[img, out], [w, h, 1])
+}
+
+/// Most orientation bins [`gradient_bins_pooled`] takes (`MAX_POOLED_BINS` in the shader: its
+/// per-cell accumulators are a fixed-size array).
+pub const MAX_POOLED_BINS: usize = 32;
+
+/// [`gradient_bins`] then [`pool`] by `s` in one pass, without the full-resolution channels:
+/// `[bins, H/s, W/s]`, the same values as the two steps.
+pub fn gradient_bins_pooled(ctx: &GpuContext, img: &Tensor, bins: usize, s: usize) -> GpuResult<Tensor> {
+    let (h, w) = match img.shape() {
+        [h, w] => (*h, *w),
+        sh => return Err(GpuError::Shape { op: "gradient_bins_pooled", message: format!("expected a gray image [H, W], got {sh:?}") }),
+    };
+    check("gradient_bins_pooled", img, &[h, w])?;
+    if !(2..=MAX_POOLED_BINS).contains(&bins) {
+        return Err(GpuError::Shape { op: "gradient_bins_pooled", message: format!("bins must be in 2..={MAX_POOLED_BINS}, got {bins}") });
+    }
+    if s == 0 || h / s == 0 || w / s == 0 {
+        return Err(GpuError::Shape { op: "gradient_bins_pooled", message: format!("factor {s} does not fit a {w}x{h} image") });
+    }
+    let out = Tensor::empty(ctx, "gradient_bins_pooled", &[bins, h / s, w / s], DType::F32)?;
+    let p = StructuralParams { w: w as u32, h: h as u32, c: bins as u32, step: s as u32, ..Default::default() };
+    let kernel = Kernel::new("structural", "gradient_bins_pooled").with("BINS", bins as f64).with("POOL_S", s as f64);
+    run_kernel(ctx, kernel, p, &[img, &out], [w / s, h / s, 1])?;
+    Ok(out)
 }
 
 /// Separable Gaussian smoothing (σ in pixels, radius ⌈3σ⌉) of every channel, border replicated.
@@ -105,8 +138,9 @@ pub fn blur_into(ctx: &GpuContext, x: &Tensor, sigma: f32, out: &Tensor) -> GpuR
     let wt = Tensor::from_f32(ctx, "blur weights", &[weights.len()], &weights)?;
     let tmp = Tensor::empty(ctx, "blur tmp", &[c, h, w], DType::F32)?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, radius: (weights.len() / 2) as u32, ..Default::default() };
-    run(ctx, "blur_x", p, &[x, &tmp, &wt], c * h * w)?;
-    run(ctx, "blur_y", p, &[&tmp, out, &wt], c * h * w)
+    let kernel = |entry| Kernel::new("structural", entry).with("BLUR_R", p.radius as f64);
+    run_kernel(ctx, kernel("blur_x"), p, &[x, &tmp, &wt], [w, h, c])?;
+    run_kernel(ctx, kernel("blur_y"), p, &[&tmp, out, &wt], [w, h, c])
 }
 
 /// Optional [1,2,1]/4 orientation smoothing and per-pixel L2 normalisation with floor `eps`.
@@ -122,7 +156,7 @@ pub fn orient_norm_into(ctx: &GpuContext, x: &Tensor, smooth: bool, eps: f32, ou
     let (c, h, w) = chw("orient_norm", x)?;
     check_out("orient_norm", out, &[c, h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, flag: smooth as u32, eps, ..Default::default() };
-    run(ctx, "orient_norm", p, &[x, out], h * w)
+    run_kernel(ctx, Kernel::new("structural", "orient_norm").with("BINS", p.c as f64), p, &[x, out], [w, h, 1])
 }
 
 /// Average pooling by `s`: `[C, H/s, W/s]` (floor).
@@ -144,7 +178,7 @@ pub fn pool_into(ctx: &GpuContext, x: &Tensor, s: usize, out: &Tensor) -> GpuRes
     }
     check_out("pool", out, &[c, h / s, w / s])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, step: s as u32, ..Default::default() };
-    run(ctx, "pool", p, &[x, out], c * (h / s) * (w / s))
+    run_kernel(ctx, Kernel::new("structural", "pool").with("POOL_S", s as f64), p, &[x, out], [w / s, h / s, c])
 }
 
 /// Neighbour stacking with radius `r` and dilation `d`: `[C·(2r+1)², H, W]`.
@@ -162,7 +196,7 @@ pub fn stack_into(ctx: &GpuContext, x: &Tensor, r: usize, d: usize, out: &Tensor
     let k = 2 * r + 1;
     check_out("stack", out, &[c * k * k, h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, radius: r as u32, step: d as u32, ..Default::default() };
-    run(ctx, "stack", p, &[x, out], c * k * k * h * w)
+    run(ctx, "stack", p, &[x, out], [w, h, c * k * k])
 }
 
 /// Per-position normalisation over channels (optionally zero-mean first), floor `eps`.
@@ -178,7 +212,7 @@ pub fn l2norm_into(ctx: &GpuContext, x: &Tensor, zero_mean: bool, eps: f32, out:
     let (c, h, w) = chw("l2norm", x)?;
     check_out("l2norm", out, &[c, h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, flag: zero_mean as u32, eps, ..Default::default() };
-    run(ctx, "l2norm", p, &[x, out], h * w)
+    run(ctx, "l2norm", p, &[x, out], [w, h, 1])
 }
 
 /// Bilinear resample of a gray image `[H, W]` under a homography to `[2, oh, ow]`: plane 0
@@ -205,7 +239,7 @@ pub fn warp_into(ctx: &GpuContext, img: &Tensor, hm: &[f32; 9], out: &Tensor) ->
     aux.extend_from_slice(&[w as f32, h as f32]);
     let at = Tensor::from_f32(ctx, "warp matrix", &[11], &aux)?;
     let p = StructuralParams { w: w as u32, h: h as u32, step: ow as u32, flag: oh as u32, ..Default::default() };
-    run(ctx, "warp", p, &[img, out, &at], ow * oh)
+    run(ctx, "warp", p, &[img, out, &at], [ow, oh, 1])
 }
 
 /// The CFOG chain at one scale (gradient bins, Gaussian σ, orientation smoothing, per-pixel
