@@ -90,8 +90,8 @@ pub fn corr_all_into(ctx: &GpuContext, a: &Tensor, b: &Tensor, out: &Tensor) -> 
     let (na, nb) = (ha * wa, hb * wb);
     check_out("corr_all", out, &[na, nb])?;
     // A matmul Aᵀ·B over the channels: the adapter's best product kernel (on CPU adapters the
-    // texture-fed `matmul_sg`, ~10× the storage-buffer loop this used to be; docs/benchmarks.md
-    // "Kernels (lavapipe)"). Aᵀ is the token layout [Na, C] of A.
+    // texture-fed `matmul_sg`, 3× the storage-buffer loop this used to be at the demo's
+    // 1296 × 1296 × 81; docs/benchmarks.md, session 4). Aᵀ is the token layout [Na, C] of A.
     let at = transpose::nchw_to_tokens(ctx, &a.reshape(&[1, ca, ha, wa])?)?;
     matmul_into(ctx, &at, &b.reshape(&[1, cb, nb])?, None, &MatmulOpts::default(), &out.reshape(&[1, na, nb])?)
 }

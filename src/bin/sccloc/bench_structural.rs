@@ -61,6 +61,7 @@ fn scene(w: usize, h: usize, r: &mut Rng) -> Vec<f32> {
     img
 }
 
+/// Runs `sccloc bench structural`: prints one row per case (table or JSON).
 pub fn run(a: StructuralArgs) -> anyhow::Result<()> {
     let ctx = GpuContext::new(&GpuOptions { adapter_name: a.adapter.clone(), variant: None }).context("opening the GPU")?;
     let summary = ctx.summary();
