@@ -529,8 +529,9 @@ fn coarse_pass(run: Run, coarse: usize, fine: usize) -> Mem {
     let cols = m.alloc("im2col", 2 * n * 3 * PATCH * PATCH * F);
     let emb = matmul(&mut m, ad, "patch_embed", 2, n, 3 * PATCH * PATCH, d, false);
     m.free(cols);
-    // `let emb = add(&emb, &pos)` shadows the first, which lives to the chunk's end.
+    // `emb = add(&patches, &pos)`, then the patch embedding is released.
     let emb2 = m.alloc("patch_embed + pos", 2 * n * d * F);
+    m.free(emb);
     let mut xt = m.alloc("tokens", 2 * t * d * F);
     m.free(emb2);
     for _ in 0..VIT_DEPTH {
@@ -541,7 +542,6 @@ fn coarse_pass(run: Run, coarse: usize, fine: usize) -> Mem {
     let xn = m.alloc("vit final norm", 2 * t * d * F);
     m.free(xt);
     m.free(xn);
-    m.free(emb);
     let tokens = m.alloc("DINOv2 tokens NCHW [2, 1024, 40²]", 2 * d * n * F);
     m.free(out_patch);
     m.phase("DINOv2");

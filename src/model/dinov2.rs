@@ -570,9 +570,11 @@ impl DinoV2 {
             // 1. patch embedding and positional embedding.
             let cols = im2col::im2col(ctx, &xc, p)?;
             drop(xc);
-            let emb = self.patch.run(ctx, &cols, false)?;
+            let patches = self.patch.run(ctx, &cols, false)?;
             drop(cols);
-            let emb = elementwise::add(ctx, &emb, &pos, 1.0)?;
+            let emb = elementwise::add(ctx, &patches, &pos, 1.0)?;
+            // Released now, not at the chunk's end (it would be held through every block).
+            drop(patches);
             // 2. token sequence [cls + pos0, registers, patches].
             let mut xt = Tensor::empty(ctx, "tokens", &[bc, t, d], DType::F32)?;
             {
