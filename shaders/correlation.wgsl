@@ -44,6 +44,42 @@ struct Params {
 @group(0) @binding(2) var<storage, read> b: array<f32>;
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;
 
+// The second pass of best_along over one line, element by element in order: the best value
+// outside the (2e+1)^2 grid neighbourhood (bx, by) of the argmax, and the softmax mass. The
+// grid position (jx, jy) of the element is stepped instead of divided per element (integer
+// division runs lane by lane on SIMD CPU adapters).
+struct Tail {
+    second: f32,
+    mass: f32,
+    bx: i32,
+    by: i32,
+    jx: i32,
+    jy: i32,
+}
+
+fn tail_start(arg: u32) -> Tail {
+    let gw = max(p.w2, 1u);
+    return Tail(-3.4e38, 0.0, i32(arg % gw), i32(arg / gw), 0, 0);
+}
+
+fn tail_step(t: Tail, v: f32, best: f32) -> Tail {
+    let e = i32(p.r);
+    var o = t;
+    o.mass = t.mass + exp((v - best) / p.tau);
+    if ((abs(t.jx - t.bx) > e || abs(t.jy - t.by) > e) && v > t.second) { o.second = v; }
+    o.jx = t.jx + 1;
+    if (o.jx == i32(max(p.w2, 1u))) { o.jx = 0; o.jy = t.jy + 1; }
+    return o;
+}
+
+// Line `line` of the output: (argmax, max, second, mass).
+fn write_best(line: u32, arg: u32, best: f32, second: f32, mass: f32) {
+    out[line * 4u] = f32(arg);
+    out[line * 4u + 1u] = best;
+    out[line * 4u + 2u] = second;
+    out[line * 4u + 3u] = mass;
+}
+
 // `a` is S (also bound as `b`, unused); out is [lines, 4].
 @compute @workgroup_size(64)
 fn best_along(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -57,27 +93,11 @@ fn best_along(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
         let v = a[base + j * p.elem_stride];
         if (v > best) { best = v; arg = j; }
     }
-    let gw = max(p.w2, 1u);
-    let bx = i32(arg % gw);
-    let by = i32(arg / gw);
-    let e = i32(p.r);
-    var second = -3.4e38;
-    var mass = 0.0;
-    // Grid position (jx, jy) of element j, stepped instead of divided per element (integer
-    // division runs lane by lane on SIMD CPU adapters).
-    var jx = 0;
-    var jy = 0;
+    var t = tail_start(arg);
     for (var j = 0u; j < p.nb; j = j + 1u) {
-        let v = a[base + j * p.elem_stride];
-        mass = mass + exp((v - best) / p.tau);
-        if ((abs(jx - bx) > e || abs(jy - by) > e) && v > second) { second = v; }
-        jx = jx + 1;
-        if (jx == i32(gw)) { jx = 0; jy = jy + 1; }
+        t = tail_step(t, a[base + j * p.elem_stride], best);
     }
-    out[line * 4u] = f32(arg);
-    out[line * 4u + 1u] = best;
-    out[line * 4u + 2u] = second;
-    out[line * 4u + 3u] = mass;
+    write_best(line, arg, best, t.second, t.mass);
 }
 
 // best_along on a matrix whose rows are whole vec4s (cols % 4 == 0), read four elements per
@@ -99,28 +119,14 @@ fn best_rows4(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
             if (v4[c] > best) { best = v4[c]; arg = 4u * q + c; }
         }
     }
-    let gw = max(p.w2, 1u);
-    let bx = i32(arg % gw);
-    let by = i32(arg / gw);
-    let e = i32(p.r);
-    var second = -3.4e38;
-    var mass = 0.0;
-    var jx = 0;
-    var jy = 0;
+    var t = tail_start(arg);
     for (var q = 0u; q < q4; q = q + 1u) {
         let v4 = s4[base + q];
         for (var c = 0u; c < 4u; c = c + 1u) {
-            let v = v4[c];
-            mass = mass + exp((v - best) / p.tau);
-            if ((abs(jx - bx) > e || abs(jy - by) > e) && v > second) { second = v; }
-            jx = jx + 1;
-            if (jx == i32(gw)) { jx = 0; jy = jy + 1; }
+            t = tail_step(t, v4[c], best);
         }
     }
-    out[line * 4u] = f32(arg);
-    out[line * 4u + 1u] = best;
-    out[line * 4u + 2u] = second;
-    out[line * 4u + 3u] = mass;
+    write_best(line, arg, best, t.second, t.mass);
 }
 
 // Columns 4g .. 4g+3 of S [nb rows, na columns] (na % 4 == 0), one per component.
@@ -154,11 +160,7 @@ fn best_cols4(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
         if (jx == i32(gw)) { jx = 0; jy = jy + 1; }
     }
     for (var c = 0u; c < 4u; c = c + 1u) {
-        let line = 4u * g + c;
-        out[line * 4u] = f32(arg[c]);
-        out[line * 4u + 1u] = best[c];
-        out[line * 4u + 2u] = second[c];
-        out[line * 4u + 3u] = mass[c];
+        write_best(4u * g + c, arg[c], best[c], second[c], mass[c]);
     }
 }
 

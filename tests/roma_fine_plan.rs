@@ -477,7 +477,16 @@ const DEC_HEADS: usize = 8;
 /// One DINOv2 block on `x` `[2, t, D]` (dinov2.rs `block`: LayerNorm, qkv, attention, proj,
 /// LayerScale residual, LayerNorm, fc1 + GELU, fc2, residual); returns the new tokens (the
 /// caller frees `x`).
-fn vit_block(m: &mut Mem, ad: Adapter, x: usize, t: usize) -> usize {
+/// DINOv2's `residual`: the layer-scaled branch (freed) and the new stream (kept).
+fn residual(m: &mut Mem, what: &str, tok: usize) -> usize {
+    let sc = m.alloc("layerscale", tok);
+    let out = m.alloc(what, tok);
+    m.free(sc);
+    out
+}
+
+/// One ViT block on the token stream (the caller frees its input).
+fn vit_block(m: &mut Mem, ad: Adapter, t: usize) -> usize {
     let (b, d) = (2, VIT_DIM);
     let tok = b * t * d * F;
     let h = m.alloc("vit norm1", tok);
@@ -489,21 +498,16 @@ fn vit_block(m: &mut Mem, ad: Adapter, x: usize, t: usize) -> usize {
     m.free(qkv);
     let o = matmul(m, ad, "vit proj", b, t, d, d, false);
     m.free(a);
-    let sc = m.alloc("layerscale", tok);
-    let x1 = m.alloc("vit x + attn", tok);
-    m.free(sc);
+    let x1 = residual(m, "vit x + attn", tok);
     m.free(o);
     let h = m.alloc("vit norm2", tok);
     let hid = matmul(m, ad, "vit fc1", b, t, d, VIT_HIDDEN, false);
     m.free(h);
     let f = matmul(m, ad, "vit fc2", b, t, VIT_HIDDEN, d, false);
     m.free(hid);
-    let sc = m.alloc("layerscale", tok);
-    let out = m.alloc("vit x + mlp", tok);
-    m.free(sc);
+    let out = residual(m, "vit x + mlp", tok);
     m.free(f);
     m.free(x1);
-    let _ = x;
     out
 }
 
@@ -535,7 +539,7 @@ fn coarse_pass(run: Run, coarse: usize, fine: usize) -> Mem {
     let mut xt = m.alloc("tokens", 2 * t * d * F);
     m.free(emb2);
     for _ in 0..VIT_DEPTH {
-        let next = vit_block(&mut m, ad, xt, t);
+        let next = vit_block(&mut m, ad, t);
         m.free(xt);
         xt = next;
     }

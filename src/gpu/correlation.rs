@@ -160,10 +160,6 @@ pub fn best_along_into_as(ctx: &GpuContext, s: &Tensor, along: Along, grid_w: us
             Along::Rows => ("best_rows4", lines),
             Along::Cols => ("best_cols4", lines / 4),
         };
-        let binding = ctx.limits().max_storage_buffer_binding_size as u64;
-        if s.buffer().size() > binding {
-            return Err(GpuError::LimitExceeded { what: "best_along score matrix".into(), requested: s.buffer().size(), limit: binding, limit_name: "max_storage_buffer_binding_size" });
-        }
         let mut encoder = ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(entry) });
         let mut keep = Vec::new();
         record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", entry), bytemuck::bytes_of(&p), vec![(3, whole_buffer(out)), (9, whole_buffer(s))], groups_2d(groups_for(threads, 64), wg))?;
@@ -278,12 +274,6 @@ pub fn corr_patch_into_chunked(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: 
     ] {
         if n > limit {
             return Err(GpuError::LimitExceeded { what: what.into(), requested: n as u64, limit: limit as u64, limit_name: name });
-        }
-    }
-    let binding = lim.max_storage_buffer_binding_size as u64;
-    for (what, t) in [("corr_patch map 1", f1), ("corr_patch map 2", f2), ("corr_patch output", out)] {
-        if t.buffer().size() > binding {
-            return Err(GpuError::LimitExceeded { what: what.into(), requested: t.buffer().size(), limit: binding, limit_name: "max_storage_buffer_binding_size" });
         }
     }
     let map_tex = CountedTexture::rgba32f_layers(ctx, "corr_patch map 2", w2, h2, Some(layers));

@@ -310,7 +310,9 @@ fn entry<'a>(binding: u32, r: &Range<'a>) -> (u32, wgpu::BindingResource<'a>) {
     (binding, wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: r.buf.raw(), offset: r.offset, size: NonZeroU64::new(r.size) }))
 }
 
-/// Records one dispatch; binding 0 is a fresh uniform holding `params`.
+/// Records one dispatch; binding 0 is a fresh uniform holding `params`. A buffer binding past
+/// `max_storage_buffer_binding_size` is refused with `LimitExceeded`, as
+/// [`GpuContext::dispatch`] refuses it.
 pub(crate) fn record(
     ctx: &GpuContext,
     encoder: &mut wgpu::CommandEncoder,
@@ -323,6 +325,15 @@ pub(crate) fn record(
     ctx.check_groups(&kernel.label(), groups)?;
     if groups.contains(&0) {
         return Ok(());
+    }
+    let max_binding = ctx.limits().max_storage_buffer_binding_size as u64;
+    for (binding, resource) in &bindings {
+        if let wgpu::BindingResource::Buffer(b) = resource {
+            let size = b.size.map_or(b.buffer.size().saturating_sub(b.offset), |s| s.get());
+            if size > max_binding {
+                return Err(GpuError::LimitExceeded { what: format!("{} buffer at binding {binding}", kernel.label()), requested: size, limit: max_binding, limit_name: "max_storage_buffer_binding_size" });
+            }
+        }
     }
     let pipeline = ctx.pipeline(kernel)?;
     let layout = pipeline.get_bind_group_layout(0);
