@@ -38,11 +38,16 @@ fn pairs(rng: &mut Rng, n: usize, outlier_ratio: f64, noise: f64) -> (Vec<[f64; 
     (s, d, truth)
 }
 
+/// Inlier noise of [`homography_recovers_truth_under_outliers`], pixels (σ per axis).
+const NOISE_PX: f64 = 0.5;
+/// Its transfer-error bound in units of σ·√(8/n) (see the test).
+const TRANSFER_BOUND_SIGMAS: f64 = 9.0;
+
 #[test]
 fn homography_recovers_truth_under_outliers() {
     let mut rng = common::rng("homography_recovers_truth_under_outliers");
     for &ratio in &[0.3, 0.5, 0.8] {
-        let (s, d, truth) = pairs(&mut rng, 1000, ratio, 0.5);
+        let (s, d, truth) = pairs(&mut rng, 1000, ratio, NOISE_PX);
         let fit = estimate_homography_points(&s, &d, &HomographyParams::default()).expect("fit");
         // Transfer error of the estimate against the true model over the query image.
         let h = true_h();
@@ -59,7 +64,14 @@ fn homography_recovers_truth_under_outliers() {
         let recall = tp as f64 / truth.iter().filter(|&&b| b).count() as f64;
         let precision = tp as f64 / fit.num_inliers as f64;
         eprintln!("outliers {ratio}: worst transfer error {worst:.3} px, recall {recall:.3}, precision {precision:.3}, {} iterations", fit.iterations);
-        assert!(worst < 0.5, "worst transfer error {worst} px");
+        // The maximum-likelihood fit's transfer error scales as σ·√(8/n) over n inliers (8
+        // degrees of freedom); measured over 400 seeds at 80 % outliers (n ≈ 200, σ = 0.5 px) the
+        // worst grid point reached 6.9·σ·√(8/n), the same as a fit on the true inliers alone,
+        // so the bound leaves a margin for the tail and no more: a fit that loses the refit or
+        // keeps outliers is off by whole pixels.
+        let n_true = truth.iter().filter(|&&b| b).count() as f64;
+        let bound = TRANSFER_BOUND_SIGMAS * NOISE_PX * (8.0 / n_true).sqrt();
+        assert!(worst < bound, "worst transfer error {worst} px, bound {bound} px over {n_true} inliers");
         // 0.5 px noise, 3 px threshold: practically every inlier is inside (chi² 2 dof, 6σ).
         assert!(recall > 0.99, "recall {recall}");
         assert!(precision > 0.97, "precision {precision}");
