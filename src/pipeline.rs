@@ -551,8 +551,8 @@ impl<'a> Localizer<'a> {
     }
 
     /// Localizes one query against `region`. Never panics on bad input: every failure is a
-    /// [`PipelineError`], and a failure after candidates were computed still returns them in
-    /// `Localization::candidates` with `error` set (use [`Localizer::localize_report`]).
+    /// [`PipelineError`] (as text in [`Localization::error`]), and a failure after candidates were
+    /// computed still returns them in [`Localization::candidates`].
     pub fn localize(&self, region: &Region, q: &QueryInput, want_viz: bool) -> Localization {
         let t0 = Instant::now();
         let mut out = Localization {

@@ -87,7 +87,7 @@ pub fn blur(x: &[f32], c: usize, h: usize, w: usize, weights: &[f32]) -> Vec<f32
     out
 }
 
-/// Optional [1,2,1]/4 smoothing across the circular orientation axis, then per-pixel L2
+/// Optional \[1,2,1\]/4 smoothing across the circular orientation axis, then per-pixel L2
 /// normalisation `v / sqrt(|v|² + eps²)` (eps mutes flat areas).
 pub fn orient_norm(x: &[f32], bins: usize, h: usize, w: usize, smooth: bool, eps: f32) -> Vec<f32> {
     let n = w * h;

@@ -2,7 +2,7 @@
 //!
 //! A match survives when the normalised local standard deviation exceeds `γ·E[V]` in both
 //! images. The σ maps come from the GPU texture-variance kernel (15 × 15 box window in the
-//! authors' code), min–max normalised to [0, 1]; E[V] is the mean over the whole map (authors'
+//! authors' code), min–max normalised to [0, 1]; E\[V\] is the mean over the whole map (authors'
 //! `np.mean(s_map) * 0.5`).
 
 use crate::matching::Match;
@@ -19,7 +19,7 @@ pub struct SigmaMap {
     width: usize,
     height: usize,
     data: Vec<f32>,
-    /// E[V], computed once at construction (the stage reads it per candidate).
+    /// E\[V\], computed once at construction (the stage reads it per candidate).
     mean: f64,
 }
 
@@ -100,7 +100,7 @@ impl SigmaMap {
         Self::new(width, height, data)
     }
 
-    /// Mean value E[V].
+    /// Mean value E\[V\].
     pub fn mean(&self) -> f64 {
         self.mean
     }

@@ -1,5 +1,5 @@
 //! Robust homography between the query image and a map image: normalised DLT (Hartley 1997)
-//! inside the seeded LO-RANSAC of [`super::ransac`] with MSAC scoring, refit on the inliers,
+//! inside the seeded LO-RANSAC of [`super::ransac`](mod@super::ransac) with MSAC scoring, refit on the inliers,
 //! then a Levenberg–Marquardt polish of the forward transfer error on the inliers.
 //!
 //! Frames: the homography maps continuous query pixel coordinates (x = column, y = row, pixel

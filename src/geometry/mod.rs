@@ -1,5 +1,5 @@
 //! Robust two-view and 2D–3D geometry shared by C-SATSF and the pose stage: a seeded
-//! RANSAC framework with local optimisation and MSAC scoring ([`ransac`]) and the
+//! RANSAC framework with local optimisation and MSAC scoring ([`ransac`](mod@ransac)) and the
 //! normalised-DLT homography estimator built on it ([`homography`]).
 
 pub mod homography;

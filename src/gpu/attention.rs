@@ -44,9 +44,9 @@ const TK: usize = 16;
 /// Keys per chunk of the Dh = 64 kernel (`KC` in the shader).
 const KC: usize = 8;
 
-/// Keys one pass may cover within [`LOOP_BUDGET`]. Generic kernel: per key the dot product and
+/// Keys one pass may cover within the loop budget of lavapipe (32768 iterations). Generic kernel: per key the dot product and
 /// the value update (`Dh/4` iterations each) and two key loops; per tile the rescale and the
-/// cooperative load. Dh = 64 kernel (unrolled): per chunk of [`KC`] keys two key loops and the
+/// cooperative load. Dh = 64 kernel (unrolled): per chunk of `KC` keys two key loops and the
 /// chunk loop.
 pub fn keys_per_pass(dh: usize) -> usize {
     if dh == 64 {

@@ -6,7 +6,8 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
-use super::matmul::{matmul_into, record, whole_buffer, CountedTexture, MatmulOpts};
+use super::encode::{record, whole_buffer, CountedTexture};
+use super::matmul::{matmul_into, MatmulOpts};
 use super::transpose;
 
 /// Uniform of `correlation.wgsl` (field meaning per entry point in the shader).

@@ -38,8 +38,8 @@ pub struct KdeParams {
 /// [`super::attention`]); half of it per pass leaves room for the setup loops.
 const LOOP_BUDGET: usize = 32768;
 
-/// Points j one pass sums within [`LOOP_BUDGET`]: per tile of [`WG`] points, `WG` pair
-/// iterations, the tile loop and the ≤ 4-iteration row load.
+/// Points j one pass sums within lavapipe's loop budget (32768 iterations): per tile of `WG`
+/// points, `WG` pair iterations, the tile loop and the ≤ 4-iteration row load.
 pub const POINTS_PER_PASS: usize = (LOOP_BUDGET / (WG + 1 + KDE_MAX_DIM)) * WG;
 
 fn check(op: &'static str, x: &Tensor, std: f32) -> GpuResult<(usize, usize)> {

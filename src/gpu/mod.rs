@@ -7,6 +7,7 @@ mod memory;
 mod pipeline;
 pub mod shaders;
 mod tensor;
+pub(crate) mod encode;
 
 pub mod elementwise;
 pub mod structural;

@@ -143,7 +143,7 @@ pub fn blur_into(ctx: &GpuContext, x: &Tensor, sigma: f32, out: &Tensor) -> GpuR
     run_kernel(ctx, kernel("blur_y"), p, &[&tmp, out, &wt], [w, h, c])
 }
 
-/// Optional [1,2,1]/4 orientation smoothing and per-pixel L2 normalisation with floor `eps`.
+/// Optional \[1,2,1\]/4 orientation smoothing and per-pixel L2 normalisation with floor `eps`.
 pub fn orient_norm(ctx: &GpuContext, x: &Tensor, smooth: bool, eps: f32) -> GpuResult<Tensor> {
     let (c, h, w) = chw("orient_norm", x)?;
     let out = Tensor::empty(ctx, "orient_norm", &[c, h, w], DType::F32)?;

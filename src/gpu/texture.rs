@@ -3,7 +3,7 @@
 //! [`local_mean_std`] is the texture-variance map of C-SATSF: the authors compute it with
 //! `cv2.boxFilter(img, -1, (15, 15), normalize=True)` on the image and its square, so the
 //! semantics here are OpenCV's: window `[x − k/2, x − k/2 + k − 1]` in each axis,
-//! border `BORDER_REFLECT_101` (`gfedcb|abcdefgh|gfedcba`), `std = sqrt(|E[x²] − E[x]²|)`.
+//! border `BORDER_REFLECT_101` (`gfedcb|abcdefgh|gfedcba`), `std = sqrt(|E\[x²\] − E\[x\]²|)`.
 //! The min-max normalisation of σ that follows in the authors' code belongs to the filter stage.
 
 use bytemuck::{Pod, Zeroable};
@@ -44,7 +44,7 @@ pub struct TextureParams {
 /// `cv2.blur` semantics (see the module docs). Any `k >= 1`; windows wider than the image
 /// reflect repeatedly, as OpenCV does.
 ///
-/// Precision: running sums in f32 restart every 32 outputs; σ comes from E[x²] − E[x]², so for
+/// Precision: running sums in f32 restart every 32 outputs; σ comes from E\[x²\] − E\[x\]², so for
 /// values of order 1 its absolute error near σ = 0 is about sqrt(f32 eps) ≈ 3e-4, the same
 /// floor the authors' float32 OpenCV/numpy computation has.
 pub fn local_mean_std(ctx: &GpuContext, img: &Tensor, k: usize) -> GpuResult<(Tensor, Tensor)> {

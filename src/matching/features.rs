@@ -66,7 +66,7 @@ pub struct StructuralParams {
     /// Gaussian σ of the spatial channel smoothing, image pixels, one CFOG scale per entry;
     /// the scales' channels are concatenated (multi-scale descriptor).
     pub sigmas: Vec<f32>,
-    /// [1,2,1]/4 smoothing across orientation (CFOG's third-dimension smoothing).
+    /// \[1,2,1\]/4 smoothing across orientation (CFOG's third-dimension smoothing).
     pub smooth_orientation: bool,
     /// Per-pixel normalisation floor (gradient units of the standardised image): cells with a
     /// channel norm well below it (flat areas) are muted rather than amplified to unit norm.

@@ -1,5 +1,5 @@
 //! SGVA: Semantic-Guided Viewport Alignment (paper section "Semantic-Guided Viewport Alignment
-//! Module", Algorithm 1). The query's [CLS] token against a candidate tile's patch tokens gives
+//! Module", Algorithm 1). The query's \[CLS\] token against a candidate tile's patch tokens gives
 //! a cosine heatmap M (computed on the GPU by `gpu::pool::cosine_heatmap`); its ReLU-normalised
 //! mass gives a centroid μ, and the crop is shifted toward μ and enlarged.
 
