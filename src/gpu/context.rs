@@ -376,16 +376,6 @@ impl Batch<'_> {
         if let Some(u) = uniform {
             self.keep.push(u);
         }
-        if std::env::var_os("SCCLOC_KPROF").is_some() {
-            let enc = std::mem::replace(&mut self.encoder, self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None }));
-            let t = std::time::Instant::now();
-            self.ctx.queue.submit([enc.finish()]);
-            let _ = self.ctx.device.poll(wgpu::PollType::wait_indefinitely());
-            let dt = t.elapsed().as_secs_f64();
-            let mut m = KPROF.lock().unwrap();
-            let e = m.entry(format!("{}::{}", kernel.shader, kernel.entry)).or_insert((0.0, 0));
-            e.0 += dt; e.1 += 1;
-        }
         Ok(())
     }
 
@@ -401,14 +391,4 @@ impl Batch<'_> {
         self.ctx.queue.submit([self.encoder.finish()]);
         drop(self.keep);
     }
-}
-
-#[allow(missing_docs)]
-pub static KPROF: std::sync::Mutex<std::collections::BTreeMap<String, (f64, usize)>> = std::sync::Mutex::new(std::collections::BTreeMap::new());
-#[allow(missing_docs)]
-pub fn kprof_dump() {
-    let m = KPROF.lock().unwrap();
-    let mut v: Vec<_> = m.iter().collect();
-    v.sort_by(|a, b| b.1 .0.partial_cmp(&a.1 .0).unwrap());
-    for (k, (t, n)) in v.iter().take(30) { eprintln!("KPROF {t:8.3} s {n:7} {k}"); }
 }

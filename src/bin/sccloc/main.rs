@@ -64,7 +64,7 @@ fn main() -> anyhow::Result<()> {
         Command::Embed(a) => embed::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Localize(a) => localize::run(a),
-        Command::Demo(a) => { let r = demo::run(a); scc_loc::gpu::context::kprof_dump(); r }
+        Command::Demo(a) => demo::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Register(a) => register::run(a),
