@@ -90,13 +90,10 @@ pub fn rows_f32(ctx: &GpuContext, x: &Tensor, r0: usize, r1: usize) -> GpuResult
     let rows = r1 - r0;
     let out = Tensor::empty(ctx, "rows f32", &[b, c, rows, w], DType::F32)?;
     if x.dtype() == DType::F32 {
-        let f = DType::F32.size() as u64;
-        let (hw, band) = ((h * w) as u64 * f, (rows * w) as u64 * f);
-        let mut batch = ctx.batch();
-        for q in 0..(b * c) as u64 {
-            batch.copy(x.buffer(), q * hw + (r0 * w) as u64 * f, out.buffer(), q * band, band);
+        // One buffer copy per plane (an empty tensor has nothing to copy).
+        if out.numel() > 0 {
+            super::concat::copy_rows(ctx, x, r0, r1, &out, 0)?;
         }
-        batch.submit();
     } else {
         let (plane, src_plane) = (rows * w, h * w);
         let p = CastParams { n: (b * c * plane) as u32, plane: plane.max(1) as u32, src_plane: src_plane as u32, src_off: (r0 * w) as u32, dst_plane: plane as u32, dst_off: 0, _pad: [0; 2] };

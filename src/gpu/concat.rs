@@ -1,4 +1,5 @@
-//! Channel concatenation and batch slicing of NCHW f32 tensors by buffer copies (no kernel):
+//! Channel concatenation and batch slicing of NCHW f32 tensors (batch slices also of f16 ones
+//! whose items are whole words) by buffer copies (no kernel):
 //! one copy per batch item and part, all offsets multiples of 4 bytes.
 
 use super::{DType, GpuContext, GpuError, GpuResult, Tensor};
@@ -43,17 +44,25 @@ pub fn concat_channels(ctx: &GpuContext, parts: &[&Tensor]) -> GpuResult<Tensor>
     Ok(out)
 }
 
-/// Items `start .. start + count` of `x` `[B, ...]` as a new tensor `[count, ...]`.
+/// Items `start .. start + count` of `x` `[B, ...]` (f32, or f16 whose items hold an even
+/// element count: buffer copies start on whole 4-byte words) as a new tensor `[count, ...]` of
+/// the same dtype.
 pub fn slice_batch(ctx: &GpuContext, x: &Tensor, start: usize, count: usize) -> GpuResult<Tensor> {
     const OP: &str = "concat::slice_batch";
     let s = x.shape();
-    if s.is_empty() || start + count > s[0] || count == 0 || x.dtype() != DType::F32 {
-        return Err(err(OP, format!("items {start}..{} of f32 {:?} {:?}", start + count, x.dtype(), s)));
+    let per = if s.is_empty() { 0 } else { x.numel() / s[0].max(1) };
+    let packs = match x.dtype() {
+        DType::F32 => true,
+        DType::F16 => per % 2 == 0,
+        DType::U32 => false,
+    };
+    if s.is_empty() || start + count > s[0] || count == 0 || !packs {
+        return Err(err(OP, format!("items {start}..{} of {:?} {:?} (f32, or f16 items of whole words)", start + count, x.dtype(), s)));
     }
-    let item = (x.numel() / s[0] * 4) as u64;
+    let item = (per * x.dtype().size()) as u64;
     let mut shape = s.to_vec();
     shape[0] = count;
-    let out = Tensor::empty(ctx, "batch slice", &shape, DType::F32)?;
+    let out = Tensor::empty(ctx, "batch slice", &shape, x.dtype())?;
     let mut b = ctx.batch();
     b.copy(x.buffer(), start as u64 * item, out.buffer(), 0, count as u64 * item);
     b.submit();

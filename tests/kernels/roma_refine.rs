@@ -78,6 +78,15 @@ fn concat_and_batch_slices_are_exact() {
     assert_eq!(out.to_f32(ctx).unwrap(), want);
     assert!(slice_batch(ctx, &got, 2, 2).is_err());
     assert!(write_batch(ctx, &s, &out, 2).is_err());
+    // f16 items of whole words slice bit for bit; items of an odd element count are refused.
+    let g16 = Tensor::from_f32_as_f16(ctx, "f16", &[b, 8, h, 2 * w], &r.vec_f32(b * 8 * h * 2 * w, -1.0, 1.0)).unwrap();
+    let s16 = slice_batch(ctx, &g16, 1, 2).unwrap();
+    assert_eq!((s16.shape(), s16.dtype()), (&[2, 8, h, 2 * w][..], DType::F16));
+    // Widening is exact, so equal f32 values are equal f16 bits.
+    let all = g16.to_f32(ctx).unwrap();
+    assert_eq!(s16.to_f32(ctx).unwrap(), all[all.len() / 3..].to_vec());
+    let odd = Tensor::from_f32_as_f16(ctx, "odd f16", &[2, 1, 1, 3], &[0.5; 6]).unwrap();
+    assert!(slice_batch(ctx, &odd, 1, 1).is_err());
 }
 
 #[test]

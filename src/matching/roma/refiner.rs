@@ -348,7 +348,8 @@ impl ConvRefiner {
         let mut start = 0;
         while start < b {
             let n = chunk.min(b - start);
-            let slice = |t: &Tensor| if t.dtype() == DType::F32 { slice_batch(ctx, t, start, n) } else { cast::to_f32(ctx, &slice_batch_any(ctx, t, start, n)?) };
+            // f16 pyramid items are widened once sliced (`to_f32` keeps an f32 slice as it is).
+            let slice = |t: &Tensor| cast::to_f32(ctx, &slice_batch(ctx, t, start, n)?);
             let (xs, ys, fs) = (slice(x)?, slice(y)?, slice_batch(ctx, flow, start, n)?);
             write_batch(ctx, &self.forward_chunk(ctx, &xs, &ys, &fs, scale_factor, band_bytes)?, &out, start)?;
             start += n;
@@ -426,25 +427,4 @@ struct Paths {
     emb: bool,
     blocks: bool,
     out: bool,
-}
-
-/// Items `start .. start + n` of an f32 or f16 tensor `[B, ...]` (f16 items must hold an even
-/// element count, as the pyramid levels f16 mode stores do).
-fn slice_batch_any(ctx: &GpuContext, x: &Tensor, start: usize, n: usize) -> GpuResult<Tensor> {
-    if x.dtype() == DType::F32 {
-        return slice_batch(ctx, x, start, n);
-    }
-    let s = x.shape();
-    let per = x.numel() / s[0].max(1);
-    if per % 2 == 1 || start + n > s[0] || n == 0 {
-        return Err(GpuError::Shape { op: "roma::ConvRefiner::forward", message: format!("items {start}..{} of f16 {:?} (items must pack into whole words)", start + n, s) });
-    }
-    let mut shape = s.to_vec();
-    shape[0] = n;
-    let out = Tensor::empty(ctx, "batch slice", &shape, x.dtype())?;
-    let item = (per * x.dtype().size()) as u64;
-    let mut b = ctx.batch();
-    b.copy(x.buffer(), start as u64 * item, out.buffer(), 0, n as u64 * item);
-    b.submit();
-    Ok(out)
 }
