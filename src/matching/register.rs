@@ -286,14 +286,6 @@ pub fn register(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &Reg
     register_with_prior(ctx, fixed, moving, p, None)
 }
 
-/// Does `a` place the moving image's centre within `tol` pixels of where `b` does?
-fn same_basin(a: &Matrix3<f64>, b: &Matrix3<f64>, centre: [f32; 2], tol: f32) -> bool {
-    match (apply(a, centre), apply(b, centre)) {
-        (Some(x), Some(y)) => (x[0] - y[0]).hypot(x[1] - y[1]) <= tol,
-        _ => false,
-    }
-}
-
 /// [`register`] with an optional upstream alignment (see the module docs).
 pub fn register_with_prior(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &RegisterParams, prior: Option<&AlignmentPrior>) -> Result<Registration, RegisterError> {
     let (fp, fb) = prepare(fixed, p.max_side);
@@ -347,15 +339,14 @@ pub fn register_with_prior(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayIma
             Err(e) => last_err = Some(e),
         }
     }
-    // The prior's start, unless the accepted global start already lies in its basin; the start
-    // with more final inliers wins.
+    // The prior's start, always, even when the global start lands near the prior: that can
+    // still be a wrong local fit which the prior's wide first pass escapes (three of the 60
+    // end-to-end queries, docs/benchmarks.md). The start with more final inliers wins.
     if let Some(pr) = prior {
         // Original pixels → the prepared (resized) images' pixels.
         let hp = scaling(1.0 / fb[0] as f64, 1.0 / fb[1] as f64) * Matrix3::from_row_slice(&pr.homography.concat()) * scaling(mb[0] as f64, mb[1] as f64);
         let unc = (pr.uncertainty_px / fb[0].min(fb[1])).max(p.guided_uncertainty_px);
-        let centre = [mp.w as f32 / 2.0, mp.h as f32 / 2.0];
-        let covered = result.as_ref().is_some_and(|(_, fit, ..)| same_basin(&fit.homography.0, &hp, centre, unc));
-        if hp.iter().all(|v| v.is_finite()) && !covered {
+        if hp.iter().all(|v| v.is_finite()) {
             match guided(ctx, &mt, &fi, &mp, &fp, hp, unc, true, p) {
                 Ok((ms, fit)) if result.as_ref().map_or(true, |(_, best, ..)| fit.num_inliers > best.num_inliers) => {
                     result = Some((ms, fit, 0, (0.0, 1.0), GuidedStart::Prior));
