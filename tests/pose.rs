@@ -58,8 +58,20 @@ fn noise_free_pose_within_a_centimetre() {
             ..Default::default()
         };
         let (s, corr, kinds) = lifted(&p);
-        let est = estimate_pose(&corr, &s.k, Some(p.pitch_deg), &PoseParams { seed: 3, ..Default::default() })
-            .expect("pose");
+        // An outlier that the true pose itself reprojects within the RANSAC threshold is a
+        // consistent match no estimator can reject (its px-level error then moves the pose by
+        // centimetres: about 3 % of seeds at 80 % outliers); keep only the rejectable ones.
+        let params = PoseParams { seed: 3, ..Default::default() };
+        let true_error = |c: &Correspondence| {
+            let x = s.truth.transform(&nalgebra::Vector3::from(c.world));
+            (s.k.fx * x.x / x.z + s.k.cx - c.query[0]).hypot(s.k.fy * x.y / x.z + s.k.cy - c.query[1])
+        };
+        let (corr, kinds): (Vec<Correspondence>, Vec<MatchKind>) = corr
+            .into_iter()
+            .zip(kinds)
+            .filter(|(c, k)| *k == MatchKind::Inlier || !(true_error(c) <= params.ransac_threshold_px))
+            .unzip();
+        let est = estimate_pose(&corr, &s.k, Some(p.pitch_deg), &params).expect("pose");
         let e = dist(est.centre, s.centre);
         let truth_inl = kinds.iter().filter(|&&k| k == MatchKind::Inlier).count();
         let tp = est.inliers.iter().zip(&kinds).filter(|(a, k)| **a && **k == MatchKind::Inlier).count();
