@@ -5,7 +5,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::{groups_2d, groups_exact, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
 use super::encode::{record, whole_buffer, CountedTexture};
 use super::matmul::{matmul_into, MatmulOpts};
 use super::transpose;
@@ -280,9 +280,8 @@ pub fn corr_patch_into_chunked(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: 
     let map_tex = CountedTexture::rgba32f_layers(ctx, "corr_patch map 2", w2, h2, Some(layers));
     let mut encoder = ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("corr_patch") });
     let mut keep = Vec::new();
-    let dim = |n: usize| u32::try_from(n).unwrap_or(u32::MAX);
     let pb = bytemuck::bytes_of(&p);
-    record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "pack_map"), pb, vec![(2, whole_buffer(f2)), (5, map_tex.binding())], [groups_for(w2, 64), dim(h2), dim(layers)])?;
+    record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "pack_map"), pb, vec![(2, whole_buffer(f2)), (5, map_tex.binding())], [groups_for(w2, 64), groups_exact(h2), groups_exact(layers)])?;
     // Points in chunks of at most one texture's height of templates.
     let mut textures = Vec::new();
     let mut n0 = 0;

@@ -46,6 +46,12 @@ pub fn groups_for(n: usize, per_group: usize) -> u32 {
     n.div_ceil(per_group.max(1)) as u32
 }
 
+/// `n` workgroups along one dimension (one per row or plane), saturated at `u32::MAX`: an
+/// oversized dimension then fails the device's dispatch limit instead of wrapping around.
+pub fn groups_exact(n: usize) -> u32 {
+    u32::try_from(n).unwrap_or(u32::MAX)
+}
+
 /// Splits a 1-D workgroup count over x and y so neither exceeds `max_per_dim` (65535 on most
 /// adapters); kernels recover the flat index as `gid.x + gid.y * num_workgroups.x * wg_size`.
 pub fn groups_2d(total: u32, max_per_dim: u32) -> [u32; 3] {

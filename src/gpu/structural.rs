@@ -4,7 +4,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::{groups_exact, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
 use crate::cpu::structural::gaussian_weights;
 
 /// Workgroup size (columns of one row) of every entry point.
@@ -64,8 +64,7 @@ fn run(ctx: &GpuContext, entry: &'static str, p: StructuralParams, bufs: &[&Tens
 }
 
 fn run_kernel(ctx: &GpuContext, kernel: Kernel, p: StructuralParams, bufs: &[&Tensor], [cols, rows, planes]: [usize; 3]) -> GpuResult<()> {
-    let dim = |n: usize| u32::try_from(n).unwrap_or(u32::MAX);
-    let groups = [groups_for(cols, WG), dim(rows), dim(planes)];
+    let groups = [groups_for(cols, WG), groups_exact(rows), groups_exact(planes)];
     let b: Vec<_> = bufs.iter().map(|t| t.buffer()).collect();
     ctx.dispatch(&kernel, bytemuck::bytes_of(&p), &b, groups)
 }
