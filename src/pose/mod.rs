@@ -33,8 +33,28 @@ pub const LAMBDA_ROLL: f64 = 1000.0;
 pub const LAMBDA_PITCH: f64 = 15.0;
 /// LM iteration cap of the refinement; a well-posed problem converges in well under 20.
 pub const REFINE_MAX_ITERATIONS: usize = 100;
-/// Reciprocal condition number of `JᵀJ` below which the Hessian counts as singular.
+/// Reciprocal condition number of the Jacobi-scaled `JᵀJ` (see [`scaled_rcond`]) below which
+/// the Hessian counts as singular: at 1e-14 the smallest direction is lost in f64 round-off.
 pub const HESSIAN_RCOND_MIN: f64 = 1e-14;
+
+/// Reciprocal condition number `λ_min / λ_max` of `D·H·D` with `D = diag(H)^(-1/2)`, in [0, 1].
+///
+/// `H = JᵀJ` mixes translation (per metre) and rotation (per radian) columns, so its raw
+/// condition number changes with the units and the scene's scale; the scaled form does not
+/// (it is the condition number of the parameters' correlation). 0 when a diagonal entry is not
+/// positive or anything is non-finite.
+pub fn scaled_rcond(h: &nalgebra::SMatrix<f64, 6, 6>) -> f64 {
+    let d = h.diagonal();
+    if !d.iter().all(|&v| v.is_finite() && v > 0.0) {
+        return 0.0;
+    }
+    let s = d.map(|v| 1.0 / v.sqrt());
+    let scaled = nalgebra::SMatrix::<f64, 6, 6>::from_fn(|i, j| h[(i, j)] * s[i] * s[j]);
+    let eig = scaled.symmetric_eigenvalues();
+    let (lo, hi) = (eig.min(), eig.max());
+    let r = if hi > 0.0 { lo / hi } else { 0.0 };
+    if r.is_finite() { r.max(0.0) } else { 0.0 }
+}
 
 /// Settings of [`estimate_pose`]. Defaults: the paper's table and the authors' code.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -133,10 +153,12 @@ pub enum PoseError {
     /// Gate: the Hessian `JᵀJ` has non-finite entries.
     #[error("gate: the Hessian JᵀJ is not finite")]
     NonFiniteHessian,
-    /// Gate: the Hessian is singular (uncertainty unbounded).
-    #[error("gate: the Hessian JᵀJ is singular (reciprocal condition {rcond:e}, need >= {min:e})")]
+    /// Gate: the Hessian is singular (uncertainty unbounded). Seen on the simulated scenes when
+    /// the refinement of a wrong tile's matches drifts the camera off towards infinity (10⁷ km
+    /// in one case), where the rotation columns grow with the distance and become parallel.
+    #[error("gate: the Hessian JᵀJ is singular (scaled reciprocal condition {rcond:e}, need >= {min:e}): the pose is unobservable or the refinement diverged")]
     SingularHessian {
-        /// Reciprocal condition number (smallest over largest eigenvalue).
+        /// Reciprocal condition number of the Jacobi-scaled Hessian ([`scaled_rcond`]).
         rcond: f64,
         /// Threshold.
         min: f64,
@@ -265,9 +287,7 @@ pub fn estimate_pose(
     if !lm.jtj.iter().all(|v| v.is_finite()) {
         return Err(PoseError::NonFiniteHessian);
     }
-    let eig = lm.jtj.symmetric_eigenvalues();
-    let (lo, hi) = (eig.min(), eig.max());
-    let rcond = if hi > 0.0 { lo / hi } else { 0.0 };
+    let rcond = scaled_rcond(&lm.jtj);
     if !(rcond >= HESSIAN_RCOND_MIN) {
         return Err(PoseError::SingularHessian { rcond, min: HESSIAN_RCOND_MIN });
     }
@@ -307,4 +327,53 @@ pub fn estimate_pose(
         cost: lm.cost,
         iterations: lm.iterations,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::SMatrix;
+
+    fn spd(seed: u64) -> SMatrix<f64, 6, 6> {
+        let mut x = seed;
+        let a = SMatrix::<f64, 8, 6>::from_fn(|_, _| {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        });
+        a.transpose() * a
+    }
+
+    #[test]
+    fn scaled_rcond_ignores_units() {
+        let h = spd(3);
+        // Translation in millimetres instead of metres: its columns and rows scale by 1e-3.
+        let d = SMatrix::<f64, 6, 6>::from_diagonal(&nalgebra::SVector::<f64, 6>::from([1.0, 1.0, 1.0, 1e-3, 1e-3, 1e-3]));
+        let hmm = d * h * d;
+        let (a, b) = (scaled_rcond(&h), scaled_rcond(&hmm));
+        assert!(a > 1e-6 && (a - b).abs() <= 1e-9 * a, "{a} vs {b}");
+        // The raw condition number does change, by about the square of the unit factor.
+        let raw = |m: &SMatrix<f64, 6, 6>| {
+            let e = m.symmetric_eigenvalues();
+            e.min() / e.max()
+        };
+        assert!(raw(&hmm) < 1e-3 * raw(&h));
+    }
+
+    #[test]
+    fn scaled_rcond_flags_rank_deficiency() {
+        // Two identical parameter columns: the fifth direction is unobservable.
+        let mut x = 17u64;
+        let mut a = SMatrix::<f64, 8, 6>::from_fn(|_, _| {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        });
+        let c = a.column(0).into_owned();
+        a.set_column(5, &c);
+        assert!(scaled_rcond(&(a.transpose() * a)) < HESSIAN_RCOND_MIN);
+        let mut z = spd(5);
+        z[(2, 2)] = 0.0;
+        assert_eq!(scaled_rcond(&z), 0.0);
+        z[(2, 2)] = f64::NAN;
+        assert_eq!(scaled_rcond(&z), 0.0);
+    }
 }

@@ -11,8 +11,31 @@ use scc_loc::pipeline::{crop_to_canvas, Localization};
 use scc_loc::retrieval::sgva::Viewport;
 use scc_loc::viz::{colors, draw_matches, Canvas};
 
+/// File-name stem of a query's pictures: its path in the dataset without the parts every query
+/// shares (`./Data/Thermal-UAV/`, the `Thermal` folder, the extension), e.g.
+/// `./Data/Thermal-UAV/test/sim/p1/Thermal/SIM_0006.JPG` → `test_sim_p1_SIM_0006`; split,
+/// region and place stay so two places' frames of the same name do not overwrite each other.
 fn safe(name: &str) -> String {
-    name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect()
+    let p = name.trim_start_matches("./");
+    let p = p.strip_prefix("Data/Thermal-UAV/").unwrap_or(p);
+    let p = match p.rfind('.') {
+        Some(i) if !p[i..].contains('/') => &p[..i],
+        _ => p,
+    };
+    let parts: Vec<&str> = p.split('/').filter(|s| !s.is_empty() && *s != "Thermal").collect();
+    let s: String = parts.join("_").chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
+    if s.is_empty() { "query".into() } else { s }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn picture_names_keep_what_tells_queries_apart() {
+        assert_eq!(super::safe("./Data/Thermal-UAV/test/sim/p1/Thermal/SIM_0006.JPG"), "test_sim_p1_SIM_0006");
+        assert_eq!(super::safe("frames/a b.png"), "frames_a_b");
+        assert_eq!(super::safe("x.v1/img"), "x_v1_img");
+        assert_eq!(super::safe("./"), "query");
+    }
 }
 
 fn corners(v: &Viewport, deg: f64) -> Vec<[f64; 2]> {

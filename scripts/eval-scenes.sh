@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# The end-to-end accuracy measurement of docs/benchmarks.md ("End-to-end localization"): for each
+# mmim pair given, `sccloc simulate` builds a scene with exact telemetry and one with the issue-7
+# telemetry errors (heading ±10°, pitch ±3°, height ±5 %), `sccloc eval` runs it with the paper's
+# defaults, and one markdown table of the summaries is printed.
+#
+#   scripts/eval-scenes.sh OUT PAIR_DIR...
+#   scripts/eval-scenes.sh /tmp/e2e ../shared/data/mmim/Optical_Optical/OO2 ../shared/data/mmim/Map_Optical/MO3
+#
+# Scene parameters: 6 queries of 320×256 px, 100–160 m above the view centre, pitch −90…−75°,
+# synthetic DSM, seed 11 (SCENE_SEED, QUERIES override). Extra arguments for eval: EVAL_ARGS;
+# another binary: SCCLOC_BIN.
+set -euo pipefail
+[ $# -ge 2 ] || { sed -n 2,12p "$0"; exit 2; }
+out=$1
+shift
+here="$(cd "$(dirname "$0")/.." && pwd)"
+bin="${SCCLOC_BIN:-$here/target/release/sccloc}"
+[ -x "$bin" ] || (cd "$here" && cargo build --release --locked --bin sccloc)
+export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
+seed=${SCENE_SEED:-11}
+queries=${QUERIES:-6}
+mkdir -p "$out"
+for pair in "$@"; do
+    name=$(basename "$pair")
+    for tel in exact noisy; do
+        scene="$out/scene_${tel}_$name"
+        errs=()
+        [ "$tel" = noisy ] && errs=(--yaw-error 10 --pitch-error 3 --height-error-percent 5)
+        rm -rf "$scene"
+        if ! "$bin" simulate --pair "$pair" --out "$scene" --region sim --queries "$queries" \
+            --pitch=-90,-75 --seed "$seed" "${errs[@]}" >/dev/null; then
+            echo "eval-scenes: no scene from $pair (see the error above); skipped" >&2
+            continue
+        fi
+        # shellcheck disable=SC2086
+        "$bin" eval --root "$scene" --region sim --out "$out/eval_${tel}_$name" --quiet ${EVAL_ARGS:-} >/dev/null
+    done
+done
+python3 - "$out" "$@" <<'EOF'
+import json, sys, os
+out, pairs = sys.argv[1], [os.path.basename(p) for p in sys.argv[2:]]
+print("| telemetry | scene | queries | failures | Recall@5 % | Acc@5 % | Acc@10 % | Acc@20 % | median m | s/query |")
+print("|---|---|---|---|---|---|---|---|---|---|")
+tot = {}
+for tel in ("exact", "noisy"):
+    for p in pairs:
+        if not os.path.exists(f"{out}/eval_{tel}_{p}/summary.json"):
+            continue
+        s = json.load(open(f"{out}/eval_{tel}_{p}/summary.json"))
+        n = s["n_queries"]
+        print(f"| {tel} | {p} | {n} | {s['failures']} | {s['recall_at']['5']:.0f} | {s['acc_at_5']:.0f} | "
+              f"{s['acc_at_10']:.0f} | {s['acc_at_20']:.0f} | {s['median_error_m']:.2f} | {s['time_per_query_s']:.1f} |")
+        t = tot.setdefault(tel, [0, 0, 0, 0, 0])
+        t[0] += n
+        for i, k in enumerate(("5", "acc_at_5", "acc_at_10", "acc_at_20")):
+            v = s["recall_at"]["5"] if i == 0 else s[k]
+            t[i + 1] += v * n / 100
+for tel, t in tot.items():
+    n = t[0]
+    print(f"| {tel} | **all** | {n} | | {100*t[1]/n:.0f} | **{100*t[2]/n:.0f}** | {100*t[3]/n:.0f} | **{100*t[4]/n:.0f}** | | |")
+EOF
