@@ -15,8 +15,9 @@ set -euo pipefail
 out=$1
 shift
 here="$(cd "$(dirname "$0")/.." && pwd)"
+# The checkout's own binary is built (a no-op when up to date) so a stale one is never measured.
 bin="${SCCLOC_BIN:-$here/target/release/sccloc}"
-[ -x "$bin" ] || (cd "$here" && cargo build --release --locked --bin sccloc)
+[ -n "${SCCLOC_BIN:-}" ] || (cd "$here" && cargo build --release --locked --bin sccloc)
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 seed=${SCENE_SEED:-11}
 queries=${QUERIES:-6}
@@ -51,12 +52,11 @@ for tel in ("exact", "noisy"):
         n = s["n_queries"]
         print(f"| {tel} | {p} | {n} | {s['failures']} | {s['recall_at']['5']:.0f} | {s['acc_at_5']:.0f} | "
               f"{s['acc_at_10']:.0f} | {s['acc_at_20']:.0f} | {s['median_error_m']:.2f} | {s['time_per_query_s']:.1f} |")
-        t = tot.setdefault(tel, [0, 0, 0, 0, 0])
+        # Queries within each threshold (percentages back to counts), summed over scenes.
+        hits = [v * n / 100 for v in (s["recall_at"]["5"], s["acc_at_5"], s["acc_at_10"], s["acc_at_20"])]
+        t = tot.setdefault(tel, [0, [0.0] * 4])
         t[0] += n
-        for i, k in enumerate(("5", "acc_at_5", "acc_at_10", "acc_at_20")):
-            v = s["recall_at"]["5"] if i == 0 else s[k]
-            t[i + 1] += v * n / 100
-for tel, t in tot.items():
-    n = t[0]
-    print(f"| {tel} | **all** | {n} | | {100*t[1]/n:.0f} | **{100*t[2]/n:.0f}** | {100*t[3]/n:.0f} | **{100*t[4]/n:.0f}** | | |")
+        t[1] = [a + b for a, b in zip(t[1], hits)]
+for tel, (n, (r5, a5, a10, a20)) in tot.items():
+    print(f"| {tel} | **all** | {n} | | {100*r5/n:.0f} | **{100*a5/n:.0f}** | {100*a10/n:.0f} | **{100*a20/n:.0f}** | | |")
 EOF

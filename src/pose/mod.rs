@@ -334,12 +334,14 @@ mod tests {
     use super::*;
     use nalgebra::SMatrix;
 
+    /// An 8 × 6 Jacobian with entries uniform in [−0.5, 0.5).
+    fn jacobian(seed: u64) -> SMatrix<f64, 8, 6> {
+        let mut r = crate::util::rng::Rng::new(seed);
+        SMatrix::<f64, 8, 6>::from_fn(|_, _| r.uniform(-0.5, 0.5))
+    }
+
     fn spd(seed: u64) -> SMatrix<f64, 6, 6> {
-        let mut x = seed;
-        let a = SMatrix::<f64, 8, 6>::from_fn(|_, _| {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        });
+        let a = jacobian(seed);
         a.transpose() * a
     }
 
@@ -362,11 +364,7 @@ mod tests {
     #[test]
     fn scaled_rcond_flags_rank_deficiency() {
         // Two identical parameter columns: the fifth direction is unobservable.
-        let mut x = 17u64;
-        let mut a = SMatrix::<f64, 8, 6>::from_fn(|_, _| {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        });
+        let mut a = jacobian(17);
         let c = a.column(0).into_owned();
         a.set_column(5, &c);
         assert!(scaled_rcond(&(a.transpose() * a)) < HESSIAN_RCOND_MIN);
