@@ -350,6 +350,14 @@ pub struct CandidateReport {
     pub reprojection_error_px: Option<f64>,
     /// Uncertainty U_unc, metres.
     pub uncertainty_m: Option<f64>,
+    /// Refined attitude `[yaw, pitch, roll]`, degrees (yaw clockwise from north, −90 pitch =
+    /// nadir, 0 roll = level), if the pose passed the gates.
+    #[serde(default)]
+    pub attitude_deg: Option<[f64; 3]>,
+    /// Camera height above the median DSM elevation of its PnP inliers' world points, metres:
+    /// the pose's counterpart of the telemetry's height above the image-centre ground.
+    #[serde(default)]
+    pub height_above_ground_m: Option<f64>,
     /// CD-RAPS total reliability.
     pub reliability: Option<f64>,
     /// Why the candidate failed, if it did.
@@ -614,31 +622,9 @@ impl<'a> Localizer<'a> {
         let retrieved: Vec<Retrieved> = timed(times, "retrieval", || -> Result<_, PipelineError> {
             match cfg.retrieval.backend {
                 RetrievalBackend::Structural => {
-                    if let Some(path) = &cfg.retrieval.database {
-                        out.database = Some(DatabaseUse {
-                            path: path.display().to_string(),
-                            note: Some("the structural backend has no tile database (it describes the whole rotated canvas per query)".into()),
-                            ..Default::default()
-                        });
-                    }
-                    let p = &cfg.retrieval.structural;
-                    let (cg, cv) = wfree::upload_standardised(ctx, "canvas", cw, ch, &canvas_grey, Some(&canvas_valid)).map_err(gpu)?;
-                    let desc = wfree::describe_canvas(ctx, &cg, &cv, p).map_err(gpu)?;
-                    let (qg, _) = wfree::upload_standardised(ctx, "query", query_grey.w, query_grey.h, &query_grey.data, None).map_err(gpu)?;
-                    let r = wfree::retrieve(ctx, &desc, &qg, q2c, tile_side, cfg.retrieval.top_n, p).map_err(gpu)?;
-                    heat_canvas = Some((r.heat, r.cells_w, r.cells_h));
-                    Ok(r.candidates
-                        .into_iter()
-                        .map(|c| Retrieved {
-                            score: c.score,
-                            tile: Viewport { cx: c.centre[0], cy: c.centre[1], w: tile_side * c.scale, h: tile_side * c.scale },
-                            heading_offset_deg: c.heading_offset_deg,
-                            scale: c.scale,
-                            heatmap: Some((c.heatmap, c.heat_h, c.heat_w)),
-                            db_score: None,
-                            footprint_uncertainty_px: Some(FOOTPRINT_PRIOR_CELLS * p.stride as f64),
-                        })
-                        .collect())
+                    let (r, heat) = self.structural_candidates(q, &prep, &canvas_grey, &canvas_valid, q2c, tile_side, &mut out.database)?;
+                    heat_canvas = Some(heat);
+                    Ok(r)
                 }
                 RetrievalBackend::Dinov2 => self.dinov2_candidates(region, q, &prep, &mut out.database),
             }
@@ -671,6 +657,8 @@ impl<'a> Localizer<'a> {
                 inliers: None,
                 reprojection_error_px: None,
                 uncertainty_m: None,
+                attitude_deg: None,
+                height_above_ground_m: None,
                 reliability: None,
                 failure: None,
             };
@@ -772,6 +760,8 @@ impl<'a> Localizer<'a> {
                     report.inliers = Some(e.num_inliers);
                     report.reprojection_error_px = Some(e.reprojection_error_px);
                     report.uncertainty_m = Some(e.uncertainty_m);
+                    report.attitude_deg = Some([e.attitude.yaw, e.attitude.pitch, e.attitude.roll]);
+                    report.height_above_ground_m = Some(e.centre[2] - e.inlier_ground_elevation_m);
                 }
                 Err(e) => report.failure = Some(format!("pose: {e}")),
             }
@@ -839,6 +829,53 @@ impl<'a> Localizer<'a> {
         self.backbone
     }
 
+    /// Weight-free structural retrieval over the rotated search area: the candidates and the
+    /// best-of-hypotheses heat `(cells, cells_w, cells_h)`. `q2c` is the prior's query → canvas
+    /// scale, `tile_side` the tile side in canvas pixels.
+    #[allow(clippy::too_many_arguments)]
+    fn structural_candidates(
+        &self,
+        q: &QueryInput,
+        prep: &search::PreparedSearch,
+        canvas_grey: &[f32],
+        canvas_valid: &[f32],
+        q2c: f64,
+        tile_side: f64,
+        database: &mut Option<DatabaseUse>,
+    ) -> Result<(Vec<Retrieved>, (Vec<f32>, usize, usize)), PipelineError> {
+        let ctx = self.ctx;
+        let cfg = &self.config;
+        let gpu = |source: GpuError| PipelineError::Gpu { query: q.name.clone(), source };
+        let (cw, ch) = (prep.geometry.width, prep.geometry.height);
+        if let Some(path) = &cfg.retrieval.database {
+            *database = Some(DatabaseUse {
+                path: path.display().to_string(),
+                note: Some("the structural backend has no tile database (it describes the whole rotated canvas per query)".into()),
+                ..Default::default()
+            });
+        }
+        let p = &cfg.retrieval.structural;
+        let (cg, cv) = wfree::upload_standardised(ctx, "canvas", cw, ch, canvas_grey, Some(canvas_valid)).map_err(gpu)?;
+        let desc = wfree::describe_canvas(ctx, &cg, &cv, p).map_err(gpu)?;
+        let query_grey = grey_of(&q.image);
+        let (qg, _) = wfree::upload_standardised(ctx, "query", query_grey.w, query_grey.h, &query_grey.data, None).map_err(gpu)?;
+        let r = wfree::retrieve(ctx, &desc, &qg, q2c, tile_side, cfg.retrieval.top_n, p).map_err(gpu)?;
+        let cands = r
+            .candidates
+            .into_iter()
+            .map(|c| Retrieved {
+                score: c.score,
+                tile: Viewport { cx: c.centre[0], cy: c.centre[1], w: tile_side * c.scale, h: tile_side * c.scale },
+                heading_offset_deg: c.heading_offset_deg,
+                scale: c.scale,
+                heatmap: Some((c.heatmap, c.heat_h, c.heat_w)),
+                db_score: None,
+                footprint_uncertainty_px: Some(FOOTPRINT_PRIOR_CELLS * p.stride as f64),
+            })
+            .collect();
+        Ok((cands, (r.heat, r.cells_w, r.cells_h)))
+    }
+
     /// DINOv2 retrieval through the tile database when one is configured and serves this query
     /// (`database` records how), live otherwise.
     fn dinov2_candidates(&self, region: &Region, q: &QueryInput, prep: &search::PreparedSearch, database: &mut Option<DatabaseUse>) -> Result<Vec<Retrieved>, PipelineError> {
@@ -860,18 +897,37 @@ impl<'a> Localizer<'a> {
         self.retrieve_dinov2(q, prep, &qgem, &qcls)
     }
 
-    /// Retrieval alone (search area and the DINOv2 backend, through the tile database when one
-    /// is configured): the top-N tiles, best first, and the database's part. For measuring and
-    /// testing retrieval without matching and pose. [`PipelineError::NoBackbone`] unless the
-    /// DINOv2 backend is configured and a backbone given.
+    /// Retrieval alone (search area and the configured backend; DINOv2 through the tile database
+    /// when one is configured): the top-N tiles, best first, and the database's part. For
+    /// measuring and testing retrieval without matching and pose ([`Localization`]'s candidates
+    /// carry the same tiles). [`PipelineError::NoBackbone`] for the DINOv2 backend without a
+    /// backbone; [`PipelineError::Telemetry`] for unusable telemetry.
     pub fn retrieve(&self, region: &Region, q: &QueryInput) -> Result<(Vec<RetrievedTile>, Option<DatabaseUse>), PipelineError> {
-        if self.config.retrieval.backend != RetrievalBackend::Dinov2 || self.backbone.is_none() {
+        let m = &q.meta;
+        let tel = |field: &'static str, value: f64, ok: bool, why: &'static str| -> Result<(), PipelineError> {
+            if ok { Ok(()) } else { Err(PipelineError::Telemetry { query: q.name.clone(), field, value, why }) }
+        };
+        tel("yaw", m.yaw, m.yaw.is_finite(), "not finite")?;
+        tel("pitch", m.pitch, m.pitch.is_finite() && m.pitch < 0.0 && m.pitch >= -90.0, "must be in [-90, 0)")?;
+        tel("rel_height", m.rel_height, m.rel_height.is_finite() && m.rel_height > 0.0, "must be positive")?;
+        let structural = self.config.retrieval.backend == RetrievalBackend::Structural;
+        if !structural && self.backbone.is_none() {
             return Err(PipelineError::NoBackbone);
         }
         let prep = search::prepare_search(self.ctx, region, q.prior, &q.meta, &SearchParams { side_m: self.config.search.side_m }, &self.config.tiles.params())
             .map_err(|source| PipelineError::Geo { query: q.name.clone(), source })?;
         let mut u = None;
-        let r = self.dinov2_candidates(region, q, &prep, &mut u)?;
+        let r = if structural {
+            let k = Intrinsics::from_sensor(m.cam_size, m.focal_len, q.image.width as u32, q.image.height as u32);
+            let gsd = k.gsd(m.rel_height, m.pitch);
+            tel("focal_len", m.focal_len, gsd.is_finite() && gsd > 0.0, "gives no finite ground sample distance")?;
+            let grey: Vec<f32> = prep.canvas.iter().map(|&p| rgba_luma(p)).collect();
+            let valid: Vec<f32> = prep.canvas.iter().map(|&p| if (p >> 24) >= search::VALID_ALPHA { 1.0 } else { 0.0 }).collect();
+            let tile_side = prep.block.0.min(prep.block.1) as f64;
+            self.structural_candidates(q, &prep, &grey, &valid, gsd / region.ref_transform.res, tile_side, &mut u)?.0
+        } else {
+            self.dinov2_candidates(region, q, &prep, &mut u)?
+        };
         let res = region.ref_transform.res;
         let tiles = r
             .into_iter()

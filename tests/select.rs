@@ -22,6 +22,7 @@ fn cand(tile: usize, e: f64, n: f64, a_ret: f64, n_in: usize, e_err: f64, u: f64
             reprojection_error_px: e_err,
             uncertainty_m: u,
             centre_covariance: [[0.0; 3]; 3],
+            inlier_ground_elevation_m: 0.0,
             cost: 0.0,
             iterations: 1,
         }),

@@ -60,6 +60,20 @@ pub struct QueryRecord {
     /// Whether the tile database served retrieval (`None`: none configured).
     #[serde(default)]
     pub database: Option<crate::pipeline::DatabaseUse>,
+    /// The telemetry the localizer was given (after any injected noise).
+    #[serde(default)]
+    pub telemetry: Option<Telemetry>,
+}
+
+/// Telemetry prior of one query as given to the localizer.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Telemetry {
+    /// Heading of the image's up direction, degrees clockwise from north.
+    pub yaw_deg: f64,
+    /// Gimbal pitch, degrees (−90 = nadir).
+    pub pitch_deg: f64,
+    /// Height above the image-centre ground point, metres.
+    pub rel_height_m: f64,
 }
 
 impl QueryRecord {

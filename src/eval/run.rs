@@ -36,6 +36,8 @@ pub struct EvalOptions {
     pub noise_seed: u64,
     /// Keep picture data for `--viz`.
     pub viz: bool,
+    /// Stop after retrieval: records carry the candidates' PDE (Recall@N) and no position.
+    pub retrieval_only: bool,
 }
 
 /// One evaluated query: the record and (when it ran) the full localization.
@@ -124,11 +126,27 @@ fn evaluate_one(loc: &Localizer<'_>, region: &Region, q: GeoResult<crate::geo::q
         meta.rel_height = (meta.rel_height + dh).max(1.0);
         meta.abs_height += dh;
     }
+    let telemetry = super::Telemetry { yaw_deg: meta.yaw, pitch_deg: meta.pitch, rel_height_m: meta.rel_height };
     let prior = clamp_to_map(region, evaluation_prior(&opts.prior, &m.name, te, tn));
     let input = QueryInput { name: m.name.clone(), image, meta, prior };
-    let l = loc.localize(region, &input, opts.viz);
     // PDE of each candidate: distance from the true view centre to the tile centre over the side.
     let vc = view_centre_flat(te, tn, m.rel_height, m.yaw, m.pitch);
+    if opts.retrieval_only {
+        let t0 = std::time::Instant::now();
+        let r = loc.retrieve(region, &input);
+        let time_s = t0.elapsed().as_secs_f64();
+        let mut record = QueryRecord { name: m.name.clone(), truth: Some(truth), time_s, telemetry: Some(telemetry), ..Default::default() };
+        match r {
+            Ok((tiles, database)) => {
+                record.pde_ranked = tiles.iter().map(|t| utm_distance(vc, t.tile_centre_utm) / t.tile_side_m.max(1e-9)).collect();
+                record.stage_time_s.insert("retrieval".into(), time_s);
+                record.database = database;
+            }
+            Err(e) => record.error = Some(e.to_string()),
+        }
+        return Evaluated { record, localization: None };
+    }
+    let l = loc.localize(region, &input, opts.viz);
     let pde_ranked = l.candidates.iter().map(|c| utm_distance(vc, c.tile_centre_utm) / c.tile_side_m.max(1e-9)).collect();
     let error_m = l.position.map(|p| utm_distance((p.e, p.n), (te, tn)));
     let record = QueryRecord {
@@ -146,6 +164,7 @@ fn evaluate_one(loc: &Localizer<'_>, region: &Region, q: GeoResult<crate::geo::q
         error: l.error.clone(),
         candidates: l.candidates.clone(),
         database: l.database.clone(),
+        telemetry: Some(telemetry),
     };
     Evaluated { record, localization: Some(l) }
 }

@@ -188,6 +188,8 @@ pub struct PoseEstimate {
     pub uncertainty_m: f64,
     /// Σ_C, covariance of the camera centre (m², world axes E, N, up).
     pub centre_covariance: [[f64; 3]; 3],
+    /// Median elevation of the inliers' world points, metres (the ground the camera sees).
+    pub inlier_ground_elevation_m: f64,
     /// Final value of the objective E.
     pub cost: f64,
     /// Refinement iterations.
@@ -308,6 +310,9 @@ pub fn estimate_pose(
         err += pnp::reprojection_sq(&lm.pose, k, c).sqrt();
     }
     let reprojection_error_px = err / inl.len() as f64;
+    let mut zs: Vec<f64> = inl.iter().map(|c| c.world[2]).collect();
+    zs.sort_by(f64::total_cmp);
+    let inlier_ground_elevation_m = zs[zs.len() / 2] + o.z;
     let c = lm.pose.centre() + o;
     let cov = [
         [s_c[(0, 0)], s_c[(0, 1)], s_c[(0, 2)]],
@@ -324,6 +329,7 @@ pub fn estimate_pose(
         reprojection_error_px,
         uncertainty_m,
         centre_covariance: cov,
+        inlier_ground_elevation_m,
         cost: lm.cost,
         iterations: lm.iterations,
     })

@@ -51,6 +51,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         prior_offset: scc_loc::geo::prior::PRIOR_OFFSET_M,
         prior_seed: scc_loc::geo::prior::DEFAULT_PRIOR_SEED,
         ablation: false,
+        retrieval_only: false,
         quiet: false,
         pipeline: a.pipeline,
     })?;

@@ -55,6 +55,9 @@ pub struct EvalArgs {
     /// Run the paper's ablation grid (SGVA, C-SATSF, CD-RAPS each on/off) and write ablation.md.
     #[arg(long)]
     pub ablation: bool,
+    /// Stop after retrieval and report Recall@N only (no matching, pose or selection: fast).
+    #[arg(long, conflicts_with_all = ["ablation", "viz"])]
+    pub retrieval_only: bool,
     /// Print no progress.
     #[arg(long, short)]
     pub quiet: bool,
@@ -71,13 +74,19 @@ fn run_once(a: &EvalArgs, loc: &Localizer<'_>, out: &std::path::Path, adapter: &
         noise_height_percent: a.noise_height_percent,
         noise_seed: a.noise_seed,
         viz: a.viz.is_some(),
+        retrieval_only: a.retrieval_only,
     };
     let quiet = a.quiet;
+    let retrieval_only = a.retrieval_only;
     let evs = evaluate(loc, &a.root, &a.region, &a.split, &opts, |i, n, r| {
         if !quiet {
             let status = match (r.error_m, &r.error) {
                 (Some(e), _) => format!("error {e:8.2} m"),
                 (None, Some(err)) => format!("FAILED: {err}"),
+                (None, None) if retrieval_only => {
+                    let hit = r.pde_ranked.iter().position(|&p| p < scc_loc::eval::PDE_HIT);
+                    format!("best PDE {:.2}, first hit at rank {}", r.best_pde().unwrap_or(f64::NAN), hit.map_or("-".into(), |h| (h + 1).to_string()))
+                }
                 (None, None) => "no estimate".into(),
             };
             let db = match &r.database {
@@ -132,6 +141,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             loc = loc.with_backbone_id(id);
         }
         let (s, _) = run_once(&a, &loc, &a.out, &adapter, || ctx.alloc().peak_bytes())?;
+        if a.retrieval_only {
+            println!("retrieval only: the Acc@R and error figures below count every query as unlocalized");
+        }
         print_summary(&s);
         println!("wrote {}", a.out.display());
         return Ok(());
