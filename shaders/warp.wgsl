@@ -1,5 +1,7 @@
-// Affine resample (crop + rotate + scale in one map): every output pixel centre (u+0.5, v+0.5)
-// is sent through the 2x3 matrix A to a continuous source position (x, y), sampled bilinearly
+// Projective resample (crop + rotate + scale, or a plane's perspective, in one map): every output
+// pixel centre q = (u+0.5, v+0.5, 1) is sent through the 3x3 matrix M to a continuous source
+// position (x, y) = (M0·q, M1·q) / (M2·q) (an affine map has M2 = (0, 0, 1); positions with
+// M2·q <= 0 lie behind the source plane and read zero), sampled bilinearly
 // between source pixel centres (pixel (c, r) covers [c, c+1) x [r, r+1)); taps outside the
 // source count as zero (OpenCV warpAffine with BORDER_CONSTANT 0).
 // warp_f32: `channels` planar f32 planes (stored as u32 bits). warp_rgba8: packed RGBA8 words,
@@ -16,6 +18,7 @@ struct Params {
     _p2: u32,
     row0: vec4<f32>, // a00, a01, a02, unused
     row1: vec4<f32>, // a10, a11, a12, unused
+    row2: vec4<f32>, // a20, a21, a22, unused ((0, 0, 1) for an affine map)
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -29,15 +32,21 @@ struct Taps {
 
 fn taps(ox: u32, oy: u32) -> Taps {
     let q = vec2<f32>(f32(ox) + 0.5, f32(oy) + 0.5);
-    let x = p.row0.x * q.x + p.row0.y * q.y + p.row0.z;
-    let y = p.row1.x * q.x + p.row1.y * q.y + p.row1.z;
+    let wq = p.row2.x * q.x + p.row2.y * q.y + p.row2.z;
+    var t: Taps;
+    if (!(wq > 0.0)) {
+        t.w = vec4<f32>(0.0);
+        t.idx = vec4<i32>(-1);
+        return t;
+    }
+    let x = (p.row0.x * q.x + p.row0.y * q.y + p.row0.z) / wq;
+    let y = (p.row1.x * q.x + p.row1.y * q.y + p.row1.z) / wq;
     let u = x - 0.5;
     let v = y - 0.5;
     let fc = floor(u);
     let fr = floor(v);
     let fu = u - fc;
     let fv = v - fr;
-    var t: Taps;
     t.w = vec4<f32>((1.0 - fu) * (1.0 - fv), fu * (1.0 - fv), (1.0 - fu) * fv, fu * fv);
     // Far outside: every tap is outside (also guards the i32 conversion).
     if (!(abs(fc) < 1.0e8 && abs(fr) < 1.0e8)) {

@@ -21,7 +21,7 @@ use thiserror::Error;
 use crate::eval::GeoPoint;
 use crate::filter::texture::{SigmaMap, TextureMaps};
 use crate::filter::{csatsf, CsatsfCounts, CsatsfParams, FilterError};
-use crate::geo::camera::Intrinsics;
+use crate::geo::camera::{ground_rectification, GroundRectification, Intrinsics};
 use crate::geo::query::QueryMeta;
 use crate::geo::region::Region;
 use crate::geo::search::{self, Affine2, RotatedArea, SearchParams, TileParams};
@@ -469,6 +469,28 @@ fn rgba_luma(p: u32) -> f32 {
     r * c(0) + g * c(1) + b * c(2)
 }
 
+/// The query → crop homography of a retrieval placement: the query `q_s` (the original frame
+/// `query` resized by `k`, crop pixels per query pixel at the centre) with its view centre at
+/// `centre` (crop pixels), heading already aligned by the crop's rotation. With the query's
+/// ground-plane rectification (retrieval's template) the placement carries the frame's
+/// perspective: query → rectified → crop; without it, a translation.
+fn footprint_prior(q_s: &GrayImage, query: &GrayImage, rect: Option<&GroundRectification>, k: f64, centre: (f64, f64)) -> [[f64; 3]; 3] {
+    let (x, y) = centre;
+    let translation = [[1.0, 0.0, x - q_s.w as f64 / 2.0], [0.0, 1.0, y - q_s.h as f64 / 2.0], [0.0, 0.0, 1.0]];
+    let Some(rect) = rect else { return translation };
+    let hr = nalgebra::Matrix3::from_fn(|i, j| rect.homography[i][j]);
+    let Some(hr_inv) = hr.try_inverse() else { return translation };
+    // q_s pixels → original pixels (each axis by its own resize ratio) → rectified → crop.
+    let to_orig = nalgebra::Matrix3::new(query.w as f64 / q_s.w as f64, 0.0, 0.0, 0.0, query.h as f64 / q_s.h as f64, 0.0, 0.0, 0.0, 1.0);
+    let to_crop = nalgebra::Matrix3::new(k, 0.0, x - k * rect.width as f64 / 2.0, 0.0, k, y - k * rect.height as f64 / 2.0, 0.0, 0.0, 1.0);
+    let h = to_crop * hr_inv * to_orig;
+    if !h.iter().all(|v| v.is_finite()) || h[(2, 2)].abs() < 1e-12 {
+        return translation;
+    }
+    let h = h / h[(2, 2)];
+    [[h[(0, 0)], h[(0, 1)], h[(0, 2)]], [h[(1, 0)], h[(1, 1)], h[(1, 2)]], [h[(2, 0)], h[(2, 1)], h[(2, 2)]]]
+}
+
 /// Crop pixel → canvas pixel for a viewport (`v`, canvas pixels) rotated clockwise by `deg`
 /// about its centre and rasterised at `f` crop pixels per canvas pixel.
 pub fn crop_to_canvas(v: &Viewport, deg: f64, f: f64) -> Affine2 {
@@ -615,6 +637,7 @@ impl<'a> Localizer<'a> {
         let tile_side = prep.block.0.min(prep.block.1) as f64;
         // Prior query → canvas scale (query GSD over map resolution).
         let q2c = gsd / res;
+        let rect = self.query_rectification(&k, m);
 
         // 2. Retrieval.
         let query_grey = grey_of(&q.image);
@@ -622,7 +645,7 @@ impl<'a> Localizer<'a> {
         let retrieved: Vec<Retrieved> = timed(times, "retrieval", || -> Result<_, PipelineError> {
             match cfg.retrieval.backend {
                 RetrievalBackend::Structural => {
-                    let (r, heat) = self.structural_candidates(q, &prep, &canvas_grey, &canvas_valid, q2c, tile_side, &mut out.database)?;
+                    let (r, heat) = self.structural_candidates(q, &prep, &canvas_grey, &canvas_valid, q2c, tile_side, rect.as_ref(), &mut out.database)?;
                     heat_canvas = Some(heat);
                     Ok(r)
                 }
@@ -690,8 +713,7 @@ impl<'a> Localizer<'a> {
                         // Where retrieval put the footprint: its centre in crop pixels.
                         let prior = r.footprint_uncertainty_px.zip(c2c.inverse()).map(|(u, inv)| {
                             let (x, y) = inv.apply(r.tile.cx, r.tile.cy);
-                            let (tx, ty) = (x - q_s.w as f64 / 2.0, y - q_s.h as f64 / 2.0);
-                            AlignmentPrior { homography: [[1.0, 0.0, tx], [0.0, 1.0, ty], [0.0, 0.0, 1.0]], uncertainty_px: (u * f) as f32 }
+                            AlignmentPrior { homography: footprint_prior(&q_s, &query_grey, rect.as_ref(), s * f, (x, y)), uncertainty_px: (u * f) as f32 }
                         });
                         register_with_prior(ctx, &crop_img, &q_s, &rp, prior.as_ref()).map(|r| r.matches).map_err(|e| e.to_string())
                     }
@@ -829,6 +851,16 @@ impl<'a> Localizer<'a> {
         self.backbone
     }
 
+    /// The query's ground-plane rectification for the weight-free backend (its pitch and height
+    /// priors, flat ground, centre GSD; [`ground_rectification`]), when
+    /// `retrieval.structural.rectify` is on and the telemetry allows one.
+    fn query_rectification(&self, k: &Intrinsics, m: &QueryMeta) -> Option<GroundRectification> {
+        if self.config.retrieval.backend != RetrievalBackend::Structural || !self.config.retrieval.structural.rectify {
+            return None;
+        }
+        ground_rectification(k, m.pitch, m.rel_height, k.gsd(m.rel_height, m.pitch))
+    }
+
     /// Weight-free structural retrieval over the rotated search area: the candidates and the
     /// best-of-hypotheses heat `(cells, cells_w, cells_h)`. `q2c` is the prior's query → canvas
     /// scale, `tile_side` the tile side in canvas pixels.
@@ -841,6 +873,7 @@ impl<'a> Localizer<'a> {
         canvas_valid: &[f32],
         q2c: f64,
         tile_side: f64,
+        rect: Option<&GroundRectification>,
         database: &mut Option<DatabaseUse>,
     ) -> Result<(Vec<Retrieved>, (Vec<f32>, usize, usize)), PipelineError> {
         let ctx = self.ctx;
@@ -859,7 +892,21 @@ impl<'a> Localizer<'a> {
         let desc = wfree::describe_canvas(ctx, &cg, &cv, p).map_err(gpu)?;
         let query_grey = grey_of(&q.image);
         let (qg, _) = wfree::upload_standardised(ctx, "query", query_grey.w, query_grey.h, &query_grey.data, None).map_err(gpu)?;
-        let r = wfree::retrieve(ctx, &desc, &qg, q2c, tile_side, cfg.retrieval.top_n, p).map_err(gpu)?;
+        // The bird's-eye view of the frame (see `query_rectification`): the template's pixels keep
+        // the query → canvas scale `q2c`, and its centre stays the view centre, so candidates
+        // mean the same as without it.
+        let r = match rect {
+            Some(rect) => {
+                let h = rect.homography.map(|row| row.map(|v| v as f32));
+                let src = qg.reshape(&[1, query_grey.h, query_grey.w]).map_err(gpu)?;
+                let ones = Tensor::from_f32(ctx, "query ones", &[1, query_grey.h, query_grey.w], &vec![1.0; query_grey.w * query_grey.h]).map_err(gpu)?;
+                let rq = warp::warp_f32_projective(ctx, &src, &h, rect.width, rect.height).map_err(gpu)?;
+                let rv = warp::warp_f32_projective(ctx, &ones, &h, rect.width, rect.height).map_err(gpu)?;
+                let rq = rq.reshape(&[rect.height, rect.width]).map_err(gpu)?;
+                wfree::retrieve(ctx, &desc, &rq, Some(&rv), q2c, tile_side, cfg.retrieval.top_n, p).map_err(gpu)?
+            }
+            None => wfree::retrieve(ctx, &desc, &qg, None, q2c, tile_side, cfg.retrieval.top_n, p).map_err(gpu)?,
+        };
         let cands = r
             .candidates
             .into_iter()
@@ -924,7 +971,8 @@ impl<'a> Localizer<'a> {
             let grey: Vec<f32> = prep.canvas.iter().map(|&p| rgba_luma(p)).collect();
             let valid: Vec<f32> = prep.canvas.iter().map(|&p| if (p >> 24) >= search::VALID_ALPHA { 1.0 } else { 0.0 }).collect();
             let tile_side = prep.block.0.min(prep.block.1) as f64;
-            self.structural_candidates(q, &prep, &grey, &valid, gsd / region.ref_transform.res, tile_side, &mut u)?.0
+            let rect = self.query_rectification(&k, m);
+            self.structural_candidates(q, &prep, &grey, &valid, gsd / region.ref_transform.res, tile_side, rect.as_ref(), &mut u)?.0
         } else {
             self.dinov2_candidates(region, q, &prep, &mut u)?
         };
@@ -1125,5 +1173,42 @@ mod config_tests {
         assert_eq!(c.matching.register.dense.template_taps, d.matching.register.dense.template_taps);
         // One way to set the match count: `matching.num_matches`.
         assert!(apply_overrides(&d, &["matching.register.dense.count=10".into()]).is_err());
+    }
+}
+
+#[cfg(test)]
+mod footprint_prior_tests {
+    use super::*;
+
+    fn apply(h: &[[f64; 3]; 3], x: f64, y: f64) -> (f64, f64) {
+        let w = h[2][0] * x + h[2][1] * y + h[2][2];
+        ((h[0][0] * x + h[0][1] * y + h[0][2]) / w, (h[1][0] * x + h[1][1] * y + h[1][2]) / w)
+    }
+
+    #[test]
+    fn the_placement_is_a_translation_at_nadir_and_keeps_the_view_centre_when_oblique() {
+        let k = Intrinsics::from_sensor(9.0, 13.0, 320, 256);
+        let query = GrayImage { w: 320, h: 256, data: vec![0.0; 320 * 256] };
+        let scale = 0.5;
+        let q_s = query.resized(160, 128);
+        let centre = (300.0, 210.0);
+        let t = footprint_prior(&q_s, &query, None, scale, centre);
+        assert_eq!(t, [[1.0, 0.0, 220.0], [0.0, 1.0, 146.0], [0.0, 0.0, 1.0]]);
+        let nadir = ground_rectification(&k, -90.0, 120.0, k.gsd(120.0, -90.0)).unwrap();
+        let h = footprint_prior(&q_s, &query, Some(&nadir), scale, centre);
+        for (a, b) in h.iter().flatten().zip(t.iter().flatten()) {
+            assert!((a - b).abs() < 1e-9, "{h:?} vs {t:?}");
+        }
+        // Oblique: the view centre lands on `centre`; the frame's far (top) edge spans more of the
+        // crop than its near (bottom) edge, as the ground it sees is wider.
+        let rect = ground_rectification(&k, -70.0, 120.0, k.gsd(120.0, -70.0)).unwrap();
+        let h = footprint_prior(&q_s, &query, Some(&rect), scale, centre);
+        let (cx, cy) = apply(&h, 80.0, 64.0);
+        assert!((cx - centre.0).abs() < 1e-9 && (cy - centre.1).abs() < 1e-9, "({cx}, {cy})");
+        let width = |y: f64| apply(&h, 160.0, y).0 - apply(&h, 0.0, y).0;
+        assert!(width(0.0) > 1.1 * width(128.0), "top {} bottom {}", width(0.0), width(128.0));
+        // Near the centre the scale is `scale` (q_s pixels → crop pixels ≈ 1 across the heading).
+        let dx = apply(&h, 81.0, 64.0).0 - cx;
+        assert!((dx - 1.0).abs() < 0.02, "{dx}");
     }
 }

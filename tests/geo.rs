@@ -7,7 +7,7 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;
-use scc_loc::geo::camera::{camera_from_view_centre, intersect_dsm, view_centre_flat, Camera, Intrinsics, Pose, RayCastParams};
+use scc_loc::geo::camera::{camera_from_view_centre, ground_rectification, intersect_dsm, view_centre_flat, Camera, Intrinsics, Pose, RayCastParams};
 use scc_loc::geo::error::GeoError;
 use scc_loc::geo::prior::{evaluation_prior, PriorSource, PRIOR_OFFSET_M};
 use scc_loc::geo::query::{load_metadata_csv, load_metadata_json, load_queries, locate_images, write_metadata_csv};
@@ -806,4 +806,56 @@ fn parameter_structs_default_to_the_paper_and_load_partially() {
     assert_eq!((r.step_m, r.max_range_m), (0.1, 5000.0));
     let p: PriorSource = serde_json::from_str(r#"{"offset": {"max_offset_m": 120.0, "seed": 3}}"#).unwrap();
     assert_eq!(p, PriorSource::Offset { max_offset_m: 120.0, seed: 3 });
+}
+
+/// Applies a rectification homography to an output position.
+fn apply_h(h: &[[f64; 3]; 3], u: f64, v: f64) -> Option<(f64, f64)> {
+    let w = h[2][0] * u + h[2][1] * v + h[2][2];
+    (w > 0.0).then(|| ((h[0][0] * u + h[0][1] * v + h[0][2]) / w, (h[1][0] * u + h[1][1] * v + h[1][2]) / w))
+}
+
+#[test]
+fn ground_rectification_is_the_identity_at_nadir_and_the_ground_plane_otherwise() {
+    let k = Intrinsics::from_sensor(9.0, 13.0, 320, 256);
+    // Nadir: the output is the frame itself.
+    let g = k.gsd(120.0, -90.0);
+    let r = ground_rectification(&k, -90.0, 120.0, g).unwrap();
+    assert_eq!((r.width, r.height), (320, 256));
+    for (u, v) in [(0.0, 0.0), (160.0, 128.0), (320.0, 17.5), (3.25, 256.0)] {
+        let (x, y) = apply_h(&r.homography, u, v).unwrap();
+        assert!((x - u).abs() < 1e-9 && (y - v).abs() < 1e-9, "({u}, {v}) → ({x}, {y})");
+    }
+    // Oblique, random attitudes and heights: an output pixel is the ground point gsd metres per
+    // pixel from the view centre (up = heading), and the homography sends it where the camera
+    // model projects that ground point.
+    let mut rg = rng("ground_rectification");
+    for _ in 0..20 {
+        let (pitch, h, yaw) = (rg.uniform(-89.0, -50.0), rg.uniform(60.0, 300.0), rg.uniform(-180.0, 180.0));
+        let g = k.gsd(h, pitch);
+        let r = ground_rectification(&k, pitch, h, g).unwrap();
+        let (cx, cy) = (r.width as f64 / 2.0, r.height as f64 / 2.0);
+        // The camera in world axes, view centre at (500, 800) on ground at 20 m.
+        let (ve, vn, z0) = (500.0, 800.0, 20.0);
+        let (ce, cn) = camera_from_view_centre(ve, vn, h, yaw, pitch);
+        let cam = Camera { intrinsics: k, pose: Pose::from_attitude(Vector3::new(ce, cn, z0 + h), yaw, pitch, 0.0) };
+        let (sy, cyw) = yaw.to_radians().sin_cos();
+        for _ in 0..10 {
+            let (u, v) = (rg.uniform(0.0, r.width as f64), rg.uniform(0.0, r.height as f64));
+            // Ground offset: right of the heading and along it.
+            let (a, b) = ((u - cx) * g, -(v - cy) * g);
+            let p = Vector3::new(ve + a * cyw + b * sy, vn - a * sy + b * cyw, z0);
+            match (cam.project(&p), apply_h(&r.homography, u, v)) {
+                (Some((x, y)), Some((hx, hy))) => assert!((x - hx).abs() < 1e-6 && (y - hy).abs() < 1e-6, "pitch {pitch}: ({x}, {y}) vs ({hx}, {hy})"),
+                (None, None) => {}
+                (a, b) => panic!("pitch {pitch}: camera {a:?}, homography {b:?}"),
+            }
+        }
+        // The centre is the principal point, and the frame's corners fall inside the output.
+        let (x, y) = apply_h(&r.homography, cx, cy).unwrap();
+        assert!((x - k.cx).abs() < 1e-9 && (y - k.cy).abs() < 1e-9);
+        assert!(r.width >= 320 && r.height >= 200, "{} × {}", r.width, r.height);
+    }
+    for (pitch, h, g) in [(0.0, 100.0, 0.1), (-95.0, 100.0, 0.1), (-60.0, -1.0, 0.1), (-60.0, 100.0, 0.0), (f64::NAN, 100.0, 0.1)] {
+        assert!(ground_rectification(&k, pitch, h, g).is_none(), "({pitch}, {h}, {g})");
+    }
 }

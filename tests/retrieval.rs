@@ -31,7 +31,7 @@ fn cross_modal_query_is_found_under_heading_and_scale_errors() {
         let q = make_query(&m, [f.w, f.h], &h, 160, &PriorErrors::default(), &mut r).expect("a query footprint inside the pair");
         let (qg, _) = upload_standardised(ctx, "query", q.image.w, q.image.h, &q.image.data, None).unwrap();
         // The synthetic query is already at the map's (prior) GSD: scale 1.
-        let res = retrieve(ctx, &desc, &qg, 1.0, q.image.w as f64, 5, &p).unwrap();
+        let res = retrieve(ctx, &desc, &qg, None, 1.0, q.image.w as f64, 5, &p).unwrap();
         let d: Vec<f64> = res.candidates.iter().map(|c| (c.centre[0] - q.truth[0] as f64).hypot(c.centre[1] - q.truth[1] as f64)).collect();
         eprintln!(
             "query {k}: heading error {:+.1}°, scale {:.3}: candidates {:?}, distances {d:?}",

@@ -241,6 +241,75 @@ pub fn view_centre_flat(easting: f64, northing: f64, rel_height: f64, yaw_deg: f
     (easting + d * sy, northing + d * cy)
 }
 
+/// How far the rectified view may reach beyond the query's own footprint at the centre GSD, as a
+/// multiple of its half-width and half-height: bounds the output when the frame's top edge nears
+/// the horizon (a pitch near −45° with a tall field of view).
+pub const RECTIFY_MAX_EXTENT: f64 = 2.0;
+
+/// A query frame resampled onto the ground plane ("bird's-eye" view) by a homography.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GroundRectification {
+    /// Output width, pixels.
+    pub width: usize,
+    /// Output height, pixels.
+    pub height: usize,
+    /// Output → query homography in continuous pixel coordinates (both y down): output
+    /// position q = (u, v, 1) samples the query at `(h0·q, h1·q) / (h2·q)`.
+    pub homography: [[f64; 3]; 3],
+}
+
+/// The ground-plane rectification of a frame seen at `pitch_deg` (degrees, −90 = nadir, zero
+/// roll) from `rel_height_m` metres above flat ground: output pixels are `gsd_m` metres on the
+/// ground, the output's up is the heading (the image's up direction projected on the ground),
+/// and its centre `(width/2, height/2)` is the view centre, the ground point of the principal
+/// point. At nadir it is the identity. The output covers the frame's ground footprint (capped
+/// at [`RECTIFY_MAX_EXTENT`] times the centre footprint); pixels that see no part of the frame
+/// map outside it. `None` for non-finite or impossible inputs (pitch not in [−90, 0), height
+/// or GSD not positive).
+pub fn ground_rectification(k: &Intrinsics, pitch_deg: f64, rel_height_m: f64, gsd_m: f64) -> Option<GroundRectification> {
+    let ok = pitch_deg.is_finite() && pitch_deg < 0.0 && pitch_deg >= -90.0 && rel_height_m.is_finite() && rel_height_m > 0.0 && gsd_m.is_finite() && gsd_m > 0.0;
+    if !ok {
+        return None;
+    }
+    let (s, c) = (-pitch_deg).to_radians().sin_cos();
+    let h = rel_height_m;
+    // Local frame: x right of the heading, y along it, z up; the view centre at the origin and
+    // the camera at (0, −d, h). Camera axes: x = (1, 0, 0), y = (0, −s, −c), z = (0, c, −s).
+    let d = h * c / s;
+    // Ground (x, y, 1) → camera (X, Y, Z) for a ground point G: G − C = (x, y + d, −h).
+    let m = Matrix3::new(1.0, 0.0, 0.0, 0.0, -s, -s * d + c * h, 0.0, c, c * d + s * h);
+    // Footprint: where the corner rays meet the ground (rays at or above the horizon are capped).
+    let (w, hh) = (k.width as f64, k.height as f64);
+    let (cap_x, cap_y) = (RECTIFY_MAX_EXTENT * w / 2.0 * gsd_m, RECTIFY_MAX_EXTENT * hh / 2.0 * gsd_m);
+    let (mut ex, mut ey) = (0.0f64, 0.0f64);
+    for (px, py) in [(0.0, 0.0), (w, 0.0), (0.0, hh), (w, hh)] {
+        let (xn, yn) = ((px - k.cx) / k.fx, (py - k.cy) / k.fy);
+        // World direction of the ray: xn·x_c + yn·y_c + z_c.
+        let dir = Vector3::new(xn, -yn * s + c, -yn * c - s);
+        if dir.z >= -1e-9 {
+            ex = cap_x;
+            ey = cap_y;
+            continue;
+        }
+        let t = h / -dir.z;
+        ex = ex.max((t * dir.x).abs());
+        ey = ey.max((t * dir.y - d).abs());
+    }
+    let (ex, ey) = (ex.min(cap_x), ey.min(cap_y));
+    let width = ((2.0 * ex / gsd_m).round() as usize).max(8);
+    let height = ((2.0 * ey / gsd_m).round() as usize).max(8);
+    // Output (u, v, 1) → ground (x, y, 1): x = g·(u − W/2), y = −g·(v − H/2).
+    let a = Matrix3::new(gsd_m, 0.0, -gsd_m * width as f64 / 2.0, 0.0, -gsd_m, gsd_m * height as f64 / 2.0, 0.0, 0.0, 1.0);
+    let hm = k.k() * m * a;
+    if !hm.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    // Scale so the centre's third coordinate is 1 (the slant range otherwise).
+    let q = hm * Vector3::new(width as f64 / 2.0, height as f64 / 2.0, 1.0);
+    let hm = hm / q.z;
+    Some(GroundRectification { width, height, homography: [[hm[(0, 0)], hm[(0, 1)], hm[(0, 2)]], [hm[(1, 0)], hm[(1, 1)], hm[(1, 2)]], [hm[(2, 0)], hm[(2, 1)], hm[(2, 2)]]] })
+}
+
 /// Camera position from the view centre, the inverse of [`view_centre_flat`].
 pub fn camera_from_view_centre(centre_e: f64, centre_n: f64, rel_height: f64, yaw_deg: f64, pitch_deg: f64) -> (f64, f64) {
     let d = rel_height / (-pitch_deg).to_radians().tan();

@@ -1,11 +1,12 @@
-//! The affine resample kernel (`shaders/warp.wgsl`): crop + rotate + scale an image region in one
-//! pass, bilinear, zero outside, multi-channel f32 or packed RGBA8. Used for the search area's
-//! rotation by yaw. CPU reference in [`crate::cpu::warp`].
+//! The projective resample kernel (`shaders/warp.wgsl`): crop + rotate + scale an image region in
+//! one pass (affine), or a plane seen in perspective (homography), bilinear, zero outside,
+//! multi-channel f32 or packed RGBA8. Used for the search area's rotation by yaw and the query's
+//! ground-plane rectification for retrieval. CPU reference in [`crate::cpu::warp`].
 
 use bytemuck::{Pod, Zeroable};
 
 use super::{DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
-use crate::cpu::warp::AffineF32;
+use crate::cpu::warp::{affine_to_projective, AffineF32, ProjectiveF32};
 
 /// Workgroup edge of both entry points (16 × 16 invocations).
 const WG: u32 = 16;
@@ -30,9 +31,11 @@ pub struct WarpParams {
     pub row0: [f32; 4],
     /// Second matrix row (a10, a11, a12, unused).
     pub row1: [f32; 4],
+    /// Third matrix row (a20, a21, a22, unused); (0, 0, 1) for an affine map.
+    pub row2: [f32; 4],
 }
 
-fn params(in_w: usize, in_h: usize, channels: usize, m: &AffineF32, out_w: usize, out_h: usize) -> WarpParams {
+fn params(in_w: usize, in_h: usize, channels: usize, m: &ProjectiveF32, out_w: usize, out_h: usize) -> WarpParams {
     WarpParams {
         in_w: in_w as u32,
         in_h: in_h as u32,
@@ -42,6 +45,7 @@ fn params(in_w: usize, in_h: usize, channels: usize, m: &AffineF32, out_w: usize
         _pad: [0; 3],
         row0: [m[0][0], m[0][1], m[0][2], 0.0],
         row1: [m[1][0], m[1][1], m[1][2], 0.0],
+        row2: [m[2][0], m[2][1], m[2][2], 0.0],
     }
 }
 
@@ -63,6 +67,21 @@ pub fn warp_f32(ctx: &GpuContext, src: &Tensor, m: &AffineF32, out_w: usize, out
 
 /// [`warp_f32`] into an existing `[channels, out_h, out_w]` f32 tensor (every element written).
 pub fn warp_f32_into(ctx: &GpuContext, src: &Tensor, m: &AffineF32, out: &Tensor) -> GpuResult<()> {
+    warp_f32_projective_into(ctx, src, &affine_to_projective(m), out)
+}
+
+/// [`warp_f32`] through a projective map `m` (output pixel → source pixel, continuous
+/// coordinates): output pixel centre q samples the source at `(m0·q, m1·q) / (m2·q)`, zero where
+/// `m2·q ≤ 0`.
+pub fn warp_f32_projective(ctx: &GpuContext, src: &Tensor, m: &ProjectiveF32, out_w: usize, out_h: usize) -> GpuResult<Tensor> {
+    let c = src.shape().first().copied().unwrap_or(0);
+    let out = Tensor::empty(ctx, "warp_f32 out", &[c, out_h, out_w], DType::F32)?;
+    warp_f32_projective_into(ctx, src, m, &out)?;
+    Ok(out)
+}
+
+/// [`warp_f32_projective`] into an existing `[channels, out_h, out_w]` f32 tensor.
+pub fn warp_f32_projective_into(ctx: &GpuContext, src: &Tensor, m: &ProjectiveF32, out: &Tensor) -> GpuResult<()> {
     let s = src.shape();
     if s.len() != 3 {
         return Err(GpuError::Shape { op: "warp_f32", message: format!("expected [channels, h, w], got {s:?}") });
@@ -102,7 +121,7 @@ pub fn warp_rgba8_into(ctx: &GpuContext, src: &Tensor, m: &AffineF32, out: &Tens
     }
     check("warp_rgba8", out, DType::U32, o)?;
     let (out_h, out_w) = (o[0], o[1]);
-    let p = params(w, h, 4, m, out_w, out_h);
+    let p = params(w, h, 4, &affine_to_projective(m), out_w, out_h);
     let groups = [(out_w as u32).div_ceil(WG), (out_h as u32).div_ceil(WG), 1];
     ctx.dispatch(&Kernel::new("warp", "warp_rgba8"), bytemuck::bytes_of(&p), &[src.buffer(), out.buffer()], groups)
 }

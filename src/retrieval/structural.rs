@@ -54,6 +54,9 @@ pub struct StructuralRetrievalParams {
     pub min_overlap: f32,
     /// NMS radius as a share of the tile side.
     pub nms_tile_share: f64,
+    /// Resample the query onto the ground plane (pitch and height priors, flat ground) before
+    /// searching, so an oblique frame's template has the map's geometry rather than a keystone.
+    pub rectify: bool,
 }
 
 impl Default for StructuralRetrievalParams {
@@ -67,6 +70,7 @@ impl Default for StructuralRetrievalParams {
             scales: SCALES.to_vec(),
             min_overlap: MIN_OVERLAP,
             nms_tile_share: NMS_TILE_SHARE,
+            rectify: true,
         }
     }
 }
@@ -145,7 +149,9 @@ fn rotation_affine(w: usize, h: usize, ow: usize, oh: usize, deg: f64) -> [[f32;
     ]
 }
 
-/// Searches the query over the canvas. `query` is `[h, w]` grey, standardised; `query_to_canvas`
+/// Searches the query over the canvas. `query` is `[h, w]` grey, standardised, and
+/// `query_valid` (`[h, w]` or `[1, h, w]` in [0, 1], `None`: all valid) marks the pixels that
+/// show the scene (a rectified frame covers only part of its output); `query_to_canvas`
 /// is the prior's scale from query pixels to canvas pixels (query GSD / map resolution);
 /// `tile_side_px` the tile side on the canvas (NMS radius and heatmap window). Returns at most
 /// `top_n` candidates, best first.
@@ -153,6 +159,7 @@ pub fn retrieve(
     ctx: &GpuContext,
     canvas: &CanvasDescriptor,
     query: &Tensor,
+    query_valid: Option<&Tensor>,
     query_to_canvas: f64,
     tile_side_px: f64,
     top_n: usize,
@@ -171,7 +178,11 @@ pub fn retrieve(
     let mut surfaces: Vec<Vec<f32>> = Vec::new();
     let mut hyps: Vec<(f64, f64)> = Vec::new();
     let q1 = query.reshape(&[1, qh, qw])?;
-    let ones = Tensor::from_f32(ctx, "query ones", &[1, qh, qw], &vec![1.0; qh * qw])?;
+    let ones = match query_valid {
+        Some(v) if v.numel() == qh * qw && v.dtype() == DType::F32 => v.reshape(&[1, qh, qw])?,
+        Some(v) => return Err(GpuError::Shape { op: "retrieve", message: format!("query validity must be f32 with {} elements, got {:?} {:?}", qh * qw, v.dtype(), v.shape()) }),
+        None => Tensor::from_f32(ctx, "query ones", &[1, qh, qw], &vec![1.0; qh * qw])?,
+    };
     for &m in &p.scales {
         let k = query_to_canvas * m;
         let (sw, sh) = (((qw as f64 * k).round() as usize).max(8), ((qh as f64 * k).round() as usize).max(8));

@@ -92,3 +92,48 @@ fn warp_identity_is_exact_and_shape_errors_are_named() {
     let e = warp::warp_f32(ctx, &flat, &id, w, h).unwrap_err().to_string();
     assert!(e.contains("[channels, h, w]"), "{e}");
 }
+
+#[test]
+fn warp_f32_projective_matches_cpu() {
+    // Random homographies whose horizon (m2·q = 0) crosses the output, so part of it lies
+    // behind the source plane (zero), part samples outside the source (zero) and part inside.
+    let ctx = ctx();
+    let mut r = rng("warp_f32_projective");
+    for &(in_w, in_h, ch, out_w, out_h) in &[(97usize, 61usize, 2usize, 83usize, 77usize), (64, 120, 1, 130, 45)] {
+        let src = r.vec_f32(ch * in_w * in_h, 0.0, 1.0);
+        let a = random_affine(&mut r, in_w, in_h, out_w, out_h, (0.8, 1.6));
+        // Third row: zero at a random output row near the middle, positive below it.
+        let tilt = r.uniform(0.01, 0.03) as f32;
+        let v0 = (out_h as f64 * r.uniform(0.3, 0.6)) as f32;
+        let m = [a[0], a[1], [r.uniform(-1e-3, 1e-3) as f32, tilt, -tilt * v0]];
+        let t = Tensor::from_f32(ctx, "src", &[ch, in_h, in_w], &src).unwrap();
+        let out = Tensor::empty(ctx, "out", &[ch, out_h, out_w], DType::F32).unwrap();
+        out.fill_u32(ctx, POISON);
+        warp::warp_f32_projective_into(ctx, &t, &m, &out).unwrap();
+        let got = out.to_f32(ctx).unwrap();
+        let want = cpu::warp::warp_f32_projective(&src, in_w, in_h, ch, &m, out_w, out_h);
+        // Near the horizon the division magnifies rounding: a position error of δ/w² for a
+        // numerator rounding δ. Compare where the source position is within 4× the source size
+        // (w not tiny) tightly, and require equality of the zero pattern elsewhere.
+        let mut tight = Vec::new();
+        let mut tw = Vec::new();
+        for oy in 0..out_h {
+            let wq = m[2][1] * (oy as f32 + 0.5) + m[2][2];
+            for ox in 0..out_w {
+                let wq = wq + m[2][0] * (ox as f32 + 0.5);
+                for c in 0..ch {
+                    let i = c * out_w * out_h + oy * out_w + ox;
+                    if wq > 0.2 {
+                        tight.push(got[i]);
+                        tw.push(want[i]);
+                    } else if wq <= 0.0 {
+                        assert_eq!(got[i], 0.0, "behind the plane at ({ox}, {oy}) must read zero");
+                    }
+                }
+            }
+        }
+        assert_close("warp_f32_projective", &tight, &tw, 2e-4);
+        assert!(want.iter().any(|&v| v == 0.0) && want.iter().any(|&v| v > 0.0));
+        assert!(tight.len() > out_w * out_h / 4, "too little of the output compared: {}", tight.len());
+    }
+}
