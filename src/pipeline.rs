@@ -434,8 +434,14 @@ pub struct VizData {
 /// One retrieved tile as [`Localizer::retrieve`] returns it.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct RetrievedTile {
-    /// Cosine of the tile's GeM with the query's (A_ret).
+    /// A_ret: the cosine of the tile's GeM with the query's (DINOv2), or the masked NCC of the
+    /// structural descriptors (weight-free backend).
     pub score: f64,
+    /// Heading offset of the retrieval hypothesis, degrees clockwise (true yaw ≈ prior + offset;
+    /// 0 for DINOv2 retrieval, which ranks at the prior heading).
+    pub heading_offset_deg: f64,
+    /// Scale of the retrieval hypothesis (1 for DINOv2 retrieval).
+    pub scale: f64,
     /// Tile centre, UTM (E, N).
     pub tile_centre_utm: (f64, f64),
     /// Tile side, metres.
@@ -981,7 +987,15 @@ impl<'a> Localizer<'a> {
             .into_iter()
             .map(|r| {
                 let (mx, my) = prep.geometry.to_map.apply(r.tile.cx, r.tile.cy);
-                RetrievedTile { score: r.score, tile_centre_utm: region.ref_transform.pixel_to_utm(mx, my), tile_side_m: r.tile.w.min(r.tile.h) * res, viewport: r.tile, database_score: r.db_score }
+                RetrievedTile {
+                    score: r.score,
+                    heading_offset_deg: r.heading_offset_deg,
+                    scale: r.scale,
+                    tile_centre_utm: region.ref_transform.pixel_to_utm(mx, my),
+                    tile_side_m: r.tile.w.min(r.tile.h) * res,
+                    viewport: r.tile,
+                    database_score: r.db_score,
+                }
             })
             .collect();
         Ok((tiles, u))

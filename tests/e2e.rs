@@ -58,6 +58,37 @@ fn demo_scene_localizes_within_metres() {
     assert_eq!(csv.lines().count(), 7, "header + 6 rows");
     let geo: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("trajectory.geojson")).unwrap()).unwrap();
     assert_eq!(geo["type"], "FeatureCollection");
+    // Every candidate that reached the pose stage carries its refined attitude and height.
+    for r in &rows {
+        for c in r["candidates"].as_array().unwrap().iter().filter(|c| !c["position"].is_null()) {
+            assert_eq!(c["attitude_deg"].as_array().map(|a| a.len()), Some(3), "{}", r["name"]);
+            assert!(c["height_above_ground_m"].as_f64().is_some_and(|h| h > 0.0), "{}", r["name"]);
+        }
+        assert!(r["telemetry"]["rel_height_m"].as_f64().is_some_and(|h| h > 0.0));
+    }
+
+    // `--retrieval-only` ranks the same tiles as the full run, with no position.
+    let ro = out.join("retrieval_only");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_sccloc"))
+        .args(["eval", "--retrieval-only", "--quiet", "--root"])
+        .arg(&root)
+        .args(["--region", "demo", "--out"])
+        .arg(&ro)
+        .status()
+        .expect("run sccloc eval --retrieval-only");
+    assert!(status.success(), "sccloc eval --retrieval-only failed: {status}");
+    let jsonl = std::fs::read_to_string(ro.join("results.jsonl")).unwrap();
+    let only: Vec<serde_json::Value> = jsonl.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(only.len(), rows.len());
+    for (a, b) in rows.iter().zip(&only) {
+        assert_eq!(a["name"], b["name"]);
+        assert_eq!(a["pde_ranked"], b["pde_ranked"], "{}: retrieval-only ranked other tiles", a["name"]);
+        assert!(b["predicted"].is_null() && b["error"].is_null());
+        let heading = |r: &serde_json::Value| r["candidates"].as_array().unwrap().iter().map(|c| c["heading_offset_deg"].as_f64()).collect::<Vec<_>>();
+        assert_eq!(heading(a), heading(b));
+    }
+    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(ro.join("summary.json")).unwrap()).unwrap();
+    assert!(s["recall_at"]["5"].as_f64().unwrap() >= 99.0);
     let _ = std::fs::remove_dir_all(&out);
 }
 

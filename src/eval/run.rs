@@ -12,7 +12,7 @@ use crate::geo::region::Region;
 use crate::geo::utm::{utm_distance, wgs84_to_utm};
 use crate::geo::{GeoError, GeoResult};
 use crate::imaging::load_image;
-use crate::pipeline::{Localization, Localizer, QueryInput};
+use crate::pipeline::{CandidateReport, Localization, Localizer, QueryInput};
 use crate::util::rng::Rng;
 
 /// Mixed into the noise seed for the height-noise draws (an arbitrary odd constant).
@@ -139,6 +139,29 @@ fn evaluate_one(loc: &Localizer<'_>, region: &Region, q: GeoResult<crate::geo::q
         match r {
             Ok((tiles, database)) => {
                 record.pde_ranked = tiles.iter().map(|t| utm_distance(vc, t.tile_centre_utm) / t.tile_side_m.max(1e-9)).collect();
+                record.candidates = tiles
+                    .iter()
+                    .enumerate()
+                    .map(|(rank, t)| CandidateReport {
+                        rank,
+                        score: t.score,
+                        tile_centre_utm: t.tile_centre_utm,
+                        tile_side_m: t.tile_side_m,
+                        heading_offset_deg: t.heading_offset_deg,
+                        scale: t.scale,
+                        viewport: t.viewport,
+                        raw_matches: 0,
+                        csatsf: None,
+                        position: None,
+                        inliers: None,
+                        reprojection_error_px: None,
+                        uncertainty_m: None,
+                        attitude_deg: None,
+                        height_above_ground_m: None,
+                        reliability: None,
+                        failure: None,
+                    })
+                    .collect();
                 record.stage_time_s.insert("retrieval".into(), time_s);
                 record.database = database;
             }
