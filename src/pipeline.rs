@@ -798,7 +798,12 @@ impl<'a> Localizer<'a> {
         }
 
         // 7. CD-RAPS (or the most-inliers baseline when switched off).
-        let sel = timed(times, "cd_raps", || select(&cands, &cfg.cd_raps));
+        // The reliability weights that suit the backend's A_ret (select::WEIGHTS_STRUCTURAL).
+        let cd_raps = match cfg.retrieval.backend {
+            RetrievalBackend::Structural => CdRapsParams { weights: cfg.cd_raps.weights_structural, ..cfg.cd_raps },
+            RetrievalBackend::Dinov2 => cfg.cd_raps,
+        };
+        let sel = timed(times, "cd_raps", || select(&cands, &cd_raps));
         if want_viz {
             let cg = GrayImage { w: cw, h: ch, data: canvas_grey.clone() };
             out.viz = Some(VizData { canvas: cg, rotation: rot, heat: heat_canvas, crops: viz_crops, query: query_scaled_for_viz.unwrap_or_else(|| query_grey.clone()) });

@@ -9,6 +9,13 @@ use crate::pose::{PoseError, PoseEstimate};
 /// Reliability weights (w_ret, w_in, w_err, w_unc) for (A_ret, N_in, E_err, U_unc) (paper
 /// table and authors' code).
 pub const WEIGHTS: [f64; 4] = [0.1, 0.2, 0.35, 0.35];
+/// Reliability weights when A_ret is the weight-free backend's structural NCC: uniform, the
+/// first setting of the paper's weight-sensitivity table (its Acc@20 there 89.23 % against the
+/// default's 89.87 %). The paper's 0.1 on A_ret suits DINOv2 cosines, which differ little
+/// between tiles of one search area; the NCC separates the true tile from decoys far more
+/// (docs/benchmarks.md, session 8: on the 31 simulated scenes Acc@20 84.4 → 89.8 % exact and
+/// 84.9 → 88.7 % noisy, replaying the selection over the same candidates).
+pub const WEIGHTS_STRUCTURAL: [f64; 4] = [0.25, 0.25, 0.25, 0.25];
 /// d_max, metres (paper table; authors' `voting_radius=20.0`).
 pub const D_MAX_M: f64 = 20.0;
 /// τ, minimum base reliability of a voter (paper table; authors' `neighbor_quality < 0.3`).
@@ -55,8 +62,11 @@ impl Candidate {
 pub struct CdRapsParams {
     /// Use CD-RAPS; off: the candidate with the most PnP inliers (ablation baseline).
     pub enabled: bool,
-    /// Weights of (A_ret, N_in, E_err, U_unc).
+    /// Weights of (A_ret, N_in, E_err, U_unc) with DINOv2 retrieval (the paper's).
     pub weights: [f64; 4],
+    /// Weights of (A_ret, N_in, E_err, U_unc) with the weight-free retrieval backend, whose A_ret
+    /// is a structural NCC ([`WEIGHTS_STRUCTURAL`]).
+    pub weights_structural: [f64; 4],
     /// d_max, metres.
     pub d_max_m: f64,
     /// τ.
@@ -74,6 +84,7 @@ impl Default for CdRapsParams {
         Self {
             enabled: true,
             weights: WEIGHTS,
+            weights_structural: WEIGHTS_STRUCTURAL,
             d_max_m: D_MAX_M,
             tau: TAU,
             omega_geo: OMEGA_GEO,
