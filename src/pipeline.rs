@@ -475,28 +475,6 @@ fn rgba_luma(p: u32) -> f32 {
     r * c(0) + g * c(1) + b * c(2)
 }
 
-/// The query → crop homography of a retrieval placement: the query `q_s` (the original frame
-/// `query` resized by `k`, crop pixels per query pixel at the centre) with its view centre at
-/// `centre` (crop pixels), heading already aligned by the crop's rotation. With the query's
-/// ground-plane rectification (retrieval's template) the placement carries the frame's
-/// perspective: query → rectified → crop; without it, a translation.
-fn footprint_prior(q_s: &GrayImage, query: &GrayImage, rect: Option<&GroundRectification>, k: f64, centre: (f64, f64)) -> [[f64; 3]; 3] {
-    let (x, y) = centre;
-    let translation = [[1.0, 0.0, x - q_s.w as f64 / 2.0], [0.0, 1.0, y - q_s.h as f64 / 2.0], [0.0, 0.0, 1.0]];
-    let Some(rect) = rect else { return translation };
-    let hr = nalgebra::Matrix3::from_fn(|i, j| rect.homography[i][j]);
-    let Some(hr_inv) = hr.try_inverse() else { return translation };
-    // q_s pixels → original pixels (each axis by its own resize ratio) → rectified → crop.
-    let to_orig = nalgebra::Matrix3::new(query.w as f64 / q_s.w as f64, 0.0, 0.0, 0.0, query.h as f64 / q_s.h as f64, 0.0, 0.0, 0.0, 1.0);
-    let to_crop = nalgebra::Matrix3::new(k, 0.0, x - k * rect.width as f64 / 2.0, 0.0, k, y - k * rect.height as f64 / 2.0, 0.0, 0.0, 1.0);
-    let h = to_crop * hr_inv * to_orig;
-    if !h.iter().all(|v| v.is_finite()) || h[(2, 2)].abs() < 1e-12 {
-        return translation;
-    }
-    let h = h / h[(2, 2)];
-    [[h[(0, 0)], h[(0, 1)], h[(0, 2)]], [h[(1, 0)], h[(1, 1)], h[(1, 2)]], [h[(2, 0)], h[(2, 1)], h[(2, 2)]]]
-}
-
 /// Crop pixel → canvas pixel for a viewport (`v`, canvas pixels) rotated clockwise by `deg`
 /// about its centre and rasterised at `f` crop pixels per canvas pixel.
 pub fn crop_to_canvas(v: &Viewport, deg: f64, f: f64) -> Affine2 {
@@ -719,7 +697,11 @@ impl<'a> Localizer<'a> {
                         // Where retrieval put the footprint: its centre in crop pixels.
                         let prior = r.footprint_uncertainty_px.zip(c2c.inverse()).map(|(u, inv)| {
                             let (x, y) = inv.apply(r.tile.cx, r.tile.cy);
-                            AlignmentPrior { homography: footprint_prior(&q_s, &query_grey, rect.as_ref(), s * f, (x, y)), uncertainty_px: (u * f) as f32 }
+                            // A translation: the query's own (unrectified) frame is matched. Giving
+                            // it the rectification's perspective as well was measured and lost
+                            // (docs/benchmarks.md, session 8).
+                            let (tx, ty) = (x - q_s.w as f64 / 2.0, y - q_s.h as f64 / 2.0);
+                            AlignmentPrior { homography: [[1.0, 0.0, tx], [0.0, 1.0, ty], [0.0, 0.0, 1.0]], uncertainty_px: (u * f) as f32 }
                         });
                         register_with_prior(ctx, &crop_img, &q_s, &rp, prior.as_ref()).map(|r| r.matches).map_err(|e| e.to_string())
                     }
@@ -1192,42 +1174,5 @@ mod config_tests {
         assert_eq!(c.matching.register.dense.template_taps, d.matching.register.dense.template_taps);
         // One way to set the match count: `matching.num_matches`.
         assert!(apply_overrides(&d, &["matching.register.dense.count=10".into()]).is_err());
-    }
-}
-
-#[cfg(test)]
-mod footprint_prior_tests {
-    use super::*;
-
-    fn apply(h: &[[f64; 3]; 3], x: f64, y: f64) -> (f64, f64) {
-        let w = h[2][0] * x + h[2][1] * y + h[2][2];
-        ((h[0][0] * x + h[0][1] * y + h[0][2]) / w, (h[1][0] * x + h[1][1] * y + h[1][2]) / w)
-    }
-
-    #[test]
-    fn the_placement_is_a_translation_at_nadir_and_keeps_the_view_centre_when_oblique() {
-        let k = Intrinsics::from_sensor(9.0, 13.0, 320, 256);
-        let query = GrayImage { w: 320, h: 256, data: vec![0.0; 320 * 256] };
-        let scale = 0.5;
-        let q_s = query.resized(160, 128);
-        let centre = (300.0, 210.0);
-        let t = footprint_prior(&q_s, &query, None, scale, centre);
-        assert_eq!(t, [[1.0, 0.0, 220.0], [0.0, 1.0, 146.0], [0.0, 0.0, 1.0]]);
-        let nadir = ground_rectification(&k, -90.0, 120.0, k.gsd(120.0, -90.0)).unwrap();
-        let h = footprint_prior(&q_s, &query, Some(&nadir), scale, centre);
-        for (a, b) in h.iter().flatten().zip(t.iter().flatten()) {
-            assert!((a - b).abs() < 1e-9, "{h:?} vs {t:?}");
-        }
-        // Oblique: the view centre lands on `centre`; the frame's far (top) edge spans more of the
-        // crop than its near (bottom) edge, as the ground it sees is wider.
-        let rect = ground_rectification(&k, -70.0, 120.0, k.gsd(120.0, -70.0)).unwrap();
-        let h = footprint_prior(&q_s, &query, Some(&rect), scale, centre);
-        let (cx, cy) = apply(&h, 80.0, 64.0);
-        assert!((cx - centre.0).abs() < 1e-9 && (cy - centre.1).abs() < 1e-9, "({cx}, {cy})");
-        let width = |y: f64| apply(&h, 160.0, y).0 - apply(&h, 0.0, y).0;
-        assert!(width(0.0) > 1.1 * width(128.0), "top {} bottom {}", width(0.0), width(128.0));
-        // Near the centre the scale is `scale` (q_s pixels → crop pixels ≈ 1 across the heading).
-        let dx = apply(&h, 81.0, 64.0).0 - cx;
-        assert!((dx - 1.0).abs() < 0.02, "{dx}");
     }
 }

@@ -7,6 +7,12 @@
 //! angle and one scale collapses under normal heading (±10°) and height (±5 %) errors, so the
 //! search covers rotation and scale, coarse to fine; PnP later recovers the exact heading.
 //!
+//! The pipeline hands in the query resampled onto the ground plane by its pitch and height priors
+//! ([`crate::geo::camera::ground_rectification`], `rectify`), with its validity mask: an oblique
+//! frame's keystone would otherwise stretch the template against the ortho-photo. Measured on the
+//! 31 simulated scenes (docs/benchmarks.md, session 8): Recall@5 95.2 → 96.2 % with exact
+//! telemetry and 94.6 → 96.8 % with noisy telemetry.
+//!
 //! Frames: the search area is the rotated canvas of [`crate::geo::search::RotatedArea`] (the
 //! prior heading points up, map GSD). A hypothesis δ rotates the query clockwise on screen by δ:
 //! the true yaw is `prior + δ`. Scale `m` multiplies the prior's query-to-map scale: the true
