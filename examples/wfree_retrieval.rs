@@ -32,7 +32,7 @@ fn main() -> anyhow::Result<()> {
             let Some(q) = make_query(&m, [f.w, f.h], &h, size, &PriorErrors::default(), &mut rng) else { continue };
             let t = std::time::Instant::now();
             let (qg, _) = upload_standardised(&ctx, "query", q.image.w, q.image.h, &q.image.data, None)?;
-            let r = retrieve(&ctx, &desc, &qg, 1.0, size as f64, 5, &p)?;
+            let r = retrieve(&ctx, &desc, &qg, None, 1.0, size as f64, 5, &p)?;
             secs.push(t.elapsed().as_secs_f64());
             let d: Vec<f64> = r.candidates.iter().map(|c| (c.centre[0] - q.truth[0] as f64).hypot(c.centre[1] - q.truth[1] as f64)).collect();
             n += 1;
