@@ -102,10 +102,13 @@ fn warp_f32_projective_matches_cpu() {
     for &(in_w, in_h, ch, out_w, out_h) in &[(97usize, 61usize, 2usize, 83usize, 77usize), (64, 120, 1, 130, 45)] {
         let src = r.vec_f32(ch * in_w * in_h, 0.0, 1.0);
         let a = random_affine(&mut r, in_w, in_h, out_w, out_h, (0.8, 1.6));
-        // Third row: zero at a random output row near the middle, positive below it.
-        let tilt = r.uniform(0.01, 0.03) as f32;
-        let v0 = (out_h as f64 * r.uniform(0.3, 0.6)) as f32;
-        let m = [a[0], a[1], [r.uniform(-1e-3, 1e-3) as f32, tilt, -tilt * v0]];
+        // Third row: zero at a random output row above the middle (the horizon), positive below
+        // it and 1 at the centre, so the centre samples the source where the affine part puts it
+        // (inside) and rows towards the horizon magnify out of it.
+        let v0 = out_h as f64 * r.uniform(0.15, 0.35);
+        let tilt = 1.0 / (out_h as f64 / 2.0 - v0);
+        let m20 = r.uniform(-0.2, 0.2) * tilt * (out_h as f64 / out_w as f64);
+        let m = [a[0], a[1], [m20 as f32, tilt as f32, (1.0 - tilt * out_h as f64 / 2.0 - m20 * out_w as f64 / 2.0) as f32]];
         let t = Tensor::from_f32(ctx, "src", &[ch, in_h, in_w], &src).unwrap();
         let out = Tensor::empty(ctx, "out", &[ch, out_h, out_w], DType::F32).unwrap();
         out.fill_u32(ctx, POISON);
