@@ -364,6 +364,31 @@ pub struct CandidateReport {
     pub failure: Option<String>,
 }
 
+impl CandidateReport {
+    /// A retrieved tile before matching: its retrieval fields, no stage results yet.
+    pub fn unposed(rank: usize, score: f64, tile_centre_utm: (f64, f64), tile_side_m: f64, heading_offset_deg: f64, scale: f64, viewport: Viewport) -> Self {
+        Self {
+            rank,
+            score,
+            tile_centre_utm,
+            tile_side_m,
+            heading_offset_deg,
+            scale,
+            viewport,
+            raw_matches: 0,
+            csatsf: None,
+            position: None,
+            inliers: None,
+            reprojection_error_px: None,
+            uncertainty_m: None,
+            attitude_deg: None,
+            height_above_ground_m: None,
+            reliability: None,
+            failure: None,
+        }
+    }
+}
+
 /// Whether and how the tile database served retrieval for one query.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DatabaseUse {
@@ -466,6 +491,29 @@ struct Retrieved {
     /// retrieval placed the footprint itself (the weight-free backend's template peak); seeds
     /// the structural matcher's guided stage ([`AlignmentPrior`]).
     footprint_uncertainty_px: Option<f64>,
+}
+
+/// The telemetry checks every localization starts with, and what they give: the frame's
+/// intrinsics and its ground sample distance at the centre (metres per pixel).
+fn telemetry_camera(q: &QueryInput) -> Result<(Intrinsics, f64), PipelineError> {
+    let m = &q.meta;
+    let tel = |field: &'static str, value: f64, ok: bool, why: &'static str| -> Result<(), PipelineError> {
+        if ok { Ok(()) } else { Err(PipelineError::Telemetry { query: q.name.clone(), field, value, why }) }
+    };
+    tel("yaw", m.yaw, m.yaw.is_finite(), "not finite")?;
+    tel("pitch", m.pitch, m.pitch.is_finite() && m.pitch < 0.0 && m.pitch >= -90.0, "must be in [-90, 0)")?;
+    tel("rel_height", m.rel_height, m.rel_height.is_finite() && m.rel_height > 0.0, "must be positive")?;
+    let k = Intrinsics::from_sensor(m.cam_size, m.focal_len, q.image.width as u32, q.image.height as u32);
+    let gsd = k.gsd(m.rel_height, m.pitch);
+    tel("focal_len", m.focal_len, gsd.is_finite() && gsd > 0.0, "gives no finite ground sample distance")?;
+    Ok((k, gsd))
+}
+
+/// The rotated search area as grey luma in [0, 1] and validity (1 where the map covers it).
+fn canvas_planes(prep: &search::PreparedSearch) -> (Vec<f32>, Vec<f32>) {
+    let grey = prep.canvas.iter().map(|&p| rgba_luma(p)).collect();
+    let valid = prep.canvas.iter().map(|&p| if (p >> 24) >= search::VALID_ALPHA { 1.0 } else { 0.0 }).collect();
+    (grey, valid)
 }
 
 /// BT.601 luma in [0, 1] of a packed RGBA8 word (R in the low byte).
@@ -597,15 +645,7 @@ impl<'a> Localizer<'a> {
         let geo = |source: GeoError| PipelineError::Geo { query: name.clone(), source };
         let gpu = |source: GpuError| PipelineError::Gpu { query: name.clone(), source };
         let m = &q.meta;
-        let tel = |field: &'static str, value: f64, ok: bool, why: &'static str| -> Result<(), PipelineError> {
-            if ok { Ok(()) } else { Err(PipelineError::Telemetry { query: q.name.clone(), field, value, why }) }
-        };
-        tel("yaw", m.yaw, m.yaw.is_finite(), "not finite")?;
-        tel("pitch", m.pitch, m.pitch.is_finite() && m.pitch < 0.0 && m.pitch >= -90.0, "must be in [-90, 0)")?;
-        tel("rel_height", m.rel_height, m.rel_height.is_finite() && m.rel_height > 0.0, "must be positive")?;
-        let k = Intrinsics::from_sensor(m.cam_size, m.focal_len, q.image.width as u32, q.image.height as u32);
-        let gsd = k.gsd(m.rel_height, m.pitch);
-        tel("focal_len", m.focal_len, gsd.is_finite() && gsd > 0.0, "gives no finite ground sample distance")?;
+        let (k, gsd) = telemetry_camera(q)?;
         let ortho = &region.ref_transform;
         let res = ortho.res;
         let times = &mut out.stage_time_s;
@@ -616,12 +656,8 @@ impl<'a> Localizer<'a> {
         })?;
         let rot = prep.geometry;
         let (cw, ch) = (rot.width, rot.height);
-        let canvas_grey: Vec<f32> = prep.canvas.iter().map(|&p| rgba_luma(p)).collect();
-        let canvas_valid: Vec<f32> = prep.canvas.iter().map(|&p| if (p >> 24) >= search::VALID_ALPHA { 1.0 } else { 0.0 }).collect();
-        let tile_side = prep.block.0.min(prep.block.1) as f64;
         // Prior query → canvas scale (query GSD over map resolution).
         let q2c = gsd / res;
-        let rect = self.query_rectification(&k, m);
 
         // 2. Retrieval.
         let query_grey = grey_of(&q.image);
@@ -629,7 +665,7 @@ impl<'a> Localizer<'a> {
         let retrieved: Vec<Retrieved> = timed(times, "retrieval", || -> Result<_, PipelineError> {
             match cfg.retrieval.backend {
                 RetrievalBackend::Structural => {
-                    let (r, heat) = self.structural_candidates(q, &prep, &canvas_grey, &canvas_valid, q2c, tile_side, rect.as_ref(), &mut out.database)?;
+                    let (r, heat) = self.structural_candidates(q, &query_grey, &k, &prep, q2c, &mut out.database)?;
                     heat_canvas = Some(heat);
                     Ok(r)
                 }
@@ -650,25 +686,7 @@ impl<'a> Localizer<'a> {
                 _ => r.tile,
             });
             let c_map = rot.to_map.apply(r.tile.cx, r.tile.cy);
-            let mut report = CandidateReport {
-                rank,
-                score: r.score,
-                tile_centre_utm: ortho.pixel_to_utm(c_map.0, c_map.1),
-                tile_side_m: r.tile.w * res,
-                heading_offset_deg: r.heading_offset_deg,
-                scale: r.scale,
-                viewport,
-                raw_matches: 0,
-                csatsf: None,
-                position: None,
-                inliers: None,
-                reprojection_error_px: None,
-                uncertainty_m: None,
-                attitude_deg: None,
-                height_above_ground_m: None,
-                reliability: None,
-                failure: None,
-            };
+            let mut report = CandidateReport::unposed(rank, r.score, ortho.pixel_to_utm(c_map.0, c_map.1), r.tile.w * res, r.heading_offset_deg, r.scale, viewport);
             // Matching: the crop (canvas rotated by the heading offset) against the query at the
             // crop's ground sampling.
             // Query pixels per canvas pixel at the prior scale times the candidate's scale, and
@@ -787,7 +805,7 @@ impl<'a> Localizer<'a> {
         };
         let sel = timed(times, "cd_raps", || select(&cands, &cd_raps));
         if want_viz {
-            let cg = GrayImage { w: cw, h: ch, data: canvas_grey.clone() };
+            let cg = GrayImage { w: cw, h: ch, data: canvas_planes(&prep).0 };
             out.viz = Some(VizData { canvas: cg, rotation: rot, heat: heat_canvas, crops: viz_crops, query: query_scaled_for_viz.unwrap_or_else(|| query_grey.clone()) });
         }
         let Some(sel) = sel else {
@@ -855,24 +873,23 @@ impl<'a> Localizer<'a> {
     }
 
     /// Weight-free structural retrieval over the rotated search area: the candidates and the
-    /// best-of-hypotheses heat `(cells, cells_w, cells_h)`. `q2c` is the prior's query → canvas
-    /// scale, `tile_side` the tile side in canvas pixels.
-    #[allow(clippy::too_many_arguments)]
+    /// best-of-hypotheses heat `(cells, cells_w, cells_h)`. `query_grey` is the frame in grey,
+    /// `k` its intrinsics, `q2c` the prior's query → canvas scale.
     fn structural_candidates(
         &self,
         q: &QueryInput,
+        query_grey: &GrayImage,
+        k: &Intrinsics,
         prep: &search::PreparedSearch,
-        canvas_grey: &[f32],
-        canvas_valid: &[f32],
         q2c: f64,
-        tile_side: f64,
-        rect: Option<&GroundRectification>,
         database: &mut Option<DatabaseUse>,
     ) -> Result<(Vec<Retrieved>, (Vec<f32>, usize, usize)), PipelineError> {
         let ctx = self.ctx;
         let cfg = &self.config;
         let gpu = |source: GpuError| PipelineError::Gpu { query: q.name.clone(), source };
         let (cw, ch) = (prep.geometry.width, prep.geometry.height);
+        let (canvas_grey, canvas_valid) = canvas_planes(prep);
+        let tile_side = prep.block.0.min(prep.block.1) as f64;
         if let Some(path) = &cfg.retrieval.database {
             *database = Some(DatabaseUse {
                 path: path.display().to_string(),
@@ -881,14 +898,13 @@ impl<'a> Localizer<'a> {
             });
         }
         let p = &cfg.retrieval.structural;
-        let (cg, cv) = wfree::upload_standardised(ctx, "canvas", cw, ch, canvas_grey, Some(canvas_valid)).map_err(gpu)?;
+        let (cg, cv) = wfree::upload_standardised(ctx, "canvas", cw, ch, &canvas_grey, Some(&canvas_valid)).map_err(gpu)?;
         let desc = wfree::describe_canvas(ctx, &cg, &cv, p).map_err(gpu)?;
-        let query_grey = grey_of(&q.image);
         let (qg, _) = wfree::upload_standardised(ctx, "query", query_grey.w, query_grey.h, &query_grey.data, None).map_err(gpu)?;
         // The bird's-eye view of the frame (see `query_rectification`): the template's pixels keep
         // the query → canvas scale `q2c`, and its centre stays the view centre, so candidates
         // mean the same as without it.
-        let r = match rect {
+        let r = match self.query_rectification(k, &q.meta) {
             Some(rect) => {
                 let h = rect.homography.map(|row| row.map(|v| v as f32));
                 let src = qg.reshape(&[1, query_grey.h, query_grey.w]).map_err(gpu)?;
@@ -943,13 +959,7 @@ impl<'a> Localizer<'a> {
     /// carry the same tiles). [`PipelineError::NoBackbone`] for the DINOv2 backend without a
     /// backbone; [`PipelineError::Telemetry`] for unusable telemetry.
     pub fn retrieve(&self, region: &Region, q: &QueryInput) -> Result<(Vec<RetrievedTile>, Option<DatabaseUse>), PipelineError> {
-        let m = &q.meta;
-        let tel = |field: &'static str, value: f64, ok: bool, why: &'static str| -> Result<(), PipelineError> {
-            if ok { Ok(()) } else { Err(PipelineError::Telemetry { query: q.name.clone(), field, value, why }) }
-        };
-        tel("yaw", m.yaw, m.yaw.is_finite(), "not finite")?;
-        tel("pitch", m.pitch, m.pitch.is_finite() && m.pitch < 0.0 && m.pitch >= -90.0, "must be in [-90, 0)")?;
-        tel("rel_height", m.rel_height, m.rel_height.is_finite() && m.rel_height > 0.0, "must be positive")?;
+        let (k, gsd) = telemetry_camera(q)?;
         let structural = self.config.retrieval.backend == RetrievalBackend::Structural;
         if !structural && self.backbone.is_none() {
             return Err(PipelineError::NoBackbone);
@@ -958,14 +968,7 @@ impl<'a> Localizer<'a> {
             .map_err(|source| PipelineError::Geo { query: q.name.clone(), source })?;
         let mut u = None;
         let r = if structural {
-            let k = Intrinsics::from_sensor(m.cam_size, m.focal_len, q.image.width as u32, q.image.height as u32);
-            let gsd = k.gsd(m.rel_height, m.pitch);
-            tel("focal_len", m.focal_len, gsd.is_finite() && gsd > 0.0, "gives no finite ground sample distance")?;
-            let grey: Vec<f32> = prep.canvas.iter().map(|&p| rgba_luma(p)).collect();
-            let valid: Vec<f32> = prep.canvas.iter().map(|&p| if (p >> 24) >= search::VALID_ALPHA { 1.0 } else { 0.0 }).collect();
-            let tile_side = prep.block.0.min(prep.block.1) as f64;
-            let rect = self.query_rectification(&k, m);
-            self.structural_candidates(q, &prep, &grey, &valid, gsd / region.ref_transform.res, tile_side, rect.as_ref(), &mut u)?.0
+            self.structural_candidates(q, &grey_of(&q.image), &k, &prep, gsd / region.ref_transform.res, &mut u)?.0
         } else {
             self.dinov2_candidates(region, q, &prep, &mut u)?
         };

@@ -1,6 +1,7 @@
 //! CPU reference of `shaders/warp.wgsl`: the projective resample (crop + rotate + scale, or a
-//! plane's perspective), bilinear between pixel centres, zero outside. Written with the shader's f32 operations in the same
-//! order so the parity test measures the device, not a different formula.
+//! plane's perspective), bilinear between pixel centres, zero outside. Written with the shader's
+//! f32 operations in the same order so the parity test measures the device, not a different
+//! formula.
 
 /// Affine map from output continuous pixel coordinates to source continuous pixel coordinates:
 /// `x = m[0][0]·u + m[0][1]·v + m[0][2]`, `y = m[1][0]·u + m[1][1]·v + m[1][2]`.

@@ -142,25 +142,7 @@ fn evaluate_one(loc: &Localizer<'_>, region: &Region, q: GeoResult<crate::geo::q
                 record.candidates = tiles
                     .iter()
                     .enumerate()
-                    .map(|(rank, t)| CandidateReport {
-                        rank,
-                        score: t.score,
-                        tile_centre_utm: t.tile_centre_utm,
-                        tile_side_m: t.tile_side_m,
-                        heading_offset_deg: t.heading_offset_deg,
-                        scale: t.scale,
-                        viewport: t.viewport,
-                        raw_matches: 0,
-                        csatsf: None,
-                        position: None,
-                        inliers: None,
-                        reprojection_error_px: None,
-                        uncertainty_m: None,
-                        attitude_deg: None,
-                        height_above_ground_m: None,
-                        reliability: None,
-                        failure: None,
-                    })
+                    .map(|(rank, t)| CandidateReport::unposed(rank, t.score, t.tile_centre_utm, t.tile_side_m, t.heading_offset_deg, t.scale, t.viewport))
                     .collect();
                 record.stage_time_s.insert("retrieval".into(), time_s);
                 record.database = database;

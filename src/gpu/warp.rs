@@ -59,10 +59,7 @@ fn check(op: &'static str, t: &Tensor, dtype: DType, want: &[usize]) -> GpuResul
 /// Resamples `src` (f32, shape `[channels, in_h, in_w]`) into a new `[channels, out_h, out_w]`
 /// tensor: output pixel centre (u+0.5, v+0.5) samples the source at `m · (u+0.5, v+0.5, 1)`.
 pub fn warp_f32(ctx: &GpuContext, src: &Tensor, m: &AffineF32, out_w: usize, out_h: usize) -> GpuResult<Tensor> {
-    let c = src.shape().first().copied().unwrap_or(0);
-    let out = Tensor::empty(ctx, "warp_f32 out", &[c, out_h, out_w], DType::F32)?;
-    warp_f32_into(ctx, src, m, &out)?;
-    Ok(out)
+    warp_f32_projective(ctx, src, &affine_to_projective(m), out_w, out_h)
 }
 
 /// [`warp_f32`] into an existing `[channels, out_h, out_w]` f32 tensor (every element written).
