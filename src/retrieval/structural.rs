@@ -33,6 +33,13 @@ pub const RETRIEVAL_EPS: f32 = 0.05;
 pub const HEADING_OFFSETS_DEG: [f64; 5] = [-10.0, -5.0, 0.0, 5.0, 10.0];
 /// Scale hypotheses (covers ±5 % height and ±3° pitch errors).
 pub const SCALES: [f64; 3] = [0.9, 1.0, 1.1];
+/// Exponent γ of the template-size normalisation (see [`StructuralRetrievalParams::size_exponent`]):
+/// 0, raw NCC. Measured on the 31 simulated scenes (docs/benchmarks.md, session 9): γ = 0.25
+/// balances the scales decoys pick (64 % took 0.9 with raw NCC) and lifts exact-telemetry
+/// Acc@20 from 89.2 to 91.9 %, but lowers it under heading/pitch/height noise from 88.7 to
+/// about 85 %, so the default stays raw NCC (`--set retrieval.structural.size_exponent=0.25`
+/// where the telemetry is known to be good).
+pub const SIZE_EXPONENT: f64 = 0.0;
 /// A cell counts as covered when this share of its pixels is valid (excludes rotation borders).
 pub const COVERED: f32 = 0.99;
 /// Least share of the template's cells that must overlap valid map cells for a score.
@@ -63,6 +70,11 @@ pub struct StructuralRetrievalParams {
     /// Resample the query onto the ground plane (pitch and height priors, flat ground) before
     /// searching, so an oblique frame's template has the map's geometry rather than a keystone.
     pub rectify: bool,
+    /// Compare hypotheses of different template sizes fairly: each score is multiplied by
+    /// `(cells / largest template's cells)^γ`. Under no match the NCC of n independent cells
+    /// spreads as 1/√n (γ = 0.5, a z-score), so a smaller template's chance peaks are higher;
+    /// 0 compares raw NCC.
+    pub size_exponent: f64,
 }
 
 impl Default for StructuralRetrievalParams {
@@ -77,6 +89,7 @@ impl Default for StructuralRetrievalParams {
             min_overlap: MIN_OVERLAP,
             nms_tile_share: NMS_TILE_SHARE,
             rectify: true,
+            size_exponent: SIZE_EXPONENT,
         }
     }
 }
@@ -99,7 +112,8 @@ pub struct RetrievalOutput {
 pub struct StructuralCandidate {
     /// Centre of the query footprint on the canvas, pixels (continuous).
     pub centre: [f64; 2],
-    /// NCC score in [−1, 1].
+    /// Retrieval score: the NCC of the best hypothesis in [−1, 1] (size-normalised when
+    /// [`StructuralRetrievalParams::size_exponent`] is not 0).
     pub score: f64,
     /// Heading offset δ of the best hypothesis, degrees clockwise (true yaw ≈ prior + δ).
     pub heading_offset_deg: f64,
@@ -183,6 +197,7 @@ pub fn retrieve(
     let mut best_h = vec![0usize; cw * ch];
     let mut surfaces: Vec<Vec<f32>> = Vec::new();
     let mut hyps: Vec<(f64, f64)> = Vec::new();
+    let mut template_cells: Vec<f64> = Vec::new();
     let q1 = query.reshape(&[1, qh, qw])?;
     let ones = match query_valid {
         Some(v) if v.numel() == qh * qw && v.dtype() == DType::F32 => v.reshape(&[1, qh, qw])?,
@@ -210,16 +225,18 @@ pub fn retrieve(
             let (tm, tmv) = pooled_mask(ctx, &mask, canvas.stride)?;
             let cells: f32 = tmv.iter().sum();
             let score = template::template_ncc(ctx, &canvas.feat, &canvas.valid, &tp, &tm, (cells * p.min_overlap).max(1.0))?;
-            let sv = score.to_f32(ctx)?;
-            let hi = hyps.len();
-            for (i, &v) in sv.iter().enumerate() {
-                if v > best[i] {
-                    best[i] = v;
-                    best_h[i] = hi;
-                }
-            }
-            surfaces.push(sv);
+            surfaces.push(score.to_f32(ctx)?);
             hyps.push((d, m));
+            template_cells.push(cells as f64);
+        }
+    }
+    normalise_template_sizes(&mut surfaces, &template_cells, p.size_exponent);
+    for (hi, sv) in surfaces.iter().enumerate() {
+        for (i, &v) in sv.iter().enumerate() {
+            if v > best[i] {
+                best[i] = v;
+                best_h[i] = hi;
+            }
         }
     }
     // Non-maximum suppression over the best-of-hypotheses map.
@@ -280,6 +297,24 @@ pub fn retrieve(
     Ok(RetrievalOutput { candidates: out, heat: best, cells_w: cw, cells_h: ch })
 }
 
+/// Multiplies each hypothesis's scores (`surfaces[h]`, −1 = no score, kept) by
+/// `(cells[h] / max cells)^exponent`. Under no match the NCC of n independent cells spreads as
+/// 1/√n, so a smaller template's best chance peak is higher; this puts templates of different
+/// sizes on one footing (exponent 0.5: z-scores up to a common factor; 0: raw NCC), and the
+/// largest template's scores stay NCC.
+fn normalise_template_sizes(surfaces: &mut [Vec<f32>], cells: &[f64], exponent: f64) {
+    let n_ref = cells.iter().copied().fold(0.0f64, f64::max);
+    if exponent == 0.0 || !(n_ref > 0.0) {
+        return;
+    }
+    for (surf, &n) in surfaces.iter_mut().zip(cells) {
+        let f = (n.max(0.0) / n_ref).powf(exponent) as f32;
+        for v in surf.iter_mut().filter(|v| **v > -1.0) {
+            *v = (*v * f).max(-1.0 + f32::EPSILON);
+        }
+    }
+}
+
 /// Standardises a grey image over its valid pixels (`valid > 0.5`), sets invalid pixels to 0,
 /// and uploads it as `[H, W]` with its validity as `[1, H, W]`.
 pub fn upload_standardised(ctx: &GpuContext, name: &str, w: usize, h: usize, grey: &[f32], valid: Option<&[f32]>) -> GpuResult<(Tensor, Tensor)> {
@@ -302,4 +337,26 @@ pub fn upload_standardised(ctx: &GpuContext, name: &str, w: usize, h: usize, gre
     let tv = Tensor::empty(ctx, "validity", &[1, h, w], DType::F32)?;
     ctx.write(tv.buffer(), 0, bytemuck::cast_slice(&v));
     Ok((t, tv))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::normalise_template_sizes;
+
+    #[test]
+    fn template_size_normalisation_scales_smaller_templates_and_keeps_no_score() {
+        let mut s = vec![vec![0.5, -1.0, -0.2], vec![0.5, 0.8, -1.0]];
+        normalise_template_sizes(&mut s, &[100.0, 81.0], 0.5);
+        assert_eq!(s[0], vec![0.5, -1.0, -0.2]);
+        assert!((s[1][0] - 0.45).abs() < 1e-6 && (s[1][1] - 0.72).abs() < 1e-6, "{:?}", s[1]);
+        assert_eq!(s[1][2], -1.0);
+        // Exponent 0 leaves raw NCC.
+        let mut t = vec![vec![0.3f32], vec![0.4]];
+        normalise_template_sizes(&mut t, &[10.0, 5.0], 0.0);
+        assert_eq!(t, vec![vec![0.3], vec![0.4]]);
+        // γ = 0.25: factor (0.81)^0.25 ≈ 0.9487.
+        let mut u = vec![vec![1.0f32], vec![1.0]];
+        normalise_template_sizes(&mut u, &[100.0, 81.0], 0.25);
+        assert!((u[1][0] - 0.81f32.powf(0.25)).abs() < 1e-6);
+    }
 }
