@@ -37,7 +37,7 @@ pub const SCALES: [f64; 3] = [0.9, 1.0, 1.1];
 /// 0, raw NCC. Measured on the 31 simulated scenes (docs/benchmarks.md, session 9): γ = 0.25
 /// balances the scales decoys pick (64 % took 0.9 with raw NCC) and lifts exact-telemetry
 /// Acc@20 from 89.2 to 91.9 %, but lowers it under heading/pitch/height noise from 88.7 to
-/// about 85 %, so the default stays raw NCC (`--set retrieval.structural.size_exponent=0.25`
+/// 86.6 %, so the default stays raw NCC (`--set retrieval.structural.size_exponent=0.25`
 /// where the telemetry is known to be good).
 pub const SIZE_EXPONENT: f64 = 0.0;
 /// A cell counts as covered when this share of its pixels is valid (excludes rotation borders).
