@@ -55,3 +55,19 @@ fn cross_modal_query_is_found_under_heading_and_scale_errors() {
     // A ranking that never puts the truth first would pass the Top-5 check above.
     assert!(top1 >= 1, "truth ranked first on none of {QUERIES} queries");
 }
+
+#[test]
+fn non_finite_size_exponent_is_a_clear_error() {
+    let ctx = common::ctx();
+    let mut r = common::rng("retrieval size exponent");
+    let (w, h) = (64, 48);
+    let canvas: Vec<f32> = (0..w * h).map(|_| r.uniform(0.0, 1.0) as f32).collect();
+    let query: Vec<f32> = (0..24 * 16).map(|_| r.uniform(0.0, 1.0) as f32).collect();
+    let mut p = StructuralRetrievalParams::default();
+    let (fg, fv) = upload_standardised(ctx, "fixed", w, h, &canvas, None).unwrap();
+    let desc = describe_canvas(ctx, &fg, &fv, &p).unwrap();
+    let (qg, _) = upload_standardised(ctx, "query", 24, 16, &query, None).unwrap();
+    p.size_exponent = f64::NAN;
+    let e = retrieve(ctx, &desc, &qg, None, 1.0, 24.0, 5, &p).unwrap_err().to_string();
+    assert!(e.contains("size_exponent") && e.contains("NaN"), "{e}");
+}

@@ -99,7 +99,9 @@ impl Default for StructuralRetrievalParams {
 pub struct RetrievalOutput {
     /// Candidates, best first.
     pub candidates: Vec<StructuralCandidate>,
-    /// Best NCC over all hypotheses per canvas cell, row-major `cells_h × cells_w` (−1: no score).
+    /// Best score over all hypotheses per canvas cell (NCC, size-normalised when
+    /// [`StructuralRetrievalParams::size_exponent`] is not 0), row-major `cells_h × cells_w`
+    /// (−1: no score).
     pub heat: Vec<f32>,
     /// Cells along x.
     pub cells_w: usize,
@@ -191,6 +193,9 @@ pub fn retrieve(
     };
     if !(query_to_canvas.is_finite() && query_to_canvas > 0.0) || p.scales.is_empty() || p.heading_offsets_deg.is_empty() {
         return Err(GpuError::Shape { op: "retrieve", message: format!("bad scale {query_to_canvas} or empty hypothesis lists") });
+    }
+    if !p.size_exponent.is_finite() {
+        return Err(GpuError::Shape { op: "retrieve", message: format!("size_exponent must be finite, got {}", p.size_exponent) });
     }
     let (cw, ch) = (canvas.cells_w, canvas.cells_h);
     let mut best = vec![-1.0f32; cw * ch];
