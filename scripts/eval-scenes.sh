@@ -9,9 +9,12 @@
 #
 # Scene parameters: 6 queries of 320×256 px, 100–160 m above the view centre, pitch −90…−75°,
 # synthetic DSM, seed 11 (SCENE_SEED, QUERIES override). Extra arguments for eval: EVAL_ARGS;
-# another binary: SCCLOC_BIN.
+# another binary: SCCLOC_BIN. RANSAC_SEED=K runs the four homography RANSACs (the matcher's
+# global and guided stages, C-SATSF's pre- and post-filter) from seed K instead of 0: the
+# accuracy moves by several points between seeds (docs/benchmarks.md, session 10), so compare
+# configurations over more than one.
 set -euo pipefail
-[ $# -ge 2 ] || { sed -n 2,12p "$0"; exit 2; }
+[ $# -ge 2 ] || { sed -n 2,15p "$0"; exit 2; }
 out=$1
 shift
 here="$(cd "$(dirname "$0")/.." && pwd)"
@@ -20,6 +23,12 @@ bin="${SCCLOC_BIN:-$here/target/release/sccloc}"
 [ -n "${SCCLOC_BIN:-}" ] || (cd "$here" && cargo build --release --locked --bin sccloc)
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 seed=${SCENE_SEED:-11}
+seed_args=()
+if [ -n "${RANSAC_SEED:-}" ]; then
+    for key in matching.register.global_ransac matching.register.final_ransac csatsf.prefilter_params csatsf.postfilter_params; do
+        seed_args+=(--set "$key.seed=$RANSAC_SEED")
+    done
+fi
 queries=${QUERIES:-6}
 mkdir -p "$out"
 for pair in "$@"; do
@@ -35,7 +44,7 @@ for pair in "$@"; do
             continue
         fi
         # shellcheck disable=SC2086
-        "$bin" eval --root "$scene" --region sim --out "$out/eval_${tel}_$name" --quiet ${EVAL_ARGS:-} >/dev/null
+        "$bin" eval --root "$scene" --region sim --out "$out/eval_${tel}_$name" --quiet "${seed_args[@]}" ${EVAL_ARGS:-} >/dev/null
     done
 done
 python3 - "$out" "$@" <<'EOF'
