@@ -1,10 +1,10 @@
 // Development harness: match precision and homography RMSE of every mmim pair (tuning aid).
 
 use scc_loc::gpu::{GpuContext, GpuOptions};
-use scc_loc::matching::features::LevelParams;
-use scc_loc::matching::image::GrayImage;
+use scc_loc::matching::structural::features::LevelParams;
+use scc_loc::imaging::GrayImage;
 use scc_loc::matching::mmim;
-use scc_loc::matching::register::{register, Features, RegisterParams};
+use scc_loc::matching::structural::register::{register, Features, RegisterParams};
 
 fn lv(s: &str) -> LevelParams {
     let v: Vec<usize> = s.split(',').map(|x| x.parse().unwrap()).collect();
@@ -27,7 +27,7 @@ fn main() -> anyhow::Result<()> {
     if let Ok(v) = std::env::var("DENS") { p.dense.densify = v.parse()?; }
     if let Ok(v) = std::env::var("MARGIN") { p.dense.refine_margin = v.parse()?; }
     if let Ok(v) = std::env::var("SIDE") { p.max_side = v.parse()?; }
-    if std::env::var("SOFT").is_ok() { p.dense.confidence = scc_loc::matching::Confidence::Softmax; }
+    if std::env::var("SOFT").is_ok() { p.dense.confidence = scc_loc::matching::structural::Confidence::Softmax; }
     let mut ok = std::collections::BTreeMap::<String, (usize, usize)>::new();
     for pair in mmim::read_dataset(std::path::Path::new(&root))? {
         if !pair.name.contains(&filter) && !pair.category.contains(&filter) { continue; }

@@ -3,7 +3,7 @@
 // queries with a top-5 candidate within 20 m (40 px at an assumed 0.5 m/px).
 //   cargo run --release --example wfree_retrieval -- ../shared/data/mmim 3 200
 use scc_loc::gpu::{GpuContext, GpuOptions};
-use scc_loc::matching::image::GrayImage;
+use scc_loc::imaging::GrayImage;
 use scc_loc::matching::mmim;
 use scc_loc::retrieval::structural::{describe_canvas, retrieve, upload_standardised, StructuralRetrievalParams};
 use scc_loc::retrieval::synthetic::{make_query, PriorErrors};

@@ -5,9 +5,10 @@
 mod common;
 
 use scc_loc::cpu::structural::warp;
-use scc_loc::matching::image::GrayImage;
+use scc_loc::imaging::GrayImage;
 use scc_loc::matching::mmim;
-use scc_loc::matching::register::{register, register_with_prior, AlignmentPrior, GuidedStart, RegisterParams};
+use scc_loc::matching::structural::register::{register, register_with_prior, GuidedStart, RegisterParams};
+use scc_loc::matching::AlignmentPrior;
 use scc_loc::util::rng::Rng;
 
 /// A piecewise-flat scene with edges at all orientations: random filled discs and rotated

@@ -4,7 +4,7 @@
 #[path = "common/mod.rs"]
 mod common;
 
-use scc_loc::matching::image::GrayImage;
+use scc_loc::imaging::GrayImage;
 use scc_loc::matching::mmim;
 use scc_loc::retrieval::structural::{describe_canvas, retrieve, upload_standardised, StructuralRetrievalParams};
 use scc_loc::retrieval::synthetic::{make_query, PriorErrors};

@@ -125,7 +125,7 @@ pub fn summarize(records: &[QueryRecord], peak_device_bytes: u64, adapter: &str)
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::GeoPoint;
+    use crate::geo::GeoPoint;
 
     fn rec(err: Option<f64>, pdes: &[f64]) -> QueryRecord {
         let p = GeoPoint { e: 0.0, n: 0.0, lat: 0.0, lon: 0.0, alt: 0.0 };

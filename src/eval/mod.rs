@@ -10,20 +10,7 @@ pub use report::{write_outputs, ReportError};
 
 use std::collections::BTreeMap;
 
-/// A geographic position of the camera.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct GeoPoint {
-    /// UTM easting, metres.
-    pub e: f64,
-    /// UTM northing, metres.
-    pub n: f64,
-    /// WGS84 latitude, degrees.
-    pub lat: f64,
-    /// WGS84 longitude, degrees.
-    pub lon: f64,
-    /// Altitude (camera centre height, metres; DSM datum).
-    pub alt: f64,
-}
+use crate::geo::GeoPoint;
 
 /// Everything recorded for one query, success or failure.
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
@@ -59,7 +46,7 @@ pub struct QueryRecord {
     pub candidates: Vec<crate::pipeline::CandidateReport>,
     /// Whether the tile database served retrieval (`None`: none configured).
     #[serde(default)]
-    pub database: Option<crate::pipeline::DatabaseUse>,
+    pub database: Option<crate::retrieval::DatabaseUse>,
     /// The telemetry the localizer was given (after any injected noise).
     #[serde(default)]
     pub telemetry: Option<Telemetry>,

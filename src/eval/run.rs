@@ -4,7 +4,8 @@
 
 use std::path::Path;
 
-use super::{GeoPoint, QueryRecord};
+use super::QueryRecord;
+use crate::geo::GeoPoint;
 use crate::geo::camera::view_centre_flat;
 use crate::geo::prior::{evaluation_prior, PriorSource};
 use crate::geo::query::load_queries;

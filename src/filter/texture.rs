@@ -164,3 +164,14 @@ pub fn texture_verify(matches: &[Match], maps: &TextureMaps<'_>, p: &TexturePara
     let keep = texture_keep(matches, maps, p);
     matches.iter().zip(&keep).filter(|(_, &k)| k).map(|(m, _)| *m).collect()
 }
+
+/// The normalised texture map of a grey image ([`SigmaMap::normalised`] of the standard
+/// deviation over the authors' box window, [`crate::gpu::texture::TEXTURE_WINDOW`]), computed
+/// on the GPU.
+pub fn sigma_map(ctx: &crate::gpu::GpuContext, img: &crate::imaging::GrayImage) -> Result<SigmaMap, crate::gpu::GpuError> {
+    use crate::gpu::{texture, GpuError, Tensor};
+    let t = Tensor::from_f32(ctx, "texture input", &[img.h, img.w], &img.data)?;
+    let (_, sd) = texture::local_mean_std(ctx, &t, texture::TEXTURE_WINDOW)?;
+    let v = sd.to_f32(ctx)?;
+    SigmaMap::normalised(img.w, img.h, &v).map_err(|e| GpuError::Shape { op: "sigma map", message: e.to_string() })
+}

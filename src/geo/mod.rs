@@ -11,3 +11,18 @@ pub mod prior;
 pub mod query;
 pub mod region;
 pub mod search;
+
+/// A geographic position of the camera.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GeoPoint {
+    /// UTM easting, metres.
+    pub e: f64,
+    /// UTM northing, metres.
+    pub n: f64,
+    /// WGS84 latitude, degrees.
+    pub lat: f64,
+    /// WGS84 longitude, degrees.
+    pub lon: f64,
+    /// Altitude (camera centre height, metres; DSM datum).
+    pub alt: f64,
+}

@@ -345,3 +345,34 @@ pub fn prepare_search(ctx: &GpuContext, region: &super::region::Region, prior: (
     let dsm = region.read_dsm_for_map_window(area.col, area.row, area.width, area.height, DSM_MARGIN_M)?;
     Ok(PreparedSearch { geometry, image, canvas, block, tiles, dsm: super::raster::MapDsm { map: region.ref_transform, dsm } })
 }
+
+/// A crop in some image's pixel frame (continuous coordinates, centre and size in pixels).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Viewport {
+    /// Centre x (column), pixels.
+    pub cx: f64,
+    /// Centre y (row), pixels.
+    pub cy: f64,
+    /// Width, pixels.
+    pub w: f64,
+    /// Height, pixels.
+    pub h: f64,
+}
+
+/// Crop pixel → canvas pixel for a viewport (`v`, canvas pixels) rotated clockwise by `deg`
+/// about its centre and rasterised at `f` crop pixels per canvas pixel.
+pub fn crop_to_canvas(v: &Viewport, deg: f64, f: f64) -> Affine2 {
+    let (s, c) = deg.to_radians().sin_cos();
+    // canvas = centre + R_cw(δ)·((u, v) / f − (w/2, h/2)), R_cw = [[c, −s], [s, c]] (y down).
+    let (hw, hh) = (v.w / 2.0, v.h / 2.0);
+    Affine2([[c / f, -s / f, v.cx - (c * hw - s * hh)], [s / f, c / f, v.cy - (s * hw + c * hh)]])
+}
+
+impl PreparedSearch {
+    /// The rotated search area as grey luma in [0, 1] and validity (1 where the map covers it).
+    pub fn canvas_planes(&self) -> (Vec<f32>, Vec<f32>) {
+        let grey = self.canvas.iter().map(|&p| crate::imaging::rgba_luma(p)).collect();
+        let valid = self.canvas.iter().map(|&p| if (p >> 24) >= VALID_ALPHA { 1.0 } else { 0.0 }).collect();
+        (grey, valid)
+    }
+}

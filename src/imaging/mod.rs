@@ -21,6 +21,10 @@ use thiserror::Error;
 
 use crate::gpu::{resample, DType, GpuContext, GpuError, Tensor};
 
+mod gray;
+
+pub use gray::{GrayImage, ImageError};
+
 /// ImageNet channel means (R, G, B) of torchvision's `Normalize`, used by DINOv2 and the
 /// authors' `get_MINIMA_Roma_DINOv2_transform`.
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
@@ -29,6 +33,13 @@ pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 /// ITU-R BT.601 luma weights (R, G, B) of PIL's `convert("L")` and OpenCV's `COLOR_RGB2GRAY`
 /// (the authors' grey conversion for the texture map).
 pub const LUMA_WEIGHTS: [f32; 3] = [0.299, 0.587, 0.114];
+
+/// BT.601 luma in [0, 1] of a packed RGBA8 word (R in the low byte).
+pub fn rgba_luma(p: u32) -> f32 {
+    let c = |k: u32| ((p >> (8 * k)) & 0xff) as f32 / 255.0;
+    let [r, g, b] = LUMA_WEIGHTS;
+    r * c(0) + g * c(1) + b * c(2)
+}
 
 /// Everything that can go wrong loading or preparing an image.
 #[derive(Debug, Error)]

@@ -79,9 +79,9 @@ impl CameraPose {
     pub fn attitude(&self) -> Attitude {
         let rwc = self.r.transpose();
         let fwd = rwc.column(2).into_owned();
-        // Signed against the image-up heading (see `refine::signed_pitch`); equal to the
+        // Signed against the image-up heading (see [`signed_pitch`]); equal to the
         // authors' elevation for a camera tilted toward its image's up side.
-        let pitch = super::refine::signed_pitch(&self.r).map(|(p, _)| p).unwrap_or_else(|| fwd.z.atan2(fwd.x.hypot(fwd.y)).to_degrees());
+        let pitch = signed_pitch(&self.r).map(|(p, _)| p).unwrap_or_else(|| fwd.z.atan2(fwd.x.hypot(fwd.y)).to_degrees());
         // Heading of the image's up direction (camera −y), as the authors measure yaw.
         let up = -rwc.column(1).into_owned();
         let yaw = up.x.atan2(up.y).to_degrees();
@@ -125,8 +125,76 @@ pub struct Attitude {
     pub roll: f64,
 }
 
+/// The signed gimbal pitch (degrees) of world → camera rotation `r` and its gradient (radians of
+/// pitch per radian of φ) under `R ← (I + [φ]×)R`.
+///
+/// Why signed: the authors' pitch is the elevation of the optical axis alone, which is the same
+/// for a camera tilted toward its image's up side and for one tilted the other way. Near nadir,
+/// with a narrow field of view over flat ground, those two poses reproject almost alike (the
+/// tilt–translation ambiguity), so the elevation prior cannot tell them apart and the position
+/// lands `2·h·tan(tilt)` off along the heading. Measuring the elevation against the heading
+/// `ĥ = horizontal(f + u)` (f optical axis, u image up, both in the world) keeps −90 at nadir and
+/// the authors' values for the intended tilt, and gives −90 − tilt for the mirrored pose, which
+/// the prior then rejects.
+pub fn signed_pitch(r: &Matrix3<f64>) -> Option<(f64, Vector3<f64>)> {
+    // f = R_wc e3 (third row of R), u = −R_wc e2 (minus the second row).
+    let fw = r.row(2).transpose();
+    let up = -r.row(1).transpose();
+    let g = Vector3::new(fw.x + up.x, fw.y + up.y, 0.0);
+    let gn = g.norm();
+    if gn < 1e-12 {
+        return None;
+    }
+    let hh = g / gn;
+    let (a, b) = (fw.z, fw.dot(&hh));
+    let theta = a.atan2(b).to_degrees();
+    let den = a * a + b * b;
+    if den < 1e-24 {
+        return None;
+    }
+    // df/dφ = Rᵀ[e3]×, du/dφ = −Rᵀ[e2]×; dĥ = (I − ĥĥᵀ)·P·(df + du)/|g|, P the horizontal projection.
+    let jf: Matrix3<f64> = r.transpose() * skew(&Vector3::z());
+    let ju: Matrix3<f64> = -(r.transpose() * skew(&Vector3::y()));
+    let p = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 0.0));
+    let proj = (Matrix3::identity() - hh * hh.transpose()) * p / gn;
+    let da = jf.row(2).transpose();
+    let db = jf.transpose() * hh + (proj * (jf + ju)).transpose() * fw;
+    let grad = (da * b - db * a) / den;
+    Some((theta, grad))
+}
+
 /// World → camera rotation from (yaw, pitch) with zero roll, for tests elsewhere in the crate.
 #[cfg(test)]
 pub(crate) fn rotation_from_attitude_for_tests(yaw_deg: f64, pitch_deg: f64) -> Matrix3<f64> {
     CameraPose::rotation_from_attitude(yaw_deg, pitch_deg, 0.0)
+}
+
+#[cfg(test)]
+mod signed_pitch_tests {
+    use super::{rotation_from_attitude_for_tests as rot, signed_pitch, skew};
+    use nalgebra::{Matrix3, Vector3};
+
+    #[test]
+    fn signed_pitch_matches_telemetry_and_rejects_the_mirrored_tilt() {
+        for (yaw, pitch) in [(7.0, -86.0), (120.0, -75.0), (250.0, -60.0), (33.0, -89.5)] {
+            let r = rot(yaw, pitch);
+            let (t, g) = signed_pitch(&r).unwrap();
+            assert!((t - pitch).abs() < 1e-9, "{t} vs {pitch}");
+            // Gradient against central differences of R ← (I + [φ]×)R.
+            for k in 0..3 {
+                let mut e = Vector3::zeros();
+                e[k] = 1e-6;
+                let rp: Matrix3<f64> = (Matrix3::identity() + skew(&e)) * r;
+                let rm: Matrix3<f64> = (Matrix3::identity() - skew(&e)) * r;
+                let num = (signed_pitch(&rp).unwrap().0 - signed_pitch(&rm).unwrap().0).to_radians() / 2e-6;
+                assert!((num - g[k]).abs() < 1e-4, "d/dφ{k}: {num} vs {}", g[k]);
+            }
+        }
+        // The mirrored pose: tilted 4° the other way with the same image-up heading.
+        let mirrored = rot(7.0 + 180.0, -86.0);
+        // Rotate the image by 180° about the optical axis so the image-up heading is 7° again.
+        let flip = Matrix3::from_diagonal(&Vector3::new(-1.0, -1.0, 1.0));
+        let (t, _) = signed_pitch(&(flip * mirrored)).unwrap();
+        assert!((t + 94.0).abs() < 1e-9, "mirrored tilt reads {t}");
+    }
 }

@@ -51,6 +51,27 @@ use crate::imaging::{self, ImageF32, ImagingError};
 use crate::model::weights::{TensorSource, WeightError};
 use crate::model::{DinoV2, ForwardOptions, ModelError};
 
+/// Whether and how the tile database served retrieval for one query.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DatabaseUse {
+    /// The database file configured.
+    pub path: String,
+    /// Whether its tiles made the shortlist (false: live retrieval, `note` says why).
+    pub used: bool,
+    /// Why it was not used (stale, missing, side out of tolerance, …).
+    pub note: Option<String>,
+    /// Heading bin ranked, degrees clockwise from north.
+    pub heading_bin_deg: Option<f64>,
+    /// Yaw prior minus that bin, degrees.
+    pub heading_error_deg: Option<f64>,
+    /// Database tile side ranked, metres.
+    pub side_m: Option<f64>,
+    /// Tile side the live tiling would use, metres.
+    pub live_side_m: Option<f64>,
+    /// Entries ranked (inside the search area).
+    pub ranked: usize,
+}
+
 /// Version of the file layout and of the rendering recipe; bump when either changes.
 pub const FORMAT_VERSION: u32 = 1;
 /// The backend whose descriptors the file holds.
@@ -355,7 +376,7 @@ pub struct BuildParams {
 
 impl Default for BuildParams {
     fn default() -> Self {
-        Self { sides_px: Vec::new(), heading_step_deg: DEFAULT_HEADING_STEP_DEG, tiles: TileParams::default(), dinov2_size: crate::pipeline::DINOV2_RETRIEVAL_SIZE, limit_area: None }
+        Self { sides_px: Vec::new(), heading_step_deg: DEFAULT_HEADING_STEP_DEG, tiles: TileParams::default(), dinov2_size: super::DINOV2_RETRIEVAL_SIZE, limit_area: None }
     }
 }
 

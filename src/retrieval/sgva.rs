@@ -53,18 +53,7 @@ impl Default for SgvaParams {
     }
 }
 
-/// A crop in some image's pixel frame (continuous coordinates, centre and size in pixels).
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Viewport {
-    /// Centre x (column), pixels.
-    pub cx: f64,
-    /// Centre y (row), pixels.
-    pub cy: f64,
-    /// Width, pixels.
-    pub w: f64,
-    /// Height, pixels.
-    pub h: f64,
-}
+pub use crate::geo::search::Viewport;
 
 /// The outcome of SGVA for one candidate.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

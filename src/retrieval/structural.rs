@@ -18,7 +18,12 @@
 //! the true yaw is `prior + δ`. Scale `m` multiplies the prior's query-to-map scale: the true
 //! footprint is `m` times the prior's.
 
+use crate::geo::camera::GroundRectification;
+use crate::geo::search::{PreparedSearch, Viewport};
 use crate::gpu::{resample, structural, template, warp, DType, GpuContext, GpuError, GpuResult, Tensor};
+use crate::imaging::GrayImage;
+
+use super::{Candidate, Heatmap};
 
 /// Descriptor cell, canvas pixels: coarse enough for a fast exhaustive search, fine enough that
 /// the peak lands within a fraction of a tile.
@@ -364,4 +369,60 @@ mod tests {
         normalise_template_sizes(&mut u, &[100.0, 81.0], 0.25);
         assert!((u[1][0] - 0.81f32.powf(0.25)).abs() < 1e-6);
     }
+}
+
+/// The structural retrieval peak (sub-cell parabola on its descriptor grid) is taken to be
+/// within this many descriptor cells of the footprint's true centre: the guided matching
+/// stage's search radius from that placement (two cells: the peak's own cell and its
+/// neighbour).
+pub const FOOTPRINT_PRIOR_CELLS: f64 = 2.0;
+
+/// The weight-free backend over a prepared search area: the candidates and the
+/// best-of-hypotheses heat over the canvas cells. `query_grey` is the frame in grey,
+/// `rectification` its ground-plane resampling when used (see
+/// [`crate::geo::camera::ground_rectification`]), `query_to_canvas` the prior's query → canvas
+/// scale (query GSD over map resolution).
+pub fn candidates(
+    ctx: &GpuContext,
+    query_grey: &GrayImage,
+    rectification: Option<&GroundRectification>,
+    prep: &PreparedSearch,
+    query_to_canvas: f64,
+    top_n: usize,
+    p: &StructuralRetrievalParams,
+) -> GpuResult<(Vec<Candidate>, Heatmap)> {
+    let (cw, ch) = (prep.geometry.width, prep.geometry.height);
+    let (canvas_grey, canvas_valid) = prep.canvas_planes();
+    let tile_side = prep.block.0.min(prep.block.1) as f64;
+    let (cg, cv) = upload_standardised(ctx, "canvas", cw, ch, &canvas_grey, Some(&canvas_valid))?;
+    let desc = describe_canvas(ctx, &cg, &cv, p)?;
+    let (qg, _) = upload_standardised(ctx, "query", query_grey.w, query_grey.h, &query_grey.data, None)?;
+    // The bird's-eye view of the frame: the template's pixels keep the query → canvas scale,
+    // and its centre stays the view centre, so candidates mean the same as without it.
+    let r = match rectification {
+        Some(rect) => {
+            let h = rect.homography.map(|row| row.map(|v| v as f32));
+            let src = qg.reshape(&[1, query_grey.h, query_grey.w])?;
+            let ones = Tensor::from_f32(ctx, "query ones", &[1, query_grey.h, query_grey.w], &vec![1.0; query_grey.w * query_grey.h])?;
+            let rq = warp::warp_f32_projective(ctx, &src, &h, rect.width, rect.height)?;
+            let rv = warp::warp_f32_projective(ctx, &ones, &h, rect.width, rect.height)?;
+            let rq = rq.reshape(&[rect.height, rect.width])?;
+            retrieve(ctx, &desc, &rq, Some(&rv), query_to_canvas, tile_side, top_n, p)?
+        }
+        None => retrieve(ctx, &desc, &qg, None, query_to_canvas, tile_side, top_n, p)?,
+    };
+    let cands = r
+        .candidates
+        .into_iter()
+        .map(|c| Candidate {
+            score: c.score,
+            tile: Viewport { cx: c.centre[0], cy: c.centre[1], w: tile_side * c.scale, h: tile_side * c.scale },
+            heading_offset_deg: c.heading_offset_deg,
+            scale: c.scale,
+            heatmap: Some(Heatmap { data: c.heatmap, width: c.heat_w, height: c.heat_h }),
+            database_score: None,
+            footprint_uncertainty_px: Some(FOOTPRINT_PRIOR_CELLS * p.stride as f64),
+        })
+        .collect();
+    Ok((cands, Heatmap { data: r.heat, width: r.cells_w, height: r.cells_h }))
 }

@@ -4,7 +4,7 @@
 //! scaled by a telemetry error, as a prior-rotated camera frame would arrive.
 
 use crate::cpu::structural::warp;
-use crate::matching::image::GrayImage;
+use crate::imaging::GrayImage;
 use crate::util::rng::Rng;
 
 /// Telemetry errors of a synthetic query.

@@ -8,8 +8,8 @@ use anyhow::Context;
 use clap::Args;
 use scc_loc::gpu::correlation::{self, Along};
 use scc_loc::gpu::{structural, GpuContext, GpuOptions, Tensor};
-use scc_loc::matching::image::GrayImage;
-use scc_loc::matching::register::{register, RegisterParams};
+use scc_loc::imaging::GrayImage;
+use scc_loc::matching::structural::register::{register, RegisterParams};
 use scc_loc::util::rng::Rng;
 
 use super::bench::{time_calls, BenchRow};

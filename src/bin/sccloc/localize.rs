@@ -96,7 +96,7 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
     if let Some(dir) = &a.viz {
         let rec = scc_loc::eval::QueryRecord {
             name: meta.name.clone(),
-            truth: Some(scc_loc::eval::GeoPoint { e: te, n: tn, lat: meta.lat, lon: meta.lon, alt: meta.abs_height }),
+            truth: Some(scc_loc::geo::GeoPoint { e: te, n: tn, lat: meta.lat, lon: meta.lon, alt: meta.abs_height }),
             predicted: l.position,
             error_m: l.position.map(|p| utm_distance((p.e, p.n), (te, tn))),
             reliability: l.reliability,

@@ -10,8 +10,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use scc_loc::gpu::{GpuContext, GpuOptions};
-use scc_loc::matching::image::GrayImage;
-use scc_loc::matching::register::{register, RegisterParams};
+use scc_loc::imaging::GrayImage;
+use scc_loc::matching::structural::register::{register, RegisterParams};
 use scc_loc::matching::Match;
 
 /// Default seed of the match sampling (any fixed value: the draw is reproducible from it).

@@ -7,9 +7,9 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use scc_loc::gpu::{GpuContext, GpuOptions};
-use scc_loc::matching::image::GrayImage;
+use scc_loc::imaging::GrayImage;
 use scc_loc::matching::mmim;
-use scc_loc::matching::register::{register, Features, RegisterParams, Registration};
+use scc_loc::matching::structural::register::{register, Features, RegisterParams, Registration};
 use scc_loc::viz::{draw_matches, Canvas};
 
 /// Registered means landmark RMSE at most this many pixels (the database's usual score).

@@ -7,7 +7,8 @@ use std::path::Path;
 use scc_loc::eval::QueryRecord;
 use scc_loc::geo::region::Region;
 use scc_loc::matching::Match;
-use scc_loc::pipeline::{crop_to_canvas, Localization};
+use scc_loc::geo::search::crop_to_canvas;
+use scc_loc::pipeline::Localization;
 use scc_loc::retrieval::sgva::Viewport;
 use scc_loc::viz::{colors, draw_matches, Canvas};
 
@@ -58,9 +59,9 @@ pub fn write_query_pictures(dir: &Path, region: &Region, rec: &QueryRecord, l: &
     };
     // 1. Retrieval.
     let mut c = Canvas::from_grey(v.canvas.w as u32, v.canvas.h as u32, &v.canvas.data);
-    if let Some((heat, w, h)) = &v.heat {
-        let shown: Vec<f32> = heat.iter().map(|&s| if s <= -1.0 { f32::NAN } else { s.max(0.0) }).collect();
-        c.overlay_heatmap(&shown, *w, *h, 0.45);
+    if let Some(heat) = &v.heat {
+        let shown: Vec<f32> = heat.data.iter().map(|&s| if s <= -1.0 { f32::NAN } else { s.max(0.0) }).collect();
+        c.overlay_heatmap(&shown, heat.width, heat.height, 0.45);
     }
     for cand in l.candidates.iter().rev() {
         let tile = Viewport { cx: cand.viewport.cx, cy: cand.viewport.cy, w: cand.viewport.w, h: cand.viewport.h };

@@ -16,9 +16,12 @@ pub mod coarse;
 pub mod encoder;
 pub mod random;
 pub mod model;
+mod pair;
 pub mod refiner;
 pub mod sampling;
 pub mod weights;
+
+pub use pair::RomaPairMatcher;
 
 /// Feature maps of a batch of images by stride (pixels of the network input per feature cell):
 /// 1, 2, 4, 8 from VGG19-BN and 16 from DINOv2's last-block `x_norm_patchtokens` (patch 14,

@@ -6,9 +6,9 @@
 use crate::gpu::correlation::{self, Along};
 use crate::gpu::{GpuContext, GpuError};
 
-use super::features::MatchInput;
+use super::features::{FeatureMap, MatchInput};
 use super::sampling::balanced_sample;
-use super::Match;
+use crate::matching::Match;
 
 /// Errors of a matcher.
 #[derive(Debug, thiserror::Error)]
@@ -19,16 +19,6 @@ pub enum MatchError {
     /// The two inputs cannot be matched together.
     #[error("matcher input mismatch: {0}")]
     Input(String),
-}
-
-/// A dense matcher: two images' features in, correspondences out. `query` positions of each
-/// [`Match`] are pixels of the first input's image, `map` positions of the second's
-/// (continuous, pixel centres at +0.5).
-pub trait Matcher {
-    /// Short name for reports.
-    fn name(&self) -> &str;
-    /// Matches `query` against `map`.
-    fn match_pair(&self, ctx: &GpuContext, query: &MatchInput, map: &MatchInput) -> Result<Vec<Match>, MatchError>;
 }
 
 /// How a mutual nearest neighbour's confidence is computed.
@@ -139,7 +129,7 @@ pub fn refine(ctx: &GpuContext, query: &MatchInput, map: &MatchInput, matches: &
 /// Moves every match's map position to the sub-pixel peak of the template ZNCC between the
 /// query features around its query position and the map features in a (2r+1)² window;
 /// returns the peak values.
-fn refine_level(ctx: &GpuContext, qf: &super::FeatureMap, mf: &super::FeatureMap, r: usize, patch: usize, step: usize, matches: &mut [Match]) -> Result<Vec<f32>, MatchError> {
+fn refine_level(ctx: &GpuContext, qf: &FeatureMap, mf: &FeatureMap, r: usize, patch: usize, step: usize, matches: &mut [Match]) -> Result<Vec<f32>, MatchError> {
     let pts: Vec<[f32; 4]> = matches
         .iter()
         .map(|m| [m.query[0] / qf.stride[0], m.query[1] / qf.stride[1], m.map[0] / mf.stride[0], m.map[1] / mf.stride[1]])
@@ -163,12 +153,10 @@ fn refine_level(ctx: &GpuContext, qf: &super::FeatureMap, mf: &super::FeatureMap
     Ok(peaks)
 }
 
-impl Matcher for DenseCorrelationMatcher {
-    fn name(&self) -> &str {
-        "dense-correlation"
-    }
-
-    fn match_pair(&self, ctx: &GpuContext, query: &MatchInput, map: &MatchInput) -> Result<Vec<Match>, MatchError> {
+impl DenseCorrelationMatcher {
+    /// Matches two images' features: `query` positions of each [`Match`] are pixels of the
+    /// first input's image, `map` positions of the second's (continuous, pixel centres at +0.5).
+    pub fn match_pair(&self, ctx: &GpuContext, query: &MatchInput, map: &MatchInput) -> Result<Vec<Match>, MatchError> {
         let p = &self.params;
         let (qc, mc) = (&query.coarse, &map.coarse);
         if qc.features.shape()[0] != mc.features.shape()[0] {

@@ -1,6 +1,6 @@
 //! Spatially balanced sampling of matches over the query image.
 
-use super::Match;
+use crate::matching::Match;
 
 /// Up to `count` matches spread over a `grid × grid` partition of the query image
 /// (`size` = width, height in pixels): each cell first contributes its most confident matches

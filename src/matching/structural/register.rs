@@ -17,10 +17,10 @@ use nalgebra::Matrix3;
 use crate::geometry::homography::{estimate_homography, Homography, HomographyError, HomographyParams};
 use crate::gpu::{structural, GpuContext, GpuError, Tensor};
 
-use super::dense::{refine, DenseCorrelationMatcher, DenseParams, MatchError, Matcher};
+use super::dense::{refine, DenseCorrelationMatcher, DenseParams, MatchError};
 use super::features::{intensity_input, structural_input, MatchInput, StructuralParams};
-use super::image::GrayImage;
-use super::Match;
+use crate::imaging::GrayImage;
+use crate::matching::{AlignmentPrior, Match};
 
 /// Global hypotheses the guided stage may start from (best first): the identity-near best and
 /// one alternative; measured on the remote-sensing scenes (docs/benchmarks.md), more attempts
@@ -29,17 +29,6 @@ pub const GUIDED_ATTEMPTS: usize = 2;
 /// Inliers the global-stage fallback needs: twice the 8 of the final RANSAC's minimum, so a
 /// chance fit of the coarse matches is not passed on.
 pub const FALLBACK_MIN_INLIERS: usize = 16;
-
-/// The moving image's placement in the fixed image known before matching (for example from
-/// retrieval): a moving → fixed homography in the original images' pixels (centres at +0.5)
-/// and how far it may be off, pixels of the fixed image.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct AlignmentPrior {
-    /// Moving → fixed homography (column vectors, row-major rows).
-    pub homography: [[f64; 3]; 3],
-    /// Largest expected error of the prior at the moving image's points, fixed-image pixels.
-    pub uncertainty_px: f32,
-}
 
 /// Where the guided stage of a [`Registration`] started.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -155,7 +144,7 @@ impl From<GpuError> for RegisterError {
 #[derive(Clone, Debug)]
 pub struct Registration {
     /// Moving → fixed homography (column vectors, pixel centres at +0.5; convert with
-    /// [`super::mmim::to_gt_convention`] for 0-based centres).
+    /// [`crate::matching::mmim::to_gt_convention`] for 0-based centres).
     pub homography: [[f64; 3]; 3],
     /// Final matches (query = moving, map = fixed).
     pub matches: Vec<Match>,

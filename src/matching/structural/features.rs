@@ -1,9 +1,9 @@
-//! Dense feature maps that the [`super::Matcher`] consumes, and the weight-free extractors:
+//! Dense feature maps that [`super::dense::DenseCorrelationMatcher`] consumes, and the weight-free extractors:
 //! structural (CFOG-style oriented-gradient channels) and plain intensity (the NCC baseline).
 
 use crate::gpu::{structural, GpuContext, GpuResult, Tensor};
 
-use super::image::GrayImage;
+use crate::imaging::GrayImage;
 
 /// One dense feature map on the GPU: `features` is `[C, H, W]`; cell (col j, row i) covers
 /// the image area around `((j + 0.5)·stride[0], (i + 0.5)·stride[1])` image pixels.
