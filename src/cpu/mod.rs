@@ -15,6 +15,8 @@ pub mod attention;
 pub mod im2col;
 pub mod swiglu;
 pub mod template;
+pub mod fft;
+pub mod template_fft;
 pub mod conv;
 pub mod grid_sample;
 pub mod cholesky;

@@ -4,6 +4,8 @@
 /// and the directory, so a file missing here fails CI.
 pub const SHADERS: &[(&str, &str)] = &[
     ("template", include_str!("../../shaders/template.wgsl")),
+    ("fft", include_str!("../../shaders/fft.wgsl")),
+    ("template_fft", include_str!("../../shaders/template_fft.wgsl")),
     ("elementwise", include_str!("../../shaders/elementwise.wgsl")),
     ("binary", include_str!("../../shaders/binary.wgsl")),
     ("resample", include_str!("../../shaders/resample.wgsl")),
@@ -40,6 +42,8 @@ pub fn shader_source(name: &str) -> Option<&'static str> {
 /// against naga's layout by `tests/shaders.rs`.
 pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("template", "Params", std::mem::size_of::<super::template::TemplateParams>()),
+    ("fft", "Params", std::mem::size_of::<super::fft::FftParams>()),
+    ("template_fft", "Params", std::mem::size_of::<super::template_fft::TemplateFftParams>()),
     ("elementwise", "Params", std::mem::size_of::<super::elementwise::UnaryParams>()),
     ("binary", "Params", std::mem::size_of::<super::elementwise::BinaryParams>()),
     ("resample", "Params", std::mem::size_of::<super::resample::ResampleParams>()),

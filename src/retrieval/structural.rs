@@ -1,6 +1,8 @@
 //! Weight-free retrieval: the query's structural (CFOG) descriptor, warped by rotation and scale
 //! hypotheses around the telemetry prior, scored by masked NCC at every cell of the rotated
-//! search area's descriptor (GPU), then top-N peaks with non-maximum suppression.
+//! search area's descriptor (GPU, every hypothesis at once in the frequency domain:
+//! [`crate::gpu::template_fft`], the canvas spectra computed once), then top-N peaks with
+//! non-maximum suppression.
 //!
 //! Why this design (design.md section 11): the thermal–visible gap inverts contrast, so the
 //! descriptor must be sign-invariant (orientation folded to 0–180°), and one template at one
@@ -20,7 +22,8 @@
 
 use crate::geo::camera::GroundRectification;
 use crate::geo::search::{PreparedSearch, Viewport};
-use crate::gpu::{resample, structural, template, warp, DType, GpuContext, GpuError, GpuResult, Tensor};
+use crate::gpu::template_fft::{self, TemplateInput};
+use crate::gpu::{resample, structural, warp, DType, GpuContext, GpuError, GpuResult, Tensor};
 use crate::imaging::GrayImage;
 
 use super::{Candidate, Heatmap};
@@ -49,6 +52,8 @@ pub const SIZE_EXPONENT: f64 = 0.0;
 pub const COVERED: f32 = 0.99;
 /// Least share of the template's cells that must overlap valid map cells for a score.
 pub const MIN_OVERLAP: f32 = 0.5;
+/// Least overlap for a score whatever the template's size, cells (one: a score needs a cell).
+const MIN_OVERLAP_CELLS: f32 = 1.0;
 /// Peaks closer than this share of the tile side suppress each other.
 pub const NMS_TILE_SHARE: f64 = 0.5;
 
@@ -135,8 +140,8 @@ pub struct StructuralCandidate {
     pub heat_h: usize,
 }
 
-/// The canvas side of retrieval: its pooled descriptor and cell validity, computed once per
-/// query and reused by every hypothesis.
+/// The canvas side of retrieval: its pooled descriptor and the valid share of each cell
+/// (covered at [`COVERED`]), computed once per query and reused by every hypothesis.
 pub struct CanvasDescriptor {
     feat: Tensor,
     valid: Tensor,
@@ -147,19 +152,13 @@ pub struct CanvasDescriptor {
     stride: usize,
 }
 
-fn pooled_mask(ctx: &GpuContext, mask: &Tensor, stride: usize) -> GpuResult<(Tensor, Vec<f32>)> {
-    let m = structural::pool(ctx, mask, stride)?;
-    let v: Vec<f32> = m.to_f32(ctx)?.into_iter().map(|x| if x >= COVERED { 1.0 } else { 0.0 }).collect();
-    let s = m.shape();
-    Ok((Tensor::from_f32(ctx, "covered cells", &[s[1], s[2]], &v)?, v))
-}
-
 /// Descriptor of the rotated search area. `grey` is `[H, W]` standardised over its valid pixels
 /// (invalid pixels 0), `valid` `[1, H, W]` in [0, 1].
 pub fn describe_canvas(ctx: &GpuContext, grey: &Tensor, valid: &Tensor, p: &StructuralRetrievalParams) -> GpuResult<CanvasDescriptor> {
     let f = structural::cfog(ctx, grey, p.bins, p.sigma_px, true, p.eps)?;
     let feat = structural::pool(ctx, &f, p.stride)?;
-    let (valid, _) = pooled_mask(ctx, valid, p.stride)?;
+    // The valid share of each cell; a cell counts as covered at COVERED (in the NCC).
+    let valid = structural::pool(ctx, valid, p.stride)?;
     let s = feat.shape();
     Ok(CanvasDescriptor { cells_w: s[2], cells_h: s[1], feat, valid, stride: p.stride })
 }
@@ -205,9 +204,9 @@ pub fn retrieve(
     let (cw, ch) = (canvas.cells_w, canvas.cells_h);
     let mut best = vec![-1.0f32; cw * ch];
     let mut best_h = vec![0usize; cw * ch];
-    let mut surfaces: Vec<Vec<f32>> = Vec::new();
     let mut hyps: Vec<(f64, f64)> = Vec::new();
-    let mut template_cells: Vec<f64> = Vec::new();
+    // Per hypothesis: the pooled template descriptor and its mask (covered share per cell).
+    let mut descriptors: Vec<(Tensor, Tensor)> = Vec::new();
     let q1 = query.reshape(&[1, qh, qw])?;
     let ones = match query_valid {
         Some(v) if v.numel() == qh * qw && v.dtype() == DType::F32 => v.reshape(&[1, qh, qw])?,
@@ -232,14 +231,21 @@ pub fn retrieve(
                 continue;
             }
             let tp = structural::pool(ctx, &tf, canvas.stride)?;
-            let (tm, tmv) = pooled_mask(ctx, &mask, canvas.stride)?;
-            let cells: f32 = tmv.iter().sum();
-            let score = template::template_ncc(ctx, &canvas.feat, &canvas.valid, &tp, &tm, (cells * p.min_overlap).max(1.0))?;
-            surfaces.push(score.to_f32(ctx)?);
+            let tm = structural::pool(ctx, &mask, canvas.stride)?;
+            descriptors.push((tp, tm));
             hyps.push((d, m));
-            template_cells.push(cells as f64);
         }
     }
+    // Every hypothesis against the canvas at once (masks covered at COVERED, least overlap
+    // max(cells · min_overlap, 1)); one readback of all score surfaces and mask cell counts.
+    let (mut surfaces, template_cells): (Vec<Vec<f32>>, Vec<f64>) = if descriptors.is_empty() {
+        (Vec::new(), Vec::new())
+    } else {
+        let inputs: Vec<TemplateInput<'_>> = descriptors.iter().map(|(t, m)| TemplateInput { template: t, mask: m }).collect();
+        let scores = template_fft::template_ncc_fft(ctx, &canvas.feat, &canvas.valid, &inputs, COVERED, p.min_overlap, MIN_OVERLAP_CELLS)?;
+        let (surfaces, cells) = scores.read(ctx)?;
+        (surfaces, cells.into_iter().map(f64::from).collect())
+    };
     normalise_template_sizes(&mut surfaces, &template_cells, p.size_exponent);
     for (hi, sv) in surfaces.iter().enumerate() {
         for (i, &v) in sv.iter().enumerate() {

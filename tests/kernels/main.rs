@@ -16,6 +16,8 @@ mod attention;
 mod im2col;
 mod swiglu;
 mod template;
+mod fft;
+mod template_fft;
 mod structural;
 mod correlation;
 mod roma_conv;

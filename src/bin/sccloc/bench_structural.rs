@@ -7,7 +7,8 @@
 use anyhow::Context;
 use clap::Args;
 use scc_loc::gpu::correlation::{self, Along};
-use scc_loc::gpu::{structural, GpuContext, GpuOptions, Tensor};
+use scc_loc::gpu::template_fft::{template_ncc_fft, TemplateInput};
+use scc_loc::gpu::{fft, structural, template, GpuContext, GpuOptions, Tensor};
 use scc_loc::imaging::GrayImage;
 use scc_loc::matching::structural::register::{register, RegisterParams};
 use scc_loc::util::rng::Rng;
@@ -26,6 +27,10 @@ pub struct StructuralArgs {
     /// Adapter name substring (overrides SCCLOC_ADAPTER).
     #[arg(long)]
     pub adapter: Option<String>,
+    /// Only the retrieval rows (canvas and template CFOG, FFT, masked NCC direct and through
+    /// the FFT, at a demo query's shapes).
+    #[arg(long)]
+    pub retrieval: bool,
 }
 
 /// Orientation bins (`StructuralParams::default().bins`).
@@ -43,6 +48,52 @@ const WIDE_SEEDS: usize = 250;
 
 fn row(kernel: &str, shape: String, (median_ms, min_ms, cpu_ms, peak_bytes): (f64, f64, Option<f64>, u64), macs: f64) -> BenchRow {
     BenchRow { kernel: kernel.into(), shape, median_ms, min_ms, gflops: 2.0 * macs / (median_ms * 1e-3) / 1e9, cpu_ms, peak_bytes, io_bytes: 0 }
+}
+
+/// Retrieval shapes of a demo query: a 704² px canvas (88² cells at stride 8), 15 hypotheses
+/// (5 headings × 3 scales) of up to 30 × 26 cells from ~240 × 208 px rotated templates; the
+/// FFT grid is then 128² with 6 complex planes per side.
+const CANVAS_SIDE: usize = 704;
+const CANVAS_CELLS: usize = CANVAS_SIDE / 8;
+const TEMPLATE_PX: (usize, usize) = (208, 240);
+const TEMPLATE_CELLS: (usize, usize) = (26, 30);
+const HYPOTHESES: usize = 15;
+const FFT_SIDE: usize = 128;
+
+fn retrieval_rows(ctx: &GpuContext, it: usize, r: &mut Rng) -> anyhow::Result<Vec<BenchRow>> {
+    let mut rows = Vec::new();
+    let canvas = Tensor::from_f32(ctx, "canvas", &[CANVAS_SIDE, CANVAS_SIDE], &r.vec_f32(CANVAS_SIDE * CANVAS_SIDE, -1.0, 1.0))?;
+    let px = (CANVAS_SIDE * CANVAS_SIDE) as f64;
+    rows.push(row("cfog (canvas)", format!("{CANVAS_SIDE}²"), time_calls(ctx, it, || Ok(drop(structural::cfog(ctx, &canvas, BINS, 2.0, true, 0.05)?)))?, px * BINS as f64 * 30.0));
+    let (th, tw) = TEMPLATE_PX;
+    let tmpl = Tensor::from_f32(ctx, "template", &[th, tw], &r.vec_f32(th * tw, -1.0, 1.0))?;
+    rows.push(row("cfog (template)", format!("{tw}x{th}"), time_calls(ctx, it, || Ok(drop(structural::cfog(ctx, &tmpl, BINS, 2.0, true, 0.05)?)))?, (th * tw * BINS) as f64 * 30.0));
+    let planes = HYPOTHESES * (BINS + 3) / 2;
+    let n = FFT_SIDE * FFT_SIDE;
+    let data = Tensor::from_f32(ctx, "fft planes", &[planes, FFT_SIDE, FFT_SIDE, 2], &r.vec_f32(planes * n * 2, -1.0, 1.0))?;
+    // A 2-D transform of n points: ~5 n log2 n flops (2.5 n log2 n multiply-adds).
+    let fft_macs = planes as f64 * 2.5 * n as f64 * (n as f64).log2();
+    rows.push(row("fft2 forward", format!("{planes}x{FFT_SIDE}²"), time_calls(ctx, it, || Ok(fft::fft2(ctx, &data, false)?))?, fft_macs));
+    let c = CANVAS_CELLS;
+    let map = Tensor::from_f32(ctx, "map", &[BINS, c, c], &r.vec_f32(BINS * c * c, 0.1, 0.6))?;
+    let valid = Tensor::from_f32(ctx, "valid", &[c, c], &vec![1.0; c * c])?;
+    let (ch, cw) = TEMPLATE_CELLS;
+    let templates: Vec<(Tensor, Tensor)> = (0..HYPOTHESES)
+        .map(|_| Ok((Tensor::from_f32(ctx, "t", &[BINS, ch, cw], &r.vec_f32(BINS * ch * cw, 0.1, 0.6))?, Tensor::from_f32(ctx, "m", &[ch, cw], &vec![1.0; ch * cw])?)))
+        .collect::<anyhow::Result<_>>()?;
+    let macs = (HYPOTHESES * c * c * ch * cw * BINS * 5) as f64;
+    rows.push(row("template_ncc direct", format!("{HYPOTHESES}x {c}² vs {cw}x{ch}"), time_calls(ctx, it, || {
+        for (t, m) in &templates {
+            drop(template::template_ncc(ctx, &map, &valid, t, m, 1.0)?.to_f32(ctx)?);
+        }
+        Ok(())
+    })?, macs));
+    let inputs: Vec<TemplateInput<'_>> = templates.iter().map(|(t, m)| TemplateInput { template: t, mask: m }).collect();
+    rows.push(row("template_ncc_fft", format!("{HYPOTHESES}x {c}² vs {cw}x{ch}"), time_calls(ctx, it, || {
+        drop(template_ncc_fft(ctx, &map, &valid, &inputs, 0.5, 0.5, 1.0)?.read(ctx)?);
+        Ok(())
+    })?, macs));
+    Ok(rows)
 }
 
 /// Random blobs and bars on a gradient: structure at all orientations.
@@ -67,6 +118,10 @@ pub fn run(a: StructuralArgs) -> anyhow::Result<()> {
     let summary = ctx.summary();
     let mut r = Rng::new(0x7374_7275);
     let ctx = &ctx;
+    if a.retrieval {
+        let rows = retrieval_rows(ctx, a.iters, &mut r)?;
+        return print_rows(&a, &summary, &rows);
+    }
     let img = Tensor::from_f32(ctx, "crop", &[CROP_SIDE, CROP_SIDE], &r.vec_f32(CROP_SIDE * CROP_SIDE, 0.0, 1.0))?;
     let base = Tensor::from_f32(ctx, "base", &[BINS, BASE_SIDE, BASE_SIDE], &r.vec_f32(BINS * BASE_SIDE * BASE_SIDE, 0.0, 1.0))?;
     let half = BASE_SIDE / 2;
@@ -112,6 +167,10 @@ pub fn run(a: StructuralArgs) -> anyhow::Result<()> {
     })?;
     rows.push(row("register (global + guided)", format!("{CROP_SIDE}² vs {qw}x{qh}, {inliers} inliers"), t, 0.0));
 
+    print_rows(&a, &summary, &rows)
+}
+
+fn print_rows(a: &StructuralArgs, summary: &scc_loc::gpu::AdapterSummary, rows: &[BenchRow]) -> anyhow::Result<()> {
     let load = std::fs::read_to_string("/proc/loadavg").ok().map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "));
     if a.json {
         println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "adapter": summary, "iters": a.iters, "load_average": load, "rows": rows }))?);
@@ -121,7 +180,7 @@ pub fn run(a: StructuralArgs) -> anyhow::Result<()> {
             println!("load average {l}; {} timed runs per case after a warm-up (register: at most 3)", a.iters);
         }
         println!("{:<28} {:>34} {:>10} {:>10} {:>8} {:>9}", "kernel", "shape", "median ms", "min ms", "GFLOP/s", "cpu ms");
-        for r in &rows {
+        for r in rows {
             let cpu = r.cpu_ms.map(|c| format!("{c:.0}")).unwrap_or_else(|| "-".into());
             let gf = if r.gflops > 0.0 { format!("{:.2}", r.gflops) } else { "-".into() };
             println!("{:<28} {:>34} {:>10.1} {:>10.1} {:>8} {:>9}", r.kernel, r.shape, r.median_ms, r.min_ms, gf, cpu);

@@ -1,0 +1,83 @@
+use scc_loc::cpu::template::{template_ncc, TemplateDims};
+use scc_loc::cpu::template_fft::template_ncc_fft as cpu_template_ncc_fft;
+use scc_loc::gpu::template_fft::{template_ncc_fft, TemplateInput};
+use scc_loc::gpu::Tensor;
+use scc_loc::util::rng::Rng;
+
+use crate::common::{assert_close, ctx, rng};
+
+/// A map-like feature: non-negative channels with a shared mean (as CFOG's), so the variance
+/// is a fraction of the second moment as in retrieval.
+fn features(r: &mut Rng, n: usize) -> Vec<f32> {
+    (0..n).map(|_| r.uniform_f32(0.1, 0.6)).collect()
+}
+
+fn indicator(r: &mut Rng, n: usize, p: f64) -> Vec<f32> {
+    (0..n).map(|_| if r.next_f64() < p { 1.0 } else { 0.0 }).collect()
+}
+
+#[test]
+fn template_ncc_fft_matches_the_direct_kernel_for_several_templates() {
+    let ctx = ctx();
+    let mut r = rng("template_ncc_fft");
+    let (c, h, w) = (9usize, 37usize, 45usize);
+    let map = features(&mut r, c * h * w);
+    let valid = indicator(&mut r, h * w, 0.9);
+    // Templates of different sizes (odd and even sides), one cut from the map.
+    let sizes = [(7usize, 10usize), (12, 9), (5, 5), (14, 16)];
+    let mut templates = Vec::new();
+    for (k, &(th, tw)) in sizes.iter().enumerate() {
+        let mut t = features(&mut r, c * th * tw);
+        if k == 1 {
+            for ch in 0..c {
+                for y in 0..th {
+                    for x in 0..tw {
+                        t[ch * th * tw + y * tw + x] = map[ch * h * w + (9 + y) * w + 20 + x];
+                    }
+                }
+            }
+        }
+        templates.push((th, tw, t, indicator(&mut r, th * tw, 0.85)));
+    }
+    let (min_share, min_weight) = (0.5f32, 1.0f32);
+    let tensors: Vec<(Tensor, Tensor)> = templates
+        .iter()
+        .map(|(th, tw, t, m)| (Tensor::from_f32(ctx, "tmpl", &[c, *th, *tw], t).unwrap(), Tensor::from_f32(ctx, "mask", &[*th, *tw], m).unwrap()))
+        .collect();
+    let inputs: Vec<TemplateInput<'_>> = tensors.iter().map(|(t, m)| TemplateInput { template: t, mask: m }).collect();
+    let tm = Tensor::from_f32(ctx, "map", &[c, h, w], &map).unwrap();
+    let tv = Tensor::from_f32(ctx, "valid", &[h, w], &valid).unwrap();
+    let scores = template_ncc_fft(ctx, &tm, &tv, &inputs, 0.5, min_share, min_weight).unwrap();
+    let (surfaces, cells) = scores.read(ctx).unwrap();
+    for (k, (th, tw, t, m)) in templates.iter().enumerate() {
+        let n_cells: f32 = m.iter().sum();
+        assert_eq!(cells[k], n_cells, "template {k}: mask cells");
+        let d = TemplateDims { map_w: w, map_h: h, t_w: *tw, t_h: *th, channels: c, cx: (tw / 2) as i64, cy: (th / 2) as i64, min_weight: (n_cells * min_share).max(min_weight) };
+        let direct = template_ncc(&map, &valid, t, m, d);
+        let reference = cpu_template_ncc_fft(&map, &valid, t, m, d);
+        assert_close(&format!("cpu template_ncc_fft {th}x{tw} vs direct"), &reference, &direct, 1e-6);
+        assert_close(&format!("template_ncc_fft {th}x{tw} vs cpu"), &surfaces[k], &reference, 1e-4);
+        assert_close(&format!("template_ncc_fft {th}x{tw} vs direct"), &surfaces[k], &direct, 1e-4);
+        // Both agree on which cells have a score.
+        let scored = |s: &[f32]| s.iter().map(|&v| v > -1.0).collect::<Vec<_>>();
+        assert_eq!(scored(&surfaces[k]), scored(&direct), "template {k}: scored cells");
+    }
+    // The planted template peaks where it was cut (centre cell (20 + 9/2, 9 + 12/2)).
+    let best = (0..h * w).max_by(|&a, &b| surfaces[1][a].total_cmp(&surfaces[1][b])).unwrap();
+    assert_eq!((best % w, best / w), (24, 15));
+}
+
+#[test]
+fn template_ncc_fft_rejects_bad_inputs() {
+    let ctx = ctx();
+    let m = Tensor::from_f32(ctx, "map", &[2, 4, 4], &[0.0; 32]).unwrap();
+    let v = Tensor::from_f32(ctx, "valid", &[4, 4], &[1.0; 16]).unwrap();
+    let t = Tensor::from_f32(ctx, "tmpl", &[3, 2, 2], &[0.0; 12]).unwrap();
+    let k = Tensor::from_f32(ctx, "mask", &[2, 2], &[1.0; 4]).unwrap();
+    let e = template_ncc_fft(ctx, &m, &v, &[TemplateInput { template: &t, mask: &k }], 0.5, 0.5, 1.0).err().expect("channel mismatch").to_string();
+    assert!(e.contains("3 channels") && e.contains("2"), "{e}");
+    assert!(template_ncc_fft(ctx, &m, &v, &[], 0.5, 0.5, 1.0).is_err());
+    let t2 = Tensor::from_f32(ctx, "tmpl", &[2, 2, 2], &[0.0; 8]).unwrap();
+    let e = template_ncc_fft(ctx, &m, &v, &[TemplateInput { template: &t2, mask: &k }], f32::NAN, 0.5, 1.0).err().expect("NaN threshold").to_string();
+    assert!(e.contains("NaN"), "{e}");
+}
