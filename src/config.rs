@@ -44,14 +44,48 @@ pub enum ConfigError {
     },
 }
 
-/// Reads a config of type `T` from a TOML or YAML file; missing fields keep their defaults.
-pub fn load_file<T: DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
+/// Reads a config of type `T` from a TOML or YAML file (by extension) over `T`'s defaults: every
+/// field is optional (a missing one keeps its default, also inside a section), and a key that
+/// names no field is an error that lists the keys valid there, as [`apply_overrides`] does.
+pub fn load_file<T: Serialize + DeserializeOwned + Default>(path: &Path) -> Result<T, ConfigError> {
     let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
-    match ext.as_str() {
-        "toml" => toml::from_str(&text).map_err(|e| ConfigError::Parse { path: path.to_path_buf(), message: e.to_string() }),
-        "yaml" | "yml" => serde_yaml::from_str(&text).map_err(|e| ConfigError::Parse { path: path.to_path_buf(), message: e.to_string() }),
-        _ => Err(ConfigError::Format { path: path.to_path_buf() }),
+    let parse = |message: String| ConfigError::Parse { path: path.to_path_buf(), message };
+    let file: serde_json::Value = match ext.as_str() {
+        "toml" => toml::from_str::<toml::Value>(&text).map_err(|e| parse(e.to_string())).and_then(|v| serde_json::to_value(v).map_err(|e| parse(e.to_string())))?,
+        "yaml" | "yml" => serde_yaml::from_str::<serde_json::Value>(&text).map_err(|e| parse(e.to_string()))?,
+        _ => return Err(ConfigError::Format { path: path.to_path_buf() }),
+    };
+    let mut v = serde_json::to_value(T::default()).map_err(|e| parse(e.to_string()))?;
+    // An empty YAML document is null: the defaults.
+    if !file.is_null() {
+        merge(&mut v, file, &mut Vec::new()).map_err(parse)?;
+    }
+    serde_json::from_value(v).map_err(|e| parse(e.to_string()))
+}
+
+/// Writes `from` into `into` key by key; `at` is the path so far (for messages). A key absent from
+/// `into` is an error listing the known keys; a section given as a non-table is an error.
+fn merge(into: &mut serde_json::Value, from: serde_json::Value, at: &mut Vec<String>) -> Result<(), String> {
+    match (into.as_object_mut(), from) {
+        (Some(obj), serde_json::Value::Object(map)) => {
+            for (k, val) in map {
+                let Some(slot) = obj.get_mut(&k) else {
+                    let known: Vec<&String> = obj.keys().collect();
+                    let here = if at.is_empty() { "the top level".to_string() } else { at.join(".") };
+                    return Err(format!("unknown key {:?} in {here}; valid keys: {known:?}", k));
+                };
+                at.push(k);
+                merge(slot, val, at)?;
+                at.pop();
+            }
+            Ok(())
+        }
+        (Some(_), other) if !other.is_object() => Err(format!("{} must be a table of settings, got {other}", at.join("."))),
+        (_, other) => {
+            *into = other;
+            Ok(())
+        }
     }
 }
 
@@ -124,5 +158,45 @@ mod tests {
         assert!(matches!(load_file::<Outer>(&dir.join("c.ini")), Err(ConfigError::Read { .. } | ConfigError::Format { .. })));
         std::fs::write(dir.join("bad.toml"), "inner = 3").unwrap();
         assert!(matches!(load_file::<Outer>(&dir.join("bad.toml")), Err(ConfigError::Parse { .. })));
+    }
+
+    #[test]
+    fn file_fields_are_optional_and_unknown_keys_are_errors() {
+        let dir = std::env::temp_dir().join(format!("sccloc-config-keys-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // A section with one of its fields only: the others keep their defaults, even where the
+        // struct itself has no serde default.
+        #[derive(Serialize, serde::Deserialize, Debug, PartialEq)]
+        struct Strict {
+            a: f64,
+            b: bool,
+        }
+        impl Default for Strict {
+            fn default() -> Self {
+                Self { a: 1.5, b: true }
+            }
+        }
+        #[derive(Serialize, serde::Deserialize, Default, Debug, PartialEq)]
+        struct Top {
+            strict: Strict,
+            name: String,
+        }
+        let t = dir.join("one.toml");
+        std::fs::write(&t, "[strict]\na = 2.0\n").unwrap();
+        assert_eq!(load_file::<Top>(&t).unwrap(), Top { strict: Strict { a: 2.0, b: true }, name: String::new() });
+        let y = dir.join("empty.yaml");
+        std::fs::write(&y, "").unwrap();
+        assert_eq!(load_file::<Top>(&y).unwrap(), Top::default());
+        // A typo names the key, where it is, and the valid keys there.
+        std::fs::write(&t, "[strict]\nalpah = 2.0\n").unwrap();
+        let e = load_file::<Top>(&t).unwrap_err().to_string();
+        assert!(e.contains("\"alpah\"") && e.contains("strict") && e.contains("\"a\"") && e.contains("\"b\""), "{e}");
+        std::fs::write(&t, "nmae = \"x\"\n").unwrap();
+        let e = load_file::<Top>(&t).unwrap_err().to_string();
+        assert!(e.contains("nmae") && e.contains("top level"), "{e}");
+        // A scalar where a section belongs.
+        std::fs::write(&y, "strict: 3\n").unwrap();
+        let e = load_file::<Top>(&y).unwrap_err().to_string();
+        assert!(e.contains("strict must be a table"), "{e}");
     }
 }

@@ -1,4 +1,4 @@
-//! Shared test support: one GPU context per test binary, fresh random seeds, error metrics.
+//! Shared test support: one GPU context per test binary, seeded random inputs, error metrics.
 #![allow(dead_code)]
 
 use std::sync::OnceLock;
@@ -19,12 +19,15 @@ pub fn ctx() -> &'static GpuContext {
     })
 }
 
-/// A generator with a fresh seed each run (printed, so a failure can be replayed with
-/// SCCLOC_TEST_SEED=...).
+/// A generator with a fixed seed per test (derived from its name), so CI runs are reproducible.
+/// `SCCLOC_TEST_SEED=N` replays another seed; `SCCLOC_TEST_SEED=random` draws a fresh one per run
+/// (the opt-in randomised sweep); the seed is printed either way.
 pub fn rng(test: &str) -> Rng {
-    let seed = std::env::var("SCCLOC_TEST_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or_else(|| {
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(1)
-    });
+    let seed = match std::env::var("SCCLOC_TEST_SEED").ok().as_deref() {
+        Some("random") => std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(1),
+        Some(s) => s.parse().unwrap_or_else(|_| panic!("SCCLOC_TEST_SEED must be a number or \"random\", got {s:?}")),
+        None => 0,
+    };
     eprintln!("{test}: seed {seed}");
     Rng::new(seed ^ fxhash(test))
 }
