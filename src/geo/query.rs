@@ -57,6 +57,19 @@ pub struct QueryMeta {
     pub height: u32,
 }
 
+/// Largest |yaw| and |roll| accepted, degrees: one turn either way (headings wrap; a larger
+/// value is a unit or sign error, not an attitude).
+pub const MAX_ANGLE_DEG: f64 = 360.0;
+/// Largest height above the image-centre ground accepted, metres (far above any UAV ceiling;
+/// bounds the footprint and the allocations sized from it).
+pub const MAX_REL_HEIGHT_M: f64 = 10_000.0;
+/// Largest sensor diagonal accepted, millimetres (a full-frame sensor is 43 mm).
+pub const MAX_SENSOR_MM: f64 = 100.0;
+/// Largest focal length accepted, millimetres.
+pub const MAX_FOCAL_MM: f64 = 2_000.0;
+/// Largest frame side accepted, pixels (also the decoder's limit for query frames).
+pub const MAX_FRAME_SIDE_PX: u32 = crate::imaging::MAX_DECODE_SIDE_PX;
+
 /// Fields every entry must carry, in the authors' order.
 pub const FIELDS: [&str; 12] = ["name", "lat", "lon", "abs_height", "rel_height", "pitch", "yaw", "roll", "cam_size", "focal_len", "width", "height"];
 
@@ -116,8 +129,10 @@ impl QueryMeta {
     }
 
     /// Checks that the telemetry is physically possible: |lat| ≤ 84 (UTM), |lon| ≤ 180,
-    /// pitch in [−90, 0) (the camera must look below the horizon), rel_height > 0,
-    /// cam_size > 0, focal_len > 0.
+    /// pitch in [−90, 0) (the camera must look below the horizon), |yaw| and |roll| ≤
+    /// [`MAX_ANGLE_DEG`], rel_height in (0, [`MAX_REL_HEIGHT_M`]], cam_size in (0,
+    /// [`MAX_SENSOR_MM`]], focal_len in (0, [`MAX_FOCAL_MM`]], width and height ≤
+    /// [`MAX_FRAME_SIDE_PX`].
     pub fn validate(&self) -> GeoResult<()> {
         let q = |f: &str, m: String| Err(GeoError::query(&self.name, f, m));
         if !(-84.0..=84.0).contains(&self.lat) {
@@ -129,14 +144,25 @@ impl QueryMeta {
         if !(self.pitch < 0.0 && self.pitch >= -90.0) {
             return q("pitch", format!("{} must be in [-90, 0): the camera must look below the horizon", self.pitch));
         }
-        if !(self.rel_height > 0.0) {
-            return q("rel_height", format!("{} must be > 0 m", self.rel_height));
+        if !(-MAX_ANGLE_DEG..=MAX_ANGLE_DEG).contains(&self.yaw) {
+            return q("yaw", format!("{} is outside [-{MAX_ANGLE_DEG}, {MAX_ANGLE_DEG}] degrees", self.yaw));
         }
-        if !(self.cam_size > 0.0) {
-            return q("cam_size", format!("{} must be > 0 mm", self.cam_size));
+        if !(-MAX_ANGLE_DEG..=MAX_ANGLE_DEG).contains(&self.roll) {
+            return q("roll", format!("{} is outside [-{MAX_ANGLE_DEG}, {MAX_ANGLE_DEG}] degrees", self.roll));
         }
-        if !(self.focal_len > 0.0) {
-            return q("focal_len", format!("{} must be > 0 mm", self.focal_len));
+        if !(self.rel_height > 0.0 && self.rel_height <= MAX_REL_HEIGHT_M) {
+            return q("rel_height", format!("{} must be in (0, {MAX_REL_HEIGHT_M}] m", self.rel_height));
+        }
+        if !(self.cam_size > 0.0 && self.cam_size <= MAX_SENSOR_MM) {
+            return q("cam_size", format!("{} must be in (0, {MAX_SENSOR_MM}] mm (the sensor diagonal)", self.cam_size));
+        }
+        if !(self.focal_len > 0.0 && self.focal_len <= MAX_FOCAL_MM) {
+            return q("focal_len", format!("{} must be in (0, {MAX_FOCAL_MM}] mm", self.focal_len));
+        }
+        for (f, v) in [("width", self.width), ("height", self.height)] {
+            if v > MAX_FRAME_SIDE_PX {
+                return q(f, format!("{v} px is more than the {MAX_FRAME_SIDE_PX} px a frame may have"));
+            }
         }
         Ok(())
     }

@@ -22,6 +22,17 @@ use super::utm::UtmZone;
 const GEOKEY_RASTER_TYPE: u16 = 1025;
 /// GeoKey of the projected CRS (EPSG code).
 const GEOKEY_PROJECTED_CRS: u16 = 3072;
+/// GeoKey of the model type (projected = 1, geographic = 2).
+const GEOKEY_MODEL_TYPE: u16 = 1024;
+/// GeoKey of the geographic CRS (EPSG code).
+const GEOKEY_GEOGRAPHIC_CRS: u16 = 2048;
+/// GTModelTypeGeoKey value of a geographic (latitude/longitude) raster.
+const MODEL_TYPE_GEOGRAPHIC: u16 = 2;
+/// EPSG 4326 (WGS84 geographic), assumed when a geographic raster names no CRS.
+const EPSG_WGS84_GEOGRAPHIC: u32 = 4326;
+/// Largest window one read may allocate, samples (1 GiB of f32): a window sized from a bad
+/// resolution or tie point is an error, never an allocation failure.
+pub const MAX_WINDOW_SAMPLES: usize = 1 << 28;
 /// PixelIsPoint: the tie point refers to a pixel centre instead of its corner.
 const RASTER_PIXEL_IS_POINT: u16 = 2;
 
@@ -95,6 +106,9 @@ pub struct RasterInfo {
     pub transform: Option<GeoTransform>,
     /// UTM zone from the GeoKeys (ProjectedCSTypeGeoKey 326zz / 327zz), if present.
     pub zone: Option<UtmZone>,
+    /// EPSG code of a geographic CRS (degrees, e.g. 4326) when the GeoKeys declare the raster
+    /// geographic (GTModelTypeGeoKey 2, or a GeographicTypeGeoKey without a projected CRS).
+    pub geographic_epsg: Option<u32>,
     /// The GDAL_NODATA value, if the tag is present.
     pub nodata: Option<f64>,
 }
@@ -181,7 +195,7 @@ impl RasterFile {
             (3, 64) => SampleType::F64,
             _ => return Err(GeoError::Unsupported { path: path.into(), message: format!("sample format {fmt} with {bits} bits") }),
         };
-        let (transform, zone) = read_georef(&mut d, path)?;
+        let (transform, zone, geographic_epsg) = read_georef(&mut d, path)?;
         let nodata = match d.find_tag(Tag::GdalNodata).map_err(|e| tiff_err(path, e))? {
             Some(v) => {
                 let s = v.into_string().map_err(|e| tiff_err(path, e))?;
@@ -206,7 +220,7 @@ impl RasterFile {
         } else {
             None
         };
-        let info = RasterInfo { path: path.to_path_buf(), width, height, samples, sample_type, bits, alpha, transform, zone, nodata };
+        let info = RasterInfo { path: path.to_path_buf(), width, height, samples, sample_type, bits, alpha, transform, zone, geographic_epsg, nodata };
         Ok(Self { info, decoder: d, chunk, chunk_type, raw })
     }
 
@@ -219,7 +233,11 @@ impl RasterFile {
     /// outside the raster come back as NaN. Only intersecting strips/tiles are decoded.
     pub fn read_window(&mut self, col: i64, row: i64, width: usize, height: usize) -> GeoResult<Window> {
         let s = self.info.samples;
-        let mut data = vec![f32::NAN; s * width * height];
+        let n = s.checked_mul(width).and_then(|v| v.checked_mul(height)).filter(|&n| n <= MAX_WINDOW_SAMPLES);
+        let Some(n) = n else {
+            return Err(GeoError::bad(self.info.path.display(), "window", format!("at most {MAX_WINDOW_SAMPLES} samples (check the region's resolution and tie-point keys)"), format!("{width}×{height} px × {s} bands")));
+        };
+        let mut data = vec![f32::NAN; n];
         let (iw, ih) = (self.info.width as i64, self.info.height as i64);
         let c0 = col.max(0);
         let r0 = row.max(0);
@@ -342,7 +360,8 @@ fn to_f32(b: DecodingResult) -> Vec<f32> {
     }
 }
 
-fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Option<GeoTransform>, Option<UtmZone>)> {
+#[allow(clippy::type_complexity)]
+fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Option<GeoTransform>, Option<UtmZone>, Option<u32>)> {
     let f64s = |d: &mut Decoder<BufReader<File>>, tag: Tag| -> GeoResult<Option<Vec<f64>>> {
         match d.find_tag(tag).map_err(|e| tiff_err(path, e))? {
             Some(v) => Ok(Some(v.into_f64_vec().map_err(|e| tiff_err(path, e))?)),
@@ -359,6 +378,8 @@ fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Opti
     };
     let mut raster_type = 1u16;
     let mut epsg: Option<u32> = None;
+    let mut model_type: Option<u16> = None;
+    let mut geographic: Option<u32> = None;
     if let Some(k) = &keys {
         // Header: version, revision, minor, count; then (id, location, count, value) quads.
         let n = k.get(3).copied().unwrap_or(0) as usize;
@@ -371,10 +392,13 @@ fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Opti
             match q[0] {
                 GEOKEY_RASTER_TYPE => raster_type = q[3],
                 GEOKEY_PROJECTED_CRS => epsg = Some(q[3] as u32),
+                GEOKEY_MODEL_TYPE => model_type = Some(q[3]),
+                GEOKEY_GEOGRAPHIC_CRS => geographic = Some(q[3] as u32),
                 _ => {}
             }
         }
     }
+    let geographic_epsg = (model_type == Some(MODEL_TYPE_GEOGRAPHIC) || (epsg.is_none() && geographic.is_some())).then(|| geographic.unwrap_or(EPSG_WGS84_GEOGRAPHIC));
     let zone = match epsg {
         Some(code) => match UtmZone::from_epsg(code) {
             Ok(z) => Some(z),
@@ -401,7 +425,7 @@ fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Opti
         }
         _ => None,
     };
-    Ok((transform, zone))
+    Ok((transform, zone, geographic_epsg))
 }
 
 /// A window of the ortho-photo: colour planes scaled to 0..255 (16-bit maps divided by 257) and

@@ -49,6 +49,10 @@ pub struct Region {
 }
 
 /// Resolves a path from a dataset file: `./Data/x` and other relative paths against `root`,
+/// Raster resolutions accepted, metres per pixel: from 1 cm (finer than any ortho-photo or DSM
+/// product) to 1 km; outside it a resolution is a unit error (degrees, millimetres).
+pub const RESOLUTION_RANGE_M: std::ops::RangeInclusive<f64> = 0.01..=1000.0;
+
 /// absolute paths unchanged.
 pub fn resolve_path(root: &Path, p: &str) -> PathBuf {
     let q = Path::new(p.trim());
@@ -143,11 +147,26 @@ impl Region {
             })?,
         };
 
+        // Both rasters must be in metres on the zone's UTM grid: degrees read as metres would
+        // size every window absurdly.
+        for info in [&ri, &di] {
+            if let Some(code) = info.geographic_epsg {
+                return Err(GeoError::Unsupported {
+                    path: info.path.clone(),
+                    message: format!("the GeoTIFF is in geographic coordinates (EPSG:{code}, degrees); the region needs metres on a UTM grid: reproject it, e.g. `gdalwarp -t_srs EPSG:{} {} out.tif`", zone.epsg(), info.path.display()),
+                });
+            }
+            if let Some(z) = info.zone {
+                if z != zone {
+                    return Err(GeoError::bad(path.display(), k.full("UTM_SYSTEM"), format!("the zone of {} (EPSG:{})", info.path.display(), z.epsg()), format!("EPSG:{}", zone.epsg())));
+                }
+            }
+        }
         let (ix, iy, rres) = (k.f64(&rt("REF_initialX"))?, k.f64(&rt("REF_initialY"))?, k.f64(&rt("REF_resolution"))?);
         let ref_transform = match (ix, iy, rres) {
             (Some(x0), Some(y0), Some(res)) => {
-                if !(res > 0.0 && res.is_finite()) {
-                    return Err(GeoError::bad(path.display(), k.full(&rt("REF_resolution")), "a positive resolution in metres", res));
+                if !(RESOLUTION_RANGE_M.contains(&res) && x0.is_finite() && y0.is_finite()) {
+                    return Err(GeoError::bad(path.display(), k.full(&rt("REF_resolution")), format!("a resolution in [{}, {}] m with finite initialX/Y", RESOLUTION_RANGE_M.start(), RESOLUTION_RANGE_M.end()), format!("{res} (initialX {x0}, initialY {y0})")));
                 }
                 GeoTransform { x0, y0, res }
             }
@@ -160,8 +179,8 @@ impl Region {
         let (dres, rc, dc) = (k.f64(&rt("DSM_resolution"))?, k.pair(&rt("REF_COORDINATE"))?, k.pair(&rt("DSM_COORDINATE"))?);
         let dsm_transform = match (dres, rc, dc) {
             (Some(dres), Some(rc), Some(dc)) => {
-                if !(dres > 0.0 && dres.is_finite()) {
-                    return Err(GeoError::bad(path.display(), k.full(&rt("DSM_resolution")), "a positive resolution in metres", dres));
+                if !(RESOLUTION_RANGE_M.contains(&dres) && rc.0.is_finite() && rc.1.is_finite() && dc.0.is_finite() && dc.1.is_finite()) {
+                    return Err(GeoError::bad(path.display(), k.full(&rt("DSM_resolution")), format!("a resolution in [{}, {}] m with finite COORDINATE pairs", RESOLUTION_RANGE_M.start(), RESOLUTION_RANGE_M.end()), dres));
                 }
                 let r = ref_transform;
                 GeoTransform { x0: r.x0 + rc.0 * r.res - dc.0 * dres, y0: r.y0 - rc.1 * r.res + dc.1 * dres, res: dres }

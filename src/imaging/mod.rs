@@ -207,7 +207,18 @@ fn planar<const N: usize, T: Copy>(px: &[T], w: usize, h: usize, keep: usize, sc
 pub fn load_image(path: impl AsRef<Path>) -> ImagingResult<ImageF32> {
     let path = path.as_ref();
     let open = |source| ImagingError::Open { path: path.to_path_buf(), source };
-    let reader = image::ImageReader::open(path).map_err(open)?.with_guessed_format().map_err(open)?;
+    let mut reader = image::ImageReader::open(path).map_err(open)?.with_guessed_format().map_err(open)?;
+    let decode = |message: String| ImagingError::Decode { path: path.to_path_buf(), message };
+    let format = reader.format().ok_or_else(|| decode("not a PNG, JPEG or TIFF file (recognised by content, not by extension)".into()))?;
+    // Bounded before decoding: a small compressed file can claim a huge frame.
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_DECODE_SIDE_PX);
+    limits.max_image_height = Some(MAX_DECODE_SIDE_PX);
+    limits.max_alloc = Some(MAX_DECODE_BYTES);
+    reader.limits(limits);
+    if format == image::ImageFormat::Jpeg {
+        check_jpeg_complete(path)?;
+    }
     let img = reader.decode().map_err(|e| match e {
         image::ImageError::IoError(source) => ImagingError::Open { path: path.to_path_buf(), source },
         e => ImagingError::Decode { path: path.to_path_buf(), message: e.to_string() },
@@ -230,6 +241,35 @@ pub fn load_image(path: impl AsRef<Path>) -> ImagingResult<ImageF32> {
         other => return Err(ImagingError::UnsupportedLayout { path: path.to_path_buf(), layout: format!("{:?}", other.color()) }),
     };
     ImageF32::new(w, h, channels, data).map_err(|e| ImagingError::Decode { path: path.to_path_buf(), message: e.to_string() })
+}
+
+/// Largest image side the decoder accepts, pixels (the query frames' limit, and far above any
+/// thermal core).
+pub const MAX_DECODE_SIDE_PX: u32 = 16_384;
+/// Largest allocation the decoder may make for one image, bytes.
+pub const MAX_DECODE_BYTES: u64 = 1 << 30;
+/// How far from the end of a JPEG file its end-of-image marker may lie, bytes (some writers
+/// pad after it).
+const JPEG_TAIL_BYTES: u64 = 4096;
+
+/// A JPEG whose entropy-coded data was cut short decodes without complaint (the decoder fills
+/// the rest in grey), so a truncated file is refused here: its end-of-image marker (FF D9) must
+/// lie in the file's last [`JPEG_TAIL_BYTES`]. Within scan data an FF byte is always followed by
+/// 00 or a restart marker, so a cut file has no FF D9 near its end.
+fn check_jpeg_complete(path: &Path) -> ImagingResult<()> {
+    use std::io::{Read, Seek, SeekFrom};
+    let open = |source| ImagingError::Open { path: path.to_path_buf(), source };
+    let mut f = std::fs::File::open(path).map_err(open)?;
+    let len = f.metadata().map_err(open)?.len();
+    let start = len.saturating_sub(JPEG_TAIL_BYTES);
+    f.seek(SeekFrom::Start(start)).map_err(open)?;
+    let mut tail = Vec::with_capacity((len - start) as usize);
+    f.read_to_end(&mut tail).map_err(open)?;
+    if tail.windows(2).any(|w| w == [0xFF, 0xD9]) {
+        Ok(())
+    } else {
+        Err(ImagingError::Decode { path: path.to_path_buf(), message: format!("truncated JPEG: no end-of-image marker in the last {} bytes of {len}", len - start) })
+    }
 }
 
 /// ImageNet normalisation (`ToTensor` + `Normalize(IMAGENET_MEAN, IMAGENET_STD)`) of an image,

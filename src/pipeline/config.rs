@@ -4,6 +4,7 @@
 
 use std::path::PathBuf;
 
+use super::error::ConfigRangeError;
 use crate::filter::CsatsfParams;
 use crate::geo::search::{self, TileParams};
 use crate::matching::structural::register::RegisterParams;
@@ -201,6 +202,50 @@ pub struct LocalizerConfig {
     pub cd_raps: CdRapsParams,
 }
 
+/// Largest search-area side accepted, metres (bounds the rasters read per query).
+pub const MAX_SEARCH_SIDE_M: f64 = 20_000.0;
+/// Largest Top-N accepted (every candidate is matched and posed).
+pub const MAX_TOP_N: usize = 100;
+/// Largest matcher working side accepted, pixels.
+pub const MAX_MATCH_SIDE: usize = 4096;
+
+impl LocalizerConfig {
+    /// Checks every numeric setting the stages size work from against its valid range, naming
+    /// the key as `--set` does; [`super::Localizer::new`] calls it, so a bad value fails before
+    /// any work.
+    pub fn validate(&self) -> Result<(), ConfigRangeError> {
+        let check = |key: &'static str, value: String, ok: bool, why: &'static str| if ok { Ok(()) } else { Err(ConfigRangeError { key, value, why }) };
+        let finite_pos = |x: f64| x.is_finite() && x > 0.0;
+        check("search.side_m", self.search.side_m.to_string(), finite_pos(self.search.side_m) && self.search.side_m <= MAX_SEARCH_SIDE_M, "must be in (0, 20000] m")?;
+        check("tiles.s_gsd", self.tiles.s_gsd.to_string(), finite_pos(self.tiles.s_gsd) && self.tiles.s_gsd <= 100.0, "must be in (0, 100]")?;
+        check("tiles.cover_percent", self.tiles.cover_percent.to_string(), (0.0..100.0).contains(&self.tiles.cover_percent), "must be in [0, 100)")?;
+        check("tiles.min_valid", self.tiles.min_valid.to_string(), (0.0..=1.0).contains(&self.tiles.min_valid), "must be in [0, 1]")?;
+        check("tiles.min_block", self.tiles.min_block.to_string(), self.tiles.min_block >= 2, "must be at least 2 px")?;
+        check("retrieval.top_n", self.retrieval.top_n.to_string(), (1..=MAX_TOP_N).contains(&self.retrieval.top_n), "must be in [1, 100]")?;
+        check("retrieval.dinov2_size", self.retrieval.dinov2_size.to_string(), self.retrieval.dinov2_size >= 14 && self.retrieval.dinov2_size % 14 == 0 && self.retrieval.dinov2_size <= 2016, "must be a multiple of 14 in [14, 2016]")?;
+        let st = &self.retrieval.structural;
+        check("retrieval.structural.stride", st.stride.to_string(), (1..=64).contains(&st.stride), "must be in [1, 64] px")?;
+        check("retrieval.structural.scales", format!("{:?}", st.scales), !st.scales.is_empty() && st.scales.iter().all(|&x| finite_pos(x) && x <= 10.0), "must be a non-empty list of factors in (0, 10]")?;
+        check("retrieval.structural.heading_offsets_deg", format!("{:?}", st.heading_offsets_deg), !st.heading_offsets_deg.is_empty() && st.heading_offsets_deg.iter().all(|x| x.is_finite() && x.abs() <= 180.0), "must be a non-empty list of degrees in [-180, 180]")?;
+        check("sgva.alpha", self.sgva.params.alpha.to_string(), self.sgva.params.alpha.is_finite() && self.sgva.params.alpha > -1.0, "must be finite and > -1")?;
+        check("sgva.beta", self.sgva.params.beta.to_string(), self.sgva.params.beta.is_finite(), "must be finite")?;
+        check("matching.num_matches", self.matching.num_matches.to_string(), (4..=1_000_000).contains(&self.matching.num_matches), "must be in [4, 1000000] (PnP needs 4)")?;
+        check("matching.min_side", self.matching.min_side.to_string(), (8..=MAX_MATCH_SIDE).contains(&self.matching.min_side), "must be in [8, 4096] px")?;
+        check("matching.register.max_side", self.matching.register.max_side.to_string(), (16..=MAX_MATCH_SIDE).contains(&self.matching.register.max_side), "must be in [16, 4096] px")?;
+        let p = &self.pose;
+        check("pose.ransac_threshold_px", p.ransac_threshold_px.to_string(), finite_pos(p.ransac_threshold_px), "must be finite and > 0 px")?;
+        check("pose.ransac_iterations", p.ransac_iterations.to_string(), (1..=10_000_000).contains(&p.ransac_iterations), "must be in [1, 10000000]")?;
+        check("pose.min_inliers", p.min_inliers.to_string(), p.min_inliers >= 4, "must be at least 4")?;
+        check("pose.lambda_roll", p.lambda_roll.to_string(), p.lambda_roll.is_finite() && p.lambda_roll >= 0.0, "must be finite and >= 0")?;
+        check("pose.lambda_pitch", p.lambda_pitch.to_string(), p.lambda_pitch.is_finite() && p.lambda_pitch >= 0.0, "must be finite and >= 0")?;
+        let c = &self.cd_raps;
+        check("cd_raps.d_max_m", c.d_max_m.to_string(), finite_pos(c.d_max_m), "must be finite and > 0 m")?;
+        check("cd_raps.weights", format!("{:?}", c.weights), c.weights.iter().all(|w| w.is_finite() && *w >= 0.0), "must be finite and >= 0")?;
+        check("cd_raps.weights_structural", format!("{:?}", c.weights_structural), c.weights_structural.iter().all(|w| w.is_finite() && *w >= 0.0), "must be finite and >= 0")?;
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod config_tests {
     use super::*;
@@ -222,5 +267,25 @@ mod config_tests {
         assert_eq!(c.matching.register.dense.template_taps, d.matching.register.dense.template_taps);
         // One way to set the match count: `matching.num_matches`.
         assert!(apply_overrides(&d, &["matching.register.dense.count=10".into()]).is_err());
+    }
+
+    #[test]
+    fn the_defaults_validate_and_out_of_range_settings_are_named() {
+        LocalizerConfig::default().validate().unwrap();
+        for (set, key) in [
+            ("retrieval.top_n=0", "retrieval.top_n"),
+            ("search.side_m=-5", "search.side_m"),
+            ("tiles.cover_percent=100", "tiles.cover_percent"),
+            ("retrieval.structural.scales=[]", "retrieval.structural.scales"),
+            ("matching.num_matches=2", "matching.num_matches"),
+            ("pose.lambda_pitch=-1", "pose.lambda_pitch"),
+            ("cd_raps.d_max_m=0", "cd_raps.d_max_m"),
+            ("retrieval.dinov2_size=300", "retrieval.dinov2_size"),
+        ] {
+            let c = apply_overrides(&LocalizerConfig::default(), &[set.into()]).unwrap();
+            let e = c.validate().unwrap_err();
+            assert_eq!(e.key, key, "{set}");
+            assert!(e.to_string().contains(key), "{e}");
+        }
     }
 }

@@ -19,6 +19,9 @@ pub enum PipelineError {
         /// Which of the two is missing.
         missing: &'static str,
     },
+    /// A setting is outside its valid range.
+    #[error(transparent)]
+    Config(#[from] ConfigRangeError),
     /// One query failed in one stage.
     #[error("query {query}: {source}")]
     Query {
@@ -27,6 +30,18 @@ pub enum PipelineError {
         /// The stage's error.
         source: StageError,
     },
+}
+
+/// A setting of [`super::LocalizerConfig`] outside its valid range.
+#[derive(Debug, Error)]
+#[error("config {key} = {value}: {why}")]
+pub struct ConfigRangeError {
+    /// The setting's key path (as for `--set`).
+    pub key: &'static str,
+    /// Its value, as text.
+    pub value: String,
+    /// The valid range.
+    pub why: &'static str,
 }
 
 /// What went wrong in a stage of one query's localization.
@@ -49,7 +64,19 @@ pub enum StageError {
         /// Value.
         value: f64,
         /// What is wrong.
-        why: &'static str,
+        why: String,
+    },
+    /// The decoded frame does not fit the metadata's frame size.
+    #[error("frame is {image_w}×{image_h} px but the metadata says {meta_w}×{meta_h} px (a frame may be smaller with the same aspect ratio, not larger or of another shape)")]
+    FrameSize {
+        /// Decoded width, pixels.
+        image_w: usize,
+        /// Decoded height, pixels.
+        image_h: usize,
+        /// Metadata width, pixels.
+        meta_w: u32,
+        /// Metadata height, pixels.
+        meta_h: u32,
     },
     /// Retrieval found no candidate.
     #[error("retrieval found no candidate in the search area")]

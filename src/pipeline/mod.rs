@@ -17,7 +17,7 @@ mod error;
 mod report;
 
 pub use config::*;
-pub use error::{PipelineError, StageError};
+pub use error::{ConfigRangeError, PipelineError, StageError};
 pub use report::{CandidateReport, Localization, QueryInput, RetrievedTile, VizData};
 
 use std::collections::BTreeMap;
@@ -26,7 +26,7 @@ use std::time::Instant;
 use crate::filter::texture::{sigma_map, TextureMaps};
 use crate::filter::csatsf;
 use crate::geo::camera::{ground_rectification, GroundRectification, Intrinsics};
-use crate::geo::query::QueryMeta;
+use crate::geo::query::{QueryMeta, MAX_ANGLE_DEG, MAX_REL_HEIGHT_M};
 use crate::geo::region::Region;
 use crate::geo::search::{self, crop_to_canvas, SearchParams, Viewport};
 use crate::geo::utm::utm_to_wgs84;
@@ -46,21 +46,40 @@ use crate::retrieval::dinov2::{self, DatabaseCache, Dinov2RetrievalParams};
 use crate::retrieval::{self, sgva, structural, DatabaseUse, Heatmap};
 use crate::select::{self, CdRapsParams};
 
+/// Largest relative difference between the frame's aspect ratio and the metadata's.
+const ASPECT_TOLERANCE: f64 = 0.01;
+/// The frame's top edge must look at least this far below the horizon, degrees: the ground
+/// footprint (and every size computed from it) is finite only below it.
+const MIN_TOP_DEPRESSION_DEG: f64 = 1.0;
+
 /// The telemetry checks every localization starts with, and what they give: the frame's
 /// intrinsics and its ground sample distance at the centre (metres per pixel).
 fn telemetry_camera(q: &QueryInput) -> Result<(Intrinsics, f64), StageError> {
     let m = &q.meta;
-    let tel = |field: &'static str, value: f64, ok: bool, why: &'static str| -> Result<(), StageError> {
+    let tel = |field: &'static str, value: f64, ok: bool, why: &str| -> Result<(), StageError> {
         if ok {
             Ok(())
         } else {
-            Err(StageError::Telemetry { field, value, why })
+            Err(StageError::Telemetry { field, value, why: why.to_string() })
         }
     };
-    tel("yaw", m.yaw, m.yaw.is_finite(), "not finite")?;
+    let (iw, ih) = (q.image.width, q.image.height);
+    let aspect = |w: f64, h: f64| w / h;
+    if iw > m.width as usize || ih > m.height as usize || (aspect(iw as f64, ih as f64) / aspect(m.width as f64, m.height as f64) - 1.0).abs() > ASPECT_TOLERANCE {
+        return Err(StageError::FrameSize { image_w: iw, image_h: ih, meta_w: m.width, meta_h: m.height });
+    }
+    tel("yaw", m.yaw, m.yaw.is_finite() && m.yaw.abs() <= MAX_ANGLE_DEG, &format!("must be finite, within ±{MAX_ANGLE_DEG}°"))?;
     tel("pitch", m.pitch, m.pitch.is_finite() && m.pitch < 0.0 && m.pitch >= -90.0, "must be in [-90, 0)")?;
-    tel("rel_height", m.rel_height, m.rel_height.is_finite() && m.rel_height > 0.0, "must be positive")?;
-    let k = Intrinsics::from_sensor(m.cam_size, m.focal_len, q.image.width as u32, q.image.height as u32);
+    tel("rel_height", m.rel_height, m.rel_height.is_finite() && m.rel_height > 0.0 && m.rel_height <= MAX_REL_HEIGHT_M, &format!("must be in (0, {MAX_REL_HEIGHT_M}] m"))?;
+    let k = Intrinsics::from_sensor(m.cam_size, m.focal_len, iw as u32, ih as u32);
+    let half_vfov = (k.cy / k.fy).atan().to_degrees();
+    let top = m.pitch + half_vfov;
+    tel(
+        "pitch",
+        m.pitch,
+        top <= -MIN_TOP_DEPRESSION_DEG,
+        &format!("the frame's top edge looks {top:.1}° from the horizon (half the vertical field of view is {half_vfov:.1}°); the ground footprint is finite only with pitch ≤ {:.1}°", -MIN_TOP_DEPRESSION_DEG - half_vfov),
+    )?;
     let gsd = k.gsd(m.rel_height, m.pitch);
     tel("focal_len", m.focal_len, gsd.is_finite() && gsd > 0.0, "gives no finite ground sample distance")?;
     Ok((k, gsd))
@@ -95,6 +114,7 @@ pub struct Localizer<'a> {
 impl<'a> Localizer<'a> {
     /// A localizer; `backbone` is required for [`RetrievalBackend::Dinov2`].
     pub fn new(ctx: &'a GpuContext, config: LocalizerConfig, backbone: Option<DinoV2>) -> Result<Self, PipelineError> {
+        config.validate()?;
         if config.retrieval.backend == RetrievalBackend::Dinov2 && backbone.is_none() {
             return Err(PipelineError::NoBackbone);
         }
