@@ -155,7 +155,7 @@ fn prepare_query_and_tiles_match_cpu_composition() {
 /// weights-tools/make_resample_fixture.py).
 #[test]
 fn real_mmim_png_loads_and_matches_the_pil_query_pipeline() {
-    let path = common::shared_mmim("VIS_IR/VIS_IR_1").join("VIS_IR/VIS_IR_1/fixed.png");
+    let path = common::mmim_pair("VIS_IR/VIS_IR_1").join("fixed.png");
     let im = imaging::load_image(&path).unwrap();
     assert_eq!((im.width, im.height, im.channels), (338, 253, 3));
     // First pixel and channel means, as PIL/numpy read them.

@@ -12,7 +12,7 @@ fn sccloc() -> Command {
 
 #[test]
 fn structural_match_writes_pixel_matches() {
-    let pair = common::shared_mmim("VIS_IR/VIS_IR_1").join("VIS_IR/VIS_IR_1");
+    let pair = common::mmim_pair("VIS_IR/VIS_IR_1");
     let out = std::env::temp_dir().join(format!("sccloc-match-test-{}.safetensors", std::process::id()));
     let o = sccloc()
         .args(["match", "--matcher", "structural", "--matches", "100", "--image-a"])

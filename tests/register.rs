@@ -1,5 +1,5 @@
 //! Weight-free registration: a synthetic warp with contrast inversion and noise, and a real
-//! shared cross-modal pair (VIS_IR_1 of the Jiang et al. 2021 database) within 5 px.
+//! cross-modal pair (VIS_IR_1 of the Jiang et al. 2021 database, data/mmim) within 5 px.
 
 #[path = "common/mod.rs"]
 mod common;
@@ -79,7 +79,7 @@ fn synthetic_warp_with_contrast_inversion_and_noise_is_recovered() {
 #[test]
 fn real_visible_infrared_pair_registers_within_5px() {
     let ctx = common::ctx();
-    let pair = mmim::read_pair(&common::shared_mmim("VIS_IR/VIS_IR_1").join("VIS_IR/VIS_IR_1"), "VIS_IR").unwrap();
+    let pair = mmim::read_pair(&common::mmim_pair("VIS_IR/VIS_IR_1"), "VIS_IR").unwrap();
     let f = GrayImage::load(&pair.fixed).unwrap();
     let m = GrayImage::load(&pair.moving).unwrap();
     let reg = register(ctx, &f, &m, &RegisterParams::default()).unwrap();

@@ -19,7 +19,7 @@ const QUERIES: usize = 3;
 fn cross_modal_query_is_found_under_heading_and_scale_errors() {
     let ctx = common::ctx();
     let mut r = common::rng("retrieval");
-    let pair = mmim::read_pair(&common::shared_mmim("DepthOptical/DO4").join("DepthOptical/DO4"), "DepthOptical").unwrap();
+    let pair = mmim::read_pair(&common::mmim_pair("DepthOptical/DO4"), "DepthOptical").unwrap();
     let f = GrayImage::load(&pair.fixed).unwrap();
     let m = GrayImage::load(&pair.moving).unwrap();
     let h = mmim::from_gt_convention(&pair.gt.homography_moving_to_fixed);

@@ -57,19 +57,23 @@ pub fn assert_close(kernel: &str, got: &[f32], want: &[f32], bound: f32) {
     assert!(e <= bound, "{kernel}: relative error {e:.3e} exceeds {bound:.1e}");
 }
 
-/// The shared mmim pairs (design.md section 9): `SCCLOC_SHARED` (the shared folder or its
-/// data/mmim), else `../shared/data/mmim` beside the checkout, where CI keeps a copy. Panics with
-/// the place it looked when the pair `probe` (e.g. "VIS_IR/VIS_IR_1") is missing: tests on real
-/// data fail rather than skip.
-pub fn shared_mmim(probe: &str) -> std::path::PathBuf {
-    let p = match std::env::var("SCCLOC_SHARED") {
-        Ok(s) if std::path::Path::new(&s).join("data/mmim").is_dir() => std::path::PathBuf::from(s).join("data/mmim"),
-        Ok(s) => std::path::PathBuf::from(s),
-        Err(_) => std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/mmim")),
-    };
+/// The mmim pairs' root: `SCCLOC_MMIM` when set (a fuller copy laid out `CATEGORY/PAIR/`), else
+/// the repository's own `data/mmim` (docs/architecture.md §9).
+pub fn mmim_root() -> std::path::PathBuf {
+    match std::env::var_os("SCCLOC_MMIM") {
+        Some(s) => std::path::PathBuf::from(s),
+        None => std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/data/mmim")),
+    }
+}
+
+/// The folder of one mmim pair, e.g. `mmim_pair("VIS_IR/VIS_IR_1")`, with `fixed.png`,
+/// `moving.png` and `gt.json`. Panics with the place it looked when the pair is missing: tests
+/// on real data fail rather than skip.
+pub fn mmim_pair(pair: &str) -> std::path::PathBuf {
+    let p = mmim_root().join(pair);
     assert!(
-        p.join(probe).join("gt.json").is_file(),
-        "the shared mmim pairs are missing at {} (CI keeps a copy of shared/ beside the checkout; or set SCCLOC_SHARED to the shared folder)",
+        p.join("gt.json").is_file(),
+        "the mmim pair {pair} is missing at {} (the repository keeps it under data/mmim; SCCLOC_MMIM, when set, must point at a copy laid out CATEGORY/PAIR/)",
         p.display()
     );
     p
