@@ -12,7 +12,7 @@ fn lv(s: &str) -> LevelParams {
 }
 
 fn main() -> anyhow::Result<()> {
-    let root = std::env::args().nth(1).unwrap_or("../shared/data/mmim".into());
+    let root = std::env::args().nth(1).unwrap_or("data/mmim".into());
     let filter = std::env::args().nth(2).unwrap_or_default();
     let ctx = GpuContext::new(&GpuOptions::default())?;
     let mut p = RegisterParams::default();

@@ -1,7 +1,7 @@
 // Weight-free retrieval (retrieval::structural, the pipeline's) on synthetic queries from the
 // remote-sensing mmim pairs with heading ±10°, pitch ±3°, height ±5 % prior errors: share of
 // queries with a top-5 candidate within 20 m (40 px at an assumed 0.5 m/px).
-//   cargo run --release --example wfree_retrieval -- ../shared/data/mmim 3 200
+//   cargo run --release --example wfree_retrieval -- data/mmim 3 200
 use scc_loc::gpu::{GpuContext, GpuOptions};
 use scc_loc::matching::image::GrayImage;
 use scc_loc::matching::mmim;
@@ -10,7 +10,7 @@ use scc_loc::retrieval::synthetic::{make_query, PriorErrors};
 use scc_loc::util::rng::Rng;
 
 fn main() -> anyhow::Result<()> {
-    let root = std::env::args().nth(1).unwrap_or("../shared/data/mmim".into());
+    let root = std::env::args().nth(1).unwrap_or("data/mmim".into());
     let per_pair: usize = std::env::args().nth(2).map(|s| s.parse()).transpose()?.unwrap_or(3);
     let size: usize = std::env::args().nth(3).map(|s| s.parse()).transpose()?.unwrap_or(200);
     let tol_px = 40.0f64;

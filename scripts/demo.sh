@@ -6,5 +6,6 @@ cd "$(dirname "$0")/.."
 bash scripts/setup-vulkan.sh
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 cargo build --release --locked --bin sccloc
-./target/release/sccloc info
-./target/release/sccloc demo "$@"
+bin="${CARGO_TARGET_DIR:-target}/release/sccloc"
+"$bin" info
+"$bin" demo "$@"

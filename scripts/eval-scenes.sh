@@ -1,25 +1,28 @@
 #!/usr/bin/env bash
-# The end-to-end accuracy measurement of docs/benchmarks.md ("End-to-end localization"): for each
-# mmim pair given, `sccloc simulate` builds a scene with exact telemetry and one with the issue-7
-# telemetry errors (heading ±10°, pitch ±3°, height ±5 %), `sccloc eval` runs it with the paper's
-# defaults, and one markdown table of the summaries is printed.
+# The end-to-end accuracy measurement of docs/results.md (history: docs/benchmarks.md,
+# "End-to-end localization"): for each mmim pair given, `sccloc simulate` builds a scene with
+# exact telemetry and one with noisy telemetry (heading ±10°, pitch ±3°, height ±5 %),
+# `sccloc eval` runs it with the paper's defaults, and one markdown table of the summaries is
+# printed.
 #
 #   scripts/eval-scenes.sh OUT PAIR_DIR...
-#   scripts/eval-scenes.sh /tmp/e2e ../shared/data/mmim/Optical_Optical/OO2 ../shared/data/mmim/Map_Optical/MO3
+#   scripts/eval-scenes.sh /tmp/e2e data/mmim/Optical_Optical/OO2 data/mmim/Map_Optical/MO3
 #
 # Scene parameters: 6 queries of 320×256 px, 100–160 m above the view centre, pitch −90…−75°,
 # synthetic DSM, seed 11 (SCENE_SEED, QUERIES override). Extra arguments for eval: EVAL_ARGS;
 # another binary: SCCLOC_BIN. RANSAC_SEED=K runs the four homography RANSACs (the matcher's
 # global and guided stages, C-SATSF's pre- and post-filter) from seed K instead of 0: the
-# accuracy moves by several points between seeds (docs/benchmarks.md, session 10), so compare
+# accuracy moves by several points between seeds (docs/results.md), so compare
 # configurations over more than one.
 set -euo pipefail
-[ $# -ge 2 ] || { sed -n 2,15p "$0"; exit 2; }
+[ $# -ge 2 ] || { sed -n 2,16p "$0"; exit 2; }
 out=$1
 shift
 here="$(cd "$(dirname "$0")/.." && pwd)"
 # The checkout's own binary is built (a no-op when up to date) so a stale one is never measured.
-bin="${SCCLOC_BIN:-$here/target/release/sccloc}"
+target_dir="${CARGO_TARGET_DIR:-target}"
+case "$target_dir" in /*) ;; *) target_dir="$here/$target_dir" ;; esac
+bin="${SCCLOC_BIN:-$target_dir/release/sccloc}"
 [ -n "${SCCLOC_BIN:-}" ] || (cd "$here" && cargo build --release --locked --bin sccloc)
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 seed=${SCENE_SEED:-11}

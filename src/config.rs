@@ -1,5 +1,5 @@
 //! One configuration for the whole pipeline. Defaults are the paper's hyperparameter table,
-//! and where the paper is silent the authors' code (design.md section 7). A config file (TOML
+//! and where the paper is silent the authors' code (docs/architecture.md §7). A config file (TOML
 //! or YAML, by extension) overrides the defaults, and `--set path.to.field=value` on the command
 //! line overrides the file.
 

@@ -281,7 +281,7 @@ def reference_forward_f64(sd: dict, cfg: dict, x: torch.Tensor):
     return blocks, normed
 
 
-GEM_P = 4.0  # SCC-Loc / design.md: GeM exponent for the retrieval descriptor
+GEM_P = 4.0  # SCC-Loc (docs/architecture.md §7): GeM exponent for the retrieval descriptor
 GEM_EPS = 1e-6  # clamp minimum before the power
 
 

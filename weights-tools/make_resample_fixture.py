@@ -6,7 +6,7 @@
   small random inputs (seed 1234);
 - tests/fixtures/prepare_query_pil.safetensors: the authors' query preprocessing on a real
   8-bit RGB image (PIL Image.resize(BICUBIC) in 8 bits, then ToTensor + ImageNet Normalize),
-  from the MMIM pair VIS_IR_1 (--mmim, default /work/shared/data/mmim).
+  from the MMIM pair VIS_IR_1 (--mmim, default data/mmim, the repository's copy).
 
 Usage: python3 weights-tools/make_resample_fixture.py [--out-dir tests/fixtures] [--mmim DIR]
 Needs torch, numpy, safetensors and Pillow.
@@ -34,7 +34,7 @@ def pil_resize_f(planes, out_h, out_w):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out-dir", default="tests/fixtures")
-    ap.add_argument("--mmim", default="/work/shared/data/mmim")
+    ap.add_argument("--mmim", default="data/mmim")
     args = ap.parse_args()
     out_path = f"{args.out_dir}/bicubic_torch.safetensors"
     g = torch.Generator().manual_seed(1234)

@@ -1,12 +1,12 @@
-//! Summary metrics (design.md section 8).
+//! Summary metrics (docs/architecture.md §8).
 
 use std::collections::BTreeMap;
 
 use super::QueryRecord;
 
-/// Error charged to a failed query in the mean, SD and median, metres (design.md section 8).
+/// Error charged to a failed query in the mean, SD and median, metres (docs/architecture.md §8).
 pub const FAILURE_ERROR_M: f64 = 1000.0;
-/// A retrieved tile is a hit when its PDE is below this (design.md section 8).
+/// A retrieved tile is a hit when its PDE is below this (docs/architecture.md §8).
 pub const PDE_HIT: f64 = 0.5;
 /// The N of Recall@N in the summary.
 pub const RECALL_NS: [usize; 4] = [1, 3, 5, 10];

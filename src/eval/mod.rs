@@ -1,4 +1,4 @@
-//! Evaluation: per-query records, the summary metrics of design.md section 8 (Recall@N,
+//! Evaluation: per-query records, the summary metrics of docs/architecture.md §8 (Recall@N,
 //! Acc@R, mean/SD/median error with failures at 1000 m) and the files `sccloc eval` writes.
 
 mod metrics;

@@ -1,5 +1,5 @@
 //! Runs the Localizer over a dataset in the authors' layout and turns each result into a
-//! [`QueryRecord`] (design.md section 8). A query that fails to load or to localize is a
+//! [`QueryRecord`] (docs/architecture.md §8). A query that fails to load or to localize is a
 //! failure record with its reason; the run goes on.
 
 use std::path::Path;

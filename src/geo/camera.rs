@@ -19,7 +19,7 @@ pub struct Intrinsics {
 }
 
 impl Intrinsics {
-    /// Intrinsics from the authors' metadata (design.md section 5): pixel pitch
+    /// Intrinsics from the authors' metadata (docs/architecture.md §5): pixel pitch
     /// `pix = cam_size / hypot(width, height)` with `cam_size` the sensor diagonal in mm,
     /// `fx = fy = focal_len / pix` with `focal_len` in mm, principal point at the centre.
     pub fn from_sensor(cam_size_mm: f64, focal_len_mm: f64, width: u32, height: u32) -> Self {
@@ -91,7 +91,7 @@ pub struct Pose {
 }
 
 impl Pose {
-    /// Pose from the metadata's attitude (design.md section 5), degrees:
+    /// Pose from the metadata's attitude (docs/architecture.md §5), degrees:
     /// `yaw` clockwise from north of the image's up direction; `pitch` the gimbal pitch,
     /// −90 = nadir, above −90 the optical axis tilts toward the image's up side (0 = horizon);
     /// `roll` a rotation about the optical axis, positive tilting the image's up direction toward

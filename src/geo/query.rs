@@ -1,7 +1,7 @@
 //! Query metadata of the authors' layout: `ROOT/Data/metadata/SPLIT_Thermal.json`, a JSON list of
 //! objects with `name`, `lat`, `lon` (ground truth, WGS84 degrees), `abs_height` (metres above
 //! the ellipsoid/datum of the DSM), `rel_height` (metres above the image-centre ground point),
-//! `pitch`, `yaw`, `roll` (degrees, design.md section 5), `cam_size` (sensor diagonal, mm),
+//! `pitch`, `yaw`, `roll` (degrees, docs/architecture.md §5), `cam_size` (sensor diagonal, mm),
 //! `focal_len` (mm), `width`, `height` (pixels); unknown fields are ignored. The same columns as
 //! a per-scene CSV (header row, comma-separated) are read by [`load_metadata_csv`].
 //!
@@ -141,7 +141,7 @@ impl QueryMeta {
         Ok(())
     }
 
-    /// Intrinsics from `cam_size`, `focal_len`, `width`, `height` (design.md section 5).
+    /// Intrinsics from `cam_size`, `focal_len`, `width`, `height` (docs/architecture.md §5).
     pub fn intrinsics(&self) -> Intrinsics {
         Intrinsics::from_sensor(self.cam_size, self.focal_len, self.width, self.height)
     }

@@ -1,7 +1,7 @@
 //! The search area (a square of `side_m` around the position prior, clamped to the map), its
 //! rotation by the query's yaw (rotating the north-up map counter-clockwise by yaw brings it into
 //! the query's orientation), with exact forward and inverse pixel maps, and the sliding-window
-//! tiles of design.md section 7.
+//! tiles of docs/architecture.md §7.
 //!
 //! Coordinates: map pixels are continuous ortho pixel positions (section 5). The search area is
 //! the integer window `[col, col+width) × [row, row+height)` of the map. The rotated search area
@@ -181,7 +181,7 @@ fn window_affine(window: &OrthoWindow, rot: &RotatedArea) -> Affine2 {
     shift.then_after(&rot.to_map)
 }
 
-/// Tiling parameters (design.md section 7).
+/// Tiling parameters (docs/architecture.md §7).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct TileParams {
@@ -321,7 +321,7 @@ pub struct PreparedSearch {
     pub canvas: Vec<u32>,
     /// Tile side, pixels (width, height).
     pub block: (usize, usize),
-    /// The tiles (design.md section 7).
+    /// The tiles (docs/architecture.md §7).
     pub tiles: Vec<Tile>,
     /// The DSM under the search area (plus margin), in map pixels.
     pub dsm: super::raster::MapDsm,

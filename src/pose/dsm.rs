@@ -3,7 +3,7 @@
 //! World frame: UTM easting E, northing N (metres), height above the DSM datum (metres); ENU
 //! axes. Map pixels: continuous coordinates of the north-up ortho-photo (x = column, y = row,
 //! pixel centres at +0.5), `E = X0 + x·res`, `N = Y0 − y·res` with (X0, Y0) its top-left
-//! corner (design.md section 5).
+//! corner (docs/architecture.md §5).
 
 use crate::matching::Match;
 

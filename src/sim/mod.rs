@@ -1,4 +1,4 @@
-//! Scene simulator: builds a dataset in exactly the authors' layout (design.md section 6) from
+//! Scene simulator: builds a dataset in exactly the authors' layout (docs/architecture.md §6) from
 //! an optical ortho-photo and a co-registered image of another modality, plus a DSM (given, or a
 //! smooth synthetic terrain), and renders query frames at random or given poses with the pinhole
 //! model and ray casting against the DSM.
