@@ -1,5 +1,5 @@
-//! The region file `ROOT/Regions_params/REGION.yaml` of the authors' layout
-//! (docs/architecture.md §6), with keys prefixed `REGION_` (and the reference type, `HIGH` by default):
+//! The region file `ROOT/Regions_params/REGION.yaml` of the authors' layout (docs/architecture.md
+//! §6), with keys prefixed `REGION_` (and the reference type, `HIGH` by default):
 //! `REGION_UTM_SYSTEM`, `REGION_HIGH_REF_PATH`, `REGION_HIGH_DSM_PATH`,
 //! `REGION_HIGH_REF_initialX`, `REGION_HIGH_REF_initialY`, `REGION_HIGH_REF_resolution`,
 //! `REGION_HIGH_DSM_resolution`, `REGION_HIGH_REF_COORDINATE`, `REGION_HIGH_DSM_COORDINATE`,
