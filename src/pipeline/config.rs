@@ -63,7 +63,7 @@ impl Default for SearchConfig {
     }
 }
 
-/// Tiling settings (design.md section 7).
+/// Tiling settings (docs/architecture.md §7).
 #[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct TileConfig {

@@ -3,7 +3,7 @@
 //!
 //! # The approximation, and why it is needed
 //! The authors tile the search area *after* rotating it by the query's yaw about the prior
-//! (design.md section 7), so the exact tiles depend on the query's prior position and heading
+//! (docs/architecture.md §7), so the exact tiles depend on the query's prior position and heading
 //! and cannot be precomputed. The database is instead *map-fixed*, as in visual place
 //! recognition: tile centres on a grid over the whole ortho-photo with the stride the pipeline's
 //! tiling would use (tile side × (1 − cover)), each tile rendered at a set of heading bins

@@ -2,7 +2,7 @@
 //! hypotheses around the telemetry prior, scored by masked NCC at every cell of the rotated
 //! search area's descriptor (GPU), then top-N peaks with non-maximum suppression.
 //!
-//! Why this design (design.md section 11): the thermal–visible gap inverts contrast, so the
+//! Why this design (docs/architecture.md §11): the thermal–visible gap inverts contrast, so the
 //! descriptor must be sign-invariant (orientation folded to 0–180°), and one template at one
 //! angle and one scale collapses under normal heading (±10°) and height (±5 %) errors, so the
 //! search covers rotation and scale, coarse to fine; PnP later recovers the exact heading.
@@ -28,9 +28,9 @@ use super::{Candidate, Heatmap};
 /// Descriptor cell, canvas pixels: coarse enough for a fast exhaustive search, fine enough that
 /// the peak lands within a fraction of a tile.
 pub const RETRIEVAL_STRIDE: usize = 8;
-/// Orientation bins over 0–180° (design.md section 11 prototype: 9).
+/// Orientation bins over 0–180° (docs/architecture.md §11 prototype: 9).
 pub const RETRIEVAL_BINS: usize = 9;
-/// Gaussian σ of the channel smoothing, canvas pixels (design.md section 11: 2 px).
+/// Gaussian σ of the channel smoothing, canvas pixels (docs/architecture.md §11: 2 px).
 pub const RETRIEVAL_SIGMA_PX: f32 = 2.0;
 /// Per-pixel normalisation floor of the CFOG channels (standardised-image gradient units).
 pub const RETRIEVAL_EPS: f32 = 0.05;

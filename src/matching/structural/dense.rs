@@ -59,7 +59,7 @@ pub struct DenseParams {
     /// Each coarse match seeds `densify²` query points spread over its query cell, all
     /// refined independently (more, and better spread, matches than coarse cells).
     pub densify: usize,
-    /// Number of matches returned (RoMa samples 3000 in SCC-Loc's code; design.md §7). Not a
+    /// Number of matches returned (RoMa samples 3000 in SCC-Loc's code; docs/architecture.md §7). Not a
     /// config field: the pipeline sets it from `matching.num_matches`.
     #[serde(skip)]
     pub count: usize,

@@ -58,7 +58,7 @@ pub struct LevelParams {
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct StructuralParams {
-    /// Orientation bins over 0–180° (design.md §11 prototype: 9).
+    /// Orientation bins over 0–180° (docs/architecture.md §11 prototype: 9).
     pub bins: usize,
     /// The orientation channels are pooled to this stride (image pixels) before smoothing:
     /// the finest level, and 4× fewer pixels for every later kernel.
