@@ -1,4 +1,4 @@
-//! Shared test support: one GPU context per test binary, fresh random seeds, error metrics.
+//! Shared test support: one GPU context per test binary, seeded random inputs, error metrics.
 #![allow(dead_code)]
 
 use std::sync::OnceLock;
@@ -19,12 +19,15 @@ pub fn ctx() -> &'static GpuContext {
     })
 }
 
-/// A generator with a fresh seed each run (printed, so a failure can be replayed with
-/// SCCLOC_TEST_SEED=...).
+/// A generator with a fixed seed per test (derived from its name), so CI runs are reproducible.
+/// `SCCLOC_TEST_SEED=N` replays another seed; `SCCLOC_TEST_SEED=random` draws a fresh one per run
+/// (the opt-in randomised sweep); the seed is printed either way.
 pub fn rng(test: &str) -> Rng {
-    let seed = std::env::var("SCCLOC_TEST_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or_else(|| {
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(1)
-    });
+    let seed = match std::env::var("SCCLOC_TEST_SEED").ok().as_deref() {
+        Some("random") => std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(1),
+        Some(s) => s.parse().unwrap_or_else(|_| panic!("SCCLOC_TEST_SEED must be a number or \"random\", got {s:?}")),
+        None => 0,
+    };
     eprintln!("{test}: seed {seed}");
     Rng::new(seed ^ fxhash(test))
 }
@@ -57,19 +60,23 @@ pub fn assert_close(kernel: &str, got: &[f32], want: &[f32], bound: f32) {
     assert!(e <= bound, "{kernel}: relative error {e:.3e} exceeds {bound:.1e}");
 }
 
-/// The shared mmim pairs (design.md section 9): `SCCLOC_SHARED` (the shared folder or its
-/// data/mmim), else `../shared/data/mmim` beside the checkout, where CI keeps a copy. Panics with
-/// the place it looked when the pair `probe` (e.g. "VIS_IR/VIS_IR_1") is missing: tests on real
-/// data fail rather than skip.
-pub fn shared_mmim(probe: &str) -> std::path::PathBuf {
-    let p = match std::env::var("SCCLOC_SHARED") {
-        Ok(s) if std::path::Path::new(&s).join("data/mmim").is_dir() => std::path::PathBuf::from(s).join("data/mmim"),
-        Ok(s) => std::path::PathBuf::from(s),
-        Err(_) => std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/mmim")),
-    };
+/// The mmim pairs' root: `SCCLOC_MMIM` when set (a fuller copy laid out `CATEGORY/PAIR/`), else
+/// the repository's own `data/mmim` (docs/architecture.md §9).
+pub fn mmim_root() -> std::path::PathBuf {
+    match std::env::var_os("SCCLOC_MMIM") {
+        Some(s) => std::path::PathBuf::from(s),
+        None => std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/data/mmim")),
+    }
+}
+
+/// The folder of one mmim pair, e.g. `mmim_pair("VIS_IR/VIS_IR_1")`, with `fixed.png`,
+/// `moving.png` and `gt.json`. Panics with the place it looked when the pair is missing: tests
+/// on real data fail rather than skip.
+pub fn mmim_pair(pair: &str) -> std::path::PathBuf {
+    let p = mmim_root().join(pair);
     assert!(
-        p.join(probe).join("gt.json").is_file(),
-        "the shared mmim pairs are missing at {} (CI keeps a copy of shared/ beside the checkout; or set SCCLOC_SHARED to the shared folder)",
+        p.join("gt.json").is_file(),
+        "the mmim pair {pair} is missing at {} (the repository keeps it under data/mmim; SCCLOC_MMIM, when set, must point at a copy laid out CATEGORY/PAIR/)",
         p.display()
     );
     p
