@@ -1,84 +1,177 @@
 // Batched complex FFT of power-of-two length N along the lines (rows or columns) of planes of
-// interleaved complex f32 (vec2: re, im). One workgroup transforms one line of one plane in
-// workgroup memory: load, log2 N Stockham radix-2 stages (self-sorting, ping-pong between the
-// two halves of `buf`), store in place. Rows and columns differ only in the strides, so a 2-D
-// transform is two dispatches.
+// interleaved complex f32 (vec2: re, im). A workgroup transforms WG / T lines of one plane, T
+// invocations per line, through up to four Stockham stages of radix 2, 4 or 8 (the plan in
+// R0..R3, pipeline constants): the first stage reads the line from the buffer, the last writes
+// it back in place, the stages between go through workgroup memory (two halves, ping-pong).
+// Few wide stages rather than log2 N radix-2 ones: every memory access costs lane by lane on a
+// CPU adapter (lavapipe), and the butterflies of a radix-8 stage run in registers.
 //
-// Convention (as src/cpu/fft.rs): forward X[k] = sum_n x[n] e^{-2 pi i k n / N}; inverse with
-// the conjugate twiddles and a factor 1/N, so inverse(forward(x)) = x.
+// Convention (as src/cpu/fft.rs): forward X[k] = sum_n x[n] e^{-2 pi i k n / N}; the inverse
+// conjugates on the way in and out (conj(FFT(conj(x)))) and scales by 1/N, so
+// inverse(forward(x)) = x.
 //
-// Stage s (half-span q = 2^s) of the radix-2 Stockham recursion: butterfly i in [0, N/2) with
-// k = i mod q reads a = x[i], b = x[i + N/2], twiddles b by e^{-2 pi i k / (2q)}
-// (= twiddles[k N / (2q)]), and writes y[2i - k] = a + b, y[2i - k + q] = a - b.
+// Stage of radix R over span q (the product of the earlier radices): butterfly i in [0, N/R)
+// with k = i mod q reads u_r = x[i + r N/R], twiddles u_r by e^{-2 pi i r k / (q R)}
+// (= twiddles[r k N / (q R)]), takes the R-point DFT v_s = sum_r u_r e^{-2 pi i r s / R} and
+// writes y[(i - k) R + k + s q] = v_s.
 
 struct Params {
-    n: u32,            // points per line (power of two, <= MAX_N)
+    n: u32,            // points per line (= N)
     log2n: u32,        // log2(n)
     point_stride: u32, // elements between consecutive points of a line (1: rows; plane width: columns)
     line_stride: u32,  // elements between consecutive lines (plane width: rows; 1: columns)
     plane_stride: u32, // elements per plane
     lines: u32,        // lines per plane; line indices wrap modulo it
-    first_line: u32,   // line of workgroup x = 0 (workgroup x counts on from it, modulo `lines`)
+    first_line: u32,   // line of the dispatch's first (line indices count on from it, modulo `lines`)
+    count: u32,        // lines transformed per plane
     inverse: u32,      // 1: inverse transform
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read_write> data: array<vec2<f32>>;  // [planes, ...] complex
-@group(0) @binding(2) var<storage, read> twiddles: array<vec2<f32>>;    // e^{-2 pi i k / n}, k < n/2
+@group(0) @binding(2) var<storage, read> twiddles: array<vec2<f32>>;    // e^{-2 pi i m / n}, m < n
 
-// Invocations per workgroup; each runs N / (2 WG) butterflies per stage.
+// Invocations per workgroup.
 const WG: u32 = 64u;
-// The line length and its log2 (= the uniform's n, log2n) as pipeline constants, so every loop
-// has a known trip count and is unrolled (lavapipe runs memory accesses inside a loop lane by
-// lane).
+// Workgroup memory: two halves of HALF complex values; a workgroup's lines times N fit one half
+// (WG / T lines of N points: N <= 1024 and (WG / T) N <= WG * 8 for the smallest radix 8; 2 * 1024
+// * 8 bytes = the 16 KiB every adapter offers).
+const HALF: u32 = 1024u;
+// The line length, the stage radices (1: no stage) and the invocations per line, as pipeline
+// constants: loop trip counts and the radix branches are then known when the shader compiles.
 override N: u32 = 2u;
-override LOG2N: u32 = 1u;
-// Longest line: two N-point halves of vec2<f32> fill the 16 KiB of workgroup memory every
-// adapter offers (2 * 1024 * 8 bytes).
-const MAX_N: u32 = 1024u;
+override R0: u32 = 2u;
+override R1: u32 = 1u;
+override R2: u32 = 1u;
+override R3: u32 = 1u;
+override T: u32 = 1u;
 
 var<workgroup> buf: array<vec2<f32>, 2048>;
+
+// 1/sqrt(2), the eighth-turn twiddle's components.
+const H: f32 = 0.70710678118654752;
 
 fn cmul(a: vec2<f32>, b: vec2<f32>) -> vec2<f32> {
     return vec2<f32>(a.x * b.x - a.y * b.y, a.x * b.y + a.y * b.x);
 }
 
+// -i z
+fn mul_neg_i(z: vec2<f32>) -> vec2<f32> {
+    return vec2<f32>(z.y, -z.x);
+}
+
+struct Four {
+    v0: vec2<f32>,
+    v1: vec2<f32>,
+    v2: vec2<f32>,
+    v3: vec2<f32>,
+}
+
+fn dft4(x0: vec2<f32>, x1: vec2<f32>, x2: vec2<f32>, x3: vec2<f32>) -> Four {
+    let a = x0 + x2;
+    let b = x0 - x2;
+    let c = x1 + x3;
+    let d = mul_neg_i(x1 - x3);
+    return Four(a + c, b + d, a - c, b - d);
+}
+
+fn stages() -> u32 {
+    return select(select(select(4u, 3u, R3 == 1u), 2u, R2 == 1u), 1u, R1 == 1u);
+}
+
+// Element e of the workgroup's line `lw` before stage s: stage 0 reads the buffer (conjugated
+// for the inverse), later stages the workgroup memory half s - 1 mod 2.
+fn load(s: u32, gbase: u32, lw: u32, e: u32) -> vec2<f32> {
+    if (s == 0u) {
+        let z = data[gbase + e * p.point_stride];
+        return select(z, vec2<f32>(z.x, -z.y), p.inverse == 1u);
+    }
+    return buf[((s - 1u) % 2u) * HALF + lw * N + e];
+}
+
+// Element e after stage s: the last stage writes the buffer (conjugated and scaled for the
+// inverse), earlier ones workgroup memory half s mod 2.
+fn store(s: u32, gbase: u32, lw: u32, e: u32, z: vec2<f32>) {
+    if (s + 1u == stages()) {
+        var v = z;
+        if (p.inverse == 1u) { v = vec2<f32>(z.x, -z.y) / f32(N); }
+        data[gbase + e * p.point_stride] = v;
+        return;
+    }
+    buf[(s % 2u) * HALF + lw * N + e] = z;
+}
+
+// Loads input r of butterfly i (r N / R points on), twiddled by twiddles[r tk].
+fn twiddled(s: u32, gbase: u32, lw: u32, e: u32, r: u32, tk: u32) -> vec2<f32> {
+    return cmul(load(s, gbase, lw, e), twiddles[r * tk]);
+}
+
+// Stage s of radix r over span q, called with constants (the calls below), so that after
+// inlining the butterfly loop has a known trip count (memory accesses inside a loop of unknown
+// trip count run lane by lane on lavapipe) and the radix branch folds.
+fn stage(s: u32, r: u32, q: u32, live: bool, gbase: u32, lw: u32, t: u32) {
+    let m = N / r;
+    let tw_step = N / (q * r);
+    for (var b = 0u; b < (m + T - 1u) / T; b++) {
+        let i = t + b * T;
+        if (live && i < m) {
+            let k = i & (q - 1u);
+            let o = (i - k) * r + k;
+            let tk = k * tw_step;
+            if (r == 8u) {
+                let e = dft4(load(s, gbase, lw, i), twiddled(s, gbase, lw, i + 2u * m, 2u, tk), twiddled(s, gbase, lw, i + 4u * m, 4u, tk), twiddled(s, gbase, lw, i + 6u * m, 6u, tk));
+                let d = dft4(twiddled(s, gbase, lw, i + m, 1u, tk), twiddled(s, gbase, lw, i + 3u * m, 3u, tk), twiddled(s, gbase, lw, i + 5u * m, 5u, tk), twiddled(s, gbase, lw, i + 7u * m, 7u, tk));
+                // d_k e^{-2 pi i k / 8}: k = 1: (1 - i)/sqrt2, 2: -i, 3: -(1 + i)/sqrt2.
+                let d1 = H * vec2<f32>(d.v1.x + d.v1.y, d.v1.y - d.v1.x);
+                let d2 = mul_neg_i(d.v2);
+                let d3 = H * vec2<f32>(d.v3.y - d.v3.x, -d.v3.x - d.v3.y);
+                store(s, gbase, lw, o, e.v0 + d.v0);
+                store(s, gbase, lw, o + q, e.v1 + d1);
+                store(s, gbase, lw, o + 2u * q, e.v2 + d2);
+                store(s, gbase, lw, o + 3u * q, e.v3 + d3);
+                store(s, gbase, lw, o + 4u * q, e.v0 - d.v0);
+                store(s, gbase, lw, o + 5u * q, e.v1 - d1);
+                store(s, gbase, lw, o + 6u * q, e.v2 - d2);
+                store(s, gbase, lw, o + 7u * q, e.v3 - d3);
+            } else if (r == 4u) {
+                let v = dft4(load(s, gbase, lw, i), twiddled(s, gbase, lw, i + m, 1u, tk), twiddled(s, gbase, lw, i + 2u * m, 2u, tk), twiddled(s, gbase, lw, i + 3u * m, 3u, tk));
+                store(s, gbase, lw, o, v.v0);
+                store(s, gbase, lw, o + q, v.v1);
+                store(s, gbase, lw, o + 2u * q, v.v2);
+                store(s, gbase, lw, o + 3u * q, v.v3);
+            } else {
+                let a = load(s, gbase, lw, i);
+                let c = twiddled(s, gbase, lw, i + m, 1u, tk);
+                store(s, gbase, lw, o, a + c);
+                store(s, gbase, lw, o + q, a - c);
+            }
+        }
+    }
+}
+
 @compute @workgroup_size(64)
 fn fft_lines(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let line = (p.first_line + wg.x) % p.lines;
-    let base = wg.y * p.plane_stride + line * p.line_stride;
-    let half = N >> 1u;
-    for (var m = 0u; m < (N + WG - 1u) / WG; m++) {
-        let e = lid + m * WG;
-        if (e < N) { buf[e] = data[base + e * p.point_stride]; }
-    }
+    let lines_per_group = WG / T;
+    let lw = lid / T;
+    let t = lid % T;
+    let j = wg.x * lines_per_group + lw;
+    let live = j < p.count;
+    let line = (p.first_line + j) % p.lines;
+    let gbase = wg.y * p.plane_stride + line * p.line_stride;
+    stage(0u, R0, 1u, live, gbase, lw, t);
     workgroupBarrier();
-    // Conjugating the twiddle turns the forward stage into the inverse one.
-    let sgn = select(1.0, -1.0, p.inverse == 1u);
-    var src = 0u;
-    var dst = MAX_N;
-    for (var s = 0u; s < LOG2N; s++) {
-        let q = 1u << s;
-        let step = half >> s;
-        for (var m = 0u; m < (half + WG - 1u) / WG; m++) {
-            let i = lid + m * WG;
-            if (i >= half) { break; }
-            let k = i & (q - 1u);
-            let t = twiddles[k * step];
-            let a = buf[src + i];
-            let b = cmul(buf[src + i + half], vec2<f32>(t.x, sgn * t.y));
-            let j = (i << 1u) - k;
-            buf[dst + j] = a + b;
-            buf[dst + j + q] = a - b;
-        }
+    if (R1 > 1u) {
+        stage(1u, R1, R0, live, gbase, lw, t);
         workgroupBarrier();
-        let tmp = src;
-        src = dst;
-        dst = tmp;
     }
-    let scale = select(1.0, 1.0 / f32(N), p.inverse == 1u);
-    for (var m = 0u; m < (N + WG - 1u) / WG; m++) {
-        let e = lid + m * WG;
-        if (e < N) { data[base + e * p.point_stride] = buf[src + e] * scale; }
+    if (R2 > 1u) {
+        stage(2u, R2, R0 * R1, live, gbase, lw, t);
+        workgroupBarrier();
+    }
+    if (R3 > 1u) {
+        stage(3u, R3, R0 * R1 * R2, live, gbase, lw, t);
     }
 }

@@ -1,5 +1,6 @@
 //! Batched complex FFT (`shaders/fft.wgsl`): power-of-two transforms along the rows or the
-//! columns of planes of interleaved complex f32, one workgroup per line in workgroup memory.
+//! columns of planes of interleaved complex f32, a few lines per workgroup, each through up to
+//! four Stockham stages of radix 8, 4 or 2 with workgroup memory between them.
 //! CPU reference in [`crate::cpu::fft`] (same sign and scaling conventions: forward
 //! `e^{−2πi kn/N}`, inverse conjugate with 1/N).
 //!
@@ -21,7 +22,7 @@ pub const MAX_FFT_LEN: usize = 1024;
 pub struct FftParams {
     /// Points per line (power of two; also the pipeline constant `N`).
     pub n: u32,
-    /// log2 of `n` (also the pipeline constant `LOG2N`).
+    /// log2 of `n`.
     pub log2n: u32,
     /// Elements (complex values) between consecutive points of a line.
     pub point_stride: u32,
@@ -31,10 +32,34 @@ pub struct FftParams {
     pub plane_stride: u32,
     /// Lines per plane (line indices wrap modulo it).
     pub lines: u32,
-    /// Line transformed by workgroup x = 0.
+    /// First line transformed (the others count on from it, modulo `lines`).
     pub first_line: u32,
+    /// Lines transformed per plane.
+    pub count: u32,
     /// 1 for the inverse transform.
     pub inverse: u32,
+    /// Padding to 16-byte multiples.
+    pub _pad: [u32; 3],
+}
+
+/// Invocations per workgroup (`WG` in the shader).
+const WG: usize = 64;
+
+/// The Stockham stages of an `n`-point transform (radix 8 first, then 4s or a 2; at most four
+/// stages up to [`MAX_FFT_LEN`]; unused stages 1) and the invocations per line (`T`: one per
+/// butterfly of the narrowest stage, at most a workgroup).
+fn plan(n: usize) -> ([usize; 4], usize) {
+    let mut radices = [1usize; 4];
+    let (mut rest, mut s) = (n, 0);
+    while rest > 1 && s < 4 {
+        // Radix 8 while at least two more stages of 4 or 8 remain, else what is left.
+        let r = if rest >= 64 || rest == 8 { 8 } else if rest % 4 == 0 { 4 } else { 2 };
+        radices[s] = r;
+        rest /= r;
+        s += 1;
+    }
+    let min_r = radices.iter().copied().filter(|&r| r > 1).min().unwrap_or(2);
+    (radices, (n / min_r).clamp(1, WG))
 }
 
 /// Which lines of a plane a pass transforms.
@@ -61,10 +86,10 @@ pub fn complex_planes(op: &'static str, t: &Tensor) -> GpuResult<(usize, usize, 
     Ok((planes, rows, cols))
 }
 
-/// The twiddle table of an `n`-point transform: `e^{−2πi k/n}` for `k < n/2` (at least one
-/// entry), `[max(n/2, 1), 2]` f32, rounded once from f64.
+/// The twiddle table of an `n`-point transform: `e^{−2πi k/n}` for `k < n` (at least one
+/// entry), `[max(n, 1), 2]` f32, rounded once from f64.
 pub fn twiddles(ctx: &GpuContext, n: usize) -> GpuResult<Tensor> {
-    let m = (n / 2).max(1);
+    let m = n.max(1);
     let w: Vec<f32> = (0..m)
         .flat_map(|k| {
             let (s, c) = (-2.0 * std::f64::consts::PI * k as f64 / n as f64).sin_cos();
@@ -84,11 +109,15 @@ pub fn fft_pass(b: &mut Batch, data: &Tensor, twiddles: &Tensor, axis: FftAxis, 
         FftAxis::Rows => (cols, rows, 1, cols),
         FftAxis::Cols => (rows, cols, cols, 1),
     };
-    if twiddles.dtype() != DType::F32 || twiddles.shape() != [(n / 2).max(1), 2] {
-        return Err(GpuError::Shape { op, message: format!("twiddles must be f32 [{}, 2] for {n} points, got {:?}", (n / 2).max(1), twiddles.shape()) });
+    if twiddles.dtype() != DType::F32 || twiddles.shape() != [n.max(1), 2] {
+        return Err(GpuError::Shape { op, message: format!("twiddles must be f32 [{}, 2] for {n} points, got {:?}", n.max(1), twiddles.shape()) });
     }
     if count > lines {
         return Err(GpuError::Shape { op, message: format!("{count} lines asked of a plane with {lines}") });
+    }
+    // A 1-point transform is the identity.
+    if n == 1 || count == 0 || planes == 0 {
+        return Ok(());
     }
     let p = FftParams {
         n: n as u32,
@@ -98,10 +127,20 @@ pub fn fft_pass(b: &mut Batch, data: &Tensor, twiddles: &Tensor, axis: FftAxis, 
         plane_stride: (rows * cols) as u32,
         lines: lines as u32,
         first_line: (first_line % lines) as u32,
+        count: count as u32,
         inverse: inverse as u32,
+        _pad: [0; 3],
     };
-    let kernel = Kernel::new("fft", "fft_lines").with("N", n as f64).with("LOG2N", p.log2n as f64);
-    b.dispatch(&kernel, bytemuck::bytes_of(&p), &[data.buffer(), twiddles.buffer()], [count as u32, planes as u32, 1])
+    let (r, t) = plan(n);
+    let kernel = Kernel::new("fft", "fft_lines")
+        .with("N", n as f64)
+        .with("R0", r[0] as f64)
+        .with("R1", r[1] as f64)
+        .with("R2", r[2] as f64)
+        .with("R3", r[3] as f64)
+        .with("T", t as f64);
+    let groups = [count.div_ceil(WG / t) as u32, planes as u32, 1];
+    b.dispatch(&kernel, bytemuck::bytes_of(&p), &[data.buffer(), twiddles.buffer()], groups)
 }
 
 /// The 2-D transform of every plane of `data` (`[planes, rows, cols, 2]`), in place: rows,
@@ -114,4 +153,23 @@ pub fn fft2(ctx: &GpuContext, data: &Tensor, inverse: bool) -> GpuResult<()> {
     fft_pass(&mut b, data, &tc, FftAxis::Cols, 0, cols, inverse)?;
     b.submit();
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::plan;
+
+    #[test]
+    fn plans_multiply_to_the_length_and_fit_workgroup_memory() {
+        for log in 1..=10 {
+            let n = 1usize << log;
+            let (r, t) = plan(n);
+            assert_eq!(r.iter().product::<usize>(), n, "{n}: {r:?}");
+            assert!(r.iter().all(|&x| [1, 2, 4, 8].contains(&x)), "{n}: {r:?}");
+            // One half of the shader's workgroup memory holds the workgroup's lines.
+            assert!((64 / t) * n <= 1024, "{n}: {r:?} T={t}");
+        }
+        assert_eq!(plan(128), ([8, 4, 4, 1], 32));
+        assert_eq!(plan(256), ([8, 4, 8, 1], 64));
+    }
 }
