@@ -6,6 +6,7 @@
 //   blur_x/blur_y  separable spatial smoothing of every channel (weights from the host)
 //   orient_norm    [1,2,1]/4 smoothing across (circular) orientation, then per-pixel L2
 //                  normalisation with an eps that mutes flat areas
+//   blur_y_run     blur_y with RUN outputs per invocation (same values, fewer loads)
 //   pool           average pooling by an integer factor (coarser scales)
 //   stack          neighbour stacking: C x (2r+1)^2 channels from a dilated neighbourhood
 //                  (a HOG-like patch descriptor per position)
@@ -152,6 +153,41 @@ fn blur_y(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) 
         acc = acc + aux[u32(d + r)] * src[plane + u32(yc) * p.w + gid.x];
     }
     dst[plane + wid.y * p.w + gid.x] = acc;
+}
+
+// blur_y computing RUN consecutive outputs of a column per invocation from one window of
+// RUN + 2 BLUR_R loads: each output sums the same taps in the same order as blur_y (the same
+// values), with (RUN + 2 BLUR_R) / RUN loads per output instead of 2 BLUR_R + 1; neighbouring
+// invocations still read neighbouring columns. The window loop has a known trip count; output j
+// takes tap e - j of window element e. (A run along x, whose invocations read columns RUN
+// apart, measured slower than blur_x on lavapipe.)
+const RUN: i32 = 8;
+
+fn run_tap(acc: f32, e: i32, j: i32, v: f32) -> f32 {
+    let d = e - j;
+    if (d >= 0 && d <= 2 * BLUR_R) { return acc + aux[u32(d)] * v; }
+    return acc;
+}
+
+// Invocation (column gid.x, rows RUN wid.y .. + RUN - 1) of plane wid.z.
+@compute @workgroup_size(64)
+fn blur_y_run(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+    if (gid.x >= p.w) { return; }
+    let n = p.w * p.h;
+    let plane = wid.z * n;
+    let y0 = i32(wid.y) * RUN;
+    var a0 = 0.0; var a1 = 0.0; var a2 = 0.0; var a3 = 0.0;
+    var a4 = 0.0; var a5 = 0.0; var a6 = 0.0; var a7 = 0.0;
+    for (var e = 0; e < RUN + 2 * BLUR_R; e = e + 1) {
+        let yc = clamp(y0 - BLUR_R + e, 0, i32(p.h) - 1);
+        let v = src[plane + u32(yc) * p.w + gid.x];
+        a0 = run_tap(a0, e, 0, v); a1 = run_tap(a1, e, 1, v); a2 = run_tap(a2, e, 2, v); a3 = run_tap(a3, e, 3, v);
+        a4 = run_tap(a4, e, 4, v); a5 = run_tap(a5, e, 5, v); a6 = run_tap(a6, e, 6, v); a7 = run_tap(a7, e, 7, v);
+    }
+    let acc = array<f32, 8>(a0, a1, a2, a3, a4, a5, a6, a7);
+    for (var j = 0; j < RUN; j = j + 1) {
+        if (y0 + j < i32(p.h)) { dst[plane + u32(y0 + j) * p.w + gid.x] = acc[j]; }
+    }
 }
 
 @compute @workgroup_size(64)

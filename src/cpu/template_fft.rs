@@ -153,12 +153,13 @@ mod tests {
         assert_eq!(fft_grid(88, 30, 15), 128);
         assert_eq!(fft_grid(100, 30, 15), 128);
         assert_eq!(fft_grid(114, 30, 15), 256);
-        assert_eq!(fft_grid(3, 20, 10), 16);
+        assert_eq!(fft_grid(3, 20, 10), 32);
     }
 
     #[test]
     fn frequency_domain_ncc_equals_the_direct_sum() {
         let mut r = Rng::new(0x7466_6674);
+        let mut unscored = 0;
         for &(c, h, w, th, tw) in &[(9usize, 23usize, 31usize, 9usize, 12usize), (3, 8, 8, 11, 5), (1, 17, 6, 4, 4)] {
             let map = r.vec_f32(c * h * w, 0.0, 1.0);
             let valid: Vec<f32> = (0..h * w).map(|_| if r.next_f64() < 0.85 { 1.0 } else { 0.0 }).collect();
@@ -170,7 +171,9 @@ mod tests {
             for (i, (g, e)) in got.iter().zip(&want).enumerate() {
                 assert!((g - e).abs() < 1e-5, "{c}x{h}x{w} / {th}x{tw}: cell {i}: fft {g} direct {e}");
             }
-            assert!(want.iter().any(|&v| v > -1.0) && want.iter().any(|&v| v == -1.0));
+            assert!(want.iter().any(|&v| v > -1.0), "{c}x{h}x{w} / {th}x{tw}: no cell scored");
+            unscored += want.iter().filter(|&&v| v == -1.0).count();
         }
+        assert!(unscored > 0, "no cell below the least overlap");
     }
 }

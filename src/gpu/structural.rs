@@ -142,6 +142,48 @@ pub fn blur_into(ctx: &GpuContext, x: &Tensor, sigma: f32, out: &Tensor) -> GpuR
     run_kernel(ctx, kernel("blur_y"), p, &[&tmp, out, &wt], [w, h, c])
 }
 
+/// Outputs per invocation of `blur_y_run` (`RUN` in the shader).
+const BLUR_RUN: usize = 8;
+
+/// [`cfog`] then [`pool`] by `s` (`[bins, H/s, W/s]`, the same values as the two steps) in one
+/// submission, the vertical blur computing runs of outputs per invocation from one window of
+/// loads (`blur_y_run`). The descriptor of weight-free retrieval.
+pub fn cfog_pooled(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32, smooth_orient: bool, eps: f32, s: usize) -> GpuResult<Tensor> {
+    let op = "cfog_pooled";
+    let (h, w) = match img.shape() {
+        [h, w] => (*h, *w),
+        sh => return Err(GpuError::Shape { op, message: format!("expected a gray image [H, W], got {sh:?}") }),
+    };
+    check(op, img, &[h, w])?;
+    if bins < 2 {
+        return Err(GpuError::Shape { op, message: format!("bins must be >= 2, got {bins}") });
+    }
+    if s == 0 || h / s == 0 || w / s == 0 {
+        return Err(GpuError::Shape { op, message: format!("factor {s} does not fit a {w}x{h} image") });
+    }
+    if !(sigma > 0.0) {
+        return Err(GpuError::Shape { op, message: format!("sigma must be > 0, got {sigma}") });
+    }
+    let g = Tensor::empty(ctx, "cfog bins", &[bins, h, w], DType::F32)?;
+    let tmp = Tensor::empty(ctx, "cfog blur x", &[bins, h, w], DType::F32)?;
+    let blurred = Tensor::empty(ctx, "cfog blur", &[bins, h, w], DType::F32)?;
+    let normed = Tensor::empty(ctx, "cfog", &[bins, h, w], DType::F32)?;
+    let out = Tensor::empty(ctx, "cfog pooled", &[bins, h / s, w / s], DType::F32)?;
+    let weights = gaussian_weights(sigma);
+    let wt = Tensor::from_f32(ctx, "blur weights", &[weights.len()], &weights)?;
+    let p = StructuralParams { w: w as u32, h: h as u32, c: bins as u32, radius: (weights.len() / 2) as u32, step: s as u32, flag: smooth_orient as u32, eps, ..Default::default() };
+    let blur_kernel = |entry| Kernel::new("structural", entry).with("BLUR_R", p.radius as f64);
+    let rows = [groups_for(w, WG), groups_exact(h), 1];
+    let mut b = ctx.batch();
+    b.dispatch(&Kernel::new("structural", "gradient_bins").with("BINS", bins as f64), bytemuck::bytes_of(&p), &[img.buffer(), g.buffer()], rows)?;
+    b.dispatch(&blur_kernel("blur_x"), bytemuck::bytes_of(&p), &[g.buffer(), tmp.buffer(), wt.buffer()], [rows[0], rows[1], groups_exact(bins)])?;
+    b.dispatch(&blur_kernel("blur_y_run"), bytemuck::bytes_of(&p), &[tmp.buffer(), blurred.buffer(), wt.buffer()], [rows[0], groups_exact(h.div_ceil(BLUR_RUN)), groups_exact(bins)])?;
+    b.dispatch(&Kernel::new("structural", "orient_norm").with("BINS", bins as f64), bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], rows)?;
+    b.dispatch(&Kernel::new("structural", "pool").with("POOL_S", s as f64), bytemuck::bytes_of(&p), &[normed.buffer(), out.buffer()], [groups_for(w / s, WG), groups_exact(h / s), groups_exact(bins)])?;
+    b.submit();
+    Ok(out)
+}
+
 /// Optional \[1,2,1\]/4 orientation smoothing and per-pixel L2 normalisation with floor `eps`.
 pub fn orient_norm(ctx: &GpuContext, x: &Tensor, smooth: bool, eps: f32) -> GpuResult<Tensor> {
     let (c, h, w) = chw("orient_norm", x)?;

@@ -155,8 +155,7 @@ pub struct CanvasDescriptor {
 /// Descriptor of the rotated search area. `grey` is `[H, W]` standardised over its valid pixels
 /// (invalid pixels 0), `valid` `[1, H, W]` in [0, 1].
 pub fn describe_canvas(ctx: &GpuContext, grey: &Tensor, valid: &Tensor, p: &StructuralRetrievalParams) -> GpuResult<CanvasDescriptor> {
-    let f = structural::cfog(ctx, grey, p.bins, p.sigma_px, true, p.eps)?;
-    let feat = structural::pool(ctx, &f, p.stride)?;
+    let feat = structural::cfog_pooled(ctx, grey, p.bins, p.sigma_px, true, p.eps, p.stride)?;
     // The valid share of each cell; a cell counts as covered at COVERED (in the NCC).
     let valid = structural::pool(ctx, valid, p.stride)?;
     let s = feat.shape();
@@ -226,11 +225,10 @@ pub fn retrieve(
             let a = rotation_affine(sw, sh, ow, oh, d);
             let t = warp::warp_f32(ctx, &qs, &a, ow, oh)?;
             let mask = warp::warp_f32(ctx, &os, &a, ow, oh)?;
-            let tf = structural::cfog(ctx, &t.reshape(&[oh, ow])?, p.bins, p.sigma_px, true, p.eps)?;
             if ow / canvas.stride == 0 || oh / canvas.stride == 0 {
                 continue;
             }
-            let tp = structural::pool(ctx, &tf, canvas.stride)?;
+            let tp = structural::cfog_pooled(ctx, &t.reshape(&[oh, ow])?, p.bins, p.sigma_px, true, p.eps, canvas.stride)?;
             let tm = structural::pool(ctx, &mask, canvas.stride)?;
             descriptors.push((tp, tm));
             hyps.push((d, m));

@@ -47,6 +47,18 @@ fn cfog_chain_matches_cpu() {
 
     let full = structural::cfog(ctx, &ti, bins, sigma, true, 0.02).unwrap().to_f32(ctx).unwrap();
     assert_close("cfog", &full, &cref::cfog(&img, w, h, bins, sigma, true, 0.02), 1e-5);
+
+    // Fused with the pooling (blur runs, orient_norm + pool in one pass): pool(cfog)'s values.
+    for (s, smooth, sg) in [(8usize, true, 2.0f32), (3, false, sigma)] {
+        let fused = structural::cfog_pooled(ctx, &ti, bins, sg, smooth, 0.02, s).unwrap().to_f32(ctx).unwrap();
+        let two = structural::pool(ctx, &structural::cfog(ctx, &ti, bins, sg, smooth, 0.02).unwrap(), s).unwrap().to_f32(ctx).unwrap();
+        assert_close(&format!("cfog_pooled s={s} vs pool(cfog)"), &fused, &two, 1e-6);
+        assert_close(&format!("cfog_pooled s={s} vs cpu"), &fused, &cref::pool(&cref::cfog(&img, w, h, bins, sg, smooth, 0.02), bins, h, w, s), 1e-5);
+        let same = fused.iter().zip(&two).filter(|(a, b)| a.to_bits() == b.to_bits()).count();
+        eprintln!("cfog_pooled s={s}: {same} of {} values bit-identical to pool(cfog)", fused.len());
+    }
+    assert!(structural::cfog_pooled(ctx, &ti, bins, sigma, true, 0.02, 100).is_err());
+    assert!(structural::cfog_pooled(ctx, &ti, bins, 0.0, true, 0.02, 2).is_err());
 }
 
 #[test]

@@ -67,7 +67,9 @@ fn retrieval_rows(ctx: &GpuContext, it: usize, r: &mut Rng) -> anyhow::Result<Ve
     rows.push(row("cfog (canvas)", format!("{CANVAS_SIDE}²"), time_calls(ctx, it, || Ok(drop(structural::cfog(ctx, &canvas, BINS, 2.0, true, 0.05)?)))?, px * BINS as f64 * 30.0));
     let (th, tw) = TEMPLATE_PX;
     let tmpl = Tensor::from_f32(ctx, "template", &[th, tw], &r.vec_f32(th * tw, -1.0, 1.0))?;
+    rows.push(row("cfog_pooled /8 (canvas)", format!("{CANVAS_SIDE}²"), time_calls(ctx, it, || Ok(drop(structural::cfog_pooled(ctx, &canvas, BINS, 2.0, true, 0.05, 8)?)))?, px * BINS as f64 * 30.0));
     rows.push(row("cfog (template)", format!("{tw}x{th}"), time_calls(ctx, it, || Ok(drop(structural::cfog(ctx, &tmpl, BINS, 2.0, true, 0.05)?)))?, (th * tw * BINS) as f64 * 30.0));
+    rows.push(row("cfog_pooled /8 (template)", format!("{tw}x{th}"), time_calls(ctx, it, || Ok(drop(structural::cfog_pooled(ctx, &tmpl, BINS, 2.0, true, 0.05, 8)?)))?, (th * tw * BINS) as f64 * 30.0));
     let planes = HYPOTHESES * (BINS + 3) / 2;
     let n = FFT_SIDE * FFT_SIDE;
     let data = Tensor::from_f32(ctx, "fft planes", &[planes, FFT_SIDE, FFT_SIDE, 2], &r.vec_f32(planes * n * 2, -1.0, 1.0))?;
