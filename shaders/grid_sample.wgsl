@@ -4,7 +4,7 @@
 //
 // A grid holds normalised (x, y) in [-1, 1] (outside = partly or wholly zero padding); pixel
 // coordinates are x_pix = ((x + 1) W - 1) / 2, so -1 and 1 are the outer edges of the border
-// pixels and pixel centres sit at +0.5 (design.md section 5). Grid layout is given by strides:
+// pixels and pixel centres sit at +0.5 (docs/architecture.md §5). Grid layout is given by strides:
 // [B, Ho, Wo, 2] (PyTorch's grid: comp 1, pix 2) or [B, 2, Ho, Wo] (RoMa's flow: comp Ho*Wo,
 // pix 1).
 //

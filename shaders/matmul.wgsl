@@ -1,7 +1,7 @@
 // Batched matrix product out = a·B (+ bias) (then exact GELU), B = b or bᵀ (b stored [N, K], the
 // PyTorch Linear layout), b f32 or f16 packed two per u32.
 //
-// Two entry points, chosen by the host from the adapter (design.md section 3):
+// Two entry points, chosen by the host from the adapter (docs/architecture.md §3):
 // - matmul_tiled: classic workgroup-shared-memory tiling for GPUs.
 // - matmul_cpu: for CPU adapters without 8-lane subgroups (on lavapipe the faster
 //   matmul_sg.wgsl is used instead). Every invocation is one SIMD lane; each lane owns a row of

@@ -8,7 +8,7 @@
 // which removes every edge test from the inner loop), B as Bᵀ so a texel is 4 k of one column.
 // A workgroup is one subgroup of 8 lanes computing SG_ROWS × SG_COLS outputs with no shared
 // memory: lanes fetch different A rows and B columns, and A values reach all lanes through
-// subgroupBroadcast (design.md section 3: sharing A across lanes).
+// subgroupBroadcast (docs/architecture.md §3: sharing A across lanes).
 //
 // Batches are stacked along the texture height: batch z's rows start at z * mp (A) and z * np
 // (Bᵀ). Every buffer index is relative to the bound range (the host binds sub-ranges).

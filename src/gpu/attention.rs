@@ -3,8 +3,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::norm::{expect_f32, expect_out};
-use super::{DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Queries per workgroup (`WQ` in the shader).
 const WQ: usize = 64;
@@ -94,22 +94,22 @@ pub fn attention_qkv(ctx: &GpuContext, qkv: &Tensor, heads: usize, scale: Option
 /// `(B, N, Dh)` of a qkv tensor, checked.
 fn attention_dims(qkv: &Tensor, heads: usize) -> GpuResult<(usize, usize, usize)> {
     const OP: &str = "attention_qkv";
-    expect_f32(OP, "qkv", qkv)?;
+    check::f32(OP, "qkv", qkv)?;
     let s = qkv.shape();
     let (b, n, width) = match s.len() {
         3 => (s[0], s[1], s[2]),
         5 if s[2] == 3 && s[3] == heads => (s[0], s[1], 3 * s[3] * s[4]),
-        _ => return Err(GpuError::Shape { op: OP, message: format!("qkv must be [B, N, 3*H*Dh] or [B, N, 3, H={heads}, Dh], got {s:?}") }),
+        _ => return Err(shape_err(OP, format!("qkv must be [B, N, 3*H*Dh] or [B, N, 3, H={heads}, Dh], got {s:?}"))),
     };
     if heads == 0 || width % (3 * heads) != 0 {
-        return Err(GpuError::Shape { op: OP, message: format!("qkv width {width} is not 3 * heads ({heads}) * Dh") });
+        return Err(shape_err(OP, format!("qkv width {width} is not 3 * heads ({heads}) * Dh")));
     }
     let dh = width / (3 * heads);
     if dh == 0 || dh > MAX_HEAD_DIM || dh % 4 != 0 {
-        return Err(GpuError::Shape { op: OP, message: format!("head dimension {dh} must be a multiple of 4 in 4..={MAX_HEAD_DIM}") });
+        return Err(shape_err(OP, format!("head dimension {dh} must be a multiple of 4 in 4..={MAX_HEAD_DIM}")));
     }
     if n == 0 {
-        return Err(GpuError::Shape { op: OP, message: format!("qkv {s:?} has no tokens") });
+        return Err(shape_err(OP, format!("qkv {s:?} has no tokens")));
     }
     Ok((b, n, dh))
 }
@@ -123,7 +123,7 @@ pub fn attention_qkv_into(ctx: &GpuContext, qkv: &Tensor, heads: usize, scale: O
 pub fn attention_qkv_into_with(ctx: &GpuContext, qkv: &Tensor, heads: usize, scale: Option<f32>, out: &Tensor, tuning: &AttentionTuning) -> GpuResult<()> {
     const OP: &str = "attention_qkv";
     let (b, n, dh) = attention_dims(qkv, heads)?;
-    expect_out(OP, out, b * n * heads * dh)?;
+    check::out_numel(OP, out, b * n * heads * dh)?;
     let ml = Tensor::empty(ctx, "attention m,l", &[b, n, heads, 2], DType::F32)?;
     let mut p = AttentionParams {
         b: b as u32,
@@ -146,7 +146,7 @@ pub fn attention_qkv_into_with(ctx: &GpuContext, qkv: &Tensor, heads: usize, sca
     let available = subgroup_kernel_available(ctx);
     let sg = tuning.subgroups.unwrap_or(available);
     if sg && !available {
-        return Err(GpuError::Shape { op: OP, message: format!("the subgroup kernel needs subgroups of at least {SG_LANES} lanes (adapter: {})", ctx.adapter_label()) });
+        return Err(shape_err(OP, format!("the subgroup kernel needs subgroups of at least {SG_LANES} lanes (adapter: {})", ctx.adapter_label())));
     }
     let pass = match (dh, sg) {
         (64, true) => Kernel::new("attention_sg", "attention_sg_d64"),

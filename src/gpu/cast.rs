@@ -3,7 +3,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Workgroup size of `cast.wgsl`.
 const WG: usize = 256;
@@ -29,10 +30,6 @@ pub struct CastParams {
     pub _pad: [u32; 2],
 }
 
-fn err(op: &'static str, message: String) -> GpuError {
-    GpuError::Shape { op, message }
-}
-
 fn run(ctx: &GpuContext, entry: &'static str, p: CastParams, src: &Tensor, out: &Tensor) -> GpuResult<()> {
     if p.n == 0 {
         return Ok(());
@@ -49,7 +46,7 @@ fn whole(n: usize) -> CastParams {
 /// exact (every f16 is an f32).
 pub fn f16_to_f32_into(ctx: &GpuContext, src: &Tensor, out: &Tensor) -> GpuResult<()> {
     if src.dtype() != DType::F16 || out.dtype() != DType::F32 || src.numel() != out.numel() {
-        return Err(err("cast::f16_to_f32", format!("src must be f16 and out f32 with the same element count, got {:?} {:?} and {:?} {:?}", src.dtype(), src.shape(), out.dtype(), out.shape())));
+        return Err(shape_err("cast::f16_to_f32", format!("src must be f16 and out f32 with the same element count, got {:?} {:?} and {:?} {:?}", src.dtype(), src.shape(), out.dtype(), out.shape())));
     }
     run(ctx, "f16_to_f32", whole(src.numel()), src, out)
 }
@@ -64,15 +61,7 @@ pub fn to_f32(ctx: &GpuContext, t: &Tensor) -> GpuResult<Tensor> {
             f16_to_f32_into(ctx, t, &out)?;
             Ok(out)
         }
-        DType::U32 => Err(err("cast::to_f32", format!("tensor {:?} is u32", t.shape()))),
-    }
-}
-
-/// `[B, C, H, W]` of a 4-d tensor of `dtype`.
-fn nchw(op: &'static str, what: &str, t: &Tensor, dtype: DType) -> GpuResult<[usize; 4]> {
-    match *t.shape() {
-        [b, c, h, w] if t.dtype() == dtype => Ok([b, c, h, w]),
-        _ => Err(err(op, format!("{what} must be {dtype:?} [B, C, H, W], got {:?} {:?}", t.dtype(), t.shape()))),
+        DType::U32 => Err(shape_err("cast::to_f32", format!("tensor {:?} is u32", t.shape()))),
     }
 }
 
@@ -81,11 +70,11 @@ fn nchw(op: &'static str, what: &str, t: &Tensor, dtype: DType) -> GpuResult<[us
 pub fn rows_f32(ctx: &GpuContext, x: &Tensor, r0: usize, r1: usize) -> GpuResult<Tensor> {
     const OP: &str = "cast::rows_f32";
     let [b, c, h, w] = match x.dtype() {
-        DType::U32 => return Err(err(OP, format!("x {:?} is u32", x.shape()))),
-        d => nchw(OP, "x", x, d)?,
+        DType::U32 => return Err(shape_err(OP, format!("x {:?} is u32", x.shape()))),
+        d => check::nchw_of(OP, "x", x, d)?,
     };
     if r0 >= r1 || r1 > h {
-        return Err(err(OP, format!("rows {r0}..{r1} of x {:?}", x.shape())));
+        return Err(shape_err(OP, format!("rows {r0}..{r1} of x {:?}", x.shape())));
     }
     let rows = r1 - r0;
     let out = Tensor::empty(ctx, "rows f32", &[b, c, rows, w], DType::F32)?;
@@ -110,14 +99,14 @@ pub fn rows_f32(ctx: &GpuContext, x: &Tensor, r0: usize, r1: usize) -> GpuResult
 /// whenever `W` is even.
 pub fn narrow_rows_into(ctx: &GpuContext, src: &Tensor, s0: usize, s1: usize, dst: &Tensor, d0: usize) -> GpuResult<()> {
     const OP: &str = "cast::narrow_rows_into";
-    let [b, c, hs, w] = nchw(OP, "src", src, DType::F32)?;
-    let [db, dc, h, dw] = nchw(OP, "dst", dst, DType::F16)?;
+    let [b, c, hs, w] = check::nchw_of(OP, "src", src, DType::F32)?;
+    let [db, dc, h, dw] = check::nchw_of(OP, "dst", dst, DType::F16)?;
     if (db, dc, dw) != (b, c, w) || s0 >= s1 || s1 > hs || d0 + (s1 - s0) > h {
-        return Err(err(OP, format!("rows {s0}..{s1} of src {:?} into row {d0} of dst {:?}", src.shape(), dst.shape())));
+        return Err(shape_err(OP, format!("rows {s0}..{s1} of src {:?} into row {d0} of dst {:?}", src.shape(), dst.shape())));
     }
     let rows = s1 - s0;
     if (w * rows) % 2 == 1 || (w * d0) % 2 == 1 || (h * w) % 2 == 1 {
-        return Err(err(OP, format!("f16 rows must pack into whole words: W {w}, {rows} rows at row {d0} of H {h}")));
+        return Err(shape_err(OP, format!("f16 rows must pack into whole words: W {w}, {rows} rows at row {d0} of H {h}")));
     }
     let plane = w * rows / 2;
     let p = CastParams { n: (b * c * plane) as u32, plane: plane.max(1) as u32, src_plane: (hs * w) as u32, src_off: (s0 * w) as u32, dst_plane: (h * w / 2) as u32, dst_off: (d0 * w / 2) as u32, _pad: [0; 2] };
@@ -126,7 +115,7 @@ pub fn narrow_rows_into(ctx: &GpuContext, src: &Tensor, s0: usize, s1: usize, ds
 
 /// `x` `[B, C, H, W]` f32 narrowed to a new f16 tensor (see [`narrow_rows_into`]; `H·W` even).
 pub fn to_f16(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
-    let [_, _, h, _] = nchw("cast::to_f16", "x", x, DType::F32)?;
+    let [_, _, h, _] = check::nchw_of("cast::to_f16", "x", x, DType::F32)?;
     let out = Tensor::empty(ctx, "f16 narrowed", x.shape(), DType::F16)?;
     narrow_rows_into(ctx, x, 0, h, &out, 0)?;
     Ok(out)

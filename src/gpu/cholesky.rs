@@ -11,7 +11,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::shape_err;
+use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Block side of the factorisation and solves (`NB` in the shader; the diagonal block is
 /// factorised in 32×32 f32 of workgroup memory, 4 KiB).
@@ -35,14 +36,10 @@ pub struct CholeskyParams {
 
 const OP: &str = "cholesky";
 
-fn err(message: String) -> GpuError {
-    GpuError::Shape { op: OP, message }
-}
-
 fn square(what: &str, a: &Tensor) -> GpuResult<usize> {
     match *a.shape() {
         [n, m] if n == m && n > 0 && a.dtype() == DType::F32 => Ok(n),
-        _ => Err(err(format!("{what} must be a non-empty square f32 [n, n], got {:?} {:?}", a.dtype(), a.shape()))),
+        _ => Err(shape_err(OP, format!("{what} must be a non-empty square f32 [n, n], got {:?} {:?}", a.dtype(), a.shape()))),
     }
 }
 
@@ -88,7 +85,7 @@ pub fn cholesky_in_place(ctx: &GpuContext, a: &Tensor) -> GpuResult<()> {
     b.submit();
     let col = status.to_f32(ctx)?[0];
     if col != 0.0 {
-        return Err(err(format!("a [{n}, {n}] is not positive definite: pivot of column {} is not > 0", col as usize - 1)));
+        return Err(shape_err(OP, format!("a [{n}, {n}] is not positive definite: pivot of column {} is not > 0", col as usize - 1)));
     }
     Ok(())
 }
@@ -109,7 +106,7 @@ pub fn cholesky_solve_in_place(ctx: &GpuContext, l: &Tensor, b: &Tensor) -> GpuR
     let n = square("l", l)?;
     let m = match *b.shape() {
         [r, m] if r == n && m > 0 && b.dtype() == DType::F32 => m,
-        _ => return Err(err(format!("b must be f32 [{n}, m] for l [{n}, {n}], got {:?} {:?}", b.dtype(), b.shape()))),
+        _ => return Err(shape_err(OP, format!("b must be f32 [{n}, m] for l [{n}, {n}], got {:?} {:?}", b.dtype(), b.shape()))),
     };
     let bufs = [l.buffer(), b.buffer()];
     let mut batch = ctx.batch();

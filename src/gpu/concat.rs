@@ -2,30 +2,20 @@
 //! whose items are whole words) by buffer copies (no kernel):
 //! one copy per batch item and part, all offsets multiples of 4 bytes.
 
-use super::{DType, GpuContext, GpuError, GpuResult, Tensor};
-
-fn err(op: &'static str, message: String) -> GpuError {
-    GpuError::Shape { op, message }
-}
-
-fn nchw(op: &'static str, t: &Tensor) -> GpuResult<[usize; 4]> {
-    match *t.shape() {
-        [b, c, h, w] if t.dtype() == DType::F32 && b * c * h * w > 0 => Ok([b, c, h, w]),
-        _ => Err(err(op, format!("expected a non-empty f32 [B, C, H, W], got {:?} {:?}", t.dtype(), t.shape()))),
-    }
-}
+use super::check::{self, shape_err};
+use super::{DType, GpuContext, GpuResult, Tensor};
 
 /// `torch.cat(parts, dim=1)`: every part `[B, C_i, H, W]` f32 with the same B, H, W; output
 /// `[B, Σ C_i, H, W]`.
 pub fn concat_channels(ctx: &GpuContext, parts: &[&Tensor]) -> GpuResult<Tensor> {
     const OP: &str = "concat::concat_channels";
-    let first = parts.first().ok_or_else(|| err(OP, "no parts".into()))?;
-    let [b, _, h, w] = nchw(OP, first)?;
+    let first = parts.first().ok_or_else(|| shape_err(OP, "no parts".into()))?;
+    let [b, _, h, w] = check::nchw(OP, "part", first)?;
     let mut c = 0;
     for p in parts {
-        let [pb, pc, ph, pw] = nchw(OP, p)?;
+        let [pb, pc, ph, pw] = check::nchw(OP, "part", p)?;
         if (pb, ph, pw) != (b, h, w) {
-            return Err(err(OP, format!("part {:?} does not match the batch and size of {:?}", p.shape(), first.shape())));
+            return Err(shape_err(OP, format!("part {:?} does not match the batch and size of {:?}", p.shape(), first.shape())));
         }
         c += pc;
     }
@@ -57,7 +47,7 @@ pub fn slice_batch(ctx: &GpuContext, x: &Tensor, start: usize, count: usize) -> 
         DType::U32 => false,
     };
     if s.is_empty() || start + count > s[0] || count == 0 || !packs {
-        return Err(err(OP, format!("items {start}..{} of {:?} {:?} (f32, or f16 items of whole words)", start + count, x.dtype(), s)));
+        return Err(shape_err(OP, format!("items {start}..{} of {:?} {:?} (f32, or f16 items of whole words)", start + count, x.dtype(), s)));
     }
     let item = (per * x.dtype().size()) as u64;
     let mut shape = s.to_vec();
@@ -75,7 +65,7 @@ pub fn write_batch(ctx: &GpuContext, part: &Tensor, out: &Tensor, start: usize) 
     const OP: &str = "concat::write_batch";
     let (s, o) = (part.shape(), out.shape());
     if s.is_empty() || o.is_empty() || s[1..] != o[1..] || start + s[0] > o[0] || part.dtype() != DType::F32 || out.dtype() != DType::F32 {
-        return Err(err(OP, format!("part {:?} {:?} at item {start} of {:?} {:?}", part.dtype(), s, out.dtype(), o)));
+        return Err(shape_err(OP, format!("part {:?} {:?} at item {start} of {:?} {:?}", part.dtype(), s, out.dtype(), o)));
     }
     let item = (part.numel() / s[0].max(1) * 4) as u64;
     let mut b = ctx.batch();
@@ -88,10 +78,10 @@ pub fn write_batch(ctx: &GpuContext, part: &Tensor, out: &Tensor, start: usize) 
 /// s0)` of `dst` `[B, C, H, W]` (f32, same B, C, W): one buffer copy per plane.
 pub fn copy_rows(ctx: &GpuContext, src: &Tensor, s0: usize, s1: usize, dst: &Tensor, d0: usize) -> GpuResult<()> {
     const OP: &str = "concat::copy_rows";
-    let [b, c, hs, w] = nchw(OP, src)?;
-    let [db, dc, h, dw] = nchw(OP, dst)?;
+    let [b, c, hs, w] = check::nchw(OP, "src", src)?;
+    let [db, dc, h, dw] = check::nchw(OP, "dst", dst)?;
     if (db, dc, dw) != (b, c, w) || s0 >= s1 || s1 > hs || d0 + (s1 - s0) > h {
-        return Err(err(OP, format!("rows {s0}..{s1} of {:?} into row {d0} of {:?}", src.shape(), dst.shape())));
+        return Err(shape_err(OP, format!("rows {s0}..{s1} of {:?} into row {d0} of {:?}", src.shape(), dst.shape())));
     }
     let f = 4u64;
     let (row, n) = (w as u64 * f, (s1 - s0) as u64);

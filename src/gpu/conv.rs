@@ -26,6 +26,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
+use super::check::{self, shape_err};
 use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor, TrackedBuffer};
 
 /// Workgroup size of `conv.wgsl` (`WG`).
@@ -74,25 +75,6 @@ pub struct ConvOpts {
     pub relu: bool,
 }
 
-fn err(op: &'static str, message: String) -> GpuError {
-    GpuError::Shape { op, message }
-}
-
-/// `[B, C, H, W]` of an f32 tensor, or an error naming `what`.
-fn nchw(op: &'static str, what: &str, t: &Tensor) -> GpuResult<[usize; 4]> {
-    match *t.shape() {
-        [b, c, h, w] if t.dtype() == DType::F32 && b * c * h * w > 0 => Ok([b, c, h, w]),
-        _ => Err(err(op, format!("{what} must be a non-empty f32 [B, C, H, W], got {:?} {:?}", t.dtype(), t.shape()))),
-    }
-}
-
-fn check_out(op: &'static str, out: &Tensor, want: &[usize]) -> GpuResult<()> {
-    if out.dtype() != DType::F32 || out.shape() != want {
-        return Err(err(op, format!("output must be f32 {want:?}, got {:?} {:?}", out.dtype(), out.shape())));
-    }
-    Ok(())
-}
-
 /// Checks `weight` `[cout, cin_per_group, k, k]` (k odd, f32 or f16) and `bias` `[cout]`
 /// (f32); returns `(cout, k)`.
 fn check_filter(op: &'static str, weight: &Tensor, bias: &Tensor, cin_per_group: usize) -> GpuResult<(usize, usize)> {
@@ -100,15 +82,13 @@ fn check_filter(op: &'static str, weight: &Tensor, bias: &Tensor, cin_per_group:
     let (cout, k) = match *weight.shape() {
         [co, ci, kh, kw] if wdt && ci == cin_per_group && kh == kw && kh % 2 == 1 && co > 0 => (co, kh),
         _ => {
-            return Err(err(
+            return Err(shape_err(
                 op,
                 format!("weight must be f32 or f16 [cout, {cin_per_group}, k, k] with k odd, got {:?} {:?}", weight.dtype(), weight.shape()),
             ))
         }
     };
-    if bias.dtype() != DType::F32 || bias.shape() != [cout] {
-        return Err(err(op, format!("bias must be f32 [{cout}], got {:?} {:?}", bias.dtype(), bias.shape())));
-    }
+    check::exact(op, "bias", bias, DType::F32, &[cout])?;
     Ok((cout, k))
 }
 
@@ -339,7 +319,7 @@ fn run_layer(ctx: &GpuContext, kern: &Kernel, l: &Layer, x: &Tensor, out: &Tenso
 /// (accumulated in f32), ReLU applied after the bias when `opts.relu`. Maps past one binding
 /// run in row bands.
 pub fn conv2d(ctx: &GpuContext, x: &Tensor, weight: &Tensor, bias: &Tensor, opts: &ConvOpts) -> GpuResult<Tensor> {
-    let [b, _, h, w] = nchw("conv::conv2d", "x", x)?;
+    let [b, _, h, w] = check::nchw("conv::conv2d", "x", x)?;
     let cout = weight.shape().first().copied().unwrap_or(0);
     let out = Tensor::empty(ctx, "conv2d out", &[b, cout.max(1), h, w], DType::F32)?;
     conv2d_into(ctx, x, weight, bias, opts, &out)?;
@@ -354,9 +334,9 @@ pub fn conv2d_into(ctx: &GpuContext, x: &Tensor, weight: &Tensor, bias: &Tensor,
 /// [`conv2d_into`] with the binding limit overridable (see [`ConvTuning`]).
 pub fn conv2d_into_with(ctx: &GpuContext, x: &Tensor, weight: &Tensor, bias: &Tensor, opts: &ConvOpts, out: &Tensor, tuning: &ConvTuning) -> GpuResult<()> {
     const OP: &str = "conv::conv2d";
-    let [b, cin, h, w] = nchw(OP, "x", x)?;
+    let [b, cin, h, w] = check::nchw(OP, "x", x)?;
     let (cout, k) = check_filter(OP, weight, bias, cin)?;
-    check_out(OP, out, &[b, cout, h, w])?;
+    check::out(OP, out, &[b, cout, h, w])?;
     let co_groups = cout.div_ceil(CO_BLOCK);
     let l = Layer { op: OP, batch: b, cin, cout, h, w, out_h: h, out_w: w, co_groups, per_pixel: co_groups, halo: k / 2, pool: false };
     run_layer(ctx, &kernel("conv2d", k, opts.relu, Some(weight)), &l, x, out, &[weight.buffer(), bias.buffer()], binding_limit(ctx, tuning))
@@ -366,7 +346,7 @@ pub fn conv2d_into_with(ctx: &GpuContext, x: &Tensor, weight: &Tensor, bias: &Te
 /// `weight` `[C, 1, k, k]` (k odd; f32 or f16) and `bias` `[C]` (f32): stride 1, zero padding
 /// `k/2`, output `[B, C, H, W]`, ReLU after the bias when `opts.relu`.
 pub fn depthwise_conv2d(ctx: &GpuContext, x: &Tensor, weight: &Tensor, bias: &Tensor, opts: &ConvOpts) -> GpuResult<Tensor> {
-    let s = nchw("conv::depthwise_conv2d", "x", x)?;
+    let s = check::nchw("conv::depthwise_conv2d", "x", x)?;
     let out = Tensor::empty(ctx, "depthwise out", &s, DType::F32)?;
     depthwise_conv2d_into(ctx, x, weight, bias, opts, &out)?;
     Ok(out)
@@ -380,12 +360,12 @@ pub fn depthwise_conv2d_into(ctx: &GpuContext, x: &Tensor, weight: &Tensor, bias
 /// [`depthwise_conv2d_into`] with the binding limit overridable (see [`ConvTuning`]).
 pub fn depthwise_conv2d_into_with(ctx: &GpuContext, x: &Tensor, weight: &Tensor, bias: &Tensor, opts: &ConvOpts, out: &Tensor, tuning: &ConvTuning) -> GpuResult<()> {
     const OP: &str = "conv::depthwise_conv2d";
-    let [b, c, h, w] = nchw(OP, "x", x)?;
+    let [b, c, h, w] = check::nchw(OP, "x", x)?;
     let (cout, k) = check_filter(OP, weight, bias, 1)?;
     if cout != c {
-        return Err(err(OP, format!("weight {:?} must have one filter per channel of x {:?} (C = {c})", weight.shape(), x.shape())));
+        return Err(shape_err(OP, format!("weight {:?} must have one filter per channel of x {:?} (C = {c})", weight.shape(), x.shape())));
     }
-    check_out(OP, out, &[b, c, h, w])?;
+    check::out(OP, out, &[b, c, h, w])?;
     let l = Layer { op: OP, batch: b, cin: c, cout: c, h, w, out_h: h, out_w: w, co_groups: 0, per_pixel: c, halo: k / 2, pool: false };
     run_layer(ctx, &kernel("conv_depthwise", k, opts.relu, Some(weight)), &l, x, out, &[weight.buffer(), bias.buffer()], binding_limit(ctx, tuning))
 }
@@ -393,7 +373,7 @@ pub fn depthwise_conv2d_into_with(ctx: &GpuContext, x: &Tensor, weight: &Tensor,
 /// 2×2 max-pool with stride 2 of `x` `[B, C, H, W]` (H, W ≥ 2) to `[B, C, H/2, W/2]` (floor:
 /// a trailing odd row/column is dropped, as `nn.MaxPool2d(2, 2)`).
 pub fn max_pool2x2(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
-    let [b, c, h, w] = nchw("conv::max_pool2x2", "x", x)?;
+    let [b, c, h, w] = check::nchw("conv::max_pool2x2", "x", x)?;
     let out = Tensor::empty(ctx, "maxpool out", &[b, c, (h / 2).max(1), (w / 2).max(1)], DType::F32)?;
     max_pool2x2_into(ctx, x, &out)?;
     Ok(out)
@@ -407,12 +387,12 @@ pub fn max_pool2x2_into(ctx: &GpuContext, x: &Tensor, out: &Tensor) -> GpuResult
 /// [`max_pool2x2_into`] with the binding limit overridable (see [`ConvTuning`]).
 pub fn max_pool2x2_into_with(ctx: &GpuContext, x: &Tensor, out: &Tensor, tuning: &ConvTuning) -> GpuResult<()> {
     const OP: &str = "conv::max_pool2x2";
-    let [b, c, h, w] = nchw(OP, "x", x)?;
+    let [b, c, h, w] = check::nchw(OP, "x", x)?;
     if h < 2 || w < 2 {
-        return Err(err(OP, format!("x {:?} must be at least 2×2 per plane", x.shape())));
+        return Err(shape_err(OP, format!("x {:?} must be at least 2×2 per plane", x.shape())));
     }
     let (oh, ow) = (h / 2, w / 2);
-    check_out(OP, out, &[b, c, oh, ow])?;
+    check::out(OP, out, &[b, c, oh, ow])?;
     let l = Layer { op: OP, batch: b, cin: c, cout: c, h, w, out_h: oh, out_w: ow, co_groups: 0, per_pixel: c, halo: 0, pool: true };
     run_layer(ctx, &Kernel::new("conv", "maxpool2x2"), &l, x, out, &[], binding_limit(ctx, tuning))
 }

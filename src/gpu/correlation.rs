@@ -5,6 +5,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
+use super::check::{self, shape_err};
 use super::{groups_2d, groups_exact, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
 use super::encode::{record, whole_buffer, CountedTexture};
 use super::matmul::{matmul_into, MatmulOpts};
@@ -54,42 +55,28 @@ pub struct CorrelationParams {
     pub _pad1: u32,
 }
 
-fn chw(op: &'static str, t: &Tensor) -> GpuResult<(usize, usize, usize)> {
-    match t.shape() {
-        [c, h, w] if t.dtype() == DType::F32 => Ok((*c, *h, *w)),
-        s => Err(GpuError::Shape { op, message: format!("expected an f32 [C, H, W] tensor, got {s:?} {:?}", t.dtype()) }),
-    }
-}
-
 /// All-pairs correlation `S[i, j] = Σ_c A[c, i] B[c, j]` of two feature maps `[C, Ha, Wa]`,
 /// `[C, Hb, Wb]`: `S` is `[Ha·Wa, Hb·Wb]` (rows: positions of A, row-major).
 pub fn corr_all(ctx: &GpuContext, a: &Tensor, b: &Tensor) -> GpuResult<Tensor> {
-    let (ca, ha, wa) = chw("corr_all", a)?;
-    let (cb, hb, wb) = chw("corr_all", b)?;
+    let [ca, ha, wa] = check::chw("corr_all", a)?;
+    let [cb, hb, wb] = check::chw("corr_all", b)?;
     if ca != cb {
-        return Err(GpuError::Shape { op: "corr_all", message: format!("channel counts differ: A has {ca}, B has {cb}") });
+        return Err(shape_err("corr_all", format!("channel counts differ: A has {ca}, B has {cb}")));
     }
     let out = Tensor::empty(ctx, "corr_all", &[ha * wa, hb * wb], DType::F32)?;
     corr_all_into(ctx, a, b, &out)?;
     Ok(out)
 }
 
-fn check_out(op: &'static str, out: &Tensor, want: &[usize]) -> GpuResult<()> {
-    if out.dtype() != DType::F32 || out.shape() != want {
-        return Err(GpuError::Shape { op, message: format!("output must be f32 {want:?}, got {:?} {:?}", out.dtype(), out.shape()) });
-    }
-    Ok(())
-}
-
 /// [`corr_all`] into a caller's `[Ha·Wa, Hb·Wb]` tensor.
 pub fn corr_all_into(ctx: &GpuContext, a: &Tensor, b: &Tensor, out: &Tensor) -> GpuResult<()> {
-    let (ca, ha, wa) = chw("corr_all", a)?;
-    let (cb, hb, wb) = chw("corr_all", b)?;
+    let [ca, ha, wa] = check::chw("corr_all", a)?;
+    let [cb, hb, wb] = check::chw("corr_all", b)?;
     if ca != cb {
-        return Err(GpuError::Shape { op: "corr_all", message: format!("channel counts differ: A has {ca}, B has {cb}") });
+        return Err(shape_err("corr_all", format!("channel counts differ: A has {ca}, B has {cb}")));
     }
     let (na, nb) = (ha * wa, hb * wb);
-    check_out("corr_all", out, &[na, nb])?;
+    check::out("corr_all", out, &[na, nb])?;
     // A matmul Aᵀ·B over the channels: the adapter's best product kernel (on CPU adapters the
     // texture-fed `matmul_sg`, 3× the storage-buffer loop this used to be at the demo's
     // 1296 × 1296 × 81; docs/benchmarks.md, session 4). Aᵀ is the token layout [Na, C] of A.
@@ -112,7 +99,7 @@ pub enum Along {
 pub fn best_along(ctx: &GpuContext, s: &Tensor, along: Along, grid_w: usize, excl: usize, tau: f32) -> GpuResult<Tensor> {
     let lines = match (s.shape(), along) {
         ([r, _], Along::Rows) | ([_, r], Along::Cols) => *r,
-        (sh, _) => return Err(GpuError::Shape { op: "best_along", message: format!("expected an f32 [rows, cols] matrix, got {sh:?}") }),
+        (sh, _) => return Err(shape_err("best_along", format!("expected an f32 [rows, cols] matrix, got {sh:?}"))),
     };
     let out = Tensor::empty(ctx, "best_along", &[lines, 4], DType::F32)?;
     best_along_into(ctx, s, along, grid_w, excl, tau, &out)?;
@@ -131,19 +118,19 @@ pub fn best_along_into(ctx: &GpuContext, s: &Tensor, along: Along, grid_w: usize
 pub fn best_along_into_as(ctx: &GpuContext, s: &Tensor, along: Along, grid_w: usize, excl: usize, tau: f32, out: &Tensor, force_scalar: bool) -> GpuResult<()> {
     let (rows, cols) = match s.shape() {
         [r, c] if s.dtype() == DType::F32 => (*r, *c),
-        sh => return Err(GpuError::Shape { op: "best_along", message: format!("expected an f32 [rows, cols] matrix, got {sh:?}") }),
+        sh => return Err(shape_err("best_along", format!("expected an f32 [rows, cols] matrix, got {sh:?}"))),
     };
     if !(tau > 0.0) {
-        return Err(GpuError::Shape { op: "best_along", message: format!("tau must be > 0, got {tau}") });
+        return Err(shape_err("best_along", format!("tau must be > 0, got {tau}")));
     }
     let (lines, len, ls, es) = match along {
         Along::Rows => (rows, cols, cols, 1),
         Along::Cols => (cols, rows, 1, cols),
     };
     if grid_w == 0 || len % grid_w != 0 {
-        return Err(GpuError::Shape { op: "best_along", message: format!("grid width {grid_w} does not divide the line length {len}") });
+        return Err(shape_err("best_along", format!("grid width {grid_w} does not divide the line length {len}")));
     }
-    check_out("best_along", out, &[lines, 4])?;
+    check::out("best_along", out, &[lines, 4])?;
     let p = CorrelationParams {
         na: lines as u32,
         nb: len as u32,
@@ -183,13 +170,13 @@ pub fn corr_local(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 4]], 
 
 /// [`corr_local`] into a caller's `[N, (2r+1)²]` tensor.
 pub fn corr_local_into(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 4]], r: usize, out: &Tensor) -> GpuResult<()> {
-    let (c1, h1, w1) = chw("corr_local", f1)?;
-    let (c2, h2, w2) = chw("corr_local", f2)?;
+    let [c1, h1, w1] = check::chw("corr_local", f1)?;
+    let [c2, h2, w2] = check::chw("corr_local", f2)?;
     if c1 != c2 {
-        return Err(GpuError::Shape { op: "corr_local", message: format!("channel counts differ: map 1 has {c1}, map 2 has {c2}") });
+        return Err(shape_err("corr_local", format!("channel counts differ: map 1 has {c1}, map 2 has {c2}")));
     }
     let k = 2 * r + 1;
-    check_out("corr_local", out, &[pts.len(), k * k])?;
+    check::out("corr_local", out, &[pts.len(), k * k])?;
     if pts.is_empty() {
         return Ok(());
     }
@@ -234,16 +221,16 @@ pub fn corr_patch_into(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 
 /// the chunking with it).
 #[allow(clippy::too_many_arguments)]
 pub fn corr_patch_into_chunked(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 4]], r: usize, patch: usize, step: usize, out: &Tensor, max_chunk: Option<usize>) -> GpuResult<()> {
-    let (c1, h1, w1) = chw("corr_patch", f1)?;
-    let (c2, h2, w2) = chw("corr_patch", f2)?;
+    let [c1, h1, w1] = check::chw("corr_patch", f1)?;
+    let [c2, h2, w2] = check::chw("corr_patch", f2)?;
     if c1 != c2 {
-        return Err(GpuError::Shape { op: "corr_patch", message: format!("channel counts differ: map 1 has {c1}, map 2 has {c2}") });
+        return Err(shape_err("corr_patch", format!("channel counts differ: map 1 has {c1}, map 2 has {c2}")));
     }
     if step == 0 {
-        return Err(GpuError::Shape { op: "corr_patch", message: "template tap spacing must be >= 1".into() });
+        return Err(shape_err("corr_patch", "template tap spacing must be >= 1".into()));
     }
     let k = 2 * r + 1;
-    check_out("corr_patch", out, &[pts.len(), k * k])?;
+    check::out("corr_patch", out, &[pts.len(), k * k])?;
     if pts.is_empty() {
         return Ok(());
     }
@@ -321,17 +308,15 @@ pub fn template_ncc(ctx: &GpuContext, template: &Tensor, mask: &Tensor, map: &Te
 
 /// [`template_ncc`] into a caller's `[win_h, win_w]` tensor (the window size is its shape).
 pub fn template_ncc_into(ctx: &GpuContext, template: &Tensor, mask: &Tensor, map: &Tensor, origin: [usize; 2], out: &Tensor) -> GpuResult<()> {
-    let (c1, h1, w1) = chw("template_ncc", template)?;
-    let (c2, h2, w2) = chw("template_ncc", map)?;
+    let [c1, h1, w1] = check::chw("template_ncc", template)?;
+    let [c2, h2, w2] = check::chw("template_ncc", map)?;
     if c1 != c2 {
-        return Err(GpuError::Shape { op: "template_ncc", message: format!("channel counts differ: template has {c1}, map has {c2}") });
+        return Err(shape_err("template_ncc", format!("channel counts differ: template has {c1}, map has {c2}")));
     }
-    if mask.shape() != [h1, w1] || mask.dtype() != DType::F32 {
-        return Err(GpuError::Shape { op: "template_ncc", message: format!("mask must be f32 [{h1}, {w1}], got {:?}", mask.shape()) });
-    }
+    check::exact("template_ncc", "mask", mask, DType::F32, &[h1, w1])?;
     let (wh, ww) = match out.shape() {
         [a, b] if out.dtype() == DType::F32 => (*a, *b),
-        s => return Err(GpuError::Shape { op: "template_ncc", message: format!("output must be f32 [win_h, win_w], got {s:?}") }),
+        s => return Err(shape_err("template_ncc", format!("output must be f32 [win_h, win_w], got {s:?}"))),
     };
     let p = CorrelationParams {
         c: c1 as u32,

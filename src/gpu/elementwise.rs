@@ -3,7 +3,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Workgroup size of both shaders.
 const WG: usize = 256;
@@ -36,15 +37,8 @@ pub struct BinaryParams {
     pub _pad: u32,
 }
 
-fn check_f32(op: &'static str, t: &Tensor) -> GpuResult<()> {
-    if t.dtype() != DType::F32 {
-        return Err(GpuError::Shape { op, message: format!("expected f32, got {:?}", t.dtype()) });
-    }
-    Ok(())
-}
-
 fn unary(ctx: &GpuContext, entry: &'static str, x: &Tensor, alpha: f32, beta: f32) -> GpuResult<Tensor> {
-    check_f32(entry, x)?;
+    check::f32(entry, "x", x)?;
     let out = Tensor::empty(ctx, entry, x.shape(), DType::F32)?;
     let p = UnaryParams { n: x.numel() as u32, alpha, beta, _pad: 0 };
     let groups = groups_2d(groups_for(x.numel(), WG), ctx.limits().max_compute_workgroups_per_dimension);
@@ -63,10 +57,10 @@ pub fn gelu(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
 }
 
 fn binary(ctx: &GpuContext, entry: &'static str, a: &Tensor, b: &Tensor, alpha: f32) -> GpuResult<Tensor> {
-    check_f32(entry, a)?;
-    check_f32(entry, b)?;
+    check::f32(entry, "a", a)?;
+    check::f32(entry, "b", b)?;
     if b.numel() == 0 || a.numel() % b.numel() != 0 {
-        return Err(GpuError::Shape { op: entry, message: format!("b {:?} does not broadcast over a {:?}", b.shape(), a.shape()) });
+        return Err(shape_err(entry, format!("b {:?} does not broadcast over a {:?}", b.shape(), a.shape())));
     }
     let out = Tensor::empty(ctx, entry, a.shape(), DType::F32)?;
     let p = BinaryParams { n: a.numel() as u32, b_len: b.numel() as u32, alpha, _pad: 0 };

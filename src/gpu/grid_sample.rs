@@ -3,13 +3,14 @@
 //! RoMa's `local_correlation` fused with it. CPU reference in [`crate::cpu::grid_sample`].
 //!
 //! Coordinates are normalised: `x = -1` / `1` are the left / right edges of the map (not the
-//! border pixel centres), pixel column `((x + 1)·W − 1) / 2` (centres at +0.5, design.md
-//! section 5); samples outside read zeros. Bilinear resizing of flow and certainty maps
+//! border pixel centres), pixel column `((x + 1)·W − 1) / 2` (centres at +0.5,
+//! docs/architecture.md §5); samples outside read zeros. Bilinear resizing of flow and certainty maps
 //! (`F.interpolate(mode="bilinear", align_corners=False)`) is [`super::resample::bilinear`].
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Workgroup size of `grid_sample.wgsl` (`WG`).
 const WG: usize = 64;
@@ -73,17 +74,6 @@ impl GridLayout {
     }
 }
 
-fn err(op: &'static str, message: String) -> GpuError {
-    GpuError::Shape { op, message }
-}
-
-fn nchw(op: &'static str, what: &str, t: &Tensor) -> GpuResult<[usize; 4]> {
-    match *t.shape() {
-        [b, c, h, w] if t.dtype() == DType::F32 && b * c * h * w > 0 => Ok([b, c, h, w]),
-        _ => Err(err(op, format!("{what} must be a non-empty f32 [B, C, H, W], got {:?} {:?}", t.dtype(), t.shape()))),
-    }
-}
-
 fn grid_dims(op: &'static str, grid: &Tensor, layout: GridLayout, batch: usize) -> GpuResult<(usize, usize)> {
     let want = match layout {
         GridLayout::PointsLast => "[B, Ho, Wo, 2]",
@@ -91,22 +81,15 @@ fn grid_dims(op: &'static str, grid: &Tensor, layout: GridLayout, batch: usize) 
     };
     match layout.dims(grid.shape()) {
         Some((b, h, w)) if b == batch && grid.dtype() == DType::F32 && h * w > 0 => Ok((h, w)),
-        _ => Err(err(op, format!("grid must be f32 {want} with B = {batch}, got {:?} {:?}", grid.dtype(), grid.shape()))),
+        _ => Err(shape_err(op, format!("grid must be f32 {want} with B = {batch}, got {:?} {:?}", grid.dtype(), grid.shape()))),
     }
-}
-
-fn check_out(op: &'static str, out: &Tensor, want: &[usize]) -> GpuResult<()> {
-    if out.dtype() != DType::F32 || out.shape() != want {
-        return Err(err(op, format!("output must be f32 {want:?}, got {:?} {:?}", out.dtype(), out.shape())));
-    }
-    Ok(())
 }
 
 /// `F.grid_sample(x, grid, "bilinear", "zeros", align_corners=False)`: `x` `[B, C, H, W]`,
 /// `grid` of normalised `(x, y)` in `layout`, output `[B, C, Ho, Wo]`.
 pub fn grid_sample(ctx: &GpuContext, x: &Tensor, grid: &Tensor, layout: GridLayout) -> GpuResult<Tensor> {
     const OP: &str = "grid_sample::grid_sample";
-    let [b, c, _, _] = nchw(OP, "x", x)?;
+    let [b, c, _, _] = check::nchw(OP, "x", x)?;
     let (oh, ow) = grid_dims(OP, grid, layout, b)?;
     let out = Tensor::empty(ctx, "grid_sample out", &[b, c, oh, ow], DType::F32)?;
     grid_sample_into(ctx, x, grid, layout, &out)?;
@@ -116,9 +99,9 @@ pub fn grid_sample(ctx: &GpuContext, x: &Tensor, grid: &Tensor, layout: GridLayo
 /// [`grid_sample`] into an existing f32 `[B, C, Ho, Wo]` tensor.
 pub fn grid_sample_into(ctx: &GpuContext, x: &Tensor, grid: &Tensor, layout: GridLayout, out: &Tensor) -> GpuResult<()> {
     const OP: &str = "grid_sample::grid_sample";
-    let [b, c, h, w] = nchw(OP, "x", x)?;
+    let [b, c, h, w] = check::nchw(OP, "x", x)?;
     let (oh, ow) = grid_dims(OP, grid, layout, b)?;
-    check_out(OP, out, &[b, c, oh, ow])?;
+    check::out(OP, out, &[b, c, oh, ow])?;
     let (cs, ps, bs) = layout.strides(oh, ow);
     let p = GridSampleParams {
         batch: b as u32,
@@ -166,7 +149,7 @@ pub fn local_window(radius: usize, h: usize, w: usize) -> (Vec<f32>, Vec<f32>) {
 /// `[B, 2, H, W]`, [`GridLayout::Planes`]). Output `[B, (2r+1)², H, W]`; the window samples are
 /// never stored.
 pub fn local_correlation(ctx: &GpuContext, f0: &Tensor, f1: &Tensor, warp: &Tensor, layout: GridLayout, radius: usize) -> GpuResult<Tensor> {
-    let [b, _, h, w] = nchw("grid_sample::local_correlation", "f0", f0)?;
+    let [b, _, h, w] = check::nchw("grid_sample::local_correlation", "f0", f0)?;
     let k = (2 * radius + 1) * (2 * radius + 1);
     let out = Tensor::empty(ctx, "local_corr out", &[b, k, h, w], DType::F32)?;
     local_correlation_into(ctx, f0, f1, warp, layout, radius, &out)?;
@@ -175,7 +158,7 @@ pub fn local_correlation(ctx: &GpuContext, f0: &Tensor, f1: &Tensor, warp: &Tens
 
 /// [`local_correlation`] into an existing f32 `[B, (2r+1)², H, W]` tensor.
 pub fn local_correlation_into(ctx: &GpuContext, f0: &Tensor, f1: &Tensor, warp: &Tensor, layout: GridLayout, radius: usize, out: &Tensor) -> GpuResult<()> {
-    let [_, _, h, w] = nchw("grid_sample::local_correlation", "f0", f0)?;
+    let [_, _, h, w] = check::nchw("grid_sample::local_correlation", "f0", f0)?;
     local_correlation_window_into(ctx, f0, f1, warp, layout, radius, (h, w), out)
 }
 
@@ -185,23 +168,23 @@ pub fn local_correlation_into(ctx: &GpuContext, f0: &Tensor, f1: &Tensor, warp: 
 #[allow(clippy::too_many_arguments)]
 pub fn local_correlation_window_into(ctx: &GpuContext, f0: &Tensor, f1: &Tensor, warp: &Tensor, layout: GridLayout, radius: usize, window_hw: (usize, usize), out: &Tensor) -> GpuResult<()> {
     const OP: &str = "grid_sample::local_correlation";
-    let [b, c, h, w] = nchw(OP, "f0", f0)?;
+    let [b, c, h, w] = check::nchw(OP, "f0", f0)?;
     if window_hw.0 == 0 || window_hw.1 == 0 {
-        return Err(err(OP, format!("window size {window_hw:?} must be positive")));
+        return Err(shape_err(OP, format!("window size {window_hw:?} must be positive")));
     }
-    let [b1, c1, h1, w1] = nchw(OP, "f1", f1)?;
+    let [b1, c1, h1, w1] = check::nchw(OP, "f1", f1)?;
     if (b1, c1) != (b, c) {
-        return Err(err(OP, format!("f1 {:?} must have the batch and channels of f0 {:?}", f1.shape(), f0.shape())));
+        return Err(shape_err(OP, format!("f1 {:?} must have the batch and channels of f0 {:?}", f1.shape(), f0.shape())));
     }
     let (gh, gw) = grid_dims(OP, warp, layout, b)?;
     if (gh, gw) != (h, w) {
-        return Err(err(OP, format!("warp {:?} must have one point per pixel of f0 {:?}", warp.shape(), f0.shape())));
+        return Err(shape_err(OP, format!("warp {:?} must have one point per pixel of f0 {:?}", warp.shape(), f0.shape())));
     }
     if radius > u16::MAX as usize {
-        return Err(err(OP, format!("radius {radius} is too large")));
+        return Err(shape_err(OP, format!("radius {radius} is too large")));
     }
     let taps = 2 * radius + 1;
-    check_out(OP, out, &[b, taps * taps, h, w])?;
+    check::out(OP, out, &[b, taps * taps, h, w])?;
     let (ox, oy) = local_window(radius, window_hw.0, window_hw.1);
     let offsets = Tensor::from_f32(ctx, "local window", &[2 * taps], &[ox, oy].concat())?;
     let (cs, ps, bs) = layout.strides(h, w);

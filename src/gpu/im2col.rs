@@ -3,8 +3,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::norm::{expect_f32, expect_out};
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 const WG: usize = 256;
 
@@ -45,10 +45,10 @@ pub fn im2col(ctx: &GpuContext, x: &Tensor, patch: usize) -> GpuResult<Tensor> {
 pub fn im2col_shape(x: &[usize], patch: usize) -> GpuResult<[usize; 3]> {
     const OP: &str = "im2col";
     let &[b, c, h, w] = x else {
-        return Err(GpuError::Shape { op: OP, message: format!("x must be [B, C, H, W], got {x:?}") });
+        return Err(shape_err(OP, format!("x must be [B, C, H, W], got {x:?}")));
     };
     if patch == 0 || h < patch || w < patch {
-        return Err(GpuError::Shape { op: OP, message: format!("patch {patch} does not fit x {x:?}") });
+        return Err(shape_err(OP, format!("patch {patch} does not fit x {x:?}")));
     }
     Ok([b, (h / patch) * (w / patch), c * patch * patch])
 }
@@ -57,8 +57,8 @@ pub fn im2col_shape(x: &[usize], patch: usize) -> GpuResult<[usize; 3]> {
 pub fn im2col_into(ctx: &GpuContext, x: &Tensor, patch: usize, out: &Tensor) -> GpuResult<()> {
     const OP: &str = "im2col";
     let shape = im2col_shape(x.shape(), patch)?;
-    expect_out(OP, out, shape.iter().product())?;
-    expect_f32(OP, "x", x)?;
+    check::out_numel(OP, out, shape.iter().product())?;
+    check::f32(OP, "x", x)?;
     let (b, c, h, w) = (x.shape()[0], x.shape()[1], x.shape()[2], x.shape()[3]); // 4 axes: checked above
     let (gh, gw) = (h / patch, w / patch);
     let p = Im2colParams { b: b as u32, c: c as u32, h: h as u32, w: w as u32, patch: patch as u32, gh: gh as u32, gw: gw as u32, _pad: 0 };

@@ -4,7 +4,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Workgroup size of `kde_gauss` (points per tile).
 const WG: usize = 128;
@@ -42,16 +43,17 @@ const LOOP_BUDGET: usize = 32768;
 /// points, `WG` pair iterations, the tile loop and the ≤ 4-iteration row load.
 pub const POINTS_PER_PASS: usize = (LOOP_BUDGET / (WG + 1 + KDE_MAX_DIM)) * WG;
 
-fn check(op: &'static str, x: &Tensor, std: f32) -> GpuResult<(usize, usize)> {
+/// `(n, d)` of the points `x` `[n, d]` (f32, `d ≤ 4`), checked with the kernel `std`.
+fn points(op: &'static str, x: &Tensor, std: f32) -> GpuResult<(usize, usize)> {
     let (n, d) = match x.shape() {
         [n, d] if x.dtype() == DType::F32 => (*n, *d),
-        s => return Err(GpuError::Shape { op, message: format!("points must be an f32 [n, d] tensor, got {s:?} {:?}", x.dtype()) }),
+        s => return Err(shape_err(op, format!("points must be an f32 [n, d] tensor, got {s:?} {:?}", x.dtype()))),
     };
     if d == 0 || d > KDE_MAX_DIM {
-        return Err(GpuError::Shape { op, message: format!("point dimension {d} is outside 1..={KDE_MAX_DIM}") });
+        return Err(shape_err(op, format!("point dimension {d} is outside 1..={KDE_MAX_DIM}")));
     }
     if !(std.is_finite() && std > 0.0) {
-        return Err(GpuError::Shape { op, message: format!("kernel std must be finite and > 0, got {std}") });
+        return Err(shape_err(op, format!("kernel std must be finite and > 0, got {std}")));
     }
     Ok((n, d))
 }
@@ -60,7 +62,7 @@ fn check(op: &'static str, x: &Tensor, std: f32) -> GpuResult<(usize, usize)> {
 /// kernel of standard deviation `std` (same units as the points): `[n]`,
 /// `Σ_j exp(−|x_i − x_j|² / (2 std²))` including `j = i`. Unnormalised, as the reference.
 pub fn kde(ctx: &GpuContext, x: &Tensor, std: f32) -> GpuResult<Tensor> {
-    let (n, _) = check("kde", x, std)?;
+    let (n, _) = points("kde", x, std)?;
     let out = Tensor::empty(ctx, "kde density", &[n], DType::F32)?;
     kde_into(ctx, x, std, &out)?;
     Ok(out)
@@ -74,10 +76,8 @@ pub fn kde_into(ctx: &GpuContext, x: &Tensor, std: f32, out: &Tensor) -> GpuResu
 /// [`kde_into`] with the sum over the points split into passes of `pass_points` (rounded up
 /// to the tile size; at most [`POINTS_PER_PASS`] on lavapipe), recorded in one submit.
 pub fn kde_into_passes(ctx: &GpuContext, x: &Tensor, std: f32, out: &Tensor, pass_points: usize) -> GpuResult<()> {
-    let (n, d) = check("kde", x, std)?;
-    if out.dtype() != DType::F32 || out.shape() != [n] {
-        return Err(GpuError::Shape { op: "kde", message: format!("output must be f32 [{n}], got {:?} {:?}", out.dtype(), out.shape()) });
-    }
+    let (n, d) = points("kde", x, std)?;
+    check::out("kde", out, &[n])?;
     if n == 0 {
         return Ok(());
     }

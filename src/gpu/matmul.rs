@@ -2,7 +2,7 @@
 //! `out = a·B (+ bias) (then GELU)` with `B = b` or `bᵀ`, `b` in f32 or f16. CPU reference in
 //! [`crate::cpu::matmul`].
 //!
-//! Kernels, picked from [`GpuContext::variant`] (design.md section 3):
+//! Kernels, picked from [`GpuContext::variant`] (docs/architecture.md §3):
 //! - GPU family: `matmul_tiled`, 64×64 workgroup-shared-memory tiles, 4×4 outputs per invocation.
 //! - CPU family (lavapipe) with 8-lane subgroups: `matmul_sg`, operands repacked into rgba32f
 //!   textures, 32×32 outputs per subgroup, A shared across lanes with subgroupBroadcast (why:
@@ -17,6 +17,7 @@ use std::num::NonZeroU64;
 use bytemuck::{Pod, Zeroable};
 
 use super::encode::{record, CountedTexture};
+use super::check::shape_err;
 use super::{DType, GpuContext, GpuError, GpuResult, Kernel, KernelVariant, Tensor, TrackedBuffer};
 
 /// Options of [`matmul`]. `Default` is a plain product.
@@ -88,42 +89,40 @@ struct Geometry {
     b_dtype: DType,
 }
 
-fn shape_err(message: String) -> GpuError {
-    GpuError::Shape { op: "matmul", message }
-}
+const OP: &str = "matmul";
 
 fn geometry(a: &Tensor, b: &Tensor, bias: Option<&Tensor>, opts: &MatmulOpts) -> GpuResult<(Geometry, Vec<usize>)> {
     let (sa, sb) = (a.shape(), b.shape());
     let both = || format!("a {sa:?} ({:?}), b {sb:?} ({:?}{})", a.dtype(), b.dtype(), if opts.trans_b { ", transposed" } else { "" });
     if a.dtype() != DType::F32 {
-        return Err(shape_err(format!("{}: a must be f32", both())));
+        return Err(shape_err(OP, format!("{}: a must be f32", both())));
     }
     if b.dtype() != DType::F32 && b.dtype() != DType::F16 {
-        return Err(shape_err(format!("{}: b must be f32 or f16", both())));
+        return Err(shape_err(OP, format!("{}: b must be f32 or f16", both())));
     }
     let (batch, m, k) = match *sa {
         [m, k] => (1, m, k),
         [bt, m, k] => (bt, m, k),
-        _ => return Err(shape_err(format!("{}: a must be [M, K] or [Bt, M, K]", both()))),
+        _ => return Err(shape_err(OP, format!("{}: a must be [M, K] or [Bt, M, K]", both()))),
     };
     let (b_batch, kb, n) = match (sb, opts.trans_b) {
         (&[r, c], false) => (None, r, c),
         (&[r, c], true) => (None, c, r),
         (&[bt, r, c], false) => (Some(bt), r, c),
         (&[bt, r, c], true) => (Some(bt), c, r),
-        _ => return Err(shape_err(format!("{}: b must be [K, N], [N, K] (trans_b), or batched [Bt, ..]", both()))),
+        _ => return Err(shape_err(OP, format!("{}: b must be [K, N], [N, K] (trans_b), or batched [Bt, ..]", both()))),
     };
     if kb != k {
-        return Err(shape_err(format!("{}: inner dimensions differ (a has K = {k}, b has K = {kb})", both())));
+        return Err(shape_err(OP, format!("{}: inner dimensions differ (a has K = {k}, b has K = {kb})", both())));
     }
     if let Some(bt) = b_batch {
         if sa.len() != 3 || bt != batch {
-            return Err(shape_err(format!("{}: batched b needs a with the same batch count", both())));
+            return Err(shape_err(OP, format!("{}: batched b needs a with the same batch count", both())));
         }
     }
     if let Some(bias) = bias {
         if bias.dtype() != DType::F32 || bias.shape() != [n] {
-            return Err(shape_err(format!("{}: bias {:?} ({:?}) must be f32 [{n}]", both(), bias.shape(), bias.dtype())));
+            return Err(shape_err(OP, format!("{}: bias {:?} ({:?}) must be f32 [{n}]", both(), bias.shape(), bias.dtype())));
         }
     }
     let out_shape = if sa.len() == 3 { vec![batch, m, n] } else { vec![m, n] };
@@ -339,7 +338,7 @@ pub fn matmul_into_with(
 ) -> GpuResult<()> {
     let (g, out_shape) = geometry(a, b, bias, opts)?;
     if out.dtype() != DType::F32 || out.shape() != out_shape.as_slice() {
-        return Err(shape_err(format!(
+        return Err(shape_err(OP, format!(
             "a {:?}, b {:?}: output {:?} ({:?}) must be f32 {out_shape:?}",
             a.shape(),
             b.shape(),

@@ -1,14 +1,26 @@
-//! GPU runtime: device and adapter choice, counted buffers, tensors, the pipeline cache, and one
-//! Rust wrapper per kernel family in `shaders/` (each with its CPU reference in [`crate::cpu`]).
+//! GPU compute through wgpu, in two parts (docs/architecture.md §3):
+//!
+//! - the runtime, `src/gpu/runtime/`: device and adapter choice ([`GpuContext`]), counted
+//!   buffers ([`TrackedBuffer`]), tensors ([`Tensor`]), the kernel cache ([`Kernel`],
+//!   [`KernelCache`]), multi-dispatch encoding, errors ([`GpuError`]), the WGSL registry
+//!   ([`shaders`]) and the input checks the wrappers share. Its public names are re-exported
+//!   here (`crate::gpu::GpuContext`, ...);
+//! - the kernel wrappers, one module per shader family in `shaders/` (`matmul` drives
+//!   `matmul.wgsl` and `matmul_sg.wgsl`, ...), each with its CPU reference in [`crate::cpu`].
+//!   [`concat`] (buffer copies, no shader) and [`selfcheck`] (the kernels against their CPU
+//!   references) sit beside them.
 
-mod context;
-mod error;
-mod memory;
-mod pipeline;
-pub mod shaders;
-mod tensor;
-pub(crate) mod encode;
+mod runtime;
 
+// Shared by the wrappers below (`super::check`, `super::encode`).
+use runtime::{check, encode};
+
+pub use runtime::shaders;
+pub use runtime::{groups_2d, groups_exact, groups_for};
+pub use runtime::{AdapterSummary, AllocCounter, Batch, GpuContext, GpuError, GpuOptions, GpuResult, KernelVariant, TrackedBuffer, ADAPTER_ENV};
+pub use runtime::{DType, Kernel, KernelCache, Tensor};
+
+// Kernel wrappers, one per shader family in `shaders/`.
 pub mod elementwise;
 pub mod structural;
 pub mod correlation;
@@ -34,31 +46,3 @@ pub mod kde;
 pub mod roma_post;
 pub mod cast;
 pub mod selfcheck;
-
-pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};
-pub use error::{GpuError, GpuResult};
-pub use memory::{AllocCounter, TrackedBuffer};
-pub use pipeline::{Kernel, PipelineCache};
-pub use tensor::{DType, Tensor};
-
-/// Workgroups needed to cover `n` items with `per_group` items each.
-pub fn groups_for(n: usize, per_group: usize) -> u32 {
-    n.div_ceil(per_group.max(1)) as u32
-}
-
-/// `n` workgroups along one dimension (one per row or plane), saturated at `u32::MAX`: an
-/// oversized dimension then fails the device's dispatch limit instead of wrapping around.
-pub fn groups_exact(n: usize) -> u32 {
-    u32::try_from(n).unwrap_or(u32::MAX)
-}
-
-/// Splits a 1-D workgroup count over x and y so neither exceeds `max_per_dim` (65535 on most
-/// adapters); kernels recover the flat index as `gid.x + gid.y * num_workgroups.x * wg_size`.
-pub fn groups_2d(total: u32, max_per_dim: u32) -> [u32; 3] {
-    if total <= max_per_dim {
-        [total, 1, 1]
-    } else {
-        let y = total.div_ceil(max_per_dim);
-        [total.div_ceil(y), y, 1]
-    }
-}

@@ -2,7 +2,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{groups_2d, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// LayerNorm epsilon of DINOv2 (`partial(nn.LayerNorm, eps=1e-6)` in the official
 /// `vision_transformer.py`).
@@ -22,21 +23,6 @@ pub struct NormParams {
     pub _pad: u32,
 }
 
-pub(crate) fn expect_f32(op: &'static str, name: &str, t: &Tensor) -> GpuResult<()> {
-    if t.dtype() != DType::F32 {
-        return Err(GpuError::Shape { op, message: format!("{name} must be f32, got {:?}", t.dtype()) });
-    }
-    Ok(())
-}
-
-/// Checks that an output tensor is f32 with `numel` elements.
-pub(crate) fn expect_out(op: &'static str, out: &Tensor, numel: usize) -> GpuResult<()> {
-    if out.dtype() != DType::F32 || out.numel() != numel {
-        return Err(GpuError::Shape { op, message: format!("output must be f32 with {numel} elements, got {:?} {:?}", out.dtype(), out.shape()) });
-    }
-    Ok(())
-}
-
 /// LayerNorm of `x` over its last axis (length D) with affine `weight` and `bias` (both `[D]`):
 /// `(x - mean) / sqrt(var + eps) * weight + bias`, biased variance, as `torch.nn.LayerNorm`.
 /// Returns a new tensor of `x`'s shape.
@@ -49,16 +35,13 @@ pub fn layernorm(ctx: &GpuContext, x: &Tensor, weight: &Tensor, bias: &Tensor, e
 /// [`layernorm`] into an existing f32 tensor `out` with `x`'s element count.
 pub fn layernorm_into(ctx: &GpuContext, x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f32, out: &Tensor) -> GpuResult<()> {
     const OP: &str = "layernorm";
-    expect_out(OP, out, x.numel())?;
-    expect_f32(OP, "x", x)?;
-    expect_f32(OP, "weight", weight)?;
-    expect_f32(OP, "bias", bias)?;
-    let dim = *x.shape().last().ok_or(GpuError::Shape { op: OP, message: "x has no axes".into() })?;
+    check::out_numel(OP, out, x.numel())?;
+    check::f32(OP, "x", x)?;
+    check::f32(OP, "weight", weight)?;
+    check::f32(OP, "bias", bias)?;
+    let dim = *x.shape().last().ok_or(shape_err(OP, "x has no axes".into()))?;
     if weight.numel() != dim || bias.numel() != dim {
-        return Err(GpuError::Shape {
-            op: OP,
-            message: format!("x {:?}: weight {:?} and bias {:?} must have {dim} elements", x.shape(), weight.shape(), bias.shape()),
-        });
+        return Err(shape_err(OP, format!("x {:?}: weight {:?} and bias {:?} must have {dim} elements", x.shape(), weight.shape(), bias.shape())));
     }
     let rows = x.numel() / dim.max(1);
     let p = NormParams { rows: rows as u32, dim: dim as u32, eps, _pad: 0 };

@@ -8,7 +8,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// GeM exponent ψ (paper, hyperparameter table; authors' `p=4.0`).
 pub const GEM_P: f32 = 4.0;
@@ -42,24 +43,6 @@ pub struct PoolParams {
     pub v_rows: u32,
 }
 
-fn shape_err(op: &'static str, message: String) -> GpuError {
-    GpuError::Shape { op, message }
-}
-
-fn check_f32(op: &'static str, name: &str, t: &Tensor) -> GpuResult<()> {
-    if t.dtype() != DType::F32 {
-        return Err(shape_err(op, format!("{name} must be f32, got {:?}", t.dtype())));
-    }
-    Ok(())
-}
-
-fn check_out(op: &'static str, out: &Tensor, dtype: DType, want: &[usize]) -> GpuResult<()> {
-    if out.dtype() != dtype || out.shape() != want {
-        return Err(shape_err(op, format!("output must be {dtype:?} {want:?}, got {:?} {:?}", out.dtype(), out.shape())));
-    }
-    Ok(())
-}
-
 /// Flat 1-D workgroup grid for `n` one-per-element invocations.
 fn grid(ctx: &GpuContext, n: usize) -> [u32; 3] {
     groups_2d(groups_for(n, WG), ctx.limits().max_compute_workgroups_per_dimension)
@@ -71,7 +54,7 @@ fn row_grid(ctx: &GpuContext, rows: usize) -> [u32; 3] {
 }
 
 fn btd(op: &'static str, tokens: &Tensor) -> GpuResult<(usize, usize, usize)> {
-    check_f32(op, "tokens", tokens)?;
+    check::f32(op, "tokens", tokens)?;
     match tokens.shape() {
         &[b, n, d] if b > 0 && n > 0 && d > 0 => Ok((b, n, d)),
         s => Err(shape_err(op, format!("tokens must be [B, N, D] with every axis > 0, got {s:?}"))),
@@ -97,7 +80,7 @@ pub fn gem_into(ctx: &GpuContext, tokens: &Tensor, p: f32, eps: f32, out: &Tenso
     if !(eps.is_finite() && eps > 0.0) {
         return Err(shape_err(OP, format!("clamp eps = {eps} must be finite and > 0")));
     }
-    check_out(OP, out, DType::F32, &[b, d])?;
+    check::out(OP, out, &[b, d])?;
     let int_p = if p.fract() == 0.0 && p <= MAX_INT_POW { p as u32 } else { 0 };
     let prm = PoolParams { rows: b as u32, n: n as u32, d: d as u32, k: 0, p, inv_p: 1.0 / p, eps, v_rows: 0 };
     let raw = Tensor::empty(ctx, "gem raw", &[b, d], DType::F32)?;
@@ -119,12 +102,12 @@ pub fn l2_normalize_rows(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
 /// [`l2_normalize_rows`] into an existing f32 tensor of `x`'s shape.
 pub fn l2_normalize_rows_into(ctx: &GpuContext, x: &Tensor, out: &Tensor) -> GpuResult<()> {
     const OP: &str = "pool::l2_normalize_rows";
-    check_f32(OP, "x", x)?;
+    check::f32(OP, "x", x)?;
     let d = *x.shape().last().unwrap_or(&0);
     if d == 0 || x.numel() == 0 {
         return Err(shape_err(OP, format!("x must be non-empty [.., D], got {:?}", x.shape())));
     }
-    check_out(OP, out, DType::F32, x.shape())?;
+    check::out(OP, out, x.shape())?;
     let rows = x.numel() / d;
     let prm = PoolParams { rows: rows as u32, d: d as u32, ..Default::default() };
     ctx.dispatch(&Kernel::new("pool", "l2_rows"), bytemuck::bytes_of(&prm), &[x.buffer(), out.buffer()], row_grid(ctx, rows))
@@ -145,19 +128,19 @@ pub fn cosine_heatmap(ctx: &GpuContext, v: &Tensor, tokens: &Tensor) -> GpuResul
 pub fn cosine_heatmap_into(ctx: &GpuContext, v: &Tensor, tokens: &Tensor, out: &Tensor) -> GpuResult<()> {
     const OP: &str = "pool::cosine_heatmap";
     let (b, n, d) = btd(OP, tokens)?;
-    check_f32(OP, "v", v)?;
+    check::f32(OP, "v", v)?;
     let v_rows = match v.shape() {
         &[dv] if dv == d => 1,
         &[bv, dv] if dv == d && (bv == 1 || bv == b) => bv,
         s => return Err(shape_err(OP, format!("v must be [D], [1, D] or [B, D] with B = {b}, D = {d}; got {s:?}"))),
     };
-    check_out(OP, out, DType::F32, &[b, n])?;
+    check::out(OP, out, &[b, n])?;
     let prm = PoolParams { rows: b as u32, n: n as u32, d: d as u32, v_rows: v_rows as u32, ..Default::default() };
     ctx.dispatch(&Kernel::new("pool", "cosine"), bytemuck::bytes_of(&prm), &[v.buffer(), tokens.buffer(), out.buffer()], grid(ctx, b * n))
 }
 
 fn rows_cols(op: &'static str, x: &Tensor) -> GpuResult<(usize, usize)> {
-    check_f32(op, "x", x)?;
+    check::f32(op, "x", x)?;
     match x.shape() {
         &[r, c] if r > 0 && c > 0 => Ok((r, c)),
         s => Err(shape_err(op, format!("x must be [R, C] with R, C > 0, got {s:?}"))),
@@ -183,8 +166,8 @@ pub fn topk_rows_into(ctx: &GpuContext, x: &Tensor, k: usize, values: &Tensor, i
     if k == 0 || k > c {
         return Err(shape_err(OP, format!("k = {k} must be in 1..={c} (the row length)")));
     }
-    check_out(OP, values, DType::F32, &[r, k])?;
-    check_out(OP, indices, DType::U32, &[r, k])?;
+    check::exact(OP, "values", values, DType::F32, &[r, k])?;
+    check::exact(OP, "indices", indices, DType::U32, &[r, k])?;
     let prm = PoolParams { rows: r as u32, n: c as u32, k: k as u32, ..Default::default() };
     ctx.dispatch(&Kernel::new("pool", "topk"), bytemuck::bytes_of(&prm), &[x.buffer(), values.buffer(), indices.buffer()], row_grid(ctx, r))
 }

@@ -14,7 +14,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 use crate::cpu::resample::{torch_output_size, torch_ratio};
 
 /// Workgroup size of every entry point in `resample.wgsl`.
@@ -68,16 +69,14 @@ pub struct NormalizeParams {
 
 /// (planes, H, W) of an image tensor, checking dtype and rank.
 fn planes_hw(op: &'static str, x: &Tensor) -> GpuResult<(usize, usize, usize)> {
-    if x.dtype() != DType::F32 {
-        return Err(GpuError::Shape { op, message: format!("expected an f32 tensor, got {:?}", x.dtype()) });
-    }
+    check::f32(op, "x", x)?;
     let s = x.shape();
     if s.len() < 2 {
-        return Err(GpuError::Shape { op, message: format!("expected [.., H, W], got shape {s:?}") });
+        return Err(shape_err(op, format!("expected [.., H, W], got shape {s:?}")));
     }
     let (h, w) = (s[s.len() - 2], s[s.len() - 1]);
     if h == 0 || w == 0 {
-        return Err(GpuError::Shape { op, message: format!("empty image, shape {s:?}") });
+        return Err(shape_err(op, format!("empty image, shape {s:?}")));
     }
     Ok((s[..s.len() - 2].iter().product(), h, w))
 }
@@ -89,16 +88,9 @@ fn out_shape(x: &Tensor, out_h: usize, out_w: usize) -> Vec<usize> {
     o
 }
 
-fn check_out(op: &'static str, out: &Tensor, want: &[usize]) -> GpuResult<()> {
-    if out.dtype() != DType::F32 || out.shape() != want {
-        return Err(GpuError::Shape { op, message: format!("output must be f32 {want:?}, got {:?} {:?}", out.dtype(), out.shape()) });
-    }
-    Ok(())
-}
-
 fn check_size(op: &'static str, out_h: usize, out_w: usize) -> GpuResult<()> {
     if out_h == 0 || out_w == 0 {
-        return Err(GpuError::Shape { op, message: format!("output size {out_h}x{out_w} is empty") });
+        return Err(shape_err(op, format!("output size {out_h}x{out_w} is empty")));
     }
     Ok(())
 }
@@ -135,13 +127,10 @@ pub fn bicubic_into(ctx: &GpuContext, x: &Tensor, out_h: usize, out_w: usize, sc
     if let Some((sh, sw)) = scale {
         let (eh, ew) = bicubic_output_size(in_h, in_w, (sh, sw));
         if !(sh > 0.0 && sw > 0.0) || (eh, ew) != (out_h, out_w) {
-            return Err(GpuError::Shape {
-                op: OP,
-                message: format!("scale factor ({sh}, {sw}) on {in_h}x{in_w} gives {eh}x{ew}, but {out_h}x{out_w} was asked"),
-            });
+            return Err(shape_err(OP, format!("scale factor ({sh}, {sw}) on {in_h}x{in_w} gives {eh}x{ew}, but {out_h}x{out_w} was asked")));
         }
     }
-    check_out(OP, out, &out_shape(x, out_h, out_w))?;
+    check::out(OP, out, &out_shape(x, out_h, out_w))?;
     let p = ResampleParams {
         planes: planes as u32,
         in_h: in_h as u32,
@@ -168,7 +157,7 @@ pub fn bilinear_into(ctx: &GpuContext, x: &Tensor, out_h: usize, out_w: usize, o
     const OP: &str = "resample::bilinear";
     let (planes, in_h, in_w) = planes_hw(OP, x)?;
     check_size(OP, out_h, out_w)?;
-    check_out(OP, out, &out_shape(x, out_h, out_w))?;
+    check::out(OP, out, &out_shape(x, out_h, out_w))?;
     let p = ResampleParams {
         planes: planes as u32,
         in_h: in_h as u32,
@@ -197,7 +186,7 @@ pub fn resize_antialias_bicubic_into(ctx: &GpuContext, x: &Tensor, out_h: usize,
     const OP: &str = "resample::resize_antialias_bicubic";
     let (planes, in_h, in_w) = planes_hw(OP, x)?;
     check_size(OP, out_h, out_w)?;
-    check_out(OP, out, &out_shape(x, out_h, out_w))?;
+    check::out(OP, out, &out_shape(x, out_h, out_w))?;
     let tmp = Tensor::empty(ctx, "resize_aa_bicubic tmp", &[planes, in_h, out_w], DType::F32)?;
     let lim = ctx.limits().max_compute_workgroups_per_dimension;
     let ph = ResampleParams {
@@ -228,13 +217,13 @@ pub fn normalize_channels(ctx: &GpuContext, x: &Tensor, mean: &[f32], std: &[f32
     let c = mean.len();
     let s = x.shape();
     if c == 0 || c > 4 || std.len() != c || s.len() < 3 || s[s.len() - 3] != c {
-        return Err(GpuError::Shape {
-            op: OP,
-            message: format!("{} means and {} stds (1..=4, equal) for a tensor of shape {s:?} whose channel axis (third from last) must match", c, std.len()),
-        });
+        return Err(shape_err(
+            OP,
+            format!("{} means and {} stds (1..=4, equal) for a tensor of shape {s:?} whose channel axis (third from last) must match", c, std.len()),
+        ));
     }
     if let Some(bad) = std.iter().find(|v| !(v.is_finite() && **v != 0.0)) {
-        return Err(GpuError::Shape { op: OP, message: format!("std {bad} must be finite and non-zero") });
+        return Err(shape_err(OP, format!("std {bad} must be finite and non-zero")));
     }
     let mut m = [0f32; 4];
     let mut inv = [0f32; 4];

@@ -6,7 +6,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::shape_err;
+use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Workgroup size of every entry point (`WG` in the shader).
 const WG: usize = 256;
@@ -34,10 +35,6 @@ pub struct RomaCoarseParams {
     pub _pad: u32,
 }
 
-fn err(message: String) -> GpuError {
-    GpuError::Shape { op: OP, message }
-}
-
 fn grid(ctx: &GpuContext, n: usize) -> [u32; 3] {
     groups_2d(groups_for(n, WG), ctx.limits().max_compute_workgroups_per_dimension)
 }
@@ -47,7 +44,7 @@ fn grid(ctx: &GpuContext, n: usize) -> [u32; 3] {
 pub fn row_norms(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
     let s = x.shape();
     if s.len() < 2 {
-        return Err(err(format!("row_norms: x must be f32 [.., D], got {s:?}")));
+        return Err(shape_err(OP, format!("row_norms: x must be f32 [.., D], got {s:?}")));
     }
     let out = Tensor::empty(ctx, "row_norms", &s[..s.len() - 1], DType::F32)?;
     row_norms_into(ctx, x, &out)?;
@@ -58,12 +55,12 @@ pub fn row_norms(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
 pub fn row_norms_into(ctx: &GpuContext, x: &Tensor, out: &Tensor) -> GpuResult<()> {
     let s = x.shape();
     if x.dtype() != DType::F32 || s.len() < 2 || x.numel() == 0 {
-        return Err(err(format!("row_norms: x must be a non-empty f32 [.., D], got {:?} {s:?}", x.dtype())));
+        return Err(shape_err(OP, format!("row_norms: x must be a non-empty f32 [.., D], got {:?} {s:?}", x.dtype())));
     }
     let d = s[s.len() - 1];
     let rows = x.numel() / d;
     if out.dtype() != DType::F32 || out.numel() != rows {
-        return Err(err(format!("row_norms: out {:?} must be f32 with {rows} elements for x {s:?}", out.shape())));
+        return Err(shape_err(OP, format!("row_norms: out {:?} must be f32 with {rows} elements for x {s:?}", out.shape())));
     }
     let p = RomaCoarseParams { rows: rows as u32, n: d as u32, ..Default::default() };
     ctx.dispatch(&Kernel::new("roma_coarse", "row_norms"), bytemuck::bytes_of(&p), &[x.buffer(), out.buffer()], grid(ctx, rows))
@@ -75,13 +72,13 @@ pub fn row_norms_into(ctx: &GpuContext, x: &Tensor, out: &Tensor) -> GpuResult<(
 pub fn cos_kernel_in_place(ctx: &GpuContext, g: &Tensor, nx: &Tensor, ny: &Tensor, t: f32, eps: f32, diag: f32) -> GpuResult<()> {
     let (b, n, m) = match *g.shape() {
         [b, n, m] if g.dtype() == DType::F32 && b * n * m > 0 => (b, n, m),
-        _ => return Err(err(format!("cos_kernel: g must be a non-empty f32 [B, N, M], got {:?} {:?}", g.dtype(), g.shape()))),
+        _ => return Err(shape_err(OP, format!("cos_kernel: g must be a non-empty f32 [B, N, M], got {:?} {:?}", g.dtype(), g.shape()))),
     };
     if nx.dtype() != DType::F32 || nx.numel() != b * n || ny.dtype() != DType::F32 || ny.numel() != b * m {
-        return Err(err(format!("cos_kernel: norms {:?} and {:?} must be f32 [{b}, {n}] and [{b}, {m}] for g {:?}", nx.shape(), ny.shape(), g.shape())));
+        return Err(shape_err(OP, format!("cos_kernel: norms {:?} and {:?} must be f32 [{b}, {n}] and [{b}, {m}] for g {:?}", nx.shape(), ny.shape(), g.shape())));
     }
     if !(t > 0.0) {
-        return Err(err(format!("cos_kernel: temperature must be > 0, got {t}")));
+        return Err(shape_err(OP, format!("cos_kernel: temperature must be > 0, got {t}")));
     }
     let p = RomaCoarseParams { rows: b as u32, n: n as u32, m: m as u32, stride: 0, t, eps, diag, _pad: 0 };
     ctx.dispatch(&Kernel::new("roma_coarse", "cos_kernel"), bytemuck::bytes_of(&p), &[g.buffer(), nx.buffer(), ny.buffer()], grid(ctx, b * n * m))
@@ -105,14 +102,14 @@ pub fn cls_to_flow_tokens(ctx: &GpuContext, logits: &Tensor, res: usize, h: usiz
 pub fn cls_to_flow_tokens_into(ctx: &GpuContext, logits: &Tensor, res: usize, flow: &Tensor) -> GpuResult<()> {
     let (b, n, s) = match *logits.shape() {
         [b, n, s] if logits.dtype() == DType::F32 && b * n * s > 0 => (b, n, s),
-        _ => return Err(err(format!("cls_to_flow: logits must be a non-empty f32 [B, h*w, S], got {:?} {:?}", logits.dtype(), logits.shape()))),
+        _ => return Err(shape_err(OP, format!("cls_to_flow: logits must be a non-empty f32 [B, h*w, S], got {:?} {:?}", logits.dtype(), logits.shape()))),
     };
     let hw = match *flow.shape() {
         [fb, 2, h, w] if fb == b && flow.dtype() == DType::F32 => h * w,
-        _ => return Err(err(format!("cls_to_flow: flow must be f32 [{b}, 2, h, w], got {:?}", flow.shape()))),
+        _ => return Err(shape_err(OP, format!("cls_to_flow: flow must be f32 [{b}, 2, h, w], got {:?}", flow.shape()))),
     };
     if n != hw || res < 2 || s < res * res {
-        return Err(err(format!("cls_to_flow: logits {:?} do not hold {hw} cells of {res}^2 classes", logits.shape())));
+        return Err(shape_err(OP, format!("cls_to_flow: logits {:?} do not hold {hw} cells of {res}^2 classes", logits.shape())));
     }
     let p = RomaCoarseParams { rows: (b * n) as u32, n: n as u32, m: res as u32, stride: s as u32, ..Default::default() };
     ctx.dispatch(&Kernel::new("roma_coarse", "cls_to_flow"), bytemuck::bytes_of(&p), &[logits.buffer(), flow.buffer()], grid(ctx, b * n))

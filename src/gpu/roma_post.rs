@@ -8,7 +8,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Workgroup size of every entry point of `roma_post.wgsl`.
 const WG: usize = 256;
@@ -27,24 +28,6 @@ pub struct RomaPostParams {
     pub att_on: u32,
 }
 
-fn err(op: &'static str, message: String) -> GpuError {
-    GpuError::Shape { op, message }
-}
-
-fn check_f32(op: &'static str, what: &str, t: &Tensor) -> GpuResult<()> {
-    if t.dtype() != DType::F32 || t.numel() == 0 {
-        return Err(err(op, format!("{what} must be a non-empty f32 tensor, got {:?} {:?}", t.dtype(), t.shape())));
-    }
-    Ok(())
-}
-
-fn check_out(op: &'static str, out: &Tensor, want: &[usize]) -> GpuResult<()> {
-    if out.dtype() != DType::F32 || out.shape() != want {
-        return Err(err(op, format!("output must be f32 {want:?}, got {:?} {:?}", out.dtype(), out.shape())));
-    }
-    Ok(())
-}
-
 fn groups(ctx: &GpuContext, n: usize) -> [u32; 3] {
     groups_2d(groups_for(n, WG), ctx.limits().max_compute_workgroups_per_dimension)
 }
@@ -53,7 +36,7 @@ fn groups(ctx: &GpuContext, n: usize) -> [u32; 3] {
 /// 8-bit level (ties up, PIL's fixed-point rounding), values outside saturate. Any shape.
 pub fn quantize_u8(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
     const OP: &str = "roma_post::quantize_u8";
-    check_f32(OP, "x", x)?;
+    check::nonempty_f32(OP, "x", x)?;
     let out = Tensor::empty(ctx, "quantize_u8", x.shape(), DType::F32)?;
     quantize_u8_into(ctx, x, &out)?;
     Ok(out)
@@ -62,8 +45,8 @@ pub fn quantize_u8(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
 /// [`quantize_u8`] into an existing f32 tensor of `x`'s shape.
 pub fn quantize_u8_into(ctx: &GpuContext, x: &Tensor, out: &Tensor) -> GpuResult<()> {
     const OP: &str = "roma_post::quantize_u8";
-    check_f32(OP, "x", x)?;
-    check_out(OP, out, x.shape())?;
+    check::nonempty_f32(OP, "x", x)?;
+    check::out(OP, out, x.shape())?;
     let p = RomaPostParams { n: x.numel() as u32, ..Default::default() };
     ctx.dispatch(&Kernel::new("roma_post", "quantize_u8"), bytemuck::bytes_of(&p), &[x.buffer(), out.buffer()], groups(ctx, x.numel()))
 }
@@ -87,12 +70,12 @@ pub fn finalize(ctx: &GpuContext, flow: &Tensor, certainty: &Tensor, attenuation
 
 fn finalize_dims(flow: &Tensor) -> GpuResult<(usize, usize, usize)> {
     const OP: &str = "roma_post::finalize";
-    check_f32(OP, "flow", flow)?;
+    check::nonempty_f32(OP, "flow", flow)?;
     let &[b, two, h, w] = flow.shape() else {
-        return Err(err(OP, format!("flow must be [B, 2, h, w], got {:?}", flow.shape())));
+        return Err(shape_err(OP, format!("flow must be [B, 2, h, w], got {:?}", flow.shape())));
     };
     if two != 2 || !(b == 1 || b == 2) {
-        return Err(err(OP, format!("flow must be [B, 2, h, w] with B = 1 or 2, got {:?}", flow.shape())));
+        return Err(shape_err(OP, format!("flow must be [B, 2, h, w] with B = 1 or 2, got {:?}", flow.shape())));
     }
     Ok((b, h, w))
 }
@@ -101,18 +84,18 @@ fn finalize_dims(flow: &Tensor) -> GpuResult<(usize, usize, usize)> {
 pub fn finalize_into(ctx: &GpuContext, flow: &Tensor, certainty: &Tensor, attenuation: Option<&Tensor>, warp: &Tensor, cert: &Tensor) -> GpuResult<()> {
     const OP: &str = "roma_post::finalize";
     let (b, h, w) = finalize_dims(flow)?;
-    check_f32(OP, "certainty", certainty)?;
+    check::nonempty_f32(OP, "certainty", certainty)?;
     if certainty.shape() != [b, 1, h, w] {
-        return Err(err(OP, format!("certainty must be {:?}, got {:?}", [b, 1, h, w], certainty.shape())));
+        return Err(shape_err(OP, format!("certainty must be {:?}, got {:?}", [b, 1, h, w], certainty.shape())));
     }
     if let Some(a) = attenuation {
-        check_f32(OP, "attenuation", a)?;
+        check::nonempty_f32(OP, "attenuation", a)?;
         if a.shape() != [b, 1, h, w] {
-            return Err(err(OP, format!("attenuation must be {:?}, got {:?}", [b, 1, h, w], a.shape())));
+            return Err(shape_err(OP, format!("attenuation must be {:?}, got {:?}", [b, 1, h, w], a.shape())));
         }
     }
-    check_out(OP, warp, &[h, b * w, 4])?;
-    check_out(OP, cert, &[h, b * w])?;
+    check::out(OP, warp, &[h, b * w, 4])?;
+    check::out(OP, cert, &[h, b * w])?;
     let p = RomaPostParams { n: b as u32, m: h as u32, k: w as u32, att_on: attenuation.is_some() as u32 };
     // Without attenuation the binding is still declared: bind the certainty again (read only).
     let att = attenuation.unwrap_or(certainty);

@@ -13,7 +13,8 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::grid_sample::linspace_f32;
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::shape_err;
+use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Workgroup size of `roma_refine.wgsl` (`WG`).
 const WG: usize = 256;
@@ -40,15 +41,11 @@ pub struct RefineParams {
     pub div_y: f32,
 }
 
-fn err(op: &'static str, message: String) -> GpuError {
-    GpuError::Shape { op, message }
-}
-
 /// `(B, h, w)` of an f32 `[B, channels, h, w]` tensor.
 fn dims(op: &'static str, what: &str, t: &Tensor, channels: usize) -> GpuResult<(usize, usize, usize)> {
     match *t.shape() {
         [b, c, h, w] if c == channels && t.dtype() == DType::F32 && b * h * w > 0 => Ok((b, h, w)),
-        _ => Err(err(op, format!("{what} must be a non-empty f32 [B, {channels}, h, w], got {:?} {:?}", t.dtype(), t.shape()))),
+        _ => Err(shape_err(op, format!("{what} must be a non-empty f32 [B, {channels}, h, w], got {:?} {:?}", t.dtype(), t.shape()))),
     }
 }
 
@@ -72,7 +69,7 @@ pub fn displacement_rows(ctx: &GpuContext, flow: &Tensor, k: f32, row0: usize, w
     const OP: &str = "roma_refine::displacement";
     let (b, h, w) = dims(OP, "flow", flow, 2)?;
     if row0 + h > whole_h {
-        return Err(err(OP, format!("rows {row0}..{} of a map of {whole_h} rows", row0 + h)));
+        return Err(shape_err(OP, format!("rows {row0}..{} of a map of {whole_h} rows", row0 + h)));
     }
     let ys = cell_centres(whole_h);
     let coords = Tensor::from_f32(ctx, "cell centres", &[w + h], &[cell_centres(w), ys[row0..row0 + h].to_vec()].concat())?;
@@ -91,7 +88,7 @@ pub fn refine_update(ctx: &GpuContext, flow: &Tensor, certainty: &Tensor, delta:
     const OP: &str = "roma_refine::refine_update";
     let (b, h, w) = dims(OP, "flow", flow, 2)?;
     if dims(OP, "certainty", certainty, 1)? != (b, h, w) || dims(OP, "delta", delta, 3)? != (b, h, w) {
-        return Err(err(OP, format!("certainty {:?} and delta {:?} must match flow {:?}", certainty.shape(), delta.shape(), flow.shape())));
+        return Err(shape_err(OP, format!("certainty {:?} and delta {:?} must match flow {:?}", certainty.shape(), delta.shape(), flow.shape())));
     }
     let f = Tensor::empty(ctx, "refined flow", &[b, 2, h, w], DType::F32)?;
     let c = Tensor::empty(ctx, "refined certainty", &[b, 1, h, w], DType::F32)?;
@@ -113,7 +110,7 @@ pub fn bias_channels(ctx: &GpuContext, x: &Tensor, bias: &Tensor) -> GpuResult<(
     let s = x.shape();
     let ok = x.dtype() == DType::F32 && (s.len() == 3 || s.len() == 4) && s.iter().product::<usize>() > 0;
     if !ok || bias.dtype() != DType::F32 || bias.shape() != [s[1]] {
-        return Err(err(OP, format!("x {:?} {s:?} must be a non-empty f32 [B, C, ..] and bias {:?} {:?} f32 [C]", x.dtype(), bias.dtype(), bias.shape())));
+        return Err(shape_err(OP, format!("x {:?} {s:?} must be a non-empty f32 [B, C, ..] and bias {:?} {:?} f32 [C]", x.dtype(), bias.dtype(), bias.shape())));
     }
     let (b, c) = (s[0], s[1]);
     let hw: usize = s[2..].iter().product();

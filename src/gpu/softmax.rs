@@ -2,8 +2,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::norm::{expect_f32, expect_out};
-use super::{groups_2d, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{groups_2d, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Uniform of `softmax.wgsl`.
 #[repr(C)]
@@ -29,11 +29,11 @@ pub fn softmax_rows(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
 /// [`softmax_rows`] into an existing f32 tensor `out` with `x`'s element count.
 pub fn softmax_rows_into(ctx: &GpuContext, x: &Tensor, out: &Tensor) -> GpuResult<()> {
     const OP: &str = "softmax_rows";
-    expect_out(OP, out, x.numel())?;
-    expect_f32(OP, "x", x)?;
-    let n = *x.shape().last().ok_or(GpuError::Shape { op: OP, message: "x has no axes".into() })?;
+    check::out_numel(OP, out, x.numel())?;
+    check::f32(OP, "x", x)?;
+    let n = *x.shape().last().ok_or(shape_err(OP, "x has no axes".into()))?;
     if n == 0 {
-        return Err(GpuError::Shape { op: OP, message: format!("x {:?} has an empty last axis", x.shape()) });
+        return Err(shape_err(OP, format!("x {:?} has an empty last axis", x.shape())));
     }
     let rows = x.numel() / n;
     let p = SoftmaxParams { rows: rows as u32, n: n as u32, _pad0: 0, _pad1: 0 };

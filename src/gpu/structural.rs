@@ -4,7 +4,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_exact, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{groups_exact, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 use crate::cpu::structural::gaussian_weights;
 
 /// Workgroup size (columns of one row) of every entry point.
@@ -32,30 +33,6 @@ pub struct StructuralParams {
     pub _pad: f32,
 }
 
-fn check(op: &'static str, t: &Tensor, want: &[usize]) -> GpuResult<()> {
-    if t.dtype() != DType::F32 {
-        return Err(GpuError::Shape { op, message: format!("expected f32, got {:?}", t.dtype()) });
-    }
-    if t.shape() != want {
-        return Err(GpuError::Shape { op, message: format!("expected shape {want:?}, got {:?}", t.shape()) });
-    }
-    Ok(())
-}
-
-fn chw(op: &'static str, t: &Tensor) -> GpuResult<(usize, usize, usize)> {
-    match t.shape() {
-        [c, h, w] if t.dtype() == DType::F32 => Ok((*c, *h, *w)),
-        s => Err(GpuError::Shape { op, message: format!("expected an f32 [C, H, W] tensor, got {s:?} {:?}", t.dtype()) }),
-    }
-}
-
-fn check_out(op: &'static str, out: &Tensor, want: &[usize]) -> GpuResult<()> {
-    if out.dtype() != DType::F32 || out.shape() != want {
-        return Err(GpuError::Shape { op, message: format!("output must be f32 {want:?}, got {:?} {:?}", out.dtype(), out.shape()) });
-    }
-    Ok(())
-}
-
 /// Dispatches `entry` over `[cols, rows, planes]` outputs: workgroups of [`WG`] columns of one
 /// row of one plane (the shader reads the row and plane from its workgroup id). Rows or planes
 /// past `max_compute_workgroups_per_dimension` are refused with `LimitExceeded`.
@@ -74,11 +51,11 @@ fn run_kernel(ctx: &GpuContext, kernel: Kernel, p: StructuralParams, bufs: &[&Te
 pub fn gradient_bins(ctx: &GpuContext, img: &Tensor, bins: usize) -> GpuResult<Tensor> {
     let (h, w) = match img.shape() {
         [h, w] => (*h, *w),
-        s => return Err(GpuError::Shape { op: "gradient_bins", message: format!("expected a gray image [H, W], got {s:?}") }),
+        s => return Err(shape_err("gradient_bins", format!("expected a gray image [H, W], got {s:?}"))),
     };
-    check("gradient_bins", img, &[h, w])?;
+    check::f32("gradient_bins", "img", img)?;
     if bins < 2 {
-        return Err(GpuError::Shape { op: "gradient_bins", message: format!("bins must be >= 2, got {bins}") });
+        return Err(shape_err("gradient_bins", format!("bins must be >= 2, got {bins}")));
     }
     let out = Tensor::empty(ctx, "gradient_bins", &[bins, h, w], DType::F32)?;
     gradient_bins_into(ctx, img, &out)?;
@@ -87,8 +64,8 @@ pub fn gradient_bins(ctx: &GpuContext, img: &Tensor, bins: usize) -> GpuResult<T
 
 /// [`gradient_bins`] into a caller's `[bins, H, W]` tensor (bins taken from its shape).
 pub fn gradient_bins_into(ctx: &GpuContext, img: &Tensor, out: &Tensor) -> GpuResult<()> {
-    let (bins, h, w) = chw("gradient_bins", out)?;
-    check("gradient_bins", img, &[h, w])?;
+    let [bins, h, w] = check::chw("gradient_bins", out)?;
+    check::exact("gradient_bins", "img", img, DType::F32, &[h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: bins as u32, ..Default::default() };
     run_kernel(ctx, Kernel::new("structural", "gradient_bins").with("BINS", p.c as f64), p, &[img, out], [w, h, 1])
 }
@@ -102,14 +79,14 @@ pub const MAX_POOLED_BINS: usize = 32;
 pub fn gradient_bins_pooled(ctx: &GpuContext, img: &Tensor, bins: usize, s: usize) -> GpuResult<Tensor> {
     let (h, w) = match img.shape() {
         [h, w] => (*h, *w),
-        sh => return Err(GpuError::Shape { op: "gradient_bins_pooled", message: format!("expected a gray image [H, W], got {sh:?}") }),
+        sh => return Err(shape_err("gradient_bins_pooled", format!("expected a gray image [H, W], got {sh:?}"))),
     };
-    check("gradient_bins_pooled", img, &[h, w])?;
+    check::f32("gradient_bins_pooled", "img", img)?;
     if !(2..=MAX_POOLED_BINS).contains(&bins) {
-        return Err(GpuError::Shape { op: "gradient_bins_pooled", message: format!("bins must be in 2..={MAX_POOLED_BINS}, got {bins}") });
+        return Err(shape_err("gradient_bins_pooled", format!("bins must be in 2..={MAX_POOLED_BINS}, got {bins}")));
     }
     if s == 0 || h / s == 0 || w / s == 0 {
-        return Err(GpuError::Shape { op: "gradient_bins_pooled", message: format!("factor {s} does not fit a {w}x{h} image") });
+        return Err(shape_err("gradient_bins_pooled", format!("factor {s} does not fit a {w}x{h} image")));
     }
     let out = Tensor::empty(ctx, "gradient_bins_pooled", &[bins, h / s, w / s], DType::F32)?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: bins as u32, step: s as u32, ..Default::default() };
@@ -120,7 +97,7 @@ pub fn gradient_bins_pooled(ctx: &GpuContext, img: &Tensor, bins: usize, s: usiz
 
 /// Separable Gaussian smoothing (σ in pixels, radius ⌈3σ⌉) of every channel, border replicated.
 pub fn blur(ctx: &GpuContext, x: &Tensor, sigma: f32) -> GpuResult<Tensor> {
-    let (c, h, w) = chw("blur", x)?;
+    let [c, h, w] = check::chw("blur", x)?;
     let out = Tensor::empty(ctx, "blur", &[c, h, w], DType::F32)?;
     blur_into(ctx, x, sigma, &out)?;
     Ok(out)
@@ -128,10 +105,10 @@ pub fn blur(ctx: &GpuContext, x: &Tensor, sigma: f32) -> GpuResult<Tensor> {
 
 /// [`blur`] into a caller's tensor of the input's shape.
 pub fn blur_into(ctx: &GpuContext, x: &Tensor, sigma: f32, out: &Tensor) -> GpuResult<()> {
-    let (c, h, w) = chw("blur", x)?;
-    check_out("blur", out, &[c, h, w])?;
+    let [c, h, w] = check::chw("blur", x)?;
+    check::out("blur", out, &[c, h, w])?;
     if !(sigma > 0.0) {
-        return Err(GpuError::Shape { op: "blur", message: format!("sigma must be > 0, got {sigma}") });
+        return Err(shape_err("blur", format!("sigma must be > 0, got {sigma}")));
     }
     let weights = gaussian_weights(sigma);
     let wt = Tensor::from_f32(ctx, "blur weights", &[weights.len()], &weights)?;
@@ -144,7 +121,7 @@ pub fn blur_into(ctx: &GpuContext, x: &Tensor, sigma: f32, out: &Tensor) -> GpuR
 
 /// Optional \[1,2,1\]/4 orientation smoothing and per-pixel L2 normalisation with floor `eps`.
 pub fn orient_norm(ctx: &GpuContext, x: &Tensor, smooth: bool, eps: f32) -> GpuResult<Tensor> {
-    let (c, h, w) = chw("orient_norm", x)?;
+    let [c, h, w] = check::chw("orient_norm", x)?;
     let out = Tensor::empty(ctx, "orient_norm", &[c, h, w], DType::F32)?;
     orient_norm_into(ctx, x, smooth, eps, &out)?;
     Ok(out)
@@ -152,17 +129,17 @@ pub fn orient_norm(ctx: &GpuContext, x: &Tensor, smooth: bool, eps: f32) -> GpuR
 
 /// [`orient_norm`] into a caller's tensor of the input's shape.
 pub fn orient_norm_into(ctx: &GpuContext, x: &Tensor, smooth: bool, eps: f32, out: &Tensor) -> GpuResult<()> {
-    let (c, h, w) = chw("orient_norm", x)?;
-    check_out("orient_norm", out, &[c, h, w])?;
+    let [c, h, w] = check::chw("orient_norm", x)?;
+    check::out("orient_norm", out, &[c, h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, flag: smooth as u32, eps, ..Default::default() };
     run_kernel(ctx, Kernel::new("structural", "orient_norm").with("BINS", p.c as f64), p, &[x, out], [w, h, 1])
 }
 
 /// Average pooling by `s`: `[C, H/s, W/s]` (floor).
 pub fn pool(ctx: &GpuContext, x: &Tensor, s: usize) -> GpuResult<Tensor> {
-    let (c, h, w) = chw("pool", x)?;
+    let [c, h, w] = check::chw("pool", x)?;
     if s == 0 || h / s == 0 || w / s == 0 {
-        return Err(GpuError::Shape { op: "pool", message: format!("factor {s} does not fit a {w}x{h} map") });
+        return Err(shape_err("pool", format!("factor {s} does not fit a {w}x{h} map")));
     }
     let out = Tensor::empty(ctx, "pool", &[c, h / s, w / s], DType::F32)?;
     pool_into(ctx, x, s, &out)?;
@@ -171,18 +148,18 @@ pub fn pool(ctx: &GpuContext, x: &Tensor, s: usize) -> GpuResult<Tensor> {
 
 /// [`pool`] into a caller's `[C, H/s, W/s]` tensor.
 pub fn pool_into(ctx: &GpuContext, x: &Tensor, s: usize, out: &Tensor) -> GpuResult<()> {
-    let (c, h, w) = chw("pool", x)?;
+    let [c, h, w] = check::chw("pool", x)?;
     if s == 0 || h / s == 0 || w / s == 0 {
-        return Err(GpuError::Shape { op: "pool", message: format!("factor {s} does not fit a {w}x{h} map") });
+        return Err(shape_err("pool", format!("factor {s} does not fit a {w}x{h} map")));
     }
-    check_out("pool", out, &[c, h / s, w / s])?;
+    check::out("pool", out, &[c, h / s, w / s])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, step: s as u32, ..Default::default() };
     run_kernel(ctx, Kernel::new("structural", "pool").with("POOL_S", s as f64), p, &[x, out], [w / s, h / s, c])
 }
 
 /// Neighbour stacking with radius `r` and dilation `d`: `[C·(2r+1)², H, W]`.
 pub fn stack(ctx: &GpuContext, x: &Tensor, r: usize, d: usize) -> GpuResult<Tensor> {
-    let (c, h, w) = chw("stack", x)?;
+    let [c, h, w] = check::chw("stack", x)?;
     let k = 2 * r + 1;
     let out = Tensor::empty(ctx, "stack", &[c * k * k, h, w], DType::F32)?;
     stack_into(ctx, x, r, d, &out)?;
@@ -191,16 +168,16 @@ pub fn stack(ctx: &GpuContext, x: &Tensor, r: usize, d: usize) -> GpuResult<Tens
 
 /// [`stack`] into a caller's `[C·(2r+1)², H, W]` tensor.
 pub fn stack_into(ctx: &GpuContext, x: &Tensor, r: usize, d: usize, out: &Tensor) -> GpuResult<()> {
-    let (c, h, w) = chw("stack", x)?;
+    let [c, h, w] = check::chw("stack", x)?;
     let k = 2 * r + 1;
-    check_out("stack", out, &[c * k * k, h, w])?;
+    check::out("stack", out, &[c * k * k, h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, radius: r as u32, step: d as u32, ..Default::default() };
     run(ctx, "stack", p, &[x, out], [w, h, c * k * k])
 }
 
 /// Per-position normalisation over channels (optionally zero-mean first), floor `eps`.
 pub fn l2norm(ctx: &GpuContext, x: &Tensor, zero_mean: bool, eps: f32) -> GpuResult<Tensor> {
-    let (c, h, w) = chw("l2norm", x)?;
+    let [c, h, w] = check::chw("l2norm", x)?;
     let out = Tensor::empty(ctx, "l2norm", &[c, h, w], DType::F32)?;
     l2norm_into(ctx, x, zero_mean, eps, &out)?;
     Ok(out)
@@ -208,8 +185,8 @@ pub fn l2norm(ctx: &GpuContext, x: &Tensor, zero_mean: bool, eps: f32) -> GpuRes
 
 /// [`l2norm`] into a caller's tensor of the input's shape.
 pub fn l2norm_into(ctx: &GpuContext, x: &Tensor, zero_mean: bool, eps: f32, out: &Tensor) -> GpuResult<()> {
-    let (c, h, w) = chw("l2norm", x)?;
-    check_out("l2norm", out, &[c, h, w])?;
+    let [c, h, w] = check::chw("l2norm", x)?;
+    check::out("l2norm", out, &[c, h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, flag: zero_mean as u32, eps, ..Default::default() };
     run(ctx, "l2norm", p, &[x, out], [w, h, 1])
 }
@@ -227,12 +204,12 @@ pub fn warp(ctx: &GpuContext, img: &Tensor, hm: &[f32; 9], ow: usize, oh: usize)
 pub fn warp_into(ctx: &GpuContext, img: &Tensor, hm: &[f32; 9], out: &Tensor) -> GpuResult<()> {
     let (h, w) = match img.shape() {
         [h, w] => (*h, *w),
-        s => return Err(GpuError::Shape { op: "warp", message: format!("expected a gray image [H, W], got {s:?}") }),
+        s => return Err(shape_err("warp", format!("expected a gray image [H, W], got {s:?}"))),
     };
-    check("warp", img, &[h, w])?;
-    let (two, oh, ow) = chw("warp", out)?;
+    check::f32("warp", "img", img)?;
+    let [two, oh, ow] = check::chw("warp", out)?;
     if two != 2 {
-        return Err(GpuError::Shape { op: "warp", message: format!("output must be [2, oh, ow], got {:?}", out.shape()) });
+        return Err(shape_err("warp", format!("output must be [2, oh, ow], got {:?}", out.shape())));
     }
     let mut aux = hm.to_vec();
     aux.extend_from_slice(&[w as f32, h as f32]);

@@ -3,8 +3,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::norm::{expect_f32, expect_out};
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 const WG: usize = 256;
 
@@ -28,7 +28,7 @@ pub fn swiglu(ctx: &GpuContext, x12: &Tensor) -> GpuResult<Tensor> {
     let mut shape = x12.shape().to_vec();
     let last = shape.last().copied().unwrap_or(0);
     if last == 0 || last % 2 != 0 {
-        return Err(GpuError::Shape { op: "swiglu", message: format!("x12 {:?}: last axis must be even and non-zero", x12.shape()) });
+        return Err(shape_err("swiglu", format!("x12 {:?}: last axis must be even and non-zero", x12.shape())));
     }
     *shape.last_mut().unwrap_or(&mut 0) = last / 2;
     let out = Tensor::empty(ctx, "swiglu", &shape, DType::F32)?;
@@ -39,14 +39,14 @@ pub fn swiglu(ctx: &GpuContext, x12: &Tensor) -> GpuResult<Tensor> {
 /// [`swiglu`] into an existing f32 tensor of half `x12`'s element count.
 pub fn swiglu_into(ctx: &GpuContext, x12: &Tensor, out: &Tensor) -> GpuResult<()> {
     const OP: &str = "swiglu";
-    expect_f32(OP, "x12", x12)?;
+    check::f32(OP, "x12", x12)?;
     let last = x12.shape().last().copied().unwrap_or(0);
     if last == 0 || last % 2 != 0 {
-        return Err(GpuError::Shape { op: OP, message: format!("x12 {:?}: last axis must be even and non-zero", x12.shape()) });
+        return Err(shape_err(OP, format!("x12 {:?}: last axis must be even and non-zero", x12.shape())));
     }
     let hidden = last / 2;
     let rows = x12.numel() / last;
-    expect_out(OP, out, rows * hidden)?;
+    check::out_numel(OP, out, rows * hidden)?;
     let p = SwigluParams { rows: rows as u32, hidden: hidden as u32, _pad0: 0, _pad1: 0 };
     let groups = groups_2d(groups_for(rows * hidden, WG), ctx.limits().max_compute_workgroups_per_dimension);
     ctx.dispatch(&Kernel::new("swiglu", "swiglu"), bytemuck::bytes_of(&p), &[x12.buffer(), out.buffer()], groups)

@@ -4,7 +4,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::shape_err;
+use super::{DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Channels the shader accumulates in registers (two 9-bin CFOG scales).
 pub const MAX_CHANNELS: usize = 18;
@@ -41,18 +42,18 @@ pub fn template_ncc_into(ctx: &GpuContext, map: &Tensor, valid: &Tensor, tmpl: &
     let op = "template_ncc";
     let (ms, ts) = (map.shape(), tmpl.shape());
     if ms.len() != 3 || ts.len() != 3 || ms[0] != ts[0] {
-        return Err(GpuError::Shape { op, message: format!("map {ms:?} and template {ts:?} must be [C,H,W] with equal C") });
+        return Err(shape_err(op, format!("map {ms:?} and template {ts:?} must be [C,H,W] with equal C")));
     }
     let (c, h, w, th, tw) = (ms[0], ms[1], ms[2], ts[1], ts[2]);
     if c > MAX_CHANNELS || c == 0 {
-        return Err(GpuError::Shape { op, message: format!("{c} channels; 1..={MAX_CHANNELS} supported") });
+        return Err(shape_err(op, format!("{c} channels; 1..={MAX_CHANNELS} supported")));
     }
     if valid.numel() != h * w || mask.numel() != th * tw || out.numel() != h * w {
-        return Err(GpuError::Shape { op, message: format!("valid {:?} / mask {:?} / out {:?} do not fit map {ms:?}, template {ts:?}", valid.shape(), mask.shape(), out.shape()) });
+        return Err(shape_err(op, format!("valid {:?} / mask {:?} / out {:?} do not fit map {ms:?}, template {ts:?}", valid.shape(), mask.shape(), out.shape())));
     }
     for t in [map, valid, tmpl, mask, out] {
         if t.dtype() != DType::F32 {
-            return Err(GpuError::Shape { op, message: "all tensors must be f32".into() });
+            return Err(shape_err(op, "all tensors must be f32".into()));
         }
     }
     let p = TemplateParams {

@@ -8,7 +8,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Box window side used by the authors for the texture gate (`compute_local_saliency_map`,
 /// `w_size=15`).
@@ -59,15 +60,13 @@ pub fn local_mean_std_into(ctx: &GpuContext, img: &Tensor, k: usize, mean: &Tens
     const OP: &str = "texture::local_mean_std";
     let s = img.shape();
     if img.dtype() != DType::F32 || s.len() < 2 || img.numel() == 0 {
-        return Err(GpuError::Shape { op: OP, message: format!("img must be a non-empty f32 [.., H, W], got {:?} {s:?}", img.dtype()) });
+        return Err(shape_err(OP, format!("img must be a non-empty f32 [.., H, W], got {:?} {s:?}", img.dtype())));
     }
     if k == 0 || k > u16::MAX as usize {
-        return Err(GpuError::Shape { op: OP, message: format!("window k = {k} must be in 1..=65535") });
+        return Err(shape_err(OP, format!("window k = {k} must be in 1..=65535")));
     }
     for (name, t) in [("mean", mean), ("std", std)] {
-        if t.dtype() != DType::F32 || t.shape() != s {
-            return Err(GpuError::Shape { op: OP, message: format!("{name} must be f32 {s:?}, got {:?} {:?}", t.dtype(), t.shape()) });
-        }
+        check::exact(OP, name, t, DType::F32, s)?;
     }
     let (h, w) = (s[s.len() - 2], s[s.len() - 1]);
     let planes = img.numel() / (h * w);

@@ -5,7 +5,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_2d, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Workgroup size of both entry points (`WG` in the shader).
 const WG: usize = 256;
@@ -29,21 +30,10 @@ pub struct TransposeParams {
     pub _pad: [u32; 3],
 }
 
-fn err(message: String) -> GpuError {
-    GpuError::Shape { op: OP, message }
-}
-
-fn nchw(what: &str, t: &Tensor) -> GpuResult<(usize, usize, usize, usize)> {
-    match *t.shape() {
-        [b, c, h, w] if t.dtype() == DType::F32 && b * c * h * w > 0 => Ok((b, c, h, w)),
-        _ => Err(err(format!("{what} must be a non-empty f32 [B, C, H, W], got {:?} {:?}", t.dtype(), t.shape()))),
-    }
-}
-
 fn tokens(what: &str, t: &Tensor) -> GpuResult<(usize, usize, usize)> {
     match *t.shape() {
         [b, n, c] if t.dtype() == DType::F32 && b * n * c > 0 => Ok((b, n, c)),
-        _ => Err(err(format!("{what} must be a non-empty f32 [B, N, C], got {:?} {:?}", t.dtype(), t.shape()))),
+        _ => Err(shape_err(OP, format!("{what} must be a non-empty f32 [B, N, C], got {:?} {:?}", t.dtype(), t.shape()))),
     }
 }
 
@@ -56,10 +46,10 @@ fn run(ctx: &GpuContext, entry: &'static str, p: TransposeParams, src: &Tensor, 
 /// Writes `x` `[B, C, H, W]` into columns `c0..c0 + C` of the token matrix `out`
 /// `[B, H·W, Ctot]` (token `r·W + c` is cell (c, r)); the other columns are left as they are.
 pub fn nchw_to_tokens_into(ctx: &GpuContext, x: &Tensor, out: &Tensor, c0: usize) -> GpuResult<()> {
-    let (b, c, h, w) = nchw("x", x)?;
+    let [b, c, h, w] = check::nchw(OP, "x", x)?;
     let (ob, on, ctot) = tokens("out", out)?;
     if ob != b || on != h * w || c0 + c > ctot {
-        return Err(err(format!("x {:?} does not fit out {:?} at channel offset {c0}", x.shape(), out.shape())));
+        return Err(shape_err(OP, format!("x {:?} does not fit out {:?} at channel offset {c0}", x.shape(), out.shape())));
     }
     let p = TransposeParams { b: b as u32, c: c as u32, hw: (h * w) as u32, ctot: ctot as u32, c0: c0 as u32, _pad: [0; 3] };
     run(ctx, "nchw_to_tokens", p, x, out)
@@ -67,7 +57,7 @@ pub fn nchw_to_tokens_into(ctx: &GpuContext, x: &Tensor, out: &Tensor, c0: usize
 
 /// `x` `[B, C, H, W]` as a new token matrix `[B, H·W, C]`.
 pub fn nchw_to_tokens(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
-    let (b, c, h, w) = nchw("x", x)?;
+    let [b, c, h, w] = check::nchw(OP, "x", x)?;
     let out = Tensor::empty(ctx, "nchw_to_tokens", &[b, h * w, c], DType::F32)?;
     nchw_to_tokens_into(ctx, x, &out, 0)?;
     Ok(out)
@@ -76,9 +66,9 @@ pub fn nchw_to_tokens(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
 /// Columns `c0..c0 + C` of the token matrix `t` `[B, H·W, Ctot]` into `out` `[B, C, H, W]`.
 pub fn tokens_to_nchw_into(ctx: &GpuContext, t: &Tensor, c0: usize, out: &Tensor) -> GpuResult<()> {
     let (b, n, ctot) = tokens("tokens", t)?;
-    let (ob, c, h, w) = nchw("out", out)?;
+    let [ob, c, h, w] = check::nchw(OP, "out", out)?;
     if ob != b || n != h * w || c0 + c > ctot {
-        return Err(err(format!("out {:?} does not match tokens {:?} at channel offset {c0}", out.shape(), t.shape())));
+        return Err(shape_err(OP, format!("out {:?} does not match tokens {:?} at channel offset {c0}", out.shape(), t.shape())));
     }
     let p = TransposeParams { b: b as u32, c: c as u32, hw: n as u32, ctot: ctot as u32, c0: c0 as u32, _pad: [0; 3] };
     run(ctx, "tokens_to_nchw", p, t, out)

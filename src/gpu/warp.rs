@@ -5,7 +5,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{DType, GpuContext, GpuResult, Kernel, Tensor};
 use crate::cpu::warp::{affine_to_projective, AffineF32, ProjectiveF32};
 
 /// Workgroup edge of both entry points (16 × 16 invocations).
@@ -49,13 +50,6 @@ fn params(in_w: usize, in_h: usize, channels: usize, m: &ProjectiveF32, out_w: u
     }
 }
 
-fn check(op: &'static str, t: &Tensor, dtype: DType, want: &[usize]) -> GpuResult<()> {
-    if t.dtype() != dtype || t.shape() != want {
-        return Err(GpuError::Shape { op, message: format!("expected {dtype:?} {want:?}, got {:?} {:?}", t.dtype(), t.shape()) });
-    }
-    Ok(())
-}
-
 /// Resamples `src` (f32, shape `[channels, in_h, in_w]`) into a new `[channels, out_h, out_w]`
 /// tensor: output pixel centre (u+0.5, v+0.5) samples the source at `m · (u+0.5, v+0.5, 1)`.
 pub fn warp_f32(ctx: &GpuContext, src: &Tensor, m: &AffineF32, out_w: usize, out_h: usize) -> GpuResult<Tensor> {
@@ -81,15 +75,15 @@ pub fn warp_f32_projective(ctx: &GpuContext, src: &Tensor, m: &ProjectiveF32, ou
 pub fn warp_f32_projective_into(ctx: &GpuContext, src: &Tensor, m: &ProjectiveF32, out: &Tensor) -> GpuResult<()> {
     let s = src.shape();
     if s.len() != 3 {
-        return Err(GpuError::Shape { op: "warp_f32", message: format!("expected [channels, h, w], got {s:?}") });
+        return Err(shape_err("warp_f32", format!("expected [channels, h, w], got {s:?}")));
     }
     let (c, h, w) = (s[0], s[1], s[2]);
-    check("warp_f32", src, DType::F32, &[c, h, w])?;
+    check::f32("warp_f32", "src", src)?;
     let o = out.shape();
     if o.len() != 3 || o[0] != c {
-        return Err(GpuError::Shape { op: "warp_f32", message: format!("output must be [{c}, out_h, out_w], got {o:?}") });
+        return Err(shape_err("warp_f32", format!("output must be [{c}, out_h, out_w], got {o:?}")));
     }
-    check("warp_f32", out, DType::F32, o)?;
+    check::f32("warp_f32", "output", out)?;
     let (out_h, out_w) = (o[1], o[2]);
     let p = params(w, h, c, m, out_w, out_h);
     let groups = [(out_w as u32).div_ceil(WG), (out_h as u32).div_ceil(WG), 1];
@@ -108,15 +102,15 @@ pub fn warp_rgba8(ctx: &GpuContext, src: &Tensor, m: &AffineF32, out_w: usize, o
 pub fn warp_rgba8_into(ctx: &GpuContext, src: &Tensor, m: &AffineF32, out: &Tensor) -> GpuResult<()> {
     let s = src.shape();
     if s.len() != 2 {
-        return Err(GpuError::Shape { op: "warp_rgba8", message: format!("expected [h, w], got {s:?}") });
+        return Err(shape_err("warp_rgba8", format!("expected [h, w], got {s:?}")));
     }
     let (h, w) = (s[0], s[1]);
-    check("warp_rgba8", src, DType::U32, &[h, w])?;
+    check::exact("warp_rgba8", "src", src, DType::U32, s)?;
     let o = out.shape();
     if o.len() != 2 {
-        return Err(GpuError::Shape { op: "warp_rgba8", message: format!("output must be [out_h, out_w], got {o:?}") });
+        return Err(shape_err("warp_rgba8", format!("output must be [out_h, out_w], got {o:?}")));
     }
-    check("warp_rgba8", out, DType::U32, o)?;
+    check::exact("warp_rgba8", "output", out, DType::U32, o)?;
     let (out_h, out_w) = (o[0], o[1]);
     let p = params(w, h, 4, &affine_to_projective(m), out_w, out_h);
     let groups = [(out_w as u32).div_ceil(WG), (out_h as u32).div_ceil(WG), 1];

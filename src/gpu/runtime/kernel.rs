@@ -1,5 +1,5 @@
-//! Shader registry (one include_str!'d WGSL file per kernel family) and a pipeline cache
-//! keyed by shader, entry point and override constants.
+//! The kernel cache: shader modules (from the registry in [`super::shaders`]) and compute
+//! pipelines, compiled on first use and keyed by shader, entry point and override constants.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -42,12 +42,12 @@ impl Kernel {
 
 /// Compiled shader modules and pipelines, created on first use.
 #[derive(Default)]
-pub struct PipelineCache {
+pub struct KernelCache {
     modules: Mutex<HashMap<&'static str, Arc<wgpu::ShaderModule>>>,
     pipelines: Mutex<HashMap<String, Arc<wgpu::ComputePipeline>>>,
 }
 
-impl PipelineCache {
+impl KernelCache {
     fn module(&self, device: &wgpu::Device, shader: &'static str, entry: &str) -> GpuResult<Arc<wgpu::ShaderModule>> {
         let mut m = self.modules.lock().unwrap_or_else(|p| p.into_inner());
         if let Some(module) = m.get(shader) {

@@ -4,13 +4,13 @@ use std::sync::Arc;
 
 use super::error::{GpuError, GpuResult};
 use super::memory::{AllocCounter, TrackedBuffer};
-use super::pipeline::{Kernel, PipelineCache};
+use super::kernel::{Kernel, KernelCache};
 
 /// Environment variable that forces an adapter by (case-insensitive) substring of its name,
 /// e.g. `SCCLOC_ADAPTER=llvmpipe` or `SCCLOC_ADAPTER=nvidia`.
 pub const ADAPTER_ENV: &str = "SCCLOC_ADAPTER";
 
-/// Which family of kernel variants suits the adapter. design.md section 3: on CPU adapters
+/// Which family of kernel variants suits the adapter (docs/architecture.md §3): on CPU adapters
 /// (lavapipe) workgroup-shared tiling is slow and register blocking with subgroup broadcast
 /// wins; GPUs want the opposite.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -60,7 +60,7 @@ pub struct AdapterSummary {
     pub variant: String,
 }
 
-/// One GPU device with its queue, pipeline cache and allocation counter.
+/// One GPU device with its queue, kernel cache and allocation counter.
 /// Create once and pass by reference; it is `Send + Sync`.
 pub struct GpuContext {
     pub(crate) device: wgpu::Device,
@@ -70,7 +70,7 @@ pub struct GpuContext {
     features: wgpu::Features,
     variant: KernelVariant,
     alloc: Arc<AllocCounter>,
-    pipelines: PipelineCache,
+    kernels: KernelCache,
 }
 
 fn describe(info: &wgpu::AdapterInfo) -> String {
@@ -91,7 +91,7 @@ impl GpuContext {
     /// Opens the adapter chosen by `opts` (see [`GpuOptions`]).
     pub fn new(opts: &GpuOptions) -> GpuResult<Self> {
         // GL is deliberately not among the backends: with the Vulkan driver missing, wgpu would
-        // silently fall back to GL llvmpipe (design.md section 3).
+        // silently fall back to GL llvmpipe (docs/architecture.md §3).
         let backends = wgpu::Backends::from_env()
             .unwrap_or(wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12);
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
@@ -138,7 +138,7 @@ impl GpuContext {
             features,
             variant,
             alloc: Arc::new(AllocCounter::default()),
-            pipelines: PipelineCache::default(),
+            kernels: KernelCache::default(),
         })
     }
 
@@ -285,7 +285,7 @@ impl GpuContext {
 
     /// Looks up (or compiles) the pipeline of `kernel`.
     pub(crate) fn pipeline(&self, kernel: &Kernel) -> GpuResult<Arc<wgpu::ComputePipeline>> {
-        self.pipelines.get(&self.device, kernel)
+        self.kernels.get(&self.device, kernel)
     }
 
     /// Starts a batch of dispatches recorded into one command encoder.
