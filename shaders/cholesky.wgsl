@@ -26,9 +26,7 @@ const WG: u32 = 64u;
 
 var<workgroup> tile: array<array<f32, 32>, 32>;
 
-fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * WG;
-}
+// flat(gid, nwg), the index of a 1-D dispatch split over x and y: prelude_index.wgsl.
 
 // Unblocked right-looking Cholesky of the nb×nb diagonal block at (j0, j0), in workgroup
 // memory; invocation i owns row i of the block.

@@ -49,9 +49,7 @@ override W_F16: bool = false;
 const WG: u32 = 64u;
 const CO_BLOCK: u32 = 8u;
 
-fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * WG;
-}
+// flat(gid, nwg), the index of a 1-D dispatch split over x and y: prelude_index.wgsl.
 
 // Weight element i as f32.
 fn wload(i: u32) -> f32 {

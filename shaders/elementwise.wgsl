@@ -14,19 +14,8 @@ struct Params {
 
 const WG: u32 = 256u;
 
-fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * WG;
-}
-
-// erf by Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7), which keeps GELU within f32 rounding
-// of PyTorch's exact (erf) GELU at the magnitudes a ViT sees.
-fn erf_approx(x: f32) -> f32 {
-    let s = sign(x);
-    let z = abs(x);
-    let t = 1.0 / (1.0 + 0.3275911 * z);
-    let y = 1.0 - (((((1.061405429 * t - 1.453152027) * t) + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t * exp(-z * z);
-    return s * y;
-}
+// flat(gid, nwg), the index of a 1-D dispatch split over x and y: prelude_index.wgsl.
+// erf_approx(x), erf by Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7): prelude_erf.wgsl.
 
 fn gelu(x: f32) -> f32 {
     return 0.5 * x * (1.0 + erf_approx(x * 0.70710678118654752));

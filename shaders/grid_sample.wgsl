@@ -35,9 +35,7 @@ struct Params {
 
 const WG: u32 = 64u;
 
-fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * WG;
-}
+// flat(gid, nwg), the index of a 1-D dispatch split over x and y: prelude_index.wgsl.
 
 // The four bilinear taps of a normalised point: element offsets inside one plane and weights
 // (weight 0 and offset 0 for taps in the zero padding).

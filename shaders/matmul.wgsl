@@ -55,15 +55,7 @@ fn load_b(base: u32, kk: u32, j: u32) -> f32 {
     return bitcast<f32>(b[idx]);
 }
 
-// erf by Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7), as in elementwise.wgsl: GELU's
-// absolute error is then <= 0.5 |x| 1.5e-7, i.e. within f32 rounding of exact (erf) GELU.
-fn erf_approx(x: f32) -> f32 {
-    let s = sign(x);
-    let z = abs(x);
-    let t = 1.0 / (1.0 + 0.3275911 * z);
-    let y = 1.0 - (((((1.061405429 * t - 1.453152027) * t) + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t * exp(-z * z);
-    return s * y;
-}
+// erf_approx(x), erf by Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7): prelude_erf.wgsl.
 
 // Bias and GELU epilogue for output column `j`.
 fn epilogue(v: f32, j: u32) -> f32 {

@@ -105,14 +105,7 @@ fn pack_b(@builtin(global_invocation_id) gid: vec3<u32>) {
 @group(0) @binding(7) var<storage, read> bias: array<f32>;
 @group(0) @binding(8) var<storage, read_write> out: array<f32>;
 
-// erf by Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7), as in elementwise.wgsl.
-fn erf_approx(x: f32) -> f32 {
-    let s = sign(x);
-    let z = abs(x);
-    let t = 1.0 / (1.0 + 0.3275911 * z);
-    let y = 1.0 - (((((1.061405429 * t - 1.453152027) * t) + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t * exp(-z * z);
-    return s * y;
-}
+// erf_approx(x), erf by Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7): prelude_erf.wgsl.
 
 fn store(c_base: u32, r: u32, c: u32, v: f32) {
     if (r < p.m && c < p.n) {

@@ -32,9 +32,7 @@ const WG: u32 = 256u;
 // F.normalize's default eps.
 const NORM_EPS: f32 = 1e-12;
 
-fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * WG;
-}
+// flat(gid, nwg), the index of a 1-D dispatch split over x and y: prelude_index.wgsl.
 
 // Integer GeM exponent fixed at pipeline creation (0: use pow with prm.p), so the
 // multiplication chain below unrolls.

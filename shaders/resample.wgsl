@@ -39,9 +39,7 @@ struct NormParams {
 
 const WG: u32 = 256u;
 
-fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * WG;
-}
+// flat(gid, nwg), the index of a 1-D dispatch split over x and y: prelude_index.wgsl.
 
 // ---------------------------------------------------------------- bicubic / bilinear
 @group(0) @binding(0) var<uniform> p: Params;

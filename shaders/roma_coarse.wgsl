@@ -25,9 +25,7 @@ struct Params {
 
 const WG: u32 = 256u;
 
-fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * WG;
-}
+// flat(gid, nwg), the index of a 1-D dispatch split over x and y: prelude_index.wgsl.
 
 // ---- row_norms: out[r] = |x[r, :]|_2 (torch.linalg.norm over the last axis) ----
 @group(0) @binding(1) var<storage, read> rn_x: array<f32>;

@@ -28,9 +28,7 @@ const WG: u32 = 256u;
 
 @group(0) @binding(0) var<uniform> p: Params;
 
-fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * WG;
-}
+// flat(gid, nwg), the index of a 1-D dispatch split over x and y: prelude_index.wgsl.
 
 // ---------------------------------------------------------------- quantize_u8
 @group(0) @binding(1) var<storage, read> src: array<f32>;

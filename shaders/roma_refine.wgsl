@@ -34,9 +34,7 @@ struct Params {
 
 const WG: u32 = 256u;
 
-fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * WG;
-}
+// flat(gid, nwg), the index of a 1-D dispatch split over x and y: prelude_index.wgsl.
 
 // One invocation per element of [B, 2, h, w].
 @compute @workgroup_size(256)

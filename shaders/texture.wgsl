@@ -31,9 +31,7 @@ struct Params {
 const WG: u32 = 256u;
 const SEG: u32 = 32u;
 
-fn flat(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * WG;
-}
+// flat(gid, nwg), the index of a 1-D dispatch split over x and y: prelude_index.wgsl.
 
 // OpenCV borderInterpolate(BORDER_REFLECT_101), repeated for windows wider than the line.
 fn reflect101(i_in: i32, n: u32) -> u32 {

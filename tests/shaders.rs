@@ -1,5 +1,6 @@
-//! CPU-only: every shaders/*.wgsl parses and validates with naga, is registered, and every
-//! uniform struct's size matches its Rust mirror.
+//! CPU-only: every shaders/*.wgsl is registered (preludes appended to the shaders naming them),
+//! every module as compiled parses and validates with naga, and every uniform struct's size
+//! matches its Rust mirror.
 
 use scc_loc::gpu::shaders::{SHADERS, UNIFORM_LAYOUTS};
 
@@ -17,21 +18,32 @@ fn every_shader_file_is_registered() {
         .collect();
     files.sort();
     for f in &files {
-        assert!(SHADERS.iter().any(|(n, _)| n == f), "shaders/{f}.wgsl is not in gpu::shaders::SHADERS");
+        if f.starts_with("prelude_") {
+            assert!(SHADERS.iter().any(|s| s.preludes.contains(&f.as_str())), "shaders/{f}.wgsl is appended to no shader in gpu::shaders::SHADERS");
+        } else {
+            assert!(SHADERS.iter().any(|s| s.name == f), "shaders/{f}.wgsl is not in gpu::shaders::SHADERS");
+        }
     }
-    for (n, src) in SHADERS {
-        let on_disk = std::fs::read_to_string(dir.join(format!("{n}.wgsl"))).unwrap();
-        assert_eq!(&on_disk, src, "{n}: registered source differs from the file");
+    let read = |n: &str| std::fs::read_to_string(dir.join(format!("{n}.wgsl"))).unwrap_or_else(|e| panic!("shaders/{n}.wgsl: {e}"));
+    for s in SHADERS {
+        assert!(!s.name.starts_with("prelude_"), "{}: a prelude registered as a shader", s.name);
+        let mut want = read(s.name);
+        for p in s.preludes {
+            assert!(p.starts_with("prelude_"), "{}: {p} is not a prelude", s.name);
+            want.push_str(&read(p));
+        }
+        assert_eq!(s.source, want, "{}: registered source differs from the file and its preludes", s.name);
     }
 }
 
 #[test]
 fn every_shader_validates() {
-    for (name, src) in SHADERS {
-        let module = parse(name, src);
+    // Every module as compiled (each file with its preludes appended).
+    for s in SHADERS {
+        let module = parse(s.name, s.source);
         let mut v = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all());
         if let Err(e) = v.validate(&module) {
-            panic!("{name}.wgsl fails validation: {}", e.emit_to_string(src));
+            panic!("{}.wgsl fails validation: {}", s.name, e.emit_to_string(s.source));
         }
     }
 }
@@ -39,7 +51,7 @@ fn every_shader_validates() {
 #[test]
 fn uniform_structs_match_rust_layout() {
     for (shader, strukt, rust_size) in UNIFORM_LAYOUTS {
-        let src = SHADERS.iter().find(|(n, _)| n == shader).unwrap_or_else(|| panic!("{shader} not registered")).1;
+        let src = SHADERS.iter().find(|s| s.name == *shader).unwrap_or_else(|| panic!("{shader} not registered")).source;
         let module = parse(shader, src);
         let found = module.types.iter().find_map(|(_, ty)| match (&ty.name, &ty.inner) {
             (Some(n), naga::TypeInner::Struct { span, .. }) if n == strukt => Some(*span as usize),

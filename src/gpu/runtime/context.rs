@@ -3,8 +3,8 @@
 use std::sync::Arc;
 
 use super::error::{GpuError, GpuResult};
-use super::memory::{AllocCounter, TrackedBuffer};
 use super::kernel::{Kernel, KernelCache};
+use super::memory::{AllocCounter, TrackedBuffer};
 
 /// Environment variable that forces an adapter by (case-insensitive) substring of its name,
 /// e.g. `SCCLOC_ADAPTER=llvmpipe` or `SCCLOC_ADAPTER=nvidia`.

@@ -1,39 +1,68 @@
-//! The WGSL sources, one file per kernel family, compiled into the binary.
+//! The WGSL sources, one file per kernel family, compiled into the binary. Helpers that several
+//! shaders share live once in `shaders/prelude_*.wgsl` and are appended to the shaders that name
+//! them (WGSL declarations may come in any order; appending keeps each file's line numbers in
+//! compiler messages).
 
-/// `(name, source)` of every shader in `shaders/`. The naga validation test walks this list
-/// and the directory, so a file missing here fails CI.
-pub const SHADERS: &[(&str, &str)] = &[
-    ("template", include_str!("../../../shaders/template.wgsl")),
-    ("elementwise", include_str!("../../../shaders/elementwise.wgsl")),
-    ("binary", include_str!("../../../shaders/binary.wgsl")),
-    ("resample", include_str!("../../../shaders/resample.wgsl")),
-    ("pool", include_str!("../../../shaders/pool.wgsl")),
-    ("texture", include_str!("../../../shaders/texture.wgsl")),
-    ("matmul", include_str!("../../../shaders/matmul.wgsl")),
-    ("warp", include_str!("../../../shaders/warp.wgsl")),
-    ("norm", include_str!("../../../shaders/norm.wgsl")),
-    ("softmax", include_str!("../../../shaders/softmax.wgsl")),
-    ("attention", include_str!("../../../shaders/attention.wgsl")),
-    ("attention_sg", include_str!("../../../shaders/attention_sg.wgsl")),
-    ("im2col", include_str!("../../../shaders/im2col.wgsl")),
-    ("swiglu", include_str!("../../../shaders/swiglu.wgsl")),
-    ("matmul_sg", include_str!("../../../shaders/matmul_sg.wgsl")),
-    ("structural", include_str!("../../../shaders/structural.wgsl")),
-    ("correlation", include_str!("../../../shaders/correlation.wgsl")),
-    ("conv", include_str!("../../../shaders/conv.wgsl")),
-    ("grid_sample", include_str!("../../../shaders/grid_sample.wgsl")),
-    ("cholesky", include_str!("../../../shaders/cholesky.wgsl")),
-    ("roma_refine", include_str!("../../../shaders/roma_refine.wgsl")),
-    ("transpose", include_str!("../../../shaders/transpose.wgsl")),
-    ("roma_coarse", include_str!("../../../shaders/roma_coarse.wgsl")),
-    ("kde", include_str!("../../../shaders/kde.wgsl")),
-    ("roma_post", include_str!("../../../shaders/roma_post.wgsl")),
-    ("cast", include_str!("../../../shaders/cast.wgsl")),
+/// One registered shader module.
+#[derive(Clone, Copy, Debug)]
+pub struct Shader {
+    /// File stem in `shaders/`, the name kernels ask for (e.g. `"matmul"`).
+    pub name: &'static str,
+    /// Stems of the `shaders/prelude_*.wgsl` files appended to it, in order.
+    pub preludes: &'static [&'static str],
+    /// The module as compiled: `shaders/<name>.wgsl`, then its preludes.
+    pub source: &'static str,
+}
+
+/// `shader!("name", "prelude", ...)`: the [`Shader`] of `shaders/name.wgsl` with the named
+/// preludes appended.
+macro_rules! shader {
+    ($name:literal $(, $prelude:literal)*) => {
+        Shader {
+            name: $name,
+            preludes: &[$($prelude),*],
+            source: concat!(
+                include_str!(concat!("../../../shaders/", $name, ".wgsl")),
+                $(include_str!(concat!("../../../shaders/", $prelude, ".wgsl")),)*
+            ),
+        }
+    };
+}
+
+/// Every shader in `shaders/` but the preludes. The naga test walks this list and the directory
+/// (a file missing here fails CI) and validates every module as compiled.
+pub const SHADERS: &[Shader] = &[
+    shader!("template"),
+    shader!("elementwise", "prelude_index", "prelude_erf"),
+    shader!("binary"),
+    shader!("resample", "prelude_index"),
+    shader!("pool", "prelude_index"),
+    shader!("texture", "prelude_index"),
+    shader!("matmul", "prelude_erf"),
+    shader!("warp"),
+    shader!("norm"),
+    shader!("softmax"),
+    shader!("attention"),
+    shader!("attention_sg"),
+    shader!("im2col"),
+    shader!("swiglu"),
+    shader!("matmul_sg", "prelude_erf"),
+    shader!("structural"),
+    shader!("correlation"),
+    shader!("conv", "prelude_index"),
+    shader!("grid_sample", "prelude_index"),
+    shader!("cholesky", "prelude_index"),
+    shader!("roma_refine", "prelude_index"),
+    shader!("transpose", "prelude_index"),
+    shader!("roma_coarse", "prelude_index"),
+    shader!("kde"),
+    shader!("roma_post", "prelude_index"),
+    shader!("cast"),
 ];
 
-/// Source of the shader called `name`, if registered.
+/// Source of the shader called `name` (with its preludes), if registered.
 pub fn shader_source(name: &str) -> Option<&'static str> {
-    SHADERS.iter().find(|(n, _)| *n == name).map(|(_, s)| *s)
+    SHADERS.iter().find(|s| s.name == name).map(|s| s.source)
 }
 
 /// `(shader, WGSL struct, size of the Rust #[repr(C)] mirror)` for every uniform struct, checked
