@@ -34,6 +34,7 @@ pub struct Best {
 
 /// [`Best`] of `lines` lines of `s`: line `l`, element `j` at `s[l·line_stride + j·elem_stride]`,
 /// `len` elements; the line's elements form a grid of width `grid_w` (for the exclusion).
+#[allow(clippy::too_many_arguments)]
 pub fn best_along(s: &[f32], lines: usize, len: usize, line_stride: usize, elem_stride: usize, grid_w: usize, excl: usize, tau: f32) -> Vec<Best> {
     let gw = grid_w.max(1) as i64;
     (0..lines)
@@ -82,6 +83,7 @@ pub fn tap(f: &[f32], h: usize, w: usize, c: usize, x: f32, y: f32) -> f32 {
 
 /// Local correlation: for point n with `pts[n] = (x1, y1, x2, y2)` (feature-map pixels),
 /// `out[n·k² + (dy+r)·k + dx+r] = Σ_c F1(x1, y1)_c · F2(x2+dx, y2+dy)_c`, k = 2r+1.
+#[allow(clippy::too_many_arguments)]
 pub fn corr_local(f1: &[f32], h1: usize, w1: usize, f2: &[f32], h2: usize, w2: usize, c: usize, pts: &[[f32; 4]], r: usize) -> Vec<f32> {
     let k = 2 * r + 1;
     let mut out = vec![0.0f32; pts.len() * k * k];

@@ -21,7 +21,7 @@ pub fn affine_to_projective(m: &AffineF32) -> ProjectiveF32 {
 fn taps(m: &ProjectiveF32, in_w: usize, in_h: usize, ox: usize, oy: usize) -> ([Option<usize>; 4], [f32; 4]) {
     let (qx, qy) = (ox as f32 + 0.5, oy as f32 + 0.5);
     let wq = m[2][0] * qx + m[2][1] * qy + m[2][2];
-    if !(wq > 0.0) {
+    if wq.is_nan() || wq <= 0.0 {
         return ([None; 4], [0.0; 4]);
     }
     let x = (m[0][0] * qx + m[0][1] * qy + m[0][2]) / wq;

@@ -105,7 +105,7 @@ fn attention_dims(qkv: &Tensor, heads: usize) -> GpuResult<(usize, usize, usize)
         return Err(shape_err(OP, format!("qkv width {width} is not 3 * heads ({heads}) * Dh")));
     }
     let dh = width / (3 * heads);
-    if dh == 0 || dh > MAX_HEAD_DIM || dh % 4 != 0 {
+    if dh == 0 || dh > MAX_HEAD_DIM || !dh.is_multiple_of(4) {
         return Err(shape_err(OP, format!("head dimension {dh} must be a multiple of 4 in 4..={MAX_HEAD_DIM}")));
     }
     if n == 0 {

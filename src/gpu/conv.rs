@@ -246,7 +246,7 @@ pub fn max_pool2x2_plan(shape: [usize; 4], limit: u64) -> Option<ConvPlan> {
 
 /// The binding limit `tuning` asks for, at most the adapter's.
 fn binding_limit(ctx: &GpuContext, tuning: &ConvTuning) -> u64 {
-    tuning.max_binding_bytes.unwrap_or(u64::MAX).min(ctx.limits().max_storage_buffer_binding_size as u64)
+    tuning.max_binding_bytes.unwrap_or(u64::MAX).min(ctx.limits().max_storage_buffer_binding_size)
 }
 
 /// Runs `kern` on the whole of `x` and `out` when both fit one binding of `lim` bytes, else in

@@ -120,7 +120,7 @@ pub fn best_along_into_as(ctx: &GpuContext, s: &Tensor, along: Along, grid_w: us
         [r, c] if s.dtype() == DType::F32 => (*r, *c),
         sh => return Err(shape_err("best_along", format!("expected an f32 [rows, cols] matrix, got {sh:?}"))),
     };
-    if !(tau > 0.0) {
+    if tau.is_nan() || tau <= 0.0 {
         return Err(shape_err("best_along", format!("tau must be > 0, got {tau}")));
     }
     let (lines, len, ls, es) = match along {

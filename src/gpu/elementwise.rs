@@ -59,7 +59,7 @@ pub fn gelu(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
 fn binary(ctx: &GpuContext, entry: &'static str, a: &Tensor, b: &Tensor, alpha: f32) -> GpuResult<Tensor> {
     check::f32(entry, "a", a)?;
     check::f32(entry, "b", b)?;
-    if b.numel() == 0 || a.numel() % b.numel() != 0 {
+    if b.numel() == 0 || !a.numel().is_multiple_of(b.numel()) {
         return Err(shape_err(entry, format!("b {:?} does not broadcast over a {:?}", b.shape(), a.shape())));
     }
     let out = Tensor::empty(ctx, entry, a.shape(), DType::F32)?;

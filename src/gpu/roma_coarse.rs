@@ -77,7 +77,7 @@ pub fn cos_kernel_in_place(ctx: &GpuContext, g: &Tensor, nx: &Tensor, ny: &Tenso
     if nx.dtype() != DType::F32 || nx.numel() != b * n || ny.dtype() != DType::F32 || ny.numel() != b * m {
         return Err(shape_err(OP, format!("cos_kernel: norms {:?} and {:?} must be f32 [{b}, {n}] and [{b}, {m}] for g {:?}", nx.shape(), ny.shape(), g.shape())));
     }
-    if !(t > 0.0) {
+    if t.is_nan() || t <= 0.0 {
         return Err(shape_err(OP, format!("cos_kernel: temperature must be > 0, got {t}")));
     }
     let p = RomaCoarseParams { rows: b as u32, n: n as u32, m: m as u32, stride: 0, t, eps, diag, _pad: 0 };

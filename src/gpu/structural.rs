@@ -107,7 +107,7 @@ pub fn blur(ctx: &GpuContext, x: &Tensor, sigma: f32) -> GpuResult<Tensor> {
 pub fn blur_into(ctx: &GpuContext, x: &Tensor, sigma: f32, out: &Tensor) -> GpuResult<()> {
     let [c, h, w] = check::chw("blur", x)?;
     check::out("blur", out, &[c, h, w])?;
-    if !(sigma > 0.0) {
+    if sigma.is_nan() || sigma <= 0.0 {
         return Err(shape_err("blur", format!("sigma must be > 0, got {sigma}")));
     }
     let weights = gaussian_weights(sigma);

@@ -54,7 +54,7 @@ fn oversized_tensor_names_the_limit() {
 #[test]
 fn binding_past_the_limit_names_the_limit() {
     let ctx = ctx();
-    let lim = ctx.limits().max_storage_buffer_binding_size as u64;
+    let lim = ctx.limits().max_storage_buffer_binding_size;
     if lim >= ctx.limits().max_buffer_size {
         return; // every buffer fits one binding on this adapter
     }

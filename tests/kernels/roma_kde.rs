@@ -48,7 +48,7 @@ fn kde_in_passes_matches_cpu() {
         let ratio: Vec<f32> = got.iter().zip(&want).map(|(g, w)| g / w).collect();
         assert_close(&format!("kde n={n} passes of {pass}"), &ratio, &vec![1.0; n], KDE_REL_BOUND);
     }
-    assert!(kde::POINTS_PER_PASS >= 4 * 3000, "SCC-Loc's 12000 candidates fit one pass");
+    const { assert!(kde::POINTS_PER_PASS >= 4 * 3000, "SCC-Loc's 12000 candidates fit one pass") }
 }
 
 #[test]

@@ -52,7 +52,7 @@ fn finalize_matches_cpu_both_layouts() {
         // libm: 1e-6 on probabilities in [0, 1].
         assert_close(&format!("finalize warp b{b} att {att}"), &warp.to_f32(ctx).unwrap(), &ww, 1e-6);
         assert_close(&format!("finalize certainty b{b} att {att}"), &c.to_f32(ctx).unwrap(), &wc, 1e-6);
-        assert!(wc.iter().any(|&v| v == 0.0) && wc.iter().any(|&v| v > 0.5), "both masked and confident cells");
+        assert!(wc.contains(&0.0) && wc.iter().any(|&v| v > 0.5), "both masked and confident cells");
     }
 }
 

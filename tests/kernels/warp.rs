@@ -43,7 +43,7 @@ fn warp_f32_matches_cpu() {
         // (a couple of ulps): bound 5e-5.
         assert_close("warp_f32", &got, &want, 5e-5);
         // Some output must be zero-filled and some not, or the test would not cover both.
-        assert!(want.iter().any(|&v| v == 0.0) && want.iter().any(|&v| v > 0.0));
+        assert!(want.contains(&0.0) && want.iter().any(|&v| v > 0.0));
     }
 }
 
@@ -75,7 +75,7 @@ fn warp_rgba8_matches_cpu() {
     eprintln!("warp_rgba8: max byte difference {worst} (bound 1), {off_by_one} bytes off by one of {}", 4 * want.len());
     assert!(worst <= 1, "warp_rgba8: byte difference {worst} > 1");
     assert!(off_by_one * 1000 <= 4 * want.len(), "warp_rgba8: too many rounding flips ({off_by_one})");
-    assert!(want.iter().any(|&v| v == 0) && want.iter().any(|&v| v != 0));
+    assert!(want.contains(&0) && want.iter().any(|&v| v != 0));
 }
 
 #[test]
@@ -136,7 +136,7 @@ fn warp_f32_projective_matches_cpu() {
             }
         }
         assert_close("warp_f32_projective", &tight, &tw, 2e-4);
-        assert!(want.iter().any(|&v| v == 0.0) && want.iter().any(|&v| v > 0.0));
+        assert!(want.contains(&0.0) && want.iter().any(|&v| v > 0.0));
         assert!(tight.len() > out_w * out_h / 4, "too little of the output compared: {}", tight.len());
     }
 }

@@ -186,7 +186,7 @@ impl GpuContext {
             backend: format!("{:?}", self.info.backend),
             device_type: format!("{:?}", self.info.device_type),
             driver: format!("{} {}", self.info.driver, self.info.driver_info),
-            max_storage_binding: self.limits.max_storage_buffer_binding_size as u64,
+            max_storage_binding: self.limits.max_storage_buffer_binding_size,
             max_buffer: self.limits.max_buffer_size,
             max_workgroup_storage: self.limits.max_compute_workgroup_storage_size,
             max_invocations: self.limits.max_compute_invocations_per_workgroup,
@@ -347,7 +347,7 @@ impl Batch<'_> {
             entries.push(wgpu::BindGroupEntry { binding, resource: u.raw().as_entire_binding() });
             binding += 1;
         }
-        let max_binding = self.ctx.limits.max_storage_buffer_binding_size as u64;
+        let max_binding = self.ctx.limits.max_storage_buffer_binding_size;
         for (i, b) in buffers.iter().enumerate() {
             if b.size() > max_binding {
                 return Err(GpuError::LimitExceeded {

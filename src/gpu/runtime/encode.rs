@@ -22,7 +22,7 @@ pub(crate) fn record(
     if groups.contains(&0) {
         return Ok(());
     }
-    let max_binding = ctx.limits().max_storage_buffer_binding_size as u64;
+    let max_binding = ctx.limits().max_storage_buffer_binding_size;
     for (binding, resource) in &bindings {
         if let wgpu::BindingResource::Buffer(b) = resource {
             let size = b.size.map_or(b.buffer.size().saturating_sub(b.offset), |s| s.get());
