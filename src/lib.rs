@@ -9,6 +9,8 @@
 //! UTM ENU metres, OpenCV camera axes, yaw clockwise from north) are in the README.
 
 #![warn(missing_docs)]
+// `!(x > t)` is how this crate rejects NaN together with out-of-range values, on purpose.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod cpu;
 pub mod gpu;

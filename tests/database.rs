@@ -130,7 +130,7 @@ fn side_bins_cover_every_need_within_tolerance() {
 #[test]
 fn build_then_reload_gives_the_same_database() {
     let (path, db) = built();
-    assert!(db.len() > 0);
+    assert!(!db.is_empty());
     assert_eq!(db.heading_bins_deg.len(), (360.0 / STEP) as usize);
     let back = TileDatabase::load(path).unwrap();
     assert_eq!(back.entries, db.entries);

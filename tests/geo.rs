@@ -82,7 +82,7 @@ fn utm_round_trips_every_zone_and_hemisphere() {
 #[test]
 fn pixel_utm_wgs84_round_trip() {
     let mut r = rng("pixel_utm_wgs84");
-    let t = GeoTransform { x0: 694_811.4577, y0: 3_130_673.6615, res: 0.3 };
+    let t = GeoTransform { x0: 694_811.457_7, y0: 3_130_673.661_5, res: 0.3 };
     let z = UtmZone::parse("49N").unwrap();
     for _ in 0..500 {
         let (x, y) = (r.uniform(0.0, 20_000.0), r.uniform(0.0, 20_000.0));

@@ -69,7 +69,7 @@ fn noise_free_pose_within_a_centimetre() {
         let (corr, kinds): (Vec<Correspondence>, Vec<MatchKind>) = corr
             .into_iter()
             .zip(kinds)
-            .filter(|(c, k)| *k == MatchKind::Inlier || !(true_error(c) <= params.ransac_threshold_px))
+            .filter(|(c, k)| *k == MatchKind::Inlier || true_error(c).is_nan() || true_error(c) > params.ransac_threshold_px)
             .unzip();
         let est = estimate_pose(&corr, &s.k, Some(p.pitch_deg), &params).expect("pose");
         let e = dist(est.centre, s.centre);

@@ -28,7 +28,7 @@ fn scene(w: usize, h: usize, r: &mut Rng) -> Vec<f32> {
                 }
             }
         } else {
-            let (a, b, t) = (r.uniform_f32(5.0, 40.0), r.uniform_f32(3.0, 15.0), r.uniform_f32(0.0, 3.14));
+            let (a, b, t) = (r.uniform_f32(5.0, 40.0), r.uniform_f32(3.0, 15.0), r.uniform_f32(0.0, std::f32::consts::PI));
             let (s, c) = t.sin_cos();
             for y in 0..h {
                 for x in 0..w {

@@ -239,7 +239,7 @@ type Levels = std::collections::BTreeMap<usize, (usize, usize, bool)>;
 fn vgg_pyramids(m: &mut Mem, run: Run, size: usize, input: usize) -> [Levels; 2] {
     let (ad, w) = (run.ad, RomaWidths::full());
     let mut pyr = [Levels::new(), Levels::new()];
-    for i in 0..2 {
+    for (i, levels) in pyr.iter_mut().enumerate() {
         let img = m.alloc(format!("image {i} slice"), 3 * size * size * F);
         if i == 1 {
             m.free(input);
@@ -297,7 +297,7 @@ fn vgg_pyramids(m: &mut Mem, run: Run, size: usize, input: usize) -> [Levels; 2]
                     side /= 2;
                 }
                 pooled = true;
-                pyr[i].insert(s, (p, pout, run.f16_pyramids && side.is_multiple_of(2)));
+                levels.insert(s, (p, pout, run.f16_pyramids && side.is_multiple_of(2)));
             } else {
                 for &co in couts {
                     let out = m.alloc(format!("image {i} vgg conv {layer} out [1, {co}, {side}²]"), co * side * side * F);
@@ -318,7 +318,7 @@ fn vgg_pyramids(m: &mut Mem, run: Run, size: usize, input: usize) -> [Levels; 2]
                 } else {
                     p32
                 };
-                pyr[i].insert(s, (p, pout, run.f16_pyramids && side.is_multiple_of(2)));
+                levels.insert(s, (p, pout, run.f16_pyramids && side.is_multiple_of(2)));
                 pooled = false;
                 continue;
             }

@@ -292,7 +292,7 @@ fn localizer_runs_the_roma_matcher() {
     let l = loc.localize(&region, &QueryInput { name: q.meta.name.clone(), image, meta: q.meta.clone(), prior: (te, tn) }, false);
     assert_eq!(l.candidates.len(), 1, "{:?}", l.error);
     let c = &l.candidates[0];
-    assert!(c.failure.as_deref().map_or(true, |f| !f.starts_with("matching")), "{:?}", c.failure);
+    assert!(c.failure.as_deref().is_none_or(|f| !f.starts_with("matching")), "{:?}", c.failure);
     assert_eq!(c.raw_matches, 300, "sampled matches");
     assert!(l.stage_time_s.contains_key("matching"));
 }
@@ -474,10 +474,10 @@ fn f16_pyramids_match_the_f32_path() {
     for (what, want, warp_bound, cert_bound) in [("against f16 weights, f32 pyramids", &w16, F16_PYR_WARP_BOUND, F16_PYR_CERT_BOUND), ("against the f32 path", &all32, F16_WARP_BOUND + F16_PYR_WARP_BOUND, F16_CERT_BOUND + F16_PYR_CERT_BOUND)] {
         let mut flips = 0;
         let mut c = both.certainty.clone();
-        for i in 0..c.len() {
-            if (c[i] == 0.0) != (want.certainty[i] == 0.0) {
+        for (i, ci) in c.iter_mut().enumerate() {
+            if (*ci == 0.0) != (want.certainty[i] == 0.0) {
                 flips += 1;
-                c[i] = want.certainty[i];
+                *ci = want.certainty[i];
             }
         }
         let (ew, ec) = (rel_err(&both.warp, &want.warp), rel_err(&c, &want.certainty));

@@ -267,7 +267,7 @@ pub struct GroundRectification {
 /// map outside it. `None` for non-finite or impossible inputs (pitch not in [−90, 0), height
 /// or GSD not positive).
 pub fn ground_rectification(k: &Intrinsics, pitch_deg: f64, rel_height_m: f64, gsd_m: f64) -> Option<GroundRectification> {
-    let ok = pitch_deg.is_finite() && pitch_deg < 0.0 && pitch_deg >= -90.0 && rel_height_m.is_finite() && rel_height_m > 0.0 && gsd_m.is_finite() && gsd_m > 0.0;
+    let ok = pitch_deg.is_finite() && (-90.0..0.0).contains(&pitch_deg) && rel_height_m.is_finite() && rel_height_m > 0.0 && gsd_m.is_finite() && gsd_m > 0.0;
     if !ok {
         return None;
     }

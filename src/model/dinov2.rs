@@ -118,7 +118,7 @@ impl DinoV2Config {
     }
     /// ViT-g/14: D 1536, depth 40, 24 heads, SwiGLU FFN of hidden 4096.
     pub fn vit_g14(registers: bool) -> Self {
-        Self::published(1536, 40, registers, Ffn::SwiGlu { hidden: (1536 * MLP_RATIO * 2 / 3 + 7) / 8 * 8 })
+        Self::published(1536, 40, registers, Ffn::SwiGlu { hidden: (1536 * MLP_RATIO * 2 / 3).div_ceil(8) * 8 })
     }
 
     /// Tokens for a `gh × gw` patch grid: 1 + R + gh·gw.
@@ -233,11 +233,11 @@ impl DinoV2Config {
     }
 
     fn validate(&self) -> Result<(), WeightError> {
-        if self.num_heads == 0 || self.embed_dim % self.num_heads != 0 {
+        if self.num_heads == 0 || !self.embed_dim.is_multiple_of(self.num_heads) {
             return Err(WeightError::Config(format!("width {} is not divisible by {} heads", self.embed_dim, self.num_heads)));
         }
         let dh = self.embed_dim / self.num_heads;
-        if dh % 4 != 0 || dh > attention::MAX_HEAD_DIM {
+        if !dh.is_multiple_of(4) || dh > attention::MAX_HEAD_DIM {
             return Err(WeightError::Config(format!("head dimension {dh} must be a multiple of 4 up to {}", attention::MAX_HEAD_DIM)));
         }
         if self.patch_size == 0 {
@@ -520,7 +520,7 @@ impl DinoV2 {
         }
         .max(IN_CHANS * self.cfg.patch_size * self.cfg.patch_size);
         let per_image = (tokens * widest * 4) as u64;
-        let lim = ctx.limits().max_storage_buffer_binding_size as u64;
+        let lim = ctx.limits().max_storage_buffer_binding_size;
         ((lim / per_image.max(1)) as usize).max(1)
     }
 

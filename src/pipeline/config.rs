@@ -222,7 +222,7 @@ impl LocalizerConfig {
         check("tiles.min_valid", self.tiles.min_valid.to_string(), (0.0..=1.0).contains(&self.tiles.min_valid), "must be in [0, 1]")?;
         check("tiles.min_block", self.tiles.min_block.to_string(), self.tiles.min_block >= 2, "must be at least 2 px")?;
         check("retrieval.top_n", self.retrieval.top_n.to_string(), (1..=MAX_TOP_N).contains(&self.retrieval.top_n), "must be in [1, 100]")?;
-        check("retrieval.dinov2_size", self.retrieval.dinov2_size.to_string(), self.retrieval.dinov2_size >= 14 && self.retrieval.dinov2_size % 14 == 0 && self.retrieval.dinov2_size <= 2016, "must be a multiple of 14 in [14, 2016]")?;
+        check("retrieval.dinov2_size", self.retrieval.dinov2_size.to_string(), self.retrieval.dinov2_size >= 14 && self.retrieval.dinov2_size.is_multiple_of(14) && self.retrieval.dinov2_size <= 2016, "must be a multiple of 14 in [14, 2016]")?;
         let st = &self.retrieval.structural;
         check("retrieval.structural.stride", st.stride.to_string(), (1..=64).contains(&st.stride), "must be in [1, 64] px")?;
         check("retrieval.structural.scales", format!("{:?}", st.scales), !st.scales.is_empty() && st.scales.iter().all(|&x| finite_pos(x) && x <= 10.0), "must be a non-empty list of factors in (0, 10]")?;

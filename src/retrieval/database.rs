@@ -486,7 +486,7 @@ pub fn planned_tiles(region: &Region, p: &BuildParams) -> usize {
         .map(|&b| {
             grid_centres(region.ref_size, b, &p.tiles)
                 .into_iter()
-                .filter(|&(x, y)| p.limit_area.map_or(true, |a| {
+                .filter(|&(x, y)| p.limit_area.is_none_or(|a| {
                     let (e, n) = region.map_pixel_to_utm(x, y);
                     in_box(&a, e, n)
                 }))
@@ -553,7 +553,7 @@ pub fn build_database(
     for (si, &b) in p.sides_px.iter().enumerate() {
         let centres: Vec<(f64, f64)> = grid_centres(region.ref_size, b, &p.tiles)
             .into_iter()
-            .filter(|&(x, y)| p.limit_area.map_or(true, |a| {
+            .filter(|&(x, y)| p.limit_area.is_none_or(|a| {
                 let (e, n) = region.map_pixel_to_utm(x, y);
                 in_box(&a, e, n)
             }))

@@ -223,7 +223,7 @@ impl Scene {
     pub fn other_at_utm(&self, e: f64, n: f64) -> Option<f32> {
         let (x, y) = self.transform.utm_to_pixel(e, n);
         let (c, r) = (x.floor(), y.floor());
-        if !(c >= 0.0 && r >= 0.0 && (c as usize) < self.width && (r as usize) < self.height) || !self.covered[r as usize * self.width + c as usize] {
+        if c < 0.0 || r < 0.0 || c.is_nan() || r.is_nan() || (c as usize) >= self.width || (r as usize) >= self.height || !self.covered[r as usize * self.width + c as usize] {
             return None;
         }
         sample_grey(&self.other, self.width, self.height, x, y)

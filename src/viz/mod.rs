@@ -103,9 +103,9 @@ impl Canvas {
     pub fn blend(&mut self, x: i64, y: i64, c: Rgb, a: f32) {
         if x >= 0 && y >= 0 && (x as u32) < self.width && (y as u32) < self.height {
             let i = ((y as u32 * self.width + x as u32) * 3) as usize;
-            for k in 0..3 {
-                let v = self.data[i + k] as f32 * (1.0 - a) + c[k] as f32 * a;
-                self.data[i + k] = v.round().clamp(0.0, 255.0) as u8;
+            for (d, &ck) in self.data[i..i + 3].iter_mut().zip(c.iter()) {
+                let v = *d as f32 * (1.0 - a) + ck as f32 * a;
+                *d = v.round().clamp(0.0, 255.0) as u8;
             }
         }
     }

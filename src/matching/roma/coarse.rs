@@ -138,7 +138,7 @@ impl CoarseMatcher {
         }
         // The feature half of the decoder input must be non-empty and the heads must split the
         // width into the attention kernel's head sizes (multiples of 4).
-        if dim <= gp_dim || dim % DECODER_HEADS != 0 || (dim / DECODER_HEADS) % 4 != 0 {
+        if dim <= gp_dim || dim % DECODER_HEADS != 0 || !(dim / DECODER_HEADS).is_multiple_of(4) {
             let want = (gp_dim + DECODER_HEADS * 4).div_ceil(DECODER_HEADS * 4) * DECODER_HEADS * 4;
             return Err(WeightError::Shape { name: out_name, expected: vec![n_out, want], found: out_shape });
         }

@@ -239,7 +239,7 @@ impl Decoder {
         let batch = if per_image { Some(2) } else { batch };
         let (h1, w1) = sizes[&1];
         let div = (REFINE_INIT * w1 as f32, REFINE_INIT * h1 as f32);
-        let max_binding = self.options.max_binding_bytes.unwrap_or(u64::MAX).min(ctx.limits().max_storage_buffer_binding_size as u64);
+        let max_binding = self.options.max_binding_bytes.unwrap_or(u64::MAX).min(ctx.limits().max_storage_buffer_binding_size);
         let band_bytes = self.options.refiner_band_bytes.unwrap_or(REFINER_BAND_BYTES);
 
         let (mut flow, mut certainty) = match init {

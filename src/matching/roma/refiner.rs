@@ -48,7 +48,7 @@ const MATMUL_SG_COLS: usize = 32;
 fn pointwise_takes_matmul(ctx: &GpuContext, hw: usize, x_bytes: u64, out_bytes: u64) -> bool {
     let fits = ctx.variant() != KernelVariant::Cpu || hw.div_ceil(MATMUL_SG_COLS) * MATMUL_SG_COLS <= ctx.limits().max_texture_dimension_2d as usize;
     // Maps past one binding take the direct conv's row bands.
-    let lim = ctx.limits().max_storage_buffer_binding_size as u64;
+    let lim = ctx.limits().max_storage_buffer_binding_size;
     fits && x_bytes <= lim && out_bytes <= lim
 }
 

@@ -118,7 +118,7 @@ fn concat_channels(ctx: &GpuContext, parts: &[Tensor]) -> GpuResult<Tensor> {
 }
 
 fn check_level(what: &str, stride: usize, base: usize) -> GpuResult<usize> {
-    if base == 0 || stride == 0 || stride % base != 0 {
+    if base == 0 || stride == 0 || !stride.is_multiple_of(base) {
         return Err(crate::gpu::GpuError::Shape { op: "structural levels", message: format!("{what} stride {stride} is not a multiple of the base stride {base}") });
     }
     Ok(stride / base)
