@@ -69,7 +69,10 @@ MIN_INLIERS = 5
 
 M64 = (1 << 64) - 1
 FNV1A_BASIS = 0xCBF29CE484222325
-FNV1A_PRIME = 0x100000001B3
+# scc-loc's constant as written in src/util/rng.rs (0x1000_0000_01b3 = 2^44 + 0x1b3), which is not
+# the standard FNV-1a 64-bit prime 0x100000001b3 (2^40 + 0x1b3); reproduced as is, so the priors
+# and noise draws match sccloc eval's.
+FNV1A_PRIME = 0x1000000001B3
 
 
 # ----------------------------------------------------------------------------------------------
@@ -666,8 +669,9 @@ class Params:
     match_px_per_map_px = 2.0  # working resolution of the guided stage (upsampling of the map)
     min_query_side = 0  # or: upsample until the query's shorter side has this many pixels
     prior_radius_cells = 2.0  # retrieval placement uncertainty, descriptor cells
-    global_cell_map_px = 2.0  # descriptor cell of the global residual search, map pixels
-    residual_hyps = [(0.0, 1.0), (-2.5, 1.0), (2.5, 1.0), (0.0, 0.95), (0.0, 1.05)]
+    global_pool = 2  # descriptor cell of the global residual search, map pixels
+    residual_rotations = [-2.5, 0.0, 2.5]  # global stage, degrees, around the candidate
+    residual_scales = [0.95, 1.0, 1.05]
     template_half = 16  # guided template half-size, working pixels
     grid = 12  # guided grid spacing, working pixels
     radius = 6  # guided search radius after the global stage, working pixels
@@ -926,61 +930,60 @@ class Peer:
         return cands, (col, row, w, h)
 
     # -- guided matching -----------------------------------------------------------------------
-    def match(self, q, qg, h_q2map, uncertainty_map_px):
-        """Query pixel <-> map pixel matches for one candidate (moving = query, fixed = map)."""
+    def match(self, q, qg, h_q2map, uncertainty_map_px, back_to_telemetry=None):
+        """Query pixel <-> map pixel matches for one candidate (moving = query, fixed = map).
+        `back_to_telemetry` = (rotation deg, scale) undoing the candidate's retrieval hypothesis:
+        the global stage tries it too."""
         p, reg = self.p, self.reg
         qh_, qw_ = qg.shape
         f = p.match_px_per_map_px
-        if p.min_query_side:
-            corners = apply_h(h_q2map, [(0, 0), (qw_, 0), (qw_, qh_), (0, qh_)])
-            side = min(np.linalg.norm(corners[1] - corners[0]), np.linalg.norm(corners[3] - corners[0]))
-            f = max(f, p.min_query_side / max(side, 1.0))
-        # the query footprint on the map (corners of the frame; near the horizon, the centre
-        # square of the frame instead)
+        # the query footprint on the map
         corners = np.array([(0, 0), (qw_, 0), (qw_, qh_), (0, qh_)], float)
         hq = np.c_[corners, np.ones(4)] @ h_q2map.T
         if np.any(hq[:, 2] <= 0):
             raise ValueError("footprint crosses the horizon")
         fp = hq[:, :2] / hq[:, 2:3]
-        r0 = uncertainty_map_px * f + 2
-        margin = r0 / f + p.template_half / f + 4
+        if p.min_query_side:
+            side = min(np.linalg.norm(fp[1] - fp[0]), np.linalg.norm(fp[3] - fp[0]))
+            f = max(f, p.min_query_side / max(side, 1.0))
+        r0 = uncertainty_map_px + 2  # map px
+        # room for the residual scale (+-10 %) and the search
+        ext = 0.1 * float(np.max(np.linalg.norm(fp - fp.mean(axis=0), axis=1)))
+        margin = r0 + ext + p.template_half / f + 4
         x0, y0 = np.floor(fp.min(axis=0) - margin)
         x1, y1 = np.ceil(fp.max(axis=0) + margin)
         mw, mh = reg.ref_size
         x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, mw), min(y1, mh)
         if x1 - x0 < 16 or y1 - y0 < 16:
             raise ValueError("footprint off the map")
-        W, H = int((x1 - x0) * f), int((y1 - y0) * f)
-        if W * H > 4e6:
-            raise ValueError(f"working crop too large ({W}x{H})")
-        # working px -> map px
-        h_w2m = np.array([[1.0 / f, 0, x0], [0, 1.0 / f, y0], [0, 0, 1.0]])
-        mcrop = warp_inv(reg.ref_grey, h_w2m, (W, H))
-        mdesc = cfog(standardise(mcrop), p.bins, p.sigma, p.eps)
         ones = np.ones_like(qg)
-        h_q2w = np.linalg.inv(h_w2m) @ h_q2map
-
         # the descriptor sees the zero fill outside the frame within ~3 sigma of its edge
         erode = np.ones((2 * int(math.ceil(3 * p.sigma)) + 1,) * 2, np.uint8)
 
-        def warp_query(h):
+        def warp_query(h, size):
             hi = np.linalg.inv(h)
-            wv = (warp_inv(ones, hi, (W, H)) >= 0.99).astype(np.uint8)
-            return warp_inv(qg, hi, (W, H)), cv2.erode(wv, erode).astype(np.float32)
+            wv = (warp_inv(ones, hi, size) >= 0.99).astype(np.uint8)
+            return warp_inv(qg, hi, size), cv2.erode(wv, erode).astype(np.float32)
 
-        # global stage: residual rotation/scale about the footprint centre, translation by one
-        # masked FFT correlation of the whole warped footprint
-        cq = apply_h(h_q2w, [(qw_ / 2.0, qh_ / 2.0)])[0]
-        # on descriptors pooled to about `global_cell_map_px` map pixels: the global stage only
-        # has to bring the footprint within the guided radius
-        gp = max(int(round(p.global_cell_map_px * f)), 1)
-        mdg = pool(mdesc, gp)
+        # global stage, at map resolution on descriptors pooled by `global_pool`: residual
+        # rotation/scale about the footprint centre (and back to the telemetry's heading and
+        # scale), translation by one masked FFT correlation of the whole warped footprint
+        W1, H1 = int(x1 - x0), int(y1 - y0)
+        h_c2m = _t(x0, y0)
+        mcrop1 = reg.ref_grey[int(y0): int(y1), int(x0): int(x1)]
+        gp = p.global_pool
+        mdg = pool(cfog(standardise(mcrop1), p.bins, p.sigma, p.eps), gp)
+        h_q2c = np.linalg.inv(h_c2m) @ h_q2map
+        cq = apply_h(h_q2c, [(qw_ / 2.0, qh_ / 2.0)])[0]
         R = int(math.ceil(r0 / gp))
         Hg, Wg = mdg.shape[:2]
+        hyps = [(dg, sc) for dg in p.residual_rotations for sc in p.residual_scales]
+        if back_to_telemetry is not None and all(abs(back_to_telemetry[0] - dg) > 1e-6 or abs(back_to_telemetry[1] - sc) > 1e-6 for dg, sc in hyps):
+            hyps.append(back_to_telemetry)
         best = None
-        for deg, sc in p.residual_hyps:
-            hr = _t(cq[0], cq[1]) @ rot_cw(deg) @ np.diag([sc, sc, 1.0]) @ _t(-cq[0], -cq[1]) @ h_q2w
-            wq, wv = warp_query(hr)
+        for deg, sc in hyps:
+            hr = _t(cq[0], cq[1]) @ rot_cw(deg) @ np.diag([sc, sc, 1.0]) @ _t(-cq[0], -cq[1]) @ h_q2c
+            wq, wv = warp_query(hr, (W1, H1))
             Tf = pool(cfog(wq, p.bins, p.sigma, p.eps), gp)
             Mf = (pool(wv, gp) >= 0.99).astype(np.float32)
             ys, xs = np.nonzero(Mf)
@@ -1003,19 +1006,26 @@ class Peer:
             v = float(s_[iy, ix])
             if best is None or v > best[0]:
                 dx, dy = subpixel_peak(s_, iy, ix)
-                best = (v, (ix + dx - R) * gp, (iy + dy - R) * gp, hr)
+                best = (v, (ix + dx - R) * gp, (iy + dy - R) * gp, hr, (deg, sc))
         if best is None:
             raise ValueError("the warped footprint has no valid pixels")
-        _, tx, ty, hr = best
-        h = _t(tx, ty) @ hr
+        _, tx, ty, hr, hyp = best
+        # the guided stage at f working px per map px
+        W, H = int((x1 - x0) * f), int((y1 - y0) * f)
+        if W * H > 4e6:
+            raise ValueError(f"working crop too large ({W}x{H})")
+        h_w2m = h_c2m @ np.diag([1.0 / f, 1.0 / f, 1.0])  # working px -> map px
+        mcrop = warp_inv(reg.ref_grey, h_w2m, (W, H))
+        mdesc = cfog(standardise(mcrop), p.bins, p.sigma, p.eps)
+        h = np.diag([f, f, 1.0]) @ _t(tx, ty) @ hr  # query -> working px
+        stats = [{"global_ncc": round(best[0], 3), "global_shift": [round(tx, 2), round(ty, 2)], "global_hyp": list(hyp)}]
         # guided grid passes
         t = p.template_half
         box = 2 * t + 1
         matches = None
-        stats = [{"global_ncc": round(best[0], 3), "global_shift": [round(tx, 2), round(ty, 2)]}]
         for pss in range(p.passes):
             rad = p.radius if pss == 0 else 3
-            wq, wv = warp_query(h)
+            wq, wv = warp_query(h, (W, H))
             qd = cfog(wq, p.bins, p.sigma, p.eps)
             inside = cv2.boxFilter((wv >= 0.99).astype(np.float32), -1, (box, box), normalize=True, borderType=cv2.BORDER_CONSTANT) >= 0.999
             # window statistics of the map descriptor for the ZNCC denominators
@@ -1093,6 +1103,7 @@ class Peer:
     def localize(self, q, prior):
         times = {}
         t_all = time.perf_counter()
+        c_all = time.process_time()
         qg_raw = q["grey"]
         qh_, qw_ = qg_raw.shape
         K = intrinsics(q["cam_size"], q["focal_len"], qw_, qh_)
@@ -1104,7 +1115,7 @@ class Peer:
         for c in cands:
             t0 = time.perf_counter()
             try:
-                qpts, mpts, raw, c["guided"] = self.match(q, qg, c["h_q2map"], unc)
+                qpts, mpts, raw, c["guided"] = self.match(q, qg, c["h_q2map"], unc, (-c["heading_offset_deg"], 1.0 / c["scale"]))
                 c["raw_matches"] = raw
                 c["filtered_matches"] = len(qpts)
             except (ValueError, cv2.error, np.linalg.LinAlgError) as e:
@@ -1124,7 +1135,7 @@ class Peer:
         posed = [i for i, c in enumerate(cands) if "pose" in c]
         sel = max(posed, key=lambda i: (cands[i]["pose"]["inliers"], -cands[i]["pose"]["reproj"])) if posed else None
         times["selection"] = time.perf_counter() - t0
-        return cands, sel, times, time.perf_counter() - t_all
+        return cands, sel, times, time.perf_counter() - t_all, time.process_time() - c_all
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1267,8 +1278,8 @@ def main(argv=None):
                 meta["grey"] = to_grey(img)
                 vc = view_centre_flat(te, tn, q["rel_height"], q["yaw"], q["pitch"])
                 try:
-                    cands, sel, times, dt = peer.localize(meta, prior)
-                    rec["stage_time_s"], rec["time_s"] = times, dt
+                    cands, sel, times, dt, cpu = peer.localize(meta, prior)
+                    rec["stage_time_s"], rec["time_s"], rec["cpu_time_s"] = times, dt, cpu
                     rec["pde_ranked"] = [math.hypot(vc[0] - c["tile_centre_utm"][0], vc[1] - c["tile_centre_utm"][1]) / max(c["tile_side_m"], 1e-9) for c in cands]
                     for k, c in enumerate(cands):
                         po = c.get("pose")
@@ -1300,9 +1311,10 @@ def main(argv=None):
         return 0
     s = summarize(records, adapter)
     write_outputs(a.out, records, s)
+    cpu = sum(r.get("cpu_time_s", 0.0) for r in records) / max(len(records), 1)
     print(f"peer_cfog {a.region}: {s['n_queries']} queries, {s['failures']} failures, Recall@5 {s['recall_at']['5']:.1f} %, "
           f"Acc@5/10/20 {s['acc_at_5']:.1f}/{s['acc_at_10']:.1f}/{s['acc_at_20']:.1f} %, median {s['median_error_m']:.2f} m, "
-          f"{s['time_per_query_s']:.2f} s/query ({a.threads} threads) -> {a.out}")
+          f"{s['time_per_query_s']:.2f} s/query wall, {cpu:.2f} s CPU ({a.threads} threads) -> {a.out}")
     return 0
 
 
