@@ -666,15 +666,15 @@ class Params:
     nms_tile_share = 0.5
     rectify = True
     # matching
-    match_px_per_map_px = 2.0  # working resolution of the guided stage (upsampling of the map)
+    match_px_per_map_px = 1.0  # working resolution of the guided stage, px per map px
     min_query_side = 0  # or: upsample until the query's shorter side has this many pixels
     prior_radius_cells = 2.0  # retrieval placement uncertainty, descriptor cells
     global_pool = 2  # descriptor cell of the global residual search, map pixels
     residual_rotations = [-2.5, 0.0, 2.5]  # global stage, degrees, around the candidate
     residual_scales = [0.95, 1.0, 1.05]
-    template_half = 16  # guided template half-size, working pixels
-    grid = 12  # guided grid spacing, working pixels
-    radius = 6  # guided search radius after the global stage, working pixels
+    template_half = 8  # guided template half-size, working pixels
+    grid = 6  # guided grid spacing, working pixels
+    radius = 4  # guided search radius after the global stage, working pixels
     passes = 2  # guided passes (the second re-warps with the first pass's homography, radius 3)
     min_zncc = 0.2
     homography_px = 3.0
