@@ -258,7 +258,8 @@ def utm_to_wgs84(e, n, z):
 def load_yaml(path):
     """PyYAML when installed; otherwise the flat `key: value` / `- item` / `[a, b]` subset the
     region files use."""
-    text = open(path, encoding="utf-8").read()
+    with open(path, encoding="utf-8") as fh:
+        text = fh.read()
     try:
         import yaml  # type: ignore
 
@@ -428,7 +429,8 @@ FIELDS = ["lat", "lon", "abs_height", "rel_height", "pitch", "yaw", "cam_size", 
 
 def load_queries(root, split, region):
     path = os.path.join(root, "Data", "metadata", f"{split}_Thermal.json")
-    items = json.load(open(path, encoding="utf-8"))
+    with open(path, encoding="utf-8") as fh:
+        items = json.load(fh)
     marker = f"/{split}/{region}/"
     out = []
     for i, it in enumerate(items):
@@ -658,6 +660,7 @@ def subpixel_peak(s, y, x):
 # ----------------------------------------------------------------------------------------------
 class Params:
     stride = 8  # retrieval descriptor cell, canvas pixels
+    retrieval_downsample = 1  # describe the canvas at 1/N resolution (sigma, cell in proportion)
     bins = 9
     sigma = 2.0
     eps = 0.05
@@ -833,8 +836,20 @@ class Peer:
         times["search_area"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        s = p.stride
-        cdesc = pool(cfog(standardise(canvas, valid), p.bins, p.sigma, p.eps), s)
+        # optional: describe the canvas and the templates at 1/ds of the canvas resolution
+        # (sigma and cell in proportion); ds = 1 is scc-loc's descriptor
+        ds = p.retrieval_downsample
+        if p.stride % ds:
+            raise ValueError(f"retrieval_downsample {ds} must divide the stride {p.stride}")
+        if ds > 1:
+            cwd, chd = cw // ds, ch // ds
+            canvas = cv2.resize(canvas[: chd * ds, : cwd * ds], (cwd, chd), interpolation=cv2.INTER_AREA)
+            valid = cv2.resize(valid[: chd * ds, : cwd * ds], (cwd, chd), interpolation=cv2.INTER_AREA)
+            valid = (valid >= 0.999).astype(np.float32)
+            to_map = to_map @ np.diag([float(ds), float(ds), 1.0])
+        s = p.stride // ds
+        sigma = p.sigma / ds
+        cdesc = pool(cfog(standardise(canvas, valid), p.bins, sigma, p.eps), s)
         cvalid = (pool(valid, s) >= p.covered).astype(np.float32)
         chh, cww = cvalid.shape
         # the query: standardised, onto the ground plane (pitch and height priors)
@@ -848,7 +863,7 @@ class Peer:
         else:
             h_r2q, rw, rh = np.eye(3), qw_, qh_
             rq, rv = qg, np.ones_like(qg)
-        q2c = gsd / res
+        q2c = gsd / res / ds
         surfaces = []
         for m in p.scales if hasattr(p, "scales") else SCALES:
             k = q2c * m
@@ -866,7 +881,7 @@ class Peer:
                 tm = warp_inv(vs, a, (ow, oh))
                 if ow // s == 0 or oh // s == 0:
                     continue
-                tdesc = pool(cfog(tq, p.bins, p.sigma, p.eps), s)
+                tdesc = pool(cfog(tq, p.bins, sigma, p.eps), s)
                 tmask = (pool(tm, s) >= p.covered).astype(np.float32)
                 th, tw = tmask.shape
                 cells = float(tmask.sum())
@@ -898,7 +913,7 @@ class Peer:
             upd = sub > dst
             dst[upd] = sub[upd]
             arg[ya + y0: yb + y0, xa + x0: xb + x0][upd] = hi
-        radius = max(p.nms_tile_share * tile_side / s, 1.0)
+        radius = max(p.nms_tile_share * tile_side / p.stride, 1.0)
         flat = np.argsort(-best, axis=None)
         picked = []
         for i in flat:
@@ -1219,6 +1234,7 @@ def main(argv=None):
     ap.add_argument("--match-scale", type=float, default=Params.match_px_per_map_px, help="working pixels per map pixel of the guided stage")
     ap.add_argument("--passes", type=int, default=Params.passes, help="guided passes")
     ap.add_argument("--no-rectify", action="store_true", help="retrieve with the unrectified query")
+    ap.add_argument("--retrieval-downsample", type=int, default=1, help="describe the search area at 1/N resolution (1: scc-loc's descriptor; 2 or 4 for large maps)")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override a Params field (tuning), e.g. --set grid=10")
     ap.add_argument("--print-priors", action="store_true", help="print each query's prior (UTM E, N) and exit")
     ap.add_argument("--quiet", "-q", action="store_true")
@@ -1230,6 +1246,7 @@ def main(argv=None):
     p.match_px_per_map_px = a.match_scale
     p.passes = a.passes
     p.rectify = not a.no_rectify
+    p.retrieval_downsample = a.retrieval_downsample
     for kv in a.set:
         k, _, v = kv.partition("=")
         if not hasattr(Params, k):
