@@ -14,13 +14,15 @@ protocol, so that scc-loc's speed work can be benchmarked side by side:
   orientations, per-pixel L2) pooled on an 8-px grid, heading offsets -10..10 deg in 5 deg steps x
   scale 0.9/1.0/1.1, masked zero-mean NCC over the whole rotated search area by FFT correlation
   (cv2.matchTemplate TM_CCORR on the descriptor channels, summed), NMS, Top-5, sub-cell peaks;
-* matching per candidate: the query warped into the map by the candidate's hypothesis, a global
-  residual search (+-2.5 deg, x0.95/1.05, translation by one FFT correlation of the whole
-  footprint), then guided template matches on a grid (ZNCC of the CFOG channels, sub-pixel
-  peaks), cv2.findHomography(USAC_MAGSAC) as the outlier filter;
+* matching per candidate, at map resolution: the query warped into the map by the candidate's
+  hypothesis, a global residual search (-2.5/0/+2.5 deg x 0.95/1/1.05, and back to the telemetry's
+  heading and scale; translation by one masked FFT correlation of the whole footprint), then
+  guided template matches on a grid (ZNCC of the CFOG channels, sub-pixel peaks, two passes),
+  cv2.findHomography(USAC_MAGSAC) as the outlier filter;
 * pose: the map points lifted on the DSM (bilinear), cv2.solvePnPRansac (USAC_MAGSAC, 8 px, 1000
-  iterations, 0.999), then a Gauss-Newton refinement of yaw and camera centre with the telemetry
-  pitch kept (and roll 0), as scc-loc's lambda_pitch = 15/deg prior does in effect;
+  iterations, 0.999), then the paper's constrained refinement (Levenberg-Marquardt on the
+  reprojection error + lambda_roll = 1000 on the roll + lambda_pitch = 15/deg on the telemetry
+  pitch), as scc-loc's;
 * selection: the candidate with the most PnP inliers (ties: lower reprojection error); scc-loc
   runs CD-RAPS instead.
 
