@@ -1135,7 +1135,7 @@ class Peer:
                 qpts, mpts, raw, c["guided"] = self.match(q, qg, c["h_q2map"], unc, (-c["heading_offset_deg"], 1.0 / c["scale"]))
                 c["raw_matches"] = raw
                 c["filtered_matches"] = len(qpts)
-            except (ValueError, cv2.error, np.linalg.LinAlgError) as e:
+            except (ValueError, IndexError, cv2.error, np.linalg.LinAlgError) as e:
                 c["failure"] = f"matching: {e}"
                 tm += time.perf_counter() - t0
                 continue
@@ -1318,8 +1318,8 @@ def main(argv=None):
                         rec["error_m"] = math.hypot(e - te, nn - tn)
                         rec["selected_rank"] = sel
                         rec["yaw_deg"], rec["pitch_deg"] = po["yaw"], po["pitch"]
-                except (ValueError, cv2.error) as ex:
-                    rec["error"] = f"query {q['name']}: {ex}"
+                except Exception as ex:  # noqa: BLE001 - a failure record, as sccloc eval's; the run goes on
+                    rec["error"] = f"query {q['name']}: {type(ex).__name__}: {ex}"
         rec["retrieval_hit"] = any(x < PDE_HIT for x in rec["pde_ranked"][:5])
         rec["best_pde"] = min(rec["pde_ranked"]) if rec["pde_ranked"] else None
         records.append(rec)
