@@ -71,6 +71,19 @@ pub struct GpuContext {
     variant: KernelVariant,
     alloc: Arc<AllocCounter>,
     kernels: KernelCache,
+    submissions: std::sync::atomic::AtomicU64,
+    readbacks: std::sync::atomic::AtomicU64,
+}
+
+/// How much the host has waited on the device: command submissions and GPU → CPU readbacks since
+/// the context was opened. On lavapipe every readback is a full queue sync, so these two counts
+/// say much of a pipeline's overhead.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct GpuCounts {
+    /// Command buffers submitted.
+    pub submissions: u64,
+    /// Buffers read back to the host (each waits for the queue).
+    pub readbacks: u64,
 }
 
 fn describe(info: &wgpu::AdapterInfo) -> String {
@@ -139,6 +152,8 @@ impl GpuContext {
             variant,
             alloc: Arc::new(AllocCounter::default()),
             kernels: KernelCache::default(),
+            submissions: Default::default(),
+            readbacks: Default::default(),
         })
     }
 
@@ -259,6 +274,8 @@ impl GpuContext {
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
         enc.copy_buffer_to_buffer(buf.raw(), 0, staging.raw(), 0, size);
         self.queue.submit([enc.finish()]);
+        self.submissions.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        self.readbacks.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.raw().map_async(wgpu::MapMode::Read, .., move |r| {
             let _ = tx.send(r);
@@ -273,6 +290,12 @@ impl GpuContext {
         };
         staging.raw().unmap();
         Ok(data)
+    }
+
+    /// Submissions and readbacks so far (see [`GpuCounts`]).
+    pub fn counts(&self) -> GpuCounts {
+        use std::sync::atomic::Ordering::Relaxed;
+        GpuCounts { submissions: self.submissions.load(Relaxed), readbacks: self.readbacks.load(Relaxed) }
     }
 
     /// Blocks until all submitted work is done.
@@ -389,6 +412,7 @@ impl Batch<'_> {
     /// Submits everything recorded. Uniform buffers live until the submission is queued.
     pub fn submit(self) {
         self.ctx.queue.submit([self.encoder.finish()]);
+        self.ctx.submissions.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         drop(self.keep);
     }
 }

@@ -14,7 +14,7 @@ mod tensor;
 pub(crate) mod check;
 pub(crate) mod encode;
 
-pub use context::{AdapterSummary, Batch, GpuContext, GpuOptions, KernelVariant, ADAPTER_ENV};
+pub use context::{AdapterSummary, Batch, GpuContext, GpuCounts, GpuOptions, KernelVariant, ADAPTER_ENV};
 pub use error::{GpuError, GpuResult};
 pub use kernel::{Kernel, KernelCache};
 pub use memory::{AllocCounter, TrackedBuffer};
