@@ -8,7 +8,7 @@ use super::QueryRecord;
 use crate::geo::GeoPoint;
 use crate::geo::camera::view_centre_flat;
 use crate::geo::prior::{evaluation_prior, PriorSource};
-use crate::geo::query::load_queries;
+use crate::geo::query::{load_queries, Query};
 use crate::geo::region::Region;
 use crate::geo::utm::{utm_distance, wgs84_to_utm};
 use crate::geo::{GeoError, GeoResult};
@@ -65,19 +65,26 @@ pub fn evaluate(
     opts: &EvalOptions,
     mut progress: impl FnMut(usize, usize, &QueryRecord),
 ) -> GeoResult<Vec<Evaluated>> {
-    let region = Region::load(root, region_name)?;
-    let mut queries = load_queries(root, split, region_name)?;
-    if let Some(l) = opts.limit {
-        queries.truncate(l);
-    }
+    let (region, queries) = load_dataset(root, region_name, split, opts.limit)?;
     let n = queries.len();
     let mut out = Vec::with_capacity(n);
     for (i, q) in queries.into_iter().enumerate() {
-        let ev = evaluate_one(loc, &region, q, opts);
+        let ev = evaluate_query(loc, &region, q, opts);
         progress(i, n, &ev.record);
         out.push(ev);
     }
     Ok(out)
+}
+
+/// The region of `region_name` and its queries of `split` (at most `limit`, in metadata order),
+/// each loaded or the reason it could not be.
+pub fn load_dataset(root: &Path, region_name: &str, split: &str, limit: Option<usize>) -> GeoResult<(Region, Vec<GeoResult<Query>>)> {
+    let region = Region::load(root, region_name)?;
+    let mut queries = load_queries(root, split, region_name)?;
+    if let Some(l) = limit {
+        queries.truncate(l);
+    }
+    Ok((region, queries))
 }
 
 /// Keeps an evaluation prior on the map. The authors' protocol offsets the truth by up to
@@ -96,7 +103,10 @@ fn failure(name: String, truth: Option<GeoPoint>, e: impl std::fmt::Display) -> 
     Evaluated { record: QueryRecord { name, truth, error: Some(e.to_string()), ..Default::default() }, localization: None }
 }
 
-fn evaluate_one(loc: &Localizer<'_>, region: &Region, q: GeoResult<crate::geo::query::Query>, opts: &EvalOptions) -> Evaluated {
+/// Evaluates one query of [`load_dataset`]: its image decoded, telemetry noise and the
+/// evaluation prior applied, localized (or retrieved only), and its record. A query that cannot
+/// load is a failure record with its reason.
+pub fn evaluate_query(loc: &Localizer<'_>, region: &Region, q: GeoResult<Query>, opts: &EvalOptions) -> Evaluated {
     let q = match q {
         Ok(q) => q,
         Err(e) => {
