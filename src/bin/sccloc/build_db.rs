@@ -83,7 +83,7 @@ pub fn run(a: BuildDbArgs) -> anyhow::Result<()> {
         side_bins_px(&need, cfg.retrieval.database_side_tolerance, tiling.min_block)
     };
     let params = BuildParams { sides_px: sides_px.clone(), heading_step_deg: a.heading_step, tiles: tiling, dinov2_size: cfg.retrieval.dinov2_size, limit_area: a.limit_area };
-    let ctx = a.pipeline.gpu()?;
+    let ctx = a.pipeline.gpu.open()?;
     let model = a.pipeline.backbone(&ctx)?.context("loading the backbone")?;
     let f = SafetensorsFile::open(&wpath).with_context(|| format!("opening weights {}", wpath.display()))?;
     let id = BackboneId { weights: weights_fingerprint(&f)?, storage: if a.pipeline.f16 { "f16" } else { "f32" }.into() };

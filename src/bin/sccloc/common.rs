@@ -1,15 +1,18 @@
-//! Shared command-line pieces: the GPU, the configuration (file + `--set`), the backbone.
+//! Shared command-line pieces of the pipeline commands: the configuration (file + `--set`), the
+//! backbone, the matcher, and the device options ([`GpuArgs`]).
 
 use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args;
 use scc_loc::config::{apply_overrides, load_file};
-use scc_loc::gpu::{GpuContext, GpuOptions};
+use scc_loc::gpu::GpuContext;
 use scc_loc::model::{DinoV2, LoadOptions, SafetensorsFile, WeightStorage};
 use scc_loc::matching::roma::model::RomaMatcher;
 use scc_loc::pipeline::{Localizer, LocalizerConfig, MatcherKind, RetrievalBackend};
 use scc_loc::retrieval::database::{weights_fingerprint, BackboneId};
+
+use crate::gpu_args::GpuArgs;
 
 /// Options every pipeline command takes.
 #[derive(Args, Clone, Debug)]
@@ -34,9 +37,8 @@ pub struct PipelineArgs {
     /// weights) in f16 on the device.
     #[arg(long)]
     pub f16: bool,
-    /// Adapter name substring (overrides SCCLOC_ADAPTER).
-    #[arg(long)]
-    pub adapter: Option<String>,
+    #[command(flatten)]
+    pub gpu: GpuArgs,
     /// Tile database of `sccloc build-db` (shorthand for --set retrieval.database=PATH); used
     /// when it matches the map, the weights and the tiling, live retrieval otherwise.
     #[arg(long, value_name = "PATH")]
@@ -73,11 +75,6 @@ impl PipelineArgs {
         let f = SafetensorsFile::open(w).with_context(|| format!("opening weights {}", w.display()))?;
         let weights = weights_fingerprint(&f).with_context(|| format!("fingerprinting weights {}", w.display()))?;
         Ok(Some(BackboneId { weights, storage: if self.f16 { "f16" } else { "f32" }.into() }))
-    }
-
-    /// The GPU context.
-    pub fn gpu(&self) -> anyhow::Result<GpuContext> {
-        GpuContext::new(&GpuOptions { adapter_name: self.adapter.clone(), ..Default::default() }).context("opening the GPU")
     }
 
     /// The localizer for `cfg`: with the RoMa matcher (loaded from `--roma-weights`) when

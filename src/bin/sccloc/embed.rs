@@ -6,10 +6,11 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 use clap::Args;
-use scc_loc::gpu::{GpuContext, GpuOptions};
 use scc_loc::imaging;
 use scc_loc::model::dinov2::{DinoV2, ForwardOptions, LoadOptions, WeightStorage, PATCH_SIZE};
 use scc_loc::model::weights::SafetensorsFile;
+
+use crate::gpu_args::GpuArgs;
 
 /// Arguments of `sccloc embed`.
 #[derive(Args)]
@@ -35,9 +36,8 @@ pub struct EmbedArgs {
     /// Keep the matmul weights in f16 on the device even if the file stores f32.
     #[arg(long)]
     pub f16: bool,
-    /// Adapter name substring (overrides SCCLOC_ADAPTER).
-    #[arg(long)]
-    pub adapter: Option<String>,
+    #[command(flatten)]
+    pub gpu: GpuArgs,
 }
 
 fn parse_size(s: &str) -> Result<(usize, usize), String> {
@@ -51,7 +51,7 @@ fn parse_size(s: &str) -> Result<(usize, usize), String> {
 }
 
 pub fn run(a: EmbedArgs) -> anyhow::Result<()> {
-    let ctx = GpuContext::new(&GpuOptions { adapter_name: a.adapter.clone(), ..Default::default() }).context("opening the GPU")?;
+    let ctx = a.gpu.open()?;
     let file = SafetensorsFile::open(&a.weights)?;
     let storage = if a.f16 { WeightStorage::F16 } else { WeightStorage::AsStored };
     let model = DinoV2::load(&ctx, &file, &LoadOptions { num_heads: a.heads, storage, ..Default::default() })

@@ -129,7 +129,7 @@ pub fn print_summary(s: &Summary) {
 }
 
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {
-    let ctx = a.pipeline.gpu()?;
+    let ctx = a.pipeline.gpu.open()?;
     let cfg = a.pipeline.config()?;
     let backbone = a.pipeline.backbone(&ctx)?;
     let id = a.pipeline.backbone_id(&cfg)?;

@@ -1,8 +1,9 @@
 //! `sccloc info`.
 
-use anyhow::Context;
 use clap::Args;
-use scc_loc::gpu::{selfcheck, GpuContext, GpuOptions};
+use scc_loc::gpu::selfcheck;
+
+use crate::gpu_args::GpuArgs;
 
 /// Arguments of `sccloc info`.
 #[derive(Args)]
@@ -10,16 +11,15 @@ pub struct InfoArgs {
     /// Run every kernel once against its CPU reference and fail if one is off.
     #[arg(long)]
     pub check: bool,
-    /// Adapter name substring (overrides SCCLOC_ADAPTER).
-    #[arg(long)]
-    pub adapter: Option<String>,
+    #[command(flatten)]
+    pub gpu: GpuArgs,
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
 }
 
 pub fn run(a: InfoArgs) -> anyhow::Result<()> {
-    let ctx = GpuContext::new(&GpuOptions { adapter_name: a.adapter.clone(), ..Default::default() }).context("opening the GPU")?;
+    let ctx = a.gpu.open()?;
     let s = ctx.summary();
     let checks = if a.check { Some(selfcheck::run_all(&ctx, 0x5cc_10c)?) } else { None };
     if a.json {

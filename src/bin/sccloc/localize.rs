@@ -84,7 +84,7 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
     let image = load_image(&image_path).with_context(|| format!("--image {} (also looked under --root {})", a.image.display(), a.root.display()))?;
     let (te, tn) = wgs84_to_utm(meta.lat, meta.lon, region.zone);
     let prior = a.prior.unwrap_or_else(|| evaluation_prior(&PriorSource::default(), &meta.name, te, tn));
-    let ctx = a.pipeline.gpu()?;
+    let ctx = a.pipeline.gpu.open()?;
     let cfg = a.pipeline.config()?;
     let backbone = a.pipeline.backbone(&ctx)?;
     let id = a.pipeline.backbone_id(&cfg)?;

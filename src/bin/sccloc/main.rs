@@ -2,23 +2,19 @@
 
 use clap::{Parser, Subcommand};
 
+mod bench;
+mod build_db;
 mod common;
 mod demo;
-mod localize;
-mod eval;
-mod bench;
-mod bench_vit;
 mod embed;
+mod eval;
+mod gpu_args;
 mod info;
-mod viz;
-mod simulate;
+mod localize;
+mod r#match;
 mod register;
-mod build_db;
-mod match_cmd;
-mod bench_roma;
-mod bench_roma_match;
-mod match_roma;
-mod bench_structural;
+mod simulate;
+mod viz;
 
 /// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
 #[derive(Parser)]
@@ -54,7 +50,7 @@ enum Command {
     BuildDb(build_db::BuildDbArgs),
     /// Match one image pair: `--matcher roma` writes RoMa's warp and certainty (and `--matches N`
     /// sampled pixel matches), `--matcher structural` the weight-free matches, to safetensors.
-    Match(match_cmd::MatchArgs),
+    Match(r#match::MatchArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -69,6 +65,6 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(a) => bench::run(a),
         Command::Register(a) => register::run(a),
         Command::BuildDb(a) => build_db::run(a),
-        Command::Match(a) => match_cmd::run(a),
+        Command::Match(a) => r#match::run(a),
     }
 }

@@ -6,11 +6,13 @@ use std::time::Instant;
 
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
-use scc_loc::gpu::{GpuContext, GpuOptions};
+use scc_loc::gpu::GpuContext;
 use scc_loc::matching::image::GrayImage;
 use scc_loc::matching::mmim;
 use scc_loc::matching::register::{register, Features, RegisterParams, Registration};
 use scc_loc::viz::{draw_matches, Canvas};
+
+use crate::gpu_args::GpuArgs;
 
 /// Registered means landmark RMSE at most this many pixels (the database's usual score).
 const REGISTERED_RMSE_PX: f64 = 5.0;
@@ -47,9 +49,8 @@ pub struct RegisterArgs {
     /// Draw the matches (moving left, fixed right; green inliers) to this PNG.
     #[arg(long)]
     pub viz: Option<PathBuf>,
-    /// Adapter name substring (overrides SCCLOC_ADAPTER).
-    #[arg(long)]
-    pub adapter: Option<String>,
+    #[command(flatten)]
+    pub gpu: GpuArgs,
 }
 
 fn params(a: &RegisterArgs) -> RegisterParams {
@@ -85,7 +86,7 @@ fn median(v: &mut [f64]) -> f64 {
 }
 
 pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
-    let ctx = GpuContext::new(&GpuOptions { adapter_name: a.adapter.clone(), ..Default::default() }).context("opening the GPU")?;
+    let ctx = a.gpu.open()?;
     let p = params(&a);
     if let Some(dir) = &a.dataset {
         return run_dataset(&ctx, dir, &p, &a);

@@ -1,37 +1,14 @@
-//! `sccloc bench`: throughput and peak device memory of the GPU kernels (and, later, the
-//! pipeline stages). Figures go to docs/benchmarks.md with the machine, adapter and date.
+//! `sccloc bench kernels`: throughput and peak device memory of the GPU kernels at ViT shapes
+//! (matmul and multi-head attention). Figures go to docs/benchmarks.md with the machine, adapter
+//! and date.
 
-use std::time::Instant;
-
-use anyhow::Context;
-use clap::{Args, Subcommand, ValueEnum};
+use clap::{Args, ValueEnum};
 use scc_loc::gpu::matmul::{matmul_into_with, MatmulOpts, MatmulTuning};
-use scc_loc::gpu::{attention, DType, GpuContext, GpuOptions, KernelVariant, Tensor};
+use scc_loc::gpu::{attention, DType, GpuContext, KernelVariant, Tensor};
 use scc_loc::util::rng::Rng;
 
-/// Arguments of `sccloc bench`.
-#[derive(Args)]
-pub struct BenchArgs {
-    #[command(subcommand)]
-    pub what: BenchWhat,
-}
-
-/// What to benchmark.
-#[derive(Subcommand)]
-pub enum BenchWhat {
-    /// GPU kernels at ViT shapes: matmul (M×K×N = 257×384×1536, 577×1024×4096, 1601×1024×4096)
-    /// and multi-head attention (N = 577, 1601; 16 heads of 64).
-    Kernels(KernelsArgs),
-    /// DINOv2 forward (ViT-S/14, ViT-L/14 at 224², 336², 518²; f32 and f16 weights), random weights.
-    Vit(super::bench_vit::VitArgs),
-    /// MINIMA-RoMa: match-sampling density kernel, sample(), and one symmetric match with
-    /// random full-width weights at reduced resolution (`--coarse 224 --fine 288` by default).
-    Roma(super::bench_roma::RomaBenchArgs),
-    /// The weight-free matcher: its kernels at one demo query's shapes (gradient bins, blur,
-    /// orientation norm, pooling, all-pairs correlation and best match, template ZNCC), and one
-    /// whole registration of a synthetic pair.
-    Structural(super::bench_structural::StructuralArgs),
-}
+use super::timing::{time_calls, BenchRow};
+use crate::gpu_args::GpuArgs;
 
 /// Kernel family to force (default: the one the adapter gets).
 #[derive(Clone, Copy, ValueEnum)]
@@ -51,9 +28,8 @@ pub struct KernelsArgs {
     /// Timed runs per case (after one untimed warm-up run that includes the LLVM compile).
     #[arg(long, default_value_t = 3)]
     pub iters: usize,
-    /// Adapter name substring (overrides SCCLOC_ADAPTER).
-    #[arg(long)]
-    pub adapter: Option<String>,
+    #[command(flatten)]
+    pub gpu: GpuArgs,
     /// Force a kernel family.
     #[arg(long, value_enum)]
     pub variant: Option<VariantArg>,
@@ -69,59 +45,6 @@ pub const ATTENTION_TOKENS: [usize; 2] = [577, 1601];
 pub const ATTENTION_HEADS: usize = 16;
 /// Head dimension of ViT-L.
 pub const ATTENTION_HEAD_DIM: usize = 64;
-
-/// One measured case.
-#[derive(Clone, Debug, serde::Serialize)]
-pub struct BenchRow {
-    /// Kernel and layout, e.g. `matmul a·bᵀ f32`.
-    pub kernel: String,
-    /// Problem size, e.g. `1601x1024x4096`.
-    pub shape: String,
-    /// Median wall time per call, milliseconds (dispatch to completion).
-    pub median_ms: f64,
-    /// Fastest call, milliseconds.
-    pub min_ms: f64,
-    /// Floating-point operations per call / median time, GFLOP/s.
-    pub gflops: f64,
-    /// Process CPU time per call (all threads, lavapipe's workers included), milliseconds;
-    /// on a shared machine this shows how much CPU the kernel actually got. Linux only.
-    pub cpu_ms: Option<f64>,
-    /// Highest device memory in use during the calls (inputs, output and temporaries), bytes.
-    pub peak_bytes: u64,
-    /// Device memory of the inputs and the output alone, bytes.
-    pub io_bytes: u64,
-}
-
-/// Process user + system CPU seconds (Linux `/proc/self/stat`), `None` elsewhere.
-pub(crate) fn process_cpu_seconds() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    let fields: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
-    // utime and stime are fields 14 and 15 of stat(5), in clock ticks (100 per second on Linux).
-    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
-}
-
-/// Times `f` (one warm-up call, then `iters` calls, each waited for): (median ms, min ms, CPU ms
-/// per call, peak device bytes during the timed calls).
-pub(crate) fn time_calls(ctx: &GpuContext, iters: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<(f64, f64, Option<f64>, u64)> {
-    f()?;
-    ctx.wait("bench warm-up")?;
-    ctx.alloc().reset_peak();
-    let mut ms = Vec::with_capacity(iters);
-    let cpu0 = process_cpu_seconds();
-    for _ in 0..iters.max(1) {
-        let t = Instant::now();
-        f()?;
-        ctx.wait("bench")?;
-        ms.push(t.elapsed().as_secs_f64() * 1e3);
-    }
-    let cpu = match (cpu0, process_cpu_seconds()) {
-        (Some(a), Some(b)) => Some((b - a) * 1e3 / ms.len() as f64),
-        _ => None,
-    };
-    ms.sort_by(|a, b| a.total_cmp(b));
-    Ok((ms[ms.len() / 2], ms[0], cpu, ctx.alloc().peak_bytes()))
-}
 
 /// `out = a·bᵀ` at M×K×N with Linear-layout f32 weights, the way the ViT uses it.
 pub fn bench_matmul(ctx: &GpuContext, (m, k, n): (usize, usize, usize), iters: usize, tuning: &MatmulTuning) -> anyhow::Result<BenchRow> {
@@ -169,21 +92,13 @@ pub fn bench_attention(ctx: &GpuContext, tokens: usize, heads: usize, head_dim: 
     }))
 }
 
-pub fn run(a: BenchArgs) -> anyhow::Result<()> {
-    match a.what {
-        BenchWhat::Kernels(k) => run_kernels(k),
-        BenchWhat::Vit(v) => super::bench_vit::run(v),
-        BenchWhat::Roma(r) => super::bench_roma::run(r),
-        BenchWhat::Structural(s) => super::bench_structural::run(s),
-    }
-}
-
-fn run_kernels(a: KernelsArgs) -> anyhow::Result<()> {
+/// Runs `sccloc bench kernels`: prints one row per case (table or JSON).
+pub fn run(a: KernelsArgs) -> anyhow::Result<()> {
     let variant = a.variant.map(|v| match v {
         VariantArg::Gpu => KernelVariant::Gpu,
         VariantArg::Cpu => KernelVariant::Cpu,
     });
-    let ctx = GpuContext::new(&GpuOptions { adapter_name: a.adapter.clone(), variant }).context("opening the GPU")?;
+    let ctx = a.gpu.open_with(variant)?;
     let summary = ctx.summary();
     let tuning = MatmulTuning::default();
     let mut rows = Vec::new();

@@ -4,11 +4,13 @@
 
 use std::time::Instant;
 
-use anyhow::Context;
 use clap::{Args, ValueEnum};
-use scc_loc::gpu::{GpuContext, GpuOptions, Tensor};
+use scc_loc::gpu::Tensor;
 use scc_loc::model::dinov2::{DinoV2, DinoV2Config, ForwardOptions, LoadOptions, RandomWeights, WeightStorage};
 use scc_loc::util::rng::Rng;
+
+use super::timing::process_cpu_seconds;
+use crate::gpu_args::GpuArgs;
 
 /// Backbones `sccloc bench vit` knows.
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -70,9 +72,8 @@ pub struct VitArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
-    /// Adapter name substring (overrides SCCLOC_ADAPTER).
-    #[arg(long)]
-    pub adapter: Option<String>,
+    #[command(flatten)]
+    pub gpu: GpuArgs,
 }
 
 /// One measured case.
@@ -102,14 +103,13 @@ pub struct VitRow {
     pub loadavg: Option<f64>,
 }
 
-use super::bench::process_cpu_seconds;
-
 fn loadavg() -> Option<f64> {
     std::fs::read_to_string("/proc/loadavg").ok()?.split_whitespace().next()?.parse().ok()
 }
 
+/// Runs `sccloc bench vit`: prints one row per case (table or JSON).
 pub fn run(a: VitArgs) -> anyhow::Result<()> {
-    let ctx = GpuContext::new(&GpuOptions { adapter_name: a.adapter.clone(), ..Default::default() }).context("opening the GPU")?;
+    let ctx = a.gpu.open()?;
     let mut rows = Vec::new();
     let mut rng = Rng::new(0x5cc_b17);
     for &model in &a.models {

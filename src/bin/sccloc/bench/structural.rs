@@ -4,15 +4,15 @@
 //! bins at the base stride 2, 145² at the stride-4 refinement level, and 36² coarse cells of
 //! 9 × 3² stacked channels; the guided stage refines ~900 seeds, the prior's wide pass ~250.
 
-use anyhow::Context;
 use clap::Args;
 use scc_loc::gpu::correlation::{self, Along};
-use scc_loc::gpu::{structural, GpuContext, GpuOptions, Tensor};
+use scc_loc::gpu::{structural, Tensor};
 use scc_loc::matching::image::GrayImage;
 use scc_loc::matching::register::{register, RegisterParams};
 use scc_loc::util::rng::Rng;
 
-use super::bench::{time_calls, BenchRow};
+use super::timing::{time_calls, BenchRow};
+use crate::gpu_args::GpuArgs;
 
 /// Arguments of `sccloc bench structural`.
 #[derive(Args)]
@@ -23,9 +23,8 @@ pub struct StructuralArgs {
     /// Timed runs per case (after one untimed warm-up run that includes the LLVM compile).
     #[arg(long, default_value_t = 5)]
     pub iters: usize,
-    /// Adapter name substring (overrides SCCLOC_ADAPTER).
-    #[arg(long)]
-    pub adapter: Option<String>,
+    #[command(flatten)]
+    pub gpu: GpuArgs,
 }
 
 /// Orientation bins (`StructuralParams::default().bins`).
@@ -63,7 +62,7 @@ fn scene(w: usize, h: usize, r: &mut Rng) -> Vec<f32> {
 
 /// Runs `sccloc bench structural`: prints one row per case (table or JSON).
 pub fn run(a: StructuralArgs) -> anyhow::Result<()> {
-    let ctx = GpuContext::new(&GpuOptions { adapter_name: a.adapter.clone(), variant: None }).context("opening the GPU")?;
+    let ctx = a.gpu.open()?;
     let summary = ctx.summary();
     let mut r = Rng::new(0x7374_7275);
     let ctx = &ctx;

@@ -13,7 +13,8 @@ use scc_loc::matching::roma::sampling::{sample, SampleParams};
 use scc_loc::model::{DinoV2, LoadOptions, SafetensorsFile, WeightStorage};
 use scc_loc::util::rng::Rng;
 
-use super::match_cmd::{match_tensors, write_safetensors, MatchArgs, OutTensor};
+use super::args::MatchArgs;
+use super::output::{match_tensors, write_safetensors, OutTensor};
 
 /// The matcher configuration of the command line (square sides; `fine = 0`: no fine pass),
 /// checked by [`RomaConfig::validate`].
@@ -54,6 +55,7 @@ fn load(path: &Path, which: &str) -> anyhow::Result<ImageF32> {
     load_image(path).with_context(|| format!("reading image {which} {}", path.display()))
 }
 
+/// Runs `sccloc match --matcher roma`.
 pub fn run(a: &MatchArgs) -> anyhow::Result<()> {
     let cfg = roma_config(a.coarse, a.fine, !a.no_symmetric)?;
     let (roma_path, dino_path) = match (&a.roma_weights, &a.dino_weights) {
@@ -62,7 +64,7 @@ pub fn run(a: &MatchArgs) -> anyhow::Result<()> {
     };
     let img_a = load(&a.image_a, "A")?;
     let img_b = load(&a.image_b, "B")?;
-    let ctx = GpuContext::new(&scc_loc::gpu::GpuOptions { adapter_name: a.adapter.clone(), ..Default::default() }).context("opening the GPU")?;
+    let ctx = a.gpu.open()?;
     // --weights-f16: both models' weights f16; else RoMa as stored and DINOv2 f32.
     let (roma_storage, dino_storage) = if a.weights_f16 { (WeightStorage::F16, WeightStorage::F16) } else { (DEFAULT_WEIGHT_STORAGE, WeightStorage::F32) };
     let roma = load_roma(&ctx, roma_path, cfg, roma_storage)?;
