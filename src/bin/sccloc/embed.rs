@@ -44,7 +44,7 @@ fn parse_size(s: &str) -> Result<(usize, usize), String> {
     let (h, w) = s.split_once(['x', 'X']).ok_or_else(|| format!("size {s:?} is not HxW"))?;
     let h: usize = h.trim().parse().map_err(|e| format!("height {h:?}: {e}"))?;
     let w: usize = w.trim().parse().map_err(|e| format!("width {w:?}: {e}"))?;
-    if h == 0 || w == 0 || h % PATCH_SIZE != 0 || w % PATCH_SIZE != 0 {
+    if h == 0 || w == 0 || !h.is_multiple_of(PATCH_SIZE) || !w.is_multiple_of(PATCH_SIZE) {
         return Err(format!("size {h}x{w}: both sides must be positive multiples of {PATCH_SIZE}"));
     }
     Ok((h, w))

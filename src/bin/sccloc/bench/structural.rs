@@ -82,22 +82,23 @@ pub fn run(a: StructuralArgs) -> anyhow::Result<()> {
     let mut rows = Vec::new();
     let it = a.iters;
     let px = (CROP_SIDE * CROP_SIDE) as f64;
-    rows.push(row("gradient_bins_pooled", format!("{CROP_SIDE}² /2"), time_calls(ctx, it, || Ok(drop(structural::gradient_bins_pooled(ctx, &img, BINS, 2)?)))?, px * 16.0));
+    rows.push(row("gradient_bins_pooled", format!("{CROP_SIDE}² /2"), time_calls(ctx, it, || { drop(structural::gradient_bins_pooled(ctx, &img, BINS, 2)?); Ok(()) })?, px * 16.0));
     let cells = (BINS * BASE_SIDE * BASE_SIDE) as f64;
-    rows.push(row("blur σ=1 (r=3)", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || Ok(drop(structural::blur(ctx, &base, 1.0)?)))?, cells * 14.0));
-    rows.push(row("orient_norm", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || Ok(drop(structural::orient_norm(ctx, &base, true, 0.05)?)))?, cells * 4.0));
-    rows.push(row("pool /8", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || Ok(drop(structural::pool(ctx, &base, 8)?)))?, cells));
-    rows.push(row("corr_all", format!("{}x{}x{COARSE_CHANNELS}", n, n), time_calls(ctx, it, || Ok(drop(correlation::corr_all(ctx, &coarse, &coarse)?)))?, n * n * COARSE_CHANNELS as f64));
+    rows.push(row("blur σ=1 (r=3)", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || { drop(structural::blur(ctx, &base, 1.0)?); Ok(()) })?, cells * 14.0));
+    rows.push(row("orient_norm", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || { drop(structural::orient_norm(ctx, &base, true, 0.05)?); Ok(()) })?, cells * 4.0));
+    rows.push(row("pool /8", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || { drop(structural::pool(ctx, &base, 8)?); Ok(()) })?, cells));
+    rows.push(row("corr_all", format!("{}x{}x{COARSE_CHANNELS}", n, n), time_calls(ctx, it, || { drop(correlation::corr_all(ctx, &coarse, &coarse)?); Ok(()) })?, n * n * COARSE_CHANNELS as f64));
     let s = correlation::corr_all(ctx, &coarse, &coarse)?;
     rows.push(row("best_along rows+cols", format!("{n}x{n}"), time_calls(ctx, it, || {
         drop(correlation::best_along(ctx, &s, Along::Rows, COARSE_SIDE, 1, 0.1)?);
-        Ok(drop(correlation::best_along(ctx, &s, Along::Cols, COARSE_SIDE, 1, 0.1)?))
+        drop(correlation::best_along(ctx, &s, Along::Cols, COARSE_SIDE, 1, 0.1)?);
+        Ok(())
     })?, 2.0 * n * n));
     // corr_patch MACs: points × offsets × taps × channels.
     let cp = |pts: usize, rad: usize, patch: usize| (pts * (2 * rad + 1).pow(2) * (2 * patch + 1).pow(2) * BINS) as f64;
-    rows.push(row("corr_patch r=3 P=4 s=3", format!("{GUIDED_SEEDS} pts, {BASE_SIDE}²"), time_calls(ctx, it, || Ok(drop(correlation::corr_patch(ctx, &base, &base, &p2, 3, 4, 3)?)))?, cp(GUIDED_SEEDS, 3, 4)));
-    rows.push(row("corr_patch r=4 P=3 s=2", format!("{GUIDED_SEEDS} pts, {half}²"), time_calls(ctx, it, || Ok(drop(correlation::corr_patch(ctx, &lvl4, &lvl4, &p4, 4, 3, 2)?)))?, cp(GUIDED_SEEDS, 4, 3)));
-    rows.push(row("corr_patch r=16 P=3 s=2", format!("{WIDE_SEEDS} pts, {half}²"), time_calls(ctx, it, || Ok(drop(correlation::corr_patch(ctx, &lvl4, &lvl4, &pw, 16, 3, 2)?)))?, cp(WIDE_SEEDS, 16, 3)));
+    rows.push(row("corr_patch r=3 P=4 s=3", format!("{GUIDED_SEEDS} pts, {BASE_SIDE}²"), time_calls(ctx, it, || { drop(correlation::corr_patch(ctx, &base, &base, &p2, 3, 4, 3)?); Ok(()) })?, cp(GUIDED_SEEDS, 3, 4)));
+    rows.push(row("corr_patch r=4 P=3 s=2", format!("{GUIDED_SEEDS} pts, {half}²"), time_calls(ctx, it, || { drop(correlation::corr_patch(ctx, &lvl4, &lvl4, &p4, 4, 3, 2)?); Ok(()) })?, cp(GUIDED_SEEDS, 4, 3)));
+    rows.push(row("corr_patch r=16 P=3 s=2", format!("{WIDE_SEEDS} pts, {half}²"), time_calls(ctx, it, || { drop(correlation::corr_patch(ctx, &lvl4, &lvl4, &pw, 16, 3, 2)?); Ok(()) })?, cp(WIDE_SEEDS, 16, 3)));
     // One whole registration: a 580² crop against a 320×256 query cut from it (shifted).
     let scene = scene(CROP_SIDE, CROP_SIDE, &mut r);
     let (qw, qh, ox, oy) = (320usize, 256usize, 131usize, 97usize);
