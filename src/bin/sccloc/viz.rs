@@ -27,17 +27,6 @@ fn safe(name: &str) -> String {
     if s.is_empty() { "query".into() } else { s }
 }
 
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn picture_names_keep_what_tells_queries_apart() {
-        assert_eq!(super::safe("./Data/Thermal-UAV/test/sim/p1/Thermal/SIM_0006.JPG"), "test_sim_p1_SIM_0006");
-        assert_eq!(super::safe("frames/a b.png"), "frames_a_b");
-        assert_eq!(super::safe("x.v1/img"), "x_v1_img");
-        assert_eq!(super::safe("./"), "query");
-    }
-}
-
 fn corners(v: &Viewport, deg: f64) -> Vec<[f64; 2]> {
     let a = crop_to_canvas(v, deg, 1.0);
     [(0.0, 0.0), (v.w, 0.0), (v.w, v.h), (0.0, v.h)].iter().map(|&(x, y)| {
@@ -114,4 +103,15 @@ fn stretch(v: &[f32]) -> Vec<f32> {
     let (lo, hi) = v.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &x| (l.min(x), h.max(x)));
     let r = if hi > lo { hi - lo } else { 1.0 };
     v.iter().map(|&x| (x - lo) / r).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn picture_names_keep_what_tells_queries_apart() {
+        assert_eq!(super::safe("./Data/Thermal-UAV/test/sim/p1/Thermal/SIM_0006.JPG"), "test_sim_p1_SIM_0006");
+        assert_eq!(super::safe("frames/a b.png"), "frames_a_b");
+        assert_eq!(super::safe("x.v1/img"), "x_v1_img");
+        assert_eq!(super::safe("./"), "query");
+    }
 }
