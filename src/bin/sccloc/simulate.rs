@@ -12,7 +12,7 @@ use scc_loc::sim::{scene_from_pair, simulate, DsmSource, FrameFormat, GivenPose,
 /// Arguments of `sccloc simulate`.
 #[derive(Args)]
 pub struct SimulateArgs {
-    /// Pair folder with fixed.png, moving.png and gt.json (e.g. ../shared/data/mmim/VIS_IR/VIS_IR_2).
+    /// Pair folder with fixed.png, moving.png and gt.json (e.g. data/mmim/VIS_IR/VIS_IR_2).
     #[arg(long)]
     pub pair: PathBuf,
     /// Dataset root to write (created).
