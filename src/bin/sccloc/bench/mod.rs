@@ -1,10 +1,11 @@
 //! `sccloc bench`: the benchmark subcommands, one module each (GPU kernels, DINOv2, MINIMA-RoMa,
-//! the structural matcher), and their dispatch; the timing helpers they share are in `timing`.
+//! the structural matcher, the whole pipeline), and their dispatch; the timing helpers they share are in `timing`.
 //! Figures go to docs/benchmarks.md with the machine, adapter and date.
 
 use clap::{Args, Subcommand};
 
 mod kernels;
+mod pipeline;
 mod roma;
 mod structural;
 mod timing;
@@ -32,6 +33,10 @@ pub enum BenchWhat {
     /// orientation norm, pooling, all-pairs correlation and best match, template ZNCC), and one
     /// whole registration of a synthetic pair.
     Structural(structural::StructuralArgs),
+    /// The whole Localizer over a dataset's queries (`eval`'s protocol): per-query latency
+    /// p50/p90/max, per-stage times, queries per second, GPU submissions and readbacks per
+    /// query, peak device memory, adapter; `--throughput` keeps two queries in flight.
+    Pipeline(pipeline::PipelineBenchArgs),
 }
 
 /// Runs the benchmark `a` names.
@@ -41,5 +46,6 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
         BenchWhat::Vit(v) => vit::run(v),
         BenchWhat::Roma(r) => roma::run(r),
         BenchWhat::Structural(s) => structural::run(s),
+        BenchWhat::Pipeline(p) => pipeline::run(p),
     }
 }
