@@ -165,8 +165,13 @@ impl Region {
         let (ix, iy, rres) = (k.f64(&rt("REF_initialX"))?, k.f64(&rt("REF_initialY"))?, k.f64(&rt("REF_resolution"))?);
         let ref_transform = match (ix, iy, rres) {
             (Some(x0), Some(y0), Some(res)) => {
-                if !(RESOLUTION_RANGE_M.contains(&res) && x0.is_finite() && y0.is_finite()) {
-                    return Err(GeoError::bad(path.display(), k.full(&rt("REF_resolution")), format!("a resolution in [{}, {}] m with finite initialX/Y", RESOLUTION_RANGE_M.start(), RESOLUTION_RANGE_M.end()), format!("{res} (initialX {x0}, initialY {y0})")));
+                if !RESOLUTION_RANGE_M.contains(&res) {
+                    return Err(GeoError::bad(path.display(), k.full(&rt("REF_resolution")), format!("a resolution in [{}, {}] m", RESOLUTION_RANGE_M.start(), RESOLUTION_RANGE_M.end()), res));
+                }
+                for (key, v) in [("REF_initialX", x0), ("REF_initialY", y0)] {
+                    if !v.is_finite() {
+                        return Err(GeoError::bad(path.display(), k.full(&rt(key)), "a finite map coordinate in metres", v));
+                    }
                 }
                 GeoTransform { x0, y0, res }
             }
@@ -179,8 +184,13 @@ impl Region {
         let (dres, rc, dc) = (k.f64(&rt("DSM_resolution"))?, k.pair(&rt("REF_COORDINATE"))?, k.pair(&rt("DSM_COORDINATE"))?);
         let dsm_transform = match (dres, rc, dc) {
             (Some(dres), Some(rc), Some(dc)) => {
-                if !(RESOLUTION_RANGE_M.contains(&dres) && rc.0.is_finite() && rc.1.is_finite() && dc.0.is_finite() && dc.1.is_finite()) {
-                    return Err(GeoError::bad(path.display(), k.full(&rt("DSM_resolution")), format!("a resolution in [{}, {}] m with finite COORDINATE pairs", RESOLUTION_RANGE_M.start(), RESOLUTION_RANGE_M.end()), dres));
+                if !RESOLUTION_RANGE_M.contains(&dres) {
+                    return Err(GeoError::bad(path.display(), k.full(&rt("DSM_resolution")), format!("a resolution in [{}, {}] m", RESOLUTION_RANGE_M.start(), RESOLUTION_RANGE_M.end()), dres));
+                }
+                for (key, (a, b)) in [("REF_COORDINATE", rc), ("DSM_COORDINATE", dc)] {
+                    if !(a.is_finite() && b.is_finite()) {
+                        return Err(GeoError::bad(path.display(), k.full(&rt(key)), "a finite pixel pair", format!("[{a}, {b}]")));
+                    }
                 }
                 let r = ref_transform;
                 GeoTransform { x0: r.x0 + rc.0 * r.res - dc.0 * dres, y0: r.y0 - rc.1 * r.res + dc.1 * dres, res: dres }

@@ -1,0 +1,221 @@
+//! Bad inputs a careless user gives (copies of the demo scene with one thing broken, corrupt
+//! files, impossible telemetry and settings): each is a clear error that names the input and
+//! what is wrong, never a panic or an allocation abort.
+
+#[path = "common/mod.rs"]
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use scc_loc::config::{apply_overrides, load_file};
+use scc_loc::geo::query::{load_metadata_json, QueryMeta};
+use scc_loc::geo::region::Region;
+use scc_loc::imaging::load_image;
+use scc_loc::pipeline::{Localizer, LocalizerConfig, PipelineError, QueryInput};
+
+fn demo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("demo/scene")
+}
+
+/// A fresh copy of the demo scene's region file and rasters under a temporary root, with the
+/// region YAML rewritten by `edit`.
+fn scene_with_yaml(case: &str, edit: impl Fn(&str) -> String) -> PathBuf {
+    let root = std::env::temp_dir().join(format!("sccloc_bad_{case}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    std::fs::create_dir_all(root.join("Regions_params")).unwrap();
+    std::fs::create_dir_all(root.join("Data/Reference_map/demo")).unwrap();
+    for f in ["ref.tif", "dsm.tif"] {
+        std::fs::copy(demo().join("Data/Reference_map/demo").join(f), root.join("Data/Reference_map/demo").join(f)).unwrap();
+    }
+    let yaml = std::fs::read_to_string(demo().join("Regions_params/demo.yaml")).unwrap();
+    std::fs::write(root.join("Regions_params/demo.yaml"), edit(&yaml)).unwrap();
+    root
+}
+
+fn region_error(case: &str, edit: impl Fn(&str) -> String) -> String {
+    let root = scene_with_yaml(case, edit);
+    let e = Region::load(&root, "demo").err().unwrap_or_else(|| panic!("{case}: the region loaded"));
+    let _ = std::fs::remove_dir_all(&root);
+    e.to_string()
+}
+
+fn replace_key(yaml: &str, key: &str, value: &str) -> String {
+    yaml.lines().map(|l| if l.starts_with(&format!("{key}:")) { format!("{key}: {value}") } else { l.to_string() }).collect::<Vec<_>>().join("\n")
+}
+
+#[test]
+fn region_keys_out_of_range_are_named_before_any_allocation() {
+    for (key, value) in [
+        ("demo_HIGH_DSM_resolution", "0.00001"),
+        ("demo_HIGH_REF_resolution", "0.00001"),
+        ("demo_HIGH_REF_resolution", "-0.5"),
+        ("demo_HIGH_REF_resolution", ".nan"),
+        ("demo_HIGH_DSM_resolution", "1e9"),
+        ("demo_HIGH_REF_initialX", ".inf"),
+        ("demo_HIGH_REF_initialY", ".nan"),
+    ] {
+        let e = region_error("range", |y| replace_key(y, key, value));
+        assert!(e.contains(key), "{key} = {value}: {e}");
+    }
+}
+
+#[test]
+fn region_zone_disagreeing_with_the_geotiff_is_an_error() {
+    // The demo rasters carry EPSG 32649 (49N).
+    let e = region_error("zone", |y| replace_key(y, "demo_UTM_SYSTEM", "50N"));
+    assert!(e.contains("UTM_SYSTEM") && e.contains("32649") && e.contains("32650"), "{e}");
+}
+
+#[test]
+fn region_files_missing_or_corrupt_name_the_file() {
+    let e = region_error("missing", |y| y.replace("./Data/Reference_map/demo/ref.tif", "./Data/Reference_map/demo/none.tif"));
+    assert!(e.contains("none.tif"), "{e}");
+    let root = scene_with_yaml("corrupt", |y| y.to_string());
+    std::fs::write(root.join("Data/Reference_map/demo/dsm.tif"), b"II*\0garbage").unwrap();
+    let e = Region::load(&root, "demo").err().expect("corrupt DSM loaded").to_string();
+    assert!(e.contains("dsm.tif"), "{e}");
+    std::fs::write(root.join("Regions_params/demo.yaml"), "demo_UTM_SYSTEM: [unclosed").unwrap();
+    let e = Region::load(&root, "demo").err().expect("bad YAML loaded").to_string();
+    assert!(e.contains("demo.yaml"), "{e}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+fn meta_error(field: &str, value: serde_json::Value) -> String {
+    let text = std::fs::read_to_string(demo().join("Data/metadata/test_Thermal.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v[0][field] = value;
+    QueryMeta::from_json(&v[0], 0).err().unwrap_or_else(|| panic!("{field}: accepted")).to_string()
+}
+
+#[test]
+fn impossible_telemetry_names_the_field_and_value() {
+    for (field, value) in [
+        ("yaw", serde_json::json!(1e308)),
+        ("yaw", serde_json::json!("nan")),
+        ("pitch", serde_json::json!(5.0)),
+        ("pitch", serde_json::json!(-91.0)),
+        ("roll", serde_json::json!(720.0)),
+        ("rel_height", serde_json::json!(0.0)),
+        ("rel_height", serde_json::json!(1e7)),
+        ("cam_size", serde_json::json!(-1.0)),
+        ("focal_len", serde_json::json!(1e6)),
+        ("width", serde_json::json!(0)),
+        ("width", serde_json::json!(1_000_000)),
+        ("height", serde_json::json!(12.5)),
+        ("lat", serde_json::json!(89.0)),
+        ("lon", serde_json::json!(null)),
+    ] {
+        let e = meta_error(field, value.clone());
+        assert!(e.contains(field), "{field} = {value}: {e}");
+    }
+}
+
+#[test]
+fn metadata_files_that_are_not_lists_are_errors() {
+    let dir = std::env::temp_dir().join(format!("sccloc_bad_meta_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("m.json");
+    for text in ["", "{\"name\": 1}", "[1, 2", "null"] {
+        std::fs::write(&p, text).unwrap();
+        let r = load_metadata_json(&p);
+        let e = match r {
+            Err(e) => e.to_string(),
+            Ok(entries) => entries.into_iter().find_map(|e| e.err()).map(|e| e.to_string()).unwrap_or_default(),
+        };
+        assert!(e.contains("m.json") || e.contains("#0") || e.contains("name"), "{text:?}: {e:?}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn write(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+#[test]
+fn frames_corrupt_truncated_huge_or_misnamed_are_named_errors() {
+    let dir = std::env::temp_dir().join(format!("sccloc_bad_frames_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let frame = std::fs::read(demo().join("Data/Thermal-UAV/test/demo/p1/Thermal/SIM_0001.JPG")).unwrap();
+    // Truncated JPEG: the decoder alone would fill the rest in grey.
+    let p = write(&dir, "cut.JPG", &frame[..frame.len() / 2]);
+    let e = load_image(&p).unwrap_err().to_string();
+    assert!(e.contains("cut.JPG") && e.contains("truncated"), "{e}");
+    // Zero bytes, and text named .JPG.
+    for (name, bytes) in [("empty.JPG", &b""[..]), ("text.JPG", &b"not an image at all"[..])] {
+        let p = write(&dir, name, bytes);
+        let e = load_image(&p).unwrap_err().to_string();
+        assert!(e.contains(name), "{e}");
+    }
+    // A PNG named .JPG is read by its content.
+    let img = image::GrayImage::from_pixel(40, 32, image::Luma([90u8]));
+    let p = dir.join("png_named.JPG");
+    img.save_with_format(&p, image::ImageFormat::Png).unwrap();
+    assert_eq!(load_image(&p).unwrap().width, 40);
+    // A decompression bomb: a small PNG claiming a frame beyond the decoder's limit.
+    let bomb = image::GrayImage::new(scc_loc::imaging::MAX_DECODE_SIDE_PX + 1, 8);
+    let p = dir.join("bomb.png");
+    bomb.save(&p).unwrap();
+    let e = load_image(&p).unwrap_err().to_string();
+    assert!(e.contains("bomb.png"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn config_files_and_overrides_name_the_bad_key() {
+    let dir = std::env::temp_dir().join(format!("sccloc_bad_cfg_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // The README's own example: a section with one field.
+    let p = write(&dir, "ok.toml", b"[cd_raps]\nd_max_m = 25.0\n");
+    let c: LocalizerConfig = load_file(&p).unwrap();
+    assert_eq!(c.cd_raps.d_max_m, 25.0);
+    assert_eq!(c.cd_raps.tau, LocalizerConfig::default().cd_raps.tau);
+    let p = write(&dir, "typo.toml", b"[retrieval]\ntop_nn = 5\n");
+    let e = load_file::<LocalizerConfig>(&p).unwrap_err().to_string();
+    assert!(e.contains("top_nn") && e.contains("top_n"), "{e}");
+    let p = write(&dir, "typo.yaml", b"sgva:\n  alhpa: 0.3\n");
+    let e = load_file::<LocalizerConfig>(&p).unwrap_err().to_string();
+    assert!(e.contains("alhpa") && e.contains("sgva"), "{e}");
+    let p = write(&dir, "type.toml", b"[retrieval]\ntop_n = \"five\"\n");
+    assert!(load_file::<LocalizerConfig>(&p).is_err());
+    let e = apply_overrides(&LocalizerConfig::default(), &["retrieval.top_nn=3".into()]).unwrap_err().to_string();
+    assert!(e.contains("top_nn"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn settings_out_of_range_fail_before_any_work() {
+    let ctx = common::ctx();
+    for set in ["retrieval.top_n=0", "search.side_m=1e12", "matching.num_matches=0", "tiles.min_valid=2"] {
+        let cfg = apply_overrides(&LocalizerConfig::default(), &[set.into()]).unwrap();
+        match Localizer::new(ctx, cfg, None) {
+            Err(PipelineError::Config(e)) => assert!(e.to_string().contains(set.split('=').next().unwrap()), "{set}: {e}"),
+            Err(e) => panic!("{set}: {e}"),
+            Ok(_) => panic!("{set}: accepted"),
+        }
+    }
+}
+
+#[test]
+fn near_horizon_pitch_and_oversized_frames_are_refused_by_name() {
+    let ctx = common::ctx();
+    let root = demo();
+    let region = Region::load(&root, "demo").unwrap();
+    let text = std::fs::read_to_string(root.join("Data/metadata/test_Thermal.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let meta = QueryMeta::from_json(&v[0], 0).unwrap();
+    let image = load_image(root.join(meta.name.trim_start_matches("./"))).unwrap();
+    let loc = Localizer::new(ctx, LocalizerConfig::default(), None).unwrap();
+    let (e, n) = region.map_pixel_to_utm(250.0, 250.0);
+    let run = |meta: QueryMeta, image| loc.localize(&region, &QueryInput { name: "bad".into(), image, meta, prior: (e, n) }, false).error.unwrap_or_default();
+    // Pitch −0.001°: the footprint reaches past the horizon.
+    let err = run(QueryMeta { pitch: -0.001, ..meta.clone() }, image.clone());
+    assert!(err.contains("pitch") && err.contains("horizon"), "{err}");
+    // A frame larger than the metadata says (what a decompression bomb looks like once decoded).
+    let err = run(QueryMeta { width: meta.width / 2, height: meta.height / 2, ..meta.clone() }, image.clone());
+    assert!(err.contains("metadata says"), "{err}");
+    // A prior off the map.
+    let l = loc.localize(&region, &QueryInput { name: "far".into(), image, meta, prior: (e + 1e6, n) }, false);
+    assert!(l.error.as_deref().unwrap_or("").contains("far"), "{:?}", l.error);
+}
