@@ -317,8 +317,10 @@ impl<'a> Localizer<'a> {
                     [mx, my]
                 };
                 let lifted = lift_matches(&filtered.matches, to_query, to_map, &prep.dsm);
-                estimate_pose(&lifted.correspondences, &k, Some(q.meta.pitch), &cfg.pose)
+                let lost = filtered.matches.len() - lifted.correspondences.len();
+                (estimate_pose(&lifted.correspondences, &k, Some(q.meta.pitch), &cfg.pose), lost)
             });
+            let (outcome, no_height) = outcome;
             match &outcome {
                 Ok(e) => {
                     report.position = Some(e.centre);
@@ -328,6 +330,9 @@ impl<'a> Localizer<'a> {
                     report.attitude_deg = Some([e.attitude.yaw, e.attitude.pitch, e.attitude.roll]);
                     report.height_above_ground_m = Some(e.centre[2] - e.inlier_ground_elevation_m);
                 }
+                // Say when the DSM is why: no-data cells (NaN, GDAL_NODATA) or a DSM that does
+                // not cover the crop leave matches without a height.
+                Err(e) if no_height > 0 => report.failure = Some(format!("pose: {e} (the DSM has no height under {no_height} of the {} matches)", filtered.matches.len())),
                 Err(e) => report.failure = Some(format!("pose: {e}")),
             }
             cands.push(select::Candidate { tile: rank, retrieval_score: r.score, outcome });
