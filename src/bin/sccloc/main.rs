@@ -53,7 +53,19 @@ enum Command {
     Match(r#match::MatchArgs),
 }
 
+/// Mesa's Vulkan drivers print "error: XDG_RUNTIME_DIR is invalid or not set in the environment."
+/// (twice) when that variable is unset, which reads like a failure of a normal run; a compute-only
+/// program needs no display runtime directory, so an unset or missing one points to the temporary
+/// directory. Done first in `main`, while the process has one thread.
+fn quiet_runtime_dir() {
+    let ok = std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| std::path::Path::new(&d).is_dir());
+    if !ok {
+        std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    }
+}
+
 fn main() -> anyhow::Result<()> {
+    quiet_runtime_dir();
     let cli = Cli::parse();
     match cli.command {
         Command::Info(a) => info::run(a),
