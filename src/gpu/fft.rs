@@ -10,7 +10,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{Batch, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+use super::check::{self, shape_err};
+use super::{Batch, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Longest transform (`MAX_N` in the shader: two halves of 1024 complex f32 fill the 16 KiB of
 /// workgroup memory every adapter offers).
@@ -74,13 +75,13 @@ pub enum FftAxis {
 /// `(planes, rows, cols)` of a complex tensor `[planes, rows, cols, 2]` f32 with power-of-two
 /// sides up to [`MAX_FFT_LEN`].
 pub fn complex_planes(op: &'static str, t: &Tensor) -> GpuResult<(usize, usize, usize)> {
-    let (planes, rows, cols) = match t.shape() {
-        [p, r, c, 2] if t.dtype() == DType::F32 => (*p, *r, *c),
-        s => return Err(GpuError::Shape { op, message: format!("expected an f32 complex tensor [planes, rows, cols, 2], got {s:?} {:?}", t.dtype()) }),
+    let (planes, rows, cols) = match *t.shape() {
+        [p, r, c, 2] if t.dtype() == DType::F32 => (p, r, c),
+        ref s => return Err(shape_err(op, format!("expected an f32 complex tensor [planes, rows, cols, 2], got {s:?} {:?}", t.dtype()))),
     };
     for (what, n) in [("rows", rows), ("cols", cols)] {
         if !n.is_power_of_two() || n > MAX_FFT_LEN {
-            return Err(GpuError::Shape { op, message: format!("{what} = {n} must be a power of two up to {MAX_FFT_LEN}") });
+            return Err(shape_err(op, format!("{what} = {n} must be a power of two up to {MAX_FFT_LEN}")));
         }
     }
     Ok((planes, rows, cols))
@@ -109,11 +110,9 @@ pub fn fft_pass(b: &mut Batch, data: &Tensor, twiddles: &Tensor, axis: FftAxis, 
         FftAxis::Rows => (cols, rows, 1, cols),
         FftAxis::Cols => (rows, cols, cols, 1),
     };
-    if twiddles.dtype() != DType::F32 || twiddles.shape() != [n.max(1), 2] {
-        return Err(GpuError::Shape { op, message: format!("twiddles must be f32 [{}, 2] for {n} points, got {:?}", n.max(1), twiddles.shape()) });
-    }
+    check::exact(op, "twiddles", twiddles, DType::F32, &[n.max(1), 2])?;
     if count > lines {
-        return Err(GpuError::Shape { op, message: format!("{count} lines asked of a plane with {lines}") });
+        return Err(shape_err(op, format!("{count} lines asked of a plane with {lines}")));
     }
     // A 1-point transform is the identity.
     if n == 1 || count == 0 || planes == 0 {

@@ -15,6 +15,7 @@ use bytemuck::{Pod, Zeroable};
 
 use super::fft::{fft_pass, twiddles, FftAxis, MAX_FFT_LEN};
 use super::template::MAX_CHANNELS;
+use super::check::{self, shape_err};
 use super::{groups_for, Batch, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
 use crate::cpu::template_fft::fft_grid;
 
@@ -89,14 +90,14 @@ impl FftGrid {
     pub fn new(map_w: usize, map_h: usize, box_w: usize, box_h: usize, channels: usize) -> GpuResult<Self> {
         let op = "template_ncc_fft";
         if map_w == 0 || map_h == 0 || box_w == 0 || box_h == 0 {
-            return Err(GpuError::Shape { op, message: format!("empty map {map_w}x{map_h} or template box {box_w}x{box_h}") });
+            return Err(shape_err(op, format!("empty map {map_w}x{map_h} or template box {box_w}x{box_h}")));
         }
         if channels == 0 || channels > MAX_CHANNELS {
-            return Err(GpuError::Shape { op, message: format!("{channels} channels; 1..={MAX_CHANNELS} supported") });
+            return Err(shape_err(op, format!("{channels} channels; 1..={MAX_CHANNELS} supported")));
         }
         let (grid_w, grid_h) = (fft_grid(map_w, box_w, box_w / 2), fft_grid(map_h, box_h, box_h / 2));
         if grid_w > MAX_FFT_LEN || grid_h > MAX_FFT_LEN {
-            return Err(GpuError::Shape { op, message: format!("map {map_w}x{map_h} with template box {box_w}x{box_h} needs a {grid_w}x{grid_h} grid; at most {MAX_FFT_LEN} per side") });
+            return Err(shape_err(op, format!("map {map_w}x{map_h} with template box {box_w}x{box_h} needs a {grid_w}x{grid_h} grid; at most {MAX_FFT_LEN} per side")));
         }
         Ok(Self { map_w, map_h, box_w, box_h, grid_w, grid_h, channels })
     }
@@ -160,16 +161,9 @@ impl TemplateScores {
     }
 }
 
-fn f32_chw(op: &'static str, t: &Tensor) -> GpuResult<(usize, usize, usize)> {
-    match t.shape() {
-        [c, h, w] if t.dtype() == DType::F32 => Ok((*c, *h, *w)),
-        s => Err(GpuError::Shape { op, message: format!("expected an f32 [C, H, W] tensor, got {s:?} {:?}", t.dtype()) }),
-    }
-}
-
 fn check_plane(op: &'static str, what: &str, t: &Tensor, h: usize, w: usize) -> GpuResult<()> {
     if t.dtype() != DType::F32 || t.numel() != h * w {
-        return Err(GpuError::Shape { op, message: format!("{what} must be f32 with {h}x{w} elements, got {:?} {:?}", t.shape(), t.dtype()) });
+        return Err(shape_err(op, format!("{what} must be f32 with {h}x{w} elements, got {:?} {:?}", t.shape(), t.dtype())));
     }
     Ok(())
 }
@@ -183,19 +177,19 @@ fn check_plane(op: &'static str, what: &str, t: &Tensor, h: usize, w: usize) -> 
 /// per chunk and no readback.
 pub fn template_ncc_fft(ctx: &GpuContext, map: &Tensor, valid: &Tensor, templates: &[TemplateInput<'_>], threshold: f32, min_share: f32, min_weight: f32) -> GpuResult<TemplateScores> {
     let op = "template_ncc_fft";
-    let (c, h, w) = f32_chw(op, map)?;
+    let [c, h, w] = check::chw(op, map)?;
     check_plane(op, "map validity", valid, h, w)?;
     if templates.is_empty() {
-        return Err(GpuError::Shape { op, message: "no templates".into() });
+        return Err(shape_err(op, "no templates".into()));
     }
     if !(threshold.is_finite() && min_share.is_finite() && min_weight.is_finite()) {
-        return Err(GpuError::Shape { op, message: format!("threshold {threshold}, min_share {min_share} and min_weight {min_weight} must be finite") });
+        return Err(shape_err(op, format!("threshold {threshold}, min_share {min_share} and min_weight {min_weight} must be finite")));
     }
     let mut dims = Vec::with_capacity(templates.len());
     for (i, t) in templates.iter().enumerate() {
-        let (tc, th, tw) = f32_chw(op, t.template)?;
+        let [tc, th, tw] = check::chw(op, t.template)?;
         if tc != c {
-            return Err(GpuError::Shape { op, message: format!("template {i} has {tc} channels, the map {c}") });
+            return Err(shape_err(op, format!("template {i} has {tc} channels, the map {c}")));
         }
         check_plane(op, "template mask", t.mask, th, tw)?;
         dims.push((th, tw));

@@ -4,16 +4,16 @@
 //! bins at the base stride 2, 145² at the stride-4 refinement level, and 36² coarse cells of
 //! 9 × 3² stacked channels; the guided stage refines ~900 seeds, the prior's wide pass ~250.
 
-use anyhow::Context;
 use clap::Args;
 use scc_loc::gpu::correlation::{self, Along};
 use scc_loc::gpu::template_fft::{template_ncc_fft, TemplateInput};
-use scc_loc::gpu::{fft, structural, template, GpuContext, GpuOptions, Tensor};
+use scc_loc::gpu::{fft, structural, template, GpuContext, Tensor};
 use scc_loc::imaging::GrayImage;
 use scc_loc::matching::structural::register::{register, RegisterParams};
 use scc_loc::util::rng::Rng;
 
-use super::bench::{time_calls, BenchRow};
+use super::timing::{time_calls, BenchRow};
+use crate::gpu_args::GpuArgs;
 
 /// Arguments of `sccloc bench structural`.
 #[derive(Args)]
@@ -24,13 +24,12 @@ pub struct StructuralArgs {
     /// Timed runs per case (after one untimed warm-up run that includes the LLVM compile).
     #[arg(long, default_value_t = 5)]
     pub iters: usize,
-    /// Adapter name substring (overrides SCCLOC_ADAPTER).
-    #[arg(long)]
-    pub adapter: Option<String>,
     /// Only the retrieval rows (canvas and template CFOG, FFT, masked NCC direct and through
     /// the FFT, at a demo query's shapes).
     #[arg(long)]
     pub retrieval: bool,
+    #[command(flatten)]
+    pub gpu: GpuArgs,
 }
 
 /// Orientation bins (`StructuralParams::default().bins`).
@@ -116,7 +115,7 @@ fn scene(w: usize, h: usize, r: &mut Rng) -> Vec<f32> {
 
 /// Runs `sccloc bench structural`: prints one row per case (table or JSON).
 pub fn run(a: StructuralArgs) -> anyhow::Result<()> {
-    let ctx = GpuContext::new(&GpuOptions { adapter_name: a.adapter.clone(), variant: None }).context("opening the GPU")?;
+    let ctx = a.gpu.open()?;
     let summary = ctx.summary();
     let mut r = Rng::new(0x7374_7275);
     let ctx = &ctx;
@@ -140,22 +139,23 @@ pub fn run(a: StructuralArgs) -> anyhow::Result<()> {
     let mut rows = Vec::new();
     let it = a.iters;
     let px = (CROP_SIDE * CROP_SIDE) as f64;
-    rows.push(row("gradient_bins_pooled", format!("{CROP_SIDE}² /2"), time_calls(ctx, it, || Ok(drop(structural::gradient_bins_pooled(ctx, &img, BINS, 2)?)))?, px * 16.0));
+    rows.push(row("gradient_bins_pooled", format!("{CROP_SIDE}² /2"), time_calls(ctx, it, || { drop(structural::gradient_bins_pooled(ctx, &img, BINS, 2)?); Ok(()) })?, px * 16.0));
     let cells = (BINS * BASE_SIDE * BASE_SIDE) as f64;
-    rows.push(row("blur σ=1 (r=3)", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || Ok(drop(structural::blur(ctx, &base, 1.0)?)))?, cells * 14.0));
-    rows.push(row("orient_norm", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || Ok(drop(structural::orient_norm(ctx, &base, true, 0.05)?)))?, cells * 4.0));
-    rows.push(row("pool /8", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || Ok(drop(structural::pool(ctx, &base, 8)?)))?, cells));
-    rows.push(row("corr_all", format!("{}x{}x{COARSE_CHANNELS}", n, n), time_calls(ctx, it, || Ok(drop(correlation::corr_all(ctx, &coarse, &coarse)?)))?, n * n * COARSE_CHANNELS as f64));
+    rows.push(row("blur σ=1 (r=3)", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || { drop(structural::blur(ctx, &base, 1.0)?); Ok(()) })?, cells * 14.0));
+    rows.push(row("orient_norm", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || { drop(structural::orient_norm(ctx, &base, true, 0.05)?); Ok(()) })?, cells * 4.0));
+    rows.push(row("pool /8", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || { drop(structural::pool(ctx, &base, 8)?); Ok(()) })?, cells));
+    rows.push(row("corr_all", format!("{}x{}x{COARSE_CHANNELS}", n, n), time_calls(ctx, it, || { drop(correlation::corr_all(ctx, &coarse, &coarse)?); Ok(()) })?, n * n * COARSE_CHANNELS as f64));
     let s = correlation::corr_all(ctx, &coarse, &coarse)?;
     rows.push(row("best_along rows+cols", format!("{n}x{n}"), time_calls(ctx, it, || {
         drop(correlation::best_along(ctx, &s, Along::Rows, COARSE_SIDE, 1, 0.1)?);
-        Ok(drop(correlation::best_along(ctx, &s, Along::Cols, COARSE_SIDE, 1, 0.1)?))
+        drop(correlation::best_along(ctx, &s, Along::Cols, COARSE_SIDE, 1, 0.1)?);
+        Ok(())
     })?, 2.0 * n * n));
     // corr_patch MACs: points × offsets × taps × channels.
     let cp = |pts: usize, rad: usize, patch: usize| (pts * (2 * rad + 1).pow(2) * (2 * patch + 1).pow(2) * BINS) as f64;
-    rows.push(row("corr_patch r=3 P=4 s=3", format!("{GUIDED_SEEDS} pts, {BASE_SIDE}²"), time_calls(ctx, it, || Ok(drop(correlation::corr_patch(ctx, &base, &base, &p2, 3, 4, 3)?)))?, cp(GUIDED_SEEDS, 3, 4)));
-    rows.push(row("corr_patch r=4 P=3 s=2", format!("{GUIDED_SEEDS} pts, {half}²"), time_calls(ctx, it, || Ok(drop(correlation::corr_patch(ctx, &lvl4, &lvl4, &p4, 4, 3, 2)?)))?, cp(GUIDED_SEEDS, 4, 3)));
-    rows.push(row("corr_patch r=16 P=3 s=2", format!("{WIDE_SEEDS} pts, {half}²"), time_calls(ctx, it, || Ok(drop(correlation::corr_patch(ctx, &lvl4, &lvl4, &pw, 16, 3, 2)?)))?, cp(WIDE_SEEDS, 16, 3)));
+    rows.push(row("corr_patch r=3 P=4 s=3", format!("{GUIDED_SEEDS} pts, {BASE_SIDE}²"), time_calls(ctx, it, || { drop(correlation::corr_patch(ctx, &base, &base, &p2, 3, 4, 3)?); Ok(()) })?, cp(GUIDED_SEEDS, 3, 4)));
+    rows.push(row("corr_patch r=4 P=3 s=2", format!("{GUIDED_SEEDS} pts, {half}²"), time_calls(ctx, it, || { drop(correlation::corr_patch(ctx, &lvl4, &lvl4, &p4, 4, 3, 2)?); Ok(()) })?, cp(GUIDED_SEEDS, 4, 3)));
+    rows.push(row("corr_patch r=16 P=3 s=2", format!("{WIDE_SEEDS} pts, {half}²"), time_calls(ctx, it, || { drop(correlation::corr_patch(ctx, &lvl4, &lvl4, &pw, 16, 3, 2)?); Ok(()) })?, cp(WIDE_SEEDS, 16, 3)));
     // One whole registration: a 580² crop against a 320×256 query cut from it (shifted).
     let scene = scene(CROP_SIDE, CROP_SIDE, &mut r);
     let (qw, qh, ox, oy) = (320usize, 256usize, 131usize, 97usize);

@@ -3,14 +3,14 @@
 use std::sync::Arc;
 
 use super::error::{GpuError, GpuResult};
+use super::kernel::{Kernel, KernelCache};
 use super::memory::{AllocCounter, TrackedBuffer};
-use super::pipeline::{Kernel, PipelineCache};
 
 /// Environment variable that forces an adapter by (case-insensitive) substring of its name,
 /// e.g. `SCCLOC_ADAPTER=llvmpipe` or `SCCLOC_ADAPTER=nvidia`.
 pub const ADAPTER_ENV: &str = "SCCLOC_ADAPTER";
 
-/// Which family of kernel variants suits the adapter. design.md section 3: on CPU adapters
+/// Which family of kernel variants suits the adapter (docs/architecture.md §3): on CPU adapters
 /// (lavapipe) workgroup-shared tiling is slow and register blocking with subgroup broadcast
 /// wins; GPUs want the opposite.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -60,7 +60,7 @@ pub struct AdapterSummary {
     pub variant: String,
 }
 
-/// One GPU device with its queue, pipeline cache and allocation counter.
+/// One GPU device with its queue, kernel cache and allocation counter.
 /// Create once and pass by reference; it is `Send + Sync`.
 pub struct GpuContext {
     pub(crate) device: wgpu::Device,
@@ -70,7 +70,20 @@ pub struct GpuContext {
     features: wgpu::Features,
     variant: KernelVariant,
     alloc: Arc<AllocCounter>,
-    pipelines: PipelineCache,
+    kernels: KernelCache,
+    submissions: std::sync::atomic::AtomicU64,
+    readbacks: std::sync::atomic::AtomicU64,
+}
+
+/// How much the host has waited on the device: command submissions and GPU → CPU readbacks since
+/// the context was opened. On lavapipe every readback is a full queue sync, so these two counts
+/// say much of a pipeline's overhead.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct GpuCounts {
+    /// Command buffers submitted.
+    pub submissions: u64,
+    /// Buffers read back to the host (each waits for the queue).
+    pub readbacks: u64,
 }
 
 fn describe(info: &wgpu::AdapterInfo) -> String {
@@ -91,7 +104,7 @@ impl GpuContext {
     /// Opens the adapter chosen by `opts` (see [`GpuOptions`]).
     pub fn new(opts: &GpuOptions) -> GpuResult<Self> {
         // GL is deliberately not among the backends: with the Vulkan driver missing, wgpu would
-        // silently fall back to GL llvmpipe (design.md section 3).
+        // silently fall back to GL llvmpipe (docs/architecture.md §3).
         let backends = wgpu::Backends::from_env()
             .unwrap_or(wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12);
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
@@ -138,7 +151,9 @@ impl GpuContext {
             features,
             variant,
             alloc: Arc::new(AllocCounter::default()),
-            pipelines: PipelineCache::default(),
+            kernels: KernelCache::default(),
+            submissions: Default::default(),
+            readbacks: Default::default(),
         })
     }
 
@@ -186,7 +201,7 @@ impl GpuContext {
             backend: format!("{:?}", self.info.backend),
             device_type: format!("{:?}", self.info.device_type),
             driver: format!("{} {}", self.info.driver, self.info.driver_info),
-            max_storage_binding: self.limits.max_storage_buffer_binding_size as u64,
+            max_storage_binding: self.limits.max_storage_buffer_binding_size,
             max_buffer: self.limits.max_buffer_size,
             max_workgroup_storage: self.limits.max_compute_workgroup_storage_size,
             max_invocations: self.limits.max_compute_invocations_per_workgroup,
@@ -259,6 +274,8 @@ impl GpuContext {
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
         enc.copy_buffer_to_buffer(buf.raw(), 0, staging.raw(), 0, size);
         self.queue.submit([enc.finish()]);
+        self.submissions.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        self.readbacks.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.raw().map_async(wgpu::MapMode::Read, .., move |r| {
             let _ = tx.send(r);
@@ -275,6 +292,12 @@ impl GpuContext {
         Ok(data)
     }
 
+    /// Submissions and readbacks so far (see [`GpuCounts`]).
+    pub fn counts(&self) -> GpuCounts {
+        use std::sync::atomic::Ordering::Relaxed;
+        GpuCounts { submissions: self.submissions.load(Relaxed), readbacks: self.readbacks.load(Relaxed) }
+    }
+
     /// Blocks until all submitted work is done.
     pub fn wait(&self, during: &str) -> GpuResult<()> {
         self.device
@@ -285,7 +308,7 @@ impl GpuContext {
 
     /// Looks up (or compiles) the pipeline of `kernel`.
     pub(crate) fn pipeline(&self, kernel: &Kernel) -> GpuResult<Arc<wgpu::ComputePipeline>> {
-        self.pipelines.get(&self.device, kernel)
+        self.kernels.get(&self.device, kernel)
     }
 
     /// Starts a batch of dispatches recorded into one command encoder.
@@ -347,7 +370,7 @@ impl Batch<'_> {
             entries.push(wgpu::BindGroupEntry { binding, resource: u.raw().as_entire_binding() });
             binding += 1;
         }
-        let max_binding = self.ctx.limits.max_storage_buffer_binding_size as u64;
+        let max_binding = self.ctx.limits.max_storage_buffer_binding_size;
         for (i, b) in buffers.iter().enumerate() {
             if b.size() > max_binding {
                 return Err(GpuError::LimitExceeded {
@@ -389,6 +412,7 @@ impl Batch<'_> {
     /// Submits everything recorded. Uniform buffers live until the submission is queued.
     pub fn submit(self) {
         self.ctx.queue.submit([self.encoder.finish()]);
+        self.ctx.submissions.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         drop(self.keep);
     }
 }
