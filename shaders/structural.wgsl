@@ -7,6 +7,8 @@
 //   orient_norm    [1,2,1]/4 smoothing across (circular) orientation, then per-pixel L2
 //                  normalisation with an eps that mutes flat areas
 //   blur_y_run     blur_y with RUN outputs per invocation (same values, fewer loads)
+//   blur_x_const   blur_x with the weights as pipeline constants (same values, no weight loads)
+//   orient_norm_regs  orient_norm with one load and one store per bin (same values)
 //   pool           average pooling by an integer factor (coarser scales)
 //   stack          neighbour stacking: C x (2r+1)^2 channels from a dilated neighbourhood
 //                  (a HOG-like patch descriptor per position)
@@ -187,6 +189,72 @@ fn blur_y_run(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_
     let acc = array<f32, 8>(a0, a1, a2, a3, a4, a5, a6, a7);
     for (var j = 0; j < RUN; j = j + 1) {
         if (y0 + j < i32(p.h)) { dst[plane + u32(y0 + j) * p.w + gid.x] = acc[j]; }
+    }
+}
+
+// blur_x with the weights as pipeline constants BW0..BW24 (taps -BLUR_R..BLUR_R, BLUR_R <= 12),
+// so the unrolled tap loop multiplies by constants instead of loading a weight per tap: the same
+// sums as blur_x.
+override BW0: f32 = 0.0; override BW1: f32 = 0.0; override BW2: f32 = 0.0; override BW3: f32 = 0.0;
+override BW4: f32 = 0.0; override BW5: f32 = 0.0; override BW6: f32 = 0.0; override BW7: f32 = 0.0;
+override BW8: f32 = 0.0; override BW9: f32 = 0.0; override BW10: f32 = 0.0; override BW11: f32 = 0.0;
+override BW12: f32 = 0.0; override BW13: f32 = 0.0; override BW14: f32 = 0.0; override BW15: f32 = 0.0;
+override BW16: f32 = 0.0; override BW17: f32 = 0.0; override BW18: f32 = 0.0; override BW19: f32 = 0.0;
+override BW20: f32 = 0.0; override BW21: f32 = 0.0; override BW22: f32 = 0.0; override BW23: f32 = 0.0;
+override BW24: f32 = 0.0;
+
+fn blur_weight(i: i32) -> f32 {
+    switch (i) {
+        case 0: { return BW0; } case 1: { return BW1; } case 2: { return BW2; } case 3: { return BW3; }
+        case 4: { return BW4; } case 5: { return BW5; } case 6: { return BW6; } case 7: { return BW7; }
+        case 8: { return BW8; } case 9: { return BW9; } case 10: { return BW10; } case 11: { return BW11; }
+        case 12: { return BW12; } case 13: { return BW13; } case 14: { return BW14; } case 15: { return BW15; }
+        case 16: { return BW16; } case 17: { return BW17; } case 18: { return BW18; } case 19: { return BW19; }
+        case 20: { return BW20; } case 21: { return BW21; } case 22: { return BW22; } case 23: { return BW23; }
+        default: { return BW24; }
+    }
+}
+
+@compute @workgroup_size(64)
+fn blur_x_const(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+    if (gid.x >= p.w) { return; }
+    let n = p.w * p.h;
+    let row = wid.z * n + wid.y * p.w;
+    let x = i32(gid.x);
+    var acc = 0.0;
+    for (var d = -BLUR_R; d <= BLUR_R; d = d + 1) {
+        let xc = clamp(x + d, 0, i32(p.w) - 1);
+        acc = acc + blur_weight(d + BLUR_R) * src[row + u32(xc)];
+    }
+    dst[row + gid.x] = acc;
+}
+
+// orient_norm loading each pixel's bins once (the smoothing reads the neighbours from
+// registers) and storing each output once: BINS loads and BINS stores per pixel instead of up
+// to 4 BINS and 2 BINS; the same arithmetic as orient_norm. At most MAX_POOLED_BINS bins.
+@compute @workgroup_size(64)
+fn orient_norm_regs(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+    if (gid.x >= p.w) { return; }
+    let n = p.w * p.h;
+    let i = wid.y * p.w + gid.x;
+    let nb = BINS;
+    var b: array<f32, MAX_POOLED_BINS>;
+    var v: array<f32, MAX_POOLED_BINS>;
+    for (var k = 0u; k < nb; k = k + 1u) { b[k] = src[k * n + i]; }
+    var ss = 0.0;
+    for (var k = 0u; k < nb; k = k + 1u) {
+        var x = b[k];
+        if (p.flag == 1u) {
+            let km = select(k - 1u, nb - 1u, k == 0u);
+            let kp = select(k + 1u, 0u, k + 1u == nb);
+            x = 0.25 * b[km] + 0.5 * x + 0.25 * b[kp];
+        }
+        v[k] = x;
+        ss = ss + x * x;
+    }
+    let inv = 1.0 / sqrt(ss + p.eps * p.eps);
+    for (var k = 0u; k < nb; k = k + 1u) {
+        dst[k * n + i] = v[k] * inv;
     }
 }
 

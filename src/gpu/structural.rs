@@ -119,6 +119,9 @@ pub fn blur_into(ctx: &GpuContext, x: &Tensor, sigma: f32, out: &Tensor) -> GpuR
     run_kernel(ctx, kernel("blur_y"), p, &[&tmp, out, &wt], [w, h, c])
 }
 
+/// Most blur taps `blur_x_const` takes as pipeline constants (`BW0..BW24`: radius 12, σ = 4).
+const MAX_CONST_TAPS: usize = 25;
+
 /// Outputs per invocation of `blur_y_run` (`RUN` in the shader).
 const BLUR_RUN: usize = 8;
 
@@ -153,9 +156,17 @@ pub fn cfog_pooled(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32, smoo
     let rows = [groups_for(w, WG), groups_exact(h), 1];
     let mut b = ctx.batch();
     b.dispatch(&Kernel::new("structural", "gradient_bins").with("BINS", bins as f64), bytemuck::bytes_of(&p), &[img.buffer(), g.buffer()], rows)?;
-    b.dispatch(&blur_kernel("blur_x"), bytemuck::bytes_of(&p), &[g.buffer(), tmp.buffer(), wt.buffer()], [rows[0], rows[1], groups_exact(bins)])?;
+    if weights.len() <= MAX_CONST_TAPS {
+        // The weights as pipeline constants (`blur_x_const`); unused ones stay 0.
+        let names = ["BW0", "BW1", "BW2", "BW3", "BW4", "BW5", "BW6", "BW7", "BW8", "BW9", "BW10", "BW11", "BW12", "BW13", "BW14", "BW15", "BW16", "BW17", "BW18", "BW19", "BW20", "BW21", "BW22", "BW23", "BW24"];
+        let kernel = weights.iter().zip(names).fold(blur_kernel("blur_x_const"), |k, (&wv, name)| k.with(name, wv as f64));
+        b.dispatch(&kernel, bytemuck::bytes_of(&p), &[g.buffer(), tmp.buffer()], [rows[0], rows[1], groups_exact(bins)])?;
+    } else {
+        b.dispatch(&blur_kernel("blur_x"), bytemuck::bytes_of(&p), &[g.buffer(), tmp.buffer(), wt.buffer()], [rows[0], rows[1], groups_exact(bins)])?;
+    }
     b.dispatch(&blur_kernel("blur_y_run"), bytemuck::bytes_of(&p), &[tmp.buffer(), blurred.buffer(), wt.buffer()], [rows[0], groups_exact(h.div_ceil(BLUR_RUN)), groups_exact(bins)])?;
-    b.dispatch(&Kernel::new("structural", "orient_norm").with("BINS", bins as f64), bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], rows)?;
+    let norm_entry = if bins <= MAX_POOLED_BINS { "orient_norm_regs" } else { "orient_norm" };
+    b.dispatch(&Kernel::new("structural", norm_entry).with("BINS", bins as f64), bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], rows)?;
     b.dispatch(&Kernel::new("structural", "pool").with("POOL_S", s as f64), bytemuck::bytes_of(&p), &[normed.buffer(), out.buffer()], [groups_for(w / s, WG), groups_exact(h / s), groups_exact(bins)])?;
     b.submit();
     Ok(out)
