@@ -9,8 +9,10 @@
 //               = sum_c F1(p1)_c F2(p2 + (dx, dy))_c, bilinear taps, zero outside.
 //   corr_patch  template matching (through rgba32f textures, see below): the zero-normalised
 //               cross-correlation (ZNCC) over a (2P+1)^2 template of taps spaced `patch_step` cells and all channels, between
-//               F1 around p1 (bilinear) and F2 around round(p2) + (dx, dy) (cell centres), for
-//               every offset of the (2r+1)^2 window; taps outside map 2 are left out of both.
+//               F1 around p1 (bilinear, through the template frame: template_gather) and F2
+//               around floor(p2) + (dx, dy) (cell centres), for every offset of the (2r+1)^2
+//               window; taps outside map 2 are left out of both. corr_patch_rows.wgsl has the
+//               same kernel unrolled for the matcher's template shapes.
 //   template_ncc masked template matching over a window of placements: out[j, i] = ZNCC
 //               over channels and the template taps whose mask is set, between the template
 //               T [C, th, tw] (`a`) and the map [C, H, W] (`b`) with T's top-left cell at
@@ -260,9 +262,28 @@ fn pack_map(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id
     textureStore(map_store, vec2<u32>(gid.x, wid.y), wid.z, v);
 }
 
-// Query templates: tpl_store texel (t L + l, n) = channels 4l .. 4l+3 of F1(p1 + t step)
-// (bilinear, F1 in `a`) for point win_x0 + n of this chunk, tap t; L = ceil(C / 4).
-// Gathered once per point instead of once per offset.
+// The template frame (cpu::correlation::TemplateFrame): gmat[0..9] row-major maps
+// template-frame cell coordinates to F1 cell coordinates (dehomogenised); gmat[9] rotates the
+// orientation channels by that many bins within groups of gmat[10] channels (< 2: no rotation).
+@group(0) @binding(10) var<storage, read> gmat: array<f32>;
+
+// Channel c of the template at F1 position (x1, y1): F1's own channel, or with orientation
+// groups of `bins` channels the circular linear interpolation at bin k + shift of c's group.
+fn tpl_tap(c: u32, x1: f32, y1: f32, bins: u32, shift: f32) -> f32 {
+    if (bins < 2u) { return tap1(c, x1, y1); }
+    let g0 = c / bins * bins;
+    let kf = f32(c - g0) + shift;
+    let lo = floor(kf);
+    let fa = kf - lo;
+    let b = i32(bins);
+    let k0 = u32(((i32(lo) % b) + b) % b);
+    let k1 = (k0 + 1u) % bins;
+    return (1.0 - fa) * tap1(g0 + k0, x1, y1) + fa * tap1(g0 + k1, x1, y1);
+}
+
+// Query templates: tpl_store texel (t L + l, n) = channels 4l .. 4l+3 of the template of point
+// win_x0 + n of this chunk at tap t: F1 (in `a`) through the template frame at p1 + t step;
+// L = ceil(C / 4). Gathered once per point instead of once per offset.
 @compute @workgroup_size(64)
 fn template_gather(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let kt = 2u * p.tpl_radius + 1u;
@@ -274,14 +295,19 @@ fn template_gather(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
     let tx = f32(i32(t % kt) - i32(p.tpl_radius)) * f32(p.tpl_step);
     let ty = f32(i32(t / kt) - i32(p.tpl_radius)) * f32(p.tpl_step);
     let pn = p.win_x0 + n;
-    let x1 = pts[pn * 4u] + tx;
-    let y1 = pts[pn * 4u + 1u] + ty;
+    let xt = pts[pn * 4u] + tx;
+    let yt = pts[pn * 4u + 1u] + ty;
+    let hw = gmat[6] * xt + gmat[7] * yt + gmat[8];
+    let x1 = (gmat[0] * xt + gmat[1] * yt + gmat[2]) / hw;
+    let y1 = (gmat[3] * xt + gmat[4] * yt + gmat[5]) / hw;
+    let shift = gmat[9];
+    let bins = u32(gmat[10]);
     let layers = (p.c + 3u) / 4u;
     for (var l = 0u; l < layers; l = l + 1u) {
         var v = vec4<f32>(0.0);
         for (var j = 0u; j < 4u; j = j + 1u) {
             let c = l * 4u + j;
-            if (c < p.c) { v[j] = tap1(c, x1, y1); }
+            if (c < p.c) { v[j] = tpl_tap(c, x1, y1, bins, shift); }
         }
         textureStore(tpl_store, vec2<u32>(t * layers + l, n), v);
     }

@@ -89,6 +89,40 @@ fn real_visible_infrared_pair_registers_within_5px() {
     assert!(rmse <= 5.0, "VIS_IR_1 landmark RMSE {rmse:.2} px > 5 px");
 }
 
+#[test]
+fn templates_read_through_a_rotation_turn_their_orientation_channels() {
+    use scc_loc::gpu::Tensor;
+    use scc_loc::matching::structural::dense::{refine_through, DenseParams, PackedRefine, QueryFrame};
+    use scc_loc::matching::structural::features::{structural_input, StructuralParams};
+    use scc_loc::matching::Match;
+    let ctx = common::ctx();
+    let mut r = common::rng("register orientation");
+    let (w, h) = (224usize, 224usize);
+    let img = GrayImage { w, h, data: scene(w, h, &mut r) }.standardized();
+    // The map: the image rotated by 15° about its centre (three quarters of a 20° bin);
+    // `g` maps map pixels to image pixels (the warp's sampling matrix).
+    let (sn, cs) = 15f64.to_radians().sin_cos();
+    let c = (w as f64 / 2.0, h as f64 / 2.0);
+    let g = nalgebra::Matrix3::new(cs, -sn, c.0 - cs * c.0 + sn * c.1, sn, cs, c.1 - sn * c.0 - cs * c.1, 0.0, 0.0, 1.0);
+    let gf: [f32; 9] = std::array::from_fn(|i| g[(i / 3, i % 3)] as f32);
+    let (rot, _) = warp(&img.data, w, h, &gf, w, h);
+    let p = StructuralParams::default();
+    let fi = structural_input(ctx, &Tensor::from_f32(ctx, "image", &[h, w], &img.data).unwrap(), &p).unwrap();
+    let fr = structural_input(ctx, &Tensor::from_f32(ctx, "rotated", &[h, w], &rot).unwrap(), &p).unwrap();
+    let packed = PackedRefine::new(ctx, &fr).unwrap();
+    let grid: Vec<Match> = (0..5).flat_map(|j| (0..5).map(move |i| [72.0 + 20.0 * i as f32, 72.0 + 20.0 * j as f32])).map(|x| Match { query: x, map: x, confidence: 0.0 }).collect();
+    let run = |bins: usize| {
+        let mut m = grid.clone();
+        let z = refine_through(ctx, &fi, &packed, &QueryFrame { to_query: g, bins }, &mut m, 2.0, &DenseParams::default()).unwrap();
+        let err = m.iter().zip(&grid).map(|(a, b)| (a.map[0] - b.map[0]).hypot(a.map[1] - b.map[1])).fold(0.0f32, f32::max);
+        (z.iter().sum::<f32>() / z.len() as f32, err)
+    };
+    let ((turned, e_turned), (plain, e_plain)) = (run(p.bins), run(0));
+    eprintln!("mean peak ZNCC: channels turned {turned:.3} (worst shift {e_turned:.2} px), as they are {plain:.3} ({e_plain:.2} px)");
+    assert!(turned > plain + 0.05, "turning the orientation channels should raise the ZNCC: {turned:.3} vs {plain:.3}");
+    assert!(e_turned < 1.0, "templates through the rotation land {e_turned:.2} px off");
+}
+
 /// Worst transfer error (pixels) of `est` against `truth` over a grid of the moving image.
 fn worst_transfer(truth: &[[f64; 3]; 3], est: &[[f64; 3]; 3], w: usize, h: usize) -> f64 {
     let mut worst = 0.0f64;

@@ -127,6 +127,98 @@ impl Zncc {
     }
 }
 
+/// Where `corr_patch` samples its templates in map 1: template tap (x, y) (template-frame cell
+/// coordinates, centres at +0.5) is read at `homography` · (x, y, 1) (map-1 cell coordinates,
+/// dehomogenised, bilinear), and with `bins` ≥ 2 the channels are orientation bins (groups of
+/// `bins` consecutive channels over 0–180°) rotated by `bin_shift` bins: template channel k of
+/// a group is map 1's bin k + `bin_shift` of that group, linearly interpolated, circularly.
+/// [`TemplateFrame::IDENTITY`] reads map 1 as it is (the plain template match).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TemplateFrame {
+    /// Row-major 3×3: template-frame cell coordinates → map-1 cell coordinates.
+    pub homography: [f32; 9],
+    /// Orientation bins per channel group (0 or 1: channels are not rotated).
+    pub bins: usize,
+    /// Rotation of the orientation channels, bins.
+    pub bin_shift: f32,
+}
+
+impl TemplateFrame {
+    /// Map 1's own frame, channels as they are.
+    pub const IDENTITY: Self = Self { homography: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], bins: 0, bin_shift: 0.0 };
+
+    /// Map-1 cell coordinates of template-frame point (x, y), computed as the shader does (f32).
+    pub fn apply(&self, x: f32, y: f32) -> (f32, f32) {
+        let g = &self.homography;
+        let w = g[6] * x + g[7] * y + g[8];
+        ((g[0] * x + g[1] * y + g[2]) / w, (g[3] * x + g[4] * y + g[5]) / w)
+    }
+
+    /// Template channel `c` at map-1 position (x, y) of a `[C, h, w]` map (see the type's docs).
+    pub fn tap(&self, f: &[f32], h: usize, w: usize, c: usize, x: f32, y: f32) -> f32 {
+        if self.bins < 2 {
+            return tap(f, h, w, c, x, y);
+        }
+        let b = self.bins;
+        let g0 = c / b * b;
+        let kf = (c - g0) as f32 + self.bin_shift;
+        let lo = kf.floor();
+        let a = kf - lo;
+        let k0 = (lo as i64).rem_euclid(b as i64) as usize;
+        let k1 = (k0 + 1) % b;
+        (1.0 - a) * tap(f, h, w, g0 + k0, x, y) + a * tap(f, h, w, g0 + k1, x, y)
+    }
+}
+
+/// [`corr_patch`] with templates sampled through `frame` (see [`TemplateFrame`]): the taps of
+/// point n are `frame` applied to `(x1, y1) + t·step`; the map side is unchanged.
+#[allow(clippy::too_many_arguments)]
+pub fn corr_patch_framed(f1: &[f32], h1: usize, w1: usize, f2: &[f32], h2: usize, w2: usize, c: usize, pts: &[[f32; 4]], r: usize, patch: usize, step: usize, frame: &TemplateFrame) -> Vec<f32> {
+    let k = 2 * r + 1;
+    let mut out = vec![0.0f32; pts.len() * k * k];
+    let (pr, st) = (patch as i64, step as i64);
+    for (n, p) in pts.iter().enumerate() {
+        // The template, gathered once per point: [tap][channel].
+        let kt = (2 * patch + 1) * (2 * patch + 1);
+        let mut tpl = vec![0.0f64; kt * c];
+        for ty in -pr..=pr {
+            for tx in -pr..=pr {
+                let t = ((ty + pr) * (2 * pr + 1) + tx + pr) as usize;
+                let (x, y) = frame.apply(p[0] + (tx * st) as f32, p[1] + (ty * st) as f32);
+                for ch in 0..c {
+                    tpl[t * c + ch] = frame.tap(f1, h1, w1, ch, x, y) as f64;
+                }
+            }
+        }
+        for o in 0..k * k {
+            let dx = (o % k) as i64 - r as i64;
+            let dy = (o / k) as i64 - r as i64;
+            let (cx, cy) = (p[2].floor() as i64 + dx, p[3].floor() as i64 + dy);
+            let mut z = Zncc::default();
+            for ty in -pr..=pr {
+                let yy = cy + ty * st;
+                if yy < 0 || yy >= h2 as i64 {
+                    continue;
+                }
+                for tx in -pr..=pr {
+                    let xx = cx + tx * st;
+                    if xx < 0 || xx >= w2 as i64 {
+                        continue;
+                    }
+                    let t = ((ty + pr) * (2 * pr + 1) + tx + pr) as usize;
+                    for ch in 0..c {
+                        z.add(tpl[t * c + ch], f2[(ch * h2 + yy as usize) * w2 + xx as usize] as f64);
+                    }
+                }
+            }
+            if let Some(v) = z.value() {
+                out[n * k * k + o] = v as f32;
+            }
+        }
+    }
+    out
+}
+
 /// Template matching by ZNCC (see `gpu::correlation::corr_patch`): for point n and offset
 /// (dx, dy), the zero-normalised cross-correlation over channels and the (2P+1)² taps
 /// `(tx, ty)·step` of F1 at `(x1, y1) + t` (bilinear) and F2 at cell

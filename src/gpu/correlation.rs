@@ -209,6 +209,8 @@ pub fn corr_local_into(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 
     ctx.dispatch(&Kernel::new("correlation", "corr_local"), bytemuck::bytes_of(&p), &[f1.buffer(), f2.buffer(), out.buffer(), pt.buffer()], groups)
 }
 
+pub use crate::cpu::correlation::TemplateFrame;
+
 /// Template matching by ZNCC: for point n, the (2P+1)² template of `f1` around
 /// `pts[n].0..2` (taps `step` cells apart, bilinear) against `f2` around the cell containing
 /// `pts[n].2..4` shifted by each integer offset of the (2r+1)² window (taps at cell centres;
@@ -234,21 +236,128 @@ pub fn corr_patch_into(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 
 /// the chunking with it).
 #[allow(clippy::too_many_arguments)]
 pub fn corr_patch_into_chunked(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 4]], r: usize, patch: usize, step: usize, out: &Tensor, max_chunk: Option<usize>) -> GpuResult<()> {
+    let map = pack_map(ctx, f2)?;
+    let opts = CorrPatchOpts { max_chunk, ..CorrPatchOpts::default() };
+    corr_patch_packed_into(ctx, f1, &map, &TemplateFrame::IDENTITY, pts, r, patch, step, out, &opts)
+}
+
+/// Map 2 of [`corr_patch`] packed into an rgba32f texture array (layer l = channels 4l..4l+3)
+/// once, for any number of [`corr_patch_packed`] calls against it (the matcher searches the
+/// same map level for every hypothesis and pass). Counted in the device-memory counter.
+pub struct PackedMap<'a> {
+    tex: CountedTexture<'a>,
+    c: usize,
+    h: usize,
+    w: usize,
+}
+
+impl PackedMap<'_> {
+    /// (channels, height, width) of the packed map.
+    pub fn shape(&self) -> (usize, usize, usize) {
+        (self.c, self.h, self.w)
+    }
+}
+
+/// Packs `f2` (`[C, H, W]` f32) for [`corr_patch_packed`]; `LimitExceeded` past
+/// `max_texture_dimension_2d` or `max_texture_array_layers` (channel groups of 4).
+pub fn pack_map<'a>(ctx: &'a GpuContext, f2: &Tensor) -> GpuResult<PackedMap<'a>> {
+    let (c, h, w) = chw("corr_patch", f2)?;
+    let layers = c.div_ceil(4);
+    let lim = ctx.limits();
+    let max_tex = lim.max_texture_dimension_2d as usize;
+    for (what, n, limit, name) in [
+        ("corr_patch map 2 width", w, max_tex, "max_texture_dimension_2d"),
+        ("corr_patch map 2 height", h, max_tex, "max_texture_dimension_2d"),
+        ("corr_patch map 2 layers (channels / 4)", layers, lim.max_texture_array_layers as usize, "max_texture_array_layers"),
+    ] {
+        if n > limit {
+            return Err(GpuError::LimitExceeded { what: what.into(), requested: n as u64, limit: limit as u64, limit_name: name });
+        }
+    }
+    let tex = CountedTexture::rgba32f_layers(ctx, "corr_patch map 2", w.max(1), h.max(1), Some(layers.max(1)));
+    if c * h * w > 0 {
+        let p = CorrelationParams { c: c as u32, w2: w as u32, h2: h as u32, ..Default::default() };
+        let mut encoder = ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("corr_patch pack") });
+        let mut keep = Vec::new();
+        record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "pack_map"), bytemuck::bytes_of(&p), vec![(2, whole_buffer(f2)), (5, tex.binding())], [groups_for(w, 64), groups_exact(h), groups_exact(layers)])?;
+        ctx.queue().submit([encoder.finish()]);
+    }
+    Ok(PackedMap { tex, c, h, w })
+}
+
+/// Options of [`corr_patch_packed_into`].
+#[derive(Clone, Copy, Debug, Default)]
+pub struct CorrPatchOpts {
+    /// Points per chunk at most (besides the texture height); tests exercise the chunking.
+    pub max_chunk: Option<usize>,
+    /// Use the generic kernel even where a row kernel of `corr_patch_rows.wgsl` fits (tests
+    /// compare the two).
+    pub generic: bool,
+}
+
+/// The unrolled kernels of `shaders/corr_patch_rows.wgsl` (scripts/gen_corr_patch_rows.py):
+/// (largest window radius, template radius, tap step, entry point). A call whose template
+/// radius and step match one, and whose radius is at most its largest, takes the smallest such.
+pub const ROW_KERNELS: &[(usize, usize, usize, &str)] = &[
+    (3, 4, 3, "corr_patch_r3_p4_s3"),
+    (4, 4, 3, "corr_patch_r4_p4_s3"),
+    (4, 3, 2, "corr_patch_r4_p3_s2"),
+    (8, 3, 2, "corr_patch_r8_p3_s2"),
+    (12, 3, 2, "corr_patch_r12_p3_s2"),
+    (16, 3, 2, "corr_patch_r16_p3_s2"),
+    (24, 3, 2, "corr_patch_r24_p3_s2"),
+];
+
+/// The row kernel for (r, patch, step), if one fits: (largest radius, entry point).
+pub fn row_kernel(r: usize, patch: usize, step: usize) -> Option<(usize, &'static str)> {
+    ROW_KERNELS.iter().filter(|k| k.1 == patch && k.2 == step && r <= k.0).min_by_key(|k| k.0).map(|k| (k.0, k.3))
+}
+
+/// [`corr_patch`] against a packed map, with the templates sampled through `frame` (see
+/// [`TemplateFrame`]): `pts[n].0..2` are template-frame cell coordinates. See
+/// [`crate::cpu::correlation::corr_patch_framed`].
+#[allow(clippy::too_many_arguments)]
+pub fn corr_patch_packed(ctx: &GpuContext, f1: &Tensor, map: &PackedMap<'_>, frame: &TemplateFrame, pts: &[[f32; 4]], r: usize, patch: usize, step: usize) -> GpuResult<Tensor> {
+    let k = 2 * r + 1;
+    let out = Tensor::empty(ctx, "corr_patch", &[pts.len(), k * k], DType::F32)?;
+    corr_patch_packed_into(ctx, f1, map, frame, pts, r, patch, step, &out, &CorrPatchOpts::default())?;
+    Ok(out)
+}
+
+/// [`corr_patch_packed`] into a caller's `[N, (2r+1)²]` tensor.
+#[allow(clippy::too_many_arguments)]
+pub fn corr_patch_packed_into(ctx: &GpuContext, f1: &Tensor, map: &PackedMap<'_>, frame: &TemplateFrame, pts: &[[f32; 4]], r: usize, patch: usize, step: usize, out: &Tensor, opts: &CorrPatchOpts) -> GpuResult<()> {
     let (c1, h1, w1) = chw("corr_patch", f1)?;
-    let (c2, h2, w2) = chw("corr_patch", f2)?;
+    let (c2, h2, w2) = map.shape();
     if c1 != c2 {
         return Err(GpuError::Shape { op: "corr_patch", message: format!("channel counts differ: map 1 has {c1}, map 2 has {c2}") });
     }
     if step == 0 {
         return Err(GpuError::Shape { op: "corr_patch", message: "template tap spacing must be >= 1".into() });
     }
+    if !frame.homography.iter().all(|v| v.is_finite()) || !frame.bin_shift.is_finite() {
+        return Err(GpuError::Shape { op: "corr_patch", message: format!("template frame must be finite, got {:?} shift {}", frame.homography, frame.bin_shift) });
+    }
+    if frame.bins >= 2 && c1 % frame.bins != 0 {
+        return Err(GpuError::Shape { op: "corr_patch", message: format!("{c1} channels are not whole groups of {} orientation bins", frame.bins) });
+    }
     let k = 2 * r + 1;
     check_out("corr_patch", out, &[pts.len(), k * k])?;
     if pts.is_empty() {
         return Ok(());
     }
+    let kt = 2 * patch + 1;
+    let layers = c1.div_ceil(4);
+    let lim = ctx.limits();
+    let max_tex = lim.max_texture_dimension_2d as usize;
+    if kt * kt * layers > max_tex {
+        return Err(GpuError::LimitExceeded { what: "corr_patch template texels (taps × channels / 4)".into(), requested: (kt * kt * layers) as u64, limit: max_tex as u64, limit_name: "max_texture_dimension_2d" });
+    }
     let flat: Vec<f32> = pts.iter().flatten().copied().collect();
     let pt = Tensor::from_f32(ctx, "corr_patch points", &[pts.len(), 4], &flat)?;
+    let mut g = frame.homography.to_vec();
+    g.extend_from_slice(&[frame.bin_shift, frame.bins as f32, 0.0]);
+    let gt = Tensor::from_f32(ctx, "corr_patch template frame", &[g.len()], &g)?;
     let p = CorrelationParams {
         c: c1 as u32,
         na: pts.len() as u32,
@@ -261,51 +370,30 @@ pub fn corr_patch_into_chunked(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: 
         patch_step: step as u32,
         ..Default::default()
     };
-    let kt = 2 * patch + 1;
-    let layers = c1.div_ceil(4);
-    let lim = ctx.limits();
-    let max_tex = lim.max_texture_dimension_2d as usize;
-    // The maps and the templates live in rgba32f textures (see the shader): map 2 as one layer
-    // per 4 channels, the templates as one row per point.
-    for (what, n, limit, name) in [
-        ("corr_patch map 2 width", w2, max_tex, "max_texture_dimension_2d"),
-        ("corr_patch map 2 height", h2, max_tex, "max_texture_dimension_2d"),
-        ("corr_patch template texels (taps × channels / 4)", kt * kt * layers, max_tex, "max_texture_dimension_2d"),
-        ("corr_patch map 2 layers (channels / 4)", layers, lim.max_texture_array_layers as usize, "max_texture_array_layers"),
-    ] {
-        if n > limit {
-            return Err(GpuError::LimitExceeded { what: what.into(), requested: n as u64, limit: limit as u64, limit_name: name });
-        }
-    }
-    let map_tex = CountedTexture::rgba32f_layers(ctx, "corr_patch map 2", w2, h2, Some(layers));
+    let rows = if opts.generic { None } else { row_kernel(r, patch, step) };
     let mut encoder = ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("corr_patch") });
     let mut keep = Vec::new();
-    let pb = bytemuck::bytes_of(&p);
-    record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "pack_map"), pb, vec![(2, whole_buffer(f2)), (5, map_tex.binding())], [groups_for(w2, 64), groups_exact(h2), groups_exact(layers)])?;
     // Points in chunks of at most one texture's height of templates.
     let mut textures = Vec::new();
     let mut n0 = 0;
+    let wg = lim.max_compute_workgroups_per_dimension;
     while n0 < pts.len() {
-        let n = (pts.len() - n0).min(max_tex).min(max_chunk.unwrap_or(usize::MAX).max(1));
+        let n = (pts.len() - n0).min(max_tex).min(opts.max_chunk.unwrap_or(usize::MAX).max(1));
         let pc = CorrelationParams { na: n as u32, win_x0: n0 as u32, ..p };
         let pcb = bytemuck::bytes_of(&pc);
         let tpl_tex = CountedTexture::rgba32f(ctx, "corr_patch templates", kt * kt * layers, n);
-        let wg = lim.max_compute_workgroups_per_dimension;
-        record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "template_gather"), pcb, vec![(1, whole_buffer(f1)), (4, whole_buffer(&pt)), (6, tpl_tex.binding())], groups_2d(groups_for(n * kt * kt, 64), wg))?;
-        record(
-            ctx,
-            &mut encoder,
-            &mut keep,
-            &Kernel::new("correlation", "corr_patch"),
-            pcb,
-            vec![(3, whole_buffer(out)), (4, whole_buffer(&pt)), (7, map_tex.binding()), (8, tpl_tex.binding())],
-            groups_2d(groups_for(n * k * k, 64), wg),
-        )?;
+        record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "template_gather"), pcb, vec![(1, whole_buffer(f1)), (4, whole_buffer(&pt)), (6, tpl_tex.binding()), (10, whole_buffer(&gt))], groups_2d(groups_for(n * kt * kt, 64), wg))?;
+        let binds = vec![(3, whole_buffer(out)), (4, whole_buffer(&pt)), (7, map.tex.binding()), (8, tpl_tex.binding())];
+        match rows {
+            // One invocation per (point, window row of the kernel's largest radius).
+            Some((rmax, entry)) => record(ctx, &mut encoder, &mut keep, &Kernel::new("corr_patch_rows", entry), pcb, binds, groups_2d(groups_for(n * (2 * rmax + 1), 64), wg))?,
+            None => record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "corr_patch"), pcb, binds, groups_2d(groups_for(n * k * k, 64), wg))?,
+        }
         textures.push(tpl_tex);
         n0 += n;
     }
     ctx.queue().submit([encoder.finish()]);
-    drop((keep, textures, map_tex));
+    drop((keep, textures, gt, pt));
     Ok(())
 }
 

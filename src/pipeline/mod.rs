@@ -407,7 +407,7 @@ impl<'a> Localizer<'a> {
                 // the matcher's global stage tries only that residual around the identity.
                 let mut params = m.register.clone();
                 params.dense.count = m.num_matches;
-                Box::new(StructuralMatcher { params })
+                Box::new(StructuralMatcher::new(params))
             }
             MatcherKind::Roma => {
                 let (Some(roma), Some(dino)) = (&self.roma, &self.backbone) else {

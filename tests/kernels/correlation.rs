@@ -108,6 +108,87 @@ fn corr_patch_matches_cpu() {
     }
 }
 
+/// Points spread over map 2 (`margin` cells beyond its edges), template centres anywhere in
+/// map 1.
+fn patch_points(r: &mut scc_loc::util::rng::Rng, n: usize, w1: usize, h1: usize, w2: usize, h2: usize, margin: f32) -> Vec<[f32; 4]> {
+    (0..n).map(|_| [r.uniform_f32(0.0, w1 as f32), r.uniform_f32(0.0, h1 as f32), r.uniform_f32(-margin, w2 as f32 + margin), r.uniform_f32(-margin, h2 as f32 + margin)]).collect()
+}
+
+#[test]
+fn corr_patch_row_kernels_match_cpu_and_the_generic_kernel() {
+    let ctx = ctx();
+    let mut r = rng("corr_patch rows");
+    for &(rmax, patch, step, entry) in correlation::ROW_KERNELS {
+        // Radii the kernel serves: its largest and a smaller one; 9 channels (three texel
+        // layers, one channel in the last) and 5. Map 2 large enough for interior windows.
+        for (rad, c) in [(rmax, 9usize), (rmax.saturating_sub(2).max(1), 5)] {
+            assert_eq!(correlation::row_kernel(rad, patch, step).map(|k| k.0 >= rad), Some(true), "{entry} serves r = {rad}");
+            let span = 2 * rmax + 2 * patch * step + 1;
+            let (h1, w1, h2, w2) = (23usize, 27usize, span + 9, span + 14);
+            let f1 = r.vec_f32(c * h1 * w1, 0.0, 1.0);
+            let f2 = r.vec_f32(c * h2 * w2, 0.0, 1.0);
+            let t1 = Tensor::from_f32(ctx, "f1", &[c, h1, w1], &f1).unwrap();
+            let t2 = Tensor::from_f32(ctx, "f2", &[c, h2, w2], &f2).unwrap();
+            let pts = patch_points(&mut r, 41, w1, h1, w2, h2, 2.0);
+            let k = 2 * rad + 1;
+            let (rows, generic) = (poisoned(&[pts.len(), k * k]), poisoned(&[pts.len(), k * k]));
+            let map = correlation::pack_map(ctx, &t2).unwrap();
+            let id = correlation::TemplateFrame::IDENTITY;
+            correlation::corr_patch_packed_into(ctx, &t1, &map, &id, &pts, rad, patch, step, &rows, &correlation::CorrPatchOpts::default()).unwrap();
+            correlation::corr_patch_packed_into(ctx, &t1, &map, &id, &pts, rad, patch, step, &generic, &correlation::CorrPatchOpts { generic: true, ..Default::default() }).unwrap();
+            let want = cref::corr_patch(&f1, h1, w1, &f2, h2, w2, c, &pts, rad, patch, step);
+            let (gr, gg) = (rows.to_f32(ctx).unwrap(), generic.to_f32(ctx).unwrap());
+            assert_close(&format!("{entry} r={rad} C={c}"), &gr, &want, 1e-4);
+            assert_close(&format!("{entry} r={rad} C={c} vs generic"), &gr, &gg, 1e-4);
+        }
+    }
+    // No row kernel for other template shapes or larger radii: the generic kernel.
+    assert_eq!(correlation::row_kernel(2, 2, 2), None);
+    assert_eq!(correlation::row_kernel(25, 3, 2), None);
+}
+
+#[test]
+fn corr_patch_through_a_template_frame_matches_cpu() {
+    let ctx = ctx();
+    let mut r = rng("corr_patch framed");
+    let (h1, w1, h2, w2) = (31usize, 37usize, 29usize, 33usize);
+    // A rotation, scale, shift and mild perspective (template-frame cells → map-1 cells), and
+    // orientation groups of 9 (one group, then two of C = 18) or none.
+    let t = r.uniform_f32(-0.3, 0.3);
+    let s = r.uniform_f32(0.9, 1.1);
+    let homography = [s * t.cos(), -s * t.sin(), r.uniform_f32(-3.0, 3.0), s * t.sin(), s * t.cos(), r.uniform_f32(-3.0, 3.0), 1e-4, -2e-4, 1.0];
+    for (c, bins, shift) in [(9usize, 9usize, r.uniform_f32(-1.7, 1.7)), (18, 9, -0.4), (5, 0, 0.0)] {
+        let frame = correlation::TemplateFrame { homography, bins, bin_shift: shift };
+        let f1 = r.vec_f32(c * h1 * w1, 0.0, 1.0);
+        let f2 = r.vec_f32(c * h2 * w2, 0.0, 1.0);
+        let t1 = Tensor::from_f32(ctx, "f1", &[c, h1, w1], &f1).unwrap();
+        let t2 = Tensor::from_f32(ctx, "f2", &[c, h2, w2], &f2).unwrap();
+        let pts = patch_points(&mut r, 29, w1, h1, w2, h2, 1.0);
+        // A row-kernel shape (4, 3, 2) and a generic one (2, 2, 1).
+        for (rad, patch, step) in [(4usize, 3usize, 2usize), (2, 2, 1)] {
+            let map = correlation::pack_map(ctx, &t2).unwrap();
+            let got = correlation::corr_patch_packed(ctx, &t1, &map, &frame, &pts, rad, patch, step).unwrap().to_f32(ctx).unwrap();
+            let want = cref::corr_patch_framed(&f1, h1, w1, &f2, h2, w2, c, &pts, rad, patch, step, &frame);
+            assert_close(&format!("corr_patch framed C={c} bins={bins} r={rad} P={patch}"), &got, &want, 1e-4);
+        }
+    }
+    // The identity frame is the plain template match.
+    let c = 9;
+    let f1 = r.vec_f32(c * h1 * w1, 0.0, 1.0);
+    let f2 = r.vec_f32(c * h2 * w2, 0.0, 1.0);
+    let pts = patch_points(&mut r, 11, w1, h1, w2, h2, 1.0);
+    let framed = cref::corr_patch_framed(&f1, h1, w1, &f2, h2, w2, c, &pts, 3, 4, 3, &correlation::TemplateFrame::IDENTITY);
+    assert_eq!(framed, cref::corr_patch(&f1, h1, w1, &f2, h2, w2, c, &pts, 3, 4, 3));
+    // A frame that is not finite, or channels that are not whole orientation groups, are errors.
+    let t1 = Tensor::from_f32(ctx, "f1", &[c, h1, w1], &f1).unwrap();
+    let map = correlation::pack_map(ctx, &Tensor::from_f32(ctx, "f2", &[c, h2, w2], &f2).unwrap()).unwrap();
+    let bad = correlation::TemplateFrame { homography: [f32::NAN; 9], ..correlation::TemplateFrame::IDENTITY };
+    assert!(correlation::corr_patch_packed(ctx, &t1, &map, &bad, &pts, 1, 1, 1).is_err());
+    let groups = correlation::TemplateFrame { bins: 4, ..correlation::TemplateFrame::IDENTITY };
+    let e = correlation::corr_patch_packed(ctx, &t1, &map, &groups, &pts, 1, 1, 1).unwrap_err().to_string();
+    assert!(e.contains("9 channels are not whole groups of 4"), "{e}");
+}
+
 #[test]
 fn template_ncc_matches_cpu() {
     let ctx = ctx();

@@ -3,8 +3,10 @@
 //! finer features, and spatially balanced sampling of a configurable number of matches
 //! (RoMa-like output). Any [`MatchInput`] feeds it: structural features or DINOv2 patch tokens.
 
-use crate::gpu::correlation::{self, Along};
-use crate::gpu::{GpuContext, GpuError};
+use nalgebra::Matrix3;
+
+use crate::gpu::correlation::{self, Along, PackedMap, TemplateFrame};
+use crate::gpu::{GpuContext, GpuError, GpuResult};
 
 use super::features::{FeatureMap, MatchInput};
 use super::sampling::balanced_sample;
@@ -120,7 +122,10 @@ pub fn refine(ctx: &GpuContext, query: &MatchInput, map: &MatchInput, matches: &
         let r = (unc / stride).ceil() as usize + p.refine_margin;
         let cells = (p.template_px / stride).round().max(1.0) as usize;
         let step = cells.div_ceil(p.template_taps.max(1)).max(1);
+        super::profile::lap(ctx, "~refine other");
         peaks = refine_level(ctx, qf, mf, r, cells / step, step, matches)?;
+        super::profile::lap(ctx, &format!("~corr_patch stride {stride} r={r} P={} s={step}", cells / step));
+        super::profile::note(&format!("#corr_patch stride {stride} r={r} pts"), matches.len());
         unc = 0.5 * stride;
     }
     Ok(peaks)
@@ -134,8 +139,91 @@ fn refine_level(ctx: &GpuContext, qf: &FeatureMap, mf: &FeatureMap, r: usize, pa
         .iter()
         .map(|m| [m.query[0] / qf.stride[0], m.query[1] / qf.stride[1], m.map[0] / mf.stride[0], m.map[1] / mf.stride[1]])
         .collect();
-    let k = 2 * r + 1;
     let lc = correlation::corr_patch(ctx, &qf.features, &mf.features, &pts, r, patch, step)?.to_f32(ctx)?;
+    Ok(peaks_of(&lc, r, &pts, mf.stride, matches))
+}
+
+/// A map's refinement levels packed once ([`correlation::pack_map`]) for any number of
+/// [`refine_through`] calls against them (every hypothesis and guided pass of a registration
+/// searches the same fixed image).
+pub struct PackedRefine<'a> {
+    levels: Vec<(PackedMap<'a>, [f32; 2])>,
+}
+
+impl<'a> PackedRefine<'a> {
+    /// Packs every refinement level of `map`.
+    pub fn new(ctx: &'a GpuContext, map: &MatchInput) -> GpuResult<Self> {
+        Ok(Self { levels: map.refine.iter().map(|f| Ok((correlation::pack_map(ctx, &f.features)?, f.stride))).collect::<GpuResult<_>>()? })
+    }
+}
+
+/// Where the templates of [`refine_through`] come from: the query's own feature maps, read
+/// through `to_query` (template-frame pixels → query pixels, a homography). With `bins` ≥ 2
+/// the channels are orientation bins (groups of `bins` over 0–180°), rotated by the frame's
+/// rotation so a template sees its edges at the orientations the template frame has.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct QueryFrame {
+    /// Template-frame pixels → query pixels (column vectors, pixel centres at +0.5).
+    pub to_query: Matrix3<f64>,
+    /// Orientation bins per channel group (0: channels are not orientations).
+    pub bins: usize,
+}
+
+/// Rotation (radians, image axes) of the linear part of `h` at pixel `at`: the angle of the
+/// nearest rotation to its Jacobian there.
+fn rotation_at(h: &Matrix3<f64>, at: [f64; 2]) -> f64 {
+    let w = h[(2, 0)] * at[0] + h[(2, 1)] * at[1] + h[(2, 2)];
+    let u = h[(0, 0)] * at[0] + h[(0, 1)] * at[1] + h[(0, 2)];
+    let v = h[(1, 0)] * at[0] + h[(1, 1)] * at[1] + h[(1, 2)];
+    // d(u/w)/dx = (h00 w - u h20) / w², and so on.
+    let j = |r: usize, c: usize, num: f64| (h[(r, c)] * w - num * h[(2, c)]) / (w * w);
+    let (a, b, c, d) = (j(0, 0, u), j(0, 1, u), j(1, 0, v), j(1, 1, v));
+    (c - b).atan2(a + d)
+}
+
+/// [`refine`] with the templates read from the query's own features through `frame` (see
+/// [`QueryFrame`]) instead of from features of a warped query: every match's `query` position
+/// is a template-frame pixel (the template's centre), its `map` position a pixel of the packed
+/// map, moved to the peak of each level in turn. `uncertainty_px` as in [`refine`].
+pub fn refine_through(ctx: &GpuContext, query: &MatchInput, map: &PackedRefine<'_>, frame: &QueryFrame, matches: &mut [Match], uncertainty_px: f32, p: &DenseParams) -> Result<Vec<f32>, MatchError> {
+    if query.refine.len() != map.levels.len() {
+        return Err(MatchError::Input(format!("refinement levels differ: query {}, map {}", query.refine.len(), map.levels.len())));
+    }
+    let mut peaks = vec![0.0f32; matches.len()];
+    if matches.is_empty() {
+        return Ok(peaks);
+    }
+    // The frame's rotation at the matches' centroid turns the orientation channels.
+    let n = matches.len() as f64;
+    let centroid = matches.iter().fold([0.0f64; 2], |c, m| [c[0] + m.query[0] as f64 / n, c[1] + m.query[1] as f64 / n]);
+    let bin_shift = if frame.bins >= 2 { (rotation_at(&frame.to_query, centroid) * frame.bins as f64 / std::f64::consts::PI) as f32 } else { 0.0 };
+    let mut unc = uncertainty_px;
+    for (qf, (mf, ms)) in query.refine.iter().zip(&map.levels) {
+        let stride = ms[0].max(ms[1]);
+        let r = (unc / stride).ceil() as usize + p.refine_margin;
+        let cells = (p.template_px / stride).round().max(1.0) as usize;
+        let step = cells.div_ceil(p.template_taps.max(1)).max(1);
+        // Template-frame cells (at the map level's stride) → query-level cells.
+        let to_cells = Matrix3::new(1.0 / qf.stride[0] as f64, 0.0, 0.0, 0.0, 1.0 / qf.stride[1] as f64, 0.0, 0.0, 0.0, 1.0)
+            * frame.to_query
+            * Matrix3::new(ms[0] as f64, 0.0, 0.0, 0.0, ms[1] as f64, 0.0, 0.0, 0.0, 1.0);
+        let g = to_cells / to_cells[(2, 2)];
+        let tf = TemplateFrame { homography: std::array::from_fn(|i| g[(i / 3, i % 3)] as f32), bins: frame.bins, bin_shift };
+        let pts: Vec<[f32; 4]> = matches.iter().map(|m| [m.query[0] / ms[0], m.query[1] / ms[1], m.map[0] / ms[0], m.map[1] / ms[1]]).collect();
+        super::profile::lap(ctx, "~refine other");
+        let lc = correlation::corr_patch_packed(ctx, &qf.features, mf, &tf, &pts, r, cells / step, step)?.to_f32(ctx)?;
+        super::profile::lap(ctx, &format!("~corr_patch stride {stride} r={r} P={} s={step}", cells / step));
+        super::profile::note(&format!("#corr_patch stride {stride} r={r} pts"), matches.len());
+        peaks = peaks_of(&lc, r, &pts, *ms, matches);
+        unc = 0.5 * stride;
+    }
+    Ok(peaks)
+}
+
+/// Moves every match's map position to the sub-pixel peak of its (2r+1)² window of `lc`
+/// (`pts` as handed to corr_patch, map level stride `stride`); returns the peak values.
+fn peaks_of(lc: &[f32], r: usize, pts: &[[f32; 4]], stride: [f32; 2], matches: &mut [Match]) -> Vec<f32> {
+    let k = 2 * r + 1;
     let mut peaks = Vec::with_capacity(matches.len());
     for (n, m) in matches.iter_mut().enumerate() {
         let win = &lc[n * k * k..(n + 1) * k * k];
@@ -147,10 +235,10 @@ fn refine_level(ctx: &GpuContext, qf: &FeatureMap, mf: &FeatureMap, r: usize, pa
         let dx = ax as f32 - r as f32 + ox;
         let dy = ay as f32 - r as f32 + oy;
         // corr_patch searches around the centre of the cell containing the prediction.
-        m.map = [(pts[n][2].floor() + 0.5 + dx) * mf.stride[0], (pts[n][3].floor() + 0.5 + dy) * mf.stride[1]];
+        m.map = [(pts[n][2].floor() + 0.5 + dx) * stride[0], (pts[n][3].floor() + 0.5 + dy) * stride[1]];
         peaks.push(peak);
     }
-    Ok(peaks)
+    peaks
 }
 
 impl DenseCorrelationMatcher {
@@ -158,16 +246,31 @@ impl DenseCorrelationMatcher {
     /// first input's image, `map` positions of the second's (continuous, pixel centres at +0.5).
     pub fn match_pair(&self, ctx: &GpuContext, query: &MatchInput, map: &MatchInput) -> Result<Vec<Match>, MatchError> {
         let p = &self.params;
-        let (qc, mc) = (&query.coarse, &map.coarse);
+        let mut matches = coarse_matches(ctx, &query.coarse, &map.coarse, p)?;
+        // A coarse match may be off by half a coarse cell.
+        refine(ctx, query, map, &mut matches, 0.5 * map.coarse.stride[0].max(map.coarse.stride[1]), p)?;
+        Ok(balanced_sample(&matches, query.image_size, p.balance_grid, p.count))
+    }
+}
+
+/// The coarse stage of [`DenseCorrelationMatcher::match_pair`]: mutual nearest neighbours of
+/// the all-pairs correlation of two coarse maps with their confidence, each seeding `densify²`
+/// matches at the cell centres (query positions in `qc`'s image pixels, map positions in
+/// `mc`'s), not yet refined.
+pub fn coarse_matches(ctx: &GpuContext, qc: &FeatureMap, mc: &FeatureMap, p: &DenseParams) -> Result<Vec<Match>, MatchError> {
+    {
         if qc.features.shape()[0] != mc.features.shape()[0] {
             return Err(MatchError::Input(format!("coarse channels differ: query {:?}, map {:?}", qc.features.shape(), mc.features.shape())));
         }
         let (qw, _) = qc.grid();
         let (mw, _) = mc.grid();
+        super::profile::lap(ctx, "~match other");
         let s = correlation::corr_all(ctx, &qc.features, &mc.features)?;
+        super::profile::lap(ctx, "~corr_all");
         let rows = correlation::best_along(ctx, &s, Along::Rows, mw, p.exclusion, p.tau)?.to_f32(ctx)?;
         let cols = correlation::best_along(ctx, &s, Along::Cols, qw, p.exclusion, p.tau)?.to_f32(ctx)?;
         drop(s);
+        super::profile::lap(ctx, "~best_along+readback");
         let nq = rows.len() / 4;
         let mut coarse: Vec<(usize, usize, f32)> = Vec::new();
         for i in 0..nq {
@@ -199,8 +302,6 @@ impl DenseCorrelationMatcher {
                 matches.push(Match { query: [q[0] + dx, q[1] + dy], map: [m[0] + dx, m[1] + dy], confidence: conf });
             }
         }
-        // A coarse match may be off by half a coarse cell.
-        refine(ctx, query, map, &mut matches, 0.5 * mc.stride[0].max(mc.stride[1]), p)?;
-        Ok(balanced_sample(&matches, query.image_size, p.balance_grid, p.count))
+        Ok(matches)
     }
 }

@@ -1,10 +1,17 @@
 //! Pairwise registration with the weight-free features, coarse to fine:
 //! 1. global: the moving image is warped by a few rotation/scale hypotheses (identity first),
-//!    matched against the fixed image by the dense correlation matcher, and a robust
-//!    homography (`geometry::homography`, LO-RANSAC) scores each; the best gives H₀;
-//! 2. guided: the moving image is warped into the fixed frame by H₀ and a grid of template
-//!    matches (ZNCC on the structural channels, coarse to fine) is re-estimated around the
-//!    identity; the robust homography of those matches is the result.
+//!    its coarse cells are matched against the fixed image's (all-pairs correlation, mutual
+//!    nearest neighbours), refined by template matching, and a robust homography
+//!    (`geometry::homography`, LO-RANSAC) scores each; the best gives H₀;
+//! 2. guided: a grid of template matches (ZNCC on the structural channels, coarse to fine) is
+//!    searched around H₀'s prediction; the robust homography of those matches is the result.
+//!
+//! The moving image's features are computed once, in its own frame ([`MovingSide`], shared by
+//! every fixed image it is registered against: the pipeline's query against each candidate
+//! crop), and so are the hypotheses' coarse features. Templates are read from the moving
+//! features through the current homography ([`refine_through`]: taps mapped into the moving
+//! image, orientation channels turned with the homography's rotation) instead of from features
+//! of a re-warped moving image, so no stage re-extracts features per hypothesis or pass.
 //!
 //! With an upstream alignment ([`AlignmentPrior`], e.g. where weight-free retrieval put the
 //! query footprint in the crop) the guided stage also starts from that prior, with the prior's
@@ -12,13 +19,17 @@
 //! coarse cells do not correlate (night lights, map renderings) still integrate over the whole
 //! footprint in retrieval, so its placement is often right where the global stage's is not.
 
+use std::sync::{Arc, Mutex};
+
 use nalgebra::Matrix3;
 
-use crate::geometry::homography::{estimate_homography, Homography, HomographyError, HomographyParams};
-use crate::gpu::{structural, GpuContext, GpuError, Tensor};
+use crate::geometry::homography::{estimate_homography, Homography, HomographyError, HomographyFit, HomographyParams};
+use crate::gpu::{structural, DType, GpuContext, GpuError, Tensor};
 
-use super::dense::{refine, DenseCorrelationMatcher, DenseParams, MatchError};
-use super::features::{intensity_input, structural_input, MatchInput, StructuralParams};
+use super::dense::{coarse_matches, refine_through, DenseParams, MatchError, PackedRefine, QueryFrame};
+use super::features::{intensity_input, structural_input, FeatureMap, MatchInput, StructuralParams};
+use super::profile as prof;
+use super::sampling::balanced_sample;
 use crate::imaging::GrayImage;
 use crate::matching::{AlignmentPrior, Match};
 
@@ -177,6 +188,14 @@ fn features(ctx: &GpuContext, img: &Tensor, p: &RegisterParams) -> Result<MatchI
     }
 }
 
+/// Orientation bins per channel group of the features (0: the channels are not orientations).
+fn orientation_bins(p: &RegisterParams) -> usize {
+    match p.features {
+        Features::Structural => p.structural.bins,
+        Features::Intensity => 0,
+    }
+}
+
 fn rows(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
     [[m[(0, 0)], m[(0, 1)], m[(0, 2)]], [m[(1, 0)], m[(1, 1)], m[(1, 2)]], [m[(2, 0)], m[(2, 1)], m[(2, 2)]]]
 }
@@ -210,38 +229,123 @@ fn similarity(deg: f32, s: f32, cm: [f64; 2], cf: [f64; 2]) -> Matrix3<f64> {
     t2 * a * t1
 }
 
-/// Warps the (standardised) moving image into the fixed frame by `h` (moving → fixed).
-fn warp_into_fixed(ctx: &GpuContext, moving: &Tensor, h: &Matrix3<f64>, fw: usize, fh: usize) -> Result<Tensor, RegisterError> {
-    let inv = h.try_inverse().unwrap_or_else(Matrix3::identity);
-    // The warp kernel treats w <= 0 as behind the camera: scale so that w > 0 in the image.
-    let inv = if inv[(2, 2)] < 0.0 { -inv } else { inv };
-    let w = structural::warp(ctx, moving, &f32x9(&inv), fw, fh)?;
-    // Plane 0 (values); outside is 0, the standardised mean, so the border edge stays weak.
-    let data = w.to_f32(ctx)?;
-    Ok(Tensor::from_f32(ctx, "warped moving", &[fh, fw], &data[..fw * fh])?)
+/// The inverse of `h`, or the identity when it has none.
+fn inverse(h: &Matrix3<f64>) -> Matrix3<f64> {
+    h.try_inverse().unwrap_or_else(Matrix3::identity)
+}
+
+/// One global hypothesis's view of the moving image: the moving image warped by the
+/// hypothesis's similarity about its centre into a frame that holds all of it, and that
+/// frame's coarse features.
+struct Hypothesis {
+    /// Moving pixels → hypothesis-frame pixels.
+    to_frame: Matrix3<f64>,
+    /// Coarse features of the warped image.
+    coarse: FeatureMap,
+    /// Frame (width, height), pixels.
+    size: [usize; 2],
+}
+
+/// Hypotheses computed so far, by (rotation degrees, scale).
+type HypothesisCache = Mutex<Vec<((f32, f32), Arc<Hypothesis>)>>;
+
+/// The moving image's side of a registration, computed once and shared by every fixed image
+/// it is registered against with the same feature parameters (the pipeline registers one
+/// query against each of its candidate crops): the prepared (resized, standardised) image, its
+/// features in its own frame, and the global hypotheses' coarse features, each computed when
+/// first needed.
+pub struct MovingSide {
+    image: GrayImage,
+    /// Original moving pixels per prepared pixel (x, y).
+    scale: [f32; 2],
+    tensor: Tensor,
+    features: MatchInput,
+    /// What the features depend on: the feature family, its parameters and `max_side`.
+    made_with: (Features, StructuralParams, usize),
+    hypotheses: HypothesisCache,
+}
+
+impl std::fmt::Debug for MovingSide {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MovingSide").field("size", &[self.image.w, self.image.h]).field("scale", &self.scale).finish_non_exhaustive()
+    }
+}
+
+impl MovingSide {
+    /// Prepares `moving` (resized to `p.max_side`, standardised) and computes its features.
+    pub fn new(ctx: &GpuContext, moving: &GrayImage, p: &RegisterParams) -> Result<Self, RegisterError> {
+        if moving.w == 0 || moving.h == 0 || moving.data.len() != moving.w * moving.h {
+            return Err(RegisterError::Match(MatchError::Input(format!("moving image is {}x{} with {} pixels", moving.w, moving.h, moving.data.len()))));
+        }
+        let (image, scale) = prepare(moving, p.max_side);
+        let tensor = Tensor::from_f32(ctx, "moving", &[image.h, image.w], &image.data)?;
+        let features = features(ctx, &tensor, p)?;
+        Ok(Self { image, scale, tensor, features, made_with: (p.features, p.structural.clone(), p.max_side), hypotheses: Mutex::new(Vec::new()) })
+    }
+
+    /// Whether this side was made with `p`'s feature settings.
+    pub fn fits(&self, p: &RegisterParams) -> bool {
+        self.made_with.0 == p.features && self.made_with.1 == p.structural && self.made_with.2 == p.max_side
+    }
+
+    /// The coarse features of hypothesis (`deg`, `s`), computed on first use.
+    fn hypothesis(&self, ctx: &GpuContext, deg: f32, s: f32, p: &RegisterParams) -> Result<Arc<Hypothesis>, RegisterError> {
+        let mut cache = self.hypotheses.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, h)) = cache.iter().find(|(k, _)| *k == (deg, s)) {
+            return Ok(h.clone());
+        }
+        let (w, h) = (self.image.w, self.image.h);
+        let cm = [w as f64 / 2.0, h as f64 / 2.0];
+        let hyp = if deg == 0.0 && s == 1.0 {
+            Hypothesis { to_frame: Matrix3::identity(), coarse: self.features.coarse.clone(), size: [w, h] }
+        } else {
+            // The frame: the bounding box of the transformed image, about its centre.
+            let a = similarity(deg, s, cm, [0.0, 0.0]);
+            let (mut hx, mut hy) = (0.0f64, 0.0f64);
+            for (x, y) in [(0.0, 0.0), (w as f64, 0.0), (0.0, h as f64), (w as f64, h as f64)] {
+                let q = Homography(a).apply([x, y]).unwrap_or([0.0, 0.0]);
+                hx = hx.max(q[0].abs());
+                hy = hy.max(q[1].abs());
+            }
+            let (fw, fh) = (((2.0 * hx).ceil() as usize).max(1), ((2.0 * hy).ceil() as usize).max(1));
+            let to_frame = similarity(deg, s, cm, [fw as f64 / 2.0, fh as f64 / 2.0]);
+            // The warp kernel samples the source at (frame → moving) and treats w <= 0 as
+            // outside; plane 0 holds the values, 0 (the standardised mean) outside the image.
+            let warped = structural::warp(ctx, &self.tensor, &f32x9(&inverse(&to_frame)), fw, fh)?;
+            let plane = Tensor::empty(ctx, "hypothesis image", &[fh, fw], DType::F32)?;
+            let mut b = ctx.batch();
+            b.copy(warped.buffer(), 0, plane.buffer(), 0, (fw * fh * 4) as u64);
+            b.submit();
+            Hypothesis { to_frame, coarse: features(ctx, &plane, p)?.coarse, size: [fw, fh] }
+        };
+        let hyp = Arc::new(hyp);
+        cache.push(((deg, s), hyp.clone()));
+        Ok(hyp)
+    }
 }
 
 /// The guided stage (see the module docs) from the moving → fixed homography `h_start`:
 /// matches in the moving image's pixels (query) and the fixed image's (map), with their fit.
 /// `wide` starts with a pass at [`PRIOR_GRID_FACTOR`]× the grid spacing and the given
 /// `uncertainty_px`, then makes at least one pass at the normal grid and radius.
-fn guided(ctx: &GpuContext, mt: &Tensor, fi: &MatchInput, mp: &GrayImage, fp: &GrayImage, h_start: Matrix3<f64>, uncertainty_px: f32, wide: bool, p: &RegisterParams) -> Result<(Vec<Match>, crate::geometry::homography::HomographyFit), RegisterError> {
+#[allow(clippy::too_many_arguments)]
+fn guided(ctx: &GpuContext, ms: &MovingSide, fixed: &PackedRefine<'_>, fsize: [usize; 2], h_start: Matrix3<f64>, uncertainty_px: f32, wide: bool, p: &RegisterParams) -> Result<(Vec<Match>, HomographyFit), RegisterError> {
+    let mp = &ms.image;
     let mut h0 = h_start;
     let mut result = None;
     let mut unc = uncertainty_px;
     let passes = if wide { p.guided_passes.max(1) + 1 } else { p.guided_passes.max(1) };
     for pass in 0..passes {
-        let warped = warp_into_fixed(ctx, mt, &h0, fp.w, fp.h)?;
-        let wi = features(ctx, &warped, p)?;
-        let inv = h0.try_inverse().unwrap_or_else(Matrix3::identity);
+        prof::lap(ctx, "guided/other");
+        let inv = inverse(&h0);
         let margin = p.dense.template_px;
         let mut seeds = Vec::new();
         let g = p.guided_grid_px.max(1.0) * if wide && pass == 0 { PRIOR_GRID_FACTOR } else { 1.0 };
         let mut y = margin;
-        while y < fp.h as f32 - margin {
+        while y < fsize[1] as f32 - margin {
             let mut x = margin;
-            while x < fp.w as f32 - margin {
-                // Keep points whose template lies inside the warped moving image.
+            while x < fsize[0] as f32 - margin {
+                // Keep points whose template lies inside the moving image.
                 let inside = [(-margin, -margin), (margin, -margin), (-margin, margin), (margin, margin)].iter().all(|&(dx, dy)| {
                     apply(&inv, [x + dx, y + dy]).is_some_and(|q| q[0] >= 0.0 && q[1] >= 0.0 && q[0] <= mp.w as f32 && q[1] <= mp.h as f32)
                 });
@@ -252,20 +356,28 @@ fn guided(ctx: &GpuContext, mt: &Tensor, fi: &MatchInput, mp: &GrayImage, fp: &G
             }
             y += g;
         }
-        let peaks = refine(ctx, &wi, fi, &mut seeds, unc, &p.dense)?;
+        prof::lap(ctx, "guided/seeds");
+        prof::note(if wide && pass == 0 { "#guided wide seeds" } else { "#guided seeds" }, seeds.len());
+        // Templates centred on the fixed-frame grid, read from the moving features through H₀⁻¹.
+        let frame = QueryFrame { to_query: inv, bins: orientation_bins(p) };
+        let peaks = refine_through(ctx, &ms.features, fixed, &frame, &mut seeds, unc, &p.dense)?;
+        prof::lap(ctx, if wide && pass == 0 { "guided/refine wide" } else { "guided/refine" });
         // Later passes start from this pass's fit.
         unc = p.guided_uncertainty_px;
-        let mut ms: Vec<Match> = Vec::with_capacity(seeds.len());
+        let mut matches: Vec<Match> = Vec::with_capacity(seeds.len());
         for (m, &z) in seeds.iter().zip(&peaks) {
             if z >= p.guided_min_zncc {
                 if let Some(q) = apply(&inv, m.query) {
-                    ms.push(Match { query: q, map: m.map, confidence: z.clamp(0.0, 1.0) });
+                    matches.push(Match { query: q, map: m.map, confidence: z.clamp(0.0, 1.0) });
                 }
             }
         }
-        let fit = estimate_homography(&ms, &p.final_ransac).map_err(|e| RegisterError::Homography { stage: "guided", matches: ms.len(), source: e })?;
+        prof::note("#guided ransac matches", matches.len());
+        let fit = estimate_homography(&matches, &p.final_ransac).map_err(|e| RegisterError::Homography { stage: "guided", matches: matches.len(), source: e });
+        prof::lap(ctx, "guided/ransac");
+        let fit = fit?;
         h0 = fit.homography.0;
-        result = Some((ms, fit));
+        result = Some((matches, fit));
     }
     result.ok_or(RegisterError::Homography { stage: "guided", matches: 0, source: HomographyError::TooFewPoints { needed: 4, found: 0 } })
 }
@@ -277,52 +389,91 @@ pub fn register(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &Reg
 
 /// [`register`] with an optional upstream alignment (see the module docs).
 pub fn register_with_prior(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &RegisterParams, prior: Option<&AlignmentPrior>) -> Result<Registration, RegisterError> {
+    let side = MovingSide::new(ctx, moving, p)?;
+    register_side(ctx, fixed, &side, p, prior)
+}
+
+/// [`register_with_prior`] with the moving image's side computed beforehand
+/// ([`MovingSide::new`] with the same feature settings: `Input` error otherwise), so one
+/// moving image can be registered against many fixed ones at the cost of one feature
+/// extraction.
+pub fn register_side(ctx: &GpuContext, fixed: &GrayImage, moving: &MovingSide, p: &RegisterParams, prior: Option<&AlignmentPrior>) -> Result<Registration, RegisterError> {
+    prof::start();
+    let r = register_inner(ctx, fixed, moving, p, prior);
+    prof::lap(ctx, "tail");
+    prof::finish();
+    r
+}
+
+fn register_inner(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &RegisterParams, prior: Option<&AlignmentPrior>) -> Result<Registration, RegisterError> {
+    if !ms.fits(p) {
+        return Err(RegisterError::Match(MatchError::Input("the moving side was prepared with other feature settings".into())));
+    }
+    if fixed.w == 0 || fixed.h == 0 || fixed.data.len() != fixed.w * fixed.h {
+        return Err(RegisterError::Match(MatchError::Input(format!("fixed image is {}x{} with {} pixels", fixed.w, fixed.h, fixed.data.len()))));
+    }
+    prof::note("#fixed px", fixed.w * fixed.h);
     let (fp, fb) = prepare(fixed, p.max_side);
-    let (mp, mb) = prepare(moving, p.max_side);
+    let mb = ms.scale;
     let ft = Tensor::from_f32(ctx, "fixed", &[fp.h, fp.w], &fp.data)?;
-    let mt = Tensor::from_f32(ctx, "moving", &[mp.h, mp.w], &mp.data)?;
+    prof::lap(ctx, "prepare+upload");
     let fi = features(ctx, &ft, p)?;
-    let matcher = DenseCorrelationMatcher { params: p.dense.clone() };
-    let (cm, cf) = ([mp.w as f64 / 2.0, mp.h as f64 / 2.0], [fp.w as f64 / 2.0, fp.h as f64 / 2.0]);
+    let packed = PackedRefine::new(ctx, &fi)?;
+    prof::lap(ctx, "fixed features");
+    let bins = orientation_bins(p);
 
     // 1. Global stage: every hypothesis's robust fit, best first.
     let mut fits: Vec<(usize, Matrix3<f64>, (f32, f32), Vec<Match>)> = Vec::new();
     let hyps = std::iter::once((0.0f32, 1.0f32)).chain(p.hypotheses.iter().copied());
     for (deg, s) in hyps {
-        let hh = similarity(deg, s, cm, cf);
-        let warped = warp_into_fixed(ctx, &mt, &hh, fp.w, fp.h)?;
-        let wi = features(ctx, &warped, p)?;
-        let ms = matcher.match_pair(ctx, &wi, &fi)?;
-        if let Ok(fit) = estimate_homography(&ms, &p.global_ransac) {
+        prof::lap(ctx, "global/other");
+        let hyp = ms.hypothesis(ctx, deg, s, p)?;
+        prof::lap(ctx, "global/hypothesis features");
+        let mut coarse = coarse_matches(ctx, &hyp.coarse, &fi.coarse, &p.dense)?;
+        prof::lap(ctx, "global/coarse");
+        // Refined with templates read from the moving features through the hypothesis; a
+        // coarse match may be off by half a coarse cell.
+        let frame = QueryFrame { to_query: inverse(&hyp.to_frame), bins };
+        refine_through(ctx, &ms.features, &packed, &frame, &mut coarse, 0.5 * fi.coarse.stride[0].max(fi.coarse.stride[1]), &p.dense)?;
+        let matches = balanced_sample(&coarse, hyp.size, p.dense.balance_grid, p.dense.count);
+        prof::lap(ctx, "global/refine");
+        prof::note("#global matches", matches.len());
+        let fitr = estimate_homography(&matches, &p.global_ransac);
+        prof::lap(ctx, "global/ransac");
+        if let Ok(fit) = fitr {
+            prof::note("#global inliers", fit.num_inliers);
             let accepted = fit.num_inliers >= p.accept_inliers;
             // The global inliers in the moving image's own pixels (the fallback result).
-            let inv_hh = hh.try_inverse().unwrap_or_else(Matrix3::identity);
-            let inl: Vec<Match> = ms
+            let back = inverse(&hyp.to_frame);
+            let inl: Vec<Match> = matches
                 .iter()
                 .zip(&fit.inliers)
                 .filter(|(_, &k)| k)
-                .filter_map(|(m, _)| apply(&inv_hh, m.query).map(|q| Match { query: q, ..*m }))
+                .filter_map(|(m, _)| apply(&back, m.query).map(|q| Match { query: q, ..*m }))
                 .collect();
-            fits.push((fit.num_inliers, fit.homography.0 * hh, (deg, s), inl));
+            fits.push((fit.num_inliers, fit.homography.0 * hyp.to_frame, (deg, s), inl));
             if accepted {
                 break;
             }
         }
     }
     fits.sort_by(|a, b| b.0.cmp(&a.0));
+    prof::lap(ctx, "global/other");
     let no_global = || RegisterError::Homography { stage: "global", matches: 0, source: HomographyError::TooFewPoints { needed: 4, found: 0 } };
     if fits.is_empty() && prior.is_none() {
         return Err(no_global());
     }
+    let fsize = [fp.w, fp.h];
 
     // 2. Guided stage from the best global hypotheses in turn: a wrong global homography can
     // leave no template above the ZNCC floor, and the next hypothesis may be the right one.
     let mut last_err = None;
     let mut result = None;
     for (rank, (global_inliers, h_start, hypothesis, _)) in fits.iter().enumerate().take(p.guided_attempts.max(1)) {
-        match guided(ctx, &mt, &fi, &mp, &fp, *h_start, p.guided_uncertainty_px, false, p) {
-            Ok((ms, fit)) => {
-                result = Some((ms, fit, *global_inliers, *hypothesis, GuidedStart::Global(rank)));
+        match guided(ctx, ms, &packed, fsize, *h_start, p.guided_uncertainty_px, false, p) {
+            Ok((m, fit)) => {
+                prof::note("#attempt global inliers", fit.num_inliers);
+                result = Some((m, fit, *global_inliers, *hypothesis, GuidedStart::Global(rank)));
                 break;
             }
             Err(e) => last_err = Some(e),
@@ -336,16 +487,17 @@ pub fn register_with_prior(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayIma
         let hp = scaling(1.0 / fb[0] as f64, 1.0 / fb[1] as f64) * Matrix3::from_row_slice(&pr.homography.concat()) * scaling(mb[0] as f64, mb[1] as f64);
         let unc = (pr.uncertainty_px / fb[0].min(fb[1])).max(p.guided_uncertainty_px);
         if hp.iter().all(|v| v.is_finite()) {
-            match guided(ctx, &mt, &fi, &mp, &fp, hp, unc, true, p) {
-                Ok((ms, fit)) if result.as_ref().map_or(true, |(_, best, ..)| fit.num_inliers > best.num_inliers) => {
-                    result = Some((ms, fit, 0, (0.0, 1.0), GuidedStart::Prior));
+            match guided(ctx, ms, &packed, fsize, hp, unc, true, p) {
+                Ok((m, fit)) if result.as_ref().map_or(true, |(_, best, ..)| fit.num_inliers > best.num_inliers) => {
+                    prof::note("#attempt prior inliers (won)", fit.num_inliers);
+                    result = Some((m, fit, 0, (0.0, 1.0), GuidedStart::Prior));
                 }
-                Ok(_) => {}
+                Ok((_, fit)) => prof::note("#attempt prior inliers (lost)", fit.num_inliers),
                 Err(e) => last_err = last_err.or(Some(e)),
             }
         }
     }
-    let (mut ms, fit, global_inliers, hypothesis, start) = match result {
+    let (mut matches, fit, global_inliers, hypothesis, start) = match result {
         Some(r) => r,
         // Every guided attempt failed: the best global fit's own inliers, when there are enough
         // for a homography, are still a registration (coarser: 16 px cells, refined at 4 px).
@@ -360,10 +512,10 @@ pub fn register_with_prior(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayIma
 
     // Back to the original images' pixels.
     let h = scaling(fb[0] as f64, fb[1] as f64) * fit.homography.0 * scaling(1.0 / mb[0] as f64, 1.0 / mb[1] as f64);
-    for m in &mut ms {
+    for m in &mut matches {
         m.query = [m.query[0] * mb[0], m.query[1] * mb[1]];
         m.map = [m.map[0] * fb[0], m.map[1] * fb[1]];
     }
     let h = h / h[(2, 2)];
-    Ok(Registration { homography: rows(&h), matches: ms, inliers: fit.inliers, num_inliers: fit.num_inliers, hypothesis, global_inliers, start })
+    Ok(Registration { homography: rows(&h), matches, inliers: fit.inliers, num_inliers: fit.num_inliers, hypothesis, global_inliers, start })
 }
