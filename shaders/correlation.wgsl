@@ -313,6 +313,70 @@ fn template_gather(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
     }
 }
 
+// template_gather with map 1 read from an rgba32f texture array packed as map 2 is (layer l =
+// channels 4l .. 4l+3; C <= 12): four bilinear corners per layer are texel fetches instead of
+// 4 C lane-by-lane storage loads (docs/benchmarks.md), and the orientation rotation is a
+// channel mixing matrix (template channel c = sum_k mixw.m[3 c + k / 4][k % 4] F1 channel k,
+// the host's TemplateFrame weights). Same bilinear order as tap1; with the identity matrix the
+// same values as template_gather.
+@group(0) @binding(11) var src_tex: texture_2d_array<f32>;
+struct Mix {
+    m: array<vec4<f32>, 36>,
+}
+@group(0) @binding(12) var<uniform> mixw: Mix;
+
+fn mixed(c: u32, s0: vec4<f32>, s1: vec4<f32>, s2: vec4<f32>) -> f32 {
+    return dot(mixw.m[3u * c], s0) + dot(mixw.m[3u * c + 1u], s1) + dot(mixw.m[3u * c + 2u], s2);
+}
+
+@compute @workgroup_size(64)
+fn template_gather_tex(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let kt = 2u * p.tpl_radius + 1u;
+    let nt = kt * kt;
+    let i = gid.x + gid.y * nwg.x * 64u;
+    if (i >= p.na * nt) { return; }
+    let n = i / nt;
+    let t = i % nt;
+    let tx = f32(i32(t % kt) - i32(p.tpl_radius)) * f32(p.tpl_step);
+    let ty = f32(i32(t / kt) - i32(p.tpl_radius)) * f32(p.tpl_step);
+    let pn = p.win_x0 + n;
+    let xt = pts[pn * 4u] + tx;
+    let yt = pts[pn * 4u + 1u] + ty;
+    let hw = gmat[6] * xt + gmat[7] * yt + gmat[8];
+    let x1 = (gmat[0] * xt + gmat[1] * yt + gmat[2]) / hw;
+    let y1 = (gmat[3] * xt + gmat[4] * yt + gmat[5]) / hw;
+    let layers = (p.c + 3u) / 4u;
+    let fx = x1 - 0.5;
+    let fy = y1 - 0.5;
+    let x0 = i32(floor(fx));
+    let y0 = i32(floor(fy));
+    let ax = fx - floor(fx);
+    let ay = fy - floor(fy);
+    var s0 = vec4<f32>(0.0);
+    var s1 = vec4<f32>(0.0);
+    var s2 = vec4<f32>(0.0);
+    for (var j = 0; j < 2; j = j + 1) {
+        for (var ii = 0; ii < 2; ii = ii + 1) {
+            let xi = x0 + ii;
+            let yi = y0 + j;
+            if (xi >= 0 && yi >= 0 && xi < i32(p.w1) && yi < i32(p.h1)) {
+                let wgt = select(1.0 - ax, ax, ii == 1) * select(1.0 - ay, ay, j == 1);
+                s0 = s0 + wgt * textureLoad(src_tex, vec2<i32>(xi, yi), 0, 0);
+                if (layers > 1u) { s1 = s1 + wgt * textureLoad(src_tex, vec2<i32>(xi, yi), 1, 0); }
+                if (layers > 2u) { s2 = s2 + wgt * textureLoad(src_tex, vec2<i32>(xi, yi), 2, 0); }
+            }
+        }
+    }
+    let row = t * layers;
+    textureStore(tpl_store, vec2<u32>(row, n), vec4<f32>(mixed(0u, s0, s1, s2), mixed(1u, s0, s1, s2), mixed(2u, s0, s1, s2), mixed(3u, s0, s1, s2)));
+    if (layers > 1u) {
+        textureStore(tpl_store, vec2<u32>(row + 1u, n), vec4<f32>(mixed(4u, s0, s1, s2), mixed(5u, s0, s1, s2), mixed(6u, s0, s1, s2), mixed(7u, s0, s1, s2)));
+    }
+    if (layers > 2u) {
+        textureStore(tpl_store, vec2<u32>(row + 2u, n), vec4<f32>(mixed(8u, s0, s1, s2), mixed(9u, s0, s1, s2), mixed(10u, s0, s1, s2), mixed(11u, s0, s1, s2)));
+    }
+}
+
 // One invocation per (point of this chunk, offset); out[(win_x0 + n) (2r+1)^2 + offset].
 @compute @workgroup_size(64)
 fn corr_patch(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {

@@ -236,9 +236,9 @@ pub fn corr_patch_into(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 
 /// the chunking with it).
 #[allow(clippy::too_many_arguments)]
 pub fn corr_patch_into_chunked(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 4]], r: usize, patch: usize, step: usize, out: &Tensor, max_chunk: Option<usize>) -> GpuResult<()> {
-    let map = pack_map(ctx, f2)?;
+    let (map1, map2) = (pack_map(ctx, f1)?, pack_map(ctx, f2)?);
     let opts = CorrPatchOpts { max_chunk, ..CorrPatchOpts::default() };
-    corr_patch_packed_into(ctx, f1, &map, &TemplateFrame::IDENTITY, pts, r, patch, step, out, &opts)
+    corr_patch_packed_into(ctx, &map1, &map2, &TemplateFrame::IDENTITY, pts, r, patch, step, out, &opts)
 }
 
 /// Map 2 of [`corr_patch`] packed into an rgba32f texture array (layer l = channels 4l..4l+3)
@@ -246,9 +246,45 @@ pub fn corr_patch_into_chunked(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: 
 /// same map level for every hypothesis and pass). Counted in the device-memory counter.
 pub struct PackedMap<'a> {
     tex: CountedTexture<'a>,
+    /// The map itself (template gathers from maps past [`TEXTURE_GATHER_CHANNELS`] read it).
+    tensor: Tensor,
     c: usize,
     h: usize,
     w: usize,
+}
+
+/// Most channels a template is gathered for from a packed map 1 (three rgba texel layers, the
+/// shader's unrolling); maps with more are gathered from their storage buffer.
+pub const TEXTURE_GATHER_CHANNELS: usize = 12;
+
+/// Uniform of `template_gather_tex`: the channel mixing matrix, row c at `m[3c..3c+3]`
+/// (12 × 12, zero beyond the channels).
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct MixParams {
+    m: [[f32; 4]; 36],
+}
+
+/// The template channel mixing of `frame` for `c` channels (c ≤ 12): identity, or each
+/// orientation channel the linear interpolation of two bins (see [`TemplateFrame`]).
+fn mix_params(frame: &TemplateFrame, c: usize) -> MixParams {
+    let mut m = [[0.0f32; 4]; 36];
+    let mut set = |row: usize, col: usize, v: f32| m[3 * row + col / 4][col % 4] += v;
+    for ch in 0..c {
+        if frame.bins >= 2 {
+            let b = frame.bins;
+            let g0 = ch / b * b;
+            let kf = (ch - g0) as f32 + frame.bin_shift;
+            let lo = kf.floor();
+            let a = kf - lo;
+            let k0 = (lo as i64).rem_euclid(b as i64) as usize;
+            set(ch, g0 + k0, 1.0 - a);
+            set(ch, g0 + (k0 + 1) % b, a);
+        } else {
+            set(ch, ch, 1.0);
+        }
+    }
+    MixParams { m }
 }
 
 impl PackedMap<'_> {
@@ -282,7 +318,7 @@ pub fn pack_map<'a>(ctx: &'a GpuContext, f2: &Tensor) -> GpuResult<PackedMap<'a>
         record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "pack_map"), bytemuck::bytes_of(&p), vec![(2, whole_buffer(f2)), (5, tex.binding())], [groups_for(w, 64), groups_exact(h), groups_exact(layers)])?;
         ctx.queue().submit([encoder.finish()]);
     }
-    Ok(PackedMap { tex, c, h, w })
+    Ok(PackedMap { tex, tensor: f2.clone(), c, h, w })
 }
 
 /// Options of [`corr_patch_packed_into`].
@@ -290,8 +326,9 @@ pub fn pack_map<'a>(ctx: &'a GpuContext, f2: &Tensor) -> GpuResult<PackedMap<'a>
 pub struct CorrPatchOpts {
     /// Points per chunk at most (besides the texture height); tests exercise the chunking.
     pub max_chunk: Option<usize>,
-    /// Use the generic kernel even where a row kernel of `corr_patch_rows.wgsl` fits (tests
-    /// compare the two).
+    /// Use the generic kernels (templates gathered from map 1's buffer, the one-offset-per-
+    /// invocation ZNCC) even where the texture gather and a row kernel of
+    /// `corr_patch_rows.wgsl` fit (tests compare the two).
     pub generic: bool,
 }
 
@@ -313,11 +350,11 @@ pub fn row_kernel(r: usize, patch: usize, step: usize) -> Option<(usize, &'stati
     ROW_KERNELS.iter().filter(|k| k.1 == patch && k.2 == step && r <= k.0).min_by_key(|k| k.0).map(|k| (k.0, k.3))
 }
 
-/// [`corr_patch`] against a packed map, with the templates sampled through `frame` (see
-/// [`TemplateFrame`]): `pts[n].0..2` are template-frame cell coordinates. See
-/// [`crate::cpu::correlation::corr_patch_framed`].
+/// [`corr_patch`] between packed maps (pack each once for many calls), with the templates
+/// sampled through `frame` (see [`TemplateFrame`]): `pts[n].0..2` are template-frame cell
+/// coordinates. See [`crate::cpu::correlation::corr_patch_framed`].
 #[allow(clippy::too_many_arguments)]
-pub fn corr_patch_packed(ctx: &GpuContext, f1: &Tensor, map: &PackedMap<'_>, frame: &TemplateFrame, pts: &[[f32; 4]], r: usize, patch: usize, step: usize) -> GpuResult<Tensor> {
+pub fn corr_patch_packed(ctx: &GpuContext, f1: &PackedMap<'_>, map: &PackedMap<'_>, frame: &TemplateFrame, pts: &[[f32; 4]], r: usize, patch: usize, step: usize) -> GpuResult<Tensor> {
     let k = 2 * r + 1;
     let out = Tensor::empty(ctx, "corr_patch", &[pts.len(), k * k], DType::F32)?;
     corr_patch_packed_into(ctx, f1, map, frame, pts, r, patch, step, &out, &CorrPatchOpts::default())?;
@@ -326,8 +363,8 @@ pub fn corr_patch_packed(ctx: &GpuContext, f1: &Tensor, map: &PackedMap<'_>, fra
 
 /// [`corr_patch_packed`] into a caller's `[N, (2r+1)²]` tensor.
 #[allow(clippy::too_many_arguments)]
-pub fn corr_patch_packed_into(ctx: &GpuContext, f1: &Tensor, map: &PackedMap<'_>, frame: &TemplateFrame, pts: &[[f32; 4]], r: usize, patch: usize, step: usize, out: &Tensor, opts: &CorrPatchOpts) -> GpuResult<()> {
-    let (c1, h1, w1) = chw("corr_patch", f1)?;
+pub fn corr_patch_packed_into(ctx: &GpuContext, f1: &PackedMap<'_>, map: &PackedMap<'_>, frame: &TemplateFrame, pts: &[[f32; 4]], r: usize, patch: usize, step: usize, out: &Tensor, opts: &CorrPatchOpts) -> GpuResult<()> {
+    let (c1, h1, w1) = f1.shape();
     let (c2, h2, w2) = map.shape();
     if c1 != c2 {
         return Err(GpuError::Shape { op: "corr_patch", message: format!("channel counts differ: map 1 has {c1}, map 2 has {c2}") });
@@ -371,6 +408,8 @@ pub fn corr_patch_packed_into(ctx: &GpuContext, f1: &Tensor, map: &PackedMap<'_>
         ..Default::default()
     };
     let rows = if opts.generic { None } else { row_kernel(r, patch, step) };
+    // Map 1 from its texture when it fits the gather's unrolling, else from its buffer.
+    let mix = (c1 <= TEXTURE_GATHER_CHANNELS && !opts.generic).then(|| ctx.uniform_buffer(bytemuck::bytes_of(&mix_params(frame, c1))));
     let mut encoder = ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("corr_patch") });
     let mut keep = Vec::new();
     // Points in chunks of at most one texture's height of templates.
@@ -382,7 +421,19 @@ pub fn corr_patch_packed_into(ctx: &GpuContext, f1: &Tensor, map: &PackedMap<'_>
         let pc = CorrelationParams { na: n as u32, win_x0: n0 as u32, ..p };
         let pcb = bytemuck::bytes_of(&pc);
         let tpl_tex = CountedTexture::rgba32f(ctx, "corr_patch templates", kt * kt * layers, n);
-        record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "template_gather"), pcb, vec![(1, whole_buffer(f1)), (4, whole_buffer(&pt)), (6, tpl_tex.binding()), (10, whole_buffer(&gt))], groups_2d(groups_for(n * kt * kt, 64), wg))?;
+        let gather_groups = groups_2d(groups_for(n * kt * kt, 64), wg);
+        match &mix {
+            Some(mix) => record(
+                ctx,
+                &mut encoder,
+                &mut keep,
+                &Kernel::new("correlation", "template_gather_tex"),
+                pcb,
+                vec![(4, whole_buffer(&pt)), (6, tpl_tex.binding()), (10, whole_buffer(&gt)), (11, f1.tex.binding()), (12, mix.raw().as_entire_binding())],
+                gather_groups,
+            )?,
+            None => record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "template_gather"), pcb, vec![(1, whole_buffer(&f1.tensor)), (4, whole_buffer(&pt)), (6, tpl_tex.binding()), (10, whole_buffer(&gt))], gather_groups)?,
+        }
         let binds = vec![(3, whole_buffer(out)), (4, whole_buffer(&pt)), (7, map.tex.binding()), (8, tpl_tex.binding())];
         match rows {
             // One invocation per (point, window row of the kernel's largest radius).
@@ -393,7 +444,7 @@ pub fn corr_patch_packed_into(ctx: &GpuContext, f1: &Tensor, map: &PackedMap<'_>
         n0 += n;
     }
     ctx.queue().submit([encoder.finish()]);
-    drop((keep, textures, gt, pt));
+    drop((keep, textures, gt, pt, mix));
     Ok(())
 }
 

@@ -132,10 +132,10 @@ fn corr_patch_row_kernels_match_cpu_and_the_generic_kernel() {
             let pts = patch_points(&mut r, 41, w1, h1, w2, h2, 2.0);
             let k = 2 * rad + 1;
             let (rows, generic) = (poisoned(&[pts.len(), k * k]), poisoned(&[pts.len(), k * k]));
-            let map = correlation::pack_map(ctx, &t2).unwrap();
+            let (map1, map) = (correlation::pack_map(ctx, &t1).unwrap(), correlation::pack_map(ctx, &t2).unwrap());
             let id = correlation::TemplateFrame::IDENTITY;
-            correlation::corr_patch_packed_into(ctx, &t1, &map, &id, &pts, rad, patch, step, &rows, &correlation::CorrPatchOpts::default()).unwrap();
-            correlation::corr_patch_packed_into(ctx, &t1, &map, &id, &pts, rad, patch, step, &generic, &correlation::CorrPatchOpts { generic: true, ..Default::default() }).unwrap();
+            correlation::corr_patch_packed_into(ctx, &map1, &map, &id, &pts, rad, patch, step, &rows, &correlation::CorrPatchOpts::default()).unwrap();
+            correlation::corr_patch_packed_into(ctx, &map1, &map, &id, &pts, rad, patch, step, &generic, &correlation::CorrPatchOpts { generic: true, ..Default::default() }).unwrap();
             let want = cref::corr_patch(&f1, h1, w1, &f2, h2, w2, c, &pts, rad, patch, step);
             let (gr, gg) = (rows.to_f32(ctx).unwrap(), generic.to_f32(ctx).unwrap());
             assert_close(&format!("{entry} r={rad} C={c}"), &gr, &want, 1e-4);
@@ -165,11 +165,16 @@ fn corr_patch_through_a_template_frame_matches_cpu() {
         let t2 = Tensor::from_f32(ctx, "f2", &[c, h2, w2], &f2).unwrap();
         let pts = patch_points(&mut r, 29, w1, h1, w2, h2, 1.0);
         // A row-kernel shape (4, 3, 2) and a generic one (2, 2, 1).
+        let (map1, map) = (correlation::pack_map(ctx, &t1).unwrap(), correlation::pack_map(ctx, &t2).unwrap());
         for (rad, patch, step) in [(4usize, 3usize, 2usize), (2, 2, 1)] {
-            let map = correlation::pack_map(ctx, &t2).unwrap();
-            let got = correlation::corr_patch_packed(ctx, &t1, &map, &frame, &pts, rad, patch, step).unwrap().to_f32(ctx).unwrap();
             let want = cref::corr_patch_framed(&f1, h1, w1, &f2, h2, w2, c, &pts, rad, patch, step, &frame);
-            assert_close(&format!("corr_patch framed C={c} bins={bins} r={rad} P={patch}"), &got, &want, 1e-4);
+            let k = 2 * rad + 1;
+            // The texture gather (C <= 12) and the storage-buffer one (C = 18, or forced).
+            for generic in [false, true] {
+                let o = poisoned(&[pts.len(), k * k]);
+                correlation::corr_patch_packed_into(ctx, &map1, &map, &frame, &pts, rad, patch, step, &o, &correlation::CorrPatchOpts { generic, ..Default::default() }).unwrap();
+                assert_close(&format!("corr_patch framed C={c} bins={bins} r={rad} P={patch} generic={generic}"), &o.to_f32(ctx).unwrap(), &want, 1e-4);
+            }
         }
     }
     // The identity frame is the plain template match.
@@ -180,7 +185,7 @@ fn corr_patch_through_a_template_frame_matches_cpu() {
     let framed = cref::corr_patch_framed(&f1, h1, w1, &f2, h2, w2, c, &pts, 3, 4, 3, &correlation::TemplateFrame::IDENTITY);
     assert_eq!(framed, cref::corr_patch(&f1, h1, w1, &f2, h2, w2, c, &pts, 3, 4, 3));
     // A frame that is not finite, or channels that are not whole orientation groups, are errors.
-    let t1 = Tensor::from_f32(ctx, "f1", &[c, h1, w1], &f1).unwrap();
+    let t1 = correlation::pack_map(ctx, &Tensor::from_f32(ctx, "f1", &[c, h1, w1], &f1).unwrap()).unwrap();
     let map = correlation::pack_map(ctx, &Tensor::from_f32(ctx, "f2", &[c, h2, w2], &f2).unwrap()).unwrap();
     let bad = correlation::TemplateFrame { homography: [f32::NAN; 9], ..correlation::TemplateFrame::IDENTITY };
     assert!(correlation::corr_patch_packed(ctx, &t1, &map, &bad, &pts, 1, 1, 1).is_err());

@@ -143,9 +143,9 @@ fn refine_level(ctx: &GpuContext, qf: &FeatureMap, mf: &FeatureMap, r: usize, pa
     Ok(peaks_of(&lc, r, &pts, mf.stride, matches))
 }
 
-/// A map's refinement levels packed once ([`correlation::pack_map`]) for any number of
-/// [`refine_through`] calls against them (every hypothesis and guided pass of a registration
-/// searches the same fixed image).
+/// An image's refinement levels packed once ([`correlation::pack_map`]) for any number of
+/// [`refine_through`] calls (every hypothesis and guided pass of a registration searches the
+/// same fixed image with templates from the same moving image).
 pub struct PackedRefine<'a> {
     levels: Vec<(PackedMap<'a>, [f32; 2])>,
 }
@@ -185,9 +185,9 @@ fn rotation_at(h: &Matrix3<f64>, at: [f64; 2]) -> f64 {
 /// [`QueryFrame`]) instead of from features of a warped query: every match's `query` position
 /// is a template-frame pixel (the template's centre), its `map` position a pixel of the packed
 /// map, moved to the peak of each level in turn. `uncertainty_px` as in [`refine`].
-pub fn refine_through(ctx: &GpuContext, query: &MatchInput, map: &PackedRefine<'_>, frame: &QueryFrame, matches: &mut [Match], uncertainty_px: f32, p: &DenseParams) -> Result<Vec<f32>, MatchError> {
-    if query.refine.len() != map.levels.len() {
-        return Err(MatchError::Input(format!("refinement levels differ: query {}, map {}", query.refine.len(), map.levels.len())));
+pub fn refine_through(ctx: &GpuContext, query: &PackedRefine<'_>, map: &PackedRefine<'_>, frame: &QueryFrame, matches: &mut [Match], uncertainty_px: f32, p: &DenseParams) -> Result<Vec<f32>, MatchError> {
+    if query.levels.len() != map.levels.len() {
+        return Err(MatchError::Input(format!("refinement levels differ: query {}, map {}", query.levels.len(), map.levels.len())));
     }
     let mut peaks = vec![0.0f32; matches.len()];
     if matches.is_empty() {
@@ -198,20 +198,20 @@ pub fn refine_through(ctx: &GpuContext, query: &MatchInput, map: &PackedRefine<'
     let centroid = matches.iter().fold([0.0f64; 2], |c, m| [c[0] + m.query[0] as f64 / n, c[1] + m.query[1] as f64 / n]);
     let bin_shift = if frame.bins >= 2 { (rotation_at(&frame.to_query, centroid) * frame.bins as f64 / std::f64::consts::PI) as f32 } else { 0.0 };
     let mut unc = uncertainty_px;
-    for (qf, (mf, ms)) in query.refine.iter().zip(&map.levels) {
+    for ((qf, qs), (mf, ms)) in query.levels.iter().zip(&map.levels) {
         let stride = ms[0].max(ms[1]);
         let r = (unc / stride).ceil() as usize + p.refine_margin;
         let cells = (p.template_px / stride).round().max(1.0) as usize;
         let step = cells.div_ceil(p.template_taps.max(1)).max(1);
         // Template-frame cells (at the map level's stride) → query-level cells.
-        let to_cells = Matrix3::new(1.0 / qf.stride[0] as f64, 0.0, 0.0, 0.0, 1.0 / qf.stride[1] as f64, 0.0, 0.0, 0.0, 1.0)
+        let to_cells = Matrix3::new(1.0 / qs[0] as f64, 0.0, 0.0, 0.0, 1.0 / qs[1] as f64, 0.0, 0.0, 0.0, 1.0)
             * frame.to_query
             * Matrix3::new(ms[0] as f64, 0.0, 0.0, 0.0, ms[1] as f64, 0.0, 0.0, 0.0, 1.0);
         let g = to_cells / to_cells[(2, 2)];
         let tf = TemplateFrame { homography: std::array::from_fn(|i| g[(i / 3, i % 3)] as f32), bins: frame.bins, bin_shift };
         let pts: Vec<[f32; 4]> = matches.iter().map(|m| [m.query[0] / ms[0], m.query[1] / ms[1], m.map[0] / ms[0], m.map[1] / ms[1]]).collect();
         super::profile::lap(ctx, "~refine other");
-        let lc = correlation::corr_patch_packed(ctx, &qf.features, mf, &tf, &pts, r, cells / step, step)?.to_f32(ctx)?;
+        let lc = correlation::corr_patch_packed(ctx, qf, mf, &tf, &pts, r, cells / step, step)?.to_f32(ctx)?;
         super::profile::lap(ctx, &format!("~corr_patch stride {stride} r={r} P={} s={step}", cells / step));
         super::profile::note(&format!("#corr_patch stride {stride} r={r} pts"), matches.len());
         peaks = peaks_of(&lc, r, &pts, *ms, matches);

@@ -329,7 +329,7 @@ impl MovingSide {
 /// `wide` starts with a pass at [`PRIOR_GRID_FACTOR`]× the grid spacing and the given
 /// `uncertainty_px`, then makes at least one pass at the normal grid and radius.
 #[allow(clippy::too_many_arguments)]
-fn guided(ctx: &GpuContext, ms: &MovingSide, fixed: &PackedRefine<'_>, fsize: [usize; 2], h_start: Matrix3<f64>, uncertainty_px: f32, wide: bool, p: &RegisterParams) -> Result<(Vec<Match>, HomographyFit), RegisterError> {
+fn guided(ctx: &GpuContext, ms: &MovingSide, moving: &PackedRefine<'_>, fixed: &PackedRefine<'_>, fsize: [usize; 2], h_start: Matrix3<f64>, uncertainty_px: f32, wide: bool, p: &RegisterParams) -> Result<(Vec<Match>, HomographyFit), RegisterError> {
     let mp = &ms.image;
     let mut h0 = h_start;
     let mut result = None;
@@ -360,7 +360,7 @@ fn guided(ctx: &GpuContext, ms: &MovingSide, fixed: &PackedRefine<'_>, fsize: [u
         prof::note(if wide && pass == 0 { "#guided wide seeds" } else { "#guided seeds" }, seeds.len());
         // Templates centred on the fixed-frame grid, read from the moving features through H₀⁻¹.
         let frame = QueryFrame { to_query: inv, bins: orientation_bins(p) };
-        let peaks = refine_through(ctx, &ms.features, fixed, &frame, &mut seeds, unc, &p.dense)?;
+        let peaks = refine_through(ctx, moving, fixed, &frame, &mut seeds, unc, &p.dense)?;
         prof::lap(ctx, if wide && pass == 0 { "guided/refine wide" } else { "guided/refine" });
         // Later passes start from this pass's fit.
         unc = p.guided_uncertainty_px;
@@ -419,6 +419,7 @@ fn register_inner(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &Regi
     prof::lap(ctx, "prepare+upload");
     let fi = features(ctx, &ft, p)?;
     let packed = PackedRefine::new(ctx, &fi)?;
+    let mpacked = PackedRefine::new(ctx, &ms.features)?;
     prof::lap(ctx, "fixed features");
     let bins = orientation_bins(p);
 
@@ -434,7 +435,7 @@ fn register_inner(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &Regi
         // Refined with templates read from the moving features through the hypothesis; a
         // coarse match may be off by half a coarse cell.
         let frame = QueryFrame { to_query: inverse(&hyp.to_frame), bins };
-        refine_through(ctx, &ms.features, &packed, &frame, &mut coarse, 0.5 * fi.coarse.stride[0].max(fi.coarse.stride[1]), &p.dense)?;
+        refine_through(ctx, &mpacked, &packed, &frame, &mut coarse, 0.5 * fi.coarse.stride[0].max(fi.coarse.stride[1]), &p.dense)?;
         let matches = balanced_sample(&coarse, hyp.size, p.dense.balance_grid, p.dense.count);
         prof::lap(ctx, "global/refine");
         prof::note("#global matches", matches.len());
@@ -470,7 +471,7 @@ fn register_inner(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &Regi
     let mut last_err = None;
     let mut result = None;
     for (rank, (global_inliers, h_start, hypothesis, _)) in fits.iter().enumerate().take(p.guided_attempts.max(1)) {
-        match guided(ctx, ms, &packed, fsize, *h_start, p.guided_uncertainty_px, false, p) {
+        match guided(ctx, ms, &mpacked, &packed, fsize, *h_start, p.guided_uncertainty_px, false, p) {
             Ok((m, fit)) => {
                 prof::note("#attempt global inliers", fit.num_inliers);
                 result = Some((m, fit, *global_inliers, *hypothesis, GuidedStart::Global(rank)));
@@ -487,7 +488,7 @@ fn register_inner(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &Regi
         let hp = scaling(1.0 / fb[0] as f64, 1.0 / fb[1] as f64) * Matrix3::from_row_slice(&pr.homography.concat()) * scaling(mb[0] as f64, mb[1] as f64);
         let unc = (pr.uncertainty_px / fb[0].min(fb[1])).max(p.guided_uncertainty_px);
         if hp.iter().all(|v| v.is_finite()) {
-            match guided(ctx, ms, &packed, fsize, hp, unc, true, p) {
+            match guided(ctx, ms, &mpacked, &packed, fsize, hp, unc, true, p) {
                 Ok((m, fit)) if result.as_ref().map_or(true, |(_, best, ..)| fit.num_inliers > best.num_inliers) => {
                     prof::note("#attempt prior inliers (won)", fit.num_inliers);
                     result = Some((m, fit, 0, (0.0, 1.0), GuidedStart::Prior));
