@@ -113,7 +113,7 @@ fn templates_read_through_a_rotation_turn_their_orientation_channels() {
     let grid: Vec<Match> = (0..5).flat_map(|j| (0..5).map(move |i| [72.0 + 20.0 * i as f32, 72.0 + 20.0 * j as f32])).map(|x| Match { query: x, map: x, confidence: 0.0 }).collect();
     let run = |bins: usize| {
         let mut m = grid.clone();
-        let z = refine_through(ctx, &own, &packed, &QueryFrame { to_query: g, bins }, &mut m, 2.0, &DenseParams::default()).unwrap();
+        let z = refine_through(ctx, &own, &packed, &QueryFrame { to_query: g, bins }, &mut m, 2.0, usize::MAX, &DenseParams::default()).unwrap();
         let err = m.iter().zip(&grid).map(|(a, b)| (a.map[0] - b.map[0]).hypot(a.map[1] - b.map[1])).fold(0.0f32, f32::max);
         (z.iter().sum::<f32>() / z.len() as f32, err)
     };

@@ -184,8 +184,10 @@ fn rotation_at(h: &Matrix3<f64>, at: [f64; 2]) -> f64 {
 /// [`refine`] with the templates read from the query's own features through `frame` (see
 /// [`QueryFrame`]) instead of from features of a warped query: every match's `query` position
 /// is a template-frame pixel (the template's centre), its `map` position a pixel of the packed
-/// map, moved to the peak of each level in turn. `uncertainty_px` as in [`refine`].
-pub fn refine_through(ctx: &GpuContext, query: &PackedRefine<'_>, map: &PackedRefine<'_>, frame: &QueryFrame, matches: &mut [Match], uncertainty_px: f32, p: &DenseParams) -> Result<Vec<f32>, MatchError> {
+/// map, moved to the peak of each of the first `levels` levels in turn (coarsest first).
+/// `uncertainty_px` as in [`refine`].
+#[allow(clippy::too_many_arguments)]
+pub fn refine_through(ctx: &GpuContext, query: &PackedRefine<'_>, map: &PackedRefine<'_>, frame: &QueryFrame, matches: &mut [Match], uncertainty_px: f32, levels: usize, p: &DenseParams) -> Result<Vec<f32>, MatchError> {
     if query.levels.len() != map.levels.len() {
         return Err(MatchError::Input(format!("refinement levels differ: query {}, map {}", query.levels.len(), map.levels.len())));
     }
@@ -198,7 +200,7 @@ pub fn refine_through(ctx: &GpuContext, query: &PackedRefine<'_>, map: &PackedRe
     let centroid = matches.iter().fold([0.0f64; 2], |c, m| [c[0] + m.query[0] as f64 / n, c[1] + m.query[1] as f64 / n]);
     let bin_shift = if frame.bins >= 2 { (rotation_at(&frame.to_query, centroid) * frame.bins as f64 / std::f64::consts::PI) as f32 } else { 0.0 };
     let mut unc = uncertainty_px;
-    for ((qf, qs), (mf, ms)) in query.levels.iter().zip(&map.levels) {
+    for ((qf, qs), (mf, ms)) in query.levels.iter().zip(&map.levels).take(levels) {
         let stride = ms[0].max(ms[1]);
         let r = (unc / stride).ceil() as usize + p.refine_margin;
         let cells = (p.template_px / stride).round().max(1.0) as usize;
@@ -211,7 +213,10 @@ pub fn refine_through(ctx: &GpuContext, query: &PackedRefine<'_>, map: &PackedRe
         let tf = TemplateFrame { homography: std::array::from_fn(|i| g[(i / 3, i % 3)] as f32), bins: frame.bins, bin_shift };
         let pts: Vec<[f32; 4]> = matches.iter().map(|m| [m.query[0] / ms[0], m.query[1] / ms[1], m.map[0] / ms[0], m.map[1] / ms[1]]).collect();
         super::profile::lap(ctx, "~refine other");
-        let lc = correlation::corr_patch_packed(ctx, qf, mf, &tf, &pts, r, cells / step, step)?.to_f32(ctx)?;
+        let lc = correlation::corr_patch_packed(ctx, qf, mf, &tf, &pts, r, cells / step, step)?;
+        super::profile::lap(ctx, "~~corr_patch tail");
+        let lc = lc.to_f32(ctx)?;
+        super::profile::lap(ctx, "~~readback");
         super::profile::lap(ctx, &format!("~corr_patch stride {stride} r={r} P={} s={step}", cells / step));
         super::profile::note(&format!("#corr_patch stride {stride} r={r} pts"), matches.len());
         peaks = peaks_of(&lc, r, &pts, *ms, matches);

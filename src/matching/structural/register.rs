@@ -40,6 +40,18 @@ pub const GUIDED_ATTEMPTS: usize = 2;
 /// Inliers the global-stage fallback needs: twice the 8 of the final RANSAC's minimum, so a
 /// chance fit of the coarse matches is not passed on.
 pub const FALLBACK_MIN_INLIERS: usize = 16;
+/// A guided attempt from a global start that ends with at least this many inliers is taken
+/// without also starting from the prior (a stop when an attempt is clearly good enough; the
+/// prior's start is two passes, one of them wide). Measured on the 90 registrations of the demo
+/// and the simulated DN1 and OO2 scenes (docs/benchmarks.md, issue 20), every global attempt
+/// with 214 inliers or more either ended within 2.4 px of the prior's (at the moving image's
+/// corners) or had 10× the inliers of a prior start that had failed; between 100 and 200 the
+/// two often disagree and either can win.
+pub const CLEAR_GLOBAL_INLIERS: usize = 300;
+/// Refinement levels (coarsest first) the global stage refines its coarse matches through: the
+/// stride-4 level already places them to about a pixel against the global fit's 8 px threshold,
+/// and the guided stage searches again from the global fit.
+pub const GLOBAL_REFINE_LEVELS: usize = 1;
 
 /// Where the guided stage of a [`Registration`] started.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -103,6 +115,12 @@ pub struct RegisterParams {
     /// When every guided attempt fails, the best global fit's inliers are the result if their
     /// refit keeps at least this many inliers.
     pub fallback_min_inliers: usize,
+    /// A global start's guided result with at least this many inliers is taken without the
+    /// prior's start ([`CLEAR_GLOBAL_INLIERS`]; `usize::MAX` always tries the prior too).
+    pub clear_global_inliers: usize,
+    /// Refinement levels the global stage refines its coarse matches through
+    /// ([`GLOBAL_REFINE_LEVELS`]; more than there are: all of them).
+    pub global_refine_levels: usize,
 }
 
 impl Default for RegisterParams {
@@ -123,6 +141,8 @@ impl Default for RegisterParams {
             final_ransac: HomographyParams::postfilter(),
             guided_attempts: GUIDED_ATTEMPTS,
             fallback_min_inliers: FALLBACK_MIN_INLIERS,
+            clear_global_inliers: CLEAR_GLOBAL_INLIERS,
+            global_refine_levels: GLOBAL_REFINE_LEVELS,
         }
     }
 }
@@ -360,7 +380,7 @@ fn guided(ctx: &GpuContext, ms: &MovingSide, moving: &PackedRefine<'_>, fixed: &
         prof::note(if wide && pass == 0 { "#guided wide seeds" } else { "#guided seeds" }, seeds.len());
         // Templates centred on the fixed-frame grid, read from the moving features through H₀⁻¹.
         let frame = QueryFrame { to_query: inv, bins: orientation_bins(p) };
-        let peaks = refine_through(ctx, moving, fixed, &frame, &mut seeds, unc, &p.dense)?;
+        let peaks = refine_through(ctx, moving, fixed, &frame, &mut seeds, unc, usize::MAX, &p.dense)?;
         prof::lap(ctx, if wide && pass == 0 { "guided/refine wide" } else { "guided/refine" });
         // Later passes start from this pass's fit.
         unc = p.guided_uncertainty_px;
@@ -418,9 +438,10 @@ fn register_inner(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &Regi
     let ft = Tensor::from_f32(ctx, "fixed", &[fp.h, fp.w], &fp.data)?;
     prof::lap(ctx, "prepare+upload");
     let fi = features(ctx, &ft, p)?;
+    prof::lap(ctx, "fixed features");
     let packed = PackedRefine::new(ctx, &fi)?;
     let mpacked = PackedRefine::new(ctx, &ms.features)?;
-    prof::lap(ctx, "fixed features");
+    prof::lap(ctx, "packing");
     let bins = orientation_bins(p);
 
     // 1. Global stage: every hypothesis's robust fit, best first.
@@ -435,7 +456,7 @@ fn register_inner(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &Regi
         // Refined with templates read from the moving features through the hypothesis; a
         // coarse match may be off by half a coarse cell.
         let frame = QueryFrame { to_query: inverse(&hyp.to_frame), bins };
-        refine_through(ctx, &mpacked, &packed, &frame, &mut coarse, 0.5 * fi.coarse.stride[0].max(fi.coarse.stride[1]), &p.dense)?;
+        refine_through(ctx, &mpacked, &packed, &frame, &mut coarse, 0.5 * fi.coarse.stride[0].max(fi.coarse.stride[1]), p.global_refine_levels, &p.dense)?;
         let matches = balanced_sample(&coarse, hyp.size, p.dense.balance_grid, p.dense.count);
         prof::lap(ctx, "global/refine");
         prof::note("#global matches", matches.len());
@@ -480,15 +501,34 @@ fn register_inner(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &Regi
             Err(e) => last_err = Some(e),
         }
     }
-    // The prior's start, always, even when the global start lands near the prior: that can
-    // still be a wrong local fit which the prior's wide first pass escapes (three of the 60
-    // end-to-end queries, docs/benchmarks.md). The start with more final inliers wins.
-    if let Some(pr) = prior {
+    // The prior's start, even when the global start lands near the prior: that can still be a
+    // wrong local fit which the prior's wide first pass escapes (three of the 60 end-to-end
+    // queries, docs/benchmarks.md). The start with more final inliers wins. Not after a global
+    // start that is clearly good ([`CLEAR_GLOBAL_INLIERS`]).
+    let clear = result.as_ref().is_some_and(|(_, fit, ..)| fit.num_inliers >= p.clear_global_inliers);
+    if clear {
+        prof::note("#prior skipped", 1);
+    }
+    if let Some(pr) = prior.filter(|_| !clear) {
         // Original pixels → the prepared (resized) images' pixels.
         let hp = scaling(1.0 / fb[0] as f64, 1.0 / fb[1] as f64) * Matrix3::from_row_slice(&pr.homography.concat()) * scaling(mb[0] as f64, mb[1] as f64);
         let unc = (pr.uncertainty_px / fb[0].min(fb[1])).max(p.guided_uncertainty_px);
         if hp.iter().all(|v| v.is_finite()) {
-            match guided(ctx, ms, &mpacked, &packed, fsize, hp, unc, true, p) {
+            let pr_res = guided(ctx, ms, &mpacked, &packed, fsize, hp, unc, true, p);
+            if prof::enabled() {
+                let (w, h) = (ms.image.w as f32, ms.image.h as f32);
+                let corners = [[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]];
+                let dist = |a: &Matrix3<f64>, b: &Matrix3<f64>| corners.iter().map(|&c| match (apply(a, c), apply(b, c)) { (Some(x), Some(y)) => (x[0] - y[0]).hypot(x[1] - y[1]), _ => f32::INFINITY }).fold(0.0f32, f32::max);
+                let g = result.as_ref().map(|(_, f, ..): &(Vec<Match>, HomographyFit, usize, (f32, f32), GuidedStart)| (f.num_inliers, f.homography.0));
+                let h0 = fits.first().map(|f| f.1);
+                match (&pr_res, g) {
+                    (Ok((_, pf)), Some((gi, gh))) => eprintln!("ATTEMPTS global {gi} prior {} final-dist {:.1} h0-vs-prior-final {:.1} prior-start-vs-global-final {:.1}", pf.num_inliers, dist(&gh, &pf.homography.0), h0.map_or(f32::NAN, |h| dist(&h, &pf.homography.0)), dist(&hp, &gh)),
+                    (Ok((_, pf)), None) => eprintln!("ATTEMPTS global none prior {}", pf.num_inliers),
+                    (Err(_), Some((gi, _))) => eprintln!("ATTEMPTS global {gi} prior failed"),
+                    (Err(_), None) => eprintln!("ATTEMPTS none"),
+                }
+            }
+            match pr_res {
                 Ok((m, fit)) if result.as_ref().map_or(true, |(_, best, ..)| fit.num_inliers > best.num_inliers) => {
                     prof::note("#attempt prior inliers (won)", fit.num_inliers);
                     result = Some((m, fit, 0, (0.0, 1.0), GuidedStart::Prior));
