@@ -245,7 +245,6 @@ impl GpuContext {
 
     /// Reads `bytes` bytes from the start of `buf` back to the host (waits for the GPU).
     pub fn read_bytes(&self, buf: &TrackedBuffer, bytes: u64) -> GpuResult<Vec<u8>> {
-        READBACKS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let size = bytes.div_ceil(4) * 4;
         if size == 0 {
             return Ok(Vec::new());
@@ -393,6 +392,3 @@ impl Batch<'_> {
         drop(self.keep);
     }
 }
-
-/// TEMPORARY profiling: readbacks so far.
-pub static READBACKS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);

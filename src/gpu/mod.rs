@@ -1,7 +1,7 @@
 //! GPU runtime: device and adapter choice, counted buffers, tensors, the pipeline cache, and one
 //! Rust wrapper per kernel family in `shaders/` (each with its CPU reference in [`crate::cpu`]).
 
-pub mod context;
+mod context;
 mod error;
 mod memory;
 mod pipeline;

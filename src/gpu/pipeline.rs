@@ -54,18 +54,6 @@ impl PipelineCache {
             return Ok(module.clone());
         }
         let src = shader_source(shader).ok_or_else(|| GpuError::UnknownShader(shader.to_string()))?;
-        // TEMPORARY (speed-match experiments): shaders read from a directory at run time.
-        let owned;
-        let src = match std::env::var_os("SCCLOC_SHADER_DIR") {
-            Some(d) => match std::fs::read_to_string(std::path::Path::new(&d).join(format!("{shader}.wgsl"))) {
-                Ok(s) => {
-                    owned = s;
-                    owned.as_str()
-                }
-                Err(_) => src,
-            },
-            None => src,
-        };
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some(shader),
