@@ -8,7 +8,7 @@
 // which removes every edge test from the inner loop), B as Bᵀ so a texel is 4 k of one column.
 // A workgroup is one subgroup of 8 lanes computing SG_ROWS × SG_COLS outputs with no shared
 // memory: lanes fetch different A rows and B columns, and A values reach all lanes through
-// subgroupBroadcast (design.md section 3: sharing A across lanes).
+// subgroupBroadcast (docs/architecture.md §3: sharing A across lanes).
 //
 // Batches are stacked along the texture height: batch z's rows start at z * mp (A) and z * np
 // (Bᵀ). Every buffer index is relative to the bound range (the host binds sub-ranges).
@@ -105,14 +105,7 @@ fn pack_b(@builtin(global_invocation_id) gid: vec3<u32>) {
 @group(0) @binding(7) var<storage, read> bias: array<f32>;
 @group(0) @binding(8) var<storage, read_write> out: array<f32>;
 
-// erf by Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7), as in elementwise.wgsl.
-fn erf_approx(x: f32) -> f32 {
-    let s = sign(x);
-    let z = abs(x);
-    let t = 1.0 / (1.0 + 0.3275911 * z);
-    let y = 1.0 - (((((1.061405429 * t - 1.453152027) * t) + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t * exp(-z * z);
-    return s * y;
-}
+// erf_approx(x), erf by Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7): prelude_erf.wgsl.
 
 fn store(c_base: u32, r: u32, c: u32, v: f32) {
     if (r < p.m && c < p.n) {

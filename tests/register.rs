@@ -1,5 +1,5 @@
 //! Weight-free registration: a synthetic warp with contrast inversion and noise, and a real
-//! shared cross-modal pair (VIS_IR_1 of the Jiang et al. 2021 database) within 5 px.
+//! cross-modal pair (VIS_IR_1 of the Jiang et al. 2021 database, data/mmim) within 5 px.
 
 #[path = "common/mod.rs"]
 mod common;
@@ -28,7 +28,7 @@ fn scene(w: usize, h: usize, r: &mut Rng) -> Vec<f32> {
                 }
             }
         } else {
-            let (a, b, t) = (r.uniform_f32(5.0, 40.0), r.uniform_f32(3.0, 15.0), r.uniform_f32(0.0, 3.14));
+            let (a, b, t) = (r.uniform_f32(5.0, 40.0), r.uniform_f32(3.0, 15.0), r.uniform_f32(0.0, std::f32::consts::PI));
             let (s, c) = t.sin_cos();
             for y in 0..h {
                 for x in 0..w {
@@ -80,7 +80,7 @@ fn synthetic_warp_with_contrast_inversion_and_noise_is_recovered() {
 #[test]
 fn real_visible_infrared_pair_registers_within_5px() {
     let ctx = common::ctx();
-    let pair = mmim::read_pair(&common::shared_mmim("VIS_IR/VIS_IR_1").join("VIS_IR/VIS_IR_1"), "VIS_IR").unwrap();
+    let pair = mmim::read_pair(&common::mmim_pair("VIS_IR/VIS_IR_1"), "VIS_IR").unwrap();
     let f = GrayImage::load(&pair.fixed).unwrap();
     let m = GrayImage::load(&pair.moving).unwrap();
     let reg = register(ctx, &f, &m, &RegisterParams::default()).unwrap();

@@ -19,7 +19,7 @@ pub struct Intrinsics {
 }
 
 impl Intrinsics {
-    /// Intrinsics from the authors' metadata (design.md section 5): pixel pitch
+    /// Intrinsics from the authors' metadata (docs/architecture.md §5): pixel pitch
     /// `pix = cam_size / hypot(width, height)` with `cam_size` the sensor diagonal in mm,
     /// `fx = fy = focal_len / pix` with `focal_len` in mm, principal point at the centre.
     pub fn from_sensor(cam_size_mm: f64, focal_len_mm: f64, width: u32, height: u32) -> Self {
@@ -91,7 +91,7 @@ pub struct Pose {
 }
 
 impl Pose {
-    /// Pose from the metadata's attitude (design.md section 5), degrees:
+    /// Pose from the metadata's attitude (docs/architecture.md §5), degrees:
     /// `yaw` clockwise from north of the image's up direction; `pitch` the gimbal pitch,
     /// −90 = nadir, above −90 the optical axis tilts toward the image's up side (0 = horizon);
     /// `roll` a rotation about the optical axis, positive tilting the image's up direction toward
@@ -267,7 +267,7 @@ pub struct GroundRectification {
 /// map outside it. `None` for non-finite or impossible inputs (pitch not in [−90, 0), height
 /// or GSD not positive).
 pub fn ground_rectification(k: &Intrinsics, pitch_deg: f64, rel_height_m: f64, gsd_m: f64) -> Option<GroundRectification> {
-    let ok = pitch_deg.is_finite() && pitch_deg < 0.0 && pitch_deg >= -90.0 && rel_height_m.is_finite() && rel_height_m > 0.0 && gsd_m.is_finite() && gsd_m > 0.0;
+    let ok = pitch_deg.is_finite() && (-90.0..0.0).contains(&pitch_deg) && rel_height_m.is_finite() && rel_height_m > 0.0 && gsd_m.is_finite() && gsd_m > 0.0;
     if !ok {
         return None;
     }

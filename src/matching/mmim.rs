@@ -1,4 +1,4 @@
-//! Pairs laid out like `../shared/data/mmim` (multimodal image matching database of Jiang et
+//! Pairs laid out like `data/mmim` (multimodal image matching database of Jiang et
 //! al., Information Fusion 73, 2021): `CATEGORY/PAIR/{fixed.png, moving.png, gt.json}`.
 
 use std::path::{Path, PathBuf};

@@ -3,7 +3,7 @@
 //!
 //! # The approximation, and why it is needed
 //! The authors tile the search area *after* rotating it by the query's yaw about the prior
-//! (design.md section 7), so the exact tiles depend on the query's prior position and heading
+//! (docs/architecture.md §7), so the exact tiles depend on the query's prior position and heading
 //! and cannot be precomputed. The database is instead *map-fixed*, as in visual place
 //! recognition: tile centres on a grid over the whole ortho-photo with the stride the pipeline's
 //! tiling would use (tile side × (1 − cover)), each tile rendered at a set of heading bins
@@ -486,7 +486,7 @@ pub fn planned_tiles(region: &Region, p: &BuildParams) -> usize {
         .map(|&b| {
             grid_centres(region.ref_size, b, &p.tiles)
                 .into_iter()
-                .filter(|&(x, y)| p.limit_area.map_or(true, |a| {
+                .filter(|&(x, y)| p.limit_area.is_none_or(|a| {
                     let (e, n) = region.map_pixel_to_utm(x, y);
                     in_box(&a, e, n)
                 }))
@@ -553,7 +553,7 @@ pub fn build_database(
     for (si, &b) in p.sides_px.iter().enumerate() {
         let centres: Vec<(f64, f64)> = grid_centres(region.ref_size, b, &p.tiles)
             .into_iter()
-            .filter(|&(x, y)| p.limit_area.map_or(true, |a| {
+            .filter(|&(x, y)| p.limit_area.is_none_or(|a| {
                 let (e, n) = region.map_pixel_to_utm(x, y);
                 in_box(&a, e, n)
             }))

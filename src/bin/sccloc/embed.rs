@@ -6,10 +6,11 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 use clap::Args;
-use scc_loc::gpu::{GpuContext, GpuOptions};
 use scc_loc::imaging;
 use scc_loc::model::dinov2::{DinoV2, ForwardOptions, LoadOptions, WeightStorage, PATCH_SIZE};
 use scc_loc::model::weights::SafetensorsFile;
+
+use crate::gpu_args::GpuArgs;
 
 /// Arguments of `sccloc embed`.
 #[derive(Args)]
@@ -35,23 +36,22 @@ pub struct EmbedArgs {
     /// Keep the matmul weights in f16 on the device even if the file stores f32.
     #[arg(long)]
     pub f16: bool,
-    /// Adapter name substring (overrides SCCLOC_ADAPTER).
-    #[arg(long)]
-    pub adapter: Option<String>,
+    #[command(flatten)]
+    pub gpu: GpuArgs,
 }
 
 fn parse_size(s: &str) -> Result<(usize, usize), String> {
     let (h, w) = s.split_once(['x', 'X']).ok_or_else(|| format!("size {s:?} is not HxW"))?;
     let h: usize = h.trim().parse().map_err(|e| format!("height {h:?}: {e}"))?;
     let w: usize = w.trim().parse().map_err(|e| format!("width {w:?}: {e}"))?;
-    if h == 0 || w == 0 || h % PATCH_SIZE != 0 || w % PATCH_SIZE != 0 {
+    if h == 0 || w == 0 || !h.is_multiple_of(PATCH_SIZE) || !w.is_multiple_of(PATCH_SIZE) {
         return Err(format!("size {h}x{w}: both sides must be positive multiples of {PATCH_SIZE}"));
     }
     Ok((h, w))
 }
 
 pub fn run(a: EmbedArgs) -> anyhow::Result<()> {
-    let ctx = GpuContext::new(&GpuOptions { adapter_name: a.adapter.clone(), ..Default::default() }).context("opening the GPU")?;
+    let ctx = a.gpu.open()?;
     let file = SafetensorsFile::open(&a.weights)?;
     let storage = if a.f16 { WeightStorage::F16 } else { WeightStorage::AsStored };
     let model = DinoV2::load(&ctx, &file, &LoadOptions { num_heads: a.heads, storage, ..Default::default() })

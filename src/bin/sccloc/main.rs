@@ -2,23 +2,19 @@
 
 use clap::{Parser, Subcommand};
 
+mod bench;
+mod build_db;
 mod common;
 mod demo;
-mod localize;
-mod eval;
-mod bench;
-mod bench_vit;
 mod embed;
+mod eval;
+mod gpu_args;
 mod info;
-mod viz;
-mod simulate;
+mod localize;
+mod r#match;
 mod register;
-mod build_db;
-mod match_cmd;
-mod bench_roma;
-mod bench_roma_match;
-mod match_roma;
-mod bench_structural;
+mod simulate;
+mod viz;
 
 /// scc-loc: GNSS-denied UAV localization (SCC-Loc) on the GPU through wgpu.
 #[derive(Parser)]
@@ -54,10 +50,22 @@ enum Command {
     BuildDb(build_db::BuildDbArgs),
     /// Match one image pair: `--matcher roma` writes RoMa's warp and certainty (and `--matches N`
     /// sampled pixel matches), `--matcher structural` the weight-free matches, to safetensors.
-    Match(match_cmd::MatchArgs),
+    Match(r#match::MatchArgs),
+}
+
+/// Mesa's Vulkan drivers print "error: XDG_RUNTIME_DIR is invalid or not set in the environment."
+/// (twice) when that variable is unset, which reads like a failure of a normal run; a compute-only
+/// program needs no display runtime directory, so an unset or missing one points to the temporary
+/// directory. Done first in `main`, while the process has one thread.
+fn quiet_runtime_dir() {
+    let ok = std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| std::path::Path::new(&d).is_dir());
+    if !ok {
+        std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    }
 }
 
 fn main() -> anyhow::Result<()> {
+    quiet_runtime_dir();
     let cli = Cli::parse();
     match cli.command {
         Command::Info(a) => info::run(a),
@@ -69,6 +77,6 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(a) => bench::run(a),
         Command::Register(a) => register::run(a),
         Command::BuildDb(a) => build_db::run(a),
-        Command::Match(a) => match_cmd::run(a),
+        Command::Match(a) => r#match::run(a),
     }
 }

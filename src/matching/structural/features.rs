@@ -58,7 +58,7 @@ pub struct LevelParams {
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct StructuralParams {
-    /// Orientation bins over 0–180° (design.md §11 prototype: 9).
+    /// Orientation bins over 0–180° (docs/architecture.md §11 prototype: 9).
     pub bins: usize,
     /// The orientation channels are pooled to this stride (image pixels) before smoothing:
     /// the finest level, and 4× fewer pixels for every later kernel.
@@ -118,7 +118,7 @@ fn concat_channels(ctx: &GpuContext, parts: &[Tensor]) -> GpuResult<Tensor> {
 }
 
 fn check_level(what: &str, stride: usize, base: usize) -> GpuResult<usize> {
-    if base == 0 || stride == 0 || stride % base != 0 {
+    if base == 0 || stride == 0 || !stride.is_multiple_of(base) {
         return Err(crate::gpu::GpuError::Shape { op: "structural levels", message: format!("{what} stride {stride} is not a multiple of the base stride {base}") });
     }
     Ok(stride / base)
