@@ -377,7 +377,6 @@ pub fn corr_patch_packed_into(ctx: &GpuContext, f1: &PackedMap<'_>, map: &Packed
     if kt * kt * layers > max_tex {
         return Err(GpuError::LimitExceeded { what: "corr_patch template texels (taps × channels / 4)".into(), requested: (kt * kt * layers) as u64, limit: max_tex as u64, limit_name: "max_texture_dimension_2d" });
     }
-    crate::matching::structural::profile::lap(ctx, "~~before corr_patch");
     let flat: Vec<f32> = pts.iter().flatten().copied().collect();
     let pt = Tensor::from_f32(ctx, "corr_patch points", &[pts.len(), 4], &flat)?;
     let mut g = frame.homography.to_vec();
@@ -422,12 +421,6 @@ pub fn corr_patch_packed_into(ctx: &GpuContext, f1: &PackedMap<'_>, map: &Packed
             )?,
             None => record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "template_gather"), pcb, vec![(1, whole_buffer(&f1.tensor)), (4, whole_buffer(&pt)), (6, tpl_tex.binding()), (10, whole_buffer(&gt))], gather_groups)?,
         }
-        if crate::matching::structural::profile::enabled() {
-            // TEMPORARY profiling: the gather on its own.
-            let e = std::mem::replace(&mut encoder, ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("corr_patch") }));
-            ctx.queue().submit([e.finish()]);
-            crate::matching::structural::profile::lap(ctx, "~~gather");
-        }
         let binds = vec![(3, whole_buffer(out)), (4, whole_buffer(&pt)), (7, map.tex.binding()), (8, tpl_tex.binding())];
         match rows {
             // One invocation per (point, window row of the kernel's largest radius).
@@ -438,7 +431,6 @@ pub fn corr_patch_packed_into(ctx: &GpuContext, f1: &PackedMap<'_>, map: &Packed
         n0 += n;
     }
     ctx.queue().submit([encoder.finish()]);
-    crate::matching::structural::profile::lap(ctx, &format!("~~zncc r={r} P={patch}"));
     drop((keep, textures, gt, pt, mix));
     Ok(())
 }

@@ -122,10 +122,7 @@ pub fn refine(ctx: &GpuContext, query: &MatchInput, map: &MatchInput, matches: &
         let r = (unc / stride).ceil() as usize + p.refine_margin;
         let cells = (p.template_px / stride).round().max(1.0) as usize;
         let step = cells.div_ceil(p.template_taps.max(1)).max(1);
-        super::profile::lap(ctx, "~refine other");
         peaks = refine_level(ctx, qf, mf, r, cells / step, step, matches)?;
-        super::profile::lap(ctx, &format!("~corr_patch stride {stride} r={r} P={} s={step}", cells / step));
-        super::profile::note(&format!("#corr_patch stride {stride} r={r} pts"), matches.len());
         unc = 0.5 * stride;
     }
     Ok(peaks)
@@ -212,13 +209,7 @@ pub fn refine_through(ctx: &GpuContext, query: &PackedRefine<'_>, map: &PackedRe
         let g = to_cells / to_cells[(2, 2)];
         let tf = TemplateFrame { homography: std::array::from_fn(|i| g[(i / 3, i % 3)] as f32), bins: frame.bins, bin_shift };
         let pts: Vec<[f32; 4]> = matches.iter().map(|m| [m.query[0] / ms[0], m.query[1] / ms[1], m.map[0] / ms[0], m.map[1] / ms[1]]).collect();
-        super::profile::lap(ctx, "~refine other");
-        let lc = correlation::corr_patch_packed(ctx, qf, mf, &tf, &pts, r, cells / step, step)?;
-        super::profile::lap(ctx, "~~corr_patch tail");
-        let lc = lc.to_f32(ctx)?;
-        super::profile::lap(ctx, "~~readback");
-        super::profile::lap(ctx, &format!("~corr_patch stride {stride} r={r} P={} s={step}", cells / step));
-        super::profile::note(&format!("#corr_patch stride {stride} r={r} pts"), matches.len());
+        let lc = correlation::corr_patch_packed(ctx, qf, mf, &tf, &pts, r, cells / step, step)?.to_f32(ctx)?;
         peaks = peaks_of(&lc, r, &pts, *ms, matches);
         unc = 0.5 * stride;
     }
@@ -269,13 +260,10 @@ pub fn coarse_matches(ctx: &GpuContext, qc: &FeatureMap, mc: &FeatureMap, p: &De
         }
         let (qw, _) = qc.grid();
         let (mw, _) = mc.grid();
-        super::profile::lap(ctx, "~match other");
         let s = correlation::corr_all(ctx, &qc.features, &mc.features)?;
-        super::profile::lap(ctx, "~corr_all");
         let rows = correlation::best_along(ctx, &s, Along::Rows, mw, p.exclusion, p.tau)?.to_f32(ctx)?;
         let cols = correlation::best_along(ctx, &s, Along::Cols, qw, p.exclusion, p.tau)?.to_f32(ctx)?;
         drop(s);
-        super::profile::lap(ctx, "~best_along+readback");
         let nq = rows.len() / 4;
         let mut coarse: Vec<(usize, usize, f32)> = Vec::new();
         for i in 0..nq {

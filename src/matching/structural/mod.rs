@@ -5,7 +5,6 @@
 
 pub mod dense;
 pub mod features;
-pub mod profile;
 pub mod register;
 pub mod sampling;
 

@@ -28,7 +28,6 @@ use crate::gpu::{structural, DType, GpuContext, GpuError, Tensor};
 
 use super::dense::{coarse_matches, refine_through, DenseParams, MatchError, PackedRefine, QueryFrame};
 use super::features::{intensity_input, structural_input, FeatureMap, MatchInput, StructuralParams};
-use super::profile as prof;
 use super::sampling::balanced_sample;
 use crate::imaging::GrayImage;
 use crate::matching::{AlignmentPrior, Match};
@@ -356,7 +355,6 @@ fn guided(ctx: &GpuContext, ms: &MovingSide, moving: &PackedRefine<'_>, fixed: &
     let mut unc = uncertainty_px;
     let passes = if wide { p.guided_passes.max(1) + 1 } else { p.guided_passes.max(1) };
     for pass in 0..passes {
-        prof::lap(ctx, "guided/other");
         let inv = inverse(&h0);
         let margin = p.dense.template_px;
         let mut seeds = Vec::new();
@@ -376,12 +374,9 @@ fn guided(ctx: &GpuContext, ms: &MovingSide, moving: &PackedRefine<'_>, fixed: &
             }
             y += g;
         }
-        prof::lap(ctx, "guided/seeds");
-        prof::note(if wide && pass == 0 { "#guided wide seeds" } else { "#guided seeds" }, seeds.len());
         // Templates centred on the fixed-frame grid, read from the moving features through H₀⁻¹.
         let frame = QueryFrame { to_query: inv, bins: orientation_bins(p) };
         let peaks = refine_through(ctx, moving, fixed, &frame, &mut seeds, unc, usize::MAX, &p.dense)?;
-        prof::lap(ctx, if wide && pass == 0 { "guided/refine wide" } else { "guided/refine" });
         // Later passes start from this pass's fit.
         unc = p.guided_uncertainty_px;
         let mut matches: Vec<Match> = Vec::with_capacity(seeds.len());
@@ -392,10 +387,7 @@ fn guided(ctx: &GpuContext, ms: &MovingSide, moving: &PackedRefine<'_>, fixed: &
                 }
             }
         }
-        prof::note("#guided ransac matches", matches.len());
-        let fit = estimate_homography(&matches, &p.final_ransac).map_err(|e| RegisterError::Homography { stage: "guided", matches: matches.len(), source: e });
-        prof::lap(ctx, "guided/ransac");
-        let fit = fit?;
+        let fit = estimate_homography(&matches, &p.final_ransac).map_err(|e| RegisterError::Homography { stage: "guided", matches: matches.len(), source: e })?;
         h0 = fit.homography.0;
         result = Some((matches, fit));
     }
@@ -417,53 +409,33 @@ pub fn register_with_prior(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayIma
 /// ([`MovingSide::new`] with the same feature settings: `Input` error otherwise), so one
 /// moving image can be registered against many fixed ones at the cost of one feature
 /// extraction.
-pub fn register_side(ctx: &GpuContext, fixed: &GrayImage, moving: &MovingSide, p: &RegisterParams, prior: Option<&AlignmentPrior>) -> Result<Registration, RegisterError> {
-    prof::start();
-    let r = register_inner(ctx, fixed, moving, p, prior);
-    prof::lap(ctx, "tail");
-    prof::finish();
-    r
-}
-
-fn register_inner(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &RegisterParams, prior: Option<&AlignmentPrior>) -> Result<Registration, RegisterError> {
+pub fn register_side(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &RegisterParams, prior: Option<&AlignmentPrior>) -> Result<Registration, RegisterError> {
     if !ms.fits(p) {
         return Err(RegisterError::Match(MatchError::Input("the moving side was prepared with other feature settings".into())));
     }
     if fixed.w == 0 || fixed.h == 0 || fixed.data.len() != fixed.w * fixed.h {
         return Err(RegisterError::Match(MatchError::Input(format!("fixed image is {}x{} with {} pixels", fixed.w, fixed.h, fixed.data.len()))));
     }
-    prof::note("#fixed px", fixed.w * fixed.h);
     let (fp, fb) = prepare(fixed, p.max_side);
     let mb = ms.scale;
     let ft = Tensor::from_f32(ctx, "fixed", &[fp.h, fp.w], &fp.data)?;
-    prof::lap(ctx, "prepare+upload");
     let fi = features(ctx, &ft, p)?;
-    prof::lap(ctx, "fixed features");
     let packed = PackedRefine::new(ctx, &fi)?;
     let mpacked = PackedRefine::new(ctx, &ms.features)?;
-    prof::lap(ctx, "packing");
     let bins = orientation_bins(p);
 
     // 1. Global stage: every hypothesis's robust fit, best first.
     let mut fits: Vec<(usize, Matrix3<f64>, (f32, f32), Vec<Match>)> = Vec::new();
     let hyps = std::iter::once((0.0f32, 1.0f32)).chain(p.hypotheses.iter().copied());
     for (deg, s) in hyps {
-        prof::lap(ctx, "global/other");
         let hyp = ms.hypothesis(ctx, deg, s, p)?;
-        prof::lap(ctx, "global/hypothesis features");
         let mut coarse = coarse_matches(ctx, &hyp.coarse, &fi.coarse, &p.dense)?;
-        prof::lap(ctx, "global/coarse");
         // Refined with templates read from the moving features through the hypothesis; a
         // coarse match may be off by half a coarse cell.
         let frame = QueryFrame { to_query: inverse(&hyp.to_frame), bins };
         refine_through(ctx, &mpacked, &packed, &frame, &mut coarse, 0.5 * fi.coarse.stride[0].max(fi.coarse.stride[1]), p.global_refine_levels, &p.dense)?;
         let matches = balanced_sample(&coarse, hyp.size, p.dense.balance_grid, p.dense.count);
-        prof::lap(ctx, "global/refine");
-        prof::note("#global matches", matches.len());
-        let fitr = estimate_homography(&matches, &p.global_ransac);
-        prof::lap(ctx, "global/ransac");
-        if let Ok(fit) = fitr {
-            prof::note("#global inliers", fit.num_inliers);
+        if let Ok(fit) = estimate_homography(&matches, &p.global_ransac) {
             let accepted = fit.num_inliers >= p.accept_inliers;
             // The global inliers in the moving image's own pixels (the fallback result).
             let back = inverse(&hyp.to_frame);
@@ -479,8 +451,7 @@ fn register_inner(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &Regi
             }
         }
     }
-    fits.sort_by(|a, b| b.0.cmp(&a.0));
-    prof::lap(ctx, "global/other");
+    fits.sort_by_key(|f| std::cmp::Reverse(f.0));
     let no_global = || RegisterError::Homography { stage: "global", matches: 0, source: HomographyError::TooFewPoints { needed: 4, found: 0 } };
     if fits.is_empty() && prior.is_none() {
         return Err(no_global());
@@ -494,7 +465,6 @@ fn register_inner(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &Regi
     for (rank, (global_inliers, h_start, hypothesis, _)) in fits.iter().enumerate().take(p.guided_attempts.max(1)) {
         match guided(ctx, ms, &mpacked, &packed, fsize, *h_start, p.guided_uncertainty_px, false, p) {
             Ok((m, fit)) => {
-                prof::note("#attempt global inliers", fit.num_inliers);
                 result = Some((m, fit, *global_inliers, *hypothesis, GuidedStart::Global(rank)));
                 break;
             }
@@ -506,34 +476,16 @@ fn register_inner(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &Regi
     // queries, docs/benchmarks.md). The start with more final inliers wins. Not after a global
     // start that is clearly good ([`CLEAR_GLOBAL_INLIERS`]).
     let clear = result.as_ref().is_some_and(|(_, fit, ..)| fit.num_inliers >= p.clear_global_inliers);
-    if clear {
-        prof::note("#prior skipped", 1);
-    }
     if let Some(pr) = prior.filter(|_| !clear) {
         // Original pixels → the prepared (resized) images' pixels.
         let hp = scaling(1.0 / fb[0] as f64, 1.0 / fb[1] as f64) * Matrix3::from_row_slice(&pr.homography.concat()) * scaling(mb[0] as f64, mb[1] as f64);
         let unc = (pr.uncertainty_px / fb[0].min(fb[1])).max(p.guided_uncertainty_px);
         if hp.iter().all(|v| v.is_finite()) {
-            let pr_res = guided(ctx, ms, &mpacked, &packed, fsize, hp, unc, true, p);
-            if prof::enabled() {
-                let (w, h) = (ms.image.w as f32, ms.image.h as f32);
-                let corners = [[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]];
-                let dist = |a: &Matrix3<f64>, b: &Matrix3<f64>| corners.iter().map(|&c| match (apply(a, c), apply(b, c)) { (Some(x), Some(y)) => (x[0] - y[0]).hypot(x[1] - y[1]), _ => f32::INFINITY }).fold(0.0f32, f32::max);
-                let g = result.as_ref().map(|(_, f, ..): &(Vec<Match>, HomographyFit, usize, (f32, f32), GuidedStart)| (f.num_inliers, f.homography.0));
-                let h0 = fits.first().map(|f| f.1);
-                match (&pr_res, g) {
-                    (Ok((_, pf)), Some((gi, gh))) => eprintln!("ATTEMPTS global {gi} prior {} final-dist {:.1} h0-vs-prior-final {:.1} prior-start-vs-global-final {:.1}", pf.num_inliers, dist(&gh, &pf.homography.0), h0.map_or(f32::NAN, |h| dist(&h, &pf.homography.0)), dist(&hp, &gh)),
-                    (Ok((_, pf)), None) => eprintln!("ATTEMPTS global none prior {}", pf.num_inliers),
-                    (Err(_), Some((gi, _))) => eprintln!("ATTEMPTS global {gi} prior failed"),
-                    (Err(_), None) => eprintln!("ATTEMPTS none"),
-                }
-            }
-            match pr_res {
-                Ok((m, fit)) if result.as_ref().map_or(true, |(_, best, ..)| fit.num_inliers > best.num_inliers) => {
-                    prof::note("#attempt prior inliers (won)", fit.num_inliers);
+            match guided(ctx, ms, &mpacked, &packed, fsize, hp, unc, true, p) {
+                Ok((m, fit)) if result.as_ref().is_none_or(|(_, best, ..)| fit.num_inliers > best.num_inliers) => {
                     result = Some((m, fit, 0, (0.0, 1.0), GuidedStart::Prior));
                 }
-                Ok((_, fit)) => prof::note("#attempt prior inliers (lost)", fit.num_inliers),
+                Ok(_) => {}
                 Err(e) => last_err = last_err.or(Some(e)),
             }
         }

@@ -3,12 +3,15 @@
 //! of 580² px (`matching.min_side` upsampling of an 80 m tile) gives 290² cells of 9 orientation
 //! bins at the base stride 2, 145² at the stride-4 refinement level, and 36² coarse cells of
 //! 9 × 3² stacked channels; the guided stage refines ~900 seeds, the prior's wide pass ~250.
+//! The template matches run as the matcher runs them: both maps packed once per registration
+//! (`pack_map`, its own row), templates read through a 2° rotation with turned orientation
+//! channels (`corr_patch_packed`).
 
 use clap::Args;
 use scc_loc::gpu::correlation::{self, Along};
 use scc_loc::gpu::{structural, Tensor};
 use scc_loc::imaging::GrayImage;
-use scc_loc::matching::structural::register::{register, RegisterParams};
+use scc_loc::matching::structural::register::{register, register_side, MovingSide, RegisterParams};
 use scc_loc::util::rng::Rng;
 
 use super::timing::{time_calls, BenchRow};
@@ -96,9 +99,18 @@ pub fn run(a: StructuralArgs) -> anyhow::Result<()> {
     })?, 2.0 * n * n));
     // corr_patch MACs: points × offsets × taps × channels.
     let cp = |pts: usize, rad: usize, patch: usize| (pts * (2 * rad + 1).pow(2) * (2 * patch + 1).pow(2) * BINS) as f64;
-    rows.push(row("corr_patch r=3 P=4 s=3", format!("{GUIDED_SEEDS} pts, {BASE_SIDE}²"), time_calls(ctx, it, || { drop(correlation::corr_patch(ctx, &base, &base, &p2, 3, 4, 3)?); Ok(()) })?, cp(GUIDED_SEEDS, 3, 4)));
-    rows.push(row("corr_patch r=4 P=3 s=2", format!("{GUIDED_SEEDS} pts, {half}²"), time_calls(ctx, it, || { drop(correlation::corr_patch(ctx, &lvl4, &lvl4, &p4, 4, 3, 2)?); Ok(()) })?, cp(GUIDED_SEEDS, 4, 3)));
-    rows.push(row("corr_patch r=16 P=3 s=2", format!("{WIDE_SEEDS} pts, {half}²"), time_calls(ctx, it, || { drop(correlation::corr_patch(ctx, &lvl4, &lvl4, &pw, 16, 3, 2)?); Ok(()) })?, cp(WIDE_SEEDS, 16, 3)));
+    rows.push(row("pack_map", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || { drop(correlation::pack_map(ctx, &base)?); Ok(()) })?, 0.0));
+    let (m2, m4) = (correlation::pack_map(ctx, &base)?, correlation::pack_map(ctx, &lvl4)?);
+    // A 2° rotation about the map centre (cells) with its orientation turn (bins of 20°).
+    let frame = |side: usize| {
+        let (sn, cs) = 2f32.to_radians().sin_cos();
+        let c = side as f32 / 2.0;
+        correlation::TemplateFrame { homography: [cs, -sn, c - cs * c + sn * c, sn, cs, c - sn * c - cs * c, 0.0, 0.0, 1.0], bins: BINS, bin_shift: 2.0 / 20.0 }
+    };
+    let (f2, f4) = (frame(BASE_SIDE), frame(half));
+    rows.push(row("corr_patch r=3 P=4 s=3", format!("{GUIDED_SEEDS} pts, {BASE_SIDE}²"), time_calls(ctx, it, || { drop(correlation::corr_patch_packed(ctx, &m2, &m2, &f2, &p2, 3, 4, 3)?); Ok(()) })?, cp(GUIDED_SEEDS, 3, 4)));
+    rows.push(row("corr_patch r=4 P=3 s=2", format!("{GUIDED_SEEDS} pts, {half}²"), time_calls(ctx, it, || { drop(correlation::corr_patch_packed(ctx, &m4, &m4, &f4, &p4, 4, 3, 2)?); Ok(()) })?, cp(GUIDED_SEEDS, 4, 3)));
+    rows.push(row("corr_patch r=16 P=3 s=2", format!("{WIDE_SEEDS} pts, {half}²"), time_calls(ctx, it, || { drop(correlation::corr_patch_packed(ctx, &m4, &m4, &f4, &pw, 16, 3, 2)?); Ok(()) })?, cp(WIDE_SEEDS, 16, 3)));
     // One whole registration: a 580² crop against a 320×256 query cut from it (shifted).
     let scene = scene(CROP_SIDE, CROP_SIDE, &mut r);
     let (qw, qh, ox, oy) = (320usize, 256usize, 131usize, 97usize);
@@ -111,6 +123,13 @@ pub fn run(a: StructuralArgs) -> anyhow::Result<()> {
         Ok(())
     })?;
     rows.push(row("register (global + guided)", format!("{CROP_SIDE}² vs {qw}x{qh}, {inliers} inliers"), t, 0.0));
+    // The pipeline's per-candidate cost: the query's side (features, hypotheses) prepared once.
+    let side = MovingSide::new(ctx, &moving, &params)?;
+    let t = time_calls(ctx, it.min(3), || {
+        inliers = register_side(ctx, &fixed, &side, &params, None)?.num_inliers;
+        Ok(())
+    })?;
+    rows.push(row("register_side (query side kept)", format!("{CROP_SIDE}² vs {qw}x{qh}, {inliers} inliers"), t, 0.0));
 
     let load = std::fs::read_to_string("/proc/loadavg").ok().map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "));
     if a.json {
