@@ -4,9 +4,7 @@
 //!
 //! `cargo run --release --example geometry_dump -- OUT.json`
 
-use scc_loc::filter::{
-    consistency_check, csatsf, grid_equalise, texture_verify, topology_vote, CsatsfParams, SigmaMap, TextureMaps,
-};
+use scc_loc::filter::{consistency_check, csatsf, grid_equalise, texture_verify, topology_vote, CsatsfParams, SigmaMap, TextureMaps};
 use scc_loc::geometry::synthetic::{homography_pairs, scene, MatchKind, SceneParams, SCENE_MAP_RES, SCENE_SIDE_M};
 use scc_loc::geometry::{estimate_homography, estimate_homography_points, HomographyParams};
 use scc_loc::matching::Match;
@@ -145,29 +143,46 @@ fn main() -> anyhow::Result<()> {
             let m = &s.matches;
             let keep = |v: &[Match], k: &[bool]| -> Vec<Match> { v.iter().zip(k).filter(|(_, &b)| b).map(|(x, _)| *x).collect() };
             let pre = estimate_homography(m, &cp.prefilter_params).map(|f| keep(m, &f.inliers)).unwrap_or_else(|_| m.clone());
-            let t_pre = median_ms(|| { let _ = estimate_homography(m, &cp.prefilter_params); });
+            let t_pre = median_ms(|| {
+                let _ = estimate_homography(m, &cp.prefilter_params);
+            });
             let g = grid_equalise(&pre, [640, 512], &cp.grid);
-            let t_grid = median_ms(|| { let _ = grid_equalise(&pre, [640, 512], &cp.grid); });
+            let t_grid = median_ms(|| {
+                let _ = grid_equalise(&pre, [640, 512], &cp.grid);
+            });
             let tx = texture_verify(&g, &maps, &cp.texture);
-            let t_tex = median_ms(|| { let _ = texture_verify(&g, &maps, &cp.texture); });
+            let t_tex = median_ms(|| {
+                let _ = texture_verify(&g, &maps, &cp.texture);
+            });
             let to = topology_vote(&tx, &cp.topology);
-            let t_topo = median_ms(|| { let _ = topology_vote(&tx, &cp.topology); });
+            let t_topo = median_ms(|| {
+                let _ = topology_vote(&tx, &cp.topology);
+            });
             let co = consistency_check(&to, &cp.consistency);
-            let t_cons = median_ms(|| { let _ = consistency_check(&to, &cp.consistency); });
+            let t_cons = median_ms(|| {
+                let _ = consistency_check(&to, &cp.consistency);
+            });
             let post = estimate_homography(&co, &cp.postfilter_params).map(|f| keep(&co, &f.inliers)).unwrap_or_default();
-            let t_post = median_ms(|| { let _ = estimate_homography(&co, &cp.postfilter_params); });
+            let t_post = median_ms(|| {
+                let _ = estimate_homography(&co, &cp.postfilter_params);
+            });
             let l = lift_matches(&post, 1.0, |px| px, &s.dsm);
-            let t_lift = median_ms(|| { let _ = lift_matches(&post, 1.0, |px| px, &s.dsm); });
+            let t_lift = median_ms(|| {
+                let _ = lift_matches(&post, 1.0, |px| px, &s.dsm);
+            });
             let est = estimate_pose(&l.correspondences, &s.k, Some(p.pitch_deg), &PoseParams::default());
-            let t_pose = median_ms(|| { let _ = estimate_pose(&l.correspondences, &s.k, Some(p.pitch_deg), &PoseParams::default()); });
+            let t_pose = median_ms(|| {
+                let _ = estimate_pose(&l.correspondences, &s.k, Some(p.pitch_deg), &PoseParams::default());
+            });
             let t_total = median_ms(|| {
                 let out = csatsf(m, [640, 512], Some(&maps), &cp).unwrap();
                 let l = lift_matches(&out.matches, 1.0, |px| px, &s.dsm);
                 let _ = estimate_pose(&l.correspondences, &s.k, Some(p.pitch_deg), &PoseParams::default());
             });
-            let err = est.as_ref().map(|e| {
-                ((e.centre[0] - s.centre[0]).powi(2) + (e.centre[1] - s.centre[1]).powi(2) + (e.centre[2] - s.centre[2]).powi(2)).sqrt()
-            }).unwrap_or(f64::NAN);
+            let err = est
+                .as_ref()
+                .map(|e| ((e.centre[0] - s.centre[0]).powi(2) + (e.centre[1] - s.centre[1]).powi(2) + (e.centre[2] - s.centre[2]).powi(2)).sqrt())
+                .unwrap_or(f64::NAN);
             cand.push(json!({
                 "outlier_ratio": ratio,
                 "counts": [m.len(), pre.len(), g.len(), tx.len(), to.len(), co.len(), post.len()],

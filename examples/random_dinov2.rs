@@ -11,7 +11,9 @@ fn main() -> anyhow::Result<()> {
     let out = args.get(1).ok_or_else(|| anyhow::anyhow!("usage: random_dinov2 OUT.safetensors [tiny|vits14] [SEED]"))?;
     let cfg = match args.get(2).map(String::as_str).unwrap_or("tiny") {
         "vits14" => DinoV2Config::vit_s14(false),
-        "tiny" => DinoV2Config { embed_dim: 64, depth: 2, num_heads: 1, num_registers: 0, pos_grid: 16, ffn: Ffn::Mlp { hidden: 128 }, patch_size: 14, ln_eps: 1e-6 },
+        "tiny" => {
+            DinoV2Config { embed_dim: 64, depth: 2, num_heads: 1, num_registers: 0, pos_grid: 16, ffn: Ffn::Mlp { hidden: 128 }, patch_size: 14, ln_eps: 1e-6 }
+        }
         o => anyhow::bail!("unknown config {o:?} (tiny or vits14)"),
     };
     let seed: u64 = args.get(3).map(|s| s.parse()).transpose()?.unwrap_or(1);

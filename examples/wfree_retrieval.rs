@@ -41,13 +41,26 @@ fn main() -> anyhow::Result<()> {
             if let Some(c0) = r.candidates.first() {
                 println!(
                     "{:16} {:6} err θ {:+6.1}° s {:.3} | top1 d {:7.1}px θ {:+5.1} s {:.2} z {:.2} | best-of-5 d {:7.1} {:.2}s",
-                    pair.category, pair.name, q.heading_error_deg, q.scale_error, d[0], c0.heading_offset_deg, c0.scale, c0.score,
-                    d.iter().cloned().fold(f64::MAX, f64::min), secs.last().copied().unwrap_or(0.0)
+                    pair.category,
+                    pair.name,
+                    q.heading_error_deg,
+                    q.scale_error,
+                    d[0],
+                    c0.heading_offset_deg,
+                    c0.scale,
+                    c0.score,
+                    d.iter().cloned().fold(f64::MAX, f64::min),
+                    secs.last().copied().unwrap_or(0.0)
                 );
             }
         }
     }
     secs.sort_by(|a, b| a.total_cmp(b));
-    println!("queries {n}: top-1 within {tol_px} px {:.1}%, top-5 {:.1}%, median {:.2} s/query", 100.0 * hit1 as f64 / n.max(1) as f64, 100.0 * hit5 as f64 / n.max(1) as f64, secs.get(secs.len() / 2).copied().unwrap_or(0.0));
+    println!(
+        "queries {n}: top-1 within {tol_px} px {:.1}%, top-5 {:.1}%, median {:.2} s/query",
+        100.0 * hit1 as f64 / n.max(1) as f64,
+        100.0 * hit5 as f64 / n.max(1) as f64,
+        secs.get(secs.len() / 2).copied().unwrap_or(0.0)
+    );
     Ok(())
 }

@@ -52,7 +52,9 @@ pub fn load_file<T: Serialize + DeserializeOwned + Default>(path: &Path) -> Resu
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
     let parse = |message: String| ConfigError::Parse { path: path.to_path_buf(), message };
     let file: serde_json::Value = match ext.as_str() {
-        "toml" => toml::from_str::<toml::Value>(&text).map_err(|e| parse(e.to_string())).and_then(|v| serde_json::to_value(v).map_err(|e| parse(e.to_string())))?,
+        "toml" => {
+            toml::from_str::<toml::Value>(&text).map_err(|e| parse(e.to_string())).and_then(|v| serde_json::to_value(v).map_err(|e| parse(e.to_string())))?
+        }
         "yaml" | "yml" => serde_yaml::from_str::<serde_json::Value>(&text).map_err(|e| parse(e.to_string()))?,
         _ => return Err(ConfigError::Format { path: path.to_path_buf() }),
     };
@@ -95,9 +97,7 @@ fn merge(into: &mut serde_json::Value, from: serde_json::Value, at: &mut Vec<Str
 pub fn apply_overrides<T: Serialize + DeserializeOwned>(cfg: &T, overrides: &[String]) -> Result<T, ConfigError> {
     let mut v = serde_json::to_value(cfg).map_err(|e| ConfigError::Override { spec: String::new(), message: e.to_string() })?;
     for spec in overrides {
-        let (path, raw) = spec
-            .split_once('=')
-            .ok_or_else(|| ConfigError::Override { spec: spec.clone(), message: "expected key.path=value".into() })?;
+        let (path, raw) = spec.split_once('=').ok_or_else(|| ConfigError::Override { spec: spec.clone(), message: "expected key.path=value".into() })?;
         let value: serde_json::Value = serde_json::from_str(raw).unwrap_or_else(|_| serde_json::Value::String(raw.to_string()));
         let mut node = &mut v;
         let keys: Vec<&str> = path.trim().split('.').collect();

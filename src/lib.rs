@@ -12,20 +12,20 @@
 // `!(x > t)` is how this crate rejects NaN together with out-of-range values, on purpose.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-pub mod cpu;
-pub mod gpu;
-pub mod util;
-pub mod geo;
-pub mod matching;
-pub mod eval;
-pub mod retrieval;
-pub mod viz;
 pub mod config;
-pub mod geometry;
-pub mod pose;
+pub mod cpu;
+pub mod eval;
 pub mod filter;
-pub mod sim;
-pub mod select;
+pub mod geo;
+pub mod geometry;
+pub mod gpu;
 pub mod imaging;
+pub mod matching;
 pub mod model;
 pub mod pipeline;
+pub mod pose;
+pub mod retrieval;
+pub mod select;
+pub mod sim;
+pub mod util;
+pub mod viz;

@@ -217,7 +217,14 @@ fn database_shortlist_agrees_with_live_retrieval() {
         assert!((dt[0].tile_side_m - lt[0].tile_side_m).abs() < 1e-9);
         // Top-N overlap: live tiles with a database tile within half a side.
         let near = lt.iter().filter(|l| dt.iter().any(|d| utm_distance(l.tile_centre_utm, d.tile_centre_utm) < 0.5 * l.tile_side_m)).count();
-        eprintln!("query {i}: live hit {}, db hit {}, overlap {near}/{} ({} ranked, heading error {:.1}°)", hit(&lt, truth), hit(&dt, truth), lt.len(), du.ranked, du.heading_error_deg.unwrap());
+        eprintln!(
+            "query {i}: live hit {}, db hit {}, overlap {near}/{} ({} ranked, heading error {:.1}°)",
+            hit(&lt, truth),
+            hit(&dt, truth),
+            lt.len(),
+            du.ranked,
+            du.heading_error_deg.unwrap()
+        );
         if hit(&lt, truth) {
             assert!(hit(&dt, truth), "query {i}: live top-N has the true tile, the database's does not");
         }

@@ -138,11 +138,19 @@ fn batch_items_are_independent_and_chunking_changes_nothing() {
 /// Every tensor of a fixture's weights, to rewrite as a (bad) safetensors file.
 fn weights_of(f: &SafetensorsFile) -> HashMap<String, (Vec<usize>, Vec<f32>)> {
     let src = WeightsOnly(f);
-    src.names().into_iter().map(|n| { let s = src.shape(&n).unwrap(); let v = src.read_f32(&n).unwrap(); (n, (s, v)) }).collect()
+    src.names()
+        .into_iter()
+        .map(|n| {
+            let s = src.shape(&n).unwrap();
+            let v = src.read_f32(&n).unwrap();
+            (n, (s, v))
+        })
+        .collect()
 }
 
 fn write(path: &Path, tensors: &HashMap<String, (Vec<usize>, Vec<f32>)>) {
-    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors.iter().map(|(n, (s, v))| (n.clone(), bytemuck::cast_slice::<f32, u8>(v).to_vec(), s.clone())).collect();
+    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> =
+        tensors.iter().map(|(n, (s, v))| (n.clone(), bytemuck::cast_slice::<f32, u8>(v).to_vec(), s.clone())).collect();
     let views: Vec<(String, safetensors::tensor::TensorView)> =
         bytes.iter().map(|(n, b, s)| (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).unwrap())).collect();
     safetensors::serialize_to_file(views, &None, path).unwrap();
@@ -215,7 +223,9 @@ fn loading_errors_name_the_tensor_and_both_shapes() {
 
 #[test]
 fn published_configs_are_inferred_from_tensors() {
-    for (cfg, heads) in [(DinoV2Config::vit_s14(false), 6), (DinoV2Config::vit_b14(true), 12), (DinoV2Config::vit_l14(false), 16), (DinoV2Config::vit_g14(true), 24)] {
+    for (cfg, heads) in
+        [(DinoV2Config::vit_s14(false), 6), (DinoV2Config::vit_b14(true), 12), (DinoV2Config::vit_l14(false), 16), (DinoV2Config::vit_g14(true), 24)]
+    {
         let src = RandomWeights::new(&cfg, 1);
         let got = DinoV2Config::infer(&src, None).unwrap();
         assert_eq!(got, cfg);

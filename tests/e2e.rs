@@ -32,8 +32,19 @@ fn demo_scene_localizes_within_metres() {
     let mut keys: Vec<&str> = s.as_object().unwrap().keys().map(|k| k.as_str()).collect();
     keys.sort();
     let mut want = vec![
-        "n_queries", "failures", "recall_at", "acc_at_5", "acc_at_10", "acc_at_20", "mean_error_m", "sd_error_m", "median_error_m",
-        "time_per_query_s", "stage_time_s", "peak_device_bytes", "adapter",
+        "n_queries",
+        "failures",
+        "recall_at",
+        "acc_at_5",
+        "acc_at_10",
+        "acc_at_20",
+        "mean_error_m",
+        "sd_error_m",
+        "median_error_m",
+        "time_per_query_s",
+        "stage_time_s",
+        "peak_device_bytes",
+        "adapter",
     ];
     want.sort();
     assert_eq!(keys, want);

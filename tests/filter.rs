@@ -12,10 +12,7 @@ fn true_h() -> [[f64; 3]; 3] {
 
 fn apply(h: &[[f64; 3]; 3], p: [f64; 2]) -> [f64; 2] {
     let w = h[2][0] * p[0] + h[2][1] * p[1] + h[2][2];
-    [
-        (h[0][0] * p[0] + h[0][1] * p[1] + h[0][2]) / w,
-        (h[1][0] * p[0] + h[1][1] * p[1] + h[1][2]) / w,
-    ]
+    [(h[0][0] * p[0] + h[0][1] * p[1] + h[0][2]) / w, (h[1][0] * p[0] + h[1][1] * p[1] + h[1][2]) / w]
 }
 
 /// `n` pairs, a share `outlier_ratio` of them with the map side uniform over the map.
@@ -93,28 +90,16 @@ fn homography_is_deterministic() {
 fn homography_degenerate_inputs_are_typed_errors() {
     let p = HomographyParams::default();
     let three = vec![[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]];
-    assert!(matches!(
-        estimate_homography_points(&three, &three, &p),
-        Err(HomographyError::TooFewPoints { found: 3, .. })
-    ));
+    assert!(matches!(estimate_homography_points(&three, &three, &p), Err(HomographyError::TooFewPoints { found: 3, .. })));
     let line: Vec<[f64; 2]> = (0..50).map(|i| [i as f64, 2.0 * i as f64 + 1.0]).collect();
     let other: Vec<[f64; 2]> = (0..50).map(|i| [i as f64, (i * i) as f64]).collect();
-    assert!(matches!(
-        estimate_homography_points(&line, &other, &p),
-        Err(HomographyError::Degenerate { side: "query", .. })
-    ));
+    assert!(matches!(estimate_homography_points(&line, &other, &p), Err(HomographyError::Degenerate { side: "query", .. })));
     let dup = vec![[5.0, 5.0]; 20];
     assert!(matches!(estimate_homography_points(&other[..20], &dup, &p), Err(HomographyError::Degenerate { side: "map", .. })));
     let mut nan = other.clone();
     nan[7][1] = f64::NAN;
-    assert!(matches!(
-        estimate_homography_points(&nan, &other, &p),
-        Err(HomographyError::NonFinite { index: 7, side: "query", .. })
-    ));
-    assert!(matches!(
-        estimate_homography_points(&other, &other[..10], &p),
-        Err(HomographyError::LengthMismatch { .. })
-    ));
+    assert!(matches!(estimate_homography_points(&nan, &other, &p), Err(HomographyError::NonFinite { index: 7, side: "query", .. })));
+    assert!(matches!(estimate_homography_points(&other, &other[..10], &p), Err(HomographyError::LengthMismatch { .. })));
     // All outliers: no model with the required support.
     let mut rng = Rng::new(3);
     let (s, d, _) = pairs(&mut rng, 400, 1.0, 0.0);
@@ -125,9 +110,8 @@ fn homography_degenerate_inputs_are_typed_errors() {
 // C-SATSF stages.
 
 use scc_loc::filter::{
-    consistency_keep, csatsf, grid::cell_quota, grid_keep, texture_keep, topology_keep,
-    ConsistencyParams, CsatsfParams, FilterError, GridParams, SigmaMap, TextureMaps,
-    TextureParams, TopologyParams,
+    consistency_keep, csatsf, grid::cell_quota, grid_keep, texture_keep, topology_keep, ConsistencyParams, CsatsfParams, FilterError, GridParams, SigmaMap,
+    TextureMaps, TextureParams, TopologyParams,
 };
 use scc_loc::matching::Match;
 

@@ -206,7 +206,12 @@ fn ray_dsm_intersection_slope_and_no_data() {
     // A tilted plane h = 20 + 0.1·E (metres) as a DSM window at 0.5 m.
     let t = GeoTransform { x0: -200.0, y0: 200.0, res: 0.5 };
     let (w, h) = (800usize, 800usize);
-    let mut data: Vec<f32> = (0..w * h).map(|i| { let (e, _) = t.pixel_to_utm((i % w) as f64 + 0.5, (i / w) as f64 + 0.5); (20.0 + 0.1 * e) as f32 }).collect();
+    let mut data: Vec<f32> = (0..w * h)
+        .map(|i| {
+            let (e, _) = t.pixel_to_utm((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+            (20.0 + 0.1 * e) as f32
+        })
+        .collect();
     let dsm = Dsm::new(t, w, h, data.clone()).unwrap();
     let height = |e: f64, n: f64| dsm.height_at_utm(e, n);
     let k = test_intrinsics();
@@ -271,7 +276,13 @@ fn search_area_is_centred_and_clamped() {
 fn rotation_maps_are_exact_inverses() {
     let mut r = rng("rotation_maps");
     for _ in 0..200 {
-        let area = scc_loc::geo::search::SearchArea { col: r.below(5000) as i64, row: r.below(5000) as i64, width: 10 + r.below(3000), height: 10 + r.below(3000), prior_utm: (0.0, 0.0) };
+        let area = scc_loc::geo::search::SearchArea {
+            col: r.below(5000) as i64,
+            row: r.below(5000) as i64,
+            width: 10 + r.below(3000),
+            height: 10 + r.below(3000),
+            prior_utm: (0.0, 0.0),
+        };
         let yaw = r.uniform(-360.0, 360.0);
         let rot = rotate_geometry(&area, yaw);
         for _ in 0..20 {
@@ -302,7 +313,15 @@ fn gpu_rotation_matches_cpu_and_moves_content_where_the_map_says() {
     let mut r = rng("gpu_rotation");
     let (w, h) = (173usize, 141usize);
     // A random ortho window with a no-data corner.
-    let mut win = scc_loc::geo::raster::OrthoWindow { col: 40, row: 25, width: w, height: h, channels: 3, data: r.vec_f32(3 * w * h, 0.0, 255.0), valid: vec![1.0; w * h] };
+    let mut win = scc_loc::geo::raster::OrthoWindow {
+        col: 40,
+        row: 25,
+        width: w,
+        height: h,
+        channels: 3,
+        data: r.vec_f32(3 * w * h, 0.0, 255.0),
+        valid: vec![1.0; w * h],
+    };
     for y in 0..20 {
         for x in 0..30 {
             win.valid[y * w + x] = 0.0;
@@ -314,7 +333,8 @@ fn gpu_rotation_matches_cpu_and_moves_content_where_the_map_says() {
     let gpu = rotate_gpu(ctx, &win, &rot).unwrap().tensor.to_u32(ctx).unwrap();
     let cpu = rotate_cpu(&win, &rot);
     assert_eq!(gpu.len(), rot.width * rot.height);
-    let worst = gpu.iter().zip(&cpu).map(|(g, c)| (0..4).map(|b| (((g >> (8 * b)) & 255) as i32 - ((c >> (8 * b)) & 255) as i32).abs()).max().unwrap()).max().unwrap();
+    let worst =
+        gpu.iter().zip(&cpu).map(|(g, c)| (0..4).map(|b| (((g >> (8 * b)) & 255) as i32 - ((c >> (8 * b)) & 255) as i32).abs()).max().unwrap()).max().unwrap();
     assert!(worst <= 1, "GPU vs CPU rotation: {worst} LSB");
     // A canvas pixel whose centre maps (by to_map) exactly onto a window pixel centre carries
     // that pixel's colour: pick canvas centres, map them, compare with bilinear of the source.
@@ -330,7 +350,8 @@ fn gpu_rotation_matches_cpu_and_moves_content_where_the_map_says() {
             let (c0, r0) = (wx.floor() as usize, wy.floor() as usize);
             let (fx, fy) = (wx - c0 as f64, wy - r0 as f64);
             let px = |c: usize, rr: usize| (rgba[rr * w + c] & 255) as f64;
-            let want = px(c0, r0) * (1.0 - fx) * (1.0 - fy) + px(c0 + 1, r0) * fx * (1.0 - fy) + px(c0, r0 + 1) * (1.0 - fx) * fy + px(c0 + 1, r0 + 1) * fx * fy;
+            let want =
+                px(c0, r0) * (1.0 - fx) * (1.0 - fy) + px(c0 + 1, r0) * fx * (1.0 - fy) + px(c0, r0 + 1) * (1.0 - fx) * fy + px(c0 + 1, r0 + 1) * fx * fy;
             let got = (gpu[v * rot.width + u] & 255) as f64;
             assert!((got - want).abs() <= 1.0, "canvas ({u},{v}) -> map ({x:.2},{y:.2}): {got} vs {want:.2}");
             checked += 1;
@@ -353,7 +374,7 @@ fn tiles_cover_the_search_area_as_specified() {
     assert_eq!(block_size(640, 512, 0.2999, 0.5, (2000, 2000), &p), (462, 462)); // ceil 460.7 = 461 -> even 462
     assert_eq!(block_size(64, 48, 0.01, 0.5, (2000, 2000), &p), (10, 10)); // at least 10
     assert_eq!(block_size(640, 512, 0.3, 0.3, (700, 2000), &p), (698, 768)); // shrunk to fit
-    // Starts every step, last flush with the edge.
+                                                                             // Starts every step, last flush with the edge.
     assert_eq!(tile_starts(100, 30, 12), vec![0, 12, 24, 36, 48, 60, 70]);
     assert_eq!(tile_starts(60, 30, 12), vec![0, 12, 24, 30]);
     assert_eq!(tile_starts(30, 30, 12), vec![0]);
@@ -427,7 +448,17 @@ const ZONE49: UtmZone = UtmZone { zone: 49, north: true };
 
 /// Writes a tiled, uncompressed, little-endian GeoTIFF by hand (the tiff crate's encoder writes
 /// strips only): `samples` u16 samples per pixel or one i16 sample.
-fn write_tiled(path: &Path, w: u32, h: u32, tile: u32, samples: u16, sample_format: u16, value: impl Fn(u32, u32, u16) -> u16, t: &GeoTransform, nodata: Option<&str>) {
+fn write_tiled(
+    path: &Path,
+    w: u32,
+    h: u32,
+    tile: u32,
+    samples: u16,
+    sample_format: u16,
+    value: impl Fn(u32, u32, u16) -> u16,
+    t: &GeoTransform,
+    nodata: Option<&str>,
+) {
     use tiff::encoder::TiffEncoder;
     use tiff::tags::Tag;
     let f = std::fs::File::create(path).unwrap();
@@ -502,7 +533,13 @@ fn tiled_16bit_ortho_and_int16_dsm_windows() {
         }
     }
     // int16 DSM with GDAL_NODATA -9999.
-    let dval = |x: u32, y: u32, _s: u16| if (30..34).contains(&x) && (20..24).contains(&y) { (-9999i16) as u16 } else { (100 + (x as i32) - (y as i32)) as i16 as u16 };
+    let dval = |x: u32, y: u32, _s: u16| {
+        if (30..34).contains(&x) && (20..24).contains(&y) {
+            (-9999i16) as u16
+        } else {
+            (100 + (x as i32) - (y as i32)) as i16 as u16
+        }
+    };
     write_tiled(&d.join("dsm16.tif"), w, h, 32, 1, 2, dval, &t, Some("-9999"));
     let mut f = RasterFile::open(&d.join("dsm16.tif")).unwrap();
     assert_eq!(f.info().nodata, Some(-9999.0));
@@ -562,7 +599,11 @@ fn region_yaml_and_geotiff_fallback_agree() {
         let reg = Region::load(&root, "reg").unwrap();
         assert_eq!(reg.zone, ZONE49);
         assert_eq!(reg.ref_transform, t);
-        assert!((reg.dsm_transform.x0 - dt.x0).abs() < 1e-9 && (reg.dsm_transform.y0 - dt.y0).abs() < 1e-9 && reg.dsm_transform.res == 1.0, "{:?}", reg.dsm_transform);
+        assert!(
+            (reg.dsm_transform.x0 - dt.x0).abs() < 1e-9 && (reg.dsm_transform.y0 - dt.y0).abs() < 1e-9 && reg.dsm_transform.res == 1.0,
+            "{:?}",
+            reg.dsm_transform
+        );
         assert_eq!(reg.ref_size, (120, 90));
         assert_eq!(reg.dsm_size, (80, 60));
         assert_eq!(reg.places, vec!["a1".to_string(), "b2".to_string()]);

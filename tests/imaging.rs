@@ -15,7 +15,6 @@ fn scratch(name: &str) -> std::path::PathBuf {
     d
 }
 
-
 #[test]
 fn loads_8_and_16_bit_grey_rgb_rgba() {
     let mut r = rng("imaging load");

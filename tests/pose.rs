@@ -4,9 +4,7 @@
 mod common;
 
 use scc_loc::geometry::synthetic::{scene, MatchKind, SceneParams};
-use scc_loc::pose::{
-    estimate_pose, lift_matches, Correspondence, ElevationModel, PoseError, PoseParams,
-};
+use scc_loc::pose::{estimate_pose, lift_matches, Correspondence, ElevationModel, PoseError, PoseParams};
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
@@ -77,7 +75,13 @@ fn noise_free_pose_within_a_centimetre() {
         let tp = est.inliers.iter().zip(&kinds).filter(|(a, k)| **a && **k == MatchKind::Inlier).count();
         eprintln!(
             "outliers {:.1}, pitch {:.1}, yaw {:.1}: centre error {e:.2e} m, inliers {}/{} (true {truth_inl}), U {:.2e} m, E_err {:.2e} px",
-            p.outlier_ratio, p.pitch_deg, p.yaw_deg, est.num_inliers, corr.len(), est.uncertainty_m, est.reprojection_error_px
+            p.outlier_ratio,
+            p.pitch_deg,
+            p.yaw_deg,
+            est.num_inliers,
+            corr.len(),
+            est.uncertainty_m,
+            est.reprojection_error_px
         );
         assert!(e < 0.01, "centre error {e} m");
         assert!(tp == truth_inl, "found {tp} of {truth_inl} true inliers");
@@ -129,8 +133,7 @@ fn priors_hold_roll_and_pitch() {
     let p = SceneParams { n_matches: 60, outlier_ratio: 0.2, noise_px: 3.0, pitch_deg: -85.0, seed: 77, ..Default::default() };
     let (s, corr, _) = lifted(&p);
     let with = estimate_pose(&corr, &s.k, Some(p.pitch_deg), &PoseParams::default()).unwrap();
-    let without =
-        estimate_pose(&corr, &s.k, Some(p.pitch_deg), &PoseParams { constrained_refinement: false, ..Default::default() }).unwrap();
+    let without = estimate_pose(&corr, &s.k, Some(p.pitch_deg), &PoseParams { constrained_refinement: false, ..Default::default() }).unwrap();
     eprintln!(
         "with priors: pitch {:.3} roll {:.4} err {:.3} m; without: pitch {:.3} roll {:.4} err {:.3} m",
         with.attitude.pitch,
@@ -151,14 +154,10 @@ fn priors_hold_roll_and_pitch() {
 fn degenerate_inputs_are_typed_errors() {
     let (s, corr, _) = lifted(&SceneParams { n_matches: 100, outlier_ratio: 0.0, ..Default::default() });
     let pp = PoseParams::default();
-    assert!(matches!(
-        estimate_pose(&corr[..3], &s.k, None, &pp),
-        Err(PoseError::TooFewCorrespondences { found: 3, .. })
-    ));
+    assert!(matches!(estimate_pose(&corr[..3], &s.k, None, &pp), Err(PoseError::TooFewCorrespondences { found: 3, .. })));
     // Collinear world points.
-    let line: Vec<Correspondence> = (0..30)
-        .map(|i| Correspondence { query: [10.0 + i as f64, 20.0 + 3.0 * i as f64], world: [500000.0 + i as f64, 3e6 + 2.0 * i as f64, 50.0] })
-        .collect();
+    let line: Vec<Correspondence> =
+        (0..30).map(|i| Correspondence { query: [10.0 + i as f64, 20.0 + 3.0 * i as f64], world: [500000.0 + i as f64, 3e6 + 2.0 * i as f64, 50.0] }).collect();
     assert!(matches!(estimate_pose(&line, &s.k, None, &pp), Err(PoseError::Degenerate { .. })));
     // Duplicates: one correspondence repeated.
     let dup = vec![corr[0]; 20];
@@ -208,6 +207,12 @@ fn full_candidate_csatsf_then_pose() {
     let l = lift_matches(&out.matches, 1.0, |px| px, &s.dsm);
     let est = estimate_pose(&l.correspondences, &s.k, Some(p.pitch_deg), &PoseParams::default()).expect("pose");
     let e = dist(est.centre, s.centre);
-    eprintln!("{:?}; pose from {} correspondences, {} inliers: centre error {e:.3} m, U {:.3} m", out.counts, l.correspondences.len(), est.num_inliers, est.uncertainty_m);
+    eprintln!(
+        "{:?}; pose from {} correspondences, {} inliers: centre error {e:.3} m, U {:.3} m",
+        out.counts,
+        l.correspondences.len(),
+        est.num_inliers,
+        est.uncertainty_m
+    );
     assert!(e < 1.0, "centre error {e} m");
 }

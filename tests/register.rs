@@ -76,7 +76,6 @@ fn synthetic_warp_with_contrast_inversion_and_noise_is_recovered() {
     assert!(worst < 1.0, "homography off by up to {worst:.3} px");
 }
 
-
 #[test]
 fn real_visible_infrared_pair_registers_within_5px() {
     let ctx = common::ctx();
@@ -110,7 +109,10 @@ fn templates_read_through_a_rotation_turn_their_orientation_channels() {
     let fi = structural_input(ctx, &Tensor::from_f32(ctx, "image", &[h, w], &img.data).unwrap(), &p).unwrap();
     let fr = structural_input(ctx, &Tensor::from_f32(ctx, "rotated", &[h, w], &rot).unwrap(), &p).unwrap();
     let (own, packed) = (PackedRefine::new(ctx, &fi).unwrap(), PackedRefine::new(ctx, &fr).unwrap());
-    let grid: Vec<Match> = (0..5).flat_map(|j| (0..5).map(move |i| [72.0 + 20.0 * i as f32, 72.0 + 20.0 * j as f32])).map(|x| Match { query: x, map: x, confidence: 0.0 }).collect();
+    let grid: Vec<Match> = (0..5)
+        .flat_map(|j| (0..5).map(move |i| [72.0 + 20.0 * i as f32, 72.0 + 20.0 * j as f32]))
+        .map(|x| Match { query: x, map: x, confidence: 0.0 })
+        .collect();
     let run = |bins: usize| {
         let mut m = grid.clone();
         let z = refine_through(ctx, &own, &packed, &QueryFrame { to_query: g, bins }, &mut m, 2.0, usize::MAX, &DenseParams::default()).unwrap();

@@ -9,7 +9,6 @@ use scc_loc::matching::mmim;
 use scc_loc::retrieval::structural::{describe_canvas, retrieve, upload_standardised, StructuralRetrievalParams};
 use scc_loc::retrieval::synthetic::{make_query, PriorErrors};
 
-
 /// Queries per run. Over 297 queries (seeds 8000–8099) the truth was retrieval's first candidate
 /// on 282 (95 %) and its second on the other 15, so one query per run with a top-1 assertion
 /// failed about 1 run in 20; three queries of which at least one is top-1 fails about 1 in 8000.

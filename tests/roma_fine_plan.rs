@@ -645,10 +645,17 @@ fn computed_peak_of_one_symmetric_match_at_560_864() {
     let lavapipe = Adapter { binding: LAVAPIPE_BINDING, cpu: true };
     let gpu = Adapter { binding: 4 << 30, cpu: false };
     let default = |ad| Run { ad, f16_pyramids: true, band_bytes: REFINER_BAND_BYTES, stream_bytes: STREAM_BAND_BYTES };
-    for (name, ad, bound) in [("lavapipe (128 MiB bindings, matmul_sg)", lavapipe, 300_000_000usize), ("GPU (bindings ≥ every map, matmul_tiled)", gpu, 280_000_000)] {
+    for (name, ad, bound) in
+        [("lavapipe (128 MiB bindings, matmul_sg)", lavapipe, 300_000_000usize), ("GPU (bindings ≥ every map, matmul_tiled)", gpu, 280_000_000)]
+    {
         let m = fine_pass(default(ad), COARSE, FINE);
         assert_eq!(m.cur, m.live.values().map(|v| v.1).sum::<usize>());
-        eprintln!("{name}: fine-pass activations peak {:.1} MB; with f16 weights {:.1} MB (paper {:.1} MB)", mb(m.peak), mb(m.peak + F16_WEIGHTS_BYTES), mb(PAPER_PEAK_BYTES));
+        eprintln!(
+            "{name}: fine-pass activations peak {:.1} MB; with f16 weights {:.1} MB (paper {:.1} MB)",
+            mb(m.peak),
+            mb(m.peak + F16_WEIGHTS_BYTES),
+            mb(PAPER_PEAK_BYTES)
+        );
         for (phase, b, live) in &m.phases {
             eprintln!("  {phase}: peak {:.1} MB of activations; live then:", mb(*b));
             for (what, b) in live {
@@ -656,16 +663,29 @@ fn computed_peak_of_one_symmetric_match_at_560_864() {
             }
         }
         assert!(m.peak <= bound && bound < ACTIVATIONS_BUDGET, "{name}: computed activations {:.1} MB above {:.1} MB", mb(m.peak), mb(bound));
-        for (what, run) in [("f32 pyramids", Run { f16_pyramids: false, ..default(ad) }), ("no refiner bands", Run { band_bytes: u64::MAX, ..default(ad) }), ("neither", Run { f16_pyramids: false, band_bytes: u64::MAX, ..default(ad) })] {
+        for (what, run) in [
+            ("f32 pyramids", Run { f16_pyramids: false, ..default(ad) }),
+            ("no refiner bands", Run { band_bytes: u64::MAX, ..default(ad) }),
+            ("neither", Run { f16_pyramids: false, band_bytes: u64::MAX, ..default(ad) }),
+        ] {
             let m = fine_pass(run, COARSE, FINE);
-            eprintln!("  {name}, {what}: fine-pass activations peak {:.1} MB ({})", mb(m.peak), m.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "));
+            eprintln!(
+                "  {name}, {what}: fine-pass activations peak {:.1} MB ({})",
+                mb(m.peak),
+                m.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", ")
+            );
         }
     }
     // The coarse pass, for the whole match's peak.
     for (name, ad) in [("lavapipe", lavapipe), ("GPU", gpu)] {
         let c = coarse_pass(default(ad), COARSE, FINE);
         let f = fine_pass(default(ad), COARSE, FINE);
-        eprintln!("{name}: coarse-pass activations peak {:.1} MB ({}); fine pass {:.1} MB", mb(c.peak), c.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "), mb(f.peak));
+        eprintln!(
+            "{name}: coarse-pass activations peak {:.1} MB ({}); fine pass {:.1} MB",
+            mb(c.peak),
+            c.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "),
+            mb(f.peak)
+        );
         for (phase, b, live) in &c.phases {
             eprintln!("  {phase}: peak {:.1} MB of activations; live then:", mb(*b));
             for (what, b) in live.iter().filter(|l| l.1 >= 1_000_000) {
@@ -689,14 +709,21 @@ fn computed_peak_of_one_symmetric_match_at_560_864() {
             work += macs * computed as f64 / side as f64;
             base += macs;
         }
-        let peaks: Vec<String> = [lavapipe, gpu].iter().map(|&ad| format!("{:.1}", mb(fine_pass(Run { band_bytes: band, ..default(ad) }, COARSE, FINE).peak))).collect();
-        eprintln!("refiner bands of {mib} MiB: fine-pass activations peak {} MB (lavapipe, GPU); refiner 1x1 work {:.2}x unbanded", peaks.join(" / "), work / base);
+        let peaks: Vec<String> =
+            [lavapipe, gpu].iter().map(|&ad| format!("{:.1}", mb(fine_pass(Run { band_bytes: band, ..default(ad) }, COARSE, FINE).peak))).collect();
+        eprintln!(
+            "refiner bands of {mib} MiB: fine-pass activations peak {} MB (lavapipe, GPU); refiner 1x1 work {:.2}x unbanded",
+            peaks.join(" / "),
+            work / base
+        );
     }
     // The sizes `sccloc bench roma` measures on lavapipe (docs/benchmarks.md), for comparison
     // with the measured peak minus the weights (at 112 / 128 the coarse pass is the peak).
     // With a small band budget the refiners band at 256² too (`--refiner-band-bytes`), which
     // checks the model's band accounting against a measurement.
-    for (c, f, band, stream) in [(112, 128, REFINER_BAND_BYTES, STREAM_BAND_BYTES), (56, 256, REFINER_BAND_BYTES, STREAM_BAND_BYTES), (56, 256, SMALL_BAND_BYTES, STREAM_BAND_BYTES)] {
+    for (c, f, band, stream) in
+        [(112, 128, REFINER_BAND_BYTES, STREAM_BAND_BYTES), (56, 256, REFINER_BAND_BYTES, STREAM_BAND_BYTES), (56, 256, SMALL_BAND_BYTES, STREAM_BAND_BYTES)]
+    {
         let m = fine_pass(Run { band_bytes: band, stream_bytes: stream, ..default(lavapipe) }, c, f);
         let cm = coarse_pass(Run { band_bytes: band, stream_bytes: stream, ..default(lavapipe) }, c, f);
         eprintln!("lavapipe, coarse {c} / fine {f}, refiner bands of {band} B, VGG stream bands of {stream} B: fine-pass activations peak {:.1} MB ({}); coarse pass {:.1} MB ({})", mb(m.peak), m.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "), mb(cm.peak), cm.phases.iter().map(|(p, b, _)| format!("{p} {:.1}", mb(*b))).collect::<Vec<_>>().join(", "));

@@ -297,7 +297,6 @@ fn localizer_runs_the_roma_matcher() {
     assert!(l.stage_time_s.contains_key("matching"));
 }
 
-
 /// The fixture's tensors with every f32 tensor stored as f16 (what `convert_roma.py --f16`
 /// writes: weights and biases rounded to f16 after the float64 BatchNorm folding).
 fn fixture_as_f16() -> Vec<u8> {
@@ -318,7 +317,14 @@ fn fixture_as_f16() -> Vec<u8> {
 
 /// Device bytes the matcher's weights take (loaded on `own`, a context no other test
 /// allocates on), and its warp and certainty on the fixture's prepared inputs.
-fn run_with(ctx: &GpuContext, own: &GpuContext, bytes: &[u8], storage: WeightStorage, dino: &DinoV2, st: &safetensors::SafeTensors<'_>) -> (u64, Vec<f32>, Vec<f32>) {
+fn run_with(
+    ctx: &GpuContext,
+    own: &GpuContext,
+    bytes: &[u8],
+    storage: WeightStorage,
+    dino: &DinoV2,
+    st: &safetensors::SafeTensors<'_>,
+) -> (u64, Vec<f32>, Vec<f32>) {
     let load = |c: &GpuContext| RomaMatcher::from_bytes_with(c, bytes, std::path::Path::new("fixture"), CFG, storage).unwrap();
     let live0 = own.alloc().live_bytes();
     let m = load(own);
@@ -471,7 +477,10 @@ fn f16_pyramids_match_the_f32_path() {
     let banded = run(load(WeightStorage::F16).with_refiner_band_bytes(Some(1)));
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert!(bits(&banded.warp) == bits(&both.warp) && bits(&banded.certainty) == bits(&both.certainty), "f16 pyramids: refiner bands change the result");
-    for (what, want, warp_bound, cert_bound) in [("against f16 weights, f32 pyramids", &w16, F16_PYR_WARP_BOUND, F16_PYR_CERT_BOUND), ("against the f32 path", &all32, F16_WARP_BOUND + F16_PYR_WARP_BOUND, F16_CERT_BOUND + F16_PYR_CERT_BOUND)] {
+    for (what, want, warp_bound, cert_bound) in [
+        ("against f16 weights, f32 pyramids", &w16, F16_PYR_WARP_BOUND, F16_PYR_CERT_BOUND),
+        ("against the f32 path", &all32, F16_WARP_BOUND + F16_PYR_WARP_BOUND, F16_CERT_BOUND + F16_PYR_CERT_BOUND),
+    ] {
         let mut flips = 0;
         let mut c = both.certainty.clone();
         for (i, ci) in c.iter_mut().enumerate() {

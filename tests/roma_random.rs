@@ -64,5 +64,8 @@ fn random_file_parses_with_shapes_metadata_and_scale() {
     }
     let (a, b) = (random_roma_safetensors(&w, 5, false).unwrap(), random_roma_safetensors(&w, 6, false).unwrap());
     let name = "decoder.conv_refiner.8.block1.3.weight";
-    assert!(weights::read_f32(&weights::parse(&a).unwrap(), name).unwrap().1 != weights::read_f32(&weights::parse(&b).unwrap(), name).unwrap().1, "seed ignored");
+    assert!(
+        weights::read_f32(&weights::parse(&a).unwrap(), name).unwrap().1 != weights::read_f32(&weights::parse(&b).unwrap(), name).unwrap().1,
+        "seed ignored"
+    );
 }

@@ -69,7 +69,13 @@ impl GlobalMatcher for RecordedGlobalMatch {
     }
 }
 
-fn check_scales(ctx: &GpuContext, st: &safetensors::SafeTensors<'_>, case: &str, out: &std::collections::BTreeMap<usize, scc_loc::matching::roma::decoder::ScaleOutput>, scales: &[usize]) {
+fn check_scales(
+    ctx: &GpuContext,
+    st: &safetensors::SafeTensors<'_>,
+    case: &str,
+    out: &std::collections::BTreeMap<usize, scc_loc::matching::roma::decoder::ScaleOutput>,
+    scales: &[usize],
+) {
     assert_eq!(out.keys().copied().rev().collect::<Vec<_>>(), scales, "{case}: scales");
     for &s in scales {
         let (fs, want_f) = weights::read_f32(st, &format!("{case}.flow.{s}")).unwrap();
@@ -242,7 +248,8 @@ fn roma_decoder_symmetric_equals_swapped_pyramid() {
         one.levels.insert(s, Tensor::from_f32(ctx, "one", &shape, &t.to_f32(ctx).unwrap()[..t.numel() / 2]).unwrap());
     }
     let f1 = Tensor::from_f32(ctx, "f1", &[1, 2, flow.shape()[2], flow.shape()[3]], &flow.to_f32(ctx).unwrap()[..flow.numel() / 2]).unwrap();
-    let c1 = Tensor::from_f32(ctx, "c1", &[1, 1, certainty.shape()[2], certainty.shape()[3]], &certainty.to_f32(ctx).unwrap()[..certainty.numel() / 2]).unwrap();
+    let c1 =
+        Tensor::from_f32(ctx, "c1", &[1, 1, certainty.shape()[2], certainty.shape()[3]], &certainty.to_f32(ctx).unwrap()[..certainty.numel() / 2]).unwrap();
     let e = dec.forward_symmetric(ctx, &one, DecoderInit::Upsample { flow: &f1, certainty: &c1 }, 1.5).err().unwrap().to_string();
     assert!(e.contains("symmetric") && e.contains("2 images"), "{e}");
 }
@@ -287,7 +294,10 @@ fn roma_refiner_row_bands_are_bit_identical() {
                 let (wa, wb) = (cast::to_f32(ctx, &ha).unwrap(), cast::to_f32(ctx, &hb).unwrap());
                 let want = bits(&rf.forward_with(ctx, &wa, &wb, &flow, 1.3, u64::MAX, u64::MAX).unwrap());
                 for budget in [1, u64::MAX] {
-                    assert!(bits(&rf.forward_with(ctx, &ha, &hb, &flow, 1.3, u64::MAX, budget).unwrap()) == want, "{case} stride {s}: f16 features, budget {budget}");
+                    assert!(
+                        bits(&rf.forward_with(ctx, &ha, &hb, &flow, 1.3, u64::MAX, budget).unwrap()) == want,
+                        "{case} stride {s}: f16 features, budget {budget}"
+                    );
                 }
             }
             prev = format!("{case}.flow.{s}");

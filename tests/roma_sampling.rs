@@ -90,9 +90,7 @@ fn balancing_flattens_a_clustered_certainty_map() {
     let mut r = rng("roma_sampling_balance");
     let n = 224;
     let (warp, cert) = grid(n, n, |row, col| if col < n / 2 || (row % 2 == 0 && col % 2 == 0) { 0.9 } else { 0.0 });
-    let right_share = |s: &scc_loc::matching::roma::sampling::SampledMatches| {
-        s.matches.iter().filter(|m| m[0] > 0.0).count() as f64 / s.len() as f64
-    };
+    let right_share = |s: &scc_loc::matching::roma::sampling::SampledMatches| s.matches.iter().filter(|m| m[0] > 0.0).count() as f64 / s.len() as f64;
     let unbalanced = sample(ctx, &warp, &cert, &SampleParams { balanced: false, ..Default::default() }, &mut r).unwrap();
     let balanced = sample(ctx, &warp, &cert, &SampleParams::default(), &mut r).unwrap();
     assert_eq!((unbalanced.len(), balanced.len()), (3000, 3000));

@@ -99,7 +99,15 @@ fn end_to_end_true_cluster_over_repetitive_decoy() {
     // Real pose estimates: three candidates of the true scene, and a decoy built from
     // repetitive structure only (all its matches one building period off), with more inliers.
     let mut rng = common::rng("end_to_end_true_cluster_over_repetitive_decoy");
-    let base = SceneParams { n_matches: 150, outlier_ratio: 0.4, noise_px: 1.0, pitch_deg: -80.0, yaw_deg: rng.uniform(-180.0, 180.0), seed: rng.next_u64(), ..Default::default() };
+    let base = SceneParams {
+        n_matches: 150,
+        outlier_ratio: 0.4,
+        noise_px: 1.0,
+        pitch_deg: -80.0,
+        yaw_deg: rng.uniform(-180.0, 180.0),
+        seed: rng.next_u64(),
+        ..Default::default()
+    };
     let mut cands = Vec::new();
     let mut truth = [0.0; 3];
     for t in 0..3 {

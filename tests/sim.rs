@@ -33,7 +33,8 @@ fn write_pair(dir: &Path, r: &mut Rng, optical_fixed: bool) -> (u32, u32) {
     let optical = image::RgbImage::from_fn(w, h, |x, y| image::Rgb(colours[((y / 8) * (w / 8 + 1) + x / 8) as usize]));
     let hm = nalgebra::Matrix3::from_row_slice(&H.concat());
     // The other side: pixel m of it shows the inverted grey of optical pixel H·m (nearest).
-    let (to_optical, other_name, optical_name) = if optical_fixed { (hm, "moving.png", "fixed.png") } else { (hm.try_inverse().unwrap(), "fixed.png", "moving.png") };
+    let (to_optical, other_name, optical_name) =
+        if optical_fixed { (hm, "moving.png", "fixed.png") } else { (hm.try_inverse().unwrap(), "fixed.png", "moving.png") };
     let other = image::GrayImage::from_fn(w, h, |x, y| {
         let p = to_optical * Vector3::new(x as f64, y as f64, 1.0);
         let (u, v) = ((p.x / p.z).round(), (p.y / p.z).round());
@@ -117,7 +118,9 @@ fn simulated_dataset_loads_back_and_ground_points_land_where_the_camera_says() {
     assert_eq!(truth.len(), out.truth.len());
     for (a, b) in truth.iter().zip(&out.truth) {
         assert_eq!(a.name, b.name);
-        assert!((a.easting - b.easting).abs() < 1e-6 && (a.lat - b.lat).abs() < 1e-12 && (a.yaw - b.yaw).abs() < 1e-9 && (a.yaw_error - b.yaw_error).abs() < 1e-9);
+        assert!(
+            (a.easting - b.easting).abs() < 1e-6 && (a.lat - b.lat).abs() < 1e-12 && (a.yaw - b.yaw).abs() < 1e-9 && (a.yaw_error - b.yaw_error).abs() < 1e-9
+        );
     }
     let csv = load_metadata_csv(&out.metadata_csv).unwrap();
     assert_eq!(csv.len(), 4);
@@ -147,10 +150,12 @@ fn simulated_dataset_loads_back_and_ground_points_land_where_the_camera_says() {
         for y in (3..197).step_by(3) {
             for x in (3..237).step_by(3) {
                 let v = scene.other[y * 240 + x];
-                let flat = (-2i64..=2).all(|dy| (-2i64..=2).all(|dx| {
-                    let j = (y as i64 + dy) as usize * 240 + (x as i64 + dx) as usize;
-                    scene.covered[j] && (scene.other[j] - v).abs() < 0.5
-                }));
+                let flat = (-2i64..=2).all(|dy| {
+                    (-2i64..=2).all(|dx| {
+                        let j = (y as i64 + dy) as usize * 240 + (x as i64 + dx) as usize;
+                        scene.covered[j] && (scene.other[j] - v).abs() < 0.5
+                    })
+                });
                 if !flat {
                     continue;
                 }

@@ -175,7 +175,20 @@ impl TemplateFrame {
 /// [`corr_patch`] with templates sampled through `frame` (see [`TemplateFrame`]): the taps of
 /// point n are `frame` applied to `(x1, y1) + t·step`; the map side is unchanged.
 #[allow(clippy::too_many_arguments)]
-pub fn corr_patch_framed(f1: &[f32], h1: usize, w1: usize, f2: &[f32], h2: usize, w2: usize, c: usize, pts: &[[f32; 4]], r: usize, patch: usize, step: usize, frame: &TemplateFrame) -> Vec<f32> {
+pub fn corr_patch_framed(
+    f1: &[f32],
+    h1: usize,
+    w1: usize,
+    f2: &[f32],
+    h2: usize,
+    w2: usize,
+    c: usize,
+    pts: &[[f32; 4]],
+    r: usize,
+    patch: usize,
+    step: usize,
+    frame: &TemplateFrame,
+) -> Vec<f32> {
     let k = 2 * r + 1;
     let mut out = vec![0.0f32; pts.len() * k * k];
     let (pr, st) = (patch as i64, step as i64);
@@ -226,7 +239,19 @@ pub fn corr_patch_framed(f1: &[f32], h1: usize, w1: usize, f2: &[f32], h2: usize
 /// `(tx, ty)·step` of F1 at `(x1, y1) + t` (bilinear) and F2 at cell
 /// `(⌊x2⌋ + dx, ⌊y2⌋ + dy) + t`, taps outside F2 dropped; 0 when either side is constant.
 #[allow(clippy::too_many_arguments)]
-pub fn corr_patch(f1: &[f32], h1: usize, w1: usize, f2: &[f32], h2: usize, w2: usize, c: usize, pts: &[[f32; 4]], r: usize, patch: usize, step: usize) -> Vec<f32> {
+pub fn corr_patch(
+    f1: &[f32],
+    h1: usize,
+    w1: usize,
+    f2: &[f32],
+    h2: usize,
+    w2: usize,
+    c: usize,
+    pts: &[[f32; 4]],
+    r: usize,
+    patch: usize,
+    step: usize,
+) -> Vec<f32> {
     let k = 2 * r + 1;
     let mut out = vec![0.0f32; pts.len() * k * k];
     let (pr, st) = (patch as i64, step as i64);

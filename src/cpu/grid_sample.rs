@@ -47,7 +47,19 @@ pub fn grid_sample(x: &[f32], b: usize, c: usize, h: usize, w: usize, grid: &[f3
 /// ([`crate::gpu::grid_sample::local_window`]); returns `[b, (2r+1)², h, w]` with tap
 /// `k = ky·(2r+1) + kx`: `Σ_c f0 / sqrt(c) · f1(flow + (ox[kx], oy[ky]))`.
 #[allow(clippy::too_many_arguments)]
-pub fn local_correlation(f0: &[f32], f1: &[f32], b: usize, c: usize, h: usize, w: usize, h1: usize, w1: usize, flow: &[f32], ox: &[f32], oy: &[f32]) -> Vec<f32> {
+pub fn local_correlation(
+    f0: &[f32],
+    f1: &[f32],
+    b: usize,
+    c: usize,
+    h: usize,
+    w: usize,
+    h1: usize,
+    w1: usize,
+    flow: &[f32],
+    ox: &[f32],
+    oy: &[f32],
+) -> Vec<f32> {
     let taps = ox.len();
     let kk = taps * taps;
     let hw = h * w;

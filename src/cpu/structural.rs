@@ -44,10 +44,12 @@ pub fn gradient_bins(img: &[f32], w: usize, h: usize, bins: usize) -> Vec<f32> {
 /// Normalised 1-D Gaussian of standard deviation `sigma` (pixels), radius ⌈3σ⌉ (at least 1).
 pub fn gaussian_weights(sigma: f32) -> Vec<f32> {
     let r = ((3.0 * sigma).ceil() as usize).max(1);
-    let mut w: Vec<f32> = (0..=2 * r).map(|i| {
-        let d = i as f32 - r as f32;
-        (-0.5 * d * d / (sigma * sigma)).exp()
-    }).collect();
+    let mut w: Vec<f32> = (0..=2 * r)
+        .map(|i| {
+            let d = i as f32 - r as f32;
+            (-0.5 * d * d / (sigma * sigma)).exp()
+        })
+        .collect();
     let s: f32 = w.iter().sum();
     w.iter_mut().for_each(|v| *v /= s);
     w

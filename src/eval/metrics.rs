@@ -66,11 +66,7 @@ fn pct(k: usize, n: usize) -> f64 {
 /// The per-query error with failures charged [`FAILURE_ERROR_M`]; queries without truth are
 /// skipped in accuracy figures.
 fn charged_errors(records: &[QueryRecord]) -> Vec<f64> {
-    records
-        .iter()
-        .filter(|r| r.truth.is_some())
-        .map(|r| r.error_m.filter(|e| e.is_finite()).unwrap_or(FAILURE_ERROR_M).min(FAILURE_ERROR_M))
-        .collect()
+    records.iter().filter(|r| r.truth.is_some()).map(|r| r.error_m.filter(|e| e.is_finite()).unwrap_or(FAILURE_ERROR_M).min(FAILURE_ERROR_M)).collect()
 }
 
 /// Computes the summary over `records`.
@@ -94,10 +90,7 @@ pub fn summarize(records: &[QueryRecord], peak_device_bytes: u64, adapter: &str)
         }
     };
     let with_truth: Vec<&QueryRecord> = records.iter().filter(|r| r.truth.is_some()).collect();
-    let recall_at = RECALL_NS
-        .iter()
-        .map(|&k| (k.to_string(), pct(with_truth.iter().filter(|r| r.retrieval_hit(k)).count(), with_truth.len())))
-        .collect();
+    let recall_at = RECALL_NS.iter().map(|&k| (k.to_string(), pct(with_truth.iter().filter(|r| r.retrieval_hit(k)).count(), with_truth.len()))).collect();
     let mut stage_sum: BTreeMap<String, f64> = BTreeMap::new();
     for r in records {
         for (k, v) in &r.stage_time_s {
@@ -129,15 +122,7 @@ mod tests {
 
     fn rec(err: Option<f64>, pdes: &[f64]) -> QueryRecord {
         let p = GeoPoint { e: 0.0, n: 0.0, lat: 0.0, lon: 0.0, alt: 0.0 };
-        QueryRecord {
-            name: "q".into(),
-            truth: Some(p),
-            predicted: err.map(|_| p),
-            error_m: err,
-            pde_ranked: pdes.to_vec(),
-            time_s: 1.0,
-            ..Default::default()
-        }
+        QueryRecord { name: "q".into(), truth: Some(p), predicted: err.map(|_| p), error_m: err, pde_ranked: pdes.to_vec(), time_s: 1.0, ..Default::default() }
     }
 
     #[test]

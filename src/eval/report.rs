@@ -53,8 +53,25 @@ pub fn write_outputs(dir: &Path, records: &[QueryRecord], summary: &Summary) -> 
     let mut f = std::io::BufWriter::new(std::fs::File::create(&path).map_err(io(&path))?);
     let stages: Vec<String> = summary.stage_time_s.keys().cloned().collect();
     let mut header = vec![
-        "name", "pred_e", "pred_n", "pred_lat", "pred_lon", "pred_alt", "true_e", "true_n", "true_lat", "true_lon", "true_alt",
-        "error_m", "retrieval_hit_at_5", "best_pde", "selected_rank", "reliability", "yaw_deg", "pitch_deg", "time_s",
+        "name",
+        "pred_e",
+        "pred_n",
+        "pred_lat",
+        "pred_lon",
+        "pred_alt",
+        "true_e",
+        "true_n",
+        "true_lat",
+        "true_lon",
+        "true_alt",
+        "error_m",
+        "retrieval_hit_at_5",
+        "best_pde",
+        "selected_rank",
+        "reliability",
+        "yaw_deg",
+        "pitch_deg",
+        "time_s",
     ]
     .into_iter()
     .map(String::from)

@@ -5,12 +5,12 @@
 use std::path::Path;
 
 use super::QueryRecord;
-use crate::geo::GeoPoint;
 use crate::geo::camera::view_centre_flat;
 use crate::geo::prior::{evaluation_prior, PriorSource};
 use crate::geo::query::{load_queries, Query};
 use crate::geo::region::Region;
 use crate::geo::utm::{utm_distance, wgs84_to_utm};
+use crate::geo::GeoPoint;
 use crate::geo::{GeoError, GeoResult};
 use crate::imaging::load_image;
 use crate::pipeline::{CandidateReport, Localization, Localizer, QueryInput};

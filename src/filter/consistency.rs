@@ -39,13 +39,7 @@ pub struct ConsistencyParams {
 
 impl Default for ConsistencyParams {
     fn default() -> Self {
-        Self {
-            enabled: true,
-            eps_ang_deg: EPS_ANG_DEG,
-            eps_scale: EPS_SCALE,
-            angle_min_radius_px: ANGLE_MIN_RADIUS_PX,
-            min_matches: CONSISTENCY_MIN_MATCHES,
-        }
+        Self { enabled: true, eps_ang_deg: EPS_ANG_DEG, eps_scale: EPS_SCALE, angle_min_radius_px: ANGLE_MIN_RADIUS_PX, min_matches: CONSISTENCY_MIN_MATCHES }
     }
 }
 

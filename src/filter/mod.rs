@@ -123,12 +123,7 @@ pub struct CsatsfOutput {
 /// (texture verification is skipped when `None`). A failed pre-filter homography keeps all
 /// matches (authors: the mask is applied only when one was found); a failed post-filter, or
 /// at most [`POSTFILTER_MIN_MATCHES`] matches before it, leaves none.
-pub fn csatsf(
-    matches: &[Match],
-    query_size: [u32; 2],
-    textures: Option<&TextureMaps<'_>>,
-    p: &CsatsfParams,
-) -> Result<CsatsfOutput, FilterError> {
+pub fn csatsf(matches: &[Match], query_size: [u32; 2], textures: Option<&TextureMaps<'_>>, p: &CsatsfParams) -> Result<CsatsfOutput, FilterError> {
     if query_size[0] == 0 || query_size[1] == 0 {
         return Err(FilterError::EmptyQuery { width: query_size[0], height: query_size[1] });
     }

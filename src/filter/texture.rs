@@ -93,10 +93,7 @@ impl SigmaMap {
             hi = hi.max(s);
         }
         let range = hi - lo;
-        let data = sigma
-            .iter()
-            .map(|&s| if s.is_finite() && range > 0.0 { (s - lo) / range } else { 0.0 })
-            .collect();
+        let data = sigma.iter().map(|&s| if s.is_finite() && range > 0.0 { (s - lo) / range } else { 0.0 }).collect();
         Self::new(width, height, data)
     }
 
@@ -145,10 +142,7 @@ impl Default for TextureParams {
 pub fn texture_keep(matches: &[Match], maps: &TextureMaps<'_>, p: &TextureParams) -> Vec<bool> {
     let eq = (p.gamma * maps.query.mean()) as f32;
     let em = (p.gamma * maps.map.mean()) as f32;
-    let keep: Vec<bool> = matches
-        .iter()
-        .map(|m| maps.query.at(m.query[0], m.query[1]) > eq && maps.map.at(m.map[0], m.map[1]) > em)
-        .collect();
+    let keep: Vec<bool> = matches.iter().map(|m| maps.query.at(m.query[0], m.query[1]) > eq && maps.map.at(m.map[0], m.map[1]) > em).collect();
     if keep.iter().any(|&k| k) {
         keep
     } else {

@@ -76,11 +76,7 @@ fn median(v: &mut [f64]) -> f64 {
 /// votes or the triangulation fails (non-finite coordinates).
 pub fn negative_vote_rates(matches: &[Match], eps_topo: f64) -> Option<Vec<Option<f64>>> {
     let n = matches.len();
-    let verts: Vec<Vtx> = matches
-        .iter()
-        .enumerate()
-        .map(|(idx, m)| Vtx { pos: Point2::new(m.query[0] as f64, m.query[1] as f64), idx })
-        .collect();
+    let verts: Vec<Vtx> = matches.iter().enumerate().map(|(idx, m)| Vtx { pos: Point2::new(m.query[0] as f64, m.query[1] as f64), idx }).collect();
     let tri: DelaunayTriangulation<Vtx> = DelaunayTriangulation::bulk_load(verts).ok()?;
     let mut faces = Vec::new();
     let mut ratios = Vec::new();
@@ -108,11 +104,7 @@ pub fn negative_vote_rates(matches: &[Match], eps_topo: f64) -> Option<Vec<Optio
             }
         }
     }
-    Some(
-        (0..n)
-            .map(|i| (total[i] > 0).then(|| bad[i] as f64 / (total[i] as f64 + VOTE_EPS)))
-            .collect(),
-    )
+    Some((0..n).map(|i| (total[i] > 0).then(|| bad[i] as f64 / (total[i] as f64 + VOTE_EPS))).collect())
 }
 
 /// Keep flags of the topology vote (no gate): κ < 0.5 (with the authors' ε in the

@@ -307,7 +307,11 @@ pub fn ground_rectification(k: &Intrinsics, pitch_deg: f64, rel_height_m: f64, g
     // Scale so the centre's third coordinate is 1 (the slant range otherwise).
     let q = hm * Vector3::new(width as f64 / 2.0, height as f64 / 2.0, 1.0);
     let hm = hm / q.z;
-    Some(GroundRectification { width, height, homography: [[hm[(0, 0)], hm[(0, 1)], hm[(0, 2)]], [hm[(1, 0)], hm[(1, 1)], hm[(1, 2)]], [hm[(2, 0)], hm[(2, 1)], hm[(2, 2)]]] })
+    Some(GroundRectification {
+        width,
+        height,
+        homography: [[hm[(0, 0)], hm[(0, 1)], hm[(0, 2)]], [hm[(1, 0)], hm[(1, 1)], hm[(1, 2)]], [hm[(2, 0)], hm[(2, 1)], hm[(2, 2)]]],
+    })
 }
 
 /// Camera position from the view centre, the inverse of [`view_centre_flat`].

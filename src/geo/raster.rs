@@ -173,7 +173,10 @@ impl RasterFile {
         };
         let planar = d.find_tag_unsigned::<u16>(Tag::PlanarConfiguration).map_err(|e| tiff_err(path, e))?.unwrap_or(1);
         if planar != 1 && samples > 1 {
-            return Err(GeoError::Unsupported { path: path.into(), message: "planar (band-sequential) layout; rewrite with PLANARCONFIG=CONTIG (gdal_translate -co INTERLEAVE=PIXEL)".into() });
+            return Err(GeoError::Unsupported {
+                path: path.into(),
+                message: "planar (band-sequential) layout; rewrite with PLANARCONFIG=CONTIG (gdal_translate -co INTERLEAVE=PIXEL)".into(),
+            });
         }
         // One SampleFormat value per sample; the reader needs them all equal.
         let fmts: Vec<u16> = match d.find_tag(Tag::SampleFormat).map_err(|e| tiff_err(path, e))? {
@@ -235,7 +238,12 @@ impl RasterFile {
         let s = self.info.samples;
         let n = s.checked_mul(width).and_then(|v| v.checked_mul(height)).filter(|&n| n <= MAX_WINDOW_SAMPLES);
         let Some(n) = n else {
-            return Err(GeoError::bad(self.info.path.display(), "window", format!("at most {MAX_WINDOW_SAMPLES} samples (check the region's resolution and tie-point keys)"), format!("{width}×{height} px × {s} bands")));
+            return Err(GeoError::bad(
+                self.info.path.display(),
+                "window",
+                format!("at most {MAX_WINDOW_SAMPLES} samples (check the region's resolution and tie-point keys)"),
+                format!("{width}×{height} px × {s} bands"),
+            ));
         };
         let mut data = vec![f32::NAN; n];
         let (iw, ih) = (self.info.width as i64, self.info.height as i64);
@@ -310,7 +318,8 @@ fn read_raw_rows(raw: &mut RawStrips, info: &RasterInfo, data: &mut [f32], win: 
     let mut buf = vec![0u8; n * px];
     for r in r0..r1 {
         let strip = (r as u64 / raw.rows_per_strip) as usize;
-        let base = *raw.offsets.get(strip).ok_or_else(|| GeoError::Tiff { path: info.path.clone(), message: format!("strip {strip} missing from StripOffsets") })?;
+        let base =
+            *raw.offsets.get(strip).ok_or_else(|| GeoError::Tiff { path: info.path.clone(), message: format!("strip {strip} missing from StripOffsets") })?;
         let off = base + (r as u64 % raw.rows_per_strip) * row_bytes + c0 as u64 * px as u64;
         raw.file.seek(SeekFrom::Start(off)).map_err(|e| GeoError::io(&info.path, e))?;
         raw.file.read_exact(&mut buf).map_err(|e| GeoError::io(&info.path, e))?;
@@ -330,7 +339,11 @@ fn decode_sample(b: &[u8], t: SampleType, le: bool) -> f32 {
         ($ty:ty, $n:expr) => {{
             let mut a = [0u8; $n];
             a.copy_from_slice(&b[..$n]);
-            if le { <$ty>::from_le_bytes(a) } else { <$ty>::from_be_bytes(a) }
+            if le {
+                <$ty>::from_le_bytes(a)
+            } else {
+                <$ty>::from_be_bytes(a)
+            }
         }};
     }
     match t {
@@ -398,7 +411,8 @@ fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Opti
             }
         }
     }
-    let geographic_epsg = (model_type == Some(MODEL_TYPE_GEOGRAPHIC) || (epsg.is_none() && geographic.is_some())).then(|| geographic.unwrap_or(EPSG_WGS84_GEOGRAPHIC));
+    let geographic_epsg =
+        (model_type == Some(MODEL_TYPE_GEOGRAPHIC) || (epsg.is_none() && geographic.is_some())).then(|| geographic.unwrap_or(EPSG_WGS84_GEOGRAPHIC));
     let zone = match epsg {
         Some(code) => match UtmZone::from_epsg(code) {
             Ok(z) => Some(z),
@@ -419,7 +433,10 @@ fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Opti
         }
         (_, _, Some(m)) if m.len() >= 16 => {
             if m[1].abs() > 1e-12 || m[4].abs() > 1e-12 || (m[0] + m[5]).abs() > 1e-9 * m[0].abs() {
-                return Err(GeoError::Unsupported { path: path.into(), message: "ModelTransformation is rotated or not square; north-up square pixels expected".into() });
+                return Err(GeoError::Unsupported {
+                    path: path.into(),
+                    message: "ModelTransformation is rotated or not square; north-up square pixels expected".into(),
+                });
             }
             Some(GeoTransform { x0: m[3] - half * m[0], y0: m[7] - half * m[5], res: m[0] })
         }
@@ -473,7 +490,9 @@ pub fn read_ortho_window(f: &mut RasterFile, col: i64, row: i64, width: usize, h
     let scale = match info.sample_type {
         SampleType::U8 => 1.0,
         SampleType::U16 => 255.0 / 65535.0,
-        other => return Err(GeoError::Unsupported { path: info.path.clone(), message: format!("ortho sample type {other:?} (8- or 16-bit unsigned expected)") }),
+        other => {
+            return Err(GeoError::Unsupported { path: info.path.clone(), message: format!("ortho sample type {other:?} (8- or 16-bit unsigned expected)") })
+        }
     };
     let mut data = vec![0.0f32; colour * n];
     let mut valid = vec![0.0f32; n];
@@ -588,7 +607,16 @@ pub enum RasterData<'a> {
 /// Writes a strip-organised GeoTIFF with ModelPixelScale, ModelTiepoint (PixelIsArea, tie at
 /// the top-left corner), GeoKeys naming the UTM zone's EPSG code, and GDAL_NODATA if given.
 /// Strips of `rows_per_strip` rows keep window reads cheap.
-pub fn write_geotiff(path: &Path, width: u32, height: u32, data: RasterData<'_>, t: &GeoTransform, zone: UtmZone, nodata: Option<f64>, rows_per_strip: u32) -> GeoResult<()> {
+pub fn write_geotiff(
+    path: &Path,
+    width: u32,
+    height: u32,
+    data: RasterData<'_>,
+    t: &GeoTransform,
+    zone: UtmZone,
+    nodata: Option<f64>,
+    rows_per_strip: u32,
+) -> GeoResult<()> {
     use tiff::encoder::{colortype, TiffEncoder};
     let f = File::create(path).map_err(|e| GeoError::io(path, e))?;
     let mut enc = TiffEncoder::new(BufWriter::new(f)).map_err(|e| tiff_err(path, e))?;

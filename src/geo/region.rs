@@ -158,7 +158,12 @@ impl Region {
             }
             if let Some(z) = info.zone {
                 if z != zone {
-                    return Err(GeoError::bad(path.display(), k.full("UTM_SYSTEM"), format!("the zone of {} (EPSG:{})", info.path.display(), z.epsg()), format!("EPSG:{}", zone.epsg())));
+                    return Err(GeoError::bad(
+                        path.display(),
+                        k.full("UTM_SYSTEM"),
+                        format!("the zone of {} (EPSG:{})", info.path.display(), z.epsg()),
+                        format!("EPSG:{}", zone.epsg()),
+                    ));
                 }
             }
         }
@@ -166,7 +171,12 @@ impl Region {
         let ref_transform = match (ix, iy, rres) {
             (Some(x0), Some(y0), Some(res)) => {
                 if !RESOLUTION_RANGE_M.contains(&res) {
-                    return Err(GeoError::bad(path.display(), k.full(&rt("REF_resolution")), format!("a resolution in [{}, {}] m", RESOLUTION_RANGE_M.start(), RESOLUTION_RANGE_M.end()), res));
+                    return Err(GeoError::bad(
+                        path.display(),
+                        k.full(&rt("REF_resolution")),
+                        format!("a resolution in [{}, {}] m", RESOLUTION_RANGE_M.start(), RESOLUTION_RANGE_M.end()),
+                        res,
+                    ));
                 }
                 for (key, v) in [("REF_initialX", x0), ("REF_initialY", y0)] {
                     if !v.is_finite() {
@@ -177,7 +187,13 @@ impl Region {
             }
             _ => ri.transform.ok_or_else(|| GeoError::NoGeoreference {
                 path: ref_path.clone(),
-                message: format!("{} lacks {} / {} / {} and the GeoTIFF has no ModelTiepoint + ModelPixelScale", path.display(), k.full(&rt("REF_initialX")), k.full(&rt("REF_initialY")), k.full(&rt("REF_resolution"))),
+                message: format!(
+                    "{} lacks {} / {} / {} and the GeoTIFF has no ModelTiepoint + ModelPixelScale",
+                    path.display(),
+                    k.full(&rt("REF_initialX")),
+                    k.full(&rt("REF_initialY")),
+                    k.full(&rt("REF_resolution"))
+                ),
             })?,
         };
 
@@ -185,7 +201,12 @@ impl Region {
         let dsm_transform = match (dres, rc, dc) {
             (Some(dres), Some(rc), Some(dc)) => {
                 if !RESOLUTION_RANGE_M.contains(&dres) {
-                    return Err(GeoError::bad(path.display(), k.full(&rt("DSM_resolution")), format!("a resolution in [{}, {}] m", RESOLUTION_RANGE_M.start(), RESOLUTION_RANGE_M.end()), dres));
+                    return Err(GeoError::bad(
+                        path.display(),
+                        k.full(&rt("DSM_resolution")),
+                        format!("a resolution in [{}, {}] m", RESOLUTION_RANGE_M.start(), RESOLUTION_RANGE_M.end()),
+                        dres,
+                    ));
                 }
                 for (key, (a, b)) in [("REF_COORDINATE", rc), ("DSM_COORDINATE", dc)] {
                     if !(a.is_finite() && b.is_finite()) {
@@ -197,16 +218,25 @@ impl Region {
             }
             _ => di.transform.ok_or_else(|| GeoError::NoGeoreference {
                 path: dsm_path.clone(),
-                message: format!("{} lacks {} / {} / {} and the GeoTIFF has no ModelTiepoint + ModelPixelScale", path.display(), k.full(&rt("DSM_resolution")), k.full(&rt("REF_COORDINATE")), k.full(&rt("DSM_COORDINATE"))),
+                message: format!(
+                    "{} lacks {} / {} / {} and the GeoTIFF has no ModelTiepoint + ModelPixelScale",
+                    path.display(),
+                    k.full(&rt("DSM_resolution")),
+                    k.full(&rt("REF_COORDINATE")),
+                    k.full(&rt("DSM_COORDINATE"))
+                ),
             })?,
         };
 
         let places = match k.get("UAV_PLACES") {
-            Some(Value::Sequence(s)) => s.iter().filter_map(|v| match v {
-                Value::String(s) => Some(s.clone()),
-                Value::Number(n) => Some(n.to_string()),
-                _ => None,
-            }).collect(),
+            Some(Value::Sequence(s)) => s
+                .iter()
+                .filter_map(|v| match v {
+                    Value::String(s) => Some(s.clone()),
+                    Value::Number(n) => Some(n.to_string()),
+                    _ => None,
+                })
+                .collect(),
             _ => Vec::new(),
         };
 

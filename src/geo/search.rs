@@ -279,7 +279,16 @@ pub fn tiles(rot: &RotatedArea, valid: &[bool], block: (usize, usize), map: &Geo
         let n = count(x0, y0, x0 + bw, y0 + bh);
         let c = (x0 as f64 + bw as f64 / 2.0, y0 as f64 + bh as f64 / 2.0);
         let cm = rot.to_map.apply(c.0, c.1);
-        Tile { x0, y0, width: bw, height: bh, centre_rotated: c, centre_map: cm, centre_utm: map.pixel_to_utm(cm.0, cm.1), valid_fraction: n as f64 / (bw * bh) as f64 }
+        Tile {
+            x0,
+            y0,
+            width: bw,
+            height: bh,
+            centre_rotated: c,
+            centre_map: cm,
+            centre_utm: map.pixel_to_utm(cm.0, cm.1),
+            valid_fraction: n as f64 / (bw * bh) as f64,
+        }
     };
     let mut out = Vec::new();
     for &y0 in &tile_starts(h, bh, sy) {
@@ -334,7 +343,14 @@ pub const DSM_MARGIN_M: f64 = 50.0;
 /// Places the search area around `prior` (UTM E, N), reads its ortho window and DSM from the
 /// region's files (windowed: the map is never loaded whole), rotates it by the query's yaw on the
 /// GPU, and cuts the tiles for the query's GSD.
-pub fn prepare_search(ctx: &GpuContext, region: &super::region::Region, prior: (f64, f64), meta: &super::query::QueryMeta, search: &SearchParams, tiling: &TileParams) -> GeoResult<PreparedSearch> {
+pub fn prepare_search(
+    ctx: &GpuContext,
+    region: &super::region::Region,
+    prior: (f64, f64),
+    meta: &super::query::QueryMeta,
+    search: &SearchParams,
+    tiling: &TileParams,
+) -> GeoResult<PreparedSearch> {
     let area = search_area(&region.ref_transform, region.ref_size, prior.0, prior.1, search)?;
     let window = region.read_ortho(area.col, area.row, area.width, area.height)?;
     let geometry = rotate_geometry(&area, meta.yaw);

@@ -89,7 +89,15 @@ impl UtmZone {
             z = 32;
         }
         if (72.0..84.0).contains(&lat_deg) && (0.0..42.0).contains(&lon) {
-            z = if lon < 9.0 { 31 } else if lon < 21.0 { 33 } else if lon < 33.0 { 35 } else { 37 };
+            z = if lon < 9.0 {
+                31
+            } else if lon < 21.0 {
+                33
+            } else if lon < 33.0 {
+                35
+            } else {
+                37
+            };
         }
         Self { zone: z as u8, north: lat_deg >= 0.0 }
     }

@@ -44,11 +44,7 @@ impl Homography {
         if h[(2, 2)] < 0.0 {
             h = -h;
         }
-        [
-            [h[(0, 0)], h[(0, 1)], h[(0, 2)]],
-            [h[(1, 0)], h[(1, 1)], h[(1, 2)]],
-            [h[(2, 0)], h[(2, 1)], h[(2, 2)]],
-        ]
+        [[h[(0, 0)], h[(0, 1)], h[(0, 2)]], [h[(1, 0)], h[(1, 1)], h[(1, 2)]], [h[(2, 0)], h[(2, 1)], h[(2, 2)]]]
     }
 
     /// Map a point (pixels in the source image) to the destination image (pixels).
@@ -105,12 +101,7 @@ impl HomographyParams {
     }
     /// The authors' post-C-SATSF filter: 3 px, 5000 iterations, 0.9999.
     pub fn postfilter() -> Self {
-        Self {
-            threshold_px: POSTFILTER.0,
-            max_iterations: POSTFILTER.1,
-            confidence: POSTFILTER.2,
-            ..Self::prefilter()
-        }
+        Self { threshold_px: POSTFILTER.0, max_iterations: POSTFILTER.1, confidence: POSTFILTER.2, ..Self::prefilter() }
     }
 }
 
@@ -444,11 +435,7 @@ fn check_points(pts: &[[f64; 2]], side: &'static str) -> Result<(), HomographyEr
 ///
 /// Errors: fewer than 4 pairs, mismatched lengths, a non-finite coordinate, collinear or
 /// coincident points in either image, or RANSAC finding no model.
-pub fn estimate_homography_points(
-    src: &[[f64; 2]],
-    dst: &[[f64; 2]],
-    params: &HomographyParams,
-) -> Result<HomographyFit, HomographyError> {
+pub fn estimate_homography_points(src: &[[f64; 2]], dst: &[[f64; 2]], params: &HomographyParams) -> Result<HomographyFit, HomographyError> {
     if src.len() != dst.len() {
         return Err(HomographyError::LengthMismatch { src: src.len(), dst: dst.len() });
     }
@@ -500,10 +487,7 @@ pub fn estimate_homography_points(
 
 /// Robust query → map homography from matches (`Match::query` → `Match::map`, pixels).
 /// See [`estimate_homography_points`] for the errors.
-pub fn estimate_homography(
-    matches: &[Match],
-    params: &HomographyParams,
-) -> Result<HomographyFit, HomographyError> {
+pub fn estimate_homography(matches: &[Match], params: &HomographyParams) -> Result<HomographyFit, HomographyError> {
     let src: Vec<[f64; 2]> = matches.iter().map(|m| [m.query[0] as f64, m.query[1] as f64]).collect();
     let dst: Vec<[f64; 2]> = matches.iter().map(|m| [m.map[0] as f64, m.map[1] as f64]).collect();
     estimate_homography_points(&src, &dst, params)

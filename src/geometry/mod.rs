@@ -6,8 +6,5 @@ pub mod homography;
 pub mod ransac;
 pub mod synthetic;
 
-pub use homography::{
-    estimate_homography, estimate_homography_points, Homography, HomographyError,
-    HomographyFit, HomographyParams,
-};
+pub use homography::{estimate_homography, estimate_homography_points, Homography, HomographyError, HomographyFit, HomographyParams};
 pub use ransac::{ransac, Estimator, RansacError, RansacParams, RansacResult};

@@ -296,14 +296,7 @@ enum Verdict {
 
 /// Score `model` over the data in `order`, stopping early when the SPRT rejects it or its
 /// partial MSAC cost passes `best_cost` (which makes the early stop exact).
-fn verify<E: Estimator>(
-    est: &E,
-    model: &E::Model,
-    t2: f64,
-    order: &[usize],
-    best_cost: f64,
-    sprt: &mut Sprt,
-) -> Verdict {
+fn verify<E: Estimator>(est: &E, model: &E::Model, t2: f64, order: &[usize], best_cost: f64, sprt: &mut Sprt) -> Verdict {
     let mut cost = 0.0;
     let mut n = 0usize;
     let mut log_lambda = 0.0;
@@ -337,12 +330,7 @@ struct Best<M> {
 
 /// Local optimisation: inner RANSAC on non-minimal samples of the inliers, each followed by
 /// iterative least squares with a shrinking threshold. Returns an improved model, if any.
-fn local_optimisation<E: Estimator>(
-    est: &E,
-    best: &Best<E::Model>,
-    t: f64,
-    rng: &mut Rng,
-) -> Option<Best<E::Model>> {
+fn local_optimisation<E: Estimator>(est: &E, best: &Best<E::Model>, t: f64, rng: &mut Rng) -> Option<Best<E::Model>> {
     let m = est.sample_size();
     let t2 = t * t;
     let mut inl = Vec::new();
@@ -361,8 +349,7 @@ fn local_optimisation<E: Estimator>(
         // Iterative least squares, threshold from LO_THRESHOLD_FACTOR·t down to t.
         let mut set = Vec::new();
         for step in 0..LO_ILS_STEPS {
-            let f = LO_THRESHOLD_FACTOR
-                - (LO_THRESHOLD_FACTOR - 1.0) * step as f64 / (LO_ILS_STEPS - 1) as f64;
+            let f = LO_THRESHOLD_FACTOR - (LO_THRESHOLD_FACTOR - 1.0) * step as f64 / (LO_ILS_STEPS - 1) as f64;
             inlier_indices(est, &model, (f * t) * (f * t), &mut set);
             if set.len() < m {
                 break;
@@ -394,32 +381,17 @@ fn local_optimisation<E: Estimator>(
 ///
 /// Deterministic given `params.seed`. Errors: fewer data than a minimal sample, parameters out
 /// of range, every sample degenerate, or no hypothesis with a minimal set of inliers.
-pub fn ransac<E: Estimator>(
-    est: &E,
-    params: &RansacParams,
-) -> Result<RansacResult<E::Model>, RansacError> {
+pub fn ransac<E: Estimator>(est: &E, params: &RansacParams) -> Result<RansacResult<E::Model>, RansacError> {
     let m = est.sample_size();
     let n = est.num_data();
     if !(params.threshold.is_finite() && params.threshold > 0.0) {
-        return Err(RansacError::InvalidParams {
-            field: "threshold",
-            value: params.threshold,
-            expected: "finite and > 0",
-        });
+        return Err(RansacError::InvalidParams { field: "threshold", value: params.threshold, expected: "finite and > 0" });
     }
     if !(params.confidence > 0.0 && params.confidence < 1.0) {
-        return Err(RansacError::InvalidParams {
-            field: "confidence",
-            value: params.confidence,
-            expected: "in (0, 1)",
-        });
+        return Err(RansacError::InvalidParams { field: "confidence", value: params.confidence, expected: "in (0, 1)" });
     }
     if params.max_iterations == 0 {
-        return Err(RansacError::InvalidParams {
-            field: "max_iterations",
-            value: 0.0,
-            expected: ">= 1",
-        });
+        return Err(RansacError::InvalidParams { field: "max_iterations", value: 0.0, expected: ">= 1" });
     }
     if n < m {
         return Err(RansacError::TooFewData { needed: m, found: n });
@@ -444,13 +416,7 @@ pub fn ransac<E: Estimator>(
         }
         o
     };
-    let mut sprt = Sprt::new(
-        params.sprt,
-        SPRT_EPS0,
-        est.random_consistency(t),
-        est.model_cost(),
-        est.models_per_sample(),
-    );
+    let mut sprt = Sprt::new(params.sprt, SPRT_EPS0, est.random_consistency(t), est.model_cost(), est.models_per_sample());
     while iterations < limit {
         if draws >= max_draws {
             break;
@@ -486,13 +452,7 @@ pub fn ransac<E: Estimator>(
             // `w·ln(δ/ε) + (1−w)·ln((1−δ)/(1−ε))` stays negative), and below that share RANSAC's
             // iteration budget would not find the model anyway.
             sprt.update((cand.n as f64 / n as f64).max(SPRT_EPS0), delta);
-            limit = needed_iterations_sprt(
-                params.confidence,
-                cand.n as f64 / n as f64,
-                m,
-                sprt.pass_probability(),
-                params.max_iterations,
-            );
+            limit = needed_iterations_sprt(params.confidence, cand.n as f64 / n as f64, m, sprt.pass_probability(), params.max_iterations);
             best = Some(cand);
         }
     }

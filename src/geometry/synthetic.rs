@@ -60,16 +60,7 @@ pub struct SceneParams {
 
 impl Default for SceneParams {
     fn default() -> Self {
-        Self {
-            n_matches: 500,
-            outlier_ratio: 0.5,
-            decoy_ratio: 0.0,
-            noise_px: 0.0,
-            height_m: 150.0,
-            pitch_deg: -80.0,
-            yaw_deg: 30.0,
-            seed: 1,
-        }
+        Self { n_matches: 500, outlier_ratio: 0.5, decoy_ratio: 0.0, noise_px: 0.0, height_m: 150.0, pitch_deg: -80.0, yaw_deg: 30.0, seed: 1 }
     }
 }
 
@@ -202,11 +193,7 @@ pub fn scene(p: &SceneParams) -> Scene {
             }
         };
         let Some(w) = dsm.world_at(mpx) else { continue };
-        matches.push(Match {
-            query: [qpx[0] as f32, qpx[1] as f32],
-            map: [mpx[0] as f32, mpx[1] as f32],
-            confidence: rng.uniform_f32(0.2, 1.0),
-        });
+        matches.push(Match { query: [qpx[0] as f32, qpx[1] as f32], map: [mpx[0] as f32, mpx[1] as f32], confidence: rng.uniform_f32(0.2, 1.0) });
         kinds.push(kind);
         world.push(w);
     }
@@ -216,12 +203,7 @@ pub fn scene(p: &SceneParams) -> Scene {
 /// Homography test pairs: query points in 640 × 512 mapped by the returned homography
 /// (row-major, query → map) with Gaussian noise `noise_px`, a share `outlier_ratio` replaced
 /// by uniform map points. Returns (query, map, is_inlier, H).
-pub fn homography_pairs(
-    seed: u64,
-    n: usize,
-    outlier_ratio: f64,
-    noise_px: f64,
-) -> (Vec<[f64; 2]>, Vec<[f64; 2]>, Vec<bool>, [[f64; 3]; 3]) {
+pub fn homography_pairs(seed: u64, n: usize, outlier_ratio: f64, noise_px: f64) -> (Vec<[f64; 2]>, Vec<[f64; 2]>, Vec<bool>, [[f64; 3]; 3]) {
     let h = [[0.9, -0.25, 40.0], [0.22, 0.95, 25.0], [1.5e-4, -1.0e-4, 1.0]];
     let mut rng = Rng::new(seed);
     let (mut s, mut d, mut truth) = (vec![], vec![], vec![]);

@@ -46,7 +46,10 @@ fn whole(n: usize) -> CastParams {
 /// exact (every f16 is an f32).
 pub fn f16_to_f32_into(ctx: &GpuContext, src: &Tensor, out: &Tensor) -> GpuResult<()> {
     if src.dtype() != DType::F16 || out.dtype() != DType::F32 || src.numel() != out.numel() {
-        return Err(shape_err("cast::f16_to_f32", format!("src must be f16 and out f32 with the same element count, got {:?} {:?} and {:?} {:?}", src.dtype(), src.shape(), out.dtype(), out.shape())));
+        return Err(shape_err(
+            "cast::f16_to_f32",
+            format!("src must be f16 and out f32 with the same element count, got {:?} {:?} and {:?} {:?}", src.dtype(), src.shape(), out.dtype(), out.shape()),
+        ));
     }
     run(ctx, "f16_to_f32", whole(src.numel()), src, out)
 }
@@ -85,7 +88,15 @@ pub fn rows_f32(ctx: &GpuContext, x: &Tensor, r0: usize, r1: usize) -> GpuResult
         }
     } else {
         let (plane, src_plane) = (rows * w, h * w);
-        let p = CastParams { n: (b * c * plane) as u32, plane: plane.max(1) as u32, src_plane: src_plane as u32, src_off: (r0 * w) as u32, dst_plane: plane as u32, dst_off: 0, _pad: [0; 2] };
+        let p = CastParams {
+            n: (b * c * plane) as u32,
+            plane: plane.max(1) as u32,
+            src_plane: src_plane as u32,
+            src_off: (r0 * w) as u32,
+            dst_plane: plane as u32,
+            dst_off: 0,
+            _pad: [0; 2],
+        };
         run(ctx, "f16_to_f32", p, x, &out)?;
     }
     Ok(out)
@@ -109,7 +120,15 @@ pub fn narrow_rows_into(ctx: &GpuContext, src: &Tensor, s0: usize, s1: usize, ds
         return Err(shape_err(OP, format!("f16 rows must pack into whole words: W {w}, {rows} rows at row {d0} of H {h}")));
     }
     let plane = w * rows / 2;
-    let p = CastParams { n: (b * c * plane) as u32, plane: plane.max(1) as u32, src_plane: (hs * w) as u32, src_off: (s0 * w) as u32, dst_plane: (h * w / 2) as u32, dst_off: (d0 * w / 2) as u32, _pad: [0; 2] };
+    let p = CastParams {
+        n: (b * c * plane) as u32,
+        plane: plane.max(1) as u32,
+        src_plane: (hs * w) as u32,
+        src_off: (s0 * w) as u32,
+        dst_plane: (h * w / 2) as u32,
+        dst_off: (d0 * w / 2) as u32,
+        _pad: [0; 2],
+    };
     run(ctx, "f32_to_f16", p, src, dst)
 }
 

@@ -358,7 +358,15 @@ pub fn depthwise_conv2d_into(ctx: &GpuContext, x: &Tensor, weight: &Tensor, bias
 }
 
 /// [`depthwise_conv2d_into`] with the binding limit overridable (see [`ConvTuning`]).
-pub fn depthwise_conv2d_into_with(ctx: &GpuContext, x: &Tensor, weight: &Tensor, bias: &Tensor, opts: &ConvOpts, out: &Tensor, tuning: &ConvTuning) -> GpuResult<()> {
+pub fn depthwise_conv2d_into_with(
+    ctx: &GpuContext,
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    opts: &ConvOpts,
+    out: &Tensor,
+    tuning: &ConvTuning,
+) -> GpuResult<()> {
     const OP: &str = "conv::depthwise_conv2d";
     let [b, c, h, w] = check::nchw(OP, "x", x)?;
     let (cout, k) = check_filter(OP, weight, bias, 1)?;

@@ -6,10 +6,10 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::check::{self, shape_err};
-use super::{groups_2d, groups_exact, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
 use super::encode::{record, whole_buffer, CountedTexture};
 use super::matmul::{matmul_into, MatmulOpts};
 use super::transpose;
+use super::{groups_2d, groups_exact, groups_for, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
 
 /// Uniform of `correlation.wgsl` (field meaning per entry point in the shader).
 #[repr(C)]
@@ -150,7 +150,15 @@ pub fn best_along_into_as(ctx: &GpuContext, s: &Tensor, along: Along, grid_w: us
         };
         let mut encoder = ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(entry) });
         let mut keep = Vec::new();
-        record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", entry), bytemuck::bytes_of(&p), vec![(3, whole_buffer(out)), (9, whole_buffer(s))], groups_2d(groups_for(threads, 64), wg))?;
+        record(
+            ctx,
+            &mut encoder,
+            &mut keep,
+            &Kernel::new("correlation", entry),
+            bytemuck::bytes_of(&p),
+            vec![(3, whole_buffer(out)), (9, whole_buffer(s))],
+            groups_2d(groups_for(threads, 64), wg),
+        )?;
         ctx.queue().submit([encoder.finish()]);
         return Ok(());
     }
@@ -182,16 +190,8 @@ pub fn corr_local_into(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 
     }
     let flat: Vec<f32> = pts.iter().flatten().copied().collect();
     let pt = Tensor::from_f32(ctx, "corr_local points", &[pts.len(), 4], &flat)?;
-    let p = CorrelationParams {
-        c: c1 as u32,
-        na: pts.len() as u32,
-        w1: w1 as u32,
-        h1: h1 as u32,
-        w2: w2 as u32,
-        h2: h2 as u32,
-        r: r as u32,
-        ..Default::default()
-    };
+    let p =
+        CorrelationParams { c: c1 as u32, na: pts.len() as u32, w1: w1 as u32, h1: h1 as u32, w2: w2 as u32, h2: h2 as u32, r: r as u32, ..Default::default() };
     let groups = groups_2d(groups_for(pts.len() * k * k, 64), ctx.limits().max_compute_workgroups_per_dimension);
     ctx.dispatch(&Kernel::new("correlation", "corr_local"), bytemuck::bytes_of(&p), &[f1.buffer(), f2.buffer(), out.buffer(), pt.buffer()], groups)
 }
@@ -222,7 +222,17 @@ pub fn corr_patch_into(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 
 /// [`corr_patch_into`] with the points per chunk capped at `max_chunk` as well (tests exercise
 /// the chunking with it).
 #[allow(clippy::too_many_arguments)]
-pub fn corr_patch_into_chunked(ctx: &GpuContext, f1: &Tensor, f2: &Tensor, pts: &[[f32; 4]], r: usize, patch: usize, step: usize, out: &Tensor, max_chunk: Option<usize>) -> GpuResult<()> {
+pub fn corr_patch_into_chunked(
+    ctx: &GpuContext,
+    f1: &Tensor,
+    f2: &Tensor,
+    pts: &[[f32; 4]],
+    r: usize,
+    patch: usize,
+    step: usize,
+    out: &Tensor,
+    max_chunk: Option<usize>,
+) -> GpuResult<()> {
     let (map1, map2) = (pack_map(ctx, f1)?, pack_map(ctx, f2)?);
     let opts = CorrPatchOpts { max_chunk, ..CorrPatchOpts::default() };
     corr_patch_packed_into(ctx, &map1, &map2, &TemplateFrame::IDENTITY, pts, r, patch, step, out, &opts)
@@ -302,7 +312,15 @@ pub fn pack_map<'a>(ctx: &'a GpuContext, f2: &Tensor) -> GpuResult<PackedMap<'a>
         let p = CorrelationParams { c: c as u32, w2: w as u32, h2: h as u32, ..Default::default() };
         let mut encoder = ctx.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("corr_patch pack") });
         let mut keep = Vec::new();
-        record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "pack_map"), bytemuck::bytes_of(&p), vec![(2, whole_buffer(f2)), (5, tex.binding())], [groups_for(w, 64), groups_exact(h), groups_exact(layers)])?;
+        record(
+            ctx,
+            &mut encoder,
+            &mut keep,
+            &Kernel::new("correlation", "pack_map"),
+            bytemuck::bytes_of(&p),
+            vec![(2, whole_buffer(f2)), (5, tex.binding())],
+            [groups_for(w, 64), groups_exact(h), groups_exact(layers)],
+        )?;
         ctx.queue().submit([encoder.finish()]);
     }
     Ok(PackedMap { tex, tensor: f2.clone(), c, h, w })
@@ -341,7 +359,16 @@ pub fn row_kernel(r: usize, patch: usize, step: usize) -> Option<(usize, &'stati
 /// sampled through `frame` (see [`TemplateFrame`]): `pts[n].0..2` are template-frame cell
 /// coordinates. See [`crate::cpu::correlation::corr_patch_framed`].
 #[allow(clippy::too_many_arguments)]
-pub fn corr_patch_packed(ctx: &GpuContext, f1: &PackedMap<'_>, map: &PackedMap<'_>, frame: &TemplateFrame, pts: &[[f32; 4]], r: usize, patch: usize, step: usize) -> GpuResult<Tensor> {
+pub fn corr_patch_packed(
+    ctx: &GpuContext,
+    f1: &PackedMap<'_>,
+    map: &PackedMap<'_>,
+    frame: &TemplateFrame,
+    pts: &[[f32; 4]],
+    r: usize,
+    patch: usize,
+    step: usize,
+) -> GpuResult<Tensor> {
     let k = 2 * r + 1;
     let out = Tensor::empty(ctx, "corr_patch", &[pts.len(), k * k], DType::F32)?;
     corr_patch_packed_into(ctx, f1, map, frame, pts, r, patch, step, &out, &CorrPatchOpts::default())?;
@@ -350,7 +377,18 @@ pub fn corr_patch_packed(ctx: &GpuContext, f1: &PackedMap<'_>, map: &PackedMap<'
 
 /// [`corr_patch_packed`] into a caller's `[N, (2r+1)²]` tensor.
 #[allow(clippy::too_many_arguments)]
-pub fn corr_patch_packed_into(ctx: &GpuContext, f1: &PackedMap<'_>, map: &PackedMap<'_>, frame: &TemplateFrame, pts: &[[f32; 4]], r: usize, patch: usize, step: usize, out: &Tensor, opts: &CorrPatchOpts) -> GpuResult<()> {
+pub fn corr_patch_packed_into(
+    ctx: &GpuContext,
+    f1: &PackedMap<'_>,
+    map: &PackedMap<'_>,
+    frame: &TemplateFrame,
+    pts: &[[f32; 4]],
+    r: usize,
+    patch: usize,
+    step: usize,
+    out: &Tensor,
+    opts: &CorrPatchOpts,
+) -> GpuResult<()> {
     let (c1, h1, w1) = f1.shape();
     let (c2, h2, w2) = map.shape();
     if c1 != c2 {
@@ -375,7 +413,12 @@ pub fn corr_patch_packed_into(ctx: &GpuContext, f1: &PackedMap<'_>, map: &Packed
     let lim = ctx.limits();
     let max_tex = lim.max_texture_dimension_2d as usize;
     if kt * kt * layers > max_tex {
-        return Err(GpuError::LimitExceeded { what: "corr_patch template texels (taps × channels / 4)".into(), requested: (kt * kt * layers) as u64, limit: max_tex as u64, limit_name: "max_texture_dimension_2d" });
+        return Err(GpuError::LimitExceeded {
+            what: "corr_patch template texels (taps × channels / 4)".into(),
+            requested: (kt * kt * layers) as u64,
+            limit: max_tex as u64,
+            limit_name: "max_texture_dimension_2d",
+        });
     }
     let flat: Vec<f32> = pts.iter().flatten().copied().collect();
     let pt = Tensor::from_f32(ctx, "corr_patch points", &[pts.len(), 4], &flat)?;
@@ -419,12 +462,22 @@ pub fn corr_patch_packed_into(ctx: &GpuContext, f1: &PackedMap<'_>, map: &Packed
                 vec![(4, whole_buffer(&pt)), (6, tpl_tex.binding()), (10, whole_buffer(&gt)), (11, f1.tex.binding()), (12, mix.raw().as_entire_binding())],
                 gather_groups,
             )?,
-            None => record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "template_gather"), pcb, vec![(1, whole_buffer(&f1.tensor)), (4, whole_buffer(&pt)), (6, tpl_tex.binding()), (10, whole_buffer(&gt))], gather_groups)?,
+            None => record(
+                ctx,
+                &mut encoder,
+                &mut keep,
+                &Kernel::new("correlation", "template_gather"),
+                pcb,
+                vec![(1, whole_buffer(&f1.tensor)), (4, whole_buffer(&pt)), (6, tpl_tex.binding()), (10, whole_buffer(&gt))],
+                gather_groups,
+            )?,
         }
         let binds = vec![(3, whole_buffer(out)), (4, whole_buffer(&pt)), (7, map.tex.binding()), (8, tpl_tex.binding())];
         match rows {
             // One invocation per (point, window row of the kernel's largest radius).
-            Some((rmax, entry)) => record(ctx, &mut encoder, &mut keep, &Kernel::new("corr_patch_rows", entry), pcb, binds, groups_2d(groups_for(n * (2 * rmax + 1), 64), wg))?,
+            Some((rmax, entry)) => {
+                record(ctx, &mut encoder, &mut keep, &Kernel::new("corr_patch_rows", entry), pcb, binds, groups_2d(groups_for(n * (2 * rmax + 1), 64), wg))?
+            }
             None => record(ctx, &mut encoder, &mut keep, &Kernel::new("correlation", "corr_patch"), pcb, binds, groups_2d(groups_for(n * k * k, 64), wg))?,
         }
         textures.push(tpl_tex);

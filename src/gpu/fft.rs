@@ -54,7 +54,13 @@ fn plan(n: usize) -> ([usize; 4], usize) {
     let (mut rest, mut s) = (n, 0);
     while rest > 1 && s < 4 {
         // Radix 8 while at least two more stages of 4 or 8 remain, else what is left.
-        let r = if rest >= 64 || rest == 8 { 8 } else if rest % 4 == 0 { 4 } else { 2 };
+        let r = if rest >= 64 || rest == 8 {
+            8
+        } else if rest % 4 == 0 {
+            4
+        } else {
+            2
+        };
         radices[s] = r;
         rest /= r;
         s += 1;

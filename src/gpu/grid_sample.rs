@@ -166,7 +166,16 @@ pub fn local_correlation_into(ctx: &GpuContext, f0: &Tensor, f1: &Tensor, warp: 
 /// map instead of `f0`'s own size: for a row band of `f0` (and its rows of `warp`), whose
 /// window is that of the whole map (the cells' arithmetic is then the whole map's).
 #[allow(clippy::too_many_arguments)]
-pub fn local_correlation_window_into(ctx: &GpuContext, f0: &Tensor, f1: &Tensor, warp: &Tensor, layout: GridLayout, radius: usize, window_hw: (usize, usize), out: &Tensor) -> GpuResult<()> {
+pub fn local_correlation_window_into(
+    ctx: &GpuContext,
+    f0: &Tensor,
+    f1: &Tensor,
+    warp: &Tensor,
+    layout: GridLayout,
+    radius: usize,
+    window_hw: (usize, usize),
+    out: &Tensor,
+) -> GpuResult<()> {
     const OP: &str = "grid_sample::local_correlation";
     let [b, c, h, w] = check::nchw(OP, "f0", f0)?;
     if window_hw.0 == 0 || window_hw.1 == 0 {

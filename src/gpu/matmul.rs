@@ -16,8 +16,8 @@ use std::num::NonZeroU64;
 
 use bytemuck::{Pod, Zeroable};
 
-use super::encode::{record, CountedTexture};
 use super::check::shape_err;
+use super::encode::{record, CountedTexture};
 use super::{DType, GpuContext, GpuError, GpuResult, Kernel, KernelVariant, Tensor, TrackedBuffer};
 
 /// Options of [`matmul`]. `Default` is a plain product.
@@ -338,13 +338,7 @@ pub fn matmul_into_with(
 ) -> GpuResult<()> {
     let (g, out_shape) = geometry(a, b, bias, opts)?;
     if out.dtype() != DType::F32 || out.shape() != out_shape.as_slice() {
-        return Err(shape_err(OP, format!(
-            "a {:?}, b {:?}: output {:?} ({:?}) must be f32 {out_shape:?}",
-            a.shape(),
-            b.shape(),
-            out.shape(),
-            out.dtype()
-        )));
+        return Err(shape_err(OP, format!("a {:?}, b {:?}: output {:?} ({:?}) must be f32 {out_shape:?}", a.shape(), b.shape(), out.shape(), out.dtype())));
     }
     if g.batch == 0 || g.m == 0 || g.n == 0 {
         return Ok(());
@@ -381,7 +375,12 @@ pub fn matmul_into_with(
         }
         let s = split(&g, room, b.shape(), a.shape(), row_cap, batch_cap)?;
         if np > max_tex || (g.b_batched && s.batches * np > max_tex) {
-            return Err(GpuError::LimitExceeded { what: format!("matmul b {:?} as a texture", b.shape()), requested: np as u64, limit: max_tex as u64, limit_name: "max_texture_dimension_2d" });
+            return Err(GpuError::LimitExceeded {
+                what: format!("matmul b {:?} as a texture", b.shape()),
+                requested: np as u64,
+                limit: max_tex as u64,
+                limit_name: "max_texture_dimension_2d",
+            });
         }
         let kp = g.k.div_ceil(4) * 4;
         let mp = s.rows.div_ceil(SG_ROWS) * SG_ROWS;
@@ -411,10 +410,26 @@ pub fn matmul_into_with(
             };
             let pb = bytemuck::bytes_of(&p);
             let qx = (kp / 4).div_ceil(8) as u32;
-            record(ctx, &mut encoder, &mut keep, &k_pack_a, pb, vec![entry(1, &r.a.0), (2, wgpu::BindingResource::TextureView(&tex_a.view))], [qx, pmp.div_ceil(8) as u32, pc.nb as u32])?;
+            record(
+                ctx,
+                &mut encoder,
+                &mut keep,
+                &k_pack_a,
+                pb,
+                vec![entry(1, &r.a.0), (2, wgpu::BindingResource::TextureView(&tex_a.view))],
+                [qx, pmp.div_ceil(8) as u32, pc.nb as u32],
+            )?;
             if g.b_batched || i == 0 {
                 let nbb = if g.b_batched { pc.nb } else { 1 };
-                record(ctx, &mut encoder, &mut keep, &k_pack_b, pb, vec![entry(3, &r.b.0), (4, wgpu::BindingResource::TextureView(&tex_b.view))], [qx, np.div_ceil(8) as u32, nbb as u32])?;
+                record(
+                    ctx,
+                    &mut encoder,
+                    &mut keep,
+                    &k_pack_b,
+                    pb,
+                    vec![entry(3, &r.b.0), (4, wgpu::BindingResource::TextureView(&tex_b.view))],
+                    [qx, np.div_ceil(8) as u32, nbb as u32],
+                )?;
             }
             let groups = [(np / SG_COLS) as u32, (pmp / SG_ROWS) as u32, pc.nb as u32];
             record(
@@ -461,7 +476,15 @@ pub fn matmul_into_with(
             _pad: 0,
         };
         let groups = [groups_x, pc.nr.div_ceil(tile_m) as u32, pc.nb as u32];
-        record(ctx, &mut encoder, &mut keep, &kernel, bytemuck::bytes_of(&p), vec![entry(1, &r.a.0), entry(2, &r.b.0), entry(3, &rbias), entry(4, &r.c.0)], groups)?;
+        record(
+            ctx,
+            &mut encoder,
+            &mut keep,
+            &kernel,
+            bytemuck::bytes_of(&p),
+            vec![entry(1, &r.a.0), entry(2, &r.b.0), entry(3, &rbias), entry(4, &r.c.0)],
+            groups,
+        )?;
     }
     ctx.queue().submit([encoder.finish()]);
     Ok(())

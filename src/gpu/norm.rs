@@ -47,5 +47,4 @@ pub fn layernorm_into(ctx: &GpuContext, x: &Tensor, weight: &Tensor, bias: &Tens
     let p = NormParams { rows: rows as u32, dim: dim as u32, eps, _pad: 0 };
     let groups = groups_2d(rows as u32, ctx.limits().max_compute_workgroups_per_dimension);
     ctx.dispatch(&Kernel::new("norm", "layernorm"), bytemuck::bytes_of(&p), &[x.buffer(), weight.buffer(), bias.buffer(), out.buffer()], groups)
-
 }

@@ -86,7 +86,12 @@ pub fn gem_into(ctx: &GpuContext, tokens: &Tensor, p: f32, eps: f32, out: &Tenso
     let raw = Tensor::empty(ctx, "gem raw", &[b, d], DType::F32)?;
     let l2 = PoolParams { rows: b as u32, d: d as u32, ..Default::default() };
     let mut batch = ctx.batch();
-    batch.dispatch(&Kernel::new("pool", "gem").with("GEM_INT_P", int_p as f64), bytemuck::bytes_of(&prm), &[tokens.buffer(), raw.buffer()], grid(ctx, b * d))?;
+    batch.dispatch(
+        &Kernel::new("pool", "gem").with("GEM_INT_P", int_p as f64),
+        bytemuck::bytes_of(&prm),
+        &[tokens.buffer(), raw.buffer()],
+        grid(ctx, b * d),
+    )?;
     batch.dispatch(&Kernel::new("pool", "l2_rows"), bytemuck::bytes_of(&l2), &[raw.buffer(), out.buffer()], row_grid(ctx, b))?;
     batch.submit();
     Ok(())

@@ -203,7 +203,12 @@ pub fn resize_antialias_bicubic_into(ctx: &GpuContext, x: &Tensor, out_h: usize,
     let pv = ResampleParams { in_w: out_w as u32, out_h: out_h as u32, ratio_h: (in_h as f64 / out_h as f64) as f32, ratio_w: 1.0, ..ph };
     let mut b = ctx.batch();
     b.dispatch(&Kernel::new("resample", "aa_h"), bytemuck::bytes_of(&ph), &[x.buffer(), tmp.buffer()], groups_2d(groups_for(planes * in_h * out_w, WG), lim))?;
-    b.dispatch(&Kernel::new("resample", "aa_v"), bytemuck::bytes_of(&pv), &[tmp.buffer(), out.buffer()], groups_2d(groups_for(planes * out_h * out_w, WG), lim))?;
+    b.dispatch(
+        &Kernel::new("resample", "aa_v"),
+        bytemuck::bytes_of(&pv),
+        &[tmp.buffer(), out.buffer()],
+        groups_2d(groups_for(planes * out_h * out_w, WG), lim),
+    )?;
     b.submit();
     Ok(())
 }

@@ -75,7 +75,10 @@ pub fn cos_kernel_in_place(ctx: &GpuContext, g: &Tensor, nx: &Tensor, ny: &Tenso
         _ => return Err(shape_err(OP, format!("cos_kernel: g must be a non-empty f32 [B, N, M], got {:?} {:?}", g.dtype(), g.shape()))),
     };
     if nx.dtype() != DType::F32 || nx.numel() != b * n || ny.dtype() != DType::F32 || ny.numel() != b * m {
-        return Err(shape_err(OP, format!("cos_kernel: norms {:?} and {:?} must be f32 [{b}, {n}] and [{b}, {m}] for g {:?}", nx.shape(), ny.shape(), g.shape())));
+        return Err(shape_err(
+            OP,
+            format!("cos_kernel: norms {:?} and {:?} must be f32 [{b}, {n}] and [{b}, {m}] for g {:?}", nx.shape(), ny.shape(), g.shape()),
+        ));
     }
     if t.is_nan() || t <= 0.0 {
         return Err(shape_err(OP, format!("cos_kernel: temperature must be > 0, got {t}")));

@@ -12,8 +12,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::grid_sample::linspace_f32;
 use super::check::shape_err;
+use super::grid_sample::linspace_f32;
 use super::{groups_2d, groups_for, DType, GpuContext, GpuResult, Kernel, Tensor};
 
 /// Workgroup size of `roma_refine.wgsl` (`WG`).
@@ -110,7 +110,10 @@ pub fn bias_channels(ctx: &GpuContext, x: &Tensor, bias: &Tensor) -> GpuResult<(
     let s = x.shape();
     let ok = x.dtype() == DType::F32 && (s.len() == 3 || s.len() == 4) && s.iter().product::<usize>() > 0;
     if !ok || bias.dtype() != DType::F32 || bias.shape() != [s[1]] {
-        return Err(shape_err(OP, format!("x {:?} {s:?} must be a non-empty f32 [B, C, ..] and bias {:?} {:?} f32 [C]", x.dtype(), bias.dtype(), bias.shape())));
+        return Err(shape_err(
+            OP,
+            format!("x {:?} {s:?} must be a non-empty f32 [B, C, ..] and bias {:?} {:?} f32 [C]", x.dtype(), bias.dtype(), bias.shape()),
+        ));
     }
     let (b, c) = (s[0], s[1]);
     let hw: usize = s[2..].iter().product();

@@ -151,7 +151,8 @@ pub fn run_all(ctx: &GpuContext, seed: u64) -> GpuResult<Vec<CheckResult>> {
     let (pc, ph, pw) = (9, 17, 19);
     let (pf1, pf2) = (r.vec_f32(pc * ph * pw, -1.0, 1.0), r.vec_f32(pc * ph * pw, -1.0, 1.0));
     let (tp1, tp2) = (Tensor::from_f32(ctx, "f1", &[pc, ph, pw], &pf1)?, Tensor::from_f32(ctx, "f2", &[pc, ph, pw], &pf2)?);
-    let pts: Vec<[f32; 4]> = (0..7).map(|_| [r.uniform_f32(0.0, pw as f32), r.uniform_f32(0.0, ph as f32), r.uniform_f32(0.0, pw as f32), r.uniform_f32(0.0, ph as f32)]).collect();
+    let pts: Vec<[f32; 4]> =
+        (0..7).map(|_| [r.uniform_f32(0.0, pw as f32), r.uniform_f32(0.0, ph as f32), r.uniform_f32(0.0, pw as f32), r.uniform_f32(0.0, ph as f32)]).collect();
     let g = super::correlation::corr_patch(ctx, &tp1, &tp2, &pts, 2, 2, 2)?.to_f32(ctx)?;
     out.push(result("correlation::corr_patch", &g, &cpu::correlation::corr_patch(&pf1, ph, pw, &pf2, ph, pw, pc, &pts, 2, 2, 2), 1e-4));
     let g = super::correlation::corr_all(ctx, &tp1, &tp2)?.to_f32(ctx)?;

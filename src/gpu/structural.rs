@@ -151,23 +151,45 @@ pub fn cfog_pooled(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32, smoo
     let out = Tensor::empty(ctx, "cfog pooled", &[bins, h / s, w / s], DType::F32)?;
     let weights = gaussian_weights(sigma);
     let wt = Tensor::from_f32(ctx, "blur weights", &[weights.len()], &weights)?;
-    let p = StructuralParams { w: w as u32, h: h as u32, c: bins as u32, radius: (weights.len() / 2) as u32, step: s as u32, flag: smooth_orient as u32, eps, ..Default::default() };
+    let p = StructuralParams {
+        w: w as u32,
+        h: h as u32,
+        c: bins as u32,
+        radius: (weights.len() / 2) as u32,
+        step: s as u32,
+        flag: smooth_orient as u32,
+        eps,
+        ..Default::default()
+    };
     let blur_kernel = |entry| Kernel::new("structural", entry).with("BLUR_R", p.radius as f64);
     let rows = [groups_for(w, WG), groups_exact(h), 1];
     let mut b = ctx.batch();
     b.dispatch(&Kernel::new("structural", "gradient_bins").with("BINS", bins as f64), bytemuck::bytes_of(&p), &[img.buffer(), g.buffer()], rows)?;
     if weights.len() <= MAX_CONST_TAPS {
         // The weights as pipeline constants (`blur_x_const`); unused ones stay 0.
-        let names = ["BW0", "BW1", "BW2", "BW3", "BW4", "BW5", "BW6", "BW7", "BW8", "BW9", "BW10", "BW11", "BW12", "BW13", "BW14", "BW15", "BW16", "BW17", "BW18", "BW19", "BW20", "BW21", "BW22", "BW23", "BW24"];
+        let names = [
+            "BW0", "BW1", "BW2", "BW3", "BW4", "BW5", "BW6", "BW7", "BW8", "BW9", "BW10", "BW11", "BW12", "BW13", "BW14", "BW15", "BW16", "BW17", "BW18",
+            "BW19", "BW20", "BW21", "BW22", "BW23", "BW24",
+        ];
         let kernel = weights.iter().zip(names).fold(blur_kernel("blur_x_const"), |k, (&wv, name)| k.with(name, wv as f64));
         b.dispatch(&kernel, bytemuck::bytes_of(&p), &[g.buffer(), tmp.buffer()], [rows[0], rows[1], groups_exact(bins)])?;
     } else {
         b.dispatch(&blur_kernel("blur_x"), bytemuck::bytes_of(&p), &[g.buffer(), tmp.buffer(), wt.buffer()], [rows[0], rows[1], groups_exact(bins)])?;
     }
-    b.dispatch(&blur_kernel("blur_y_run"), bytemuck::bytes_of(&p), &[tmp.buffer(), blurred.buffer(), wt.buffer()], [rows[0], groups_exact(h.div_ceil(BLUR_RUN)), groups_exact(bins)])?;
+    b.dispatch(
+        &blur_kernel("blur_y_run"),
+        bytemuck::bytes_of(&p),
+        &[tmp.buffer(), blurred.buffer(), wt.buffer()],
+        [rows[0], groups_exact(h.div_ceil(BLUR_RUN)), groups_exact(bins)],
+    )?;
     let norm_entry = if bins <= MAX_POOLED_BINS { "orient_norm_regs" } else { "orient_norm" };
     b.dispatch(&Kernel::new("structural", norm_entry).with("BINS", bins as f64), bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], rows)?;
-    b.dispatch(&Kernel::new("structural", "pool").with("POOL_S", s as f64), bytemuck::bytes_of(&p), &[normed.buffer(), out.buffer()], [groups_for(w / s, WG), groups_exact(h / s), groups_exact(bins)])?;
+    b.dispatch(
+        &Kernel::new("structural", "pool").with("POOL_S", s as f64),
+        bytemuck::bytes_of(&p),
+        &[normed.buffer(), out.buffer()],
+        [groups_for(w / s, WG), groups_exact(h / s), groups_exact(bins)],
+    )?;
     b.submit();
     Ok(out)
 }

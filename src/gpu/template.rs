@@ -49,7 +49,10 @@ pub fn template_ncc_into(ctx: &GpuContext, map: &Tensor, valid: &Tensor, tmpl: &
         return Err(shape_err(op, format!("{c} channels; 1..={MAX_CHANNELS} supported")));
     }
     if valid.numel() != h * w || mask.numel() != th * tw || out.numel() != h * w {
-        return Err(shape_err(op, format!("valid {:?} / mask {:?} / out {:?} do not fit map {ms:?}, template {ts:?}", valid.shape(), mask.shape(), out.shape())));
+        return Err(shape_err(
+            op,
+            format!("valid {:?} / mask {:?} / out {:?} do not fit map {ms:?}, template {ts:?}", valid.shape(), mask.shape(), out.shape()),
+        ));
     }
     for t in [map, valid, tmpl, mask, out] {
         if t.dtype() != DType::F32 {

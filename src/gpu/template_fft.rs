@@ -13,9 +13,9 @@
 
 use bytemuck::{Pod, Zeroable};
 
+use super::check::{self, shape_err};
 use super::fft::{fft_pass, twiddles, FftAxis, MAX_FFT_LEN};
 use super::template::MAX_CHANNELS;
-use super::check::{self, shape_err};
 use super::{groups_for, Batch, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
 use crate::cpu::template_fft::fft_grid;
 
@@ -97,7 +97,10 @@ impl FftGrid {
         }
         let (grid_w, grid_h) = (fft_grid(map_w, box_w, box_w / 2), fft_grid(map_h, box_h, box_h / 2));
         if grid_w > MAX_FFT_LEN || grid_h > MAX_FFT_LEN {
-            return Err(shape_err(op, format!("map {map_w}x{map_h} with template box {box_w}x{box_h} needs a {grid_w}x{grid_h} grid; at most {MAX_FFT_LEN} per side")));
+            return Err(shape_err(
+                op,
+                format!("map {map_w}x{map_h} with template box {box_w}x{box_h} needs a {grid_w}x{grid_h} grid; at most {MAX_FFT_LEN} per side"),
+            ));
         }
         Ok(Self { map_w, map_h, box_w, box_h, grid_w, grid_h, channels })
     }
@@ -175,7 +178,15 @@ fn check_plane(op: &'static str, what: &str, t: &Tensor, h: usize, w: usize) -> 
 /// min_weight)` (`cells`: its mask's indicator cells). The map's spectra are computed once;
 /// hypotheses are chunked so that no buffer exceeds the storage binding limit, one submission
 /// per chunk and no readback.
-pub fn template_ncc_fft(ctx: &GpuContext, map: &Tensor, valid: &Tensor, templates: &[TemplateInput<'_>], threshold: f32, min_share: f32, min_weight: f32) -> GpuResult<TemplateScores> {
+pub fn template_ncc_fft(
+    ctx: &GpuContext,
+    map: &Tensor,
+    valid: &Tensor,
+    templates: &[TemplateInput<'_>],
+    threshold: f32,
+    min_share: f32,
+    min_weight: f32,
+) -> GpuResult<TemplateScores> {
     let op = "template_ncc_fft";
     let [c, h, w] = check::chw(op, map)?;
     check_plane(op, "map validity", valid, h, w)?;
@@ -203,7 +214,12 @@ pub fn template_ncc_fft(ctx: &GpuContext, map: &Tensor, valid: &Tensor, template
     let per_hyp = plane_bytes * grid.product_planes() as u64;
     let chunk = ((max_binding / per_hyp.max(1)) as usize).clamp(1, templates.len());
     if per_hyp > max_binding {
-        return Err(GpuError::LimitExceeded { what: format!("{op} product planes of one hypothesis"), requested: per_hyp, limit: max_binding, limit_name: "max_storage_buffer_binding_size" });
+        return Err(GpuError::LimitExceeded {
+            what: format!("{op} product planes of one hypothesis"),
+            requested: per_hyp,
+            limit: max_binding,
+            limit_name: "max_storage_buffer_binding_size",
+        });
     }
     let nh = templates.len();
     let out = Tensor::empty(ctx, "template fft scores", &[nh * h * w + nh], DType::F32)?;
@@ -215,7 +231,12 @@ pub fn template_ncc_fft(ctx: &GpuContext, map: &Tensor, valid: &Tensor, template
     let kernel = |entry| Kernel::new("template_fft", entry).with("CHANNELS", c as f64);
     let mut b = ctx.batch();
     // The map side, once: pack, rows holding map cells, then every column.
-    b.dispatch(&kernel("pack_map"), bytemuck::bytes_of(&TemplateFftParams { threshold, ..base }), &[map.buffer(), valid.buffer(), map_spec.buffer()], cell_groups)?;
+    b.dispatch(
+        &kernel("pack_map"),
+        bytemuck::bytes_of(&TemplateFftParams { threshold, ..base }),
+        &[map.buffer(), valid.buffer(), map_spec.buffer()],
+        cell_groups,
+    )?;
     fft_pass(&mut b, &map_spec, &tw_rows, FftAxis::Rows, 0, h, false)?;
     fft_pass(&mut b, &map_spec, &tw_cols, FftAxis::Cols, 0, grid.grid_w, false)?;
     for first in (0..nh).step_by(chunk) {
@@ -226,12 +247,22 @@ pub fn template_ncc_fft(ctx: &GpuContext, map: &Tensor, valid: &Tensor, template
         for (j, t) in templates[first..first + n].iter().enumerate() {
             let (th, tw) = dims[first + j];
             let p = TemplateFftParams { t_w: tw as u32, t_h: th as u32, hyp: j as u32, threshold, first_hyp: first as u32, total_hyps: nh as u32, ..base };
-            b.dispatch(&kernel("pack_template"), bytemuck::bytes_of(&p), &[t.template.buffer(), t.mask.buffer(), tspec.buffer(), cells.buffer()], [groups_for(box_w, WG), box_h as u32, 1])?;
+            b.dispatch(
+                &kernel("pack_template"),
+                bytemuck::bytes_of(&p),
+                &[t.template.buffer(), t.mask.buffer(), tspec.buffer(), cells.buffer()],
+                [groups_for(box_w, WG), box_h as u32, 1],
+            )?;
         }
         fft_pass(&mut b, &tspec, &tw_rows, FftAxis::Rows, 0, box_h, false)?;
         fft_pass(&mut b, &tspec, &tw_cols, FftAxis::Cols, 0, grid.grid_w, false)?;
         let p = TemplateFftParams { hyp: n as u32, first_hyp: first as u32, total_hyps: nh as u32, min_share, min_weight, ..base };
-        b.dispatch(&kernel("spectra"), bytemuck::bytes_of(&p), &[map_spec.buffer(), tspec.buffer(), prod.buffer()], [groups_for(grid.grid_w, WG), grid.grid_h as u32, n as u32])?;
+        b.dispatch(
+            &kernel("spectra"),
+            bytemuck::bytes_of(&p),
+            &[map_spec.buffer(), tspec.buffer(), prod.buffer()],
+            [groups_for(grid.grid_w, WG), grid.grid_h as u32, n as u32],
+        )?;
         // Inverse: every column, then only the rows that hold map cells (from −cy, wrapped).
         fft_pass(&mut b, &prod, &tw_cols, FftAxis::Cols, 0, grid.grid_w, true)?;
         fft_pass(&mut b, &prod, &tw_rows, FftAxis::Rows, grid.grid_h - box_h / 2, h, true)?;

@@ -76,8 +76,18 @@ pub fn local_mean_std_into(ctx: &GpuContext, img: &Tensor, k: usize, mean: &Tens
     let ph = TextureParams { segs: w.div_ceil(SEG) as u32, ..base };
     let pv = TextureParams { segs: h.div_ceil(SEG) as u32, ..base };
     let mut b = ctx.batch();
-    b.dispatch(&Kernel::new("texture", "box_h"), bytemuck::bytes_of(&ph), &[img.buffer(), hs.buffer()], groups_2d(groups_for(planes * h * w.div_ceil(SEG), WG), lim))?;
-    b.dispatch(&Kernel::new("texture", "box_v"), bytemuck::bytes_of(&pv), &[hs.buffer(), mean.buffer(), std.buffer()], groups_2d(groups_for(planes * h.div_ceil(SEG) * w, WG), lim))?;
+    b.dispatch(
+        &Kernel::new("texture", "box_h"),
+        bytemuck::bytes_of(&ph),
+        &[img.buffer(), hs.buffer()],
+        groups_2d(groups_for(planes * h * w.div_ceil(SEG), WG), lim),
+    )?;
+    b.dispatch(
+        &Kernel::new("texture", "box_v"),
+        bytemuck::bytes_of(&pv),
+        &[hs.buffer(), mean.buffer(), std.buffer()],
+        groups_2d(groups_for(planes * h.div_ceil(SEG) * w, WG), lim),
+    )?;
     b.submit();
     Ok(())
 }

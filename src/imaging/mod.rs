@@ -148,11 +148,7 @@ impl ImageF32 {
     /// The `w × h` window whose top-left pixel is `(x0, y0)`; errors if it leaves the image.
     pub fn crop(&self, x0: usize, y0: usize, w: usize, h: usize) -> ImagingResult<ImageF32> {
         if w == 0 || h == 0 || x0 + w > self.width || y0 + h > self.height {
-            return Err(shape_err(
-                "crop window",
-                format!("a non-empty window inside {}x{}", self.width, self.height),
-                format!("{w}x{h} at ({x0}, {y0})"),
-            ));
+            return Err(shape_err("crop window", format!("a non-empty window inside {}x{}", self.width, self.height), format!("{w}x{h} at ({x0}, {y0})")));
         }
         let mut data = Vec::with_capacity(self.channels * w * h);
         for c in 0..self.channels {
@@ -268,7 +264,10 @@ fn check_jpeg_complete(path: &Path) -> ImagingResult<()> {
     if tail.windows(2).any(|w| w == [0xFF, 0xD9]) {
         Ok(())
     } else {
-        Err(ImagingError::Decode { path: path.to_path_buf(), message: format!("truncated JPEG: no end-of-image marker in the last {} bytes of {len}", len - start) })
+        Err(ImagingError::Decode {
+            path: path.to_path_buf(),
+            message: format!("truncated JPEG: no end-of-image marker in the last {} bytes of {len}", len - start),
+        })
     }
 }
 

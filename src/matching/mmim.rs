@@ -135,9 +135,14 @@ pub fn mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
 /// Landmark RMSE (pixels) of a moving→fixed homography in gt.json's convention.
 pub fn landmark_rmse(gt: &GroundTruth, h: &[[f64; 3]; 3]) -> f64 {
     let n = gt.landmarks_moving.len().min(gt.landmarks_fixed.len()).max(1);
-    let ss: f64 = gt.landmarks_moving.iter().zip(&gt.landmarks_fixed).map(|(m, f)| {
-        let p = apply(h, *m);
-        (p[0] - f[0]).powi(2) + (p[1] - f[1]).powi(2)
-    }).sum();
+    let ss: f64 = gt
+        .landmarks_moving
+        .iter()
+        .zip(&gt.landmarks_fixed)
+        .map(|(m, f)| {
+            let p = apply(h, *m);
+            (p[0] - f[0]).powi(2) + (p[1] - f[1]).powi(2)
+        })
+        .sum();
     (ss / n as f64).sqrt()
 }

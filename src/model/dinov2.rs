@@ -181,7 +181,9 @@ impl DinoV2Config {
             None if embed_dim % HEAD_DIM == 0 => embed_dim / HEAD_DIM,
             None => return Err(cfg_err(format!("width {embed_dim} is not a multiple of the head dimension {HEAD_DIM}; give the head count"))),
         };
-        let patch = src.shape("patch_embed.proj.weight").ok_or(WeightError::Missing { name: "patch_embed.proj.weight".into(), expected: vec![embed_dim, IN_CHANS, PATCH_SIZE, PATCH_SIZE] })?;
+        let patch = src
+            .shape("patch_embed.proj.weight")
+            .ok_or(WeightError::Missing { name: "patch_embed.proj.weight".into(), expected: vec![embed_dim, IN_CHANS, PATCH_SIZE, PATCH_SIZE] })?;
         let patch_size = patch.get(2).copied().unwrap_or(PATCH_SIZE);
         let cfg = Self { embed_dim, depth, num_heads, num_registers, pos_grid, ffn, patch_size, ln_eps: norm::DINOV2_LN_EPS };
         cfg.validate()?;
@@ -494,7 +496,10 @@ impl DinoV2 {
         let scale = ((gh as f64 + INTERPOLATE_OFFSET) / m as f64, (gw as f64 + INTERPOLATE_OFFSET) / m as f64);
         let (oh, ow) = resample::bicubic_output_size(m, m, scale);
         if (oh, ow) != (gh, gw) {
-            return Err(ModelError::Input { shape: vec![h, w], message: format!("positional grid {m}x{m} scaled by {scale:?} gives {oh}x{ow}, not the patch grid {gh}x{gw}") });
+            return Err(ModelError::Input {
+                shape: vec![h, w],
+                message: format!("positional grid {m}x{m} scaled by {scale:?} gives {oh}x{ow}, not the patch grid {gh}x{gw}"),
+            });
         }
         let planes = resample::bicubic(ctx, &self.pos_planes, gh, gw, Some(scale))?.to_f32(ctx)?;
         let d = self.cfg.embed_dim;
@@ -690,7 +695,11 @@ impl TensorSource for RandomWeights {
         let (lo, hi) = if name.ends_with("gamma") {
             (0.2, 1.2)
         } else if name.starts_with("norm") || name.contains(".norm") {
-            if name.ends_with("weight") { (0.5, 1.5) } else { (-0.2, 0.2) }
+            if name.ends_with("weight") {
+                (0.5, 1.5)
+            } else {
+                (-0.2, 0.2)
+            }
         } else if name.ends_with("bias") {
             (-0.2, 0.2)
         } else if name.ends_with("weight") {

@@ -107,8 +107,8 @@ impl SafetensorsFile {
         // SAFETY: the map is read-only; the file must not be truncated while mapped, as with
         // every memory-mapped checkpoint reader.
         let mmap = unsafe { memmap2::Mmap::map(&file) }.map_err(io)?;
-        let (header_len, meta) = safetensors::SafeTensors::read_metadata(&mmap)
-            .map_err(|e| WeightError::Format { path: path.clone(), message: format!("{e:?}") })?;
+        let (header_len, meta) =
+            safetensors::SafeTensors::read_metadata(&mmap).map_err(|e| WeightError::Format { path: path.clone(), message: format!("{e:?}") })?;
         let tensors = meta.tensors().into_iter().map(|(n, i)| (n, (i.dtype, i.shape.clone(), i.data_offsets))).collect();
         let metadata = meta.metadata().clone().unwrap_or_default();
         Ok(Self { path, mmap, data_start: 8 + header_len, tensors, metadata })
@@ -154,7 +154,10 @@ impl TensorSource for SafetensorsFile {
             _ => 2,
         };
         if bytes.len() != n * size {
-            return Err(WeightError::Format { path: self.path.clone(), message: format!("tensor {name}: {} bytes for shape {shape:?} of {kind:?}", bytes.len()) });
+            return Err(WeightError::Format {
+                path: self.path.clone(),
+                message: format!("tensor {name}: {} bytes for shape {shape:?} of {kind:?}", bytes.len()),
+            });
         }
         // The data section need not be aligned for f32, so decode bytewise.
         Ok(match kind {
@@ -260,8 +263,16 @@ impl<'a> VarBuilder<'a> {
     /// Errors with [`WeightError::Extra`] when the source holds tensors never read or ignored.
     pub fn check_all_used(&self) -> Result<(), WeightError> {
         let used = self.used.borrow();
-        let mut extra: Vec<(String, Vec<usize>)> =
-            self.src.names().into_iter().filter(|n| !used.contains(n)).map(|n| { let s = self.src.shape(&n).unwrap_or_default(); (n, s) }).collect();
+        let mut extra: Vec<(String, Vec<usize>)> = self
+            .src
+            .names()
+            .into_iter()
+            .filter(|n| !used.contains(n))
+            .map(|n| {
+                let s = self.src.shape(&n).unwrap_or_default();
+                (n, s)
+            })
+            .collect();
         if extra.is_empty() {
             return Ok(());
         }

@@ -169,7 +169,9 @@ pub struct MatchingConfig {
 
 impl Default for MatchingConfig {
     fn default() -> Self {
-        Self { num_matches: RegisterParams::default().dense.count, min_side: MATCH_MIN_SIDE,
+        Self {
+            num_matches: RegisterParams::default().dense.count,
+            min_side: MATCH_MIN_SIDE,
             register: RegisterParams { hypotheses: RESIDUAL_HYPOTHESES.to_vec(), ..RegisterParams::default() },
             matcher: MatcherKind::Structural,
             roma_seed: ROMA_SAMPLE_SEED,
@@ -216,22 +218,57 @@ impl LocalizerConfig {
     pub fn validate(&self) -> Result<(), ConfigRangeError> {
         let check = |key: &'static str, value: String, ok: bool, why: &'static str| if ok { Ok(()) } else { Err(ConfigRangeError { key, value, why }) };
         let finite_pos = |x: f64| x.is_finite() && x > 0.0;
-        check("search.side_m", self.search.side_m.to_string(), finite_pos(self.search.side_m) && self.search.side_m <= MAX_SEARCH_SIDE_M, "must be in (0, 20000] m")?;
+        check(
+            "search.side_m",
+            self.search.side_m.to_string(),
+            finite_pos(self.search.side_m) && self.search.side_m <= MAX_SEARCH_SIDE_M,
+            "must be in (0, 20000] m",
+        )?;
         check("tiles.s_gsd", self.tiles.s_gsd.to_string(), finite_pos(self.tiles.s_gsd) && self.tiles.s_gsd <= 100.0, "must be in (0, 100]")?;
         check("tiles.cover_percent", self.tiles.cover_percent.to_string(), (0.0..100.0).contains(&self.tiles.cover_percent), "must be in [0, 100)")?;
         check("tiles.min_valid", self.tiles.min_valid.to_string(), (0.0..=1.0).contains(&self.tiles.min_valid), "must be in [0, 1]")?;
         check("tiles.min_block", self.tiles.min_block.to_string(), self.tiles.min_block >= 2, "must be at least 2 px")?;
         check("retrieval.top_n", self.retrieval.top_n.to_string(), (1..=MAX_TOP_N).contains(&self.retrieval.top_n), "must be in [1, 100]")?;
-        check("retrieval.dinov2_size", self.retrieval.dinov2_size.to_string(), self.retrieval.dinov2_size >= 14 && self.retrieval.dinov2_size.is_multiple_of(14) && self.retrieval.dinov2_size <= 2016, "must be a multiple of 14 in [14, 2016]")?;
+        check(
+            "retrieval.dinov2_size",
+            self.retrieval.dinov2_size.to_string(),
+            self.retrieval.dinov2_size >= 14 && self.retrieval.dinov2_size.is_multiple_of(14) && self.retrieval.dinov2_size <= 2016,
+            "must be a multiple of 14 in [14, 2016]",
+        )?;
         let st = &self.retrieval.structural;
         check("retrieval.structural.stride", st.stride.to_string(), (1..=64).contains(&st.stride), "must be in [1, 64] px")?;
-        check("retrieval.structural.scales", format!("{:?}", st.scales), !st.scales.is_empty() && st.scales.iter().all(|&x| finite_pos(x) && x <= 10.0), "must be a non-empty list of factors in (0, 10]")?;
-        check("retrieval.structural.heading_offsets_deg", format!("{:?}", st.heading_offsets_deg), !st.heading_offsets_deg.is_empty() && st.heading_offsets_deg.iter().all(|x| x.is_finite() && x.abs() <= 180.0), "must be a non-empty list of degrees in [-180, 180]")?;
-        check("sgva.alpha", self.sgva.params.alpha.to_string(), self.sgva.params.alpha.is_finite() && self.sgva.params.alpha > -1.0, "must be finite and > -1")?;
+        check(
+            "retrieval.structural.scales",
+            format!("{:?}", st.scales),
+            !st.scales.is_empty() && st.scales.iter().all(|&x| finite_pos(x) && x <= 10.0),
+            "must be a non-empty list of factors in (0, 10]",
+        )?;
+        check(
+            "retrieval.structural.heading_offsets_deg",
+            format!("{:?}", st.heading_offsets_deg),
+            !st.heading_offsets_deg.is_empty() && st.heading_offsets_deg.iter().all(|x| x.is_finite() && x.abs() <= 180.0),
+            "must be a non-empty list of degrees in [-180, 180]",
+        )?;
+        check(
+            "sgva.alpha",
+            self.sgva.params.alpha.to_string(),
+            self.sgva.params.alpha.is_finite() && self.sgva.params.alpha > -1.0,
+            "must be finite and > -1",
+        )?;
         check("sgva.beta", self.sgva.params.beta.to_string(), self.sgva.params.beta.is_finite(), "must be finite")?;
-        check("matching.num_matches", self.matching.num_matches.to_string(), (4..=1_000_000).contains(&self.matching.num_matches), "must be in [4, 1000000] (PnP needs 4)")?;
+        check(
+            "matching.num_matches",
+            self.matching.num_matches.to_string(),
+            (4..=1_000_000).contains(&self.matching.num_matches),
+            "must be in [4, 1000000] (PnP needs 4)",
+        )?;
         check("matching.min_side", self.matching.min_side.to_string(), (8..=MAX_MATCH_SIDE).contains(&self.matching.min_side), "must be in [8, 4096] px")?;
-        check("matching.register.max_side", self.matching.register.max_side.to_string(), (16..=MAX_MATCH_SIDE).contains(&self.matching.register.max_side), "must be in [16, 4096] px")?;
+        check(
+            "matching.register.max_side",
+            self.matching.register.max_side.to_string(),
+            (16..=MAX_MATCH_SIDE).contains(&self.matching.register.max_side),
+            "must be in [16, 4096] px",
+        )?;
         let p = &self.pose;
         check("pose.ransac_threshold_px", p.ransac_threshold_px.to_string(), finite_pos(p.ransac_threshold_px), "must be finite and > 0 px")?;
         check("pose.ransac_iterations", p.ransac_iterations.to_string(), (1..=10_000_000).contains(&p.ransac_iterations), "must be in [1, 10000000]")?;
@@ -241,7 +278,12 @@ impl LocalizerConfig {
         let c = &self.cd_raps;
         check("cd_raps.d_max_m", c.d_max_m.to_string(), finite_pos(c.d_max_m), "must be finite and > 0 m")?;
         check("cd_raps.weights", format!("{:?}", c.weights), c.weights.iter().all(|w| w.is_finite() && *w >= 0.0), "must be finite and >= 0")?;
-        check("cd_raps.weights_structural", format!("{:?}", c.weights_structural), c.weights_structural.iter().all(|w| w.is_finite() && *w >= 0.0), "must be finite and >= 0")?;
+        check(
+            "cd_raps.weights_structural",
+            format!("{:?}", c.weights_structural),
+            c.weights_structural.iter().all(|w| w.is_finite() && *w >= 0.0),
+            "must be finite and >= 0",
+        )?;
         Ok(())
     }
 }

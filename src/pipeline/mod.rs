@@ -23,8 +23,8 @@ pub use report::{CandidateReport, Localization, QueryInput, RetrievedTile, VizDa
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use crate::filter::texture::{sigma_map, TextureMaps};
 use crate::filter::csatsf;
+use crate::filter::texture::{sigma_map, TextureMaps};
 use crate::geo::camera::{ground_rectification, GroundRectification, Intrinsics};
 use crate::geo::query::{QueryMeta, MAX_ANGLE_DEG, MAX_REL_HEIGHT_M};
 use crate::geo::region::Region;
@@ -65,12 +65,20 @@ fn telemetry_camera(q: &QueryInput) -> Result<(Intrinsics, f64), StageError> {
     };
     let (iw, ih) = (q.image.width, q.image.height);
     let aspect = |w: f64, h: f64| w / h;
-    if iw > m.width as usize || ih > m.height as usize || (aspect(iw as f64, ih as f64) / aspect(m.width as f64, m.height as f64) - 1.0).abs() > ASPECT_TOLERANCE {
+    if iw > m.width as usize
+        || ih > m.height as usize
+        || (aspect(iw as f64, ih as f64) / aspect(m.width as f64, m.height as f64) - 1.0).abs() > ASPECT_TOLERANCE
+    {
         return Err(StageError::FrameSize { image_w: iw, image_h: ih, meta_w: m.width, meta_h: m.height });
     }
     tel("yaw", m.yaw, m.yaw.is_finite() && m.yaw.abs() <= MAX_ANGLE_DEG, &format!("must be finite, within ±{MAX_ANGLE_DEG}°"))?;
     tel("pitch", m.pitch, m.pitch.is_finite() && m.pitch < 0.0 && m.pitch >= -90.0, "must be in [-90, 0)")?;
-    tel("rel_height", m.rel_height, m.rel_height.is_finite() && m.rel_height > 0.0 && m.rel_height <= MAX_REL_HEIGHT_M, &format!("must be in (0, {MAX_REL_HEIGHT_M}] m"))?;
+    tel(
+        "rel_height",
+        m.rel_height,
+        m.rel_height.is_finite() && m.rel_height > 0.0 && m.rel_height <= MAX_REL_HEIGHT_M,
+        &format!("must be in (0, {MAX_REL_HEIGHT_M}] m"),
+    )?;
     let k = Intrinsics::from_sensor(m.cam_size, m.focal_len, iw as u32, ih as u32);
     let half_vfov = (k.cy / k.fy).atan().to_degrees();
     let top = m.pitch + half_vfov;
@@ -245,7 +253,8 @@ impl<'a> Localizer<'a> {
                 _ => r.tile,
             });
             let c_map = rot.to_map.apply(r.tile.cx, r.tile.cy);
-            let mut report = CandidateReport::unposed(rank, r.score, ortho.pixel_to_utm(c_map.0, c_map.1), r.tile.w * res, r.heading_offset_deg, r.scale, viewport);
+            let mut report =
+                CandidateReport::unposed(rank, r.score, ortho.pixel_to_utm(c_map.0, c_map.1), r.tile.w * res, r.heading_offset_deg, r.scale, viewport);
             // Matching: the crop (canvas rotated by the heading offset) against the query at the
             // crop's ground sampling. `s`: query pixels per canvas pixel at the prior scale times
             // the candidate's scale; `f`: the common upsampling that gives the matcher enough
@@ -332,7 +341,9 @@ impl<'a> Localizer<'a> {
                 }
                 // Say when the DSM is why: no-data cells (NaN, GDAL_NODATA) or a DSM that does
                 // not cover the crop leave matches without a height.
-                Err(e) if no_height > 0 => report.failure = Some(format!("pose: {e} (the DSM has no height under {no_height} of the {} matches)", filtered.matches.len())),
+                Err(e) if no_height > 0 => {
+                    report.failure = Some(format!("pose: {e} (the DSM has no height under {no_height} of the {} matches)", filtered.matches.len()))
+                }
                 Err(e) => report.failure = Some(format!("pose: {e}")),
             }
             cands.push(select::Candidate { tile: rank, retrieval_score: r.score, outcome });
@@ -348,7 +359,13 @@ impl<'a> Localizer<'a> {
         let sel = timed(times, "cd_raps", || select::select(&cands, &cd_raps));
         if want_viz {
             let cg = GrayImage { w: rot.width, h: rot.height, data: prep.canvas_planes().0 };
-            out.viz = Some(VizData { canvas: cg, rotation: rot, heat: heat_canvas, crops: viz_crops, query: query_scaled_for_viz.unwrap_or_else(|| query_grey.clone()) });
+            out.viz = Some(VizData {
+                canvas: cg,
+                rotation: rot,
+                heat: heat_canvas,
+                crops: viz_crops,
+                query: query_scaled_for_viz.unwrap_or_else(|| query_grey.clone()),
+            });
         }
         let Some(sel) = sel else {
             let reasons: Vec<String> = out.candidates.iter().map(|c| format!("{}: {}", c.rank, c.failure.as_deref().unwrap_or("no pose"))).collect();
@@ -399,7 +416,8 @@ impl<'a> Localizer<'a> {
                     ..Default::default()
                 });
                 let rect = self.query_rectification(k, &q.meta);
-                let (c, heat) = structural::candidates(self.ctx, query_grey, rect.as_ref(), prep, q2c, cfg.top_n, &cfg.structural).map_err(|e| StageError::from(e).of(&q.name))?;
+                let (c, heat) = structural::candidates(self.ctx, query_grey, rect.as_ref(), prep, q2c, cfg.top_n, &cfg.structural)
+                    .map_err(|e| StageError::from(e).of(&q.name))?;
                 Ok((c, Some(heat), used))
             }
             RetrievalBackend::Dinov2 => {

@@ -3,10 +3,10 @@
 
 use std::collections::BTreeMap;
 
-use crate::geo::search::{RotatedArea, Viewport};
-use crate::geo::query::QueryMeta;
-use crate::geo::GeoPoint;
 use crate::filter::CsatsfCounts;
+use crate::geo::query::QueryMeta;
+use crate::geo::search::{RotatedArea, Viewport};
+use crate::geo::GeoPoint;
 use crate::imaging::{GrayImage, ImageF32};
 use crate::matching::Match;
 use crate::retrieval::{DatabaseUse, Heatmap};
@@ -159,4 +159,3 @@ pub struct RetrievedTile {
     /// the tile database served the query.
     pub database_score: Option<f64>,
 }
-

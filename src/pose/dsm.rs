@@ -38,12 +38,7 @@ pub struct Lifted {
 /// pass `1/0.3` there; 1.0 when the matches are at the intrinsics' resolution). `map_to_ortho`
 /// maps a match's map-side pixel into the ortho-photo's pixel frame (crop offset, rotation
 /// back to north-up). Matches with non-finite coordinates or no valid height are dropped.
-pub fn lift_matches<D: ElevationModel + ?Sized>(
-    matches: &[Match],
-    query_scale: f64,
-    map_to_ortho: impl Fn([f64; 2]) -> [f64; 2],
-    dsm: &D,
-) -> Lifted {
+pub fn lift_matches<D: ElevationModel + ?Sized>(matches: &[Match], query_scale: f64, map_to_ortho: impl Fn([f64; 2]) -> [f64; 2], dsm: &D) -> Lifted {
     let mut out = Lifted::default();
     for (i, m) in matches.iter().enumerate() {
         let q = [m.query[0] as f64 * query_scale, m.query[1] as f64 * query_scale];
@@ -87,15 +82,7 @@ pub struct SyntheticDsm {
 impl SyntheticDsm {
     /// A DSM sampled from `f(E, N) -> height` at the cell centres; `f` may return NaN for
     /// no-data.
-    pub fn from_fn(
-        x0: f64,
-        y0: f64,
-        map_res: f64,
-        dsm_res: f64,
-        width: usize,
-        height: usize,
-        f: impl Fn(f64, f64) -> f64,
-    ) -> Self {
+    pub fn from_fn(x0: f64, y0: f64, map_res: f64, dsm_res: f64, width: usize, height: usize, f: impl Fn(f64, f64) -> f64) -> Self {
         let mut heights = Vec::with_capacity(width * height);
         for r in 0..height {
             for c in 0..width {

@@ -4,9 +4,9 @@
 
 pub mod dsm;
 pub mod p3p;
-pub mod se3;
 pub mod pnp;
 pub mod refine;
+pub mod se3;
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -53,7 +53,11 @@ pub fn scaled_rcond(h: &nalgebra::SMatrix<f64, 6, 6>) -> f64 {
     let eig = scaled.symmetric_eigenvalues();
     let (lo, hi) = (eig.min(), eig.max());
     let r = if hi > 0.0 { lo / hi } else { 0.0 };
-    if r.is_finite() { r.max(0.0) } else { 0.0 }
+    if r.is_finite() {
+        r.max(0.0)
+    } else {
+        0.0
+    }
 }
 
 /// Settings of [`estimate_pose`]. Defaults: the paper's table and the authors' code.
@@ -197,9 +201,7 @@ pub struct PoseEstimate {
 }
 
 fn check_intrinsics(k: &Intrinsics) -> Result<(), PoseError> {
-    for (field, value, positive) in
-        [("fx", k.fx, true), ("fy", k.fy, true), ("cx", k.cx, false), ("cy", k.cy, false)]
-    {
+    for (field, value, positive) in [("fx", k.fx, true), ("fy", k.fy, true), ("cx", k.cx, false), ("cy", k.cy, false)] {
         if !value.is_finite() || (positive && value <= 0.0) {
             return Err(PoseError::InvalidIntrinsics { field, value });
         }
@@ -213,12 +215,7 @@ fn check_intrinsics(k: &Intrinsics) -> Result<(), PoseError> {
 ///
 /// `corr` holds query pixels (in `k`'s image frame) and world points `[E, N, h]` (metres). A
 /// local origin (their mean) is subtracted before any least squares.
-pub fn estimate_pose(
-    corr: &[Correspondence],
-    k: &Intrinsics,
-    pitch_prior_deg: Option<f64>,
-    params: &PoseParams,
-) -> Result<PoseEstimate, PoseError> {
+pub fn estimate_pose(corr: &[Correspondence], k: &Intrinsics, pitch_prior_deg: Option<f64>, params: &PoseParams) -> Result<PoseEstimate, PoseError> {
     check_intrinsics(k)?;
     if corr.len() < MIN_CORRESPONDENCES {
         return Err(PoseError::TooFewCorrespondences { needed: MIN_CORRESPONDENCES, found: corr.len() });
@@ -234,10 +231,8 @@ pub fn estimate_pose(
         o += Vector3::from(c.world);
     }
     o /= n;
-    let local: Vec<Correspondence> = corr
-        .iter()
-        .map(|c| Correspondence { query: c.query, world: [c.world[0] - o.x, c.world[1] - o.y, c.world[2] - o.z] })
-        .collect();
+    let local: Vec<Correspondence> =
+        corr.iter().map(|c| Correspondence { query: c.query, world: [c.world[0] - o.x, c.world[1] - o.y, c.world[2] - o.z] }).collect();
     // Whole-set degeneracy: collinear world points, or all query pixels at one place.
     let mut sw = Matrix3::zeros();
     let (mut qx, mut qy) = (0.0, 0.0);
@@ -275,8 +270,7 @@ pub fn estimate_pose(
     if res.num_inliers < params.min_inliers {
         return Err(PoseError::TooFewInliers { needed: params.min_inliers, found: res.num_inliers });
     }
-    let inl: Vec<Correspondence> =
-        local.iter().zip(&res.inliers).filter(|(_, &b)| b).map(|(c, _)| *c).collect();
+    let inl: Vec<Correspondence> = local.iter().zip(&res.inliers).filter(|(_, &b)| b).map(|(c, _)| *c).collect();
     let priors = if params.constrained_refinement {
         Priors { lambda_roll: params.lambda_roll, lambda_pitch: params.lambda_pitch, pitch_prior_deg }
     } else {
@@ -314,11 +308,7 @@ pub fn estimate_pose(
     zs.sort_by(f64::total_cmp);
     let inlier_ground_elevation_m = zs[zs.len() / 2] + o.z;
     let c = lm.pose.centre() + o;
-    let cov = [
-        [s_c[(0, 0)], s_c[(0, 1)], s_c[(0, 2)]],
-        [s_c[(1, 0)], s_c[(1, 1)], s_c[(1, 2)]],
-        [s_c[(2, 0)], s_c[(2, 1)], s_c[(2, 2)]],
-    ];
+    let cov = [[s_c[(0, 0)], s_c[(0, 1)], s_c[(0, 2)]], [s_c[(1, 0)], s_c[(1, 1)], s_c[(1, 2)]], [s_c[(2, 0)], s_c[(2, 1)], s_c[(2, 2)]]];
     Ok(PoseEstimate {
         pose: lm.pose,
         origin: [o.x, o.y, o.z],

@@ -207,10 +207,7 @@ mod tests {
             }
             let mut out = Vec::new();
             p3p(&b, &w, &mut out);
-            let best = out
-                .iter()
-                .map(|p| (p.r - truth.r).norm() + (p.t - truth.t).norm())
-                .fold(f64::INFINITY, f64::min);
+            let best = out.iter().map(|p| (p.r - truth.r).norm() + (p.t - truth.t).norm()).fold(f64::INFINITY, f64::min);
             assert!(best < 1e-6, "best pose error {best}, {} solutions", out.len());
         }
     }

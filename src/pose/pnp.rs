@@ -33,10 +33,7 @@ pub struct PnpEstimator<'a> {
 impl<'a> PnpEstimator<'a> {
     /// Estimator over local-frame correspondences.
     pub fn new(corr: &'a [Correspondence], k: &'a Intrinsics) -> Self {
-        let bearings = corr
-            .iter()
-            .map(|c| Vector3::new((c.query[0] - k.cx) / k.fx, (c.query[1] - k.cy) / k.fy, 1.0).normalize())
-            .collect();
+        let bearings = corr.iter().map(|c| Vector3::new((c.query[0] - k.cx) / k.fx, (c.query[1] - k.cy) / k.fy, 1.0).normalize()).collect();
         Self { corr, k, bearings }
     }
 }
@@ -96,11 +93,7 @@ impl Estimator for PnpEstimator<'_> {
 
     fn fit_minimal(&self, s: &[usize], out: &mut Vec<CameraPose>) {
         let b = [self.bearings[s[0]], self.bearings[s[1]], self.bearings[s[2]]];
-        let w = [
-            Vector3::from(self.corr[s[0]].world),
-            Vector3::from(self.corr[s[1]].world),
-            Vector3::from(self.corr[s[2]].world),
-        ];
+        let w = [Vector3::from(self.corr[s[0]].world), Vector3::from(self.corr[s[1]].world), Vector3::from(self.corr[s[2]].world)];
         p3p(&b, &w, out);
     }
 

@@ -78,12 +78,7 @@ fn prior_terms(pose: &CameraPose, pr: &Priors, mut f: impl FnMut(f64, [f64; 6]))
 
 /// Cost, `JᵀJ` and `Jᵀr` at `pose`. Residuals `π(P_i) − p_i` (pixels); a point behind the
 /// camera makes the cost infinite.
-fn normal_equations(
-    corr: &[Correspondence],
-    k: &Intrinsics,
-    pose: &CameraPose,
-    pr: &Priors,
-) -> (f64, SMatrix<f64, 6, 6>, SVector<f64, 6>, usize) {
+fn normal_equations(corr: &[Correspondence], k: &Intrinsics, pose: &CameraPose, pr: &Priors) -> (f64, SMatrix<f64, 6, 6>, SVector<f64, 6>, usize) {
     let mut h = SMatrix::<f64, 6, 6>::zeros();
     let mut g = SVector::<f64, 6>::zeros();
     let mut cost = 0.0;
@@ -145,13 +140,7 @@ pub fn objective(corr: &[Correspondence], k: &Intrinsics, pose: &CameraPose, pr:
 
 /// Levenberg–Marquardt from `init` over the local-frame correspondences, at most
 /// `max_iterations` iterations.
-pub fn levenberg_marquardt(
-    corr: &[Correspondence],
-    k: &Intrinsics,
-    init: &CameraPose,
-    pr: &Priors,
-    max_iterations: usize,
-) -> LmOutcome {
+pub fn levenberg_marquardt(corr: &[Correspondence], k: &Intrinsics, init: &CameraPose, pr: &Priors, max_iterations: usize) -> LmOutcome {
     let mut pose = *init;
     let (mut cost, mut h, mut g, mut m) = normal_equations(corr, k, &pose, pr);
     let mut mu = INITIAL_DAMPING;

@@ -376,7 +376,13 @@ pub struct BuildParams {
 
 impl Default for BuildParams {
     fn default() -> Self {
-        Self { sides_px: Vec::new(), heading_step_deg: DEFAULT_HEADING_STEP_DEG, tiles: TileParams::default(), dinov2_size: super::DINOV2_RETRIEVAL_SIZE, limit_area: None }
+        Self {
+            sides_px: Vec::new(),
+            heading_step_deg: DEFAULT_HEADING_STEP_DEG,
+            tiles: TileParams::default(),
+            dinov2_size: super::DINOV2_RETRIEVAL_SIZE,
+            limit_area: None,
+        }
     }
 }
 
@@ -486,10 +492,12 @@ pub fn planned_tiles(region: &Region, p: &BuildParams) -> usize {
         .map(|&b| {
             grid_centres(region.ref_size, b, &p.tiles)
                 .into_iter()
-                .filter(|&(x, y)| p.limit_area.is_none_or(|a| {
-                    let (e, n) = region.map_pixel_to_utm(x, y);
-                    in_box(&a, e, n)
-                }))
+                .filter(|&(x, y)| {
+                    p.limit_area.is_none_or(|a| {
+                        let (e, n) = region.map_pixel_to_utm(x, y);
+                        in_box(&a, e, n)
+                    })
+                })
                 .count()
                 * bins
         })
@@ -553,10 +561,12 @@ pub fn build_database(
     for (si, &b) in p.sides_px.iter().enumerate() {
         let centres: Vec<(f64, f64)> = grid_centres(region.ref_size, b, &p.tiles)
             .into_iter()
-            .filter(|&(x, y)| p.limit_area.is_none_or(|a| {
-                let (e, n) = region.map_pixel_to_utm(x, y);
-                in_box(&a, e, n)
-            }))
+            .filter(|&(x, y)| {
+                p.limit_area.is_none_or(|a| {
+                    let (e, n) = region.map_pixel_to_utm(x, y);
+                    in_box(&a, e, n)
+                })
+            })
             .collect();
         // Chunks of nearby centres share one windowed read (the map is never loaded whole).
         let mut chunks: HashMap<(i64, i64), Vec<(f64, f64)>> = HashMap::new();
@@ -710,7 +720,8 @@ impl TileDatabase {
         }
         let fingerprint: DatabaseFingerprint = serde_json::from_str(meta.get("fingerprint").ok_or_else(|| corrupt(path, "no fingerprint in the metadata"))?)
             .map_err(|e| corrupt(path, format!("fingerprint: {e}")))?;
-        let limit_area: Option<[f64; 4]> = meta.get("limit_area").map(|s| serde_json::from_str(s)).transpose().map_err(|e| corrupt(path, format!("limit_area: {e}")))?.flatten();
+        let limit_area: Option<[f64; 4]> =
+            meta.get("limit_area").map(|s| serde_json::from_str(s)).transpose().map_err(|e| corrupt(path, format!("limit_area: {e}")))?.flatten();
         let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| corrupt(path, e.to_string()))?;
         let get = |name: &str, dtype: safetensors::Dtype| -> Result<(Vec<usize>, Vec<u8>), DatabaseError> {
             let t = st.tensor(name).map_err(|_| corrupt(path, format!("tensor {name} missing")))?;
@@ -744,7 +755,10 @@ impl TileDatabase {
         for i in 0..n {
             let (h, s) = (b[2 * i], b[2 * i + 1]);
             if h < 0 || h as usize >= heading_bins_deg.len() || s < 0 || s as usize >= sides_px.len() {
-                return Err(corrupt(path, format!("entry {i} has bins ({h}, {s}) outside the {} headings and {} sides", heading_bins_deg.len(), sides_px.len())));
+                return Err(corrupt(
+                    path,
+                    format!("entry {i} has bins ({h}, {s}) outside the {} headings and {} sides", heading_bins_deg.len(), sides_px.len()),
+                ));
             }
             entries.push(DbEntry { centre_utm: (c[2 * i], c[2 * i + 1]), heading: h as usize, side: s as usize });
         }
@@ -790,7 +804,16 @@ impl TileDatabase {
     /// window `(col, row, width, height)` and whose rotated square lies in it by at least
     /// `min_valid`, by cosine with the unit query descriptor `query`; best first, at most `n`.
     /// Returns `(entry index, score)` and how many entries were ranked.
-    pub fn rank(&self, region: &Region, query: &[f32], heading: usize, side: usize, window: (i64, i64, usize, usize), min_valid: f64, n: usize) -> (Vec<(usize, f64)>, usize) {
+    pub fn rank(
+        &self,
+        region: &Region,
+        query: &[f32],
+        heading: usize,
+        side: usize,
+        window: (i64, i64, usize, usize),
+        min_valid: f64,
+        n: usize,
+    ) -> (Vec<(usize, f64)>, usize) {
         let (c0, r0, w, h) = window;
         let b = self.sides_px[side];
         let hd = self.heading_bins_deg[heading];

@@ -131,7 +131,15 @@ type Scored = (f64, Heatmap);
 /// Cuts the canvas rectangles `(x0, y0, w, h)` (canvas pixels), runs DINOv2 on them in batches
 /// and returns per rectangle the cosine of its GeM with `qgem` and the SGVA heatmap (query class
 /// token against its patch tokens).
-fn score_canvas_tiles(ctx: &GpuContext, model: &DinoV2, prep: &PreparedSearch, qgem: &[f32], qcls: &Tensor, rects: &[(usize, usize, usize, usize)], size: usize) -> Result<Vec<Scored>, Dinov2RetrievalError> {
+fn score_canvas_tiles(
+    ctx: &GpuContext,
+    model: &DinoV2,
+    prep: &PreparedSearch,
+    qgem: &[f32],
+    qcls: &Tensor,
+    rects: &[(usize, usize, usize, usize)],
+    size: usize,
+) -> Result<Vec<Scored>, Dinov2RetrievalError> {
     let cw = prep.geometry.width;
     let mut out = Vec::with_capacity(rects.len());
     for ts in rects.chunks(DINOV2_BATCH) {
@@ -162,7 +170,14 @@ fn score_canvas_tiles(ctx: &GpuContext, model: &DinoV2, prep: &PreparedSearch, q
 }
 
 /// Live retrieval: every tile of the canvas described, cosine top-N.
-fn retrieve_live(ctx: &GpuContext, model: &DinoV2, prep: &PreparedSearch, qgem: &[f32], qcls: &Tensor, p: &Dinov2RetrievalParams) -> Result<Vec<Candidate>, Dinov2RetrievalError> {
+fn retrieve_live(
+    ctx: &GpuContext,
+    model: &DinoV2,
+    prep: &PreparedSearch,
+    qgem: &[f32],
+    qcls: &Tensor,
+    p: &Dinov2RetrievalParams,
+) -> Result<Vec<Candidate>, Dinov2RetrievalError> {
     let tiles = &prep.tiles;
     let rects: Vec<_> = tiles.iter().map(|t| (t.x0, t.y0, t.width, t.height)).collect();
     let scored = score_canvas_tiles(ctx, model, prep, qgem, qcls, &rects, p.size)?;

@@ -168,10 +168,7 @@ fn rotation_affine(w: usize, h: usize, ow: usize, oh: usize, deg: f64) -> [[f32;
     let (s, c) = deg.to_radians().sin_cos();
     // q = c_q + R_cw(δ)ᵀ (t − c_t), R_cw = [[c, −s], [s, c]] in y-down pixels.
     let (cqx, cqy, ctx_, cty) = (w as f64 / 2.0, h as f64 / 2.0, ow as f64 / 2.0, oh as f64 / 2.0);
-    [
-        [c as f32, s as f32, (cqx - (c * ctx_ + s * cty)) as f32],
-        [(-s) as f32, c as f32, (cqy - (-s * ctx_ + c * cty)) as f32],
-    ]
+    [[c as f32, s as f32, (cqx - (c * ctx_ + s * cty)) as f32], [(-s) as f32, c as f32, (cqy - (-s * ctx_ + c * cty)) as f32]]
 }
 
 /// Searches the query over the canvas. `query` is `[h, w]` grey, standardised, and
@@ -209,7 +206,12 @@ pub fn retrieve(
     let q1 = query.reshape(&[1, qh, qw])?;
     let ones = match query_valid {
         Some(v) if v.numel() == qh * qw && v.dtype() == DType::F32 => v.reshape(&[1, qh, qw])?,
-        Some(v) => return Err(GpuError::Shape { op: "retrieve", message: format!("query validity must be f32 with {} elements, got {:?} {:?}", qh * qw, v.dtype(), v.shape()) }),
+        Some(v) => {
+            return Err(GpuError::Shape {
+                op: "retrieve",
+                message: format!("query validity must be f32 with {} elements, got {:?} {:?}", qh * qw, v.dtype(), v.shape()),
+            })
+        }
         None => Tensor::from_f32(ctx, "query ones", &[1, qh, qw], &vec![1.0; qh * qw])?,
     };
     for &m in &p.scales {
@@ -274,15 +276,17 @@ pub fn retrieve(
         let h = best_h[i];
         let surf = &surfaces[h];
         let (x, y) = ((i % cw) as i64, (i / cw) as i64);
-        let at = |xx: i64, yy: i64| -> Option<f32> {
-            (xx >= 0 && yy >= 0 && xx < cw as i64 && yy < ch as i64).then(|| surf[yy as usize * cw + xx as usize])
-        };
+        let at = |xx: i64, yy: i64| -> Option<f32> { (xx >= 0 && yy >= 0 && xx < cw as i64 && yy < ch as i64).then(|| surf[yy as usize * cw + xx as usize]) };
         // Sub-cell peak: a parabola through the neighbours on each axis.
         let sub = |l: Option<f32>, c: f32, r: Option<f32>| -> f64 {
             match (l, r) {
                 (Some(l), Some(r)) if l > -1.0 && r > -1.0 => {
                     let den = (l - 2.0 * c + r) as f64;
-                    if den < -1e-9 { (0.5 * (l - r) as f64 / den).clamp(-0.5, 0.5) } else { 0.0 }
+                    if den < -1e-9 {
+                        (0.5 * (l - r) as f64 / den).clamp(-0.5, 0.5)
+                    } else {
+                        0.0
+                    }
                 }
                 _ => 0.0,
             }
@@ -298,15 +302,7 @@ pub fn retrieve(
                 heat.push(at(xx, yy).unwrap_or(-1.0));
             }
         }
-        out.push(StructuralCandidate {
-            centre,
-            score: c0 as f64,
-            heading_offset_deg: hyps[h].0,
-            scale: hyps[h].1,
-            heatmap: heat,
-            heat_w: n,
-            heat_h: n,
-        });
+        out.push(StructuralCandidate { centre, score: c0 as f64, heading_offset_deg: hyps[h].0, scale: hyps[h].1, heatmap: heat, heat_w: n, heat_h: n });
     }
     Ok(RetrievalOutput { candidates: out, heat: best, cells_w: cw, cells_h: ch })
 }

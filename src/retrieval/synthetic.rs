@@ -44,7 +44,14 @@ pub struct SyntheticQuery {
 /// `h_moving_to_fixed` (row-major, pixel centres at +0.5), rotated by a heading error and
 /// scaled by the GSD error (height and pitch) about a random centre whose whole footprint has
 /// moving-image data. `None` when no such centre is found in 200 tries.
-pub fn make_query(moving: &GrayImage, fixed_size: [usize; 2], h_moving_to_fixed: &[[f64; 3]; 3], size: usize, e: &PriorErrors, rng: &mut Rng) -> Option<SyntheticQuery> {
+pub fn make_query(
+    moving: &GrayImage,
+    fixed_size: [usize; 2],
+    h_moving_to_fixed: &[[f64; 3]; 3],
+    size: usize,
+    e: &PriorErrors,
+    rng: &mut Rng,
+) -> Option<SyntheticQuery> {
     let inv = inv3(h_moving_to_fixed)?;
     let hf: [f32; 9] = std::array::from_fn(|i| inv[i / 3][i % 3] as f32);
     let (vals, mask) = warp(&moving.data, moving.w, moving.h, &hf, fixed_size[0], fixed_size[1]);

@@ -152,9 +152,7 @@ fn normalise(vals: &[Option<f64>], invert: bool) -> Vec<Option<f64>> {
 /// `d_max` horizontally with R_base ≥ τ, the first `max_voters` in candidate order.
 pub fn reliability_scores(candidates: &[Candidate], p: &CdRapsParams) -> Vec<CandidateScore> {
     let cues: Vec<Option<[f64; 4]>> = candidates.iter().map(|c| c.cues()).collect();
-    let cols: Vec<Vec<Option<f64>>> = (0..4)
-        .map(|j| normalise(&cues.iter().map(|c| c.map(|c| c[j])).collect::<Vec<_>>(), j >= 2))
-        .collect();
+    let cols: Vec<Vec<Option<f64>>> = (0..4).map(|j| normalise(&cues.iter().map(|c| c.map(|c| c[j])).collect::<Vec<_>>(), j >= 2)).collect();
     let mut out: Vec<CandidateScore> = (0..candidates.len())
         .map(|i| {
             let n = cues[i].map(|_| [cols[0][i].unwrap_or(0.0), cols[1][i].unwrap_or(0.0), cols[2][i].unwrap_or(0.0), cols[3][i].unwrap_or(0.0)]);

@@ -182,13 +182,19 @@ pub fn scene_from_pair(dir: &Path, dsm: &DsmSource) -> GeoResult<Scene> {
     } else if is_optical(&gt.moving_modality) {
         (false, h.try_inverse().ok_or_else(|| GeoError::bad(gt_path.display(), "homography_moving_to_fixed", "an invertible matrix", "a singular one"))?)
     } else {
-        return Err(GeoError::bad(gt_path.display(), "fixed_modality/moving_modality", "one optical or visible side", format!("{:?} / {:?}", gt.fixed_modality, gt.moving_modality)));
+        return Err(GeoError::bad(
+            gt_path.display(),
+            "fixed_modality/moving_modality",
+            "one optical or visible side",
+            format!("{:?} / {:?}", gt.fixed_modality, gt.moving_modality),
+        ));
     };
     let (map_file, other_file) = if map_is_fixed { ("fixed.png", "moving.png") } else { ("moving.png", "fixed.png") };
     let (w, hgt, map_rgb) = load_rgb(&dir.join(map_file))?;
     let (ow, oh, orgb) = load_rgb(&dir.join(other_file))?;
     let ogrey = grey(&orgb);
-    let map_to_other = other_to_map.try_inverse().ok_or_else(|| GeoError::bad(gt_path.display(), "homography_moving_to_fixed", "an invertible matrix", "a singular one"))?;
+    let map_to_other =
+        other_to_map.try_inverse().ok_or_else(|| GeoError::bad(gt_path.display(), "homography_moving_to_fixed", "an invertible matrix", "a singular one"))?;
     let mut other = vec![0.0f32; w * hgt];
     let mut covered = vec![false; w * hgt];
     for y in 0..hgt {
@@ -216,14 +222,25 @@ impl Scene {
     /// Mean of the other modality over the pixels it covers (the fill value of the renderer).
     pub fn fill_value(&self) -> f32 {
         let (s, n) = self.other.iter().zip(&self.covered).filter(|(_, &c)| c).fold((0.0f64, 0usize), |(s, n), (&v, _)| (s + v as f64, n + 1));
-        if n == 0 { 0.0 } else { (s / n as f64) as f32 }
+        if n == 0 {
+            0.0
+        } else {
+            (s / n as f64) as f32
+        }
     }
 
     /// The other modality at a UTM position (bilinear), `None` where it does not cover the map.
     pub fn other_at_utm(&self, e: f64, n: f64) -> Option<f32> {
         let (x, y) = self.transform.utm_to_pixel(e, n);
         let (c, r) = (x.floor(), y.floor());
-        if c < 0.0 || r < 0.0 || c.is_nan() || r.is_nan() || (c as usize) >= self.width || (r as usize) >= self.height || !self.covered[r as usize * self.width + c as usize] {
+        if c < 0.0
+            || r < 0.0
+            || c.is_nan()
+            || r.is_nan()
+            || (c as usize) >= self.width
+            || (r as usize) >= self.height
+            || !self.covered[r as usize * self.width + c as usize]
+        {
             return None;
         }
         sample_grey(&self.other, self.width, self.height, x, y)
@@ -482,7 +499,16 @@ pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutpu
     let ref_path = ref_dir.join("ref.tif");
     write_geotiff(&ref_path, scene.width as u32, scene.height as u32, RasterData::Rgb8(&scene.map_rgb), &scene.transform, scene.zone, None, ROWS_PER_STRIP)?;
     let dsm_path = ref_dir.join("dsm.tif");
-    write_geotiff(&dsm_path, scene.dsm.width as u32, scene.dsm.height as u32, RasterData::F32(&scene.dsm.data), &scene.dsm.transform, scene.zone, Some(f64::NAN), ROWS_PER_STRIP)?;
+    write_geotiff(
+        &dsm_path,
+        scene.dsm.width as u32,
+        scene.dsm.height as u32,
+        RasterData::F32(&scene.dsm.data),
+        &scene.dsm.transform,
+        scene.zone,
+        Some(f64::NAN),
+        ROWS_PER_STRIP,
+    )?;
     // Region YAML: the tie point is the map's top-left corner, at DSM pixel (its offset).
     let t = &scene.transform;
     let d = &scene.dsm.transform;
@@ -511,8 +537,13 @@ pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutpu
         let (centre, yaw, pitch, rel, target) = match &p.poses {
             Some(v) => {
                 let g = v[i];
-                let (pose, target) = pose_at_target(scene, g.target_x, g.target_y, g.rel_height, g.yaw, g.pitch)
-                    .ok_or_else(|| GeoError::OutsideMap { what: format!("given pose {i} target (DSM no-data)"), x: g.target_x, y: g.target_y, width: scene.width as u32, height: scene.height as u32 })?;
+                let (pose, target) = pose_at_target(scene, g.target_x, g.target_y, g.rel_height, g.yaw, g.pitch).ok_or_else(|| GeoError::OutsideMap {
+                    what: format!("given pose {i} target (DSM no-data)"),
+                    x: g.target_x,
+                    y: g.target_y,
+                    width: scene.width as u32,
+                    height: scene.height as u32,
+                })?;
                 (pose.centre, g.yaw, g.pitch, g.rel_height, target)
             }
             None => random_pose(scene, &k, p, &mut rng),

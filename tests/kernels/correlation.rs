@@ -47,7 +47,11 @@ fn corr_all_and_best_match_cpu() {
         correlation::best_along_into(ctx, &s, along, gw, 1, 0.5, &o4).unwrap();
         correlation::best_along_into_as(ctx, &s, along, gw, 1, 0.5, &o1, true).unwrap();
         let (g4, g1) = (o4.to_f32(ctx).unwrap(), o1.to_f32(ctx).unwrap());
-        assert_eq!(g4.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), g1.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), "best_along {along:?}: vec4 vs scalar kernel");
+        assert_eq!(
+            g4.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            g1.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            "best_along {along:?}: vec4 vs scalar kernel"
+        );
         let want = cref::best_along(&got, lines, len, ls, es, gw, 1, 0.5);
         let want: Vec<f32> = want.iter().flat_map(|b| [b.arg as f32, b.best, b.second, b.mass]).collect();
         assert_close("best_along (vec4 rows)", &g4, &want, 1e-5);
@@ -65,7 +69,14 @@ fn corr_local_matches_cpu() {
     let t2 = Tensor::from_f32(ctx, "f2", &[c, h2, w2], &f2).unwrap();
     // Points inside, near and beyond the borders (taps outside count as zero).
     let pts: Vec<[f32; 4]> = (0..37)
-        .map(|_| [r.uniform_f32(-1.0, w1 as f32 + 1.0), r.uniform_f32(-1.0, h1 as f32 + 1.0), r.uniform_f32(-2.0, w2 as f32 + 2.0), r.uniform_f32(-2.0, h2 as f32 + 2.0)])
+        .map(|_| {
+            [
+                r.uniform_f32(-1.0, w1 as f32 + 1.0),
+                r.uniform_f32(-1.0, h1 as f32 + 1.0),
+                r.uniform_f32(-2.0, w2 as f32 + 2.0),
+                r.uniform_f32(-2.0, h2 as f32 + 2.0),
+            ]
+        })
         .collect();
     let k = 2 * rad + 1;
     let o = poisoned(&[pts.len(), k * k]);
@@ -95,7 +106,11 @@ fn corr_patch_matches_cpu() {
     // In chunks of 5 points (the last one short): the same bits as one chunk.
     let oc = poisoned(&[pts.len(), k * k]);
     correlation::corr_patch_into_chunked(ctx, &t1, &t2, &pts, rad, patch, step, &oc, Some(5)).unwrap();
-    assert_eq!(oc.to_f32(ctx).unwrap().iter().map(|v| v.to_bits()).collect::<Vec<_>>(), whole.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), "chunked corr_patch");
+    assert_eq!(
+        oc.to_f32(ctx).unwrap().iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        whole.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        "chunked corr_patch"
+    );
     // Channel counts that fill whole texel groups and leave one channel in the last.
     for c in [4usize, 9] {
         let f1 = r.vec_f32(c * h1 * w1, -1.0, 1.0);
@@ -111,7 +126,16 @@ fn corr_patch_matches_cpu() {
 /// Points spread over map 2 (`margin` cells beyond its edges), template centres anywhere in
 /// map 1.
 fn patch_points(r: &mut scc_loc::util::rng::Rng, n: usize, w1: usize, h1: usize, w2: usize, h2: usize, margin: f32) -> Vec<[f32; 4]> {
-    (0..n).map(|_| [r.uniform_f32(0.0, w1 as f32), r.uniform_f32(0.0, h1 as f32), r.uniform_f32(-margin, w2 as f32 + margin), r.uniform_f32(-margin, h2 as f32 + margin)]).collect()
+    (0..n)
+        .map(|_| {
+            [
+                r.uniform_f32(0.0, w1 as f32),
+                r.uniform_f32(0.0, h1 as f32),
+                r.uniform_f32(-margin, w2 as f32 + margin),
+                r.uniform_f32(-margin, h2 as f32 + margin),
+            ]
+        })
+        .collect()
 }
 
 #[test]
@@ -135,7 +159,19 @@ fn corr_patch_row_kernels_match_cpu_and_the_generic_kernel() {
             let (map1, map) = (correlation::pack_map(ctx, &t1).unwrap(), correlation::pack_map(ctx, &t2).unwrap());
             let id = correlation::TemplateFrame::IDENTITY;
             correlation::corr_patch_packed_into(ctx, &map1, &map, &id, &pts, rad, patch, step, &rows, &correlation::CorrPatchOpts::default()).unwrap();
-            correlation::corr_patch_packed_into(ctx, &map1, &map, &id, &pts, rad, patch, step, &generic, &correlation::CorrPatchOpts { generic: true, ..Default::default() }).unwrap();
+            correlation::corr_patch_packed_into(
+                ctx,
+                &map1,
+                &map,
+                &id,
+                &pts,
+                rad,
+                patch,
+                step,
+                &generic,
+                &correlation::CorrPatchOpts { generic: true, ..Default::default() },
+            )
+            .unwrap();
             let want = cref::corr_patch(&f1, h1, w1, &f2, h2, w2, c, &pts, rad, patch, step);
             let (gr, gg) = (rows.to_f32(ctx).unwrap(), generic.to_f32(ctx).unwrap());
             assert_close(&format!("{entry} r={rad} C={c}"), &gr, &want, 1e-4);
@@ -172,7 +208,19 @@ fn corr_patch_through_a_template_frame_matches_cpu() {
             // The texture gather (C <= 12) and the storage-buffer one (C = 18, or forced).
             for generic in [false, true] {
                 let o = poisoned(&[pts.len(), k * k]);
-                correlation::corr_patch_packed_into(ctx, &map1, &map, &frame, &pts, rad, patch, step, &o, &correlation::CorrPatchOpts { generic, ..Default::default() }).unwrap();
+                correlation::corr_patch_packed_into(
+                    ctx,
+                    &map1,
+                    &map,
+                    &frame,
+                    &pts,
+                    rad,
+                    patch,
+                    step,
+                    &o,
+                    &correlation::CorrPatchOpts { generic, ..Default::default() },
+                )
+                .unwrap();
                 assert_close(&format!("corr_patch framed C={c} bins={bins} r={rad} P={patch} generic={generic}"), &o.to_f32(ctx).unwrap(), &want, 1e-4);
             }
         }

@@ -159,7 +159,8 @@ fn resample_matches_pytorch_and_pil_fixture() {
     assert_close("resize_aa_bicubic down vs PIL (gpu)", &got, &want, 5e-6);
     assert_close("resize_aa_bicubic down vs PIL (cpu)", &cref::resize_antialias_bicubic(&d, s[0], s[1], s[2], os[1], os[2]), &want, 5e-6);
 
-    let crop: Vec<f32> = (0..s[0]).flat_map(|c| (0..13).flat_map(move |y| (0..9).map(move |x| (c, y, x)))).map(|(c, y, x)| d[(c * s[1] + y) * s[2] + x]).collect();
+    let crop: Vec<f32> =
+        (0..s[0]).flat_map(|c| (0..13).flat_map(move |y| (0..9).map(move |x| (c, y, x)))).map(|(c, y, x)| d[(c * s[1] + y) * s[2] + x]).collect();
     let tc = Tensor::from_f32(ctx, "crop", &[s[0], 13, 9], &crop).unwrap();
     let (os, want) = f.get("pil_up");
     let got = resample::resize_antialias_bicubic(ctx, &tc, os[1], os[2]).unwrap().to_f32(ctx).unwrap();

@@ -145,8 +145,8 @@ fn banded_convs_equal_unsplit() {
     // (b, cin, cout, h, w, k, f16 weights, limit in bytes)
     let cases = [
         (2usize, 3usize, 10usize, 23usize, 13usize, 3usize, false, 2 * 10 * 4 * 13 * 4u64), // 4-row bands of both images
-        (2, 6, 5, 19, 11, 3, true, 6 * 5 * 11 * 4),                                          // one image per band, 3-row bands
-        (1, 4, 9, 17, 7, 1, false, 9 * 3 * 7 * 4),                                           // 1x1: 3-row bands, no halo
+        (2, 6, 5, 19, 11, 3, true, 6 * 5 * 11 * 4),                                         // one image per band, 3-row bands
+        (1, 4, 9, 17, 7, 1, false, 9 * 3 * 7 * 4),                                          // 1x1: 3-row bands, no halo
     ];
     for &(b, cin, cout, h, w, k, f16, limit) in &cases {
         let x = r.vec_f32(b * cin * h * w, -1.0, 1.0);
@@ -162,7 +162,12 @@ fn banded_convs_equal_unsplit() {
         conv::conv2d_into_with(ctx, &tx, &tw, &tb, &ConvOpts { relu: true }, &banded, &ConvTuning { max_binding_bytes: Some(limit) }).unwrap();
         let (got, want) = (banded.to_f32(ctx).unwrap(), whole.to_f32(ctx).unwrap());
         let wref = if f16 { round_f16(&wt) } else { wt.clone() };
-        assert_close(&format!("conv2d {k}x{k} unsplit b{b} {cin}->{cout} {h}x{w}"), &want, &cref::conv2d(&x, b, cin, h, w, &wref, &bias, cout, k, true), CONV_BOUND);
+        assert_close(
+            &format!("conv2d {k}x{k} unsplit b{b} {cin}->{cout} {h}x{w}"),
+            &want,
+            &cref::conv2d(&x, b, cin, h, w, &wref, &bias, cout, k, true),
+            CONV_BOUND,
+        );
         assert_eq!(bits(&got), bits(&want), "conv2d {k}x{k} b{b} {cin}->{cout} {h}x{w}: row bands under {limit} B differ from unsplit");
     }
     // Depthwise 5×5 (halo 2), both images per band.

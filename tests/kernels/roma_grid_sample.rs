@@ -70,10 +70,15 @@ fn grid_sample_at_pixel_centres_is_identity() {
     let xs = gs::linspace_f32(-1.0 + 1.0 / w as f32, 1.0 - 1.0 / w as f32, w);
     let ys = gs::linspace_f32(-1.0 + 1.0 / h as f32, 1.0 - 1.0 / h as f32, h);
     let g: Vec<f32> = (0..h * w).flat_map(|p| [xs[p % w], ys[p / w]]).collect();
-    let out = gs::grid_sample(ctx, &Tensor::from_f32(ctx, "x", &[1, c, h, w], &x).unwrap(), &Tensor::from_f32(ctx, "g", &[1, h, w, 2], &g).unwrap(), GridLayout::PointsLast)
-        .unwrap()
-        .to_f32(ctx)
-        .unwrap();
+    let out = gs::grid_sample(
+        ctx,
+        &Tensor::from_f32(ctx, "x", &[1, c, h, w], &x).unwrap(),
+        &Tensor::from_f32(ctx, "g", &[1, h, w, 2], &g).unwrap(),
+        GridLayout::PointsLast,
+    )
+    .unwrap()
+    .to_f32(ctx)
+    .unwrap();
     assert_close("grid_sample identity", &out, &x, 1e-5);
 }
 

@@ -41,10 +41,19 @@ fn update_matches_cpu() {
     let (stride, div) = (8.0f32, (4.0 * 88.0, 4.0 * 40.0));
     let (wf, wc) = cref::update(&flow, &cert, &delta, b, h, w, stride, div.0, div.1);
     let t = |name: &str, s: &[usize], v: &[f32]| Tensor::from_f32(ctx, name, s, v).unwrap();
-    let (gf, gc) = refine_update(ctx, &t("flow", &[b, 2, h, w], &flow), &t("cert", &[b, 1, h, w], &cert), &t("delta", &[b, 3, h, w], &delta), stride, div).unwrap();
+    let (gf, gc) =
+        refine_update(ctx, &t("flow", &[b, 2, h, w], &flow), &t("cert", &[b, 1, h, w], &cert), &t("delta", &[b, 3, h, w], &delta), stride, div).unwrap();
     assert_close("roma_refine update flow", &gf.to_f32(ctx).unwrap(), &wf, UPDATE_BOUND);
     assert_close("roma_refine update certainty", &gc.to_f32(ctx).unwrap(), &wc, UPDATE_BOUND);
-    assert!(refine_update(ctx, &t("flow", &[b, 2, h, w], &flow), &t("cert", &[b, 1, h, w], &cert), &t("d", &[b, 2, h, w], &delta[..b * 2 * h * w]), stride, div).is_err());
+    assert!(refine_update(
+        ctx,
+        &t("flow", &[b, 2, h, w], &flow),
+        &t("cert", &[b, 1, h, w], &cert),
+        &t("d", &[b, 2, h, w], &delta[..b * 2 * h * w]),
+        stride,
+        div
+    )
+    .is_err());
 }
 
 #[test]

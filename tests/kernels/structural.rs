@@ -28,7 +28,11 @@ fn cfog_chain_matches_cpu() {
         let gs = if nb == bins { g.clone() } else { structural::gradient_bins(ctx, &ti, nb).unwrap() };
         let fused = structural::gradient_bins_pooled(ctx, &ti, nb, s).unwrap().to_f32(ctx).unwrap();
         let two = structural::pool(ctx, &gs, s).unwrap().to_f32(ctx).unwrap();
-        assert_eq!(fused.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), two.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), "gradient_bins_pooled s={s} bins={nb}");
+        assert_eq!(
+            fused.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            two.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            "gradient_bins_pooled s={s} bins={nb}"
+        );
         assert_close("gradient_bins_pooled", &fused, &cref::pool(&cref::gradient_bins(&img, w, h, nb), nb, h, w, s), 1e-5);
     }
     assert!(structural::gradient_bins_pooled(ctx, &ti, structural::MAX_POOLED_BINS + 1, 2).is_err());

@@ -52,7 +52,16 @@ fn template_ncc_fft_matches_the_direct_kernel_for_several_templates() {
     for (k, (th, tw, t, m)) in templates.iter().enumerate() {
         let n_cells: f32 = m.iter().sum();
         assert_eq!(cells[k], n_cells, "template {k}: mask cells");
-        let d = TemplateDims { map_w: w, map_h: h, t_w: *tw, t_h: *th, channels: c, cx: (tw / 2) as i64, cy: (th / 2) as i64, min_weight: (n_cells * min_share).max(min_weight) };
+        let d = TemplateDims {
+            map_w: w,
+            map_h: h,
+            t_w: *tw,
+            t_h: *th,
+            channels: c,
+            cx: (tw / 2) as i64,
+            cy: (th / 2) as i64,
+            min_weight: (n_cells * min_share).max(min_weight),
+        };
         let direct = template_ncc(&map, &valid, t, m, d);
         let reference = cpu_template_ncc_fft(&map, &valid, t, m, d);
         assert_close(&format!("cpu template_ncc_fft {th}x{tw} vs direct"), &reference, &direct, 1e-6);

@@ -14,10 +14,7 @@ fn random_affine(r: &mut scc_loc::util::rng::Rng, in_w: usize, in_h: usize, out_
     // Centre of the output goes near (but not exactly at) the centre of the source.
     let (mx, my) = (in_w as f64 / 2.0 + r.uniform(-10.0, 10.0), in_h as f64 / 2.0 + r.uniform(-10.0, 10.0));
     let (ox, oy) = (out_w as f64 / 2.0, out_h as f64 / 2.0);
-    [
-        [c as f32, -sn as f32, (mx - (c * ox - sn * oy)) as f32],
-        [sn as f32, c as f32, (my - (sn * ox + c * oy)) as f32],
-    ]
+    [[c as f32, -sn as f32, (mx - (c * ox - sn * oy)) as f32], [sn as f32, c as f32, (my - (sn * ox + c * oy)) as f32]]
 }
 
 #[test]

@@ -22,7 +22,9 @@ fn parse_box(s: &str) -> Result<[f64; 4], String> {
 
 /// Arguments of `sccloc build-db`.
 #[derive(Args)]
-#[command(after_help = "Example:\n  sccloc build-db --root data --region demo --weights dinov2_vitl14.safetensors \\\n      --out demo.db.safetensors --heading-step 10\n  sccloc eval --root data --region demo --weights dinov2_vitl14.safetensors --db demo.db.safetensors")]
+#[command(
+    after_help = "Example:\n  sccloc build-db --root data --region demo --weights dinov2_vitl14.safetensors \\\n      --out demo.db.safetensors --heading-step 10\n  sccloc eval --root data --region demo --weights dinov2_vitl14.safetensors --db demo.db.safetensors"
+)]
 pub struct BuildDbArgs {
     /// Dataset root (holds Regions_params/ and Data/).
     #[arg(long)]
@@ -58,16 +60,26 @@ pub fn run(a: BuildDbArgs) -> anyhow::Result<()> {
     let cfg = a.pipeline.config()?;
     let region = Region::load(&a.root, &a.region)?;
     let res = region.ref_transform.res;
-    let tiling = scc_loc::geo::search::TileParams { s_gsd: cfg.tiles.s_gsd, cover_percent: cfg.tiles.cover_percent, min_block: cfg.tiles.min_block, min_valid: cfg.tiles.min_valid };
+    let tiling = scc_loc::geo::search::TileParams {
+        s_gsd: cfg.tiles.s_gsd,
+        cover_percent: cfg.tiles.cover_percent,
+        min_block: cfg.tiles.min_block,
+        min_valid: cfg.tiles.min_valid,
+    };
     let sides_px: Vec<usize> = if !a.tile_sides_m.is_empty() {
-        let px: Vec<usize> = a.tile_sides_m.iter().map(|&m| {
-            let p = (m / res).round().max(0.0) as usize;
-            (p + p % 2).max(tiling.min_block)
-        }).collect();
+        let px: Vec<usize> = a
+            .tile_sides_m
+            .iter()
+            .map(|&m| {
+                let p = (m / res).round().max(0.0) as usize;
+                (p + p % 2).max(tiling.min_block)
+            })
+            .collect();
         side_bins_px(&px, 0.0, tiling.min_block)
     } else {
         // The block the pipeline would use for each query (at its true position's search area).
-        let queries = load_queries(&a.root, &a.split, &a.region).with_context(|| format!("reading the {} queries to derive tile sides (or give --tile-sides-m)", a.split))?;
+        let queries = load_queries(&a.root, &a.split, &a.region)
+            .with_context(|| format!("reading the {} queries to derive tile sides (or give --tile-sides-m)", a.split))?;
         let mut need = Vec::new();
         for q in queries.into_iter().flatten() {
             let m = &q.meta;
@@ -82,7 +94,13 @@ pub fn run(a: BuildDbArgs) -> anyhow::Result<()> {
         }
         side_bins_px(&need, cfg.retrieval.database_side_tolerance, tiling.min_block)
     };
-    let params = BuildParams { sides_px: sides_px.clone(), heading_step_deg: a.heading_step, tiles: tiling, dinov2_size: cfg.retrieval.dinov2_size, limit_area: a.limit_area };
+    let params = BuildParams {
+        sides_px: sides_px.clone(),
+        heading_step_deg: a.heading_step,
+        tiles: tiling,
+        dinov2_size: cfg.retrieval.dinov2_size,
+        limit_area: a.limit_area,
+    };
     let ctx = a.pipeline.gpu.open()?;
     let model = a.pipeline.backbone(&ctx)?.context("loading the backbone")?;
     let f = SafetensorsFile::open(&wpath).with_context(|| format!("opening weights {}", wpath.display()))?;

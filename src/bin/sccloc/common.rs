@@ -7,8 +7,8 @@ use anyhow::Context;
 use clap::Args;
 use scc_loc::config::{apply_overrides, load_file};
 use scc_loc::gpu::GpuContext;
-use scc_loc::model::{DinoV2, LoadOptions, SafetensorsFile, WeightStorage};
 use scc_loc::matching::roma::model::RomaMatcher;
+use scc_loc::model::{DinoV2, LoadOptions, SafetensorsFile, WeightStorage};
 use scc_loc::pipeline::{Localizer, LocalizerConfig, MatcherKind, RetrievalBackend};
 use scc_loc::retrieval::database::{weights_fingerprint, BackboneId};
 
@@ -87,7 +87,8 @@ impl PipelineArgs {
         let backbone = backbone.context("matching.matcher = roma needs the DINOv2 backbone: --weights D.safetensors")?;
         // --f16: the RoMa conv and linear weights f16 too; else as the file stores them.
         let storage = if self.f16 { WeightStorage::F16 } else { scc_loc::matching::roma::model::DEFAULT_WEIGHT_STORAGE };
-        let roma = RomaMatcher::load_with(ctx, path, Localizer::roma_config(&cfg.matching), storage).with_context(|| format!("loading RoMa weights {}", path.display()))?;
+        let roma = RomaMatcher::load_with(ctx, path, Localizer::roma_config(&cfg.matching), storage)
+            .with_context(|| format!("loading RoMa weights {}", path.display()))?;
         Ok(Localizer::new(ctx, cfg, Some(backbone))?.with_roma(roma)?)
     }
 

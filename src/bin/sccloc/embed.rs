@@ -61,12 +61,7 @@ pub fn run(a: EmbedArgs) -> anyhow::Result<()> {
         Some((h, w)) => imaging::prepare_query(&ctx, &img, h, w)?,
         None => {
             if img.height % PATCH_SIZE != 0 || img.width % PATCH_SIZE != 0 {
-                bail!(
-                    "{} is {}x{} (HxW), not multiples of {PATCH_SIZE}; pass --size HxW to resize",
-                    a.image.display(),
-                    img.height,
-                    img.width
-                );
+                bail!("{} is {}x{} (HxW), not multiples of {PATCH_SIZE}; pass --size HxW to resize", a.image.display(), img.height, img.width);
             }
             imaging::imagenet_tensor(&ctx, &img)?
         }

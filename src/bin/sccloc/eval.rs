@@ -125,7 +125,12 @@ pub fn print_summary(s: &Summary) {
     );
     println!("Acc@5/10/20 m     {:.1} / {:.1} / {:.1} %", s.acc_at_5, s.acc_at_10, s.acc_at_20);
     println!("error             mean {:.2} ± {:.2} m, median {:.2} m (failures at 1000 m)", s.mean_error_m, s.sd_error_m, s.median_error_m);
-    println!("time per query    {:.2} s   peak device memory {:.1} MiB   adapter {}", s.time_per_query_s, s.peak_device_bytes as f64 / (1 << 20) as f64, s.adapter);
+    println!(
+        "time per query    {:.2} s   peak device memory {:.1} MiB   adapter {}",
+        s.time_per_query_s,
+        s.peak_device_bytes as f64 / (1 << 20) as f64,
+        s.adapter
+    );
 }
 
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {

@@ -112,7 +112,12 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
             (Some(p), _) => {
                 println!("position  E {:.2}  N {:.2}  (lat {:.7}, lon {:.7})  alt {:.1} m", p.e, p.n, p.lat, p.lon, p.alt);
                 println!("attitude  yaw {:.2}°  pitch {:.2}°", l.yaw_deg.unwrap_or(f64::NAN), l.pitch_deg.unwrap_or(f64::NAN));
-                println!("selected  candidate {} of {}, reliability {:.3}", l.selected_rank.map_or(0, |r| r + 1), l.candidates.len(), l.reliability.unwrap_or(f64::NAN));
+                println!(
+                    "selected  candidate {} of {}, reliability {:.3}",
+                    l.selected_rank.map_or(0, |r| r + 1),
+                    l.candidates.len(),
+                    l.reliability.unwrap_or(f64::NAN)
+                );
                 println!("metadata position is {:.2} m away", utm_distance((p.e, p.n), (te, tn)));
             }
             (None, Some(e)) => println!("failed: {e}"),
@@ -120,7 +125,13 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
         }
         if let Some(u) = &l.database {
             match (u.used, &u.note) {
-                (true, _) => println!("database  {} used: heading bin {:.0}°, side {:.1} m, {} tiles ranked", u.path, u.heading_bin_deg.unwrap_or(f64::NAN), u.side_m.unwrap_or(f64::NAN), u.ranked),
+                (true, _) => println!(
+                    "database  {} used: heading bin {:.0}°, side {:.1} m, {} tiles ranked",
+                    u.path,
+                    u.heading_bin_deg.unwrap_or(f64::NAN),
+                    u.side_m.unwrap_or(f64::NAN),
+                    u.ranked
+                ),
                 (false, note) => println!("database  {} not used: {}", u.path, note.as_deref().unwrap_or("?")),
             }
         }

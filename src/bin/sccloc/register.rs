@@ -82,7 +82,11 @@ fn median(v: &mut [f64]) -> f64 {
     }
     v.sort_by(|a, b| a.total_cmp(b));
     let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
 }
 
 pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
@@ -103,21 +107,32 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
         draw(v, &fixed, &moving, &r)?;
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({
-            "homography_moving_to_fixed": h,
-            "convention": "column vectors, 0-based pixel coordinates with pixel (0,0) centred at (0,0)",
-            "matches": r.matches.len(),
-            "inliers": r.num_inliers,
-            "global_hypothesis_deg_scale": [r.hypothesis.0, r.hypothesis.1],
-            "seconds": secs,
-            "adapter": ctx.adapter_label(),
-        }))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "homography_moving_to_fixed": h,
+                "convention": "column vectors, 0-based pixel coordinates with pixel (0,0) centred at (0,0)",
+                "matches": r.matches.len(),
+                "inliers": r.num_inliers,
+                "global_hypothesis_deg_scale": [r.hypothesis.0, r.hypothesis.1],
+                "seconds": secs,
+                "adapter": ctx.adapter_label(),
+            }))?
+        );
     } else {
         println!("homography moving->fixed (column vectors, 0-based pixel centres):");
         for row in h {
             println!("  [{:>14.8} {:>14.8} {:>14.8}]", row[0], row[1], row[2]);
         }
-        println!("matches {}  inliers {}  global hypothesis {}° x{}  {:.2} s on {}", r.matches.len(), r.num_inliers, r.hypothesis.0, r.hypothesis.1, secs, ctx.adapter_label());
+        println!(
+            "matches {}  inliers {}  global hypothesis {}° x{}  {:.2} s on {}",
+            r.matches.len(),
+            r.num_inliers,
+            r.hypothesis.0,
+            r.hypothesis.1,
+            secs,
+            ctx.adapter_label()
+        );
     }
     Ok(())
 }
@@ -154,12 +169,15 @@ fn run_dataset(ctx: &GpuContext, dir: &Path, p: &RegisterParams, a: &RegisterArg
         summary.push((c.clone(), ok, rs.len(), median(&mut rm), median(&mut ts)));
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({
-            "adapter": ctx.adapter_label(),
-            "features": format!("{:?}", p.features),
-            "pairs": rows.iter().map(|r| serde_json::json!({"category": r.0, "pair": r.1, "rmse_px": if r.2.is_finite() { serde_json::json!(r.2) } else { serde_json::Value::Null }, "matches": r.3, "inliers": r.4, "seconds": r.5})).collect::<Vec<_>>(),
-            "categories": summary.iter().map(|s| serde_json::json!({"category": s.0, "registered": s.1, "pairs": s.2, "median_rmse_px": s.3, "median_seconds": s.4})).collect::<Vec<_>>(),
-        }))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "adapter": ctx.adapter_label(),
+                "features": format!("{:?}", p.features),
+                "pairs": rows.iter().map(|r| serde_json::json!({"category": r.0, "pair": r.1, "rmse_px": if r.2.is_finite() { serde_json::json!(r.2) } else { serde_json::Value::Null }, "matches": r.3, "inliers": r.4, "seconds": r.5})).collect::<Vec<_>>(),
+                "categories": summary.iter().map(|s| serde_json::json!({"category": s.0, "registered": s.1, "pairs": s.2, "median_rmse_px": s.3, "median_seconds": s.4})).collect::<Vec<_>>(),
+            }))?
+        );
     } else {
         println!("\n{:16} {:>10} {:>8} {:>14} {:>12}", "category", "registered", "share", "median RMSE", "median s");
         for s in &summary {

@@ -96,7 +96,10 @@ pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let scene = scene_from_pair(&a.pair, &dsm).with_context(|| format!("building the scene from {}", a.pair.display()))?;
     let poses: Option<Vec<GivenPose>> = match &a.poses {
-        Some(p) => Some(serde_json::from_str(&std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?).with_context(|| format!("parsing {}", p.display()))?),
+        Some(p) => Some(
+            serde_json::from_str(&std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
+                .with_context(|| format!("parsing {}", p.display()))?,
+        ),
         None => None,
     };
     let params = SimParams {
@@ -127,7 +130,10 @@ pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
     for q in queries.iter().filter_map(|q| q.as_ref().err()) {
         eprintln!("warning: {q}");
     }
-    println!("map         {}×{} px at {} m/px, {} (E {:.1}, N {:.1})", region.ref_size.0, region.ref_size.1, region.ref_transform.res, region.zone, region.ref_transform.x0, region.ref_transform.y0);
+    println!(
+        "map         {}×{} px at {} m/px, {} (E {:.1}, N {:.1})",
+        region.ref_size.0, region.ref_size.1, region.ref_transform.res, region.zone, region.ref_transform.x0, region.ref_transform.y0
+    );
     println!("dsm         {}×{} px at {} m/px", region.dsm_size.0, region.dsm_size.1, region.dsm_transform.res);
     println!("queries     {ok} of {} load back", out.metadata.len());
     println!("region      {}", out.region_yaml.display());

@@ -6,8 +6,8 @@ use std::path::Path;
 
 use scc_loc::eval::QueryRecord;
 use scc_loc::geo::region::Region;
-use scc_loc::matching::Match;
 use scc_loc::geo::search::crop_to_canvas;
+use scc_loc::matching::Match;
 use scc_loc::pipeline::Localization;
 use scc_loc::retrieval::sgva::Viewport;
 use scc_loc::viz::{colors, draw_matches, Canvas};
@@ -25,15 +25,22 @@ fn safe(name: &str) -> String {
     };
     let parts: Vec<&str> = p.split('/').filter(|s| !s.is_empty() && *s != "Thermal").collect();
     let s: String = parts.join("_").chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
-    if s.is_empty() { "query".into() } else { s }
+    if s.is_empty() {
+        "query".into()
+    } else {
+        s
+    }
 }
 
 fn corners(v: &Viewport, deg: f64) -> Vec<[f64; 2]> {
     let a = crop_to_canvas(v, deg, 1.0);
-    [(0.0, 0.0), (v.w, 0.0), (v.w, v.h), (0.0, v.h)].iter().map(|&(x, y)| {
-        let (u, w) = a.apply(x, y);
-        [u, w]
-    }).collect()
+    [(0.0, 0.0), (v.w, 0.0), (v.w, v.h), (0.0, v.h)]
+        .iter()
+        .map(|&(x, y)| {
+            let (u, w) = a.apply(x, y);
+            [u, w]
+        })
+        .collect()
 }
 
 /// Writes the pictures of one query into `dir`.

@@ -105,16 +105,12 @@ impl GpuContext {
     pub fn new(opts: &GpuOptions) -> GpuResult<Self> {
         // GL is deliberately not among the backends: with the Vulkan driver missing, wgpu would
         // silently fall back to GL llvmpipe (docs/architecture.md §3).
-        let backends = wgpu::Backends::from_env()
-            .unwrap_or(wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12);
+        let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12);
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
         desc.backends = backends;
         let instance = wgpu::Instance::new(desc);
         let adapters = pollster::block_on(instance.enumerate_adapters(backends));
-        let wanted = opts
-            .adapter_name
-            .clone()
-            .or_else(|| std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty()));
+        let wanted = opts.adapter_name.clone().or_else(|| std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty()));
         let seen: Vec<String> = adapters.iter().map(|a| describe(&a.get_info())).collect();
         let chosen = adapters
             .into_iter()
@@ -138,11 +134,7 @@ impl GpuContext {
             trace: wgpu::Trace::Off,
         }))
         .map_err(|e| GpuError::RequestDevice { adapter: info.name.clone(), message: e.to_string() })?;
-        let variant = opts.variant.unwrap_or(if info.device_type == wgpu::DeviceType::Cpu {
-            KernelVariant::Cpu
-        } else {
-            KernelVariant::Gpu
-        });
+        let variant = opts.variant.unwrap_or(if info.device_type == wgpu::DeviceType::Cpu { KernelVariant::Cpu } else { KernelVariant::Gpu });
         Ok(Self {
             device,
             queue,
@@ -222,12 +214,7 @@ impl GpuContext {
         // it (row bands, batch chunks), and `Batch::dispatch` refuses a whole-buffer binding
         // past max_storage_buffer_binding_size with LimitExceeded.
         if size > self.limits.max_buffer_size {
-            return Err(GpuError::LimitExceeded {
-                what: what.to_string(),
-                requested: size,
-                limit: self.limits.max_buffer_size,
-                limit_name: "max_buffer_size",
-            });
+            return Err(GpuError::LimitExceeded { what: what.to_string(), requested: size, limit: self.limits.max_buffer_size, limit_name: "max_buffer_size" });
         }
         let buf = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(what),
@@ -281,9 +268,7 @@ impl GpuContext {
             let _ = tx.send(r);
         });
         self.wait("readback")?;
-        rx.recv()
-            .map_err(|e| GpuError::Readback(e.to_string()))?
-            .map_err(|e| GpuError::Readback(e.to_string()))?;
+        rx.recv().map_err(|e| GpuError::Readback(e.to_string()))?.map_err(|e| GpuError::Readback(e.to_string()))?;
         let data = {
             let view = staging.raw().get_mapped_range(..).map_err(|e| GpuError::Readback(e.to_string()))?;
             view[..bytes as usize].to_vec()
@@ -300,10 +285,7 @@ impl GpuContext {
 
     /// Blocks until all submitted work is done.
     pub fn wait(&self, during: &str) -> GpuResult<()> {
-        self.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map(|_| ())
-            .map_err(|e| GpuError::Device { during: during.to_string(), message: e.to_string() })
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map(|_| ()).map_err(|e| GpuError::Device { during: during.to_string(), message: e.to_string() })
     }
 
     /// Looks up (or compiles) the pipeline of `kernel`.
@@ -313,11 +295,7 @@ impl GpuContext {
 
     /// Starts a batch of dispatches recorded into one command encoder.
     pub fn batch(&self) -> Batch<'_> {
-        Batch {
-            ctx: self,
-            encoder: self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("batch") }),
-            keep: Vec::new(),
-        }
+        Batch { ctx: self, encoder: self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("batch") }), keep: Vec::new() }
     }
 
     /// Runs one kernel now: binding 0 is the params uniform (skipped when `params` is empty),
@@ -385,11 +363,7 @@ impl Batch<'_> {
             entries.push(wgpu::BindGroupEntry { binding, resource: b.raw().as_entire_binding() });
             binding += 1;
         }
-        let bind_group = self.ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some(kernel.shader),
-            layout: &layout,
-            entries: &entries,
-        });
+        let bind_group = self.ctx.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(kernel.shader), layout: &layout, entries: &entries });
         {
             let mut pass = self.encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(kernel.entry), timestamp_writes: None });
             pass.set_pipeline(&pipeline);

@@ -27,7 +27,12 @@ pub(crate) fn record(
         if let wgpu::BindingResource::Buffer(b) = resource {
             let size = b.size.map_or(b.buffer.size().saturating_sub(b.offset), |s| s.get());
             if size > max_binding {
-                return Err(GpuError::LimitExceeded { what: format!("{} buffer at binding {binding}", kernel.label()), requested: size, limit: max_binding, limit_name: "max_storage_buffer_binding_size" });
+                return Err(GpuError::LimitExceeded {
+                    what: format!("{} buffer at binding {binding}", kernel.label()),
+                    requested: size,
+                    limit: max_binding,
+                    limit_name: "max_storage_buffer_binding_size",
+                });
             }
         }
     }
@@ -96,4 +101,3 @@ impl Drop for CountedTexture<'_> {
         self.ctx.alloc().sub(self.bytes);
     }
 }
-

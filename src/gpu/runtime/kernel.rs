@@ -55,10 +55,7 @@ impl KernelCache {
         }
         let src = shader_source(shader).ok_or_else(|| GpuError::UnknownShader(shader.to_string()))?;
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some(shader),
-            source: wgpu::ShaderSource::Wgsl(src.into()),
-        });
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some(shader), source: wgpu::ShaderSource::Wgsl(src.into()) });
         if let Some(err) = pollster::block_on(scope.pop()) {
             return Err(GpuError::ShaderCompile { shader: shader.to_string(), entry: entry.to_string(), message: err.to_string() });
         }
@@ -80,10 +77,7 @@ impl KernelCache {
             layout: None,
             module: &module,
             entry_point: Some(kernel.entry),
-            compilation_options: wgpu::PipelineCompilationOptions {
-                constants: &kernel.constants,
-                zero_initialize_workgroup_memory: false,
-            },
+            compilation_options: wgpu::PipelineCompilationOptions { constants: &kernel.constants, zero_initialize_workgroup_memory: false },
             cache: None,
         });
         if let Some(err) = pollster::block_on(scope.pop()) {

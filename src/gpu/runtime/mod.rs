@@ -5,14 +5,14 @@
 //! (docs/architecture.md §3). The kernel wrappers are the sibling modules of `runtime` in
 //! `src/gpu/`, one per shader family.
 
+pub(crate) mod check;
 mod context;
+pub(crate) mod encode;
 mod error;
 mod kernel;
 mod memory;
 pub mod shaders;
 mod tensor;
-pub(crate) mod check;
-pub(crate) mod encode;
 
 pub use context::{AdapterSummary, Batch, GpuContext, GpuCounts, GpuOptions, KernelVariant, ADAPTER_ENV};
 pub use error::{GpuError, GpuResult};

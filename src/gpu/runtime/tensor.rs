@@ -71,7 +71,10 @@ impl Tensor {
     pub fn from_f32_as_f16(ctx: &GpuContext, name: &str, shape: &[usize], data: &[f32]) -> GpuResult<Self> {
         let n: usize = shape.iter().product();
         if n != data.len() {
-            return Err(GpuError::Shape { op: "Tensor::from_f32_as_f16", message: format!("{name}: shape {shape:?} has {n} elements, data has {}", data.len()) });
+            return Err(GpuError::Shape {
+                op: "Tensor::from_f32_as_f16",
+                message: format!("{name}: shape {shape:?} has {n} elements, data has {}", data.len()),
+            });
         }
         let mut h: Vec<half::f16> = data.iter().map(|&x| half::f16::from_f32(x)).collect();
         if h.len() % 2 == 1 {

@@ -262,13 +262,7 @@ impl CoarseMatcher {
         let (sg, sf) = (gp.shape(), f_a.shape());
         let (b, h, w) = match (sg, sf) {
             (&[b, cg, h, w], &[bf, cf, hf, wf]) if b == bf && h == hf && w == wf && cg == self.gp_dim && cf == self.feat_dim() && b * h * w > 0 => (b, h, w),
-            _ => {
-                return Err(shape_err(format!(
-                    "decoder: gp {sg:?} and f_a {sf:?} must be [B, {}, h, w] and [B, {}, h, w]",
-                    self.gp_dim,
-                    self.feat_dim()
-                )))
-            }
+            _ => return Err(shape_err(format!("decoder: gp {sg:?} and f_a {sf:?} must be [B, {}, h, w] and [B, {}, h, w]", self.gp_dim, self.feat_dim()))),
         };
         let mut x = Tensor::empty(ctx, "decoder tokens", &[b, h * w, self.dim], DType::F32)?;
         nchw_to_tokens_into(ctx, gp, &x, 0)?;

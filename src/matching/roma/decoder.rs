@@ -25,7 +25,10 @@ use crate::gpu::{DType, GpuContext, GpuError, GpuResult, Tensor};
 fn swap_halves(ctx: &GpuContext, x: &Tensor) -> GpuResult<Tensor> {
     let half = (x.numel() / 2 * x.dtype().size()) as u64;
     if x.shape().first() != Some(&2) || !half.is_multiple_of(4) {
-        return Err(GpuError::Shape { op: "roma::Decoder::forward", message: format!("symmetric features must be a batch of 2 with whole words per item, got {:?} {:?}", x.dtype(), x.shape()) });
+        return Err(GpuError::Shape {
+            op: "roma::Decoder::forward",
+            message: format!("symmetric features must be a batch of 2 with whole words per item, got {:?} {:?}", x.dtype(), x.shape()),
+        });
     }
     let out = Tensor::empty(ctx, "symmetric B features", x.shape(), x.dtype())?;
     let mut batch = ctx.batch();
@@ -174,13 +177,26 @@ impl Decoder {
     /// stride → `[B, F, h, w]` after `decoder.proj.{s}`). The reference reads the raw pyramid
     /// only through the projections, so the result is the same as projecting inside; the
     /// pyramids are consumed and each level is released once its scale has run.
-    pub fn forward_projected(&self, ctx: &GpuContext, a: Pyramid, b: Pyramid, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
+    pub fn forward_projected(
+        &self,
+        ctx: &GpuContext,
+        a: Pyramid,
+        b: Pyramid,
+        init: DecoderInit<'_>,
+        scale_factor: f32,
+    ) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
         self.run(ctx, Features::Projected(a, Some(b)), init, scale_factor)
     }
 
     /// [`Decoder::forward_symmetric`] on the projected features of the batch `[A; B]` (see
     /// [`Decoder::forward_projected`]); B's side is `[B; A]`, swapped one scale at a time.
-    pub fn forward_projected_symmetric(&self, ctx: &GpuContext, ab: Pyramid, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
+    pub fn forward_projected_symmetric(
+        &self,
+        ctx: &GpuContext,
+        ab: Pyramid,
+        init: DecoderInit<'_>,
+        scale_factor: f32,
+    ) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
         self.run(ctx, Features::Projected(ab, None), init, scale_factor)
     }
 
@@ -190,7 +206,14 @@ impl Decoder {
     /// at a time on (A, B), then (B, A), reading the two pyramids in place, so the batch
     /// features are never built (the global matcher's small stride-16 batch excepted). Same
     /// kernels per image as the batch, so the same result.
-    pub fn forward_projected_symmetric_per_image(&self, ctx: &GpuContext, a: Pyramid, b: Pyramid, init: DecoderInit<'_>, scale_factor: f32) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
+    pub fn forward_projected_symmetric_per_image(
+        &self,
+        ctx: &GpuContext,
+        a: Pyramid,
+        b: Pyramid,
+        init: DecoderInit<'_>,
+        scale_factor: f32,
+    ) -> GpuResult<BTreeMap<usize, ScaleOutput>> {
         self.run(ctx, Features::PerImage(a, b), init, scale_factor)
     }
 
@@ -268,14 +291,14 @@ impl Decoder {
                 None => swap_halves(ctx, &fa)?,
             };
             if let (DecoderInit::Global(gm), GLOBAL_SCALE) = (&init, s) {
-                let (f, c) = if per_image {
-                    gm.global_match(ctx, &stack(ctx, &fa, &fb)?, &stack(ctx, &fb, &fa)?)?
-                } else {
-                    gm.global_match(ctx, &fa, &fb)?
-                };
+                let (f, c) = if per_image { gm.global_match(ctx, &stack(ctx, &fa, &fb)?, &stack(ctx, &fb, &fa)?)? } else { gm.global_match(ctx, &fa, &fb)? };
                 let (n, (h, w)) = (batch.unwrap_or(0), sizes[&s]);
                 if f.shape() != [n, 2, h, w] || c.shape() != [n, 1, h, w] {
-                    return Err(bad(format!("global matcher returned flow {:?} and certainty {:?}, expected [{n}, 2, {h}, {w}] and [{n}, 1, {h}, {w}]", f.shape(), c.shape())));
+                    return Err(bad(format!(
+                        "global matcher returned flow {:?} and certainty {:?}, expected [{n}, 2, {h}, {w}] and [{n}, 1, {h}, {w}]",
+                        f.shape(),
+                        c.shape()
+                    )));
                 }
                 flow = Some(f);
                 certainty = Some(c);

@@ -125,7 +125,10 @@ impl VggEncoder {
         mut on_level: impl FnMut(usize, Tensor) -> GpuResult<()>,
     ) -> GpuResult<()> {
         if image.dtype() != DType::F32 || image.shape().len() != 4 {
-            return Err(GpuError::Shape { op: "roma::VggEncoder::forward", message: format!("image must be f32 [B, 3, H, W], got {:?} {:?}", image.dtype(), image.shape()) });
+            return Err(GpuError::Shape {
+                op: "roma::VggEncoder::forward",
+                message: format!("image must be f32 [B, 3, H, W], got {:?} {:?}", image.dtype(), image.shape()),
+            });
         }
         let relu = ConvOpts { relu: true };
         let mut x = image.clone();
@@ -171,7 +174,17 @@ impl VggEncoder {
     /// its output (f16 with `f16`, each band's rows narrowed into it; the width must be even)
     /// and, with `pool`, the max-pool of its output (the next stage's input).
     #[allow(clippy::too_many_arguments)]
-    fn stream_stage(&self, ctx: &GpuContext, x: &Tensor, stage: &[(Tensor, Tensor)], proj: &Projection, pool: bool, lim: u64, tuning: &ConvTuning, f16: bool) -> GpuResult<(Tensor, Option<Tensor>)> {
+    fn stream_stage(
+        &self,
+        ctx: &GpuContext,
+        x: &Tensor,
+        stage: &[(Tensor, Tensor)],
+        proj: &Projection,
+        pool: bool,
+        lim: u64,
+        tuning: &ConvTuning,
+        f16: bool,
+    ) -> GpuResult<(Tensor, Option<Tensor>)> {
         let relu = ConvOpts { relu: true };
         let (b, cin, h, w) = (x.shape()[0], x.shape()[1], x.shape()[2], x.shape()[3]);
         let cout = stage.last().map(|(wt, _)| wt.shape()[0]).unwrap_or(0);
@@ -234,9 +247,18 @@ impl VggEncoder {
     /// level once the next stage's max-pool has read it, so a caller that keeps only a
     /// projection of each level (RoMa's decoder reads nothing else) never holds the raw
     /// pyramid. The same kernels in the same order as [`VggEncoder::forward_with`].
-    pub fn forward_each(&self, ctx: &GpuContext, image: &Tensor, tuning: &ConvTuning, mut on_level: impl FnMut(usize, &Tensor) -> GpuResult<()>) -> GpuResult<()> {
+    pub fn forward_each(
+        &self,
+        ctx: &GpuContext,
+        image: &Tensor,
+        tuning: &ConvTuning,
+        mut on_level: impl FnMut(usize, &Tensor) -> GpuResult<()>,
+    ) -> GpuResult<()> {
         if image.dtype() != DType::F32 || image.shape().len() != 4 {
-            return Err(GpuError::Shape { op: "roma::VggEncoder::forward", message: format!("image must be f32 [B, 3, H, W], got {:?} {:?}", image.dtype(), image.shape()) });
+            return Err(GpuError::Shape {
+                op: "roma::VggEncoder::forward",
+                message: format!("image must be f32 [B, 3, H, W], got {:?} {:?}", image.dtype(), image.shape()),
+            });
         }
         let relu = ConvOpts { relu: true };
         let mut x = image.clone();

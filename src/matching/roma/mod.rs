@@ -11,12 +11,12 @@ use std::collections::BTreeMap;
 
 use crate::gpu::{GpuContext, GpuResult, Tensor};
 
-pub mod decoder;
 pub mod coarse;
+pub mod decoder;
 pub mod encoder;
-pub mod random;
 pub mod model;
 mod pair;
+pub mod random;
 pub mod refiner;
 pub mod sampling;
 pub mod weights;

@@ -135,7 +135,9 @@ pub enum RomaError {
         source: WeightError,
     },
     /// The DINOv2 backbone does not produce the width `decoder.proj.16` takes.
-    #[error("RoMa weights {path}: decoder.proj.16 takes {expected}-channel DINOv2 tokens, but the DINOv2 backbone has width {found} (RoMa uses ViT-L/14, 1024)")]
+    #[error(
+        "RoMa weights {path}: decoder.proj.16 takes {expected}-channel DINOv2 tokens, but the DINOv2 backbone has width {found} (RoMa uses ViT-L/14, 1024)"
+    )]
     DinoWidth {
         /// The RoMa weight file.
         path: PathBuf,
@@ -426,7 +428,14 @@ impl RomaMatcher {
     /// `[2, 3, H, W]` (A then B, ImageNet-normalised, at the configured sizes; `fine` required
     /// exactly when the configuration has a fine pass). With `record`, host copies of the
     /// intermediate results come back too (for parity tests; slow).
-    pub fn match_prepared(&self, ctx: &GpuContext, dino: &DinoV2, coarse: &Tensor, fine: Option<&Tensor>, record: bool) -> Result<(RomaWarp, Option<RomaStages>), RomaError> {
+    pub fn match_prepared(
+        &self,
+        ctx: &GpuContext,
+        dino: &DinoV2,
+        coarse: &Tensor,
+        fine: Option<&Tensor>,
+        record: bool,
+    ) -> Result<(RomaWarp, Option<RomaStages>), RomaError> {
         self.run(ctx, dino, coarse.clone(), fine.cloned(), record, BTreeMap::new())
     }
 
@@ -460,7 +469,14 @@ impl RomaMatcher {
     /// each). With `stages`, the raw levels are recorded as `{pass}.feat.{s}` of the batch (the
     /// fixture's encoder outputs).
     /// `x` is released once image B is sliced out of it (unless the caller holds it too).
-    fn projected_pyramids(&self, ctx: &GpuContext, x: Tensor, extra: Option<(usize, Tensor)>, stages: &mut Option<RomaStages>, pass: &str) -> Result<(Pyramid, Pyramid), RomaError> {
+    fn projected_pyramids(
+        &self,
+        ctx: &GpuContext,
+        x: Tensor,
+        extra: Option<(usize, Tensor)>,
+        stages: &mut Option<RomaStages>,
+        pass: &str,
+    ) -> Result<(Pyramid, Pyramid), RomaError> {
         let (mut pa, mut pb) = (Pyramid::default(), Pyramid::default());
         let mut x = Some(x);
         for i in 0..2 {
@@ -473,7 +489,8 @@ impl RomaMatcher {
             }
             let mut rec = Vec::new();
             if stages.is_none() {
-                let pr = |s: usize| self.decoder.projection(s).ok_or_else(|| GpuError::Shape { op: "roma::RomaMatcher", message: format!("no decoder.proj.{s}") });
+                let pr =
+                    |s: usize| self.decoder.projection(s).ok_or_else(|| GpuError::Shape { op: "roma::RomaMatcher", message: format!("no decoder.proj.{s}") });
                 let projections = [pr(1)?, pr(2)?, pr(4)?, pr(8)?];
                 let dst = if i == 0 { &mut pa } else { &mut pb };
                 self.vgg.forward_projected(ctx, &img, &self.conv_tuning, projections, self.stream_band_bytes, self.f16_pyramids, |s, p| {
@@ -487,7 +504,11 @@ impl RomaMatcher {
                     rec.push((s, level.shape().to_vec(), level.to_f32(ctx)?));
                 }
                 let p = self.decoder.project(ctx, s, level)?;
-                if i == 0 { pa.levels.insert(s, p) } else { pb.levels.insert(s, p) };
+                if i == 0 {
+                    pa.levels.insert(s, p)
+                } else {
+                    pb.levels.insert(s, p)
+                };
                 Ok(())
             })?;
             drop(img);
@@ -512,7 +533,13 @@ impl RomaMatcher {
     /// The decoder on A's and B's projected pyramids ([`RomaMatcher::projected_pyramids`]):
     /// symmetric, `[A; B]` against `[B; A]` with the refiners one image at a time
     /// ([`Decoder::forward_projected_symmetric_per_image`]); else A against B.
-    fn decode(&self, ctx: &GpuContext, (a, b): (Pyramid, Pyramid), init: DecoderInit<'_>, scale_factor: f32) -> Result<BTreeMap<usize, ScaleOutput>, RomaError> {
+    fn decode(
+        &self,
+        ctx: &GpuContext,
+        (a, b): (Pyramid, Pyramid),
+        init: DecoderInit<'_>,
+        scale_factor: f32,
+    ) -> Result<BTreeMap<usize, ScaleOutput>, RomaError> {
         Ok(if self.cfg.symmetric {
             self.decoder.forward_projected_symmetric_per_image(ctx, a, b, init, scale_factor)?
         } else {
@@ -524,7 +551,15 @@ impl RomaMatcher {
     /// `times`.
     /// The inputs are consumed, each released once its VGG pass has read it (when the caller
     /// holds no other handle).
-    fn run(&self, ctx: &GpuContext, dino: &DinoV2, coarse: Tensor, fine: Option<Tensor>, record_stages: bool, mut times: BTreeMap<String, f64>) -> Result<(RomaWarp, Option<RomaStages>), RomaError> {
+    fn run(
+        &self,
+        ctx: &GpuContext,
+        dino: &DinoV2,
+        coarse: Tensor,
+        fine: Option<Tensor>,
+        record_stages: bool,
+        mut times: BTreeMap<String, f64>,
+    ) -> Result<(RomaWarp, Option<RomaStages>), RomaError> {
         let cfg = &self.cfg;
         cfg.validate()?;
         self.check_input("coarse", Some(&coarse), Some(cfg.coarse))?;

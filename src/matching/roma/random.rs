@@ -205,11 +205,7 @@ pub fn random_roma_safetensors(widths: &RomaWidths, seed: u64, f16: bool) -> Res
             let b = 1.0 / (fan_in.max(1) as f32).sqrt();
             rng.vec_f32(n, -b, b)
         };
-        let bytes = if f16 {
-            vals.iter().flat_map(|&v| half::f16::from_f32(v).to_le_bytes()).collect()
-        } else {
-            bytemuck::cast_slice(&vals).to_vec()
-        };
+        let bytes = if f16 { vals.iter().flat_map(|&v| half::f16::from_f32(v).to_le_bytes()).collect() } else { bytemuck::cast_slice(&vals).to_vec() };
         data.push((name, shape, bytes));
     }
     let dtype = if f16 { safetensors::Dtype::F16 } else { safetensors::Dtype::F32 };
@@ -218,10 +214,8 @@ pub fn random_roma_safetensors(widths: &RomaWidths, seed: u64, f16: bool) -> Res
         let v = safetensors::tensor::TensorView::new(dtype, s.clone(), b).map_err(|e| RandomWeightsError::Serialize(e.to_string()))?;
         views.push((n.clone(), v));
     }
-    let meta = HashMap::from([
-        ("config".to_string(), widths.config_json(if f16 { "f16" } else { "f32" }).to_string()),
-        ("format".to_string(), "pt".to_string()),
-    ]);
+    let meta =
+        HashMap::from([("config".to_string(), widths.config_json(if f16 { "f16" } else { "f32" }).to_string()), ("format".to_string(), "pt".to_string())]);
     safetensors::serialize(views, &Some(meta)).map_err(|e| RandomWeightsError::Serialize(e.to_string()))
 }
 

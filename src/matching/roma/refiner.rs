@@ -125,7 +125,15 @@ pub fn refiner_band_rows(h: usize, halo: usize, row_bytes: u64, band_bytes: u64)
 /// `(weight, bias)` of `{prefix}.weight` `[cout, cin, k, k]` / `{prefix}.bias` `[cout]`, with
 /// `cin` and `k` required; `cout` read from the file unless given.
 /// The weight is stored per `storage`, the bias f32.
-fn load_conv(ctx: &GpuContext, st: &SafeTensors<'_>, prefix: &str, cout: Option<usize>, cin: usize, k: usize, storage: WeightStorage) -> Result<(Tensor, Tensor), WeightError> {
+fn load_conv(
+    ctx: &GpuContext,
+    st: &SafeTensors<'_>,
+    prefix: &str,
+    cout: Option<usize>,
+    cin: usize,
+    k: usize,
+    storage: WeightStorage,
+) -> Result<(Tensor, Tensor), WeightError> {
     let wname = format!("{prefix}.weight");
     let co = match cout {
         Some(c) => c,
@@ -187,7 +195,12 @@ impl Projection {
     pub fn forward_band(&self, ctx: &GpuContext, x: &Tensor, whole_h: usize) -> GpuResult<Tensor> {
         let (b, c, w) = match *x.shape() {
             [b, c, _, w] if c == self.in_channels() => (b, c, w),
-            _ => return Err(GpuError::Shape { op: "roma::Projection::forward_band", message: format!("x must be [B, {}, h, W], got {:?}", self.in_channels(), x.shape()) }),
+            _ => {
+                return Err(GpuError::Shape {
+                    op: "roma::Projection::forward_band",
+                    message: format!("x must be [B, {}, h, W], got {:?}", self.in_channels(), x.shape()),
+                })
+            }
         };
         let hw = whole_h * w;
         let f = DType::F32.size() as u64;
@@ -261,7 +274,10 @@ impl ConvRefiner {
             Some(((side - 1) / 2) as usize)
         };
         let load_block = |name: &str| -> Result<Block, WeightError> {
-            Ok(Block { dw: load_conv(ctx, st, &format!("{name}.0"), Some(c), 1, k, storage)?, pw: load_conv(ctx, st, &format!("{name}.3"), Some(c), c, 1, storage)? })
+            Ok(Block {
+                dw: load_conv(ctx, st, &format!("{name}.0"), Some(c), 1, k, storage)?,
+                pw: load_conv(ctx, st, &format!("{name}.3"), Some(c), c, 1, storage)?,
+            })
         };
         let mut blocks = vec![load_block(&format!("{pre}.block1"))?];
         let mut j = 0;
@@ -325,7 +341,16 @@ impl ConvRefiner {
     /// True image edges keep their zero padding; every kernel path is the whole map's, so the
     /// result is bit-identical to one band (`u64::MAX`).
     #[allow(clippy::too_many_arguments)]
-    pub fn forward_with(&self, ctx: &GpuContext, x: &Tensor, y: &Tensor, flow: &Tensor, scale_factor: f32, max_binding_bytes: u64, band_bytes: u64) -> GpuResult<Tensor> {
+    pub fn forward_with(
+        &self,
+        ctx: &GpuContext,
+        x: &Tensor,
+        y: &Tensor,
+        flow: &Tensor,
+        scale_factor: f32,
+        max_binding_bytes: u64,
+        band_bytes: u64,
+    ) -> GpuResult<Tensor> {
         const OP: &str = "roma::ConvRefiner::forward";
         let bad = |m: String| GpuError::Shape { op: OP, message: m };
         let float = |t: &Tensor| matches!(t.dtype(), DType::F32 | DType::F16);
@@ -391,7 +416,17 @@ impl ConvRefiner {
     /// The refiner on rows `i0 .. i1` of a map of `(h, w)` cells: `[n, 3, i1 − i0, w]`, exact
     /// in the rows whose receptive field lies inside the band.
     #[allow(clippy::too_many_arguments)]
-    fn band(&self, ctx: &GpuContext, x: &Tensor, yf: &Tensor, flow: &Tensor, (i0, i1): (usize, usize), (h, w): (usize, usize), k: f32, paths: Paths) -> GpuResult<Tensor> {
+    fn band(
+        &self,
+        ctx: &GpuContext,
+        x: &Tensor,
+        yf: &Tensor,
+        flow: &Tensor,
+        (i0, i1): (usize, usize),
+        (h, w): (usize, usize),
+        k: f32,
+        paths: Paths,
+    ) -> GpuResult<Tensor> {
         let whole = i0 == 0 && i1 == h;
         let xb = if whole { cast::to_f32(ctx, x)? } else { cast::rows_f32(ctx, x, i0, i1)? };
         let fb = if whole { flow.clone() } else { cast::rows_f32(ctx, flow, i0, i1)? };

@@ -266,10 +266,7 @@ pub fn sample_with(
     if dens.len() != good.len() {
         return Err(SampleError::Density { expected: good.len(), found: dens.len() });
     }
-    let p: Vec<f64> = dens
-        .iter()
-        .map(|&d| if d < params.min_density { params.sparse_weight } else { 1.0 / (d as f64 + 1.0) })
-        .collect();
+    let p: Vec<f64> = dens.iter().map(|&d| if d < params.min_density { params.sparse_weight } else { 1.0 / (d as f64 + 1.0) }).collect();
     let chosen = weighted_sample_without_replacement(&p, params.num.min(good.len()), rng);
     let idx: Vec<usize> = chosen.iter().map(|&j| good[j]).collect();
     Ok(gather(warp, &cert, &idx))
@@ -324,10 +321,5 @@ pub fn weighted_sample_without_replacement(weights: &[f64], k: usize, rng: &mut 
 /// crate's convention (pixel centres at +0.5).
 pub fn to_pixel_coordinates(m: [f32; 4], size_a: [usize; 2], size_b: [usize; 2]) -> [f32; 4] {
     let half = |s: usize| s as f32 / 2.0;
-    [
-        half(size_a[0]) * (m[0] + 1.0),
-        half(size_a[1]) * (m[1] + 1.0),
-        half(size_b[0]) * (m[2] + 1.0),
-        half(size_b[1]) * (m[3] + 1.0),
-    ]
+    [half(size_a[0]) * (m[0] + 1.0), half(size_a[1]) * (m[1] + 1.0), half(size_b[0]) * (m[2] + 1.0), half(size_b[1]) * (m[3] + 1.0)]
 }

@@ -88,7 +88,13 @@ pub fn stores_f16(st: &SafeTensors<'_>, name: &str, storage: WeightStorage) -> b
 
 /// A conv or linear weight `name` uploaded as f32 or packed f16 per [`stores_f16`]; `check` as
 /// in [`upload`]. An f32 value rounded to f16 here is rounded once (nearest, ties to even).
-pub fn upload_weight(ctx: &GpuContext, st: &SafeTensors<'_>, name: &str, storage: WeightStorage, check: impl Fn(&[usize]) -> Option<Vec<usize>>) -> Result<Tensor, WeightError> {
+pub fn upload_weight(
+    ctx: &GpuContext,
+    st: &SafeTensors<'_>,
+    name: &str,
+    storage: WeightStorage,
+    check: impl Fn(&[usize]) -> Option<Vec<usize>>,
+) -> Result<Tensor, WeightError> {
     let (shape, v) = read_f32(st, name)?;
     if let Some(expected) = check(&shape) {
         return Err(WeightError::Shape { name: name.to_string(), expected, found: shape });

@@ -108,7 +108,14 @@ pub fn parabolic_offset(left: f32, centre: f32, right: f32) -> f32 {
 /// Refines every match's map position through all refinement levels of the two inputs,
 /// coarse to fine; `uncertainty_px` is how far (image pixels) the given map positions may be
 /// off. Returns the template ZNCC at the final peak of each match (−1…1).
-pub fn refine(ctx: &GpuContext, query: &MatchInput, map: &MatchInput, matches: &mut [Match], uncertainty_px: f32, p: &DenseParams) -> Result<Vec<f32>, MatchError> {
+pub fn refine(
+    ctx: &GpuContext,
+    query: &MatchInput,
+    map: &MatchInput,
+    matches: &mut [Match],
+    uncertainty_px: f32,
+    p: &DenseParams,
+) -> Result<Vec<f32>, MatchError> {
     if query.refine.len() != map.refine.len() {
         return Err(MatchError::Input(format!("refinement levels differ: query {}, map {}", query.refine.len(), map.refine.len())));
     }
@@ -131,11 +138,17 @@ pub fn refine(ctx: &GpuContext, query: &MatchInput, map: &MatchInput, matches: &
 /// Moves every match's map position to the sub-pixel peak of the template ZNCC between the
 /// query features around its query position and the map features in a (2r+1)² window;
 /// returns the peak values.
-fn refine_level(ctx: &GpuContext, qf: &FeatureMap, mf: &FeatureMap, r: usize, patch: usize, step: usize, matches: &mut [Match]) -> Result<Vec<f32>, MatchError> {
-    let pts: Vec<[f32; 4]> = matches
-        .iter()
-        .map(|m| [m.query[0] / qf.stride[0], m.query[1] / qf.stride[1], m.map[0] / mf.stride[0], m.map[1] / mf.stride[1]])
-        .collect();
+fn refine_level(
+    ctx: &GpuContext,
+    qf: &FeatureMap,
+    mf: &FeatureMap,
+    r: usize,
+    patch: usize,
+    step: usize,
+    matches: &mut [Match],
+) -> Result<Vec<f32>, MatchError> {
+    let pts: Vec<[f32; 4]> =
+        matches.iter().map(|m| [m.query[0] / qf.stride[0], m.query[1] / qf.stride[1], m.map[0] / mf.stride[0], m.map[1] / mf.stride[1]]).collect();
     let lc = correlation::corr_patch(ctx, &qf.features, &mf.features, &pts, r, patch, step)?.to_f32(ctx)?;
     Ok(peaks_of(&lc, r, &pts, mf.stride, matches))
 }
@@ -184,7 +197,16 @@ fn rotation_at(h: &Matrix3<f64>, at: [f64; 2]) -> f64 {
 /// map, moved to the peak of each of the first `levels` levels in turn (coarsest first).
 /// `uncertainty_px` as in [`refine`].
 #[allow(clippy::too_many_arguments)]
-pub fn refine_through(ctx: &GpuContext, query: &PackedRefine<'_>, map: &PackedRefine<'_>, frame: &QueryFrame, matches: &mut [Match], uncertainty_px: f32, levels: usize, p: &DenseParams) -> Result<Vec<f32>, MatchError> {
+pub fn refine_through(
+    ctx: &GpuContext,
+    query: &PackedRefine<'_>,
+    map: &PackedRefine<'_>,
+    frame: &QueryFrame,
+    matches: &mut [Match],
+    uncertainty_px: f32,
+    levels: usize,
+    p: &DenseParams,
+) -> Result<Vec<f32>, MatchError> {
     if query.levels.len() != map.levels.len() {
         return Err(MatchError::Input(format!("refinement levels differ: query {}, map {}", query.levels.len(), map.levels.len())));
     }

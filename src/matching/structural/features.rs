@@ -96,7 +96,11 @@ impl Default for StructuralParams {
 const DESCRIPTOR_EPS: f32 = 1e-6;
 
 fn pooled(ctx: &GpuContext, chans: &Tensor, factor: usize) -> GpuResult<Tensor> {
-    if factor > 1 { structural::pool(ctx, chans, factor) } else { Ok(chans.clone()) }
+    if factor > 1 {
+        structural::pool(ctx, chans, factor)
+    } else {
+        Ok(chans.clone())
+    }
 }
 
 fn concat_channels(ctx: &GpuContext, parts: &[Tensor]) -> GpuResult<Tensor> {
@@ -119,7 +123,10 @@ fn concat_channels(ctx: &GpuContext, parts: &[Tensor]) -> GpuResult<Tensor> {
 
 fn check_level(what: &str, stride: usize, base: usize) -> GpuResult<usize> {
     if base == 0 || stride == 0 || !stride.is_multiple_of(base) {
-        return Err(crate::gpu::GpuError::Shape { op: "structural levels", message: format!("{what} stride {stride} is not a multiple of the base stride {base}") });
+        return Err(crate::gpu::GpuError::Shape {
+            op: "structural levels",
+            message: format!("{what} stride {stride} is not a multiple of the base stride {base}"),
+        });
     }
     Ok(stride / base)
 }

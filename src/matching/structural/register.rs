@@ -348,7 +348,17 @@ impl MovingSide {
 /// `wide` starts with a pass at [`PRIOR_GRID_FACTOR`]× the grid spacing and the given
 /// `uncertainty_px`, then makes at least one pass at the normal grid and radius.
 #[allow(clippy::too_many_arguments)]
-fn guided(ctx: &GpuContext, ms: &MovingSide, moving: &PackedRefine<'_>, fixed: &PackedRefine<'_>, fsize: [usize; 2], h_start: Matrix3<f64>, uncertainty_px: f32, wide: bool, p: &RegisterParams) -> Result<(Vec<Match>, HomographyFit), RegisterError> {
+fn guided(
+    ctx: &GpuContext,
+    ms: &MovingSide,
+    moving: &PackedRefine<'_>,
+    fixed: &PackedRefine<'_>,
+    fsize: [usize; 2],
+    h_start: Matrix3<f64>,
+    uncertainty_px: f32,
+    wide: bool,
+    p: &RegisterParams,
+) -> Result<(Vec<Match>, HomographyFit), RegisterError> {
     let mp = &ms.image;
     let mut h0 = h_start;
     let mut result = None;
@@ -364,9 +374,9 @@ fn guided(ctx: &GpuContext, ms: &MovingSide, moving: &PackedRefine<'_>, fixed: &
             let mut x = margin;
             while x < fsize[0] as f32 - margin {
                 // Keep points whose template lies inside the moving image.
-                let inside = [(-margin, -margin), (margin, -margin), (-margin, margin), (margin, margin)].iter().all(|&(dx, dy)| {
-                    apply(&inv, [x + dx, y + dy]).is_some_and(|q| q[0] >= 0.0 && q[1] >= 0.0 && q[0] <= mp.w as f32 && q[1] <= mp.h as f32)
-                });
+                let inside = [(-margin, -margin), (margin, -margin), (-margin, margin), (margin, margin)]
+                    .iter()
+                    .all(|&(dx, dy)| apply(&inv, [x + dx, y + dy]).is_some_and(|q| q[0] >= 0.0 && q[1] >= 0.0 && q[0] <= mp.w as f32 && q[1] <= mp.h as f32));
                 if inside {
                     seeds.push(Match { query: [x, y], map: [x, y], confidence: 0.0 });
                 }
@@ -387,7 +397,8 @@ fn guided(ctx: &GpuContext, ms: &MovingSide, moving: &PackedRefine<'_>, fixed: &
                 }
             }
         }
-        let fit = estimate_homography(&matches, &p.final_ransac).map_err(|e| RegisterError::Homography { stage: "guided", matches: matches.len(), source: e })?;
+        let fit =
+            estimate_homography(&matches, &p.final_ransac).map_err(|e| RegisterError::Homography { stage: "guided", matches: matches.len(), source: e })?;
         h0 = fit.homography.0;
         result = Some((matches, fit));
     }
@@ -400,7 +411,13 @@ pub fn register(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &Reg
 }
 
 /// [`register`] with an optional upstream alignment (see the module docs).
-pub fn register_with_prior(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayImage, p: &RegisterParams, prior: Option<&AlignmentPrior>) -> Result<Registration, RegisterError> {
+pub fn register_with_prior(
+    ctx: &GpuContext,
+    fixed: &GrayImage,
+    moving: &GrayImage,
+    p: &RegisterParams,
+    prior: Option<&AlignmentPrior>,
+) -> Result<Registration, RegisterError> {
     let side = MovingSide::new(ctx, moving, p)?;
     register_side(ctx, fixed, &side, p, prior)
 }
@@ -409,7 +426,13 @@ pub fn register_with_prior(ctx: &GpuContext, fixed: &GrayImage, moving: &GrayIma
 /// ([`MovingSide::new`] with the same feature settings: `Input` error otherwise), so one
 /// moving image can be registered against many fixed ones at the cost of one feature
 /// extraction.
-pub fn register_side(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &RegisterParams, prior: Option<&AlignmentPrior>) -> Result<Registration, RegisterError> {
+pub fn register_side(
+    ctx: &GpuContext,
+    fixed: &GrayImage,
+    ms: &MovingSide,
+    p: &RegisterParams,
+    prior: Option<&AlignmentPrior>,
+) -> Result<Registration, RegisterError> {
     if !ms.fits(p) {
         return Err(RegisterError::Match(MatchError::Input("the moving side was prepared with other feature settings".into())));
     }
@@ -439,12 +462,8 @@ pub fn register_side(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &R
             let accepted = fit.num_inliers >= p.accept_inliers;
             // The global inliers in the moving image's own pixels (the fallback result).
             let back = inverse(&hyp.to_frame);
-            let inl: Vec<Match> = matches
-                .iter()
-                .zip(&fit.inliers)
-                .filter(|(_, &k)| k)
-                .filter_map(|(m, _)| apply(&back, m.query).map(|q| Match { query: q, ..*m }))
-                .collect();
+            let inl: Vec<Match> =
+                matches.iter().zip(&fit.inliers).filter(|(_, &k)| k).filter_map(|(m, _)| apply(&back, m.query).map(|q| Match { query: q, ..*m })).collect();
             fits.push((fit.num_inliers, fit.homography.0 * hyp.to_frame, (deg, s), inl));
             if accepted {
                 break;
@@ -498,7 +517,13 @@ pub fn register_side(ctx: &GpuContext, fixed: &GrayImage, ms: &MovingSide, p: &R
             let Some((gi, _, hyp, inl)) = fits.first() else { return Err(last_err.unwrap_or_else(no_global)) };
             match estimate_homography(inl, &p.final_ransac) {
                 Ok(fit) if fit.num_inliers >= p.fallback_min_inliers => (inl.clone(), fit, *gi, *hyp, GuidedStart::GlobalFallback),
-                _ => return Err(last_err.unwrap_or(RegisterError::Homography { stage: "guided", matches: 0, source: HomographyError::TooFewPoints { needed: 4, found: 0 } })),
+                _ => {
+                    return Err(last_err.unwrap_or(RegisterError::Homography {
+                        stage: "guided",
+                        matches: 0,
+                        source: HomographyError::TooFewPoints { needed: 4, found: 0 },
+                    }))
+                }
             }
         }
     };

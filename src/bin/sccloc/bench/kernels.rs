@@ -135,7 +135,17 @@ pub fn run(a: KernelsArgs) -> anyhow::Result<()> {
         for r in &rows {
             let cpu = r.cpu_ms.map(|c| format!("{c:.0}")).unwrap_or_else(|| "-".into());
             let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
-            println!("{:<18} {:>16} {:>10.1} {:>10.1} {:>9.2} {:>9} {:>10.1} {:>10.1}", r.kernel, r.shape, r.median_ms, r.min_ms, r.gflops, cpu, mib(r.peak_bytes), mib(r.io_bytes));
+            println!(
+                "{:<18} {:>16} {:>10.1} {:>10.1} {:>9.2} {:>9} {:>10.1} {:>10.1}",
+                r.kernel,
+                r.shape,
+                r.median_ms,
+                r.min_ms,
+                r.gflops,
+                cpu,
+                mib(r.peak_bytes),
+                mib(r.io_bytes)
+            );
         }
         for m in &missing {
             println!("not measured: {m}");

@@ -180,6 +180,11 @@ pub fn run(a: PipelineBenchArgs) -> anyhow::Result<()> {
         row(k, s);
     }
     println!("queries per second {:.3}   CPU s per query {}", report.queries_per_s, report.cpu_s_per_query.map_or("n/a".into(), |c| format!("{c:.2}")));
-    println!("submissions per query {:.1}   readbacks per query {:.1}   peak device memory {:.1} MiB", report.submissions_per_query, report.readbacks_per_query, report.peak_device_bytes as f64 / (1 << 20) as f64);
+    println!(
+        "submissions per query {:.1}   readbacks per query {:.1}   peak device memory {:.1} MiB",
+        report.submissions_per_query,
+        report.readbacks_per_query,
+        report.peak_device_bytes as f64 / (1 << 20) as f64
+    );
     Ok(())
 }

@@ -127,7 +127,14 @@ pub fn run(a: RomaBenchArgs) -> anyhow::Result<()> {
         sample(&ctx, &warp, &cert, &p, &mut srng)?;
         Ok(())
     })?;
-    rows.push(RomaRow { case: format!("sample() threshold_balanced, {SCC_LOC_NUM_MATCHES} matches"), shape: format!("warp {h}x{w}"), median_ms, min_ms, cpu_ms, peak_bytes });
+    rows.push(RomaRow {
+        case: format!("sample() threshold_balanced, {SCC_LOC_NUM_MATCHES} matches"),
+        shape: format!("warp {h}x{w}"),
+        median_ms,
+        min_ms,
+        cpu_ms,
+        peak_bytes,
+    });
 
     let mut missing = Vec::new();
     let stages = if a.no_match {
@@ -177,7 +184,15 @@ pub const BENCH_IMAGE_SIDE: usize = 320;
 /// and returns its figures as JSON. `weights_f16`: the random RoMa file is f16 (kept f16 on
 /// the device) and the DINOv2 matmul weights are f16. `refiner_band_bytes`: the refiners'
 /// row-band budget (`None`: the matcher's default).
-pub fn bench_match(ctx: &GpuContext, coarse: usize, fine: usize, weights_f16: bool, refiner_band_bytes: Option<u64>, warm_up: bool, verbose: bool) -> anyhow::Result<serde_json::Value> {
+pub fn bench_match(
+    ctx: &GpuContext,
+    coarse: usize,
+    fine: usize,
+    weights_f16: bool,
+    refiner_band_bytes: Option<u64>,
+    warm_up: bool,
+    verbose: bool,
+) -> anyhow::Result<serde_json::Value> {
     let widths = RomaWidths::full();
     if verbose {
         eprintln!("random RoMa weights, {} parameters ...", widths.parameters());

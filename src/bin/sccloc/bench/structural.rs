@@ -66,12 +66,32 @@ fn retrieval_rows(ctx: &GpuContext, it: usize, r: &mut Rng) -> anyhow::Result<Ve
     let mut rows = Vec::new();
     let canvas = Tensor::from_f32(ctx, "canvas", &[CANVAS_SIDE, CANVAS_SIDE], &r.vec_f32(CANVAS_SIDE * CANVAS_SIDE, -1.0, 1.0))?;
     let px = (CANVAS_SIDE * CANVAS_SIDE) as f64;
-    rows.push(row("cfog (canvas)", format!("{CANVAS_SIDE}²"), time_calls(ctx, it, || Ok(drop(structural::cfog(ctx, &canvas, BINS, 2.0, true, 0.05)?)))?, px * BINS as f64 * 30.0));
+    rows.push(row(
+        "cfog (canvas)",
+        format!("{CANVAS_SIDE}²"),
+        time_calls(ctx, it, || Ok(drop(structural::cfog(ctx, &canvas, BINS, 2.0, true, 0.05)?)))?,
+        px * BINS as f64 * 30.0,
+    ));
     let (th, tw) = TEMPLATE_PX;
     let tmpl = Tensor::from_f32(ctx, "template", &[th, tw], &r.vec_f32(th * tw, -1.0, 1.0))?;
-    rows.push(row("cfog_pooled /8 (canvas)", format!("{CANVAS_SIDE}²"), time_calls(ctx, it, || Ok(drop(structural::cfog_pooled(ctx, &canvas, BINS, 2.0, true, 0.05, 8)?)))?, px * BINS as f64 * 30.0));
-    rows.push(row("cfog (template)", format!("{tw}x{th}"), time_calls(ctx, it, || Ok(drop(structural::cfog(ctx, &tmpl, BINS, 2.0, true, 0.05)?)))?, (th * tw * BINS) as f64 * 30.0));
-    rows.push(row("cfog_pooled /8 (template)", format!("{tw}x{th}"), time_calls(ctx, it, || Ok(drop(structural::cfog_pooled(ctx, &tmpl, BINS, 2.0, true, 0.05, 8)?)))?, (th * tw * BINS) as f64 * 30.0));
+    rows.push(row(
+        "cfog_pooled /8 (canvas)",
+        format!("{CANVAS_SIDE}²"),
+        time_calls(ctx, it, || Ok(drop(structural::cfog_pooled(ctx, &canvas, BINS, 2.0, true, 0.05, 8)?)))?,
+        px * BINS as f64 * 30.0,
+    ));
+    rows.push(row(
+        "cfog (template)",
+        format!("{tw}x{th}"),
+        time_calls(ctx, it, || Ok(drop(structural::cfog(ctx, &tmpl, BINS, 2.0, true, 0.05)?)))?,
+        (th * tw * BINS) as f64 * 30.0,
+    ));
+    rows.push(row(
+        "cfog_pooled /8 (template)",
+        format!("{tw}x{th}"),
+        time_calls(ctx, it, || Ok(drop(structural::cfog_pooled(ctx, &tmpl, BINS, 2.0, true, 0.05, 8)?)))?,
+        (th * tw * BINS) as f64 * 30.0,
+    ));
     let planes = HYPOTHESES * (BINS + 3) / 2;
     let n = FFT_SIDE * FFT_SIDE;
     let data = Tensor::from_f32(ctx, "fft planes", &[planes, FFT_SIDE, FFT_SIDE, 2], &r.vec_f32(planes * n * 2, -1.0, 1.0))?;
@@ -83,20 +103,35 @@ fn retrieval_rows(ctx: &GpuContext, it: usize, r: &mut Rng) -> anyhow::Result<Ve
     let valid = Tensor::from_f32(ctx, "valid", &[c, c], &vec![1.0; c * c])?;
     let (ch, cw) = TEMPLATE_CELLS;
     let templates: Vec<(Tensor, Tensor)> = (0..HYPOTHESES)
-        .map(|_| Ok((Tensor::from_f32(ctx, "t", &[BINS, ch, cw], &r.vec_f32(BINS * ch * cw, 0.1, 0.6))?, Tensor::from_f32(ctx, "m", &[ch, cw], &vec![1.0; ch * cw])?)))
+        .map(|_| {
+            Ok((
+                Tensor::from_f32(ctx, "t", &[BINS, ch, cw], &r.vec_f32(BINS * ch * cw, 0.1, 0.6))?,
+                Tensor::from_f32(ctx, "m", &[ch, cw], &vec![1.0; ch * cw])?,
+            ))
+        })
         .collect::<anyhow::Result<_>>()?;
     let macs = (HYPOTHESES * c * c * ch * cw * BINS * 5) as f64;
-    rows.push(row("template_ncc direct", format!("{HYPOTHESES}x {c}² vs {cw}x{ch}"), time_calls(ctx, it, || {
-        for (t, m) in &templates {
-            drop(template::template_ncc(ctx, &map, &valid, t, m, 1.0)?.to_f32(ctx)?);
-        }
-        Ok(())
-    })?, macs));
+    rows.push(row(
+        "template_ncc direct",
+        format!("{HYPOTHESES}x {c}² vs {cw}x{ch}"),
+        time_calls(ctx, it, || {
+            for (t, m) in &templates {
+                drop(template::template_ncc(ctx, &map, &valid, t, m, 1.0)?.to_f32(ctx)?);
+            }
+            Ok(())
+        })?,
+        macs,
+    ));
     let inputs: Vec<TemplateInput<'_>> = templates.iter().map(|(t, m)| TemplateInput { template: t, mask: m }).collect();
-    rows.push(row("template_ncc_fft", format!("{HYPOTHESES}x {c}² vs {cw}x{ch}"), time_calls(ctx, it, || {
-        drop(template_ncc_fft(ctx, &map, &valid, &inputs, 0.5, 0.5, 1.0)?.read(ctx)?);
-        Ok(())
-    })?, macs));
+    rows.push(row(
+        "template_ncc_fft",
+        format!("{HYPOTHESES}x {c}² vs {cw}x{ch}"),
+        time_calls(ctx, it, || {
+            drop(template_ncc_fft(ctx, &map, &valid, &inputs, 0.5, 0.5, 1.0)?.read(ctx)?);
+            Ok(())
+        })?,
+        macs,
+    ));
     Ok(rows)
 }
 
@@ -130,33 +165,89 @@ pub fn run(a: StructuralArgs) -> anyhow::Result<()> {
     let base = Tensor::from_f32(ctx, "base", &[BINS, BASE_SIDE, BASE_SIDE], &r.vec_f32(BINS * BASE_SIDE * BASE_SIDE, 0.0, 1.0))?;
     let half = BASE_SIDE / 2;
     let lvl4 = Tensor::from_f32(ctx, "stride 4", &[BINS, half, half], &r.vec_f32(BINS * half * half, 0.0, 1.0))?;
-    let coarse = Tensor::from_f32(ctx, "coarse", &[COARSE_CHANNELS, COARSE_SIDE, COARSE_SIDE], &r.vec_f32(COARSE_CHANNELS * COARSE_SIDE * COARSE_SIDE, -1.0, 1.0))?;
+    let coarse =
+        Tensor::from_f32(ctx, "coarse", &[COARSE_CHANNELS, COARSE_SIDE, COARSE_SIDE], &r.vec_f32(COARSE_CHANNELS * COARSE_SIDE * COARSE_SIDE, -1.0, 1.0))?;
     let seeds = |n: usize, side: usize, r: &mut Rng| -> Vec<[f32; 4]> {
-        (0..n).map(|_| {
-            let (x, y) = (r.uniform_f32(8.0, side as f32 - 8.0), r.uniform_f32(8.0, side as f32 - 8.0));
-            [x, y, x + r.uniform_f32(-2.0, 2.0), y + r.uniform_f32(-2.0, 2.0)]
-        }).collect()
+        (0..n)
+            .map(|_| {
+                let (x, y) = (r.uniform_f32(8.0, side as f32 - 8.0), r.uniform_f32(8.0, side as f32 - 8.0));
+                [x, y, x + r.uniform_f32(-2.0, 2.0), y + r.uniform_f32(-2.0, 2.0)]
+            })
+            .collect()
     };
     let (p2, p4, pw) = (seeds(GUIDED_SEEDS, BASE_SIDE, &mut r), seeds(GUIDED_SEEDS, half, &mut r), seeds(WIDE_SEEDS, half, &mut r));
     let n = (COARSE_SIDE * COARSE_SIDE) as f64;
     let mut rows = Vec::new();
     let it = a.iters;
     let px = (CROP_SIDE * CROP_SIDE) as f64;
-    rows.push(row("gradient_bins_pooled", format!("{CROP_SIDE}² /2"), time_calls(ctx, it, || { drop(structural::gradient_bins_pooled(ctx, &img, BINS, 2)?); Ok(()) })?, px * 16.0));
+    rows.push(row(
+        "gradient_bins_pooled",
+        format!("{CROP_SIDE}² /2"),
+        time_calls(ctx, it, || {
+            drop(structural::gradient_bins_pooled(ctx, &img, BINS, 2)?);
+            Ok(())
+        })?,
+        px * 16.0,
+    ));
     let cells = (BINS * BASE_SIDE * BASE_SIDE) as f64;
-    rows.push(row("blur σ=1 (r=3)", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || { drop(structural::blur(ctx, &base, 1.0)?); Ok(()) })?, cells * 14.0));
-    rows.push(row("orient_norm", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || { drop(structural::orient_norm(ctx, &base, true, 0.05)?); Ok(()) })?, cells * 4.0));
-    rows.push(row("pool /8", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || { drop(structural::pool(ctx, &base, 8)?); Ok(()) })?, cells));
-    rows.push(row("corr_all", format!("{}x{}x{COARSE_CHANNELS}", n, n), time_calls(ctx, it, || { drop(correlation::corr_all(ctx, &coarse, &coarse)?); Ok(()) })?, n * n * COARSE_CHANNELS as f64));
+    rows.push(row(
+        "blur σ=1 (r=3)",
+        format!("{BINS}x{BASE_SIDE}²"),
+        time_calls(ctx, it, || {
+            drop(structural::blur(ctx, &base, 1.0)?);
+            Ok(())
+        })?,
+        cells * 14.0,
+    ));
+    rows.push(row(
+        "orient_norm",
+        format!("{BINS}x{BASE_SIDE}²"),
+        time_calls(ctx, it, || {
+            drop(structural::orient_norm(ctx, &base, true, 0.05)?);
+            Ok(())
+        })?,
+        cells * 4.0,
+    ));
+    rows.push(row(
+        "pool /8",
+        format!("{BINS}x{BASE_SIDE}²"),
+        time_calls(ctx, it, || {
+            drop(structural::pool(ctx, &base, 8)?);
+            Ok(())
+        })?,
+        cells,
+    ));
+    rows.push(row(
+        "corr_all",
+        format!("{}x{}x{COARSE_CHANNELS}", n, n),
+        time_calls(ctx, it, || {
+            drop(correlation::corr_all(ctx, &coarse, &coarse)?);
+            Ok(())
+        })?,
+        n * n * COARSE_CHANNELS as f64,
+    ));
     let s = correlation::corr_all(ctx, &coarse, &coarse)?;
-    rows.push(row("best_along rows+cols", format!("{n}x{n}"), time_calls(ctx, it, || {
-        drop(correlation::best_along(ctx, &s, Along::Rows, COARSE_SIDE, 1, 0.1)?);
-        drop(correlation::best_along(ctx, &s, Along::Cols, COARSE_SIDE, 1, 0.1)?);
-        Ok(())
-    })?, 2.0 * n * n));
+    rows.push(row(
+        "best_along rows+cols",
+        format!("{n}x{n}"),
+        time_calls(ctx, it, || {
+            drop(correlation::best_along(ctx, &s, Along::Rows, COARSE_SIDE, 1, 0.1)?);
+            drop(correlation::best_along(ctx, &s, Along::Cols, COARSE_SIDE, 1, 0.1)?);
+            Ok(())
+        })?,
+        2.0 * n * n,
+    ));
     // corr_patch MACs: points × offsets × taps × channels.
     let cp = |pts: usize, rad: usize, patch: usize| (pts * (2 * rad + 1).pow(2) * (2 * patch + 1).pow(2) * BINS) as f64;
-    rows.push(row("pack_map", format!("{BINS}x{BASE_SIDE}²"), time_calls(ctx, it, || { drop(correlation::pack_map(ctx, &base)?); Ok(()) })?, 0.0));
+    rows.push(row(
+        "pack_map",
+        format!("{BINS}x{BASE_SIDE}²"),
+        time_calls(ctx, it, || {
+            drop(correlation::pack_map(ctx, &base)?);
+            Ok(())
+        })?,
+        0.0,
+    ));
     let (m2, m4) = (correlation::pack_map(ctx, &base)?, correlation::pack_map(ctx, &lvl4)?);
     // A 2° rotation about the map centre (cells) with its orientation turn (bins of 20°).
     let frame = |side: usize| {
@@ -165,9 +256,33 @@ pub fn run(a: StructuralArgs) -> anyhow::Result<()> {
         correlation::TemplateFrame { homography: [cs, -sn, c - cs * c + sn * c, sn, cs, c - sn * c - cs * c, 0.0, 0.0, 1.0], bins: BINS, bin_shift: 2.0 / 20.0 }
     };
     let (f2, f4) = (frame(BASE_SIDE), frame(half));
-    rows.push(row("corr_patch r=3 P=4 s=3", format!("{GUIDED_SEEDS} pts, {BASE_SIDE}²"), time_calls(ctx, it, || { drop(correlation::corr_patch_packed(ctx, &m2, &m2, &f2, &p2, 3, 4, 3)?); Ok(()) })?, cp(GUIDED_SEEDS, 3, 4)));
-    rows.push(row("corr_patch r=4 P=3 s=2", format!("{GUIDED_SEEDS} pts, {half}²"), time_calls(ctx, it, || { drop(correlation::corr_patch_packed(ctx, &m4, &m4, &f4, &p4, 4, 3, 2)?); Ok(()) })?, cp(GUIDED_SEEDS, 4, 3)));
-    rows.push(row("corr_patch r=16 P=3 s=2", format!("{WIDE_SEEDS} pts, {half}²"), time_calls(ctx, it, || { drop(correlation::corr_patch_packed(ctx, &m4, &m4, &f4, &pw, 16, 3, 2)?); Ok(()) })?, cp(WIDE_SEEDS, 16, 3)));
+    rows.push(row(
+        "corr_patch r=3 P=4 s=3",
+        format!("{GUIDED_SEEDS} pts, {BASE_SIDE}²"),
+        time_calls(ctx, it, || {
+            drop(correlation::corr_patch_packed(ctx, &m2, &m2, &f2, &p2, 3, 4, 3)?);
+            Ok(())
+        })?,
+        cp(GUIDED_SEEDS, 3, 4),
+    ));
+    rows.push(row(
+        "corr_patch r=4 P=3 s=2",
+        format!("{GUIDED_SEEDS} pts, {half}²"),
+        time_calls(ctx, it, || {
+            drop(correlation::corr_patch_packed(ctx, &m4, &m4, &f4, &p4, 4, 3, 2)?);
+            Ok(())
+        })?,
+        cp(GUIDED_SEEDS, 4, 3),
+    ));
+    rows.push(row(
+        "corr_patch r=16 P=3 s=2",
+        format!("{WIDE_SEEDS} pts, {half}²"),
+        time_calls(ctx, it, || {
+            drop(correlation::corr_patch_packed(ctx, &m4, &m4, &f4, &pw, 16, 3, 2)?);
+            Ok(())
+        })?,
+        cp(WIDE_SEEDS, 16, 3),
+    ));
     // One whole registration: a 580² crop against a 320×256 query cut from it (shifted).
     let scene = scene(CROP_SIDE, CROP_SIDE, &mut r);
     let (qw, qh, ox, oy) = (320usize, 256usize, 131usize, 97usize);

@@ -70,9 +70,7 @@ pub fn run(a: &MatchArgs) -> anyhow::Result<()> {
     let roma = load_roma(&ctx, roma_path, cfg, roma_storage)?;
     let dino = load_dino(&ctx, dino_path, a.dino_heads, dino_storage)?;
     let t = std::time::Instant::now();
-    let r = roma
-        .match_images(&ctx, &dino, &img_a, &img_b)
-        .with_context(|| format!("RoMa matching {} against {}", a.image_a.display(), a.image_b.display()))?;
+    let r = roma.match_images(&ctx, &dino, &img_a, &img_b).with_context(|| format!("RoMa matching {} against {}", a.image_a.display(), a.image_b.display()))?;
     let secs = t.elapsed().as_secs_f64();
     let mut tensors: Vec<OutTensor> = warp_tensors(&r).into();
     let mut sampled = None;

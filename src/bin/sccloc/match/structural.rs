@@ -43,12 +43,6 @@ pub fn run(a: &MatchArgs) -> anyhow::Result<()> {
         ("adapter".to_string(), ctx.adapter_label()),
     ]);
     write_safetensors(&a.out, &match_tensors(&ms), meta)?;
-    println!(
-        "structural: {} matches ({} registration inliers) in {secs:.2} s on {} -> {}",
-        ms.len(),
-        r.num_inliers,
-        ctx.adapter_label(),
-        a.out.display()
-    );
+    println!("structural: {} matches ({} registration inliers) in {secs:.2} s on {} -> {}", ms.len(), r.num_inliers, ctx.adapter_label(), a.out.display());
     Ok(())
 }
