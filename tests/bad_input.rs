@@ -72,10 +72,10 @@ fn region_files_missing_or_corrupt_name_the_file() {
     assert!(e.contains("none.tif"), "{e}");
     let root = scene_with_yaml("corrupt", |y| y.to_string());
     std::fs::write(root.join("Data/Reference_map/demo/dsm.tif"), b"II*\0garbage").unwrap();
-    let e = Region::load(&root, "demo").err().expect("corrupt DSM loaded").to_string();
+    let e = Region::load(&root, "demo").expect_err("corrupt DSM loaded").to_string();
     assert!(e.contains("dsm.tif"), "{e}");
     std::fs::write(root.join("Regions_params/demo.yaml"), "demo_UTM_SYSTEM: [unclosed").unwrap();
-    let e = Region::load(&root, "demo").err().expect("bad YAML loaded").to_string();
+    let e = Region::load(&root, "demo").expect_err("bad YAML loaded").to_string();
     assert!(e.contains("demo.yaml"), "{e}");
     let _ = std::fs::remove_dir_all(&root);
 }

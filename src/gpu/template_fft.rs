@@ -210,7 +210,7 @@ pub fn template_ncc_fft(
     let grid = FftGrid::new(w, h, box_w, box_h, c)?;
     let base = grid.params();
     let plane_bytes = (grid.grid_w * grid.grid_h * 2 * 4) as u64;
-    let max_binding = ctx.limits().max_storage_buffer_binding_size as u64;
+    let max_binding = ctx.limits().max_storage_buffer_binding_size;
     let per_hyp = plane_bytes * grid.product_planes() as u64;
     let chunk = ((max_binding / per_hyp.max(1)) as usize).clamp(1, templates.len());
     if per_hyp > max_binding {

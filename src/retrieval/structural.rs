@@ -329,12 +329,12 @@ fn normalise_template_sizes(surfaces: &mut [Vec<f32>], cells: &[f64], exponent: 
 /// and uploads it as `[H, W]` with its validity as `[1, H, W]`.
 pub fn upload_standardised(ctx: &GpuContext, name: &str, w: usize, h: usize, grey: &[f32], valid: Option<&[f32]>) -> GpuResult<(Tensor, Tensor)> {
     let n = w * h;
-    let is_valid = |i: usize| valid.map_or(true, |v| v[i] > 0.5);
+    let is_valid = |i: usize| valid.is_none_or(|v| v[i] > 0.5);
     let (mut s, mut ss, mut c) = (0.0f64, 0.0f64, 0usize);
-    for i in 0..n {
+    for (i, &g) in grey.iter().enumerate().take(n) {
         if is_valid(i) {
-            s += grey[i] as f64;
-            ss += (grey[i] as f64).powi(2);
+            s += g as f64;
+            ss += (g as f64).powi(2);
             c += 1;
         }
     }
@@ -347,28 +347,6 @@ pub fn upload_standardised(ctx: &GpuContext, name: &str, w: usize, h: usize, gre
     let tv = Tensor::empty(ctx, "validity", &[1, h, w], DType::F32)?;
     ctx.write(tv.buffer(), 0, bytemuck::cast_slice(&v));
     Ok((t, tv))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::normalise_template_sizes;
-
-    #[test]
-    fn template_size_normalisation_scales_smaller_templates_and_keeps_no_score() {
-        let mut s = vec![vec![0.5, -1.0, -0.2], vec![0.5, 0.8, -1.0]];
-        normalise_template_sizes(&mut s, &[100.0, 81.0], 0.5);
-        assert_eq!(s[0], vec![0.5, -1.0, -0.2]);
-        assert!((s[1][0] - 0.45).abs() < 1e-6 && (s[1][1] - 0.72).abs() < 1e-6, "{:?}", s[1]);
-        assert_eq!(s[1][2], -1.0);
-        // Exponent 0 leaves raw NCC.
-        let mut t = vec![vec![0.3f32], vec![0.4]];
-        normalise_template_sizes(&mut t, &[10.0, 5.0], 0.0);
-        assert_eq!(t, vec![vec![0.3], vec![0.4]]);
-        // γ = 0.25: factor (0.81)^0.25 ≈ 0.9487.
-        let mut u = vec![vec![1.0f32], vec![1.0]];
-        normalise_template_sizes(&mut u, &[100.0, 81.0], 0.25);
-        assert!((u[1][0] - 0.81f32.powf(0.25)).abs() < 1e-6);
-    }
 }
 
 /// The structural retrieval peak (sub-cell parabola on its descriptor grid) is taken to be
@@ -425,4 +403,26 @@ pub fn candidates(
         })
         .collect();
     Ok((cands, Heatmap { data: r.heat, width: r.cells_w, height: r.cells_h }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::normalise_template_sizes;
+
+    #[test]
+    fn template_size_normalisation_scales_smaller_templates_and_keeps_no_score() {
+        let mut s = vec![vec![0.5, -1.0, -0.2], vec![0.5, 0.8, -1.0]];
+        normalise_template_sizes(&mut s, &[100.0, 81.0], 0.5);
+        assert_eq!(s[0], vec![0.5, -1.0, -0.2]);
+        assert!((s[1][0] - 0.45).abs() < 1e-6 && (s[1][1] - 0.72).abs() < 1e-6, "{:?}", s[1]);
+        assert_eq!(s[1][2], -1.0);
+        // Exponent 0 leaves raw NCC.
+        let mut t = vec![vec![0.3f32], vec![0.4]];
+        normalise_template_sizes(&mut t, &[10.0, 5.0], 0.0);
+        assert_eq!(t, vec![vec![0.3], vec![0.4]]);
+        // γ = 0.25: factor (0.81)^0.25 ≈ 0.9487.
+        let mut u = vec![vec![1.0f32], vec![1.0]];
+        normalise_template_sizes(&mut u, &[100.0, 81.0], 0.25);
+        assert!((u[1][0] - 0.81f32.powf(0.25)).abs() < 1e-6);
+    }
 }

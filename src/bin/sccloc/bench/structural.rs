@@ -69,7 +69,10 @@ fn retrieval_rows(ctx: &GpuContext, it: usize, r: &mut Rng) -> anyhow::Result<Ve
     rows.push(row(
         "cfog (canvas)",
         format!("{CANVAS_SIDE}²"),
-        time_calls(ctx, it, || Ok(drop(structural::cfog(ctx, &canvas, BINS, 2.0, true, 0.05)?)))?,
+        time_calls(ctx, it, || {
+            drop(structural::cfog(ctx, &canvas, BINS, 2.0, true, 0.05)?);
+            Ok(())
+        })?,
         px * BINS as f64 * 30.0,
     ));
     let (th, tw) = TEMPLATE_PX;
@@ -77,19 +80,28 @@ fn retrieval_rows(ctx: &GpuContext, it: usize, r: &mut Rng) -> anyhow::Result<Ve
     rows.push(row(
         "cfog_pooled /8 (canvas)",
         format!("{CANVAS_SIDE}²"),
-        time_calls(ctx, it, || Ok(drop(structural::cfog_pooled(ctx, &canvas, BINS, 2.0, true, 0.05, 8)?)))?,
+        time_calls(ctx, it, || {
+            drop(structural::cfog_pooled(ctx, &canvas, BINS, 2.0, true, 0.05, 8)?);
+            Ok(())
+        })?,
         px * BINS as f64 * 30.0,
     ));
     rows.push(row(
         "cfog (template)",
         format!("{tw}x{th}"),
-        time_calls(ctx, it, || Ok(drop(structural::cfog(ctx, &tmpl, BINS, 2.0, true, 0.05)?)))?,
+        time_calls(ctx, it, || {
+            drop(structural::cfog(ctx, &tmpl, BINS, 2.0, true, 0.05)?);
+            Ok(())
+        })?,
         (th * tw * BINS) as f64 * 30.0,
     ));
     rows.push(row(
         "cfog_pooled /8 (template)",
         format!("{tw}x{th}"),
-        time_calls(ctx, it, || Ok(drop(structural::cfog_pooled(ctx, &tmpl, BINS, 2.0, true, 0.05, 8)?)))?,
+        time_calls(ctx, it, || {
+            drop(structural::cfog_pooled(ctx, &tmpl, BINS, 2.0, true, 0.05, 8)?);
+            Ok(())
+        })?,
         (th * tw * BINS) as f64 * 30.0,
     ));
     let planes = HYPOTHESES * (BINS + 3) / 2;
