@@ -14,6 +14,24 @@ use scc_loc::retrieval::database::{weights_fingerprint, BackboneId};
 
 use crate::gpu_args::GpuArgs;
 
+/// The dataset a command runs over: a root in the authors' layout, a region, a split and how
+/// many of its queries.
+#[derive(Args, Clone, Debug)]
+pub struct DatasetArgs {
+    /// Dataset root (holds Regions_params/ and Data/).
+    #[arg(long)]
+    pub root: PathBuf,
+    /// Region name (Regions_params/REGION.yaml).
+    #[arg(long)]
+    pub region: String,
+    /// Split (Data/metadata/SPLIT_Thermal.json).
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// At most K queries (in metadata order).
+    #[arg(long)]
+    pub limit: Option<usize>,
+}
+
 /// Options every pipeline command takes.
 #[derive(Args, Clone, Debug)]
 pub struct PipelineArgs {
@@ -90,6 +108,19 @@ impl PipelineArgs {
         let roma = RomaMatcher::load_with(ctx, path, Localizer::roma_config(&cfg.matching), storage)
             .with_context(|| format!("loading RoMa weights {}", path.display()))?;
         Ok(Localizer::new(ctx, cfg, Some(backbone))?.with_roma(roma)?)
+    }
+
+    /// The localizer these options describe, on `ctx`: the configuration, the backbone, the
+    /// matcher and the backbone's identity for the tile database.
+    pub fn open_localizer<'a>(&self, ctx: &'a GpuContext) -> anyhow::Result<Localizer<'a>> {
+        let cfg = self.config()?;
+        let backbone = self.backbone(ctx)?;
+        let id = self.backbone_id(&cfg)?;
+        let loc = self.localizer(ctx, cfg, backbone)?;
+        Ok(match id {
+            Some(id) => loc.with_backbone_id(id),
+            None => loc,
+        })
     }
 
     /// The DINOv2 backbone when `--weights` is given.

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use crate::common::PipelineArgs;
+use crate::common::{DatasetArgs, PipelineArgs};
 use crate::eval::{self, EvalArgs};
 
 /// Arguments of `sccloc demo`.
@@ -38,10 +38,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     println!("scc-loc demo: weight-free SCC-Loc on {}", root.display());
     let t = std::time::Instant::now();
     eval::run(EvalArgs {
-        root,
-        region: "demo".into(),
-        split: "test".into(),
-        limit: None,
+        data: DatasetArgs { root, region: "demo".into(), split: "test".into(), limit: None },
         out: a.out.clone(),
         viz: Some(a.out.join("viz")),
         noise_yaw: 0.0,

@@ -10,24 +10,14 @@ use scc_loc::eval::{summarize, write_outputs, Summary};
 use scc_loc::geo::prior::PriorSource;
 use scc_loc::pipeline::{Localizer, LocalizerConfig};
 
-use crate::common::PipelineArgs;
+use crate::common::{DatasetArgs, PipelineArgs};
 use crate::viz;
 
 /// Arguments of `sccloc eval`.
 #[derive(Args)]
 pub struct EvalArgs {
-    /// Dataset root (holds Regions_params/ and Data/).
-    #[arg(long)]
-    pub root: PathBuf,
-    /// Region name (Regions_params/REGION.yaml).
-    #[arg(long)]
-    pub region: String,
-    /// Split (Data/metadata/SPLIT_Thermal.json).
-    #[arg(long, default_value = "test")]
-    pub split: String,
-    /// Evaluate at most K queries.
-    #[arg(long)]
-    pub limit: Option<usize>,
+    #[command(flatten)]
+    pub data: DatasetArgs,
     /// Output folder for results.csv, results.jsonl, summary.json, trajectory.geojson.
     #[arg(long, default_value = "out/eval")]
     pub out: PathBuf,
@@ -67,7 +57,7 @@ pub struct EvalArgs {
 
 fn run_once(a: &EvalArgs, loc: &Localizer<'_>, out: &std::path::Path, adapter: &str, peak: impl Fn() -> u64) -> anyhow::Result<(Summary, Vec<Evaluated>)> {
     let opts = EvalOptions {
-        limit: a.limit,
+        limit: a.data.limit,
         prior: PriorSource::Offset { max_offset_m: a.prior_offset, seed: a.prior_seed },
         noise_yaw_deg: a.noise_yaw,
         noise_pitch_deg: a.noise_pitch,
@@ -78,7 +68,7 @@ fn run_once(a: &EvalArgs, loc: &Localizer<'_>, out: &std::path::Path, adapter: &
     };
     let quiet = a.quiet;
     let retrieval_only = a.retrieval_only;
-    let evs = evaluate(loc, &a.root, &a.region, &a.split, &opts, |i, n, r| {
+    let evs = evaluate(loc, &a.data.root, &a.data.region, &a.data.split, &opts, |i, n, r| {
         if !quiet {
             let status = match (r.error_m, &r.error) {
                 (Some(e), _) => format!("error {e:8.2} m"),
@@ -98,12 +88,12 @@ fn run_once(a: &EvalArgs, loc: &Localizer<'_>, out: &std::path::Path, adapter: &
             let _ = std::io::stderr().flush();
         }
     })
-    .with_context(|| format!("evaluating region {} of {}", a.region, a.root.display()))?;
+    .with_context(|| format!("evaluating region {} of {}", a.data.region, a.data.root.display()))?;
     let records: Vec<_> = evs.iter().map(|e| e.record.clone()).collect();
     let summary = summarize(&records, peak(), adapter);
     write_outputs(out, &records, &summary)?;
     if let Some(dir) = &a.viz {
-        let region = scc_loc::geo::region::Region::load(&a.root, &a.region)?;
+        let region = scc_loc::geo::region::Region::load(&a.data.root, &a.data.region)?;
         for e in &evs {
             if let Some(l) = &e.localization {
                 viz::write_query_pictures(dir, &region, &e.record, l)?;

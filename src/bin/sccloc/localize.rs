@@ -85,13 +85,7 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
     let (te, tn) = wgs84_to_utm(meta.lat, meta.lon, region.zone);
     let prior = a.prior.unwrap_or_else(|| evaluation_prior(&PriorSource::default(), &meta.name, te, tn));
     let ctx = a.pipeline.gpu.open()?;
-    let cfg = a.pipeline.config()?;
-    let backbone = a.pipeline.backbone(&ctx)?;
-    let id = a.pipeline.backbone_id(&cfg)?;
-    let mut loc = a.pipeline.localizer(&ctx, cfg, backbone)?;
-    if let Some(id) = id {
-        loc = loc.with_backbone_id(id);
-    }
+    let loc = a.pipeline.open_localizer(&ctx)?;
     let l = loc.localize(&region, &QueryInput { name: meta.name.clone(), image, meta: meta.clone(), prior }, a.viz.is_some());
     if let Some(dir) = &a.viz {
         let rec = scc_loc::eval::QueryRecord {

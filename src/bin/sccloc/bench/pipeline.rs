@@ -5,7 +5,6 @@
 //! (image decoding, C-SATSF, pose, CD-RAPS) overlap the other's GPU work.
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
@@ -16,7 +15,7 @@ use scc_loc::eval::run::{evaluate_query, load_dataset, EvalOptions};
 use scc_loc::geo::prior::PriorSource;
 
 use super::timing::process_cpu_seconds;
-use crate::common::PipelineArgs;
+use crate::common::{DatasetArgs, PipelineArgs};
 
 /// Queries kept in flight by `--throughput`: one in its GPU stages while the other is in its CPU
 /// stages.
@@ -25,18 +24,8 @@ const THROUGHPUT_IN_FLIGHT: usize = 2;
 /// Arguments of `sccloc bench pipeline`.
 #[derive(Args)]
 pub struct PipelineBenchArgs {
-    /// Dataset root (holds Regions_params/ and Data/).
-    #[arg(long)]
-    pub root: PathBuf,
-    /// Region name (Regions_params/REGION.yaml).
-    #[arg(long)]
-    pub region: String,
-    /// Split (Data/metadata/SPLIT_Thermal.json).
-    #[arg(long, default_value = "test")]
-    pub split: String,
-    /// Benchmark at most K queries (in metadata order).
-    #[arg(long)]
-    pub limit: Option<usize>,
+    #[command(flatten)]
+    pub data: DatasetArgs,
     /// Untimed queries run first (the first dispatch of each kernel compiles it).
     #[arg(long, default_value_t = 1)]
     pub warmup: usize,
@@ -107,16 +96,18 @@ pub struct PipelineBench {
 /// Runs `sccloc bench pipeline`.
 pub fn run(a: PipelineBenchArgs) -> anyhow::Result<()> {
     let ctx = a.pipeline.gpu.open()?;
-    let cfg = a.pipeline.config()?;
-    let backbone = a.pipeline.backbone(&ctx)?;
-    let id = a.pipeline.backbone_id(&cfg)?;
-    let mut loc = a.pipeline.localizer(&ctx, cfg, backbone)?;
-    if let Some(id) = id {
-        loc = loc.with_backbone_id(id);
-    }
-    let limit = a.limit.map(|l| l + a.warmup);
-    let (region, queries) = load_dataset(&a.root, &a.region, &a.split, limit).with_context(|| format!("loading {} / {}", a.root.display(), a.region))?;
-    anyhow::ensure!(queries.len() > a.warmup, "{} queries in {} / {}: none left to time after {} warm-up", queries.len(), a.root.display(), a.region, a.warmup);
+    let loc = a.pipeline.open_localizer(&ctx)?;
+    let limit = a.data.limit.map(|l| l + a.warmup);
+    let (region, queries) =
+        load_dataset(&a.data.root, &a.data.region, &a.data.split, limit).with_context(|| format!("loading {} / {}", a.data.root.display(), a.data.region))?;
+    anyhow::ensure!(
+        queries.len() > a.warmup,
+        "{} queries in {} / {}: none left to time after {} warm-up",
+        queries.len(),
+        a.data.root.display(),
+        a.data.region,
+        a.warmup
+    );
     let opts = EvalOptions { prior: PriorSource::default(), ..Default::default() };
     let mut queries = queries.into_iter();
     for q in queries.by_ref().take(a.warmup) {
