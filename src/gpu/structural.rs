@@ -119,6 +119,81 @@ pub fn blur_into(ctx: &GpuContext, x: &Tensor, sigma: f32, out: &Tensor) -> GpuR
     run_kernel(ctx, kernel("blur_y"), p, &[&tmp, out, &wt], [w, h, c])
 }
 
+/// Most blur taps `blur_x_const` takes as pipeline constants (`BW0..BW24`: radius 12, σ = 4).
+const MAX_CONST_TAPS: usize = 25;
+
+/// Outputs per invocation of `blur_y_run` (`RUN` in the shader).
+const BLUR_RUN: usize = 8;
+
+/// [`cfog`] then [`pool`] by `s` (`[bins, H/s, W/s]`, the same values as the two steps) in one
+/// submission, the vertical blur computing runs of outputs per invocation from one window of
+/// loads (`blur_y_run`). The descriptor of weight-free retrieval.
+pub fn cfog_pooled(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32, smooth_orient: bool, eps: f32, s: usize) -> GpuResult<Tensor> {
+    let op = "cfog_pooled";
+    let (h, w) = match *img.shape() {
+        [h, w] => (h, w),
+        ref sh => return Err(shape_err(op, format!("expected a gray image [H, W], got {sh:?}"))),
+    };
+    check::f32(op, "img", img)?;
+    if bins < 2 {
+        return Err(shape_err(op, format!("bins must be >= 2, got {bins}")));
+    }
+    if s == 0 || h / s == 0 || w / s == 0 {
+        return Err(shape_err(op, format!("factor {s} does not fit a {w}x{h} image")));
+    }
+    if !(sigma > 0.0) {
+        return Err(shape_err(op, format!("sigma must be > 0, got {sigma}")));
+    }
+    let g = Tensor::empty(ctx, "cfog bins", &[bins, h, w], DType::F32)?;
+    let tmp = Tensor::empty(ctx, "cfog blur x", &[bins, h, w], DType::F32)?;
+    let blurred = Tensor::empty(ctx, "cfog blur", &[bins, h, w], DType::F32)?;
+    let normed = Tensor::empty(ctx, "cfog", &[bins, h, w], DType::F32)?;
+    let out = Tensor::empty(ctx, "cfog pooled", &[bins, h / s, w / s], DType::F32)?;
+    let weights = gaussian_weights(sigma);
+    let wt = Tensor::from_f32(ctx, "blur weights", &[weights.len()], &weights)?;
+    let p = StructuralParams {
+        w: w as u32,
+        h: h as u32,
+        c: bins as u32,
+        radius: (weights.len() / 2) as u32,
+        step: s as u32,
+        flag: smooth_orient as u32,
+        eps,
+        ..Default::default()
+    };
+    let blur_kernel = |entry| Kernel::new("structural", entry).with("BLUR_R", p.radius as f64);
+    let rows = [groups_for(w, WG), groups_exact(h), 1];
+    let mut b = ctx.batch();
+    b.dispatch(&Kernel::new("structural", "gradient_bins").with("BINS", bins as f64), bytemuck::bytes_of(&p), &[img.buffer(), g.buffer()], rows)?;
+    if weights.len() <= MAX_CONST_TAPS {
+        // The weights as pipeline constants (`blur_x_const`); unused ones stay 0.
+        let names = [
+            "BW0", "BW1", "BW2", "BW3", "BW4", "BW5", "BW6", "BW7", "BW8", "BW9", "BW10", "BW11", "BW12", "BW13", "BW14", "BW15", "BW16", "BW17", "BW18",
+            "BW19", "BW20", "BW21", "BW22", "BW23", "BW24",
+        ];
+        let kernel = weights.iter().zip(names).fold(blur_kernel("blur_x_const"), |k, (&wv, name)| k.with(name, wv as f64));
+        b.dispatch(&kernel, bytemuck::bytes_of(&p), &[g.buffer(), tmp.buffer()], [rows[0], rows[1], groups_exact(bins)])?;
+    } else {
+        b.dispatch(&blur_kernel("blur_x"), bytemuck::bytes_of(&p), &[g.buffer(), tmp.buffer(), wt.buffer()], [rows[0], rows[1], groups_exact(bins)])?;
+    }
+    b.dispatch(
+        &blur_kernel("blur_y_run"),
+        bytemuck::bytes_of(&p),
+        &[tmp.buffer(), blurred.buffer(), wt.buffer()],
+        [rows[0], groups_exact(h.div_ceil(BLUR_RUN)), groups_exact(bins)],
+    )?;
+    let norm_entry = if bins <= MAX_POOLED_BINS { "orient_norm_regs" } else { "orient_norm" };
+    b.dispatch(&Kernel::new("structural", norm_entry).with("BINS", bins as f64), bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], rows)?;
+    b.dispatch(
+        &Kernel::new("structural", "pool").with("POOL_S", s as f64),
+        bytemuck::bytes_of(&p),
+        &[normed.buffer(), out.buffer()],
+        [groups_for(w / s, WG), groups_exact(h / s), groups_exact(bins)],
+    )?;
+    b.submit();
+    Ok(out)
+}
+
 /// Optional \[1,2,1\]/4 orientation smoothing and per-pixel L2 normalisation with floor `eps`.
 pub fn orient_norm(ctx: &GpuContext, x: &Tensor, smooth: bool, eps: f32) -> GpuResult<Tensor> {
     let [c, h, w] = check::chw("orient_norm", x)?;

@@ -1,6 +1,8 @@
 //! Weight-free retrieval: the query's structural (CFOG) descriptor, warped by rotation and scale
 //! hypotheses around the telemetry prior, scored by masked NCC at every cell of the rotated
-//! search area's descriptor (GPU), then top-N peaks with non-maximum suppression.
+//! search area's descriptor (GPU, every hypothesis at once in the frequency domain:
+//! [`crate::gpu::template_fft`], the canvas spectra computed once), then top-N peaks with
+//! non-maximum suppression.
 //!
 //! Why this design (docs/architecture.md §11): the thermal–visible gap inverts contrast, so the
 //! descriptor must be sign-invariant (orientation folded to 0–180°), and one template at one
@@ -20,7 +22,8 @@
 
 use crate::geo::camera::GroundRectification;
 use crate::geo::search::{PreparedSearch, Viewport};
-use crate::gpu::{resample, structural, template, warp, DType, GpuContext, GpuError, GpuResult, Tensor};
+use crate::gpu::template_fft::{self, TemplateInput};
+use crate::gpu::{resample, structural, warp, DType, GpuContext, GpuError, GpuResult, Tensor};
 use crate::imaging::GrayImage;
 
 use super::{Candidate, Heatmap};
@@ -49,6 +52,8 @@ pub const SIZE_EXPONENT: f64 = 0.0;
 pub const COVERED: f32 = 0.99;
 /// Least share of the template's cells that must overlap valid map cells for a score.
 pub const MIN_OVERLAP: f32 = 0.5;
+/// Least overlap for a score whatever the template's size, cells (one: a score needs a cell).
+const MIN_OVERLAP_CELLS: f32 = 1.0;
 /// Peaks closer than this share of the tile side suppress each other.
 pub const NMS_TILE_SHARE: f64 = 0.5;
 
@@ -135,8 +140,8 @@ pub struct StructuralCandidate {
     pub heat_h: usize,
 }
 
-/// The canvas side of retrieval: its pooled descriptor and cell validity, computed once per
-/// query and reused by every hypothesis.
+/// The canvas side of retrieval: its pooled descriptor and the valid share of each cell
+/// (covered at [`COVERED`]), computed once per query and reused by every hypothesis.
 pub struct CanvasDescriptor {
     feat: Tensor,
     valid: Tensor,
@@ -147,19 +152,12 @@ pub struct CanvasDescriptor {
     stride: usize,
 }
 
-fn pooled_mask(ctx: &GpuContext, mask: &Tensor, stride: usize) -> GpuResult<(Tensor, Vec<f32>)> {
-    let m = structural::pool(ctx, mask, stride)?;
-    let v: Vec<f32> = m.to_f32(ctx)?.into_iter().map(|x| if x >= COVERED { 1.0 } else { 0.0 }).collect();
-    let s = m.shape();
-    Ok((Tensor::from_f32(ctx, "covered cells", &[s[1], s[2]], &v)?, v))
-}
-
 /// Descriptor of the rotated search area. `grey` is `[H, W]` standardised over its valid pixels
 /// (invalid pixels 0), `valid` `[1, H, W]` in [0, 1].
 pub fn describe_canvas(ctx: &GpuContext, grey: &Tensor, valid: &Tensor, p: &StructuralRetrievalParams) -> GpuResult<CanvasDescriptor> {
-    let f = structural::cfog(ctx, grey, p.bins, p.sigma_px, true, p.eps)?;
-    let feat = structural::pool(ctx, &f, p.stride)?;
-    let (valid, _) = pooled_mask(ctx, valid, p.stride)?;
+    let feat = structural::cfog_pooled(ctx, grey, p.bins, p.sigma_px, true, p.eps, p.stride)?;
+    // The valid share of each cell; a cell counts as covered at COVERED (in the NCC).
+    let valid = structural::pool(ctx, valid, p.stride)?;
     let s = feat.shape();
     Ok(CanvasDescriptor { cells_w: s[2], cells_h: s[1], feat, valid, stride: p.stride })
 }
@@ -170,10 +168,7 @@ fn rotation_affine(w: usize, h: usize, ow: usize, oh: usize, deg: f64) -> [[f32;
     let (s, c) = deg.to_radians().sin_cos();
     // q = c_q + R_cw(δ)ᵀ (t − c_t), R_cw = [[c, −s], [s, c]] in y-down pixels.
     let (cqx, cqy, ctx_, cty) = (w as f64 / 2.0, h as f64 / 2.0, ow as f64 / 2.0, oh as f64 / 2.0);
-    [
-        [c as f32, s as f32, (cqx - (c * ctx_ + s * cty)) as f32],
-        [(-s) as f32, c as f32, (cqy - (-s * ctx_ + c * cty)) as f32],
-    ]
+    [[c as f32, s as f32, (cqx - (c * ctx_ + s * cty)) as f32], [(-s) as f32, c as f32, (cqy - (-s * ctx_ + c * cty)) as f32]]
 }
 
 /// Searches the query over the canvas. `query` is `[h, w]` grey, standardised, and
@@ -205,13 +200,18 @@ pub fn retrieve(
     let (cw, ch) = (canvas.cells_w, canvas.cells_h);
     let mut best = vec![-1.0f32; cw * ch];
     let mut best_h = vec![0usize; cw * ch];
-    let mut surfaces: Vec<Vec<f32>> = Vec::new();
     let mut hyps: Vec<(f64, f64)> = Vec::new();
-    let mut template_cells: Vec<f64> = Vec::new();
+    // Per hypothesis: the pooled template descriptor and its mask (covered share per cell).
+    let mut descriptors: Vec<(Tensor, Tensor)> = Vec::new();
     let q1 = query.reshape(&[1, qh, qw])?;
     let ones = match query_valid {
         Some(v) if v.numel() == qh * qw && v.dtype() == DType::F32 => v.reshape(&[1, qh, qw])?,
-        Some(v) => return Err(GpuError::Shape { op: "retrieve", message: format!("query validity must be f32 with {} elements, got {:?} {:?}", qh * qw, v.dtype(), v.shape()) }),
+        Some(v) => {
+            return Err(GpuError::Shape {
+                op: "retrieve",
+                message: format!("query validity must be f32 with {} elements, got {:?} {:?}", qh * qw, v.dtype(), v.shape()),
+            })
+        }
         None => Tensor::from_f32(ctx, "query ones", &[1, qh, qw], &vec![1.0; qh * qw])?,
     };
     for &m in &p.scales {
@@ -227,19 +227,25 @@ pub fn retrieve(
             let a = rotation_affine(sw, sh, ow, oh, d);
             let t = warp::warp_f32(ctx, &qs, &a, ow, oh)?;
             let mask = warp::warp_f32(ctx, &os, &a, ow, oh)?;
-            let tf = structural::cfog(ctx, &t.reshape(&[oh, ow])?, p.bins, p.sigma_px, true, p.eps)?;
             if ow / canvas.stride == 0 || oh / canvas.stride == 0 {
                 continue;
             }
-            let tp = structural::pool(ctx, &tf, canvas.stride)?;
-            let (tm, tmv) = pooled_mask(ctx, &mask, canvas.stride)?;
-            let cells: f32 = tmv.iter().sum();
-            let score = template::template_ncc(ctx, &canvas.feat, &canvas.valid, &tp, &tm, (cells * p.min_overlap).max(1.0))?;
-            surfaces.push(score.to_f32(ctx)?);
+            let tp = structural::cfog_pooled(ctx, &t.reshape(&[oh, ow])?, p.bins, p.sigma_px, true, p.eps, canvas.stride)?;
+            let tm = structural::pool(ctx, &mask, canvas.stride)?;
+            descriptors.push((tp, tm));
             hyps.push((d, m));
-            template_cells.push(cells as f64);
         }
     }
+    // Every hypothesis against the canvas at once (masks covered at COVERED, least overlap
+    // max(cells · min_overlap, 1)); one readback of all score surfaces and mask cell counts.
+    let (mut surfaces, template_cells): (Vec<Vec<f32>>, Vec<f64>) = if descriptors.is_empty() {
+        (Vec::new(), Vec::new())
+    } else {
+        let inputs: Vec<TemplateInput<'_>> = descriptors.iter().map(|(t, m)| TemplateInput { template: t, mask: m }).collect();
+        let scores = template_fft::template_ncc_fft(ctx, &canvas.feat, &canvas.valid, &inputs, COVERED, p.min_overlap, MIN_OVERLAP_CELLS)?;
+        let (surfaces, cells) = scores.read(ctx)?;
+        (surfaces, cells.into_iter().map(f64::from).collect())
+    };
     normalise_template_sizes(&mut surfaces, &template_cells, p.size_exponent);
     for (hi, sv) in surfaces.iter().enumerate() {
         for (i, &v) in sv.iter().enumerate() {
@@ -270,15 +276,17 @@ pub fn retrieve(
         let h = best_h[i];
         let surf = &surfaces[h];
         let (x, y) = ((i % cw) as i64, (i / cw) as i64);
-        let at = |xx: i64, yy: i64| -> Option<f32> {
-            (xx >= 0 && yy >= 0 && xx < cw as i64 && yy < ch as i64).then(|| surf[yy as usize * cw + xx as usize])
-        };
+        let at = |xx: i64, yy: i64| -> Option<f32> { (xx >= 0 && yy >= 0 && xx < cw as i64 && yy < ch as i64).then(|| surf[yy as usize * cw + xx as usize]) };
         // Sub-cell peak: a parabola through the neighbours on each axis.
         let sub = |l: Option<f32>, c: f32, r: Option<f32>| -> f64 {
             match (l, r) {
                 (Some(l), Some(r)) if l > -1.0 && r > -1.0 => {
                     let den = (l - 2.0 * c + r) as f64;
-                    if den < -1e-9 { (0.5 * (l - r) as f64 / den).clamp(-0.5, 0.5) } else { 0.0 }
+                    if den < -1e-9 {
+                        (0.5 * (l - r) as f64 / den).clamp(-0.5, 0.5)
+                    } else {
+                        0.0
+                    }
                 }
                 _ => 0.0,
             }
@@ -294,15 +302,7 @@ pub fn retrieve(
                 heat.push(at(xx, yy).unwrap_or(-1.0));
             }
         }
-        out.push(StructuralCandidate {
-            centre,
-            score: c0 as f64,
-            heading_offset_deg: hyps[h].0,
-            scale: hyps[h].1,
-            heatmap: heat,
-            heat_w: n,
-            heat_h: n,
-        });
+        out.push(StructuralCandidate { centre, score: c0 as f64, heading_offset_deg: hyps[h].0, scale: hyps[h].1, heatmap: heat, heat_w: n, heat_h: n });
     }
     Ok(RetrievalOutput { candidates: out, heat: best, cells_w: cw, cells_h: ch })
 }
@@ -329,12 +329,12 @@ fn normalise_template_sizes(surfaces: &mut [Vec<f32>], cells: &[f64], exponent: 
 /// and uploads it as `[H, W]` with its validity as `[1, H, W]`.
 pub fn upload_standardised(ctx: &GpuContext, name: &str, w: usize, h: usize, grey: &[f32], valid: Option<&[f32]>) -> GpuResult<(Tensor, Tensor)> {
     let n = w * h;
-    let is_valid = |i: usize| valid.map_or(true, |v| v[i] > 0.5);
+    let is_valid = |i: usize| valid.is_none_or(|v| v[i] > 0.5);
     let (mut s, mut ss, mut c) = (0.0f64, 0.0f64, 0usize);
-    for i in 0..n {
+    for (i, &g) in grey.iter().enumerate().take(n) {
         if is_valid(i) {
-            s += grey[i] as f64;
-            ss += (grey[i] as f64).powi(2);
+            s += g as f64;
+            ss += (g as f64).powi(2);
             c += 1;
         }
     }
@@ -347,28 +347,6 @@ pub fn upload_standardised(ctx: &GpuContext, name: &str, w: usize, h: usize, gre
     let tv = Tensor::empty(ctx, "validity", &[1, h, w], DType::F32)?;
     ctx.write(tv.buffer(), 0, bytemuck::cast_slice(&v));
     Ok((t, tv))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::normalise_template_sizes;
-
-    #[test]
-    fn template_size_normalisation_scales_smaller_templates_and_keeps_no_score() {
-        let mut s = vec![vec![0.5, -1.0, -0.2], vec![0.5, 0.8, -1.0]];
-        normalise_template_sizes(&mut s, &[100.0, 81.0], 0.5);
-        assert_eq!(s[0], vec![0.5, -1.0, -0.2]);
-        assert!((s[1][0] - 0.45).abs() < 1e-6 && (s[1][1] - 0.72).abs() < 1e-6, "{:?}", s[1]);
-        assert_eq!(s[1][2], -1.0);
-        // Exponent 0 leaves raw NCC.
-        let mut t = vec![vec![0.3f32], vec![0.4]];
-        normalise_template_sizes(&mut t, &[10.0, 5.0], 0.0);
-        assert_eq!(t, vec![vec![0.3], vec![0.4]]);
-        // γ = 0.25: factor (0.81)^0.25 ≈ 0.9487.
-        let mut u = vec![vec![1.0f32], vec![1.0]];
-        normalise_template_sizes(&mut u, &[100.0, 81.0], 0.25);
-        assert!((u[1][0] - 0.81f32.powf(0.25)).abs() < 1e-6);
-    }
 }
 
 /// The structural retrieval peak (sub-cell parabola on its descriptor grid) is taken to be
@@ -425,4 +403,26 @@ pub fn candidates(
         })
         .collect();
     Ok((cands, Heatmap { data: r.heat, width: r.cells_w, height: r.cells_h }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::normalise_template_sizes;
+
+    #[test]
+    fn template_size_normalisation_scales_smaller_templates_and_keeps_no_score() {
+        let mut s = vec![vec![0.5, -1.0, -0.2], vec![0.5, 0.8, -1.0]];
+        normalise_template_sizes(&mut s, &[100.0, 81.0], 0.5);
+        assert_eq!(s[0], vec![0.5, -1.0, -0.2]);
+        assert!((s[1][0] - 0.45).abs() < 1e-6 && (s[1][1] - 0.72).abs() < 1e-6, "{:?}", s[1]);
+        assert_eq!(s[1][2], -1.0);
+        // Exponent 0 leaves raw NCC.
+        let mut t = vec![vec![0.3f32], vec![0.4]];
+        normalise_template_sizes(&mut t, &[10.0, 5.0], 0.0);
+        assert_eq!(t, vec![vec![0.3], vec![0.4]]);
+        // γ = 0.25: factor (0.81)^0.25 ≈ 0.9487.
+        let mut u = vec![vec![1.0f32], vec![1.0]];
+        normalise_template_sizes(&mut u, &[100.0, 81.0], 0.25);
+        assert!((u[1][0] - 0.81f32.powf(0.25)).abs() < 1e-6);
+    }
 }

@@ -33,6 +33,8 @@ macro_rules! shader {
 /// (a file missing here fails CI) and validates every module as compiled.
 pub const SHADERS: &[Shader] = &[
     shader!("template"),
+    shader!("fft"),
+    shader!("template_fft"),
     shader!("elementwise", "prelude_index", "prelude_erf"),
     shader!("binary"),
     shader!("resample", "prelude_index"),
@@ -70,6 +72,8 @@ pub fn shader_source(name: &str) -> Option<&'static str> {
 /// against naga's layout by `tests/shaders.rs`.
 pub const UNIFORM_LAYOUTS: &[(&str, &str, usize)] = &[
     ("template", "Params", std::mem::size_of::<crate::gpu::template::TemplateParams>()),
+    ("fft", "Params", std::mem::size_of::<crate::gpu::fft::FftParams>()),
+    ("template_fft", "Params", std::mem::size_of::<crate::gpu::template_fft::TemplateFftParams>()),
     ("elementwise", "Params", std::mem::size_of::<crate::gpu::elementwise::UnaryParams>()),
     ("binary", "Params", std::mem::size_of::<crate::gpu::elementwise::BinaryParams>()),
     ("resample", "Params", std::mem::size_of::<crate::gpu::resample::ResampleParams>()),
