@@ -205,33 +205,45 @@ pub fn corr_patch_framed(
                 }
             }
         }
-        for o in 0..k * k {
-            let dx = (o % k) as i64 - r as i64;
-            let dy = (o / k) as i64 - r as i64;
-            let (cx, cy) = (p[2].floor() as i64 + dx, p[3].floor() as i64 + dy);
-            let mut z = Zncc::default();
-            for ty in -pr..=pr {
-                let yy = cy + ty * st;
-                if yy < 0 || yy >= h2 as i64 {
-                    continue;
-                }
-                for tx in -pr..=pr {
-                    let xx = cx + tx * st;
-                    if xx < 0 || xx >= w2 as i64 {
-                        continue;
-                    }
-                    let t = ((ty + pr) * (2 * pr + 1) + tx + pr) as usize;
-                    for ch in 0..c {
-                        z.add(tpl[t * c + ch], f2[(ch * h2 + yy as usize) * w2 + xx as usize] as f64);
-                    }
-                }
-            }
-            if let Some(v) = z.value() {
-                out[n * k * k + o] = v as f32;
-            }
-        }
+        zncc_offsets(&tpl, c, f2, h2, w2, p, r, patch, step, &mut out[n * k * k..(n + 1) * k * k]);
     }
     out
+}
+
+/// The ZNCC of one point's gathered template `tpl` (`[tap][channel]`, taps row-major over
+/// `(2P+1)²`) against F2 at every offset of the `(2r+1)²` window around cell `(⌊x2⌋, ⌊y2⌋)` of
+/// `p`, into `out` (offsets row-major; taps outside F2 dropped; left 0 where either side is
+/// constant). Shared by [`corr_patch`] and [`corr_patch_framed`], which differ only in how the
+/// template is sampled.
+#[allow(clippy::too_many_arguments)]
+fn zncc_offsets(tpl: &[f64], c: usize, f2: &[f32], h2: usize, w2: usize, p: &[f32; 4], r: usize, patch: usize, step: usize, out: &mut [f32]) {
+    let k = 2 * r + 1;
+    let (pr, st) = (patch as i64, step as i64);
+    for (o, slot) in out.iter_mut().enumerate().take(k * k) {
+        let dx = (o % k) as i64 - r as i64;
+        let dy = (o / k) as i64 - r as i64;
+        let (cx, cy) = (p[2].floor() as i64 + dx, p[3].floor() as i64 + dy);
+        let mut z = Zncc::default();
+        for ty in -pr..=pr {
+            let yy = cy + ty * st;
+            if yy < 0 || yy >= h2 as i64 {
+                continue;
+            }
+            for tx in -pr..=pr {
+                let xx = cx + tx * st;
+                if xx < 0 || xx >= w2 as i64 {
+                    continue;
+                }
+                let t = ((ty + pr) * (2 * pr + 1) + tx + pr) as usize;
+                for ch in 0..c {
+                    z.add(tpl[t * c + ch], f2[(ch * h2 + yy as usize) * w2 + xx as usize] as f64);
+                }
+            }
+        }
+        if let Some(v) = z.value() {
+            *slot = v as f32;
+        }
+    }
 }
 
 /// Template matching by ZNCC (see `gpu::correlation::corr_patch`): for point n and offset
@@ -256,32 +268,16 @@ pub fn corr_patch(
     let mut out = vec![0.0f32; pts.len() * k * k];
     let (pr, st) = (patch as i64, step as i64);
     for (n, p) in pts.iter().enumerate() {
-        for o in 0..k * k {
-            let dx = (o % k) as i64 - r as i64;
-            let dy = (o / k) as i64 - r as i64;
-            let (cx, cy) = (p[2].floor() as i64 + dx, p[3].floor() as i64 + dy);
-            let mut z = Zncc::default();
-            for ty in -pr..=pr {
-                let yy = cy + ty * st;
-                if yy < 0 || yy >= h2 as i64 {
-                    continue;
+        // The template at the point's taps (bilinear in F1): [tap][channel].
+        let mut tpl = Vec::with_capacity((2 * patch + 1) * (2 * patch + 1) * c);
+        for ty in -pr..=pr {
+            for tx in -pr..=pr {
+                for ch in 0..c {
+                    tpl.push(tap(f1, h1, w1, ch, p[0] + (tx * st) as f32, p[1] + (ty * st) as f32) as f64);
                 }
-                for tx in -pr..=pr {
-                    let xx = cx + tx * st;
-                    if xx < 0 || xx >= w2 as i64 {
-                        continue;
-                    }
-                    for ch in 0..c {
-                        let u = tap(f1, h1, w1, ch, p[0] + (tx * st) as f32, p[1] + (ty * st) as f32) as f64;
-                        let v = f2[(ch * h2 + yy as usize) * w2 + xx as usize] as f64;
-                        z.add(u, v);
-                    }
-                }
-            }
-            if let Some(v) = z.value() {
-                out[n * k * k + o] = v as f32;
             }
         }
+        zncc_offsets(&tpl, c, f2, h2, w2, p, r, patch, step, &mut out[n * k * k..(n + 1) * k * k]);
     }
     out
 }
