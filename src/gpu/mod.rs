@@ -17,7 +17,9 @@ use runtime::{check, encode};
 
 pub use runtime::shaders;
 pub use runtime::{groups_2d, groups_exact, groups_for};
-pub use runtime::{AdapterSummary, AllocCounter, Batch, GpuContext, GpuCounts, GpuError, GpuOptions, GpuResult, KernelVariant, TrackedBuffer, ADAPTER_ENV};
+pub use runtime::{
+    AdapterSummary, AllocCounter, Batch, GpuContext, GpuCounts, GpuError, GpuOptions, GpuResult, KernelTime, KernelVariant, TrackedBuffer, ADAPTER_ENV,
+};
 pub use runtime::{DType, Kernel, KernelCache, Tensor};
 
 // Kernel wrappers, one per shader family in `shaders/`.

@@ -73,6 +73,19 @@ pub struct GpuContext {
     kernels: KernelCache,
     submissions: std::sync::atomic::AtomicU64,
     readbacks: std::sync::atomic::AtomicU64,
+    /// Per-kernel wall time while profiling ([`GpuContext::profile_kernels`]).
+    profile: std::sync::Mutex<Option<std::collections::BTreeMap<String, KernelTime>>>,
+}
+
+/// Device time of one kernel (shader, entry point and constants) while the context profiles
+/// ([`GpuContext::profile_kernels`]): every dispatch of it submitted alone and waited for, so
+/// `seconds` is wall time including the submission, as a query sees it on a CPU adapter.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct KernelTime {
+    /// Dispatches recorded.
+    pub dispatches: u64,
+    /// Wall seconds from submit to completion, summed over the dispatches.
+    pub seconds: f64,
 }
 
 /// How much the host has waited on the device: command submissions and GPU → CPU readbacks since
@@ -146,6 +159,7 @@ impl GpuContext {
             kernels: KernelCache::default(),
             submissions: Default::default(),
             readbacks: Default::default(),
+            profile: Default::default(),
         })
     }
 
@@ -283,6 +297,47 @@ impl GpuContext {
         GpuCounts { submissions: self.submissions.load(Relaxed), readbacks: self.readbacks.load(Relaxed) }
     }
 
+    /// Starts (clearing earlier times) or stops the kernel profile. While it runs every dispatch
+    /// is submitted on its own and waited for (slower: no overlap, one sync per dispatch), and
+    /// its wall time is added to its kernel's [`KernelTime`]. For `sccloc bench pipeline
+    /// --kernels`.
+    pub fn profile_kernels(&self, on: bool) {
+        *self.profile.lock().unwrap_or_else(|e| e.into_inner()) = on.then(Default::default);
+    }
+
+    /// The kernel profile so far (label → time), most time first; empty when not profiling.
+    pub fn kernel_profile(&self) -> Vec<(String, KernelTime)> {
+        let g = self.profile.lock().unwrap_or_else(|e| e.into_inner());
+        let mut v: Vec<(String, KernelTime)> = g.as_ref().map(|m| m.iter().map(|(k, t)| (k.clone(), *t)).collect()).unwrap_or_default();
+        v.sort_by(|a, b| b.1.seconds.total_cmp(&a.1.seconds));
+        v
+    }
+
+    /// Records one compute pass of `kernel` into `encoder` with `record`; while profiling, the
+    /// work recorded before it is submitted first, and the pass alone is submitted and timed.
+    pub(crate) fn record_pass(&self, encoder: &mut wgpu::CommandEncoder, kernel: &Kernel, record: impl FnOnce(&mut wgpu::CommandEncoder)) {
+        let profiling = self.profile.lock().unwrap_or_else(|e| e.into_inner()).is_some();
+        if !profiling {
+            record(encoder);
+            return;
+        }
+        let fresh = || self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("profiled") });
+        let before = std::mem::replace(encoder, fresh());
+        self.queue.submit([before.finish()]);
+        let _ = self.device.poll(wgpu::PollType::wait_indefinitely());
+        record(encoder);
+        let pass = std::mem::replace(encoder, fresh());
+        let t0 = std::time::Instant::now();
+        self.queue.submit([pass.finish()]);
+        let _ = self.device.poll(wgpu::PollType::wait_indefinitely());
+        let dt = t0.elapsed().as_secs_f64();
+        if let Some(m) = self.profile.lock().unwrap_or_else(|e| e.into_inner()).as_mut() {
+            let t = m.entry(kernel.label()).or_default();
+            t.dispatches += 1;
+            t.seconds += dt;
+        }
+    }
+
     /// Blocks until all submitted work is done.
     pub fn wait(&self, during: &str) -> GpuResult<()> {
         self.device.poll(wgpu::PollType::wait_indefinitely()).map(|_| ()).map_err(|e| GpuError::Device { during: during.to_string(), message: e.to_string() })
@@ -364,12 +419,12 @@ impl Batch<'_> {
             binding += 1;
         }
         let bind_group = self.ctx.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(kernel.shader), layout: &layout, entries: &entries });
-        {
-            let mut pass = self.encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(kernel.entry), timestamp_writes: None });
+        self.ctx.record_pass(&mut self.encoder, kernel, |enc| {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(kernel.entry), timestamp_writes: None });
             pass.set_pipeline(&pipeline);
             pass.set_bind_group(0, &bind_group, &[]);
             pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
-        }
+        });
         if let Some(u) = uniform {
             self.keep.push(u);
         }

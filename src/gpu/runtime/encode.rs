@@ -42,11 +42,12 @@ pub(crate) fn record(
     let mut entries = vec![wgpu::BindGroupEntry { binding: 0, resource: uniform.raw().as_entire_binding() }];
     entries.extend(bindings.into_iter().map(|(binding, resource)| wgpu::BindGroupEntry { binding, resource }));
     let bind_group = ctx.device().create_bind_group(&wgpu::BindGroupDescriptor { label: Some(kernel.entry), layout: &layout, entries: &entries });
-    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(kernel.entry), timestamp_writes: None });
-    pass.set_pipeline(&pipeline);
-    pass.set_bind_group(0, &bind_group, &[]);
-    pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
-    drop(pass);
+    ctx.record_pass(encoder, kernel, |enc| {
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(kernel.entry), timestamp_writes: None });
+        pass.set_pipeline(&pipeline);
+        pass.set_bind_group(0, &bind_group, &[]);
+        pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
+    });
     keep.push(uniform);
     Ok(())
 }

@@ -14,7 +14,7 @@ mod memory;
 pub mod shaders;
 mod tensor;
 
-pub use context::{AdapterSummary, Batch, GpuContext, GpuCounts, GpuOptions, KernelVariant, ADAPTER_ENV};
+pub use context::{AdapterSummary, Batch, GpuContext, GpuCounts, GpuOptions, KernelTime, KernelVariant, ADAPTER_ENV};
 pub use error::{GpuError, GpuResult};
 pub use kernel::{Kernel, KernelCache};
 pub use memory::{AllocCounter, TrackedBuffer};

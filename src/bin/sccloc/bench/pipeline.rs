@@ -33,6 +33,10 @@ pub struct PipelineBenchArgs {
     /// device, and submissions/readbacks are shares of the run's totals.
     #[arg(long)]
     pub throughput: bool,
+    /// Also time every kernel (each dispatch submitted alone and waited for, so the run is
+    /// slower than without): the kernels with the most device time per query.
+    #[arg(long)]
+    pub kernels: bool,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -91,6 +95,20 @@ pub struct PipelineBench {
     pub readbacks_per_query: f64,
     /// Highest device memory in use during the timed queries, bytes.
     pub peak_device_bytes: u64,
+    /// With `--kernels`: device seconds and dispatches per query of each kernel, most first.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub kernels: Vec<KernelShare>,
+}
+
+/// One kernel's share of a query (`--kernels`).
+#[derive(Debug, serde::Serialize)]
+pub struct KernelShare {
+    /// Kernel label (`shader::entry[constants]`).
+    pub kernel: String,
+    /// Device seconds per query (wall from submit to completion).
+    pub seconds_per_query: f64,
+    /// Dispatches per query.
+    pub dispatches_per_query: f64,
 }
 
 /// Runs `sccloc bench pipeline`.
@@ -116,6 +134,7 @@ pub fn run(a: PipelineBenchArgs) -> anyhow::Result<()> {
     let timed: Vec<_> = queries.collect();
     let n = timed.len();
     ctx.alloc().reset_peak();
+    ctx.profile_kernels(a.kernels);
     let (c0, cpu0, t0) = (ctx.counts(), process_cpu_seconds(), Instant::now());
     let records = if a.throughput {
         // Workers pull the next query as they finish one; at most THROUGHPUT_IN_FLIGHT at a time.
@@ -158,7 +177,13 @@ pub fn run(a: PipelineBenchArgs) -> anyhow::Result<()> {
         submissions_per_query: per(c1.submissions - c0.submissions),
         readbacks_per_query: per(c1.readbacks - c0.readbacks),
         peak_device_bytes: ctx.alloc().peak_bytes(),
+        kernels: ctx
+            .kernel_profile()
+            .into_iter()
+            .map(|(kernel, t)| KernelShare { kernel, seconds_per_query: t.seconds / n as f64, dispatches_per_query: t.dispatches as f64 / n as f64 })
+            .collect(),
     };
+    ctx.profile_kernels(false);
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
@@ -177,5 +202,13 @@ pub fn run(a: PipelineBenchArgs) -> anyhow::Result<()> {
         report.readbacks_per_query,
         report.peak_device_bytes as f64 / (1 << 20) as f64
     );
+    if !report.kernels.is_empty() {
+        let total: f64 = report.kernels.iter().map(|k| k.seconds_per_query).sum();
+        println!("kernels (each dispatch alone): {total:.3} device s per query");
+        println!("{:>9} {:>6} {:>10}  kernel", "s/query", "share", "dispatches");
+        for k in &report.kernels {
+            println!("{:>9.4} {:>5.1}% {:>10.1}  {}", k.seconds_per_query, 100.0 * k.seconds_per_query / total.max(1e-12), k.dispatches_per_query, k.kernel);
+        }
+    }
     Ok(())
 }
