@@ -217,6 +217,17 @@ pub fn warp(img: &[f32], sw: usize, sh: usize, hm: &[f32; 9], ow: usize, oh: usi
     (val, mask)
 }
 
+/// CFOG at base stride `base`, pooled to `s` (a multiple of `base`): the orientation channels
+/// pooled by `base` first, blurred with σ / `base`, orientation-smoothed and normalised, then
+/// pooled by `s / base`. `[bins, (H/base)/(s/base), (W/base)/(s/base)]`.
+#[allow(clippy::too_many_arguments)]
+pub fn cfog_pooled_base(img: &[f32], w: usize, h: usize, bins: usize, sigma: f32, smooth_orient: bool, eps: f32, base: usize, s: usize) -> Vec<f32> {
+    let g = pool(&gradient_bins(img, w, h, bins), bins, h, w, base);
+    let (bw, bh) = (w / base, h / base);
+    let b = blur(&g, bins, bh, bw, &gaussian_weights(sigma / base as f32));
+    pool(&orient_norm(&b, bins, bh, bw, smooth_orient, eps), bins, bh, bw, s / base)
+}
+
 /// The whole CFOG chain at one scale: gradient bins, Gaussian σ, optional orientation
 /// smoothing, per-pixel normalisation. Returns `[bins, h, w]`.
 pub fn cfog(img: &[f32], w: usize, h: usize, bins: usize, sigma: f32, smooth_orient: bool, eps: f32) -> Vec<f32> {

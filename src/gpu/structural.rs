@@ -114,9 +114,37 @@ pub fn blur_into(ctx: &GpuContext, x: &Tensor, sigma: f32, out: &Tensor) -> GpuR
     let wt = Tensor::from_f32(ctx, "blur weights", &[weights.len()], &weights)?;
     let tmp = Tensor::empty(ctx, "blur tmp", &[c, h, w], DType::F32)?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, radius: (weights.len() / 2) as u32, ..Default::default() };
-    let kernel = |entry| Kernel::new("structural", entry).with("BLUR_R", p.radius as f64);
-    run_kernel(ctx, kernel("blur_x"), p, &[x, &tmp, &wt], [w, h, c])?;
-    run_kernel(ctx, kernel("blur_y"), p, &[&tmp, out, &wt], [w, h, c])
+    let mut b = ctx.batch();
+    record_blur(&mut b, &p, &weights, x, &tmp, out, &wt)?;
+    b.submit();
+    Ok(())
+}
+
+/// Records the separable blur of `src` (`[p.c, p.h, p.w]`) into `dst` through `tmp` with
+/// `weights` (also uploaded as `wt`): `blur_x_const` when the taps fit the pipeline constants,
+/// `blur_x` otherwise, then `blur_y_run`. Every variant sums the same taps in the same order as
+/// `blur_x` / `blur_y` (the CPU reference's values).
+fn record_blur(b: &mut crate::gpu::Batch<'_>, p: &StructuralParams, weights: &[f32], src: &Tensor, tmp: &Tensor, dst: &Tensor, wt: &Tensor) -> GpuResult<()> {
+    let blur_kernel = |entry| Kernel::new("structural", entry).with("BLUR_R", p.radius as f64);
+    let (w, h, c) = (p.w as usize, p.h as usize, p.c as usize);
+    let rows = [groups_for(w, WG), groups_exact(h), groups_exact(c)];
+    if weights.len() <= MAX_CONST_TAPS {
+        // The weights as pipeline constants (`blur_x_const`); unused ones stay 0.
+        let names = [
+            "BW0", "BW1", "BW2", "BW3", "BW4", "BW5", "BW6", "BW7", "BW8", "BW9", "BW10", "BW11", "BW12", "BW13", "BW14", "BW15", "BW16", "BW17", "BW18",
+            "BW19", "BW20", "BW21", "BW22", "BW23", "BW24",
+        ];
+        let kernel = weights.iter().zip(names).fold(blur_kernel("blur_x_const"), |k, (&wv, name)| k.with(name, wv as f64));
+        b.dispatch(&kernel, bytemuck::bytes_of(p), &[src.buffer(), tmp.buffer()], rows)?;
+    } else {
+        b.dispatch(&blur_kernel("blur_x"), bytemuck::bytes_of(p), &[src.buffer(), tmp.buffer(), wt.buffer()], rows)?;
+    }
+    b.dispatch(
+        &blur_kernel("blur_y_run"),
+        bytemuck::bytes_of(p),
+        &[tmp.buffer(), dst.buffer(), wt.buffer()],
+        [rows[0], groups_exact(h.div_ceil(BLUR_RUN)), rows[2]],
+    )
 }
 
 /// Most blur taps `blur_x_const` takes as pipeline constants (`BW0..BW24`: radius 12, σ = 4).
@@ -161,27 +189,10 @@ pub fn cfog_pooled(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32, smoo
         eps,
         ..Default::default()
     };
-    let blur_kernel = |entry| Kernel::new("structural", entry).with("BLUR_R", p.radius as f64);
     let rows = [groups_for(w, WG), groups_exact(h), 1];
     let mut b = ctx.batch();
     b.dispatch(&Kernel::new("structural", "gradient_bins").with("BINS", bins as f64), bytemuck::bytes_of(&p), &[img.buffer(), g.buffer()], rows)?;
-    if weights.len() <= MAX_CONST_TAPS {
-        // The weights as pipeline constants (`blur_x_const`); unused ones stay 0.
-        let names = [
-            "BW0", "BW1", "BW2", "BW3", "BW4", "BW5", "BW6", "BW7", "BW8", "BW9", "BW10", "BW11", "BW12", "BW13", "BW14", "BW15", "BW16", "BW17", "BW18",
-            "BW19", "BW20", "BW21", "BW22", "BW23", "BW24",
-        ];
-        let kernel = weights.iter().zip(names).fold(blur_kernel("blur_x_const"), |k, (&wv, name)| k.with(name, wv as f64));
-        b.dispatch(&kernel, bytemuck::bytes_of(&p), &[g.buffer(), tmp.buffer()], [rows[0], rows[1], groups_exact(bins)])?;
-    } else {
-        b.dispatch(&blur_kernel("blur_x"), bytemuck::bytes_of(&p), &[g.buffer(), tmp.buffer(), wt.buffer()], [rows[0], rows[1], groups_exact(bins)])?;
-    }
-    b.dispatch(
-        &blur_kernel("blur_y_run"),
-        bytemuck::bytes_of(&p),
-        &[tmp.buffer(), blurred.buffer(), wt.buffer()],
-        [rows[0], groups_exact(h.div_ceil(BLUR_RUN)), groups_exact(bins)],
-    )?;
+    record_blur(&mut b, &p, &weights, &g, &tmp, &blurred, &wt)?;
     let norm_entry = if bins <= MAX_POOLED_BINS { "orient_norm_regs" } else { "orient_norm" };
     b.dispatch(&Kernel::new("structural", norm_entry).with("BINS", bins as f64), bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], rows)?;
     b.dispatch(
@@ -190,6 +201,72 @@ pub fn cfog_pooled(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32, smoo
         &[normed.buffer(), out.buffer()],
         [groups_for(w / s, WG), groups_exact(h / s), groups_exact(bins)],
     )?;
+    b.submit();
+    Ok(out)
+}
+
+/// CFOG computed at a base stride `base` and pooled to `s` (a multiple of `base`):
+/// `pool(orient_norm(blur_{σ/base}(pool_base(gradient_bins(img)))), s / base)`,
+/// `[bins, H/s, W/s]` (see [`crate::cpu::structural::cfog_pooled_base`]). The orientation channels
+/// are pooled before the smoothing, so the blur (σ in image pixels, `sigma / base` at the base
+/// stride) and the normalisation run on `base²` times fewer pixels with a `base` times shorter
+/// kernel; `base = 1` is [`cfog_pooled`]. The matcher's features are made the same way
+/// (`StructuralParams::base_stride`).
+#[allow(clippy::too_many_arguments)]
+pub fn cfog_pooled_base(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32, smooth_orient: bool, eps: f32, base: usize, s: usize) -> GpuResult<Tensor> {
+    let op = "cfog_pooled_base";
+    if base <= 1 {
+        return cfog_pooled(ctx, img, bins, sigma, smooth_orient, eps, s);
+    }
+    let (h, w) = match *img.shape() {
+        [h, w] => (h, w),
+        ref sh => return Err(shape_err(op, format!("expected a gray image [H, W], got {sh:?}"))),
+    };
+    check::f32(op, "img", img)?;
+    if !(2..=MAX_POOLED_BINS).contains(&bins) {
+        return Err(shape_err(op, format!("bins must be in 2..={MAX_POOLED_BINS}, got {bins}")));
+    }
+    if s == 0 || !s.is_multiple_of(base) || h / s == 0 || w / s == 0 {
+        return Err(shape_err(op, format!("factor {s} (base {base}) does not fit a {w}x{h} image or is not a multiple of the base")));
+    }
+    if !(sigma > 0.0) {
+        return Err(shape_err(op, format!("sigma must be > 0, got {sigma}")));
+    }
+    let (bw, bh, rest) = (w / base, h / base, s / base);
+    let g = Tensor::empty(ctx, "cfog bins", &[bins, bh, bw], DType::F32)?;
+    let tmp = Tensor::empty(ctx, "cfog blur x", &[bins, bh, bw], DType::F32)?;
+    let blurred = Tensor::empty(ctx, "cfog blur", &[bins, bh, bw], DType::F32)?;
+    let normed = Tensor::empty(ctx, "cfog", &[bins, bh, bw], DType::F32)?;
+    let out = Tensor::empty(ctx, "cfog pooled", &[bins, bh / rest, bw / rest], DType::F32)?;
+    let weights = gaussian_weights(sigma / base as f32);
+    let wt = Tensor::from_f32(ctx, "blur weights", &[weights.len()], &weights)?;
+    let full = StructuralParams { w: w as u32, h: h as u32, c: bins as u32, step: base as u32, ..Default::default() };
+    let p = StructuralParams {
+        w: bw as u32,
+        h: bh as u32,
+        c: bins as u32,
+        radius: (weights.len() / 2) as u32,
+        step: rest as u32,
+        flag: smooth_orient as u32,
+        eps,
+        ..Default::default()
+    };
+    let rows = [groups_for(bw, WG), groups_exact(bh), 1];
+    let mut b = ctx.batch();
+    let gk = Kernel::new("structural", "gradient_bins_pooled").with("BINS", bins as f64).with("POOL_S", base as f64);
+    b.dispatch(&gk, bytemuck::bytes_of(&full), &[img.buffer(), g.buffer()], rows)?;
+    record_blur(&mut b, &p, &weights, &g, &tmp, &blurred, &wt)?;
+    b.dispatch(&Kernel::new("structural", "orient_norm_regs").with("BINS", bins as f64), bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], rows)?;
+    if rest > 1 {
+        b.dispatch(
+            &Kernel::new("structural", "pool").with("POOL_S", rest as f64),
+            bytemuck::bytes_of(&p),
+            &[normed.buffer(), out.buffer()],
+            [groups_for(bw / rest, WG), groups_exact(bh / rest), groups_exact(bins)],
+        )?;
+    } else {
+        b.copy(normed.buffer(), 0, out.buffer(), 0, (bins * bh * bw * 4) as u64);
+    }
     b.submit();
     Ok(out)
 }
@@ -207,7 +284,9 @@ pub fn orient_norm_into(ctx: &GpuContext, x: &Tensor, smooth: bool, eps: f32, ou
     let [c, h, w] = check::chw("orient_norm", x)?;
     check::out("orient_norm", out, &[c, h, w])?;
     let p = StructuralParams { w: w as u32, h: h as u32, c: c as u32, flag: smooth as u32, eps, ..Default::default() };
-    run_kernel(ctx, Kernel::new("structural", "orient_norm").with("BINS", p.c as f64), p, &[x, out], [w, h, 1])
+    // One load and one store per bin where the bins fit its registers (the same arithmetic).
+    let entry = if c <= MAX_POOLED_BINS { "orient_norm_regs" } else { "orient_norm" };
+    run_kernel(ctx, Kernel::new("structural", entry).with("BINS", p.c as f64), p, &[x, out], [w, h, 1])
 }
 
 /// Average pooling by `s`: `[C, H/s, W/s]` (floor).

@@ -238,6 +238,12 @@ impl LocalizerConfig {
         let st = &self.retrieval.structural;
         check("retrieval.structural.stride", st.stride.to_string(), (1..=64).contains(&st.stride), "must be in [1, 64] px")?;
         check(
+            "retrieval.structural.base_stride",
+            st.base_stride.to_string(),
+            st.base_stride >= 1 && st.stride.is_multiple_of(st.base_stride.max(1)),
+            "must be at least 1 and divide retrieval.structural.stride",
+        )?;
+        check(
             "retrieval.structural.scales",
             format!("{:?}", st.scales),
             !st.scales.is_empty() && st.scales.iter().all(|&x| finite_pos(x) && x <= 10.0),

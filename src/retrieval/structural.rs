@@ -31,6 +31,11 @@ use super::{Candidate, Heatmap};
 /// Descriptor cell, canvas pixels: coarse enough for a fast exhaustive search, fine enough that
 /// the peak lands within a fraction of a tile.
 pub const RETRIEVAL_STRIDE: usize = 8;
+/// The descriptor's channels are pooled to this stride (canvas pixels) before the smoothing and
+/// normalisation, as the matcher's are (`StructuralParams::base_stride`): a quarter of the pixels
+/// and half the blur radius for those passes, which were a third of a demo query's retrieval
+/// time at the full resolution (docs/benchmarks.md, session 12). 1: the full-resolution CFOG.
+pub const RETRIEVAL_BASE_STRIDE: usize = 2;
 /// Orientation bins over 0–180° (docs/architecture.md §11 prototype: 9).
 pub const RETRIEVAL_BINS: usize = 9;
 /// Gaussian σ of the channel smoothing, canvas pixels (docs/architecture.md §11: 2 px).
@@ -63,6 +68,8 @@ pub const NMS_TILE_SHARE: f64 = 0.5;
 pub struct StructuralRetrievalParams {
     /// Descriptor cell, canvas pixels.
     pub stride: usize,
+    /// Stride the channels are pooled to before smoothing, canvas pixels (divides `stride`).
+    pub base_stride: usize,
     /// Orientation bins.
     pub bins: usize,
     /// Channel smoothing σ, canvas pixels.
@@ -91,6 +98,7 @@ impl Default for StructuralRetrievalParams {
     fn default() -> Self {
         Self {
             stride: RETRIEVAL_STRIDE,
+            base_stride: RETRIEVAL_BASE_STRIDE,
             bins: RETRIEVAL_BINS,
             sigma_px: RETRIEVAL_SIGMA_PX,
             eps: RETRIEVAL_EPS,
@@ -155,7 +163,7 @@ pub struct CanvasDescriptor {
 /// Descriptor of the rotated search area. `grey` is `[H, W]` standardised over its valid pixels
 /// (invalid pixels 0), `valid` `[1, H, W]` in [0, 1].
 pub fn describe_canvas(ctx: &GpuContext, grey: &Tensor, valid: &Tensor, p: &StructuralRetrievalParams) -> GpuResult<CanvasDescriptor> {
-    let feat = structural::cfog_pooled(ctx, grey, p.bins, p.sigma_px, true, p.eps, p.stride)?;
+    let feat = structural::cfog_pooled_base(ctx, grey, p.bins, p.sigma_px, true, p.eps, p.base_stride, p.stride)?;
     // The valid share of each cell; a cell counts as covered at COVERED (in the NCC).
     let valid = structural::pool(ctx, valid, p.stride)?;
     let s = feat.shape();
@@ -230,7 +238,7 @@ pub fn retrieve(
             if ow / canvas.stride == 0 || oh / canvas.stride == 0 {
                 continue;
             }
-            let tp = structural::cfog_pooled(ctx, &t.reshape(&[oh, ow])?, p.bins, p.sigma_px, true, p.eps, canvas.stride)?;
+            let tp = structural::cfog_pooled_base(ctx, &t.reshape(&[oh, ow])?, p.bins, p.sigma_px, true, p.eps, p.base_stride, canvas.stride)?;
             let tm = structural::pool(ctx, &mask, canvas.stride)?;
             descriptors.push((tp, tm));
             hyps.push((d, m));

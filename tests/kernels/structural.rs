@@ -61,6 +61,14 @@ fn cfog_chain_matches_cpu() {
         let same = fused.iter().zip(&two).filter(|(a, b)| a.to_bits() == b.to_bits()).count();
         eprintln!("cfog_pooled s={s}: {same} of {} values bit-identical to pool(cfog)", fused.len());
     }
+    // At a base stride: the channels pooled before the blur (the retrieval descriptor).
+    for (base, s, smooth, sg) in [(2usize, 8usize, true, 2.0f32), (2, 2, false, sigma), (3, 6, true, 2.5)] {
+        let got = structural::cfog_pooled_base(ctx, &ti, bins, sg, smooth, 0.02, base, s).unwrap().to_f32(ctx).unwrap();
+        let want = cref::cfog_pooled_base(&img, w, h, bins, sg, smooth, 0.02, base, s);
+        assert_eq!(got.len(), bins * (h / s) * (w / s), "cfog_pooled_base base={base} s={s} shape");
+        assert_close(&format!("cfog_pooled_base base={base} s={s} vs cpu"), &got, &want, 1e-5);
+    }
+    assert!(structural::cfog_pooled_base(ctx, &ti, bins, sigma, true, 0.02, 2, 7).is_err(), "s not a multiple of the base");
     assert!(structural::cfog_pooled(ctx, &ti, bins, sigma, true, 0.02, 100).is_err());
     assert!(structural::cfog_pooled(ctx, &ti, bins, 0.0, true, 0.02, 2).is_err());
 }
