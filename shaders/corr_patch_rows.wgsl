@@ -51,6 +51,445 @@ fn zn(sx: f32, sy: f32, sxx: f32, syy: f32, sxy: f32, c: f32) -> f32 {
     return z;
 }
 
+// R = 2, P = 4, S = 3: 5 offsets per row, 9 taps per template row, 29 map columns.
+@compute @workgroup_size(64)
+fn corr_patch_r2_p4_s3(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * 64u;
+    if (i >= p.na * 5u) { return; }
+    let n = i / 5u;
+    let dy = i32(i % 5u) - 2;
+    let r = i32(p.r);
+    if (abs(dy) > r) { return; }
+    let pn = p.win_x0 + n;
+    let cx0 = i32(floor(pts[pn * 4u + 2u])) - 14;
+    let cy0 = i32(floor(pts[pn * 4u + 3u])) + dy - 12;
+    let w2 = i32(p.w2);
+    let h2 = i32(p.h2);
+    let layers = (p.c + 3u) / 4u;
+    let one = vec4<f32>(1.0);
+    var sx0 = 0.0; var sy0 = 0.0; var sxx0 = 0.0; var syy0 = 0.0; var sxy0 = 0.0; var cn0 = 0.0;
+    var sx1 = 0.0; var sy1 = 0.0; var sxx1 = 0.0; var syy1 = 0.0; var sxy1 = 0.0; var cn1 = 0.0;
+    var sx2 = 0.0; var sy2 = 0.0; var sxx2 = 0.0; var syy2 = 0.0; var sxy2 = 0.0; var cn2 = 0.0;
+    var sx3 = 0.0; var sy3 = 0.0; var sxx3 = 0.0; var syy3 = 0.0; var sxy3 = 0.0; var cn3 = 0.0;
+    var sx4 = 0.0; var sy4 = 0.0; var sxx4 = 0.0; var syy4 = 0.0; var sxy4 = 0.0; var cn4 = 0.0;
+    let x0 = clamp(cx0 + 0, 0, w2 - 1); let ok0 = select(0.0, 1.0, cx0 + 0 >= 0 && cx0 + 0 < w2);
+    let x1 = clamp(cx0 + 1, 0, w2 - 1); let ok1 = select(0.0, 1.0, cx0 + 1 >= 0 && cx0 + 1 < w2);
+    let x2 = clamp(cx0 + 2, 0, w2 - 1); let ok2 = select(0.0, 1.0, cx0 + 2 >= 0 && cx0 + 2 < w2);
+    let x3 = clamp(cx0 + 3, 0, w2 - 1); let ok3 = select(0.0, 1.0, cx0 + 3 >= 0 && cx0 + 3 < w2);
+    let x4 = clamp(cx0 + 4, 0, w2 - 1); let ok4 = select(0.0, 1.0, cx0 + 4 >= 0 && cx0 + 4 < w2);
+    let x5 = clamp(cx0 + 5, 0, w2 - 1); let ok5 = select(0.0, 1.0, cx0 + 5 >= 0 && cx0 + 5 < w2);
+    let x6 = clamp(cx0 + 6, 0, w2 - 1); let ok6 = select(0.0, 1.0, cx0 + 6 >= 0 && cx0 + 6 < w2);
+    let x7 = clamp(cx0 + 7, 0, w2 - 1); let ok7 = select(0.0, 1.0, cx0 + 7 >= 0 && cx0 + 7 < w2);
+    let x8 = clamp(cx0 + 8, 0, w2 - 1); let ok8 = select(0.0, 1.0, cx0 + 8 >= 0 && cx0 + 8 < w2);
+    let x9 = clamp(cx0 + 9, 0, w2 - 1); let ok9 = select(0.0, 1.0, cx0 + 9 >= 0 && cx0 + 9 < w2);
+    let x10 = clamp(cx0 + 10, 0, w2 - 1); let ok10 = select(0.0, 1.0, cx0 + 10 >= 0 && cx0 + 10 < w2);
+    let x11 = clamp(cx0 + 11, 0, w2 - 1); let ok11 = select(0.0, 1.0, cx0 + 11 >= 0 && cx0 + 11 < w2);
+    let x12 = clamp(cx0 + 12, 0, w2 - 1); let ok12 = select(0.0, 1.0, cx0 + 12 >= 0 && cx0 + 12 < w2);
+    let x13 = clamp(cx0 + 13, 0, w2 - 1); let ok13 = select(0.0, 1.0, cx0 + 13 >= 0 && cx0 + 13 < w2);
+    let x14 = clamp(cx0 + 14, 0, w2 - 1); let ok14 = select(0.0, 1.0, cx0 + 14 >= 0 && cx0 + 14 < w2);
+    let x15 = clamp(cx0 + 15, 0, w2 - 1); let ok15 = select(0.0, 1.0, cx0 + 15 >= 0 && cx0 + 15 < w2);
+    let x16 = clamp(cx0 + 16, 0, w2 - 1); let ok16 = select(0.0, 1.0, cx0 + 16 >= 0 && cx0 + 16 < w2);
+    let x17 = clamp(cx0 + 17, 0, w2 - 1); let ok17 = select(0.0, 1.0, cx0 + 17 >= 0 && cx0 + 17 < w2);
+    let x18 = clamp(cx0 + 18, 0, w2 - 1); let ok18 = select(0.0, 1.0, cx0 + 18 >= 0 && cx0 + 18 < w2);
+    let x19 = clamp(cx0 + 19, 0, w2 - 1); let ok19 = select(0.0, 1.0, cx0 + 19 >= 0 && cx0 + 19 < w2);
+    let x20 = clamp(cx0 + 20, 0, w2 - 1); let ok20 = select(0.0, 1.0, cx0 + 20 >= 0 && cx0 + 20 < w2);
+    let x21 = clamp(cx0 + 21, 0, w2 - 1); let ok21 = select(0.0, 1.0, cx0 + 21 >= 0 && cx0 + 21 < w2);
+    let x22 = clamp(cx0 + 22, 0, w2 - 1); let ok22 = select(0.0, 1.0, cx0 + 22 >= 0 && cx0 + 22 < w2);
+    let x23 = clamp(cx0 + 23, 0, w2 - 1); let ok23 = select(0.0, 1.0, cx0 + 23 >= 0 && cx0 + 23 < w2);
+    let x24 = clamp(cx0 + 24, 0, w2 - 1); let ok24 = select(0.0, 1.0, cx0 + 24 >= 0 && cx0 + 24 < w2);
+    let x25 = clamp(cx0 + 25, 0, w2 - 1); let ok25 = select(0.0, 1.0, cx0 + 25 >= 0 && cx0 + 25 < w2);
+    let x26 = clamp(cx0 + 26, 0, w2 - 1); let ok26 = select(0.0, 1.0, cx0 + 26 >= 0 && cx0 + 26 < w2);
+    let x27 = clamp(cx0 + 27, 0, w2 - 1); let ok27 = select(0.0, 1.0, cx0 + 27 >= 0 && cx0 + 27 < w2);
+    let x28 = clamp(cx0 + 28, 0, w2 - 1); let ok28 = select(0.0, 1.0, cx0 + 28 >= 0 && cx0 + 28 < w2);
+    let interior = cx0 >= 0 && cx0 + 29 <= w2 && cy0 >= 0 && cy0 + 24 < h2;
+    if (interior) {
+    for (var ty = 0u; ty < 9u; ty = ty + 1u) {
+        let yy = cy0 + i32(ty) * 3;
+        for (var l = 0u; l < layers; l = l + 1u) {
+            let tb = ty * 9u * layers + l;
+            let t0 = textureLoad(tpl_tex, vec2<u32>(tb + 0u * layers, n), 0);
+            sx0 = sx0 + dot(t0, one); sxx0 = sxx0 + dot(t0, t0);
+            let t1 = textureLoad(tpl_tex, vec2<u32>(tb + 1u * layers, n), 0);
+            sx0 = sx0 + dot(t1, one); sxx0 = sxx0 + dot(t1, t1);
+            let t2 = textureLoad(tpl_tex, vec2<u32>(tb + 2u * layers, n), 0);
+            sx0 = sx0 + dot(t2, one); sxx0 = sxx0 + dot(t2, t2);
+            let t3 = textureLoad(tpl_tex, vec2<u32>(tb + 3u * layers, n), 0);
+            sx0 = sx0 + dot(t3, one); sxx0 = sxx0 + dot(t3, t3);
+            let t4 = textureLoad(tpl_tex, vec2<u32>(tb + 4u * layers, n), 0);
+            sx0 = sx0 + dot(t4, one); sxx0 = sxx0 + dot(t4, t4);
+            let t5 = textureLoad(tpl_tex, vec2<u32>(tb + 5u * layers, n), 0);
+            sx0 = sx0 + dot(t5, one); sxx0 = sxx0 + dot(t5, t5);
+            let t6 = textureLoad(tpl_tex, vec2<u32>(tb + 6u * layers, n), 0);
+            sx0 = sx0 + dot(t6, one); sxx0 = sxx0 + dot(t6, t6);
+            let t7 = textureLoad(tpl_tex, vec2<u32>(tb + 7u * layers, n), 0);
+            sx0 = sx0 + dot(t7, one); sxx0 = sxx0 + dot(t7, t7);
+            let t8 = textureLoad(tpl_tex, vec2<u32>(tb + 8u * layers, n), 0);
+            sx0 = sx0 + dot(t8, one); sxx0 = sxx0 + dot(t8, t8);
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 0, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy0 = sxy0 + dot(t0, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 1, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy1 = sxy1 + dot(t0, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 2, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t0, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 3, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t0, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+                sxy0 = sxy0 + dot(t1, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 4, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t0, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+                sxy1 = sxy1 + dot(t1, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 5, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t1, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 6, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t1, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+                sxy0 = sxy0 + dot(t2, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 7, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t1, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+                sxy1 = sxy1 + dot(t2, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 8, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t2, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 9, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t2, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+                sxy0 = sxy0 + dot(t3, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 10, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t2, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+                sxy1 = sxy1 + dot(t3, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 11, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t3, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 12, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t3, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+                sxy0 = sxy0 + dot(t4, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 13, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t3, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+                sxy1 = sxy1 + dot(t4, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 14, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t4, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 15, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t4, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+                sxy0 = sxy0 + dot(t5, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 16, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t4, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+                sxy1 = sxy1 + dot(t5, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 17, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t5, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 18, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t5, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+                sxy0 = sxy0 + dot(t6, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 19, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t5, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+                sxy1 = sxy1 + dot(t6, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 20, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t6, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 21, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t6, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+                sxy0 = sxy0 + dot(t7, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 22, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t6, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+                sxy1 = sxy1 + dot(t7, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 23, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t7, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 24, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t7, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+                sxy0 = sxy0 + dot(t8, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 25, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t7, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+                sxy1 = sxy1 + dot(t8, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 26, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t8, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 27, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t8, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 28, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t8, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+            }
+        }
+    }
+        cn0 = f32(81u * layers);
+        sx1 = sx0; sxx1 = sxx0; cn1 = cn0;
+        sx2 = sx0; sxx2 = sxx0; cn2 = cn0;
+        sx3 = sx0; sxx3 = sxx0; cn3 = cn0;
+        sx4 = sx0; sxx4 = sxx0; cn4 = cn0;
+    } else {
+    for (var ty = 0u; ty < 9u; ty = ty + 1u) {
+        let yy = cy0 + i32(ty) * 3;
+        if (yy < 0 || yy >= h2) { continue; }
+        for (var l = 0u; l < layers; l = l + 1u) {
+            let tb = ty * 9u * layers + l;
+            let t0 = textureLoad(tpl_tex, vec2<u32>(tb + 0u * layers, n), 0);
+            let ta0 = dot(t0, one); let tq0 = dot(t0, t0);
+            let t1 = textureLoad(tpl_tex, vec2<u32>(tb + 1u * layers, n), 0);
+            let ta1 = dot(t1, one); let tq1 = dot(t1, t1);
+            let t2 = textureLoad(tpl_tex, vec2<u32>(tb + 2u * layers, n), 0);
+            let ta2 = dot(t2, one); let tq2 = dot(t2, t2);
+            let t3 = textureLoad(tpl_tex, vec2<u32>(tb + 3u * layers, n), 0);
+            let ta3 = dot(t3, one); let tq3 = dot(t3, t3);
+            let t4 = textureLoad(tpl_tex, vec2<u32>(tb + 4u * layers, n), 0);
+            let ta4 = dot(t4, one); let tq4 = dot(t4, t4);
+            let t5 = textureLoad(tpl_tex, vec2<u32>(tb + 5u * layers, n), 0);
+            let ta5 = dot(t5, one); let tq5 = dot(t5, t5);
+            let t6 = textureLoad(tpl_tex, vec2<u32>(tb + 6u * layers, n), 0);
+            let ta6 = dot(t6, one); let tq6 = dot(t6, t6);
+            let t7 = textureLoad(tpl_tex, vec2<u32>(tb + 7u * layers, n), 0);
+            let ta7 = dot(t7, one); let tq7 = dot(t7, t7);
+            let t8 = textureLoad(tpl_tex, vec2<u32>(tb + 8u * layers, n), 0);
+            let ta8 = dot(t8, one); let tq8 = dot(t8, t8);
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x0, yy), l, 0) * ok0;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy0 = sxy0 + dot(t0, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok0 * ta0; sxx0 = sxx0 + ok0 * tq0; cn0 = cn0 + ok0;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x1, yy), l, 0) * ok1;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy1 = sxy1 + dot(t0, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok1 * ta0; sxx1 = sxx1 + ok1 * tq0; cn1 = cn1 + ok1;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x2, yy), l, 0) * ok2;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t0, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok2 * ta0; sxx2 = sxx2 + ok2 * tq0; cn2 = cn2 + ok2;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x3, yy), l, 0) * ok3;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t0, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok3 * ta0; sxx3 = sxx3 + ok3 * tq0; cn3 = cn3 + ok3;
+                sxy0 = sxy0 + dot(t1, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok3 * ta1; sxx0 = sxx0 + ok3 * tq1; cn0 = cn0 + ok3;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x4, yy), l, 0) * ok4;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t0, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok4 * ta0; sxx4 = sxx4 + ok4 * tq0; cn4 = cn4 + ok4;
+                sxy1 = sxy1 + dot(t1, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok4 * ta1; sxx1 = sxx1 + ok4 * tq1; cn1 = cn1 + ok4;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x5, yy), l, 0) * ok5;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t1, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok5 * ta1; sxx2 = sxx2 + ok5 * tq1; cn2 = cn2 + ok5;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x6, yy), l, 0) * ok6;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t1, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok6 * ta1; sxx3 = sxx3 + ok6 * tq1; cn3 = cn3 + ok6;
+                sxy0 = sxy0 + dot(t2, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok6 * ta2; sxx0 = sxx0 + ok6 * tq2; cn0 = cn0 + ok6;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x7, yy), l, 0) * ok7;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t1, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok7 * ta1; sxx4 = sxx4 + ok7 * tq1; cn4 = cn4 + ok7;
+                sxy1 = sxy1 + dot(t2, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok7 * ta2; sxx1 = sxx1 + ok7 * tq2; cn1 = cn1 + ok7;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x8, yy), l, 0) * ok8;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t2, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok8 * ta2; sxx2 = sxx2 + ok8 * tq2; cn2 = cn2 + ok8;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x9, yy), l, 0) * ok9;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t2, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok9 * ta2; sxx3 = sxx3 + ok9 * tq2; cn3 = cn3 + ok9;
+                sxy0 = sxy0 + dot(t3, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok9 * ta3; sxx0 = sxx0 + ok9 * tq3; cn0 = cn0 + ok9;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x10, yy), l, 0) * ok10;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t2, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok10 * ta2; sxx4 = sxx4 + ok10 * tq2; cn4 = cn4 + ok10;
+                sxy1 = sxy1 + dot(t3, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok10 * ta3; sxx1 = sxx1 + ok10 * tq3; cn1 = cn1 + ok10;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x11, yy), l, 0) * ok11;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t3, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok11 * ta3; sxx2 = sxx2 + ok11 * tq3; cn2 = cn2 + ok11;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x12, yy), l, 0) * ok12;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t3, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok12 * ta3; sxx3 = sxx3 + ok12 * tq3; cn3 = cn3 + ok12;
+                sxy0 = sxy0 + dot(t4, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok12 * ta4; sxx0 = sxx0 + ok12 * tq4; cn0 = cn0 + ok12;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x13, yy), l, 0) * ok13;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t3, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok13 * ta3; sxx4 = sxx4 + ok13 * tq3; cn4 = cn4 + ok13;
+                sxy1 = sxy1 + dot(t4, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok13 * ta4; sxx1 = sxx1 + ok13 * tq4; cn1 = cn1 + ok13;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x14, yy), l, 0) * ok14;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t4, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok14 * ta4; sxx2 = sxx2 + ok14 * tq4; cn2 = cn2 + ok14;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x15, yy), l, 0) * ok15;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t4, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok15 * ta4; sxx3 = sxx3 + ok15 * tq4; cn3 = cn3 + ok15;
+                sxy0 = sxy0 + dot(t5, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok15 * ta5; sxx0 = sxx0 + ok15 * tq5; cn0 = cn0 + ok15;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x16, yy), l, 0) * ok16;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t4, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok16 * ta4; sxx4 = sxx4 + ok16 * tq4; cn4 = cn4 + ok16;
+                sxy1 = sxy1 + dot(t5, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok16 * ta5; sxx1 = sxx1 + ok16 * tq5; cn1 = cn1 + ok16;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x17, yy), l, 0) * ok17;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t5, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok17 * ta5; sxx2 = sxx2 + ok17 * tq5; cn2 = cn2 + ok17;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x18, yy), l, 0) * ok18;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t5, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok18 * ta5; sxx3 = sxx3 + ok18 * tq5; cn3 = cn3 + ok18;
+                sxy0 = sxy0 + dot(t6, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok18 * ta6; sxx0 = sxx0 + ok18 * tq6; cn0 = cn0 + ok18;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x19, yy), l, 0) * ok19;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t5, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok19 * ta5; sxx4 = sxx4 + ok19 * tq5; cn4 = cn4 + ok19;
+                sxy1 = sxy1 + dot(t6, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok19 * ta6; sxx1 = sxx1 + ok19 * tq6; cn1 = cn1 + ok19;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x20, yy), l, 0) * ok20;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t6, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok20 * ta6; sxx2 = sxx2 + ok20 * tq6; cn2 = cn2 + ok20;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x21, yy), l, 0) * ok21;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t6, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok21 * ta6; sxx3 = sxx3 + ok21 * tq6; cn3 = cn3 + ok21;
+                sxy0 = sxy0 + dot(t7, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok21 * ta7; sxx0 = sxx0 + ok21 * tq7; cn0 = cn0 + ok21;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x22, yy), l, 0) * ok22;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t6, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok22 * ta6; sxx4 = sxx4 + ok22 * tq6; cn4 = cn4 + ok22;
+                sxy1 = sxy1 + dot(t7, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok22 * ta7; sxx1 = sxx1 + ok22 * tq7; cn1 = cn1 + ok22;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x23, yy), l, 0) * ok23;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t7, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok23 * ta7; sxx2 = sxx2 + ok23 * tq7; cn2 = cn2 + ok23;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x24, yy), l, 0) * ok24;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t7, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok24 * ta7; sxx3 = sxx3 + ok24 * tq7; cn3 = cn3 + ok24;
+                sxy0 = sxy0 + dot(t8, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok24 * ta8; sxx0 = sxx0 + ok24 * tq8; cn0 = cn0 + ok24;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x25, yy), l, 0) * ok25;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t7, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok25 * ta7; sxx4 = sxx4 + ok25 * tq7; cn4 = cn4 + ok25;
+                sxy1 = sxy1 + dot(t8, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok25 * ta8; sxx1 = sxx1 + ok25 * tq8; cn1 = cn1 + ok25;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x26, yy), l, 0) * ok26;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t8, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok26 * ta8; sxx2 = sxx2 + ok26 * tq8; cn2 = cn2 + ok26;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x27, yy), l, 0) * ok27;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t8, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok27 * ta8; sxx3 = sxx3 + ok27 * tq8; cn3 = cn3 + ok27;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x28, yy), l, 0) * ok28;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t8, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok28 * ta8; sxx4 = sxx4 + ok28 * tq8; cn4 = cn4 + ok28;
+            }
+        }
+    }
+    }
+    let k = 2 * r + 1;
+    let row = pn * u32(k * k) + u32((dy + r) * k);
+    let per_tap = f32(p.c) / f32(layers);
+    if (2 <= r) { out[row + u32(-2 + r)] = zn(sx0, sy0, sxx0, syy0, sxy0, cn0 * per_tap); }
+    if (1 <= r) { out[row + u32(-1 + r)] = zn(sx1, sy1, sxx1, syy1, sxy1, cn1 * per_tap); }
+    if (0 <= r) { out[row + u32(0 + r)] = zn(sx2, sy2, sxx2, syy2, sxy2, cn2 * per_tap); }
+    if (1 <= r) { out[row + u32(1 + r)] = zn(sx3, sy3, sxx3, syy3, sxy3, cn3 * per_tap); }
+    if (2 <= r) { out[row + u32(2 + r)] = zn(sx4, sy4, sxx4, syy4, sxy4, cn4 * per_tap); }
+}
 // R = 3, P = 4, S = 3: 7 offsets per row, 9 taps per template row, 31 map columns.
 @compute @workgroup_size(64)
 fn corr_patch_r3_p4_s3(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -1108,6 +1547,361 @@ fn corr_patch_r4_p4_s3(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(n
     if (2 <= r) { out[row + u32(2 + r)] = zn(sx6, sy6, sxx6, syy6, sxy6, cn6 * per_tap); }
     if (3 <= r) { out[row + u32(3 + r)] = zn(sx7, sy7, sxx7, syy7, sxy7, cn7 * per_tap); }
     if (4 <= r) { out[row + u32(4 + r)] = zn(sx8, sy8, sxx8, syy8, sxy8, cn8 * per_tap); }
+}
+// R = 3, P = 3, S = 2: 7 offsets per row, 7 taps per template row, 19 map columns.
+@compute @workgroup_size(64)
+fn corr_patch_r3_p3_s2(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * 64u;
+    if (i >= p.na * 7u) { return; }
+    let n = i / 7u;
+    let dy = i32(i % 7u) - 3;
+    let r = i32(p.r);
+    if (abs(dy) > r) { return; }
+    let pn = p.win_x0 + n;
+    let cx0 = i32(floor(pts[pn * 4u + 2u])) - 9;
+    let cy0 = i32(floor(pts[pn * 4u + 3u])) + dy - 6;
+    let w2 = i32(p.w2);
+    let h2 = i32(p.h2);
+    let layers = (p.c + 3u) / 4u;
+    let one = vec4<f32>(1.0);
+    var sx0 = 0.0; var sy0 = 0.0; var sxx0 = 0.0; var syy0 = 0.0; var sxy0 = 0.0; var cn0 = 0.0;
+    var sx1 = 0.0; var sy1 = 0.0; var sxx1 = 0.0; var syy1 = 0.0; var sxy1 = 0.0; var cn1 = 0.0;
+    var sx2 = 0.0; var sy2 = 0.0; var sxx2 = 0.0; var syy2 = 0.0; var sxy2 = 0.0; var cn2 = 0.0;
+    var sx3 = 0.0; var sy3 = 0.0; var sxx3 = 0.0; var syy3 = 0.0; var sxy3 = 0.0; var cn3 = 0.0;
+    var sx4 = 0.0; var sy4 = 0.0; var sxx4 = 0.0; var syy4 = 0.0; var sxy4 = 0.0; var cn4 = 0.0;
+    var sx5 = 0.0; var sy5 = 0.0; var sxx5 = 0.0; var syy5 = 0.0; var sxy5 = 0.0; var cn5 = 0.0;
+    var sx6 = 0.0; var sy6 = 0.0; var sxx6 = 0.0; var syy6 = 0.0; var sxy6 = 0.0; var cn6 = 0.0;
+    let x0 = clamp(cx0 + 0, 0, w2 - 1); let ok0 = select(0.0, 1.0, cx0 + 0 >= 0 && cx0 + 0 < w2);
+    let x1 = clamp(cx0 + 1, 0, w2 - 1); let ok1 = select(0.0, 1.0, cx0 + 1 >= 0 && cx0 + 1 < w2);
+    let x2 = clamp(cx0 + 2, 0, w2 - 1); let ok2 = select(0.0, 1.0, cx0 + 2 >= 0 && cx0 + 2 < w2);
+    let x3 = clamp(cx0 + 3, 0, w2 - 1); let ok3 = select(0.0, 1.0, cx0 + 3 >= 0 && cx0 + 3 < w2);
+    let x4 = clamp(cx0 + 4, 0, w2 - 1); let ok4 = select(0.0, 1.0, cx0 + 4 >= 0 && cx0 + 4 < w2);
+    let x5 = clamp(cx0 + 5, 0, w2 - 1); let ok5 = select(0.0, 1.0, cx0 + 5 >= 0 && cx0 + 5 < w2);
+    let x6 = clamp(cx0 + 6, 0, w2 - 1); let ok6 = select(0.0, 1.0, cx0 + 6 >= 0 && cx0 + 6 < w2);
+    let x7 = clamp(cx0 + 7, 0, w2 - 1); let ok7 = select(0.0, 1.0, cx0 + 7 >= 0 && cx0 + 7 < w2);
+    let x8 = clamp(cx0 + 8, 0, w2 - 1); let ok8 = select(0.0, 1.0, cx0 + 8 >= 0 && cx0 + 8 < w2);
+    let x9 = clamp(cx0 + 9, 0, w2 - 1); let ok9 = select(0.0, 1.0, cx0 + 9 >= 0 && cx0 + 9 < w2);
+    let x10 = clamp(cx0 + 10, 0, w2 - 1); let ok10 = select(0.0, 1.0, cx0 + 10 >= 0 && cx0 + 10 < w2);
+    let x11 = clamp(cx0 + 11, 0, w2 - 1); let ok11 = select(0.0, 1.0, cx0 + 11 >= 0 && cx0 + 11 < w2);
+    let x12 = clamp(cx0 + 12, 0, w2 - 1); let ok12 = select(0.0, 1.0, cx0 + 12 >= 0 && cx0 + 12 < w2);
+    let x13 = clamp(cx0 + 13, 0, w2 - 1); let ok13 = select(0.0, 1.0, cx0 + 13 >= 0 && cx0 + 13 < w2);
+    let x14 = clamp(cx0 + 14, 0, w2 - 1); let ok14 = select(0.0, 1.0, cx0 + 14 >= 0 && cx0 + 14 < w2);
+    let x15 = clamp(cx0 + 15, 0, w2 - 1); let ok15 = select(0.0, 1.0, cx0 + 15 >= 0 && cx0 + 15 < w2);
+    let x16 = clamp(cx0 + 16, 0, w2 - 1); let ok16 = select(0.0, 1.0, cx0 + 16 >= 0 && cx0 + 16 < w2);
+    let x17 = clamp(cx0 + 17, 0, w2 - 1); let ok17 = select(0.0, 1.0, cx0 + 17 >= 0 && cx0 + 17 < w2);
+    let x18 = clamp(cx0 + 18, 0, w2 - 1); let ok18 = select(0.0, 1.0, cx0 + 18 >= 0 && cx0 + 18 < w2);
+    let interior = cx0 >= 0 && cx0 + 19 <= w2 && cy0 >= 0 && cy0 + 12 < h2;
+    if (interior) {
+    for (var ty = 0u; ty < 7u; ty = ty + 1u) {
+        let yy = cy0 + i32(ty) * 2;
+        for (var l = 0u; l < layers; l = l + 1u) {
+            let tb = ty * 7u * layers + l;
+            let t0 = textureLoad(tpl_tex, vec2<u32>(tb + 0u * layers, n), 0);
+            sx0 = sx0 + dot(t0, one); sxx0 = sxx0 + dot(t0, t0);
+            let t1 = textureLoad(tpl_tex, vec2<u32>(tb + 1u * layers, n), 0);
+            sx0 = sx0 + dot(t1, one); sxx0 = sxx0 + dot(t1, t1);
+            let t2 = textureLoad(tpl_tex, vec2<u32>(tb + 2u * layers, n), 0);
+            sx0 = sx0 + dot(t2, one); sxx0 = sxx0 + dot(t2, t2);
+            let t3 = textureLoad(tpl_tex, vec2<u32>(tb + 3u * layers, n), 0);
+            sx0 = sx0 + dot(t3, one); sxx0 = sxx0 + dot(t3, t3);
+            let t4 = textureLoad(tpl_tex, vec2<u32>(tb + 4u * layers, n), 0);
+            sx0 = sx0 + dot(t4, one); sxx0 = sxx0 + dot(t4, t4);
+            let t5 = textureLoad(tpl_tex, vec2<u32>(tb + 5u * layers, n), 0);
+            sx0 = sx0 + dot(t5, one); sxx0 = sxx0 + dot(t5, t5);
+            let t6 = textureLoad(tpl_tex, vec2<u32>(tb + 6u * layers, n), 0);
+            sx0 = sx0 + dot(t6, one); sxx0 = sxx0 + dot(t6, t6);
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 0, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy0 = sxy0 + dot(t0, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 1, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy1 = sxy1 + dot(t0, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 2, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t0, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+                sxy0 = sxy0 + dot(t1, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 3, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t0, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+                sxy1 = sxy1 + dot(t1, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 4, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t0, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+                sxy2 = sxy2 + dot(t1, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+                sxy0 = sxy0 + dot(t2, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 5, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy5 = sxy5 + dot(t0, m); sy5 = sy5 + ma; syy5 = syy5 + mq;
+                sxy3 = sxy3 + dot(t1, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+                sxy1 = sxy1 + dot(t2, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 6, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy6 = sxy6 + dot(t0, m); sy6 = sy6 + ma; syy6 = syy6 + mq;
+                sxy4 = sxy4 + dot(t1, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+                sxy2 = sxy2 + dot(t2, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+                sxy0 = sxy0 + dot(t3, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 7, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy5 = sxy5 + dot(t1, m); sy5 = sy5 + ma; syy5 = syy5 + mq;
+                sxy3 = sxy3 + dot(t2, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+                sxy1 = sxy1 + dot(t3, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 8, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy6 = sxy6 + dot(t1, m); sy6 = sy6 + ma; syy6 = syy6 + mq;
+                sxy4 = sxy4 + dot(t2, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+                sxy2 = sxy2 + dot(t3, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+                sxy0 = sxy0 + dot(t4, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 9, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy5 = sxy5 + dot(t2, m); sy5 = sy5 + ma; syy5 = syy5 + mq;
+                sxy3 = sxy3 + dot(t3, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+                sxy1 = sxy1 + dot(t4, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 10, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy6 = sxy6 + dot(t2, m); sy6 = sy6 + ma; syy6 = syy6 + mq;
+                sxy4 = sxy4 + dot(t3, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+                sxy2 = sxy2 + dot(t4, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+                sxy0 = sxy0 + dot(t5, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 11, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy5 = sxy5 + dot(t3, m); sy5 = sy5 + ma; syy5 = syy5 + mq;
+                sxy3 = sxy3 + dot(t4, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+                sxy1 = sxy1 + dot(t5, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 12, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy6 = sxy6 + dot(t3, m); sy6 = sy6 + ma; syy6 = syy6 + mq;
+                sxy4 = sxy4 + dot(t4, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+                sxy2 = sxy2 + dot(t5, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+                sxy0 = sxy0 + dot(t6, m); sy0 = sy0 + ma; syy0 = syy0 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 13, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy5 = sxy5 + dot(t4, m); sy5 = sy5 + ma; syy5 = syy5 + mq;
+                sxy3 = sxy3 + dot(t5, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+                sxy1 = sxy1 + dot(t6, m); sy1 = sy1 + ma; syy1 = syy1 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 14, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy6 = sxy6 + dot(t4, m); sy6 = sy6 + ma; syy6 = syy6 + mq;
+                sxy4 = sxy4 + dot(t5, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+                sxy2 = sxy2 + dot(t6, m); sy2 = sy2 + ma; syy2 = syy2 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 15, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy5 = sxy5 + dot(t5, m); sy5 = sy5 + ma; syy5 = syy5 + mq;
+                sxy3 = sxy3 + dot(t6, m); sy3 = sy3 + ma; syy3 = syy3 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 16, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy6 = sxy6 + dot(t5, m); sy6 = sy6 + ma; syy6 = syy6 + mq;
+                sxy4 = sxy4 + dot(t6, m); sy4 = sy4 + ma; syy4 = syy4 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 17, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy5 = sxy5 + dot(t6, m); sy5 = sy5 + ma; syy5 = syy5 + mq;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(cx0 + 18, yy), l, 0);
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy6 = sxy6 + dot(t6, m); sy6 = sy6 + ma; syy6 = syy6 + mq;
+            }
+        }
+    }
+        cn0 = f32(49u * layers);
+        sx1 = sx0; sxx1 = sxx0; cn1 = cn0;
+        sx2 = sx0; sxx2 = sxx0; cn2 = cn0;
+        sx3 = sx0; sxx3 = sxx0; cn3 = cn0;
+        sx4 = sx0; sxx4 = sxx0; cn4 = cn0;
+        sx5 = sx0; sxx5 = sxx0; cn5 = cn0;
+        sx6 = sx0; sxx6 = sxx0; cn6 = cn0;
+    } else {
+    for (var ty = 0u; ty < 7u; ty = ty + 1u) {
+        let yy = cy0 + i32(ty) * 2;
+        if (yy < 0 || yy >= h2) { continue; }
+        for (var l = 0u; l < layers; l = l + 1u) {
+            let tb = ty * 7u * layers + l;
+            let t0 = textureLoad(tpl_tex, vec2<u32>(tb + 0u * layers, n), 0);
+            let ta0 = dot(t0, one); let tq0 = dot(t0, t0);
+            let t1 = textureLoad(tpl_tex, vec2<u32>(tb + 1u * layers, n), 0);
+            let ta1 = dot(t1, one); let tq1 = dot(t1, t1);
+            let t2 = textureLoad(tpl_tex, vec2<u32>(tb + 2u * layers, n), 0);
+            let ta2 = dot(t2, one); let tq2 = dot(t2, t2);
+            let t3 = textureLoad(tpl_tex, vec2<u32>(tb + 3u * layers, n), 0);
+            let ta3 = dot(t3, one); let tq3 = dot(t3, t3);
+            let t4 = textureLoad(tpl_tex, vec2<u32>(tb + 4u * layers, n), 0);
+            let ta4 = dot(t4, one); let tq4 = dot(t4, t4);
+            let t5 = textureLoad(tpl_tex, vec2<u32>(tb + 5u * layers, n), 0);
+            let ta5 = dot(t5, one); let tq5 = dot(t5, t5);
+            let t6 = textureLoad(tpl_tex, vec2<u32>(tb + 6u * layers, n), 0);
+            let ta6 = dot(t6, one); let tq6 = dot(t6, t6);
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x0, yy), l, 0) * ok0;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy0 = sxy0 + dot(t0, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok0 * ta0; sxx0 = sxx0 + ok0 * tq0; cn0 = cn0 + ok0;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x1, yy), l, 0) * ok1;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy1 = sxy1 + dot(t0, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok1 * ta0; sxx1 = sxx1 + ok1 * tq0; cn1 = cn1 + ok1;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x2, yy), l, 0) * ok2;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy2 = sxy2 + dot(t0, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok2 * ta0; sxx2 = sxx2 + ok2 * tq0; cn2 = cn2 + ok2;
+                sxy0 = sxy0 + dot(t1, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok2 * ta1; sxx0 = sxx0 + ok2 * tq1; cn0 = cn0 + ok2;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x3, yy), l, 0) * ok3;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy3 = sxy3 + dot(t0, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok3 * ta0; sxx3 = sxx3 + ok3 * tq0; cn3 = cn3 + ok3;
+                sxy1 = sxy1 + dot(t1, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok3 * ta1; sxx1 = sxx1 + ok3 * tq1; cn1 = cn1 + ok3;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x4, yy), l, 0) * ok4;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy4 = sxy4 + dot(t0, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok4 * ta0; sxx4 = sxx4 + ok4 * tq0; cn4 = cn4 + ok4;
+                sxy2 = sxy2 + dot(t1, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok4 * ta1; sxx2 = sxx2 + ok4 * tq1; cn2 = cn2 + ok4;
+                sxy0 = sxy0 + dot(t2, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok4 * ta2; sxx0 = sxx0 + ok4 * tq2; cn0 = cn0 + ok4;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x5, yy), l, 0) * ok5;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy5 = sxy5 + dot(t0, m); sy5 = sy5 + ma; syy5 = syy5 + mq; sx5 = sx5 + ok5 * ta0; sxx5 = sxx5 + ok5 * tq0; cn5 = cn5 + ok5;
+                sxy3 = sxy3 + dot(t1, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok5 * ta1; sxx3 = sxx3 + ok5 * tq1; cn3 = cn3 + ok5;
+                sxy1 = sxy1 + dot(t2, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok5 * ta2; sxx1 = sxx1 + ok5 * tq2; cn1 = cn1 + ok5;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x6, yy), l, 0) * ok6;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy6 = sxy6 + dot(t0, m); sy6 = sy6 + ma; syy6 = syy6 + mq; sx6 = sx6 + ok6 * ta0; sxx6 = sxx6 + ok6 * tq0; cn6 = cn6 + ok6;
+                sxy4 = sxy4 + dot(t1, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok6 * ta1; sxx4 = sxx4 + ok6 * tq1; cn4 = cn4 + ok6;
+                sxy2 = sxy2 + dot(t2, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok6 * ta2; sxx2 = sxx2 + ok6 * tq2; cn2 = cn2 + ok6;
+                sxy0 = sxy0 + dot(t3, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok6 * ta3; sxx0 = sxx0 + ok6 * tq3; cn0 = cn0 + ok6;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x7, yy), l, 0) * ok7;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy5 = sxy5 + dot(t1, m); sy5 = sy5 + ma; syy5 = syy5 + mq; sx5 = sx5 + ok7 * ta1; sxx5 = sxx5 + ok7 * tq1; cn5 = cn5 + ok7;
+                sxy3 = sxy3 + dot(t2, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok7 * ta2; sxx3 = sxx3 + ok7 * tq2; cn3 = cn3 + ok7;
+                sxy1 = sxy1 + dot(t3, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok7 * ta3; sxx1 = sxx1 + ok7 * tq3; cn1 = cn1 + ok7;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x8, yy), l, 0) * ok8;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy6 = sxy6 + dot(t1, m); sy6 = sy6 + ma; syy6 = syy6 + mq; sx6 = sx6 + ok8 * ta1; sxx6 = sxx6 + ok8 * tq1; cn6 = cn6 + ok8;
+                sxy4 = sxy4 + dot(t2, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok8 * ta2; sxx4 = sxx4 + ok8 * tq2; cn4 = cn4 + ok8;
+                sxy2 = sxy2 + dot(t3, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok8 * ta3; sxx2 = sxx2 + ok8 * tq3; cn2 = cn2 + ok8;
+                sxy0 = sxy0 + dot(t4, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok8 * ta4; sxx0 = sxx0 + ok8 * tq4; cn0 = cn0 + ok8;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x9, yy), l, 0) * ok9;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy5 = sxy5 + dot(t2, m); sy5 = sy5 + ma; syy5 = syy5 + mq; sx5 = sx5 + ok9 * ta2; sxx5 = sxx5 + ok9 * tq2; cn5 = cn5 + ok9;
+                sxy3 = sxy3 + dot(t3, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok9 * ta3; sxx3 = sxx3 + ok9 * tq3; cn3 = cn3 + ok9;
+                sxy1 = sxy1 + dot(t4, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok9 * ta4; sxx1 = sxx1 + ok9 * tq4; cn1 = cn1 + ok9;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x10, yy), l, 0) * ok10;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy6 = sxy6 + dot(t2, m); sy6 = sy6 + ma; syy6 = syy6 + mq; sx6 = sx6 + ok10 * ta2; sxx6 = sxx6 + ok10 * tq2; cn6 = cn6 + ok10;
+                sxy4 = sxy4 + dot(t3, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok10 * ta3; sxx4 = sxx4 + ok10 * tq3; cn4 = cn4 + ok10;
+                sxy2 = sxy2 + dot(t4, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok10 * ta4; sxx2 = sxx2 + ok10 * tq4; cn2 = cn2 + ok10;
+                sxy0 = sxy0 + dot(t5, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok10 * ta5; sxx0 = sxx0 + ok10 * tq5; cn0 = cn0 + ok10;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x11, yy), l, 0) * ok11;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy5 = sxy5 + dot(t3, m); sy5 = sy5 + ma; syy5 = syy5 + mq; sx5 = sx5 + ok11 * ta3; sxx5 = sxx5 + ok11 * tq3; cn5 = cn5 + ok11;
+                sxy3 = sxy3 + dot(t4, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok11 * ta4; sxx3 = sxx3 + ok11 * tq4; cn3 = cn3 + ok11;
+                sxy1 = sxy1 + dot(t5, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok11 * ta5; sxx1 = sxx1 + ok11 * tq5; cn1 = cn1 + ok11;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x12, yy), l, 0) * ok12;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy6 = sxy6 + dot(t3, m); sy6 = sy6 + ma; syy6 = syy6 + mq; sx6 = sx6 + ok12 * ta3; sxx6 = sxx6 + ok12 * tq3; cn6 = cn6 + ok12;
+                sxy4 = sxy4 + dot(t4, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok12 * ta4; sxx4 = sxx4 + ok12 * tq4; cn4 = cn4 + ok12;
+                sxy2 = sxy2 + dot(t5, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok12 * ta5; sxx2 = sxx2 + ok12 * tq5; cn2 = cn2 + ok12;
+                sxy0 = sxy0 + dot(t6, m); sy0 = sy0 + ma; syy0 = syy0 + mq; sx0 = sx0 + ok12 * ta6; sxx0 = sxx0 + ok12 * tq6; cn0 = cn0 + ok12;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x13, yy), l, 0) * ok13;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy5 = sxy5 + dot(t4, m); sy5 = sy5 + ma; syy5 = syy5 + mq; sx5 = sx5 + ok13 * ta4; sxx5 = sxx5 + ok13 * tq4; cn5 = cn5 + ok13;
+                sxy3 = sxy3 + dot(t5, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok13 * ta5; sxx3 = sxx3 + ok13 * tq5; cn3 = cn3 + ok13;
+                sxy1 = sxy1 + dot(t6, m); sy1 = sy1 + ma; syy1 = syy1 + mq; sx1 = sx1 + ok13 * ta6; sxx1 = sxx1 + ok13 * tq6; cn1 = cn1 + ok13;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x14, yy), l, 0) * ok14;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy6 = sxy6 + dot(t4, m); sy6 = sy6 + ma; syy6 = syy6 + mq; sx6 = sx6 + ok14 * ta4; sxx6 = sxx6 + ok14 * tq4; cn6 = cn6 + ok14;
+                sxy4 = sxy4 + dot(t5, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok14 * ta5; sxx4 = sxx4 + ok14 * tq5; cn4 = cn4 + ok14;
+                sxy2 = sxy2 + dot(t6, m); sy2 = sy2 + ma; syy2 = syy2 + mq; sx2 = sx2 + ok14 * ta6; sxx2 = sxx2 + ok14 * tq6; cn2 = cn2 + ok14;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x15, yy), l, 0) * ok15;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy5 = sxy5 + dot(t5, m); sy5 = sy5 + ma; syy5 = syy5 + mq; sx5 = sx5 + ok15 * ta5; sxx5 = sxx5 + ok15 * tq5; cn5 = cn5 + ok15;
+                sxy3 = sxy3 + dot(t6, m); sy3 = sy3 + ma; syy3 = syy3 + mq; sx3 = sx3 + ok15 * ta6; sxx3 = sxx3 + ok15 * tq6; cn3 = cn3 + ok15;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x16, yy), l, 0) * ok16;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy6 = sxy6 + dot(t5, m); sy6 = sy6 + ma; syy6 = syy6 + mq; sx6 = sx6 + ok16 * ta5; sxx6 = sxx6 + ok16 * tq5; cn6 = cn6 + ok16;
+                sxy4 = sxy4 + dot(t6, m); sy4 = sy4 + ma; syy4 = syy4 + mq; sx4 = sx4 + ok16 * ta6; sxx4 = sxx4 + ok16 * tq6; cn4 = cn4 + ok16;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x17, yy), l, 0) * ok17;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy5 = sxy5 + dot(t6, m); sy5 = sy5 + ma; syy5 = syy5 + mq; sx5 = sx5 + ok17 * ta6; sxx5 = sxx5 + ok17 * tq6; cn5 = cn5 + ok17;
+            }
+            {
+                let m = textureLoad(map_tex, vec2<i32>(x18, yy), l, 0) * ok18;
+                let ma = dot(m, one); let mq = dot(m, m);
+                sxy6 = sxy6 + dot(t6, m); sy6 = sy6 + ma; syy6 = syy6 + mq; sx6 = sx6 + ok18 * ta6; sxx6 = sxx6 + ok18 * tq6; cn6 = cn6 + ok18;
+            }
+        }
+    }
+    }
+    let k = 2 * r + 1;
+    let row = pn * u32(k * k) + u32((dy + r) * k);
+    let per_tap = f32(p.c) / f32(layers);
+    if (3 <= r) { out[row + u32(-3 + r)] = zn(sx0, sy0, sxx0, syy0, sxy0, cn0 * per_tap); }
+    if (2 <= r) { out[row + u32(-2 + r)] = zn(sx1, sy1, sxx1, syy1, sxy1, cn1 * per_tap); }
+    if (1 <= r) { out[row + u32(-1 + r)] = zn(sx2, sy2, sxx2, syy2, sxy2, cn2 * per_tap); }
+    if (0 <= r) { out[row + u32(0 + r)] = zn(sx3, sy3, sxx3, syy3, sxy3, cn3 * per_tap); }
+    if (1 <= r) { out[row + u32(1 + r)] = zn(sx4, sy4, sxx4, syy4, sxy4, cn4 * per_tap); }
+    if (2 <= r) { out[row + u32(2 + r)] = zn(sx5, sy5, sxx5, syy5, sxy5, cn5 * per_tap); }
+    if (3 <= r) { out[row + u32(3 + r)] = zn(sx6, sy6, sxx6, syy6, sxy6, cn6 * per_tap); }
 }
 // R = 4, P = 3, S = 2: 9 offsets per row, 7 taps per template row, 21 map columns.
 @compute @workgroup_size(64)

@@ -215,18 +215,28 @@ fn blur_weight(i: i32) -> f32 {
     }
 }
 
+// Rows of one plane per workgroup of blur_x_const, orient_norm_regs and gradient_bins_pooled
+// (the row loop is uniform in the workgroup): on CPU adapters every workgroup has a fixed cost
+// of the order of the work of one short row, so a grid of one row per workgroup spent about as
+// long starting workgroups as computing (lavapipe, docs/benchmarks.md, session 12).
+const ROWS: u32 = 4u;
+
 @compute @workgroup_size(64)
 fn blur_x_const(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
     if (gid.x >= p.w) { return; }
     let n = p.w * p.h;
-    let row = wid.z * n + wid.y * p.w;
     let x = i32(gid.x);
-    var acc = 0.0;
-    for (var d = -BLUR_R; d <= BLUR_R; d = d + 1) {
-        let xc = clamp(x + d, 0, i32(p.w) - 1);
-        acc = acc + blur_weight(d + BLUR_R) * src[row + u32(xc)];
+    for (var r = 0u; r < ROWS; r = r + 1u) {
+        let y = wid.y * ROWS + r;
+        if (y >= p.h) { break; }
+        let row = wid.z * n + y * p.w;
+        var acc = 0.0;
+        for (var d = -BLUR_R; d <= BLUR_R; d = d + 1) {
+            let xc = clamp(x + d, 0, i32(p.w) - 1);
+            acc = acc + blur_weight(d + BLUR_R) * src[row + u32(xc)];
+        }
+        dst[row + gid.x] = acc;
     }
-    dst[row + gid.x] = acc;
 }
 
 // orient_norm loading each pixel's bins once (the smoothing reads the neighbours from

@@ -341,8 +341,10 @@ pub struct CorrPatchOpts {
 /// (largest window radius, template radius, tap step, entry point). A call whose template
 /// radius and step match one, and whose radius is at most its largest, takes the smallest such.
 pub const ROW_KERNELS: &[(usize, usize, usize, &str)] = &[
+    (2, 4, 3, "corr_patch_r2_p4_s3"),
     (3, 4, 3, "corr_patch_r3_p4_s3"),
     (4, 4, 3, "corr_patch_r4_p4_s3"),
+    (3, 3, 2, "corr_patch_r3_p3_s2"),
     (4, 3, 2, "corr_patch_r4_p3_s2"),
     (8, 3, 2, "corr_patch_r8_p3_s2"),
     (12, 3, 2, "corr_patch_r12_p3_s2"),

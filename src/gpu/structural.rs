@@ -135,7 +135,7 @@ fn record_blur(b: &mut crate::gpu::Batch<'_>, p: &StructuralParams, weights: &[f
             "BW19", "BW20", "BW21", "BW22", "BW23", "BW24",
         ];
         let kernel = weights.iter().zip(names).fold(blur_kernel("blur_x_const"), |k, (&wv, name)| k.with(name, wv as f64));
-        b.dispatch(&kernel, bytemuck::bytes_of(p), &[src.buffer(), tmp.buffer()], rows)?;
+        b.dispatch(&kernel, bytemuck::bytes_of(p), &[src.buffer(), tmp.buffer()], [rows[0], groups_exact(h.div_ceil(FAT_ROWS)), rows[2]])?;
     } else {
         b.dispatch(&blur_kernel("blur_x"), bytemuck::bytes_of(p), &[src.buffer(), tmp.buffer(), wt.buffer()], rows)?;
     }
@@ -149,6 +149,10 @@ fn record_blur(b: &mut crate::gpu::Batch<'_>, p: &StructuralParams, weights: &[f
 
 /// Most blur taps `blur_x_const` takes as pipeline constants (`BW0..BW24`: radius 12, σ = 4).
 const MAX_CONST_TAPS: usize = 25;
+
+/// Rows per workgroup of `blur_x_const`, `orient_norm_regs` and `gradient_bins_pooled` (`ROWS`
+/// in the shader).
+const FAT_ROWS: usize = 4;
 
 /// Outputs per invocation of `blur_y_run` (`RUN` in the shader).
 const BLUR_RUN: usize = 8;
