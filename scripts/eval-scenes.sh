@@ -10,8 +10,8 @@
 #
 # Scene parameters: 6 queries of 320×256 px, 100–160 m above the view centre, pitch −90…−75°,
 # synthetic DSM, seed 11 (SCENE_SEED, QUERIES override). Extra arguments for eval: EVAL_ARGS;
-# another binary: SCCLOC_BIN. RANSAC_SEED=K runs the four homography RANSACs (the matcher's
-# global and guided stages, C-SATSF's pre- and post-filter) from seed K instead of 0: the
+# another binary: SCCLOC_BIN. RANSAC_SEED=K runs eval with `--seed K` (every random choice of
+# the run: the matcher's and C-SATSF's RANSACs, PnP) instead of 0: the
 # accuracy moves by several points between seeds (docs/results.md), so compare
 # configurations over more than one.
 set -euo pipefail
@@ -28,9 +28,7 @@ export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 seed=${SCENE_SEED:-11}
 seed_args=()
 if [ -n "${RANSAC_SEED:-}" ]; then
-    for key in matching.register.global_ransac matching.register.final_ransac csatsf.prefilter_params csatsf.postfilter_params; do
-        seed_args+=(--set "$key.seed=$RANSAC_SEED")
-    done
+    seed_args=(--seed "$RANSAC_SEED")
 fi
 queries=${QUERIES:-6}
 mkdir -p "$out"

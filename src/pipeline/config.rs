@@ -202,6 +202,24 @@ pub struct LocalizerConfig {
     pub pose: PoseParams,
     /// CD-RAPS.
     pub cd_raps: CdRapsParams,
+    /// Seed of every random choice of a run: the RANSAC samplers of the matcher's global and
+    /// guided stages, C-SATSF's pre- and post-filter and PnP, and RoMa's match sampling. Each of
+    /// them draws from its own stream ([`LocalizerConfig::seeded`]), so no two stages retrace one
+    /// sampling path (C-SATSF's pre-filter re-runs the guided stage's 3 px RANSAC on its own
+    /// matches: with one seed the two drew the same samples). Default 0.
+    pub seed: u64,
+}
+
+/// Stream tags of [`LocalizerConfig::seeded`], one per seeded stage.
+const SEED_STREAMS: [u64; 6] = [1, 2, 3, 4, 5, 6];
+
+/// SplitMix64's finaliser (Steele, Lea & Flood 2014): a bijection of u64 whose nearby inputs give
+/// unrelated outputs.
+fn splitmix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
 }
 
 /// Largest search-area side accepted, metres (bounds the rasters read per query).
@@ -212,6 +230,22 @@ pub const MAX_TOP_N: usize = 100;
 pub const MAX_MATCH_SIDE: usize = 4096;
 
 impl LocalizerConfig {
+    /// The configuration the stages run with: each seeded stage's own `seed` mixed with the
+    /// stream of [`LocalizerConfig::seed`] for that stage (a stage seed set by hand still moves
+    /// that stage alone). The same `seed` gives the same run.
+    pub fn seeded(&self) -> LocalizerConfig {
+        let mut c = self.clone();
+        let stream = |tag: u64, own: u64| own ^ splitmix64(self.seed ^ splitmix64(tag));
+        let [g, f, pre, post, pose, roma] = SEED_STREAMS;
+        c.matching.register.global_ransac.seed = stream(g, self.matching.register.global_ransac.seed);
+        c.matching.register.final_ransac.seed = stream(f, self.matching.register.final_ransac.seed);
+        c.csatsf.prefilter_params.seed = stream(pre, self.csatsf.prefilter_params.seed);
+        c.csatsf.postfilter_params.seed = stream(post, self.csatsf.postfilter_params.seed);
+        c.pose.seed = stream(pose, self.pose.seed);
+        c.matching.roma_seed = stream(roma, self.matching.roma_seed);
+        c
+    }
+
     /// Checks every numeric setting the stages size work from against its valid range, naming
     /// the key as `--set` does; [`super::Localizer::new`] calls it, so a bad value fails before
     /// any work.
@@ -315,6 +349,38 @@ mod config_tests {
         assert_eq!(c.matching.register.dense.template_taps, d.matching.register.dense.template_taps);
         // One way to set the match count: `matching.num_matches`.
         assert!(apply_overrides(&d, &["matching.register.dense.count=10".into()]).is_err());
+    }
+
+    #[test]
+    fn the_run_seed_gives_every_stage_its_own_stream() {
+        let seeds = |c: &LocalizerConfig| {
+            let s = c.seeded();
+            [
+                s.matching.register.global_ransac.seed,
+                s.matching.register.final_ransac.seed,
+                s.csatsf.prefilter_params.seed,
+                s.csatsf.postfilter_params.seed,
+                s.pose.seed,
+                s.matching.roma_seed,
+            ]
+        };
+        let mut c = LocalizerConfig::default();
+        let s0 = seeds(&c);
+        // Distinct per stage (the pre-filter no longer retraces the guided stage's samples).
+        for i in 0..s0.len() {
+            for j in 0..i {
+                assert_ne!(s0[i], s0[j], "stages {i} and {j} share a seed");
+            }
+        }
+        assert_eq!(seeds(&c), s0, "the same seed gives the same streams");
+        c.seed = 1;
+        let s1 = seeds(&c);
+        assert!(s0.iter().zip(&s1).all(|(a, b)| a != b), "another run seed moves every stage: {s0:?} {s1:?}");
+        // A stage seed set by hand moves that stage alone.
+        c.csatsf.prefilter_params.seed = 7;
+        let s2 = seeds(&c);
+        assert_ne!(s2[2], s1[2]);
+        assert_eq!([s2[0], s2[1], s2[3], s2[4], s2[5]], [s1[0], s1[1], s1[3], s1[4], s1[5]]);
     }
 
     #[test]

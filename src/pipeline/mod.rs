@@ -221,7 +221,8 @@ impl<'a> Localizer<'a> {
 
     fn run(&self, region: &Region, q: &QueryInput, want_viz: bool, out: &mut Localization) -> Result<(), PipelineError> {
         let ctx = self.ctx;
-        let cfg = &self.config;
+        let seeded = self.config.seeded();
+        let cfg = &seeded;
         let stage = |e: StageError| e.of(&q.name);
         let (k, gsd) = telemetry_camera(q).map_err(stage)?;
         let ortho = &region.ref_transform;
@@ -243,7 +244,7 @@ impl<'a> Localizer<'a> {
         }
 
         // 3..6 per candidate: SGVA, matching, C-SATSF, pose.
-        let matcher = self.pair_matcher()?;
+        let matcher = self.pair_matcher(&cfg.matching)?;
         let mut viz_crops = Vec::new();
         let mut cands: Vec<select::Candidate> = Vec::new();
         let mut query_scaled_for_viz = None;
@@ -442,8 +443,7 @@ impl<'a> Localizer<'a> {
     }
 
     /// The configured dense matcher (stage 4) behind the one [`PairMatcher`] seam.
-    fn pair_matcher(&self) -> Result<Box<dyn PairMatcher + '_>, PipelineError> {
-        let m = &self.config.matching;
+    fn pair_matcher(&self, m: &MatchingConfig) -> Result<Box<dyn PairMatcher + '_>, PipelineError> {
         Ok(match m.matcher {
             MatcherKind::Structural => {
                 // Retrieval already aligned heading and scale to within half a hypothesis step, so

@@ -41,6 +41,10 @@ pub struct PipelineArgs {
     /// Override one field, e.g. `--set sgva.alpha=0.3 --set csatsf.enabled=false` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+    /// Seed of every random choice of the run (RANSAC samplers, RoMa's match sampling; shorthand
+    /// for --set seed=K); the same seed gives the same result. Default 0.
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Retrieval Top-N (shorthand for --set retrieval.top_n=N).
     #[arg(long)]
     pub topn: Option<usize>,
@@ -64,12 +68,15 @@ pub struct PipelineArgs {
 }
 
 impl PipelineArgs {
-    /// The configuration: defaults, then the file, then `--topn`, then `--set`.
+    /// The configuration: defaults, then the file, then `--seed` and `--topn`, then `--set`.
     pub fn config(&self) -> anyhow::Result<LocalizerConfig> {
         let mut cfg: LocalizerConfig = match &self.config {
             Some(p) => load_file(p)?,
             None => LocalizerConfig::default(),
         };
+        if let Some(k) = self.seed {
+            cfg.seed = k;
+        }
         if let Some(n) = self.topn {
             anyhow::ensure!(n > 0, "--topn must be at least 1");
             cfg.retrieval.top_n = n;
