@@ -24,7 +24,7 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 use crate::filter::csatsf;
-use crate::filter::texture::{sigma_map, TextureMaps};
+use crate::filter::texture::{sigma_map, SigmaMap, TextureMaps};
 use crate::geo::camera::{ground_rectification, GroundRectification, Intrinsics};
 use crate::geo::query::{QueryMeta, MAX_ANGLE_DEG, MAX_REL_HEIGHT_M};
 use crate::geo::region::Region;
@@ -248,6 +248,7 @@ impl<'a> Localizer<'a> {
         let mut viz_crops = Vec::new();
         let mut cands: Vec<select::Candidate> = Vec::new();
         let mut query_scaled_for_viz = None;
+        let mut query_sigma: Vec<((usize, usize), std::sync::Arc<SigmaMap>)> = Vec::new();
         for (rank, r) in retrieved.iter().enumerate() {
             let viewport = timed(times, "sgva", || match (&r.heatmap, cfg.sgva.enabled) {
                 (Some(h), true) => sgva::align(&h.data, h.height, h.width, r.tile, &cfg.sgva.params).map(|a| a.viewport).unwrap_or(r.tile),
@@ -298,7 +299,16 @@ impl<'a> Localizer<'a> {
             report.raw_matches = raw.len();
             // C-SATSF with the texture-variance maps of both images (GPU box filter).
             let filtered = timed(times, "csatsf", || -> Result<_, PipelineError> {
-                let sq = sigma_map(ctx, &q_s).map_err(|e| stage(e.into()))?;
+                // The query's map depends only on its resampled size (candidates of one scale
+                // share it), so it is made once per size.
+                let sq = match query_sigma.iter().find(|(wh, _)| *wh == (q_s.w, q_s.h)) {
+                    Some((_, m)) => m.clone(),
+                    None => {
+                        let m = std::sync::Arc::new(sigma_map(ctx, &q_s).map_err(|e| stage(e.into()))?);
+                        query_sigma.push(((q_s.w, q_s.h), m.clone()));
+                        m
+                    }
+                };
                 let sm = sigma_map(ctx, &crop_img).map_err(|e| stage(e.into()))?;
                 let maps = TextureMaps { query: &sq, map: &sm };
                 Ok(csatsf(&raw, [q_s.w as u32, q_s.h as u32], Some(&maps), &cfg.csatsf))
