@@ -29,3 +29,10 @@ pub mod select;
 pub mod sim;
 pub mod util;
 pub mod viz;
+
+/// The crate version (`CARGO_PKG_VERSION`), recorded in run summaries.
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// The git commit this build was made from (12 hex digits), when it was built in a git checkout
+/// (see build.rs); `None` otherwise.
+pub const GIT_COMMIT: Option<&str> = option_env!("SCCLOC_GIT_COMMIT");

@@ -1,12 +1,15 @@
 //! Evaluation: per-query records, the summary metrics of docs/architecture.md §8 (Recall@N,
-//! Acc@R, mean/SD/median error with failures at 1000 m) and the files `sccloc eval` writes.
+//! Acc@R, mean/SD/median error with failures at 1000 m) and the files `sccloc eval` writes:
+//! streamed as each query finishes ([`store`]), resumable, split into shards and merged.
 
 mod metrics;
 mod report;
 pub mod run;
+pub mod store;
 
-pub use metrics::{summarize, EvalParams, Summary, FAILURE_ERROR_M, PDE_HIT, RECALL_NS};
-pub use report::{write_outputs, ReportError};
+pub use metrics::{summarize, ErrorStats, EvalParams, Summary, FAILURE_ERROR_M, PDE_HIT, RECALL_NS};
+pub use report::{csv_header, csv_row, trajectory_geojson, ReportError, CSV_STAGES};
+pub use store::{merge, read_output, OpenMode, ResultsStore, RunInfo, RunSpec, Shard};
 
 use std::collections::BTreeMap;
 
@@ -15,8 +18,12 @@ use crate::geo::GeoPoint;
 /// Everything recorded for one query, success or failure.
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct QueryRecord {
-    /// Query image name.
+    /// Query image name (the metadata's `name`; `#I` for entry I when it has none).
     pub name: String,
+    /// Position of the query in the split's metadata (0-based, this region's entries only):
+    /// orders the records of shards merged back into one run.
+    #[serde(default)]
+    pub index: Option<usize>,
     /// Ground truth position, if known.
     pub truth: Option<GeoPoint>,
     /// Predicted position; `None` when the query failed.
@@ -34,6 +41,23 @@ pub struct QueryRecord {
     pub yaw_deg: Option<f64>,
     /// Estimated gimbal pitch, degrees (-90 = nadir).
     pub pitch_deg: Option<f64>,
+    /// True yaw, degrees clockwise from north: the metadata's recorded heading, before any
+    /// injected noise (the dataset's reference attitude).
+    #[serde(default)]
+    pub truth_yaw_deg: Option<f64>,
+    /// True gimbal pitch, degrees (−90 = nadir), as [`QueryRecord::truth_yaw_deg`].
+    #[serde(default)]
+    pub truth_pitch_deg: Option<f64>,
+    /// Yaw error, estimate − truth wrapped to (−180, 180], degrees; `None` without both.
+    #[serde(default)]
+    pub yaw_error_deg: Option<f64>,
+    /// Pitch error, estimate − truth, degrees; `None` without both.
+    #[serde(default)]
+    pub pitch_error_deg: Option<f64>,
+    /// Altitude error, estimated − true camera altitude (`GeoPoint::alt`), metres; `None`
+    /// without both.
+    #[serde(default)]
+    pub alt_error_m: Option<f64>,
     /// Seconds per stage.
     pub stage_time_s: BTreeMap<String, f64>,
     /// Wall time of the query, seconds (excludes loading the map and the image).
@@ -50,6 +74,10 @@ pub struct QueryRecord {
     /// The telemetry the localizer was given (after any injected noise).
     #[serde(default)]
     pub telemetry: Option<Telemetry>,
+    /// Peak device memory of the process when this query finished, bytes (the run's peak is
+    /// the largest over its records, which survives resumed and sharded runs).
+    #[serde(default)]
+    pub peak_device_bytes: u64,
 }
 
 /// Telemetry prior of one query as given to the localizer.
@@ -63,7 +91,29 @@ pub struct Telemetry {
     pub rel_height_m: f64,
 }
 
+/// `a − b` for headings, degrees, wrapped to (−180, 180].
+pub fn heading_difference_deg(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(360.0);
+    if d > 180.0 {
+        d - 360.0
+    } else {
+        d
+    }
+}
+
 impl QueryRecord {
+    /// Whether the query counts as failed: it has an error, or (`retrieval_only` false) no
+    /// position. A retrieval-only run asks for no position, so there only an error fails.
+    pub fn failed(&self, retrieval_only: bool) -> bool {
+        self.error.is_some() || (!retrieval_only && self.predicted.is_none())
+    }
+    /// Fills the attitude and altitude errors from the estimate and the truth.
+    pub fn set_pose_errors(&mut self) {
+        self.yaw_error_deg = self.yaw_deg.zip(self.truth_yaw_deg).map(|(e, t)| heading_difference_deg(e, t));
+        self.pitch_error_deg = self.pitch_deg.zip(self.truth_pitch_deg).map(|(e, t)| e - t);
+        self.alt_error_m = self.predicted.zip(self.truth).map(|(p, t)| p.alt - t.alt);
+    }
+
     /// Whether some top-`n` candidate is a retrieval hit (PDE < [`PDE_HIT`]).
     pub fn retrieval_hit(&self, n: usize) -> bool {
         self.pde_ranked.iter().take(n).any(|&p| p < PDE_HIT)

@@ -1,13 +1,15 @@
 //! Runs the Localizer over a dataset in the authors' layout and turns each result into a
 //! [`QueryRecord`] (docs/architecture.md §8). A query that fails to load or to localize is a
-//! failure record with its reason; the run goes on.
+//! failure record with its reason; the run goes on. The loop over the queries, with its
+//! output folder, resume and shards, is the caller's (`sccloc eval`, [`super::store`]).
 
+use std::collections::HashMap;
 use std::path::Path;
 
 use super::QueryRecord;
 use crate::geo::camera::view_centre_flat;
 use crate::geo::prior::{evaluation_prior, PriorSource};
-use crate::geo::query::{load_queries, Query};
+use crate::geo::query::{load_queries, Query, METADATA_DIR, QUERY_MODALITY};
 use crate::geo::region::Region;
 use crate::geo::utm::{utm_distance, wgs84_to_utm};
 use crate::geo::GeoPoint;
@@ -19,7 +21,7 @@ use crate::util::rng::Rng;
 /// Mixed into the noise seed for the height-noise draws (an arbitrary odd constant).
 const HEIGHT_NOISE_STREAM: u64 = 0x9E37_79B9_7F4A_7C15;
 
-/// Options of [`evaluate`].
+/// Options of [`evaluate_query`].
 #[derive(Clone, Debug, Default)]
 pub struct EvalOptions {
     /// Evaluate at most this many queries (in metadata order).
@@ -41,7 +43,8 @@ pub struct EvalOptions {
     pub retrieval_only: bool,
 }
 
-/// One evaluated query: the record and (when it ran) the full localization.
+/// One evaluated query: the record and (when it ran) the full localization (with picture data
+/// when [`EvalOptions::viz`] is set: write it and drop it, a run does not keep it).
 pub struct Evaluated {
     /// Metrics record.
     pub record: QueryRecord,
@@ -55,36 +58,48 @@ fn seeded(name: &str, seed: u64) -> Rng {
     Rng::new(crate::util::rng::fnv1a(seed ^ crate::util::rng::FNV1A_BASIS, name.as_bytes()))
 }
 
-/// Evaluates every query of `region` in `split` under `root`. `progress(i, n, record)` is called
-/// after each query. Fails only when the region or the metadata file cannot be read at all.
-pub fn evaluate(
-    loc: &Localizer<'_>,
-    root: &Path,
-    region_name: &str,
-    split: &str,
-    opts: &EvalOptions,
-    mut progress: impl FnMut(usize, usize, &QueryRecord),
-) -> GeoResult<Vec<Evaluated>> {
-    let (region, queries) = load_dataset(root, region_name, split, opts.limit)?;
-    let n = queries.len();
-    let mut out = Vec::with_capacity(n);
-    for (i, q) in queries.into_iter().enumerate() {
-        let ev = evaluate_query(loc, &region, q, opts);
-        progress(i, n, &ev.record);
-        out.push(ev);
-    }
-    Ok(out)
-}
-
 /// The region of `region_name` and its queries of `split` (at most `limit`, in metadata order),
-/// each loaded or the reason it could not be.
+/// each loaded or the reason it could not be. Two entries of one name are an error naming it:
+/// their records, pictures and resume state could not be told apart.
 pub fn load_dataset(root: &Path, region_name: &str, split: &str, limit: Option<usize>) -> GeoResult<(Region, Vec<GeoResult<Query>>)> {
     let region = Region::load(root, region_name)?;
     let mut queries = load_queries(root, split, region_name)?;
+    let mut seen: HashMap<String, usize> = HashMap::new();
+    for (i, q) in queries.iter().enumerate() {
+        let name = query_name(q, i);
+        if let Some(j) = seen.insert(name.clone(), i) {
+            return Err(GeoError::BadValue {
+                what: root.join(METADATA_DIR).join(format!("{split}_{QUERY_MODALITY}.json")).display().to_string(),
+                field: "name".into(),
+                expected: "each query name once".into(),
+                found: format!("{name} twice (entries {j} and {i} of region {region_name})"),
+            });
+        }
+    }
     if let Some(l) = limit {
         queries.truncate(l);
     }
     Ok((region, queries))
+}
+
+/// The name a query's record goes under: the metadata's name, or for an entry that could not
+/// be read, the name its error gives (`#I` when the entry has none; `#index` otherwise).
+pub fn query_name(q: &GeoResult<Query>, index: usize) -> String {
+    match q {
+        Ok(q) => q.meta.name.clone(),
+        Err(GeoError::Query { query, .. }) => query.clone(),
+        Err(_) => format!("#{index}"),
+    }
+}
+
+/// [`evaluate_query`] for entry `index` of [`load_dataset`]'s list: the record carries the
+/// index and [`query_name`]'s name.
+pub fn evaluate_entry(loc: &Localizer<'_>, region: &Region, index: usize, q: GeoResult<Query>, opts: &EvalOptions) -> Evaluated {
+    let name = query_name(&q, index);
+    let mut ev = evaluate_query(loc, region, q, opts);
+    ev.record.index = Some(index);
+    ev.record.name = name;
+    ev
 }
 
 /// Keeps an evaluation prior on the map. The authors' protocol offsets the truth by up to
@@ -137,6 +152,7 @@ pub fn evaluate_query(loc: &Localizer<'_>, region: &Region, q: GeoResult<Query>,
         meta.rel_height = (meta.rel_height + dh).max(1.0);
         meta.abs_height += dh;
     }
+    let (truth_yaw_deg, truth_pitch_deg) = (Some(m.yaw), Some(m.pitch));
     let telemetry = super::Telemetry { yaw_deg: meta.yaw, pitch_deg: meta.pitch, rel_height_m: meta.rel_height };
     let prior = clamp_to_map(region, evaluation_prior(&opts.prior, &m.name, te, tn));
     let input = QueryInput { name: m.name.clone(), image, meta, prior };
@@ -146,7 +162,8 @@ pub fn evaluate_query(loc: &Localizer<'_>, region: &Region, q: GeoResult<Query>,
         let t0 = std::time::Instant::now();
         let r = loc.retrieve(region, &input);
         let time_s = t0.elapsed().as_secs_f64();
-        let mut record = QueryRecord { name: m.name.clone(), truth: Some(truth), time_s, telemetry: Some(telemetry), ..Default::default() };
+        let mut record =
+            QueryRecord { name: m.name.clone(), truth: Some(truth), truth_yaw_deg, truth_pitch_deg, time_s, telemetry: Some(telemetry), ..Default::default() };
         match r {
             Ok((tiles, database)) => {
                 record.pde_ranked = tiles.iter().map(|t| utm_distance(vc, t.tile_centre_utm) / t.tile_side_m.max(1e-9)).collect();
@@ -165,8 +182,9 @@ pub fn evaluate_query(loc: &Localizer<'_>, region: &Region, q: GeoResult<Query>,
     let l = loc.localize(region, &input, opts.viz);
     let pde_ranked = l.candidates.iter().map(|c| utm_distance(vc, c.tile_centre_utm) / c.tile_side_m.max(1e-9)).collect();
     let error_m = l.position.map(|p| utm_distance((p.e, p.n), (te, tn)));
-    let record = QueryRecord {
+    let mut record = QueryRecord {
         name: m.name.clone(),
+        index: None,
         truth: Some(truth),
         predicted: l.position,
         error_m,
@@ -181,6 +199,13 @@ pub fn evaluate_query(loc: &Localizer<'_>, region: &Region, q: GeoResult<Query>,
         candidates: l.candidates.clone(),
         database: l.database.clone(),
         telemetry: Some(telemetry),
+        truth_yaw_deg,
+        truth_pitch_deg,
+        yaw_error_deg: None,
+        pitch_error_deg: None,
+        alt_error_m: None,
+        peak_device_bytes: 0,
     };
+    record.set_pose_errors();
     Evaluated { record, localization: Some(l) }
 }

@@ -1,3 +1,5 @@
 //! Small shared utilities.
 
+pub mod fs;
 pub mod rng;
+pub mod time;
