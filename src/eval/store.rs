@@ -312,6 +312,22 @@ impl ResultsStore {
         self.jsonl.sync_data().map_err(io(&path))
     }
 
+    /// Appends many records (a merge), synced once at the end.
+    pub fn append_all(&mut self, records: &[QueryRecord]) -> Result<(), ReportError> {
+        let (mut csv, mut jsonl) = (String::new(), String::new());
+        for r in records {
+            csv.push_str(&csv_row(r));
+            csv.push('\n');
+            jsonl.push_str(&jsonl_line(r, &self.run.fingerprint)?);
+            jsonl.push('\n');
+        }
+        let csv_path = self.dir.join(RESULTS_CSV);
+        self.csv.write_all(csv.as_bytes()).map_err(io(&csv_path))?;
+        let path = self.dir.join(RESULTS_JSONL);
+        self.jsonl.write_all(jsonl.as_bytes()).map_err(io(&path))?;
+        self.jsonl.sync_data().map_err(io(&path))
+    }
+
     /// Reads the records back from disk, summarizes them (`n_expected` queries asked for;
     /// `complete` false marks an interrupted run whatever the counts), and writes summary.json
     /// and trajectory.geojson whole.

@@ -1,5 +1,7 @@
 //! `sccloc`: the scc-loc command line.
 
+use std::process::ExitCode;
+
 use clap::{Parser, Subcommand};
 
 mod bench;
@@ -11,6 +13,7 @@ mod eval;
 mod gpu_args;
 mod info;
 mod localize;
+mod merge;
 mod r#match;
 mod register;
 mod simulate;
@@ -36,8 +39,13 @@ enum Command {
     /// DINOv2 embedding of one image: `--weights W.safetensors --image IMG [--size HxW]
     /// --out OUT.safetensors` writes cls, patch_tokens and gem (f32).
     Embed(embed::EmbedArgs),
-    /// Evaluate the Localizer on a dataset in the authors' layout (results.csv/jsonl, summary.json, trajectory.geojson).
+    /// Evaluate the Localizer on a dataset in the authors' layout (results.csv/jsonl streamed per
+    /// query, summary.json, trajectory.geojson); `--resume`, `--shard I/N`.
+    #[command(after_help = eval::EXIT_CODES)]
     Eval(eval::EvalArgs),
+    /// Merge the output folders of `sccloc eval --shard I/N` into one run's results and summary.
+    #[command(after_help = eval::EXIT_CODES)]
+    Merge(merge::MergeArgs),
     /// Build a dataset in the authors' layout from an image pair, with rendered query frames.
     Simulate(simulate::SimulateArgs),
     /// Benchmarks: `sccloc bench kernels [--json] [--iters N]`.
@@ -64,19 +72,33 @@ fn quiet_runtime_dir() {
     }
 }
 
-fn main() -> anyhow::Result<()> {
+/// `eval` and `merge` report through their exit code (eval::EXIT_CODES); an error before or
+/// outside the run is a usage, input or setup error: 2.
+fn with_exit_code(r: anyhow::Result<ExitCode>) -> anyhow::Result<ExitCode> {
+    match r {
+        Ok(c) => Ok(c),
+        Err(e) => {
+            eprintln!("Error: {e:?}");
+            Ok(ExitCode::from(2))
+        }
+    }
+}
+
+fn main() -> anyhow::Result<ExitCode> {
     quiet_runtime_dir();
     let cli = Cli::parse();
+    let done = |r: anyhow::Result<()>| r.map(|()| ExitCode::SUCCESS);
     match cli.command {
-        Command::Info(a) => info::run(a),
-        Command::Embed(a) => embed::run(a),
-        Command::Eval(a) => eval::run(a),
-        Command::Localize(a) => localize::run(a),
-        Command::Demo(a) => demo::run(a),
-        Command::Simulate(a) => simulate::run(a),
-        Command::Bench(a) => bench::run(a),
-        Command::Register(a) => register::run(a),
-        Command::BuildDb(a) => build_db::run(a),
-        Command::Match(a) => r#match::run(a),
+        Command::Eval(a) => with_exit_code(eval::run(a)),
+        Command::Merge(a) => with_exit_code(merge::run(a)),
+        Command::Info(a) => done(info::run(a)),
+        Command::Embed(a) => done(embed::run(a)),
+        Command::Localize(a) => done(localize::run(a)),
+        Command::Demo(a) => done(demo::run(a)),
+        Command::Simulate(a) => done(simulate::run(a)),
+        Command::Bench(a) => done(bench::run(a)),
+        Command::Register(a) => done(register::run(a)),
+        Command::BuildDb(a) => done(build_db::run(a)),
+        Command::Match(a) => done(r#match::run(a)),
     }
 }
