@@ -23,12 +23,13 @@ fn demo_scene_localizes_within_metres() {
         .status()
         .expect("run sccloc eval");
     assert!(status.success(), "sccloc eval failed: {status}");
-    for f in ["results.csv", "results.jsonl", "summary.json", "trajectory.geojson"] {
+    for f in ["results.csv", "results.jsonl", "summary.json", "trajectory.geojson", "run.json"] {
         assert!(out.join(f).is_file(), "missing {f}");
     }
     let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     eprintln!("{}", serde_json::to_string_pretty(&s).unwrap());
-    // Exactly the keys issue 7 lists.
+    // The keys issue 7 lists, then completeness, Acc@R per radius, attitude and altitude errors
+    // and the run's description (issue 23).
     let mut keys: Vec<&str> = s.as_object().unwrap().keys().map(|k| k.as_str()).collect();
     keys.sort();
     let mut want = vec![
@@ -45,11 +46,22 @@ fn demo_scene_localizes_within_metres() {
         "stage_time_s",
         "peak_device_bytes",
         "adapter",
+        "n_expected",
+        "complete",
+        "acc_at",
+        "yaw_error_deg",
+        "pitch_error_deg",
+        "alt_error_m",
+        "run",
+        "finished",
     ];
     want.sort();
     assert_eq!(keys, want);
     let f = |k: &str| s[k].as_f64().unwrap();
     assert_eq!(s["n_queries"].as_u64(), Some(6));
+    assert_eq!(s["complete"], true);
+    assert_eq!(s["run"]["version"], env!("CARGO_PKG_VERSION"));
+    assert_eq!(s["run"]["spec"]["region"], "demo");
     // Measured on this scene: Recall@5 100 %, Acc@10 83 % (one query, SIM_0006, lost to a CD-RAPS
     // near-tie since the guided stage also starts from retrieval's placement), median 2.75 m,
     // no failures.

@@ -78,7 +78,8 @@ fn with_exit_code(r: anyhow::Result<ExitCode>) -> anyhow::Result<ExitCode> {
     match r {
         Ok(c) => Ok(c),
         Err(e) => {
-            eprintln!("Error: {e:?}");
+            // The cause chain on one line, without anyhow's backtrace: this is a user's error.
+            eprintln!("Error: {e:#}");
             Ok(ExitCode::from(2))
         }
     }
