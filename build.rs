@@ -1,6 +1,7 @@
 //! Records the git commit the binary is built from (`SCCLOC_GIT_COMMIT`, read with
-//! `option_env!`), so run records say which code produced them. Outside a git checkout (a
-//! source tarball, a Docker build without .git) the variable is simply not set.
+//! `option_env!`), so run records say which code produced them. A `SCCLOC_GIT_COMMIT` set in the
+//! build's environment wins (deploy/Dockerfile passes it, the build context having no .git);
+//! otherwise `git rev-parse`, and outside a git checkout (a source tarball) it is not set.
 
 use std::process::Command;
 
@@ -11,6 +12,11 @@ fn git(args: &[&str]) -> Option<String> {
 
 fn main() {
     println!("cargo:rerun-if-changed=build.rs");
+    println!("cargo:rerun-if-env-changed=SCCLOC_GIT_COMMIT");
+    if let Some(c) = std::env::var("SCCLOC_GIT_COMMIT").ok().filter(|c| !c.trim().is_empty()) {
+        println!("cargo:rustc-env=SCCLOC_GIT_COMMIT={}", c.trim());
+        return;
+    }
     let Some(commit) = git(&["rev-parse", "--short=12", "HEAD"]) else { return };
     println!("cargo:rustc-env=SCCLOC_GIT_COMMIT={commit}");
     // Rebuild when HEAD moves: a checkout rewrites HEAD, a commit the branch's ref (which lives

@@ -158,7 +158,7 @@ impl RunInfo {
             shard,
             params,
             version: crate::VERSION.to_string(),
-            git_commit: crate::GIT_COMMIT.map(String::from),
+            git_commit: crate::GIT_COMMIT.filter(|c| !c.is_empty()).map(String::from),
             started: crate::util::time::now_rfc3339_utc(),
         }
     }
@@ -495,9 +495,9 @@ mod tests {
     #[test]
     fn fingerprint_is_stable_and_sees_every_field() {
         let a = spec();
-        // Pinned: a change here means every stored run's fingerprint changed.
-        assert_eq!(a.fingerprint(), a.clone().fingerprint());
-        assert_eq!(a.fingerprint().len(), 16);
+        // Pinned (FNV-1a of the compact JSON, computed independently): a change here means every
+        // stored run's fingerprint changed and their resumes and merges would be refused.
+        assert_eq!(a.fingerprint(), "064e80d78b227499");
         let mut b = a.clone();
         b.noise_seed = 8;
         assert_ne!(a.fingerprint(), b.fingerprint());
