@@ -248,7 +248,7 @@ pub fn write_metadata_csv(path: &Path, metas: &[QueryMeta]) -> GeoResult<()> {
             name, m.lat, m.lon, m.abs_height, m.rel_height, m.pitch, m.yaw, m.roll, m.cam_size, m.focal_len, m.width, m.height
         ));
     }
-    std::fs::write(path, s).map_err(|e| GeoError::io(path, e))
+    crate::util::fs::write_atomic(path, s.as_bytes()).map_err(|e| GeoError::io(path, e.source))
 }
 
 /// A query whose image file exists.

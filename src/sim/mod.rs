@@ -437,6 +437,11 @@ fn io<T>(r: std::io::Result<T>, p: &Path) -> GeoResult<T> {
     r.map_err(|e| GeoError::io(p, e))
 }
 
+/// A whole dataset file, written through a temporary and a rename (never half a file).
+fn write(p: &Path, bytes: &[u8]) -> GeoResult<()> {
+    crate::util::fs::write_atomic(p, bytes).map_err(|e| GeoError::io(p, e.source))
+}
+
 /// Random poses tried per query before keeping one whose footprint is not fully covered (the
 /// footprint test is cheap: four rays).
 pub const POSE_TRIES: usize = 200;
@@ -526,7 +531,7 @@ pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutpu
         dcy = dsm_coor.1,
     );
     let region_yaml = regions.join(format!("{r}.yaml"));
-    io(std::fs::write(&region_yaml, yaml), &region_yaml)?;
+    write(&region_yaml, yaml.as_bytes())?;
 
     // Queries.
     let mut rng = Rng::new(p.seed);
@@ -605,12 +610,12 @@ pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutpu
     }
     let metadata_json = meta_dir.join(format!("{}_{QUERY_MODALITY}.json", p.split));
     let js = serde_json::to_string_pretty(&metas).map_err(|e| GeoError::Parse { path: metadata_json.clone(), message: e.to_string() })?;
-    io(std::fs::write(&metadata_json, js), &metadata_json)?;
+    write(&metadata_json, js.as_bytes())?;
     let metadata_csv = frame_dir.parent().unwrap_or(&frame_dir).join("metadata.csv");
     write_metadata_csv(&metadata_csv, &metas)?;
     let truth_json = truth_dir.join(format!("{}_{}.json", p.split, p.region));
     let js = serde_json::to_string_pretty(&truths).map_err(|e| GeoError::Parse { path: truth_json.clone(), message: e.to_string() })?;
-    io(std::fs::write(&truth_json, js), &truth_json)?;
+    write(&truth_json, js.as_bytes())?;
     Ok(SimOutput { root: root.to_path_buf(), region_yaml, metadata_json, metadata_csv, truth_json, metadata: metas, truth: truths })
 }
 

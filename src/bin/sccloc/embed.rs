@@ -89,7 +89,8 @@ pub fn run(a: EmbedArgs) -> anyhow::Result<()> {
         ("config".to_string(), format!("{cfg:?}")),
         ("adapter".to_string(), ctx.adapter_label()),
     ]);
-    safetensors::serialize_to_file(views, &Some(meta), &a.out).with_context(|| format!("writing {}", a.out.display()))?;
+    let bytes = safetensors::serialize(views, &Some(meta)).with_context(|| format!("serialising {}", a.out.display()))?;
+    scc_loc::util::fs::write_atomic(&a.out, &bytes)?;
     println!(
         "{}: {}x{} input, {gh}x{gw} patches, D = {d}, {} blocks, {} registers -> {}",
         a.image.display(),

@@ -24,7 +24,8 @@ pub fn write_safetensors(path: &Path, tensors: &[OutTensor], meta: HashMap<Strin
         anyhow::ensure!(t.shape.iter().product::<usize>() == t.data.len(), "{}: shape {:?} does not hold {} values", t.name, t.shape, t.data.len());
         views.push((t.name.to_string(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, t.shape.clone(), b)?));
     }
-    safetensors::serialize_to_file(views, &Some(meta), path).with_context(|| format!("writing {}", path.display()))
+    let bytes = safetensors::serialize(views, &Some(meta)).with_context(|| format!("serialising {}", path.display()))?;
+    Ok(scc_loc::util::fs::write_atomic(path, &bytes)?)
 }
 
 /// `matches` [N, 4] and `match_certainty` [N] of pixel matches (query = A, map = B).
