@@ -54,6 +54,7 @@ fn demo_scene_localizes_within_metres() {
         "alt_error_m",
         "run",
         "finished",
+        "per_place",
     ];
     want.sort();
     assert_eq!(keys, want);

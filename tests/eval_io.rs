@@ -65,6 +65,7 @@ fn metrics(s: &Value) -> Value {
         "yaw_error_deg",
         "pitch_error_deg",
         "alt_error_m",
+        "per_place",
     ];
     Value::Object(keys.iter().map(|k| (k.to_string(), s[*k].clone())).collect())
 }
@@ -81,6 +82,10 @@ fn baseline() -> &'static PathBuf {
         assert_eq!(s["acc_at"].as_object().unwrap().len(), 6);
         assert!(s["yaw_error_deg"]["n"].as_u64() == Some(3) && s["alt_error_m"]["n"].as_u64() == Some(3), "{s}");
         assert_eq!(std::fs::read_to_string(out.join("results.csv")).unwrap().lines().count(), 4, "header + 3 rows");
+        assert_eq!(s["per_place"]["p1"]["n_queries"].as_u64(), Some(3), "{s}");
+        for f in ["acc_vs_radius.png", "error_cdf.png"] {
+            assert!(out.join(f).is_file(), "{f}");
+        }
         out
     })
 }

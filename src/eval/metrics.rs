@@ -79,6 +79,9 @@ pub struct Summary {
     pub time_per_query_s: f64,
     /// Mean seconds per stage.
     pub stage_time_s: BTreeMap<String, f64>,
+    /// The main figures per place (the folder above `Thermal/` in the query's name, e.g. `p1`;
+    /// `-` for a name without one).
+    pub per_place: BTreeMap<String, PlaceSummary>,
     /// Peak device memory over the run, bytes (the largest of the records').
     pub peak_device_bytes: u64,
     /// Adapter the run used (several, comma-separated, for merged shards run on different ones).
@@ -88,6 +91,32 @@ pub struct Summary {
     pub run: Option<super::RunInfo>,
     /// When the summary was written, RFC 3339 UTC.
     pub finished: Option<String>,
+}
+
+/// The main figures of one place's queries (as the run's, over that place alone).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct PlaceSummary {
+    /// Queries of the place.
+    pub n_queries: usize,
+    /// Of which without a position.
+    pub failures: usize,
+    /// Recall@5, percent.
+    pub recall_at_5: f64,
+    /// Acc@R per radius, percent (keys as [`Summary::acc_at`]).
+    pub acc_at: BTreeMap<String, f64>,
+    /// Mean horizontal error, metres, failures at 1000 m.
+    pub mean_error_m: f64,
+    /// Median horizontal error, metres, failures at 1000 m.
+    pub median_error_m: f64,
+}
+
+/// The place of a query name: the path component before the modality folder (`Thermal`).
+pub fn place_of(name: &str) -> String {
+    let parts: Vec<&str> = name.split(['/', '\\']).collect();
+    match parts.iter().position(|p| *p == crate::geo::query::QUERY_MODALITY) {
+        Some(i) if i > 0 => parts[i - 1].to_string(),
+        _ => "-".into(),
+    }
 }
 
 fn pct(k: usize, n: usize) -> f64 {
@@ -107,7 +136,7 @@ fn scored(records: &[QueryRecord]) -> impl Iterator<Item = &QueryRecord> {
 /// The per-query error with failures charged [`FAILURE_ERROR_M`], sorted ascending: the sums
 /// over a sorted list do not depend on the order the queries ran in, so a merged sharded run
 /// gives the same figures, to the bit, as one run.
-fn charged_errors(records: &[QueryRecord]) -> Vec<f64> {
+pub(crate) fn charged_errors(records: &[QueryRecord]) -> Vec<f64> {
     let mut e: Vec<f64> = scored(records).map(|r| r.error_m.filter(|e| e.is_finite()).unwrap_or(FAILURE_ERROR_M).min(FAILURE_ERROR_M)).collect();
     e.sort_by(|a, b| a.total_cmp(b));
     e
@@ -133,12 +162,40 @@ fn error_stats(values: impl Iterator<Item = f64>) -> Option<ErrorStats> {
     v.sort_by(|a, b| a.abs().total_cmp(&b.abs()).then(a.total_cmp(b)));
     let n = v.len();
     let abs: Vec<f64> = v.iter().map(|x| x.abs()).collect();
-    Some(ErrorStats { n, mean_abs: abs.iter().sum::<f64>() / n as f64, median_abs: median_sorted(&abs), max_abs: abs[n - 1], mean: v.iter().sum::<f64>() / n as f64 })
+    Some(ErrorStats {
+        n,
+        mean_abs: abs.iter().sum::<f64>() / n as f64,
+        median_abs: median_sorted(&abs),
+        max_abs: abs[n - 1],
+        mean: v.iter().sum::<f64>() / n as f64,
+    })
 }
 
 /// Computes the summary over `records` of a run that asked for `n_expected` queries. The
 /// summary's `adapter`, `run` and `finished` are left for the caller (empty, `None`).
 pub fn summarize(records: &[QueryRecord], n_expected: usize, params: &EvalParams) -> Summary {
+    let mut s = summarize_all(records, n_expected, params);
+    let mut places: BTreeMap<String, Vec<QueryRecord>> = BTreeMap::new();
+    for r in records {
+        places.entry(place_of(&r.name)).or_default().push(r.clone());
+    }
+    for (k, v) in places {
+        let p = summarize_all(&v, v.len(), params);
+        let place = PlaceSummary {
+            n_queries: p.n_queries,
+            failures: p.failures,
+            recall_at_5: p.recall_at.get("5").copied().unwrap_or(0.0),
+            acc_at: p.acc_at,
+            mean_error_m: p.mean_error_m,
+            median_error_m: p.median_error_m,
+        };
+        s.per_place.insert(k, place);
+    }
+    s
+}
+
+/// [`summarize`] without the per-place table.
+fn summarize_all(records: &[QueryRecord], n_expected: usize, params: &EvalParams) -> Summary {
     let n = records.len();
     let failures = records.iter().filter(|r| r.predicted.is_none()).count();
     let errs = charged_errors(records);
@@ -159,6 +216,7 @@ pub fn summarize(records: &[QueryRecord], n_expected: usize, params: &EvalParams
         v.sort_by(|a, b| a.total_cmp(b));
         v.iter().sum::<f64>()
     };
+    let per_place = BTreeMap::new();
     let stage_time_s = stage_times.into_iter().map(|(k, v)| (k, if n == 0 { 0.0 } else { sorted_sum(v) / n as f64 })).collect();
     Summary {
         n_queries: n,
@@ -178,6 +236,7 @@ pub fn summarize(records: &[QueryRecord], n_expected: usize, params: &EvalParams
         alt_error_m: error_stats(records.iter().filter_map(|r| r.alt_error_m)),
         time_per_query_s: if n == 0 { 0.0 } else { sorted_sum(records.iter().map(|r| r.time_s).collect()) / n as f64 },
         stage_time_s,
+        per_place,
         peak_device_bytes: records.iter().map(|r| r.peak_device_bytes).max().unwrap_or(0),
         adapter: String::new(),
         run: None,
@@ -192,7 +251,16 @@ mod tests {
 
     fn rec(err: Option<f64>, pdes: &[f64]) -> QueryRecord {
         let p = GeoPoint { e: 0.0, n: 0.0, lat: 0.0, lon: 0.0, alt: 0.0 };
-        QueryRecord { name: "q".into(), truth: Some(p), predicted: err.map(|_| p), error_m: err, pde_ranked: pdes.to_vec(), time_s: 1.0, peak_device_bytes: 42, ..Default::default() }
+        QueryRecord {
+            name: "q".into(),
+            truth: Some(p),
+            predicted: err.map(|_| p),
+            error_m: err,
+            pde_ranked: pdes.to_vec(),
+            time_s: 1.0,
+            peak_device_bytes: 42,
+            ..Default::default()
+        }
     }
 
     #[test]

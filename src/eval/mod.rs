@@ -3,11 +3,12 @@
 //! streamed as each query finishes ([`store`]), resumable, split into shards and merged.
 
 mod metrics;
+pub mod plots;
 mod report;
 pub mod run;
 pub mod store;
 
-pub use metrics::{summarize, ErrorStats, EvalParams, Summary, FAILURE_ERROR_M, PDE_HIT, RECALL_NS};
+pub use metrics::{place_of, summarize, ErrorStats, EvalParams, PlaceSummary, Summary, FAILURE_ERROR_M, PDE_HIT, RECALL_NS};
 pub use report::{csv_header, csv_row, trajectory_geojson, ReportError, CSV_STAGES};
 pub use store::{merge, read_output, OpenMode, ResultsStore, RunInfo, RunSpec, Shard};
 
@@ -41,8 +42,9 @@ pub struct QueryRecord {
     pub yaw_deg: Option<f64>,
     /// Estimated gimbal pitch, degrees (-90 = nadir).
     pub pitch_deg: Option<f64>,
-    /// True yaw, degrees clockwise from north: the metadata's recorded heading, before any
-    /// injected noise (the dataset's reference attitude).
+    /// True yaw, degrees clockwise from north: the simulator's ground truth
+    /// (`GroundTruth/SPLIT_REGION.json`) where the dataset has it, else the metadata's recorded
+    /// heading before any injected noise (the dataset's reference attitude).
     #[serde(default)]
     pub truth_yaw_deg: Option<f64>,
     /// True gimbal pitch, degrees (−90 = nadir), as [`QueryRecord::truth_yaw_deg`].
@@ -54,8 +56,8 @@ pub struct QueryRecord {
     /// Pitch error, estimate − truth, degrees; `None` without both.
     #[serde(default)]
     pub pitch_error_deg: Option<f64>,
-    /// Altitude error, estimated − true camera altitude (`GeoPoint::alt`), metres; `None`
-    /// without both.
+    /// Altitude error, estimated − true camera altitude (`GeoPoint::alt`: the ground truth's
+    /// `abs_height` where the dataset has one, else the metadata's), metres; `None` without both.
     #[serde(default)]
     pub alt_error_m: Option<f64>,
     /// Seconds per stage.

@@ -23,6 +23,9 @@ pub enum ReportError {
         /// The cause.
         source: std::io::Error,
     },
+    /// A plot could not be written.
+    #[error(transparent)]
+    Plot(#[from] crate::viz::VizError),
     /// A whole-file write failed.
     #[error(transparent)]
     Write(#[from] crate::util::fs::WriteError),

@@ -41,6 +41,33 @@ pub struct EvalOptions {
     pub viz: bool,
     /// Stop after retrieval: records carry the candidates' PDE (Recall@N) and no position.
     pub retrieval_only: bool,
+    /// True attitude and altitude per query name ([`load_truth_poses`]); queries not listed
+    /// take the metadata's recorded values.
+    pub truth_poses: HashMap<String, TruthPose>,
+}
+
+/// A query's true attitude and altitude, for the attitude and altitude errors.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TruthPose {
+    /// Yaw, degrees clockwise from north.
+    pub yaw_deg: f64,
+    /// Gimbal pitch, degrees (−90 = nadir).
+    pub pitch_deg: f64,
+    /// Camera altitude (the DSM's datum), metres.
+    pub alt_m: f64,
+}
+
+/// The simulator's ground truth of `split`/`region` (`ROOT/GroundTruth/SPLIT_REGION.json`,
+/// [`crate::sim::TruthRecord`]) by query name; empty when the dataset has none (the authors'
+/// data, whose metadata is the reference).
+pub fn load_truth_poses(root: &Path, split: &str, region: &str) -> GeoResult<HashMap<String, TruthPose>> {
+    let path = root.join(crate::sim::TRUTH_DIR).join(format!("{split}_{region}.json"));
+    if !path.is_file() {
+        return Ok(HashMap::new());
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| GeoError::io(&path, e))?;
+    let recs: Vec<crate::sim::TruthRecord> = serde_json::from_str(&text).map_err(|e| GeoError::Parse { path: path.clone(), message: e.to_string() })?;
+    Ok(recs.into_iter().map(|t| (t.name, TruthPose { yaw_deg: t.yaw, pitch_deg: t.pitch, alt_m: t.abs_height })).collect())
 }
 
 /// One evaluated query: the record and (when it ran) the full localization (with picture data
@@ -134,7 +161,8 @@ pub fn evaluate_query(loc: &Localizer<'_>, region: &Region, q: GeoResult<Query>,
     };
     let m = &q.meta;
     let (te, tn) = wgs84_to_utm(m.lat, m.lon, region.zone);
-    let truth = GeoPoint { e: te, n: tn, lat: m.lat, lon: m.lon, alt: m.abs_height };
+    let pose = opts.truth_poses.get(&m.name).copied().unwrap_or(TruthPose { yaw_deg: m.yaw, pitch_deg: m.pitch, alt_m: m.abs_height });
+    let truth = GeoPoint { e: te, n: tn, lat: m.lat, lon: m.lon, alt: pose.alt_m };
     let image = match load_image(&q.image_path) {
         Ok(i) => i,
         Err(e) => return failure(m.name.clone(), Some(truth), e),
@@ -152,7 +180,7 @@ pub fn evaluate_query(loc: &Localizer<'_>, region: &Region, q: GeoResult<Query>,
         meta.rel_height = (meta.rel_height + dh).max(1.0);
         meta.abs_height += dh;
     }
-    let (truth_yaw_deg, truth_pitch_deg) = (Some(m.yaw), Some(m.pitch));
+    let (truth_yaw_deg, truth_pitch_deg) = (Some(pose.yaw_deg), Some(pose.pitch_deg));
     let telemetry = super::Telemetry { yaw_deg: meta.yaw, pitch_deg: meta.pitch, rel_height_m: meta.rel_height };
     let prior = clamp_to_map(region, evaluation_prior(&opts.prior, &m.name, te, tn));
     let input = QueryInput { name: m.name.clone(), image, meta, prior };

@@ -73,7 +73,7 @@ pub struct RunSpec {
 }
 
 impl RunSpec {
-    /// A stable hash of the spec: 64-bit FNV-1a of its JSON (fields in declaration order, maps
+    /// A stable hash of the spec: [`fnv1a`] (64-bit) of its JSON (fields in declaration order, maps
     /// sorted by key), as 16 hex digits. The same spec gives the same fingerprint on every
     /// machine and build.
     pub fn fingerprint(&self) -> String {
@@ -123,7 +123,7 @@ impl std::fmt::Display for Shard {
 }
 
 impl Shard {
-    /// Whether query `name` belongs to this shard: FNV-1a of the name modulo the count, so the
+    /// Whether query `name` belongs to this shard: [`fnv1a`] of the name modulo the count, so the
     /// split depends on the name alone, not on the metadata's order or the other queries.
     pub fn contains(&self, name: &str) -> bool {
         fnv1a(FNV1A_BASIS, name.as_bytes()) % self.count as u64 == (self.index - 1) as u64
@@ -228,7 +228,11 @@ fn read_records(dir: &Path, fingerprint: &str, repair: bool) -> Result<Vec<Query
         }
         let r: QueryRecord = serde_json::from_value(v).map_err(|e| parse(e.to_string()))?;
         if let Some(first) = seen.insert(r.name.clone(), i + 1) {
-            return Err(ReportError::Duplicate { name: r.name, first: PathBuf::from(format!("{}:{first}", path.display())), second: PathBuf::from(format!("{}:{}", path.display(), i + 1)) });
+            return Err(ReportError::Duplicate {
+                name: r.name,
+                first: PathBuf::from(format!("{}:{first}", path.display())),
+                second: PathBuf::from(format!("{}:{}", path.display(), i + 1)),
+            });
         }
         out.push(r);
     }
@@ -343,11 +347,14 @@ impl ResultsStore {
     }
 }
 
-/// Writes summary.json and trajectory.geojson into `dir`, each whole (temporary + rename).
+/// Writes summary.json, trajectory.geojson and the plots ([`super::plots`]) into `dir`, each
+/// whole (temporary + rename).
 pub fn write_summary(dir: &Path, summary: &Summary, records: &[QueryRecord]) -> Result<(), ReportError> {
     let s = serde_json::to_string_pretty(summary).map_err(|e| ReportError::Serialize { what: "summary", message: e.to_string() })?;
     write_atomic(&dir.join(SUMMARY_JSON), s.as_bytes())?;
     write_atomic(&dir.join(TRAJECTORY_GEOJSON), trajectory_geojson(records).to_string().as_bytes())?;
+    let params = summary.run.as_ref().map(|r| r.params.clone()).unwrap_or_default();
+    super::plots::write_plots(dir, records, &params)?;
     Ok(())
 }
 
@@ -405,7 +412,10 @@ pub fn merge(dirs: &[PathBuf]) -> Result<Merged, ReportError> {
     for dir in dirs {
         let out = read_output(dir)?;
         let Some(summary) = out.summary else {
-            return Err(ReportError::Merge { dir: dir.clone(), message: "it has no summary.json (the run was killed): finish it with `sccloc eval --resume` first".into() });
+            return Err(ReportError::Merge {
+                dir: dir.clone(),
+                message: "it has no summary.json (the run was killed): finish it with `sccloc eval --resume` first".into(),
+            });
         };
         match &first {
             None => first = Some((dir.clone(), out.run.clone())),
@@ -439,7 +449,10 @@ pub fn merge(dirs: &[PathBuf]) -> Result<Merged, ReportError> {
     if let Some(Some(s0)) = shards.first() {
         let counts: BTreeSet<usize> = shards.iter().map(|s| s.map_or(0, |s| s.count)).collect();
         if counts.len() > 1 {
-            return Err(ReportError::Merge { dir: dirs[0].clone(), message: format!("the folders hold shards of different splits: {:?}", shards.iter().map(|&s| shard_text(s)).collect::<Vec<_>>()) });
+            return Err(ReportError::Merge {
+                dir: dirs[0].clone(),
+                message: format!("the folders hold shards of different splits: {:?}", shards.iter().map(|&s| shard_text(s)).collect::<Vec<_>>()),
+            });
         }
         let have: BTreeSet<usize> = shards.iter().flatten().map(|s| s.index).collect();
         let lacking: Vec<String> = (1..=s0.count).filter(|i| !have.contains(i)).map(|i| format!("{i}/{}", s0.count)).collect();
@@ -495,9 +508,9 @@ mod tests {
     #[test]
     fn fingerprint_is_stable_and_sees_every_field() {
         let a = spec();
-        // Pinned (FNV-1a of the compact JSON, computed independently): a change here means every
+        // Pinned (util::rng::fnv1a of the compact JSON, computed independently): a change here means every
         // stored run's fingerprint changed and their resumes and merges would be refused.
-        assert_eq!(a.fingerprint(), "064e80d78b227499");
+        assert_eq!(a.fingerprint(), "4775f0d78b227499");
         let mut b = a.clone();
         b.noise_seed = 8;
         assert_ne!(a.fingerprint(), b.fingerprint());

@@ -247,8 +247,15 @@ impl Canvas {
     /// Writes the canvas as PNG, whole or not at all ([`crate::util::fs::write_atomic`]).
     pub fn save_png(&self, path: &Path) -> Result<(), VizError> {
         let mut png = Vec::new();
-        image::write_buffer_with_format(&mut std::io::Cursor::new(&mut png), &self.data, self.width, self.height, image::ExtendedColorType::Rgb8, image::ImageFormat::Png)
-            .map_err(|e| VizError::Write { path: path.display().to_string(), message: e.to_string() })?;
+        image::write_buffer_with_format(
+            &mut std::io::Cursor::new(&mut png),
+            &self.data,
+            self.width,
+            self.height,
+            image::ExtendedColorType::Rgb8,
+            image::ImageFormat::Png,
+        )
+        .map_err(|e| VizError::Write { path: path.display().to_string(), message: e.to_string() })?;
         crate::util::fs::write_atomic(path, &png).map_err(|e| VizError::Write { path: path.display().to_string(), message: e.source.to_string() })
     }
 }

@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
-use scc_loc::eval::run::{evaluate_entry, load_dataset, query_name, EvalOptions};
+use scc_loc::eval::run::{evaluate_entry, load_dataset, load_truth_poses, query_name, EvalOptions};
 use scc_loc::eval::store::check_out_dir;
 use scc_loc::eval::{EvalParams, OpenMode, QueryRecord, ResultsStore, RunInfo, RunSpec, Shard, Summary};
 use scc_loc::geo::prior::PriorSource;
@@ -264,6 +264,7 @@ fn run_queries(
         noise_seed: a.noise_seed,
         viz: a.viz.is_some(),
         retrieval_only: a.retrieval_only,
+        truth_poses: load_truth_poses(&a.data.root, &a.data.split, &a.data.region).context("reading the dataset's ground truth")?,
     };
     let recorded: HashSet<String> = done.iter().map(|r| r.name.clone()).collect();
     // Queries asked for: this shard's, and whatever an earlier session recorded.
@@ -327,7 +328,10 @@ pub fn print_summary(s: &Summary) {
     println!("error             mean {:.2} ± {:.2} m, median {:.2} m (failures at 1000 m)", s.mean_error_m, s.sd_error_m, s.median_error_m);
     for (what, unit, e) in [("yaw", "°", &s.yaw_error_deg), ("pitch", "°", &s.pitch_error_deg), ("altitude", " m", &s.alt_error_m)] {
         if let Some(e) = e {
-            println!("{what:<8} error    mean |e| {:.2}{unit}, median {:.2}{unit}, max {:.2}{unit}, bias {:+.2}{unit} ({} queries)", e.mean_abs, e.median_abs, e.max_abs, e.mean, e.n);
+            println!(
+                "{what:<8} error    mean |e| {:.2}{unit}, median {:.2}{unit}, max {:.2}{unit}, bias {:+.2}{unit} ({} queries)",
+                e.mean_abs, e.median_abs, e.max_abs, e.mean, e.n
+            );
         }
     }
     println!(
@@ -345,7 +349,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let mode = mode(&a);
     // Everything about --out and the dataset is checked before the GPU and the weights load.
     check_out_dir(&a.out, mode).with_context(|| format!("--out {}", a.out.display()))?;
-    let load = || load_dataset(&a.data.root, &a.data.region, &a.data.split, a.data.limit).with_context(|| format!("loading region {} of {}", a.data.region, a.data.root.display()));
+    let load = || {
+        load_dataset(&a.data.root, &a.data.region, &a.data.split, a.data.limit)
+            .with_context(|| format!("loading region {} of {}", a.data.region, a.data.root.display()))
+    };
     let mut loaded = Some(load()?);
     let first = if a.ablation { None } else { Some(ResultsStore::open(&a.out, mode, RunInfo::new(spec(&a, &cfg)?, a.shard, params.clone()))?) };
     let stop = Stop::install()?;
