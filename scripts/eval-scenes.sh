@@ -46,8 +46,12 @@ for pair in "$@"; do
             echo "eval-scenes: no scene from $pair (see the error above); skipped" >&2
             continue
         fi
+        # The scene was just rebuilt: --force replaces the last results. Exit 1 (some queries
+        # failed, the run complete) is a result for the table, not an error.
+        rc=0
         # shellcheck disable=SC2086
-        "$bin" eval --root "$scene" --region sim --out "$out/eval_${tel}_$name" --quiet "${seed_args[@]}" ${EVAL_ARGS:-} >/dev/null
+        "$bin" eval --root "$scene" --region sim --out "$out/eval_${tel}_$name" --force --quiet "${seed_args[@]}" ${EVAL_ARGS:-} >/dev/null || rc=$?
+        [ "$rc" -le 1 ] || exit "$rc"
     done
 done
 python3 - "$out" "$@" <<'EOF'
