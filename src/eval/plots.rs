@@ -74,15 +74,19 @@ fn tick(v: f64) -> String {
     }
 }
 
-/// The empirical CDF of `v` (sorted ascending) as a staircase from (0, 0), in percent.
+/// The empirical CDF of `v` (sorted ascending) as a staircase from (0, 0) to `xmax`, in
+/// percent of all of `v`: values beyond `xmax` are off the chart, so the curve ends below 100 %
+/// by their share (not in a jump at the edge).
 fn staircase(v: &[f64], xmax: f64) -> Vec<(f64, f64)> {
     let n = v.len().max(1) as f64;
     let mut pts = vec![(0.0, 0.0)];
-    for (i, &x) in v.iter().enumerate() {
+    let mut k = 0;
+    for (i, &x) in v.iter().enumerate().take_while(|(_, &x)| x <= xmax) {
         pts.push((x, 100.0 * i as f64 / n));
         pts.push((x, 100.0 * (i + 1) as f64 / n));
+        k = i + 1;
     }
-    pts.push((xmax, 100.0 * v.len() as f64 / n));
+    pts.push((xmax, 100.0 * k as f64 / n));
     pts
 }
 
@@ -112,9 +116,10 @@ pub fn write_plots(dir: &Path, records: &[QueryRecord], params: &EvalParams) -> 
     if series.iter().all(|(_, v)| v.is_empty()) {
         return Ok(());
     }
-    // The x range covers every series' 95th percentile: one outlier does not squash the rest.
-    let p95 = |v: &[f64]| v.get(((v.len() as f64 * 0.95).ceil() as usize).saturating_sub(1)).copied().unwrap_or(0.0);
-    let xmax = series.iter().map(|(_, v)| p95(v)).fold(0.0, f64::max) * 1.2;
+    // The x range is twice the largest 80th percentile: a wrong candidate's tens of degrees or
+    // metres do not squash the rest; such outliers are off the chart (the curve ends below 100 %).
+    let p80 = |v: &[f64]| v.get(((v.len() as f64 * 0.8).ceil() as usize).saturating_sub(1)).copied().unwrap_or(0.0);
+    let xmax = series.iter().map(|(_, v)| p80(v)).fold(0.0, f64::max) * 2.0;
     let mut p = Plot::new("ATTITUDE AND ALTITUDE ERROR CDF", "ABS ERROR (DEG OR M)", xmax);
     for (k, (label, v)) in series.iter().enumerate().filter(|(_, (_, v))| !v.is_empty()) {
         let curve = staircase(v, p.xmax);
@@ -149,6 +154,9 @@ mod tests {
             assert_eq!(img.dimensions(), (W, H));
             assert!(img.pixels().any(|px| px.0 == CURVES[0]), "{f}: no curve drawn");
         }
+        // Beyond the range the curve stops short of 100 %: no jump at the right edge.
+        let st = staircase(&[1.0, 2.0, 50.0, 60.0], 10.0);
+        assert_eq!(st.last(), Some(&(10.0, 50.0)));
         // Without attitude errors only the Acc@R curve is written.
         let _ = std::fs::remove_file(dir.join(ERROR_CDF_PNG));
         let plain: Vec<QueryRecord> = recs.into_iter().map(|r| QueryRecord { yaw_error_deg: None, ..r }).collect();

@@ -28,7 +28,8 @@ pub const RUN_JSON: &str = "run.json";
 /// Predicted and true positions, rewritten with the summary.
 pub const TRAJECTORY_GEOJSON: &str = "trajectory.geojson";
 /// The files a run owns in its folder (what `--force` removes; other files are left alone).
-pub const OUTPUT_FILES: [&str; 5] = [RESULTS_CSV, RESULTS_JSONL, SUMMARY_JSON, RUN_JSON, TRAJECTORY_GEOJSON];
+pub const OUTPUT_FILES: [&str; 7] =
+    [RESULTS_CSV, RESULTS_JSONL, SUMMARY_JSON, RUN_JSON, TRAJECTORY_GEOJSON, super::plots::ACC_CURVE_PNG, super::plots::ERROR_CDF_PNG];
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ReportError + '_ {
     move |source| ReportError::Io { path: path.to_path_buf(), source }
