@@ -125,3 +125,22 @@ impl QueryRecord {
         self.pde_ranked.iter().copied().fold(None, |m, p| Some(m.map_or(p, |m: f64| m.min(p))))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pose_errors_wrap_the_heading_and_need_both_sides() {
+        assert_eq!(heading_difference_deg(350.0, 10.0), -20.0);
+        assert_eq!(heading_difference_deg(10.0, 350.0), 20.0);
+        assert_eq!(heading_difference_deg(190.0, 10.0), 180.0);
+        let p = GeoPoint { e: 0.0, n: 0.0, lat: 0.0, lon: 0.0, alt: 100.0 };
+        let mut r = QueryRecord { yaw_deg: Some(359.0), truth_yaw_deg: Some(2.0), pitch_deg: Some(-80.0), truth: Some(p), ..Default::default() };
+        r.set_pose_errors();
+        assert_eq!(r.yaw_error_deg, Some(-3.0));
+        // No true pitch, no prediction: no pitch or altitude error.
+        assert_eq!((r.pitch_error_deg, r.alt_error_m), (None, None));
+        assert!(r.failed(false) && !r.failed(true));
+    }
+}
