@@ -136,11 +136,13 @@ fn bad_inputs_fail_before_any_work_with_exit_code_2() {
         let first = v[0].clone();
         v.push(first);
     });
-    let o = run(eval(&root, &tmp("dup_out"), &[]));
+    let dup_out = tmp("dup_out");
+    let o = run(eval(&root, &dup_out, &[]));
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("SIM_0001.JPG twice"), "{err}");
     let _ = std::fs::remove_dir_all(&root);
+    let _ = std::fs::remove_dir_all(&dup_out);
     let _ = std::fs::remove_dir_all(&out);
 }
 
