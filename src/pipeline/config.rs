@@ -19,8 +19,12 @@ use crate::select::CdRapsParams;
 pub const TOP_N: usize = 5;
 /// Shorter query side the matcher works at, pixels (see [`MatchingConfig::min_side`]).
 pub const MATCH_MIN_SIDE: usize = 320;
-/// Residual (rotation°, scale) hypotheses of the matcher after retrieval's alignment.
-pub const RESIDUAL_HYPOTHESES: [(f32, f32); 4] = [(-2.5, 1.0), (2.5, 1.0), (0.0, 0.95), (0.0, 1.05)];
+/// Global (rotation°, scale) hypotheses of the matcher after retrieval's alignment, beyond the
+/// identity: none. Retrieval already put heading and scale within half a step of its grid
+/// (2.5°, 5 %), which the stride-16 coarse cells and the guided templates absorb; the residual
+/// grid (±2.5°, ×0.95/1.05) moved at most one of 96 dev queries at Acc@5/10/20 under RANSAC seeds
+/// 0 and 1 and took a quarter of the evaluation's time (docs/benchmarks.md, session 12).
+pub const RESIDUAL_HYPOTHESES: [(f32, f32); 0] = [];
 
 /// Seed of RoMa's match sampling (the reference draws with torch's global generator; any fixed
 /// seed makes a run reproducible).
@@ -153,8 +157,9 @@ pub struct MatchingConfig {
     /// handful of cells.
     pub min_side: usize,
     /// The weight-free (structural) matcher: features, dense matching, global hypotheses and
-    /// guided stage (`matching::register`). Its `hypotheses` default to the residual of
-    /// retrieval's hypothesis grid ([`RESIDUAL_HYPOTHESES`]); its match count is `num_matches`.
+    /// guided stage (`matching::register`). Its `hypotheses` default to none beyond the identity
+    /// ([`RESIDUAL_HYPOTHESES`]: retrieval already aligned heading and scale); its match count is
+    /// `num_matches`.
     pub register: RegisterParams,
     /// The dense matcher: `structural` or `roma`.
     pub matcher: MatcherKind,

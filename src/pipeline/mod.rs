@@ -457,7 +457,7 @@ impl<'a> Localizer<'a> {
         Ok(match m.matcher {
             MatcherKind::Structural => {
                 // Retrieval already aligned heading and scale to within half a hypothesis step, so
-                // the matcher's global stage tries only that residual around the identity.
+                // the matcher's global stage tries the identity ([`RESIDUAL_HYPOTHESES`]).
                 let mut params = m.register.clone();
                 params.dense.count = m.num_matches;
                 Box::new(StructuralMatcher::new(params))
