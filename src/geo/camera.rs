@@ -1,4 +1,5 @@
-//! Pinhole camera model (OpenCV axes: x right, y down, z forward; no distortion).
+//! Pinhole camera model (OpenCV axes: x right, y down, z forward) and, for calibrated cameras,
+//! OpenCV's Brown–Conrady lens distortion ([`Distortion`], [`CameraCalibration`]).
 
 /// Pinhole intrinsics in pixels, principal point in the continuous pixel convention
 /// (pixel (c, r) covers [c, c+1) x [r, r+1), so the image centre is (width/2, height/2)).
@@ -395,4 +396,163 @@ pub fn intersect_dsm(ray: &Ray, height: &dyn Fn(f64, f64) -> Option<f64>, params
         d_prev = d;
     }
     None
+}
+
+/// Brown–Conrady lens distortion in OpenCV's order and convention (`distCoeffs = (k1, k2, p1,
+/// p2, k3)`): an ideal normalised image point (x, y) = (X/Z, Y/Z) is observed at
+/// `x·(1 + k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 x y + p2 (r² + 2x²)`,
+/// `y·(1 + k1 r² + k2 r⁴ + k3 r⁶) + p1 (r² + 2y²) + 2 p2 x y` (r² = x² + y²), then mapped to
+/// pixels by the intrinsics. All coefficients are dimensionless (normalised coordinates), so they
+/// do not change when the image is resized.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct Distortion {
+    /// Radial coefficient of r².
+    pub k1: f64,
+    /// Radial coefficient of r⁴.
+    pub k2: f64,
+    /// Tangential coefficient p1.
+    pub p1: f64,
+    /// Tangential coefficient p2.
+    pub p2: f64,
+    /// Radial coefficient of r⁶.
+    pub k3: f64,
+}
+
+/// Iteration cap of [`Distortion::undistort`]: the fixed point converges geometrically for
+/// calibrated lenses inside their image (a few iterations for mild distortion); 100 bounds the
+/// work where it converges slowly.
+pub const UNDISTORT_MAX_ITERATIONS: usize = 100;
+/// [`Distortion::undistort`] stops when re-distorting its estimate lands within this distance
+/// (normalised image units) of the observed point: 1e-12 is 1e-9 px at a focal length of 1000 px.
+pub const UNDISTORT_TOLERANCE: f64 = 1e-12;
+
+impl Distortion {
+    /// Whether every coefficient is zero (a pinhole camera).
+    pub fn is_zero(&self) -> bool {
+        [self.k1, self.k2, self.p1, self.p2, self.k3].iter().all(|&c| c == 0.0)
+    }
+
+    /// The coefficients as OpenCV's `distCoeffs` vector `(k1, k2, p1, p2, k3)`.
+    pub fn coefficients(&self) -> [f64; 5] {
+        [self.k1, self.k2, self.p1, self.p2, self.k3]
+    }
+
+    /// The observed (distorted) normalised point of the ideal normalised point `(x, y)`.
+    pub fn distort(&self, x: f64, y: f64) -> (f64, f64) {
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+        (x * radial + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x), y * radial + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y)
+    }
+
+    /// The ideal normalised point seen at the observed normalised point `(xd, yd)`: the inverse of
+    /// [`Distortion::distort`] by OpenCV's fixed point (`undistortPoints`: x ← (x_d − Δ(x)) /
+    /// radial(x), starting at x = x_d), run until re-distorting lands within
+    /// [`UNDISTORT_TOLERANCE`] of the observation (OpenCV stops after 5 iterations by default).
+    /// `None` when it does not converge within [`UNDISTORT_MAX_ITERATIONS`], when the radial
+    /// factor turns non-positive (the point lies beyond where the model folds back), or for a
+    /// non-finite input.
+    pub fn undistort(&self, xd: f64, yd: f64) -> Option<(f64, f64)> {
+        if !(xd.is_finite() && yd.is_finite()) {
+            return None;
+        }
+        if self.is_zero() {
+            return Some((xd, yd));
+        }
+        let (mut x, mut y) = (xd, yd);
+        for _ in 0..UNDISTORT_MAX_ITERATIONS {
+            let (ex, ey) = self.distort(x, y);
+            if (ex - xd).hypot(ey - yd) <= UNDISTORT_TOLERANCE {
+                return Some((x, y));
+            }
+            let r2 = x * x + y * y;
+            let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+            if !(radial > 0.0) {
+                return None;
+            }
+            let dx = 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x);
+            let dy = self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y;
+            (x, y) = ((xd - dx) / radial, (yd - dy) / radial);
+        }
+        let (ex, ey) = self.distort(x, y);
+        ((ex - xd).hypot(ey - yd) <= UNDISTORT_TOLERANCE).then_some((x, y))
+    }
+
+    /// The ideal (undistorted) pixel of an observed pixel `(u, v)` of a camera with intrinsics
+    /// `k`: OpenCV's `undistortPoints(src, K, D, P = K)`. `None` as for [`Distortion::undistort`].
+    pub fn undistort_pixel(&self, k: &Intrinsics, u: f64, v: f64) -> Option<(f64, f64)> {
+        let (x, y) = self.undistort((u - k.cx) / k.fx, (v - k.cy) / k.fy)?;
+        Some((k.fx * x + k.cx, k.fy * y + k.cy))
+    }
+
+    /// The observed pixel of an ideal pixel `(u, v)` of a camera with intrinsics `k` (what
+    /// OpenCV's `projectPoints` gives for the ray through the ideal pixel).
+    pub fn distort_pixel(&self, k: &Intrinsics, u: f64, v: f64) -> (f64, f64) {
+        let (x, y) = self.distort((u - k.cx) / k.fx, (v - k.cy) / k.fy);
+        (k.fx * x + k.cx, k.fy * y + k.cy)
+    }
+}
+
+/// A calibrated camera: pinhole intrinsics in pixels (continuous pixel convention, as
+/// [`Intrinsics`]) for the full frame of the metadata's `width` × `height`, and its lens
+/// distortion. A frame decoded smaller (same aspect) uses them scaled.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CameraCalibration {
+    /// Focal length along x, pixels.
+    pub fx: f64,
+    /// Focal length along y, pixels.
+    pub fy: f64,
+    /// Principal point x, pixels.
+    pub cx: f64,
+    /// Principal point y, pixels.
+    pub cy: f64,
+    /// Lens distortion (zero: a pinhole).
+    #[serde(default)]
+    pub distortion: Distortion,
+}
+
+/// Largest |coefficient| of a calibration's distortion accepted: the five-coefficient model of
+/// real (non-fisheye) lenses stays within a few units; a larger value is a unit or ordering
+/// error.
+pub const MAX_DISTORTION_COEFFICIENT: f64 = 100.0;
+
+impl CameraCalibration {
+    /// Reads `fx,fy,cx,cy[,k1,k2,p1,p2,k3]` (pixels, then OpenCV's coefficients; missing
+    /// coefficients are 0). The error says what is wrong with the text.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        let v: Vec<f64> = s.split(',').map(|t| t.trim().parse::<f64>().map_err(|_| format!("{:?} is not a number", t.trim()))).collect::<Result<_, _>>()?;
+        if !(v.len() == 4 || v.len() == 9) {
+            return Err(format!("expected fx,fy,cx,cy or fx,fy,cx,cy,k1,k2,p1,p2,k3 (4 or 9 numbers), found {}", v.len()));
+        }
+        let d = if v.len() == 9 { Distortion { k1: v[4], k2: v[5], p1: v[6], p2: v[7], k3: v[8] } } else { Distortion::default() };
+        Ok(Self { fx: v[0], fy: v[1], cx: v[2], cy: v[3], distortion: d })
+    }
+
+    /// The first field that is not usable, as `(field, value, accepted range)`: fx and fy finite
+    /// and positive, cx in [0, width] and cy in [0, height] (pixels of the frame the calibration
+    /// is for), every distortion coefficient finite with |c| ≤ [`MAX_DISTORTION_COEFFICIENT`].
+    pub fn invalid_field(&self, width: u32, height: u32) -> Option<(&'static str, f64, String)> {
+        for (f, v) in [("fx", self.fx), ("fy", self.fy)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Some((f, v, "must be finite and > 0 px".into()));
+            }
+        }
+        for (f, v, side) in [("cx", self.cx, width), ("cy", self.cy, height)] {
+            if !(v.is_finite() && (0.0..=side as f64).contains(&v)) {
+                return Some((f, v, format!("must be in [0, {side}] px (the frame's side)")));
+            }
+        }
+        let d = &self.distortion;
+        for (f, v) in [("k1", d.k1), ("k2", d.k2), ("p1", d.p1), ("p2", d.p2), ("k3", d.k3)] {
+            if !(v.is_finite() && v.abs() <= MAX_DISTORTION_COEFFICIENT) {
+                return Some((f, v, format!("must be finite, within ±{MAX_DISTORTION_COEFFICIENT}")));
+            }
+        }
+        None
+    }
+
+    /// The pinhole intrinsics of a `width` × `height` frame (the calibration's own size).
+    pub fn intrinsics(&self, width: u32, height: u32) -> Intrinsics {
+        Intrinsics { fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy, width, height }
+    }
 }

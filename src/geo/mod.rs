@@ -3,6 +3,7 @@
 
 pub mod camera;
 pub mod error;
+pub mod height;
 pub mod raster;
 pub mod utm;
 

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 
 use serde_json::Value;
 
-use super::camera::Intrinsics;
+use super::camera::{CameraCalibration, Distortion, Intrinsics};
 use super::error::{GeoError, GeoResult};
 use super::region::resolve_path;
 use super::utm::{wgs84_to_utm, UtmZone};
@@ -37,9 +37,14 @@ pub struct QueryMeta {
     pub lat: f64,
     /// Longitude of the camera, WGS84 degrees.
     pub lon: f64,
-    /// Camera height, metres, in the DSM's height system.
+    /// Camera height, metres, in the DSM's height system. `f64::NAN` when the telemetry has none
+    /// (field use without an absolute altitude; a metadata file must give it); the pipeline
+    /// reads it only with `telemetry.height_reference = "absolute"`.
     pub abs_height: f64,
-    /// Camera height above the image-centre ground point, metres.
+    /// Camera height, metres: above the image-centre ground point (the authors' reading and
+    /// `telemetry.height_reference = "ground"`), or above the take-off point (`"take_off"`).
+    /// `f64::NAN` when the telemetry has none (field use with only an absolute altitude; a
+    /// metadata file must give it).
     pub rel_height: f64,
     /// Gimbal pitch, degrees (−90 = nadir).
     pub pitch: f64,
@@ -55,7 +60,17 @@ pub struct QueryMeta {
     pub width: u32,
     /// Image height, pixels.
     pub height: u32,
+    /// The camera's calibration for this `width` × `height` frame, when known (optional keys
+    /// `fx`, `fy`, `cx`, `cy` in pixels and `k1`, `k2`, `p1`, `p2`, `k3`); it replaces the
+    /// pinhole from `cam_size` and `focal_len`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera: Option<CameraCalibration>,
 }
+
+/// Optional per-query calibration keys: the intrinsics (all four or none), pixels.
+pub const CALIBRATION_FIELDS: [&str; 4] = ["fx", "fy", "cx", "cy"];
+/// Optional per-query distortion keys (OpenCV's order; missing ones are 0).
+pub const DISTORTION_FIELDS: [&str; 5] = ["k1", "k2", "p1", "p2", "k3"];
 
 /// Largest |yaw| and |roll| accepted, degrees: one turn either way (headings wrap; a larger
 /// value is a unit or sign error, not an attitude).
@@ -63,6 +78,9 @@ pub const MAX_ANGLE_DEG: f64 = 360.0;
 /// Largest height above the image-centre ground accepted, metres (far above any UAV ceiling;
 /// bounds the footprint and the allocations sized from it).
 pub const MAX_REL_HEIGHT_M: f64 = 10_000.0;
+/// Largest |abs_height| accepted, metres (above Everest and below the Dead Sea with a wide margin;
+/// a larger value is a unit error, e.g. millimetres).
+pub const MAX_ABS_HEIGHT_M: f64 = 20_000.0;
 /// Largest sensor diagonal accepted, millimetres (a full-frame sensor is 43 mm).
 pub const MAX_SENSOR_MM: f64 = 100.0;
 /// Largest focal length accepted, millimetres.
@@ -106,7 +124,26 @@ impl QueryMeta {
             }
             Ok(x as u32)
         };
+        // A key counts as given when present and not empty (CSV cells) or null.
+        let given = |f: &str| match obj.get(f) {
+            None | Some(Value::Null) => false,
+            Some(Value::String(s)) => !s.trim().is_empty(),
+            Some(_) => true,
+        };
+        let camera = if CALIBRATION_FIELDS.iter().chain(&DISTORTION_FIELDS).any(|f| given(f)) {
+            let coef = |f: &str| if given(f) { num(f) } else { Ok(0.0) };
+            Some(CameraCalibration {
+                fx: num("fx")?,
+                fy: num("fy")?,
+                cx: num("cx")?,
+                cy: num("cy")?,
+                distortion: Distortion { k1: coef("k1")?, k2: coef("k2")?, p1: coef("p1")?, p2: coef("p2")?, k3: coef("k3")? },
+            })
+        } else {
+            None
+        };
         let m = QueryMeta {
+            camera,
             lat: num("lat")?,
             lon: num("lon")?,
             abs_height: num("abs_height")?,
@@ -130,9 +167,10 @@ impl QueryMeta {
 
     /// Checks that the telemetry is physically possible: |lat| ≤ 84 (UTM), |lon| ≤ 180,
     /// pitch in [−90, 0) (the camera must look below the horizon), |yaw| and |roll| ≤
-    /// [`MAX_ANGLE_DEG`], rel_height in (0, [`MAX_REL_HEIGHT_M`]], cam_size in (0,
-    /// [`MAX_SENSOR_MM`]], focal_len in (0, [`MAX_FOCAL_MM`]], width and height ≤
-    /// [`MAX_FRAME_SIDE_PX`].
+    /// [`MAX_ANGLE_DEG`], rel_height in (0, [`MAX_REL_HEIGHT_M`]] and |abs_height| ≤
+    /// [`MAX_ABS_HEIGHT_M`] (each NaN when not measured), cam_size in (0, [`MAX_SENSOR_MM`]],
+    /// focal_len in (0, [`MAX_FOCAL_MM`]], width and height ≤ [`MAX_FRAME_SIDE_PX`], and a
+    /// calibration's fields in range ([`CameraCalibration::invalid_field`]).
     pub fn validate(&self) -> GeoResult<()> {
         let q = |f: &str, m: String| Err(GeoError::query(&self.name, f, m));
         if !(-84.0..=84.0).contains(&self.lat) {
@@ -150,8 +188,12 @@ impl QueryMeta {
         if !(-MAX_ANGLE_DEG..=MAX_ANGLE_DEG).contains(&self.roll) {
             return q("roll", format!("{} is outside [-{MAX_ANGLE_DEG}, {MAX_ANGLE_DEG}] degrees", self.roll));
         }
-        if !(self.rel_height > 0.0 && self.rel_height <= MAX_REL_HEIGHT_M) {
+        // NaN: not measured (field telemetry); the pipeline names it if its height reference needs it.
+        if !(self.rel_height.is_nan() || (self.rel_height > 0.0 && self.rel_height <= MAX_REL_HEIGHT_M)) {
             return q("rel_height", format!("{} must be in (0, {MAX_REL_HEIGHT_M}] m", self.rel_height));
+        }
+        if !(self.abs_height.is_nan() || self.abs_height.abs() <= MAX_ABS_HEIGHT_M) {
+            return q("abs_height", format!("{} must be within ±{MAX_ABS_HEIGHT_M} m", self.abs_height));
         }
         if !(self.cam_size > 0.0 && self.cam_size <= MAX_SENSOR_MM) {
             return q("cam_size", format!("{} must be in (0, {MAX_SENSOR_MM}] mm (the sensor diagonal)", self.cam_size));
@@ -164,12 +206,19 @@ impl QueryMeta {
                 return q(f, format!("{v} px is more than the {MAX_FRAME_SIDE_PX} px a frame may have"));
             }
         }
+        if let Some((f, v, why)) = self.camera.and_then(|c| c.invalid_field(self.width, self.height)) {
+            return q(f, format!("{v} {why}"));
+        }
         Ok(())
     }
 
-    /// Intrinsics from `cam_size`, `focal_len`, `width`, `height` (docs/architecture.md §5).
+    /// Intrinsics of the `width` × `height` frame: the calibration's when given, else the
+    /// pinhole from `cam_size`, `focal_len` (docs/architecture.md §5).
     pub fn intrinsics(&self) -> Intrinsics {
-        Intrinsics::from_sensor(self.cam_size, self.focal_len, self.width, self.height)
+        match &self.camera {
+            Some(c) => c.intrinsics(self.width, self.height),
+            None => Intrinsics::from_sensor(self.cam_size, self.focal_len, self.width, self.height),
+        }
     }
 
     /// Ground sample distance at the image centre, metres per pixel.

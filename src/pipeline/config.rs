@@ -6,6 +6,8 @@ use std::path::PathBuf;
 
 use super::error::ConfigRangeError;
 use crate::filter::CsatsfParams;
+use crate::geo::camera::{CameraCalibration, Distortion, MAX_DISTORTION_COEFFICIENT};
+use crate::geo::query::MAX_ABS_HEIGHT_M;
 use crate::geo::search::{self, TileParams};
 use crate::matching::structural::register::RegisterParams;
 use crate::pose::PoseParams;
@@ -181,6 +183,73 @@ impl Default for MatchingConfig {
     }
 }
 
+/// A calibrated camera for every query that carries none of its own (`camera.*`): intrinsics
+/// in pixels of the metadata's full frame (`width` × `height`), all four or none, and OpenCV's
+/// Brown–Conrady coefficients (`k1, k2, p1, p2, k3`, dimensionless). Unset: the pinhole from the
+/// sensor diagonal and focal length (the authors' model). A query's own calibration (metadata
+/// keys, `localize --camera`) wins over this one as a whole.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct CameraConfig {
+    /// Focal length along x, pixels.
+    pub fx: Option<f64>,
+    /// Focal length along y, pixels.
+    pub fy: Option<f64>,
+    /// Principal point x, pixels (continuous convention: the frame's centre is width/2).
+    pub cx: Option<f64>,
+    /// Principal point y, pixels.
+    pub cy: Option<f64>,
+    /// Radial coefficient of r².
+    pub k1: f64,
+    /// Radial coefficient of r⁴.
+    pub k2: f64,
+    /// Tangential coefficient p1.
+    pub p1: f64,
+    /// Tangential coefficient p2.
+    pub p2: f64,
+    /// Radial coefficient of r⁶.
+    pub k3: f64,
+}
+
+impl CameraConfig {
+    /// The calibration these settings give: `Some` when fx, fy, cx and cy are all set, `None`
+    /// when none is (partial settings are refused by [`LocalizerConfig::validate`]).
+    pub fn calibration(&self) -> Option<CameraCalibration> {
+        let (Some(fx), Some(fy), Some(cx), Some(cy)) = (self.fx, self.fy, self.cx, self.cy) else { return None };
+        Some(CameraCalibration { fx, fy, cx, cy, distortion: Distortion { k1: self.k1, k2: self.k2, p1: self.p1, p2: self.p2, k3: self.k3 } })
+    }
+}
+
+/// What the telemetry's height is measured from (`telemetry.height_reference`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum HeightReference {
+    /// `rel_height` is the height above the image-centre ground point, used as it is: the
+    /// authors' formulas (GSD `rel_height / (fx·sin(−pitch))`, `view_center`) read it so.
+    #[default]
+    Ground,
+    /// `rel_height` is above the take-off point (DJI's RelativeAltitude): the camera's height is
+    /// the take-off ground height (`telemetry.take_off_ground_m`, else the DSM under the
+    /// position prior) plus `rel_height`, and the height above the view-centre ground comes from
+    /// the DSM ([`crate::geo::height::height_above_view_centre`]).
+    TakeOff,
+    /// `abs_height` is the camera's height in the DSM's height system; the height above the
+    /// view-centre ground comes from the DSM.
+    Absolute,
+}
+
+/// How the telemetry's height is read (`telemetry.*`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct TelemetryConfig {
+    /// What the height is measured from.
+    pub height_reference: HeightReference,
+    /// Ground height of the take-off point in the DSM's height system, metres
+    /// (`height_reference = "take_off"`); unset: the DSM under the position prior, right when the
+    /// ground under the prior lies at the take-off height (flat sites, frames near the take-off).
+    pub take_off_ground_m: Option<f64>,
+}
+
 /// The whole pipeline's configuration. Defaults: the paper's hyperparameter table; where it is
 /// silent, the authors' code.
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
@@ -202,6 +271,10 @@ pub struct LocalizerConfig {
     pub pose: PoseParams,
     /// CD-RAPS.
     pub cd_raps: CdRapsParams,
+    /// The camera's calibration for queries without their own.
+    pub camera: CameraConfig,
+    /// How the telemetry's height is read.
+    pub telemetry: TelemetryConfig,
 }
 
 /// Largest search-area side accepted, metres (bounds the rasters read per query).
@@ -283,6 +356,26 @@ impl LocalizerConfig {
             format!("{:?}", c.weights_structural),
             c.weights_structural.iter().all(|w| w.is_finite() && *w >= 0.0),
             "must be finite and >= 0",
+        )?;
+        let cam = &self.camera;
+        let set = [cam.fx, cam.fy, cam.cx, cam.cy].iter().filter(|v| v.is_some()).count();
+        check("camera", format!("{cam:?}"), set == 0 || set == 4, "camera.fx, fy, cx and cy must be set together (or none)")?;
+        for (key, v) in [("camera.fx", cam.fx), ("camera.fy", cam.fy)] {
+            check(key, format!("{v:?}"), v.is_none_or(finite_pos), "must be finite and > 0 px")?;
+        }
+        for (key, v) in [("camera.cx", cam.cx), ("camera.cy", cam.cy)] {
+            check(key, format!("{v:?}"), v.is_none_or(|x| x.is_finite() && x >= 0.0), "must be finite and >= 0 px")?;
+        }
+        for (key, v) in [("camera.k1", cam.k1), ("camera.k2", cam.k2), ("camera.p1", cam.p1), ("camera.p2", cam.p2), ("camera.k3", cam.k3)] {
+            check(key, v.to_string(), v.is_finite() && v.abs() <= MAX_DISTORTION_COEFFICIENT, "must be finite, within ±100")?;
+            check(key, v.to_string(), v == 0.0 || set == 4, "distortion needs the calibration's intrinsics camera.fx, fy, cx, cy")?;
+        }
+        let t = self.telemetry.take_off_ground_m;
+        check(
+            "telemetry.take_off_ground_m",
+            format!("{t:?}"),
+            t.is_none_or(|h| h.is_finite() && h.abs() <= MAX_ABS_HEIGHT_M),
+            "must be finite, within ±20000 m",
         )?;
         Ok(())
     }

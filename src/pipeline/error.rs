@@ -56,6 +56,9 @@ pub enum StageError {
     /// DINOv2 retrieval failed.
     #[error(transparent)]
     Dinov2(#[from] Dinov2RetrievalError),
+    /// The height above the view-centre ground could not be found on the DSM.
+    #[error("telemetry height: {0}")]
+    Height(#[from] crate::geo::height::HeightError),
     /// Telemetry unusable for the pipeline.
     #[error("telemetry {field} = {value}: {why}")]
     Telemetry {

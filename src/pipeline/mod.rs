@@ -25,7 +25,8 @@ use std::time::Instant;
 
 use crate::filter::csatsf;
 use crate::filter::texture::{sigma_map, TextureMaps};
-use crate::geo::camera::{ground_rectification, GroundRectification, Intrinsics};
+use crate::geo::camera::{ground_rectification, Distortion, GroundRectification, Intrinsics};
+use crate::geo::height::{height_above_view_centre, HeightError};
 use crate::geo::query::{QueryMeta, MAX_ANGLE_DEG, MAX_REL_HEIGHT_M};
 use crate::geo::region::Region;
 use crate::geo::search::{self, crop_to_canvas, SearchParams, Viewport};
@@ -53,17 +54,11 @@ const ASPECT_TOLERANCE: f64 = 0.01;
 const MIN_TOP_DEPRESSION_DEG: f64 = 1.0;
 
 /// The telemetry checks every localization starts with, and what they give: the frame's
-/// intrinsics and its ground sample distance at the centre (metres per pixel).
-fn telemetry_camera(q: &QueryInput) -> Result<(Intrinsics, f64), StageError> {
-    let m = &q.meta;
-    let tel = |field: &'static str, value: f64, ok: bool, why: &str| -> Result<(), StageError> {
-        if ok {
-            Ok(())
-        } else {
-            Err(StageError::Telemetry { field, value, why: why.to_string() })
-        }
-    };
-    let (iw, ih) = (q.image.width, q.image.height);
+/// intrinsics (the calibration's when `m` has one, scaled to the decoded frame, else the pinhole
+/// from the sensor), its lens distortion (`None`: a pinhole) and its ground sample distance at
+/// the centre (metres per pixel). `m.rel_height` is the height above the view-centre ground
+/// ([`Localizer::resolve_telemetry`]).
+fn telemetry_camera(iw: usize, ih: usize, m: &QueryMeta) -> Result<(Intrinsics, Option<Distortion>, f64), StageError> {
     let aspect = |w: f64, h: f64| w / h;
     if iw > m.width as usize
         || ih > m.height as usize
@@ -71,15 +66,27 @@ fn telemetry_camera(q: &QueryInput) -> Result<(Intrinsics, f64), StageError> {
     {
         return Err(StageError::FrameSize { image_w: iw, image_h: ih, meta_w: m.width, meta_h: m.height });
     }
-    tel("yaw", m.yaw, m.yaw.is_finite() && m.yaw.abs() <= MAX_ANGLE_DEG, &format!("must be finite, within ±{MAX_ANGLE_DEG}°"))?;
-    tel("pitch", m.pitch, m.pitch.is_finite() && m.pitch < 0.0 && m.pitch >= -90.0, "must be in [-90, 0)")?;
-    tel(
-        "rel_height",
-        m.rel_height,
-        m.rel_height.is_finite() && m.rel_height > 0.0 && m.rel_height <= MAX_REL_HEIGHT_M,
-        &format!("must be in (0, {MAX_REL_HEIGHT_M}] m"),
-    )?;
-    let k = Intrinsics::from_sensor(m.cam_size, m.focal_len, iw as u32, ih as u32);
+    check_attitude(m)?;
+    let rel_why = if m.rel_height.is_nan() {
+        "was not measured: give the height above the ground (localize --height-agl), or an absolute height with telemetry.height_reference = \"absolute\""
+            .to_string()
+    } else {
+        format!("must be in (0, {MAX_REL_HEIGHT_M}] m")
+    };
+    tel("rel_height", m.rel_height, m.rel_height.is_finite() && m.rel_height > 0.0 && m.rel_height <= MAX_REL_HEIGHT_M, &rel_why)?;
+    let (k, distortion) = match &m.camera {
+        Some(c) => {
+            if let Some((field, value, why)) = c.invalid_field(m.width, m.height) {
+                return Err(StageError::Telemetry { field, value, why });
+            }
+            // The calibration is for the metadata's full frame; a smaller decoded frame (same
+            // aspect) sees it scaled per axis.
+            let (sx, sy) = (iw as f64 / m.width as f64, ih as f64 / m.height as f64);
+            let k = Intrinsics { fx: c.fx * sx, fy: c.fy * sy, cx: c.cx * sx, cy: c.cy * sy, width: iw as u32, height: ih as u32 };
+            (k, (!c.distortion.is_zero()).then_some(c.distortion))
+        }
+        None => (Intrinsics::from_sensor(m.cam_size, m.focal_len, iw as u32, ih as u32), None),
+    };
     let half_vfov = (k.cy / k.fy).atan().to_degrees();
     let top = m.pitch + half_vfov;
     tel(
@@ -89,8 +96,37 @@ fn telemetry_camera(q: &QueryInput) -> Result<(Intrinsics, f64), StageError> {
         &format!("the frame's top edge looks {top:.1}° from the horizon (half the vertical field of view is {half_vfov:.1}°); the ground footprint is finite only with pitch ≤ {:.1}°", -MIN_TOP_DEPRESSION_DEG - half_vfov),
     )?;
     let gsd = k.gsd(m.rel_height, m.pitch);
-    tel("focal_len", m.focal_len, gsd.is_finite() && gsd > 0.0, "gives no finite ground sample distance")?;
-    Ok((k, gsd))
+    let focal_field = if m.camera.is_some() { "fy" } else { "focal_len" };
+    tel(focal_field, if m.camera.is_some() { k.fy } else { m.focal_len }, gsd.is_finite() && gsd > 0.0, "gives no finite ground sample distance")?;
+    Ok((k, distortion, gsd))
+}
+
+/// One telemetry check: `Ok` when `ok`, else [`StageError::Telemetry`] naming the field and value.
+fn tel(field: &'static str, value: f64, ok: bool, why: &str) -> Result<(), StageError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(StageError::Telemetry { field, value, why: why.to_string() })
+    }
+}
+
+/// Yaw and pitch in range (needed before anything is placed with them).
+fn check_attitude(m: &QueryMeta) -> Result<(), StageError> {
+    tel("yaw", m.yaw, m.yaw.is_finite() && m.yaw.abs() <= MAX_ANGLE_DEG, &format!("must be finite, within ±{MAX_ANGLE_DEG}°"))?;
+    tel("pitch", m.pitch, m.pitch.is_finite() && m.pitch < 0.0 && m.pitch >= -90.0, "must be in [-90, 0)")
+}
+
+/// A query's telemetry as the stages use it ([`Localizer::resolve_telemetry`]).
+struct QueryCamera {
+    /// The metadata with the calibration filled in from `camera.*` and `rel_height` the height
+    /// above the view-centre ground.
+    meta: QueryMeta,
+    /// Intrinsics of the decoded frame, pixels.
+    k: Intrinsics,
+    /// Lens distortion; `None` for a pinhole.
+    distortion: Option<Distortion>,
+    /// Ground sample distance at the centre, metres per pixel.
+    gsd: f64,
 }
 
 fn timed<T>(times: &mut BTreeMap<String, f64>, stage: &str, f: impl FnOnce() -> T) -> T {
@@ -178,6 +214,7 @@ impl<'a> Localizer<'a> {
             time_s: 0.0,
             error: None,
             database: None,
+            height_above_ground_m: None,
             viz: None,
         };
         if let Err(e) = self.run(region, q, want_viz, &mut out) {
@@ -196,10 +233,10 @@ impl<'a> Localizer<'a> {
         if self.config.retrieval.backend == RetrievalBackend::Dinov2 && self.backbone.is_none() {
             return Err(PipelineError::NoBackbone);
         }
-        let (k, gsd) = telemetry_camera(q).map_err(|e| e.of(&q.name))?;
-        let prep = self.search_area(region, q).map_err(|e| e.of(&q.name))?;
-        let q2c = gsd / region.ref_transform.res;
-        let (cands, _, used) = self.retrieval(region, q, &grey_of(&q.image), &k, &prep, q2c)?;
+        let cam = self.resolve_telemetry(region, q).map_err(|e| e.of(&q.name))?;
+        let prep = self.search_area(region, q, &cam.meta).map_err(|e| e.of(&q.name))?;
+        let q2c = cam.gsd / region.ref_transform.res;
+        let (cands, _, used) = self.retrieval(region, q, &cam.meta, &grey_of(&q.image), &cam.k, &prep, q2c)?;
         let res = region.ref_transform.res;
         let tiles = cands
             .into_iter()
@@ -223,20 +260,24 @@ impl<'a> Localizer<'a> {
         let ctx = self.ctx;
         let cfg = &self.config;
         let stage = |e: StageError| e.of(&q.name);
-        let (k, gsd) = telemetry_camera(q).map_err(stage)?;
         let ortho = &region.ref_transform;
         let res = ortho.res;
         let times = &mut out.stage_time_s;
+        // 0. Telemetry: checks, the camera model, the height above the view-centre ground (from
+        // the DSM unless the height is given so; timed with the search area, whose DSM it reads).
+        let cam = timed(times, "search_area", || self.resolve_telemetry(region, q)).map_err(stage)?;
+        let (k, gsd, meta) = (cam.k, cam.gsd, &cam.meta);
+        out.height_above_ground_m = Some(meta.rel_height);
 
         // 1. Search area, rotated by the yaw prior (windowed reads, GPU rotation, tiles, DSM).
-        let prep = timed(times, "search_area", || self.search_area(region, q)).map_err(stage)?;
+        let prep = timed(times, "search_area", || self.search_area(region, q, meta)).map_err(stage)?;
         let rot = prep.geometry;
         // Prior query → canvas scale (query GSD over map resolution).
         let q2c = gsd / res;
 
         // 2. Retrieval.
         let query_grey = grey_of(&q.image);
-        let (retrieved, heat_canvas, used) = timed(times, "retrieval", || self.retrieval(region, q, &query_grey, &k, &prep, q2c))?;
+        let (retrieved, heat_canvas, used) = timed(times, "retrieval", || self.retrieval(region, q, meta, &query_grey, &k, &prep, q2c))?;
         out.database = used;
         if retrieved.is_empty() {
             return Err(stage(StageError::NoCandidates));
@@ -325,9 +366,22 @@ impl<'a> Localizer<'a> {
                     let (mx, my) = rot.to_map.apply(x, y);
                     [mx, my]
                 };
-                let lifted = lift_matches(&filtered.matches, to_query, to_map, &prep.dsm);
+                let mut lifted = lift_matches(&filtered.matches, to_query, to_map, &prep.dsm);
                 let lost = filtered.matches.len() - lifted.correspondences.len();
-                (estimate_pose(&lifted.correspondences, &k, Some(q.meta.pitch), &cfg.pose), lost)
+                if let Some(d) = &cam.distortion {
+                    // PnP's model is the pinhole: observed (distorted) query pixels become the
+                    // ideal pixels of the same intrinsics (OpenCV's undistortPoints with P = K).
+                    // A match whose undistortion does not converge lies where the model folds
+                    // back (beyond the calibrated field) and is dropped.
+                    lifted.correspondences.retain_mut(|c| match d.undistort_pixel(&k, c.query[0], c.query[1]) {
+                        Some((u, v)) => {
+                            c.query = [u, v];
+                            true
+                        }
+                        None => false,
+                    });
+                }
+                (estimate_pose(&lifted.correspondences, &k, Some(meta.pitch), &cfg.pose), lost)
             });
             let (outcome, no_height) = outcome;
             match &outcome {
@@ -390,9 +444,61 @@ impl<'a> Localizer<'a> {
 
     /// Stage 1: the search area around the prior, rotated by the yaw prior, with its tiles and
     /// DSM ([`search::prepare_search`]).
-    fn search_area(&self, region: &Region, q: &QueryInput) -> Result<search::PreparedSearch, StageError> {
+    fn search_area(&self, region: &Region, q: &QueryInput, meta: &QueryMeta) -> Result<search::PreparedSearch, StageError> {
         let cfg = &self.config;
-        Ok(search::prepare_search(self.ctx, region, q.prior, &q.meta, &SearchParams { side_m: cfg.search.side_m }, &cfg.tiles.params())?)
+        Ok(search::prepare_search(self.ctx, region, q.prior, meta, &SearchParams { side_m: cfg.search.side_m }, &cfg.tiles.params())?)
+    }
+
+    /// Stage 0: the query's telemetry checked and resolved: the calibration (the query's own, else
+    /// `camera.*`, else the sensor pinhole) and `rel_height` as the height above the view-centre
+    /// ground (`telemetry.height_reference`: as given for `ground`; from the DSM for `take_off`
+    /// and `absolute`, [`Localizer::height_above_ground`]).
+    fn resolve_telemetry(&self, region: &Region, q: &QueryInput) -> Result<QueryCamera, StageError> {
+        let mut meta = q.meta.clone();
+        if meta.camera.is_none() {
+            meta.camera = self.config.camera.calibration();
+        }
+        check_attitude(&meta)?;
+        meta.rel_height = self.height_above_ground(region, q.prior, &meta)?;
+        let (k, distortion, gsd) = telemetry_camera(q.image.width, q.image.height, &meta)?;
+        Ok(QueryCamera { meta, k, distortion, gsd })
+    }
+
+    /// The camera's height above the view-centre ground, metres, by `telemetry.height_reference`:
+    /// `ground`: `rel_height` as it is (the authors'); `take_off`: the camera at the take-off
+    /// ground (`telemetry.take_off_ground_m`, else the DSM under the prior) plus `rel_height`;
+    /// `absolute`: the camera at `abs_height`. For the last two the camera is placed at the
+    /// position prior and the height found by [`height_above_view_centre`] over the DSM of the
+    /// search area (plus [`search::DSM_MARGIN_M`]).
+    fn height_above_ground(&self, region: &Region, prior: (f64, f64), m: &QueryMeta) -> Result<f64, StageError> {
+        let t = &self.config.telemetry;
+        let need = |field: &'static str, v: f64, why: &str| tel(field, v, v.is_finite(), why);
+        let read_dsm = || -> Result<_, StageError> {
+            let area = search::search_area(&region.ref_transform, region.ref_size, prior.0, prior.1, &SearchParams { side_m: self.config.search.side_m })?;
+            Ok(region.read_dsm_for_map_window(area.col, area.row, area.width, area.height, search::DSM_MARGIN_M)?)
+        };
+        let (camera_height, dsm) = match t.height_reference {
+            HeightReference::Ground => return Ok(m.rel_height),
+            HeightReference::TakeOff => {
+                need("rel_height", m.rel_height, "telemetry.height_reference = \"take_off\" needs the height above the take-off point")?;
+                let dsm = read_dsm()?;
+                let take_off = match t.take_off_ground_m {
+                    Some(h) => h,
+                    None => dsm.height_at_utm(prior.0, prior.1).ok_or(HeightError::NoData {
+                        what: "position prior (the take-off ground)",
+                        e: prior.0,
+                        n: prior.1,
+                    })?,
+                };
+                (take_off + m.rel_height, dsm)
+            }
+            HeightReference::Absolute => {
+                need("abs_height", m.abs_height, "telemetry.height_reference = \"absolute\" needs the camera's absolute height")?;
+                (m.abs_height, read_dsm()?)
+            }
+        };
+        let ground = |e: f64, n: f64| dsm.height_at_utm(e, n);
+        Ok(height_above_view_centre(prior.0, prior.1, camera_height, m.yaw, m.pitch, &ground)?.above_ground_m)
     }
 
     /// Stage 2: the configured retrieval backend over the prepared search area: the candidates,
@@ -402,6 +508,7 @@ impl<'a> Localizer<'a> {
         &self,
         region: &Region,
         q: &QueryInput,
+        meta: &QueryMeta,
         query_grey: &GrayImage,
         k: &Intrinsics,
         prep: &search::PreparedSearch,
@@ -415,7 +522,7 @@ impl<'a> Localizer<'a> {
                     note: Some("the structural backend has no tile database (it describes the whole rotated canvas per query)".into()),
                     ..Default::default()
                 });
-                let rect = self.query_rectification(k, &q.meta);
+                let rect = self.query_rectification(k, meta);
                 let (c, heat) = structural::candidates(self.ctx, query_grey, rect.as_ref(), prep, q2c, cfg.top_n, &cfg.structural)
                     .map_err(|e| StageError::from(e).of(&q.name))?;
                 Ok((c, Some(heat), used))
@@ -425,7 +532,7 @@ impl<'a> Localizer<'a> {
                 let tiles = self.config.tiles.params();
                 let p = Dinov2RetrievalParams { top_n: cfg.top_n, size: cfg.dinov2_size, database_side_tolerance: cfg.database_side_tolerance, tiles };
                 let db = cfg.database.as_deref().map(|path| (path, self.database.get(path, region, self.backbone_id.as_ref(), cfg.dinov2_size, &tiles)));
-                let (c, used) = dinov2::candidates(self.ctx, model, region, &q.image, q.meta.yaw, prep, &p, db).map_err(|e| StageError::from(e).of(&q.name))?;
+                let (c, used) = dinov2::candidates(self.ctx, model, region, &q.image, meta.yaw, prep, &p, db).map_err(|e| StageError::from(e).of(&q.name))?;
                 Ok((c, None, used))
             }
         }

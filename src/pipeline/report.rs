@@ -18,7 +18,8 @@ pub struct QueryInput {
     pub name: String,
     /// The frame (any channel count; grey is used for matching).
     pub image: ImageF32,
-    /// Telemetry and camera metadata (yaw, pitch, rel_height, sensor); `lat`/`lon` are not used.
+    /// Telemetry and camera metadata (yaw, pitch, heights, sensor or calibration); `lat`/`lon`
+    /// are not used.
     pub meta: QueryMeta,
     /// Position prior, UTM (E, N) metres.
     pub prior: (f64, f64),
@@ -117,6 +118,10 @@ pub struct Localization {
     pub error: Option<String>,
     /// The tile database's part (`None` when none is configured).
     pub database: Option<DatabaseUse>,
+    /// The telemetry's height above the view-centre ground the stages used, metres (the
+    /// `rel_height` given, or from the DSM under `telemetry.height_reference`); `None` when the
+    /// telemetry was refused before.
+    pub height_above_ground_m: Option<f64>,
     /// Data for pictures (`--viz`), filled when asked.
     #[serde(skip)]
     pub viz: Option<VizData>,

@@ -583,6 +583,7 @@ pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutpu
             focal_len: p.focal_len_mm,
             width: p.width,
             height: p.height,
+            camera: None,
         });
         truths.push(TruthRecord {
             name,
