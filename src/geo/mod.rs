@@ -3,6 +3,7 @@
 
 pub mod camera;
 pub mod error;
+pub mod frame_tags;
 pub mod height;
 pub mod raster;
 pub mod utm;
@@ -12,6 +13,7 @@ pub mod prior;
 pub mod query;
 pub mod region;
 pub mod search;
+pub mod telemetry;
 
 /// A geographic position of the camera.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -113,7 +113,12 @@ impl PipelineArgs {
     /// The localizer these options describe, on `ctx`: the configuration, the backbone, the
     /// matcher and the backbone's identity for the tile database.
     pub fn open_localizer<'a>(&self, ctx: &'a GpuContext) -> anyhow::Result<Localizer<'a>> {
-        let cfg = self.config()?;
+        self.open_localizer_with(ctx, self.config()?)
+    }
+
+    /// [`PipelineArgs::open_localizer`] with the configuration `cfg` (these options' own,
+    /// adjusted by the caller).
+    pub fn open_localizer_with<'a>(&self, ctx: &'a GpuContext, cfg: LocalizerConfig) -> anyhow::Result<Localizer<'a>> {
         let backbone = self.backbone(ctx)?;
         let id = self.backbone_id(&cfg)?;
         let loc = self.localizer(ctx, cfg, backbone)?;

@@ -2,20 +2,36 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use clap::Args;
+use scc_loc::geo::camera::CameraCalibration;
+use scc_loc::geo::frame_tags::read_frame_telemetry;
 use scc_loc::geo::prior::{evaluation_prior, PriorSource};
-use scc_loc::geo::query::load_queries;
+use scc_loc::geo::query::{load_queries, QueryMeta, METADATA_DIR, QUERY_MODALITY};
 use scc_loc::geo::region::Region;
+use scc_loc::geo::telemetry::{FrameTelemetry, PositionPrior};
 use scc_loc::geo::utm::{utm_distance, wgs84_to_utm};
 use scc_loc::imaging::load_image;
-use scc_loc::pipeline::QueryInput;
+use scc_loc::pipeline::{HeightReference, QueryInput};
 
 use crate::common::PipelineArgs;
 
+fn parse_pair(s: &str, what: [&str; 2]) -> Result<(f64, f64), String> {
+    let (a, b) = s.split_once(',').ok_or(format!("expected {},{}", what[0], what[1]))?;
+    let num = |t: &str, w: &str| t.trim().parse::<f64>().map_err(|_| format!("bad {w}: {:?}", t.trim()));
+    Ok((num(a, what[0])?, num(b, what[1])?))
+}
+
 fn parse_en(s: &str) -> Result<(f64, f64), String> {
-    let (e, n) = s.split_once(',').ok_or("expected E,N")?;
-    Ok((e.trim().parse().map_err(|_| "bad easting")?, n.trim().parse().map_err(|_| "bad northing")?))
+    parse_pair(s, ["E", "N"])
+}
+
+fn parse_latlon(s: &str) -> Result<(f64, f64), String> {
+    parse_pair(s, ["LAT", "LON"])
+}
+
+fn parse_sensor(s: &str) -> Result<(f64, f64), String> {
+    parse_pair(s, ["W", "H"])
 }
 
 /// Arguments of `sccloc localize`.
@@ -28,26 +44,50 @@ pub struct LocalizeArgs {
     #[arg(long)]
     pub region: String,
     /// The query frame: a path, or the metadata's name relative to `--root` (e.g.
-    /// `./Data/Thermal-UAV/test/...`). Its telemetry comes from the split's metadata (matched by
-    /// file name).
+    /// `./Data/Thermal-UAV/test/...`). Telemetry, field by field, from (later wins): the frame's
+    /// own XMP/EXIF tags, the split's metadata entry for it (matched by file name; the
+    /// metadata is optional), the command line.
     #[arg(long)]
     pub image: PathBuf,
-    /// Split whose metadata holds the frame's telemetry.
+    /// Split whose metadata may hold the frame's telemetry.
     #[arg(long, default_value = "test")]
     pub split: String,
-    /// Position prior "E,N" (UTM metres). Without it the evaluation prior is used: the
-    /// metadata's position plus the authors' seeded ±120 m offset.
-    #[arg(long, value_parser = parse_en, allow_hyphen_values = true)]
+    /// Position prior "E,N" (UTM metres in the region's zone). Without it (and without
+    /// --prior-latlon): the frame's GPS tags, or for a metadata frame the evaluation prior (the
+    /// metadata's position plus the authors' seeded ±120 m offset).
+    #[arg(long, value_parser = parse_en, allow_hyphen_values = true, conflicts_with = "prior_latlon")]
     pub prior: Option<(f64, f64)>,
-    /// Override the yaw prior, degrees clockwise from north.
+    /// Position prior "LAT,LON" (WGS84 degrees).
+    #[arg(long, value_parser = parse_latlon, allow_hyphen_values = true)]
+    pub prior_latlon: Option<(f64, f64)>,
+    /// Yaw: heading of the image's up direction, degrees clockwise from north.
     #[arg(long, allow_hyphen_values = true)]
     pub yaw: Option<f64>,
-    /// Override the pitch prior, degrees (−90 = nadir).
+    /// Gimbal pitch, degrees (−90 = nadir).
     #[arg(long, allow_hyphen_values = true)]
     pub pitch: Option<f64>,
-    /// Override the height above the view-centre ground, metres.
+    /// Roll, degrees (default 0).
+    #[arg(long, allow_hyphen_values = true)]
+    pub roll: Option<f64>,
+    /// Height, metres: above the view-centre ground (telemetry.height_reference = "ground", the
+    /// default) or above the take-off point ("take_off").
+    #[arg(long, visible_alias = "rel-height")]
+    pub height_agl: Option<f64>,
+    /// Camera height in the DSM's height system, metres. Given without a height above the
+    /// ground, the height above the view-centre ground comes from the DSM
+    /// (telemetry.height_reference = "absolute").
+    #[arg(long, allow_hyphen_values = true)]
+    pub abs_height: Option<f64>,
+    /// Calibrated camera "fx,fy,cx,cy[,k1,k2,p1,p2,k3]": pixels of the full frame, then OpenCV's
+    /// distortion coefficients.
+    #[arg(long, value_parser = CameraCalibration::parse, allow_hyphen_values = true)]
+    pub camera: Option<CameraCalibration>,
+    /// Focal length, millimetres (with --sensor-mm: the pinhole camera).
     #[arg(long)]
-    pub rel_height: Option<f64>,
+    pub focal_mm: Option<f64>,
+    /// Sensor size "W,H", millimetres.
+    #[arg(long, value_parser = parse_sensor)]
+    pub sensor_mm: Option<(f64, f64)>,
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
@@ -58,41 +98,89 @@ pub struct LocalizeArgs {
     pub pipeline: PipelineArgs,
 }
 
+impl LocalizeArgs {
+    /// The command line's telemetry, the top layer.
+    fn telemetry(&self) -> FrameTelemetry {
+        let prior = match (self.prior, self.prior_latlon) {
+            (Some((e, n)), _) => Some(PositionPrior::Utm { e, n }),
+            (None, Some((lat, lon))) => Some(PositionPrior::LatLon { lat, lon }),
+            (None, None) => None,
+        };
+        FrameTelemetry {
+            yaw_deg: self.yaw,
+            pitch_deg: self.pitch,
+            roll_deg: self.roll,
+            rel_height_m: self.height_agl,
+            abs_height_m: self.abs_height,
+            prior,
+            camera: self.camera,
+            focal_mm: self.focal_mm,
+            sensor_diagonal_mm: self.sensor_mm.map(|(w, h)| w.hypot(h)),
+        }
+    }
+}
+
+/// The frame's metadata entry, when the split's metadata file exists and lists it.
+fn metadata_entry(a: &LocalizeArgs, file: &str) -> anyhow::Result<Option<QueryMeta>> {
+    let path = a.root.join(METADATA_DIR).join(format!("{}_{QUERY_MODALITY}.json", a.split));
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let queries = load_queries(&a.root, &a.split, &a.region)?;
+    Ok(queries.iter().filter_map(|q| q.as_ref().ok()).find(|q| q.image_path.file_name().and_then(|f| f.to_str()) == Some(file)).map(|q| q.meta.clone()))
+}
+
 pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
     let region = Region::load(&a.root, &a.region)?;
     let file = a.image.file_name().and_then(|f| f.to_str()).context("--image has no file name")?.to_string();
-    let queries = load_queries(&a.root, &a.split, &a.region)?;
-    let meta = queries
-        .iter()
-        .filter_map(|q| q.as_ref().ok())
-        .find(|q| q.image_path.file_name().and_then(|f| f.to_str()) == Some(file.as_str()))
-        .map(|q| q.meta.clone());
-    let Some(mut meta) = meta else {
-        bail!("no telemetry for {file} in {}/Data/metadata/{}_Thermal.json (region {})", a.root.display(), a.split, a.region);
-    };
-    if let Some(y) = a.yaw {
-        meta.yaw = y;
-    }
-    if let Some(p) = a.pitch {
-        meta.pitch = p;
-    }
-    if let Some(h) = a.rel_height {
-        meta.rel_height = h;
-    }
     // The metadata names frames relative to the dataset root; accept that form as well.
     let image_path = if a.image.exists() || a.image.is_absolute() { a.image.clone() } else { a.root.join(&a.image) };
     let image = load_image(&image_path).with_context(|| format!("--image {} (also looked under --root {})", a.image.display(), a.root.display()))?;
-    let (te, tn) = wgs84_to_utm(meta.lat, meta.lon, region.zone);
-    let prior = a.prior.unwrap_or_else(|| evaluation_prior(&PriorSource::default(), &meta.name, te, tn));
+    let (iw, ih) = (image.width as u32, image.height as u32);
+    let frame = read_frame_telemetry(&image_path, iw, ih)?;
+    let listed = metadata_entry(&a, &file)?;
+    let truth = listed.as_ref().map(|m| (wgs84_to_utm(m.lat, m.lon, region.zone), m.clone()));
+    let base = match &truth {
+        Some(((te, tn), m)) => FrameTelemetry::from_meta(m, evaluation_prior(&PriorSource::default(), &m.name, *te, *tn)).over(&frame),
+        None => frame,
+    };
+    let (name, (w, h)) = match &listed {
+        Some(m) => (m.name.clone(), (m.width, m.height)),
+        None => (image_path.display().to_string(), (iw, ih)),
+    };
+    let mut cfg = a.pipeline.config()?;
+    let (meta, prior) = a.telemetry().over(&base).to_query(&name, w, h, region.zone).map_err(|e| {
+        let place = format!("{}/{METADATA_DIR}/{}_{QUERY_MODALITY}.json", a.root.display(), a.split);
+        anyhow::anyhow!(
+            "{e} (the frame's XMP/EXIF tags were read{})",
+            if listed.is_some() { format!(", and {place}") } else { format!("; it is not listed in {place}") }
+        )
+    })?;
+    if meta.rel_height.is_nan() && cfg.telemetry.height_reference == HeightReference::Ground {
+        // Only an absolute height: the height above the ground has to come from the DSM.
+        eprintln!("telemetry: no height above the ground, only abs_height {:.1} m: telemetry.height_reference = \"absolute\"", meta.abs_height);
+        cfg.telemetry.height_reference = HeightReference::Absolute;
+    }
+    if !a.json {
+        let cam = match &meta.camera {
+            Some(c) => format!("calibrated fx {:.1} fy {:.1} cx {:.1} cy {:.1}, distortion {:?}", c.fx, c.fy, c.cx, c.cy, c.distortion.coefficients()),
+            None => format!("focal {:.2} mm, sensor diagonal {:.2} mm", meta.focal_len, meta.cam_size),
+        };
+        println!(
+            "telemetry yaw {:.2}°  pitch {:.2}°  roll {:.2}°  height {:.1} m ({:?})  abs {:.1} m  prior E {:.1} N {:.1}  {cam}",
+            meta.yaw, meta.pitch, meta.roll, meta.rel_height, cfg.telemetry.height_reference, meta.abs_height, prior.0, prior.1
+        );
+    }
     let ctx = a.pipeline.gpu.open()?;
-    let loc = a.pipeline.open_localizer(&ctx)?;
+    let loc = a.pipeline.open_localizer_with(&ctx, cfg)?;
     let l = loc.localize(&region, &QueryInput { name: meta.name.clone(), image, meta: meta.clone(), prior }, a.viz.is_some());
+    let truth_point = truth.as_ref().map(|((te, tn), m)| scc_loc::geo::GeoPoint { e: *te, n: *tn, lat: m.lat, lon: m.lon, alt: m.abs_height });
     if let Some(dir) = &a.viz {
         let rec = scc_loc::eval::QueryRecord {
             name: meta.name.clone(),
-            truth: Some(scc_loc::geo::GeoPoint { e: te, n: tn, lat: meta.lat, lon: meta.lon, alt: meta.abs_height }),
+            truth: truth_point,
             predicted: l.position,
-            error_m: l.position.map(|p| utm_distance((p.e, p.n), (te, tn))),
+            error_m: l.position.zip(truth_point).map(|(p, t)| utm_distance((p.e, p.n), (t.e, t.n))),
             reliability: l.reliability,
             error: l.error.clone(),
             ..Default::default()
@@ -112,7 +200,9 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
                     l.candidates.len(),
                     l.reliability.unwrap_or(f64::NAN)
                 );
-                println!("metadata position is {:.2} m away", utm_distance((p.e, p.n), (te, tn)));
+                if let Some(t) = truth_point {
+                    println!("metadata position is {:.2} m away", utm_distance((p.e, p.n), (t.e, t.n)));
+                }
             }
             (None, Some(e)) => println!("failed: {e}"),
             _ => println!("no estimate"),
@@ -128,6 +218,9 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
                 ),
                 (false, note) => println!("database  {} not used: {}", u.path, note.as_deref().unwrap_or("?")),
             }
+        }
+        if let Some(h) = l.height_above_ground_m {
+            println!("height    {h:.1} m above the view-centre ground (used for GSD, footprint and tiles)");
         }
         let t: Vec<String> = l.stage_time_s.iter().map(|(k, v)| format!("{k} {v:.2}s")).collect();
         println!("time      {:.2} s ({})", l.time_s, t.join(", "));
