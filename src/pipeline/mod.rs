@@ -96,8 +96,8 @@ fn telemetry_camera(iw: usize, ih: usize, m: &QueryMeta) -> Result<(Intrinsics, 
         &format!("the frame's top edge looks {top:.1}° from the horizon (half the vertical field of view is {half_vfov:.1}°); the ground footprint is finite only with pitch ≤ {:.1}°", -MIN_TOP_DEPRESSION_DEG - half_vfov),
     )?;
     let gsd = k.gsd(m.rel_height, m.pitch);
-    let focal_field = if m.camera.is_some() { "fy" } else { "focal_len" };
-    tel(focal_field, if m.camera.is_some() { k.fy } else { m.focal_len }, gsd.is_finite() && gsd > 0.0, "gives no finite ground sample distance")?;
+    let focal_field = if m.camera.is_some() { "fx" } else { "focal_len" };
+    tel(focal_field, if m.camera.is_some() { k.fx } else { m.focal_len }, gsd.is_finite() && gsd > 0.0, "gives no finite ground sample distance")?;
     Ok((k, distortion, gsd))
 }
 
@@ -116,17 +116,18 @@ fn check_attitude(m: &QueryMeta) -> Result<(), StageError> {
     tel("pitch", m.pitch, m.pitch.is_finite() && m.pitch < 0.0 && m.pitch >= -90.0, "must be in [-90, 0)")
 }
 
-/// A query's telemetry as the stages use it ([`Localizer::resolve_telemetry`]).
-struct QueryCamera {
-    /// The metadata with the calibration filled in from `camera.*` and `rel_height` the height
-    /// above the view-centre ground.
-    meta: QueryMeta,
+/// A query's telemetry as the stages use it ([`Localizer::query_camera`]).
+#[derive(Clone, Debug)]
+pub struct QueryCamera {
+    /// The metadata with the calibration filled in from `camera.*` (when it has none) and
+    /// `rel_height` the height above the view-centre ground, metres.
+    pub meta: QueryMeta,
     /// Intrinsics of the decoded frame, pixels.
-    k: Intrinsics,
+    pub k: Intrinsics,
     /// Lens distortion; `None` for a pinhole.
-    distortion: Option<Distortion>,
+    pub distortion: Option<Distortion>,
     /// Ground sample distance at the centre, metres per pixel.
-    gsd: f64,
+    pub gsd: f64,
 }
 
 fn timed<T>(times: &mut BTreeMap<String, f64>, stage: &str, f: impl FnOnce() -> T) -> T {
@@ -447,6 +448,13 @@ impl<'a> Localizer<'a> {
     fn search_area(&self, region: &Region, q: &QueryInput, meta: &QueryMeta) -> Result<search::PreparedSearch, StageError> {
         let cfg = &self.config;
         Ok(search::prepare_search(self.ctx, region, q.prior, meta, &SearchParams { side_m: cfg.search.side_m }, &cfg.tiles.params())?)
+    }
+
+    /// The query's telemetry as every stage will use it: checked, the camera model chosen and
+    /// the height above the view-centre ground found ([`Localizer::resolve_telemetry`]), without
+    /// running any stage.
+    pub fn query_camera(&self, region: &Region, q: &QueryInput) -> Result<QueryCamera, PipelineError> {
+        self.resolve_telemetry(region, q).map_err(|e| e.of(&q.name))
     }
 
     /// Stage 0: the query's telemetry checked and resolved: the calibration (the query's own, else

@@ -71,7 +71,7 @@ pub struct LocalizeArgs {
     pub roll: Option<f64>,
     /// Height, metres: above the view-centre ground (telemetry.height_reference = "ground", the
     /// default) or above the take-off point ("take_off").
-    #[arg(long, visible_alias = "rel-height")]
+    #[arg(long, visible_alias = "rel-height", allow_hyphen_values = true)]
     pub height_agl: Option<f64>,
     /// Camera height in the DSM's height system, metres. Given without a height above the
     /// ground, the height above the view-centre ground comes from the DSM
