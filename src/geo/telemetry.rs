@@ -38,8 +38,9 @@ pub enum PositionPrior {
 }
 
 /// One source's telemetry of a frame; every field optional (`None`: this source does not say).
+/// As JSON (`sccloc serve` requests) an unknown key is an error.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct FrameTelemetry {
     /// Heading of the image's up direction, degrees clockwise from north.
     pub yaw_deg: Option<f64>,
@@ -65,12 +66,16 @@ pub struct FrameTelemetry {
 /// Where each field can come from, for the message when none gave it.
 fn sources(field: &str) -> &'static str {
     match field {
-        "yaw" => "localize --yaw DEG, XMP drone-dji:GimbalYawDegree",
-        "pitch" => "localize --pitch DEG, XMP drone-dji:GimbalPitchDegree",
-        "rel_height" => "localize --height-agl M or --abs-height M, XMP drone-dji:RelativeAltitude or AbsoluteAltitude",
-        "prior" => "localize --prior E,N or --prior-latlon LAT,LON, XMP drone-dji:GpsLatitude/GpsLongitude, EXIF GPSLatitude/GPSLongitude",
-        "focal_len" => "localize --camera fx,fy,cx,cy or --focal-mm F, EXIF FocalLength or FocalLengthIn35mmFilm",
-        "cam_size" => "localize --camera fx,fy,cx,cy or --sensor-mm W,H, EXIF FocalPlaneXResolution/YResolution or FocalLengthIn35mmFilm",
+        "yaw" => "`yaw_deg` (localize --yaw DEG) or XMP drone-dji:GimbalYawDegree",
+        "pitch" => "`pitch_deg` (localize --pitch DEG) or XMP drone-dji:GimbalPitchDegree",
+        "rel_height" => {
+            "`rel_height_m` or `abs_height_m` (localize --height-agl M or --abs-height M) or XMP drone-dji:RelativeAltitude or AbsoluteAltitude"
+        }
+        "prior" => "`prior` (localize --prior E,N or --prior-latlon LAT,LON), XMP drone-dji:GpsLatitude/GpsLongitude or EXIF GPSLatitude/GPSLongitude",
+        "focal_len" => "`camera` or `focal_mm` (localize --camera fx,fy,cx,cy or --focal-mm F) or EXIF FocalLength or FocalLengthIn35mmFilm",
+        "cam_size" => {
+            "`camera` or `sensor_diagonal_mm` (localize --camera fx,fy,cx,cy or --sensor-mm W,H) or EXIF FocalPlaneXResolution/YResolution or FocalLengthIn35mmFilm"
+        }
         _ => "",
     }
 }
@@ -206,7 +211,7 @@ mod tests {
             ("cam_size", FrameTelemetry { sensor_diagonal_mm: None, ..full() }),
         ] {
             let e = t.to_query("f.jpg", 640, 512, zone()).unwrap_err().to_string();
-            assert!(e.contains(&format!("`{field}`")) && e.contains("missing") && e.contains("localize --"), "{field}: {e}");
+            assert!(e.contains(&format!("field `{field}`")) && e.contains("missing") && e.contains("localize --"), "{field}: {e}");
         }
         for (field, t) in [
             ("pitch", FrameTelemetry { pitch_deg: Some(10.0), ..full() }),

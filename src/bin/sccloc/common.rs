@@ -6,10 +6,11 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 use scc_loc::config::{apply_overrides, load_file};
+use scc_loc::geo::query::QueryMeta;
 use scc_loc::gpu::GpuContext;
 use scc_loc::matching::roma::model::RomaMatcher;
 use scc_loc::model::{DinoV2, LoadOptions, SafetensorsFile, WeightStorage};
-use scc_loc::pipeline::{Localizer, LocalizerConfig, MatcherKind, RetrievalBackend};
+use scc_loc::pipeline::{HeightReference, Localizer, LocalizerConfig, MatcherKind, RetrievalBackend};
 use scc_loc::retrieval::database::{weights_fingerprint, BackboneId};
 
 use crate::gpu_args::GpuArgs;
@@ -135,4 +136,15 @@ impl PipelineArgs {
         let opts = LoadOptions { storage: if self.f16 { WeightStorage::F16 } else { WeightStorage::F32 }, ..Default::default() };
         Ok(Some(DinoV2::load(ctx, &f, &opts).with_context(|| format!("loading DINOv2 from {}", w.display()))?))
     }
+}
+
+/// Telemetry with an absolute height and no height above the ground can only be read with
+/// `telemetry.height_reference = "absolute"` (the height above the view-centre ground then comes
+/// from the DSM): switches `cfg` to it from the default `ground` and says whether it did.
+pub fn absolute_when_only_abs_height(cfg: &mut LocalizerConfig, meta: &QueryMeta) -> bool {
+    let switch = meta.rel_height.is_nan() && !meta.abs_height.is_nan() && cfg.telemetry.height_reference == HeightReference::Ground;
+    if switch {
+        cfg.telemetry.height_reference = HeightReference::Absolute;
+    }
+    switch
 }

@@ -14,7 +14,7 @@ use scc_loc::geo::utm::{utm_distance, wgs84_to_utm};
 use scc_loc::imaging::load_image;
 use scc_loc::pipeline::{HeightReference, QueryInput};
 
-use crate::common::PipelineArgs;
+use crate::common::{absolute_when_only_abs_height, PipelineArgs};
 
 fn parse_pair(s: &str, what: [&str; 2]) -> Result<(f64, f64), String> {
     let (a, b) = s.split_once(',').ok_or(format!("expected {},{}", what[0], what[1]))?;
@@ -138,6 +138,7 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
     let image = load_image(&image_path).with_context(|| format!("--image {} (also looked under --root {})", a.image.display(), a.root.display()))?;
     let (iw, ih) = (image.width as u32, image.height as u32);
     let frame = read_frame_telemetry(&image_path, iw, ih)?;
+    let frame_rel = frame.rel_height_m;
     let listed = metadata_entry(&a, &file)?;
     let truth = listed.as_ref().map(|m| (wgs84_to_utm(m.lat, m.lon, region.zone), m.clone()));
     let base = match &truth {
@@ -156,10 +157,15 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
             if listed.is_some() { format!(", and {place}") } else { format!("; it is not listed in {place}") }
         )
     })?;
-    if meta.rel_height.is_nan() && cfg.telemetry.height_reference == HeightReference::Ground {
-        // Only an absolute height: the height above the ground has to come from the DSM.
+    let rel_from_frame_only = a.height_agl.is_none() && listed.is_none() && frame_rel.is_some();
+    if rel_from_frame_only && cfg.telemetry.height_reference == HeightReference::Ground {
+        eprintln!(
+            "telemetry: the height {:.1} m is the frame's XMP RelativeAltitude (DJI: above the take-off point), used as the height above the view-centre ground; set telemetry.height_reference = \"take_off\" where the ground differs",
+            meta.rel_height
+        );
+    }
+    if absolute_when_only_abs_height(&mut cfg, &meta) {
         eprintln!("telemetry: no height above the ground, only abs_height {:.1} m: telemetry.height_reference = \"absolute\"", meta.abs_height);
-        cfg.telemetry.height_reference = HeightReference::Absolute;
     }
     if !a.json {
         let cam = match &meta.camera {
