@@ -13,6 +13,7 @@ mod info;
 mod localize;
 mod r#match;
 mod register;
+mod serve;
 mod simulate;
 mod viz;
 
@@ -29,7 +30,8 @@ enum Command {
     /// Print the GPU adapter, backend, limits and features; `--check` runs every kernel
     /// against its CPU reference.
     Info(info::InfoArgs),
-    /// Localize one frame (telemetry from the metadata, prior given or the evaluation prior).
+    /// Localize one frame (telemetry from the command line, the frame's XMP/EXIF tags and the
+    /// split's metadata if it lists the frame).
     Localize(localize::LocalizeArgs),
     /// Run the weight-free pipeline on the small scene shipped in demo/scene and write pictures.
     Demo(demo::DemoArgs),
@@ -48,6 +50,9 @@ enum Command {
     /// Precompute the tile database of a region (DINOv2 GeM per map-fixed tile, heading bin
     /// and side) for `eval`/`localize --db`.
     BuildDb(build_db::BuildDbArgs),
+    /// Serve localizations from one warm localizer: `--stdio` answers JSON lines (request: image,
+    /// telemetry, prior, config overrides; answer: eval's results.jsonl record).
+    Serve(serve::ServeArgs),
     /// Match one image pair: `--matcher roma` writes RoMa's warp and certainty (and `--matches N`
     /// sampled pixel matches), `--matcher structural` the weight-free matches, to safetensors.
     Match(r#match::MatchArgs),
@@ -78,5 +83,6 @@ fn main() -> anyhow::Result<()> {
         Command::Register(a) => register::run(a),
         Command::BuildDb(a) => build_db::run(a),
         Command::Match(a) => r#match::run(a),
+        Command::Serve(a) => serve::run(a),
     }
 }
