@@ -71,3 +71,93 @@ fn stdio_server_answers_bad_requests_by_field_and_keeps_serving() {
     drop(stdin);
     assert!(child.wait().unwrap().success(), "the server ends when its input does");
 }
+
+/// One HTTP/1.1 exchange over a fresh connection: the status, the headers (lower-cased names)
+/// and the body.
+fn http(addr: &str, method: &str, path: &str, body: &str) -> (u16, Vec<(String, String)>, String) {
+    use std::io::Read;
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap();
+    let mut raw = String::new();
+    s.read_to_string(&mut raw).unwrap();
+    let (head, body) = raw.split_once("\r\n\r\n").unwrap();
+    let mut lines = head.lines();
+    let status = lines.next().unwrap().split_whitespace().nth(1).unwrap().parse().unwrap();
+    let headers = lines.filter_map(|l| l.split_once(':')).map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string())).collect();
+    (status, headers, body.to_string())
+}
+
+#[test]
+fn http_server_localizes_queues_and_reports() {
+    let root = demo();
+    let text = std::fs::read_to_string(root.join("Data/metadata/test_Thermal.json")).unwrap();
+    let m = QueryMeta::from_json(&serde_json::from_str::<Value>(&text).unwrap()[0], 0).unwrap();
+    let region = Region::load(&root, "demo").unwrap();
+    let (te, tn) = wgs84_to_utm(m.lat, m.lon, region.zone);
+    let image = root.join(m.name.trim_start_matches("./"));
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sccloc"))
+        .args(["serve", "--listen", "127.0.0.1:0", "--queue", "1", "--root", root.to_str().unwrap(), "--region", "demo"])
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stderr = BufReader::new(child.stderr.take().unwrap()).lines();
+    let addr = loop {
+        let line = stderr.next().expect("the server says where it listens").unwrap();
+        if let Some(rest) = line.split("listening on ").nth(1) {
+            break rest.split_whitespace().next().unwrap().to_string();
+        }
+    };
+    let health = |addr: &str| -> Value { serde_json::from_str(&http(addr, "GET", "/v1/health", "").2).unwrap() };
+    assert_eq!(health(&addr)["status"], "ok");
+    let good = json!({"id": "g", "image": image, "telemetry": {
+        "yaw_deg": m.yaw, "pitch_deg": m.pitch, "rel_height_m": m.rel_height, "focal_mm": m.focal_len,
+        "sensor_diagonal_mm": m.cam_size, "prior": {"utm": {"e": te + 40.0, "n": tn - 20.0}}}})
+    .to_string();
+    // One localization running, one request waiting: the next is turned away with Retry-After.
+    let first = {
+        let (addr, good) = (addr.clone(), good.clone());
+        std::thread::spawn(move || http(&addr, "POST", "/v1/localize", &good))
+    };
+    let wait_for = |key: &str, n: u64| {
+        let t = std::time::Instant::now();
+        while health(&addr)[key].as_u64() != Some(n) {
+            assert!(t.elapsed().as_secs() < 60, "{key} never reached {n}: {}", health(&addr));
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    };
+    wait_for("running", 1);
+    let second = {
+        let addr = addr.clone();
+        std::thread::spawn(move || http(&addr, "POST", "/v1/localize", r#"{"id": 2, "image": "x.jpg", "telemetry": {"yaw": 1}}"#))
+    };
+    wait_for("queue_waiting", 1);
+    let (status, headers, body) = http(&addr, "POST", "/v1/localize", &good);
+    assert_eq!(status, 503, "{body}");
+    assert!(headers.iter().any(|(k, v)| k == "retry-after" && v.parse::<u32>().is_ok()), "{headers:?}");
+    let (status, _, body) = first.join().unwrap();
+    assert_eq!(status, 200, "{body}");
+    let a: Value = serde_json::from_str(&body).unwrap();
+    let (e, n) = (a["predicted"]["e"].as_f64().unwrap(), a["predicted"]["n"].as_f64().unwrap());
+    assert!((e - te).hypot(n - tn) < 5.0 && a["id"] == "g", "{a}");
+    let (status, _, body) = second.join().unwrap();
+    assert_eq!(status, 400, "{body}");
+    assert_eq!(serde_json::from_str::<Value>(&body).unwrap()["field"], "yaw");
+    let (status, headers, text) = http(&addr, "GET", "/metrics", "");
+    assert!(status == 200 && headers.iter().any(|(k, v)| k == "content-type" && v.starts_with("text/plain")), "{headers:?}");
+    for line in [
+        "sccloc_requests_total{outcome=\"localized\"} 1",
+        "sccloc_requests_total{outcome=\"bad_request\"} 1",
+        "sccloc_requests_total{outcome=\"rejected\"} 1",
+        "sccloc_worker_seconds_count 2",
+    ] {
+        assert!(text.lines().any(|l| l == line), "{line} not in\n{text}");
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
