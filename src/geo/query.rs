@@ -2,7 +2,8 @@
 //! objects with `name`, `lat`, `lon` (ground truth, WGS84 degrees), `abs_height` (metres above
 //! the ellipsoid/datum of the DSM), `rel_height` (metres above the image-centre ground point),
 //! `pitch`, `yaw`, `roll` (degrees, docs/architecture.md §5), `cam_size` (sensor diagonal, mm),
-//! `focal_len` (mm), `width`, `height` (pixels); unknown fields are ignored. The same columns as
+//! `focal_len` (mm), `width`, `height` (pixels), optionally a calibration (`fx`, `fy`, `cx`, `cy`
+//! in pixels, all four, and OpenCV's `k1`, `k2`, `p1`, `p2`, `k3`); unknown fields are ignored. The same columns as
 //! a per-scene CSV (header row, comma-separated) are read by [`load_metadata_csv`].
 //!
 //! `name` is, as in the authors' `Baseline.py`, the image path relative to the dataset root
