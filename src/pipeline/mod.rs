@@ -450,9 +450,9 @@ impl<'a> Localizer<'a> {
         Ok(search::prepare_search(self.ctx, region, q.prior, meta, &SearchParams { side_m: cfg.search.side_m }, &cfg.tiles.params())?)
     }
 
-    /// The query's telemetry as every stage will use it: checked, the camera model chosen and
-    /// the height above the view-centre ground found ([`Localizer::resolve_telemetry`]), without
-    /// running any stage.
+    /// The query's telemetry as every stage will use it, without running any stage: checked, the
+    /// camera model chosen (the query's calibration, else `camera.*`, else the sensor pinhole) and
+    /// the height above the view-centre ground found (`telemetry.height_reference`).
     pub fn query_camera(&self, region: &Region, q: &QueryInput) -> Result<QueryCamera, PipelineError> {
         self.resolve_telemetry(region, q).map_err(|e| e.of(&q.name))
     }

@@ -172,9 +172,17 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
             Some(c) => format!("calibrated fx {:.1} fy {:.1} cx {:.1} cy {:.1}, distortion {:?}", c.fx, c.fy, c.cx, c.cy, c.distortion.coefficients()),
             None => format!("focal {:.2} mm, sensor diagonal {:.2} mm", meta.focal_len, meta.cam_size),
         };
+        let metres = |h: f64| if h.is_nan() { "not given".to_string() } else { format!("{h:.1} m") };
         println!(
-            "telemetry yaw {:.2}°  pitch {:.2}°  roll {:.2}°  height {:.1} m ({:?})  abs {:.1} m  prior E {:.1} N {:.1}  {cam}",
-            meta.yaw, meta.pitch, meta.roll, meta.rel_height, cfg.telemetry.height_reference, meta.abs_height, prior.0, prior.1
+            "telemetry yaw {:.2}°  pitch {:.2}°  roll {:.2}°  height {} ({:?})  abs {}  prior E {:.1} N {:.1}  {cam}",
+            meta.yaw,
+            meta.pitch,
+            meta.roll,
+            metres(meta.rel_height),
+            cfg.telemetry.height_reference,
+            metres(meta.abs_height),
+            prior.0,
+            prior.1
         );
     }
     let ctx = a.pipeline.gpu.open()?;
