@@ -104,6 +104,27 @@ pub fn heading_difference_deg(a: f64, b: f64) -> f64 {
 }
 
 impl QueryRecord {
+    /// The record of query `name` from its localization `l` and the telemetry it ran with: what
+    /// the localization says (position, rank, reliability, attitude, stage times, error,
+    /// candidates, database). Truth, errors and the pose errors are left for the evaluation.
+    pub fn from_localization(name: String, l: &crate::pipeline::Localization, telemetry: Telemetry) -> Self {
+        Self {
+            name,
+            predicted: l.position,
+            selected_rank: l.selected_rank,
+            reliability: l.reliability,
+            yaw_deg: l.yaw_deg,
+            pitch_deg: l.pitch_deg,
+            stage_time_s: l.stage_time_s.clone(),
+            time_s: l.time_s,
+            error: l.error.clone(),
+            candidates: l.candidates.clone(),
+            database: l.database.clone(),
+            telemetry: Some(telemetry),
+            ..Default::default()
+        }
+    }
+
     /// Whether the query counts as failed: it has an error, or (`retrieval_only` false) no
     /// position. A retrieval-only run asks for no position, so there only an error fails.
     pub fn failed(&self, retrieval_only: bool) -> bool {

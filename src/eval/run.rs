@@ -211,28 +211,17 @@ pub fn evaluate_query(loc: &Localizer<'_>, region: &Region, q: GeoResult<Query>,
     let pde_ranked = l.candidates.iter().map(|c| utm_distance(vc, c.tile_centre_utm) / c.tile_side_m.max(1e-9)).collect();
     let error_m = l.position.map(|p| utm_distance((p.e, p.n), (te, tn)));
     let mut record = QueryRecord {
-        name: m.name.clone(),
         index: None,
         truth: Some(truth),
-        predicted: l.position,
         error_m,
         pde_ranked,
-        selected_rank: l.selected_rank,
-        reliability: l.reliability,
-        yaw_deg: l.yaw_deg,
-        pitch_deg: l.pitch_deg,
-        stage_time_s: l.stage_time_s.clone(),
-        time_s: l.time_s,
-        error: l.error.clone(),
-        candidates: l.candidates.clone(),
-        database: l.database.clone(),
-        telemetry: Some(telemetry),
         truth_yaw_deg,
         truth_pitch_deg,
         yaw_error_deg: None,
         pitch_error_deg: None,
         alt_error_m: None,
         peak_device_bytes: 0,
+        ..QueryRecord::from_localization(m.name.clone(), &l, telemetry)
     };
     record.set_pose_errors();
     Evaluated { record, localization: Some(l) }

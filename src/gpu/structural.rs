@@ -159,76 +159,32 @@ const BLUR_RUN: usize = 8;
 
 /// [`cfog`] then [`pool`] by `s` (`[bins, H/s, W/s]`, the same values as the two steps) in one
 /// submission, the vertical blur computing runs of outputs per invocation from one window of
-/// loads (`blur_y_run`). The descriptor of weight-free retrieval.
+/// loads (`blur_y_run`): [`cfog_pooled_base`] at base stride 1.
 pub fn cfog_pooled(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32, smooth_orient: bool, eps: f32, s: usize) -> GpuResult<Tensor> {
+    cfog_pooled_base(ctx, img, bins, sigma, smooth_orient, eps, 1, s)
+}
+
+/// CFOG computed at a base stride `base` and pooled to `s` (a multiple of `base`):
+/// `pool(orient_norm(blur_{σ/base}(pool_base(gradient_bins(img)))), s / base)`,
+/// `[bins, H/s, W/s]` (see [`crate::cpu::structural::cfog_pooled_base`]), in one submission. The
+/// orientation channels are pooled before the smoothing, so the blur (σ in image pixels,
+/// `sigma / base` at the base stride) and the normalisation run on `base²` times fewer pixels
+/// with a `base` times shorter kernel; `base = 1` is [`cfog`] then [`pool`]. The matcher's
+/// features are made the same way (`StructuralParams::base_stride`); weight-free retrieval's
+/// descriptor is this at base 2.
+#[allow(clippy::too_many_arguments)]
+pub fn cfog_pooled_base(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32, smooth_orient: bool, eps: f32, base: usize, s: usize) -> GpuResult<Tensor> {
     let op = "cfog_pooled";
     let (h, w) = match *img.shape() {
         [h, w] => (h, w),
         ref sh => return Err(shape_err(op, format!("expected a gray image [H, W], got {sh:?}"))),
     };
     check::f32(op, "img", img)?;
-    if bins < 2 {
-        return Err(shape_err(op, format!("bins must be >= 2, got {bins}")));
-    }
-    if s == 0 || h / s == 0 || w / s == 0 {
-        return Err(shape_err(op, format!("factor {s} does not fit a {w}x{h} image")));
-    }
-    if !(sigma > 0.0) {
-        return Err(shape_err(op, format!("sigma must be > 0, got {sigma}")));
-    }
-    let g = Tensor::empty(ctx, "cfog bins", &[bins, h, w], DType::F32)?;
-    let tmp = Tensor::empty(ctx, "cfog blur x", &[bins, h, w], DType::F32)?;
-    let blurred = Tensor::empty(ctx, "cfog blur", &[bins, h, w], DType::F32)?;
-    let normed = Tensor::empty(ctx, "cfog", &[bins, h, w], DType::F32)?;
-    let out = Tensor::empty(ctx, "cfog pooled", &[bins, h / s, w / s], DType::F32)?;
-    let weights = gaussian_weights(sigma);
-    let wt = Tensor::from_f32(ctx, "blur weights", &[weights.len()], &weights)?;
-    let p = StructuralParams {
-        w: w as u32,
-        h: h as u32,
-        c: bins as u32,
-        radius: (weights.len() / 2) as u32,
-        step: s as u32,
-        flag: smooth_orient as u32,
-        eps,
-        ..Default::default()
-    };
-    let rows = [groups_for(w, WG), groups_exact(h), 1];
-    let mut b = ctx.batch();
-    b.dispatch(&Kernel::new("structural", "gradient_bins").with("BINS", bins as f64), bytemuck::bytes_of(&p), &[img.buffer(), g.buffer()], rows)?;
-    record_blur(&mut b, &p, &weights, &g, &tmp, &blurred, &wt)?;
-    let norm_entry = if bins <= MAX_POOLED_BINS { "orient_norm_regs" } else { "orient_norm" };
-    b.dispatch(&Kernel::new("structural", norm_entry).with("BINS", bins as f64), bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], rows)?;
-    b.dispatch(
-        &Kernel::new("structural", "pool").with("POOL_S", s as f64),
-        bytemuck::bytes_of(&p),
-        &[normed.buffer(), out.buffer()],
-        [groups_for(w / s, WG), groups_exact(h / s), groups_exact(bins)],
-    )?;
-    b.submit();
-    Ok(out)
-}
-
-/// CFOG computed at a base stride `base` and pooled to `s` (a multiple of `base`):
-/// `pool(orient_norm(blur_{σ/base}(pool_base(gradient_bins(img)))), s / base)`,
-/// `[bins, H/s, W/s]` (see [`crate::cpu::structural::cfog_pooled_base`]). The orientation channels
-/// are pooled before the smoothing, so the blur (σ in image pixels, `sigma / base` at the base
-/// stride) and the normalisation run on `base²` times fewer pixels with a `base` times shorter
-/// kernel; `base = 1` is [`cfog_pooled`]. The matcher's features are made the same way
-/// (`StructuralParams::base_stride`).
-#[allow(clippy::too_many_arguments)]
-pub fn cfog_pooled_base(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32, smooth_orient: bool, eps: f32, base: usize, s: usize) -> GpuResult<Tensor> {
-    let op = "cfog_pooled_base";
-    if base <= 1 {
-        return cfog_pooled(ctx, img, bins, sigma, smooth_orient, eps, s);
-    }
-    let (h, w) = match *img.shape() {
-        [h, w] => (h, w),
-        ref sh => return Err(shape_err(op, format!("expected a gray image [H, W], got {sh:?}"))),
-    };
-    check::f32(op, "img", img)?;
-    if !(2..=MAX_POOLED_BINS).contains(&bins) {
-        return Err(shape_err(op, format!("bins must be in 2..={MAX_POOLED_BINS}, got {bins}")));
+    let base = base.max(1);
+    // The fused pooled gradient and the register normalisation hold the bins in fixed arrays.
+    let max_bins = if base > 1 { MAX_POOLED_BINS } else { usize::MAX };
+    if !(2..=max_bins).contains(&bins) {
+        return Err(shape_err(op, format!("bins must be in 2..={max_bins} at base stride {base}, got {bins}")));
     }
     if s == 0 || !s.is_multiple_of(base) || h / s == 0 || w / s == 0 {
         return Err(shape_err(op, format!("factor {s} (base {base}) does not fit a {w}x{h} image or is not a multiple of the base")));
@@ -257,10 +213,15 @@ pub fn cfog_pooled_base(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32,
     };
     let rows = [groups_for(bw, WG), groups_exact(bh), 1];
     let mut b = ctx.batch();
-    let gk = Kernel::new("structural", "gradient_bins_pooled").with("BINS", bins as f64).with("POOL_S", base as f64);
+    let gk = if base > 1 {
+        Kernel::new("structural", "gradient_bins_pooled").with("BINS", bins as f64).with("POOL_S", base as f64)
+    } else {
+        Kernel::new("structural", "gradient_bins").with("BINS", bins as f64)
+    };
     b.dispatch(&gk, bytemuck::bytes_of(&full), &[img.buffer(), g.buffer()], rows)?;
     record_blur(&mut b, &p, &weights, &g, &tmp, &blurred, &wt)?;
-    b.dispatch(&Kernel::new("structural", "orient_norm_regs").with("BINS", bins as f64), bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], rows)?;
+    let norm_entry = if bins <= MAX_POOLED_BINS { "orient_norm_regs" } else { "orient_norm" };
+    b.dispatch(&Kernel::new("structural", norm_entry).with("BINS", bins as f64), bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], rows)?;
     if rest > 1 {
         b.dispatch(
             &Kernel::new("structural", "pool").with("POOL_S", rest as f64),

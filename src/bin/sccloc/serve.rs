@@ -157,21 +157,8 @@ impl Server<'_> {
         self.loc.config = cfg;
         let l = self.loc.localize(&self.region, &QueryInput { name: name.clone(), image, meta: meta.clone(), prior }, false);
         self.loc.config = self.base.clone();
-        let record = QueryRecord {
-            name,
-            predicted: l.position,
-            selected_rank: l.selected_rank,
-            reliability: l.reliability,
-            yaw_deg: l.yaw_deg,
-            pitch_deg: l.pitch_deg,
-            stage_time_s: l.stage_time_s.clone(),
-            time_s: l.time_s,
-            error: l.error.clone(),
-            candidates: l.candidates.clone(),
-            database: l.database.clone(),
-            telemetry: Some(Telemetry { yaw_deg: meta.yaw, pitch_deg: meta.pitch, rel_height_m: l.height_above_ground_m.unwrap_or(meta.rel_height) }),
-            ..Default::default()
-        };
+        let telemetry = Telemetry { yaw_deg: meta.yaw, pitch_deg: meta.pitch, rel_height_m: l.height_above_ground_m.unwrap_or(meta.rel_height) };
+        let record = QueryRecord::from_localization(name, &l, telemetry);
         Ok((req.id, record))
     }
 }
