@@ -186,10 +186,12 @@ fn shard_text(s: Option<Shard>) -> String {
 pub fn check_out_dir(dir: &Path, mode: OpenMode) -> Result<(), ReportError> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     if mode == OpenMode::Fresh {
-        let mut entries = std::fs::read_dir(dir).map_err(io(dir))?;
-        if let Some(e) = entries.next() {
-            let e = e.map_err(io(dir))?;
-            return Err(ReportError::NotEmpty { dir: dir.to_path_buf(), example: e.file_name().to_string_lossy().into_owned() });
+        for e in std::fs::read_dir(dir).map_err(io(dir))? {
+            let name = e.map_err(io(dir))?.file_name().to_string_lossy().into_owned();
+            // The run's own lock (taken before this check) does not make the folder used.
+            if name != crate::util::lock::LOCK_FILE {
+                return Err(ReportError::NotEmpty { dir: dir.to_path_buf(), example: name });
+            }
         }
     }
     let probe = dir.join(".sccloc-write-probe");

@@ -1,5 +1,6 @@
 //! Small shared utilities.
 
 pub mod fs;
+pub mod lock;
 pub mod rng;
 pub mod time;

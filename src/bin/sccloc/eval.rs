@@ -18,6 +18,7 @@ use scc_loc::geo::prior::PriorSource;
 use scc_loc::geo::region::Region;
 use scc_loc::geo::GeoResult;
 use scc_loc::pipeline::{Localizer, LocalizerConfig};
+use scc_loc::util::lock::OutLock;
 
 use crate::common::{DatasetArgs, PipelineArgs};
 use crate::viz;
@@ -313,6 +314,13 @@ fn run_queries(
 pub fn print_summary(s: &Summary) {
     let state = if s.complete { String::new() } else { format!("   INCOMPLETE ({} of {} asked for)", s.n_queries, s.n_expected) };
     println!("queries {}   failures {}{state}", s.n_queries, s.failures);
+    if !s.failures_by_reason.is_empty() {
+        // Most frequent first; ties by name, so the table is stable.
+        let mut by: Vec<(&String, &usize)> = s.failures_by_reason.iter().collect();
+        by.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
+        let parts: Vec<String> = by.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        println!("failures by reason  {}", parts.join(", "));
+    }
     println!(
         "Recall@1/3/5/10  {:.1} / {:.1} / {:.1} / {:.1} %",
         s.recall_at.get("1").copied().unwrap_or(0.0),
@@ -347,7 +355,14 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let params = EvalParams { acc_radii_m: a.acc_radii.clone() };
     let cfg = a.pipeline.config()?;
     let mode = mode(&a);
-    // Everything about --out and the dataset is checked before the GPU and the weights load.
+    // Everything about --out and the dataset is checked before the GPU and the weights load. The
+    // lock comes first: two runs must not both find the folder empty. It is released when this
+    // function returns, on a signal too; a second signal ends the process and leaves a stale
+    // lock, which the next run takes over.
+    let lock = OutLock::acquire(&a.out).with_context(|| format!("--out {}", a.out.display()))?;
+    if let Some(note) = &lock.note {
+        eprintln!("note: {note}");
+    }
     check_out_dir(&a.out, mode).with_context(|| format!("--out {}", a.out.display()))?;
     let load = || {
         load_dataset(&a.data.root, &a.data.region, &a.data.split, a.data.limit)

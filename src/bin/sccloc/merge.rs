@@ -7,6 +7,7 @@ use anyhow::Context;
 use clap::Args;
 use scc_loc::eval::store::check_out_dir;
 use scc_loc::eval::{merge, OpenMode, ResultsStore};
+use scc_loc::util::lock::OutLock;
 
 use crate::eval::{exit_code, print_summary};
 
@@ -29,6 +30,11 @@ pub struct MergeArgs {
 
 pub fn run(a: MergeArgs) -> anyhow::Result<ExitCode> {
     let mode = if a.force { OpenMode::Force } else { OpenMode::Fresh };
+    // Held until the merge returns (see `sccloc eval`).
+    let lock = OutLock::acquire(&a.out).with_context(|| format!("--out {}", a.out.display()))?;
+    if let Some(note) = &lock.note {
+        eprintln!("note: {note}");
+    }
     check_out_dir(&a.out, mode)?;
     let m = merge(&a.shards)?;
     let mut run = m.run;
