@@ -147,6 +147,7 @@ fn frames_corrupt_truncated_huge_or_misnamed_are_named_errors() {
         let p = write(&dir, name, bytes);
         let e = load_image(&p).unwrap_err().to_string();
         assert!(e.contains(name), "{e}");
+        assert_eq!(bytes.is_empty(), e.contains("empty (0 bytes)"), "{e}");
     }
     // A PNG named .JPG is read by its content.
     let img = image::GrayImage::from_pixel(40, 32, image::Luma([90u8]));
@@ -218,4 +219,132 @@ fn near_horizon_pitch_and_oversized_frames_are_refused_by_name() {
     // A prior off the map.
     let l = loc.localize(&region, &QueryInput { name: "far".into(), image, meta, prior: (e + 1e6, n) }, false);
     assert!(l.error.as_deref().unwrap_or("").contains("far"), "{:?}", l.error);
+}
+
+fn sccloc(args: &[&str]) -> std::process::Output {
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_sccloc")).args(args).output().expect("run sccloc");
+    eprintln!("{}", String::from_utf8_lossy(&o.stderr));
+    o
+}
+
+fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn simulate_ranges_out_of_range_name_the_flag_and_the_range() {
+    let pair = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/mmim/VIS_IR/VIS_IR_1");
+    let out = std::env::temp_dir().join(format!("sccloc_bad_sim_{}", std::process::id()));
+    for (flag, value, range) in
+        [("--pitch", "10,20", "[-90, -1]"), ("--pitch", "-95,-60", "[-90, -1]"), ("--pitch", "nan,-60", "finite"), ("--rel-height", "0,100", "> 0 m")]
+    {
+        let o = sccloc(&["simulate", "--pair", pair.to_str().unwrap(), "--out", out.to_str().unwrap(), flag, value]);
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{flag} {value}: {e}");
+        assert!(e.contains(flag) && e.contains(range), "{flag} {value}: {e}");
+    }
+    assert!(!out.exists(), "a refused simulation wrote nothing");
+    // The library refuses the same ranges instead of clamping them.
+    let p = scc_loc::sim::SimParams { pitch_deg: (10.0, 20.0), ..Default::default() };
+    let e = p.validate().unwrap_err().to_string();
+    assert!(e.contains("pitch_deg") && e.contains("10,20") && e.contains("[-90, -1]"), "{e}");
+    assert!(scc_loc::sim::SimParams::default().validate().is_ok());
+}
+
+#[test]
+fn register_reads_images_by_content_and_names_the_bad_one() {
+    let dir = std::env::temp_dir().join(format!("sccloc_bad_register_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // A PNG named .JPG loads as the PNG it is.
+    let png = dir.join("fixed.JPG");
+    image::GrayImage::from_fn(48, 40, |x, y| image::Luma([(x * 5 + y * 3) as u8])).save_with_format(&png, image::ImageFormat::Png).unwrap();
+    let g = scc_loc::imaging::GrayImage::load(&png).unwrap();
+    assert_eq!((g.w, g.h), (48, 40));
+    // Through the command: the fixed image (a PNG named .JPG) loads, the empty moving one is
+    // the error, named with its flag, before the GPU opens.
+    let empty = write(&dir, "moving.png", b"");
+    let o = sccloc(&["register", "--fixed", png.to_str().unwrap(), "--moving", empty.to_str().unwrap()]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("--moving") && e.contains("moving.png") && e.contains("empty (0 bytes)"), "{e}");
+    assert!(!e.contains("panicked"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A copy of the whole demo scene (rasters, frames, metadata) under a temporary root.
+fn scene_copy(case: &str) -> PathBuf {
+    fn copy(from: &Path, to: &Path) {
+        std::fs::create_dir_all(to).unwrap();
+        for e in std::fs::read_dir(from).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                copy(&p, &to.join(e.file_name()));
+            } else {
+                std::fs::copy(&p, to.join(e.file_name())).unwrap();
+            }
+        }
+    }
+    let root = std::env::temp_dir().join(format!("sccloc_bad_{case}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    copy(&demo(), &root);
+    root
+}
+
+#[test]
+fn localize_names_the_bad_telemetry_field_and_an_empty_frame() {
+    let root = scene_copy("localize_meta");
+    let p = root.join("Data/metadata/test_Thermal.json");
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    v[0]["pitch"] = serde_json::json!(5.0);
+    std::fs::write(&p, v.to_string()).unwrap();
+    let o = sccloc(&["localize", "--root", root.to_str().unwrap(), "--region", "demo", "--image", "SIM_0001.JPG"]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("SIM_0001.JPG") && e.contains("field `pitch`") && e.contains("horizon") && !e.contains("no telemetry"), "{e}");
+    // A zero-byte frame with good telemetry: the error says the file is empty.
+    let frame = root.join("Data/Thermal-UAV/test/demo/p1/Thermal/SIM_0002.JPG");
+    std::fs::write(&frame, b"").unwrap();
+    let o = sccloc(&["localize", "--root", root.to_str().unwrap(), "--region", "demo", "--image", frame.to_str().unwrap()]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("SIM_0002.JPG") && e.contains("empty (0 bytes)"), "{e}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn localize_prints_the_position_before_a_picture_folder_fails() {
+    let root = scene_copy("localize_viz");
+    let blocker = write(&root, "not_a_folder", b"x");
+    let viz = blocker.join("viz");
+    let o = sccloc(&["localize", "--root", root.to_str().unwrap(), "--region", "demo", "--image", "SIM_0001.JPG", "--viz", viz.to_str().unwrap()]);
+    let (out, e) = (String::from_utf8_lossy(&o.stdout), stderr(&o));
+    assert_eq!(o.status.code(), Some(1), "{out}{e}");
+    assert!(out.contains("position  E "), "the position is printed first: {out}");
+    assert!(e.contains("--viz") && e.contains("not_a_folder"), "{e}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn a_dsm_without_heights_or_off_the_map_is_named() {
+    // Off the map: the DSM tied 100 km east of it.
+    let e = region_error("dsm_off", |y| y.replacen("demo_HIGH_DSM_COORDINATE:\n  - 0.0", "demo_HIGH_DSM_COORDINATE:\n  - -200000.0", 1));
+    assert!(e.contains("dsm.tif") && e.contains("does not overlap the map"), "{e}");
+    // All no-data: the region loads, the query fails naming the DSM and why, before matching.
+    let root = scene_copy("dsm_nan");
+    let region = Region::load(&root, "demo").unwrap();
+    let (w, h) = region.dsm_size;
+    let nan = vec![f32::NAN; w as usize * h as usize];
+    let t = region.dsm_transform;
+    scc_loc::geo::raster::write_geotiff(&region.dsm_path, w, h, scc_loc::geo::raster::RasterData::F32(&nan), &t, region.zone, Some(f64::NAN), 64).unwrap();
+    let text = std::fs::read_to_string(root.join("Data/metadata/test_Thermal.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let meta = QueryMeta::from_json(&v[0], 0).unwrap();
+    let image = load_image(root.join(meta.name.trim_start_matches("./"))).unwrap();
+    let loc = Localizer::new(common::ctx(), LocalizerConfig::default(), None).unwrap();
+    let prior = region.map_pixel_to_utm(250.0, 250.0);
+    let l = loc.localize(&region, &QueryInput { name: "nan_dsm".into(), image, meta, prior }, false);
+    let e = l.error.unwrap_or_default();
+    assert!(e.contains("dsm.tif") && e.contains("no height") && e.contains("no-data"), "{e}");
+    assert_eq!(l.failure, Some(scc_loc::pipeline::FailureReason::NoDsmHeight));
+    let _ = std::fs::remove_dir_all(&root);
 }

@@ -96,6 +96,17 @@ pub enum GeoError {
         /// Map height, pixels.
         height: u32,
     },
+    /// The DSM gives no height where the pipeline needs one: it does not overlap the map (or
+    /// the search area), or every cell there is no-data (NaN, GDAL_NODATA).
+    #[error("{dsm}: the DSM has no height under {what}: {reason}")]
+    NoHeight {
+        /// The DSM file.
+        dsm: PathBuf,
+        /// Where a height was needed (the map, the search area around a prior).
+        what: String,
+        /// Why there is none.
+        reason: String,
+    },
     /// A GPU step (the map rotation) failed.
     #[error(transparent)]
     Gpu(#[from] crate::gpu::GpuError),

@@ -228,6 +228,28 @@ impl Region {
             })?,
         };
 
+        // A DSM beside the map (a wrong tie point or resolution) would only surface per query,
+        // as matches without heights.
+        let extent = |t: &GeoTransform, (w, h): (u32, u32)| (t.x0, t.x0 + w as f64 * t.res, t.y0 - h as f64 * t.res, t.y0);
+        let (m, d) = (extent(&ref_transform, (ri.width, ri.height)), extent(&dsm_transform, (di.width, di.height)));
+        if !(d.0 < m.1 && m.0 < d.1 && d.2 < m.3 && m.2 < d.3) {
+            return Err(GeoError::NoHeight {
+                dsm: dsm_path.clone(),
+                what: format!("the map {}", ref_path.display()),
+                reason: format!(
+                    "the DSM (E {:.1}..{:.1}, N {:.1}..{:.1}) does not overlap the map (E {:.1}..{:.1}, N {:.1}..{:.1}); check the georeference in {}",
+                    d.0,
+                    d.1,
+                    d.2,
+                    d.3,
+                    m.0,
+                    m.1,
+                    m.2,
+                    m.3,
+                    path.display()
+                ),
+            });
+        }
         let places = match k.get("UAV_PLACES") {
             Some(Value::Sequence(s)) => s
                 .iter()

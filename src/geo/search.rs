@@ -353,12 +353,22 @@ pub fn prepare_search(
 ) -> GeoResult<PreparedSearch> {
     let area = search_area(&region.ref_transform, region.ref_size, prior.0, prior.1, search)?;
     let window = region.read_ortho(area.col, area.row, area.width, area.height)?;
+    // Checked before the GPU work: without a height under the area no match can be lifted, and
+    // PnP would only report zero correspondences.
+    let dsm = region.read_dsm_for_map_window(area.col, area.row, area.width, area.height, DSM_MARGIN_M)?;
+    if dsm.range().is_none() {
+        let (e, n) = region.map_pixel_to_utm(area.col as f64 + area.width as f64 / 2.0, area.row as f64 + area.height as f64 / 2.0);
+        return Err(GeoError::NoHeight {
+            dsm: region.dsm_path.clone(),
+            what: format!("the search area around E {e:.1}, N {n:.1}"),
+            reason: format!("all {}×{} cells there are no-data (NaN, GDAL_NODATA) or outside the DSM", dsm.width, dsm.height),
+        });
+    }
     let geometry = rotate_geometry(&area, meta.yaw);
     let image = rotate_gpu(ctx, &window, &geometry)?;
     let canvas = image.tensor.to_u32(ctx)?;
     let block = block_size(meta.width, meta.height, meta.gsd(), region.ref_transform.res, (geometry.width, geometry.height), tiling);
     let tiles = tiles(&geometry, &valid_mask(&canvas), block, &region.ref_transform, tiling);
-    let dsm = region.read_dsm_for_map_window(area.col, area.row, area.width, area.height, DSM_MARGIN_M)?;
     Ok(PreparedSearch { geometry, image, canvas, block, tiles, dsm: super::raster::MapDsm { map: region.ref_transform, dsm } })
 }
 

@@ -37,10 +37,18 @@ pub struct GrayImage {
 }
 
 impl GrayImage {
-    /// Reads any format the `image` crate decodes and converts it to luminance in [0, 1]
-    /// (Rec. 601 weights, as `image`'s `to_luma32f`).
+    /// Reads a PNG, JPEG or TIFF (recognised by content, not by extension; see
+    /// [`super::decode_file`]) and converts it to luminance in [0, 1] (`image`'s `to_luma32f`).
     pub fn load(path: &Path) -> Result<Self, ImageError> {
-        let img = image::open(path).map_err(|e| ImageError::Read { path: path.display().to_string(), message: e.to_string() })?;
+        let (img, _) = super::decode_file(path).map_err(|e| {
+            // The path is this error's own; keep the cause alone.
+            let message = match e {
+                super::ImagingError::Open { source, .. } => source.to_string(),
+                super::ImagingError::Decode { message, .. } => message,
+                other => other.to_string(),
+            };
+            ImageError::Read { path: path.display().to_string(), message }
+        })?;
         let l = img.to_luma32f();
         let (w, h) = (l.width() as usize, l.height() as usize);
         if w == 0 || h == 0 {

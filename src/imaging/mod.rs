@@ -202,23 +202,7 @@ fn planar<const N: usize, T: Copy>(px: &[T], w: usize, h: usize, keep: usize, sc
 /// the path.
 pub fn load_image(path: impl AsRef<Path>) -> ImagingResult<ImageF32> {
     let path = path.as_ref();
-    let open = |source| ImagingError::Open { path: path.to_path_buf(), source };
-    let mut reader = image::ImageReader::open(path).map_err(open)?.with_guessed_format().map_err(open)?;
-    let decode = |message: String| ImagingError::Decode { path: path.to_path_buf(), message };
-    let format = reader.format().ok_or_else(|| decode("not a PNG, JPEG or TIFF file (recognised by content, not by extension)".into()))?;
-    // Bounded before decoding: a small compressed file can claim a huge frame.
-    let mut limits = image::Limits::default();
-    limits.max_image_width = Some(MAX_DECODE_SIDE_PX);
-    limits.max_image_height = Some(MAX_DECODE_SIDE_PX);
-    limits.max_alloc = Some(MAX_DECODE_BYTES);
-    reader.limits(limits);
-    if format == image::ImageFormat::Jpeg {
-        check_jpeg_complete(path)?;
-    }
-    let img = reader.decode().map_err(|e| match e {
-        image::ImageError::IoError(source) => ImagingError::Open { path: path.to_path_buf(), source },
-        e => ImagingError::Decode { path: path.to_path_buf(), message: e.to_string() },
-    })?;
+    let (img, format) = decode_file(path)?;
     let (w, h) = (img.width() as usize, img.height() as usize);
     const U8: f32 = 255.0;
     const U16: f32 = 65535.0;
@@ -234,9 +218,37 @@ pub fn load_image(path: impl AsRef<Path>) -> ImagingResult<ImageF32> {
         D::ImageRgba16(b) => (3, planar::<4, u16>(b.as_raw(), w, h, 3, |v| v as f32 / U16)),
         D::ImageRgb32F(b) => (3, planar::<3, f32>(b.as_raw(), w, h, 3, |v| v)),
         D::ImageRgba32F(b) => (3, planar::<4, f32>(b.as_raw(), w, h, 3, |v| v)),
-        other => return Err(ImagingError::UnsupportedLayout { path: path.to_path_buf(), layout: format!("{:?}", other.color()) }),
+        other => return Err(ImagingError::UnsupportedLayout { path: path.to_path_buf(), layout: format!("{:?} ({format:?})", other.color()) }),
     };
     ImageF32::new(w, h, channels, data).map_err(|e| ImagingError::Decode { path: path.to_path_buf(), message: e.to_string() })
+}
+
+/// Decodes an image file as the `image` crate's [`image::DynamicImage`], its format recognised
+/// by content (a PNG named `.JPG` is read as the PNG it is), under the decode limits; an empty
+/// file, an unknown format and a truncated JPEG are [`ImagingError::Decode`] naming the path.
+pub fn decode_file(path: &Path) -> ImagingResult<(image::DynamicImage, image::ImageFormat)> {
+    let open = |source| ImagingError::Open { path: path.to_path_buf(), source };
+    let decode = |message: String| ImagingError::Decode { path: path.to_path_buf(), message };
+    // Said plainly: the decoders' own word for a zero-byte file is an unknown format or EOF.
+    if std::fs::metadata(path).map_err(open)?.len() == 0 {
+        return Err(decode("the file is empty (0 bytes)".into()));
+    }
+    let mut reader = image::ImageReader::open(path).map_err(open)?.with_guessed_format().map_err(open)?;
+    let format = reader.format().ok_or_else(|| decode("not a PNG, JPEG or TIFF file (recognised by content, not by extension)".into()))?;
+    // Bounded before decoding: a small compressed file can claim a huge frame.
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_DECODE_SIDE_PX);
+    limits.max_image_height = Some(MAX_DECODE_SIDE_PX);
+    limits.max_alloc = Some(MAX_DECODE_BYTES);
+    reader.limits(limits);
+    if format == image::ImageFormat::Jpeg {
+        check_jpeg_complete(path)?;
+    }
+    let img = reader.decode().map_err(|e| match e {
+        image::ImageError::IoError(source) => ImagingError::Open { path: path.to_path_buf(), source },
+        e => ImagingError::Decode { path: path.to_path_buf(), message: e.to_string() },
+    })?;
+    Ok((img, format))
 }
 
 /// Largest image side the decoder accepts, pixels (the query frames' limit, and far above any

@@ -340,6 +340,33 @@ pub struct SimParams {
     pub format: FrameFormat,
 }
 
+/// Pitch range the simulator renders, degrees: from nadir up to a degree below the horizon
+/// (a frame at the horizon sees no ground under half its pixels).
+pub const PITCH_RANGE_DEG: (f64, f64) = (-90.0, -1.0);
+
+impl SimParams {
+    /// Checks the pose ranges: each a finite `lo <= hi`, the pitch inside [`PITCH_RANGE_DEG`]
+    /// and the height above the view centre positive. Out of range is an error naming the
+    /// setting and the accepted range, never a silent clamp.
+    pub fn validate(&self) -> GeoResult<()> {
+        let what = "simulator settings";
+        let text = |(a, b): (f64, f64)| format!("{a},{b}");
+        for (field, r) in [("pitch_deg", self.pitch_deg), ("rel_height_m", self.rel_height_m), ("yaw_deg", self.yaw_deg)] {
+            if !(r.0.is_finite() && r.1.is_finite() && r.0 <= r.1) {
+                return Err(GeoError::bad(what, field, "a finite range lo,hi with lo <= hi", text(r)));
+            }
+        }
+        let (lo, hi) = PITCH_RANGE_DEG;
+        if self.pitch_deg.0 < lo || self.pitch_deg.1 > hi {
+            return Err(GeoError::bad(what, "pitch_deg", format!("a range inside [{lo}, {hi}] degrees (-90 = nadir)"), text(self.pitch_deg)));
+        }
+        if self.rel_height_m.0 <= 0.0 {
+            return Err(GeoError::bad(what, "rel_height_m", "heights above the view centre > 0 m", text(self.rel_height_m)));
+        }
+        Ok(())
+    }
+}
+
 /// Mixed into the seed of the percent height error's per-query stream (an arbitrary constant).
 const HEIGHT_PERCENT_STREAM: u64 = 0xA076_1D64_78BD_642F;
 
@@ -454,7 +481,7 @@ fn random_pose(scene: &Scene, k: &Intrinsics, p: &SimParams, r: &mut Rng) -> (Ve
     let mut last = None;
     for _ in 0..POSE_TRIES {
         let yaw = r.uniform(p.yaw_deg.0, p.yaw_deg.1).rem_euclid(360.0);
-        let pitch = r.uniform(p.pitch_deg.0, p.pitch_deg.1).clamp(-90.0, -1.0);
+        let pitch = r.uniform(p.pitch_deg.0, p.pitch_deg.1).clamp(PITCH_RANGE_DEG.0, PITCH_RANGE_DEG.1);
         let rel = r.uniform(p.rel_height_m.0, p.rel_height_m.1);
         let tx = r.uniform(0.0, scene.width as f64);
         let ty = r.uniform(0.0, scene.height as f64);
@@ -491,6 +518,7 @@ pub fn pose_at_target(scene: &Scene, tx: f64, ty: f64, rel: f64, yaw: f64, pitch
 /// `Data/Thermal-UAV/SPLIT/REGION/PLACE/metadata.csv`, and the ground truth
 /// `GroundTruth/SPLIT_REGION.json`.
 pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutput> {
+    p.validate()?;
     let k = Intrinsics::from_sensor(p.cam_size_mm, p.focal_len_mm, p.width, p.height);
     let ref_dir = root.join("Data/Reference_map").join(&p.region);
     let frame_dir = root.join(QUERY_DIR).join(&p.split).join(&p.region).join(&p.place).join(QUERY_MODALITY);

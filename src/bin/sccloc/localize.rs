@@ -62,14 +62,21 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
     let region = Region::load(&a.root, &a.region)?;
     let file = a.image.file_name().and_then(|f| f.to_str()).context("--image has no file name")?.to_string();
     let queries = load_queries(&a.root, &a.split, &a.region)?;
-    let meta = queries
-        .iter()
-        .filter_map(|q| q.as_ref().ok())
-        .find(|q| q.image_path.file_name().and_then(|f| f.to_str()) == Some(file.as_str()))
-        .map(|q| q.meta.clone());
-    let Some(mut meta) = meta else {
+    let file_of = |name: &str| std::path::Path::new(name).file_name().and_then(|f| f.to_str()).map(str::to_string);
+    // An entry for this frame that failed to load is reported as `eval` reports it (naming the
+    // field), not as missing telemetry.
+    let found = queries.iter().find(|q| match q {
+        Ok(q) => q.image_path.file_name().and_then(|f| f.to_str()) == Some(file.as_str()),
+        Err(scc_loc::geo::GeoError::Query { query, .. }) => file_of(query).as_deref() == Some(file.as_str()),
+        Err(_) => false,
+    });
+    if let Some(Err(e)) = found {
+        bail!("telemetry of {file} in {}/Data/metadata/{}_Thermal.json: {e}", a.root.display(), a.split);
+    }
+    let Some(Ok(q)) = found else {
         bail!("no telemetry for {file} in {}/Data/metadata/{}_Thermal.json (region {})", a.root.display(), a.split, a.region);
     };
+    let mut meta = q.meta.clone();
     if let Some(y) = a.yaw {
         meta.yaw = y;
     }
@@ -87,18 +94,6 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
     let ctx = a.pipeline.gpu.open()?;
     let loc = a.pipeline.open_localizer(&ctx)?;
     let l = loc.localize(&region, &QueryInput { name: meta.name.clone(), image, meta: meta.clone(), prior }, a.viz.is_some());
-    if let Some(dir) = &a.viz {
-        let rec = scc_loc::eval::QueryRecord {
-            name: meta.name.clone(),
-            truth: Some(scc_loc::geo::GeoPoint { e: te, n: tn, lat: meta.lat, lon: meta.lon, alt: meta.abs_height }),
-            predicted: l.position,
-            error_m: l.position.map(|p| utm_distance((p.e, p.n), (te, tn))),
-            reliability: l.reliability,
-            error: l.error.clone(),
-            ..Default::default()
-        };
-        crate::viz::write_query_pictures(dir, &region, &rec, &l)?;
-    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&l)?);
     } else {
@@ -131,6 +126,19 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
         }
         let t: Vec<String> = l.stage_time_s.iter().map(|(k, v)| format!("{k} {v:.2}s")).collect();
         println!("time      {:.2} s ({})", l.time_s, t.join(", "));
+    }
+    if let Some(dir) = &a.viz {
+        let rec = scc_loc::eval::QueryRecord {
+            name: meta.name.clone(),
+            truth: Some(scc_loc::geo::GeoPoint { e: te, n: tn, lat: meta.lat, lon: meta.lon, alt: meta.abs_height }),
+            predicted: l.position,
+            error_m: l.position.map(|p| utm_distance((p.e, p.n), (te, tn))),
+            reliability: l.reliability,
+            error: l.error.clone(),
+            ..Default::default()
+        };
+        // After the result is printed: a picture that cannot be written does not hide the position.
+        crate::viz::write_query_pictures(dir, &region, &rec, &l).with_context(|| format!("--viz {}", dir.display()))?;
     }
     if l.position.is_none() {
         std::process::exit(2);

@@ -90,14 +90,16 @@ fn median(v: &mut [f64]) -> f64 {
 }
 
 pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
-    let ctx = a.gpu.open()?;
     let p = params(&a);
     if let Some(dir) = &a.dataset {
+        let ctx = a.gpu.open()?;
         return run_dataset(&ctx, dir, &p, &a);
     }
     let (Some(fp), Some(mp)) = (&a.fixed, &a.moving) else { bail!("--fixed and --moving are both required without --dataset") };
-    let fixed = GrayImage::load(fp)?;
-    let moving = GrayImage::load(mp)?;
+    // Before the GPU opens: a bad image fails at once. Formats are recognised by content.
+    let fixed = GrayImage::load(fp).context("--fixed")?;
+    let moving = GrayImage::load(mp).context("--moving")?;
+    let ctx = a.gpu.open()?;
     let t = Instant::now();
     let r = register(&ctx, &fixed, &moving, &p)?;
     let secs = t.elapsed().as_secs_f64();

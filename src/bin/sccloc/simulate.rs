@@ -7,7 +7,8 @@ use anyhow::Context;
 use clap::Args;
 use scc_loc::geo::query::load_queries;
 use scc_loc::geo::region::Region;
-use scc_loc::sim::{scene_from_pair, simulate, DsmSource, FrameFormat, GivenPose, SimParams, TerrainParams};
+use scc_loc::sim::{scene_from_pair, simulate, DsmSource, FrameFormat, GivenPose, SimParams, TerrainParams, PITCH_RANGE_DEG};
+use scc_loc::util::lock::OutLock;
 
 /// Arguments of `sccloc simulate`.
 #[derive(Args)]
@@ -47,10 +48,10 @@ pub struct SimulateArgs {
     #[arg(long, default_value_t = 256)]
     pub height: u32,
     /// Height range above the view centre, metres, "lo,hi".
-    #[arg(long, default_value = "100,160", value_parser = parse_range)]
+    #[arg(long, default_value = "100,160", value_parser = parse_heights)]
     pub rel_height: (f64, f64),
     /// Pitch range, degrees, "lo,hi" (−90 = nadir).
-    #[arg(long, default_value = "-90,-60", value_parser = parse_range, allow_hyphen_values = true)]
+    #[arg(long, default_value = "-90,-60", value_parser = parse_pitch, allow_hyphen_values = true)]
     pub pitch: (f64, f64),
     /// Yaw range, degrees, "lo,hi".
     #[arg(long, default_value = "0,360", value_parser = parse_range)]
@@ -82,8 +83,30 @@ fn parse_range(s: &str) -> Result<(f64, f64), String> {
     }
     let a: f64 = v[0].trim().parse().map_err(|e| format!("{s:?}: {e}"))?;
     let b: f64 = v[1].trim().parse().map_err(|e| format!("{s:?}: {e}"))?;
+    if !(a.is_finite() && b.is_finite()) {
+        return Err(format!("{s:?}: both ends must be finite numbers"));
+    }
     if a > b {
         return Err(format!("{s:?}: lo > hi"));
+    }
+    Ok((a, b))
+}
+
+/// `--pitch`: a range inside the simulator's [`PITCH_RANGE_DEG`] (clap names the flag).
+fn parse_pitch(s: &str) -> Result<(f64, f64), String> {
+    let (a, b) = parse_range(s)?;
+    let (lo, hi) = PITCH_RANGE_DEG;
+    if a < lo || b > hi {
+        return Err(format!("{s:?}: the pitch range must lie inside [{lo}, {hi}] degrees (-90 = nadir, 0 = horizon)"));
+    }
+    Ok((a, b))
+}
+
+/// `--rel-height`: heights above the view centre, positive metres.
+fn parse_heights(s: &str) -> Result<(f64, f64), String> {
+    let (a, b) = parse_range(s)?;
+    if !(a > 0.0 && b.is_finite()) {
+        return Err(format!("{s:?}: heights above the view centre must be finite and > 0 m"));
     }
     Ok((a, b))
 }
@@ -93,6 +116,11 @@ pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
         Some(p) => DsmSource::File(p.clone()),
         None => DsmSource::Synthetic(TerrainParams { relief_m: a.relief, seed: a.seed, ..TerrainParams::default() }),
     };
+    // One simulation at a time writes a dataset folder (held until this returns).
+    let lock = OutLock::acquire(&a.out).with_context(|| format!("--out {}", a.out.display()))?;
+    if let Some(note) = &lock.note {
+        eprintln!("note: {note}");
+    }
     let t0 = std::time::Instant::now();
     let scene = scene_from_pair(&a.pair, &dsm).with_context(|| format!("building the scene from {}", a.pair.display()))?;
     let poses: Option<Vec<GivenPose>> = match &a.poses {
