@@ -35,6 +35,7 @@ fn demo_scene_localizes_within_metres() {
     let mut want = vec![
         "n_queries",
         "failures",
+        "failures_by_reason",
         "recall_at",
         "acc_at_5",
         "acc_at_10",

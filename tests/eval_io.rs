@@ -54,6 +54,7 @@ fn metrics(s: &Value) -> Value {
         "n_expected",
         "complete",
         "failures",
+        "failures_by_reason",
         "recall_at",
         "acc_at",
         "acc_at_5",
@@ -159,6 +160,9 @@ fn unreadable_queries_are_failures_in_the_figures() {
     assert_eq!(o.status.code(), Some(1));
     let s = summary(&out);
     assert_eq!((s["n_queries"].as_u64(), s["n_expected"].as_u64(), s["failures"].as_u64()), (Some(3), Some(3), Some(2)), "{s}");
+    assert_eq!(s["failures_by_reason"], serde_json::json!({"bad_telemetry": 1, "image_unreadable": 1}), "{s}");
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(table.contains("failures by reason  bad_telemetry 1, image_unreadable 1"), "{table}");
     assert!(s["acc_at_20"].as_f64().unwrap() <= 100.0 / 3.0 + 1e-9, "{s}");
     assert!(s["mean_error_m"].as_f64().unwrap() > 600.0, "{s}");
     let r = records(&out);
@@ -186,6 +190,7 @@ fn sigterm_then_resume_gives_the_uninterrupted_summary() {
     assert!(st.success());
     let status = child.wait().unwrap();
     assert_eq!(status.code(), Some(143), "SIGTERM: exit 128 + 15");
+    assert!(!out.join(LOCK).exists(), "the lock is released on the signal path");
     let s = summary(&out);
     assert_eq!(s["complete"], false, "{s}");
     let done = s["n_queries"].as_u64().unwrap();
@@ -201,6 +206,49 @@ fn sigterm_then_resume_gives_the_uninterrupted_summary() {
     assert_eq!(metrics(&s), metrics(&want));
     assert_eq!(records(&out).len(), 3);
     assert_eq!(s["run"]["fingerprint"], want["run"]["fingerprint"]);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// The lock file of an output folder (scc_loc::util::lock::LOCK_FILE).
+const LOCK: &str = ".sccloc.lock";
+
+#[cfg(target_os = "linux")]
+#[test]
+fn one_run_at_a_time_writes_an_out_folder() {
+    // A live owner (a process of ours that is still running): refused, naming folder and pid.
+    let out = tmp("locked");
+    std::fs::create_dir_all(&out).unwrap();
+    let mut owner = Command::new("sleep").arg("60").spawn().unwrap();
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap().trim().to_string();
+    let lock =
+        |pid: u32| serde_json::json!({"pid": pid, "host": host, "started": "2026-12-21T00:00:00Z", "proc_start": null, "command": "sccloc eval"}).to_string();
+    std::fs::write(out.join(LOCK), lock(owner.id())).unwrap();
+    let o = run(eval(&scene(), &out, &[]));
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains(&out.display().to_string()) && err.contains(&format!("process {}", owner.id())), "{err}");
+    assert!(!out.join("run.json").exists(), "a refused run wrote nothing");
+    // Merge takes the same lock.
+    let o = run({
+        let mut c = sccloc();
+        c.args(["merge", "--out"]).arg(&out).arg(baseline());
+        c
+    });
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains(&format!("process {}", owner.id())));
+    // The owner gone: its lock is stale, taken over with a note, and released when the run
+    // ends (here at once, on a dataset error).
+    owner.kill().unwrap();
+    owner.wait().unwrap();
+    let o = run({
+        let mut c = sccloc();
+        c.args(["eval", "--quiet", "--region", "nowhere", "--root"]).arg(scene()).arg("--out").arg(&out);
+        c
+    });
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("took over the stale lock") && err.contains(&format!("process {}", owner.id())) && err.contains("nowhere"), "{err}");
+    assert!(!out.join(LOCK).exists(), "released on the error path");
     let _ = std::fs::remove_dir_all(&out);
 }
 

@@ -52,6 +52,10 @@ pub struct Summary {
     pub complete: bool,
     /// Queries without a position (failed to load, to localize, or retrieval only).
     pub failures: usize,
+    /// `failures` split by reason ([`super::FailureReason`]'s snake-case names, e.g.
+    /// `no_valid_pose`); the counts add up to `failures`.
+    #[serde(default)]
+    pub failures_by_reason: BTreeMap<String, usize>,
     /// Recall@N in percent, keys "1","3","5","10".
     pub recall_at: BTreeMap<String, f64>,
     /// Acc@R in percent per radius of [`EvalParams::acc_radii_m`], keyed by the radius in
@@ -198,6 +202,10 @@ pub fn summarize(records: &[QueryRecord], n_expected: usize, params: &EvalParams
 fn summarize_all(records: &[QueryRecord], n_expected: usize, params: &EvalParams) -> Summary {
     let n = records.len();
     let failures = records.iter().filter(|r| r.predicted.is_none()).count();
+    let mut failures_by_reason = BTreeMap::new();
+    for reason in records.iter().filter_map(|r| r.reason()) {
+        *failures_by_reason.entry(reason.as_str().to_string()).or_insert(0) += 1;
+    }
     let errs = charged_errors(records);
     let m = errs.len();
     let acc = |r: f64| pct(errs.iter().filter(|&&e| e <= r).count(), m);
@@ -223,6 +231,7 @@ fn summarize_all(records: &[QueryRecord], n_expected: usize, params: &EvalParams
         n_expected,
         complete: n >= n_expected,
         failures,
+        failures_by_reason,
         recall_at,
         acc_at,
         acc_at_5: acc(5.0),
@@ -291,9 +300,34 @@ mod tests {
         let r = vec![rec(Some(2.0), &[0.1]), bad];
         let s = summarize(&r, 3, &EvalParams::default());
         assert_eq!((s.n_queries, s.n_expected, s.complete, s.failures), (2, 3, false, 1));
+        // A record without a reason (written before reasons were recorded) with an error.
+        assert_eq!(s.failures_by_reason, BTreeMap::from([("other".to_string(), 1)]));
         assert_eq!(s.acc_at_5, 50.0);
         assert_eq!(s.recall_at["1"], 50.0);
         assert!((s.mean_error_m - 501.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn failures_are_counted_by_reason() {
+        use crate::eval::FailureReason as F;
+        let fail = |reason: Option<F>, error: bool| QueryRecord { failure_reason: reason, error: error.then(|| "x".to_string()), ..rec(None, &[0.9]) };
+        let r = vec![
+            rec(Some(2.0), &[0.1]),
+            fail(Some(F::NoValidPose), true),
+            fail(Some(F::ImageUnreadable), true),
+            fail(Some(F::NoValidPose), true),
+            fail(None, false),
+        ];
+        let s = summarize(&r, 5, &EvalParams::default());
+        let want = BTreeMap::from([("image_unreadable".to_string(), 1), ("no_estimate".to_string(), 1), ("no_valid_pose".to_string(), 2)]);
+        assert_eq!(s.failures_by_reason, want);
+        assert_eq!(s.failures_by_reason.values().sum::<usize>(), s.failures);
+        // A position, even with a stray reason, is not a failure.
+        assert_eq!(fail(Some(F::Gpu), false).reason(), Some(F::Gpu));
+        assert_eq!(QueryRecord { failure_reason: Some(F::Gpu), ..rec(Some(1.0), &[]) }.reason(), None);
+        // The names are summary.json's: stable snake case.
+        assert_eq!(serde_json::to_string(&F::NoDsmHeight).unwrap(), "\"no_dsm_height\"");
+        assert_eq!(F::NoDsmHeight.as_str(), "no_dsm_height");
     }
 
     #[test]

@@ -15,6 +15,7 @@ pub use store::{merge, read_output, OpenMode, ResultsStore, RunInfo, RunSpec, Sh
 use std::collections::BTreeMap;
 
 use crate::geo::GeoPoint;
+pub use crate::pipeline::FailureReason;
 
 /// Everything recorded for one query, success or failure.
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
@@ -66,6 +67,10 @@ pub struct QueryRecord {
     pub time_s: f64,
     /// Why the query failed, if it did.
     pub error: Option<String>,
+    /// The class of the failure (`None`: localized; records written before reasons existed
+    /// read as `None` too, see [`QueryRecord::reason`]).
+    #[serde(default)]
+    pub failure_reason: Option<FailureReason>,
     /// Every candidate as the pipeline saw it (retrieval, SGVA viewport, match counts per
     /// C-SATSF stage, pose cues or the gate it failed).
     #[serde(default)]
@@ -108,6 +113,15 @@ impl QueryRecord {
     /// position. A retrieval-only run asks for no position, so there only an error fails.
     pub fn failed(&self, retrieval_only: bool) -> bool {
         self.error.is_some() || (!retrieval_only && self.predicted.is_none())
+    }
+    /// Why the query has no position (`None` when it has one): the recorded reason, else, for
+    /// records without one, [`FailureReason::Other`] with an error and
+    /// [`FailureReason::NoEstimate`] without.
+    pub fn reason(&self) -> Option<FailureReason> {
+        if self.predicted.is_some() {
+            return None;
+        }
+        Some(self.failure_reason.unwrap_or(if self.error.is_some() { FailureReason::Other } else { FailureReason::NoEstimate }))
     }
     /// Fills the attitude and altitude errors from the estimate and the truth.
     pub fn set_pose_errors(&mut self) {

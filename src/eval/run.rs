@@ -6,7 +6,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use super::QueryRecord;
+use super::{FailureReason, QueryRecord};
 use crate::geo::camera::view_centre_flat;
 use crate::geo::prior::{evaluation_prior, PriorSource};
 use crate::geo::query::{load_queries, Query, METADATA_DIR, QUERY_MODALITY};
@@ -141,8 +141,8 @@ fn clamp_to_map(region: &Region, prior: (f64, f64)) -> (f64, f64) {
     t.pixel_to_utm(x, y)
 }
 
-fn failure(name: String, truth: Option<GeoPoint>, e: impl std::fmt::Display) -> Evaluated {
-    Evaluated { record: QueryRecord { name, truth, error: Some(e.to_string()), ..Default::default() }, localization: None }
+fn failure(name: String, truth: Option<GeoPoint>, e: impl std::fmt::Display, reason: FailureReason) -> Evaluated {
+    Evaluated { record: QueryRecord { name, truth, error: Some(e.to_string()), failure_reason: Some(reason), ..Default::default() }, localization: None }
 }
 
 /// Evaluates one query of [`load_dataset`]: its image decoded, telemetry noise and the
@@ -156,7 +156,8 @@ pub fn evaluate_query(loc: &Localizer<'_>, region: &Region, q: GeoResult<Query>,
                 GeoError::Query { query, .. } => query.clone(),
                 _ => "?".into(),
             };
-            return failure(name, None, e);
+            let reason = FailureReason::of_geo(&e);
+            return failure(name, None, e, reason);
         }
     };
     let m = &q.meta;
@@ -165,7 +166,7 @@ pub fn evaluate_query(loc: &Localizer<'_>, region: &Region, q: GeoResult<Query>,
     let truth = GeoPoint { e: te, n: tn, lat: m.lat, lon: m.lon, alt: pose.alt_m };
     let image = match load_image(&q.image_path) {
         Ok(i) => i,
-        Err(e) => return failure(m.name.clone(), Some(truth), e),
+        Err(e) => return failure(m.name.clone(), Some(truth), e, FailureReason::ImageUnreadable),
     };
     let mut meta = m.clone();
     if opts.noise_yaw_deg > 0.0 || opts.noise_pitch_deg > 0.0 {
@@ -202,8 +203,12 @@ pub fn evaluate_query(loc: &Localizer<'_>, region: &Region, q: GeoResult<Query>,
                     .collect();
                 record.stage_time_s.insert("retrieval".into(), time_s);
                 record.database = database;
+                record.failure_reason = Some(FailureReason::RetrievalOnly);
             }
-            Err(e) => record.error = Some(e.to_string()),
+            Err(e) => {
+                record.error = Some(e.to_string());
+                record.failure_reason = Some(e.reason());
+            }
         }
         return Evaluated { record, localization: None };
     }
@@ -224,6 +229,11 @@ pub fn evaluate_query(loc: &Localizer<'_>, region: &Region, q: GeoResult<Query>,
         stage_time_s: l.stage_time_s.clone(),
         time_s: l.time_s,
         error: l.error.clone(),
+        failure_reason: match (&l.position, l.failure) {
+            (Some(_), _) => None,
+            (None, Some(r)) => Some(r),
+            (None, None) => Some(FailureReason::NoEstimate),
+        },
         candidates: l.candidates.clone(),
         database: l.database.clone(),
         telemetry: Some(telemetry),

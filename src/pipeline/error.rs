@@ -95,3 +95,92 @@ impl StageError {
         PipelineError::Query { query: query.to_string(), source: self }
     }
 }
+
+/// Why a query has no position, as a small stable set for counting (summary.json's
+/// `failures_by_reason`, the printed table). Written in snake case (`no_valid_pose`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FailureReason {
+    /// The metadata entry did not load or its telemetry is unusable (a field missing, out of
+    /// range, or contradicting the frame).
+    BadTelemetry,
+    /// The frame is missing, empty or does not decode.
+    ImageUnreadable,
+    /// The prior or its search area lies off the map.
+    OutsideMap,
+    /// The DSM has no height under the search area (no overlap, all no-data).
+    NoDsmHeight,
+    /// Retrieval returned no candidate.
+    NoCandidate,
+    /// Every candidate failed matching, filtering or a pose gate.
+    NoValidPose,
+    /// The DINOv2 retrieval backend failed.
+    Retrieval,
+    /// A GPU step failed.
+    Gpu,
+    /// The localizer's setup (weights, configuration) does not allow the run.
+    Setup,
+    /// The pipeline gave neither a position nor an error.
+    NoEstimate,
+    /// A retrieval-only run (no position asked for).
+    RetrievalOnly,
+    /// Anything else (a raster unreadable mid-run, ...); the record's `error` says what.
+    Other,
+}
+
+impl FailureReason {
+    /// The stable name (as in summary.json).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::BadTelemetry => "bad_telemetry",
+            Self::ImageUnreadable => "image_unreadable",
+            Self::OutsideMap => "outside_map",
+            Self::NoDsmHeight => "no_dsm_height",
+            Self::NoCandidate => "no_candidate",
+            Self::NoValidPose => "no_valid_pose",
+            Self::Retrieval => "retrieval",
+            Self::Gpu => "gpu",
+            Self::Setup => "setup",
+            Self::NoEstimate => "no_estimate",
+            Self::RetrievalOnly => "retrieval_only",
+            Self::Other => "other",
+        }
+    }
+
+    /// The reason of a geodata error: a query entry that did not load (its image not found is
+    /// [`FailureReason::ImageUnreadable`], any other field [`FailureReason::BadTelemetry`]), a
+    /// prior off the map, a DSM without height.
+    pub fn of_geo(e: &GeoError) -> Self {
+        match e {
+            GeoError::Query { field, message, .. } if field == "name" && message.starts_with("image not found") => Self::ImageUnreadable,
+            GeoError::Query { .. } => Self::BadTelemetry,
+            GeoError::OutsideMap { .. } => Self::OutsideMap,
+            GeoError::NoHeight { .. } => Self::NoDsmHeight,
+            GeoError::Gpu(_) => Self::Gpu,
+            _ => Self::Other,
+        }
+    }
+}
+
+impl std::fmt::Display for FailureReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl PipelineError {
+    /// Which [`FailureReason`] this is.
+    pub fn reason(&self) -> FailureReason {
+        match self {
+            PipelineError::NoBackbone | PipelineError::NoRoma { .. } | PipelineError::Config(_) => FailureReason::Setup,
+            PipelineError::Query { source, .. } => match source {
+                StageError::Geo(g) => FailureReason::of_geo(g),
+                StageError::Gpu(_) => FailureReason::Gpu,
+                StageError::Dinov2(_) => FailureReason::Retrieval,
+                StageError::Telemetry { .. } | StageError::FrameSize { .. } => FailureReason::BadTelemetry,
+                StageError::NoCandidates => FailureReason::NoCandidate,
+                StageError::NoValidPose { .. } => FailureReason::NoValidPose,
+            },
+        }
+    }
+}

@@ -17,7 +17,7 @@ mod error;
 mod report;
 
 pub use config::*;
-pub use error::{ConfigRangeError, PipelineError, StageError};
+pub use error::{ConfigRangeError, FailureReason, PipelineError, StageError};
 pub use report::{CandidateReport, Localization, QueryInput, RetrievedTile, VizData};
 
 use std::collections::BTreeMap;
@@ -177,11 +177,13 @@ impl<'a> Localizer<'a> {
             stage_time_s: BTreeMap::new(),
             time_s: 0.0,
             error: None,
+            failure: None,
             database: None,
             viz: None,
         };
         if let Err(e) = self.run(region, q, want_viz, &mut out) {
             out.error = Some(e.to_string());
+            out.failure = Some(e.reason());
         }
         out.time_s = t0.elapsed().as_secs_f64();
         out
@@ -353,7 +355,11 @@ impl<'a> Localizer<'a> {
                 // Say when the DSM is why: no-data cells (NaN, GDAL_NODATA) or a DSM that does
                 // not cover the crop leave matches without a height.
                 Err(e) if no_height > 0 => {
-                    report.failure = Some(format!("pose: {e} (the DSM has no height under {no_height} of the {} matches)", filtered.matches.len()))
+                    report.failure = Some(format!(
+                        "pose: {e} (the DSM {} has no height under {no_height} of the {} matches)",
+                        region.dsm_path.display(),
+                        filtered.matches.len()
+                    ))
                 }
                 Err(e) => report.failure = Some(format!("pose: {e}")),
             }

@@ -115,6 +115,8 @@ pub struct Localization {
     pub time_s: f64,
     /// Failure, if no position came out.
     pub error: Option<String>,
+    /// The class of [`Localization::error`], for counting failures by reason.
+    pub failure: Option<super::FailureReason>,
     /// The tile database's part (`None` when none is configured).
     pub database: Option<DatabaseUse>,
     /// Data for pictures (`--viz`), filled when asked.
