@@ -149,6 +149,71 @@ struct RawStrips {
     little_endian: bool,
 }
 
+/// The largest strip or tile the reader decodes, bytes (a window's worth of f32 samples).
+pub const MAX_CHUNK_BYTES: usize = MAX_WINDOW_SAMPLES * 4;
+
+/// Checks every entry of the first IFD against the file's length before the decoder sees it:
+/// the `tiff` crate (0.9) allocates a tag's values by the count the entry claims, so a forged
+/// count in a small file would abort the process on the allocation. Headers that are not TIFF
+/// are left for the decoder to reject.
+fn check_first_ifd(path: &Path) -> GeoResult<()> {
+    use std::io::{Read, Seek, SeekFrom};
+    let io = |e| GeoError::io(path, e);
+    let mut f = File::open(path).map_err(io)?;
+    let len = f.metadata().map_err(io)?.len();
+    let mut head = Vec::with_capacity(16);
+    (&mut f).take(16).read_to_end(&mut head).map_err(io)?;
+    let le = match head.get(..2) {
+        Some(b"II") => true,
+        Some(b"MM") => false,
+        _ => return Ok(()),
+    };
+    let uint = |b: &[u8]| -> u64 {
+        let mut v = 0u64;
+        for i in 0..b.len() {
+            let byte = if le { b[b.len() - 1 - i] } else { b[i] };
+            v = (v << 8) | byte as u64;
+        }
+        v
+    };
+    let (big, ifd) = match (head.get(2..4).map(uint), head.len()) {
+        (Some(42), 8..) => (false, uint(&head[4..8])),
+        (Some(43), 16..) => (true, uint(&head[8..16])),
+        _ => return Ok(()),
+    };
+    let bad = |message: String| GeoError::Tiff { path: path.to_path_buf(), message };
+    let (count_len, entry_len) = if big { (8u64, 20u64) } else { (2, 12) };
+    if ifd.checked_add(count_len).is_none_or(|end| end > len) {
+        return Err(bad(format!("the first IFD offset {ifd} lies beyond the file's {len} bytes")));
+    }
+    f.seek(SeekFrom::Start(ifd)).map_err(io)?;
+    let mut buf = vec![0u8; count_len as usize];
+    f.read_exact(&mut buf).map_err(io)?;
+    let n = uint(&buf);
+    let table = n.checked_mul(entry_len).filter(|&b| b <= len - ifd - count_len);
+    let Some(table) = table else {
+        return Err(bad(format!("the first IFD claims {n} entries, more than the file's {len} bytes hold")));
+    };
+    let mut entries = vec![0u8; table as usize];
+    f.read_exact(&mut entries).map_err(io)?;
+    for e in entries.chunks_exact(entry_len as usize) {
+        let (tag, kind) = (uint(&e[0..2]), uint(&e[2..4]));
+        let count = if big { uint(&e[4..12]) } else { uint(&e[4..8]) };
+        // TIFF 6 / BigTIFF field types: BYTE ASCII SBYTE UNDEFINED 1, SHORT SSHORT 2, LONG SLONG
+        // FLOAT IFD 4, RATIONAL SRATIONAL DOUBLE LONG8 SLONG8 IFD8 8; unknown types count 1.
+        let size: u64 = match kind {
+            3 | 8 => 2,
+            4 | 9 | 11 | 13 => 4,
+            5 | 10 | 12 | 16 | 17 | 18 => 8,
+            _ => 1,
+        };
+        if count.checked_mul(size).is_none_or(|b| b > len) {
+            return Err(bad(format!("tag {tag} claims {count} values of {size} bytes, more than the file's {len} bytes")));
+        }
+    }
+    Ok(())
+}
+
 fn tiff_err(path: &Path, e: impl std::fmt::Display) -> GeoError {
     GeoError::Tiff { path: path.to_path_buf(), message: e.to_string() }
 }
@@ -156,9 +221,14 @@ fn tiff_err(path: &Path, e: impl std::fmt::Display) -> GeoError {
 impl RasterFile {
     /// Opens `path` and reads its header and georeference tags (no pixel data).
     pub fn open(path: &Path) -> GeoResult<Self> {
+        check_first_ifd(path)?;
         let f = File::open(path).map_err(|e| GeoError::io(path, e))?;
-        // Limits: the chunk, not the image, is what gets decoded; lift the whole-image default.
-        let mut d = Decoder::new(BufReader::new(f)).map_err(|e| tiff_err(path, e))?.with_limits(Limits::unlimited());
+        // Limits: the chunk, not the image, is what gets decoded: the whole-image default is
+        // raised to the largest window, not lifted (a forged strip size must not abort).
+        let mut limits = Limits::unlimited();
+        limits.decoding_buffer_size = MAX_CHUNK_BYTES;
+        limits.intermediate_buffer_size = MAX_CHUNK_BYTES;
+        let mut d = Decoder::new(BufReader::new(f)).map_err(|e| tiff_err(path, e))?.with_limits(limits);
         let (width, height) = d.dimensions().map_err(|e| tiff_err(path, e))?;
         let ct = d.colortype().map_err(|e| tiff_err(path, e))?;
         use tiff::ColorType as C;

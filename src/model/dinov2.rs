@@ -169,10 +169,15 @@ impl DinoV2Config {
             [1, t, d] if *d == embed_dim && *t > 1 && ((t - 1) as f64).sqrt().round().powi(2) as usize == t - 1 => ((t - 1) as f64).sqrt().round() as usize,
             _ => return Err(cfg_err(format!("pos_embed has shape {pos:?}, expected [1, 1 + M*M, {embed_dim}]"))),
         };
+        // A weight matrix is [hidden, D]; a checkpoint may hold a scalar under the name.
+        let rows = |name: &str, s: Vec<usize>| match s.as_slice() {
+            [h, d] if *d == embed_dim && *h > 0 => Ok(*h),
+            _ => Err(WeightError::Shape { name: name.into(), expected: vec![0, embed_dim], found: s }),
+        };
         let ffn = if let Some(s) = src.shape("blocks.0.mlp.fc1.weight") {
-            Ffn::Mlp { hidden: s[0] }
+            Ffn::Mlp { hidden: rows("blocks.0.mlp.fc1.weight", s)? }
         } else if let Some(s) = src.shape("blocks.0.mlp.w12.weight") {
-            Ffn::SwiGlu { hidden: s[0] / 2 }
+            Ffn::SwiGlu { hidden: rows("blocks.0.mlp.w12.weight", s)? / 2 }
         } else {
             return Err(WeightError::Missing { name: "blocks.0.mlp.fc1.weight".into(), expected: vec![embed_dim * MLP_RATIO, embed_dim] });
         };

@@ -1,0 +1,10 @@
+//! Fuzz target `safetensors`: see [`harness::safetensors`].
+#![no_main]
+
+#[path = "../harness.rs"]
+#[allow(dead_code)]
+mod harness;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    let _ = harness::safetensors(data);
+});
