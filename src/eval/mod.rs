@@ -15,6 +15,7 @@ pub use store::{merge, read_output, OpenMode, ResultsStore, RunInfo, RunSpec, Sh
 use std::collections::BTreeMap;
 
 use crate::geo::GeoPoint;
+pub use crate::pipeline::FailureReason;
 
 /// Everything recorded for one query, success or failure.
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
@@ -66,6 +67,10 @@ pub struct QueryRecord {
     pub time_s: f64,
     /// Why the query failed, if it did.
     pub error: Option<String>,
+    /// The class of the failure (`None`: localized; records written before reasons existed
+    /// read as `None` too, see [`QueryRecord::reason`]).
+    #[serde(default)]
+    pub failure_reason: Option<FailureReason>,
     /// Every candidate as the pipeline saw it (retrieval, SGVA viewport, match counts per
     /// C-SATSF stage, pose cues or the gate it failed).
     #[serde(default)]
@@ -106,7 +111,7 @@ pub fn heading_difference_deg(a: f64, b: f64) -> f64 {
 impl QueryRecord {
     /// The record of query `name` from its localization `l` and the telemetry it ran with: what
     /// the localization says (position, rank, reliability, attitude, stage times, error,
-    /// candidates, database). Truth, errors and the pose errors are left for the evaluation.
+    /// candidates, database) and why it failed. Truth, errors and the pose errors are left for the evaluation.
     pub fn from_localization(name: String, l: &crate::pipeline::Localization, telemetry: Telemetry) -> Self {
         Self {
             name,
@@ -118,6 +123,11 @@ impl QueryRecord {
             stage_time_s: l.stage_time_s.clone(),
             time_s: l.time_s,
             error: l.error.clone(),
+            failure_reason: match (&l.position, l.failure) {
+                (Some(_), _) => None,
+                (None, Some(r)) => Some(r),
+                (None, None) => Some(FailureReason::NoEstimate),
+            },
             candidates: l.candidates.clone(),
             database: l.database.clone(),
             telemetry: Some(telemetry),
@@ -129,6 +139,15 @@ impl QueryRecord {
     /// position. A retrieval-only run asks for no position, so there only an error fails.
     pub fn failed(&self, retrieval_only: bool) -> bool {
         self.error.is_some() || (!retrieval_only && self.predicted.is_none())
+    }
+    /// Why the query has no position (`None` when it has one): the recorded reason, else, for
+    /// records without one, [`FailureReason::Other`] with an error and
+    /// [`FailureReason::NoEstimate`] without.
+    pub fn reason(&self) -> Option<FailureReason> {
+        if self.predicted.is_some() {
+            return None;
+        }
+        Some(self.failure_reason.unwrap_or(if self.error.is_some() { FailureReason::Other } else { FailureReason::NoEstimate }))
     }
     /// Fills the attitude and altitude errors from the estimate and the truth.
     pub fn set_pose_errors(&mut self) {

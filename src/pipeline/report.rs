@@ -116,6 +116,8 @@ pub struct Localization {
     pub time_s: f64,
     /// Failure, if no position came out.
     pub error: Option<String>,
+    /// The class of [`Localization::error`], for counting failures by reason.
+    pub failure: Option<super::FailureReason>,
     /// The tile database's part (`None` when none is configured).
     pub database: Option<DatabaseUse>,
     /// The telemetry's height above the view-centre ground the stages used, metres (the

@@ -1,8 +1,8 @@
 //! `sccloc localize`: one frame.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::Context;
+use anyhow::{bail, Context};
 use clap::Args;
 use scc_loc::geo::camera::CameraCalibration;
 use scc_loc::geo::frame_tags::read_frame_telemetry;
@@ -127,7 +127,19 @@ fn metadata_entry(a: &LocalizeArgs, file: &str) -> anyhow::Result<Option<QueryMe
         return Ok(None);
     }
     let queries = load_queries(&a.root, &a.split, &a.region)?;
-    Ok(queries.iter().filter_map(|q| q.as_ref().ok()).find(|q| q.image_path.file_name().and_then(|f| f.to_str()) == Some(file)).map(|q| q.meta.clone()))
+    let file_of = |name: &str| Path::new(name).file_name().and_then(|f| f.to_str()).map(str::to_string);
+    // An entry for this frame that failed to load is reported as `eval` reports it (naming the
+    // field), not taken as an unlisted frame.
+    let found = queries.iter().find(|q| match q {
+        Ok(q) => q.image_path.file_name().and_then(|f| f.to_str()) == Some(file),
+        Err(scc_loc::geo::GeoError::Query { query, .. }) => file_of(query).as_deref() == Some(file),
+        Err(_) => false,
+    });
+    match found {
+        Some(Err(e)) => bail!("telemetry of {file} in {}: {e}", path.display()),
+        Some(Ok(q)) => Ok(Some(q.meta.clone())),
+        None => Ok(None),
+    }
 }
 
 pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
@@ -189,18 +201,6 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
     let loc = a.pipeline.open_localizer_with(&ctx, cfg)?;
     let l = loc.localize(&region, &QueryInput { name: meta.name.clone(), image, meta: meta.clone(), prior }, a.viz.is_some());
     let truth_point = truth.as_ref().map(|((te, tn), m)| scc_loc::geo::GeoPoint { e: *te, n: *tn, lat: m.lat, lon: m.lon, alt: m.abs_height });
-    if let Some(dir) = &a.viz {
-        let rec = scc_loc::eval::QueryRecord {
-            name: meta.name.clone(),
-            truth: truth_point,
-            predicted: l.position,
-            error_m: l.position.zip(truth_point).map(|(p, t)| utm_distance((p.e, p.n), (t.e, t.n))),
-            reliability: l.reliability,
-            error: l.error.clone(),
-            ..Default::default()
-        };
-        crate::viz::write_query_pictures(dir, &region, &rec, &l)?;
-    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&l)?);
     } else {
@@ -238,6 +238,19 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
         }
         let t: Vec<String> = l.stage_time_s.iter().map(|(k, v)| format!("{k} {v:.2}s")).collect();
         println!("time      {:.2} s ({})", l.time_s, t.join(", "));
+    }
+    if let Some(dir) = &a.viz {
+        let rec = scc_loc::eval::QueryRecord {
+            name: meta.name.clone(),
+            truth: truth_point,
+            predicted: l.position,
+            error_m: l.position.zip(truth_point).map(|(p, t)| utm_distance((p.e, p.n), (t.e, t.n))),
+            reliability: l.reliability,
+            error: l.error.clone(),
+            ..Default::default()
+        };
+        // After the result is printed: a picture that cannot be written does not hide the position.
+        crate::viz::write_query_pictures(dir, &region, &rec, &l).with_context(|| format!("--viz {}", dir.display()))?;
     }
     if l.position.is_none() {
         std::process::exit(2);
