@@ -141,8 +141,13 @@ pub fn safetensors(data: &[u8]) -> Result<(), String> {
             let _ = vb.get(&name, &[1, 2]);
         }
         let _ = VarBuilder::new(&f).check_all_used();
-        if let Ok(c) = DinoV2Config::infer(&f, None) {
-            let _ = (c.tensor_shapes(), c.tokens(37, 37), c.flops(37, 37));
+        match DinoV2Config::infer(&f, None) {
+            Ok(c) => {
+                let _ = (c.tensor_shapes(), c.tokens(37, 37), c.flops(37, 37));
+            }
+            // A file with a class token is meant as a DINOv2 checkpoint: its refusal is the answer.
+            Err(e) if f.names().iter().any(|n| n == "cls_token") => first_err = first_err.or(Some(e.to_string())),
+            Err(_) => {}
         }
         first_err.map_or(Ok(()), Err)
     })();

@@ -115,14 +115,15 @@ def f32(n, start=0.0):
 put("safetensors", "two", safetensors({"a.weight": ("F32", [2, 3], f32(6)), "a.bias": ("F16", [3], struct.pack("<3H", 0x3C00, 0x4000, 0x0000))}, {"format": "pt"}))
 put("safetensors", "bf16", safetensors({"x": ("BF16", [2, 2], struct.pack("<4H", 0x3F80, 0x4000, 0xC000, 0))}))
 put("safetensors", "i64-bad", safetensors({"i": ("I64", [1], struct.pack("<q", 7))}))
-d = 4
+# A DINOv2-shaped checkpoint in miniature: width 64 (one head), a 2x2 position grid, one block
+# with a one-row FFN and 1x1 patches, so its configuration infers within 4 KiB.
+d = 64
 put("safetensors", "dinov2-tiny", safetensors({
     "cls_token": ("F32", [1, 1, d], f32(d)),
     "pos_embed": ("F32", [1, 5, d], f32(5 * d)),
     "register_tokens": ("F32", [1, 1, d], f32(d)),
-    "patch_embed.proj.weight": ("F32", [d, 3, 2, 2], f32(d * 12)),
-    "blocks.0.mlp.fc1.weight": ("F32", [4 * d, d], f32(4 * d * d)),
-    "blocks.0.norm1.weight": ("F32", [d], f32(d)),
+    "patch_embed.proj.weight": ("F32", [d, 3, 1, 1], f32(d * 3)),
+    "blocks.0.mlp.fc1.weight": ("F32", [1, d], f32(d)),
 }))
 
 put("config", "toml", "\0seed = 7\n[search]\nside_m = 600.0\n[retrieval]\ntop_n = 3\n\n--\npose.seed=3\nretrieval.top_n=2\n")

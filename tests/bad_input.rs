@@ -316,7 +316,20 @@ fn localize_prints_the_position_before_a_picture_folder_fails() {
     let root = scene_copy("localize_viz");
     let blocker = write(&root, "not_a_folder", b"x");
     let viz = blocker.join("viz");
-    let o = sccloc(&["localize", "--root", root.to_str().unwrap(), "--region", "demo", "--image", "SIM_0001.JPG", "--viz", viz.to_str().unwrap()]);
+    let frame = root.join("Data/Thermal-UAV/test/demo/p1/Thermal/SIM_0001.JPG");
+    let o = sccloc(&[
+        "localize",
+        "--root",
+        root.to_str().unwrap(),
+        "--region",
+        "demo",
+        "--image",
+        frame.to_str().unwrap(),
+        "--prior",
+        "694925,3130575",
+        "--viz",
+        viz.to_str().unwrap(),
+    ]);
     let (out, e) = (String::from_utf8_lossy(&o.stdout), stderr(&o));
     assert_eq!(o.status.code(), Some(1), "{out}{e}");
     assert!(out.contains("position  E "), "the position is printed first: {out}");
