@@ -46,7 +46,10 @@ pub fn tiff(data: &[u8]) -> Result<(), String> {
         }
         // Only 8- and 16-bit maps are ortho-photos; for the others the refusal is the answer.
         match (ortho, info.sample_type) {
-            (Ok(o), _) => Ok(o.to_rgba8().clear()),
+            (Ok(o), _) => {
+                let _ = o.to_rgba8();
+                Ok(())
+            }
             (Err(e), SampleType::U8 | SampleType::U16) => Err(e.to_string()),
             (Err(_), _) => Ok(()),
         }
