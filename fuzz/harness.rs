@@ -46,7 +46,10 @@ pub fn tiff(data: &[u8]) -> Result<(), String> {
         }
         // Only 8- and 16-bit maps are ortho-photos; for the others the refusal is the answer.
         match (ortho, info.sample_type) {
-            (Ok(o), _) => Ok(o.to_rgba8().clear()),
+            (Ok(o), _) => {
+                let _ = o.to_rgba8();
+                Ok(())
+            }
             (Err(e), SampleType::U8 | SampleType::U16) => Err(e.to_string()),
             (Err(_), _) => Ok(()),
         }
@@ -141,8 +144,13 @@ pub fn safetensors(data: &[u8]) -> Result<(), String> {
             let _ = vb.get(&name, &[1, 2]);
         }
         let _ = VarBuilder::new(&f).check_all_used();
-        if let Ok(c) = DinoV2Config::infer(&f, None) {
-            let _ = (c.tensor_shapes(), c.tokens(37, 37), c.flops(37, 37));
+        match DinoV2Config::infer(&f, None) {
+            Ok(c) => {
+                let _ = (c.tensor_shapes(), c.tokens(37, 37), c.flops(37, 37));
+            }
+            // A file with a class token is meant as a DINOv2 checkpoint: its refusal is the answer.
+            Err(e) if f.names().iter().any(|n| n == "cls_token") => first_err = first_err.or(Some(e.to_string())),
+            Err(_) => {}
         }
         first_err.map_or(Ok(()), Err)
     })();
