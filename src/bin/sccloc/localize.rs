@@ -121,7 +121,7 @@ impl LocalizeArgs {
 }
 
 /// The frame's metadata entry, when the split's metadata file exists and lists it.
-fn metadata_entry(a: &LocalizeArgs, file: &str) -> anyhow::Result<Option<QueryMeta>> {
+fn metadata_entry(a: &LocalizeArgs, file: &str) -> anyhow::Result<Option<(QueryMeta, PathBuf)>> {
     let path = a.root.join(METADATA_DIR).join(format!("{}_{QUERY_MODALITY}.json", a.split));
     if !path.is_file() {
         return Ok(None);
@@ -137,7 +137,7 @@ fn metadata_entry(a: &LocalizeArgs, file: &str) -> anyhow::Result<Option<QueryMe
     });
     match found {
         Some(Err(e)) => bail!("telemetry of {file} in {}: {e}", path.display()),
-        Some(Ok(q)) => Ok(Some(q.meta.clone())),
+        Some(Ok(q)) => Ok(Some((q.meta.clone(), q.image_path.clone()))),
         None => Ok(None),
     }
 }
@@ -145,13 +145,19 @@ fn metadata_entry(a: &LocalizeArgs, file: &str) -> anyhow::Result<Option<QueryMe
 pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
     let region = Region::load(&a.root, &a.region)?;
     let file = a.image.file_name().and_then(|f| f.to_str()).context("--image has no file name")?.to_string();
-    // The metadata names frames relative to the dataset root; accept that form as well.
-    let image_path = if a.image.exists() || a.image.is_absolute() { a.image.clone() } else { a.root.join(&a.image) };
+    let entry = metadata_entry(&a, &file)?;
+    // A path, a path relative to the dataset root (the metadata's form), or the name of a frame
+    // the metadata lists.
+    let image_path = match &entry {
+        _ if a.image.exists() || a.image.is_absolute() => a.image.clone(),
+        Some((_, listed)) if !a.root.join(&a.image).exists() => listed.clone(),
+        _ => a.root.join(&a.image),
+    };
     let image = load_image(&image_path).with_context(|| format!("--image {} (also looked under --root {})", a.image.display(), a.root.display()))?;
     let (iw, ih) = (image.width as u32, image.height as u32);
     let frame = read_frame_telemetry(&image_path, iw, ih)?;
     let frame_rel = frame.rel_height_m;
-    let listed = metadata_entry(&a, &file)?;
+    let listed = entry.map(|(m, _)| m);
     let truth = listed.as_ref().map(|m| (wgs84_to_utm(m.lat, m.lon, region.zone), m.clone()));
     let base = match &truth {
         Some(((te, tn), m)) => FrameTelemetry::from_meta(m, evaluation_prior(&PriorSource::default(), &m.name, *te, *tn)).over(&frame),
