@@ -14,14 +14,21 @@ fn demo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("demo/scene")
 }
 
-#[test]
-fn stdio_server_answers_bad_requests_by_field_and_keeps_serving() {
+/// The demo scene's root, its first query's metadata, its frame and its true position (UTM
+/// metres).
+fn first_query() -> (std::path::PathBuf, QueryMeta, std::path::PathBuf, (f64, f64)) {
     let root = demo();
     let text = std::fs::read_to_string(root.join("Data/metadata/test_Thermal.json")).unwrap();
     let m = QueryMeta::from_json(&serde_json::from_str::<Value>(&text).unwrap()[0], 0).unwrap();
     let region = Region::load(&root, "demo").unwrap();
-    let (te, tn) = wgs84_to_utm(m.lat, m.lon, region.zone);
+    let truth = wgs84_to_utm(m.lat, m.lon, region.zone);
     let image = root.join(m.name.trim_start_matches("./"));
+    (root, m, image, truth)
+}
+
+#[test]
+fn stdio_server_answers_bad_requests_by_field_and_keeps_serving() {
+    let (root, m, image, (te, tn)) = first_query();
     let mut child = Command::new(env!("CARGO_BIN_EXE_sccloc"))
         .args(["serve", "--stdio", "--root", root.to_str().unwrap(), "--region", "demo"])
         .env("XDG_RUNTIME_DIR", std::env::temp_dir())
@@ -94,12 +101,7 @@ fn http(addr: &str, method: &str, path: &str, body: &str) -> (u16, Vec<(String, 
 
 #[test]
 fn http_server_localizes_queues_and_reports() {
-    let root = demo();
-    let text = std::fs::read_to_string(root.join("Data/metadata/test_Thermal.json")).unwrap();
-    let m = QueryMeta::from_json(&serde_json::from_str::<Value>(&text).unwrap()[0], 0).unwrap();
-    let region = Region::load(&root, "demo").unwrap();
-    let (te, tn) = wgs84_to_utm(m.lat, m.lon, region.zone);
-    let image = root.join(m.name.trim_start_matches("./"));
+    let (root, m, image, (te, tn)) = first_query();
     let mut child = Command::new(env!("CARGO_BIN_EXE_sccloc"))
         .args(["serve", "--listen", "127.0.0.1:0", "--queue", "1", "--root", root.to_str().unwrap(), "--region", "demo"])
         .env("XDG_RUNTIME_DIR", std::env::temp_dir())
