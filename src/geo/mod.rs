@@ -14,6 +14,7 @@ pub mod query;
 pub mod region;
 pub mod search;
 pub mod telemetry;
+pub mod tiff_write;
 
 /// A geographic position of the camera.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

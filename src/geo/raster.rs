@@ -138,6 +138,7 @@ pub struct RasterFile {
     chunk: (u32, u32),
     chunk_type: ChunkType,
     raw: Option<RawStrips>,
+    chunks_decoded: u64,
 }
 
 /// Uncompressed, pixel-interleaved strips: rows are read straight from the file, only the
@@ -294,12 +295,19 @@ impl RasterFile {
             None
         };
         let info = RasterInfo { path: path.to_path_buf(), width, height, samples, sample_type, bits, alpha, transform, zone, geographic_epsg, nodata };
-        Ok(Self { info, decoder: d, chunk, chunk_type, raw })
+        Ok(Self { info, decoder: d, chunk, chunk_type, raw, chunks_decoded: 0 })
     }
 
     /// The header.
     pub fn info(&self) -> &RasterInfo {
         &self.info
+    }
+
+    /// Strips or tiles decoded through the chunk API since the file was opened (uncompressed
+    /// strip files read rows directly and count none): a window's cost, independent of the
+    /// file's size.
+    pub fn chunks_decoded(&self) -> u64 {
+        self.chunks_decoded
     }
 
     /// Reads the window of `width × height` pixels whose top-left pixel is (col, row); parts
@@ -332,6 +340,7 @@ impl RasterFile {
                 ChunkType::Strip => {
                     for strip in (r0 / ch)..=((r1 - 1) / ch) {
                         let buf = self.decoder.read_chunk(strip as u32).map_err(|e| tiff_err(&path, e))?;
+                        self.chunks_decoded += 1;
                         let vals = to_f32(buf);
                         let sr0 = strip * ch;
                         let rows = vals.len() as i64 / (iw * s as i64).max(1);
@@ -352,6 +361,7 @@ impl RasterFile {
                         for tx in (c0 / cw)..=((c1 - 1) / cw) {
                             let idx = (ty * across + tx) as u32;
                             let buf = self.decoder.read_chunk(idx).map_err(|e| tiff_err(&path, e))?;
+                            self.chunks_decoded += 1;
                             let vals = to_f32(buf);
                             // read_chunk returns the tile cropped to the image (data dimensions).
                             let dw = cw.min(iw - tx * cw);

@@ -15,6 +15,8 @@
 //! uniform errors of the configured half-widths; lat/lon stay the truth (as in the authors'
 //! metadata); the true pose goes to a separate ground-truth file.
 
+pub mod mosaic;
+
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix3, Vector3};
@@ -87,34 +89,75 @@ impl Default for TerrainParams {
     }
 }
 
+/// The smooth synthetic terrain of [`TerrainParams`] over a map extent, as a function of UTM
+/// position: four long-wavelength sinusoids and one Gaussian hill near the extent's middle.
+/// Evaluated point by point, so a DSM of any size can be streamed row by row.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SyntheticTerrain {
+    /// Map georeference the phases are relative to (its top-left corner).
+    origin: (f64, f64),
+    /// (k_e, k_n, phase, amplitude) of each sinusoid: wave numbers in rad/m.
+    waves: Vec<(f64, f64, f64, f64)>,
+    /// Sum of the amplitudes plus the hill's (the normaliser of the relief).
+    wsum: f64,
+    /// Hill centre, UTM metres.
+    hill: (f64, f64),
+    /// Hill standard deviation, metres.
+    sigma: f64,
+    /// Base height and relief, metres.
+    base_m: f64,
+    relief_m: f64,
+}
+
+impl SyntheticTerrain {
+    /// The terrain for the map window `t` × (`width`, `height`) pixels.
+    pub fn new(t: &GeoTransform, width: usize, height: usize, p: &TerrainParams) -> Self {
+        let mut r = Rng::new(p.seed);
+        let waves: Vec<(f64, f64, f64, f64)> = (0..4)
+            .map(|_| {
+                let th = r.uniform(0.0, std::f64::consts::TAU);
+                let lam = p.min_wavelength_m * r.uniform(1.0, 3.0);
+                (th.cos() * std::f64::consts::TAU / lam, th.sin() * std::f64::consts::TAU / lam, r.uniform(0.0, std::f64::consts::TAU), r.uniform(0.5, 1.0))
+            })
+            .collect();
+        let wsum: f64 = waves.iter().map(|w| w.3).sum::<f64>() + 1.0;
+        let (ext_e, ext_n) = (width as f64 * t.res, height as f64 * t.res);
+        let hill = (t.x0 + ext_e * r.uniform(0.3, 0.7), t.y0 - ext_n * r.uniform(0.3, 0.7));
+        let sigma = ext_e.max(ext_n) * 0.2;
+        Self { origin: (t.x0, t.y0), waves, wsum, hill, sigma, base_m: p.base_m, relief_m: p.relief_m }
+    }
+
+    /// Height at UTM (E, N), metres.
+    pub fn height_at(&self, e: f64, n: f64) -> f32 {
+        let (x, y) = (e - self.origin.0, n - self.origin.1);
+        let mut h = 0.0;
+        for &(kx, ky, ph, a) in &self.waves {
+            h += a * (kx * x + ky * y + ph).sin();
+        }
+        let (hx, hy, sigma) = (self.hill.0, self.hill.1, self.sigma);
+        h += (-((e - hx).powi(2) + (n - hy).powi(2)) / (2.0 * sigma * sigma)).exp() * 2.0 - 1.0;
+        (self.base_m + 0.5 * self.relief_m * h / self.wsum) as f32
+    }
+}
+
+/// The DSM grid of a synthetic terrain over the map window `t` × (`width`, `height`) pixels:
+/// cells of `res_m` from the map's top-left corner, (columns, rows) enough to cover the map.
+pub fn synthetic_dsm_grid(t: &GeoTransform, width: usize, height: usize, res_m: f64) -> (GeoTransform, usize, usize) {
+    let (ext_e, ext_n) = (width as f64 * t.res, height as f64 * t.res);
+    let dw = (ext_e / res_m).ceil() as usize;
+    let dh = (ext_n / res_m).ceil() as usize;
+    (GeoTransform { x0: t.x0, y0: t.y0, res: res_m }, dw, dh)
+}
+
 /// Builds a synthetic DSM covering the map window `t` × (`width`, `height`) pixels.
 pub fn synthetic_dsm(t: &GeoTransform, width: usize, height: usize, p: &TerrainParams) -> Dsm {
-    let mut r = Rng::new(p.seed);
-    let waves: Vec<(f64, f64, f64, f64)> = (0..4)
-        .map(|_| {
-            let th = r.uniform(0.0, std::f64::consts::TAU);
-            let lam = p.min_wavelength_m * r.uniform(1.0, 3.0);
-            (th.cos() * std::f64::consts::TAU / lam, th.sin() * std::f64::consts::TAU / lam, r.uniform(0.0, std::f64::consts::TAU), r.uniform(0.5, 1.0))
-        })
-        .collect();
-    let wsum: f64 = waves.iter().map(|w| w.3).sum::<f64>() + 1.0;
-    let (ext_e, ext_n) = (width as f64 * t.res, height as f64 * t.res);
-    let (hx, hy) = (t.x0 + ext_e * r.uniform(0.3, 0.7), t.y0 - ext_n * r.uniform(0.3, 0.7));
-    let sigma = ext_e.max(ext_n) * 0.2;
-    let dw = (ext_e / p.res_m).ceil() as usize;
-    let dh = (ext_n / p.res_m).ceil() as usize;
-    let dt = GeoTransform { x0: t.x0, y0: t.y0, res: p.res_m };
+    let terrain = SyntheticTerrain::new(t, width, height, p);
+    let (dt, dw, dh) = synthetic_dsm_grid(t, width, height, p.res_m);
     let mut data = vec![0.0f32; dw * dh];
     for row in 0..dh {
         for col in 0..dw {
             let (e, n) = dt.pixel_to_utm(col as f64 + 0.5, row as f64 + 0.5);
-            let (x, y) = (e - t.x0, n - t.y0);
-            let mut h = 0.0;
-            for &(kx, ky, ph, a) in &waves {
-                h += a * (kx * x + ky * y + ph).sin();
-            }
-            h += (-((e - hx).powi(2) + (n - hy).powi(2)) / (2.0 * sigma * sigma)).exp() * 2.0 - 1.0;
-            data[row * dw + col] = (p.base_m + 0.5 * p.relief_m * h / wsum) as f32;
+            data[row * dw + col] = terrain.height_at(e, n);
         }
     }
     Dsm { transform: dt, width: dw, height: dh, data }
@@ -167,12 +210,28 @@ fn sample_grey(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option<f32> {
     Some(a * (1.0 - fv) + b * fv)
 }
 
-/// Builds a scene from an mmim pair folder (`fixed.png`, `moving.png`, `gt.json`): the optical
-/// side becomes the map (the fixed side when both are optical), the other side is warped into
-/// the map frame by the homography (0-based pixel centres in gt.json, converted to the +0.5
-/// convention). The map gets the georeference [`SIM_ORIGIN_E`], [`SIM_ORIGIN_N`],
-/// [`SIM_MAP_RES_M`] in [`SIM_ZONE`].
-pub fn scene_from_pair(dir: &Path, dsm: &DsmSource) -> GeoResult<Scene> {
+/// The two images of an mmim pair in the map frame: the optical side (the map) and the other
+/// modality warped onto it.
+#[derive(Clone, Debug)]
+pub struct PairImages {
+    /// The pair folder.
+    pub dir: PathBuf,
+    /// Map width, pixels.
+    pub width: usize,
+    /// Map height, pixels.
+    pub height: usize,
+    /// Optical map, RGB interleaved, 8-bit.
+    pub map_rgb: Vec<u8>,
+    /// Other modality in the map frame, grey 0..255, row-major.
+    pub other: Vec<f32>,
+    /// Whether the other modality covers each map pixel.
+    pub covered: Vec<bool>,
+}
+
+/// Reads an mmim pair folder (`fixed.png`, `moving.png`, `gt.json`): the optical side becomes
+/// the map (the fixed side when both are optical), the other side is warped into the map frame
+/// by the homography (0-based pixel centres in gt.json, converted to the +0.5 convention).
+pub fn pair_images(dir: &Path) -> GeoResult<PairImages> {
     let gt_path = dir.join("gt.json");
     let text = std::fs::read_to_string(&gt_path).map_err(|e| GeoError::io(&gt_path, e))?;
     let gt: PairGt = serde_json::from_str(&text).map_err(|e| GeoError::Parse { path: gt_path.clone(), message: e.to_string() })?;
@@ -210,6 +269,13 @@ pub fn scene_from_pair(dir: &Path, dsm: &DsmSource) -> GeoResult<Scene> {
             }
         }
     }
+    Ok(PairImages { dir: dir.to_path_buf(), width: w, height: hgt, map_rgb, other, covered })
+}
+
+/// Builds a scene from an mmim pair folder (see [`pair_images`]). The map gets the
+/// georeference [`SIM_ORIGIN_E`], [`SIM_ORIGIN_N`], [`SIM_MAP_RES_M`] in [`SIM_ZONE`].
+pub fn scene_from_pair(dir: &Path, dsm: &DsmSource) -> GeoResult<Scene> {
+    let PairImages { width: w, height: hgt, map_rgb, other, covered, .. } = pair_images(dir)?;
     let transform = GeoTransform { x0: SIM_ORIGIN_E, y0: SIM_ORIGIN_N, res: SIM_MAP_RES_M };
     let dsm = match dsm {
         DsmSource::Synthetic(t) => synthetic_dsm(&transform, w, hgt, t),
@@ -520,20 +586,20 @@ pub fn pose_at_target(scene: &Scene, tx: f64, ty: f64, rel: f64, yaw: f64, pitch
 pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutput> {
     p.validate()?;
     let k = Intrinsics::from_sensor(p.cam_size_mm, p.focal_len_mm, p.width, p.height);
-    let ref_dir = root.join("Data/Reference_map").join(&p.region);
-    let frame_dir = root.join(QUERY_DIR).join(&p.split).join(&p.region).join(&p.place).join(QUERY_MODALITY);
-    let meta_dir = root.join(METADATA_DIR);
-    let truth_dir = root.join(TRUTH_DIR);
-    let regions = root.join(REGIONS_DIR);
-    for d in [&ref_dir, &frame_dir, &meta_dir, &truth_dir, &regions] {
-        io(std::fs::create_dir_all(d), d)?;
-    }
+    let layout = Layout::create(root, p)?;
     // Rasters.
-    let ref_path = ref_dir.join("ref.tif");
-    write_geotiff(&ref_path, scene.width as u32, scene.height as u32, RasterData::Rgb8(&scene.map_rgb), &scene.transform, scene.zone, None, ROWS_PER_STRIP)?;
-    let dsm_path = ref_dir.join("dsm.tif");
     write_geotiff(
-        &dsm_path,
+        &layout.ref_path,
+        scene.width as u32,
+        scene.height as u32,
+        RasterData::Rgb8(&scene.map_rgb),
+        &scene.transform,
+        scene.zone,
+        None,
+        ROWS_PER_STRIP,
+    )?;
+    write_geotiff(
+        &layout.dsm_path,
         scene.dsm.width as u32,
         scene.dsm.height as u32,
         RasterData::F32(&scene.dsm.data),
@@ -542,30 +608,12 @@ pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutpu
         Some(f64::NAN),
         ROWS_PER_STRIP,
     )?;
-    // Region YAML: the tie point is the map's top-left corner, at DSM pixel (its offset).
-    let t = &scene.transform;
-    let d = &scene.dsm.transform;
-    let dsm_coor = ((t.x0 - d.x0) / d.res, (d.y0 - t.y0) / d.res);
-    let r = &p.region;
-    let yaml = format!(
-        "{r}_UTM_SYSTEM: {zone}\n{r}_UAV_PLACES:\n  - {place}\n{r}_HIGH_REF_PATH: ./Data/Reference_map/{r}/ref.tif\n{r}_HIGH_DSM_PATH: ./Data/Reference_map/{r}/dsm.tif\n{r}_HIGH_REF_initialX: {x0}\n{r}_HIGH_REF_initialY: {y0}\n{r}_HIGH_REF_resolution: {res}\n{r}_HIGH_DSM_resolution: {dres}\n{r}_HIGH_REF_COORDINATE:\n  - 0.0\n  - 0.0\n{r}_HIGH_DSM_COORDINATE:\n  - {dcx:?}\n  - {dcy:?}\n",
-        zone = scene.zone,
-        place = p.place,
-        x0 = t.x0,
-        y0 = t.y0,
-        res = t.res,
-        dres = d.res,
-        dcx = dsm_coor.0,
-        dcy = dsm_coor.1,
-    );
-    let region_yaml = regions.join(format!("{r}.yaml"));
-    write(&region_yaml, yaml.as_bytes())?;
+    let region_yaml = layout.write_region_yaml(p, scene.zone, &scene.transform, &scene.dsm.transform)?;
 
     // Queries.
     let mut rng = Rng::new(p.seed);
     let n = p.poses.as_ref().map_or(p.queries, |v| v.len());
-    let mut metas = Vec::with_capacity(n);
-    let mut truths = Vec::with_capacity(n);
+    let mut records = Vec::with_capacity(n);
     for i in 0..n {
         let (centre, yaw, pitch, rel, target) = match &p.poses {
             Some(v) => {
@@ -583,15 +631,81 @@ pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutpu
         };
         let cam = Camera { intrinsics: k, pose: Pose::from_attitude(centre, yaw, pitch, 0.0) };
         let frame = scene.render(&cam);
+        let truth = TruePose { centre, yaw, pitch, rel, target };
+        records.push(layout.write_query(p, i, scene.zone, &truth, &frame, &mut rng)?);
+    }
+    layout.finish(p, region_yaml, records)
+}
+
+/// The true pose of a rendered query: camera centre (UTM E, N, height; metres), attitude
+/// (degrees), height above the view centre (metres) and the view centre.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct TruePose {
+    pub(crate) centre: Vector3<f64>,
+    pub(crate) yaw: f64,
+    pub(crate) pitch: f64,
+    pub(crate) rel: f64,
+    pub(crate) target: Vector3<f64>,
+}
+
+/// The folders and files of a simulated dataset under its root (the authors' layout).
+pub(crate) struct Layout {
+    root: PathBuf,
+    pub(crate) ref_path: PathBuf,
+    pub(crate) dsm_path: PathBuf,
+    frame_dir: PathBuf,
+    meta_dir: PathBuf,
+    truth_dir: PathBuf,
+    regions: PathBuf,
+}
+
+impl Layout {
+    /// Creates the folders of region `p.region` under `root`.
+    pub(crate) fn create(root: &Path, p: &SimParams) -> GeoResult<Self> {
+        let ref_dir = root.join("Data/Reference_map").join(&p.region);
+        let frame_dir = root.join(QUERY_DIR).join(&p.split).join(&p.region).join(&p.place).join(QUERY_MODALITY);
+        let meta_dir = root.join(METADATA_DIR);
+        let truth_dir = root.join(TRUTH_DIR);
+        let regions = root.join(REGIONS_DIR);
+        for d in [&ref_dir, &frame_dir, &meta_dir, &truth_dir, &regions] {
+            io(std::fs::create_dir_all(d), d)?;
+        }
+        Ok(Self { root: root.to_path_buf(), ref_path: ref_dir.join("ref.tif"), dsm_path: ref_dir.join("dsm.tif"), frame_dir, meta_dir, truth_dir, regions })
+    }
+
+    /// Writes the region YAML: the tie point is the map's top-left corner, at DSM pixel (its
+    /// offset).
+    pub(crate) fn write_region_yaml(&self, p: &SimParams, zone: UtmZone, t: &GeoTransform, d: &GeoTransform) -> GeoResult<PathBuf> {
+        let dsm_coor = ((t.x0 - d.x0) / d.res, (d.y0 - t.y0) / d.res);
+        let r = &p.region;
+        let yaml = format!(
+            "{r}_UTM_SYSTEM: {zone}\n{r}_UAV_PLACES:\n  - {place}\n{r}_HIGH_REF_PATH: ./Data/Reference_map/{r}/ref.tif\n{r}_HIGH_DSM_PATH: ./Data/Reference_map/{r}/dsm.tif\n{r}_HIGH_REF_initialX: {x0}\n{r}_HIGH_REF_initialY: {y0}\n{r}_HIGH_REF_resolution: {res}\n{r}_HIGH_DSM_resolution: {dres}\n{r}_HIGH_REF_COORDINATE:\n  - 0.0\n  - 0.0\n{r}_HIGH_DSM_COORDINATE:\n  - {dcx:?}\n  - {dcy:?}\n",
+            place = p.place,
+            x0 = t.x0,
+            y0 = t.y0,
+            res = t.res,
+            dres = d.res,
+            dcx = dsm_coor.0,
+            dcy = dsm_coor.1,
+        );
+        let region_yaml = self.regions.join(format!("{r}.yaml"));
+        write(&region_yaml, yaml.as_bytes())?;
+        Ok(region_yaml)
+    }
+
+    /// Saves query `i`'s frame and draws its telemetry errors from `rng` (in this order: yaw,
+    /// pitch, height), giving its metadata and ground-truth records.
+    pub(crate) fn write_query(&self, p: &SimParams, i: usize, zone: UtmZone, t: &TruePose, frame: &[u8], rng: &mut Rng) -> GeoResult<(QueryMeta, TruthRecord)> {
+        let TruePose { centre, yaw, pitch, rel, target } = *t;
         let ext = match p.format {
             FrameFormat::Jpg => "JPG",
             FrameFormat::Png => "png",
         };
         let file = format!("SIM_{:04}.{ext}", i + 1);
-        let path = frame_dir.join(&file);
-        save_grey(&path, &frame, p.width, p.height, p.format)?;
+        let path = self.frame_dir.join(&file);
+        save_grey(&path, frame, p.width, p.height, p.format)?;
         let name = format!("./{QUERY_DIR}/{}/{}/{}/{QUERY_MODALITY}/{file}", p.split, p.region, p.place);
-        let (lat, lon) = utm_to_wgs84(centre.x, centre.y, scene.zone);
+        let (lat, lon) = utm_to_wgs84(centre.x, centre.y, zone);
         let ye = rng.uniform(-p.yaw_error_deg, p.yaw_error_deg);
         let pe = rng.uniform(-p.pitch_error_deg, p.pitch_error_deg);
         let mut he = rng.uniform(-p.height_error_m, p.height_error_m);
@@ -603,7 +717,7 @@ pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutpu
         }
         // Metadata pitch stays a valid telemetry value: in [−90, −0.5].
         let meta_pitch = (pitch + pe).clamp(-90.0, -0.5);
-        metas.push(QueryMeta {
+        let meta = QueryMeta {
             name: name.clone(),
             lat,
             lon,
@@ -617,8 +731,8 @@ pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutpu
             width: p.width,
             height: p.height,
             camera: None,
-        });
-        truths.push(TruthRecord {
+        };
+        let truth = TruthRecord {
             name,
             lat,
             lon,
@@ -635,17 +749,23 @@ pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutpu
             yaw_error: ye,
             pitch_error: meta_pitch - pitch,
             height_error: he,
-        });
+        };
+        Ok((meta, truth))
     }
-    let metadata_json = meta_dir.join(format!("{}_{QUERY_MODALITY}.json", p.split));
-    let js = serde_json::to_string_pretty(&metas).map_err(|e| GeoError::Parse { path: metadata_json.clone(), message: e.to_string() })?;
-    write(&metadata_json, js.as_bytes())?;
-    let metadata_csv = frame_dir.parent().unwrap_or(&frame_dir).join("metadata.csv");
-    write_metadata_csv(&metadata_csv, &metas)?;
-    let truth_json = truth_dir.join(format!("{}_{}.json", p.split, p.region));
-    let js = serde_json::to_string_pretty(&truths).map_err(|e| GeoError::Parse { path: truth_json.clone(), message: e.to_string() })?;
-    write(&truth_json, js.as_bytes())?;
-    Ok(SimOutput { root: root.to_path_buf(), region_yaml, metadata_json, metadata_csv, truth_json, metadata: metas, truth: truths })
+
+    /// Writes the metadata JSON, the per-scene CSV and the ground truth.
+    pub(crate) fn finish(&self, p: &SimParams, region_yaml: PathBuf, records: Vec<(QueryMeta, TruthRecord)>) -> GeoResult<SimOutput> {
+        let (metas, truths): (Vec<QueryMeta>, Vec<TruthRecord>) = records.into_iter().unzip();
+        let metadata_json = self.meta_dir.join(format!("{}_{QUERY_MODALITY}.json", p.split));
+        let js = serde_json::to_string_pretty(&metas).map_err(|e| GeoError::Parse { path: metadata_json.clone(), message: e.to_string() })?;
+        write(&metadata_json, js.as_bytes())?;
+        let metadata_csv = self.frame_dir.parent().unwrap_or(&self.frame_dir).join("metadata.csv");
+        write_metadata_csv(&metadata_csv, &metas)?;
+        let truth_json = self.truth_dir.join(format!("{}_{}.json", p.split, p.region));
+        let js = serde_json::to_string_pretty(&truths).map_err(|e| GeoError::Parse { path: truth_json.clone(), message: e.to_string() })?;
+        write(&truth_json, js.as_bytes())?;
+        Ok(SimOutput { root: self.root.clone(), region_yaml, metadata_json, metadata_csv, truth_json, metadata: metas, truth: truths })
+    }
 }
 
 fn save_grey(path: &Path, px: &[u8], w: u32, h: u32, f: FrameFormat) -> GeoResult<()> {

@@ -1,5 +1,7 @@
 //! `sccloc simulate`: a dataset in the authors' layout from an mmim pair (or any folder with
-//! fixed.png, moving.png, gt.json), with rendered query frames and a separate ground truth.
+//! fixed.png, moving.png, gt.json), with rendered query frames and a separate ground truth;
+//! with `--mosaic`, a large region tiled from one or more pairs, written as tiled, compressed
+//! GeoTIFFs row of tiles by row of tiles (scc_loc::sim::mosaic).
 
 use std::path::PathBuf;
 
@@ -7,15 +9,38 @@ use anyhow::Context;
 use clap::Args;
 use scc_loc::geo::query::load_queries;
 use scc_loc::geo::region::Region;
+use scc_loc::geo::tiff_write::{BigTiff, TiledOptions, DEFAULT_DEFLATE_LEVEL, DEFAULT_TILE_PX};
+use scc_loc::sim::mosaic::{simulate_mosaic, MosaicParams};
 use scc_loc::sim::{scene_from_pair, simulate, DsmSource, FrameFormat, GivenPose, SimParams, TerrainParams, PITCH_RANGE_DEG};
 use scc_loc::util::lock::OutLock;
 
 /// Arguments of `sccloc simulate`.
 #[derive(Args)]
 pub struct SimulateArgs {
-    /// Pair folder with fixed.png, moving.png and gt.json (e.g. data/mmim/VIS_IR/VIS_IR_2).
-    #[arg(long)]
-    pub pair: PathBuf,
+    /// Pair folder with fixed.png, moving.png and gt.json (e.g. data/mmim/VIS_IR/VIS_IR_2);
+    /// with --mosaic it may be given several times (the region draws its cells from them all).
+    #[arg(long, required = true)]
+    pub pair: Vec<PathBuf>,
+    /// Tile the pairs into a square region of --region-size-m at --gsd (rotated and mirrored
+    /// crops per cell), written as tiled, Deflate-compressed GeoTIFFs, with the queries spread
+    /// across it.
+    #[arg(long, conflicts_with_all = ["poses", "dsm"])]
+    pub mosaic: bool,
+    /// Side of the mosaicked region, metres.
+    #[arg(long, default_value_t = MosaicParams::default().region_size_m, requires = "mosaic")]
+    pub region_size_m: f64,
+    /// Ground sample distance of the mosaicked ortho-photo and DSM, metres per pixel.
+    #[arg(long, default_value_t = MosaicParams::default().gsd_m, requires = "mosaic")]
+    pub gsd: f64,
+    /// TIFF tile side of the mosaicked rasters, pixels (a multiple of 16).
+    #[arg(long, default_value_t = DEFAULT_TILE_PX, requires = "mosaic")]
+    pub tiff_tile: u32,
+    /// Deflate level of the mosaicked rasters, 0 (stored) to 9 (smallest).
+    #[arg(long, default_value_t = DEFAULT_DEFLATE_LEVEL, requires = "mosaic")]
+    pub deflate_level: u32,
+    /// Write the mosaicked rasters as BigTIFF even when they would fit 4 GiB.
+    #[arg(long, requires = "mosaic")]
+    pub bigtiff: bool,
     /// Dataset root to write (created).
     #[arg(long)]
     pub out: PathBuf,
@@ -122,7 +147,6 @@ pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
         eprintln!("note: {note}");
     }
     let t0 = std::time::Instant::now();
-    let scene = scene_from_pair(&a.pair, &dsm).with_context(|| format!("building the scene from {}", a.pair.display()))?;
     let poses: Option<Vec<GivenPose>> = match &a.poses {
         Some(p) => Some(
             serde_json::from_str(&std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
@@ -149,7 +173,41 @@ pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
         format: if a.png { FrameFormat::Png } else { FrameFormat::Jpg },
         ..SimParams::default()
     };
-    let out = simulate(&scene, &params, &a.out).context("writing the dataset")?;
+    let out = if a.mosaic {
+        let mp = MosaicParams {
+            region_size_m: a.region_size_m,
+            gsd_m: a.gsd,
+            terrain: TerrainParams { relief_m: a.relief, seed: a.seed, res_m: a.gsd, ..TerrainParams::default() },
+            tiff: TiledOptions {
+                tile_px: a.tiff_tile,
+                deflate_level: a.deflate_level,
+                bigtiff: if a.bigtiff { BigTiff::Always } else { BigTiff::Auto },
+                nodata: None,
+            },
+            seed: a.seed,
+        };
+        let m = simulate_mosaic(&a.pair, &mp, &params, &a.out).context("writing the mosaicked dataset")?;
+        let mb = |b: u64| b as f64 / (1 << 20) as f64;
+        for (what, f) in [("ortho", &m.ortho), ("dsm", &m.dsm)] {
+            println!(
+                "{what:<11} {} ({}×{} tiles of {} px, Deflate, {}{:.1} MiB of {:.1} MiB raw)",
+                f.path.display(),
+                f.tiles.0,
+                f.tiles.1,
+                a.tiff_tile,
+                if f.bigtiff { "BigTIFF, " } else { "" },
+                mb(f.file_bytes),
+                mb(f.raw_bytes)
+            );
+        }
+        println!("mosaic      {}×{} px from {} pair(s) in cells of {} px", m.size_px.0, m.size_px.1, a.pair.len(), m.cell_px);
+        m.sim
+    } else {
+        anyhow::ensure!(a.pair.len() == 1, "--pair is given {} times: several pairs need --mosaic", a.pair.len());
+        let pair = &a.pair[0];
+        let scene = scene_from_pair(pair, &dsm).with_context(|| format!("building the scene from {}", pair.display()))?;
+        simulate(&scene, &params, &a.out).context("writing the dataset")?
+    };
     let dt = t0.elapsed();
     // Read it back through the same loaders the evaluation uses.
     let region = Region::load(&a.out, &a.region).context("reading the region back")?;
