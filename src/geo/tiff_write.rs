@@ -192,7 +192,7 @@ impl TiledGeoTiffWriter {
         if width == 0 || height == 0 {
             return Err(bad(path, "size", "at least 1×1 px", format!("{width}×{height}")));
         }
-        if opts.tile_px == 0 || opts.tile_px % TILE_MULTIPLE != 0 {
+        if opts.tile_px == 0 || !opts.tile_px.is_multiple_of(TILE_MULTIPLE) {
             return Err(bad(path, "tile side", format!("a positive multiple of {TILE_MULTIPLE} px"), opts.tile_px));
         }
         if opts.deflate_level > 9 {
