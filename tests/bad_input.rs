@@ -348,7 +348,17 @@ fn a_dsm_without_heights_or_off_the_map_is_named() {
     let (w, h) = region.dsm_size;
     let nan = vec![f32::NAN; w as usize * h as usize];
     let t = region.dsm_transform;
-    scc_loc::geo::raster::write_geotiff(&region.dsm_path, w, h, scc_loc::geo::raster::RasterData::F32(&nan), &t, region.zone, Some(f64::NAN), 64).unwrap();
+    scc_loc::geo::raster::write_geotiff(
+        &region.dsm_path,
+        w,
+        h,
+        scc_loc::geo::raster::RasterData::F32(&nan),
+        &t,
+        region.crs.utm_zone().unwrap(),
+        Some(f64::NAN),
+        64,
+    )
+    .unwrap();
     let text = std::fs::read_to_string(root.join("Data/metadata/test_Thermal.json")).unwrap();
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     let meta = QueryMeta::from_json(&v[0], 0).unwrap();

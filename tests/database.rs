@@ -87,7 +87,7 @@ fn query(i: usize) -> QueryInput {
     let region = Region::load(&root, "demo").unwrap();
     let q = load_queries(&root, "test", "demo").unwrap().remove(i).unwrap();
     let image = load_image(&q.image_path).unwrap();
-    let prior = q.meta.utm(region.zone);
+    let prior = q.meta.utm(region.crs.utm_zone().unwrap());
     QueryInput { name: q.meta.name.clone(), image, meta: q.meta, prior }
 }
 

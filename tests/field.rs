@@ -169,8 +169,8 @@ fn localize_takes_telemetry_from_the_frame_and_the_command_line() {
     // ±180° yaw) and EXIF (focal length, the sensor's 9.83 mm diagonal as 320 px over 7.676 mm),
     // the GPS prior 60 m east and 40 m south of the truth.
     let region = Region::load(&demo(), "demo").unwrap();
-    let (te, tn) = wgs84_to_utm(m.lat, m.lon, region.zone);
-    let (plat, plon) = scc_loc::geo::utm::utm_to_wgs84(te + 60.0, tn - 40.0, region.zone);
+    let (te, tn) = wgs84_to_utm(m.lat, m.lon, region.crs.utm_zone().unwrap());
+    let (plat, plon) = scc_loc::geo::utm::utm_to_wgs84(te + 60.0, tn - 40.0, region.crs.utm_zone().unwrap());
     let xmp = format!(
         r#"<rdf:Description drone-dji:GimbalYawDegree="{:.4}" drone-dji:GimbalPitchDegree="{:.4}" drone-dji:RelativeAltitude="{:.3}" drone-dji:GpsLatitude="{plat:.9}" drone-dji:GpsLongitude="{plon:.9}"/>"#,
         m.yaw - 360.0,
@@ -221,7 +221,7 @@ fn heights_from_the_take_off_point_or_the_datum_come_from_the_dsm() {
     // and abs_height is the camera's DSM height (both off by the same height error), so with the
     // prior at the camera the DSM fixed point must give rel_height back, to within what its stop
     // rule (a change < 0.1 m) leaves on the demo's relief.
-    let truth = wgs84_to_utm(m.lat, m.lon, region.zone);
+    let truth = wgs84_to_utm(m.lat, m.lon, region.crs.utm_zone().unwrap());
     let ground_seen = m.abs_height - m.rel_height;
     let loc = |sets: &[&str]| {
         Localizer::new(ctx, apply_overrides(&LocalizerConfig::default(), &sets.iter().map(|s| s.to_string()).collect::<Vec<_>>()).unwrap(), None).unwrap()
@@ -254,7 +254,7 @@ fn calibrations_come_from_the_query_or_the_config_and_are_scaled_to_the_frame() 
     let ctx = common::ctx();
     let region = Region::load(&demo(), "demo").unwrap();
     let m = demo_meta();
-    let prior = wgs84_to_utm(m.lat, m.lon, region.zone);
+    let prior = wgs84_to_utm(m.lat, m.lon, region.crs.utm_zone().unwrap());
     // Config calibration for the 320 × 256 frame.
     let sets: Vec<String> = ["camera.fx=400", "camera.fy=402", "camera.cx=161", "camera.cy=127", "camera.k1=-0.1"].iter().map(|s| s.to_string()).collect();
     let loc = Localizer::new(ctx, apply_overrides(&LocalizerConfig::default(), &sets).unwrap(), None).unwrap();

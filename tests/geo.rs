@@ -597,7 +597,7 @@ fn region_yaml_and_geotiff_fallback_agree() {
         let root = scratch(&format!("region-{yaml_georef}"));
         let (t, dt) = write_region(&root, yaml_georef);
         let reg = Region::load(&root, "reg").unwrap();
-        assert_eq!(reg.zone, ZONE49);
+        assert_eq!(reg.crs.utm_zone(), Some(ZONE49));
         assert_eq!(reg.ref_transform, t);
         assert!(
             (reg.dsm_transform.x0 - dt.x0).abs() < 1e-9 && (reg.dsm_transform.y0 - dt.y0).abs() < 1e-9 && reg.dsm_transform.res == 1.0,

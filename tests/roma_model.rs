@@ -288,7 +288,7 @@ fn localizer_runs_the_roma_matcher() {
     let loc = Localizer::new(ctx, cfg, Some(dino(ctx, &st))).unwrap().with_roma(roma).unwrap();
     assert_eq!(loc.config.matching.matcher, MatcherKind::Roma);
     let (e, n) = (q.meta.lat, q.meta.lon);
-    let (te, tn) = scc_loc::geo::utm::wgs84_to_utm(e, n, region.zone);
+    let (te, tn) = scc_loc::geo::utm::wgs84_to_utm(e, n, region.crs.utm_zone().unwrap());
     let l = loc.localize(&region, &QueryInput { name: q.meta.name.clone(), image, meta: q.meta.clone(), prior: (te, tn) }, false);
     assert_eq!(l.candidates.len(), 1, "{:?}", l.error);
     let c = &l.candidates[0];

@@ -21,7 +21,7 @@ fn first_query() -> (std::path::PathBuf, QueryMeta, std::path::PathBuf, (f64, f6
     let text = std::fs::read_to_string(root.join("Data/metadata/test_Thermal.json")).unwrap();
     let m = QueryMeta::from_json(&serde_json::from_str::<Value>(&text).unwrap()[0], 0).unwrap();
     let region = Region::load(&root, "demo").unwrap();
-    let truth = wgs84_to_utm(m.lat, m.lon, region.zone);
+    let truth = wgs84_to_utm(m.lat, m.lon, region.crs.utm_zone().unwrap());
     let image = root.join(m.name.trim_start_matches("./"));
     (root, m, image, truth)
 }

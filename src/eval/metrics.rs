@@ -259,7 +259,7 @@ mod tests {
     use crate::geo::GeoPoint;
 
     fn rec(err: Option<f64>, pdes: &[f64]) -> QueryRecord {
-        let p = GeoPoint { e: 0.0, n: 0.0, lat: 0.0, lon: 0.0, alt: 0.0 };
+        let p = GeoPoint { e: 0.0, n: 0.0, lat: 0.0, lon: 0.0, alt: 0.0, map: None };
         QueryRecord {
             name: "q".into(),
             truth: Some(p),

@@ -175,7 +175,7 @@ mod tests {
         assert_eq!(heading_difference_deg(350.0, 10.0), -20.0);
         assert_eq!(heading_difference_deg(10.0, 350.0), 20.0);
         assert_eq!(heading_difference_deg(190.0, 10.0), 180.0);
-        let p = GeoPoint { e: 0.0, n: 0.0, lat: 0.0, lon: 0.0, alt: 100.0 };
+        let p = GeoPoint { e: 0.0, n: 0.0, lat: 0.0, lon: 0.0, alt: 100.0, map: None };
         let mut r = QueryRecord { yaw_deg: Some(359.0), truth_yaw_deg: Some(2.0), pitch_deg: Some(-80.0), truth: Some(p), ..Default::default() };
         r.set_pose_errors();
         assert_eq!(r.yaw_error_deg, Some(-3.0));

@@ -137,7 +137,7 @@ mod tests {
     fn curves_are_written_and_coloured() {
         let dir = std::env::temp_dir().join(format!("sccloc_plots_{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        let p = crate::geo::GeoPoint { e: 0.0, n: 0.0, lat: 0.0, lon: 0.0, alt: 0.0 };
+        let p = crate::geo::GeoPoint { e: 0.0, n: 0.0, lat: 0.0, lon: 0.0, alt: 0.0, map: None };
         let recs: Vec<QueryRecord> = (0..5)
             .map(|i| QueryRecord {
                 name: format!("q{i}"),

@@ -11,7 +11,7 @@ use crate::geo::camera::view_centre_flat;
 use crate::geo::prior::{evaluation_prior, PriorSource};
 use crate::geo::query::{load_queries, Query, METADATA_DIR, QUERY_MODALITY};
 use crate::geo::region::Region;
-use crate::geo::utm::{utm_distance, wgs84_to_utm};
+use crate::geo::utm::utm_distance;
 use crate::geo::GeoPoint;
 use crate::geo::{GeoError, GeoResult};
 use crate::imaging::load_image;
@@ -161,9 +161,12 @@ pub fn evaluate_query(loc: &Localizer<'_>, region: &Region, q: GeoResult<Query>,
         }
     };
     let m = &q.meta;
-    let (te, tn) = wgs84_to_utm(m.lat, m.lon, region.zone);
+    let (te, tn) = match region.from_wgs84(m.lat, m.lon) {
+        Ok(p) => p,
+        Err(e) => return failure(m.name.clone(), None, e, FailureReason::BadTelemetry),
+    };
     let pose = opts.truth_poses.get(&m.name).copied().unwrap_or(TruthPose { yaw_deg: m.yaw, pitch_deg: m.pitch, alt_m: m.abs_height });
-    let truth = GeoPoint { e: te, n: tn, lat: m.lat, lon: m.lon, alt: pose.alt_m };
+    let truth = GeoPoint { e: te, n: tn, lat: m.lat, lon: m.lon, alt: pose.alt_m, map: Some(region.to_map_crs(te, tn)) };
     let image = match load_image(&q.image_path) {
         Ok(i) => i,
         Err(e) => return failure(m.name.clone(), Some(truth), e, FailureReason::ImageUnreadable),

@@ -498,7 +498,7 @@ mod tests {
     }
 
     fn rec(name: &str, index: usize, err: f64) -> QueryRecord {
-        let p = GeoPoint { e: 1.0, n: 2.0, lat: 0.0, lon: 0.0, alt: 0.0 };
+        let p = GeoPoint { e: 1.0, n: 2.0, lat: 0.0, lon: 0.0, alt: 0.0, map: None };
         QueryRecord { name: name.into(), index: Some(index), truth: Some(p), predicted: Some(p), error_m: Some(err), ..Default::default() }
     }
 

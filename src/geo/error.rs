@@ -107,6 +107,15 @@ pub enum GeoError {
         /// Why there is none.
         reason: String,
     },
+    /// A CRS cannot serve as the map's (geographic, not in metres, unknown) or a position has no
+    /// conversion in it.
+    #[error("EPSG:{epsg}: {message}")]
+    Crs {
+        /// The EPSG code.
+        epsg: u32,
+        /// What is wrong, with the fix where there is one.
+        message: String,
+    },
     /// A GPU step (the map rotation) failed.
     #[error(transparent)]
     Gpu(#[from] crate::gpu::GpuError),

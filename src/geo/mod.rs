@@ -2,6 +2,7 @@
 //! its rotation by yaw and its tiling, the query metadata and the evaluation prior.
 
 pub mod camera;
+pub mod crs;
 pub mod error;
 pub mod frame_tags;
 pub mod height;
@@ -18,9 +19,10 @@ pub mod telemetry;
 /// A geographic position of the camera.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GeoPoint {
-    /// UTM easting, metres.
+    /// Easting in the map's metric frame, metres: the UTM easting for a WGS84 / UTM map
+    /// ([`crs::MapCrs`] says what it is for other CRSs).
     pub e: f64,
-    /// UTM northing, metres.
+    /// Northing in the map's metric frame, metres (UTM northing for a WGS84 / UTM map).
     pub n: f64,
     /// WGS84 latitude, degrees.
     pub lat: f64,
@@ -28,4 +30,8 @@ pub struct GeoPoint {
     pub lon: f64,
     /// Altitude (camera centre height, metres; DSM datum).
     pub alt: f64,
+    /// The position in the map's own CRS (grid coordinates and EPSG code); absent in records
+    /// written before maps in other CRSs were read.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map: Option<crs::MapPoint>,
 }

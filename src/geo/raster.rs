@@ -106,6 +106,9 @@ pub struct RasterInfo {
     pub transform: Option<GeoTransform>,
     /// UTM zone from the GeoKeys (ProjectedCSTypeGeoKey 326zz / 327zz), if present.
     pub zone: Option<UtmZone>,
+    /// EPSG code of the projected CRS from ProjectedCSTypeGeoKey (any code, UTM or not), if
+    /// present.
+    pub projected_epsg: Option<u32>,
     /// EPSG code of a geographic CRS (degrees, e.g. 4326) when the GeoKeys declare the raster
     /// geographic (GTModelTypeGeoKey 2, or a GeographicTypeGeoKey without a projected CRS).
     pub geographic_epsg: Option<u32>,
@@ -268,7 +271,8 @@ impl RasterFile {
             (3, 64) => SampleType::F64,
             _ => return Err(GeoError::Unsupported { path: path.into(), message: format!("sample format {fmt} with {bits} bits") }),
         };
-        let (transform, zone, geographic_epsg) = read_georef(&mut d, path)?;
+        let (transform, projected_epsg, geographic_epsg) = read_georef(&mut d, path)?;
+        let zone = projected_epsg.and_then(|c| UtmZone::from_epsg(c).ok());
         let nodata = match d.find_tag(Tag::GdalNodata).map_err(|e| tiff_err(path, e))? {
             Some(v) => {
                 let s = v.into_string().map_err(|e| tiff_err(path, e))?;
@@ -293,7 +297,8 @@ impl RasterFile {
         } else {
             None
         };
-        let info = RasterInfo { path: path.to_path_buf(), width, height, samples, sample_type, bits, alpha, transform, zone, geographic_epsg, nodata };
+        let info =
+            RasterInfo { path: path.to_path_buf(), width, height, samples, sample_type, bits, alpha, transform, zone, projected_epsg, geographic_epsg, nodata };
         Ok(Self { info, decoder: d, chunk, chunk_type, raw })
     }
 
@@ -443,8 +448,31 @@ fn to_f32(b: DecodingResult) -> Vec<f32> {
     }
 }
 
+/// The file name `PATH` would get with `suffix` before its extension: the output of the
+/// `gdalwarp` command an error suggests.
+fn fixed_name(path: &Path, suffix: &str) -> String {
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "map".into());
+    path.with_file_name(format!("{stem}_{suffix}.tif")).display().to_string()
+}
+
+/// The `gdalwarp` command that resamples `path` to square `res × res` pixels (bilinear, the
+/// same CRS): the fix for non-square pixels.
+pub fn gdalwarp_square(path: &Path, res: f64) -> String {
+    format!("gdalwarp -tr {res} {res} -r bilinear {} {}", path.display(), fixed_name(path, "square"))
+}
+
+/// Relative difference of the two pixel sizes above which pixels count as non-square: 1e-9
+/// is far below any real product's anisotropy and far above the f64 noise of written tags.
+const SQUARE_TOLERANCE: f64 = 1e-9;
+/// Largest rotation/shear term of a ModelTransformation, relative to the pixel size, still read
+/// as north-up (f64 noise of written matrices).
+const NORTH_UP_TOLERANCE: f64 = 1e-12;
+
+/// The georeference, the projected EPSG code and the geographic EPSG code (degrees) of a
+/// GeoTIFF. Non-square and rotated georeferences are refused with the `gdalwarp` command that
+/// makes the file north-up with square pixels.
 #[allow(clippy::type_complexity)]
-fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Option<GeoTransform>, Option<UtmZone>, Option<u32>)> {
+fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Option<GeoTransform>, Option<u32>, Option<u32>)> {
     let f64s = |d: &mut Decoder<BufReader<File>>, tag: Tag| -> GeoResult<Option<Vec<f64>>> {
         match d.find_tag(tag).map_err(|e| tiff_err(path, e))? {
             Some(v) => Ok(Some(v.into_f64_vec().map_err(|e| tiff_err(path, e))?)),
@@ -483,36 +511,49 @@ fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Opti
     }
     let geographic_epsg =
         (model_type == Some(MODEL_TYPE_GEOGRAPHIC) || (epsg.is_none() && geographic.is_some())).then(|| geographic.unwrap_or(EPSG_WGS84_GEOGRAPHIC));
-    let zone = match epsg {
-        Some(code) => match UtmZone::from_epsg(code) {
-            Ok(z) => Some(z),
-            Err(_) => return Err(GeoError::bad(path.display(), "ProjectedCSTypeGeoKey", "WGS84 / UTM (EPSG 32601..32660, 32701..32760)", code)),
-        },
-        None => None,
-    };
+    let epsg = if geographic_epsg.is_some() { None } else { epsg };
     // PixelIsPoint ties refer to pixel centres: shift by half a pixel to the corner convention.
     let half = if raster_type == RASTER_PIXEL_IS_POINT { 0.5 } else { 0.0 };
+    let not_square = |sx: f64, sy: f64| GeoError::Unsupported {
+        path: path.into(),
+        message: format!("pixels of {sx} × {sy} (not square); the map grid needs square pixels: resample it with `{}`", gdalwarp_square(path, sx.min(sy))),
+    };
     let transform = match (scale, tie, mtx) {
         (Some(s), Some(t), _) if s.len() >= 2 && t.len() >= 6 => {
             let (sx, sy) = (s[0], s[1]);
-            if !(sx > 0.0 && sy > 0.0) || ((sx - sy).abs() > 1e-9 * sx.max(sy)) {
-                return Err(GeoError::Unsupported { path: path.into(), message: format!("pixel scale ({sx}, {sy}): square pixels expected") });
+            if !(sx > 0.0 && sy > 0.0 && sx.is_finite() && sy.is_finite()) {
+                return Err(GeoError::Unsupported { path: path.into(), message: format!("pixel scale ({sx}, {sy}): positive pixel sizes expected") });
+            }
+            if (sx - sy).abs() > SQUARE_TOLERANCE * sx.max(sy) {
+                return Err(not_square(sx, sy));
             }
             let (i, j, x, y) = (t[0] - half, t[1] - half, t[3], t[4]);
             Some(GeoTransform { x0: x - i * sx, y0: y + j * sy, res: sx })
         }
         (_, _, Some(m)) if m.len() >= 16 => {
-            if m[1].abs() > 1e-12 || m[4].abs() > 1e-12 || (m[0] + m[5]).abs() > 1e-9 * m[0].abs() {
+            let size = m[0].abs().max(m[5].abs());
+            if m[1].abs() > NORTH_UP_TOLERANCE * size || m[4].abs() > NORTH_UP_TOLERANCE * size || !(m[0] > 0.0 && m[5] < 0.0) {
                 return Err(GeoError::Unsupported {
                     path: path.into(),
-                    message: "ModelTransformation is rotated or not square; north-up square pixels expected".into(),
+                    message: format!(
+                        "ModelTransformation [{}, {}; {}, {}] is rotated, sheared or flipped; the map grid needs north-up pixels: warp it north-up with `gdalwarp -r bilinear {} {}`",
+                        m[0],
+                        m[1],
+                        m[4],
+                        m[5],
+                        path.display(),
+                        fixed_name(path, "northup")
+                    ),
                 });
+            }
+            if (m[0] + m[5]).abs() > SQUARE_TOLERANCE * size {
+                return Err(not_square(m[0], -m[5]));
             }
             Some(GeoTransform { x0: m[3] - half * m[0], y0: m[7] - half * m[5], res: m[0] })
         }
         _ => None,
     };
-    Ok((transform, zone, geographic_epsg))
+    Ok((transform, epsg, geographic_epsg))
 }
 
 /// A window of the ortho-photo: colour planes scaled to 0..255 (16-bit maps divided by 257) and
@@ -537,6 +578,67 @@ pub struct OrthoWindow {
 }
 
 impl OrthoWindow {
+    /// A whole map from 8-bit pixels already in memory: `channels` = 1 (grey) or 3 (RGB)
+    /// interleaved, or 4 (RGBA: alpha 0 marks no-data), row-major, `width × height` pixels. The
+    /// window's corner is the map's (col = row = 0).
+    pub fn from_u8(width: usize, height: usize, channels: usize, pixels: &[u8]) -> GeoResult<Self> {
+        if !matches!(channels, 1 | 3 | 4) {
+            return Err(GeoError::bad("ortho pixels", "channels", "1 (grey), 3 (RGB) or 4 (RGBA)", channels));
+        }
+        let n = width.checked_mul(height).filter(|&n| n > 0 && n <= MAX_WINDOW_SAMPLES);
+        let Some(n) = n else {
+            return Err(GeoError::bad("ortho pixels", "size", format!("1 to {MAX_WINDOW_SAMPLES} pixels"), format!("{width}×{height}")));
+        };
+        if pixels.len() != n * channels {
+            return Err(GeoError::bad("ortho pixels", "pixels", format!("{} bytes ({width}×{height}×{channels})", n * channels), pixels.len()));
+        }
+        let colour = if channels == 4 { 3 } else { channels };
+        let mut data = vec![0.0f32; colour * n];
+        let mut valid = vec![0.0f32; n];
+        for i in 0..n {
+            let px = &pixels[i * channels..(i + 1) * channels];
+            if channels == 4 && px[3] == 0 {
+                continue;
+            }
+            valid[i] = 1.0;
+            for k in 0..colour {
+                data[k * n + i] = px[k] as f32;
+            }
+        }
+        Ok(Self { col: 0, row: 0, width, height, channels: colour, data, valid })
+    }
+
+    /// The window (col, row, width, height) of this one, in the same pixel frame as `self.col`
+    /// and `self.row`; pixels outside this window come back invalid (0, valid 0), as
+    /// [`read_ortho_window`] gives pixels outside the file.
+    pub fn crop(&self, col: i64, row: i64, width: usize, height: usize) -> GeoResult<Self> {
+        let n = width.checked_mul(height).filter(|&n| n.saturating_mul(self.channels) <= MAX_WINDOW_SAMPLES);
+        let Some(n) = n else {
+            return Err(GeoError::bad("in-memory ortho", "window", format!("at most {MAX_WINDOW_SAMPLES} samples"), format!("{width}×{height} px")));
+        };
+        let (sn, sw) = (self.width * self.height, self.width as i64);
+        let mut data = vec![0.0f32; self.channels * n];
+        let mut valid = vec![0.0f32; n];
+        for r in 0..height {
+            let sr = row + r as i64 - self.row;
+            if sr < 0 || sr >= self.height as i64 {
+                continue;
+            }
+            for c in 0..width {
+                let sc = col + c as i64 - self.col;
+                if sc < 0 || sc >= sw {
+                    continue;
+                }
+                let (i, j) = (r * width + c, sr as usize * self.width + sc as usize);
+                valid[i] = self.valid[j];
+                for k in 0..self.channels {
+                    data[k * n + i] = self.data[k * sn + j];
+                }
+            }
+        }
+        Ok(Self { col, row, width, height, channels: self.channels, data, valid })
+    }
+
     /// Packs the window as RGBA8 words (R | G<<8 | B<<16 | A<<24, grey replicated to R, G, B;
     /// alpha 255 for valid pixels, 0 otherwise) for the GPU warp kernel.
     pub fn to_rgba8(&self) -> Vec<u32> {
@@ -625,6 +727,24 @@ impl Dsm {
         Ok(Self { transform: file_transform.window(col, row), width, height, data: w.data })
     }
 
+    /// The window (col, row, width, height) of this DSM, in its own pixels; cells outside it
+    /// are no-data (NaN), as [`Dsm::read`] gives cells outside the file.
+    pub fn crop(&self, col: i64, row: i64, width: usize, height: usize) -> GeoResult<Self> {
+        let n = width.checked_mul(height).filter(|&n| n <= MAX_WINDOW_SAMPLES);
+        let Some(n) = n else {
+            return Err(GeoError::bad("in-memory DSM", "window", format!("at most {MAX_WINDOW_SAMPLES} samples"), format!("{width}×{height} px")));
+        };
+        let mut data = vec![f32::NAN; n];
+        for r in 0..height {
+            for c in 0..width {
+                if let Some(h) = self.at(col + c as i64, row + r as i64) {
+                    data[r * width + c] = h;
+                }
+            }
+        }
+        Ok(Self { transform: self.transform.window(col, row), width, height, data })
+    }
+
     /// Height at the centre of pixel (c, r) of this window, `None` outside or no-data.
     pub fn at(&self, c: i64, r: i64) -> Option<f32> {
         if c < 0 || r < 0 || c >= self.width as i64 || r >= self.height as i64 {
@@ -674,6 +794,42 @@ pub enum RasterData<'a> {
     F32(&'a [f32]),
 }
 
+/// The CRS a written GeoTIFF declares in its GeoKeys.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TiffCrs {
+    /// A projected CRS (GTModelType 1, ProjectedCSTypeGeoKey = the EPSG code, linear unit metre).
+    Projected(u16),
+    /// A geographic CRS (GTModelType 2, GeographicTypeGeoKey = the EPSG code, degrees).
+    Geographic(u16),
+}
+
+/// The georeference tags [`write_geotiff_tagged`] writes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GeoTags {
+    /// Grid x of the top-left corner of the top-left pixel (the CRS's units).
+    pub x0: f64,
+    /// Grid y of that corner.
+    pub y0: f64,
+    /// Pixel width, the CRS's units (ModelPixelScale x).
+    pub sx: f64,
+    /// Pixel height, the CRS's units (ModelPixelScale y).
+    pub sy: f64,
+    /// The CRS.
+    pub crs: TiffCrs,
+    /// A full ModelTransformation (row-major 4×4) written instead of ModelPixelScale +
+    /// ModelTiepoint (rotated or sheared grids); `x0 .. sy` are then unused.
+    pub matrix: Option<[f64; 16]>,
+}
+
+/// GeoKey of the projected linear unit.
+const GEOKEY_PROJ_LINEAR_UNITS: u16 = 3076;
+/// GeoKey of the geographic angular unit.
+const GEOKEY_GEOG_ANGULAR_UNITS: u16 = 2054;
+/// EPSG unit code of the metre.
+const EPSG_UNIT_METRE: u16 = 9001;
+/// EPSG unit code of the degree.
+const EPSG_UNIT_DEGREE: u16 = 9102;
+
 /// Writes a strip-organised GeoTIFF with ModelPixelScale, ModelTiepoint (PixelIsArea, tie at
 /// the top-left corner), GeoKeys naming the UTM zone's EPSG code, and GDAL_NODATA if given.
 /// Strips of `rows_per_strip` rows keep window reads cheap.
@@ -687,22 +843,46 @@ pub fn write_geotiff(
     nodata: Option<f64>,
     rows_per_strip: u32,
 ) -> GeoResult<()> {
+    let tags = GeoTags { x0: t.x0, y0: t.y0, sx: t.res, sy: t.res, crs: TiffCrs::Projected(zone.epsg() as u16), matrix: None };
+    write_geotiff_tagged(path, width, height, data, &tags, nodata, rows_per_strip)
+}
+
+/// Writes a strip-organised GeoTIFF in any CRS: the georeference of `tags` (PixelIsArea),
+/// GeoKeys naming its EPSG code, and GDAL_NODATA if given.
+pub fn write_geotiff_tagged(
+    path: &Path,
+    width: u32,
+    height: u32,
+    data: RasterData<'_>,
+    tags: &GeoTags,
+    nodata: Option<f64>,
+    rows_per_strip: u32,
+) -> GeoResult<()> {
     use tiff::encoder::{colortype, TiffEncoder};
     let f = File::create(path).map_err(|e| GeoError::io(path, e))?;
     let mut enc = TiffEncoder::new(BufWriter::new(f)).map_err(|e| tiff_err(path, e))?;
-    let scale = [t.res, t.res, 0.0];
-    let tie = [0.0, 0.0, 0.0, t.x0, t.y0, 0.0];
-    // GeoKeyDirectory v1.1.0: GTModelType = projected (1), GTRasterType = PixelIsArea (1),
-    // ProjectedCSType = EPSG 326zz/327zz, ProjLinearUnits = metre (9001).
-    let keys: [u16; 20] = [1, 1, 0, 4, 1024, 0, 1, 1, 1025, 0, 1, 1, 3072, 0, 1, zone.epsg() as u16, 3076, 0, 1, 9001];
+    let scale = [tags.sx, tags.sy, 0.0];
+    let tie = [0.0, 0.0, 0.0, tags.x0, tags.y0, 0.0];
+    // GeoKeyDirectory v1.1.0: GTModelType (projected 1 / geographic 2), GTRasterType =
+    // PixelIsArea (1), the CRS key and its unit key.
+    let (model, crs_key, code, unit_key, unit) = match tags.crs {
+        TiffCrs::Projected(c) => (1, GEOKEY_PROJECTED_CRS, c, GEOKEY_PROJ_LINEAR_UNITS, EPSG_UNIT_METRE),
+        TiffCrs::Geographic(c) => (MODEL_TYPE_GEOGRAPHIC, GEOKEY_GEOGRAPHIC_CRS, c, GEOKEY_GEOG_ANGULAR_UNITS, EPSG_UNIT_DEGREE),
+    };
+    let keys: [u16; 20] = [1, 1, 0, 4, GEOKEY_MODEL_TYPE, 0, 1, model, GEOKEY_RASTER_TYPE, 0, 1, 1, crs_key, 0, 1, code, unit_key, 0, 1, unit];
     let nd = nodata.map(|v| if v.is_nan() { "nan".to_string() } else { format!("{v}") });
     macro_rules! write {
         ($ct:ty, $buf:expr) => {{
             let mut img = enc.new_image::<$ct>(width, height).map_err(|e| tiff_err(path, e))?;
             img.rows_per_strip(rows_per_strip.max(1)).map_err(|e| tiff_err(path, e))?;
             let d = img.encoder();
-            d.write_tag(Tag::ModelPixelScaleTag, &scale[..]).map_err(|e| tiff_err(path, e))?;
-            d.write_tag(Tag::ModelTiepointTag, &tie[..]).map_err(|e| tiff_err(path, e))?;
+            match &tags.matrix {
+                Some(m) => d.write_tag(Tag::ModelTransformationTag, &m[..]).map_err(|e| tiff_err(path, e))?,
+                None => {
+                    d.write_tag(Tag::ModelPixelScaleTag, &scale[..]).map_err(|e| tiff_err(path, e))?;
+                    d.write_tag(Tag::ModelTiepointTag, &tie[..]).map_err(|e| tiff_err(path, e))?;
+                }
+            }
             d.write_tag(Tag::GeoKeyDirectoryTag, &keys[..]).map_err(|e| tiff_err(path, e))?;
             if let Some(s) = &nd {
                 d.write_tag(Tag::GdalNodata, s.as_str()).map_err(|e| tiff_err(path, e))?;

@@ -6,16 +6,23 @@
 //! optionally `REGION_UAV_PLACES`. Where the file lacks the georeference, the GeoTIFFs' own tags
 //! are used.
 //!
+//! The map's CRS is `REGION_CRS` (`EPSG:25832`), else `REGION_UTM_SYSTEM`, else the GeoTIFFs'
+//! ProjectedCSTypeGeoKey (keys the files carry must agree with the region file's); see [`super::crs`] for the metric frame
+//! every other coordinate of a region is in. The georeference keys are in the CRS's grid units.
+//! [`Region::from_rasters`] builds a region from rasters already in memory, without files.
+//!
 //! The tie coordinates follow the authors' code: ortho pixel `x` corresponds to DSM pixel
 //! `dsm_coor + (x − ref_coor)·ref_res/dsm_res`, i.e. the two `COORDINATE`s are the same ground
 //! point in each raster (equal values and resolutions mean aligned rasters).
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use serde_yaml::Value;
 
+use super::crs::{MapCrs, MapPoint};
 use super::error::{GeoError, GeoResult};
-use super::raster::{read_ortho_window, Dsm, GeoTransform, OrthoWindow, RasterFile};
+use super::raster::{read_ortho_window, Dsm, GeoTransform, OrthoWindow, RasterFile, RasterInfo};
 use super::utm::UtmZone;
 
 /// Folder of the region files under the dataset root.
@@ -23,22 +30,24 @@ pub const REGIONS_DIR: &str = "Regions_params";
 /// The authors' only reference type in the published dataset (`opt.Ref_type`).
 pub const DEFAULT_REF_TYPE: &str = "HIGH";
 
-/// A region: its UTM zone, the ortho and DSM files and their georeference.
+/// A region: its CRS, the ortho and DSM (files, or rasters in memory) and their georeference in
+/// the metric frame.
 #[derive(Clone, Debug)]
 pub struct Region {
     /// Region name (the YAML file stem and key prefix).
     pub name: String,
-    /// Dataset root; `./Data/...` paths are relative to it.
+    /// Dataset root; `./Data/...` paths are relative to it (empty for an in-memory region).
     pub root: PathBuf,
-    /// UTM zone of both rasters.
-    pub zone: UtmZone,
-    /// Ortho-photo file.
+    /// The CRS of both rasters and the metric frame (E, N) of every coordinate here.
+    pub crs: MapCrs,
+    /// Ortho-photo file (for an in-memory region, a label `memory:NAME/ortho` naming it in
+    /// messages).
     pub ref_path: PathBuf,
-    /// DSM file.
+    /// DSM file (for an in-memory region, a label `memory:NAME/dsm`).
     pub dsm_path: PathBuf,
-    /// Ortho georeference (map pixels ↔ UTM).
+    /// Ortho georeference (map pixels ↔ metric frame E, N).
     pub ref_transform: GeoTransform,
-    /// DSM georeference.
+    /// DSM georeference (metric frame).
     pub dsm_transform: GeoTransform,
     /// Ortho size, pixels (width, height).
     pub ref_size: (u32, u32),
@@ -46,13 +55,79 @@ pub struct Region {
     pub dsm_size: (u32, u32),
     /// `REGION_UAV_PLACES`, if listed.
     pub places: Vec<String>,
+    /// The rasters of an in-memory region ([`Region::from_rasters`]); `None`: read from the files.
+    memory: Option<Arc<MemoryRasters>>,
 }
 
-/// Resolves a path from a dataset file: `./Data/x` and other relative paths against `root`,
+/// The whole ortho and DSM of an in-memory region.
+struct MemoryRasters {
+    ortho: OrthoWindow,
+    dsm: Dsm,
+}
+
+impl std::fmt::Debug for MemoryRasters {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "ortho {}×{}×{}, DSM {}×{}", self.ortho.width, self.ortho.height, self.ortho.channels, self.dsm.width, self.dsm.height)
+    }
+}
+
+/// The EPSG code a GeoTIFF declares: its projected CRS, or its geographic one (refused later
+/// with the fix).
+fn declared_epsg(info: &RasterInfo) -> Option<u32> {
+    info.projected_epsg.or(info.geographic_epsg)
+}
+
+/// A geographic (degrees) raster's refusal, with the `gdalwarp` command that reprojects it to
+/// the UTM zone of its centre at about its own resolution.
+fn geographic_error(info: &RasterInfo, code: u32) -> GeoError {
+    let (zone, res) = match info.transform {
+        Some(t) => {
+            let (lon, lat) = t.pixel_to_utm(info.width as f64 / 2.0, info.height as f64 / 2.0);
+            // A degree of latitude is ~111 km: the pixel's ground size, rounded to 1 mm.
+            let res_m = (t.res * super::utm::AUTHORS_METRES_PER_DEGREE * 1000.0).round() / 1000.0;
+            (UtmZone::for_position(lat, lon).epsg().to_string(), res_m.to_string())
+        }
+        None => ("326zz".into(), "RES".into()),
+    };
+    GeoError::Unsupported {
+        path: info.path.clone(),
+        message: format!(
+            "the GeoTIFF is in geographic coordinates (EPSG:{code}, degrees); the region needs a projected grid in metres: reproject it to the UTM zone of its centre, e.g. `gdalwarp -t_srs EPSG:{zone} -tr {res} {res} -r bilinear {} {}`",
+            info.path.display(),
+            info.path.with_file_name(format!("{}_utm.tif", info.path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default())).display()
+        ),
+    }
+}
+
+/// The `gdalwarp` command that reprojects `path` into EPSG `code` at `res` (grid units).
+fn gdalwarp_to(path: &Path, code: u32, res: f64) -> String {
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    format!("gdalwarp -t_srs EPSG:{code} -tr {res} {res} -r bilinear {} {}", path.display(), path.with_file_name(format!("{stem}_epsg{code}.tif")).display())
+}
+
+/// Checks the DSM overlaps the map (both in the metric frame): a DSM beside the map (a wrong
+/// tie point or resolution) would only surface per query, as matches without heights.
+fn check_overlap(map: (&GeoTransform, (u32, u32)), dsm: (&GeoTransform, (u32, u32)), dsm_label: &Path, map_label: &Path, hint: &str) -> GeoResult<()> {
+    let extent = |t: &GeoTransform, (w, h): (u32, u32)| (t.x0, t.x0 + w as f64 * t.res, t.y0 - h as f64 * t.res, t.y0);
+    let (m, d) = (extent(map.0, map.1), extent(dsm.0, dsm.1));
+    if !(d.0 < m.1 && m.0 < d.1 && d.2 < m.3 && m.2 < d.3) {
+        return Err(GeoError::NoHeight {
+            dsm: dsm_label.to_path_buf(),
+            what: format!("the map {}", map_label.display()),
+            reason: format!(
+                "the DSM (E {:.1}..{:.1}, N {:.1}..{:.1}) does not overlap the map (E {:.1}..{:.1}, N {:.1}..{:.1}); check the georeference{hint}",
+                d.0, d.1, d.2, d.3, m.0, m.1, m.2, m.3
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// Raster resolutions accepted, metres per pixel: from 1 cm (finer than any ortho-photo or DSM
 /// product) to 1 km; outside it a resolution is a unit error (degrees, millimetres).
 pub const RESOLUTION_RANGE_M: std::ops::RangeInclusive<f64> = 0.01..=1000.0;
 
+/// Resolves a path from a dataset file: `./Data/x` and other relative paths against `root`,
 /// absolute paths unchanged.
 pub fn resolve_path(root: &Path, p: &str) -> PathBuf {
     let q = Path::new(p.trim());
@@ -138,33 +213,57 @@ impl Region {
         let ri = ref_file.info().clone();
         let di = dsm_file.info().clone();
 
-        let zone = match k.string("UTM_SYSTEM")? {
-            Some(s) => UtmZone::parse(&s).map_err(|_| GeoError::bad(path.display(), k.full("UTM_SYSTEM"), "a UTM zone like 49N", format!("{s:?}")))?,
-            None => ri.zone.or(di.zone).ok_or_else(|| GeoError::MissingKey {
-                path: path.clone(),
-                key: k.full("UTM_SYSTEM"),
-                hint: " (and neither GeoTIFF has a WGS84/UTM ProjectedCSTypeGeoKey)".into(),
-            })?,
+        // The CRS: REGION_CRS, else REGION_UTM_SYSTEM, else the GeoTIFFs' keys.
+        let zone_key = match k.string("UTM_SYSTEM")? {
+            Some(s) => Some(UtmZone::parse(&s).map_err(|_| GeoError::bad(path.display(), k.full("UTM_SYSTEM"), "a UTM zone like 49N", format!("{s:?}")))?),
+            None => None,
+        };
+        let crs_key = match k.string("CRS")? {
+            Some(s) => {
+                let t = s.trim();
+                let digits = t.strip_prefix("EPSG:").or_else(|| t.strip_prefix("epsg:")).unwrap_or(t);
+                Some(digits.trim().parse::<u32>().map_err(|_| GeoError::bad(path.display(), k.full("CRS"), "an EPSG code like EPSG:25832", format!("{s:?}")))?)
+            }
+            None => None,
+        };
+        let (code, code_key) = match (crs_key, zone_key) {
+            (Some(c), _) => (c, Some(k.full("CRS"))),
+            (None, Some(z)) => (z.epsg(), Some(k.full("UTM_SYSTEM"))),
+            (None, None) => (
+                declared_epsg(&ri).or(declared_epsg(&di)).ok_or_else(|| GeoError::MissingKey {
+                    path: path.clone(),
+                    key: k.full("UTM_SYSTEM"),
+                    hint: format!(" (or {}; and neither GeoTIFF declares its CRS in ProjectedCSTypeGeoKey)", k.full("CRS")),
+                })?,
+                None,
+            ),
         };
 
-        // Both rasters must be in metres on the zone's UTM grid: degrees read as metres would
-        // size every window absurdly.
+        // Both rasters must be on the region's projected grid in metres: degrees read as metres
+        // would size every window absurdly, and two grids would need resampling.
         for info in [&ri, &di] {
-            if let Some(code) = info.geographic_epsg {
-                return Err(GeoError::Unsupported {
-                    path: info.path.clone(),
-                    message: format!("the GeoTIFF is in geographic coordinates (EPSG:{code}, degrees); the region needs metres on a UTM grid: reproject it, e.g. `gdalwarp -t_srs EPSG:{} {} out.tif`", zone.epsg(), info.path.display()),
-                });
+            if let Some(g) = info.geographic_epsg {
+                return Err(geographic_error(info, g));
             }
-            if let Some(z) = info.zone {
-                if z != zone {
-                    return Err(GeoError::bad(
-                        path.display(),
-                        k.full("UTM_SYSTEM"),
-                        format!("the zone of {} (EPSG:{})", info.path.display(), z.epsg()),
-                        format!("EPSG:{}", zone.epsg()),
-                    ));
+        }
+        if let Some(key) = &code_key {
+            for info in [&ri, &di] {
+                if let Some(c) = info.projected_epsg.filter(|&c| c != code) {
+                    return Err(GeoError::bad(path.display(), key.clone(), format!("the CRS of {} (EPSG:{c})", info.path.display()), format!("EPSG:{code}")));
                 }
+            }
+        }
+        if let (Some(rc), Some(dc)) = (ri.projected_epsg, di.projected_epsg) {
+            if rc != dc {
+                let dres = di.transform.map(|t| t.res).unwrap_or(1.0);
+                return Err(GeoError::Unsupported {
+                    path: dsm_path.clone(),
+                    message: format!(
+                        "the DSM is in EPSG:{dc} but the map {} is in EPSG:{rc}; both must share the map's grid: reproject the DSM with `{}`",
+                        ref_path.display(),
+                        gdalwarp_to(&dsm_path, rc, dres)
+                    ),
+                });
             }
         }
         let (ix, iy, rres) = (k.f64(&rt("REF_initialX"))?, k.f64(&rt("REF_initialY"))?, k.f64(&rt("REF_resolution"))?);
@@ -228,28 +327,26 @@ impl Region {
             })?,
         };
 
-        // A DSM beside the map (a wrong tie point or resolution) would only surface per query,
-        // as matches without heights.
-        let extent = |t: &GeoTransform, (w, h): (u32, u32)| (t.x0, t.x0 + w as f64 * t.res, t.y0 - h as f64 * t.res, t.y0);
-        let (m, d) = (extent(&ref_transform, (ri.width, ri.height)), extent(&dsm_transform, (di.width, di.height)));
-        if !(d.0 < m.1 && m.0 < d.1 && d.2 < m.3 && m.2 < d.3) {
-            return Err(GeoError::NoHeight {
-                dsm: dsm_path.clone(),
-                what: format!("the map {}", ref_path.display()),
-                reason: format!(
-                    "the DSM (E {:.1}..{:.1}, N {:.1}..{:.1}) does not overlap the map (E {:.1}..{:.1}, N {:.1}..{:.1}); check the georeference in {}",
-                    d.0,
-                    d.1,
-                    d.2,
-                    d.3,
-                    m.0,
-                    m.1,
-                    m.2,
-                    m.3,
-                    path.display()
+        let centre = ref_transform.pixel_to_utm(ri.width as f64 / 2.0, ri.height as f64 / 2.0);
+        let crs = MapCrs::from_epsg(code, centre).map_err(|e| match e {
+            GeoError::Crs { epsg, message } => GeoError::Crs {
+                epsg,
+                message: format!(
+                    "{message} (region {}); reproject both rasters to the map's UTM zone 326zz (north) / 327zz (south), e.g. `gdalwarp -t_srs EPSG:326zz -tr R R -r bilinear {} out.tif` with R the pixel size in metres",
+                    path.display(),
+                    ref_path.display()
                 ),
-            });
-        }
+            },
+            other => other,
+        })?;
+        let (ref_transform, dsm_transform) = (crs.transform_to_metric(&ref_transform), crs.transform_to_metric(&dsm_transform));
+        check_overlap(
+            (&ref_transform, (ri.width, ri.height)),
+            (&dsm_transform, (di.width, di.height)),
+            &dsm_path,
+            &ref_path,
+            &format!(" in {}", path.display()),
+        )?;
         let places = match k.get("UAV_PLACES") {
             Some(Value::Sequence(s)) => s
                 .iter()
@@ -265,7 +362,7 @@ impl Region {
         Ok(Self {
             name: name.to_string(),
             root: root.to_path_buf(),
-            zone,
+            crs,
             ref_path,
             dsm_path,
             ref_transform,
@@ -273,15 +370,102 @@ impl Region {
             ref_size: (ri.width, ri.height),
             dsm_size: (di.width, di.height),
             places,
+            memory: None,
         })
     }
 
-    /// UTM (E, N) of the continuous map (ortho) pixel position.
+    /// A region from rasters already in memory, without files: the whole ortho-photo (e.g.
+    /// [`OrthoWindow::from_u8`]) with its georeference `ortho_transform`, the DSM with its own
+    /// (both north-up, square pixels, in the grid units of EPSG `epsg`), as a GeoTIFF's tags
+    /// would give them. The rasters are read by window exactly as files are, so a
+    /// [`crate::pipeline::Localizer`] localizes against it as against a loaded region.
+    pub fn from_rasters(name: &str, ortho: OrthoWindow, ortho_transform: GeoTransform, dsm: Dsm, epsg: u32) -> GeoResult<Self> {
+        let what = format!("in-memory region {name}");
+        if ortho.col != 0 || ortho.row != 0 || ortho.width == 0 || ortho.height == 0 {
+            return Err(GeoError::bad(
+                &what,
+                "ortho",
+                "the whole map (col = row = 0, non-empty)",
+                format!("{}×{} at ({}, {})", ortho.width, ortho.height, ortho.col, ortho.row),
+            ));
+        }
+        let n = ortho.width * ortho.height;
+        if !matches!(ortho.channels, 1 | 3) || ortho.data.len() != ortho.channels * n || ortho.valid.len() != n {
+            return Err(GeoError::bad(
+                &what,
+                "ortho",
+                format!("1 or 3 planes of {n} values and {n} validity values"),
+                format!("{} planes, {} values, {} validity values", ortho.channels, ortho.data.len(), ortho.valid.len()),
+            ));
+        }
+        if dsm.width == 0 || dsm.height == 0 || dsm.data.len() != dsm.width * dsm.height {
+            return Err(GeoError::bad(&what, "dsm", format!("{} heights ({}×{})", dsm.width * dsm.height, dsm.width, dsm.height), dsm.data.len()));
+        }
+        let (w, h) = (u32::try_from(ortho.width), u32::try_from(ortho.height));
+        let (dw, dh) = (u32::try_from(dsm.width), u32::try_from(dsm.height));
+        let (Ok(w), Ok(h), Ok(dw), Ok(dh)) = (w, h, dw, dh) else {
+            return Err(GeoError::bad(&what, "size", "at most 2^32 − 1 pixels a side", format!("{}×{}", ortho.width, ortho.height)));
+        };
+        for (field, t) in [("ortho_transform", &ortho_transform), ("dsm.transform", &dsm.transform)] {
+            if !(t.x0.is_finite() && t.y0.is_finite() && t.res.is_finite() && t.res > 0.0) {
+                return Err(GeoError::bad(&what, field, "a finite corner and a positive pixel size", format!("({}, {}) at {}", t.x0, t.y0, t.res)));
+            }
+        }
+        let centre = ortho_transform.pixel_to_utm(w as f64 / 2.0, h as f64 / 2.0);
+        let crs = MapCrs::from_epsg(epsg, centre)?;
+        let ref_transform = crs.transform_to_metric(&ortho_transform);
+        let dsm_transform = crs.transform_to_metric(&dsm.transform);
+        for (field, t) in [("ortho_transform", &ref_transform), ("dsm.transform", &dsm_transform)] {
+            if !RESOLUTION_RANGE_M.contains(&t.res) {
+                return Err(GeoError::bad(&what, field, format!("a resolution in [{}, {}] m", RESOLUTION_RANGE_M.start(), RESOLUTION_RANGE_M.end()), t.res));
+            }
+        }
+        let ref_path = PathBuf::from(format!("memory:{name}/ortho"));
+        let dsm_path = PathBuf::from(format!("memory:{name}/dsm"));
+        check_overlap((&ref_transform, (w, h)), (&dsm_transform, (dw, dh)), &dsm_path, &ref_path, "")?;
+        let dsm = Dsm { transform: dsm_transform, ..dsm };
+        Ok(Self {
+            name: name.to_string(),
+            root: PathBuf::new(),
+            crs,
+            ref_path,
+            dsm_path,
+            ref_transform,
+            dsm_transform,
+            ref_size: (w, h),
+            dsm_size: (dw, dh),
+            places: Vec::new(),
+            memory: Some(Arc::new(MemoryRasters { ortho, dsm })),
+        })
+    }
+
+    /// Whether the rasters are in memory ([`Region::from_rasters`]) rather than in files.
+    pub fn is_in_memory(&self) -> bool {
+        self.memory.is_some()
+    }
+
+    /// WGS84 (latitude, longitude), degrees, of the metric-frame point (E, N).
+    pub fn to_wgs84(&self, e: f64, n: f64) -> GeoResult<(f64, f64)> {
+        self.crs.metric_to_wgs84(e, n)
+    }
+
+    /// Metric-frame (E, N), metres, of the WGS84 position (latitude, longitude), degrees: e.g.
+    /// a GPS position prior.
+    pub fn from_wgs84(&self, lat: f64, lon: f64) -> GeoResult<(f64, f64)> {
+        self.crs.wgs84_to_metric(lat, lon)
+    }
+
+    /// The metric-frame point (E, N) in the map's own CRS.
+    pub fn to_map_crs(&self, e: f64, n: f64) -> MapPoint {
+        self.crs.map_point(e, n)
+    }
+
+    /// Metric-frame (E, N) of the continuous map (ortho) pixel position (UTM for a UTM map).
     pub fn map_pixel_to_utm(&self, x: f64, y: f64) -> (f64, f64) {
         self.ref_transform.pixel_to_utm(x, y)
     }
 
-    /// Continuous map pixel position of UTM (E, N).
+    /// Continuous map pixel position of metric-frame (E, N).
     pub fn utm_to_map_pixel(&self, e: f64, n: f64) -> (f64, f64) {
         self.ref_transform.utm_to_pixel(e, n)
     }
@@ -291,19 +475,38 @@ impl Region {
         x >= 0.0 && y >= 0.0 && x < self.ref_size.0 as f64 && y < self.ref_size.1 as f64
     }
 
-    /// Opens the ortho file (header only).
+    /// Opens the ortho file (header only); an error for an in-memory region.
     pub fn open_ortho(&self) -> GeoResult<RasterFile> {
+        self.no_file(&self.ref_path)?;
         RasterFile::open(&self.ref_path)
     }
 
-    /// Opens the DSM file (header only).
+    /// Opens the DSM file (header only); an error for an in-memory region.
     pub fn open_dsm(&self) -> GeoResult<RasterFile> {
+        self.no_file(&self.dsm_path)?;
         RasterFile::open(&self.dsm_path)
+    }
+
+    fn no_file(&self, label: &Path) -> GeoResult<()> {
+        match self.memory {
+            Some(_) => Err(GeoError::Unsupported { path: label.to_path_buf(), message: "an in-memory region has no file to open".into() }),
+            None => Ok(()),
+        }
     }
 
     /// Reads the ortho window (col, row, width, height) in map pixels.
     pub fn read_ortho(&self, col: i64, row: i64, width: usize, height: usize) -> GeoResult<OrthoWindow> {
-        read_ortho_window(&mut self.open_ortho()?, col, row, width, height)
+        match &self.memory {
+            Some(m) => m.ortho.crop(col, row, width, height),
+            None => read_ortho_window(&mut self.open_ortho()?, col, row, width, height),
+        }
+    }
+
+    fn read_dsm_window(&self, col: i64, row: i64, width: usize, height: usize) -> GeoResult<Dsm> {
+        match &self.memory {
+            Some(m) => m.dsm.crop(col, row, width, height),
+            None => Dsm::read(&mut self.open_dsm()?, self.dsm_transform, col, row, width, height),
+        }
     }
 
     /// Reads the DSM under the map window (col, row, width, height), plus `margin_m` metres on
@@ -316,11 +519,11 @@ impl Region {
         let (x1, y1) = d.utm_to_pixel(e1 + margin_m, n1 - margin_m);
         let (c0, r0) = (x0.floor() as i64, y0.floor() as i64);
         let (c1, r1) = (x1.ceil() as i64, y1.ceil() as i64);
-        Dsm::read(&mut self.open_dsm()?, d, c0, r0, (c1 - c0).max(1) as usize, (r1 - r0).max(1) as usize)
+        self.read_dsm_window(c0, r0, (c1 - c0).max(1) as usize, (r1 - r0).max(1) as usize)
     }
 
     /// Reads the whole DSM (small maps, the simulator).
     pub fn read_dsm(&self) -> GeoResult<Dsm> {
-        Dsm::read(&mut self.open_dsm()?, self.dsm_transform, 0, 0, self.dsm_size.0 as usize, self.dsm_size.1 as usize)
+        self.read_dsm_window(0, 0, self.dsm_size.0 as usize, self.dsm_size.1 as usize)
     }
 }

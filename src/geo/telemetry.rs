@@ -4,9 +4,9 @@
 //! the pipeline takes, checked by [`QueryMeta::validate`] as a metadata entry is.
 
 use super::camera::CameraCalibration;
+use super::crs::MapCrs;
 use super::error::{GeoError, GeoResult};
 use super::query::QueryMeta;
-use super::utm::{utm_to_wgs84, wgs84_to_utm, UtmZone};
 
 /// Diagonal of the 35 mm film frame (36 × 24 mm), millimetres: EXIF's FocalLengthIn35mmFilm is
 /// the focal length that gives the same angle of view on it.
@@ -112,13 +112,14 @@ impl FrameTelemetry {
         }
     }
 
-    /// The query's metadata and its position prior (UTM in `zone`, metres) for a frame of
+    /// The query's metadata and its position prior (the metric frame of `crs`, metres; a prior
+    /// given as easting/northing is in the map CRS's grid, UTM for a UTM map) for a frame of
     /// `width` × `height` pixels named `name`, validated as a metadata entry is
     /// ([`QueryMeta::validate`]). A missing field is an error naming it and where it can come
     /// from; a height not given is NaN in the metadata (either one may be missing, not both);
     /// `lat`/`lon` are the prior's; with a calibration and no sensor data `cam_size` and
     /// `focal_len` describe the calibration's field of view at [`NOMINAL_PIXEL_PITCH_MM`].
-    pub fn to_query(&self, name: &str, width: u32, height: u32, zone: UtmZone) -> GeoResult<(QueryMeta, (f64, f64))> {
+    pub fn to_query(&self, name: &str, width: u32, height: u32, crs: &MapCrs) -> GeoResult<(QueryMeta, (f64, f64))> {
         let missing = |field: &str| GeoError::query(name, field, format!("missing: give it by {}", sources(field)));
         let yaw = self.yaw_deg.ok_or_else(|| missing("yaw"))?;
         let pitch = self.pitch_deg.ok_or_else(|| missing("pitch"))?;
@@ -128,15 +129,18 @@ impl FrameTelemetry {
         let ((e, n), (lat, lon)) = match self.prior.ok_or_else(|| missing("prior"))? {
             PositionPrior::Utm { e, n } => {
                 if !(e.is_finite() && n.is_finite()) {
-                    return Err(GeoError::query(name, "prior", format!("E {e}, N {n} is not a finite UTM position")));
+                    return Err(GeoError::query(name, "prior", format!("E {e}, N {n} is not a finite map position")));
                 }
-                ((e, n), utm_to_wgs84(e, n, zone))
+                let (e, n) = crs.grid_to_metric(e, n);
+                let at = crs.metric_to_wgs84(e, n).map_err(|err| GeoError::query(name, "prior", format!("E {e}, N {n}: {err}")))?;
+                ((e, n), at)
             }
             PositionPrior::LatLon { lat, lon } => {
                 if !((-84.0..=84.0).contains(&lat) && (-180.0..=180.0).contains(&lon)) {
                     return Err(GeoError::query(name, "prior", format!("lat {lat}, lon {lon} is outside [-84, 84] × [-180, 180] degrees")));
                 }
-                (wgs84_to_utm(lat, lon, zone), (lat, lon))
+                let en = crs.wgs84_to_metric(lat, lon).map_err(|err| GeoError::query(name, "prior", format!("lat {lat}, lon {lon}: {err}")))?;
+                (en, (lat, lon))
             }
         };
         let diagonal_px = (width as f64).hypot(height as f64);
@@ -169,9 +173,10 @@ impl FrameTelemetry {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geo::utm::UtmZone;
 
-    fn zone() -> UtmZone {
-        UtmZone { zone: 49, north: true }
+    fn zone() -> MapCrs {
+        MapCrs::utm(UtmZone { zone: 49, north: true })
     }
 
     fn full() -> FrameTelemetry {
@@ -192,11 +197,11 @@ mod tests {
         let cli = FrameTelemetry { yaw_deg: Some(12.5), ..Default::default() };
         let t = cli.over(&frame);
         assert_eq!((t.yaw_deg, t.roll_deg, t.pitch_deg), (Some(12.5), Some(1.0), Some(-80.0)));
-        let (m, prior) = t.to_query("f.jpg", 640, 512, zone()).unwrap();
+        let (m, prior) = t.to_query("f.jpg", 640, 512, &zone()).unwrap();
         assert_eq!((m.yaw, m.roll, m.width, prior), (12.5, 1.0, 640, (694_920.0, 3_130_580.0)));
         assert!(m.abs_height.is_nan() && m.rel_height == 150.0);
         // The prior's own latitude and longitude go into the metadata.
-        let (e, n) = wgs84_to_utm(m.lat, m.lon, zone());
+        let (e, n) = zone().wgs84_to_metric(m.lat, m.lon).unwrap();
         assert!((e - prior.0).abs() < 1e-3 && (n - prior.1).abs() < 1e-3);
     }
 
@@ -210,7 +215,7 @@ mod tests {
             ("focal_len", FrameTelemetry { focal_mm: None, ..full() }),
             ("cam_size", FrameTelemetry { sensor_diagonal_mm: None, ..full() }),
         ] {
-            let e = t.to_query("f.jpg", 640, 512, zone()).unwrap_err().to_string();
+            let e = t.to_query("f.jpg", 640, 512, &zone()).unwrap_err().to_string();
             assert!(e.contains(&format!("field `{field}`")) && e.contains("missing") && e.contains("localize --"), "{field}: {e}");
         }
         for (field, t) in [
@@ -220,7 +225,7 @@ mod tests {
             ("prior", FrameTelemetry { prior: Some(PositionPrior::LatLon { lat: 88.0, lon: 0.0 }), ..full() }),
             ("fx", FrameTelemetry { camera: Some(CameraCalibration::parse("-5,700,320,256").unwrap()), ..full() }),
         ] {
-            let e = t.to_query("f.jpg", 640, 512, zone()).unwrap_err().to_string();
+            let e = t.to_query("f.jpg", 640, 512, &zone()).unwrap_err().to_string();
             assert!(e.contains(&format!("`{field}`")), "{field}: {e}");
         }
     }
@@ -229,7 +234,7 @@ mod tests {
     fn a_calibration_stands_in_for_the_sensor() {
         let cal = CameraCalibration::parse("800,790,330,250,-0.1,0.01,0.001,-0.002,0").unwrap();
         let t = FrameTelemetry { focal_mm: None, sensor_diagonal_mm: None, camera: Some(cal), ..full() };
-        let (m, _) = t.to_query("f.jpg", 640, 512, zone()).unwrap();
+        let (m, _) = t.to_query("f.jpg", 640, 512, &zone()).unwrap();
         let k = m.intrinsics();
         assert_eq!((k.fx, k.fy, k.cx, k.cy), (800.0, 790.0, 330.0, 250.0));
         // The stand-in sensor gives the same horizontal focal length in pixels.

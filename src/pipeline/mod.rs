@@ -30,7 +30,6 @@ use crate::geo::height::{height_above_view_centre, HeightError};
 use crate::geo::query::{QueryMeta, MAX_ANGLE_DEG, MAX_REL_HEIGHT_M};
 use crate::geo::region::Region;
 use crate::geo::search::{self, crop_to_canvas, SearchParams, Viewport};
-use crate::geo::utm::utm_to_wgs84;
 use crate::geo::GeoPoint;
 use crate::gpu::{warp, GpuContext};
 use crate::imaging::{rgba_luma, GrayImage, ImageF32};
@@ -451,8 +450,8 @@ impl<'a> Localizer<'a> {
         let best = &cands[sel.best];
         let est = best.outcome.as_ref().ok();
         let [e, n, h] = sel.position;
-        let (lat, lon) = utm_to_wgs84(e, n, region.zone);
-        out.position = Some(GeoPoint { e, n, lat, lon, alt: h });
+        let (lat, lon) = region.to_wgs84(e, n).map_err(|g| stage(g.into()))?;
+        out.position = Some(GeoPoint { e, n, lat, lon, alt: h, map: Some(region.to_map_crs(e, n)) });
         out.selected_rank = Some(best.tile);
         out.reliability = sel.scores.get(sel.best).and_then(|s| s.total);
         out.yaw_deg = est.map(|e| e.attitude.yaw);

@@ -321,6 +321,14 @@ pub struct DatabaseFingerprint {
 impl DatabaseFingerprint {
     /// The fingerprint of the current inputs.
     pub fn current(region: &Region, backbone: &BackboneId, dinov2_size: usize, tiles: &TileParams) -> Result<Self, DatabaseError> {
+        if region.is_in_memory() {
+            // The fingerprint ties a database to an ortho file; rasters in memory have none.
+            let source = std::io::Error::new(
+                std::io::ErrorKind::Unsupported,
+                "a tile database needs a region whose ortho-photo is a file (Region::load), not rasters in memory",
+            );
+            return Err(DatabaseError::Io { path: region.ref_path.clone(), source });
+        }
         let ortho = FileFingerprint::of(&region.ref_path).map_err(|source| DatabaseError::Io { path: region.ref_path.clone(), source })?;
         let t = region.ref_transform;
         Ok(Self {

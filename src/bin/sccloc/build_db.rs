@@ -83,7 +83,7 @@ pub fn run(a: BuildDbArgs) -> anyhow::Result<()> {
         let mut need = Vec::new();
         for q in queries.into_iter().flatten() {
             let m = &q.meta;
-            let (e, n) = m.utm(region.zone);
+            let Ok((e, n)) = region.from_wgs84(m.lat, m.lon) else { continue };
             let Ok(area) = search_area(&region.ref_transform, region.ref_size, e, n, &SearchParams { side_m: cfg.search.side_m }) else { continue };
             let g = rotate_geometry(&area, m.yaw);
             let b = block_size(m.width, m.height, m.gsd(), res, (g.width, g.height), &tiling);

@@ -10,7 +10,7 @@ use scc_loc::geo::prior::{evaluation_prior, PriorSource};
 use scc_loc::geo::query::{load_queries, QueryMeta, METADATA_DIR, QUERY_MODALITY};
 use scc_loc::geo::region::Region;
 use scc_loc::geo::telemetry::{FrameTelemetry, PositionPrior};
-use scc_loc::geo::utm::{utm_distance, wgs84_to_utm};
+use scc_loc::geo::utm::utm_distance;
 use scc_loc::imaging::load_image;
 use scc_loc::pipeline::{HeightReference, QueryInput};
 
@@ -52,7 +52,7 @@ pub struct LocalizeArgs {
     /// Split whose metadata may hold the frame's telemetry.
     #[arg(long, default_value = "test")]
     pub split: String,
-    /// Position prior "E,N" (UTM metres in the region's zone). Without it (and without
+    /// Position prior "E,N" (the map CRS's grid, metres: UTM for a UTM map). Without it (and without
     /// --prior-latlon): the frame's GPS tags, or for a metadata frame the evaluation prior (the
     /// metadata's position plus the authors' seeded ±120 m offset).
     #[arg(long, value_parser = parse_en, allow_hyphen_values = true, conflicts_with = "prior_latlon")]
@@ -158,7 +158,10 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
     let frame = read_frame_telemetry(&image_path, iw, ih)?;
     let frame_rel = frame.rel_height_m;
     let listed = entry.map(|(m, _)| m);
-    let truth = listed.as_ref().map(|m| (wgs84_to_utm(m.lat, m.lon, region.zone), m.clone()));
+    let truth = match &listed {
+        Some(m) => Some((region.from_wgs84(m.lat, m.lon).with_context(|| format!("the metadata position of {}", m.name))?, m.clone())),
+        None => None,
+    };
     let base = match &truth {
         Some(((te, tn), m)) => FrameTelemetry::from_meta(m, evaluation_prior(&PriorSource::default(), &m.name, *te, *tn)).over(&frame),
         None => frame,
@@ -168,7 +171,7 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
         None => (image_path.display().to_string(), (iw, ih)),
     };
     let mut cfg = a.pipeline.config()?;
-    let (meta, prior) = a.telemetry().over(&base).to_query(&name, w, h, region.zone).map_err(|e| {
+    let (meta, prior) = a.telemetry().over(&base).to_query(&name, w, h, &region.crs).map_err(|e| {
         let place = format!("{}/{METADATA_DIR}/{}_{QUERY_MODALITY}.json", a.root.display(), a.split);
         anyhow::anyhow!(
             "{e} (the frame's XMP/EXIF tags were read{})",
@@ -206,13 +209,16 @@ pub fn run(a: LocalizeArgs) -> anyhow::Result<()> {
     let ctx = a.pipeline.gpu.open()?;
     let loc = a.pipeline.open_localizer_with(&ctx, cfg)?;
     let l = loc.localize(&region, &QueryInput { name: meta.name.clone(), image, meta: meta.clone(), prior }, a.viz.is_some());
-    let truth_point = truth.as_ref().map(|((te, tn), m)| scc_loc::geo::GeoPoint { e: *te, n: *tn, lat: m.lat, lon: m.lon, alt: m.abs_height });
+    let truth_point = truth.as_ref().map(|((te, tn), m)| scc_loc::geo::GeoPoint { e: *te, n: *tn, lat: m.lat, lon: m.lon, alt: m.abs_height, map: None });
     if a.json {
         println!("{}", serde_json::to_string_pretty(&l)?);
     } else {
         match (&l.position, &l.error) {
             (Some(p), _) => {
                 println!("position  E {:.2}  N {:.2}  (lat {:.7}, lon {:.7})  alt {:.1} m", p.e, p.n, p.lat, p.lon, p.alt);
+                if let Some(m) = p.map.filter(|m| region.crs.utm_zone().is_none() || m.x != p.e || m.y != p.n) {
+                    println!("map CRS   EPSG:{}  x {:.2}  y {:.2}", m.epsg, m.x, m.y);
+                }
                 println!("attitude  yaw {:.2}°  pitch {:.2}°", l.yaw_deg.unwrap_or(f64::NAN), l.pitch_deg.unwrap_or(f64::NAN));
                 println!(
                     "selected  candidate {} of {}, reliability {:.3}",

@@ -149,7 +149,7 @@ impl Server<'_> {
         let (iw, ih) = (image.width as u32, image.height as u32);
         let frame = read_frame_telemetry(&req.image, iw, ih).map_err(|e| BadRequest::new("image", e))?;
         let name = req.name.clone().unwrap_or_else(|| req.image.display().to_string());
-        let (meta, prior) = req.telemetry.over(&frame).to_query(&name, iw, ih, self.region.zone).map_err(|e| match &e {
+        let (meta, prior) = req.telemetry.over(&frame).to_query(&name, iw, ih, &self.region.crs).map_err(|e| match &e {
             GeoError::Query { field, .. } => BadRequest::new(format!("telemetry.{field}"), &e),
             _ => BadRequest { field: None, message: e.to_string() },
         })?;

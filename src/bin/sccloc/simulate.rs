@@ -159,8 +159,13 @@ pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
         eprintln!("warning: {q}");
     }
     println!(
-        "map         {}×{} px at {} m/px, {} (E {:.1}, N {:.1})",
-        region.ref_size.0, region.ref_size.1, region.ref_transform.res, region.zone, region.ref_transform.x0, region.ref_transform.y0
+        "map         {}×{} px at {} m/px, EPSG:{} (E {:.1}, N {:.1})",
+        region.ref_size.0,
+        region.ref_size.1,
+        region.ref_transform.res,
+        region.crs.epsg(),
+        region.ref_transform.x0,
+        region.ref_transform.y0
     );
     println!("dsm         {}×{} px at {} m/px", region.dsm_size.0, region.dsm_size.1, region.dsm_transform.res);
     println!("queries     {ok} of {} load back", out.metadata.len());
