@@ -269,6 +269,9 @@ fn unusable_georeferences_are_refused_with_the_gdalwarp_fix() {
     tiny_region(&root, &good, &good, "").unwrap();
     let ortho = root.join("Data/Reference_map/demo/ref.tif");
     let dsm = root.join("Data/Reference_map/demo/dsm.tif");
+    // Pixel sizes differing by decimal noise (2e-7) are square, at their geometric mean.
+    let r = tiny_region(&root, &GeoTags { sy: 0.5000001, ..good }, &good, "").unwrap();
+    assert!((r.ref_transform.res - (0.5f64 * 0.5000001).sqrt()).abs() < 1e-15, "{}", r.ref_transform.res);
     // Non-square pixels: resample to the finer side.
     let e = tiny_region(&root, &GeoTags { sy: 0.75, ..good }, &good, "").unwrap_err();
     let fix = format!("gdalwarp -tr 0.5 0.5 -r bilinear {} ", ortho.display());

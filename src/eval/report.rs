@@ -138,6 +138,9 @@ pub fn csv_header() -> String {
         "pitch_error_deg",
         "alt_error_m",
         "time_s",
+        "map_epsg",
+        "pred_map_x",
+        "pred_map_y",
     ]
     .into_iter()
     .map(String::from)
@@ -174,6 +177,10 @@ pub fn csv_row(r: &QueryRecord) -> String {
         opt(r.pitch_error_deg),
         opt(r.alt_error_m),
         format!("{:.6}", r.time_s),
+        // The map's own CRS (its grid), for maps not on UTM; empty in records without it.
+        p.and_then(|p| p.map).or(t.and_then(|t| t.map)).map(|m| m.epsg.to_string()).unwrap_or_default(),
+        opt(p.and_then(|p| p.map).map(|m| m.x)),
+        opt(p.and_then(|p| p.map).map(|m| m.y)),
     ];
     row.extend(CSV_STAGES.iter().map(|s| opt(r.stage_time_s.get(*s).copied())));
     row.push(csv_escape(r.error.as_deref().unwrap_or("")));

@@ -461,12 +461,23 @@ pub fn gdalwarp_square(path: &Path, res: f64) -> String {
     format!("gdalwarp -tr {res} {res} -r bilinear {} {}", path.display(), fixed_name(path, "square"))
 }
 
-/// Relative difference of the two pixel sizes above which pixels count as non-square: 1e-9
-/// is far below any real product's anisotropy and far above the f64 noise of written tags.
-const SQUARE_TOLERANCE: f64 = 1e-9;
+/// Relative difference of the two pixel sizes up to which pixels count as square (their
+/// geometric mean is the pixel size): tags written through decimal text or a reprojection carry
+/// differences of 1e-8..1e-7, and 1e-6 moves the far corner of a 10 000-pixel map by 0.005 px.
+/// Real anisotropy (0.5 × 0.6 m) is far above it.
+pub const SQUARE_TOLERANCE: f64 = 1e-6;
 /// Largest rotation/shear term of a ModelTransformation, relative to the pixel size, still read
 /// as north-up (f64 noise of written matrices).
 const NORTH_UP_TOLERANCE: f64 = 1e-12;
+
+/// The pixel size of pixels square within [`SQUARE_TOLERANCE`]: exactly `sx` when equal.
+fn square_size(sx: f64, sy: f64) -> f64 {
+    if sx == sy {
+        sx
+    } else {
+        (sx * sy).sqrt()
+    }
+}
 
 /// The georeference, the projected EPSG code and the geographic EPSG code (degrees) of a
 /// GeoTIFF. Non-square and rotated georeferences are refused with the `gdalwarp` command that
@@ -528,7 +539,7 @@ fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Opti
                 return Err(not_square(sx, sy));
             }
             let (i, j, x, y) = (t[0] - half, t[1] - half, t[3], t[4]);
-            Some(GeoTransform { x0: x - i * sx, y0: y + j * sy, res: sx })
+            Some(GeoTransform { x0: x - i * sx, y0: y + j * sy, res: square_size(sx, sy) })
         }
         (_, _, Some(m)) if m.len() >= 16 => {
             let size = m[0].abs().max(m[5].abs());
@@ -549,7 +560,7 @@ fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Opti
             if (m[0] + m[5]).abs() > SQUARE_TOLERANCE * size {
                 return Err(not_square(m[0], -m[5]));
             }
-            Some(GeoTransform { x0: m[3] - half * m[0], y0: m[7] - half * m[5], res: m[0] })
+            Some(GeoTransform { x0: m[3] - half * m[0], y0: m[7] - half * m[5], res: square_size(m[0], -m[5]) })
         }
         _ => None,
     };

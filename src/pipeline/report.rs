@@ -21,7 +21,8 @@ pub struct QueryInput {
     /// Telemetry and camera metadata (yaw, pitch, heights, sensor or calibration); `lat`/`lon`
     /// are not used.
     pub meta: QueryMeta,
-    /// Position prior, UTM (E, N) metres.
+    /// Position prior (E, N), metres, in the region's metric frame (UTM for a UTM map;
+    /// `Region::from_wgs84` converts a GPS position).
     pub prior: (f64, f64),
 }
 
