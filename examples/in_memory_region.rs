@@ -63,13 +63,14 @@ fn main() -> anyhow::Result<()> {
         let l = loc.localize(&region, &QueryInput { name: q.meta.name.clone(), image, meta: q.meta.clone(), prior }, false);
         match (&l.position, &l.error) {
             (Some(p), _) => println!(
-                "{}: lat {:.7} lon {:.7} (E {:.1} N {:.1}), alt {:.1} m, {:.2} m from the metadata position, {:.1} s",
+                "{}: lat {:.7} lon {:.7} (E {:.1} N {:.1}), alt {:.1} m, reliability {:.3}, {:.2} m from the metadata position, {:.1} s",
                 q.meta.name,
                 p.lat,
                 p.lon,
                 p.e,
                 p.n,
                 p.alt,
+                l.reliability.unwrap_or(f64::NAN),
                 (p.e - te).hypot(p.n - tn),
                 l.time_s
             ),
