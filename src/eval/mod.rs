@@ -43,6 +43,15 @@ pub struct QueryRecord {
     pub yaw_deg: Option<f64>,
     /// Estimated gimbal pitch, degrees (-90 = nadir).
     pub pitch_deg: Option<f64>,
+    /// Posterior standard deviation of the estimated yaw, degrees (telemetry priors included).
+    #[serde(default)]
+    pub yaw_sigma_deg: Option<f64>,
+    /// Posterior standard deviation of the estimated pitch, degrees.
+    #[serde(default)]
+    pub pitch_sigma_deg: Option<f64>,
+    /// Positional uncertainty of the estimate U_unc = √tr Σ_C, metres (posterior).
+    #[serde(default)]
+    pub uncertainty_m: Option<f64>,
     /// True yaw, degrees clockwise from north: the simulator's ground truth
     /// (`GroundTruth/SPLIT_REGION.json`) where the dataset has it, else the metadata's recorded
     /// heading before any injected noise (the dataset's reference attitude).
@@ -120,6 +129,9 @@ impl QueryRecord {
             reliability: l.reliability,
             yaw_deg: l.yaw_deg,
             pitch_deg: l.pitch_deg,
+            yaw_sigma_deg: l.yaw_sigma_deg,
+            pitch_sigma_deg: l.pitch_sigma_deg,
+            uncertainty_m: l.uncertainty_m,
             stage_time_s: l.stage_time_s.clone(),
             time_s: l.time_s,
             error: l.error.clone(),

@@ -3,7 +3,9 @@
 //! the ellipsoid/datum of the DSM), `rel_height` (metres above the image-centre ground point),
 //! `pitch`, `yaw`, `roll` (degrees, docs/architecture.md §5), `cam_size` (sensor diagonal, mm),
 //! `focal_len` (mm), `width`, `height` (pixels), optionally a calibration (`fx`, `fy`, `cx`, `cy`
-//! in pixels, all four, and OpenCV's `k1`, `k2`, `p1`, `p2`, `k3`); unknown fields are ignored. The same columns as
+//! in pixels, all four, and OpenCV's `k1`, `k2`, `p1`, `p2`, `k3`), optionally the telemetry's
+//! accuracy (`sigma_yaw_deg`, `sigma_pitch_deg`, `sigma_roll_deg` in degrees, `sigma_height_frac`
+//! as a share of the height, [`TelemetrySigmas`]); unknown fields are ignored. The same columns as
 //! a per-scene CSV (header row, comma-separated) are read by [`load_metadata_csv`].
 //!
 //! `name` is, as in the authors' `Baseline.py`, the image path relative to the dataset root
@@ -66,7 +68,54 @@ pub struct QueryMeta {
     /// pinhole from `cam_size` and `focal_len`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub camera: Option<CameraCalibration>,
+    /// This query's telemetry accuracy, where the entry gives it (optional keys
+    /// [`SIGMA_FIELDS`]); each replaces the config's `telemetry.sigma_*` for this query.
+    #[serde(flatten)]
+    pub sigmas: TelemetrySigmas,
 }
+
+/// A query's own telemetry standard deviations (1σ), each optional (`None`: the config's).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TelemetrySigmas {
+    /// σ of the heading, degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_yaw_deg: Option<f64>,
+    /// σ of the gimbal pitch, degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_pitch_deg: Option<f64>,
+    /// σ of the roll, degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_roll_deg: Option<f64>,
+    /// σ of the height above the ground as a share of it (0.05 = 5 %).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_height_frac: Option<f64>,
+}
+
+impl TelemetrySigmas {
+    /// The σs with their metadata keys ([`SIGMA_FIELDS`] order).
+    pub fn fields(&self) -> [(&'static str, Option<f64>); 4] {
+        [
+            (SIGMA_FIELDS[0], self.sigma_yaw_deg),
+            (SIGMA_FIELDS[1], self.sigma_pitch_deg),
+            (SIGMA_FIELDS[2], self.sigma_roll_deg),
+            (SIGMA_FIELDS[3], self.sigma_height_frac),
+        ]
+    }
+
+    /// Each σ from `self` where it has one, else from `base`.
+    pub fn over(self, base: &TelemetrySigmas) -> TelemetrySigmas {
+        TelemetrySigmas {
+            sigma_yaw_deg: self.sigma_yaw_deg.or(base.sigma_yaw_deg),
+            sigma_pitch_deg: self.sigma_pitch_deg.or(base.sigma_pitch_deg),
+            sigma_roll_deg: self.sigma_roll_deg.or(base.sigma_roll_deg),
+            sigma_height_frac: self.sigma_height_frac.or(base.sigma_height_frac),
+        }
+    }
+}
+
+/// Optional per-query keys of the telemetry's accuracy (1σ): heading, pitch and roll in degrees,
+/// height as a share of the height above the ground.
+pub const SIGMA_FIELDS: [&str; 4] = ["sigma_yaw_deg", "sigma_pitch_deg", "sigma_roll_deg", "sigma_height_frac"];
 
 /// Optional per-query calibration keys: the intrinsics (all four or none), pixels.
 pub const CALIBRATION_FIELDS: [&str; 4] = ["fx", "fy", "cx", "cy"];
@@ -143,8 +192,16 @@ impl QueryMeta {
         } else {
             None
         };
+        let sig = |f: &str| if given(f) { num(f).map(Some) } else { Ok(None) };
+        let sigmas = TelemetrySigmas {
+            sigma_yaw_deg: sig(SIGMA_FIELDS[0])?,
+            sigma_pitch_deg: sig(SIGMA_FIELDS[1])?,
+            sigma_roll_deg: sig(SIGMA_FIELDS[2])?,
+            sigma_height_frac: sig(SIGMA_FIELDS[3])?,
+        };
         let m = QueryMeta {
             camera,
+            sigmas,
             lat: num("lat")?,
             lon: num("lon")?,
             abs_height: num("abs_height")?,
@@ -209,6 +266,11 @@ impl QueryMeta {
         }
         if let Some((f, v, why)) = self.camera.and_then(|c| c.invalid_field(self.width, self.height)) {
             return q(f, format!("{v} {why}"));
+        }
+        for (f, v) in self.sigmas.fields() {
+            if let Some(v) = v.filter(|v| !(v.is_finite() && *v > 0.0)) {
+                return q(f, format!("{v} must be finite and > 0 (a standard deviation)"));
+            }
         }
         Ok(())
     }

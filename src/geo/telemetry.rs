@@ -5,7 +5,7 @@
 
 use super::camera::CameraCalibration;
 use super::error::{GeoError, GeoResult};
-use super::query::QueryMeta;
+use super::query::{QueryMeta, TelemetrySigmas};
 use super::utm::{utm_to_wgs84, wgs84_to_utm, UtmZone};
 
 /// Diagonal of the 35 mm film frame (36 × 24 mm), millimetres: EXIF's FocalLengthIn35mmFilm is
@@ -61,6 +61,14 @@ pub struct FrameTelemetry {
     pub focal_mm: Option<f64>,
     /// Sensor diagonal, millimetres.
     pub sensor_diagonal_mm: Option<f64>,
+    /// σ of the heading, degrees (the refinement's prior; unset: `telemetry.sigma_yaw_deg`).
+    pub sigma_yaw_deg: Option<f64>,
+    /// σ of the pitch, degrees (unset: `telemetry.sigma_pitch_deg`).
+    pub sigma_pitch_deg: Option<f64>,
+    /// σ of the roll, degrees (unset: `telemetry.sigma_roll_deg`).
+    pub sigma_roll_deg: Option<f64>,
+    /// σ of the height above the ground, a share of it (unset: `telemetry.sigma_height_frac`).
+    pub sigma_height_frac: Option<f64>,
 }
 
 /// Where each field can come from, for the message when none gave it.
@@ -93,6 +101,10 @@ impl FrameTelemetry {
             camera: self.camera.or(base.camera),
             focal_mm: self.focal_mm.or(base.focal_mm),
             sensor_diagonal_mm: self.sensor_diagonal_mm.or(base.sensor_diagonal_mm),
+            sigma_yaw_deg: self.sigma_yaw_deg.or(base.sigma_yaw_deg),
+            sigma_pitch_deg: self.sigma_pitch_deg.or(base.sigma_pitch_deg),
+            sigma_roll_deg: self.sigma_roll_deg.or(base.sigma_roll_deg),
+            sigma_height_frac: self.sigma_height_frac.or(base.sigma_height_frac),
         }
     }
 
@@ -109,6 +121,10 @@ impl FrameTelemetry {
             camera: m.camera,
             focal_mm: Some(m.focal_len),
             sensor_diagonal_mm: Some(m.cam_size),
+            sigma_yaw_deg: m.sigmas.sigma_yaw_deg,
+            sigma_pitch_deg: m.sigmas.sigma_pitch_deg,
+            sigma_roll_deg: m.sigmas.sigma_roll_deg,
+            sigma_height_frac: m.sigmas.sigma_height_frac,
         }
     }
 
@@ -160,6 +176,12 @@ impl FrameTelemetry {
             width,
             height,
             camera: self.camera,
+            sigmas: TelemetrySigmas {
+                sigma_yaw_deg: self.sigma_yaw_deg,
+                sigma_pitch_deg: self.sigma_pitch_deg,
+                sigma_roll_deg: self.sigma_roll_deg,
+                sigma_height_frac: self.sigma_height_frac,
+            },
         };
         meta.validate()?;
         Ok((meta, (e, n)))

@@ -10,7 +10,7 @@ use crate::geo::camera::{CameraCalibration, Distortion, MAX_DISTORTION_COEFFICIE
 use crate::geo::query::MAX_ABS_HEIGHT_M;
 use crate::geo::search::{self, TileParams};
 use crate::matching::structural::register::RegisterParams;
-use crate::pose::PoseParams;
+use crate::pose::{PoseParams, PriorSigmas};
 use crate::retrieval::database::DEFAULT_SIDE_TOLERANCE;
 use crate::retrieval::sgva::SgvaParams;
 use crate::retrieval::structural::StructuralRetrievalParams;
@@ -243,8 +243,14 @@ pub enum HeightReference {
     Absolute,
 }
 
-/// How the telemetry's height is read (`telemetry.*`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+/// How the telemetry's height is read and how far it is trusted (`telemetry.*`).
+///
+/// The σs make the pose refinement a MAP estimate: each prior's weight is σ_px / σ, σ_px the
+/// matches' pixel noise estimated from the residuals ([`crate::pose::TelemetryPrior`]). The
+/// defaults give the paper's λ_roll = 1000 and λ_pitch = 15/° at 1 px of pixel noise and no
+/// heading or height prior; a query's metadata entry may carry its own (`sigma_yaw_deg`,
+/// `sigma_pitch_deg`, `sigma_roll_deg`, `sigma_height_frac`), which replace these for it.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct TelemetryConfig {
     /// What the height is measured from.
@@ -253,6 +259,36 @@ pub struct TelemetryConfig {
     /// (`height_reference = "take_off"`); unset: the DSM under the position prior, right when the
     /// ground under the prior lies at the take-off height (flat sites, frames near the take-off).
     pub take_off_ground_m: Option<f64>,
+    /// σ of the heading (yaw), degrees; unset: no heading prior (the paper).
+    pub sigma_yaw_deg: Option<f64>,
+    /// σ of the gimbal pitch, degrees (default 1/15°: the paper's λ_pitch at 1 px).
+    pub sigma_pitch_deg: f64,
+    /// σ of the roll (the camera's x axis out of level), degrees (default ≈ 0.0573°: the paper's
+    /// λ_roll at 1 px).
+    pub sigma_roll_deg: f64,
+    /// σ of the height above the ground as a share of it (0.05: 5 %); unset: no height prior.
+    pub sigma_height_frac: Option<f64>,
+}
+
+impl Default for TelemetryConfig {
+    fn default() -> Self {
+        let s = PriorSigmas::default();
+        Self {
+            height_reference: HeightReference::default(),
+            take_off_ground_m: None,
+            sigma_yaw_deg: s.yaw_deg,
+            sigma_pitch_deg: s.pitch_deg,
+            sigma_roll_deg: s.roll_deg,
+            sigma_height_frac: s.height_frac,
+        }
+    }
+}
+
+impl TelemetryConfig {
+    /// The σs of these settings.
+    pub fn sigmas(&self) -> PriorSigmas {
+        PriorSigmas { roll_deg: self.sigma_roll_deg, pitch_deg: self.sigma_pitch_deg, yaw_deg: self.sigma_yaw_deg, height_frac: self.sigma_height_frac }
+    }
 }
 
 /// The whole pipeline's configuration. Defaults: the paper's hyperparameter table; where it is
@@ -391,8 +427,6 @@ impl LocalizerConfig {
         check("pose.ransac_threshold_px", p.ransac_threshold_px.to_string(), finite_pos(p.ransac_threshold_px), "must be finite and > 0 px")?;
         check("pose.ransac_iterations", p.ransac_iterations.to_string(), (1..=10_000_000).contains(&p.ransac_iterations), "must be in [1, 10000000]")?;
         check("pose.min_inliers", p.min_inliers.to_string(), p.min_inliers >= 4, "must be at least 4")?;
-        check("pose.lambda_roll", p.lambda_roll.to_string(), p.lambda_roll.is_finite() && p.lambda_roll >= 0.0, "must be finite and >= 0")?;
-        check("pose.lambda_pitch", p.lambda_pitch.to_string(), p.lambda_pitch.is_finite() && p.lambda_pitch >= 0.0, "must be finite and >= 0")?;
         let c = &self.cd_raps;
         check("cd_raps.d_max_m", c.d_max_m.to_string(), finite_pos(c.d_max_m), "must be finite and > 0 m")?;
         check("cd_raps.weights", format!("{:?}", c.weights), c.weights.iter().all(|w| w.is_finite() && *w >= 0.0), "must be finite and >= 0")?;
@@ -422,6 +456,15 @@ impl LocalizerConfig {
             t.is_none_or(|h| h.is_finite() && h.abs() <= MAX_ABS_HEIGHT_M),
             "must be finite, within ±20000 m",
         )?;
+        let tl = &self.telemetry;
+        for (key, v, unit) in [
+            ("telemetry.sigma_yaw_deg", tl.sigma_yaw_deg, "must be finite and > 0 degrees"),
+            ("telemetry.sigma_pitch_deg", Some(tl.sigma_pitch_deg), "must be finite and > 0 degrees"),
+            ("telemetry.sigma_roll_deg", Some(tl.sigma_roll_deg), "must be finite and > 0 degrees"),
+            ("telemetry.sigma_height_frac", tl.sigma_height_frac, "must be finite and > 0 (a share of the height: 0.05 = 5 %)"),
+        ] {
+            check(key, format!("{v:?}"), v.is_none_or(finite_pos), unit)?;
+        }
         Ok(())
     }
 }
@@ -490,7 +533,10 @@ mod config_tests {
             ("tiles.cover_percent=100", "tiles.cover_percent"),
             ("retrieval.structural.scales=[]", "retrieval.structural.scales"),
             ("matching.num_matches=2", "matching.num_matches"),
-            ("pose.lambda_pitch=-1", "pose.lambda_pitch"),
+            ("telemetry.sigma_pitch_deg=0", "telemetry.sigma_pitch_deg"),
+            ("telemetry.sigma_roll_deg=-1", "telemetry.sigma_roll_deg"),
+            ("telemetry.sigma_yaw_deg=0", "telemetry.sigma_yaw_deg"),
+            ("telemetry.sigma_height_frac=-0.05", "telemetry.sigma_height_frac"),
             ("cd_raps.d_max_m=0", "cd_raps.d_max_m"),
             ("retrieval.dinov2_size=300", "retrieval.dinov2_size"),
         ] {

@@ -41,7 +41,7 @@ use crate::matching::structural::StructuralMatcher;
 use crate::matching::{AlignmentPrior, PairInput, PairMatcher};
 use crate::model::DinoV2;
 use crate::pose::dsm::lift_matches;
-use crate::pose::estimate_pose;
+use crate::pose::{estimate_pose_map, PriorSigmas, TelemetryPrior};
 use crate::retrieval::database::BackboneId;
 use crate::retrieval::dinov2::{self, DatabaseCache, Dinov2RetrievalParams};
 use crate::retrieval::{self, sgva, structural, DatabaseUse, Heatmap};
@@ -208,6 +208,9 @@ impl<'a> Localizer<'a> {
             position: None,
             yaw_deg: None,
             pitch_deg: None,
+            yaw_sigma_deg: None,
+            pitch_sigma_deg: None,
+            uncertainty_m: None,
             selected_rank: None,
             reliability: None,
             candidates: Vec::new(),
@@ -272,6 +275,13 @@ impl<'a> Localizer<'a> {
         let cam = timed(times, "search_area", || self.resolve_telemetry(region, q)).map_err(stage)?;
         let (k, gsd, meta) = (cam.k, cam.gsd, &cam.meta);
         out.height_above_ground_m = Some(meta.rel_height);
+        // The telemetry as the refinement's measurements: the query's own σs over the config's.
+        let telemetry_prior = TelemetryPrior {
+            pitch_deg: Some(meta.pitch),
+            yaw_deg: Some(meta.yaw),
+            height_above_ground_m: Some(meta.rel_height),
+            sigmas: query_sigmas(&cfg.telemetry.sigmas(), &meta.sigmas),
+        };
 
         // 1. Search area, rotated by the yaw prior (windowed reads, GPU rotation, tiles, DSM).
         let prep = timed(times, "search_area", || self.search_area(region, q, meta)).map_err(stage)?;
@@ -395,7 +405,7 @@ impl<'a> Localizer<'a> {
                         None => false,
                     });
                 }
-                (estimate_pose(&lifted.correspondences, &k, Some(meta.pitch), &cfg.pose), lost)
+                (estimate_pose_map(&lifted.correspondences, &k, &telemetry_prior, &cfg.pose), lost)
             });
             let (outcome, no_height) = outcome;
             match &outcome {
@@ -404,6 +414,9 @@ impl<'a> Localizer<'a> {
                     report.inliers = Some(e.num_inliers);
                     report.reprojection_error_px = Some(e.reprojection_error_px);
                     report.uncertainty_m = Some(e.uncertainty_m);
+                    report.pitch_sigma_deg = e.pitch_sigma_deg;
+                    report.yaw_sigma_deg = e.yaw_sigma_deg;
+                    report.pixel_noise_px = Some(e.pixel_noise_px);
                     report.attitude_deg = Some([e.attitude.yaw, e.attitude.pitch, e.attitude.roll]);
                     report.height_above_ground_m = Some(e.centre[2] - e.inlier_ground_elevation_m);
                 }
@@ -457,6 +470,9 @@ impl<'a> Localizer<'a> {
         out.reliability = sel.scores.get(sel.best).and_then(|s| s.total);
         out.yaw_deg = est.map(|e| e.attitude.yaw);
         out.pitch_deg = est.map(|e| e.attitude.pitch);
+        out.yaw_sigma_deg = est.and_then(|e| e.yaw_sigma_deg);
+        out.pitch_sigma_deg = est.and_then(|e| e.pitch_sigma_deg);
+        out.uncertainty_m = est.map(|e| e.uncertainty_m);
         Ok(())
     }
 
@@ -590,5 +606,16 @@ impl<'a> Localizer<'a> {
                 Box::new(RomaPairMatcher { roma, dino, sample: SampleParams { num: m.num_matches, ..SampleParams::default() }, seed: m.roma_seed })
             }
         })
+    }
+}
+
+/// The refinement's σs for one query: each of the query's own ([`crate::geo::query::SIGMA_FIELDS`])
+/// where its metadata gives one, else the configuration's.
+pub fn query_sigmas(config: &PriorSigmas, own: &crate::geo::query::TelemetrySigmas) -> PriorSigmas {
+    PriorSigmas {
+        roll_deg: own.sigma_roll_deg.unwrap_or(config.roll_deg),
+        pitch_deg: own.sigma_pitch_deg.unwrap_or(config.pitch_deg),
+        yaw_deg: own.sigma_yaw_deg.or(config.yaw_deg),
+        height_frac: own.sigma_height_frac.or(config.height_frac),
     }
 }

@@ -52,8 +52,17 @@ pub struct CandidateReport {
     pub inliers: Option<usize>,
     /// Reprojection error, pixels.
     pub reprojection_error_px: Option<f64>,
-    /// Uncertainty U_unc, metres.
+    /// Uncertainty U_unc, metres (posterior, the telemetry priors included).
     pub uncertainty_m: Option<f64>,
+    /// Posterior standard deviation of the refined pitch, degrees.
+    #[serde(default)]
+    pub pitch_sigma_deg: Option<f64>,
+    /// Posterior standard deviation of the refined heading, degrees.
+    #[serde(default)]
+    pub yaw_sigma_deg: Option<f64>,
+    /// The matches' pixel noise (MAD of the RANSAC residuals) the prior weights used, pixels.
+    #[serde(default)]
+    pub pixel_noise_px: Option<f64>,
     /// Refined attitude `[yaw, pitch, roll]`, degrees (yaw clockwise from north, −90 pitch =
     /// nadir, 0 roll = level), if the pose passed the gates.
     #[serde(default)]
@@ -85,6 +94,9 @@ impl CandidateReport {
             inliers: None,
             reprojection_error_px: None,
             uncertainty_m: None,
+            pitch_sigma_deg: None,
+            yaw_sigma_deg: None,
+            pixel_noise_px: None,
             attitude_deg: None,
             height_above_ground_m: None,
             reliability: None,
@@ -104,6 +116,13 @@ pub struct Localization {
     pub yaw_deg: Option<f64>,
     /// Estimated pitch, degrees (−90 = nadir).
     pub pitch_deg: Option<f64>,
+    /// Posterior standard deviation of the heading, degrees (the selected pose's, the telemetry
+    /// priors included).
+    pub yaw_sigma_deg: Option<f64>,
+    /// Posterior standard deviation of the pitch, degrees.
+    pub pitch_sigma_deg: Option<f64>,
+    /// The selected pose's positional uncertainty U_unc = √tr Σ_C, metres (posterior).
+    pub uncertainty_m: Option<f64>,
     /// Rank of the selected candidate.
     pub selected_rank: Option<usize>,
     /// Its reliability R_total.

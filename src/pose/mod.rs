@@ -1,6 +1,7 @@
 //! Camera pose from 2D–3D correspondences (CD-RAPS part 1): DSM lifting, P3P inside the
-//! seeded LO-RANSAC, the physically constrained SE(3) refinement with roll and pitch priors,
-//! and the positional uncertainty.
+//! seeded LO-RANSAC, the physically constrained SE(3) refinement with the telemetry as priors
+//! (a MAP estimate, [`TelemetryPrior`]), and the posterior uncertainty of position, pitch and
+//! heading.
 
 pub mod dsm;
 pub mod p3p;
@@ -12,7 +13,7 @@ use nalgebra::{Matrix3, Vector3};
 
 pub use dsm::{lift_matches, Correspondence, ElevationModel, Lifted, SyntheticDsm};
 pub use refine::Priors;
-pub use se3::{Attitude, CameraPose};
+pub use se3::{heading, signed_pitch, Attitude, CameraPose};
 
 use crate::geo::camera::Intrinsics;
 use crate::geometry::ransac::{ransac, RansacError, RansacParams};
@@ -31,6 +32,30 @@ pub const MIN_CORRESPONDENCES: usize = 4;
 pub const LAMBDA_ROLL: f64 = 1000.0;
 /// λ_pitch per degree (paper table; authors multiply the pitch residual in degrees by 15).
 pub const LAMBDA_PITCH: f64 = 15.0;
+
+// The telemetry as measurements. With Gaussian pixel noise σ_px on the matches and a
+// telemetry angle measured with σ_θ, the MAP pose minimises Σ‖r_i‖²/σ_px² + (Δθ/σ_θ)²; times
+// σ_px² that is Σ‖r_i‖² + ((σ_px/σ_θ)·Δθ)², the paper's objective (design notes §7: the λs
+// multiply the residuals) with λ = σ_px/σ_θ. The authors' λ_pitch = 15 per degree and
+// λ_roll = 1000 (on the sine (R_wc e1)ᵀn_z) therefore are the MAP weights at σ_px = 1 px for
+// σ_pitch = 1/15° and σ_roll = asin(1/1000) ≈ 1/1000 rad: those are the defaults, so at the
+// reference noise of 1 px the refinement is the paper's, and matches noisier than that lean
+// more on the telemetry, cleaner ones less.
+
+/// Pixel noise at which the default σs reproduce the paper's λs, pixels (the authors' residuals
+/// are unweighted pixels: their objective is the MAP one in units of σ_px = 1 px).
+pub const REFERENCE_PIXEL_NOISE_PX: f64 = 1.0;
+/// Default σ of the telemetry pitch, degrees: `REFERENCE_PIXEL_NOISE_PX / LAMBDA_PITCH` = 1/15°.
+pub const SIGMA_PITCH_DEG: f64 = REFERENCE_PIXEL_NOISE_PX / LAMBDA_PITCH;
+/// Default σ of the roll, degrees: `REFERENCE_PIXEL_NOISE_PX / LAMBDA_ROLL` radians (≈ 0.0573°),
+/// the residual being the sine of the x axis' tip, equal to the angle to 1e-7 here.
+pub const SIGMA_ROLL_DEG: f64 = REFERENCE_PIXEL_NOISE_PX / LAMBDA_ROLL * (180.0 / std::f64::consts::PI);
+/// Consistency constant of the MAD: σ = 1.4826 · median|r| for Gaussian r (1 / Φ⁻¹(3/4)).
+pub const MAD_TO_SIGMA: f64 = 1.4826;
+/// Smallest pixel noise the prior weights are computed with, pixels: below the sub-pixel
+/// precision of any matcher (RoMa and template refinement reach about 0.1 px), it only keeps
+/// the weights away from 0 on noise-free synthetic matches, where the priors would vanish.
+pub const MIN_PIXEL_NOISE_PX: f64 = 0.01;
 /// LM iteration cap of the refinement; a well-posed problem converges in well under 20.
 pub const REFINE_MAX_ITERATIONS: usize = 100;
 /// Reciprocal condition number of the Jacobi-scaled `JᵀJ` (see [`scaled_rcond`]) below which
@@ -75,11 +100,8 @@ pub struct PoseParams {
     pub min_inliers: usize,
     /// Run the physically constrained refinement (CD-RAPS part 1). Off: the RANSAC pose
     /// refit on its inliers by plain reprojection least squares (the ablation baseline).
+    /// Its prior weights follow the telemetry's σ ([`TelemetryPrior`], config `telemetry.sigma_*`).
     pub constrained_refinement: bool,
-    /// λ_roll of the roll residual.
-    pub lambda_roll: f64,
-    /// λ_pitch of the pitch residual (per degree).
-    pub lambda_pitch: f64,
     /// Iteration cap of the refinement (hard gate: hitting it is "no convergence").
     pub max_iterations: usize,
 }
@@ -93,11 +115,112 @@ impl Default for PoseParams {
             seed: 0,
             min_inliers: MIN_INLIERS,
             constrained_refinement: true,
-            lambda_roll: LAMBDA_ROLL,
-            lambda_pitch: LAMBDA_PITCH,
             max_iterations: REFINE_MAX_ITERATIONS,
         }
     }
+}
+
+/// Standard deviations of the telemetry, the priors of the refinement. Defaults: the paper's
+/// λs at [`REFERENCE_PIXEL_NOISE_PX`] (module constants), no heading and no height prior.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PriorSigmas {
+    /// σ of the roll (the camera's x axis tipping out of the horizontal), degrees.
+    pub roll_deg: f64,
+    /// σ of the gimbal pitch, degrees.
+    pub pitch_deg: f64,
+    /// σ of the heading (yaw), degrees; `None`: no heading prior (the paper).
+    pub yaw_deg: Option<f64>,
+    /// σ of the height above the ground as a share of that height (0.05 = ±5 % at 1σ);
+    /// `None`: no height prior (the paper).
+    pub height_frac: Option<f64>,
+}
+
+impl Default for PriorSigmas {
+    fn default() -> Self {
+        Self { roll_deg: SIGMA_ROLL_DEG, pitch_deg: SIGMA_PITCH_DEG, yaw_deg: None, height_frac: None }
+    }
+}
+
+impl PriorSigmas {
+    /// The first σ that is not finite and > 0, as (field name, value).
+    pub fn invalid(&self) -> Option<(&'static str, f64)> {
+        let ok = |v: f64| v.is_finite() && v > 0.0;
+        [
+            ("sigma_roll_deg", Some(self.roll_deg)),
+            ("sigma_pitch_deg", Some(self.pitch_deg)),
+            ("sigma_yaw_deg", self.yaw_deg),
+            ("sigma_height_frac", self.height_frac),
+        ]
+        .into_iter()
+        .find_map(|(f, v)| v.filter(|&v| !ok(v)).map(|v| (f, v)))
+    }
+}
+
+/// The telemetry the refinement takes as measurements: each value with its σ.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct TelemetryPrior {
+    /// Gimbal pitch, degrees (−90 = nadir); `None`: no pitch term.
+    pub pitch_deg: Option<f64>,
+    /// Heading of the image's up side, degrees clockwise from north; used where
+    /// `sigmas.yaw_deg` is set.
+    pub yaw_deg: Option<f64>,
+    /// Height of the camera above the ground it sees, metres; used where `sigmas.height_frac`
+    /// is set, against the median height of the inliers' world points.
+    pub height_above_ground_m: Option<f64>,
+    /// The σs.
+    pub sigmas: PriorSigmas,
+}
+
+impl TelemetryPrior {
+    /// A pitch prior alone, with the default σs (the paper's refinement).
+    pub fn pitch(pitch_deg: Option<f64>) -> Self {
+        Self { pitch_deg, ..Self::default() }
+    }
+
+    /// The refinement's weights for matches with pixel noise `sigma_px` (pixels): every λ is
+    /// σ_px / σ_prior (module comment); `ground_m` is the height of the ground the camera sees,
+    /// in the correspondences' frame.
+    pub fn weights(&self, sigma_px: f64, ground_m: f64) -> Priors {
+        let s = &self.sigmas;
+        let height = match (self.height_above_ground_m, s.height_frac) {
+            (Some(h), Some(f)) if h > 0.0 => Some((ground_m + h, sigma_px / (f * h))),
+            _ => None,
+        };
+        let yaw = match (self.yaw_deg, s.yaw_deg) {
+            (Some(y), Some(sy)) => Some((y, sigma_px / sy)),
+            _ => None,
+        };
+        Priors {
+            lambda_roll: sigma_px / s.roll_deg.to_radians(),
+            lambda_pitch: sigma_px / s.pitch_deg,
+            pitch_prior_deg: self.pitch_deg,
+            lambda_yaw: yaw.map_or(0.0, |y| y.1),
+            yaw_prior_deg: yaw.map(|y| y.0),
+            lambda_height: height.map_or(0.0, |h| h.1),
+            height_prior_m: height.map(|h| h.0),
+        }
+    }
+}
+
+/// The matches' pixel noise, pixels: [`MAD_TO_SIGMA`] times the median absolute reprojection
+/// residual component (u and v apart) of `pose` over `corr`, at least [`MIN_PIXEL_NOISE_PX`].
+/// Robust (the MAD ignores up to half the residuals), so outliers that passed RANSAC's
+/// threshold do not inflate it. Points behind the camera are skipped.
+pub fn pixel_noise(corr: &[Correspondence], k: &Intrinsics, pose: &CameraPose) -> f64 {
+    let mut r: Vec<f64> = Vec::with_capacity(2 * corr.len());
+    for c in corr {
+        let x = pose.transform(&Vector3::from(c.world));
+        if x.z > 0.0 && x.z.is_finite() {
+            r.push((k.fx * x.x / x.z + k.cx - c.query[0]).abs());
+            r.push((k.fy * x.y / x.z + k.cy - c.query[1]).abs());
+        }
+    }
+    if r.is_empty() {
+        return REFERENCE_PIXEL_NOISE_PX;
+    }
+    let mid = r.len() / 2;
+    let (_, m, _) = r.select_nth_unstable_by(mid, f64::total_cmp);
+    (MAD_TO_SIGMA * *m).max(MIN_PIXEL_NOISE_PX)
 }
 
 /// The hard gate a candidate failed, with the values that explain it.
@@ -120,6 +243,14 @@ pub enum PoseError {
         query: [f64; 2],
         /// Its world point.
         world: [f64; 3],
+    },
+    /// A telemetry σ is not finite and > 0.
+    #[error("telemetry {field} = {value} is invalid (need finite and > 0)")]
+    InvalidSigma {
+        /// Field name (`sigma_pitch_deg`, ...).
+        field: &'static str,
+        /// Value found.
+        value: f64,
     },
     /// Intrinsics unusable (non-positive or non-finite focal length or principal point).
     #[error("intrinsics field {field} = {value} is invalid (need finite, focal lengths > 0)")]
@@ -187,11 +318,21 @@ pub struct PoseEstimate {
     /// E_err: mean reprojection error over the inliers after refinement, pixels (authors:
     /// mean of the residual norms).
     pub reprojection_error_px: f64,
-    /// U_unc = √tr Σ_C, metres: the camera centre's standard deviation from
-    /// `σ̂²(JᵀJ)⁻¹` with `σ̂² = E/(m − 6)` over all m residuals.
+    /// U_unc = √tr Σ_C, metres: the camera centre's standard deviation from the posterior
+    /// `σ̂²(JᵀJ)⁻¹` with `σ̂² = E/(m − 6)` over all m residuals, the prior terms included in
+    /// both (with σ̂ = σ_px this is the Gaussian posterior of the MAP estimate).
     pub uncertainty_m: f64,
     /// Σ_C, covariance of the camera centre (m², world axes E, N, up).
     pub centre_covariance: [[f64; 3]; 3],
+    /// Posterior standard deviation of the pitch, degrees (from the same covariance); `None`
+    /// where the pitch has no gradient (see [`signed_pitch`]).
+    pub pitch_sigma_deg: Option<f64>,
+    /// Posterior standard deviation of the heading (yaw), degrees; `None` where the heading has
+    /// no gradient (see [`heading`]).
+    pub yaw_sigma_deg: Option<f64>,
+    /// The matches' pixel noise the prior weights were set with, pixels ([`pixel_noise`] of the
+    /// RANSAC pose over its inliers).
+    pub pixel_noise_px: f64,
     /// Median elevation of the inliers' world points, metres (the ground the camera sees).
     pub inlier_ground_elevation_m: f64,
     /// Final value of the objective E.
@@ -209,14 +350,24 @@ fn check_intrinsics(k: &Intrinsics) -> Result<(), PoseError> {
     Ok(())
 }
 
+/// [`estimate_pose_map`] with the pitch prior alone (degrees, −90 = nadir; `None`: none) and the
+/// default σs: the paper's refinement.
+pub fn estimate_pose(corr: &[Correspondence], k: &Intrinsics, pitch_prior_deg: Option<f64>, params: &PoseParams) -> Result<PoseEstimate, PoseError> {
+    estimate_pose_map(corr, k, &TelemetryPrior::pitch(pitch_prior_deg), params)
+}
+
 /// Camera pose from 2D–3D correspondences: P3P in LO-RANSAC, refit on the inliers, the
-/// constrained refinement (roll prior, and the pitch prior where `pitch_prior_deg` is given,
-/// degrees, −90 = nadir), the uncertainty and the hard gates.
+/// constrained refinement as a MAP estimate with the telemetry `prior` (roll level, pitch,
+/// and heading and height where their σ is set), its weights σ_px/σ_prior with σ_px the
+/// inliers' [`pixel_noise`] at the RANSAC pose, the posterior uncertainty and the hard gates.
 ///
 /// `corr` holds query pixels (in `k`'s image frame) and world points `[E, N, h]` (metres). A
 /// local origin (their mean) is subtracted before any least squares.
-pub fn estimate_pose(corr: &[Correspondence], k: &Intrinsics, pitch_prior_deg: Option<f64>, params: &PoseParams) -> Result<PoseEstimate, PoseError> {
+pub fn estimate_pose_map(corr: &[Correspondence], k: &Intrinsics, prior: &TelemetryPrior, params: &PoseParams) -> Result<PoseEstimate, PoseError> {
     check_intrinsics(k)?;
+    if let Some((field, value)) = prior.sigmas.invalid() {
+        return Err(PoseError::InvalidSigma { field, value });
+    }
     if corr.len() < MIN_CORRESPONDENCES {
         return Err(PoseError::TooFewCorrespondences { needed: MIN_CORRESPONDENCES, found: corr.len() });
     }
@@ -271,11 +422,13 @@ pub fn estimate_pose(corr: &[Correspondence], k: &Intrinsics, pitch_prior_deg: O
         return Err(PoseError::TooFewInliers { needed: params.min_inliers, found: res.num_inliers });
     }
     let inl: Vec<Correspondence> = local.iter().zip(&res.inliers).filter(|(_, &b)| b).map(|(c, _)| *c).collect();
-    let priors = if params.constrained_refinement {
-        Priors { lambda_roll: params.lambda_roll, lambda_pitch: params.lambda_pitch, pitch_prior_deg }
-    } else {
-        Priors::none()
-    };
+    let mut zs: Vec<f64> = inl.iter().map(|c| c.world[2]).collect();
+    zs.sort_by(f64::total_cmp);
+    let ground_local = zs[zs.len() / 2];
+    // The RANSAC pose is a plain least-squares refit on the inliers: its residuals are the
+    // matches' own noise, untouched by the telemetry.
+    let pixel_noise_px = pixel_noise(&inl, k, &res.model);
+    let priors = if params.constrained_refinement { prior.weights(pixel_noise_px, ground_local) } else { Priors::none() };
     let lm = refine::levenberg_marquardt(&inl, k, &res.model, &priors, params.max_iterations);
     if !lm.converged || !lm.cost.is_finite() {
         return Err(PoseError::NotConverged { iterations: lm.iterations, cost: lm.cost });
@@ -296,6 +449,11 @@ pub fn estimate_pose(corr: &[Correspondence], k: &Intrinsics, pitch_prior_deg: O
     // Under T ← exp(ξ^)·T the centre moves by dC = −Rᵀ dρ (the rotation part leaves it in
     // place), so Σ_C = Rᵀ Σ_ρρ R.
     let s_rho = hinv.fixed_view::<3, 3>(0, 0).into_owned() * sigma2;
+    // Angles depend on φ alone: σ² = gᵀ Σ_φφ g with g the angle's gradient in φ.
+    let s_phi = hinv.fixed_view::<3, 3>(3, 3).into_owned() * sigma2;
+    let angle_sigma = |g: Vector3<f64>| (g.transpose() * s_phi * g)[(0, 0)].max(0.0).sqrt().to_degrees();
+    let pitch_sigma_deg = signed_pitch(&lm.pose.r).map(|(_, g)| angle_sigma(g));
+    let yaw_sigma_deg = heading(&lm.pose.r).map(|(_, g)| angle_sigma(g));
     let rt = lm.pose.r.transpose();
     let s_c = rt * s_rho * rt.transpose();
     let uncertainty_m = s_c.trace().max(0.0).sqrt();
@@ -304,9 +462,7 @@ pub fn estimate_pose(corr: &[Correspondence], k: &Intrinsics, pitch_prior_deg: O
         err += pnp::reprojection_sq(&lm.pose, k, c).sqrt();
     }
     let reprojection_error_px = err / inl.len() as f64;
-    let mut zs: Vec<f64> = inl.iter().map(|c| c.world[2]).collect();
-    zs.sort_by(f64::total_cmp);
-    let inlier_ground_elevation_m = zs[zs.len() / 2] + o.z;
+    let inlier_ground_elevation_m = ground_local + o.z;
     let c = lm.pose.centre() + o;
     let cov = [[s_c[(0, 0)], s_c[(0, 1)], s_c[(0, 2)]], [s_c[(1, 0)], s_c[(1, 1)], s_c[(1, 2)]], [s_c[(2, 0)], s_c[(2, 1)], s_c[(2, 2)]]];
     Ok(PoseEstimate {
@@ -319,6 +475,9 @@ pub fn estimate_pose(corr: &[Correspondence], k: &Intrinsics, pitch_prior_deg: O
         reprojection_error_px,
         uncertainty_m,
         centre_covariance: cov,
+        pitch_sigma_deg,
+        yaw_sigma_deg,
+        pixel_noise_px,
         inlier_ground_elevation_m,
         cost: lm.cost,
         iterations: lm.iterations,

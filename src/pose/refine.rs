@@ -1,16 +1,21 @@
 //! The physically constrained refinement of CD-RAPS: Levenberg–Marquardt on SE(3) of
 //!
-//! `E(ξ) = Σ ‖p_i − π(P_i, ξ)‖² + (λ_roll·(R_wc e1)ᵀn_z)² + (λ_pitch·(θ(ξ) − θ_prior))²`
+//! `E(ξ) = Σ ‖p_i − π(P_i, ξ)‖² + (λ_roll·(R_wc e1)ᵀn_z)² + (λ_pitch·(θ(ξ) − θ_prior))²
+//!        + (λ_yaw·(ψ(ξ) − ψ_prior))² + (λ_h·(C_z(ξ) − C_z,prior))²`
 //!
 //! with the λs multiplying the residuals as in the authors' code (`cam_right_z * 1000`,
 //! `pitch_diff * 15` with the pitch in degrees), the pose updated by the exponential map
 //! `T ← exp(ξ^)·T` and analytic Jacobians. θ is the elevation of the optical axis,
-//! `atan2(f_z, ‖(f_x, f_y)‖)` with `f = R_wc e3` (authors' `cost_function`).
+//! `atan2(f_z, ‖(f_x, f_y)‖)` with `f = R_wc e3` (authors' `cost_function`), signed as
+//! [`signed_pitch`] says; ψ the heading of the image's up side ([`heading`]); C_z the camera
+//! centre's height. The paper has the roll and pitch terms only; the heading and height terms
+//! are off unless a σ of the telemetry's heading or height is given ([`super::TelemetryPrior`]
+//! sets every λ as σ_px / σ_prior, which makes E the MAP objective times σ_px²).
 
 use nalgebra::{SMatrix, SVector, Vector3};
 
 use super::dsm::Correspondence;
-use super::se3::{signed_pitch, CameraPose};
+use super::se3::{heading, signed_pitch, CameraPose};
 use crate::geo::camera::Intrinsics;
 
 /// Relative decrease of the cost below which LM has converged.
@@ -23,23 +28,44 @@ pub const MAX_REJECTIONS: usize = 12;
 /// Initial LM damping relative to the Hessian diagonal.
 pub const INITIAL_DAMPING: f64 = 1e-4;
 
-/// The attitude priors of the objective.
+/// The attitude and height priors of the objective, each residual multiplied by its λ.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Priors {
-    /// λ_roll (dimensionless residual weight; 0 disables the roll term).
+    /// λ_roll (pixels per unit of `(R_wc e1)ᵀn_z`, the sine of the x axis' tip; 0 disables
+    /// the roll term).
     pub lambda_roll: f64,
-    /// λ_pitch (weight per degree; 0 disables the pitch term).
+    /// λ_pitch (pixels per degree; 0 disables the pitch term).
     pub lambda_pitch: f64,
     /// θ_prior, telemetry gimbal pitch in degrees (−90 = nadir); `None` disables the term
     /// (the authors skip it when the prior is missing).
     pub pitch_prior_deg: Option<f64>,
+    /// λ_yaw (pixels per degree; 0 disables the heading term).
+    pub lambda_yaw: f64,
+    /// ψ_prior, telemetry heading of the image's up side, degrees clockwise from north; `None`
+    /// disables the term.
+    pub yaw_prior_deg: Option<f64>,
+    /// λ_h (pixels per metre; 0 disables the height term).
+    pub lambda_height: f64,
+    /// The camera centre's height the telemetry gives, metres, in the frame of the
+    /// correspondences' world points; `None` disables the term.
+    pub height_prior_m: Option<f64>,
 }
 
 impl Priors {
     /// No priors: plain reprojection least squares.
     pub fn none() -> Self {
-        Self { lambda_roll: 0.0, lambda_pitch: 0.0, pitch_prior_deg: None }
+        Self { lambda_roll: 0.0, lambda_pitch: 0.0, pitch_prior_deg: None, lambda_yaw: 0.0, yaw_prior_deg: None, lambda_height: 0.0, height_prior_m: None }
     }
+
+    /// The paper's two terms: roll and pitch with the given λs.
+    pub fn roll_pitch(lambda_roll: f64, lambda_pitch: f64, pitch_prior_deg: Option<f64>) -> Self {
+        Self { lambda_roll, lambda_pitch, pitch_prior_deg, ..Self::none() }
+    }
+}
+
+/// Difference of two headings, degrees, wrapped to [−180, 180).
+pub fn heading_difference(a_deg: f64, b_deg: f64) -> f64 {
+    (a_deg - b_deg + 180.0).rem_euclid(360.0) - 180.0
 }
 
 /// Result of one LM run.
@@ -73,6 +99,19 @@ fn prior_terms(pose: &CameraPose, pr: &Priors, mut f: impl FnMut(f64, [f64; 6]))
             let g = grad * (pr.lambda_pitch * 180.0 / std::f64::consts::PI);
             f(pr.lambda_pitch * (theta - prior), [0.0, 0.0, 0.0, g.x, g.y, g.z]);
         }
+    }
+    if let (Some(prior), true) = (pr.yaw_prior_deg, pr.lambda_yaw != 0.0) {
+        if let Some((psi, grad)) = heading(r) {
+            let g = grad * (pr.lambda_yaw * 180.0 / std::f64::consts::PI);
+            f(pr.lambda_yaw * heading_difference(psi, prior), [0.0, 0.0, 0.0, g.x, g.y, g.z]);
+        }
+    }
+    if let (Some(prior), true) = (pr.height_prior_m, pr.lambda_height != 0.0) {
+        // C = −Rᵀt; under T ← exp(ξ^)·T, dC = −Rᵀ dρ (module doc of `estimate_pose`), so
+        // dC_z/dρ = −(Rᵀ)_{2,·} = −(column 2 of R)ᵀ and the rotation part does not move C.
+        let c = pose.centre();
+        let l = pr.lambda_height;
+        f(l * (c.z - prior), [-l * r[(0, 2)], -l * r[(1, 2)], -l * r[(2, 2)], 0.0, 0.0, 0.0]);
     }
 }
 

@@ -163,6 +163,23 @@ pub fn signed_pitch(r: &Matrix3<f64>) -> Option<(f64, Vector3<f64>)> {
     Some((theta, grad))
 }
 
+/// The heading of the image's up side (degrees clockwise from north, as
+/// [`CameraPose::attitude`]'s yaw) of world → camera rotation `r`, and its gradient (radians of
+/// heading per radian of φ) under `R ← (I + [φ]×)R`. `None` when the image's up side is
+/// vertical (a camera looking at the horizon with the image turned by 90°).
+pub fn heading(r: &Matrix3<f64>) -> Option<(f64, Vector3<f64>)> {
+    // u = −R_wc e2 = −(second row of R)ᵀ; du/dφ = −Rᵀ[e2]× (as in `signed_pitch`).
+    let up = -r.row(1).transpose();
+    let den = up.x * up.x + up.y * up.y;
+    if den < 1e-24 {
+        return None;
+    }
+    let ju: Matrix3<f64> = -(r.transpose() * skew(&Vector3::y()));
+    // ψ = atan2(u_x, u_y): dψ = (u_y du_x − u_x du_y) / (u_x² + u_y²).
+    let grad = (ju.row(0).transpose() * up.y - ju.row(1).transpose() * up.x) / den;
+    Some((up.x.atan2(up.y).to_degrees(), grad))
+}
+
 /// World → camera rotation from (yaw, pitch) with zero roll, for tests elsewhere in the crate.
 #[cfg(test)]
 pub(crate) fn rotation_from_attitude_for_tests(yaw_deg: f64, pitch_deg: f64) -> Matrix3<f64> {
@@ -171,7 +188,7 @@ pub(crate) fn rotation_from_attitude_for_tests(yaw_deg: f64, pitch_deg: f64) -> 
 
 #[cfg(test)]
 mod signed_pitch_tests {
-    use super::{rotation_from_attitude_for_tests as rot, signed_pitch, skew};
+    use super::{heading, rotation_from_attitude_for_tests as rot, signed_pitch, skew};
     use nalgebra::{Matrix3, Vector3};
 
     #[test]
@@ -196,5 +213,23 @@ mod signed_pitch_tests {
         let flip = Matrix3::from_diagonal(&Vector3::new(-1.0, -1.0, 1.0));
         let (t, _) = signed_pitch(&(flip * mirrored)).unwrap();
         assert!((t + 94.0).abs() < 1e-9, "mirrored tilt reads {t}");
+    }
+
+    #[test]
+    fn heading_matches_the_attitude_and_its_gradient_the_differences() {
+        for (yaw, pitch) in [(7.0, -86.0), (120.0, -75.0), (-110.0, -60.0), (33.0, -90.0)] {
+            let r = rot(yaw, pitch);
+            let (h, g) = heading(&r).unwrap();
+            let dh = (h - yaw + 540.0).rem_euclid(360.0) - 180.0;
+            assert!(dh.abs() < 1e-9, "{h} vs {yaw}");
+            for k in 0..3 {
+                let mut e = Vector3::zeros();
+                e[k] = 1e-6;
+                let rp: Matrix3<f64> = (Matrix3::identity() + skew(&e)) * r;
+                let rm: Matrix3<f64> = (Matrix3::identity() - skew(&e)) * r;
+                let num = (heading(&rp).unwrap().0 - heading(&rm).unwrap().0).to_radians() / 2e-6;
+                assert!((num - g[k]).abs() < 1e-4, "d/dφ{k}: {num} vs {}", g[k]);
+            }
+        }
     }
 }

@@ -218,7 +218,28 @@ pub fn scene_from_pair(dir: &Path, dsm: &DsmSource) -> GeoResult<Scene> {
     Ok(Scene { width: w, height: hgt, map_rgb, other, covered, transform, zone: SIM_ZONE, dsm })
 }
 
+/// Largest map resolution [`Scene::at_map_resolution`] accepts, metres per pixel (coarser than
+/// any ortho-photo a localizer is given; a larger value is a unit error).
+pub const MAX_SIM_MAP_RES_M: f64 = 100.0;
+
 impl Scene {
+    /// The same scene with the map pixels `res_m` metres wide instead of [`SIM_MAP_RES_M`]
+    /// (the top-left corner stays): a coarser GSD spreads a pair's few hundred pixels over a
+    /// map larger than the 600 m search area. The DSM is rebuilt over the new extent from
+    /// `dsm` (a synthetic terrain keeps its own cell size). An `res_m` that is not finite or not
+    /// in (0, [`MAX_SIM_MAP_RES_M`]] is an error naming it.
+    pub fn at_map_resolution(self, res_m: f64, dsm: &DsmSource) -> GeoResult<Scene> {
+        if !(res_m.is_finite() && res_m > 0.0 && res_m <= MAX_SIM_MAP_RES_M) {
+            return Err(GeoError::bad("simulator settings", "map_res_m", format!("metres per pixel in (0, {MAX_SIM_MAP_RES_M}]"), res_m));
+        }
+        let transform = GeoTransform { res: res_m, ..self.transform };
+        let dsm = match dsm {
+            DsmSource::Synthetic(t) => synthetic_dsm(&transform, self.width, self.height, t),
+            DsmSource::File(p) => load_dsm_for_scene(p, &transform, (self.width, self.height))?,
+        };
+        Ok(Scene { transform, dsm, ..self })
+    }
+
     /// Mean of the other modality over the pixels it covers (the fill value of the renderer).
     pub fn fill_value(&self) -> f32 {
         let (s, n) = self.other.iter().zip(&self.covered).filter(|(_, &c)| c).fold((0.0f64, 0usize), |(s, n), (&v, _)| (s + v as f64, n + 1));
@@ -617,6 +638,7 @@ pub fn simulate(scene: &Scene, p: &SimParams, root: &Path) -> GeoResult<SimOutpu
             width: p.width,
             height: p.height,
             camera: None,
+            sigmas: Default::default(),
         });
         truths.push(TruthRecord {
             name,

@@ -116,6 +116,8 @@ impl LocalizeArgs {
             camera: self.camera,
             focal_mm: self.focal_mm,
             sensor_diagonal_mm: self.sensor_mm.map(|(w, h)| w.hypot(h)),
+            // The σs come from `--set telemetry.sigma_*` or the metadata entry.
+            ..FrameTelemetry::default()
         }
     }
 }

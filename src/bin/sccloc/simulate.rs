@@ -7,7 +7,7 @@ use anyhow::Context;
 use clap::Args;
 use scc_loc::geo::query::load_queries;
 use scc_loc::geo::region::Region;
-use scc_loc::sim::{scene_from_pair, simulate, DsmSource, FrameFormat, GivenPose, SimParams, TerrainParams, PITCH_RANGE_DEG};
+use scc_loc::sim::{scene_from_pair, simulate, DsmSource, FrameFormat, GivenPose, SimParams, TerrainParams, PITCH_RANGE_DEG, SIM_MAP_RES_M};
 use scc_loc::util::lock::OutLock;
 
 /// Arguments of `sccloc simulate`.
@@ -74,6 +74,10 @@ pub struct SimulateArgs {
     /// Write PNG frames instead of JPG.
     #[arg(long)]
     pub png: bool,
+    /// Map resolution, metres per pixel (a pair's pixels are this wide on the ground; coarser
+    /// than the default gives a larger map).
+    #[arg(long, default_value_t = SIM_MAP_RES_M)]
+    pub map_res: f64,
 }
 
 fn parse_range(s: &str) -> Result<(f64, f64), String> {
@@ -122,7 +126,10 @@ pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
         eprintln!("note: {note}");
     }
     let t0 = std::time::Instant::now();
-    let scene = scene_from_pair(&a.pair, &dsm).with_context(|| format!("building the scene from {}", a.pair.display()))?;
+    let mut scene = scene_from_pair(&a.pair, &dsm).with_context(|| format!("building the scene from {}", a.pair.display()))?;
+    if a.map_res != SIM_MAP_RES_M {
+        scene = scene.at_map_resolution(a.map_res, &dsm).context("--map-res")?;
+    }
     let poses: Option<Vec<GivenPose>> = match &a.poses {
         Some(p) => Some(
             serde_json::from_str(&std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
