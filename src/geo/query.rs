@@ -412,3 +412,28 @@ pub fn load_queries(root: &Path, split: &str, region: &str) -> GeoResult<Vec<Geo
     let metas: Vec<_> = metas.into_iter().filter(|m| !other_region(m)).collect();
     Ok(locate_images(root, split, region, metas))
 }
+
+#[cfg(test)]
+mod sigma_tests {
+    use super::*;
+
+    fn entry(extra: &str) -> Value {
+        let base = r#""name": "f.jpg", "lat": 28.28, "lon": 112.98, "abs_height": 200, "rel_height": 150, "pitch": -80, "yaw": 30, "roll": 0, "cam_size": 9.83, "focal_len": 13.5, "width": 640, "height": 512"#;
+        serde_json::from_str(&format!("{{{base}{extra}}}")).unwrap()
+    }
+
+    #[test]
+    fn per_query_sigmas_are_read_when_present_and_checked() {
+        let m = QueryMeta::from_json(&entry(""), 0).unwrap();
+        assert_eq!(m.sigmas, TelemetrySigmas::default());
+        let m = QueryMeta::from_json(&entry(r#", "sigma_pitch_deg": 0.5, "sigma_yaw_deg": "10", "sigma_height_frac": 0.05"#), 0).unwrap();
+        assert_eq!(m.sigmas, TelemetrySigmas { sigma_yaw_deg: Some(10.0), sigma_pitch_deg: Some(0.5), sigma_roll_deg: None, sigma_height_frac: Some(0.05) });
+        // They round-trip through the metadata JSON the simulator writes.
+        let back: QueryMeta = serde_json::from_value(serde_json::to_value(&m).unwrap()).unwrap();
+        assert_eq!(back.sigmas, m.sigmas);
+        for (field, bad) in [("sigma_roll_deg", "0"), ("sigma_pitch_deg", "-1"), ("sigma_height_frac", "\"nan\""), ("sigma_yaw_deg", "\"x\"")] {
+            let e = QueryMeta::from_json(&entry(&format!(r#", "{field}": {bad}"#)), 0).unwrap_err().to_string();
+            assert!(e.contains(field), "{field}: {e}");
+        }
+    }
+}

@@ -697,3 +697,28 @@ pub fn load_dsm_for_scene(path: &Path, map: &GeoTransform, map_size: (usize, usi
     let t = info.transform.unwrap_or(GeoTransform { x0: map.x0, y0: map.y0, res: map.res * map_size.0 as f64 / info.width as f64 });
     Dsm::read(&mut f, t, 0, 0, info.width as usize, info.height as usize)
 }
+
+#[cfg(test)]
+mod map_resolution_tests {
+    use super::*;
+
+    fn tiny() -> Scene {
+        let (w, h) = (40, 30);
+        let transform = GeoTransform { x0: SIM_ORIGIN_E, y0: SIM_ORIGIN_N, res: SIM_MAP_RES_M };
+        let dsm = synthetic_dsm(&transform, w, h, &TerrainParams::default());
+        Scene { width: w, height: h, map_rgb: vec![0; w * h * 3], other: vec![0.0; w * h], covered: vec![true; w * h], transform, zone: SIM_ZONE, dsm }
+    }
+
+    #[test]
+    fn a_coarser_map_resolution_widens_the_map_and_its_dsm() {
+        let s = tiny().at_map_resolution(2.0, &DsmSource::Synthetic(TerrainParams::default())).unwrap();
+        assert_eq!((s.width, s.height, s.transform.res, s.transform.x0, s.transform.y0), (40, 30, 2.0, SIM_ORIGIN_E, SIM_ORIGIN_N));
+        // The DSM keeps its cell size and spans the 80 m × 60 m map.
+        assert_eq!(s.dsm.transform.res, TerrainParams::default().res_m);
+        assert!(s.dsm.width as f64 * s.dsm.transform.res >= 80.0 && s.dsm.height as f64 * s.dsm.transform.res >= 60.0);
+        for bad in [0.0, -1.0, f64::NAN, 1e6] {
+            let e = tiny().at_map_resolution(bad, &DsmSource::Synthetic(TerrainParams::default())).unwrap_err().to_string();
+            assert!(e.contains("map_res_m"), "{bad}: {e}");
+        }
+    }
+}
