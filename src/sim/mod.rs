@@ -284,7 +284,28 @@ pub fn scene_from_pair(dir: &Path, dsm: &DsmSource) -> GeoResult<Scene> {
     Ok(Scene { width: w, height: hgt, map_rgb, other, covered, transform, zone: SIM_ZONE, dsm })
 }
 
+/// Largest map resolution [`Scene::at_map_resolution`] accepts, metres per pixel (coarser than
+/// any ortho-photo a localizer is given; a larger value is a unit error).
+pub const MAX_SIM_MAP_RES_M: f64 = 100.0;
+
 impl Scene {
+    /// The same scene with the map pixels `res_m` metres wide instead of [`SIM_MAP_RES_M`]
+    /// (the top-left corner stays): a coarser GSD spreads a pair's few hundred pixels over a
+    /// map larger than the 600 m search area. The DSM is rebuilt over the new extent from
+    /// `dsm` (a synthetic terrain keeps its own cell size). An `res_m` that is not finite or not
+    /// in (0, [`MAX_SIM_MAP_RES_M`]] is an error naming it.
+    pub fn at_map_resolution(self, res_m: f64, dsm: &DsmSource) -> GeoResult<Scene> {
+        if !(res_m.is_finite() && res_m > 0.0 && res_m <= MAX_SIM_MAP_RES_M) {
+            return Err(GeoError::bad("simulator settings", "map_res_m", format!("metres per pixel in (0, {MAX_SIM_MAP_RES_M}]"), res_m));
+        }
+        let transform = GeoTransform { res: res_m, ..self.transform };
+        let dsm = match dsm {
+            DsmSource::Synthetic(t) => synthetic_dsm(&transform, self.width, self.height, t),
+            DsmSource::File(p) => load_dsm_for_scene(p, &transform, (self.width, self.height))?,
+        };
+        Ok(Scene { transform, dsm, ..self })
+    }
+
     /// Mean of the other modality over the pixels it covers (the fill value of the renderer).
     pub fn fill_value(&self) -> f32 {
         let (s, n) = self.other.iter().zip(&self.covered).filter(|(_, &c)| c).fold((0.0f64, 0usize), |(s, n), (&v, _)| (s + v as f64, n + 1));
@@ -731,6 +752,7 @@ impl Layout {
             width: p.width,
             height: p.height,
             camera: None,
+            sigmas: Default::default(),
         };
         let truth = TruthRecord {
             name,
@@ -794,4 +816,29 @@ pub fn load_dsm_for_scene(path: &Path, map: &GeoTransform, map_size: (usize, usi
     let info = f.info().clone();
     let t = info.transform.unwrap_or(GeoTransform { x0: map.x0, y0: map.y0, res: map.res * map_size.0 as f64 / info.width as f64 });
     Dsm::read(&mut f, t, 0, 0, info.width as usize, info.height as usize)
+}
+
+#[cfg(test)]
+mod map_resolution_tests {
+    use super::*;
+
+    fn tiny() -> Scene {
+        let (w, h) = (40, 30);
+        let transform = GeoTransform { x0: SIM_ORIGIN_E, y0: SIM_ORIGIN_N, res: SIM_MAP_RES_M };
+        let dsm = synthetic_dsm(&transform, w, h, &TerrainParams::default());
+        Scene { width: w, height: h, map_rgb: vec![0; w * h * 3], other: vec![0.0; w * h], covered: vec![true; w * h], transform, zone: SIM_ZONE, dsm }
+    }
+
+    #[test]
+    fn a_coarser_map_resolution_widens_the_map_and_its_dsm() {
+        let s = tiny().at_map_resolution(2.0, &DsmSource::Synthetic(TerrainParams::default())).unwrap();
+        assert_eq!((s.width, s.height, s.transform.res, s.transform.x0, s.transform.y0), (40, 30, 2.0, SIM_ORIGIN_E, SIM_ORIGIN_N));
+        // The DSM keeps its cell size and spans the 80 m × 60 m map.
+        assert_eq!(s.dsm.transform.res, TerrainParams::default().res_m);
+        assert!(s.dsm.width as f64 * s.dsm.transform.res >= 80.0 && s.dsm.height as f64 * s.dsm.transform.res >= 60.0);
+        for bad in [0.0, -1.0, f64::NAN, 1e6] {
+            let e = tiny().at_map_resolution(bad, &DsmSource::Synthetic(TerrainParams::default())).unwrap_err().to_string();
+            assert!(e.contains("map_res_m"), "{bad}: {e}");
+        }
+    }
 }

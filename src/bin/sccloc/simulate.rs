@@ -11,7 +11,7 @@ use scc_loc::geo::query::load_queries;
 use scc_loc::geo::region::Region;
 use scc_loc::geo::tiff_write::{BigTiff, TiledOptions, DEFAULT_DEFLATE_LEVEL, DEFAULT_TILE_PX};
 use scc_loc::sim::mosaic::{simulate_mosaic, MosaicParams};
-use scc_loc::sim::{scene_from_pair, simulate, DsmSource, FrameFormat, GivenPose, SimParams, TerrainParams, PITCH_RANGE_DEG};
+use scc_loc::sim::{scene_from_pair, simulate, DsmSource, FrameFormat, GivenPose, SimParams, TerrainParams, PITCH_RANGE_DEG, SIM_MAP_RES_M};
 use scc_loc::util::lock::OutLock;
 
 /// Arguments of `sccloc simulate`.
@@ -99,6 +99,10 @@ pub struct SimulateArgs {
     /// Write PNG frames instead of JPG.
     #[arg(long)]
     pub png: bool,
+    /// Map resolution, metres per pixel (a pair's pixels are this wide on the ground; coarser
+    /// than the default gives a larger map).
+    #[arg(long, default_value_t = SIM_MAP_RES_M)]
+    pub map_res: f64,
 }
 
 fn parse_range(s: &str) -> Result<(f64, f64), String> {
@@ -174,6 +178,8 @@ pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
         ..SimParams::default()
     };
     let out = if a.mosaic {
+        // A mosaic has its own map GSD (--gsd).
+        anyhow::ensure!(a.map_res == SIM_MAP_RES_M, "--map-res applies to a single pair; a mosaic's map resolution is --gsd");
         let mp = MosaicParams {
             region_size_m: a.region_size_m,
             gsd_m: a.gsd,
@@ -205,7 +211,10 @@ pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
     } else {
         anyhow::ensure!(a.pair.len() == 1, "--pair is given {} times: several pairs need --mosaic", a.pair.len());
         let pair = &a.pair[0];
-        let scene = scene_from_pair(pair, &dsm).with_context(|| format!("building the scene from {}", pair.display()))?;
+        let mut scene = scene_from_pair(pair, &dsm).with_context(|| format!("building the scene from {}", pair.display()))?;
+        if a.map_res != SIM_MAP_RES_M {
+            scene = scene.at_map_resolution(a.map_res, &dsm).context("--map-res")?;
+        }
         simulate(&scene, &params, &a.out).context("writing the dataset")?
     };
     let dt = t0.elapsed();
