@@ -86,6 +86,35 @@ fn homography_is_deterministic() {
     assert_eq!(a.inliers, b.inliers);
 }
 
+/// Largest transfer-error difference over the query image between the fits of seeds 0..8 that
+/// [`homography_does_not_depend_on_the_seed`] allows, pixels: the refit converges to one fixed
+/// point to well under a hundredth of a pixel, against ≈ 0.1 px between RANSAC's own models.
+const SEED_AGREEMENT_PX: f64 = 1e-3;
+
+#[test]
+fn homography_does_not_depend_on_the_seed() {
+    // Fresh data each run; the robust refit's fixed point must be the same whichever sample
+    // RANSAC's seed drew first.
+    let mut rng = common::rng("homography_does_not_depend_on_the_seed");
+    for &ratio in &[0.3, 0.7] {
+        let (s, d, _) = pairs(&mut rng, 800, ratio, 1.0);
+        let fits: Vec<_> =
+            (0..8u64).map(|seed| estimate_homography_points(&s, &d, &HomographyParams { seed, ..HomographyParams::postfilter() }).expect("fit")).collect();
+        for f in &fits[1..] {
+            let mut worst: f64 = 0.0;
+            for gy in 0..9 {
+                for gx in 0..9 {
+                    let q = [gx as f64 * 80.0, gy as f64 * 64.0];
+                    let (a, b) = (f.homography.apply(q).unwrap(), fits[0].homography.apply(q).unwrap());
+                    worst = worst.max(((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt());
+                }
+            }
+            assert!(worst < SEED_AGREEMENT_PX, "outliers {ratio}: fits of two seeds differ by {worst} px");
+            assert_eq!(f.inliers, fits[0].inliers, "outliers {ratio}: inlier sets differ between seeds");
+        }
+    }
+}
+
 #[test]
 fn homography_degenerate_inputs_are_typed_errors() {
     let p = HomographyParams::default();

@@ -1,6 +1,11 @@
 //! Robust homography between the query image and a map image: normalised DLT (Hartley 1997)
 //! inside the seeded LO-RANSAC of [`super::ransac`](mod@super::ransac) with MSAC scoring, refit on the inliers,
-//! then a Levenberg–Marquardt polish of the forward transfer error on the inliers.
+//! then a deterministic robust refit: iteratively reweighted Levenberg–Marquardt of the forward
+//! transfer error over all points with Tukey's biweight at the inlier threshold, started from
+//! RANSAC's model. RANSAC's sample path (and so its seed) only picks the basin; the refit's fixed
+//! point inside it does not depend on which sample found it. OpenCV's `USAC_MAGSAC`, which the
+//! authors call, ends with MAGSAC++'s σ-consensus reweighted fit for the same reason; the
+//! biweight is its closed-form stand-in (both down-weight smoothly to zero at the threshold).
 //!
 //! Frames: the homography maps continuous query pixel coordinates (x = column, y = row, pixel
 //! centres at +0.5) to continuous map pixel coordinates, acting on column vectors
@@ -23,8 +28,15 @@ pub const SCATTER_RATIO_EPS: f64 = 1e-10;
 /// hypothesis that only explains its own four points plus a chance hit or two is rejected
 /// (ours; the authors run the post-filter only on more than 8 matches).
 pub const MIN_INLIERS: usize = 8;
-/// Levenberg–Marquardt iterations of the final transfer-error polish.
+/// Levenberg–Marquardt iterations of the final transfer-error polish (per reweighting).
 pub const POLISH_ITERATIONS: usize = 10;
+/// Reweightings of the robust refit at most; it stops earlier when the inlier set and the
+/// weights settle (a handful of rounds from a RANSAC start).
+pub const REFIT_ROUNDS: usize = 8;
+/// The refit replaces RANSAC's model unless it keeps fewer than this share of RANSAC's inliers
+/// (it slid into another basin). Not "no fewer at all": a refit that trades a borderline point
+/// or two for a model every seed agrees on is the point of it.
+pub const REFIT_KEEP_SHARE: f64 = 0.95;
 
 /// Authors' pre-filter (MINIMA_match: `findHomography(USAC_MAGSAC, 3.0, maxIters=2000,
 /// confidence=0.999)` on the raw matches).
@@ -361,10 +373,46 @@ impl Estimator for HomographyEstimator<'_> {
     }
 }
 
-/// Levenberg–Marquardt on the forward transfer error over `idx`, 9 parameters with the scale
-/// fixed by renormalising after every step (the damping handles the gauge direction).
-fn polish(est: &HomographyEstimator<'_>, h0: &Matrix3<f64>, idx: &[usize]) -> Matrix3<f64> {
-    let cost = |h: &Matrix3<f64>| idx.iter().map(|&i| est.residual_sq(h, i)).sum::<f64>();
+/// Tukey's biweight IRLS weight of a squared residual `r2` at squared cut-off `c2`:
+/// `(1 − r²/c²)²` inside, 0 outside.
+fn biweight(r2: f64, c2: f64) -> f64 {
+    if r2 < c2 {
+        let u = 1.0 - r2 / c2;
+        u * u
+    } else {
+        0.0
+    }
+}
+
+/// The deterministic robust refit (see the module docs): reweights every point by Tukey's
+/// biweight of its transfer error at `threshold` px and re-polishes, until the weights settle or
+/// after [`REFIT_ROUNDS`].
+fn robust_refit(est: &HomographyEstimator<'_>, h0: &Matrix3<f64>, threshold: f64) -> Matrix3<f64> {
+    let c2 = threshold * threshold;
+    let n = est.src.len();
+    let mut h = *h0;
+    let mut prev: Vec<f64> = Vec::new();
+    for _ in 0..REFIT_ROUNDS {
+        let w: Vec<f64> = (0..n).map(|i| biweight(est.residual_sq(&h, i), c2)).collect();
+        let idx: Vec<usize> = (0..n).filter(|&i| w[i] > 0.0).collect();
+        if idx.len() < MIN_POINTS {
+            break;
+        }
+        // Settled: no weight moved by more than 1e-6 since the last round.
+        if prev.len() == n && prev.iter().zip(&w).all(|(a, b)| (a - b).abs() < 1e-6) {
+            break;
+        }
+        h = polish_weighted(est, &h, &idx, &w);
+        prev = w;
+    }
+    h
+}
+
+/// Levenberg–Marquardt on the weighted forward transfer error `Σ wᵢ rᵢ²` over `idx` (`wt`
+/// indexed by point), 9 parameters with the scale fixed by renormalising after every step (the
+/// damping handles the gauge direction).
+fn polish_weighted(est: &HomographyEstimator<'_>, h0: &Matrix3<f64>, idx: &[usize], wt: &[f64]) -> Matrix3<f64> {
+    let cost = |h: &Matrix3<f64>| idx.iter().map(|&i| wt[i] * est.residual_sq(h, i)).sum::<f64>();
     let mut h = *h0;
     let mut c = cost(&h);
     let mut lambda = 1e-3;
@@ -381,10 +429,11 @@ fn polish(est: &HomographyEstimator<'_>, h0: &Matrix3<f64>, idx: &[usize]) -> Ma
             let iw = 1.0 / w;
             let ju = [x * iw, y * iw, iw, 0.0, 0.0, 0.0, -u * x * iw, -u * y * iw, -u * iw];
             let jv = [0.0, 0.0, 0.0, x * iw, y * iw, iw, -v * x * iw, -v * y * iw, -v * iw];
+            let wi = wt[i];
             for p in 0..9 {
-                jtr[p] += ju[p] * ru + jv[p] * rv;
+                jtr[p] += wi * (ju[p] * ru + jv[p] * rv);
                 for q in 0..9 {
-                    jtj[(p, q)] += ju[p] * ju[q] + jv[p] * jv[q];
+                    jtj[(p, q)] += wi * (ju[p] * ju[q] + jv[p] * jv[q]);
                 }
             }
         }
@@ -470,11 +519,10 @@ pub fn estimate_homography_points(src: &[[f64; 2]], dst: &[[f64; 2]], params: &H
     let mut h = res.model;
     let mut inliers = res.inliers;
     if params.polish {
-        let idx: Vec<usize> = (0..src.len()).filter(|&i| inliers[i]).collect();
-        let hp = polish(&est, &h, &idx);
+        let hp = robust_refit(&est, &h, params.threshold_px);
         let new_inl: Vec<bool> = (0..src.len()).map(|i| est.residual_sq(&hp, i) < t2).collect();
-        // Keep the polish only if it does not lose support.
-        if new_inl.iter().filter(|&&b| b).count() >= res.num_inliers {
+        let kept = new_inl.iter().filter(|&&b| b).count();
+        if kept >= MIN_INLIERS.min(res.num_inliers) && kept as f64 >= REFIT_KEEP_SHARE * res.num_inliers as f64 {
             h = hp;
             inliers = new_inl;
         }
