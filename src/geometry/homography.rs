@@ -85,10 +85,18 @@ pub struct HomographyParams {
     pub local_optimisation: bool,
     /// Final Levenberg–Marquardt polish of the transfer error on the inliers.
     pub polish: bool,
+    /// Make the polish the deterministic robust refit over all points (module docs); off: the
+    /// plain polish on RANSAC's inliers, kept only if it loses none (seed-dependent).
+    #[serde(default = "default_true")]
+    pub robust_refit: bool,
     /// SPRT verification of hypotheses (see [`RansacParams::sprt`]).
     pub sprt: bool,
     /// Fewest inliers for a model to count ([`MIN_INLIERS`]).
     pub min_inliers: usize,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 impl Default for HomographyParams {
@@ -107,6 +115,7 @@ impl HomographyParams {
             seed: 0,
             local_optimisation: true,
             polish: true,
+            robust_refit: true,
             sprt: true,
             min_inliers: MIN_INLIERS,
         }
@@ -518,7 +527,16 @@ pub fn estimate_homography_points(src: &[[f64; 2]], dst: &[[f64; 2]], params: &H
     let t2 = params.threshold_px * params.threshold_px;
     let mut h = res.model;
     let mut inliers = res.inliers;
-    if params.polish {
+    if params.polish && !params.robust_refit {
+        let idx: Vec<usize> = (0..src.len()).filter(|&i| inliers[i]).collect();
+        let hp = polish_weighted(&est, &h, &idx, &vec![1.0; src.len()]);
+        let new_inl: Vec<bool> = (0..src.len()).map(|i| est.residual_sq(&hp, i) < t2).collect();
+        // Keep the polish only if it does not lose support.
+        if new_inl.iter().filter(|&&b| b).count() >= res.num_inliers {
+            h = hp;
+            inliers = new_inl;
+        }
+    } else if params.polish {
         let hp = robust_refit(&est, &h, params.threshold_px);
         let new_inl: Vec<bool> = (0..src.len()).map(|i| est.residual_sq(&hp, i) < t2).collect();
         let kept = new_inl.iter().filter(|&&b| b).count();

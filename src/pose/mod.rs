@@ -104,6 +104,11 @@ pub struct PoseParams {
     pub constrained_refinement: bool,
     /// Iteration cap of the refinement (hard gate: hitting it is "no convergence").
     pub max_iterations: usize,
+    /// The matches' pixel noise the prior weights are set against, pixels; `None` (default):
+    /// estimated per pose from the RANSAC residuals ([`pixel_noise`]). `Some(1.0)` with the
+    /// default σs is the paper's fixed λs exactly.
+    #[serde(default)]
+    pub pixel_noise_px: Option<f64>,
 }
 
 impl Default for PoseParams {
@@ -116,6 +121,7 @@ impl Default for PoseParams {
             min_inliers: MIN_INLIERS,
             constrained_refinement: true,
             max_iterations: REFINE_MAX_ITERATIONS,
+            pixel_noise_px: None,
         }
     }
 }
@@ -427,7 +433,7 @@ pub fn estimate_pose_map(corr: &[Correspondence], k: &Intrinsics, prior: &Teleme
     let ground_local = zs[zs.len() / 2];
     // The RANSAC pose is a plain least-squares refit on the inliers: its residuals are the
     // matches' own noise, untouched by the telemetry.
-    let pixel_noise_px = pixel_noise(&inl, k, &res.model);
+    let pixel_noise_px = params.pixel_noise_px.unwrap_or_else(|| pixel_noise(&inl, k, &res.model));
     let priors = if params.constrained_refinement { prior.weights(pixel_noise_px, ground_local) } else { Priors::none() };
     let lm = refine::levenberg_marquardt(&inl, k, &res.model, &priors, params.max_iterations);
     if !lm.converged || !lm.cost.is_finite() {
