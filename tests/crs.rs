@@ -252,7 +252,7 @@ fn tiny_region(root: &Path, ortho: &GeoTags, dsm: &GeoTags, yaml_extra: &str) ->
     let dir = root.join("Data/Reference_map/demo");
     std::fs::create_dir_all(&dir).unwrap();
     let (w, h) = (8u32, 6u32);
-    write_geotiff_tagged(&dir.join("ref.tif"), w, h, RasterData::Gray8(&vec![100u8; 48]), ortho, None, 4).unwrap();
+    write_geotiff_tagged(&dir.join("ref.tif"), w, h, RasterData::Gray8(&[100u8; 48]), ortho, None, 4).unwrap();
     write_geotiff_tagged(&dir.join("dsm.tif"), w, h, RasterData::F32(&[5.0f32; 48]), dsm, None, 4).unwrap();
     std::fs::write(
         root.join("Regions_params/demo.yaml"),

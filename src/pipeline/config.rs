@@ -427,7 +427,12 @@ impl LocalizerConfig {
         check("pose.ransac_threshold_px", p.ransac_threshold_px.to_string(), finite_pos(p.ransac_threshold_px), "must be finite and > 0 px")?;
         check("pose.ransac_iterations", p.ransac_iterations.to_string(), (1..=10_000_000).contains(&p.ransac_iterations), "must be in [1, 10000000]")?;
         check("pose.min_inliers", p.min_inliers.to_string(), p.min_inliers >= 4, "must be at least 4")?;
-        check("pose.pixel_noise_px", format!("{:?}", p.pixel_noise_px), p.pixel_noise_px.is_none_or(finite_pos), "must be finite and > 0 px (or unset: estimated)")?;
+        check(
+            "pose.pixel_noise_px",
+            format!("{:?}", p.pixel_noise_px),
+            p.pixel_noise_px.is_none_or(finite_pos),
+            "must be finite and > 0 px (or unset: estimated)",
+        )?;
         let c = &self.cd_raps;
         check("cd_raps.d_max_m", c.d_max_m.to_string(), finite_pos(c.d_max_m), "must be finite and > 0 m")?;
         check("cd_raps.weights", format!("{:?}", c.weights), c.weights.iter().all(|w| w.is_finite() && *w >= 0.0), "must be finite and >= 0")?;
