@@ -19,8 +19,11 @@ use crate::select::CdRapsParams;
 
 /// Retrieval top-N (the paper's main setting, Top-5).
 pub const TOP_N: usize = 5;
-/// Shorter query side the matcher works at, pixels (see [`MatchingConfig::min_side`]).
-pub const MATCH_MIN_SIDE: usize = 320;
+/// Shorter query side the matcher works at, pixels (see [`MatchingConfig::min_side`]). 200
+/// (12 cells of the stride-16 coarse level): against 320 it took 0.37× the CPU time at the same
+/// accuracy (46/61/73 against 48/60/72 of 96 query runs within 5/10/20 m, 640×512 suite scenes,
+/// seeds 0–2; docs/benchmarks.md, "Seed-stable fits").
+pub const MATCH_MIN_SIDE: usize = 200;
 /// Global (rotation°, scale) hypotheses of the matcher after retrieval's alignment, beyond the
 /// identity: none. Retrieval already put heading and scale within half a step of its grid
 /// (2.5°, 5 %), which the stride-16 coarse cells and the guided templates absorb; the residual
