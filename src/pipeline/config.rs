@@ -21,8 +21,8 @@ use crate::select::CdRapsParams;
 pub const TOP_N: usize = 5;
 /// Shorter query side the matcher works at, pixels (see [`MatchingConfig::min_side`]). 200
 /// (12 cells of the stride-16 coarse level): against 320 it took 0.37× the CPU time at the same
-/// accuracy (46/61/73 against 48/60/72 of 96 query runs within 5/10/20 m, 640×512 suite scenes,
-/// seeds 0–2; docs/benchmarks.md, "Seed-stable fits").
+/// accuracy (within 5/10/20 m: 48/60/72 of 96 query runs at 200, 46/61/73 at 320; 640×512 suite
+/// scenes, seeds 0–2; docs/benchmarks.md, "Seed-stable fits").
 pub const MATCH_MIN_SIDE: usize = 200;
 /// Global (rotation°, scale) hypotheses of the matcher after retrieval's alignment, beyond the
 /// identity: none. Retrieval already put heading and scale within half a step of its grid
