@@ -272,19 +272,26 @@ fn unusable_georeferences_are_refused_with_the_gdalwarp_fix() {
     // Pixel sizes differing by decimal noise (2e-7) are square, at their geometric mean.
     let r = tiny_region(&root, &GeoTags { sy: 0.5000001, ..good }, &good, "").unwrap();
     assert!((r.ref_transform.res - (0.5f64 * 0.5000001).sqrt()).abs() < 1e-15, "{}", r.ref_transform.res);
-    // Non-square pixels: resample to the finer side.
-    let e = tiny_region(&root, &GeoTags { sy: 0.75, ..good }, &good, "").unwrap_err();
+    // Non-square pixels are read on the square grid of the finer size (8 × 6 file pixels of
+    // 0.5 × 0.75 m: 8 × 9 grid pixels of 0.5 m); an aspect beyond 4 is refused with the fix.
+    let r = tiny_region(&root, &GeoTags { sy: 0.75, ..good }, &good, "").unwrap();
+    assert_eq!((r.ref_transform.res, r.ref_size), (0.5, (8, 9)));
+    let e = tiny_region(&root, &GeoTags { sy: 2.5, ..good }, &good, "").unwrap_err();
     let fix = format!("gdalwarp -tr 0.5 0.5 -r bilinear {} ", ortho.display());
-    assert!(e.contains("0.5 × 0.75") && e.contains(&fix), "{e}");
+    assert!(e.contains("0.5 × 2.5") && e.contains("aspect") && e.contains(&fix), "{e}");
     // Rotated grid: warp north-up.
     let (c, s) = (10f64.to_radians().cos() * 0.5, 10f64.to_radians().sin() * 0.5);
     let m = [c, -s, 0.0, 400_000.0, -s, -c, 0.0, 5_800_000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
     let e = tiny_region(&root, &GeoTags { matrix: Some(m), ..good }, &good, "").unwrap_err();
     assert!(e.contains("rotated") && e.contains(&format!("gdalwarp -r bilinear {}", ortho.display())), "{e}");
-    // A north-up ModelTransformation with non-square pixels.
+    // A north-up ModelTransformation with non-square pixels: 0.5 × 0.25 is read at 0.25 m,
+    // 0.5 × 0.1 refused.
     let m = [0.5, 0.0, 0.0, 400_000.0, 0.0, -0.25, 0.0, 5_800_000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+    let r = tiny_region(&root, &good, &GeoTags { matrix: Some(m), ..good }, "").unwrap();
+    assert_eq!((r.dsm_transform.res, r.dsm_size), (0.25, (16, 6)));
+    let m = [0.5, 0.0, 0.0, 400_000.0, 0.0, -0.1, 0.0, 5_800_000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
     let e = tiny_region(&root, &good, &GeoTags { matrix: Some(m), ..good }, "").unwrap_err();
-    assert!(e.contains(&format!("gdalwarp -tr 0.25 0.25 -r bilinear {}", dsm.display())), "{e}");
+    assert!(e.contains(&format!("gdalwarp -tr 0.1 0.1 -r bilinear {}", dsm.display())), "{e}");
     // Degrees: reproject to the UTM zone of the centre (9.0°E, 52°N: zone 32N) at ~0.5 m.
     let geo = GeoTags { x0: 9.0, y0: 52.0, sx: 0.5 / 111_320.0, sy: 0.5 / 111_320.0, crs: TiffCrs::Geographic(4326), matrix: None };
     let e = tiny_region(&root, &geo, &geo, "").unwrap_err();
@@ -354,4 +361,111 @@ fn an_in_memory_region_localizes_like_the_file_region() {
         assert!((pa.e - pb.e).abs() < 1e-6 && (pa.n - pb.n).abs() < 1e-6 && (pa.alt - pb.alt).abs() < 1e-6, "{i}: {pa:?} vs {pb:?}");
         assert_eq!(a.selected_rank, b.selected_rank);
     }
+}
+
+#[test]
+fn non_square_pixels_are_read_on_the_square_grid() {
+    // A ramp h = a·E + b·N on file pixels of 0.5 × 1.0 m: bilinear resampling reproduces a
+    // linear field exactly, so every grid pixel whose four file neighbours hold data must read
+    // the ramp at its own centre; a no-data pixel stays no-data around it (nearest), not blended.
+    let root = tmp("nonsquare");
+    std::fs::create_dir_all(&root).unwrap();
+    let path = root.join("ramp.tif");
+    let (w, h, sx, sy) = (13usize, 7usize, 0.5, 1.0);
+    let (x0, y0) = (400_000.0, 5_800_000.0);
+    let ramp = |e: f64, n: f64| (0.3 * (e - x0) - 0.7 * (y0 - n) + 50.0) as f32;
+    let mut data = vec![0f32; w * h];
+    for r in 0..h {
+        for c in 0..w {
+            data[r * w + c] = ramp(x0 + (c as f64 + 0.5) * sx, y0 - (r as f64 + 0.5) * sy);
+        }
+    }
+    data[3 * w + 6] = f32::NAN;
+    let tags = GeoTags { x0, y0, sx, sy, crs: TiffCrs::Projected(25832), matrix: None };
+    write_geotiff_tagged(&path, w as u32, h as u32, RasterData::F32(&data), &tags, Some(f64::NAN), 4).unwrap();
+    let mut f = RasterFile::open(&path).unwrap();
+    let info = f.info().clone();
+    let t = info.transform.unwrap();
+    assert_eq!((t.res, t.x0, t.y0, info.width, info.height), (0.5, x0, y0, 13, 14));
+    let win = f.read_window(-1, -1, 15, 16).unwrap();
+    let (mut exact, mut holes) = (0, 0);
+    for r in 0..16i64 {
+        for c in 0..15i64 {
+            let v = win.data[(r * 15 + c) as usize];
+            let (gc, gr) = (c - 1, r - 1);
+            let (e, n) = t.pixel_to_utm(gc as f64 + 0.5, gr as f64 + 0.5);
+            // The file pixel position of this centre and its four neighbours.
+            let (u, q) = ((e - x0) / sx - 0.5, (y0 - n) / sy - 0.5);
+            let inside = |a: f64, len: usize| a >= 0.0 && a < (len - 1) as f64;
+            // The hole (6, 3) is one of the four bilinear neighbours.
+            let near_hole = matches!(u.floor() as i64, 5 | 6) && matches!(q.floor() as i64, 2 | 3);
+            if !(0..13).contains(&gc) || !(0..14).contains(&gr) {
+                assert!(v.is_nan(), "({gc}, {gr}) outside the grid: {v}");
+            } else if inside(u, w) && inside(q, h) && !near_hole {
+                assert!((v - ramp(e, n)).abs() < 1e-3, "({gc}, {gr}): {v} vs {}", ramp(e, n));
+                exact += 1;
+            } else if near_hole {
+                // Nearest file pixel: the hole itself or a true ramp value, never a blend.
+                let (nc, nr) = ((u + 0.5).floor() as usize, (q + 0.5).floor() as usize);
+                let want = data[nr * w + nc];
+                assert!(v.is_nan() == want.is_nan() && (v.is_nan() || v == want), "({gc}, {gr}): {v} vs {want}");
+                holes += v.is_nan() as usize;
+            }
+        }
+    }
+    assert!(exact > 120 && holes >= 2, "{exact} exact, {holes} no-data");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn a_map_of_non_square_pixels_localizes_like_its_square_original() {
+    // The demo ortho resampled to 0.5 × 0.75 m pixels (rows bilinear), the DSM as it is.
+    let ctx = common::ctx();
+    let root = tmp("aniso");
+    let (ortho, t, dsm) = demo_rasters();
+    let (w, h) = (ortho.width, ortho.height);
+    let sy = 0.75;
+    let oh = (h as f64 * t.res / sy).floor() as usize;
+    let n = w * h;
+    let mut rgba = vec![0u8; w * oh * 4];
+    for r in 0..oh {
+        let y = (r as f64 + 0.5) * sy / t.res;
+        for c in 0..w {
+            let i = r * w + c;
+            let x = c as f64 + 0.5;
+            if bilinear(&ortho.valid, w, h, x, y).is_some_and(|v| v > 0.999) {
+                for k in 0..3 {
+                    let plane = &ortho.data[k.min(ortho.channels - 1) * n..][..n];
+                    rgba[i * 4 + k] = bilinear(plane, w, h, x, y).unwrap_or(0.0).round().clamp(0.0, 255.0) as u8;
+                }
+                rgba[i * 4 + 3] = 255;
+            }
+        }
+    }
+    let dir = root.join("Data/Reference_map/demo");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::create_dir_all(root.join("Regions_params")).unwrap();
+    let otags = GeoTags { x0: t.x0, y0: t.y0, sx: t.res, sy, crs: TiffCrs::Projected(32649), matrix: None };
+    write_geotiff_tagged(&dir.join("ref.tif"), w as u32, oh as u32, RasterData::Rgba8(&rgba), &otags, None, 16).unwrap();
+    let d = dsm.transform;
+    let dtags = GeoTags { x0: d.x0, y0: d.y0, sx: d.res, sy: d.res, crs: TiffCrs::Projected(32649), matrix: None };
+    write_geotiff_tagged(&dir.join("dsm.tif"), dsm.width as u32, dsm.height as u32, RasterData::F32(&dsm.data), &dtags, Some(f64::NAN), 16).unwrap();
+    std::fs::write(
+        root.join("Regions_params/demo.yaml"),
+        "demo_HIGH_REF_PATH: ./Data/Reference_map/demo/ref.tif\ndemo_HIGH_DSM_PATH: ./Data/Reference_map/demo/dsm.tif\n",
+    )
+    .unwrap();
+    let aniso = Region::load(&root, "demo").unwrap();
+    assert_eq!(aniso.ref_transform.res, t.res);
+    assert!((aniso.ref_size.1 as usize).abs_diff(h) <= 1 && aniso.ref_size.0 as usize == w, "{:?} vs {w}×{h}", aniso.ref_size);
+    let utm = Region::load(&demo(), "demo").unwrap();
+    let loc = Localizer::new(ctx, LocalizerConfig::default(), None).unwrap();
+    let m = demo_meta(0);
+    let a = localize_demo(&loc, &utm, 0);
+    let b = localize_demo(&loc, &aniso, 0);
+    let (pa, pb) = (a.position.unwrap_or_else(|| panic!("square: {:?}", a.error)), b.position.unwrap_or_else(|| panic!("0.5 × 0.75: {:?}", b.error)));
+    let (da, db) = (ground_distance((pa.lat, pa.lon), (m.lat, m.lon)), ground_distance((pb.lat, pb.lon), (m.lat, m.lon)));
+    eprintln!("square {da:.2} m, 0.5 × 0.75 m pixels {db:.2} m from the truth");
+    assert!(da < 5.0 && db < 5.0, "square {da} m, non-square {db} m");
+    let _ = std::fs::remove_dir_all(&root);
 }

@@ -90,9 +90,10 @@ pub enum SampleType {
 pub struct RasterInfo {
     /// The file.
     pub path: PathBuf,
-    /// Width, pixels.
+    /// Width, pixels (of the square grid where the file's pixels are not square: see
+    /// [`RasterFile::read_window`]).
     pub width: u32,
-    /// Height, pixels.
+    /// Height, pixels (idem).
     pub height: u32,
     /// Samples per pixel (1 grey / DSM, 2 grey+alpha, 3 RGB, 4 RGBA).
     pub samples: usize,
@@ -137,11 +138,24 @@ pub struct Window {
 /// An open GeoTIFF from which windows can be read.
 pub struct RasterFile {
     info: RasterInfo,
+    /// Where the file's pixels are not square: the file's own size and how many grid pixels one
+    /// file pixel spans along x and y (≥ 1); `info` then describes the square grid.
+    stretch: Option<Stretch>,
     decoder: Decoder<BufReader<File>>,
     chunk: (u32, u32),
     chunk_type: ChunkType,
     raw: Option<RawStrips>,
     chunks_decoded: u64,
+}
+
+/// A file of non-square pixels read on the square grid of its finer pixel size.
+#[derive(Clone, Copy, Debug)]
+struct Stretch {
+    file_width: u32,
+    file_height: u32,
+    /// Grid pixels per file pixel, x and y.
+    fx: f64,
+    fy: f64,
 }
 
 /// Uncompressed, pixel-interleaved strips: rows are read straight from the file, only the
@@ -272,7 +286,7 @@ impl RasterFile {
             (3, 64) => SampleType::F64,
             _ => return Err(GeoError::Unsupported { path: path.into(), message: format!("sample format {fmt} with {bits} bits") }),
         };
-        let (transform, projected_epsg, geographic_epsg) = read_georef(&mut d, path)?;
+        let (transform, projected_epsg, geographic_epsg, file_pixel) = read_georef(&mut d, path)?;
         let zone = projected_epsg.and_then(|c| UtmZone::from_epsg(c).ok());
         let nodata = match d.find_tag(Tag::GdalNodata).map_err(|e| tiff_err(path, e))? {
             Some(v) => {
@@ -298,9 +312,19 @@ impl RasterFile {
         } else {
             None
         };
+        // Non-square pixels: the header describes the square grid at the finer size, covering
+        // the file's extent (rounded to whole grid pixels).
+        let stretch = match (file_pixel, transform) {
+            (Some((sx, sy)), Some(t)) => Some(Stretch { file_width: width, file_height: height, fx: sx / t.res, fy: sy / t.res }),
+            _ => None,
+        };
+        let (width, height) = match stretch {
+            Some(st) => ((width as f64 * st.fx).round().max(1.0) as u32, (height as f64 * st.fy).round().max(1.0) as u32),
+            None => (width, height),
+        };
         let info =
             RasterInfo { path: path.to_path_buf(), width, height, samples, sample_type, bits, alpha, transform, zone, projected_epsg, geographic_epsg, nodata };
-        Ok(Self { info, decoder: d, chunk, chunk_type, raw, chunks_decoded: 0 })
+        Ok(Self { info, stretch, decoder: d, chunk, chunk_type, raw, chunks_decoded: 0 })
     }
 
     /// The header.
@@ -316,8 +340,63 @@ impl RasterFile {
     }
 
     /// Reads the window of `width × height` pixels whose top-left pixel is (col, row); parts
-    /// outside the raster come back as NaN. Only intersecting strips/tiles are decoded.
+    /// outside the raster come back as NaN. Only intersecting strips/tiles are decoded. For a
+    /// file of non-square pixels, (col, row) and the sizes are on the square grid of `info()`,
+    /// resampled from the file: bilinear where all four file pixels hold data, the nearest one
+    /// elsewhere (no-data and edges stay no-data, not blends with it), the alpha plane nearest.
     pub fn read_window(&mut self, col: i64, row: i64, width: usize, height: usize) -> GeoResult<Window> {
+        let Some(st) = self.stretch else {
+            let (w, h) = (self.info.width, self.info.height);
+            return self.read_file_window((w, h), col, row, width, height);
+        };
+        let s = self.info.samples;
+        if s.checked_mul(width).and_then(|v| v.checked_mul(height)).is_none_or(|n| n > MAX_WINDOW_SAMPLES) {
+            return Err(GeoError::bad(
+                self.info.path.display(),
+                "window",
+                format!("at most {MAX_WINDOW_SAMPLES} samples (check the region's resolution and tie-point keys)"),
+                format!("{width}×{height} px × {s} bands"),
+            ));
+        }
+        // Grid pixel centre x + 0.5 lies at file position (x + 0.5)/fx − 0.5 (pixel centres).
+        let to_file = |x: f64, f: f64| (x + 0.5) / f - 0.5;
+        let fc0 = to_file(col as f64, st.fx).floor() as i64;
+        let fc1 = to_file((col + width as i64 - 1) as f64, st.fx).floor() as i64 + 1;
+        let fr0 = to_file(row as f64, st.fy).floor() as i64;
+        let fr1 = to_file((row + height as i64 - 1) as f64, st.fy).floor() as i64 + 1;
+        let (fw, fh) = ((fc1 - fc0 + 1) as usize, (fr1 - fr0 + 1) as usize);
+        let src = self.read_file_window((st.file_width, st.file_height), fc0, fr0, fw, fh)?;
+        let nodata = self.info.nodata.filter(|v| !v.is_nan()).map(|v| v as f32);
+        let holds = |v: f32| !v.is_nan() && Some(v) != nodata;
+        let mut data = vec![f32::NAN; s * width * height];
+        for y in 0..height {
+            let v = to_file((row + y as i64) as f64, st.fy) - fr0 as f64;
+            let (j, ty) = (v.floor(), v - v.floor());
+            let j = j as usize;
+            for x in 0..width {
+                let u = to_file((col + x as i64) as f64, st.fx) - fc0 as f64;
+                let (i, tx) = (u.floor(), u - u.floor());
+                let i = i as usize;
+                let (ni, nj) = (if tx < 0.5 { i } else { i + 1 }, if ty < 0.5 { j } else { j + 1 });
+                for k in 0..s {
+                    let plane = &src.data[k * fw * fh..(k + 1) * fw * fh];
+                    let at = |c: usize, r: usize| plane[r * fw + c];
+                    let q = [at(i, j), at(i + 1, j), at(i, j + 1), at(i + 1, j + 1)];
+                    let alpha_plane = self.info.alpha && k == s - 1;
+                    data[k * width * height + y * width + x] = if !alpha_plane && q.iter().all(|&v| holds(v)) {
+                        let (tx, ty) = (tx as f32, ty as f32);
+                        (q[0] * (1.0 - tx) + q[1] * tx) * (1.0 - ty) + (q[2] * (1.0 - tx) + q[3] * tx) * ty
+                    } else {
+                        at(ni, nj)
+                    };
+                }
+            }
+        }
+        Ok(Window { col, row, width, height, channels: s, data })
+    }
+
+    /// [`Self::read_window`] in the file's own pixels (`size`: the file's width and height).
+    fn read_file_window(&mut self, size: (u32, u32), col: i64, row: i64, width: usize, height: usize) -> GeoResult<Window> {
         let s = self.info.samples;
         let n = s.checked_mul(width).and_then(|v| v.checked_mul(height)).filter(|&n| n <= MAX_WINDOW_SAMPLES);
         let Some(n) = n else {
@@ -329,7 +408,7 @@ impl RasterFile {
             ));
         };
         let mut data = vec![f32::NAN; n];
-        let (iw, ih) = (self.info.width as i64, self.info.height as i64);
+        let (iw, ih) = (size.0 as i64, size.1 as i64);
         let c0 = col.max(0);
         let r0 = row.max(0);
         let c1 = (col + width as i64).min(iw);
@@ -338,7 +417,7 @@ impl RasterFile {
             let (cw, ch) = (self.chunk.0.max(1) as i64, self.chunk.1.max(1) as i64);
             let path = self.info.path.clone();
             if let Some(raw) = &mut self.raw {
-                read_raw_rows(raw, &self.info, &mut data, (col, row, width, height), (c0, r0, c1, r1))?;
+                read_raw_rows(raw, &self.info, size.0, &mut data, (col, row, width, height), (c0, r0, c1, r1))?;
                 return Ok(Window { col, row, width, height, channels: s, data });
             }
             match self.chunk_type {
@@ -391,14 +470,21 @@ impl RasterFile {
 }
 
 /// Reads rows r0..r1, columns c0..c1 of an uncompressed strip file into the planar window.
-fn read_raw_rows(raw: &mut RawStrips, info: &RasterInfo, data: &mut [f32], win: (i64, i64, usize, usize), clip: (i64, i64, i64, i64)) -> GeoResult<()> {
+fn read_raw_rows(
+    raw: &mut RawStrips,
+    info: &RasterInfo,
+    file_width: u32,
+    data: &mut [f32],
+    win: (i64, i64, usize, usize),
+    clip: (i64, i64, i64, i64),
+) -> GeoResult<()> {
     use std::io::{Read, Seek, SeekFrom};
     let (col, row, width, height) = win;
     let (c0, r0, c1, r1) = clip;
     let s = info.samples;
     let bps = (info.bits / 8) as usize;
     let px = s * bps;
-    let row_bytes = info.width as u64 * px as u64;
+    let row_bytes = file_width as u64 * px as u64;
     let n = (c1 - c0) as usize;
     let mut buf = vec![0u8; n * px];
     for r in r0..r1 {
@@ -476,6 +562,11 @@ pub fn gdalwarp_square(path: &Path, res: f64) -> String {
 /// differences of 1e-8..1e-7, and 1e-6 moves the far corner of a 10 000-pixel map by 0.005 px.
 /// Real anisotropy (0.5 × 0.6 m) is far above it.
 pub const SQUARE_TOLERANCE: f64 = 1e-6;
+/// Largest ratio of a file's two pixel sizes that [`RasterFile`] resamples to square pixels
+/// (ours): real anisotropic products (scanned maps, some DSMs: 0.5 × 0.6 m, 1 × 2 m) stay far
+/// below it; beyond it the tags are more likely wrong than the grid, and the resampled raster
+/// would grow by that factor.
+pub const MAX_PIXEL_ASPECT: f64 = 4.0;
 /// Largest rotation/shear term of a ModelTransformation, relative to the pixel size, still read
 /// as north-up (f64 noise of written matrices).
 const NORTH_UP_TOLERANCE: f64 = 1e-12;
@@ -490,10 +581,12 @@ fn square_size(sx: f64, sy: f64) -> f64 {
 }
 
 /// The georeference, the projected EPSG code and the geographic EPSG code (degrees) of a
-/// GeoTIFF. Non-square and rotated georeferences are refused with the `gdalwarp` command that
-/// makes the file north-up with square pixels.
+/// GeoTIFF, and the file's pixel size (x, y) where its pixels are not square. The georeference
+/// of non-square pixels is that of the square grid at the finer size ([`RasterFile`] resamples
+/// to it); rotated georeferences and an aspect beyond [`MAX_PIXEL_ASPECT`] are refused with the
+/// `gdalwarp` command that makes the file north-up with square pixels.
 #[allow(clippy::type_complexity)]
-fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Option<GeoTransform>, Option<u32>, Option<u32>)> {
+fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Option<GeoTransform>, Option<u32>, Option<u32>, Option<(f64, f64)>)> {
     let f64s = |d: &mut Decoder<BufReader<File>>, tag: Tag| -> GeoResult<Option<Vec<f64>>> {
         match d.find_tag(tag).map_err(|e| tiff_err(path, e))? {
             Some(v) => Ok(Some(v.into_f64_vec().map_err(|e| tiff_err(path, e))?)),
@@ -535,21 +628,37 @@ fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Opti
     let epsg = if geographic_epsg.is_some() { None } else { epsg };
     // PixelIsPoint ties refer to pixel centres: shift by half a pixel to the corner convention.
     let half = if raster_type == RASTER_PIXEL_IS_POINT { 0.5 } else { 0.0 };
-    let not_square = |sx: f64, sy: f64| GeoError::Unsupported {
+    let not_square = |sx: f64, sy: f64| {
+        GeoError::Unsupported {
         path: path.into(),
-        message: format!("pixels of {sx} × {sy} (not square); the map grid needs square pixels: resample it with `{}`", gdalwarp_square(path, sx.min(sy))),
+        message: format!(
+            "pixels of {sx} × {sy}: an aspect of {:.2}, beyond the {MAX_PIXEL_ASPECT} the reader resamples (a mis-tagged file?); resample it to square pixels with `{}`",
+            sx.max(sy) / sx.min(sy),
+            gdalwarp_square(path, sx.min(sy))
+        ),
+    }
     };
+    // Square within the tolerance: one size. Otherwise the finer size, and the file's two.
+    let grid = |sx: f64, sy: f64| -> GeoResult<(f64, Option<(f64, f64)>)> {
+        if (sx - sy).abs() <= SQUARE_TOLERANCE * sx.max(sy) {
+            Ok((square_size(sx, sy), None))
+        } else if sx.max(sy) > MAX_PIXEL_ASPECT * sx.min(sy) {
+            Err(not_square(sx, sy))
+        } else {
+            Ok((sx.min(sy), Some((sx, sy))))
+        }
+    };
+    let mut file_pixel = None;
     let transform = match (scale, tie, mtx) {
         (Some(s), Some(t), _) if s.len() >= 2 && t.len() >= 6 => {
             let (sx, sy) = (s[0], s[1]);
             if !(sx > 0.0 && sy > 0.0 && sx.is_finite() && sy.is_finite()) {
                 return Err(GeoError::Unsupported { path: path.into(), message: format!("pixel scale ({sx}, {sy}): positive pixel sizes expected") });
             }
-            if (sx - sy).abs() > SQUARE_TOLERANCE * sx.max(sy) {
-                return Err(not_square(sx, sy));
-            }
+            let (res, fp) = grid(sx, sy)?;
+            file_pixel = fp;
             let (i, j, x, y) = (t[0] - half, t[1] - half, t[3], t[4]);
-            Some(GeoTransform { x0: x - i * sx, y0: y + j * sy, res: square_size(sx, sy) })
+            Some(GeoTransform { x0: x - i * sx, y0: y + j * sy, res })
         }
         (_, _, Some(m)) if m.len() >= 16 => {
             let size = m[0].abs().max(m[5].abs());
@@ -567,14 +676,13 @@ fn read_georef(d: &mut Decoder<BufReader<File>>, path: &Path) -> GeoResult<(Opti
                     ),
                 });
             }
-            if (m[0] + m[5]).abs() > SQUARE_TOLERANCE * size {
-                return Err(not_square(m[0], -m[5]));
-            }
-            Some(GeoTransform { x0: m[3] - half * m[0], y0: m[7] - half * m[5], res: square_size(m[0], -m[5]) })
+            let (res, fp) = grid(m[0], -m[5])?;
+            file_pixel = fp;
+            Some(GeoTransform { x0: m[3] - half * m[0], y0: m[7] - half * m[5], res })
         }
         _ => None,
     };
-    Ok((transform, epsg, geographic_epsg))
+    Ok((transform, epsg, geographic_epsg, file_pixel))
 }
 
 /// A window of the ortho-photo: colour planes scaled to 0..255 (16-bit maps divided by 257) and
