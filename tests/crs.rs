@@ -10,6 +10,7 @@ use scc_loc::geo::query::QueryMeta;
 use scc_loc::geo::raster::{read_ortho_window, write_geotiff_tagged, Dsm, GeoTags, GeoTransform, OrthoWindow, RasterData, RasterFile, TiffCrs};
 use scc_loc::geo::region::Region;
 use scc_loc::geo::utm::{utm_to_wgs84, wgs84_to_utm, UtmZone, WGS84_A};
+use scc_loc::geo::GeoPoint;
 use scc_loc::imaging::load_image;
 use scc_loc::pipeline::{Localization, Localizer, LocalizerConfig, QueryInput};
 
@@ -193,6 +194,19 @@ fn ground_distance(a: (f64, f64), b: (f64, f64)) -> f64 {
     (p.0 - q.0).hypot(p.1 - q.1)
 }
 
+/// Demo query 1 localized on the UTM original and on `other` (labelled `label`): both
+/// positions and their distances to the truth, metres.
+fn against_the_original(ctx: &scc_loc::gpu::GpuContext, other: &Region, label: &str) -> (GeoPoint, GeoPoint, f64, f64) {
+    let utm = Region::load(&demo(), "demo").unwrap();
+    let loc = Localizer::new(ctx, LocalizerConfig::default(), None).unwrap();
+    let m = demo_meta(0);
+    let a = localize_demo(&loc, &utm, 0);
+    let b = localize_demo(&loc, other, 0);
+    let (pa, pb) = (a.position.unwrap_or_else(|| panic!("UTM: {:?}", a.error)), b.position.unwrap_or_else(|| panic!("{label}: {:?}", b.error)));
+    let (da, db) = (ground_distance((pa.lat, pa.lon), (m.lat, m.lon)), ground_distance((pb.lat, pb.lon), (m.lat, m.lon)));
+    (pa, pb, da, db)
+}
+
 #[test]
 fn a_web_mercator_map_localizes_like_its_utm_original() {
     let ctx = common::ctx();
@@ -203,13 +217,7 @@ fn a_web_mercator_map_localizes_like_its_utm_original() {
     // The metric frame is the grid scaled to ground metres at the centre (1/cos 28.3° ≈ 1.136).
     assert!((merc.crs.grid_scale() - 1.136).abs() < 0.01, "{}", merc.crs.grid_scale());
     assert!((merc.ref_transform.res - 0.5).abs() < 1e-9, "{}", merc.ref_transform.res);
-    let utm = Region::load(&demo(), "demo").unwrap();
-    let loc = Localizer::new(ctx, LocalizerConfig::default(), None).unwrap();
-    let m = demo_meta(0);
-    let a = localize_demo(&loc, &utm, 0);
-    let b = localize_demo(&loc, &merc, 0);
-    let (pa, pb) = (a.position.unwrap_or_else(|| panic!("UTM: {:?}", a.error)), b.position.unwrap_or_else(|| panic!("3857: {:?}", b.error)));
-    let (da, db) = (ground_distance((pa.lat, pa.lon), (m.lat, m.lon)), ground_distance((pb.lat, pb.lon), (m.lat, m.lon)));
+    let (pa, pb, da, db) = against_the_original(ctx, &merc, "3857");
     let dab = ground_distance((pa.lat, pa.lon), (pb.lat, pb.lon));
     eprintln!("UTM {da:.2} m, Web Mercator {db:.2} m from the truth, {dab:.2} m apart");
     assert!(da < 5.0 && db < 5.0 && dab < 3.0, "UTM {da} m, 3857 {db} m, apart {dab} m");
@@ -458,13 +466,7 @@ fn a_map_of_non_square_pixels_localizes_like_its_square_original() {
     let aniso = Region::load(&root, "demo").unwrap();
     assert_eq!(aniso.ref_transform.res, t.res);
     assert!((aniso.ref_size.1 as usize).abs_diff(h) <= 1 && aniso.ref_size.0 as usize == w, "{:?} vs {w}×{h}", aniso.ref_size);
-    let utm = Region::load(&demo(), "demo").unwrap();
-    let loc = Localizer::new(ctx, LocalizerConfig::default(), None).unwrap();
-    let m = demo_meta(0);
-    let a = localize_demo(&loc, &utm, 0);
-    let b = localize_demo(&loc, &aniso, 0);
-    let (pa, pb) = (a.position.unwrap_or_else(|| panic!("square: {:?}", a.error)), b.position.unwrap_or_else(|| panic!("0.5 × 0.75: {:?}", b.error)));
-    let (da, db) = (ground_distance((pa.lat, pa.lon), (m.lat, m.lon)), ground_distance((pb.lat, pb.lon), (m.lat, m.lon)));
+    let (_, _, da, db) = against_the_original(ctx, &aniso, "0.5 × 0.75");
     eprintln!("square {da:.2} m, 0.5 × 0.75 m pixels {db:.2} m from the truth");
     assert!(da < 5.0 && db < 5.0, "square {da} m, non-square {db} m");
     let _ = std::fs::remove_dir_all(&root);
