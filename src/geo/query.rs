@@ -101,16 +101,6 @@ impl TelemetrySigmas {
             (SIGMA_FIELDS[3], self.sigma_height_frac),
         ]
     }
-
-    /// Each σ from `self` where it has one, else from `base`.
-    pub fn over(self, base: &TelemetrySigmas) -> TelemetrySigmas {
-        TelemetrySigmas {
-            sigma_yaw_deg: self.sigma_yaw_deg.or(base.sigma_yaw_deg),
-            sigma_pitch_deg: self.sigma_pitch_deg.or(base.sigma_pitch_deg),
-            sigma_roll_deg: self.sigma_roll_deg.or(base.sigma_roll_deg),
-            sigma_height_frac: self.sigma_height_frac.or(base.sigma_height_frac),
-        }
-    }
 }
 
 /// Optional per-query keys of the telemetry's accuracy (1σ): heading, pitch and roll in degrees,

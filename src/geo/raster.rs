@@ -62,6 +62,16 @@ impl GeoTransform {
     pub fn window(&self, col: i64, row: i64) -> Self {
         Self { x0: self.x0 + col as f64 * self.res, y0: self.y0 - row as f64 * self.res, res: self.res }
     }
+    /// The pixels (col, row, width, height) of this raster that cover the rectangle from
+    /// (E, N) `top_left` to `bottom_right`, metres, widened by `margin_m` on every side (whole
+    /// pixels, at least one each way).
+    pub fn pixels_covering(&self, top_left: (f64, f64), bottom_right: (f64, f64), margin_m: f64) -> (i64, i64, usize, usize) {
+        let (x0, y0) = self.utm_to_pixel(top_left.0 - margin_m, top_left.1 + margin_m);
+        let (x1, y1) = self.utm_to_pixel(bottom_right.0 + margin_m, bottom_right.1 - margin_m);
+        let (c0, r0) = (x0.floor() as i64, y0.floor() as i64);
+        let (c1, r1) = (x1.ceil() as i64, y1.ceil() as i64);
+        (c0, r0, (c1 - c0).max(1) as usize, (r1 - r0).max(1) as usize)
+    }
 }
 
 /// Sample type of a raster band.
@@ -350,14 +360,7 @@ impl RasterFile {
             return self.read_file_window((w, h), col, row, width, height);
         };
         let s = self.info.samples;
-        if s.checked_mul(width).and_then(|v| v.checked_mul(height)).is_none_or(|n| n > MAX_WINDOW_SAMPLES) {
-            return Err(GeoError::bad(
-                self.info.path.display(),
-                "window",
-                format!("at most {MAX_WINDOW_SAMPLES} samples (check the region's resolution and tie-point keys)"),
-                format!("{width}×{height} px × {s} bands"),
-            ));
-        }
+        let n = self.window_samples(width, height)?;
         // Grid pixel centre x + 0.5 lies at file position (x + 0.5)/fx − 0.5 (pixel centres).
         let to_file = |x: f64, f: f64| (x + 0.5) / f - 0.5;
         let fc0 = to_file(col as f64, st.fx).floor() as i64;
@@ -368,7 +371,7 @@ impl RasterFile {
         let src = self.read_file_window((st.file_width, st.file_height), fc0, fr0, fw, fh)?;
         let nodata = self.info.nodata.filter(|v| !v.is_nan()).map(|v| v as f32);
         let holds = |v: f32| !v.is_nan() && Some(v) != nodata;
-        let mut data = vec![f32::NAN; s * width * height];
+        let mut data = vec![f32::NAN; n];
         for y in 0..height {
             let v = to_file((row + y as i64) as f64, st.fy) - fr0 as f64;
             let (j, ty) = (v.floor(), v - v.floor());
@@ -395,18 +398,24 @@ impl RasterFile {
         Ok(Window { col, row, width, height, channels: s, data })
     }
 
-    /// [`Self::read_window`] in the file's own pixels (`size`: the file's width and height).
-    fn read_file_window(&mut self, size: (u32, u32), col: i64, row: i64, width: usize, height: usize) -> GeoResult<Window> {
+    /// Samples of a `width × height` window of every band, or the error when it exceeds
+    /// [`MAX_WINDOW_SAMPLES`].
+    fn window_samples(&self, width: usize, height: usize) -> GeoResult<usize> {
         let s = self.info.samples;
-        let n = s.checked_mul(width).and_then(|v| v.checked_mul(height)).filter(|&n| n <= MAX_WINDOW_SAMPLES);
-        let Some(n) = n else {
-            return Err(GeoError::bad(
+        s.checked_mul(width).and_then(|v| v.checked_mul(height)).filter(|&n| n <= MAX_WINDOW_SAMPLES).ok_or_else(|| {
+            GeoError::bad(
                 self.info.path.display(),
                 "window",
                 format!("at most {MAX_WINDOW_SAMPLES} samples (check the region's resolution and tie-point keys)"),
                 format!("{width}×{height} px × {s} bands"),
-            ));
-        };
+            )
+        })
+    }
+
+    /// [`Self::read_window`] in the file's own pixels (`size`: the file's width and height).
+    fn read_file_window(&mut self, size: (u32, u32), col: i64, row: i64, width: usize, height: usize) -> GeoResult<Window> {
+        let s = self.info.samples;
+        let n = self.window_samples(width, height)?;
         let mut data = vec![f32::NAN; n];
         let (iw, ih) = (size.0 as i64, size.1 as i64);
         let c0 = col.max(0);
@@ -546,7 +555,7 @@ fn to_f32(b: DecodingResult) -> Vec<f32> {
 
 /// The file name `PATH` would get with `suffix` before its extension: the output of the
 /// `gdalwarp` command an error suggests.
-fn fixed_name(path: &Path, suffix: &str) -> String {
+pub(crate) fn fixed_name(path: &Path, suffix: &str) -> String {
     let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "map".into());
     path.with_file_name(format!("{stem}_{suffix}.tif")).display().to_string()
 }
@@ -976,6 +985,17 @@ pub fn write_geotiff(
     write_geotiff_tagged(path, width, height, data, &tags, nodata, rows_per_strip)
 }
 
+/// The GeoKeyDirectory every writer here puts in a file of `crs`: v1.1.0, GTModelType
+/// (projected 1 / geographic 2), GTRasterType = PixelIsArea (1), the CRS key and its unit key
+/// (metre / degree).
+pub(crate) fn geokey_directory(crs: TiffCrs) -> [u16; 20] {
+    let (model, crs_key, code, unit_key, unit) = match crs {
+        TiffCrs::Projected(c) => (1, GEOKEY_PROJECTED_CRS, c, GEOKEY_PROJ_LINEAR_UNITS, EPSG_UNIT_METRE),
+        TiffCrs::Geographic(c) => (MODEL_TYPE_GEOGRAPHIC, GEOKEY_GEOGRAPHIC_CRS, c, GEOKEY_GEOG_ANGULAR_UNITS, EPSG_UNIT_DEGREE),
+    };
+    [1, 1, 0, 4, GEOKEY_MODEL_TYPE, 0, 1, model, GEOKEY_RASTER_TYPE, 0, 1, 1, crs_key, 0, 1, code, unit_key, 0, 1, unit]
+}
+
 /// Writes a strip-organised GeoTIFF in any CRS: the georeference of `tags` (PixelIsArea),
 /// GeoKeys naming its EPSG code, and GDAL_NODATA if given.
 pub fn write_geotiff_tagged(
@@ -992,13 +1012,7 @@ pub fn write_geotiff_tagged(
     let mut enc = TiffEncoder::new(BufWriter::new(f)).map_err(|e| tiff_err(path, e))?;
     let scale = [tags.sx, tags.sy, 0.0];
     let tie = [0.0, 0.0, 0.0, tags.x0, tags.y0, 0.0];
-    // GeoKeyDirectory v1.1.0: GTModelType (projected 1 / geographic 2), GTRasterType =
-    // PixelIsArea (1), the CRS key and its unit key.
-    let (model, crs_key, code, unit_key, unit) = match tags.crs {
-        TiffCrs::Projected(c) => (1, GEOKEY_PROJECTED_CRS, c, GEOKEY_PROJ_LINEAR_UNITS, EPSG_UNIT_METRE),
-        TiffCrs::Geographic(c) => (MODEL_TYPE_GEOGRAPHIC, GEOKEY_GEOGRAPHIC_CRS, c, GEOKEY_GEOG_ANGULAR_UNITS, EPSG_UNIT_DEGREE),
-    };
-    let keys: [u16; 20] = [1, 1, 0, 4, GEOKEY_MODEL_TYPE, 0, 1, model, GEOKEY_RASTER_TYPE, 0, 1, 1, crs_key, 0, 1, code, unit_key, 0, 1, unit];
+    let keys = geokey_directory(tags.crs);
     let nd = nodata.map(|v| if v.is_nan() { "nan".to_string() } else { format!("{v}") });
     macro_rules! write {
         ($ct:ty, $buf:expr) => {{

@@ -22,7 +22,7 @@ use serde_yaml::Value;
 
 use super::crs::{MapCrs, MapPoint};
 use super::error::{GeoError, GeoResult};
-use super::raster::{read_ortho_window, Dsm, GeoTransform, OrthoWindow, RasterFile, RasterInfo};
+use super::raster::{fixed_name, read_ortho_window, Dsm, GeoTransform, OrthoWindow, RasterFile, RasterInfo};
 use super::utm::UtmZone;
 
 /// Folder of the region files under the dataset root.
@@ -94,15 +94,14 @@ fn geographic_error(info: &RasterInfo, code: u32) -> GeoError {
         message: format!(
             "the GeoTIFF is in geographic coordinates (EPSG:{code}, degrees); the region needs a projected grid in metres: reproject it to the UTM zone of its centre, e.g. `gdalwarp -t_srs EPSG:{zone} -tr {res} {res} -r bilinear {} {}`",
             info.path.display(),
-            info.path.with_file_name(format!("{}_utm.tif", info.path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default())).display()
+            fixed_name(&info.path, "utm")
         ),
     }
 }
 
 /// The `gdalwarp` command that reprojects `path` into EPSG `code` at `res` (grid units).
 fn gdalwarp_to(path: &Path, code: u32, res: f64) -> String {
-    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    format!("gdalwarp -t_srs EPSG:{code} -tr {res} {res} -r bilinear {} {}", path.display(), path.with_file_name(format!("{stem}_epsg{code}.tif")).display())
+    format!("gdalwarp -t_srs EPSG:{code} -tr {res} {res} -r bilinear {} {}", path.display(), fixed_name(path, &format!("epsg{code}")))
 }
 
 /// Checks the DSM overlaps the map (both in the metric frame): a DSM beside the map (a wrong
@@ -512,14 +511,10 @@ impl Region {
     /// Reads the DSM under the map window (col, row, width, height), plus `margin_m` metres on
     /// every side (so rays and bilinear lookups near the edge still find data).
     pub fn read_dsm_for_map_window(&self, col: i64, row: i64, width: usize, height: usize, margin_m: f64) -> GeoResult<Dsm> {
-        let (e0, n0) = self.map_pixel_to_utm(col as f64, row as f64);
-        let (e1, n1) = self.map_pixel_to_utm((col + width as i64) as f64, (row + height as i64) as f64);
-        let d = self.dsm_transform;
-        let (x0, y0) = d.utm_to_pixel(e0 - margin_m, n0 + margin_m);
-        let (x1, y1) = d.utm_to_pixel(e1 + margin_m, n1 - margin_m);
-        let (c0, r0) = (x0.floor() as i64, y0.floor() as i64);
-        let (c1, r1) = (x1.ceil() as i64, y1.ceil() as i64);
-        self.read_dsm_window(c0, r0, (c1 - c0).max(1) as usize, (r1 - r0).max(1) as usize)
+        let top_left = self.map_pixel_to_utm(col as f64, row as f64);
+        let bottom_right = self.map_pixel_to_utm((col + width as i64) as f64, (row + height as i64) as f64);
+        let (c0, r0, w, h) = self.dsm_transform.pixels_covering(top_left, bottom_right, margin_m);
+        self.read_dsm_window(c0, r0, w, h)
     }
 
     /// Reads the whole DSM (small maps, the simulator).

@@ -20,7 +20,7 @@ use flate2::write::ZlibEncoder;
 use flate2::Compression;
 
 use super::error::{GeoError, GeoResult};
-use super::raster::{GeoTransform, RasterData};
+use super::raster::{geokey_directory, GeoTransform, RasterData, TiffCrs};
 use super::utm::UtmZone;
 
 /// TIFF Compression value of Deflate (Adobe, zlib stream): TIFF Technical Note 2 / GDAL
@@ -352,7 +352,7 @@ impl TiledGeoTiffWriter {
         let t = &self.transform;
         e.push(Entry::double(TAG_MODEL_PIXEL_SCALE, &[t.res, t.res, 0.0]));
         e.push(Entry::double(TAG_MODEL_TIEPOINT, &[0.0, 0.0, 0.0, t.x0, t.y0, 0.0]));
-        e.push(Entry::short(TAG_GEO_KEY_DIRECTORY, &projected_geokeys(self.zone)));
+        e.push(Entry::short(TAG_GEO_KEY_DIRECTORY, &geokey_directory(TiffCrs::Projected(self.zone.epsg() as u16))));
         if let Some(v) = self.opts.nodata {
             let mut text = if v.is_nan() { "nan".to_string() } else { format!("{v}") }.into_bytes();
             text.push(0);
@@ -458,13 +458,6 @@ impl Entry {
     fn double(tag: u16, v: &[f64]) -> Self {
         Self { tag, kind: TYPE_DOUBLE, count: v.len() as u64, bytes: v.iter().flat_map(|x| x.to_le_bytes()).collect() }
     }
-}
-
-/// The GeoKeyDirectory of a WGS84 / UTM raster, as [`super::raster::write_geotiff`] writes it:
-/// version 1.1.0, GTModelType = projected (1), GTRasterType = PixelIsArea (1),
-/// ProjectedCSType = EPSG 326zz/327zz, ProjLinearUnits = metre (EPSG 9001).
-pub fn projected_geokeys(zone: UtmZone) -> [u16; 20] {
-    [1, 1, 0, 4, 1024, 0, 1, 1, 1025, 0, 1, 1, 3072, 0, 1, zone.epsg() as u16, 3076, 0, 1, 9001]
 }
 
 /// Applies the file's predictor to one tile row of little-endian samples in place: horizontal

@@ -527,20 +527,23 @@ pub fn estimate_homography_points(src: &[[f64; 2]], dst: &[[f64; 2]], params: &H
     let t2 = params.threshold_px * params.threshold_px;
     let mut h = res.model;
     let mut inliers = res.inliers;
-    if params.polish && !params.robust_refit {
-        let idx: Vec<usize> = (0..src.len()).filter(|&i| inliers[i]).collect();
-        let hp = polish_weighted(&est, &h, &idx, &vec![1.0; src.len()]);
-        let new_inl: Vec<bool> = (0..src.len()).map(|i| est.residual_sq(&hp, i) < t2).collect();
-        // Keep the polish only if it does not lose support.
-        if new_inl.iter().filter(|&&b| b).count() >= res.num_inliers {
-            h = hp;
-            inliers = new_inl;
-        }
-    } else if params.polish {
-        let hp = robust_refit(&est, &h, params.threshold_px);
+    if params.polish {
+        let hp = if params.robust_refit {
+            robust_refit(&est, &h, params.threshold_px)
+        } else {
+            let idx: Vec<usize> = (0..src.len()).filter(|&i| inliers[i]).collect();
+            polish_weighted(&est, &h, &idx, &vec![1.0; src.len()])
+        };
         let new_inl: Vec<bool> = (0..src.len()).map(|i| est.residual_sq(&hp, i) < t2).collect();
         let kept = new_inl.iter().filter(|&&b| b).count();
-        if kept >= MIN_INLIERS.min(res.num_inliers) && kept as f64 >= REFIT_KEEP_SHARE * res.num_inliers as f64 {
+        // The refit may trade a few borderline points (REFIT_KEEP_SHARE); the plain polish is
+        // kept only if it loses no support.
+        let keep = if params.robust_refit {
+            kept >= MIN_INLIERS.min(res.num_inliers) && kept as f64 >= REFIT_KEEP_SHARE * res.num_inliers as f64
+        } else {
+            kept >= res.num_inliers
+        };
+        if keep {
             h = hp;
             inliers = new_inl;
         }

@@ -220,7 +220,7 @@ mod signed_pitch_tests {
         for (yaw, pitch) in [(7.0, -86.0), (120.0, -75.0), (-110.0, -60.0), (33.0, -90.0)] {
             let r = rot(yaw, pitch);
             let (h, g) = heading(&r).unwrap();
-            let dh = (h - yaw + 540.0).rem_euclid(360.0) - 180.0;
+            let dh = crate::pose::refine::heading_difference(h, yaw);
             assert!(dh.abs() < 1e-9, "{h} vs {yaw}");
             for k in 0..3 {
                 let mut e = Vector3::zeros();

@@ -37,7 +37,7 @@ pub const MAX_QUERY_REACH_M: f64 = 1000.0;
 /// degrees (beyond it the reach is [`MAX_QUERY_REACH_M`]).
 const MAX_SIZED_VIEW_ANGLE_DEG: f64 = 80.0;
 /// DSM cells added around a query window (bilinear lookups at its edge need both neighbours).
-const DSM_WINDOW_MARGIN_CELLS: i64 = 2;
+const DSM_WINDOW_MARGIN_CELLS: f64 = 2.0;
 
 /// Settings of a mosaicked region.
 #[derive(Clone, Debug, PartialEq)]
@@ -328,11 +328,7 @@ pub fn simulate_mosaic(pairs: &[PathBuf], mp: &MosaicParams, p: &SimParams, root
 /// Reads the DSM cells under the map window `map` × (`width`, `height`) px from the DSM file
 /// whose georeference is `dt`, with [`DSM_WINDOW_MARGIN_CELLS`] around it.
 fn read_dsm_for(f: &mut RasterFile, map: &GeoTransform, width: usize, height: usize, dt: &GeoTransform) -> GeoResult<Dsm> {
-    let (x0, y0) = dt.utm_to_pixel(map.x0, map.y0);
-    let (e1, n1) = map.pixel_to_utm(width as f64, height as f64);
-    let (x1, y1) = dt.utm_to_pixel(e1, n1);
-    let m = DSM_WINDOW_MARGIN_CELLS;
-    let (c0, r0) = (x0.floor() as i64 - m, y0.floor() as i64 - m);
-    let (c1, r1) = (x1.ceil() as i64 + m, y1.ceil() as i64 + m);
-    Dsm::read(f, *dt, c0, r0, (c1 - c0).max(1) as usize, (r1 - r0).max(1) as usize)
+    let bottom_right = map.pixel_to_utm(width as f64, height as f64);
+    let (c0, r0, w, h) = dt.pixels_covering((map.x0, map.y0), bottom_right, DSM_WINDOW_MARGIN_CELLS * dt.res);
+    Dsm::read(f, *dt, c0, r0, w, h)
 }
