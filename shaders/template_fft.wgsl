@@ -18,6 +18,10 @@
 //   ncc            per hypothesis and map cell: the 2C + 4 correlations (inverse-transformed
 //                  spectra) at the cell minus the box centre -> the direct kernel's score
 //
+// With JOINT_MEANS = 1 (one mean over all channels, the flattened descriptor's NCC) only the
+// channel sums sa = sum_c sa_c and st = sum_c st_c enter the score; they are sums of spectra
+// products, so spectra writes 3 complex planes (n, saa | stt, sat | sa, st) whatever C.
+//
 // Masks and validity are indicators (value >= threshold); the overlap count n is rounded to
 // the whole number it is.
 
@@ -59,6 +63,13 @@ const MAX_PLANES: u32 = 20u;
 override CHANNELS: u32 = 1u;
 // Variance floor: below it a side counts as flat (as template.wgsl).
 const FLAT: f32 = 1e-8;
+// 1: one mean over all channels (src/cpu/template.rs ChannelMeans::Joint); 0: per channel.
+override JOINT_MEANS: u32 = 0u;
+
+// Complex product planes per hypothesis.
+fn product_planes() -> u32 {
+    return select(min(CHANNELS, MAX_C) + 2u, 3u, JOINT_MEANS == 1u);
+}
 
 fn complex_planes() -> u32 {
     return (CHANNELS + 3u) / 2u;
@@ -183,9 +194,20 @@ fn spectra(@builtin(global_invocation_id) gid: vec3<u32>) {
         sat += cmul_conj(t[2u + c], a[2u + c]);
     }
     // Outputs in pairs g0 + i g1 (i g = (-g.y, g.x)), order n, saa, stt, sat, sa_c.., st_c..
-    let out_base = h * (nc + 2u);
+    let out_base = h * product_planes();
     store_pair(out_base, k, cmul_conj(t[0], a[0]), cmul_conj(t[0], a[1]));
     store_pair(out_base + 1u, k, cmul_conj(t[1], a[0]), sat);
+    if (JOINT_MEANS == 1u) {
+        // sa = conj(M^) sum_c A_c^, st = conj(sum_c T_c^) V^.
+        var sum_a = vec2<f32>(0.0, 0.0);
+        var sum_t = vec2<f32>(0.0, 0.0);
+        for (var c = 0u; c < nc; c++) {
+            sum_a += a[2u + c];
+            sum_t += t[2u + c];
+        }
+        store_pair(out_base + 2u, k, cmul_conj(t[0], sum_a), cmul_conj(sum_t, a[0]));
+        return;
+    }
     // 2C outputs sa_0..sa_{C-1}, st_0..st_{C-1}, two at a time.
     for (var j = 0u; j < nc; j++) {
         let i0 = 2u * j;
@@ -227,7 +249,7 @@ fn ncc(@builtin(global_invocation_id) gid: vec3<u32>) {
     let gx = (x + p.grid_w - p.cx) % p.grid_w;
     let gy = (y + p.grid_h - p.cy) % p.grid_h;
     let cell = gy * p.grid_w + gx;
-    let base = h * (nc + 2u);
+    let base = h * product_planes();
     let z0 = load(base, cell);
     let z1 = load(base + 1u, cell);
     let n = round(z0.x);
@@ -240,16 +262,26 @@ fn ncc(@builtin(global_invocation_id) gid: vec3<u32>) {
         var ca = 0.0;
         var ct = 0.0;
         var cat = 0.0;
-        for (var c = 0u; c < nc; c++) {
-            let sa = term(base, cell, c);
-            let st = term(base, cell, nc + c);
-            ca += sa * sa;
-            ct += st * st;
-            cat += sa * st;
+        // The divisor of the mean terms: the values the means run over.
+        var nn = n;
+        if (JOINT_MEANS == 1u) {
+            let z2 = load(base + 2u, cell);
+            ca = z2.x * z2.x;
+            ct = z2.y * z2.y;
+            cat = z2.x * z2.y;
+            nn = n * f32(nc);
+        } else {
+            for (var c = 0u; c < nc; c++) {
+                let sa = term(base, cell, c);
+                let st = term(base, cell, nc + c);
+                ca += sa * sa;
+                ct += st * st;
+                cat += sa * st;
+            }
         }
-        let va = saa - ca / n;
-        let vt = stt - ct / n;
-        let cov = sat - cat / n;
+        let va = saa - ca / nn;
+        let vt = stt - ct / nn;
+        let cov = sat - cat / nn;
         if (va > FLAT && vt > FLAT) {
             score = cov / sqrt(va * vt);
         }

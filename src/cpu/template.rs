@@ -20,10 +20,66 @@ pub struct TemplateDims {
     pub cy: i64,
     /// Least effective weight (Σ mask·validity) for a score; below it the score is −1.
     pub min_weight: f32,
+    /// Which means the NCC subtracts.
+    pub means: ChannelMeans,
+}
+
+/// Which means a multi-channel NCC subtracts before correlating.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ChannelMeans {
+    /// Each channel's own mean over the overlap (the NCC of the C channel images, pooled).
+    #[default]
+    PerChannel,
+    /// One mean over every channel and cell of the overlap: the NCC of the flattened
+    /// descriptor, as HOPC/CFOG template matching scores it (Ye et al.). In the frequency
+    /// domain it needs 6 correlations whatever C, against 2C + 4 per channel.
+    Joint,
 }
 
 /// Variance floor under which a side counts as flat (as the shader).
 const FLAT: f64 = 1e-8;
+
+/// The sums over one position's overlap (weights `w`) an NCC is computed from.
+#[derive(Clone, Copy, Debug)]
+pub struct OverlapSums<'a> {
+    /// Σ w.
+    pub n: f64,
+    /// Σ w Σ_c a_c² (map side).
+    pub saa: f64,
+    /// Σ w Σ_c t_c² (template side).
+    pub stt: f64,
+    /// Σ w Σ_c a_c t_c.
+    pub sat: f64,
+    /// Σ w a_c per channel (for [`ChannelMeans::Joint`] only their sum is used, so one entry
+    /// holding the sum over channels will do).
+    pub sa: &'a [f64],
+    /// Σ w t_c per channel (as `sa`).
+    pub st: &'a [f64],
+}
+
+impl OverlapSums<'_> {
+    /// The NCC of `channels`-channel descriptors with the `means` subtracted; `None` when a
+    /// side is flat.
+    pub fn ncc(&self, channels: usize, means: ChannelMeans) -> Option<f64> {
+        let n = self.n;
+        let (va, vt, cov) = match means {
+            ChannelMeans::PerChannel => {
+                let ca: f64 = self.sa.iter().map(|v| v * v).sum();
+                let ct: f64 = self.st.iter().map(|v| v * v).sum();
+                let cat: f64 = self.sa.iter().zip(self.st).map(|(a, t)| a * t).sum();
+                (self.saa - ca / n, self.stt - ct / n, self.sat - cat / n)
+            }
+            ChannelMeans::Joint => {
+                // The flattened descriptor has C values per overlap cell.
+                let nn = n * channels as f64;
+                let (a, t): (f64, f64) = (self.sa.iter().sum(), self.st.iter().sum());
+                (self.saa - a * a / nn, self.stt - t * t / nn, self.sat - a * t / nn)
+            }
+        };
+        (va > FLAT && vt > FLAT).then(|| cov / (va * vt).sqrt())
+    }
+}
 
 /// NCC map `[map_h, map_w]`; see the shader for the definition. Accumulates in f64.
 pub fn template_ncc(map: &[f32], valid: &[f32], tmpl: &[f32], mask: &[f32], d: TemplateDims) -> Vec<f32> {
@@ -61,12 +117,8 @@ pub fn template_ncc(map: &[f32], valid: &[f32], tmpl: &[f32], mask: &[f32], d: T
                 }
             }
             if n >= d.min_weight as f64 && n > 0.0 {
-                let ca: f64 = sa.iter().map(|v| v * v).sum();
-                let ct: f64 = st.iter().map(|v| v * v).sum();
-                let cat: f64 = sa.iter().zip(&st).map(|(a, t)| a * t).sum();
-                let (va, vt, cov) = (saa - ca / n, stt - ct / n, sat - cat / n);
-                if va > FLAT && vt > FLAT {
-                    out[y * d.map_w + x] = (cov / (va * vt).sqrt()) as f32;
+                if let Some(v) = (OverlapSums { n, saa, stt, sat, sa: &sa, st: &st }).ncc(d.channels, d.means) {
+                    out[y * d.map_w + x] = v as f32;
                 }
             }
         }

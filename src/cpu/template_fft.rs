@@ -19,20 +19,19 @@
 //! one product of spectra (`conj(Ĝ)·F̂`) on a zero-padded `P_h × P_w` grid, large enough
 //! that the circular correlation equals the linear one ([`fft_grid`]). The score is then the
 //! direct kernel's: `va = saa − Σ sa_c²/n`, `vt = stt − Σ st_c²/n`,
-//! `cov = sat − Σ sa_c st_c/n`, NCC `cov/√(va·vt)`.
+//! `cov = sat − Σ sa_c st_c/n`, NCC `cov/√(va·vt)`. With one mean over all channels
+//! ([`ChannelMeans::Joint`]) only the channel sums `sa = Σ_c sa_c` and `st = Σ_c st_c` enter
+//! (`va = saa − sa²/(C n)`, …): sums of spectra products, so 6 correlations whatever C.
 //!
 //! Masks and validity are indicators here (a value above [`INDICATOR_HALF`] counts as 1, else
 //! 0), so `n` is a whole count and is rounded to it: the `n ≥ min_weight` decision is then
 //! exactly the direct kernel's, whatever the transform's rounding.
 
 use super::fft::{fft2, C64};
-use super::template::TemplateDims;
+use super::template::{ChannelMeans, OverlapSums, TemplateDims};
 
 /// An indicator (mask or validity) value counts as 1 above this, else 0.
 pub const INDICATOR_HALF: f32 = 0.5;
-
-/// Variance floor under which a side counts as flat (the direct kernel's).
-const FLAT: f64 = 1e-8;
 
 /// The smallest power of two ≥ `n` (1 for 0).
 pub fn next_power_of_two(n: usize) -> usize {
@@ -105,28 +104,33 @@ pub fn correlations(map: &[f32], valid: &[f32], tmpl: &[f32], mask: &[f32], d: &
     };
     let c = d.channels;
     let mut out = vec![corr(&[(0, 0)]), corr(&[(0, 1)]), corr(&[(1, 0)]), corr(&(0..c).map(|k| (2 + k, 2 + k)).collect::<Vec<_>>())];
-    out.extend((0..c).map(|k| corr(&[(0, 2 + k)])));
-    out.extend((0..c).map(|k| corr(&[(2 + k, 0)])));
+    match d.means {
+        ChannelMeans::PerChannel => {
+            out.extend((0..c).map(|k| corr(&[(0, 2 + k)])));
+            out.extend((0..c).map(|k| corr(&[(2 + k, 0)])));
+        }
+        // Σ_c sa_c and Σ_c st_c: sums of products of spectra, one inverse transform each.
+        ChannelMeans::Joint => {
+            out.push(corr(&(0..c).map(|k| (0, 2 + k)).collect::<Vec<_>>()));
+            out.push(corr(&(0..c).map(|k| (2 + k, 0)).collect::<Vec<_>>()));
+        }
+    }
     out
 }
 
-/// The NCC of one position from its 2C + 4 correlation values (order of [`correlations`]),
-/// `n` rounded to the whole count; −1 below `min_weight` or when a side is flat.
-pub fn score(r: &[f64], channels: usize, min_weight: f32) -> f32 {
+/// The NCC of one position from its correlation values (order of [`correlations`]: 2C + 4
+/// per channel, 6 joint), `n` rounded to the whole count; −1 below `min_weight` or when a side
+/// is flat.
+pub fn score(r: &[f64], channels: usize, min_weight: f32, means: ChannelMeans) -> f32 {
     let n = r[0].round();
     if !(n >= min_weight as f64 && n > 0.0) {
         return -1.0;
     }
-    let (sa, st) = (&r[4..4 + channels], &r[4 + channels..4 + 2 * channels]);
-    let ca: f64 = sa.iter().map(|v| v * v).sum();
-    let ct: f64 = st.iter().map(|v| v * v).sum();
-    let cat: f64 = sa.iter().zip(st).map(|(a, t)| a * t).sum();
-    let (va, vt, cov) = (r[1] - ca / n, r[2] - ct / n, r[3] - cat / n);
-    if va > FLAT && vt > FLAT {
-        (cov / (va * vt).sqrt()) as f32
-    } else {
-        -1.0
-    }
+    let (sa, st) = match means {
+        ChannelMeans::PerChannel => (&r[4..4 + channels], &r[4 + channels..4 + 2 * channels]),
+        ChannelMeans::Joint => (&r[4..5], &r[5..6]),
+    };
+    (OverlapSums { n, saa: r[1], stt: r[2], sat: r[3], sa, st }).ncc(channels, means).map_or(-1.0, |v| v as f32)
 }
 
 /// Masked NCC map `[map_h, map_w]` through the frequency domain: the direct
@@ -137,7 +141,7 @@ pub fn template_ncc_fft(map: &[f32], valid: &[f32], tmpl: &[f32], mask: &[f32], 
     (0..d.map_w * d.map_h)
         .map(|i| {
             let v: Vec<f64> = r.iter().map(|p| p[i]).collect();
-            score(&v, d.channels, d.min_weight)
+            score(&v, d.channels, d.min_weight, d.means)
         })
         .collect()
 }
@@ -160,16 +164,17 @@ mod tests {
     fn frequency_domain_ncc_equals_the_direct_sum() {
         let mut r = Rng::new(0x7466_6674);
         let mut unscored = 0;
-        for &(c, h, w, th, tw) in &[(9usize, 23usize, 31usize, 9usize, 12usize), (3, 8, 8, 11, 5), (1, 17, 6, 4, 4)] {
+        let cases = [(9usize, 23usize, 31usize, 9usize, 12usize), (3, 8, 8, 11, 5), (1, 17, 6, 4, 4)];
+        for (&(c, h, w, th, tw), means) in cases.iter().flat_map(|k| [(k, ChannelMeans::PerChannel), (k, ChannelMeans::Joint)]) {
             let map = r.vec_f32(c * h * w, 0.0, 1.0);
             let valid: Vec<f32> = (0..h * w).map(|_| if r.next_f64() < 0.85 { 1.0 } else { 0.0 }).collect();
             let tmpl = r.vec_f32(c * th * tw, 0.0, 1.0);
             let mask: Vec<f32> = (0..th * tw).map(|_| if r.next_f64() < 0.8 { 1.0 } else { 0.0 }).collect();
-            let d = TemplateDims { map_w: w, map_h: h, t_w: tw, t_h: th, channels: c, cx: (tw / 2) as i64, cy: (th / 2) as i64, min_weight: 6.0 };
+            let d = TemplateDims { map_w: w, map_h: h, t_w: tw, t_h: th, channels: c, cx: (tw / 2) as i64, cy: (th / 2) as i64, min_weight: 6.0, means };
             let want = template_ncc(&map, &valid, &tmpl, &mask, d);
             let got = template_ncc_fft(&map, &valid, &tmpl, &mask, d);
             for (i, (g, e)) in got.iter().zip(&want).enumerate() {
-                assert!((g - e).abs() < 1e-5, "{c}x{h}x{w} / {th}x{tw}: cell {i}: fft {g} direct {e}");
+                assert!((g - e).abs() < 1e-5, "{c}x{h}x{w} / {th}x{tw} {means:?}: cell {i}: fft {g} direct {e}");
             }
             assert!(want.iter().any(|&v| v > -1.0), "{c}x{h}x{w} / {th}x{tw}: no cell scored");
             unscored += want.iter().filter(|&&v| v == -1.0).count();

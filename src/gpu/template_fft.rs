@@ -17,6 +17,7 @@ use super::check::{self, shape_err};
 use super::fft::{fft_pass, twiddles, FftAxis, MAX_FFT_LEN};
 use super::template::MAX_CHANNELS;
 use super::{groups_for, Batch, DType, GpuContext, GpuError, GpuResult, Kernel, Tensor};
+pub use crate::cpu::template::ChannelMeans;
 use crate::cpu::template_fft::fft_grid;
 
 /// Workgroup size (x) of every entry point.
@@ -83,11 +84,13 @@ pub struct FftGrid {
     pub grid_h: usize,
     /// Channels of map and templates.
     pub channels: usize,
+    /// Which means the NCC subtracts (sets the product planes).
+    pub means: ChannelMeans,
 }
 
 impl FftGrid {
     /// The grid for a `map_w × map_h` map and templates of at most `box_w × box_h` cells.
-    pub fn new(map_w: usize, map_h: usize, box_w: usize, box_h: usize, channels: usize) -> GpuResult<Self> {
+    pub fn new(map_w: usize, map_h: usize, box_w: usize, box_h: usize, channels: usize, means: ChannelMeans) -> GpuResult<Self> {
         let op = "template_ncc_fft";
         if map_w == 0 || map_h == 0 || box_w == 0 || box_h == 0 {
             return Err(shape_err(op, format!("empty map {map_w}x{map_h} or template box {box_w}x{box_h}")));
@@ -102,7 +105,7 @@ impl FftGrid {
                 format!("map {map_w}x{map_h} with template box {box_w}x{box_h} needs a {grid_w}x{grid_h} grid; at most {MAX_FFT_LEN} per side"),
             ));
         }
-        Ok(Self { map_w, map_h, box_w, box_h, grid_w, grid_h, channels })
+        Ok(Self { map_w, map_h, box_w, box_h, grid_w, grid_h, channels, means })
     }
 
     /// Complex planes per side (the C + 2 real planes in pairs).
@@ -110,9 +113,13 @@ impl FftGrid {
         (self.channels + 3) / 2
     }
 
-    /// Complex product planes per hypothesis (the 2C + 4 correlations in pairs).
+    /// Complex product planes per hypothesis: the 2C + 4 correlations in pairs, or the 6 of
+    /// [`ChannelMeans::Joint`].
     pub fn product_planes(&self) -> usize {
-        self.channels + 2
+        match self.means {
+            ChannelMeans::PerChannel => self.channels + 2,
+            ChannelMeans::Joint => 3,
+        }
     }
 
     fn params(&self) -> TemplateFftParams {
@@ -129,6 +136,19 @@ impl FftGrid {
             ..Default::default()
         }
     }
+}
+
+/// How [`template_ncc_fft`] scores: indicator threshold, least overlap and means.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NccScoring {
+    /// Masks and validity count as 1 at or above this value, else 0.
+    pub threshold: f32,
+    /// Least overlap as a share of the template's mask cells.
+    pub min_share: f32,
+    /// Least overlap, cells (floor).
+    pub min_weight: f32,
+    /// Which means the NCC subtracts.
+    pub means: ChannelMeans,
 }
 
 /// One hypothesis: its template `[C, th, tw]` and mask `[th, tw]` (or `[1, th, tw]`), f32.
@@ -173,21 +193,15 @@ fn check_plane(op: &'static str, what: &str, t: &Tensor, h: usize, w: usize) -> 
 
 /// Masked NCC of every template in `templates` centred at every cell of `map` (`[C, H, W]`,
 /// validity `valid` with `H·W` elements): the scores of
-/// [`super::template::template_ncc`] with the masks and the validity taken as indicators
-/// (value ≥ `threshold`), the least overlap per hypothesis `max(cells · min_share,
-/// min_weight)` (`cells`: its mask's indicator cells). The map's spectra are computed once;
+/// [`crate::cpu::template::template_ncc`] with the masks and the validity taken as indicators
+/// (value ≥ `scoring.threshold`), the least overlap per hypothesis `max(cells · min_share,
+/// min_weight)` (`cells`: its mask's indicator cells), the means subtracted per
+/// `scoring.means`. The map's spectra are computed once;
 /// hypotheses are chunked so that no buffer exceeds the storage binding limit, one submission
 /// per chunk and no readback.
-pub fn template_ncc_fft(
-    ctx: &GpuContext,
-    map: &Tensor,
-    valid: &Tensor,
-    templates: &[TemplateInput<'_>],
-    threshold: f32,
-    min_share: f32,
-    min_weight: f32,
-) -> GpuResult<TemplateScores> {
+pub fn template_ncc_fft(ctx: &GpuContext, map: &Tensor, valid: &Tensor, templates: &[TemplateInput<'_>], scoring: NccScoring) -> GpuResult<TemplateScores> {
     let op = "template_ncc_fft";
+    let NccScoring { threshold, min_share, min_weight, means } = scoring;
     let [c, h, w] = check::chw(op, map)?;
     check_plane(op, "map validity", valid, h, w)?;
     if templates.is_empty() {
@@ -207,7 +221,7 @@ pub fn template_ncc_fft(
     }
     let box_h = dims.iter().map(|d| d.0).max().unwrap_or(1);
     let box_w = dims.iter().map(|d| d.1).max().unwrap_or(1);
-    let grid = FftGrid::new(w, h, box_w, box_h, c)?;
+    let grid = FftGrid::new(w, h, box_w, box_h, c, means)?;
     let base = grid.params();
     let plane_bytes = (grid.grid_w * grid.grid_h * 2 * 4) as u64;
     let max_binding = ctx.limits().max_storage_buffer_binding_size;
@@ -229,6 +243,9 @@ pub fn template_ncc_fft(
     let map_spec = Tensor::empty(ctx, "map spectra", &[grid.side_planes(), grid.grid_h, grid.grid_w, 2], DType::F32)?;
     let cell_groups = [groups_for(grid.grid_w, WG), grid.grid_h as u32, 1];
     let kernel = |entry| Kernel::new("template_fft", entry).with("CHANNELS", c as f64);
+    // Only the products and the score depend on the means (one pipeline of each packer).
+    let joint = f64::from(u8::from(means == ChannelMeans::Joint));
+    let scoring = |entry| kernel(entry).with("JOINT_MEANS", joint);
     let mut b = ctx.batch();
     // The map side, once: pack, rows holding map cells, then every column.
     b.dispatch(
@@ -258,7 +275,7 @@ pub fn template_ncc_fft(
         fft_pass(&mut b, &tspec, &tw_cols, FftAxis::Cols, 0, grid.grid_w, false)?;
         let p = TemplateFftParams { hyp: n as u32, first_hyp: first as u32, total_hyps: nh as u32, min_share, min_weight, ..base };
         b.dispatch(
-            &kernel("spectra"),
+            &scoring("spectra"),
             bytemuck::bytes_of(&p),
             &[map_spec.buffer(), tspec.buffer(), prod.buffer()],
             [groups_for(grid.grid_w, WG), grid.grid_h as u32, n as u32],
@@ -266,7 +283,7 @@ pub fn template_ncc_fft(
         // Inverse: every column, then only the rows that hold map cells (from −cy, wrapped).
         fft_pass(&mut b, &prod, &tw_cols, FftAxis::Cols, 0, grid.grid_w, true)?;
         fft_pass(&mut b, &prod, &tw_rows, FftAxis::Rows, grid.grid_h - box_h / 2, h, true)?;
-        b.dispatch(&kernel("ncc"), bytemuck::bytes_of(&p), &[prod.buffer(), cells.buffer(), out.buffer()], [groups_for(w, WG), h as u32, n as u32])?;
+        b.dispatch(&scoring("ncc"), bytemuck::bytes_of(&p), &[prod.buffer(), cells.buffer(), out.buffer()], [groups_for(w, WG), h as u32, n as u32])?;
         submit_keeping(b, &[&tspec, &prod]);
         b = ctx.batch();
     }

@@ -22,7 +22,7 @@
 
 use crate::geo::camera::GroundRectification;
 use crate::geo::search::{PreparedSearch, Viewport};
-use crate::gpu::template_fft::{self, TemplateInput};
+use crate::gpu::template_fft::{self, ChannelMeans, NccScoring, TemplateInput};
 use crate::gpu::{resample, structural, warp, DType, GpuContext, GpuError, GpuResult, Tensor};
 use crate::imaging::GrayImage;
 
@@ -53,6 +53,13 @@ pub const SCALES: [f64; 3] = [0.9, 1.0, 1.1];
 /// 86.6 %, so the default stays raw NCC (`--set retrieval.structural.size_exponent=0.25`
 /// where the telemetry is known to be good).
 pub const SIZE_EXPONENT: f64 = 0.0;
+/// The means the descriptor NCC subtracts (see [`ChannelMeans`]): each channel's own. The
+/// joint mean (the flattened descriptor's NCC, 6 instead of 2C + 4 correlations) took 0.88× the
+/// CPU time on the 320 × 256 dev scenes but lost 4 of 96 queries at Recall@1 there and 5 of 96
+/// on the 640 × 512 suite scenes, and 2 queries per seed at 20 m on one dev scene
+/// (docs/benchmarks.md, "Cheaper settings, measured"), so it is an option
+/// (`retrieval.structural.channel_means = "joint"`).
+pub const CHANNEL_MEANS: ChannelMeans = ChannelMeans::PerChannel;
 /// A cell counts as covered when this share of its pixels is valid (excludes rotation borders).
 pub const COVERED: f32 = 0.99;
 /// Least share of the template's cells that must overlap valid map cells for a score.
@@ -92,6 +99,9 @@ pub struct StructuralRetrievalParams {
     /// spreads as 1/√n (γ = 0.5, a z-score), so a smaller template's chance peaks are higher;
     /// 0 compares raw NCC.
     pub size_exponent: f64,
+    /// Which means the descriptor NCC subtracts: `per_channel` (each orientation channel's
+    /// own) or `joint` (one over the flattened descriptor).
+    pub channel_means: ChannelMeans,
 }
 
 impl Default for StructuralRetrievalParams {
@@ -108,6 +118,7 @@ impl Default for StructuralRetrievalParams {
             nms_tile_share: NMS_TILE_SHARE,
             rectify: true,
             size_exponent: SIZE_EXPONENT,
+            channel_means: CHANNEL_MEANS,
         }
     }
 }
@@ -250,7 +261,13 @@ pub fn retrieve(
         (Vec::new(), Vec::new())
     } else {
         let inputs: Vec<TemplateInput<'_>> = descriptors.iter().map(|(t, m)| TemplateInput { template: t, mask: m }).collect();
-        let scores = template_fft::template_ncc_fft(ctx, &canvas.feat, &canvas.valid, &inputs, COVERED, p.min_overlap, MIN_OVERLAP_CELLS)?;
+        let scores = template_fft::template_ncc_fft(
+            ctx,
+            &canvas.feat,
+            &canvas.valid,
+            &inputs,
+            NccScoring { threshold: COVERED, min_share: p.min_overlap, min_weight: MIN_OVERLAP_CELLS, means: p.channel_means },
+        )?;
         let (surfaces, cells) = scores.read(ctx)?;
         (surfaces, cells.into_iter().map(f64::from).collect())
     };

@@ -1,4 +1,4 @@
-use scc_loc::cpu::template::{template_ncc, TemplateDims};
+use scc_loc::cpu::template::{template_ncc, ChannelMeans, TemplateDims};
 use scc_loc::gpu::{template, DType, Tensor};
 
 use crate::common::{assert_close, ctx, rng, POISON};
@@ -23,7 +23,17 @@ fn template_ncc_matches_cpu_and_finds_the_planted_template() {
         }
     }
     let mask: Vec<f32> = (0..th * tw).map(|i| if i % 11 == 3 { 0.0 } else { 1.0 }).collect();
-    let d = TemplateDims { map_w: w, map_h: h, t_w: tw, t_h: th, channels: c, cx: (tw / 2) as i64, cy: (th / 2) as i64, min_weight: 20.0 };
+    let d = TemplateDims {
+        map_w: w,
+        map_h: h,
+        t_w: tw,
+        t_h: th,
+        channels: c,
+        cx: (tw / 2) as i64,
+        cy: (th / 2) as i64,
+        min_weight: 20.0,
+        means: ChannelMeans::PerChannel,
+    };
     let want = template_ncc(&map, &valid, &tmpl, &mask, d);
     let tm = Tensor::from_f32(ctx, "map", &[c, h, w], &map).unwrap();
     let tv = Tensor::from_f32(ctx, "valid", &[h, w], &valid).unwrap();

@@ -1,6 +1,8 @@
-use scc_loc::cpu::template::{template_ncc, TemplateDims};
+use scc_loc::cpu::template::{template_ncc, ChannelMeans, TemplateDims};
 use scc_loc::cpu::template_fft::template_ncc_fft as cpu_template_ncc_fft;
-use scc_loc::gpu::template_fft::{template_ncc_fft, TemplateInput};
+use scc_loc::gpu::template_fft::{template_ncc_fft, NccScoring, TemplateInput};
+
+const SCORING: NccScoring = NccScoring { threshold: 0.5, min_share: 0.5, min_weight: 1.0, means: ChannelMeans::PerChannel };
 use scc_loc::gpu::Tensor;
 use scc_loc::util::rng::Rng;
 
@@ -47,30 +49,39 @@ fn template_ncc_fft_matches_the_direct_kernel_for_several_templates() {
     let inputs: Vec<TemplateInput<'_>> = tensors.iter().map(|(t, m)| TemplateInput { template: t, mask: m }).collect();
     let tm = Tensor::from_f32(ctx, "map", &[c, h, w], &map).unwrap();
     let tv = Tensor::from_f32(ctx, "valid", &[h, w], &valid).unwrap();
-    let scores = template_ncc_fft(ctx, &tm, &tv, &inputs, 0.5, min_share, min_weight).unwrap();
-    let (surfaces, cells) = scores.read(ctx).unwrap();
-    for (k, (th, tw, t, m)) in templates.iter().enumerate() {
-        let n_cells: f32 = m.iter().sum();
-        assert_eq!(cells[k], n_cells, "template {k}: mask cells");
-        let d = TemplateDims {
-            map_w: w,
-            map_h: h,
-            t_w: *tw,
-            t_h: *th,
-            channels: c,
-            cx: (tw / 2) as i64,
-            cy: (th / 2) as i64,
-            min_weight: (n_cells * min_share).max(min_weight),
-        };
-        let direct = template_ncc(&map, &valid, t, m, d);
-        let reference = cpu_template_ncc_fft(&map, &valid, t, m, d);
-        assert_close(&format!("cpu template_ncc_fft {th}x{tw} vs direct"), &reference, &direct, 1e-6);
-        assert_close(&format!("template_ncc_fft {th}x{tw} vs cpu"), &surfaces[k], &reference, 1e-4);
-        assert_close(&format!("template_ncc_fft {th}x{tw} vs direct"), &surfaces[k], &direct, 1e-4);
-        // Both agree on which cells have a score.
-        let scored = |s: &[f32]| s.iter().map(|&v| v > -1.0).collect::<Vec<_>>();
-        assert_eq!(scored(&surfaces[k]), scored(&direct), "template {k}: scored cells");
+    let mut by_means = Vec::new();
+    for means in [ChannelMeans::PerChannel, ChannelMeans::Joint] {
+        let scores = template_ncc_fft(ctx, &tm, &tv, &inputs, NccScoring { threshold: 0.5, min_share, min_weight, means }).unwrap();
+        let (surfaces, cells) = scores.read(ctx).unwrap();
+        for (k, (th, tw, t, m)) in templates.iter().enumerate() {
+            let n_cells: f32 = m.iter().sum();
+            assert_eq!(cells[k], n_cells, "template {k}: mask cells");
+            let d = TemplateDims {
+                map_w: w,
+                map_h: h,
+                t_w: *tw,
+                t_h: *th,
+                channels: c,
+                cx: (tw / 2) as i64,
+                cy: (th / 2) as i64,
+                min_weight: (n_cells * min_share).max(min_weight),
+                means,
+            };
+            let direct = template_ncc(&map, &valid, t, m, d);
+            let reference = cpu_template_ncc_fft(&map, &valid, t, m, d);
+            assert_close(&format!("cpu template_ncc_fft {th}x{tw} {means:?} vs direct"), &reference, &direct, 1e-6);
+            assert_close(&format!("template_ncc_fft {th}x{tw} {means:?} vs cpu"), &surfaces[k], &reference, 1e-4);
+            assert_close(&format!("template_ncc_fft {th}x{tw} {means:?} vs direct"), &surfaces[k], &direct, 1e-4);
+            // Both agree on which cells have a score.
+            let scored = |s: &[f32]| s.iter().map(|&v| v > -1.0).collect::<Vec<_>>();
+            assert_eq!(scored(&surfaces[k]), scored(&direct), "template {k} {means:?}: scored cells");
+        }
+        by_means.push(surfaces);
     }
+    // The two definitions are different scores (the joint one ignores each channel's mean).
+    let differ = by_means[0].iter().flatten().zip(by_means[1].iter().flatten()).filter(|(a, b)| **a > -1.0 && (*a - *b).abs() > 1e-3).count();
+    assert!(differ > 100, "per-channel and joint means agree at all but {differ} cells");
+    let surfaces = &by_means[1];
     // The planted template peaks where it was cut (centre cell (20 + 9/2, 9 + 12/2)).
     let best = (0..h * w).max_by(|&a, &b| surfaces[1][a].total_cmp(&surfaces[1][b])).unwrap();
     assert_eq!((best % w, best / w), (24, 15));
@@ -83,10 +94,13 @@ fn template_ncc_fft_rejects_bad_inputs() {
     let v = Tensor::from_f32(ctx, "valid", &[4, 4], &[1.0; 16]).unwrap();
     let t = Tensor::from_f32(ctx, "tmpl", &[3, 2, 2], &[0.0; 12]).unwrap();
     let k = Tensor::from_f32(ctx, "mask", &[2, 2], &[1.0; 4]).unwrap();
-    let e = template_ncc_fft(ctx, &m, &v, &[TemplateInput { template: &t, mask: &k }], 0.5, 0.5, 1.0).err().expect("channel mismatch").to_string();
+    let e = template_ncc_fft(ctx, &m, &v, &[TemplateInput { template: &t, mask: &k }], SCORING).err().expect("channel mismatch").to_string();
     assert!(e.contains("3 channels") && e.contains("2"), "{e}");
-    assert!(template_ncc_fft(ctx, &m, &v, &[], 0.5, 0.5, 1.0).is_err());
+    assert!(template_ncc_fft(ctx, &m, &v, &[], SCORING).is_err());
     let t2 = Tensor::from_f32(ctx, "tmpl", &[2, 2, 2], &[0.0; 8]).unwrap();
-    let e = template_ncc_fft(ctx, &m, &v, &[TemplateInput { template: &t2, mask: &k }], f32::NAN, 0.5, 1.0).err().expect("NaN threshold").to_string();
+    let e = template_ncc_fft(ctx, &m, &v, &[TemplateInput { template: &t2, mask: &k }], NccScoring { threshold: f32::NAN, ..SCORING })
+        .err()
+        .expect("NaN threshold")
+        .to_string();
     assert!(e.contains("NaN"), "{e}");
 }

@@ -9,7 +9,7 @@
 
 use clap::Args;
 use scc_loc::gpu::correlation::{self, Along};
-use scc_loc::gpu::template_fft::{template_ncc_fft, TemplateInput};
+use scc_loc::gpu::template_fft::{template_ncc_fft, ChannelMeans, NccScoring, TemplateInput};
 use scc_loc::gpu::{fft, structural, template, GpuContext, Tensor};
 use scc_loc::imaging::GrayImage;
 use scc_loc::matching::structural::register::{register, register_side, MovingSide, RegisterParams};
@@ -110,6 +110,17 @@ fn retrieval_rows(ctx: &GpuContext, it: usize, r: &mut Rng) -> anyhow::Result<Ve
     // A 2-D transform of n points: ~5 n log2 n flops (2.5 n log2 n multiply-adds).
     let fft_macs = planes as f64 * 2.5 * n as f64 * (n as f64).log2();
     rows.push(row("fft2 forward", format!("{planes}x{FFT_SIDE}²"), time_calls(ctx, it, || Ok(fft::fft2(ctx, &data, false)?))?, fft_macs));
+    // The two passes apart: rows read contiguous points, columns points a plane row apart.
+    let twiddles = fft::twiddles(ctx, FFT_SIDE)?;
+    for (name, axis) in [("fft rows", fft::FftAxis::Rows), ("fft columns", fft::FftAxis::Cols)] {
+        let pass = || -> anyhow::Result<()> {
+            let mut b = ctx.batch();
+            fft::fft_pass(&mut b, &data, &twiddles, axis, 0, FFT_SIDE, false)?;
+            b.submit();
+            Ok(())
+        };
+        rows.push(row(name, format!("{planes}x{FFT_SIDE}²"), time_calls(ctx, it, pass)?, fft_macs / 2.0));
+    }
     let c = CANVAS_CELLS;
     let map = Tensor::from_f32(ctx, "map", &[BINS, c, c], &r.vec_f32(BINS * c * c, 0.1, 0.6))?;
     let valid = Tensor::from_f32(ctx, "valid", &[c, c], &vec![1.0; c * c])?;
@@ -135,15 +146,17 @@ fn retrieval_rows(ctx: &GpuContext, it: usize, r: &mut Rng) -> anyhow::Result<Ve
         macs,
     ));
     let inputs: Vec<TemplateInput<'_>> = templates.iter().map(|(t, m)| TemplateInput { template: t, mask: m }).collect();
-    rows.push(row(
-        "template_ncc_fft",
-        format!("{HYPOTHESES}x {c}² vs {cw}x{ch}"),
-        time_calls(ctx, it, || {
-            drop(template_ncc_fft(ctx, &map, &valid, &inputs, 0.5, 0.5, 1.0)?.read(ctx)?);
-            Ok(())
-        })?,
-        macs,
-    ));
+    for (name, means) in [("template_ncc_fft", ChannelMeans::PerChannel), ("template_ncc_fft joint", ChannelMeans::Joint)] {
+        rows.push(row(
+            name,
+            format!("{HYPOTHESES}x {c}² vs {cw}x{ch}"),
+            time_calls(ctx, it, || {
+                drop(template_ncc_fft(ctx, &map, &valid, &inputs, NccScoring { threshold: 0.5, min_share: 0.5, min_weight: 1.0, means })?.read(ctx)?);
+                Ok(())
+            })?,
+            macs,
+        ));
+    }
     Ok(rows)
 }
 
