@@ -135,3 +135,27 @@ fn prior_off_the_map_is_a_clear_failure_not_a_panic() {
     let l = loc.localize(&region, &scc_loc::pipeline::QueryInput { name: "nan".into(), image, meta: bad, prior: (e, n) }, false);
     assert!(l.error.unwrap().contains("pitch"));
 }
+
+#[test]
+fn fine_map_footprints_are_searched_on_a_resampled_canvas() {
+    // The demo's footprints span 121–143 canvas px; a cap of 64 px resamples the canvas by about
+    // 0.5 (as a map twice finer than its frames need would be), so candidates found on the
+    // coarser canvas must map back to the canvas's own pixels to be matched at all.
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("demo/scene");
+    let out = std::env::temp_dir().join(format!("sccloc_e2e_fine_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_sccloc"))
+        .args(["eval", "--quiet", "--root"])
+        .arg(&root)
+        .args(["--region", "demo", "--set", "retrieval.structural.max_footprint_px=64", "--out"])
+        .arg(&out)
+        .status()
+        .expect("run sccloc eval");
+    assert!(status.success(), "sccloc eval failed: {status}");
+    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    // Measured: Recall@5 100 %, Acc@10 83 %, median 2.75 m, as at the full resolution.
+    assert!(s["recall_at"]["5"].as_f64().unwrap() >= 99.0, "Recall@5 {}", s["recall_at"]["5"]);
+    assert!(s["acc_at_10"].as_f64().unwrap() >= 80.0, "Acc@10 {}", s["acc_at_10"]);
+    assert!(s["median_error_m"].as_f64().unwrap() <= 5.0, "median {}", s["median_error_m"]);
+    let _ = std::fs::remove_dir_all(&out);
+}

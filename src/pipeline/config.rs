@@ -389,6 +389,12 @@ impl LocalizerConfig {
         let st = &self.retrieval.structural;
         check("retrieval.structural.stride", st.stride.to_string(), (1..=64).contains(&st.stride), "must be in [1, 64] px")?;
         check(
+            "retrieval.structural.max_footprint_px",
+            st.max_footprint_px.to_string(),
+            st.max_footprint_px.is_finite() && st.max_footprint_px >= 4.0 * st.stride as f64,
+            "must be finite and at least 4 × retrieval.structural.stride px",
+        )?;
+        check(
             "retrieval.structural.base_stride",
             st.base_stride.to_string(),
             st.base_stride >= 1 && st.stride.is_multiple_of(st.base_stride.max(1)),

@@ -53,6 +53,14 @@ pub const SCALES: [f64; 3] = [0.9, 1.0, 1.1];
 /// 86.6 %, so the default stays raw NCC (`--set retrieval.structural.size_exponent=0.25`
 /// where the telemetry is known to be good).
 pub const SIZE_EXPONENT: f64 = 0.0;
+/// Largest shorter side of the query footprint on the canvas the search runs on, pixels: a map
+/// finer than this needs is searched on a canvas resampled down so the footprint spans this
+/// (the descriptor's cells, blur and stride are in canvas pixels, so a fine map would otherwise
+/// cost as its pixel count: 6.2 s of retrieval per 640 × 512 query at 250–350 m on a 0.3 m/px
+/// map, against 0.2 s on the dev scenes; docs/benchmarks.md, "Fine maps"). 20 cells of
+/// [`RETRIEVAL_STRIDE`]: above every footprint of the dev scenes and the suite (49–143 px, 6–18
+/// cells), which are never resampled; 13 cells (stride 16) lost 11 of 96 dev queries at 20 m.
+pub const RETRIEVAL_MAX_FOOTPRINT_PX: f64 = 160.0;
 /// The means the descriptor NCC subtracts (see [`ChannelMeans`]): each channel's own. The
 /// joint mean (the flattened descriptor's NCC, 6 instead of 2C + 4 correlations) took 0.88× the
 /// CPU time on the 320 × 256 dev scenes but lost 4 of 96 queries at Recall@1 there and 5 of 96
@@ -102,6 +110,10 @@ pub struct StructuralRetrievalParams {
     /// Which means the descriptor NCC subtracts: `per_channel` (each orientation channel's
     /// own) or `joint` (one over the flattened descriptor).
     pub channel_means: ChannelMeans,
+    /// Largest shorter side of the query footprint on the searched canvas, canvas pixels: a
+    /// larger footprint (a map finer than the frame needs) is searched on the canvas resampled
+    /// down by `max_footprint_px / footprint` (see [`RETRIEVAL_MAX_FOOTPRINT_PX`]).
+    pub max_footprint_px: f64,
 }
 
 impl Default for StructuralRetrievalParams {
@@ -119,6 +131,7 @@ impl Default for StructuralRetrievalParams {
             rectify: true,
             size_exponent: SIZE_EXPONENT,
             channel_means: CHANNEL_MEANS,
+            max_footprint_px: RETRIEVAL_MAX_FOOTPRINT_PX,
         }
     }
 }
@@ -398,6 +411,17 @@ pub fn candidates(
     let (canvas_grey, canvas_valid) = prep.canvas_planes();
     let tile_side = prep.block.0.min(prep.block.1) as f64;
     let (cg, cv) = upload_standardised(ctx, "canvas", cw, ch, &canvas_grey, Some(&canvas_valid))?;
+    // The template the search slides (the rectified frame when there is one) at the prior scale.
+    let (tw, th) = rectification.map_or((query_grey.w, query_grey.h), |r| (r.width, r.height));
+    let k = working_scale(tw.min(th) as f64 * query_to_canvas, p.max_footprint_px, (cw, ch), p.stride);
+    let (cg, cv) = if k < 1.0 {
+        // Antialiased, so the coarser cells average the fine map rather than sample it.
+        let (ww, wh) = ((cw as f64 * k).round() as usize, (ch as f64 * k).round() as usize);
+        let g = resample::resize_antialias_bicubic(ctx, &cg.reshape(&[1, ch, cw])?, wh, ww)?;
+        (g.reshape(&[wh, ww])?, resample::resize_antialias_bicubic(ctx, &cv, wh, ww)?)
+    } else {
+        (cg, cv)
+    };
     let desc = describe_canvas(ctx, &cg, &cv, p)?;
     let (qg, _) = upload_standardised(ctx, "query", query_grey.w, query_grey.h, &query_grey.data, None)?;
     // The bird's-eye view of the frame: the template's pixels keep the query → canvas scale,
@@ -410,29 +434,51 @@ pub fn candidates(
             let rq = warp::warp_f32_projective(ctx, &src, &h, rect.width, rect.height)?;
             let rv = warp::warp_f32_projective(ctx, &ones, &h, rect.width, rect.height)?;
             let rq = rq.reshape(&[rect.height, rect.width])?;
-            retrieve(ctx, &desc, &rq, Some(&rv), query_to_canvas, tile_side, top_n, p)?
+            retrieve(ctx, &desc, &rq, Some(&rv), query_to_canvas * k, tile_side * k, top_n, p)?
         }
-        None => retrieve(ctx, &desc, &qg, None, query_to_canvas, tile_side, top_n, p)?,
+        None => retrieve(ctx, &desc, &qg, None, query_to_canvas * k, tile_side * k, top_n, p)?,
     };
     let cands = r
         .candidates
         .into_iter()
         .map(|c| Candidate {
             score: c.score,
-            tile: Viewport { cx: c.centre[0], cy: c.centre[1], w: tile_side * c.scale, h: tile_side * c.scale },
+            // Back to the canvas's own pixels.
+            tile: Viewport { cx: c.centre[0] / k, cy: c.centre[1] / k, w: tile_side * c.scale, h: tile_side * c.scale },
             heading_offset_deg: c.heading_offset_deg,
             scale: c.scale,
             heatmap: Some(Heatmap { data: c.heatmap, width: c.heat_w, height: c.heat_h }),
             database_score: None,
-            footprint_uncertainty_px: Some(FOOTPRINT_PRIOR_CELLS * p.stride as f64),
+            footprint_uncertainty_px: Some(FOOTPRINT_PRIOR_CELLS * p.stride as f64 / k),
         })
         .collect();
     Ok((cands, Heatmap { data: r.heat, width: r.cells_w, height: r.cells_h }))
 }
 
+/// The factor (≤ 1) the canvas is resampled by before the search: the footprint's shorter side
+/// (`footprint_px`, canvas pixels) brought down to `max_footprint_px`, but never so far that the
+/// `canvas` (width, height) keeps fewer than four cells of `stride` per side.
+pub fn working_scale(footprint_px: f64, max_footprint_px: f64, canvas: (usize, usize), stride: usize) -> f64 {
+    if !(footprint_px.is_finite() && footprint_px > max_footprint_px && max_footprint_px > 0.0) {
+        return 1.0;
+    }
+    let floor = (4 * stride.max(1)) as f64 / canvas.0.min(canvas.1).max(1) as f64;
+    (max_footprint_px / footprint_px).max(floor).min(1.0)
+}
+
 #[cfg(test)]
 mod tests {
-    use super::normalise_template_sizes;
+    use super::{normalise_template_sizes, working_scale};
+
+    #[test]
+    fn working_scale_shrinks_only_large_footprints_and_keeps_cells() {
+        assert_eq!(working_scale(200.0, 320.0, (700, 700), 8), 1.0);
+        assert_eq!(working_scale(320.0, 320.0, (700, 700), 8), 1.0);
+        assert!((working_scale(640.0, 320.0, (3000, 2800), 8) - 0.5).abs() < 1e-12);
+        // At least four cells of the stride remain along the canvas's shorter side.
+        assert!((working_scale(10_000.0, 320.0, (400, 320), 8) - 0.1).abs() < 1e-12);
+        assert_eq!(working_scale(f64::NAN, 320.0, (700, 700), 8), 1.0);
+    }
 
     #[test]
     fn template_size_normalisation_scales_smaller_templates_and_keeps_no_score() {
