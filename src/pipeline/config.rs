@@ -19,11 +19,21 @@ use crate::select::CdRapsParams;
 
 /// Retrieval top-N (the paper's main setting, Top-5).
 pub const TOP_N: usize = 5;
-/// Shorter query side the matcher works at, pixels (see [`MatchingConfig::min_side`]). 200
-/// (12 cells of the stride-16 coarse level): against 320 it took 0.37× the CPU time at the same
-/// accuracy (within 5/10/20 m: 48/60/72 of 96 query runs at 200, 46/61/73 at 320; 640×512 suite
-/// scenes, seeds 0–2; docs/benchmarks.md, "Seed-stable fits").
-pub const MATCH_MIN_SIDE: usize = 200;
+/// Shorter query side the matcher works at, pixels (see [`MatchingConfig::min_side`]). 160
+/// (10 cells of the stride-16 coarse level). 320 → 200 took 0.37× the CPU time at the same
+/// accuracy (640×512 suite scenes, seeds 0–2; docs/benchmarks.md, "Seed-stable fits"); 200 →
+/// 160, seeds 0–2: 0.71× the CPU time on 96 suite queries (within 5/10/20 m, mean of seeds,
+/// 41.7/49.7/56.3 against 40.0/47.7/53.3) and 0.87× on 96 dev queries (64.0/76.7/85.7 against
+/// 65.3/78.0/86.3), every scene within one query of 200 (docs/benchmarks.md, "Cheaper
+/// settings, measured").
+pub const MATCH_MIN_SIDE: usize = 160;
+/// Longer side the localizer's matcher resizes each image down to, pixels
+/// (`matching.register.max_side`; [`RegisterParams`]'s own default, 640, serves the pair
+/// registration of `sccloc match`). It binds only on maps finer than the frame needs (a footprint
+/// wider than 400 map pixels): on the dev scenes and the suite every answer was identical at
+/// 400 and 640; on 0.3 m/px maps with 640 × 512 frames at 250–350 m it took the matching stage
+/// from 2.6 to 1.1 s per query at the same accuracy (docs/benchmarks.md, "Fine maps").
+pub const MATCH_MAX_SIDE: usize = 400;
 /// Global (rotation°, scale) hypotheses of the matcher after retrieval's alignment, beyond the
 /// identity: none. Retrieval already put heading and scale within half a step of its grid
 /// (2.5°, 5 %), which the stride-16 coarse cells and the guided templates absorb; the residual
@@ -164,7 +174,7 @@ pub struct MatchingConfig {
     /// The weight-free (structural) matcher: features, dense matching, global hypotheses and
     /// guided stage (`matching::register`). Its `hypotheses` default to none beyond the identity
     /// ([`RESIDUAL_HYPOTHESES`]: retrieval already aligned heading and scale); its match count is
-    /// `num_matches`.
+    /// `num_matches`; its `max_side` is [`MATCH_MAX_SIDE`].
     pub register: RegisterParams,
     /// The dense matcher: `structural` or `roma`.
     pub matcher: MatcherKind,
@@ -182,7 +192,7 @@ impl Default for MatchingConfig {
         Self {
             num_matches: RegisterParams::default().dense.count,
             min_side: MATCH_MIN_SIDE,
-            register: RegisterParams { hypotheses: RESIDUAL_HYPOTHESES.to_vec(), ..RegisterParams::default() },
+            register: RegisterParams { hypotheses: RESIDUAL_HYPOTHESES.to_vec(), max_side: MATCH_MAX_SIDE, ..RegisterParams::default() },
             matcher: MatcherKind::Structural,
             roma_seed: ROMA_SAMPLE_SEED,
             roma_coarse: crate::matching::roma::model::DEFAULT_COARSE,
