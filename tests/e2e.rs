@@ -22,7 +22,8 @@ fn demo_scene_localizes_within_metres() {
         .arg(&out)
         .status()
         .expect("run sccloc eval");
-    assert!(status.success(), "sccloc eval failed: {status}");
+    // Exit 1: the run is complete and some query has no position (its record says why).
+    assert!(matches!(status.code(), Some(0 | 1)), "sccloc eval failed: {status}");
     for f in ["results.csv", "results.jsonl", "summary.json", "trajectory.geojson", "run.json"] {
         assert!(out.join(f).is_file(), "missing {f}");
     }
@@ -64,9 +65,11 @@ fn demo_scene_localizes_within_metres() {
     assert_eq!(s["complete"], true);
     assert_eq!(s["run"]["version"], env!("CARGO_PKG_VERSION"));
     assert_eq!(s["run"]["spec"]["region"], "demo");
-    // Measured on this scene: Recall@5 100 %, Acc@10 83 % (one query, SIM_0006, lost to a CD-RAPS
-    // near-tie since the guided stage also starts from retrieval's placement), median 2.75 m,
-    // no failures.
+    // Measured on this scene: Recall@5 100 %, Acc@10 83 %, median 2.72 m; one query, SIM_0006,
+    // has no position (no candidate's guided stage finds a homography at the 160 px working
+    // size; at 200 px a wrong tile's pose won a CD-RAPS near-tie, 267 m off).
+    assert!(s["failures"].as_u64().is_some_and(|n| n <= 1), "failures {}", s["failures"]);
+    assert_eq!(status.success(), s["failures"].as_u64() == Some(0), "exit status {status} against {} failures", s["failures"]);
     assert!(s["recall_at"]["5"].as_f64().unwrap() >= 99.0, "Recall@5 {}", s["recall_at"]["5"]);
     assert!(f("acc_at_10") >= 80.0, "Acc@10 {}", f("acc_at_10"));
     assert!(f("median_error_m") <= 5.0, "median {}", f("median_error_m"));
@@ -151,9 +154,9 @@ fn fine_map_footprints_are_searched_on_a_resampled_canvas() {
         .arg(&out)
         .status()
         .expect("run sccloc eval");
-    assert!(status.success(), "sccloc eval failed: {status}");
+    assert!(matches!(status.code(), Some(0 | 1)), "sccloc eval failed: {status}");
     let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
-    // Measured: Recall@5 100 %, Acc@10 83 %, median 2.75 m, as at the full resolution.
+    // Measured: Recall@5 100 %, Acc@10 83 %, median 2.70 m, as at the full resolution.
     assert!(s["recall_at"]["5"].as_f64().unwrap() >= 99.0, "Recall@5 {}", s["recall_at"]["5"]);
     assert!(s["acc_at_10"].as_f64().unwrap() >= 80.0, "Acc@10 {}", s["acc_at_10"]);
     assert!(s["median_error_m"].as_f64().unwrap() <= 5.0, "median {}", s["median_error_m"]);
