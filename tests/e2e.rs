@@ -9,21 +9,31 @@ use std::path::PathBuf;
 
 use scc_loc::pipeline::{Localizer, LocalizerConfig};
 
-#[test]
-fn demo_scene_localizes_within_metres() {
-    // Through the binary users run: `sccloc eval` on the shipped scene, then its files.
+/// `sccloc eval` on the shipped demo scene with `extra` arguments, into a fresh temporary folder
+/// named after `tag`; the folder and the exit status.
+fn eval_demo(tag: &str, extra: &[&str]) -> (PathBuf, std::process::ExitStatus) {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("demo/scene");
-    let out = std::env::temp_dir().join(format!("sccloc_e2e_{}", std::process::id()));
+    let out = std::env::temp_dir().join(format!("{tag}_{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let status = std::process::Command::new(env!("CARGO_BIN_EXE_sccloc"))
         .args(["eval", "--root"])
         .arg(&root)
-        .args(["--region", "demo", "--out"])
+        .args(["--region", "demo"])
+        .args(extra)
+        .arg("--out")
         .arg(&out)
         .status()
         .expect("run sccloc eval");
     // Exit 1: the run is complete and some query has no position (its record says why).
     assert!(matches!(status.code(), Some(0 | 1)), "sccloc eval failed: {status}");
+    (out, status)
+}
+
+#[test]
+fn demo_scene_localizes_within_metres() {
+    // Through the binary users run: `sccloc eval` on the shipped scene, then its files.
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("demo/scene");
+    let (out, status) = eval_demo("sccloc_e2e", &[]);
     for f in ["results.csv", "results.jsonl", "summary.json", "trajectory.geojson", "run.json"] {
         assert!(out.join(f).is_file(), "missing {f}");
     }
@@ -144,17 +154,7 @@ fn fine_map_footprints_are_searched_on_a_resampled_canvas() {
     // The demo's footprints span 121–143 canvas px; a cap of 64 px resamples the canvas by about
     // 0.5 (as a map twice finer than its frames need would be), so candidates found on the
     // coarser canvas must map back to the canvas's own pixels to be matched at all.
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("demo/scene");
-    let out = std::env::temp_dir().join(format!("sccloc_e2e_fine_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
-    let status = std::process::Command::new(env!("CARGO_BIN_EXE_sccloc"))
-        .args(["eval", "--quiet", "--root"])
-        .arg(&root)
-        .args(["--region", "demo", "--set", "retrieval.structural.max_footprint_px=64", "--out"])
-        .arg(&out)
-        .status()
-        .expect("run sccloc eval");
-    assert!(matches!(status.code(), Some(0 | 1)), "sccloc eval failed: {status}");
+    let (out, _) = eval_demo("sccloc_e2e_fine", &["--quiet", "--set", "retrieval.structural.max_footprint_px=64"]);
     let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     // Measured: Recall@5 100 %, Acc@10 83 %, median 2.70 m, as at the full resolution.
     assert!(s["recall_at"]["5"].as_f64().unwrap() >= 99.0, "Recall@5 {}", s["recall_at"]["5"]);
