@@ -29,10 +29,11 @@ pub const TOP_N: usize = 5;
 pub const MATCH_MIN_SIDE: usize = 160;
 /// Longer side the localizer's matcher resizes each image down to, pixels
 /// (`matching.register.max_side`; [`RegisterParams`]'s own default, 640, serves the pair
-/// registration of `sccloc match`). It binds only on maps finer than the frame needs (a footprint
-/// wider than 400 map pixels): on the dev scenes and the suite every answer was identical at
-/// 400 and 640; on 0.3 m/px maps with 640 × 512 frames at 250–350 m it took the matching stage
-/// from 2.6 to 1.1 s per query at the same accuracy (docs/benchmarks.md, "Fine maps").
+/// registration of `sccloc match`). It binds only on maps finer than the frame needs (the query
+/// at map scale, or its map crop, longer than 400 px): on the dev scenes and the suite every
+/// answer was identical at 400 and 640; on 0.3 m/px maps with 640 × 512 frames at 250–350 m it
+/// took the matching stage from 2.6 to 1.1 s per query at the same accuracy
+/// (docs/benchmarks.md, "Fine maps").
 pub const MATCH_MAX_SIDE: usize = 400;
 /// Global (rotation°, scale) hypotheses of the matcher after retrieval's alignment, beyond the
 /// identity: none. Retrieval already put heading and scale within half a step of its grid

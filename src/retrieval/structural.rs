@@ -56,8 +56,8 @@ pub const SIZE_EXPONENT: f64 = 0.0;
 /// Largest shorter side of the query footprint on the canvas the search runs on, pixels: a map
 /// finer than this needs is searched on a canvas resampled down so the footprint spans this
 /// (the descriptor's cells, blur and stride are in canvas pixels, so a fine map would otherwise
-/// cost as its pixel count: 6.2 s of retrieval per 640 × 512 query at 250–350 m on a 0.3 m/px
-/// map, against 0.2 s on the dev scenes; docs/benchmarks.md, "Fine maps"). 20 cells of
+/// cost as its pixel count: 10.3 s of retrieval per 640 × 512 query at 250–350 m on a 0.3 m/px
+/// map, 1.9 s when resampled; docs/benchmarks.md, "Fine maps"). 20 cells of
 /// [`RETRIEVAL_STRIDE`]: above every footprint of the dev scenes and the suite (49–143 px, 6–18
 /// cells), which are never resampled; 13 cells (stride 16) lost 11 of 96 dev queries at 20 m.
 pub const RETRIEVAL_MAX_FOOTPRINT_PX: f64 = 160.0;
@@ -414,9 +414,12 @@ pub fn candidates(
     // The template the search slides (the rectified frame when there is one) at the prior scale.
     let (tw, th) = rectification.map_or((query_grey.w, query_grey.h), |r| (r.width, r.height));
     let k = working_scale(tw.min(th) as f64 * query_to_canvas, p.max_footprint_px, (cw, ch), p.stride);
+    // The searched canvas's size; its axes' own factors map positions back exactly (rounding
+    // the size moves them slightly off k).
+    let (ww, wh) = if k < 1.0 { (((cw as f64 * k).round() as usize).max(1), ((ch as f64 * k).round() as usize).max(1)) } else { (cw, ch) };
+    let (kx, ky) = (ww as f64 / cw as f64, wh as f64 / ch as f64);
     let (cg, cv) = if k < 1.0 {
         // Antialiased, so the coarser cells average the fine map rather than sample it.
-        let (ww, wh) = ((cw as f64 * k).round() as usize, (ch as f64 * k).round() as usize);
         let g = resample::resize_antialias_bicubic(ctx, &cg.reshape(&[1, ch, cw])?, wh, ww)?;
         (g.reshape(&[wh, ww])?, resample::resize_antialias_bicubic(ctx, &cv, wh, ww)?)
     } else {
@@ -444,7 +447,7 @@ pub fn candidates(
         .map(|c| Candidate {
             score: c.score,
             // Back to the canvas's own pixels.
-            tile: Viewport { cx: c.centre[0] / k, cy: c.centre[1] / k, w: tile_side * c.scale, h: tile_side * c.scale },
+            tile: Viewport { cx: c.centre[0] / kx, cy: c.centre[1] / ky, w: tile_side * c.scale, h: tile_side * c.scale },
             heading_offset_deg: c.heading_offset_deg,
             scale: c.scale,
             heatmap: Some(Heatmap { data: c.heatmap, width: c.heat_w, height: c.heat_h }),
