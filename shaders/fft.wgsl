@@ -1,6 +1,6 @@
-// Batched complex FFT of power-of-two length N along the lines (rows or columns) of planes of
+// Batched complex FFT of length N = 2^a 3^b along the lines (rows or columns) of planes of
 // interleaved complex f32 (vec2: re, im). A workgroup transforms WG / T lines of one plane, T
-// invocations per line, through up to four Stockham stages of radix 2, 4 or 8 (the plan in
+// invocations per line, through up to four Stockham stages of radix 2, 3, 4 or 8 (the plan in
 // R0..R3, pipeline constants): the first stage reads the line from the buffer, the last writes
 // it back in place, the stages between go through workgroup memory (two halves, ping-pong).
 // Few wide stages rather than log2 N radix-2 ones: every memory access costs lane by lane on a
@@ -17,7 +17,6 @@
 
 struct Params {
     n: u32,            // points per line (= N)
-    log2n: u32,        // log2(n)
     point_stride: u32, // elements between consecutive points of a line (1: rows; plane width: columns)
     line_stride: u32,  // elements between consecutive lines (plane width: rows; 1: columns)
     plane_stride: u32, // elements per plane
@@ -28,6 +27,7 @@ struct Params {
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,
+    _pad3: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -37,8 +37,8 @@ struct Params {
 // Invocations per workgroup.
 const WG: u32 = 64u;
 // Workgroup memory: two halves of HALF complex values; a workgroup's lines times N fit one half
-// (WG / T lines of N points: N <= 1024 and (WG / T) N <= WG * 8 for the smallest radix 8; 2 * 1024
-// * 8 bytes = the 16 KiB every adapter offers).
+// (WG / T lines of N points: N <= 1024, T a power of two of at least N over the smallest radix,
+// so (WG / T) N <= WG * 8; 2 * 1024 * 8 bytes = the 16 KiB every adapter offers).
 const HALF: u32 = 1024u;
 // The line length, the stage radices (1: no stage) and the invocations per line, as pipeline
 // constants: loop trip counts and the radix branches are then known when the shader compiles.
@@ -53,6 +53,8 @@ var<workgroup> buf: array<vec2<f32>, 2048>;
 
 // 1/sqrt(2), the eighth-turn twiddle's components.
 const H: f32 = 0.70710678118654752;
+// sqrt(3)/2, the third-turn twiddle's imaginary part (e^{-2 pi i / 3} = -1/2 - i sqrt(3)/2).
+const S3: f32 = 0.86602540378443865;
 
 fn cmul(a: vec2<f32>, b: vec2<f32>) -> vec2<f32> {
     return vec2<f32>(a.x * b.x - a.y * b.y, a.x * b.y + a.y * b.x);
@@ -118,7 +120,8 @@ fn stage(s: u32, r: u32, q: u32, live: bool, gbase: u32, lw: u32, t: u32) {
     for (var b = 0u; b < (m + T - 1u) / T; b++) {
         let i = t + b * T;
         if (live && i < m) {
-            let k = i & (q - 1u);
+            // q is a constant here: the modulo strength-reduces.
+            let k = i % q;
             let o = (i - k) * r + k;
             let tk = k * tw_step;
             if (r == 8u) {
@@ -142,6 +145,16 @@ fn stage(s: u32, r: u32, q: u32, live: bool, gbase: u32, lw: u32, t: u32) {
                 store(s, gbase, lw, o + q, v.v1);
                 store(s, gbase, lw, o + 2u * q, v.v2);
                 store(s, gbase, lw, o + 3u * q, v.v3);
+            } else if (r == 3u) {
+                // v_1,2 = a - (b + c)/2 -/+ i sqrt(3)/2 (b - c).
+                let a = load(s, gbase, lw, i);
+                let b = twiddled(s, gbase, lw, i + m, 1u, tk);
+                let c = twiddled(s, gbase, lw, i + 2u * m, 2u, tk);
+                let mid = a - 0.5 * (b + c);
+                let rot = S3 * mul_neg_i(b - c);
+                store(s, gbase, lw, o, a + b + c);
+                store(s, gbase, lw, o + q, mid + rot);
+                store(s, gbase, lw, o + 2u * q, mid - rot);
             } else {
                 let a = load(s, gbase, lw, i);
                 let c = twiddled(s, gbase, lw, i + m, 1u, tk);

@@ -28,7 +28,7 @@
 struct Params {
     map_w: u32,      // map cells along x
     map_h: u32,      // map cells along y
-    grid_w: u32,     // transform grid along x (power of two)
+    grid_w: u32,     // transform grid along x (an FFT length, 2^a 3^b)
     grid_h: u32,     // transform grid along y
     t_w: u32,        // pack_template: this template's width, cells
     t_h: u32,        // pack_template: this template's height

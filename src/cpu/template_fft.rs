@@ -27,23 +27,19 @@
 //! 0), so `n` is a whole count and is rounded to it: the `n ≥ min_weight` decision is then
 //! exactly the direct kernel's, whatever the transform's rounding.
 
-use super::fft::{fft2, C64};
+use super::fft::{fft2, fft_length, C64};
 use super::template::{ChannelMeans, OverlapSums, TemplateDims};
 
 /// An indicator (mask or validity) value counts as 1 above this, else 0.
 pub const INDICATOR_HALF: f32 = 0.5;
 
-/// The smallest power of two ≥ `n` (1 for 0).
-pub fn next_power_of_two(n: usize) -> usize {
-    n.max(1).next_power_of_two()
-}
-
 /// Side of the transform grid along one axis for a map of `map` cells and a template of `t`
 /// cells whose cell `c` sits on the scored map cell: the circular correlation over
 /// `P ≥ map + max(c, t − 1 − c)` cells wraps no template cell onto a map cell it does not
-/// overlap linearly (and `P ≥ t` holds the template), rounded up to a power of two.
+/// overlap linearly (and `P ≥ t` holds the template), rounded up to a transform length
+/// ([`fft_length`]: `2^a · 3^b`).
 pub fn fft_grid(map: usize, t: usize, c: usize) -> usize {
-    next_power_of_two((map + c.max(t.saturating_sub(1 + c))).max(t))
+    fft_length((map + c.max(t.saturating_sub(1 + c))).max(t))
 }
 
 /// Real planes of the map side, each `[map_h, map_w]`: `V`, `V Σ_c A_c²`, then `V A_c` per
@@ -154,10 +150,11 @@ mod tests {
 
     #[test]
     fn grid_holds_the_linear_correlation() {
+        assert_eq!(fft_grid(78, 30, 15), 96);
         assert_eq!(fft_grid(88, 30, 15), 128);
         assert_eq!(fft_grid(100, 30, 15), 128);
-        assert_eq!(fft_grid(114, 30, 15), 256);
-        assert_eq!(fft_grid(3, 20, 10), 32);
+        assert_eq!(fft_grid(114, 30, 15), 144);
+        assert_eq!(fft_grid(3, 20, 10), 24);
     }
 
     #[test]

@@ -1,6 +1,7 @@
-//! Batched complex FFT (`shaders/fft.wgsl`): power-of-two transforms along the rows or the
-//! columns of planes of interleaved complex f32, a few lines per workgroup, each through up to
-//! four Stockham stages of radix 8, 4 or 2 with workgroup memory between them.
+//! Batched complex FFT (`shaders/fft.wgsl`): transforms of length `2^a · 3^b` (`3^b ≤ 9`,
+//! [`crate::cpu::fft::is_fft_length`]) along the rows or the columns of planes of interleaved
+//! complex f32, a few lines per workgroup, each through up to four Stockham stages of radix 8,
+//! 4, 3 or 2 with workgroup memory between them.
 //! CPU reference in [`crate::cpu::fft`] (same sign and scaling conventions: forward
 //! `e^{−2πi kn/N}`, inverse conjugate with 1/N).
 //!
@@ -12,6 +13,7 @@ use bytemuck::{Pod, Zeroable};
 
 use super::check::{self, shape_err};
 use super::{Batch, DType, GpuContext, GpuResult, Kernel, Tensor};
+use crate::cpu::fft::{is_fft_length, MAX_POWER_OF_THREE};
 
 /// Longest transform (`MAX_N` in the shader: two halves of 1024 complex f32 fill the 16 KiB of
 /// workgroup memory every adapter offers).
@@ -21,10 +23,8 @@ pub const MAX_FFT_LEN: usize = 1024;
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable, Debug, Default)]
 pub struct FftParams {
-    /// Points per line (power of two; also the pipeline constant `N`).
+    /// Points per line (an FFT length; also the pipeline constant `N`).
     pub n: u32,
-    /// log2 of `n`.
-    pub log2n: u32,
     /// Elements (complex values) between consecutive points of a line.
     pub point_stride: u32,
     /// Elements between consecutive lines.
@@ -40,18 +40,28 @@ pub struct FftParams {
     /// 1 for the inverse transform.
     pub inverse: u32,
     /// Padding to 16-byte multiples.
-    pub _pad: [u32; 3],
+    pub _pad: [u32; 4],
 }
 
 /// Invocations per workgroup (`WG` in the shader).
 const WG: usize = 64;
 
-/// The Stockham stages of an `n`-point transform (radix 8 first, then 4s or a 2; at most four
-/// stages up to [`MAX_FFT_LEN`]; unused stages 1) and the invocations per line (`T`: one per
-/// butterfly of the narrowest stage, at most a workgroup).
+/// The Stockham stages of an `n`-point transform ([`is_fft_length`]: the power-of-two part
+/// radix 8 first, then 4s or a 2, then one radix-3 stage per factor 3; at most four stages up
+/// to [`MAX_FFT_LEN`]; unused stages 1) and the invocations per line (`T`: a power of two, at
+/// least one per butterfly of the narrowest stage, at most a workgroup, so that the workgroup's
+/// lines never straddle two workgroups).
 fn plan(n: usize) -> ([usize; 4], usize) {
     let mut radices = [1usize; 4];
-    let (mut rest, mut s) = (n, 0);
+    let threes = {
+        let (mut m, mut b) = (n.max(1), 0);
+        while m.is_multiple_of(3) {
+            m /= 3;
+            b += 1;
+        }
+        b
+    };
+    let (mut rest, mut s) = (n.max(1) / 3usize.pow(threes), 0);
     while rest > 1 && s < 4 {
         // Radix 8 while at least two more stages of 4 or 8 remain, else what is left.
         let r = if rest >= 64 || rest == 8 {
@@ -65,8 +75,11 @@ fn plan(n: usize) -> ([usize; 4], usize) {
         rest /= r;
         s += 1;
     }
+    for slot in radices.iter_mut().skip(s).take(threes as usize) {
+        *slot = 3;
+    }
     let min_r = radices.iter().copied().filter(|&r| r > 1).min().unwrap_or(2);
-    (radices, (n / min_r).clamp(1, WG))
+    (radices, n.div_ceil(min_r).next_power_of_two().clamp(1, WG))
 }
 
 /// Which lines of a plane a pass transforms.
@@ -78,16 +91,16 @@ pub enum FftAxis {
     Cols,
 }
 
-/// `(planes, rows, cols)` of a complex tensor `[planes, rows, cols, 2]` f32 with power-of-two
-/// sides up to [`MAX_FFT_LEN`].
+/// `(planes, rows, cols)` of a complex tensor `[planes, rows, cols, 2]` f32 whose sides are FFT
+/// lengths ([`is_fft_length`]: `2^a · 3^b`, `3^b ≤ 9`) up to [`MAX_FFT_LEN`].
 pub fn complex_planes(op: &'static str, t: &Tensor) -> GpuResult<(usize, usize, usize)> {
     let (planes, rows, cols) = match *t.shape() {
         [p, r, c, 2] if t.dtype() == DType::F32 => (p, r, c),
         ref s => return Err(shape_err(op, format!("expected an f32 complex tensor [planes, rows, cols, 2], got {s:?} {:?}", t.dtype()))),
     };
     for (what, n) in [("rows", rows), ("cols", cols)] {
-        if !n.is_power_of_two() || n > MAX_FFT_LEN {
-            return Err(shape_err(op, format!("{what} = {n} must be a power of two up to {MAX_FFT_LEN}")));
+        if !is_fft_length(n) || n > MAX_FFT_LEN {
+            return Err(shape_err(op, format!("{what} = {n} must be 2^a·3^b (3^b ≤ {MAX_POWER_OF_THREE}) up to {MAX_FFT_LEN}")));
         }
     }
     Ok((planes, rows, cols))
@@ -126,7 +139,6 @@ pub fn fft_pass(b: &mut Batch, data: &Tensor, twiddles: &Tensor, axis: FftAxis, 
     }
     let p = FftParams {
         n: n as u32,
-        log2n: n.trailing_zeros(),
         point_stride: point_stride as u32,
         line_stride: line_stride as u32,
         plane_stride: (rows * cols) as u32,
@@ -134,7 +146,7 @@ pub fn fft_pass(b: &mut Batch, data: &Tensor, twiddles: &Tensor, axis: FftAxis, 
         first_line: (first_line % lines) as u32,
         count: count as u32,
         inverse: inverse as u32,
-        _pad: [0; 3],
+        _pad: [0; 4],
     };
     let (r, t) = plan(n);
     let kernel = Kernel::new("fft", "fft_lines")
@@ -166,15 +178,21 @@ mod tests {
 
     #[test]
     fn plans_multiply_to_the_length_and_fit_workgroup_memory() {
-        for log in 1..=10 {
-            let n = 1usize << log;
+        for n in (1..=1024).filter(|&n| crate::cpu::fft::is_fft_length(n)) {
             let (r, t) = plan(n);
             assert_eq!(r.iter().product::<usize>(), n, "{n}: {r:?}");
-            assert!(r.iter().all(|&x| [1, 2, 4, 8].contains(&x)), "{n}: {r:?}");
+            assert!(r.iter().all(|&x| [1, 2, 3, 4, 8].contains(&x)), "{n}: {r:?}");
+            // T divides the workgroup and covers the narrowest stage's butterflies.
+            assert!(t.is_power_of_two() && t <= 64, "{n}: T={t}");
+            let min_r = r.iter().copied().filter(|&x| x > 1).min().unwrap_or(2);
+            assert!(t >= (n / min_r).min(64), "{n}: {r:?} T={t}");
             // One half of the shader's workgroup memory holds the workgroup's lines.
             assert!((64 / t) * n <= 1024, "{n}: {r:?} T={t}");
         }
         assert_eq!(plan(128), ([8, 4, 4, 1], 32));
         assert_eq!(plan(256), ([8, 4, 8, 1], 64));
+        assert_eq!(plan(96), ([4, 8, 3, 1], 32));
+        assert_eq!(plan(576), ([8, 8, 3, 3], 64));
+        assert_eq!(plan(48), ([4, 4, 3, 1], 16));
     }
 }

@@ -31,9 +31,9 @@ pub struct TemplateFftParams {
     pub map_w: u32,
     /// Map cells along y.
     pub map_h: u32,
-    /// Transform grid along x (power of two).
+    /// Transform grid along x (an FFT length, `2^a · 3^b`).
     pub grid_w: u32,
-    /// Transform grid along y (power of two).
+    /// Transform grid along y (an FFT length).
     pub grid_h: u32,
     /// `pack_template`: this template's width, cells.
     pub t_w: u32,
@@ -66,7 +66,7 @@ pub struct TemplateFftParams {
     pub _pad: [u32; 3],
 }
 
-/// The transform grid of one call: map cells, the common template box and the power-of-two
+/// The transform grid of one call: map cells, the common template box and the `2^a · 3^b`
 /// grid on which the circular correlation equals the linear one.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct FftGrid {
@@ -78,7 +78,7 @@ pub struct FftGrid {
     pub box_w: usize,
     /// Common template box height, cells.
     pub box_h: usize,
-    /// Grid along x (power of two, at most [`MAX_FFT_LEN`]).
+    /// Grid along x (an FFT length, `2^a · 3^b`, at most [`MAX_FFT_LEN`]).
     pub grid_w: usize,
     /// Grid along y.
     pub grid_h: usize,

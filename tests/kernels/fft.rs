@@ -8,7 +8,9 @@ use crate::common::{assert_close, ctx, rng};
 fn fft2_matches_cpu_and_inverts() {
     let ctx = ctx();
     let mut r = rng("fft2");
-    for &(planes, rows, cols) in &[(3usize, 16usize, 64usize), (2, 128, 8), (1, 1, 4), (2, 256, 256)] {
+    for &(planes, rows, cols) in
+        &[(3usize, 16usize, 64usize), (2, 128, 8), (1, 1, 4), (2, 256, 256), (2, 96, 72), (1, 6, 144), (1, 9, 3), (1, 576, 24), (1, 48, 768)]
+    {
         let x = r.vec_f32(planes * rows * cols * 2, -1.0, 1.0);
         let mut want = to_c64(&x);
         for p in want.chunks_mut(rows * cols) {
@@ -29,28 +31,31 @@ fn fft2_matches_cpu_and_inverts() {
 fn fft_pass_covers_a_wrapped_run_of_lines_only() {
     let ctx = ctx();
     let mut r = rng("fft_pass wrapped");
-    let (rows, cols) = (8usize, 32usize);
-    let x = r.vec_f32(rows * cols * 2, -1.0, 1.0);
-    let t = Tensor::from_f32(ctx, "plane", &[1, rows, cols, 2], &x).unwrap();
-    let tw = twiddles(ctx, cols).unwrap();
-    let mut b = ctx.batch();
-    // Rows 6, 7, 0 (wrapped), inverse.
-    fft_pass(&mut b, &t, &tw, FftAxis::Rows, 6, 3, true).unwrap();
-    b.submit();
-    let got = t.to_f32(ctx).unwrap();
-    let mut want = to_c64(&x);
-    for row in [6usize, 7, 0] {
-        fft_line(&mut want[row * cols..(row + 1) * cols], true);
+    for (rows, cols) in [(8usize, 32usize), (9, 96)] {
+        let x = r.vec_f32(rows * cols * 2, -1.0, 1.0);
+        let t = Tensor::from_f32(ctx, "plane", &[1, rows, cols, 2], &x).unwrap();
+        let tw = twiddles(ctx, cols).unwrap();
+        let mut b = ctx.batch();
+        // The last two rows and the first (wrapped), inverse.
+        fft_pass(&mut b, &t, &tw, FftAxis::Rows, rows - 2, 3, true).unwrap();
+        b.submit();
+        let got = t.to_f32(ctx).unwrap();
+        let mut want = to_c64(&x);
+        for row in [rows - 2, rows - 1, 0] {
+            fft_line(&mut want[row * cols..(row + 1) * cols], true);
+        }
+        assert_close(&format!("fft_pass {rows}x{cols}, rows {}..=0", rows - 2), &got, &to_f32(&want), 2e-6);
     }
-    assert_close("fft_pass rows 6..=0", &got, &to_f32(&want), 2e-6);
 }
 
 #[test]
-fn fft_rejects_sides_that_are_not_powers_of_two() {
+fn fft_rejects_sides_it_cannot_plan() {
     let ctx = ctx();
-    let t = Tensor::empty(ctx, "planes", &[1, 12, 16, 2], DType::F32).unwrap();
-    let e = fft::fft2(ctx, &t, false).unwrap_err().to_string();
-    assert!(e.contains("12") && e.contains("power of two"), "{e}");
+    for bad in [10usize, 27, 2048] {
+        let t = Tensor::empty(ctx, "planes", &[1, bad, 16, 2], DType::F32).unwrap();
+        let e = fft::fft2(ctx, &t, false).unwrap_err().to_string();
+        assert!(e.contains(&format!("rows = {bad}")) && e.contains("2^a·3^b"), "{e}");
+    }
     let u = Tensor::empty(ctx, "real", &[4, 16], DType::F32).unwrap();
     assert!(fft::fft2(ctx, &u, false).is_err());
 }

@@ -22,7 +22,8 @@ fn indicator(r: &mut Rng, n: usize, p: f64) -> Vec<f32> {
 fn template_ncc_fft_matches_the_direct_kernel_for_several_templates() {
     let ctx = ctx();
     let mut r = rng("template_ncc_fft");
-    let (c, h, w) = (9usize, 37usize, 45usize);
+    // A 48 x 48 transform grid (2^4 · 3 per side) for the largest template box, 14 x 16.
+    let (c, h, w) = (9usize, 37usize, 40usize);
     let map = features(&mut r, c * h * w);
     let valid = indicator(&mut r, h * w, 0.9);
     // Templates of different sizes (odd and even sides), one cut from the map.
