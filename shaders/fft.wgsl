@@ -12,7 +12,7 @@
 //
 // Stage of radix R over span q (the product of the earlier radices): butterfly i in [0, N/R)
 // with k = i mod q reads u_r = x[i + r N/R], twiddles u_r by e^{-2 pi i r k / (q R)}
-// (= twiddles[r k N / (q R)]), takes the R-point DFT v_s = sum_r u_r e^{-2 pi i r s / R} and
+// (= w_1^r, w_1 = twiddles[k N / (q R)]), takes the R-point DFT v_s = sum_r u_r e^{-2 pi i r s / R} and
 // writes y[(i - k) R + k + s q] = v_s.
 
 struct Params {
@@ -106,9 +106,9 @@ fn store(s: u32, gbase: u32, lw: u32, e: u32, z: vec2<f32>) {
     buf[(s % 2u) * HALF + lw * N + e] = z;
 }
 
-// Loads input r of butterfly i (r N / R points on), twiddled by twiddles[r tk].
-fn twiddled(s: u32, gbase: u32, lw: u32, e: u32, r: u32, tk: u32) -> vec2<f32> {
-    return cmul(load(s, gbase, lw, e), twiddles[r * tk]);
+// Loads input r of butterfly i (r N / R points on), twiddled by w_r = w_1^r (w_1 = twiddles[tk]).
+fn twiddled(s: u32, gbase: u32, lw: u32, e: u32, w: vec2<f32>) -> vec2<f32> {
+    return cmul(load(s, gbase, lw, e), w);
 }
 
 // Stage s of radix r over span q, called with constants (the calls below), so that after
@@ -123,10 +123,20 @@ fn stage(s: u32, r: u32, q: u32, live: bool, gbase: u32, lw: u32, t: u32) {
             // q is a constant here: the modulo strength-reduces.
             let k = i % q;
             let o = (i - k) * r + k;
-            let tk = k * tw_step;
+            // w_r = e^{-2 pi i r k / (q R)}: one table load for w_1, the others by products in
+            // registers (a storage load costs lane by lane on lavapipe, a product does not);
+            // the first stage (q = 1, k = 0) needs none.
+            var w1 = vec2<f32>(1.0, 0.0);
+            if (q > 1u) { w1 = twiddles[k * tw_step]; }
+            let w2 = cmul(w1, w1);
+            let w3 = cmul(w2, w1);
+            let w4 = cmul(w2, w2);
+            let w5 = cmul(w4, w1);
+            let w6 = cmul(w3, w3);
+            let w7 = cmul(w4, w3);
             if (r == 8u) {
-                let e = dft4(load(s, gbase, lw, i), twiddled(s, gbase, lw, i + 2u * m, 2u, tk), twiddled(s, gbase, lw, i + 4u * m, 4u, tk), twiddled(s, gbase, lw, i + 6u * m, 6u, tk));
-                let d = dft4(twiddled(s, gbase, lw, i + m, 1u, tk), twiddled(s, gbase, lw, i + 3u * m, 3u, tk), twiddled(s, gbase, lw, i + 5u * m, 5u, tk), twiddled(s, gbase, lw, i + 7u * m, 7u, tk));
+                let e = dft4(load(s, gbase, lw, i), twiddled(s, gbase, lw, i + 2u * m, w2), twiddled(s, gbase, lw, i + 4u * m, w4), twiddled(s, gbase, lw, i + 6u * m, w6));
+                let d = dft4(twiddled(s, gbase, lw, i + m, w1), twiddled(s, gbase, lw, i + 3u * m, w3), twiddled(s, gbase, lw, i + 5u * m, w5), twiddled(s, gbase, lw, i + 7u * m, w7));
                 // d_k e^{-2 pi i k / 8}: k = 1: (1 - i)/sqrt2, 2: -i, 3: -(1 + i)/sqrt2.
                 let d1 = H * vec2<f32>(d.v1.x + d.v1.y, d.v1.y - d.v1.x);
                 let d2 = mul_neg_i(d.v2);
@@ -140,7 +150,7 @@ fn stage(s: u32, r: u32, q: u32, live: bool, gbase: u32, lw: u32, t: u32) {
                 store(s, gbase, lw, o + 6u * q, e.v2 - d2);
                 store(s, gbase, lw, o + 7u * q, e.v3 - d3);
             } else if (r == 4u) {
-                let v = dft4(load(s, gbase, lw, i), twiddled(s, gbase, lw, i + m, 1u, tk), twiddled(s, gbase, lw, i + 2u * m, 2u, tk), twiddled(s, gbase, lw, i + 3u * m, 3u, tk));
+                let v = dft4(load(s, gbase, lw, i), twiddled(s, gbase, lw, i + m, w1), twiddled(s, gbase, lw, i + 2u * m, w2), twiddled(s, gbase, lw, i + 3u * m, w3));
                 store(s, gbase, lw, o, v.v0);
                 store(s, gbase, lw, o + q, v.v1);
                 store(s, gbase, lw, o + 2u * q, v.v2);
@@ -148,8 +158,8 @@ fn stage(s: u32, r: u32, q: u32, live: bool, gbase: u32, lw: u32, t: u32) {
             } else if (r == 3u) {
                 // v_1,2 = a - (b + c)/2 -/+ i sqrt(3)/2 (b - c).
                 let a = load(s, gbase, lw, i);
-                let b = twiddled(s, gbase, lw, i + m, 1u, tk);
-                let c = twiddled(s, gbase, lw, i + 2u * m, 2u, tk);
+                let b = twiddled(s, gbase, lw, i + m, w1);
+                let c = twiddled(s, gbase, lw, i + 2u * m, w2);
                 let mid = a - 0.5 * (b + c);
                 let rot = S3 * mul_neg_i(b - c);
                 store(s, gbase, lw, o, a + b + c);
@@ -157,7 +167,7 @@ fn stage(s: u32, r: u32, q: u32, live: bool, gbase: u32, lw: u32, t: u32) {
                 store(s, gbase, lw, o + 2u * q, mid - rot);
             } else {
                 let a = load(s, gbase, lw, i);
-                let c = twiddled(s, gbase, lw, i + m, 1u, tk);
+                let c = twiddled(s, gbase, lw, i + m, w1);
                 store(s, gbase, lw, o, a + c);
                 store(s, gbase, lw, o + q, a - c);
             }
