@@ -1,6 +1,6 @@
 // Batched complex FFT of length N = 2^a 3^b along the lines (rows or columns) of planes of
 // interleaved complex f32 (vec2: re, im). A workgroup transforms WG / T lines of one plane, T
-// invocations per line, through up to four Stockham stages of radix 2, 3, 4 or 8 (the plan in
+// invocations per line, through up to four Stockham stages of radix 2, 3, 4, 8, 12 or 16 (the plan in
 // R0..R3, pipeline constants): the first stage reads the line from the buffer, the last writes
 // it back in place, the stages between go through workgroup memory (two halves, ping-pong).
 // Few wide stages rather than log2 N radix-2 ones: every memory access costs lane by lane on a
@@ -55,6 +55,9 @@ var<workgroup> buf: array<vec2<f32>, 2048>;
 const H: f32 = 0.70710678118654752;
 // sqrt(3)/2, the third-turn twiddle's imaginary part (e^{-2 pi i / 3} = -1/2 - i sqrt(3)/2).
 const S3: f32 = 0.86602540378443865;
+// cos(pi/8), sin(pi/8): the sixteenth-turn twiddle's components.
+const C16: f32 = 0.92387953251128676;
+const S16: f32 = 0.38268343236508977;
 
 fn cmul(a: vec2<f32>, b: vec2<f32>) -> vec2<f32> {
     return vec2<f32>(a.x * b.x - a.y * b.y, a.x * b.y + a.y * b.x);
@@ -78,6 +81,19 @@ fn dft4(x0: vec2<f32>, x1: vec2<f32>, x2: vec2<f32>, x3: vec2<f32>) -> Four {
     let c = x1 + x3;
     let d = mul_neg_i(x1 - x3);
     return Four(a + c, b + d, a - c, b - d);
+}
+
+struct Three {
+    v0: vec2<f32>,
+    v1: vec2<f32>,
+    v2: vec2<f32>,
+}
+
+// v_1,2 = a - (b + c)/2 -/+ i sqrt(3)/2 (b - c).
+fn dft3(a: vec2<f32>, b: vec2<f32>, c: vec2<f32>) -> Three {
+    let mid = a - 0.5 * (b + c);
+    let rot = S3 * mul_neg_i(b - c);
+    return Three(a + b + c, mid + rot, mid - rot);
 }
 
 fn stages() -> u32 {
@@ -134,7 +150,80 @@ fn stage(s: u32, r: u32, q: u32, live: bool, gbase: u32, lw: u32, t: u32) {
             let w5 = cmul(w4, w1);
             let w6 = cmul(w3, w3);
             let w7 = cmul(w4, w3);
-            if (r == 8u) {
+            if (r == 16u) {
+                // 4 x 4 (Cooley-Tukey in registers): u_{n1 + 4 n2}, inner 4-point DFTs over n2
+                // (index k2), twiddles e^{-2 pi i n1 k2 / 16}, outer over n1 (k1): v_{4 k1 + k2}.
+                let w8 = cmul(w4, w4);
+                let w9 = cmul(w8, w1);
+                let w10 = cmul(w8, w2);
+                let w11 = cmul(w8, w3);
+                let w12 = cmul(w8, w4);
+                let w13 = cmul(w8, w5);
+                let w14 = cmul(w8, w6);
+                let w15 = cmul(w8, w7);
+                let a0 = dft4(load(s, gbase, lw, i), twiddled(s, gbase, lw, i + 4u * m, w4), twiddled(s, gbase, lw, i + 8u * m, w8), twiddled(s, gbase, lw, i + 12u * m, w12));
+                let a1 = dft4(twiddled(s, gbase, lw, i + m, w1), twiddled(s, gbase, lw, i + 5u * m, w5), twiddled(s, gbase, lw, i + 9u * m, w9), twiddled(s, gbase, lw, i + 13u * m, w13));
+                let a2 = dft4(twiddled(s, gbase, lw, i + 2u * m, w2), twiddled(s, gbase, lw, i + 6u * m, w6), twiddled(s, gbase, lw, i + 10u * m, w10), twiddled(s, gbase, lw, i + 14u * m, w14));
+                let a3 = dft4(twiddled(s, gbase, lw, i + 3u * m, w3), twiddled(s, gbase, lw, i + 7u * m, w7), twiddled(s, gbase, lw, i + 11u * m, w11), twiddled(s, gbase, lw, i + 15u * m, w15));
+                // e^{-2 pi i j / 16} for j = n1 k2: 1 (C16, -S16), 2 (H, -H), 3 (S16, -C16),
+                // 4 -i, 6 (-H, -H), 9 (-C16, S16).
+                let t1 = vec2<f32>(C16, -S16);
+                let t2 = vec2<f32>(H, -H);
+                let t3 = vec2<f32>(S16, -C16);
+                let t6 = vec2<f32>(-H, -H);
+                let t9 = vec2<f32>(-C16, S16);
+                let b0 = dft4(a0.v0, a1.v0, a2.v0, a3.v0);
+                let b1 = dft4(a0.v1, cmul(a1.v1, t1), cmul(a2.v1, t2), cmul(a3.v1, t3));
+                let b2 = dft4(a0.v2, cmul(a1.v2, t2), mul_neg_i(a2.v2), cmul(a3.v2, t6));
+                let b3 = dft4(a0.v3, cmul(a1.v3, t3), cmul(a2.v3, t6), cmul(a3.v3, t9));
+                store(s, gbase, lw, o, b0.v0);
+                store(s, gbase, lw, o + q, b1.v0);
+                store(s, gbase, lw, o + 2u * q, b2.v0);
+                store(s, gbase, lw, o + 3u * q, b3.v0);
+                store(s, gbase, lw, o + 4u * q, b0.v1);
+                store(s, gbase, lw, o + 5u * q, b1.v1);
+                store(s, gbase, lw, o + 6u * q, b2.v1);
+                store(s, gbase, lw, o + 7u * q, b3.v1);
+                store(s, gbase, lw, o + 8u * q, b0.v2);
+                store(s, gbase, lw, o + 9u * q, b1.v2);
+                store(s, gbase, lw, o + 10u * q, b2.v2);
+                store(s, gbase, lw, o + 11u * q, b3.v2);
+                store(s, gbase, lw, o + 12u * q, b0.v3);
+                store(s, gbase, lw, o + 13u * q, b1.v3);
+                store(s, gbase, lw, o + 14u * q, b2.v3);
+                store(s, gbase, lw, o + 15u * q, b3.v3);
+            } else if (r == 12u) {
+                // 4 x 3: u_{n1 + 4 n2} (n1 < 4, n2 < 3), inner 3-point DFTs over n2 (k2),
+                // twiddles e^{-2 pi i n1 k2 / 12}, outer 4-point over n1 (k1): v_{3 k1 + k2}.
+                let w8 = cmul(w4, w4);
+                let w9 = cmul(w8, w1);
+                let w10 = cmul(w8, w2);
+                let w11 = cmul(w8, w3);
+                let a0 = dft3(load(s, gbase, lw, i), twiddled(s, gbase, lw, i + 4u * m, w4), twiddled(s, gbase, lw, i + 8u * m, w8));
+                let a1 = dft3(twiddled(s, gbase, lw, i + m, w1), twiddled(s, gbase, lw, i + 5u * m, w5), twiddled(s, gbase, lw, i + 9u * m, w9));
+                let a2 = dft3(twiddled(s, gbase, lw, i + 2u * m, w2), twiddled(s, gbase, lw, i + 6u * m, w6), twiddled(s, gbase, lw, i + 10u * m, w10));
+                let a3 = dft3(twiddled(s, gbase, lw, i + 3u * m, w3), twiddled(s, gbase, lw, i + 7u * m, w7), twiddled(s, gbase, lw, i + 11u * m, w11));
+                // e^{-2 pi i j / 12} for j = n1 k2: 1 (S3, -1/2), 2 (1/2, -S3), 3 -i, 4 (-1/2, -S3),
+                // 6 -1.
+                let t1 = vec2<f32>(S3, -0.5);
+                let t2 = vec2<f32>(0.5, -S3);
+                let t4 = vec2<f32>(-0.5, -S3);
+                let b0 = dft4(a0.v0, a1.v0, a2.v0, a3.v0);
+                let b1 = dft4(a0.v1, cmul(a1.v1, t1), cmul(a2.v1, t2), mul_neg_i(a3.v1));
+                let b2 = dft4(a0.v2, cmul(a1.v2, t2), cmul(a2.v2, t4), -a3.v2);
+                store(s, gbase, lw, o, b0.v0);
+                store(s, gbase, lw, o + q, b1.v0);
+                store(s, gbase, lw, o + 2u * q, b2.v0);
+                store(s, gbase, lw, o + 3u * q, b0.v1);
+                store(s, gbase, lw, o + 4u * q, b1.v1);
+                store(s, gbase, lw, o + 5u * q, b2.v1);
+                store(s, gbase, lw, o + 6u * q, b0.v2);
+                store(s, gbase, lw, o + 7u * q, b1.v2);
+                store(s, gbase, lw, o + 8u * q, b2.v2);
+                store(s, gbase, lw, o + 9u * q, b0.v3);
+                store(s, gbase, lw, o + 10u * q, b1.v3);
+                store(s, gbase, lw, o + 11u * q, b2.v3);
+            } else if (r == 8u) {
                 let e = dft4(load(s, gbase, lw, i), twiddled(s, gbase, lw, i + 2u * m, w2), twiddled(s, gbase, lw, i + 4u * m, w4), twiddled(s, gbase, lw, i + 6u * m, w6));
                 let d = dft4(twiddled(s, gbase, lw, i + m, w1), twiddled(s, gbase, lw, i + 3u * m, w3), twiddled(s, gbase, lw, i + 5u * m, w5), twiddled(s, gbase, lw, i + 7u * m, w7));
                 // d_k e^{-2 pi i k / 8}: k = 1: (1 - i)/sqrt2, 2: -i, 3: -(1 + i)/sqrt2.
@@ -156,15 +245,10 @@ fn stage(s: u32, r: u32, q: u32, live: bool, gbase: u32, lw: u32, t: u32) {
                 store(s, gbase, lw, o + 2u * q, v.v2);
                 store(s, gbase, lw, o + 3u * q, v.v3);
             } else if (r == 3u) {
-                // v_1,2 = a - (b + c)/2 -/+ i sqrt(3)/2 (b - c).
-                let a = load(s, gbase, lw, i);
-                let b = twiddled(s, gbase, lw, i + m, w1);
-                let c = twiddled(s, gbase, lw, i + 2u * m, w2);
-                let mid = a - 0.5 * (b + c);
-                let rot = S3 * mul_neg_i(b - c);
-                store(s, gbase, lw, o, a + b + c);
-                store(s, gbase, lw, o + q, mid + rot);
-                store(s, gbase, lw, o + 2u * q, mid - rot);
+                let v = dft3(load(s, gbase, lw, i), twiddled(s, gbase, lw, i + m, w1), twiddled(s, gbase, lw, i + 2u * m, w2));
+                store(s, gbase, lw, o, v.v0);
+                store(s, gbase, lw, o + q, v.v1);
+                store(s, gbase, lw, o + 2u * q, v.v2);
             } else {
                 let a = load(s, gbase, lw, i);
                 let c = twiddled(s, gbase, lw, i + m, w1);

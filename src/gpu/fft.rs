@@ -1,7 +1,7 @@
 //! Batched complex FFT (`shaders/fft.wgsl`): transforms of length `2^a · 3^b` (`3^b ≤ 9`,
 //! [`crate::cpu::fft::is_fft_length`]) along the rows or the columns of planes of interleaved
-//! complex f32, a few lines per workgroup, each through up to four Stockham stages of radix 8,
-//! 4, 3 or 2 with workgroup memory between them.
+//! complex f32, a few lines per workgroup, each through up to four Stockham stages of radix 16,
+//! 12, 8, 4, 3 or 2 with workgroup memory between them.
 //! CPU reference in [`crate::cpu::fft`] (same sign and scaling conventions: forward
 //! `e^{−2πi kn/N}`, inverse conjugate with 1/N).
 //!
@@ -46,41 +46,51 @@ pub struct FftParams {
 /// Invocations per workgroup (`WG` in the shader).
 const WG: usize = 64;
 
-/// The Stockham stages of an `n`-point transform ([`is_fft_length`]: the power-of-two part
-/// radix 8 first, then 4s or a 2, then one radix-3 stage per factor 3; at most four stages up
-/// to [`MAX_FFT_LEN`]; unused stages 1) and the invocations per line (`T`: a power of two, at
-/// least one per butterfly of the narrowest stage, at most a workgroup, so that the workgroup's
-/// lines never straddle two workgroups).
+/// Radices the shader's butterflies take (16 = 4 × 4 and 12 = 4 × 3 in registers).
+const RADICES: [usize; 6] = [16, 12, 8, 4, 3, 2];
+
+/// The Stockham stages of an `n`-point transform ([`is_fft_length`]) and the invocations per
+/// line `T`. Stages: the fewest radices of [`RADICES`] whose product is `n` (every stage is a
+/// round trip through workgroup memory, and every memory access costs lane by lane on a CPU
+/// adapter), ties to the largest smallest radix; unused stages 1. `T`: the power of two, with
+/// the workgroup's `64 / T` lines fitting one half of workgroup memory, that leaves the fewest
+/// invocations idle over the stages (ties: the larger).
 fn plan(n: usize) -> ([usize; 4], usize) {
-    let mut radices = [1usize; 4];
-    let threes = {
-        let (mut m, mut b) = (n.max(1), 0);
-        while m.is_multiple_of(3) {
-            m /= 3;
-            b += 1;
+    fn search(rest: usize, max_r: usize, depth: usize, cur: &mut Vec<usize>, best: &mut Option<Vec<usize>>) {
+        if rest == 1 {
+            let better = match best {
+                None => true,
+                Some(b) => cur.len() < b.len() || (cur.len() == b.len() && cur.iter().min() > b.iter().min()),
+            };
+            if better {
+                *best = Some(cur.clone());
+            }
+            return;
         }
-        b
-    };
-    let (mut rest, mut s) = (n.max(1) / 3usize.pow(threes), 0);
-    while rest > 1 && s < 4 {
-        // Radix 8 while at least two more stages of 4 or 8 remain, else what is left.
-        let r = if rest >= 64 || rest == 8 {
-            8
-        } else if rest % 4 == 0 {
-            4
-        } else {
-            2
-        };
-        radices[s] = r;
-        rest /= r;
-        s += 1;
+        if depth == 4 {
+            return;
+        }
+        for &r in RADICES.iter().filter(|&&r| r <= max_r && rest.is_multiple_of(r)) {
+            cur.push(r);
+            search(rest / r, r, depth + 1, cur, best);
+            cur.pop();
+        }
     }
-    for slot in radices.iter_mut().skip(s).take(threes as usize) {
-        *slot = 3;
-    }
-    let min_r = radices.iter().copied().filter(|&r| r > 1).min().unwrap_or(2);
-    (radices, n.div_ceil(min_r).next_power_of_two().clamp(1, WG))
+    let mut best = None;
+    search(n.max(1), usize::MAX, 0, &mut Vec::new(), &mut best);
+    // A 1-point transform (no stage) is never dispatched.
+    let stages = best.unwrap_or_default();
+    let mut radices = [1usize; 4];
+    radices[..stages.len()].copy_from_slice(&stages);
+    // One half of workgroup memory (1024 values) holds the workgroup's lines: T ≥ n / 16.
+    let least = n.div_ceil(HALF_VALUES / WG).next_power_of_two().clamp(1, WG);
+    let slots = |t: usize| -> usize { radices.iter().filter(|&&r| r > 1).map(|&r| (n / r).div_ceil(t) * t).sum() };
+    let t = std::iter::successors(Some(least), |&t| (t < WG).then_some(t * 2)).min_by_key(|&t| (slots(t), usize::MAX - t)).unwrap_or(WG);
+    (radices, t)
 }
+
+/// Complex values in one half of the shader's workgroup memory (`HALF`).
+const HALF_VALUES: usize = 1024;
 
 /// Which lines of a plane a pass transforms.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -181,18 +191,16 @@ mod tests {
         for n in (1..=1024).filter(|&n| crate::cpu::fft::is_fft_length(n)) {
             let (r, t) = plan(n);
             assert_eq!(r.iter().product::<usize>(), n, "{n}: {r:?}");
-            assert!(r.iter().all(|&x| [1, 2, 3, 4, 8].contains(&x)), "{n}: {r:?}");
-            // T divides the workgroup and covers the narrowest stage's butterflies.
+            assert!(r.iter().all(|&x| x == 1 || super::RADICES.contains(&x)), "{n}: {r:?}");
+            // T divides the workgroup; one half of the shader's workgroup memory holds the
+            // workgroup's lines.
             assert!(t.is_power_of_two() && t <= 64, "{n}: T={t}");
-            let min_r = r.iter().copied().filter(|&x| x > 1).min().unwrap_or(2);
-            assert!(t >= (n / min_r).min(64), "{n}: {r:?} T={t}");
-            // One half of the shader's workgroup memory holds the workgroup's lines.
             assert!((64 / t) * n <= 1024, "{n}: {r:?} T={t}");
         }
-        assert_eq!(plan(128), ([8, 4, 4, 1], 32));
-        assert_eq!(plan(256), ([8, 4, 8, 1], 64));
-        assert_eq!(plan(96), ([4, 8, 3, 1], 32));
-        assert_eq!(plan(576), ([8, 8, 3, 3], 64));
-        assert_eq!(plan(48), ([4, 4, 3, 1], 16));
+        assert_eq!(plan(128), ([16, 8, 1, 1], 8));
+        assert_eq!(plan(256), ([16, 16, 1, 1], 16));
+        assert_eq!(plan(96), ([12, 8, 1, 1], 8));
+        assert_eq!(plan(1024), ([16, 8, 8, 1], 64));
+        assert_eq!(plan(2), ([2, 1, 1, 1], 1));
     }
 }
