@@ -28,7 +28,7 @@ struct Params {
     step: u32,    // pool factor / stack dilation / output width for warp_affine
     flag: u32,    // orient_norm: 1 = smooth across orientation; l2norm: 1 = zero-mean; warp: output height
     eps: f32,     // normalisation floor
-    _pad: f32,
+    pitch: u32,   // gradient_bins_pooled output / pool input: elements per row (0: the width)
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -121,9 +121,10 @@ fn gradient_bins_pooled(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(
             for (var k = 0u; k < BINS; k = k + 1u) { acc[k] = acc[k] + bin_value(g, k); }
         }
     }
-    let on = ow * oh;
+    // Rows of `pitch` elements when the caller pads them (the padding is never written).
+    let op = select(p.pitch, ow, p.pitch == 0u);
     for (var k = 0u; k < BINS; k = k + 1u) {
-        dst[k * on + oy * ow + ox] = acc[k] / f32(s * s);
+        dst[(k * oh + oy) * op + ox] = acc[k] / f32(s * s);
     }
 }
 
@@ -192,28 +193,9 @@ fn blur_y_run(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_
     }
 }
 
-// blur_x with the weights as pipeline constants BW0..BW24 (taps -BLUR_R..BLUR_R, BLUR_R <= 12),
+// blur_x with the weights as pipeline constants BW0..BW24 (`blur_weight`, shaders/prelude_blur.wgsl),
 // so the unrolled tap loop multiplies by constants instead of loading a weight per tap: the same
 // sums as blur_x.
-override BW0: f32 = 0.0; override BW1: f32 = 0.0; override BW2: f32 = 0.0; override BW3: f32 = 0.0;
-override BW4: f32 = 0.0; override BW5: f32 = 0.0; override BW6: f32 = 0.0; override BW7: f32 = 0.0;
-override BW8: f32 = 0.0; override BW9: f32 = 0.0; override BW10: f32 = 0.0; override BW11: f32 = 0.0;
-override BW12: f32 = 0.0; override BW13: f32 = 0.0; override BW14: f32 = 0.0; override BW15: f32 = 0.0;
-override BW16: f32 = 0.0; override BW17: f32 = 0.0; override BW18: f32 = 0.0; override BW19: f32 = 0.0;
-override BW20: f32 = 0.0; override BW21: f32 = 0.0; override BW22: f32 = 0.0; override BW23: f32 = 0.0;
-override BW24: f32 = 0.0;
-
-fn blur_weight(i: i32) -> f32 {
-    switch (i) {
-        case 0: { return BW0; } case 1: { return BW1; } case 2: { return BW2; } case 3: { return BW3; }
-        case 4: { return BW4; } case 5: { return BW5; } case 6: { return BW6; } case 7: { return BW7; }
-        case 8: { return BW8; } case 9: { return BW9; } case 10: { return BW10; } case 11: { return BW11; }
-        case 12: { return BW12; } case 13: { return BW13; } case 14: { return BW14; } case 15: { return BW15; }
-        case 16: { return BW16; } case 17: { return BW17; } case 18: { return BW18; } case 19: { return BW19; }
-        case 20: { return BW20; } case 21: { return BW21; } case 22: { return BW22; } case 23: { return BW23; }
-        default: { return BW24; }
-    }
-}
 
 // Rows of one plane per workgroup of blur_x_const, orient_norm_regs and gradient_bins_pooled
 // (the row loop is uniform in the workgroup): on CPU adapters every workgroup has a fixed cost
@@ -302,10 +284,12 @@ fn pool(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wi
     let oh = p.h / s;
     let oy = wid.y;
     let plane = wid.z;
+    // Input rows of `pitch` elements when the caller pads them.
+    let ip = select(p.pitch, p.w, p.pitch == 0u);
     var acc = 0.0;
     for (var dy = 0u; dy < POOL_S; dy = dy + 1u) {
         for (var dx = 0u; dx < POOL_S; dx = dx + 1u) {
-            acc = acc + src[plane * p.w * p.h + (oy * s + dy) * p.w + ox * s + dx];
+            acc = acc + src[plane * ip * p.h + (oy * s + dy) * ip + ox * s + dx];
         }
     }
     dst[(plane * oh + oy) * ow + ox] = acc / f32(s * s);

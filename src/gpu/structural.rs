@@ -29,8 +29,9 @@ pub struct StructuralParams {
     pub flag: u32,
     /// Normalisation floor.
     pub eps: f32,
-    /// Padding to 32 bytes.
-    pub _pad: f32,
+    /// Elements per row where the rows are padded (`gradient_bins_pooled`'s output, `pool`'s
+    /// input, every `structural_vec4.wgsl` pass: a multiple of 4); 0: the width.
+    pub pitch: u32,
 }
 
 /// Dispatches `entry` over `[cols, rows, planes]` outputs: workgroups of [`WG`] columns of one
@@ -129,12 +130,8 @@ fn record_blur(b: &mut crate::gpu::Batch<'_>, p: &StructuralParams, weights: &[f
     let (w, h, c) = (p.w as usize, p.h as usize, p.c as usize);
     let rows = [groups_for(w, WG), groups_exact(h), groups_exact(c)];
     if weights.len() <= MAX_CONST_TAPS {
-        // The weights as pipeline constants (`blur_x_const`); unused ones stay 0.
-        let names = [
-            "BW0", "BW1", "BW2", "BW3", "BW4", "BW5", "BW6", "BW7", "BW8", "BW9", "BW10", "BW11", "BW12", "BW13", "BW14", "BW15", "BW16", "BW17", "BW18",
-            "BW19", "BW20", "BW21", "BW22", "BW23", "BW24",
-        ];
-        let kernel = weights.iter().zip(names).fold(blur_kernel("blur_x_const"), |k, (&wv, name)| k.with(name, wv as f64));
+        // The weights as pipeline constants (`blur_x_const`).
+        let kernel = with_blur_weights(blur_kernel("blur_x_const"), weights);
         b.dispatch(&kernel, bytemuck::bytes_of(p), &[src.buffer(), tmp.buffer()], [rows[0], groups_exact(h.div_ceil(FAT_ROWS)), rows[2]])?;
     } else {
         b.dispatch(&blur_kernel("blur_x"), bytemuck::bytes_of(p), &[src.buffer(), tmp.buffer(), wt.buffer()], rows)?;
@@ -193,14 +190,19 @@ pub fn cfog_pooled_base(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32,
         return Err(shape_err(op, format!("sigma must be > 0, got {sigma}")));
     }
     let (bw, bh, rest) = (w / base, h / base, s / base);
-    let g = Tensor::empty(ctx, "cfog bins", &[bins, bh, bw], DType::F32)?;
-    let tmp = Tensor::empty(ctx, "cfog blur x", &[bins, bh, bw], DType::F32)?;
-    let blurred = Tensor::empty(ctx, "cfog blur", &[bins, bh, bw], DType::F32)?;
-    let normed = Tensor::empty(ctx, "cfog", &[bins, bh, bw], DType::F32)?;
-    let out = Tensor::empty(ctx, "cfog pooled", &[bins, bh / rest, bw / rest], DType::F32)?;
     let weights = gaussian_weights(sigma / base as f32);
+    // Rows padded to whole vec4s for the four-column passes (`structural_vec4.wgsl`), where
+    // their window (the vec4 on either side) holds the blur and the bins fit their registers.
+    let vec4 = base > 1 && weights.len() <= 2 * MAX_VEC4_RADIUS + 1 && bins <= MAX_POOLED_BINS;
+    let pitch = if vec4 { bw.next_multiple_of(4) } else { bw };
+    let g = Tensor::empty(ctx, "cfog bins", &[bins, bh, pitch], DType::F32)?;
+    let tmp = Tensor::empty(ctx, "cfog blur x", &[bins, bh, pitch], DType::F32)?;
+    let blurred = Tensor::empty(ctx, "cfog blur", &[bins, bh, pitch], DType::F32)?;
+    let normed = Tensor::empty(ctx, "cfog", &[bins, bh, pitch], DType::F32)?;
+    let out = Tensor::empty(ctx, "cfog pooled", &[bins, bh / rest, bw / rest], DType::F32)?;
     let wt = Tensor::from_f32(ctx, "blur weights", &[weights.len()], &weights)?;
-    let full = StructuralParams { w: w as u32, h: h as u32, c: bins as u32, step: base as u32, ..Default::default() };
+    let pitch_field = if vec4 { pitch as u32 } else { 0 };
+    let full = StructuralParams { w: w as u32, h: h as u32, c: bins as u32, step: base as u32, pitch: pitch_field, ..Default::default() };
     let p = StructuralParams {
         w: bw as u32,
         h: bh as u32,
@@ -209,7 +211,7 @@ pub fn cfog_pooled_base(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32,
         step: rest as u32,
         flag: smooth_orient as u32,
         eps,
-        ..Default::default()
+        pitch: pitch_field,
     };
     let rows = [groups_for(bw, WG), groups_exact(bh), 1];
     let mut b = ctx.batch();
@@ -219,10 +221,21 @@ pub fn cfog_pooled_base(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32,
         Kernel::new("structural", "gradient_bins").with("BINS", bins as f64)
     };
     b.dispatch(&gk, bytemuck::bytes_of(&full), &[img.buffer(), g.buffer()], rows)?;
-    record_blur(&mut b, &p, &weights, &g, &tmp, &blurred, &wt)?;
-    let norm_entry = if bins <= MAX_POOLED_BINS { "orient_norm_regs" } else { "orient_norm" };
-    b.dispatch(&Kernel::new("structural", norm_entry).with("BINS", bins as f64), bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], rows)?;
-    if rest > 1 {
+    if vec4 {
+        let quads = groups_for(bw.div_ceil(4), WG);
+        let bx = with_blur_weights(Kernel::new("structural_vec4", "blur_x4").with("BLUR_R", p.radius as f64), &weights);
+        b.dispatch(&bx, bytemuck::bytes_of(&p), &[g.buffer(), tmp.buffer()], [quads, groups_exact(bh.div_ceil(FAT_ROWS)), groups_exact(bins)])?;
+        let by = with_blur_weights(Kernel::new("structural_vec4", "blur_y4").with("BLUR_R", p.radius as f64), &weights);
+        b.dispatch(&by, bytemuck::bytes_of(&p), &[tmp.buffer(), blurred.buffer()], [quads, groups_exact(bh.div_ceil(BLUR_RUN)), groups_exact(bins)])?;
+        let nk = Kernel::new("structural_vec4", "orient_norm4").with("BINS", bins as f64);
+        b.dispatch(&nk, bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], [quads, groups_exact(bh.div_ceil(FAT_ROWS)), 1])?;
+    } else {
+        record_blur(&mut b, &p, &weights, &g, &tmp, &blurred, &wt)?;
+        let norm_entry = if bins <= MAX_POOLED_BINS { "orient_norm_regs" } else { "orient_norm" };
+        b.dispatch(&Kernel::new("structural", norm_entry).with("BINS", bins as f64), bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], rows)?;
+    }
+    if rest > 1 || vec4 {
+        // Pooling by 1 drops the rows' padding.
         b.dispatch(
             &Kernel::new("structural", "pool").with("POOL_S", rest as f64),
             bytemuck::bytes_of(&p),
@@ -234,6 +247,20 @@ pub fn cfog_pooled_base(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32,
     }
     b.submit();
     Ok(out)
+}
+
+/// Largest blur radius of the four-column passes (`structural_vec4.wgsl`: the window is the
+/// vec4 on either side of the four outputs).
+const MAX_VEC4_RADIUS: usize = 4;
+
+/// `kernel` with the blur `weights` as its pipeline constants `BW0..` (`shaders/prelude_blur.wgsl`;
+/// at most [`MAX_CONST_TAPS`], unused ones stay 0).
+fn with_blur_weights(kernel: Kernel, weights: &[f32]) -> Kernel {
+    const NAMES: [&str; MAX_CONST_TAPS] = [
+        "BW0", "BW1", "BW2", "BW3", "BW4", "BW5", "BW6", "BW7", "BW8", "BW9", "BW10", "BW11", "BW12", "BW13", "BW14", "BW15", "BW16", "BW17", "BW18", "BW19",
+        "BW20", "BW21", "BW22", "BW23", "BW24",
+    ];
+    weights.iter().zip(NAMES).fold(kernel, |k, (&wv, name)| k.with(name, wv as f64))
 }
 
 /// Optional \[1,2,1\]/4 orientation smoothing and per-pixel L2 normalisation with floor `eps`.

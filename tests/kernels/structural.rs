@@ -73,6 +73,34 @@ fn cfog_chain_matches_cpu() {
     assert!(structural::cfog_pooled(ctx, &ti, bins, 0.0, true, 0.02, 2).is_err());
 }
 
+/// The four-column passes (`structural_vec4.wgsl`) on rows padded to whole vec4s: widths at the
+/// base stride of 1, 2, 3 and 4 mod 4 (one to three padding columns or none), one vec4 per row,
+/// radii 1 to 4, and a radius past the vec4 window (the scalar passes).
+#[test]
+fn cfog_pooled_base_matches_cpu_on_padded_rows() {
+    let ctx = ctx();
+    let mut r = rng("structural vec4");
+    let bins = 9;
+    for (w, h, base, s, sigma) in [
+        (6usize, 20usize, 2usize, 2usize, 2.0f32),
+        (18, 11, 2, 2, 0.6),
+        (30, 14, 2, 2, 1.2),
+        (25, 30, 2, 4, 2.0),
+        (64, 17, 2, 8, 2.6),
+        (80, 21, 2, 2, 7.0),
+        (47, 33, 3, 3, 3.5),
+    ] {
+        let img = r.vec_f32(w * h, 0.0, 1.0);
+        let ti = Tensor::from_f32(ctx, "img", &[h, w], &img).unwrap();
+        for smooth in [false, true] {
+            let got = structural::cfog_pooled_base(ctx, &ti, bins, sigma, smooth, 0.05, base, s).unwrap().to_f32(ctx).unwrap();
+            let want = cref::cfog_pooled_base(&img, w, h, bins, sigma, smooth, 0.05, base, s);
+            assert_eq!(got.len(), bins * (h / s) * (w / s), "{w}x{h} base {base} s {s}: shape");
+            assert_close(&format!("cfog_pooled_base {w}x{h} base {base} s {s} sigma {sigma} smooth {smooth}"), &got, &want, 1e-5);
+        }
+    }
+}
+
 #[test]
 fn pool_stack_l2norm_match_cpu() {
     let ctx = ctx();
