@@ -47,6 +47,17 @@ fn x_tap(acc: f32, e: i32, j: i32, v: f32) -> f32 {
     return acc;
 }
 
+// Window element `e` on all four outputs.
+fn x_taps(a: vec4<f32>, e: i32, v: f32) -> vec4<f32> {
+    return vec4<f32>(x_tap(a.x, e, 0, v), x_tap(a.y, e, 1, v), x_tap(a.z, e, 2, v), x_tap(a.w, e, 3, v));
+}
+
+// The value at column `col` with the border replicated: `first` left of column 0, `last` right
+// of column w - 1 (the padding columns included).
+fn border(v: f32, col: i32, w: i32, first: f32, last: f32) -> f32 {
+    return select(select(v, last, col > w - 1), first, col < 0);
+}
+
 // Invocation (vec4 g of the row, rows ROWS wid.y .. + ROWS - 1) of plane wid.z.
 @compute @workgroup_size(64)
 fn blur_x4(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
@@ -63,18 +74,25 @@ fn blur_x4(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id)
         // The border values (the same for every invocation of the row).
         let first = src[rb].x;
         let last = src[rb + u32(last_v)][(p.w - 1u) % 4u];
-        var a0 = 0.0; var a1 = 0.0; var a2 = 0.0; var a3 = 0.0;
-        for (var v = 0; v < 3; v = v + 1) {
-            let vi = g - 1 + v;
-            let z = src[rb + u32(clamp(vi, 0, last_v))];
-            for (var k = 0; k < 4; k = k + 1) {
-                let col = 4 * vi + k;
-                let val = select(select(z[k], last, col > w - 1), first, col < 0);
-                let e = 4 * v + k;
-                a0 = x_tap(a0, e, 0, val); a1 = x_tap(a1, e, 1, val); a2 = x_tap(a2, e, 2, val); a3 = x_tap(a3, e, 3, val);
-            }
-        }
-        dst[rb + u32(g)] = vec4<f32>(a0, a1, a2, a3);
+        // The vec4s left of, at and right of the four outputs (clamped into the row), their
+        // components by name with literal window indices, so every tap folds to a constant.
+        let zl = src[rb + u32(max(g - 1, 0))];
+        let zm = src[rb + u32(g)];
+        let zr = src[rb + u32(min(g + 1, last_v))];
+        var a = vec4<f32>(0.0);
+        a = x_taps(a, 0, border(zl.x, x0 - 4, w, first, last));
+        a = x_taps(a, 1, border(zl.y, x0 - 3, w, first, last));
+        a = x_taps(a, 2, border(zl.z, x0 - 2, w, first, last));
+        a = x_taps(a, 3, border(zl.w, x0 - 1, w, first, last));
+        a = x_taps(a, 4, border(zm.x, x0, w, first, last));
+        a = x_taps(a, 5, border(zm.y, x0 + 1, w, first, last));
+        a = x_taps(a, 6, border(zm.z, x0 + 2, w, first, last));
+        a = x_taps(a, 7, border(zm.w, x0 + 3, w, first, last));
+        a = x_taps(a, 8, border(zr.x, x0 + 4, w, first, last));
+        a = x_taps(a, 9, border(zr.y, x0 + 5, w, first, last));
+        a = x_taps(a, 10, border(zr.z, x0 + 6, w, first, last));
+        a = x_taps(a, 11, border(zr.w, x0 + 7, w, first, last));
+        dst[rb + u32(g)] = a;
     }
 }
 
