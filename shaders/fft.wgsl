@@ -122,6 +122,14 @@ fn store(s: u32, gbase: u32, lw: u32, e: u32, z: vec2<f32>) {
     buf[(s % 2u) * HALF + lw * N + e] = z;
 }
 
+// Stores the four values of f at e, e + step, e + 2 step, e + 3 step (after stage s).
+fn store_four(s: u32, gbase: u32, lw: u32, e: u32, step: u32, f: Four) {
+    store(s, gbase, lw, e, f.v0);
+    store(s, gbase, lw, e + step, f.v1);
+    store(s, gbase, lw, e + 2u * step, f.v2);
+    store(s, gbase, lw, e + 3u * step, f.v3);
+}
+
 // Loads input r of butterfly i (r N / R points on), twiddled by w_r = w_1^r (w_1 = twiddles[tk]).
 fn twiddled(s: u32, gbase: u32, lw: u32, e: u32, w: vec2<f32>) -> vec2<f32> {
     return cmul(load(s, gbase, lw, e), w);
@@ -176,22 +184,11 @@ fn stage(s: u32, r: u32, q: u32, live: bool, gbase: u32, lw: u32, t: u32) {
                 let b1 = dft4(a0.v1, cmul(a1.v1, t1), cmul(a2.v1, t2), cmul(a3.v1, t3));
                 let b2 = dft4(a0.v2, cmul(a1.v2, t2), mul_neg_i(a2.v2), cmul(a3.v2, t6));
                 let b3 = dft4(a0.v3, cmul(a1.v3, t3), cmul(a2.v3, t6), cmul(a3.v3, t9));
-                store(s, gbase, lw, o, b0.v0);
-                store(s, gbase, lw, o + q, b1.v0);
-                store(s, gbase, lw, o + 2u * q, b2.v0);
-                store(s, gbase, lw, o + 3u * q, b3.v0);
-                store(s, gbase, lw, o + 4u * q, b0.v1);
-                store(s, gbase, lw, o + 5u * q, b1.v1);
-                store(s, gbase, lw, o + 6u * q, b2.v1);
-                store(s, gbase, lw, o + 7u * q, b3.v1);
-                store(s, gbase, lw, o + 8u * q, b0.v2);
-                store(s, gbase, lw, o + 9u * q, b1.v2);
-                store(s, gbase, lw, o + 10u * q, b2.v2);
-                store(s, gbase, lw, o + 11u * q, b3.v2);
-                store(s, gbase, lw, o + 12u * q, b0.v3);
-                store(s, gbase, lw, o + 13u * q, b1.v3);
-                store(s, gbase, lw, o + 14u * q, b2.v3);
-                store(s, gbase, lw, o + 15u * q, b3.v3);
+                // v_{4 k1 + k2} = b_{k2}.v_{k1}.
+                store_four(s, gbase, lw, o, 4u * q, b0);
+                store_four(s, gbase, lw, o + q, 4u * q, b1);
+                store_four(s, gbase, lw, o + 2u * q, 4u * q, b2);
+                store_four(s, gbase, lw, o + 3u * q, 4u * q, b3);
             } else if (r == 12u) {
                 // 4 x 3: u_{n1 + 4 n2} (n1 < 4, n2 < 3), inner 3-point DFTs over n2 (k2),
                 // twiddles e^{-2 pi i n1 k2 / 12}, outer 4-point over n1 (k1): v_{3 k1 + k2}.
@@ -211,18 +208,10 @@ fn stage(s: u32, r: u32, q: u32, live: bool, gbase: u32, lw: u32, t: u32) {
                 let b0 = dft4(a0.v0, a1.v0, a2.v0, a3.v0);
                 let b1 = dft4(a0.v1, cmul(a1.v1, t1), cmul(a2.v1, t2), mul_neg_i(a3.v1));
                 let b2 = dft4(a0.v2, cmul(a1.v2, t2), cmul(a2.v2, t4), -a3.v2);
-                store(s, gbase, lw, o, b0.v0);
-                store(s, gbase, lw, o + q, b1.v0);
-                store(s, gbase, lw, o + 2u * q, b2.v0);
-                store(s, gbase, lw, o + 3u * q, b0.v1);
-                store(s, gbase, lw, o + 4u * q, b1.v1);
-                store(s, gbase, lw, o + 5u * q, b2.v1);
-                store(s, gbase, lw, o + 6u * q, b0.v2);
-                store(s, gbase, lw, o + 7u * q, b1.v2);
-                store(s, gbase, lw, o + 8u * q, b2.v2);
-                store(s, gbase, lw, o + 9u * q, b0.v3);
-                store(s, gbase, lw, o + 10u * q, b1.v3);
-                store(s, gbase, lw, o + 11u * q, b2.v3);
+                // v_{3 k1 + k2} = b_{k2}.v_{k1}.
+                store_four(s, gbase, lw, o, 3u * q, b0);
+                store_four(s, gbase, lw, o + q, 3u * q, b1);
+                store_four(s, gbase, lw, o + 2u * q, 3u * q, b2);
             } else if (r == 8u) {
                 let e = dft4(load(s, gbase, lw, i), twiddled(s, gbase, lw, i + 2u * m, w2), twiddled(s, gbase, lw, i + 4u * m, w4), twiddled(s, gbase, lw, i + 6u * m, w6));
                 let d = dft4(twiddled(s, gbase, lw, i + m, w1), twiddled(s, gbase, lw, i + 3u * m, w3), twiddled(s, gbase, lw, i + 5u * m, w5), twiddled(s, gbase, lw, i + 7u * m, w7));
@@ -240,10 +229,7 @@ fn stage(s: u32, r: u32, q: u32, live: bool, gbase: u32, lw: u32, t: u32) {
                 store(s, gbase, lw, o + 7u * q, e.v3 - d3);
             } else if (r == 4u) {
                 let v = dft4(load(s, gbase, lw, i), twiddled(s, gbase, lw, i + m, w1), twiddled(s, gbase, lw, i + 2u * m, w2), twiddled(s, gbase, lw, i + 3u * m, w3));
-                store(s, gbase, lw, o, v.v0);
-                store(s, gbase, lw, o + q, v.v1);
-                store(s, gbase, lw, o + 2u * q, v.v2);
-                store(s, gbase, lw, o + 3u * q, v.v3);
+                store_four(s, gbase, lw, o, q, v);
             } else if (r == 3u) {
                 let v = dft3(load(s, gbase, lw, i), twiddled(s, gbase, lw, i + m, w1), twiddled(s, gbase, lw, i + 2u * m, w2));
                 store(s, gbase, lw, o, v.v0);
