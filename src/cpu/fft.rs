@@ -10,8 +10,9 @@
 pub type C64 = [f64; 2];
 
 /// Largest power of three in a transform length ([`is_fft_length`]): with it every length up
-/// to the GPU's longest (1024) plans into at most four Stockham stages of radix 2, 3, 4 or 8
-/// (`crate::gpu::fft`), the shader's stage count.
+/// to the GPU's longest (1024) plans into at most four Stockham stages (`crate::gpu::fft`, the
+/// shader's stage count). Lengths with 27 (108, 216) measured no faster on lavapipe
+/// (docs/benchmarks.md, session 14).
 pub const MAX_POWER_OF_THREE: usize = 9;
 
 /// `true` when `n` is a length the transforms take: `2^a · 3^b` with `3^b ≤`
