@@ -37,8 +37,8 @@ struct Params {
 // Invocations per workgroup.
 const WG: u32 = 64u;
 // Workgroup memory: two halves of HALF complex values; a workgroup's lines times N fit one half
-// (WG / T lines of N points: N <= 1024, T a power of two of at least N over the smallest radix,
-// so (WG / T) N <= WG * 8; 2 * 1024 * 8 bytes = the 16 KiB every adapter offers).
+// (WG / T lines of N points: N <= 1024 and T a power of two of at least N / 16 (the plan in
+// src/gpu/fft.rs), so (WG / T) N <= 1024; 2 * 1024 * 8 bytes = the 16 KiB every adapter offers).
 const HALF: u32 = 1024u;
 // The line length, the stage radices (1: no stage) and the invocations per line, as pipeline
 // constants: loop trip counts and the radix branches are then known when the shader compiles.
@@ -158,13 +158,14 @@ fn stage(s: u32, r: u32, q: u32, live: bool, gbase: u32, lw: u32, t: u32) {
             let w5 = cmul(w4, w1);
             let w6 = cmul(w3, w3);
             let w7 = cmul(w4, w3);
+            // Radices 12 and 16 only (unused powers fold away).
+            let w8 = cmul(w4, w4);
+            let w9 = cmul(w8, w1);
+            let w10 = cmul(w8, w2);
+            let w11 = cmul(w8, w3);
             if (r == 16u) {
                 // 4 x 4 (Cooley-Tukey in registers): u_{n1 + 4 n2}, inner 4-point DFTs over n2
                 // (index k2), twiddles e^{-2 pi i n1 k2 / 16}, outer over n1 (k1): v_{4 k1 + k2}.
-                let w8 = cmul(w4, w4);
-                let w9 = cmul(w8, w1);
-                let w10 = cmul(w8, w2);
-                let w11 = cmul(w8, w3);
                 let w12 = cmul(w8, w4);
                 let w13 = cmul(w8, w5);
                 let w14 = cmul(w8, w6);
@@ -192,10 +193,6 @@ fn stage(s: u32, r: u32, q: u32, live: bool, gbase: u32, lw: u32, t: u32) {
             } else if (r == 12u) {
                 // 4 x 3: u_{n1 + 4 n2} (n1 < 4, n2 < 3), inner 3-point DFTs over n2 (k2),
                 // twiddles e^{-2 pi i n1 k2 / 12}, outer 4-point over n1 (k1): v_{3 k1 + k2}.
-                let w8 = cmul(w4, w4);
-                let w9 = cmul(w8, w1);
-                let w10 = cmul(w8, w2);
-                let w11 = cmul(w8, w3);
                 let a0 = dft3(load(s, gbase, lw, i), twiddled(s, gbase, lw, i + 4u * m, w4), twiddled(s, gbase, lw, i + 8u * m, w8));
                 let a1 = dft3(twiddled(s, gbase, lw, i + m, w1), twiddled(s, gbase, lw, i + 5u * m, w5), twiddled(s, gbase, lw, i + 9u * m, w9));
                 let a2 = dft3(twiddled(s, gbase, lw, i + 2u * m, w2), twiddled(s, gbase, lw, i + 6u * m, w6), twiddled(s, gbase, lw, i + 10u * m, w10));

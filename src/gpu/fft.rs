@@ -82,15 +82,13 @@ fn plan(n: usize) -> ([usize; 4], usize) {
     let stages = best.unwrap_or_default();
     let mut radices = [1usize; 4];
     radices[..stages.len()].copy_from_slice(&stages);
-    // One half of workgroup memory (1024 values) holds the workgroup's lines: T ≥ n / 16.
-    let least = n.div_ceil(HALF_VALUES / WG).next_power_of_two().clamp(1, WG);
+    // One half of workgroup memory ([`MAX_FFT_LEN`] values) holds the workgroup's `WG / T`
+    // lines: T ≥ n / 16.
+    let least = n.div_ceil(MAX_FFT_LEN / WG).next_power_of_two().clamp(1, WG);
     let slots = |t: usize| -> usize { radices.iter().filter(|&&r| r > 1).map(|&r| (n / r).div_ceil(t) * t).sum() };
     let t = std::iter::successors(Some(least), |&t| (t < WG).then_some(t * 2)).min_by_key(|&t| (slots(t), usize::MAX - t)).unwrap_or(WG);
     (radices, t)
 }
-
-/// Complex values in one half of the shader's workgroup memory (`HALF`).
-const HALF_VALUES: usize = 1024;
 
 /// Which lines of a plane a pass transforms.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
