@@ -171,6 +171,23 @@ pub fn cfog_pooled(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32, smoo
 /// descriptor is this at base 2.
 #[allow(clippy::too_many_arguments)]
 pub fn cfog_pooled_base(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32, smooth_orient: bool, eps: f32, base: usize, s: usize) -> GpuResult<Tensor> {
+    let mut out = cfog_scales_pooled_base(ctx, img, bins, &[sigma], smooth_orient, eps, base, s)?;
+    Ok(out.remove(0))
+}
+
+/// [`cfog_pooled_base`] at each of `sigmas` (image pixels), one `[bins, H/s, W/s]` tensor per σ
+/// in order: the pooled gradient channels computed once for all of them, one submission.
+#[allow(clippy::too_many_arguments)]
+pub fn cfog_scales_pooled_base(
+    ctx: &GpuContext,
+    img: &Tensor,
+    bins: usize,
+    sigmas: &[f32],
+    smooth_orient: bool,
+    eps: f32,
+    base: usize,
+    s: usize,
+) -> GpuResult<Vec<Tensor>> {
     let op = "cfog_pooled";
     let (h, w) = match *img.shape() {
         [h, w] => (h, w),
@@ -186,33 +203,28 @@ pub fn cfog_pooled_base(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32,
     if s == 0 || !s.is_multiple_of(base) || h / s == 0 || w / s == 0 {
         return Err(shape_err(op, format!("factor {s} (base {base}) does not fit a {w}x{h} image or is not a multiple of the base")));
     }
-    if !(sigma > 0.0) {
+    if sigmas.is_empty() {
+        return Err(shape_err(op, "no sigma".into()));
+    }
+    if let Some(sigma) = sigmas.iter().find(|&&sg| !(sg > 0.0)) {
         return Err(shape_err(op, format!("sigma must be > 0, got {sigma}")));
     }
     let (bw, bh, rest) = (w / base, h / base, s / base);
-    let weights = gaussian_weights(sigma / base as f32);
+    let weights: Vec<Vec<f32>> = sigmas.iter().map(|&sg| gaussian_weights(sg / base as f32)).collect();
     // Rows padded to whole vec4s for the four-column passes (`structural_vec4.wgsl`), where
-    // their window (the vec4 on either side) holds the blur and the bins fit their registers.
-    let vec4 = base > 1 && weights.len() <= 2 * MAX_VEC4_RADIUS + 1 && bins <= MAX_POOLED_BINS;
+    // their window (the vec4 on either side) holds every blur and the bins fit their registers.
+    let vec4 = base > 1 && weights.iter().all(|wv| wv.len() <= 2 * MAX_VEC4_RADIUS + 1) && bins <= MAX_POOLED_BINS;
     let pitch = if vec4 { bw.next_multiple_of(4) } else { bw };
     let g = Tensor::empty(ctx, "cfog bins", &[bins, bh, pitch], DType::F32)?;
     let tmp = Tensor::empty(ctx, "cfog blur x", &[bins, bh, pitch], DType::F32)?;
     let blurred = Tensor::empty(ctx, "cfog blur", &[bins, bh, pitch], DType::F32)?;
     let normed = Tensor::empty(ctx, "cfog", &[bins, bh, pitch], DType::F32)?;
-    let out = Tensor::empty(ctx, "cfog pooled", &[bins, bh / rest, bw / rest], DType::F32)?;
-    let wt = Tensor::from_f32(ctx, "blur weights", &[weights.len()], &weights)?;
+    let outs = (0..sigmas.len()).map(|_| Tensor::empty(ctx, "cfog pooled", &[bins, bh / rest, bw / rest], DType::F32)).collect::<GpuResult<Vec<_>>>()?;
+    // The scalar passes read the weights from a buffer (`blur_y_run` always, `blur_x` past the
+    // constants); they live until the batch is submitted.
+    let wts = if vec4 { Vec::new() } else { weights.iter().map(|wv| Tensor::from_f32(ctx, "blur weights", &[wv.len()], wv)).collect::<GpuResult<Vec<_>>>()? };
     let pitch_field = if vec4 { pitch as u32 } else { 0 };
     let full = StructuralParams { w: w as u32, h: h as u32, c: bins as u32, step: base as u32, pitch: pitch_field, ..Default::default() };
-    let p = StructuralParams {
-        w: bw as u32,
-        h: bh as u32,
-        c: bins as u32,
-        radius: (weights.len() / 2) as u32,
-        step: rest as u32,
-        flag: smooth_orient as u32,
-        eps,
-        pitch: pitch_field,
-    };
     let rows = [groups_for(bw, WG), groups_exact(bh), 1];
     let mut b = ctx.batch();
     let gk = if base > 1 {
@@ -221,32 +233,44 @@ pub fn cfog_pooled_base(ctx: &GpuContext, img: &Tensor, bins: usize, sigma: f32,
         Kernel::new("structural", "gradient_bins").with("BINS", bins as f64)
     };
     b.dispatch(&gk, bytemuck::bytes_of(&full), &[img.buffer(), g.buffer()], rows)?;
-    if vec4 {
-        let quads = groups_for(bw.div_ceil(4), WG);
-        let bx = with_blur_weights(Kernel::new("structural_vec4", "blur_x4").with("BLUR_R", p.radius as f64), &weights);
-        b.dispatch(&bx, bytemuck::bytes_of(&p), &[g.buffer(), tmp.buffer()], [quads, groups_exact(bh.div_ceil(FAT_ROWS)), groups_exact(bins)])?;
-        let by = with_blur_weights(Kernel::new("structural_vec4", "blur_y4").with("BLUR_R", p.radius as f64), &weights);
-        b.dispatch(&by, bytemuck::bytes_of(&p), &[tmp.buffer(), blurred.buffer()], [quads, groups_exact(bh.div_ceil(BLUR_RUN)), groups_exact(bins)])?;
-        let nk = Kernel::new("structural_vec4", "orient_norm4").with("BINS", bins as f64);
-        b.dispatch(&nk, bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], [quads, groups_exact(bh.div_ceil(FAT_ROWS)), 1])?;
-    } else {
-        record_blur(&mut b, &p, &weights, &g, &tmp, &blurred, &wt)?;
-        let norm_entry = if bins <= MAX_POOLED_BINS { "orient_norm_regs" } else { "orient_norm" };
-        b.dispatch(&Kernel::new("structural", norm_entry).with("BINS", bins as f64), bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], rows)?;
-    }
-    if rest > 1 || vec4 {
-        // Pooling by 1 drops the rows' padding.
-        b.dispatch(
-            &Kernel::new("structural", "pool").with("POOL_S", rest as f64),
-            bytemuck::bytes_of(&p),
-            &[normed.buffer(), out.buffer()],
-            [groups_for(bw / rest, WG), groups_exact(bh / rest), groups_exact(bins)],
-        )?;
-    } else {
-        b.copy(normed.buffer(), 0, out.buffer(), 0, (bins * bh * bw * 4) as u64);
+    for (k, (wv, out)) in weights.iter().zip(&outs).enumerate() {
+        let p = StructuralParams {
+            w: bw as u32,
+            h: bh as u32,
+            c: bins as u32,
+            radius: (wv.len() / 2) as u32,
+            step: rest as u32,
+            flag: smooth_orient as u32,
+            eps,
+            pitch: pitch_field,
+        };
+        if vec4 {
+            let quads = groups_for(bw.div_ceil(4), WG);
+            let bx = with_blur_weights(Kernel::new("structural_vec4", "blur_x4").with("BLUR_R", p.radius as f64), wv);
+            b.dispatch(&bx, bytemuck::bytes_of(&p), &[g.buffer(), tmp.buffer()], [quads, groups_exact(bh.div_ceil(FAT_ROWS)), groups_exact(bins)])?;
+            let by = with_blur_weights(Kernel::new("structural_vec4", "blur_y4").with("BLUR_R", p.radius as f64), wv);
+            b.dispatch(&by, bytemuck::bytes_of(&p), &[tmp.buffer(), blurred.buffer()], [quads, groups_exact(bh.div_ceil(BLUR_RUN)), groups_exact(bins)])?;
+            let nk = Kernel::new("structural_vec4", "orient_norm4").with("BINS", bins as f64);
+            b.dispatch(&nk, bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], [quads, groups_exact(bh.div_ceil(FAT_ROWS)), 1])?;
+        } else {
+            record_blur(&mut b, &p, wv, &g, &tmp, &blurred, &wts[k])?;
+            let norm_entry = if bins <= MAX_POOLED_BINS { "orient_norm_regs" } else { "orient_norm" };
+            b.dispatch(&Kernel::new("structural", norm_entry).with("BINS", bins as f64), bytemuck::bytes_of(&p), &[blurred.buffer(), normed.buffer()], rows)?;
+        }
+        if rest > 1 || vec4 {
+            // Pooling by 1 drops the rows' padding.
+            b.dispatch(
+                &Kernel::new("structural", "pool").with("POOL_S", rest as f64),
+                bytemuck::bytes_of(&p),
+                &[normed.buffer(), out.buffer()],
+                [groups_for(bw / rest, WG), groups_exact(bh / rest), groups_exact(bins)],
+            )?;
+        } else {
+            b.copy(normed.buffer(), 0, out.buffer(), 0, (bins * bh * bw * 4) as u64);
+        }
     }
     b.submit();
-    Ok(out)
+    Ok(outs)
 }
 
 /// Largest blur radius of the four-column passes (`structural_vec4.wgsl`: the window is the

@@ -99,6 +99,21 @@ fn cfog_pooled_base_matches_cpu_on_padded_rows() {
             assert_close(&format!("cfog_pooled_base {w}x{h} base {base} s {s} sigma {sigma} smooth {smooth}"), &got, &want, 1e-5);
         }
     }
+    // Several σ over one gradient pass: each the single-σ chain's values (the four-column passes
+    // for [0.6, 2.0], the scalar ones for [2.0, 7.0]).
+    let (w, h) = (30usize, 22usize);
+    let img = r.vec_f32(w * h, 0.0, 1.0);
+    let ti = Tensor::from_f32(ctx, "img", &[h, w], &img).unwrap();
+    for sigmas in [[0.6f32, 2.0], [2.0, 7.0]] {
+        let outs = structural::cfog_scales_pooled_base(ctx, &ti, bins, &sigmas, true, 0.05, 2, 2).unwrap();
+        assert_eq!(outs.len(), 2);
+        for (o, &sg) in outs.iter().zip(&sigmas) {
+            let want = cref::cfog_pooled_base(&img, w, h, bins, sg, true, 0.05, 2, 2);
+            assert_close(&format!("cfog_scales_pooled_base {sigmas:?} sigma {sg} vs cpu"), &o.to_f32(ctx).unwrap(), &want, 1e-5);
+        }
+    }
+    assert!(structural::cfog_scales_pooled_base(ctx, &ti, bins, &[], true, 0.05, 2, 2).is_err(), "no sigma");
+    assert!(structural::cfog_scales_pooled_base(ctx, &ti, bins, &[2.0, f32::NAN], true, 0.05, 2, 2).is_err(), "NaN sigma");
 }
 
 #[test]

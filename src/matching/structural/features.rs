@@ -150,20 +150,23 @@ fn levels(ctx: &GpuContext, chans: &Tensor, p: &StructuralParams, size: [usize; 
 /// each σ, orientation-smoothed and per-pixel normalised (CFOG), then the levels.
 pub fn structural_input(ctx: &GpuContext, img: &Tensor, p: &StructuralParams) -> GpuResult<MatchInput> {
     let (h, w) = (img.shape()[0], img.shape()[1]);
-    let mut scales = Vec::with_capacity(p.sigmas.len());
-    if p.base_stride == 1 || p.bins <= structural::MAX_POOLED_BINS {
-        // Per σ the fused chain at the base stride (the full-resolution channels are only ever
-        // pooled; rows padded to whole vec4s where the four-column passes apply).
-        for &s in &p.sigmas {
-            scales.push(structural::cfog_pooled_base(ctx, img, p.bins, s, p.smooth_orientation, p.eps, p.base_stride, p.base_stride)?);
-        }
+    if p.sigmas.is_empty() {
+        return Err(crate::gpu::GpuError::Shape { op: "structural features", message: "no smoothing sigma (structural.sigmas is empty)".into() });
+    }
+    let scales = if p.base_stride == 1 || p.bins <= structural::MAX_POOLED_BINS {
+        // The fused chain at the base stride, the gradient channels once for every σ (the
+        // full-resolution channels are only ever pooled; rows padded to whole vec4s where the
+        // four-column passes apply).
+        structural::cfog_scales_pooled_base(ctx, img, p.bins, &p.sigmas, p.smooth_orientation, p.eps, p.base_stride, p.base_stride)?
     } else {
         let base = pooled(ctx, &structural::gradient_bins(ctx, img, p.bins)?, p.base_stride)?;
+        let mut scales = Vec::with_capacity(p.sigmas.len());
         for &s in &p.sigmas {
             let blurred = structural::blur(ctx, &base, s / p.base_stride as f32)?;
             scales.push(structural::orient_norm(ctx, &blurred, p.smooth_orientation, p.eps)?);
         }
-    }
+        scales
+    };
     let chans = concat_channels(ctx, &scales)?;
     levels(ctx, &chans, p, [w, h])
 }
