@@ -12,7 +12,7 @@ pub type C64 = [f64; 2];
 /// Largest power of three in a transform length ([`is_fft_length`]): with it every length up
 /// to the GPU's longest (1024) plans into at most four Stockham stages (`crate::gpu::fft`, the
 /// shader's stage count). Lengths with 27 (108, 216) measured no faster on lavapipe
-/// (docs/benchmarks.md, session 14).
+/// (docs/benchmarks.md, "the retrieval FFT's lengths and butterflies").
 pub const MAX_POWER_OF_THREE: usize = 9;
 
 /// `true` when `n` is a length the transforms take: `2^a · 3^b` with `3^b ≤`
