@@ -27,6 +27,9 @@ struct Params {
 const MAX_C: u32 = 18u;
 // Variance floor: below it a side counts as flat (no structure to correlate).
 const FLAT: f32 = 1e-8;
+// Variance floor relative to the side's second moment (src/cpu/template.rs FLAT_RELATIVE: the
+// frequency-domain scores' f32 round-off would otherwise score a flat overlap).
+const FLAT_RELATIVE: f32 = 1e-4;
 
 @compute @workgroup_size(8, 8)
 fn ncc(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -78,7 +81,7 @@ fn ncc(@builtin(global_invocation_id) gid: vec3<u32>) {
         let va = saa - ca / n;
         let vt = stt - ct / n;
         let cov = sat - cat / n;
-        if (va > FLAT && vt > FLAT) {
+        if (va > FLAT + FLAT_RELATIVE * saa && vt > FLAT + FLAT_RELATIVE * stt) {
             score = cov / sqrt(va * vt);
         }
     }

@@ -12,9 +12,9 @@
 //                  its hypothesis, placed in the common box at the grid origin so that the
 //                  template's centre cell (tw/2, th/2) lands on the box centre (cx, cy); counts
 //                  the mask's cells (atomic)
-//   spectra        per hypothesis and frequency: unpack both sides' pairs (Hermitian symmetry),
-//                  the 2C + 4 products conj(T^)*A^ (sat summed over channels), packed in pairs
-//                  -> C + 2 complex planes
+//   spectra        per hypothesis and pair of frequencies (k, -k): unpack both sides' pairs
+//                  (Hermitian symmetry), the 2C + 4 products conj(T^)*A^ (sat summed over
+//                  channels), packed in pairs -> C + 2 complex planes
 //   ncc            per hypothesis and map cell: the 2C + 4 correlations (inverse-transformed
 //                  spectra) at the cell minus the box centre -> the direct kernel's score
 //
@@ -63,6 +63,9 @@ const MAX_PLANES: u32 = 20u;
 override CHANNELS: u32 = 1u;
 // Variance floor: below it a side counts as flat (as template.wgsl).
 const FLAT: f32 = 1e-8;
+// Variance floor relative to the side's second moment (src/cpu/template.rs FLAT_RELATIVE: the
+// frequency-domain scores' f32 round-off would otherwise score a flat overlap).
+const FLAT_RELATIVE: f32 = 1e-4;
 // 1: one mean over all channels (src/cpu/template.rs ChannelMeans::Joint); 0: per channel.
 override JOINT_MEANS: u32 = 0u;
 
@@ -165,16 +168,25 @@ fn unpack_odd(z: vec2<f32>, zm: vec2<f32>) -> vec2<f32> {
     return 0.5 * vec2<f32>(z.y + zm.y, zm.x - z.x);
 }
 
-// One invocation per frequency (x, y) of hypothesis z. src0: map spectra, src1: template
-// spectra, dst: the C + 2 complex product planes per hypothesis.
+// One invocation per pair of frequencies k = (x, y) and -k of hypothesis z (y <= grid_h / 2;
+// on the rows that are their own mirror, x <= grid_w / 2). src0: map spectra, src1: template
+// spectra, dst: the C + 2 complex product planes per hypothesis. Every product is the spectrum
+// of a real correlation, so its value at -k is the conjugate of its value at k: one unpacking
+// and one set of products serves both frequencies.
 @compute @workgroup_size(64)
 fn spectra(@builtin(global_invocation_id) gid: vec3<u32>) {
     let kx = gid.x;
     let ky = gid.y;
     let h = gid.z;
-    if (kx >= p.grid_w || ky >= p.grid_h || h >= p.hyp) { return; }
+    if (kx >= p.grid_w || ky > p.grid_h / 2u || h >= p.hyp) { return; }
+    let mx = (p.grid_w - kx) % p.grid_w;
+    let my = (p.grid_h - ky) % p.grid_h;
+    // A row that is its own mirror holds both members of each pair: the lower x does the work.
+    if (my == ky && mx < kx) { return; }
     let k = ky * p.grid_w + kx;
-    let mk = ((p.grid_h - ky) % p.grid_h) * p.grid_w + (p.grid_w - kx) % p.grid_w;
+    let mk = my * p.grid_w + mx;
+    // k = -k (a Nyquist or zero frequency): one store.
+    let mirror = mk != k;
     let np = complex_planes();
     var a: array<vec2<f32>, 20>;
     var t: array<vec2<f32>, 20>;
@@ -195,8 +207,8 @@ fn spectra(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     // Outputs in pairs g0 + i g1 (i g = (-g.y, g.x)), order n, saa, stt, sat, sa_c.., st_c..
     let out_base = h * product_planes();
-    store_pair(out_base, k, cmul_conj(t[0], a[0]), cmul_conj(t[0], a[1]));
-    store_pair(out_base + 1u, k, cmul_conj(t[1], a[0]), sat);
+    store_both(out_base, k, mk, mirror, cmul_conj(t[0], a[0]), cmul_conj(t[0], a[1]));
+    store_both(out_base + 1u, k, mk, mirror, cmul_conj(t[1], a[0]), sat);
     if (JOINT_MEANS == 1u) {
         // sa = conj(M^) sum_c A_c^, st = conj(sum_c T_c^) V^.
         var sum_a = vec2<f32>(0.0, 0.0);
@@ -205,14 +217,22 @@ fn spectra(@builtin(global_invocation_id) gid: vec3<u32>) {
             sum_a += a[2u + c];
             sum_t += t[2u + c];
         }
-        store_pair(out_base + 2u, k, cmul_conj(t[0], sum_a), cmul_conj(sum_t, a[0]));
+        store_both(out_base + 2u, k, mk, mirror, cmul_conj(t[0], sum_a), cmul_conj(sum_t, a[0]));
         return;
     }
     // 2C outputs sa_0..sa_{C-1}, st_0..st_{C-1}, two at a time.
     for (var j = 0u; j < nc; j++) {
         let i0 = 2u * j;
         let i1 = i0 + 1u;
-        store_pair(out_base + 2u + j, k, corr_term(i0, nc, &t, &a), corr_term(i1, nc, &t, &a));
+        store_both(out_base + 2u + j, k, mk, mirror, corr_term(i0, nc, &t, &a), corr_term(i1, nc, &t, &a));
+    }
+}
+
+// The pair g0 + i g1 at k and, when `mirror`, at -k (the conjugates of g0 and g1 there).
+fn store_both(plane_index: u32, k: u32, mk: u32, mirror: bool, g0: vec2<f32>, g1: vec2<f32>) {
+    store_pair(plane_index, k, g0, g1);
+    if (mirror) {
+        store_pair(plane_index, mk, vec2<f32>(g0.x, -g0.y), vec2<f32>(g1.x, -g1.y));
     }
 }
 
@@ -282,7 +302,7 @@ fn ncc(@builtin(global_invocation_id) gid: vec3<u32>) {
         let va = saa - ca / nn;
         let vt = stt - ct / nn;
         let cov = sat - cat / nn;
-        if (va > FLAT && vt > FLAT) {
+        if (va > FLAT + FLAT_RELATIVE * saa && vt > FLAT + FLAT_RELATIVE * stt) {
             score = cov / sqrt(va * vt);
         }
     }

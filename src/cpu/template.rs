@@ -37,8 +37,14 @@ pub enum ChannelMeans {
     Joint,
 }
 
-/// Variance floor under which a side counts as flat (as the shader).
+/// Variance floor under which a side counts as flat (as the shaders), absolute.
 const FLAT: f64 = 1e-8;
+/// Variance floor relative to the side's second moment (as the shaders): the frequency-domain
+/// scores ([`crate::gpu::template_fft`]) carry f32 round-off of about 1e-6 of the correlations'
+/// magnitude, so a flat overlap (e.g. a single cell, whose per-channel variance is 0) would
+/// otherwise get a score of pure round-off; 1e-4 is a coefficient of variation of 1 %, far
+/// below any textured descriptor's.
+pub const FLAT_RELATIVE: f64 = 1e-4;
 
 /// The sums over one position's overlap (weights `w`) an NCC is computed from.
 #[derive(Clone, Copy, Debug)]
@@ -77,7 +83,8 @@ impl OverlapSums<'_> {
                 (self.saa - a * a / nn, self.stt - t * t / nn, self.sat - a * t / nn)
             }
         };
-        (va > FLAT && vt > FLAT).then(|| cov / (va * vt).sqrt())
+        let floor = |second_moment: f64| FLAT + FLAT_RELATIVE * second_moment;
+        (va > floor(self.saa) && vt > floor(self.stt)).then(|| cov / (va * vt).sqrt())
     }
 }
 

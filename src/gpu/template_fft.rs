@@ -278,7 +278,8 @@ pub fn template_ncc_fft(ctx: &GpuContext, map: &Tensor, valid: &Tensor, template
             &scoring("spectra"),
             bytemuck::bytes_of(&p),
             &[map_spec.buffer(), tspec.buffer(), prod.buffer()],
-            [groups_for(grid.grid_w, WG), grid.grid_h as u32, n as u32],
+            // Rows 0..=grid_h/2: each invocation writes a frequency and its mirror.
+            [groups_for(grid.grid_w, WG), (grid.grid_h / 2 + 1) as u32, n as u32],
         )?;
         // Inverse: every column, then only the rows that hold map cells (from −cy, wrapped).
         fft_pass(&mut b, &prod, &tw_cols, FftAxis::Cols, 0, grid.grid_w, true)?;

@@ -18,20 +18,18 @@ fn indicator(r: &mut Rng, n: usize, p: f64) -> Vec<f32> {
     (0..n).map(|_| if r.next_f64() < p { 1.0 } else { 0.0 }).collect()
 }
 
-#[test]
-fn template_ncc_fft_matches_the_direct_kernel_for_several_templates() {
+/// Every template's FFT scores against the CPU reference and the direct kernel on a random
+/// `c × h × w` map; template 1 is cut from the map at (20, 9) when it fits. Returns the
+/// surfaces per means (per channel, joint).
+fn check_against_direct(name: &str, (c, h, w): (usize, usize, usize), sizes: &[(usize, usize)]) -> Vec<Vec<Vec<f32>>> {
     let ctx = ctx();
-    let mut r = rng("template_ncc_fft");
-    // A 48 x 48 transform grid (2^4 · 3 per side) for the largest template box, 14 x 16.
-    let (c, h, w) = (9usize, 37usize, 40usize);
+    let mut r = rng(name);
     let map = features(&mut r, c * h * w);
     let valid = indicator(&mut r, h * w, 0.9);
-    // Templates of different sizes (odd and even sides), one cut from the map.
-    let sizes = [(7usize, 10usize), (12, 9), (5, 5), (14, 16)];
     let mut templates = Vec::new();
     for (k, &(th, tw)) in sizes.iter().enumerate() {
         let mut t = features(&mut r, c * th * tw);
-        if k == 1 {
+        if k == 1 && 9 + th <= h && 20 + tw <= w {
             for ch in 0..c {
                 for y in 0..th {
                     for x in 0..tw {
@@ -79,6 +77,15 @@ fn template_ncc_fft_matches_the_direct_kernel_for_several_templates() {
         }
         by_means.push(surfaces);
     }
+    by_means
+}
+
+#[test]
+fn template_ncc_fft_matches_the_direct_kernel_for_several_templates() {
+    // A 48 x 48 transform grid (2^4 · 3 per side) for the largest template box, 14 x 16; odd
+    // and even template sides, one template cut from the map.
+    let (c, h, w) = (9usize, 37usize, 40usize);
+    let by_means = check_against_direct("template_ncc_fft", (c, h, w), &[(7, 10), (12, 9), (5, 5), (14, 16)]);
     // The two definitions are different scores (the joint one ignores each channel's mean).
     let differ = by_means[0].iter().flatten().zip(by_means[1].iter().flatten()).filter(|(a, b)| **a > -1.0 && (*a - *b).abs() > 1e-3).count();
     assert!(differ > 100, "per-channel and joint means agree at all but {differ} cells");
@@ -86,6 +93,37 @@ fn template_ncc_fft_matches_the_direct_kernel_for_several_templates() {
     // The planted template peaks where it was cut (centre cell (20 + 9/2, 9 + 12/2)).
     let best = (0..h * w).max_by(|&a, &b| surfaces[1][a].total_cmp(&surfaces[1][b])).unwrap();
     assert_eq!((best % w, best / w), (24, 15));
+}
+
+
+#[test]
+fn template_ncc_fft_matches_the_direct_kernel_on_odd_and_mirror_row_grids() {
+    // A 9 x 9 grid (7 + 2 rows, 8 + 1 columns: every row but the first pairs with another, no
+    // Nyquist row or column) and a 9 x 8 grid (5 + 2 columns rounded up to 8: a Nyquist
+    // column), where the spectra kernel's frequency pairs (k, -k) fall differently.
+    check_against_direct("template_ncc_fft odd", (3, 7, 8), &[(4, 3), (3, 2)]);
+    check_against_direct("template_ncc_fft odd-even", (2, 7, 5), &[(4, 4), (3, 3)]);
+}
+
+#[test]
+fn template_ncc_fft_scores_no_flat_overlap() {
+    // A one-cell template has no per-channel variance over any overlap: the direct kernel
+    // scores no cell, and the frequency-domain scores must not turn f32 round-off into scores.
+    let ctx = ctx();
+    let mut r = rng("template_ncc_fft flat");
+    let (c, h, w) = (2usize, 7usize, 5usize);
+    let map = Tensor::from_f32(ctx, "map", &[c, h, w], &features(&mut r, c * h * w)).unwrap();
+    let valid = Tensor::from_f32(ctx, "valid", &[h, w], &vec![1.0; h * w]).unwrap();
+    let t = Tensor::from_f32(ctx, "tmpl", &[c, 1, 1], &features(&mut r, c)).unwrap();
+    let m = Tensor::from_f32(ctx, "mask", &[1, 1], &[1.0]).unwrap();
+    let big = Tensor::from_f32(ctx, "tmpl4", &[c, 4, 4], &features(&mut r, c * 16)).unwrap();
+    let m4 = Tensor::from_f32(ctx, "mask4", &[4, 4], &[1.0; 16]).unwrap();
+    let inputs = [TemplateInput { template: &t, mask: &m }, TemplateInput { template: &big, mask: &m4 }];
+    let (surfaces, _) = template_ncc_fft(ctx, &map, &valid, &inputs, SCORING).unwrap().read(ctx).unwrap();
+    let scored = surfaces[0].iter().filter(|&&v| v > -1.0).count();
+    assert_eq!(scored, 0, "a one-cell template scored {scored} cells: {:?}", surfaces[0]);
+    // Away from the borders (full overlap) the 4 x 4 template has a score.
+    assert!(surfaces[1][3 * w + 2] > -1.0, "the 4 x 4 template scores no central cell: {:?}", surfaces[1]);
 }
 
 #[test]
