@@ -2,7 +2,8 @@
 
 mod common;
 
-use scc_loc::geometry::{estimate_homography_points, HomographyError, HomographyParams};
+use scc_loc::geometry::homography::{estimate_homography_points_from, translation_starts};
+use scc_loc::geometry::{estimate_homography_points, Homography, HomographyError, HomographyParams};
 use scc_loc::util::rng::Rng;
 
 /// A mild perspective homography (query 640×512 → map), like a tilted camera over flat ground.
@@ -113,6 +114,92 @@ fn homography_does_not_depend_on_the_seed() {
             assert_eq!(f.inliers, fits[0].inliers, "outliers {ratio}: inlier sets differ between seeds");
         }
     }
+}
+
+#[test]
+fn homography_at_few_inliers_follows_an_upstream_start() {
+    // 3 % inliers: a 4-point sample is all inliers once in ~10^6 draws, so 200 iterations
+    // alone do not find the model; a start 2 px off the truth (the homography a guided stage
+    // searched around) does, and then every seed returns the same fit.
+    let mut rng = common::rng("homography_at_few_inliers_follows_an_upstream_start");
+    let (s, d, truth) = pairs(&mut rng, 800, 0.97, 0.5);
+    let n_true = truth.iter().filter(|&&b| b).count();
+    let plain = HomographyParams { max_iterations: 200, translation_starts: false, ..HomographyParams::postfilter() };
+    let mut start = nalgebra::Matrix3::from_row_slice(&true_h().concat());
+    start[(0, 2)] += 2.0;
+    let recall = |inl: &[bool]| inl.iter().zip(&truth).filter(|(a, b)| **a && **b).count() as f64 / n_true as f64;
+    let fits: Vec<_> = (0..5u64)
+        .map(|seed| estimate_homography_points_from(&s, &d, &HomographyParams { seed, ..plain }, &[Homography(start)]).expect("fit from the start"))
+        .collect();
+    for f in &fits {
+        assert!(recall(&f.inliers) > 0.95, "recall {} of {n_true} inliers from the start", recall(&f.inliers));
+        assert_eq!(f.inliers, fits[0].inliers, "inlier sets differ between seeds");
+    }
+    // Without the start the same budget finds no model, or a chance one.
+    for seed in 0..3u64 {
+        if let Ok(f) = estimate_homography_points(&s, &d, &HomographyParams { seed, ..plain }) {
+            assert!(recall(&f.inliers) < 0.5, "seed {seed}: 200 plain iterations found the model at 3 % inliers");
+        }
+    }
+}
+
+#[test]
+fn homography_from_starts_alone_does_not_use_the_seed() {
+    // A pre-aligned pair (a shift, 2 % scale and 1° rotation left), 60 % outliers: the
+    // translation starts and their local optimisation find it without a random sample, and
+    // every seed gives the same fit.
+    let mut rng = common::rng("homography_from_starts_alone_does_not_use_the_seed");
+    let (c, s_) = (1f64.to_radians().cos() * 1.02, 1f64.to_radians().sin() * 1.02);
+    let h = [[c, -s_, 31.0], [s_, c, -17.0], [0.0, 0.0, 1.0]];
+    let (mut s, mut d, mut truth) = (vec![], vec![], vec![]);
+    for _ in 0..300 {
+        let q = [rng.uniform(0.0, 320.0), rng.uniform(0.0, 256.0)];
+        let out = rng.next_f64() < 0.6;
+        let m = apply(&h, q);
+        s.push(q);
+        d.push(if out { [rng.uniform(-50.0, 400.0), rng.uniform(-50.0, 300.0)] } else { [m[0] + 0.5 * rng.normal(), m[1] + 0.5 * rng.normal()] });
+        truth.push(!out);
+    }
+    let p = HomographyParams { random_samples: false, ..HomographyParams::postfilter() };
+    let fits: Vec<_> = (0..4u64).map(|seed| estimate_homography_points(&s, &d, &HomographyParams { seed, ..p }).expect("fit from the starts")).collect();
+    let n_true = truth.iter().filter(|&&b| b).count();
+    let tp = fits[0].inliers.iter().zip(&truth).filter(|(a, b)| **a && **b).count();
+    assert!(tp as f64 > 0.95 * n_true as f64, "{tp} of {n_true} inliers found");
+    for f in &fits[1..] {
+        assert_eq!(f.homography, fits[0].homography, "the seed moved a fit without random samples");
+        assert_eq!(f.inliers, fits[0].inliers);
+    }
+    // No start and no sampling: no model, as a typed error.
+    let none = HomographyParams { translation_starts: false, ..p };
+    assert!(
+        matches!(estimate_homography_points(&s, &d, &none), Err(HomographyError::Ransac(_))),
+        "{:?}",
+        estimate_homography_points(&s, &d, &none).map(|f| f.num_inliers)
+    );
+}
+
+#[test]
+fn translation_starts_find_the_offset_most_matches_share() {
+    let mut rng = common::rng("translation_starts_find_the_offset_most_matches_share");
+    let t = [rng.uniform(-80.0, 80.0), rng.uniform(-80.0, 80.0)];
+    let (mut s, mut d) = (Vec::new(), Vec::new());
+    for i in 0..440 {
+        let q = [rng.uniform(0.0, 320.0), rng.uniform(0.0, 256.0)];
+        s.push(q);
+        d.push(if i % 11 == 0 { [q[0] + t[0] + rng.normal(), q[1] + t[1] + rng.normal()] } else { [rng.uniform(-300.0, 600.0), rng.uniform(-300.0, 600.0)] });
+    }
+    let starts = translation_starts(&s, &d, 6.0, 3);
+    assert!(!starts.is_empty(), "no start from 40 agreeing matches");
+    let (tx, ty) = (starts[0][(0, 2)], starts[0][(1, 2)]);
+    assert!((tx - t[0]).hypot(ty - t[1]) < 2.0, "first start ({tx}, {ty}), offset {t:?}");
+    assert_eq!(starts, translation_starts(&s, &d, 6.0, 3), "starts are deterministic");
+    for h in &starts[1..] {
+        assert!((h[(0, 2)] - tx).abs() > 12.0 || (h[(1, 2)] - ty).abs() > 12.0, "a later start next to the first");
+    }
+    assert!(translation_starts(&s, &d, 0.0, 3).is_empty() && translation_starts(&s, &d, 6.0, 0).is_empty());
+    // Three agreeing matches are not a start (a homography needs four).
+    let few = translation_starts(&s[..3], &[[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]], 6.0, 3);
+    assert!(few.is_empty(), "{few:?}");
 }
 
 #[test]

@@ -13,7 +13,7 @@
 
 use nalgebra::{Matrix3, SMatrix, SVector, SymmetricEigen, Vector3};
 
-use super::ransac::{ransac, Estimator, RansacError, RansacParams};
+use super::ransac::{ransac_from, Estimator, RansacError, RansacParams};
 use crate::matching::Match;
 
 /// Minimal sample of a homography.
@@ -91,6 +91,16 @@ pub struct HomographyParams {
     pub robust_refit: bool,
     /// SPRT verification of hypotheses (see [`RansacParams::sprt`]).
     pub sprt: bool,
+    /// Score the translations most matches agree on ([`translation_starts`]) before any random
+    /// sample: deterministic starts, so where one of them leads to the best model the result
+    /// does not depend on the seed (a departure from the authors' plain RANSAC; off: theirs).
+    #[serde(default = "default_true")]
+    pub translation_starts: bool,
+    /// Random minimal samples after the starts ([`RansacParams::random_samples`]); off: the
+    /// fit comes from the starts alone (the translation starts and the caller's), so it does
+    /// not depend on the seed at all.
+    #[serde(default = "default_true")]
+    pub random_samples: bool,
     /// Fewest inliers for a model to count ([`MIN_INLIERS`]).
     pub min_inliers: usize,
 }
@@ -117,6 +127,8 @@ impl HomographyParams {
             polish: true,
             robust_refit: true,
             sprt: true,
+            translation_starts: true,
+            random_samples: true,
             min_inliers: MIN_INLIERS,
         }
     }
@@ -494,6 +506,18 @@ fn check_points(pts: &[[f64; 2]], side: &'static str) -> Result<(), HomographyEr
 /// Errors: fewer than 4 pairs, mismatched lengths, a non-finite coordinate, collinear or
 /// coincident points in either image, or RANSAC finding no model.
 pub fn estimate_homography_points(src: &[[f64; 2]], dst: &[[f64; 2]], params: &HomographyParams) -> Result<HomographyFit, HomographyError> {
+    estimate_homography_points_from(src, dst, params, &[])
+}
+
+/// [`estimate_homography_points`] that also scores `starts` (query → map homographies from
+/// upstream, pixels) before any random sample ([`crate::geometry::ransac::ransac_from`]), after
+/// the [`translation_starts`] when [`HomographyParams::translation_starts`] is on.
+pub fn estimate_homography_points_from(
+    src: &[[f64; 2]],
+    dst: &[[f64; 2]],
+    params: &HomographyParams,
+    starts: &[Homography],
+) -> Result<HomographyFit, HomographyError> {
     if src.len() != dst.len() {
         return Err(HomographyError::LengthMismatch { src: src.len(), dst: dst.len() });
     }
@@ -522,8 +546,13 @@ pub fn estimate_homography_points(src: &[[f64; 2]], dst: &[[f64; 2]], params: &H
         local_optimisation: params.local_optimisation,
         sprt: params.sprt,
         min_inliers: params.min_inliers,
+        random_samples: params.random_samples,
     };
-    let res = ransac(&est, &rp)?;
+    let mut models: Vec<Matrix3<f64>> = starts.iter().map(|h| h.0).filter(|h| h.iter().all(|v| v.is_finite())).collect();
+    if params.translation_starts {
+        models.extend(translation_starts(src, dst, TRANSLATION_CELL_FACTOR * params.threshold_px, TRANSLATION_STARTS));
+    }
+    let res = ransac_from(&est, &rp, &models)?;
     let t2 = params.threshold_px * params.threshold_px;
     let mut h = res.model;
     let mut inliers = res.inliers;
@@ -557,7 +586,77 @@ pub fn estimate_homography_points(src: &[[f64; 2]], dst: &[[f64; 2]], params: &H
 /// Robust query → map homography from matches (`Match::query` → `Match::map`, pixels).
 /// See [`estimate_homography_points`] for the errors.
 pub fn estimate_homography(matches: &[Match], params: &HomographyParams) -> Result<HomographyFit, HomographyError> {
+    estimate_homography_from(matches, params, &[])
+}
+
+/// [`estimate_homography`] with upstream starts (see [`estimate_homography_points_from`]).
+pub fn estimate_homography_from(matches: &[Match], params: &HomographyParams, starts: &[Homography]) -> Result<HomographyFit, HomographyError> {
     let src: Vec<[f64; 2]> = matches.iter().map(|m| [m.query[0] as f64, m.query[1] as f64]).collect();
     let dst: Vec<[f64; 2]> = matches.iter().map(|m| [m.map[0] as f64, m.map[1] as f64]).collect();
-    estimate_homography_points(&src, &dst, params)
+    estimate_homography_points_from(&src, &dst, params, starts)
+}
+
+/// Translation starts per estimate ([`translation_starts`]): the best-supported few; the
+/// second and third cover a repeated structure that outvotes the true offset.
+pub const TRANSLATION_STARTS: usize = 3;
+/// Vote cell of the translation starts, in multiples of the inlier threshold: coarse enough
+/// that a pre-aligned pair's residual rotation, scale and perspective (offsets drifting by a
+/// few threshold widths across the image) keep most true matches in one cell's neighbourhood.
+pub const TRANSLATION_CELL_FACTOR: f64 = 2.0;
+
+/// Pure translations `dst − src` that most correspondences agree on, best first: the offsets
+/// are binned into `cell`-pixel cells and each cell scores the matches in it and its eight
+/// neighbours; a start is the mean offset of its best cell's neighbourhood. At most `k` starts,
+/// none from a cell next to a better one's; deterministic (ties to the lower cell). Every
+/// stage that estimates a homography here does so on pre-aligned images (the crop is cut at
+/// the retrieval's heading and scale, the guided matches around a homography), so the true
+/// offsets cluster and a start through them is the consensus a random sampler may not draw
+/// when inliers are few.
+pub fn translation_starts(src: &[[f64; 2]], dst: &[[f64; 2]], cell: f64, k: usize) -> Vec<Matrix3<f64>> {
+    use std::collections::BTreeMap;
+    if !(cell.is_finite() && cell > 0.0) || k == 0 {
+        return Vec::new();
+    }
+    let key = |i: usize| -> Option<(i64, i64)> {
+        let (dx, dy) = (dst[i][0] - src[i][0], dst[i][1] - src[i][1]);
+        (dx.is_finite() && dy.is_finite() && dx.abs() < 1e12 && dy.abs() < 1e12).then(|| ((dx / cell).floor() as i64, (dy / cell).floor() as i64))
+    };
+    // Per cell: count and offset sums.
+    let mut cells: BTreeMap<(i64, i64), (usize, f64, f64)> = BTreeMap::new();
+    for i in 0..src.len().min(dst.len()) {
+        if let Some(c) = key(i) {
+            let e = cells.entry(c).or_insert((0, 0.0, 0.0));
+            e.0 += 1;
+            e.1 += dst[i][0] - src[i][0];
+            e.2 += dst[i][1] - src[i][1];
+        }
+    }
+    let hood = |c: (i64, i64)| -> (usize, f64, f64) {
+        let mut acc = (0usize, 0.0, 0.0);
+        for dy in -1..=1 {
+            for dx in -1..=1 {
+                if let Some(v) = cells.get(&(c.0 + dx, c.1 + dy)) {
+                    acc = (acc.0 + v.0, acc.1 + v.1, acc.2 + v.2);
+                }
+            }
+        }
+        acc
+    };
+    let mut ranked: Vec<((i64, i64), (usize, f64, f64))> = cells.keys().map(|&c| (c, hood(c))).collect();
+    // Most support first; the BTreeMap order breaks ties (stable sort).
+    ranked.sort_by_key(|r| std::cmp::Reverse(r.1 .0));
+    let mut out: Vec<Matrix3<f64>> = Vec::new();
+    let mut used: Vec<(i64, i64)> = Vec::new();
+    for (c, (n, sx, sy)) in ranked {
+        if out.len() >= k {
+            break;
+        }
+        if n < MIN_POINTS || used.iter().any(|u| (u.0 - c.0).abs() <= 2 && (u.1 - c.1).abs() <= 2) {
+            continue;
+        }
+        used.push(c);
+        let (tx, ty) = (sx / n as f64, sy / n as f64);
+        out.push(Matrix3::new(1.0, 0.0, tx, 0.0, 1.0, ty, 0.0, 0.0, 1.0));
+    }
+    out
 }

@@ -26,6 +26,9 @@ pub const LO_THRESHOLD_FACTOR: f64 = 2.0;
 pub const LO_FIT_CAP_FACTOR: usize = 7;
 /// Final refits on the inlier set; it settles in one or two on real data.
 pub const FINAL_REFITS: usize = 3;
+/// Seed of the local optimisation that follows each caller start ([`ransac_from`]): fixed, so
+/// a start's refinement does not depend on the run's seed.
+pub const START_LO_SEED: u64 = 0x5EED_57A7;
 /// Cap on draws that hit a degenerate sample, as a multiple of `max_iterations`, so an input
 /// that is degenerate everywhere terminates.
 pub const DEGENERATE_DRAW_FACTOR: usize = 10;
@@ -92,11 +95,19 @@ pub struct RansacParams {
     /// Fewest inliers a model needs to be returned (raised to the minimal sample size): a
     /// hypothesis always explains its own sample, so the sample size alone proves nothing.
     pub min_inliers: usize,
+    /// Draw random minimal samples after the caller's starts ([`ransac_from`]); off: only the
+    /// starts and their local optimisation (deterministic, no use of `seed` but LO's fixed one).
+    #[serde(default = "default_true")]
+    pub random_samples: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 impl Default for RansacParams {
     fn default() -> Self {
-        Self { threshold: 3.0, max_iterations: 2000, confidence: 0.999, seed: 0, local_optimisation: true, sprt: true, min_inliers: 0 }
+        Self { threshold: 3.0, max_iterations: 2000, confidence: 0.999, seed: 0, local_optimisation: true, sprt: true, min_inliers: 0, random_samples: true }
     }
 }
 
@@ -382,6 +393,15 @@ fn local_optimisation<E: Estimator>(est: &E, best: &Best<E::Model>, t: f64, rng:
 /// Deterministic given `params.seed`. Errors: fewer data than a minimal sample, parameters out
 /// of range, every sample degenerate, or no hypothesis with a minimal set of inliers.
 pub fn ransac<E: Estimator>(est: &E, params: &RansacParams) -> Result<RansacResult<E::Model>, RansacError> {
+    ransac_from(est, params, &[])
+}
+
+/// [`ransac`] that scores `starts` (models from the caller: an upstream estimate, or models
+/// the data vote for) before drawing any sample, each followed by the local optimisation with
+/// a fixed sampler ([`START_LO_SEED`]), so a start that is the best model makes the result
+/// independent of `params.seed`; a good start also lowers the adaptive iteration limit.
+/// Random samples still run and replace a start that they beat.
+pub fn ransac_from<E: Estimator>(est: &E, params: &RansacParams, starts: &[E::Model]) -> Result<RansacResult<E::Model>, RansacError> {
     let m = est.sample_size();
     let n = est.num_data();
     if !(params.threshold.is_finite() && params.threshold > 0.0) {
@@ -417,6 +437,27 @@ pub fn ransac<E: Estimator>(est: &E, params: &RansacParams) -> Result<RansacResu
         o
     };
     let mut sprt = Sprt::new(params.sprt, SPRT_EPS0, est.random_consistency(t), est.model_cost(), est.models_per_sample());
+    let mut start_rng = Rng::new(START_LO_SEED);
+    for model in starts {
+        // Scored in full (no sequential test): a start is one model, not one of many draws.
+        let (c, k) = score(est, model, t2);
+        let best_cost = best.as_ref().map_or(f64::INFINITY, |b| b.cost);
+        if k < need || c >= best_cost {
+            continue;
+        }
+        let mut cand = Best { model: model.clone(), cost: c, n: k };
+        if params.local_optimisation {
+            if let Some(lo) = local_optimisation(est, &cand, t, &mut start_rng) {
+                cand = lo;
+            }
+        }
+        sprt.update((cand.n as f64 / n as f64).max(SPRT_EPS0), sprt.delta);
+        limit = needed_iterations_sprt(params.confidence, cand.n as f64 / n as f64, m, sprt.pass_probability(), params.max_iterations);
+        best = Some(cand);
+    }
+    if !params.random_samples {
+        limit = 0;
+    }
     while iterations < limit {
         if draws >= max_draws {
             break;
@@ -457,7 +498,7 @@ pub fn ransac<E: Estimator>(est: &E, params: &RansacParams) -> Result<RansacResu
         }
     }
     let Some(mut best) = best else {
-        if iterations == 0 {
+        if iterations == 0 && params.random_samples {
             return Err(RansacError::AllSamplesDegenerate { draws });
         }
         return Err(RansacError::NoModel { iterations, needed: need });

@@ -422,6 +422,7 @@ pub fn estimate_pose_map(corr: &[Correspondence], k: &Intrinsics, prior: &Teleme
         local_optimisation: true,
         sprt: true,
         min_inliers: pnp::P3P_SAMPLE + 1,
+        random_samples: true,
     };
     let res = ransac(&est, &rp)?;
     if res.num_inliers < params.min_inliers {

@@ -95,7 +95,6 @@ fn template_ncc_fft_matches_the_direct_kernel_for_several_templates() {
     assert_eq!((best % w, best / w), (24, 15));
 }
 
-
 #[test]
 fn template_ncc_fft_matches_the_direct_kernel_on_odd_and_mirror_row_grids() {
     // A 9 x 9 grid (7 + 2 rows, 8 + 1 columns: every row but the first pairs with another, no

@@ -23,7 +23,7 @@ use std::sync::{Arc, Mutex};
 
 use nalgebra::Matrix3;
 
-use crate::geometry::homography::{estimate_homography, Homography, HomographyError, HomographyFit, HomographyParams};
+use crate::geometry::homography::{estimate_homography, estimate_homography_from, Homography, HomographyError, HomographyFit, HomographyParams};
 use crate::gpu::{structural, DType, GpuContext, GpuError, Tensor};
 
 use super::dense::{coarse_matches, refine_through, DenseParams, MatchError, PackedRefine, QueryFrame};
@@ -397,8 +397,13 @@ fn guided(
                 }
             }
         }
-        let fit =
-            estimate_homography(&matches, &p.final_ransac).map_err(|e| RegisterError::Homography { stage: "guided", matches: matches.len(), source: e })?;
+        // The homography the templates were placed through is a start of the fit: the
+        // guided matches were searched around it.
+        let fit = estimate_homography_from(&matches, &p.final_ransac, &[Homography(h0)]).map_err(|e| RegisterError::Homography {
+            stage: "guided",
+            matches: matches.len(),
+            source: e,
+        })?;
         h0 = fit.homography.0;
         result = Some((matches, fit));
     }
