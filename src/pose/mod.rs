@@ -16,7 +16,7 @@ pub use refine::Priors;
 pub use se3::{heading, signed_pitch, Attitude, CameraPose};
 
 use crate::geo::camera::Intrinsics;
-use crate::geometry::ransac::{ransac, RansacError, RansacParams};
+use crate::geometry::ransac::{ransac_from, RansacError, RansacParams};
 
 /// PnP RANSAC threshold, pixels (authors: `solvePnPRansac(..., reprojectionError=8.0)`).
 pub const PNP_THRESHOLD_PX: f64 = 8.0;
@@ -109,6 +109,15 @@ pub struct PoseParams {
     /// default σs is the paper's fixed λs exactly.
     #[serde(default)]
     pub pixel_noise_px: Option<f64>,
+    /// Score poses at the telemetry's attitude before the random P3P samples
+    /// ([`attitude_starts`]): deterministic starts, so where one leads to the best pose the seed
+    /// does not move it (a departure from the authors' plain RANSAC; off: theirs).
+    #[serde(default = "default_true")]
+    pub attitude_starts: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 impl Default for PoseParams {
@@ -122,6 +131,7 @@ impl Default for PoseParams {
             constrained_refinement: true,
             max_iterations: REFINE_MAX_ITERATIONS,
             pixel_noise_px: None,
+            attitude_starts: true,
         }
     }
 }
@@ -424,7 +434,8 @@ pub fn estimate_pose_map(corr: &[Correspondence], k: &Intrinsics, prior: &Teleme
         min_inliers: pnp::P3P_SAMPLE + 1,
         random_samples: true,
     };
-    let res = ransac(&est, &rp)?;
+    let starts = if params.attitude_starts { attitude_starts(&est, prior) } else { Vec::new() };
+    let res = ransac_from(&est, &rp, &starts)?;
     if res.num_inliers < params.min_inliers {
         return Err(PoseError::TooFewInliers { needed: params.min_inliers, found: res.num_inliers });
     }
@@ -491,10 +502,79 @@ pub fn estimate_pose_map(corr: &[Correspondence], k: &Intrinsics, prior: &Teleme
     })
 }
 
+/// Yaw offsets of the [`attitude_starts`] around the telemetry's yaw, degrees: a compass that
+/// is 20° off (the evaluation suite's poorest telemetry) still has a start within 5°.
+pub const ATTITUDE_START_YAW_OFFSETS_DEG: [f64; 9] = [0.0, -5.0, 5.0, -10.0, 10.0, -15.0, 15.0, -20.0, 20.0];
+
+/// Camera poses at the telemetry's attitude (each yaw of [`ATTITUDE_START_YAW_OFFSETS_DEG`]
+/// around `prior.yaw_deg`, `prior.pitch_deg`, level roll) with the camera centre that fits
+/// every correspondence best at that rotation: with `R` known, each bearing `d_i` of world
+/// point `X_i` gives `d_i × R (X_i − C) = 0`, linear in `C`, solved by least squares over all
+/// of them. C-SATSF leaves mostly inliers, so this is near the answer whenever the telemetry
+/// is; RANSAC then scores these before its random samples. Empty without a yaw and a pitch.
+pub fn attitude_starts(est: &pnp::PnpEstimator<'_>, prior: &TelemetryPrior) -> Vec<CameraPose> {
+    let (Some(yaw), Some(pitch)) = (prior.yaw_deg, prior.pitch_deg) else { return Vec::new() };
+    if !(yaw.is_finite() && pitch.is_finite()) {
+        return Vec::new();
+    }
+    let mut out = Vec::new();
+    for dy in ATTITUDE_START_YAW_OFFSETS_DEG {
+        let r = CameraPose::rotation_from_attitude(yaw + dy, pitch, 0.0);
+        let (mut a, mut b) = (Matrix3::zeros(), Vector3::zeros());
+        for (c, d) in est.corr.iter().zip(&est.bearings) {
+            // Rows of [d]× R: the constraint's matrix; AᵀA and Aᵀ(A X) accumulate.
+            let m = se3::skew(d) * r;
+            let mtm = m.transpose() * m;
+            a += mtm;
+            b += mtm * Vector3::from(c.world);
+        }
+        let Some(centre) = a.try_inverse().map(|ai| ai * b) else { continue };
+        if centre.iter().all(|v| v.is_finite()) {
+            out.push(CameraPose { r, t: -(r * centre) });
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use nalgebra::SMatrix;
+
+    #[test]
+    fn attitude_starts_put_the_centre_where_the_rotation_is_right() {
+        // A camera 200 m above rolling ground at yaw 30°, pitch −70°; exact correspondences.
+        let k = Intrinsics { fx: 500.0, fy: 500.0, cx: 320.0, cy: 256.0, width: 640, height: 512 };
+        let centre = Vector3::new(12.0, -7.0, 200.0);
+        let r = CameraPose::rotation_from_attitude(30.0, -70.0, 0.0);
+        let truth = CameraPose { r, t: -(r * centre) };
+        let mut rng = crate::util::rng::Rng::new(9);
+        let mut corr = Vec::new();
+        while corr.len() < 40 {
+            let w = Vector3::new(rng.uniform(-150.0, 150.0), rng.uniform(0.0, 400.0), rng.uniform(-5.0, 5.0));
+            let x = truth.transform(&w);
+            let (u, v) = (k.fx * x.x / x.z + k.cx, k.fy * x.y / x.z + k.cy);
+            if x.z > 0.0 && (0.0..640.0).contains(&u) && (0.0..512.0).contains(&v) {
+                corr.push(Correspondence { query: [u, v], world: [w.x, w.y, w.z] });
+            }
+        }
+        let est = pnp::PnpEstimator::new(&corr, &k);
+        // The telemetry's yaw 10° off: the start at offset −10° has the true rotation, and its
+        // least-squares centre is the true one.
+        let prior = TelemetryPrior { yaw_deg: Some(40.0), pitch_deg: Some(-70.0), ..TelemetryPrior::default() };
+        let starts = attitude_starts(&est, &prior);
+        assert_eq!(starts.len(), ATTITUDE_START_YAW_OFFSETS_DEG.len());
+        let at = ATTITUDE_START_YAW_OFFSETS_DEG.iter().position(|&d| d == -10.0).unwrap();
+        let c = -(starts[at].r.transpose() * starts[at].t);
+        assert!((c - centre).norm() < 1e-6, "centre {c:?} against {centre:?}");
+        assert!((0..corr.len()).all(|i| pnp::reprojection_sq(&starts[at], &k, &corr[i]) < 1e-12));
+        // The other yaws reproject worse.
+        let worst = |p: &CameraPose| (0..corr.len()).map(|i| pnp::reprojection_sq(p, &k, &corr[i])).fold(0.0, f64::max);
+        assert!(starts.iter().enumerate().filter(|(j, _)| *j != at).all(|(_, p)| worst(p) > 1.0));
+        // No yaw or pitch: no start.
+        assert!(attitude_starts(&est, &TelemetryPrior { yaw_deg: None, ..prior }).is_empty());
+        assert!(attitude_starts(&est, &TelemetryPrior { pitch_deg: Some(f64::NAN), ..prior }).is_empty());
+    }
 
     /// An 8 × 6 Jacobian with entries uniform in [−0.5, 0.5).
     fn jacobian(seed: u64) -> SMatrix<f64, 8, 6> {
