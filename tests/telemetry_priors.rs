@@ -131,9 +131,12 @@ fn heading_and_height_priors_join_only_when_their_sigma_is_set() {
     let (s, corr) = tilted(300, 1.0, 8);
     let base = TelemetryPrior::pitch(Some(-72.0));
     let plain = pose(&corr, &s, &base);
-    // A heading and a height given but no σ: no term, the same estimate.
+    // A heading and a height given but no σ: no term in the refinement, the same estimate (to
+    // rounding: the heading still places the PnP RANSAC's attitude starts, which end in the same
+    // inliers and optimum).
     let unused = pose(&corr, &s, &TelemetryPrior { yaw_deg: Some(60.0), height_above_ground_m: Some(10.0), ..base });
-    assert_eq!(plain.centre, unused.centre);
+    assert_eq!(plain.inliers, unused.inliers);
+    assert!(dist(plain.centre, unused.centre) < 1e-6, "{:?} vs {:?}", plain.centre, unused.centre);
     // A heading 20° off trusted to 0.001°: the heading follows the telemetry.
     let sig = PriorSigmas { yaw_deg: Some(1e-3), ..PriorSigmas::default() };
     let held = pose(&corr, &s, &TelemetryPrior { yaw_deg: Some(60.0), sigmas: sig, ..base });
