@@ -87,26 +87,22 @@ pub struct HomographyParams {
     pub polish: bool,
     /// Make the polish the deterministic robust refit over all points (module docs); off: the
     /// plain polish on RANSAC's inliers, kept only if it loses none (seed-dependent).
-    #[serde(default = "default_true")]
+    #[serde(default = "crate::util::default_true")]
     pub robust_refit: bool,
     /// SPRT verification of hypotheses (see [`RansacParams::sprt`]).
     pub sprt: bool,
     /// Score the translations most matches agree on ([`translation_starts`]) before any random
     /// sample: deterministic starts, so where one of them leads to the best model the result
     /// does not depend on the seed (a departure from the authors' plain RANSAC; off: theirs).
-    #[serde(default = "default_true")]
+    #[serde(default = "crate::util::default_true")]
     pub translation_starts: bool,
     /// Random minimal samples after the starts ([`RansacParams::random_samples`]); off: the
     /// fit comes from the starts alone (the translation starts and the caller's), so it does
     /// not depend on the seed at all.
-    #[serde(default = "default_true")]
+    #[serde(default = "crate::util::default_true")]
     pub random_samples: bool,
     /// Fewest inliers for a model to count ([`MIN_INLIERS`]).
     pub min_inliers: usize,
-}
-
-fn default_true() -> bool {
-    true
 }
 
 impl Default for HomographyParams {
@@ -617,19 +613,17 @@ pub fn translation_starts(src: &[[f64; 2]], dst: &[[f64; 2]], cell: f64, k: usiz
     if !(cell.is_finite() && cell > 0.0) || k == 0 {
         return Vec::new();
     }
-    let key = |i: usize| -> Option<(i64, i64)> {
-        let (dx, dy) = (dst[i][0] - src[i][0], dst[i][1] - src[i][1]);
-        (dx.is_finite() && dy.is_finite() && dx.abs() < 1e12 && dy.abs() < 1e12).then(|| ((dx / cell).floor() as i64, (dy / cell).floor() as i64))
-    };
+    let offsets: Vec<[f64; 2]> = src
+        .iter()
+        .zip(dst)
+        .map(|(s, d)| [d[0] - s[0], d[1] - s[1]])
+        .filter(|o| o[0].is_finite() && o[1].is_finite() && o[0].abs() < 1e12 && o[1].abs() < 1e12)
+        .collect();
     // Per cell: count and offset sums.
     let mut cells: BTreeMap<(i64, i64), (usize, f64, f64)> = BTreeMap::new();
-    for i in 0..src.len().min(dst.len()) {
-        if let Some(c) = key(i) {
-            let e = cells.entry(c).or_insert((0, 0.0, 0.0));
-            e.0 += 1;
-            e.1 += dst[i][0] - src[i][0];
-            e.2 += dst[i][1] - src[i][1];
-        }
+    for o in &offsets {
+        let e = cells.entry(((o[0] / cell).floor() as i64, (o[1] / cell).floor() as i64)).or_insert((0, 0.0, 0.0));
+        *e = (e.0 + 1, e.1 + o[0], e.2 + o[1]);
     }
     let hood = |c: (i64, i64)| -> (usize, f64, f64) {
         let mut acc = (0usize, 0.0, 0.0);

@@ -97,12 +97,8 @@ pub struct RansacParams {
     pub min_inliers: usize,
     /// Draw random minimal samples after the caller's starts ([`ransac_from`]); off: only the
     /// starts and their local optimisation (deterministic, no use of `seed` but LO's fixed one).
-    #[serde(default = "default_true")]
+    #[serde(default = "crate::util::default_true")]
     pub random_samples: bool,
-}
-
-fn default_true() -> bool {
-    true
 }
 
 impl Default for RansacParams {
@@ -388,6 +384,29 @@ fn local_optimisation<E: Estimator>(est: &E, best: &Best<E::Model>, t: f64, rng:
     out
 }
 
+/// A hypothesis that beat the best so far (a caller's start or a random sample's model): its
+/// local optimisation when on, then the SPRT's ε and δ and the adaptive iteration limit from
+/// it. Returns the new best and the limit.
+fn adopt<E: Estimator>(est: &E, cand: Best<E::Model>, params: &RansacParams, sprt: &mut Sprt, rng: &mut Rng) -> (Best<E::Model>, usize) {
+    let (m, n) = (est.sample_size(), est.num_data());
+    let mut cand = cand;
+    if params.local_optimisation {
+        if let Some(lo) = local_optimisation(est, &cand, params.threshold, rng) {
+            cand = lo;
+        }
+    }
+    // New ε from the best model, δ from the rejected ones so far.
+    let delta = if sprt.bad_tested > 0.0 { sprt.bad_consistent / sprt.bad_tested } else { sprt.delta };
+    // ε never drops below ε₀: a chance model with a handful of inliers would otherwise
+    // make the test toothless until the good model turns up. The test still passes
+    // good models down to about a third of ε₀ inliers (the log-likelihood drift
+    // `w·ln(δ/ε) + (1−w)·ln((1−δ)/(1−ε))` stays negative), and below that share RANSAC's
+    // iteration budget would not find the model anyway.
+    sprt.update((cand.n as f64 / n as f64).max(SPRT_EPS0), delta);
+    let limit = needed_iterations_sprt(params.confidence, cand.n as f64 / n as f64, m, sprt.pass_probability(), params.max_iterations);
+    (cand, limit)
+}
+
 /// Robustly estimate a model from the estimator's data.
 ///
 /// Deterministic given `params.seed`. Errors: fewer data than a minimal sample, parameters out
@@ -445,14 +464,8 @@ pub fn ransac_from<E: Estimator>(est: &E, params: &RansacParams, starts: &[E::Mo
         if k < need || c >= best_cost {
             continue;
         }
-        let mut cand = Best { model: model.clone(), cost: c, n: k };
-        if params.local_optimisation {
-            if let Some(lo) = local_optimisation(est, &cand, t, &mut start_rng) {
-                cand = lo;
-            }
-        }
-        sprt.update((cand.n as f64 / n as f64).max(SPRT_EPS0), sprt.delta);
-        limit = needed_iterations_sprt(params.confidence, cand.n as f64 / n as f64, m, sprt.pass_probability(), params.max_iterations);
+        let (cand, l) = adopt(est, Best { model: model.clone(), cost: c, n: k }, params, &mut sprt, &mut start_rng);
+        limit = l;
         best = Some(cand);
     }
     if !params.random_samples {
@@ -479,21 +492,8 @@ pub fn ransac_from<E: Estimator>(est: &E, params: &RansacParams, starts: &[E::Mo
             if k < need || c >= best_cost {
                 continue;
             }
-            let mut cand = Best { model, cost: c, n: k };
-            if params.local_optimisation {
-                if let Some(lo) = local_optimisation(est, &cand, t, &mut rng) {
-                    cand = lo;
-                }
-            }
-            // New ε from the best model, δ from the rejected ones so far.
-            let delta = if sprt.bad_tested > 0.0 { sprt.bad_consistent / sprt.bad_tested } else { sprt.delta };
-            // ε never drops below ε₀: a chance model with a handful of inliers would otherwise
-            // make the test toothless until the good model turns up. The test still passes
-            // good models down to about a third of ε₀ inliers (the log-likelihood drift
-            // `w·ln(δ/ε) + (1−w)·ln((1−δ)/(1−ε))` stays negative), and below that share RANSAC's
-            // iteration budget would not find the model anyway.
-            sprt.update((cand.n as f64 / n as f64).max(SPRT_EPS0), delta);
-            limit = needed_iterations_sprt(params.confidence, cand.n as f64 / n as f64, m, sprt.pass_probability(), params.max_iterations);
+            let (cand, l) = adopt(est, Best { model, cost: c, n: k }, params, &mut sprt, &mut rng);
+            limit = l;
             best = Some(cand);
         }
     }

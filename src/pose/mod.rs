@@ -112,12 +112,8 @@ pub struct PoseParams {
     /// Score poses at the telemetry's attitude before the random P3P samples
     /// ([`attitude_starts`]): deterministic starts, so where one leads to the best pose the seed
     /// does not move it (a departure from the authors' plain RANSAC; off: theirs).
-    #[serde(default = "default_true")]
+    #[serde(default = "crate::util::default_true")]
     pub attitude_starts: bool,
-}
-
-fn default_true() -> bool {
-    true
 }
 
 impl Default for PoseParams {
@@ -565,7 +561,7 @@ mod tests {
         let starts = attitude_starts(&est, &prior);
         assert_eq!(starts.len(), ATTITUDE_START_YAW_OFFSETS_DEG.len());
         let at = ATTITUDE_START_YAW_OFFSETS_DEG.iter().position(|&d| d == -10.0).unwrap();
-        let c = -(starts[at].r.transpose() * starts[at].t);
+        let c = starts[at].centre();
         assert!((c - centre).norm() < 1e-6, "centre {c:?} against {centre:?}");
         assert!((0..corr.len()).all(|i| pnp::reprojection_sq(&starts[at], &k, &corr[i]) < 1e-12));
         // The other yaws reproject worse.
