@@ -406,6 +406,12 @@ impl LocalizerConfig {
             "must be finite and at least 4 × retrieval.structural.stride px",
         )?;
         check(
+            "retrieval.structural.min_footprint_px",
+            st.min_footprint_px.to_string(),
+            st.min_footprint_px.is_finite() && st.min_footprint_px >= 0.0,
+            "must be finite and at least 0 px",
+        )?;
+        check(
             "retrieval.structural.base_stride",
             st.base_stride.to_string(),
             st.base_stride >= 1 && st.stride.is_multiple_of(st.base_stride.max(1)),

@@ -61,6 +61,18 @@ pub const SIZE_EXPONENT: f64 = 0.0;
 /// [`RETRIEVAL_STRIDE`]: above every footprint of the dev scenes and the suite (49–143 px, 6–18
 /// cells), which are never resampled; 13 cells (stride 16) lost 11 of 96 dev queries at 20 m.
 pub const RETRIEVAL_MAX_FOOTPRINT_PX: f64 = 160.0;
+/// Least shorter side of the query footprint on the canvas the search runs on, pixels: a map
+/// coarser than the frame (a footprint of a few dozen map pixels, e.g. 2 m/px under a frame
+/// 150 m above the ground) is searched on the canvas resampled up so the footprint spans this,
+/// 12 cells of [`RETRIEVAL_STRIDE`] instead of 3–8: the resampling adds no detail, but the
+/// cells, the blur and the stride, all in canvas pixels, then describe the footprint as finely
+/// as a larger one's. Below every footprint of the dev scenes and the demo (111–153 px), so
+/// only coarser maps are resampled; on the suite (footprints 26–143 px) it lifted Recall@5
+/// (see docs/benchmarks.md, "Coarse maps").
+pub const RETRIEVAL_MIN_FOOTPRINT_PX: f64 = 96.0;
+/// Largest factor the canvas is resampled up by for a small footprint (bounds the search's
+/// cost, which grows with the square of it).
+pub const RETRIEVAL_MAX_UPSAMPLE: f64 = 4.0;
 /// The means the descriptor NCC subtracts (see [`ChannelMeans`]): each channel's own. The
 /// joint mean (the flattened descriptor's NCC, 6 instead of 2C + 4 correlations) took 0.88× the
 /// CPU time on the 320 × 256 dev scenes but lost 4 of 96 queries at Recall@1 there and 5 of 96
@@ -114,6 +126,11 @@ pub struct StructuralRetrievalParams {
     /// larger footprint (a map finer than the frame needs) is searched on the canvas resampled
     /// down by `max_footprint_px / footprint` (see [`RETRIEVAL_MAX_FOOTPRINT_PX`]).
     pub max_footprint_px: f64,
+    /// Least shorter side of the query footprint on the searched canvas, canvas pixels: a
+    /// smaller footprint (a map coarser than the frame) is searched on the canvas resampled up
+    /// by `min_footprint_px / footprint` (at most [`RETRIEVAL_MAX_UPSAMPLE`]), so the template
+    /// keeps enough descriptor cells; 0: never upsampled; above `max_footprint_px`: that.
+    pub min_footprint_px: f64,
 }
 
 impl Default for StructuralRetrievalParams {
@@ -132,6 +149,7 @@ impl Default for StructuralRetrievalParams {
             size_exponent: SIZE_EXPONENT,
             channel_means: CHANNEL_MEANS,
             max_footprint_px: RETRIEVAL_MAX_FOOTPRINT_PX,
+            min_footprint_px: RETRIEVAL_MIN_FOOTPRINT_PX,
         }
     }
 }
@@ -413,13 +431,14 @@ pub fn candidates(
     let (cg, cv) = upload_standardised(ctx, "canvas", cw, ch, &canvas_grey, Some(&canvas_valid))?;
     // The template the search slides (the rectified frame when there is one) at the prior scale.
     let (tw, th) = rectification.map_or((query_grey.w, query_grey.h), |r| (r.width, r.height));
-    let k = working_scale(tw.min(th) as f64 * query_to_canvas, p.max_footprint_px, (cw, ch), p.stride);
+    let k = working_scale(tw.min(th) as f64 * query_to_canvas, p.max_footprint_px, p.min_footprint_px, (cw, ch), p.stride);
     // The searched canvas's size; its axes' own factors map positions back exactly (rounding
     // the size moves them slightly off k).
-    let (ww, wh) = if k < 1.0 { (((cw as f64 * k).round() as usize).max(1), ((ch as f64 * k).round() as usize).max(1)) } else { (cw, ch) };
+    let (ww, wh) = if k != 1.0 { (((cw as f64 * k).round() as usize).max(1), ((ch as f64 * k).round() as usize).max(1)) } else { (cw, ch) };
     let (kx, ky) = (ww as f64 / cw as f64, wh as f64 / ch as f64);
-    let (cg, cv) = if k < 1.0 {
-        // Antialiased, so the coarser cells average the fine map rather than sample it.
+    let (cg, cv) = if k != 1.0 {
+        // Antialiased, so the coarser cells average the fine map rather than sample it (an
+        // enlargement is plain bicubic).
         let g = resample::resize_antialias_bicubic(ctx, &cg.reshape(&[1, ch, cw])?, wh, ww)?;
         (g.reshape(&[wh, ww])?, resample::resize_antialias_bicubic(ctx, &cv, wh, ww)?)
     } else {
@@ -458,10 +477,17 @@ pub fn candidates(
     Ok((cands, Heatmap { data: r.heat, width: r.cells_w, height: r.cells_h }))
 }
 
-/// The factor (≤ 1) the canvas is resampled by before the search: the footprint's shorter side
-/// (`footprint_px`, canvas pixels) brought down to `max_footprint_px`, but never so far that the
-/// `canvas` (width, height) keeps fewer than four cells of `stride` per side.
-pub fn working_scale(footprint_px: f64, max_footprint_px: f64, canvas: (usize, usize), stride: usize) -> f64 {
+/// The factor the canvas is resampled by before the search: the footprint's shorter side
+/// (`footprint_px`, canvas pixels) brought up to `min_footprint_px` (at most
+/// [`RETRIEVAL_MAX_UPSAMPLE`]×) or down to `max_footprint_px`, but never so far down that the
+/// `canvas` (width, height) keeps fewer than four cells of `stride` per side; 1 in between (a
+/// `min_footprint_px` above `max_footprint_px` counts as `max_footprint_px`).
+pub fn working_scale(footprint_px: f64, max_footprint_px: f64, min_footprint_px: f64, canvas: (usize, usize), stride: usize) -> f64 {
+    // A least side above the largest yields to it.
+    let least = if max_footprint_px > 0.0 { min_footprint_px.min(max_footprint_px) } else { min_footprint_px };
+    if footprint_px.is_finite() && footprint_px > 0.0 && footprint_px < least {
+        return (least / footprint_px).min(RETRIEVAL_MAX_UPSAMPLE);
+    }
     if !(footprint_px.is_finite() && footprint_px > max_footprint_px && max_footprint_px > 0.0) {
         return 1.0;
     }
@@ -475,12 +501,28 @@ mod tests {
 
     #[test]
     fn working_scale_shrinks_only_large_footprints_and_keeps_cells() {
-        assert_eq!(working_scale(200.0, 320.0, (700, 700), 8), 1.0);
-        assert_eq!(working_scale(320.0, 320.0, (700, 700), 8), 1.0);
-        assert!((working_scale(640.0, 320.0, (3000, 2800), 8) - 0.5).abs() < 1e-12);
+        assert_eq!(working_scale(200.0, 320.0, 0.0, (700, 700), 8), 1.0);
+        assert_eq!(working_scale(320.0, 320.0, 0.0, (700, 700), 8), 1.0);
+        assert!((working_scale(640.0, 320.0, 0.0, (3000, 2800), 8) - 0.5).abs() < 1e-12);
         // At least four cells of the stride remain along the canvas's shorter side.
-        assert!((working_scale(10_000.0, 320.0, (400, 320), 8) - 0.1).abs() < 1e-12);
-        assert_eq!(working_scale(f64::NAN, 320.0, (700, 700), 8), 1.0);
+        assert!((working_scale(10_000.0, 320.0, 0.0, (400, 320), 8) - 0.1).abs() < 1e-12);
+        assert_eq!(working_scale(f64::NAN, 320.0, 0.0, (700, 700), 8), 1.0);
+    }
+
+    #[test]
+    fn working_scale_enlarges_small_footprints_up_to_its_cap() {
+        // Between the two bounds: unchanged.
+        assert_eq!(working_scale(100.0, 160.0, 96.0, (300, 300), 8), 1.0);
+        assert_eq!(working_scale(96.0, 160.0, 96.0, (300, 300), 8), 1.0);
+        assert!((working_scale(48.0, 160.0, 96.0, (300, 300), 8) - 2.0).abs() < 1e-12);
+        // At most RETRIEVAL_MAX_UPSAMPLE.
+        assert_eq!(working_scale(6.0, 160.0, 96.0, (300, 300), 8), super::RETRIEVAL_MAX_UPSAMPLE);
+        // 0 turns it off; a footprint without a size is never resampled.
+        assert_eq!(working_scale(48.0, 160.0, 0.0, (300, 300), 8), 1.0);
+        assert_eq!(working_scale(0.0, 160.0, 96.0, (300, 300), 8), 1.0);
+        assert_eq!(working_scale(f64::NAN, 160.0, 96.0, (300, 300), 8), 1.0);
+        // A least side above the largest yields to the largest.
+        assert!((working_scale(32.0, 64.0, 96.0, (300, 300), 8) - 2.0).abs() < 1e-12);
     }
 
     #[test]
