@@ -11,7 +11,7 @@ use scc_loc::config::{apply_overrides, load_file};
 use scc_loc::geo::query::{load_metadata_json, QueryMeta};
 use scc_loc::geo::region::Region;
 use scc_loc::imaging::load_image;
-use scc_loc::pipeline::{Localizer, LocalizerConfig, PipelineError, QueryInput};
+use scc_loc::pipeline::{FailureReason, Localizer, LocalizerConfig, PipelineError, QueryInput};
 
 fn demo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("demo/scene")
@@ -370,4 +370,37 @@ fn a_dsm_without_heights_or_off_the_map_is_named() {
     assert!(e.contains("dsm.tif") && e.contains("no height") && e.contains("no-data"), "{e}");
     assert_eq!(l.failure, Some(scc_loc::pipeline::FailureReason::NoDsmHeight));
     let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn a_frame_without_texture_is_refused_before_the_map_is_read() {
+    let ctx = common::ctx();
+    let root = demo();
+    let region = Region::load(&root, "demo").unwrap();
+    let text = std::fs::read_to_string(root.join("Data/metadata/test_Thermal.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let meta = QueryMeta::from_json(&v[0], 0).unwrap();
+    let image = load_image(root.join(meta.name.trim_start_matches("./"))).unwrap();
+    let loc = Localizer::new(ctx, LocalizerConfig::default(), None).unwrap();
+    let prior = scc_loc::geo::utm::wgs84_to_utm(meta.lat, meta.lon, region.crs.utm_zone().unwrap());
+    let input = |name: &str, image| QueryInput { name: name.into(), image, meta: meta.clone(), prior };
+    // A blank frame with a faint ripple of ±0.3 grey levels (σ ≈ 0.2 of 255, as the JPEG of a
+    // blank map rendering): refused with its σ before any candidate, so no stage ran.
+    let mut blank = image.clone();
+    for (i, v) in blank.data.iter_mut().enumerate() {
+        *v = 0.9 + 0.3 / 255.0 * ((i % 7) as f32 / 3.0 - 1.0);
+    }
+    let l = loc.localize(&region, &input("blank", blank), false);
+    assert!(l.position.is_none() && l.candidates.is_empty());
+    assert_eq!(l.failure, Some(FailureReason::FeaturelessFrame));
+    let err = l.error.unwrap();
+    assert!(err.contains("blank") && err.contains("no texture") && err.contains("σ 0.2"), "{err}");
+    assert!(!l.stage_time_s.contains_key("retrieval"), "{:?}", l.stage_time_s);
+    // Retrieval alone refuses a uniform frame too.
+    let mut flat = image.clone();
+    flat.data.iter_mut().for_each(|v| *v = 0.5);
+    assert_eq!(loc.retrieve(&region, &input("flat", flat)).unwrap_err().reason(), FailureReason::FeaturelessFrame);
+    // The real frame passes the check and is localized.
+    let l = loc.localize(&region, &input("real", image), false);
+    assert!(l.position.is_some(), "{:?}", l.error);
 }

@@ -328,6 +328,8 @@ mod tests {
         // The names are summary.json's: stable snake case.
         assert_eq!(serde_json::to_string(&F::NoDsmHeight).unwrap(), "\"no_dsm_height\"");
         assert_eq!(F::NoDsmHeight.as_str(), "no_dsm_height");
+        assert_eq!(serde_json::to_string(&F::FeaturelessFrame).unwrap(), "\"featureless_frame\"");
+        assert_eq!(F::FeaturelessFrame.as_str(), "featureless_frame");
     }
 
     #[test]

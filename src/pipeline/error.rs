@@ -81,6 +81,16 @@ pub enum StageError {
         /// Metadata height, pixels.
         meta_h: u32,
     },
+    /// The frame has no texture to match ([`super::MIN_FRAME_GREY_SIGMA`]).
+    #[error(
+        "frame has no texture: its grey levels vary by σ {sigma_levels:.2} of 255, below {min_levels} (a blank, uniform or saturated frame cannot be matched)"
+    )]
+    FeaturelessFrame {
+        /// The frame's grey-level standard deviation, levels of 255.
+        sigma_levels: f64,
+        /// The least σ accepted, levels of 255.
+        min_levels: f64,
+    },
     /// Retrieval found no candidate.
     #[error("retrieval found no candidate in the search area")]
     NoCandidates,
@@ -109,6 +119,8 @@ pub enum FailureReason {
     BadTelemetry,
     /// The frame is missing, empty or does not decode.
     ImageUnreadable,
+    /// The frame decodes but has no texture to match (blank, uniform, saturated).
+    FeaturelessFrame,
     /// The prior or its search area lies off the map.
     OutsideMap,
     /// The DSM has no height under the search area (no overlap, all no-data).
@@ -137,6 +149,7 @@ impl FailureReason {
         match self {
             Self::BadTelemetry => "bad_telemetry",
             Self::ImageUnreadable => "image_unreadable",
+            Self::FeaturelessFrame => "featureless_frame",
             Self::OutsideMap => "outside_map",
             Self::NoDsmHeight => "no_dsm_height",
             Self::NoCandidate => "no_candidate",
@@ -181,6 +194,7 @@ impl PipelineError {
                 StageError::Gpu(_) => FailureReason::Gpu,
                 StageError::Dinov2(_) => FailureReason::Retrieval,
                 StageError::Telemetry { .. } | StageError::FrameSize { .. } => FailureReason::BadTelemetry,
+                StageError::FeaturelessFrame { .. } => FailureReason::FeaturelessFrame,
                 StageError::NoCandidates => FailureReason::NoCandidate,
                 StageError::NoValidPose { .. } => FailureReason::NoValidPose,
                 // The height reference needs the DSM under the view centre; a camera below it or

@@ -48,6 +48,32 @@ use crate::select::{self, CdRapsParams};
 
 /// Largest relative difference between the frame's aspect ratio and the metadata's.
 const ASPECT_TOLERANCE: f64 = 0.01;
+/// A frame whose grey levels vary less than this (standard deviation, levels of 255) has
+/// nothing to match: a blank map rendering, a lens cap, a saturated or uniform frame. Every stage
+/// standardises its images, which would only amplify compression noise into texture (a blank
+/// frame of σ 0.24 among the simulated scenes went through every stage to no pose). One level:
+/// the least σ of the 390 other simulated frames is 2.55 (posed 25 m off), JPEG's quantisation
+/// noise lies below it.
+pub const MIN_FRAME_GREY_SIGMA: f64 = 1.0;
+
+/// The grey-level standard deviation of `g` in levels of 255 (values nominally in [0, 1]).
+fn grey_sigma_levels(g: &GrayImage) -> f64 {
+    let n = g.data.len().max(1) as f64;
+    let mean = g.data.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let var = g.data.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
+    255.0 * var.sqrt()
+}
+
+/// [`StageError::FeaturelessFrame`] when the frame's grey levels vary less than
+/// [`MIN_FRAME_GREY_SIGMA`] (a non-finite σ, from non-finite pixels, counts as featureless).
+fn check_frame(g: &GrayImage) -> Result<(), StageError> {
+    let sigma = grey_sigma_levels(g);
+    if sigma >= MIN_FRAME_GREY_SIGMA {
+        Ok(())
+    } else {
+        Err(StageError::FeaturelessFrame { sigma_levels: sigma, min_levels: MIN_FRAME_GREY_SIGMA })
+    }
+}
 /// The frame's top edge must look at least this far below the horizon, degrees: the ground
 /// footprint (and every size computed from it) is finite only below it.
 const MIN_TOP_DEPRESSION_DEG: f64 = 1.0;
@@ -239,9 +265,11 @@ impl<'a> Localizer<'a> {
             return Err(PipelineError::NoBackbone);
         }
         let cam = self.resolve_telemetry(region, q).map_err(|e| e.of(&q.name))?;
+        let query_grey = grey_of(&q.image);
+        check_frame(&query_grey).map_err(|e| e.of(&q.name))?;
         let prep = self.search_area(region, q, &cam.meta).map_err(|e| e.of(&q.name))?;
         let q2c = cam.gsd / region.ref_transform.res;
-        let (cands, _, used) = self.retrieval(region, q, &cam.meta, &grey_of(&q.image), &cam.k, &prep, q2c)?;
+        let (cands, _, used) = self.retrieval(region, q, &cam.meta, &query_grey, &cam.k, &prep, q2c)?;
         let res = region.ref_transform.res;
         let tiles = cands
             .into_iter()
@@ -272,6 +300,9 @@ impl<'a> Localizer<'a> {
         // 0. Telemetry: checks, the camera model, the height above the view-centre ground (from
         // the DSM unless the height is given so; timed with the search area, whose DSM it reads).
         let cam = timed(times, "search_area", || self.resolve_telemetry(region, q)).map_err(stage)?;
+        // A frame without texture ends here, before the map is read.
+        let query_grey = grey_of(&q.image);
+        check_frame(&query_grey).map_err(stage)?;
         let (k, gsd, meta) = (cam.k, cam.gsd, &cam.meta);
         out.height_above_ground_m = Some(meta.rel_height);
         // The telemetry as the refinement's measurements: the query's own σs over the config's.
@@ -289,7 +320,6 @@ impl<'a> Localizer<'a> {
         let q2c = gsd / res;
 
         // 2. Retrieval.
-        let query_grey = grey_of(&q.image);
         let (retrieved, heat_canvas, used) = timed(times, "retrieval", || self.retrieval(region, q, meta, &query_grey, &k, &prep, q2c))?;
         out.database = used;
         if retrieved.is_empty() {
