@@ -73,6 +73,10 @@ pub const RETRIEVAL_MIN_FOOTPRINT_PX: f64 = 96.0;
 /// Largest factor the canvas is resampled up by for a small footprint (bounds the search's
 /// cost, which grows with the square of it).
 pub const RETRIEVAL_MAX_UPSAMPLE: f64 = 4.0;
+/// Largest canvas an enlargement may make, pixels (2048²: its base-stride CFOG channels take
+/// 38 MB, within every storage binding; the suite's and the held-out pairs' enlarged canvases are at most 1.64 Mpx). A wider
+/// search area on a coarse map is enlarged less, never shrunk.
+pub const RETRIEVAL_MAX_ENLARGED_PX: f64 = 2048.0 * 2048.0;
 /// The means the descriptor NCC subtracts (see [`ChannelMeans`]): each channel's own. The
 /// joint mean (the flattened descriptor's NCC, 6 instead of 2C + 4 correlations) took 0.88× the
 /// CPU time on the 320 × 256 dev scenes but lost 4 of 96 queries at Recall@1 there and 5 of 96
@@ -479,14 +483,16 @@ pub fn candidates(
 
 /// The factor the canvas is resampled by before the search: the footprint's shorter side
 /// (`footprint_px`, canvas pixels) brought up to `min_footprint_px` (at most
-/// [`RETRIEVAL_MAX_UPSAMPLE`]×) or down to `max_footprint_px`, but never so far down that the
+/// [`RETRIEVAL_MAX_UPSAMPLE`]× and [`RETRIEVAL_MAX_ENLARGED_PX`]) or down to `max_footprint_px`, but never so far down that the
 /// `canvas` (width, height) keeps fewer than four cells of `stride` per side; 1 in between (a
 /// `min_footprint_px` above `max_footprint_px` counts as `max_footprint_px`).
 pub fn working_scale(footprint_px: f64, max_footprint_px: f64, min_footprint_px: f64, canvas: (usize, usize), stride: usize) -> f64 {
     // A least side above the largest yields to it.
     let least = if max_footprint_px > 0.0 { min_footprint_px.min(max_footprint_px) } else { min_footprint_px };
     if footprint_px.is_finite() && footprint_px > 0.0 && footprint_px < least {
-        return (least / footprint_px).min(RETRIEVAL_MAX_UPSAMPLE);
+        // Nor past the enlarged canvas's pixel budget (a wide search area on a coarse map).
+        let budget = (RETRIEVAL_MAX_ENLARGED_PX / (canvas.0.max(1) * canvas.1.max(1)) as f64).sqrt();
+        return (least / footprint_px).min(RETRIEVAL_MAX_UPSAMPLE).min(budget).max(1.0);
     }
     if !(footprint_px.is_finite() && footprint_px > max_footprint_px && max_footprint_px > 0.0) {
         return 1.0;
@@ -523,6 +529,9 @@ mod tests {
         assert_eq!(working_scale(f64::NAN, 160.0, 96.0, (300, 300), 8), 1.0);
         // A least side above the largest yields to the largest.
         assert!((working_scale(32.0, 64.0, 96.0, (300, 300), 8) - 2.0).abs() < 1e-12);
+        // A wide canvas is enlarged only up to the pixel budget, and never shrunk by it.
+        assert!((working_scale(24.0, 160.0, 96.0, (1024, 1024), 8) - 2.0).abs() < 1e-12);
+        assert_eq!(working_scale(24.0, 160.0, 96.0, (4096, 4096), 8), 1.0);
     }
 
     #[test]
