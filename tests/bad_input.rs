@@ -17,6 +17,17 @@ fn demo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("demo/scene")
 }
 
+/// The demo's region, its first query's metadata and frame.
+fn demo_query() -> (Region, QueryMeta, scc_loc::imaging::ImageF32) {
+    let root = demo();
+    let region = Region::load(&root, "demo").unwrap();
+    let text = std::fs::read_to_string(root.join("Data/metadata/test_Thermal.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let meta = QueryMeta::from_json(&v[0], 0).unwrap();
+    let image = load_image(root.join(meta.name.trim_start_matches("./"))).unwrap();
+    (region, meta, image)
+}
+
 /// A fresh copy of the demo scene's region file and rasters under a temporary root, with the
 /// region YAML rewritten by `edit`.
 fn scene_with_yaml(case: &str, edit: impl Fn(&str) -> String) -> PathBuf {
@@ -201,12 +212,7 @@ fn settings_out_of_range_fail_before_any_work() {
 #[test]
 fn near_horizon_pitch_and_oversized_frames_are_refused_by_name() {
     let ctx = common::ctx();
-    let root = demo();
-    let region = Region::load(&root, "demo").unwrap();
-    let text = std::fs::read_to_string(root.join("Data/metadata/test_Thermal.json")).unwrap();
-    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-    let meta = QueryMeta::from_json(&v[0], 0).unwrap();
-    let image = load_image(root.join(meta.name.trim_start_matches("./"))).unwrap();
+    let (region, meta, image) = demo_query();
     let loc = Localizer::new(ctx, LocalizerConfig::default(), None).unwrap();
     let (e, n) = region.map_pixel_to_utm(250.0, 250.0);
     let run = |meta: QueryMeta, image| loc.localize(&region, &QueryInput { name: "bad".into(), image, meta, prior: (e, n) }, false).error.unwrap_or_default();
@@ -375,12 +381,7 @@ fn a_dsm_without_heights_or_off_the_map_is_named() {
 #[test]
 fn a_frame_without_texture_is_refused_before_the_map_is_read() {
     let ctx = common::ctx();
-    let root = demo();
-    let region = Region::load(&root, "demo").unwrap();
-    let text = std::fs::read_to_string(root.join("Data/metadata/test_Thermal.json")).unwrap();
-    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-    let meta = QueryMeta::from_json(&v[0], 0).unwrap();
-    let image = load_image(root.join(meta.name.trim_start_matches("./"))).unwrap();
+    let (region, meta, image) = demo_query();
     let loc = Localizer::new(ctx, LocalizerConfig::default(), None).unwrap();
     let prior = scc_loc::geo::utm::wgs84_to_utm(meta.lat, meta.lon, region.crs.utm_zone().unwrap());
     let input = |name: &str, image| QueryInput { name: name.into(), image, meta: meta.clone(), prior };

@@ -149,30 +149,31 @@ fn prior_off_the_map_is_a_clear_failure_not_a_panic() {
     assert!(l.error.unwrap().contains("pitch"));
 }
 
+/// The demo evaluated with `set` (one `--set` override) still finds and localizes its frames:
+/// Recall@5 ≥ 99 %, Acc@10 ≥ 80 %, median ≤ 5 m.
+fn demo_still_localizes_with(tag: &str, set: &str) {
+    let (out, _) = eval_demo(tag, &["--quiet", "--set", set]);
+    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert!(s["recall_at"]["5"].as_f64().unwrap() >= 99.0, "{set}: Recall@5 {}", s["recall_at"]["5"]);
+    assert!(s["acc_at_10"].as_f64().unwrap() >= 80.0, "{set}: Acc@10 {}", s["acc_at_10"]);
+    assert!(s["median_error_m"].as_f64().unwrap() <= 5.0, "{set}: median {}", s["median_error_m"]);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 #[test]
 fn coarse_map_footprints_are_searched_on_an_enlarged_canvas() {
     // The demo's footprints span 111–143 canvas px; a least side of 160 px resamples the canvas
     // up by 1.1–1.4 (as a map coarser than its frames would be), so candidates found on the
-    // finer canvas must map back to the canvas's own pixels to be matched at all.
-    let (out, _) = eval_demo("sccloc_e2e_coarse", &["--quiet", "--set", "retrieval.structural.min_footprint_px=160"]);
-    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
-    // Measured: Recall@5 100 %, Acc@5/10/20 100 %, median 1.69 m.
-    assert!(s["recall_at"]["5"].as_f64().unwrap() >= 99.0, "Recall@5 {}", s["recall_at"]["5"]);
-    assert!(s["acc_at_10"].as_f64().unwrap() >= 80.0, "Acc@10 {}", s["acc_at_10"]);
-    assert!(s["median_error_m"].as_f64().unwrap() <= 5.0, "median {}", s["median_error_m"]);
-    let _ = std::fs::remove_dir_all(&out);
+    // finer canvas must map back to the canvas's own pixels to be matched at all. Measured:
+    // Recall@5 100 %, Acc@5/10/20 100 %, median 1.69 m.
+    demo_still_localizes_with("sccloc_e2e_coarse", "retrieval.structural.min_footprint_px=160");
 }
 
 #[test]
 fn fine_map_footprints_are_searched_on_a_resampled_canvas() {
     // The demo's footprints span 121–143 canvas px; a cap of 64 px resamples the canvas by about
     // 0.5 (as a map twice finer than its frames need would be), so candidates found on the
-    // coarser canvas must map back to the canvas's own pixels to be matched at all.
-    let (out, _) = eval_demo("sccloc_e2e_fine", &["--quiet", "--set", "retrieval.structural.max_footprint_px=64"]);
-    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
-    // Measured: Recall@5 100 %, Acc@10 83 %, median 2.70 m, as at the full resolution.
-    assert!(s["recall_at"]["5"].as_f64().unwrap() >= 99.0, "Recall@5 {}", s["recall_at"]["5"]);
-    assert!(s["acc_at_10"].as_f64().unwrap() >= 80.0, "Acc@10 {}", s["acc_at_10"]);
-    assert!(s["median_error_m"].as_f64().unwrap() <= 5.0, "median {}", s["median_error_m"]);
-    let _ = std::fs::remove_dir_all(&out);
+    // coarser canvas must map back to the canvas's own pixels to be matched at all. Measured:
+    // Recall@5 100 %, Acc@10 83 %, median 2.70 m, as at the full resolution.
+    demo_still_localizes_with("sccloc_e2e_fine", "retrieval.structural.max_footprint_px=64");
 }
