@@ -48,6 +48,9 @@ use crate::select::{self, CdRapsParams};
 
 /// Largest relative difference between the frame's aspect ratio and the metadata's.
 const ASPECT_TOLERANCE: f64 = 0.01;
+/// The frame's top edge must look at least this far below the horizon, degrees: the ground
+/// footprint (and every size computed from it) is finite only below it.
+const MIN_TOP_DEPRESSION_DEG: f64 = 1.0;
 /// A frame whose grey levels vary less than this (standard deviation, levels of 255) has
 /// nothing to match: a blank map rendering, a lens cap, a saturated or uniform frame. Every stage
 /// standardises its images, which would only amplify compression noise into texture (a blank
@@ -74,9 +77,6 @@ fn check_frame(g: &GrayImage) -> Result<(), StageError> {
         Err(StageError::FeaturelessFrame { sigma_levels: sigma, min_levels: MIN_FRAME_GREY_SIGMA })
     }
 }
-/// The frame's top edge must look at least this far below the horizon, degrees: the ground
-/// footprint (and every size computed from it) is finite only below it.
-const MIN_TOP_DEPRESSION_DEG: f64 = 1.0;
 
 /// The telemetry checks every localization starts with, and what they give: the frame's
 /// intrinsics (the calibration's when `m` has one, scaled to the decoded frame, else the pinhole

@@ -74,8 +74,8 @@ pub const RETRIEVAL_MIN_FOOTPRINT_PX: f64 = 96.0;
 /// cost, which grows with the square of it).
 pub const RETRIEVAL_MAX_UPSAMPLE: f64 = 4.0;
 /// Largest canvas an enlargement may make, pixels (2048²: its base-stride CFOG channels take
-/// 38 MB, within every storage binding; the suite's and the held-out pairs' enlarged canvases are at most 1.64 Mpx). A wider
-/// search area on a coarse map is enlarged less, never shrunk.
+/// 38 MB, within every storage binding; the suite's and the held-out pairs' enlarged canvases
+/// are at most 1.64 Mpx). A wider search area on a coarse map is enlarged less, never shrunk.
 pub const RETRIEVAL_MAX_ENLARGED_PX: f64 = 2048.0 * 2048.0;
 /// The means the descriptor NCC subtracts (see [`ChannelMeans`]): each channel's own. The
 /// joint mean (the flattened descriptor's NCC, 6 instead of 2C + 4 correlations) took 0.88× the
@@ -483,9 +483,10 @@ pub fn candidates(
 
 /// The factor the canvas is resampled by before the search: the footprint's shorter side
 /// (`footprint_px`, canvas pixels) brought up to `min_footprint_px` (at most
-/// [`RETRIEVAL_MAX_UPSAMPLE`]× and [`RETRIEVAL_MAX_ENLARGED_PX`]) or down to `max_footprint_px`, but never so far down that the
-/// `canvas` (width, height) keeps fewer than four cells of `stride` per side; 1 in between (a
-/// `min_footprint_px` above `max_footprint_px` counts as `max_footprint_px`).
+/// [`RETRIEVAL_MAX_UPSAMPLE`]× and [`RETRIEVAL_MAX_ENLARGED_PX`]) or down to
+/// `max_footprint_px`, but never so far down that the `canvas` (width, height) keeps fewer than
+/// four cells of `stride` per side; 1 in between (a `min_footprint_px` above
+/// `max_footprint_px` counts as `max_footprint_px`).
 pub fn working_scale(footprint_px: f64, max_footprint_px: f64, min_footprint_px: f64, canvas: (usize, usize), stride: usize) -> f64 {
     // A least side above the largest yields to it.
     let least = if max_footprint_px > 0.0 { min_footprint_px.min(max_footprint_px) } else { min_footprint_px };
