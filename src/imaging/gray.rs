@@ -57,13 +57,20 @@ impl GrayImage {
         Ok(Self { w, h, data: l.into_raw() })
     }
 
-    /// Zero mean and unit standard deviation over the image, so gradient magnitudes (and the
-    /// normalisation floors applied to them) mean the same for dim and bright frames.
-    pub fn standardized(&self) -> Self {
+    /// Mean and (population) standard deviation of the pixel values, in the image's units
+    /// (f64 sums); (0, 0) for an empty image.
+    pub fn mean_sd(&self) -> (f64, f64) {
         let n = self.data.len().max(1) as f64;
         let mean = self.data.iter().map(|&v| v as f64).sum::<f64>() / n;
         let var = self.data.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
-        let inv = 1.0 / var.sqrt().max(1e-6);
+        (mean, var.sqrt())
+    }
+
+    /// Zero mean and unit standard deviation over the image, so gradient magnitudes (and the
+    /// normalisation floors applied to them) mean the same for dim and bright frames.
+    pub fn standardized(&self) -> Self {
+        let (mean, sd) = self.mean_sd();
+        let inv = 1.0 / sd.max(1e-6);
         Self { w: self.w, h: self.h, data: self.data.iter().map(|&v| ((v as f64 - mean) * inv) as f32).collect() }
     }
 

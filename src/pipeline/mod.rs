@@ -59,18 +59,11 @@ const MIN_TOP_DEPRESSION_DEG: f64 = 1.0;
 /// noise lies below it.
 pub const MIN_FRAME_GREY_SIGMA: f64 = 1.0;
 
-/// The grey-level standard deviation of `g` in levels of 255 (values nominally in [0, 1]).
-fn grey_sigma_levels(g: &GrayImage) -> f64 {
-    let n = g.data.len().max(1) as f64;
-    let mean = g.data.iter().map(|&v| v as f64).sum::<f64>() / n;
-    let var = g.data.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
-    255.0 * var.sqrt()
-}
-
-/// [`StageError::FeaturelessFrame`] when the frame's grey levels vary less than
-/// [`MIN_FRAME_GREY_SIGMA`] (a non-finite σ, from non-finite pixels, counts as featureless).
+/// [`StageError::FeaturelessFrame`] when the frame's grey levels (nominally in [0, 1]) vary less
+/// than [`MIN_FRAME_GREY_SIGMA`] levels of 255 (a non-finite σ, from non-finite pixels, counts
+/// as featureless).
 fn check_frame(g: &GrayImage) -> Result<(), StageError> {
-    let sigma = grey_sigma_levels(g);
+    let sigma = 255.0 * g.mean_sd().1;
     if sigma >= MIN_FRAME_GREY_SIGMA {
         Ok(())
     } else {
