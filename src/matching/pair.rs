@@ -70,4 +70,9 @@ pub trait PairMatcher {
     /// Correspondences between `pair.query` (query positions) and `pair.crop` (map positions),
     /// pixels of those two images (centres at +0.5).
     fn match_pair(&self, ctx: &GpuContext, pair: &PairInput<'_>) -> Result<Vec<Match>, PairMatchError>;
+    /// Whether [`PairInput::prior`] seeds the matching (a matcher that ignores it needs the
+    /// crop cut at the retrieval hypothesis itself).
+    fn uses_prior(&self) -> bool {
+        false
+    }
 }

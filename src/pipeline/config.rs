@@ -58,6 +58,22 @@ pub enum MatcherKind {
     Roma,
 }
 
+/// Where the matcher takes a candidate's scale or heading from (`matching.query_scale`,
+/// `matching.crop_heading`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum HypothesisSource {
+    /// The candidate's retrieval hypothesis (scale 0.9, 1.0 or 1.1 times the prior's; heading
+    /// offset −10…10°).
+    #[default]
+    Retrieval,
+    /// The telemetry's: the prior's scale (retrieval's scale is not used), or the prior's
+    /// heading (retrieval's heading then turns only the matcher's prior start). Only where the
+    /// matcher takes that start ([`crate::matching::PairMatcher::uses_prior`]; the others keep
+    /// the hypothesis).
+    Telemetry,
+}
+
 /// Which retrieval backend runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -179,6 +195,12 @@ pub struct MatchingConfig {
     pub register: RegisterParams,
     /// The dense matcher: `structural` or `roma`.
     pub matcher: MatcherKind,
+    /// Which scale the query is matched at: `retrieval` (the candidate's hypothesis) or
+    /// `telemetry` (the prior's).
+    pub query_scale: HypothesisSource,
+    /// Which heading the map crop is cut at: `retrieval` (the candidate's hypothesis) or
+    /// `telemetry` (the prior's; the hypothesis turns the matcher's prior start).
+    pub crop_heading: HypothesisSource,
     /// Seed of RoMa's match sampling.
     pub roma_seed: u64,
     /// RoMa's coarse resolution (h, w), pixels, multiples of 56 (reference: 560²).
@@ -195,6 +217,8 @@ impl Default for MatchingConfig {
             min_side: MATCH_MIN_SIDE,
             register: RegisterParams { hypotheses: RESIDUAL_HYPOTHESES.to_vec(), max_side: MATCH_MAX_SIDE, ..RegisterParams::default() },
             matcher: MatcherKind::Structural,
+            query_scale: HypothesisSource::default(),
+            crop_heading: HypothesisSource::default(),
             roma_seed: ROMA_SAMPLE_SEED,
             roma_coarse: crate::matching::roma::model::DEFAULT_COARSE,
             roma_fine: Some(crate::matching::roma::model::DEFAULT_FINE),

@@ -69,6 +69,10 @@ impl PairMatcher for StructuralMatcher {
         "structural"
     }
 
+    fn uses_prior(&self) -> bool {
+        true
+    }
+
     fn match_pair(&self, ctx: &GpuContext, pair: &PairInput<'_>) -> Result<Vec<Match>, PairMatchError> {
         let side = self.side(ctx, pair.query).map_err(|e| PairMatchError::new(self.name(), e))?;
         register_side(ctx, pair.crop, &side, &self.params, pair.prior).map(|r| r.matches).map_err(|e| PairMatchError::new(self.name(), e))
