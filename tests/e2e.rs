@@ -75,9 +75,9 @@ fn demo_scene_localizes_within_metres() {
     assert_eq!(s["complete"], true);
     assert_eq!(s["run"]["version"], env!("CARGO_PKG_VERSION"));
     assert_eq!(s["run"]["spec"]["region"], "demo");
-    // Measured on this scene: Recall@5 100 %, Acc@10 83 %, median 2.72 m; one query, SIM_0006,
-    // has no position (no candidate's guided stage finds a homography at the 160 px working
-    // size; at 200 px a wrong tile's pose won a CD-RAPS near-tie, 267 m off).
+    // Measured on this scene: Recall@5 100 %, Acc@10 83 %, median 2.74 m; one query, SIM_0006,
+    // is 198 m off with reliability 0.5 (two candidates with 9 and 11 inliers; with the query
+    // matched at retrieval's scale it had no position at all).
     assert!(s["failures"].as_u64().is_some_and(|n| n <= 1), "failures {}", s["failures"]);
     assert_eq!(status.success(), s["failures"].as_u64() == Some(0), "exit status {status} against {} failures", s["failures"]);
     assert!(s["recall_at"]["5"].as_f64().unwrap() >= 99.0, "Recall@5 {}", s["recall_at"]["5"]);
@@ -167,6 +167,13 @@ fn coarse_map_footprints_are_searched_on_an_enlarged_canvas() {
     // finer canvas must map back to the canvas's own pixels to be matched at all. Measured:
     // Recall@5 100 %, Acc@5/10/20 100 %, median 1.69 m.
     demo_still_localizes_with("sccloc_e2e_coarse", "retrieval.structural.min_footprint_px=160");
+}
+
+#[test]
+fn the_query_is_still_matched_at_the_retrieval_hypothesis_scale_on_request() {
+    // The previous default: the query resampled at the candidate's scale hypothesis. Measured:
+    // Recall@5 100 %, Acc@5/10/20 67/83/83 %, median 2.72 m (SIM_0006 without a position).
+    demo_still_localizes_with("sccloc_e2e_hyp_scale", "matching.query_scale=retrieval");
 }
 
 #[test]

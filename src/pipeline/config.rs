@@ -42,6 +42,14 @@ pub const MATCH_MAX_SIDE: usize = 400;
 /// 0 and 1 and took a quarter of the evaluation's time (docs/benchmarks.md, session 12).
 pub const RESIDUAL_HYPOTHESES: [(f32, f32); 0] = [];
 
+/// The scale the query is matched at: the telemetry's, not the retrieval hypothesis's.
+/// Retrieval's raw NCC favours the smaller template (scale 0.9 won on 12 of 36 true tiles of
+/// the exact-telemetry held-out queries, where the truth is 1.0), and the matcher's guided
+/// templates then start 10 % off; on the 12 held-out pairs (192 queries, seeds 0–2) within
+/// 10 / 20 m rose from 97.3 / 106.3 to 101.0 / 112.3 (docs/benchmarks.md, "The telemetry's
+/// scale"), while taking the hypothesis's scale only for the prior start lost on the suite.
+pub const QUERY_SCALE: QueryScale = QueryScale::Telemetry;
+
 /// Seed of RoMa's match sampling (the reference draws with torch's global generator; any fixed
 /// seed makes a run reproducible).
 pub const ROMA_SAMPLE_SEED: u64 = 0;
@@ -58,19 +66,17 @@ pub enum MatcherKind {
     Roma,
 }
 
-/// Where the matcher takes a candidate's scale or heading from (`matching.query_scale`,
-/// `matching.crop_heading`).
+/// Where the matcher takes a candidate's scale from (`matching.query_scale`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
-pub enum HypothesisSource {
-    /// The candidate's retrieval hypothesis (scale 0.9, 1.0 or 1.1 times the prior's; heading
-    /// offset −10…10°).
-    #[default]
+pub enum QueryScale {
+    /// The candidate's retrieval hypothesis (0.9, 1.0 or 1.1 times the prior's scale).
     Retrieval,
-    /// The telemetry's: the prior's scale (retrieval's scale is not used), or the prior's
-    /// heading (retrieval's heading then turns only the matcher's prior start). Only where the
-    /// matcher takes that start ([`crate::matching::PairMatcher::uses_prior`]; the others keep
-    /// the hypothesis).
+    /// The telemetry's: the prior's query → map scale (height and pitch priors, the camera's
+    /// intrinsics, the map's GSD). Only where the matcher takes retrieval's placement as a
+    /// start of its own search ([`crate::matching::PairMatcher::uses_prior`]); the others keep
+    /// the hypothesis's scale.
+    #[default]
     Telemetry,
 }
 
@@ -195,12 +201,9 @@ pub struct MatchingConfig {
     pub register: RegisterParams,
     /// The dense matcher: `structural` or `roma`.
     pub matcher: MatcherKind,
-    /// Which scale the query is matched at: `retrieval` (the candidate's hypothesis) or
-    /// `telemetry` (the prior's).
-    pub query_scale: HypothesisSource,
-    /// Which heading the map crop is cut at: `retrieval` (the candidate's hypothesis) or
-    /// `telemetry` (the prior's; the hypothesis turns the matcher's prior start).
-    pub crop_heading: HypothesisSource,
+    /// Which scale the query is matched at: `telemetry` (the prior's, default) or `retrieval`
+    /// (the candidate's hypothesis; see [`QUERY_SCALE`]).
+    pub query_scale: QueryScale,
     /// Seed of RoMa's match sampling.
     pub roma_seed: u64,
     /// RoMa's coarse resolution (h, w), pixels, multiples of 56 (reference: 560²).
@@ -217,8 +220,7 @@ impl Default for MatchingConfig {
             min_side: MATCH_MIN_SIDE,
             register: RegisterParams { hypotheses: RESIDUAL_HYPOTHESES.to_vec(), max_side: MATCH_MAX_SIDE, ..RegisterParams::default() },
             matcher: MatcherKind::Structural,
-            query_scale: HypothesisSource::default(),
-            crop_heading: HypothesisSource::default(),
+            query_scale: QUERY_SCALE,
             roma_seed: ROMA_SAMPLE_SEED,
             roma_coarse: crate::matching::roma::model::DEFAULT_COARSE,
             roma_fine: Some(crate::matching::roma::model::DEFAULT_FINE),

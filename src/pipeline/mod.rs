@@ -335,21 +335,17 @@ impl<'a> Localizer<'a> {
                 CandidateReport::unposed(rank, r.score, ortho.pixel_to_utm(c_map.0, c_map.1), r.tile.w * res, r.heading_offset_deg, r.scale, viewport);
             // Matching: the crop (canvas rotated by the heading offset) against the query at the
             // crop's ground sampling. `s`: query pixels per canvas pixel at the prior scale times
-            // the candidate's scale; `f`: the common upsampling that gives the matcher enough
-            // cells.
-            // `m`, `delta`: the scale and heading offset the query and the crop are made at (the
-            // hypothesis's unless the telemetry's are asked for and the matcher takes the
-            // hypothesis through its prior start instead).
-            let telemetry = |src: HypothesisSource| src == HypothesisSource::Telemetry && matcher.uses_prior();
-            let m = if telemetry(cfg.matching.query_scale) { 1.0 } else { r.scale };
-            let delta = if telemetry(cfg.matching.crop_heading) { 0.0 } else { r.heading_offset_deg };
+            // `m`, the telemetry's 1 (`matching.query_scale`, where the matcher searches from
+            // retrieval's placement itself) or the candidate's scale; `f`: the common upsampling
+            // that gives the matcher enough cells.
+            let m = if cfg.matching.query_scale == QueryScale::Telemetry && matcher.uses_prior() { 1.0 } else { r.scale };
             let s = q2c * m;
             let q_min = (query_grey.w.min(query_grey.h) as f64 * s).max(1.0);
             let f = (cfg.matching.min_side as f64 / q_min).max(1.0);
             let crop_w = (viewport.w * f).round().max(8.0) as usize;
             let crop_h = (viewport.h * f).round().max(8.0) as usize;
             let vp = Viewport { w: crop_w as f64 / f, h: crop_h as f64 / f, ..viewport };
-            let c2c = crop_to_canvas(&vp, delta, f);
+            let c2c = crop_to_canvas(&vp, r.heading_offset_deg, f);
             let (crop_img, q_s, reg) = timed(times, "matching", || -> Result<_, PipelineError> {
                 let crop = warp::warp_rgba8(ctx, &prep.image.tensor, &c2c.to_f32(), crop_w, crop_h).map_err(|e| stage(e.into()))?;
                 let rgba = crop.to_u32(ctx).map_err(|e| stage(e.into()))?;
@@ -360,7 +356,7 @@ impl<'a> Localizer<'a> {
                 let prior = r
                     .footprint_uncertainty_px
                     .zip(c2c.inverse())
-                    .map(|(u, inv)| footprint_prior(inv.apply(r.tile.cx, r.tile.cy), [q_s.w, q_s.h], r.heading_offset_deg - delta, (u * f) as f32));
+                    .map(|(u, inv)| footprint_prior(inv.apply(r.tile.cx, r.tile.cy), [q_s.w, q_s.h], (u * f) as f32));
                 let pair = PairInput { query: &q_s, crop: &crop_img, crop_rgba: &rgba, prior: prior.as_ref() };
                 let reg = matcher.match_pair(ctx, &pair);
                 Ok((crop_img, q_s, reg))
@@ -646,53 +642,11 @@ pub fn query_sigmas(config: &PriorSigmas, own: &crate::geo::query::TelemetrySigm
 }
 
 /// The matcher's prior start from retrieval: the query (`query_size`, pixels, as resampled for
-/// matching) centred on the footprint's centre in crop pixels (`centre`) and turned clockwise on
-/// screen by `turn_deg` about it: the hypothesis's heading over the one the crop was cut at (0
-/// unless `matching.crop_heading` is the telemetry's). A rigid motion: the query's own
-/// (unrectified) frame is matched; giving it the rectification's perspective as well was
-/// measured and lost (docs/benchmarks.md); the hypothesis's scale, where the query is not
-/// resampled at it, was measured and lost too. `uncertainty_px`: crop pixels.
-fn footprint_prior(centre: (f64, f64), query_size: [usize; 2], turn_deg: f64, uncertainty_px: f32) -> AlignmentPrior {
-    // R_cw = [[c, −s], [s, c]] in y-down pixels, as `crop_to_canvas`.
-    let (sn, cs) = turn_deg.to_radians().sin_cos();
-    let (cx, cy) = (query_size[0] as f64 / 2.0, query_size[1] as f64 / 2.0);
-    let (tx, ty) = (centre.0 - (cs * cx - sn * cy), centre.1 - (sn * cx + cs * cy));
-    AlignmentPrior { homography: [[cs, -sn, tx], [sn, cs, ty], [0.0, 0.0, 1.0]], uncertainty_px }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::footprint_prior;
-    use crate::geo::search::{crop_to_canvas, Viewport};
-
-    fn apply(h: &[[f64; 3]; 3], p: (f64, f64)) -> (f64, f64) {
-        let w = h[2][0] * p.0 + h[2][1] * p.1 + h[2][2];
-        ((h[0][0] * p.0 + h[0][1] * p.1 + h[0][2]) / w, (h[1][0] * p.0 + h[1][1] * p.1 + h[1][2]) / w)
-    }
-
-    /// A query point placed by the prior in a crop cut at the telemetry's heading and scale
-    /// lands on the canvas where the plain translation prior puts it in the crop cut at the
-    /// hypothesis's heading and scale.
-    #[test]
-    fn footprint_prior_in_the_telemetry_crop_matches_the_hypothesis_crop() {
-        let (delta, f) = (7.5f64, 1.6f64);
-        let tile = (140.0, 95.0);
-        let vp = Viewport { cx: 150.0, cy: 100.0, w: 90.0, h: 80.0 };
-        // The hypothesis crop (heading δ) and the telemetry crop (heading 0).
-        let (hyp, tel) = (crop_to_canvas(&vp, delta, f), crop_to_canvas(&vp, 0.0, f));
-        let p_hyp = footprint_prior(hyp.inverse().unwrap().apply(tile.0, tile.1), [60, 40], 0.0, 4.0);
-        let p_tel = footprint_prior(tel.inverse().unwrap().apply(tile.0, tile.1), [60, 40], delta, 4.0);
-        assert_eq!(p_hyp.homography[0], [1.0, 0.0, p_hyp.homography[0][2]]);
-        // The query's centre on the footprint's centre.
-        let c = apply(&p_tel.homography, (30.0, 20.0));
-        let t = tel.inverse().unwrap().apply(tile.0, tile.1);
-        assert!((c.0 - t.0).abs() < 1e-9 && (c.1 - t.1).abs() < 1e-9);
-        for q in [(0.0, 0.0), (60.0, 0.0), (10.0, 40.0), (30.0, 20.0)] {
-            let (x, y) = apply(&p_hyp.homography, q);
-            let a = hyp.apply(x, y);
-            let (x, y) = apply(&p_tel.homography, q);
-            let b = tel.apply(x, y);
-            assert!((a.0 - b.0).abs() < 1e-9 && (a.1 - b.1).abs() < 1e-9, "{q:?}: {a:?} vs {b:?}");
-        }
-    }
+/// matching) centred on the footprint's centre in crop pixels (`centre`), within
+/// `uncertainty_px` crop pixels. A translation: the crop is cut at the hypothesis's heading;
+/// giving the query the rectification's perspective as well was measured and lost, and so was
+/// the hypothesis's scale where the query is matched at the telemetry's (docs/benchmarks.md).
+fn footprint_prior(centre: (f64, f64), query_size: [usize; 2], uncertainty_px: f32) -> AlignmentPrior {
+    let (tx, ty) = (centre.0 - query_size[0] as f64 / 2.0, centre.1 - query_size[1] as f64 / 2.0);
+    AlignmentPrior { homography: [[1.0, 0.0, tx], [0.0, 1.0, ty], [0.0, 0.0, 1.0]], uncertainty_px }
 }
