@@ -75,9 +75,9 @@ fn demo_scene_localizes_within_metres() {
     assert_eq!(s["complete"], true);
     assert_eq!(s["run"]["version"], env!("CARGO_PKG_VERSION"));
     assert_eq!(s["run"]["spec"]["region"], "demo");
-    // Measured on this scene: Recall@5 100 %, Acc@10 83 %, median 2.74 m; one query, SIM_0006,
-    // is 198 m off with reliability 0.5 (two candidates with 9 and 11 inliers; with the query
-    // matched at retrieval's scale it had no position at all).
+    // Measured on this scene: Recall@5 100 %, Acc@5/10/20 83/100/100 %, median 1.70 m, every
+    // query posed (SIM_0006, 0.66 m off, had no position while retrieval also searched scales
+    // 0.9 and 1.1 and the query was matched at the winning one).
     assert!(s["failures"].as_u64().is_some_and(|n| n <= 1), "failures {}", s["failures"]);
     assert_eq!(status.success(), s["failures"].as_u64() == Some(0), "exit status {status} against {} failures", s["failures"]);
     assert!(s["recall_at"]["5"].as_f64().unwrap() >= 99.0, "Recall@5 {}", s["recall_at"]["5"]);
@@ -151,8 +151,11 @@ fn prior_off_the_map_is_a_clear_failure_not_a_panic() {
 
 /// The demo evaluated with `set` (one `--set` override) still finds and localizes its frames:
 /// Recall@5 ≥ 99 %, Acc@10 ≥ 80 %, median ≤ 5 m.
-fn demo_still_localizes_with(tag: &str, set: &str) {
-    let (out, _) = eval_demo(tag, &["--quiet", "--set", set]);
+fn demo_still_localizes_with(tag: &str, sets: &[&str]) {
+    let mut args = vec!["--quiet"];
+    sets.iter().for_each(|s| args.extend(["--set", s]));
+    let (out, _) = eval_demo(tag, &args);
+    let set = sets.join(" ");
     let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert!(s["recall_at"]["5"].as_f64().unwrap() >= 99.0, "{set}: Recall@5 {}", s["recall_at"]["5"]);
     assert!(s["acc_at_10"].as_f64().unwrap() >= 80.0, "{set}: Acc@10 {}", s["acc_at_10"]);
@@ -166,14 +169,15 @@ fn coarse_map_footprints_are_searched_on_an_enlarged_canvas() {
     // up by 1.1–1.4 (as a map coarser than its frames would be), so candidates found on the
     // finer canvas must map back to the canvas's own pixels to be matched at all. Measured:
     // Recall@5 100 %, Acc@5/10/20 100 %, median 1.69 m.
-    demo_still_localizes_with("sccloc_e2e_coarse", "retrieval.structural.min_footprint_px=160");
+    demo_still_localizes_with("sccloc_e2e_coarse", &["retrieval.structural.min_footprint_px=160"]);
 }
 
 #[test]
-fn the_query_is_still_matched_at_the_retrieval_hypothesis_scale_on_request() {
-    // The previous default: the query resampled at the candidate's scale hypothesis. Measured:
-    // Recall@5 100 %, Acc@5/10/20 67/83/83 %, median 2.72 m (SIM_0006 without a position).
-    demo_still_localizes_with("sccloc_e2e_hyp_scale", "matching.query_scale=retrieval");
+fn scale_hypotheses_and_matching_at_their_scale_still_localize() {
+    // The previous defaults: retrieval also searching scales 0.9 and 1.1, the query matched at
+    // the winning candidate's. Measured: Recall@5 100 %, Acc@5/10/20 67/83/83 %, median 2.72 m
+    // (SIM_0006 without a position).
+    demo_still_localizes_with("sccloc_e2e_hyp_scale", &["retrieval.structural.scales=[0.9,1.0,1.1]", "matching.query_scale=retrieval"]);
 }
 
 #[test]
@@ -182,5 +186,5 @@ fn fine_map_footprints_are_searched_on_a_resampled_canvas() {
     // 0.5 (as a map twice finer than its frames need would be), so candidates found on the
     // coarser canvas must map back to the canvas's own pixels to be matched at all. Measured:
     // Recall@5 100 %, Acc@10 83 %, median 2.70 m, as at the full resolution.
-    demo_still_localizes_with("sccloc_e2e_fine", "retrieval.structural.max_footprint_px=64");
+    demo_still_localizes_with("sccloc_e2e_fine", &["retrieval.structural.max_footprint_px=64"]);
 }

@@ -44,8 +44,14 @@ pub const RETRIEVAL_SIGMA_PX: f32 = 2.0;
 pub const RETRIEVAL_EPS: f32 = 0.05;
 /// Heading hypotheses around the prior, degrees (covers the ±10° heading errors of issue 6).
 pub const HEADING_OFFSETS_DEG: [f64; 5] = [-10.0, -5.0, 0.0, 5.0, 10.0];
-/// Scale hypotheses (covers ±5 % height and ±3° pitch errors).
-pub const SCALES: [f64; 3] = [0.9, 1.0, 1.1];
+/// Scale hypotheses: the prior's only. The NCC of a smaller template peaks higher by chance, so
+/// 0.9 and 1.1 beside 1.0 mostly added decoys: with the prior's scale alone, Recall@1 / @5 over
+/// the dev scenes, the suite and the held-out pairs (384 queries, under exact telemetry and
+/// ±5 % height with ±1–3° pitch errors) went 263 / 340 → 283 / 345, the localization within
+/// 5 / 10 / 20 m stayed within the seeds' spread, and the search took a third of the
+/// hypotheses (docs/benchmarks.md, "One scale"). A height prior worse than ±5 % wants
+/// `retrieval.structural.scales = [0.9, 1.0, 1.1]` or wider.
+pub const SCALES: [f64; 1] = [1.0];
 /// Exponent γ of the template-size normalisation (see [`StructuralRetrievalParams::size_exponent`]):
 /// 0, raw NCC. Measured on the 31 simulated scenes (docs/benchmarks.md, session 9): γ = 0.25
 /// balances the scales decoys pick (64 % took 0.9 with raw NCC) and lifts exact-telemetry
