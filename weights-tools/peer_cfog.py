@@ -11,8 +11,8 @@ protocol, so that scc-loc's speed work can be benchmarked side by side:
   the same 600 m search area clamped to the map and rotated by the yaw prior;
 * retrieval: the query resampled onto the ground plane by its pitch and height priors, CFOG
   descriptors (Sobel, 9 orientation bins over 0-180 deg, Gaussian sigma 2 px, [1,2,1]/4 across
-  orientations, per-pixel L2) pooled on an 8-px grid, heading offsets -10..10 deg in 5 deg steps x
-  scale 0.9/1.0/1.1, masked zero-mean NCC over the whole rotated search area by FFT correlation
+  orientations, per-pixel L2) pooled on an 8-px grid, heading offsets -10..10 deg in 5 deg steps at
+  the prior's scale (`--set scales=[0.9,1.0,1.1]` for sccloc's earlier grid), masked zero-mean NCC over the whole rotated search area by FFT correlation
   (cv2.matchTemplate TM_CCORR on the descriptor channels, summed), NMS, Top-5, sub-cell peaks;
 * matching per candidate, at map resolution: the query warped into the map by the candidate's
   hypothesis, a global residual search (-2.5/0/+2.5 deg x 0.95/1/1.05, and back to the telemetry's
@@ -58,7 +58,7 @@ TILE_S_GSD = 1.5
 TILE_MIN_BLOCK = 10
 TOP_N = 5
 HEADING_OFFSETS_DEG = [-10.0, -5.0, 0.0, 5.0, 10.0]
-SCALES = [0.9, 1.0, 1.1]
+SCALES = [1.0]  # sccloc's retrieval.structural.scales (it searched 0.9/1.0/1.1 before)
 FAILURE_ERROR_M = 1000.0
 PDE_HIT = 0.5
 RECALL_NS = [1, 3, 5, 10]
@@ -670,6 +670,7 @@ class Params:
     covered = 0.99
     nms_tile_share = 0.5
     rectify = True
+    scales = SCALES  # retrieval's scale hypotheses, as sccloc's retrieval.structural.scales
     # matching
     match_px_per_map_px = 1.0  # working resolution of the guided stage, px per map px
     min_query_side = 0  # or: upsample until the query's shorter side has this many pixels
@@ -867,7 +868,7 @@ class Peer:
             rq, rv = qg, np.ones_like(qg)
         q2c = gsd / res / ds
         surfaces = []
-        for m in p.scales if hasattr(p, "scales") else SCALES:
+        for m in p.scales:
             k = q2c * m
             sw, sh = max(int(round(rw * k)), 8), max(int(round(rh * k)), 8)
             interp = cv2.INTER_AREA if k < 1 else cv2.INTER_LINEAR

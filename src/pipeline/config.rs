@@ -36,8 +36,9 @@ pub const MATCH_MIN_SIDE: usize = 160;
 /// (docs/benchmarks.md, "Fine maps").
 pub const MATCH_MAX_SIDE: usize = 400;
 /// Global (rotation°, scale) hypotheses of the matcher after retrieval's alignment, beyond the
-/// identity: none. Retrieval already put heading and scale within half a step of its grid
-/// (2.5°, 5 %), which the stride-16 coarse cells and the guided templates absorb; the residual
+/// identity: none. Retrieval already put the heading within half a step of its grid (2.5°) and
+/// the scale is the telemetry's (±5 % height errors measured), which the stride-16 coarse cells
+/// and the guided templates absorb; the residual
 /// grid (±2.5°, ×0.95/1.05) moved at most one of 96 dev queries at Acc@5/10/20 under RANSAC seeds
 /// 0 and 1 and took a quarter of the evaluation's time (docs/benchmarks.md, session 12).
 pub const RESIDUAL_HYPOTHESES: [(f32, f32); 0] = [];
@@ -196,7 +197,7 @@ pub struct MatchingConfig {
     pub min_side: usize,
     /// The weight-free (structural) matcher: features, dense matching, global hypotheses and
     /// guided stage (`matching::register`). Its `hypotheses` default to none beyond the identity
-    /// ([`RESIDUAL_HYPOTHESES`]: retrieval already aligned heading and scale); its match count is
+    /// ([`RESIDUAL_HYPOTHESES`]: retrieval already aligned the heading); its match count is
     /// `num_matches`; its `max_side` is [`MATCH_MAX_SIDE`].
     pub register: RegisterParams,
     /// The dense matcher: `structural` or `roma`.

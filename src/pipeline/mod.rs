@@ -614,7 +614,7 @@ impl<'a> Localizer<'a> {
     fn pair_matcher(&self, m: &MatchingConfig) -> Result<Box<dyn PairMatcher + '_>, PipelineError> {
         Ok(match m.matcher {
             MatcherKind::Structural => {
-                // Retrieval already aligned heading and scale to within half a hypothesis step, so
+                // Retrieval already aligned the heading to within half a hypothesis step, so
                 // the matcher's global stage tries the identity ([`RESIDUAL_HYPOTHESES`]).
                 let mut params = m.register.clone();
                 params.dense.count = m.num_matches;
