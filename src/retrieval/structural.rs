@@ -49,8 +49,8 @@ pub const HEADING_OFFSETS_DEG: [f64; 5] = [-10.0, -5.0, 0.0, 5.0, 10.0];
 /// the dev scenes, the suite and the held-out pairs (384 queries, under exact telemetry and
 /// ±5 % height with ±1–3° pitch errors) went 263 / 340 → 283 / 345, the localization within
 /// 5 / 10 / 20 m stayed within the seeds' spread, and the search took a third of the
-/// hypotheses (docs/benchmarks.md, "One scale"). A height prior worse than ±5 % wants
-/// `retrieval.structural.scales = [0.9, 1.0, 1.1]` or wider.
+/// hypotheses (docs/benchmarks.md, "One scale"); with ±15 % height errors as well (72 queries)
+/// the grid 0.9 / 1.0 / 1.1 ranked no better (Recall@5 61 against 62).
 pub const SCALES: [f64; 1] = [1.0];
 /// Exponent γ of the template-size normalisation (see [`StructuralRetrievalParams::size_exponent`]):
 /// 0, raw NCC. Measured on the 31 simulated scenes (docs/benchmarks.md, session 9): γ = 0.25
