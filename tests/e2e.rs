@@ -149,7 +149,7 @@ fn prior_off_the_map_is_a_clear_failure_not_a_panic() {
     assert!(l.error.unwrap().contains("pitch"));
 }
 
-/// The demo evaluated with `set` (one `--set` override) still finds and localizes its frames:
+/// The demo evaluated with `sets` (`--set` overrides) still finds and localizes its frames:
 /// Recall@5 ≥ 99 %, Acc@10 ≥ 80 %, median ≤ 5 m.
 fn demo_still_localizes_with(tag: &str, sets: &[&str]) {
     let mut args = vec!["--quiet"];

@@ -12,8 +12,8 @@ protocol, so that scc-loc's speed work can be benchmarked side by side:
 * retrieval: the query resampled onto the ground plane by its pitch and height priors, CFOG
   descriptors (Sobel, 9 orientation bins over 0-180 deg, Gaussian sigma 2 px, [1,2,1]/4 across
   orientations, per-pixel L2) pooled on an 8-px grid, heading offsets -10..10 deg in 5 deg steps at
-  the prior's scale (`--set scales=[0.9,1.0,1.1]` for sccloc's earlier grid), masked zero-mean NCC over the whole rotated search area by FFT correlation
-  (cv2.matchTemplate TM_CCORR on the descriptor channels, summed), NMS, Top-5, sub-cell peaks;
+  the prior's scale (`--set scales=[0.9,1.0,1.1]` for sccloc's earlier grid), masked zero-mean
+  NCC over the whole rotated search area by FFT correlation (cv2.matchTemplate TM_CCORR on the descriptor channels, summed), NMS, Top-5, sub-cell peaks;
 * matching per candidate, at map resolution: the query warped into the map by the candidate's
   hypothesis, a global residual search (-2.5/0/+2.5 deg x 0.95/1/1.05, and back to the telemetry's
   heading and scale; translation by one masked FFT correlation of the whole footprint), then

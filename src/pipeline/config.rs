@@ -47,7 +47,7 @@ pub const RESIDUAL_HYPOTHESES: [(f32, f32); 0] = [];
 /// Retrieval's raw NCC favours the smaller template (scale 0.9 won on 12 of 36 true tiles of
 /// the exact-telemetry held-out queries, where the truth is 1.0), and the matcher's guided
 /// templates then start 10 % off; on the 12 held-out pairs (192 queries, seeds 0–2) within
-/// 10 / 20 m rose from 97.3 / 106.3 to 101.0 / 112.3 (docs/benchmarks.md, "The telemetry's
+/// 10 / 20 m rose from 97.3 / 106.3 to 101.0 / 112.3 (docs/benchmarks.md, "One
 /// scale"), while taking the hypothesis's scale only for the prior start lost on the suite.
 pub const QUERY_SCALE: QueryScale = QueryScale::Telemetry;
 

@@ -352,11 +352,15 @@ impl<'a> Localizer<'a> {
                 let crop_img = GrayImage { w: crop_w, h: crop_h, data: rgba.iter().copied().map(rgba_luma).collect() };
                 let (qw, qh) = (((query_grey.w as f64 * s * f).round() as usize).max(8), ((query_grey.h as f64 * s * f).round() as usize).max(8));
                 let q_s = query_grey.resized(qw, qh);
-                // Where retrieval put the footprint (see `footprint_prior`).
-                let prior = r
-                    .footprint_uncertainty_px
-                    .zip(c2c.inverse())
-                    .map(|(u, inv)| footprint_prior(inv.apply(r.tile.cx, r.tile.cy), [q_s.w, q_s.h], (u * f) as f32));
+                // Where retrieval put the footprint: its centre in crop pixels. A translation: the
+                // query's own (unrectified) frame is matched; giving it the rectification's
+                // perspective as well was measured and lost, and so was the hypothesis's scale
+                // where the query is matched at the telemetry's (docs/benchmarks.md).
+                let prior = r.footprint_uncertainty_px.zip(c2c.inverse()).map(|(u, inv)| {
+                    let (x, y) = inv.apply(r.tile.cx, r.tile.cy);
+                    let (tx, ty) = (x - q_s.w as f64 / 2.0, y - q_s.h as f64 / 2.0);
+                    AlignmentPrior { homography: [[1.0, 0.0, tx], [0.0, 1.0, ty], [0.0, 0.0, 1.0]], uncertainty_px: (u * f) as f32 }
+                });
                 let pair = PairInput { query: &q_s, crop: &crop_img, crop_rgba: &rgba, prior: prior.as_ref() };
                 let reg = matcher.match_pair(ctx, &pair);
                 Ok((crop_img, q_s, reg))
@@ -639,14 +643,4 @@ pub fn query_sigmas(config: &PriorSigmas, own: &crate::geo::query::TelemetrySigm
         yaw_deg: own.sigma_yaw_deg.or(config.yaw_deg),
         height_frac: own.sigma_height_frac.or(config.height_frac),
     }
-}
-
-/// The matcher's prior start from retrieval: the query (`query_size`, pixels, as resampled for
-/// matching) centred on the footprint's centre in crop pixels (`centre`), within
-/// `uncertainty_px` crop pixels. A translation: the crop is cut at the hypothesis's heading;
-/// giving the query the rectification's perspective as well was measured and lost, and so was
-/// the hypothesis's scale where the query is matched at the telemetry's (docs/benchmarks.md).
-fn footprint_prior(centre: (f64, f64), query_size: [usize; 2], uncertainty_px: f32) -> AlignmentPrior {
-    let (tx, ty) = (centre.0 - query_size[0] as f64 / 2.0, centre.1 - query_size[1] as f64 / 2.0);
-    AlignmentPrior { homography: [[1.0, 0.0, tx], [0.0, 1.0, ty], [0.0, 0.0, 1.0]], uncertainty_px }
 }
